@@ -1,0 +1,264 @@
+"""Batched small-matrix algebra for the filter, in two interchangeable backends.
+
+The filter's matrices are tiny (n = 3 for the paper's plant) and there are many
+of them. Batched BLAS/LAPACK calls pay a per-matrix overhead that dominates at
+this size, and under ``torch.compile`` every (B, n, n) intermediate becomes its
+own pass over memory. So the filter step is written once against the small
+interface below and run on one of two backends:
+
+* ``SCALAR`` (n ≤ ``UNROLL_MAX_DIM``): a matrix is a nested list of (B,) tensors,
+  one per entry; products, Cholesky and SPD solves are unrolled into pointwise
+  arithmetic. Under ``torch.compile`` the whole step fuses into a single loop
+  over the batch — the structure a hand-written C kernel would have.
+* ``DENSE``: a matrix is a (B, r, c) tensor and the work goes to batched
+  matmul / LAPACK; for large n, where unrolling would explode.
+
+Both backends are pure (no checks, no host synchronisation). A matrix that is
+not positive definite makes the Cholesky-based operations return NaN, which the
+public modules detect with one ``isfinite`` pass.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+# Unrolled code grows as n^3; beyond this the dense backend is faster to compile and run.
+UNROLL_MAX_DIM = 6
+
+
+def vech_indices(n: int) -> tuple[list[int], list[int]]:
+    """Row and column indices of the lower triangle, column by column (eq. 15's half-vectorisation)."""
+    rows, cols = [], []
+    for j in range(n):
+        for i in range(j, n):
+            rows.append(i)
+            cols.append(j)
+    return rows, cols
+
+
+def unvech(ell: Tensor, n: int) -> Tensor:
+    """Inverse of the column-by-column half-vectorisation: (..., n(n+1)/2) -> lower (..., n, n)."""
+    rows, cols = vech_indices(n)
+    out = ell.new_zeros(*ell.shape[:-1], n, n)
+    out[..., rows, cols] = ell
+    return out
+
+
+def symmetrise(a: Tensor) -> Tensor:
+    return 0.5 * (a + a.transpose(-1, -2))
+
+
+def mm(a: Tensor, b: Tensor) -> Tensor:
+    """Broadcast matrix product of dense tensors (..., i, k) x (..., k, j)."""
+    return torch.matmul(a, b)
+
+
+def mv(a: Tensor, x: Tensor) -> Tensor:
+    """Matrix-vector product (..., i, k) x (..., k) -> (..., i) as pointwise ops.
+
+    Written out (not ``matmul``) so that systems' ``f``/``h`` stay pointwise and
+    fuse into the compiled filter step.
+    """
+    out = a[..., :, 0] * x[..., 0:1]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k] * x[..., k : k + 1]
+    return out
+
+
+def _nan_unless_positive(x: Tensor) -> Tensor:
+    # sqrt(0) = 0 would give inf later and rounding could hide a zero pivot: mark it NaN here.
+    return torch.where(x > 0, x, torch.full_like(x, float("nan")))
+
+
+class ScalarOps:
+    """Matrices as nested lists of (B,) tensors: every operation is unrolled pointwise code."""
+
+    @staticmethod
+    def from_batch_first(t: Tensor):
+        """(B, r, c) -> [[(B,)]]."""
+        return [[t[:, i, j] for j in range(t.shape[2])] for i in range(t.shape[1])]
+
+    @staticmethod
+    def from_batch_last(t: Tensor):
+        """(r, c, B) -> [[(B,)]]: contiguous rows, what the compiled rollout stores."""
+        return [[t[i, j] for j in range(t.shape[1])] for i in range(t.shape[0])]
+
+    @staticmethod
+    def to_batch_first(m) -> Tensor:
+        return torch.stack([torch.stack(row, -1) for row in m], -2)
+
+    @staticmethod
+    def to_batch_last(m) -> Tensor:
+        return torch.stack([torch.stack(row, 0) for row in m], 0)
+
+    @staticmethod
+    def col_from_batch_first(t: Tensor):
+        """(B, r) -> column matrix [[(B,)]] of shape r x 1."""
+        return [[t[:, i]] for i in range(t.shape[1])]
+
+    @staticmethod
+    def col_to_batch_first(m) -> Tensor:
+        # Stack along a leading dim and view it batch-first: column slices x[:, i]
+        # stay contiguous, so systems' f/h vectorise over the batch when compiled.
+        return torch.stack([row[0] for row in m], 0).T
+
+    @staticmethod
+    def t(a):
+        return [list(col) for col in zip(*a)]
+
+    @staticmethod
+    def mm(a, b):
+        inner = len(b)
+        out = []
+        for row in a:
+            out_row = []
+            for j in range(len(b[0])):
+                acc = row[0] * b[0][j]
+                for k in range(1, inner):
+                    acc = acc + row[k] * b[k][j]
+                out_row.append(acc)
+            out.append(out_row)
+        return out
+
+    @staticmethod
+    def add(a, b):
+        return [[x + y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
+
+    @staticmethod
+    def sub(a, b):
+        return [[x - y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
+
+    @staticmethod
+    def eye_minus(a):
+        return [[(1.0 - x) if i == j else -x for j, x in enumerate(row)] for i, row in enumerate(a)]
+
+    @staticmethod
+    def symmetrise(a):
+        n = len(a)
+        return [[a[i][j] if i == j else 0.5 * (a[i][j] + a[j][i]) for j in range(n)]
+                for i in range(n)]
+
+    @staticmethod
+    def cholesky(s):
+        """Lower factor as a dict {(i, j): (B,)} for i >= j; NaN where s is not positive definite."""
+        n = len(s)
+        low = {}
+        for j in range(n):
+            pivot = s[j][j]
+            for k in range(j):
+                pivot = pivot - low[(j, k)] * low[(j, k)]
+            diag = torch.sqrt(_nan_unless_positive(pivot))
+            low[(j, j)] = diag
+            inv = 1.0 / diag
+            for i in range(j + 1, n):
+                v = s[i][j]
+                for k in range(j):
+                    v = v - low[(i, k)] * low[(j, k)]
+                low[(i, j)] = v * inv
+        return low
+
+    @classmethod
+    def chol_vech(cls, s) -> Tensor:
+        """vech of the lower Cholesky factor, stacked on the last dim: (B, n(n+1)/2)."""
+        low = cls.cholesky(s)
+        rows, cols = vech_indices(len(s))
+        return torch.stack([low[(i, j)] for i, j in zip(rows, cols)], -1)
+
+    @classmethod
+    def solve_spd(cls, s, b):
+        """x with s x = b for SPD s (p x p) and b (p x k), by Cholesky substitution."""
+        p = len(s)
+        if p == 1:
+            inv = 1.0 / s[0][0]
+            return [[x * inv for x in b[0]]]
+        low = cls.cholesky(s)
+        z = []
+        for i in range(p):
+            row = list(b[i])
+            for k in range(i):
+                row = [r - low[(i, k)] * zk for r, zk in zip(row, z[k])]
+            inv = 1.0 / low[(i, i)]
+            z.append([r * inv for r in row])
+        x = [None] * p
+        for i in reversed(range(p)):
+            row = list(z[i])
+            for k in range(i + 1, p):
+                row = [r - low[(k, i)] * xk for r, xk in zip(row, x[k])]
+            inv = 1.0 / low[(i, i)]
+            x[i] = [r * inv for r in row]
+        return x
+
+
+class DenseOps:
+    """Matrices as (B, r, c) tensors: batched matmul and LAPACK, for large n."""
+
+    @staticmethod
+    def from_batch_first(t: Tensor) -> Tensor:
+        return t
+
+    @staticmethod
+    def from_batch_last(t: Tensor) -> Tensor:
+        return t.permute(2, 0, 1)
+
+    @staticmethod
+    def to_batch_first(m: Tensor) -> Tensor:
+        return m
+
+    @staticmethod
+    def to_batch_last(m: Tensor) -> Tensor:
+        return m.permute(1, 2, 0).contiguous()
+
+    @staticmethod
+    def col_from_batch_first(t: Tensor) -> Tensor:
+        return t.unsqueeze(-1)
+
+    @staticmethod
+    def col_to_batch_first(m: Tensor) -> Tensor:
+        return m.squeeze(-1)
+
+    @staticmethod
+    def t(a: Tensor) -> Tensor:
+        return a.transpose(-1, -2)
+
+    mm = staticmethod(torch.matmul)
+    add = staticmethod(torch.add)
+    sub = staticmethod(torch.sub)
+
+    @staticmethod
+    def eye_minus(a: Tensor) -> Tensor:
+        return torch.eye(a.shape[-1], dtype=a.dtype, device=a.device) - a
+
+    symmetrise = staticmethod(symmetrise)
+
+    @staticmethod
+    def chol_vech(s: Tensor) -> Tensor:
+        low, info = torch.linalg.cholesky_ex(s)
+        rows, cols = vech_indices(s.shape[-1])
+        out = low[..., rows, cols]
+        return torch.where((info != 0).unsqueeze(-1), torch.full_like(out, float("nan")), out)
+
+    @staticmethod
+    def solve_spd(s: Tensor, b: Tensor) -> Tensor:
+        low, info = torch.linalg.cholesky_ex(s)
+        x = torch.cholesky_solve(b, low)
+        return torch.where((info != 0)[..., None, None], torch.full_like(x, float("nan")), x)
+
+
+SCALAR = ScalarOps()
+DENSE = DenseOps()
+
+
+def ops_for(n: int, p: int):
+    """The backend for state size n and output size p."""
+    return SCALAR if max(n, p) <= UNROLL_MAX_DIM else DENSE
+
+
+def cholesky_vech(s: Tensor) -> Tensor:
+    """vech of the lower Cholesky factor of batch-first SPD ``s`` (..., n, n); NaN rows if not PD."""
+    n = s.shape[-1]
+    lead = s.shape[:-2]
+    flat = s.reshape(-1, n, n)
+    ops = ops_for(n, 1)
+    out = ops.chol_vech(ops.from_batch_first(flat))
+    return out.reshape(*lead, n * (n + 1) // 2)

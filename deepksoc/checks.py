@@ -1,0 +1,99 @@
+"""Input validation shared by the public entry points.
+
+Each check raises a typed error from :mod:`deepksoc.errors` that names the
+argument and, for batched inputs, the first offending batch index.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from deepksoc.errors import CovarianceError, NonFiniteError, ShapeError
+
+SYMMETRY_RTOL = 1e-8
+
+
+def as_tensor(name: str, value, dtype: torch.dtype, device=None) -> Tensor:
+    """Convert lists/arrays/tensors to a tensor of ``dtype``, naming ``name`` if that fails."""
+    try:
+        out = torch.as_tensor(value, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ShapeError(f"{name}: cannot be read as a {dtype} array ({exc})") from exc
+    return out
+
+
+def shape(name: str, x: Tensor, expected: Sequence[int | None]) -> None:
+    """Check ``x.shape`` against ``expected``; ``None`` matches any size."""
+    if not isinstance(x, Tensor):
+        raise ShapeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+    ok = x.dim() == len(expected) and all(
+        e is None or e == s for e, s in zip(expected, x.shape)
+    )
+    if not ok:
+        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
+        raise ShapeError(f"{name}: expected shape {want}, got {tuple(x.shape)}")
+
+
+def finite(name: str, x: Tensor) -> None:
+    if not bool(torch.isfinite(x).all()):
+        bad = (~torch.isfinite(x)).nonzero()[0].tolist()
+        where = f" at index {tuple(bad)}" if bad else ""
+        raise NonFiniteError(f"{name}: contains NaN or inf{where}")
+
+
+def spd_matrix(name: str, m: Tensor) -> None:
+    """A single (n, n) matrix must be finite, symmetric and positive definite."""
+    finite(name, m)
+    if m.dim() != 2 or m.shape[0] != m.shape[1]:
+        raise ShapeError(f"{name}: expected a square matrix, got shape {tuple(m.shape)}")
+    _symmetric(name, m)
+    eig_min = float(torch.linalg.eigvalsh(m).min())
+    if not eig_min > 0:
+        raise CovarianceError(
+            f"{name}: must be positive definite, smallest eigenvalue is {eig_min:.3g}"
+        )
+
+
+def psd_matrix(name: str, m: Tensor, atol: float = 1e-12) -> None:
+    """A single (n, n) matrix must be finite, symmetric and positive semi-definite."""
+    finite(name, m)
+    if m.dim() != 2 or m.shape[0] != m.shape[1]:
+        raise ShapeError(f"{name}: expected a square matrix, got shape {tuple(m.shape)}")
+    _symmetric(name, m)
+    eig_min = float(torch.linalg.eigvalsh(m).min())
+    scale = max(1.0, float(m.abs().max()))
+    if eig_min < -atol * scale:
+        raise CovarianceError(
+            f"{name}: must be positive semi-definite, smallest eigenvalue is {eig_min:.3g}"
+        )
+
+
+def spd_batch(name: str, m: Tensor) -> None:
+    """A batch (B, n, n) of covariances: finite, symmetric, positive definite; names the index."""
+    finite(name, m)
+    asym = (m - m.transpose(-1, -2)).abs().amax(dim=(-1, -2))
+    scale = m.abs().amax(dim=(-1, -2)).clamp_min(1.0)
+    bad = (asym > SYMMETRY_RTOL * scale).nonzero()
+    if bad.numel():
+        i = int(bad[0, 0])
+        raise CovarianceError(
+            f"{name}[{i}]: not symmetric (max |S - S^T| = {float(asym[i]):.3g})"
+        )
+    _, info = torch.linalg.cholesky_ex(m)
+    bad = info.nonzero()
+    if bad.numel():
+        i = int(bad[0, 0])
+        eig_min = float(torch.linalg.eigvalsh(m[i]).min())
+        raise CovarianceError(
+            f"{name}[{i}]: not positive definite (smallest eigenvalue {eig_min:.3g}); "
+            f"{bad.shape[0]} of {m.shape[0]} matrices fail"
+        )
+
+
+def _symmetric(name: str, m: Tensor) -> None:
+    asym = float((m - m.T).abs().max())
+    if asym > SYMMETRY_RTOL * max(1.0, float(m.abs().max())):
+        raise CovarianceError(f"{name}: not symmetric (max |M - M^T| = {asym:.3g})")

@@ -1,0 +1,194 @@
+"""Batched extended Kalman filter in one-step-ahead predictor form (§III-B, eqs. 6-7).
+
+One step maps (x_{k|k-1}, Σ_{k|k-1}) and (u_k, y_k) to (x_{k+1|k}, Σ_{k+1|k}):
+
+    measurement update, linearised at x_{k|k-1}:
+        H_k = ∂h/∂x (x_{k|k-1}, u_k),   S_k = H_k Σ_{k|k-1} H_kᵀ + Σv
+        Ω_k = Σ_{k|k-1} H_kᵀ S_k⁻¹                          (a solve, not an inverse)
+        x_{k|k} = x_{k|k-1} + Ω_k (y_k − h(x_{k|k-1}, u_k))
+        Σ_{k|k} = (I − Ω_k H_k) Σ_{k|k-1} (I − Ω_k H_k)ᵀ + Ω_k Σv Ω_kᵀ   (Joseph form)
+    time update, linearised at x_{k|k}:
+        F_k = ∂f/∂x (x_{k|k}, u_k)
+        x_{k+1|k} = f(x_{k|k}, u_k),   Σ_{k+1|k} = F_k Σ_{k|k} F_kᵀ + Σw
+
+``y=None`` is the certainty-equivalence step (eq. 9): the innovation is zero, so
+x_{k|k} = x_{k|k-1} and the information state evolves deterministically.
+
+The Joseph form keeps Σ symmetric positive semi-definite under rounding, where
+the short form (I − ΩH)Σ can lose definiteness; both covariances are also
+symmetrised explicitly.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg, checks
+from deepksoc.errors import FilterDivergenceError
+from deepksoc.systems.base import System
+
+
+class StepOutput(NamedTuple):
+    mean_filt: Tensor  # x_{k|k} (B, n)
+    mean_next: Tensor  # x_{k+1|k} (B, n)
+    cov_next: Tensor  # Σ_{k+1|k} (B, n, n)
+
+
+def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+    """One unchecked eKF step on backend ``ops`` (see :mod:`deepksoc._linalg`).
+
+    ``mean`` is a column matrix and ``cov`` a matrix in the backend's form; u (B, m)
+    and y (B, p) are batch-first tensors. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k})
+    in the backend's form. Pure tensor code: safe to ``torch.compile``.
+    """
+    x_pred = ops.col_to_batch_first(mean)
+    B = x_pred.shape[0]
+    R = ops.from_batch_first(system.measurement_cov.to(x_pred).expand(B, -1, -1))
+    W = ops.from_batch_first(system.process_cov.to(x_pred).expand(B, -1, -1))
+    H = ops.from_batch_first(system.jac_h(x_pred, u))  # (p, n)
+    HS = ops.mm(H, cov)  # H Σ  (p, n)
+    S = ops.add(ops.mm(HS, ops.t(H)), R)  # (p, p)
+    gain_t = ops.solve_spd(S, HS)  # Ωᵀ = S⁻¹ H Σ  (p, n), Σ symmetric
+    gain = ops.t(gain_t)  # Ω (n, p)
+    G = ops.eye_minus(ops.mm(gain, H))
+    cov_filt = ops.add(ops.mm(ops.mm(G, cov), ops.t(G)), ops.mm(ops.mm(gain, R), gain_t))
+    cov_filt = ops.symmetrise(cov_filt)
+    if y is None:
+        mean_filt = mean
+    else:
+        innovation = ops.col_from_batch_first(y - system.h(x_pred, u))
+        mean_filt = ops.add(mean, ops.mm(gain, innovation))
+    x_filt = ops.col_to_batch_first(mean_filt)
+    F = ops.from_batch_first(system.jac_f(x_filt, u))
+    mean_next = ops.col_from_batch_first(system.f(x_filt, u))
+    cov_next = ops.symmetrise(ops.add(ops.mm(ops.mm(F, cov_filt), ops.t(F)), W))
+    return mean_filt, mean_next, cov_next
+
+
+def update_predict(
+    system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None
+) -> StepOutput:
+    """One unchecked eKF step on batch-first tensors (B, n), (B, n, n). See module docstring."""
+    ops = _linalg.ops_for(system.state_dim, system.output_dim)
+    mean_filt, mean_next, cov_next = update_predict_ops(
+        ops, system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, y
+    )
+    return StepOutput(
+        ops.col_to_batch_first(mean_filt),
+        ops.col_to_batch_first(mean_next),
+        ops.to_batch_first(cov_next),
+    )
+
+
+def step(
+    system: System,
+    mean: Tensor,
+    cov: Tensor,
+    u: Tensor,
+    y: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """One checked eKF step for a batch of filters.
+
+    Args:
+        system: the plant.
+        mean: x_{k|k-1} (B, n).
+        cov: Σ_{k|k-1} (B, n, n), symmetric positive definite.
+        u: u_k (B, m).
+        y: y_k (B, p), or None for the certainty-equivalence step (zero innovation).
+    Returns:
+        (x_{k+1|k} (B, n), Σ_{k+1|k} (B, n, n)).
+    Raises:
+        ShapeError, NonFiniteError, CovarianceError on bad input;
+        FilterDivergenceError naming the trajectories whose Σ_{k+1|k} is not
+        positive definite or whose mean is not finite.
+    """
+    n, m, p = system.state_dim, system.input_dim, system.output_dim
+    checks.shape("mean", mean, (None, n))
+    B = mean.shape[0]
+    checks.shape("cov", cov, (B, n, n))
+    checks.shape("u", u, (B, m))
+    checks.finite("mean", mean)
+    checks.finite("u", u)
+    checks.spd_batch("cov", cov)
+    if y is not None:
+        checks.shape("y", y, (B, p))
+        checks.finite("y", y)
+    out = update_predict(system, mean, cov, u, y)
+    raise_if_diverged(out.mean_next, out.cov_next, step_index=None)
+    return out.mean_next, out.cov_next
+
+
+def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None) -> None:
+    """FilterDivergenceError if any trajectory's mean is non-finite or Σ not positive definite."""
+    _, info = torch.linalg.cholesky_ex(cov)
+    bad = (info != 0) | ~torch.isfinite(mean).all(-1) | ~torch.isfinite(cov).all((-1, -2))
+    if bool(bad.any()):
+        idx = bad.nonzero().flatten().tolist()
+        at = "" if step_index is None else f" at step {step_index}"
+        raise FilterDivergenceError(
+            f"eKF diverged{at}: the predicted covariance lost positive definiteness (or the "
+            f"mean became non-finite) for {len(idx)} trajectories, first indices {idx[:10]}",
+            trajectories=idx,
+            steps=[step_index] * len(idx) if step_index is not None else [],
+        )
+
+
+# -- information-state steps for the rollouts ------------------------------------------------
+# The rollouts carry η in batch-last layout (d, B): the Cholesky factor is what the dataset
+# stores anyway, Σ = L Lᵀ is a few multiplications to rebuild, and one (d, B) tensor in and
+# out per step is the least memory traffic a step can have.
+
+
+def _eta_to_state(ops, eta_t: Tensor, n: int):
+    """(d, B) -> (mean column, Σ) in the backend's form."""
+    if ops is _linalg.DENSE:
+        mean = eta_t[:n].T.unsqueeze(-1)
+        low = _linalg.unvech(eta_t[n:].T, n)
+        return mean, low @ low.transpose(-1, -2)
+    rows, cols = _linalg.vech_indices(n)
+    low = {(i, j): eta_t[n + t] for t, (i, j) in enumerate(zip(rows, cols))}
+    cov = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = low[(i, 0)] * low[(j, 0)]
+            for k in range(1, j + 1):
+                acc = acc + low[(i, k)] * low[(j, k)]
+            cov[i][j] = acc
+            cov[j][i] = acc
+    return [[eta_t[i]] for i in range(n)], cov
+
+
+def _state_to_eta(ops, mean, cov) -> Tensor:
+    """(mean column, Σ) in the backend's form -> η (d, B); NaN entries where Σ is not PD."""
+    if ops is _linalg.DENSE:
+        return torch.cat([mean.squeeze(-1), ops.chol_vech(cov)], -1).T
+    n = len(mean)
+    low = ops.cholesky(cov)
+    rows, cols = _linalg.vech_indices(n)
+    return torch.stack([r[0] for r in mean] + [low[(i, j)] for i, j in zip(rows, cols)], 0)
+
+
+def ce_eta_step(ops, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
+    """Certainty-equivalence step of η (eq. 9): η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
+    mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
+    _, mean_next, cov_next = update_predict_ops(ops, system, mean, cov, u_t.T, None)
+    return _state_to_eta(ops, mean_next, cov_next)
+
+
+def measured_eta_step(
+    ops, system: System, x_t: Tensor, eta_t: Tensor, u_t: Tensor, w_t: Tensor, v_t: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Closed-loop step: plant and filter on the real measurement.
+
+    x_k (n, B) true state, η_k (d, B) from (x_{k|k-1}, Σ_{k|k-1}), u_k (m, B),
+    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)).
+    """
+    x, u = x_t.T, u_t.T
+    y = system.h(x, u) + v_t.T
+    mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
+    mean_filt, mean_next, cov_next = update_predict_ops(ops, system, mean, cov, u, y)
+    x_next = system.f(x, u).T + w_t
+    return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T

@@ -1,0 +1,54 @@
+"""One hierarchy for every refusal deepksoc makes.
+
+Every error names what is wrong (which key, which trajectory, which matrix) and,
+where there is one, the fix. Catch ``DeepKSOCError`` to catch them all; each also
+derives from the builtin a caller would expect (``ValueError`` for bad values,
+``KeyError`` for unknown names), so generic handlers keep working.
+"""
+
+from __future__ import annotations
+
+
+class DeepKSOCError(Exception):
+    """Base class of every error raised on purpose by deepksoc."""
+
+
+class ShapeError(DeepKSOCError, ValueError):
+    """An array has the wrong number of dimensions or the wrong sizes."""
+
+
+class NonFiniteError(DeepKSOCError, ValueError):
+    """An input holds NaN or inf."""
+
+
+class CovarianceError(DeepKSOCError, ValueError):
+    """A covariance (or cost weight) is not symmetric, not positive (semi-)definite, or negative."""
+
+
+class FilterDivergenceError(DeepKSOCError, ArithmeticError):
+    """The filter's covariance lost positive definiteness or a state became non-finite.
+
+    Attributes:
+        trajectories: indices (into the batch) of the trajectories that failed.
+        steps: for each of them, the first time step at which it failed.
+    """
+
+    def __init__(self, message: str, trajectories=(), steps=()):
+        super().__init__(message)
+        self.trajectories = list(trajectories)
+        self.steps = list(steps)
+
+
+class UnknownNameError(DeepKSOCError, KeyError):
+    """A system, model, policy or cost name is not registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable.
+        return str(self.args[0]) if self.args else ""
+
+
+class ConfigError(DeepKSOCError, ValueError):
+    """A configuration value is missing, mistyped or out of range."""
+
+
+class DatasetError(DeepKSOCError, ValueError):
+    """A dataset file is missing, truncated, corrupted, or of another format version."""

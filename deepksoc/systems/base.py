@@ -1,0 +1,122 @@
+"""The plant interface: x+ = f(x, u) + w, y = h(x, u) + v (eq. 1).
+
+A system is a plain object holding its noise covariances and prior, with
+batched ``f`` and ``h``. Jacobians default to ``torch.func`` autodiff; a system
+may override ``jac_f`` / ``jac_h`` with analytic ones (faster, and exact where
+autodiff of a kink picks a side).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks
+from deepksoc.errors import ConfigError
+
+
+class System:
+    """Base class of every plant.
+
+    Subclasses implement ``f(x, u) -> (B, n)`` and ``h(x, u) -> (B, p)`` for
+    x (B, n), u (B, m), call ``super().__init__`` with the noise and prior, and
+    optionally override ``jac_f``, ``jac_h`` and ``informative``.
+
+    Args:
+        name: registry name (written into dataset metadata).
+        state_dim, input_dim, output_dim: n, m, p.
+        process_cov: Σw (n, n), positive definite (Assumption 1).
+        measurement_cov: Σv (p, p), positive definite.
+        initial_mean: x_{0|-1} (n,).
+        initial_cov: Σ_{0|-1} (n, n), positive definite.
+        dtype: float64 by default: filtering and design are done in double.
+    """
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        state_dim: int,
+        input_dim: int,
+        output_dim: int,
+        process_cov,
+        measurement_cov,
+        initial_mean,
+        initial_cov,
+        dtype: torch.dtype = torch.float64,
+    ):
+        for key, dim in (("state_dim", state_dim), ("input_dim", input_dim),
+                         ("output_dim", output_dim)):
+            if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
+                raise ConfigError(f"system '{name}': {key} must be a positive integer, got {dim!r}")
+        self.name = name
+        self.state_dim = state_dim
+        self.input_dim = input_dim
+        self.output_dim = output_dim
+        self.dtype = dtype
+        n, p = state_dim, output_dim
+        self.process_cov = self._matrix("process_cov", process_cov, (n, n), spd=True)
+        self.measurement_cov = self._matrix("measurement_cov", measurement_cov, (p, p), spd=True)
+        self.initial_mean = self._matrix("initial_mean", initial_mean, (n,))
+        self.initial_cov = self._matrix("initial_cov", initial_cov, (n, n), spd=True)
+
+    # -- to implement -------------------------------------------------------------------------
+    def f(self, x: Tensor, u: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    def h(self, x: Tensor, u: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    # -- optional -----------------------------------------------------------------------------
+    def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
+        """∂f/∂x at (x, u): (B, n, n). Autodiff unless overridden."""
+        return _batched_jacobian(self.f, x, u)
+
+    def jac_h(self, x: Tensor, u: Tensor) -> Tensor:
+        """∂h/∂x at (x, u): (B, p, n). Autodiff unless overridden."""
+        return _batched_jacobian(self.h, x, u)
+
+    def informative(self, x: Tensor) -> Tensor | None:
+        """Boolean (B,) mask of states in the region the system calls well observed, or None."""
+        return None
+
+    def params(self) -> dict[str, Any]:
+        """JSON-able description written into dataset metadata."""
+        return {
+            "name": self.name,
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "state_dim": self.state_dim,
+            "input_dim": self.input_dim,
+            "output_dim": self.output_dim,
+            "process_cov": self.process_cov.tolist(),
+            "measurement_cov": self.measurement_cov.tolist(),
+            "initial_mean": self.initial_mean.tolist(),
+            "initial_cov": self.initial_cov.tolist(),
+        }
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(name={self.name!r}, n={self.state_dim}, "
+                f"m={self.input_dim}, p={self.output_dim})")
+
+    # -- helpers for subclasses ---------------------------------------------------------------
+    def _matrix(self, key: str, value, shape: tuple[int, ...], spd: bool = False) -> Tensor:
+        """Read a configured array, check its shape (and positive definiteness), name the key."""
+        label = f"system '{self.name}': {key}"
+        t = checks.as_tensor(label, value, self.dtype)
+        if t.dim() == 0 and len(shape) == 2 and shape[0] == shape[1]:
+            t = t * torch.eye(shape[0], dtype=self.dtype)  # a scalar variance means s * I
+        if tuple(t.shape) != shape:
+            raise ConfigError(f"{label}: expected shape {shape}, got {tuple(t.shape)}")
+        checks.finite(label, t)
+        if spd:
+            checks.spd_matrix(label, t)
+        return t
+
+
+def _batched_jacobian(fn, x: Tensor, u: Tensor) -> Tensor:
+    def single(xi: Tensor, ui: Tensor) -> Tensor:
+        return fn(xi.unsqueeze(0), ui.unsqueeze(0)).squeeze(0)
+
+    return torch.func.vmap(torch.func.jacrev(single, argnums=0))(x, u)

@@ -1,0 +1,78 @@
+"""The numerical example of §IV: a stable linear plant seen through an ELU.
+
+x+ = A x + B u + w,  y = ELU(x1 + x2 + x3 - 3) + v.
+
+The output is informative only in the half-space H2 = {Σx ≥ 3}; for Σx << 3 the
+ELU saturates at -1 and y carries no information about x. A good dual
+controller kicks the state into H2 to learn it, against the pull of regulation.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg
+from deepksoc.systems.base import System
+
+A_PAPER = [[0.63, 0.54, 0.0], [0.74, 0.96, 0.68], [0.1, -0.86, 0.54]]
+B_PAPER = [[0.0], [1.0], [0.0]]
+
+
+class PaperSystem(System):
+    """§IV's Hammerstein–Wiener plant, with analytic Jacobians.
+
+    Args:
+        A, B: the linear dynamics (defaults are the paper's).
+        process_var, measurement_var: Σw = process_var·I3, Σv = measurement_var
+            (variances, as in the authors' code).
+        initial_mean, initial_var: prior x0 ~ N(initial_mean, initial_var·I3).
+        threshold: the 3 in ELU(Σx − 3).
+    """
+
+    def __init__(
+        self,
+        name: str = "paper",
+        A=A_PAPER,
+        B=B_PAPER,
+        process_var: float = 0.2,
+        measurement_var: float = 0.2,
+        initial_mean=(0.0, 0.0, 0.0),
+        initial_var: float = 1.0,
+        threshold: float = 3.0,
+        dtype: torch.dtype = torch.float64,
+    ):
+        super().__init__(
+            name=name, state_dim=3, input_dim=1, output_dim=1,
+            process_cov=torch.eye(3, dtype=dtype) * float(process_var),
+            measurement_cov=[[float(measurement_var)]],
+            initial_mean=initial_mean,
+            initial_cov=torch.eye(3, dtype=dtype) * float(initial_var),
+            dtype=dtype,
+        )
+        self.A = self._matrix("A", A, (3, 3))
+        self.B = self._matrix("B", B, (3, 1))
+        self.threshold = float(threshold)
+
+    def f(self, x: Tensor, u: Tensor) -> Tensor:
+        return _linalg.mv(self.A, x) + _linalg.mv(self.B, u)
+
+    def h(self, x: Tensor, u: Tensor) -> Tensor:
+        return torch.nn.functional.elu(x.sum(-1, keepdim=True) - self.threshold)
+
+    def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
+        return self.A.expand(x.shape[0], 3, 3)
+
+    def jac_h(self, x: Tensor, u: Tensor) -> Tensor:
+        s = x.sum(-1, keepdim=True) - self.threshold
+        # ELU'(s) = 1 for s > 0, e^s otherwise; the same side autograd picks at s = 0.
+        slope = torch.where(s > 0, torch.ones_like(s), torch.exp(s))
+        return slope.unsqueeze(-1).expand(x.shape[0], 1, 3)
+
+    def informative(self, x: Tensor) -> Tensor:
+        return x.sum(-1) >= self.threshold
+
+    def params(self):
+        out = super().params()
+        out.update(A=self.A.tolist(), B=self.B.tolist(), threshold=self.threshold)
+        return out
