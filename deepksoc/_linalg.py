@@ -57,18 +57,36 @@ def mm(a: Tensor, b: Tensor) -> Tensor:
 def mv(a: Tensor, x: Tensor) -> Tensor:
     """Matrix-vector product (..., i, k) x (..., k) -> (..., i) as pointwise ops.
 
-    Written out (not ``matmul``) so that systems' ``f``/``h`` stay pointwise and
-    fuse into the compiled filter step.
+    Written out entry by entry (not ``matmul``) so that systems' ``f``/``h`` stay
+    pointwise on (B,) slices and fuse into the compiled filter step without a
+    (B, n) temporary.
     """
-    out = a[..., :, 0] * x[..., 0:1]
-    for k in range(1, a.shape[-1]):
-        out = out + a[..., :, k] * x[..., k : k + 1]
-    return out
+    rows = []
+    for i in range(a.shape[-2]):
+        acc = a[..., i, 0] * x[..., 0]
+        for k in range(1, a.shape[-1]):
+            acc = acc + a[..., i, k] * x[..., k]
+        rows.append(acc)
+    return torch.stack(rows, -1)
 
 
 def _nan_unless_positive(x: Tensor) -> Tensor:
     # sqrt(0) = 0 would give inf later and rounding could hide a zero pivot: mark it NaN here.
     return torch.where(x > 0, x, torch.full_like(x, float("nan")))
+
+
+class Column(list):
+    """A column matrix [[(B,)], ...] that remembers the batch-first (B, r) tensor it views.
+
+    Handing systems' ``f``/``h`` that tensor, instead of re-stacking the entries,
+    saves the compiled step a copy of the state per call.
+    """
+
+    __slots__ = ("batch_first",)
+
+    def __init__(self, rows, batch_first: Tensor | None = None):
+        super().__init__(rows)
+        self.batch_first = batch_first
 
 
 class ScalarOps:
@@ -95,10 +113,12 @@ class ScalarOps:
     @staticmethod
     def col_from_batch_first(t: Tensor):
         """(B, r) -> column matrix [[(B,)]] of shape r x 1."""
-        return [[t[:, i]] for i in range(t.shape[1])]
+        return Column([[t[:, i]] for i in range(t.shape[1])], t)
 
     @staticmethod
     def col_to_batch_first(m) -> Tensor:
+        if isinstance(m, Column) and m.batch_first is not None:
+            return m.batch_first
         # Stack along a leading dim and view it batch-first: column slices x[:, i]
         # stay contiguous, so systems' f/h vectorise over the batch when compiled.
         return torch.stack([row[0] for row in m], 0).T

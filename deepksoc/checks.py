@@ -38,6 +38,10 @@ def shape(name: str, x: Tensor, expected: Sequence[int | None]) -> None:
 
 
 def finite(name: str, x: Tensor) -> None:
+    # A NaN or inf anywhere makes the sum non-finite; only then pay for the elementwise scan
+    # (which also tells overflowing-but-finite sums apart).
+    if x.numel() and bool(torch.isfinite(x.sum())):
+        return
     if not bool(torch.isfinite(x).all()):
         bad = (~torch.isfinite(x)).nonzero()[0].tolist()
         where = f" at index {tuple(bad)}" if bad else ""

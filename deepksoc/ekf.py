@@ -158,7 +158,7 @@ def _eta_to_state(ops, eta_t: Tensor, n: int):
                 acc = acc + low[(i, k)] * low[(j, k)]
             cov[i][j] = acc
             cov[j][i] = acc
-    return [[eta_t[i]] for i in range(n)], cov
+    return _linalg.Column([[eta_t[i]] for i in range(n)], eta_t[:n].T), cov
 
 
 def _state_to_eta(ops, mean, cov) -> Tensor:
@@ -176,6 +176,12 @@ def ce_eta_step(ops, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
     _, mean_next, cov_next = update_predict_ops(ops, system, mean, cov, u_t.T, None)
     return _state_to_eta(ops, mean_next, cov_next)
+
+
+def ce_eta_step_into(ops, system: System, eta_t: Tensor, u_t: Tensor, out_t: Tensor) -> None:
+    """:func:`ce_eta_step` writing η_{k+1} into ``out_t`` (d, B): compiled, the fused
+    kernel stores straight into the dataset buffer instead of a temporary."""
+    out_t.copy_(ce_eta_step(ops, system, eta_t, u_t))
 
 
 def measured_eta_step(

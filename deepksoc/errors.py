@@ -52,3 +52,27 @@ class ConfigError(DeepKSOCError, ValueError):
 
 class DatasetError(DeepKSOCError, ValueError):
     """A dataset file is missing, truncated, corrupted, or of another format version."""
+
+
+class DesignError(DeepKSOCError, ValueError):
+    """The LQR design step cannot return a trustworthy gain (failed solve, huge gain, unstable loop)."""
+
+
+class UnstabilisableError(DesignError):
+    """(A, B) is not stabilisable: ``eigenvalue`` is a mode with |λ| ≥ 1 that no input reaches."""
+
+    def __init__(self, message: str, eigenvalue: complex | None = None):
+        super().__init__(message)
+        self.eigenvalue = eigenvalue
+
+
+class UndetectableError(DesignError):
+    """(A, Q^{1/2}) is not detectable: ``eigenvalue`` is a mode with |λ| ≥ 1 the cost never sees."""
+
+    def __init__(self, message: str, eigenvalue: complex | None = None):
+        super().__init__(message)
+        self.eigenvalue = eigenvalue
+
+
+class ModelFileError(DeepKSOCError, ValueError):
+    """A model, gain or checkpoint file is missing, corrupted, or does not fit its use."""

@@ -167,10 +167,10 @@ def _kernel(system: System, which: str, compiled: bool):
     per_system = _KERNELS.setdefault(system, {})
     key = (which, compiled)
     if key not in per_system:
-        fn = ekf.ce_eta_step if which == "ce" else ekf.measured_eta_step
+        fn = ekf.ce_eta_step_into if which == "ce" else ekf.measured_eta_step
         if compiled:
             per_system[key] = torch.compile(
-                functools.partial(fn, _linalg.SCALAR, system), dynamic=False, fullgraph=True
+                functools.partial(fn, _linalg.SCALAR, system), dynamic=True, fullgraph=True
             )
         else:
             per_system[key] = functools.partial(fn, _linalg.DENSE, system)
@@ -247,14 +247,16 @@ def rollout(
     dtype = system.dtype
     eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
     d = eta0.shape[-1]
-    u_t = u.to(dtype).permute(1, 2, 0).contiguous()  # (T, m, B)
+    u_t = u.to(dtype).permute(1, 2, 0)  # (T, m, B) view: the kernel reads one u per trajectory
     out = torch.empty(T + 1, d, B, dtype=dtype)
     out[0] = eta0.T
     compiled = _use_compiled(system, B * T, compile)
     for k in range(T):
-        out[k + 1], compiled = _run_kernel(system, "ce", compiled, compile, out[k], u_t[k])
+        _, compiled = _run_kernel(system, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
     _raise_on_divergence(out, "CE rollout")
-    return Rollout(eta=out.permute(2, 0, 1).contiguous(), u=u.to(dtype))
+    # A (B, T+1, d) view of the time-major storage: a transposing copy would cost
+    # more than the whole rollout; .contiguous() is the caller's when needed.
+    return Rollout(eta=out.permute(2, 0, 1), u=u.to(dtype))
 
 
 def _first_bad_step(out: Tensor) -> Tensor:
@@ -266,7 +268,9 @@ def _first_bad_step(out: Tensor) -> Tensor:
 
 
 def _raise_on_divergence(out: Tensor, what: str) -> None:
-    if bool(torch.isfinite(out).all()):
+    # One contiguous reduction: a NaN or inf anywhere makes the sum non-finite
+    # (finite values large enough to overflow it would be a divergence too).
+    if bool(torch.isfinite(out.sum())):
         return
     first = _first_bad_step(out)
     idx = (first >= 0).nonzero().flatten()

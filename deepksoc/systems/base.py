@@ -78,6 +78,10 @@ class System:
         """∂h/∂x at (x, u): (B, p, n). Autodiff unless overridden."""
         return _batched_jacobian(self.h, x, u)
 
+    def jac_f_u(self, x: Tensor, u: Tensor) -> Tensor:
+        """∂f/∂u at (x, u): (B, n, m). Autodiff unless overridden."""
+        return _batched_jacobian(lambda uu, xx: self.f(xx, uu), u, x)
+
     def informative(self, x: Tensor) -> Tensor | None:
         """Boolean (B,) mask of states in the region the system calls well observed, or None."""
         return None

@@ -60,6 +60,9 @@ class LinearSystem(System):
     def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
         return self.A.expand(x.shape[0], *self.A.shape)
 
+    def jac_f_u(self, x: Tensor, u: Tensor) -> Tensor:
+        return self.B.expand(x.shape[0], *self.B.shape)
+
     def jac_h(self, x: Tensor, u: Tensor) -> Tensor:
         return self.C.expand(x.shape[0], *self.C.shape)
 

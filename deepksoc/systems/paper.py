@@ -63,6 +63,9 @@ class PaperSystem(System):
     def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
         return self.A.expand(x.shape[0], 3, 3)
 
+    def jac_f_u(self, x: Tensor, u: Tensor) -> Tensor:
+        return self.B.expand(x.shape[0], 3, 1)
+
     def jac_h(self, x: Tensor, u: Tensor) -> Tensor:
         s = x.sum(-1, keepdim=True) - self.threshold
         # ELU'(s) = 1 for s > 0, e^s otherwise; the same side autograd picks at s = 0.

@@ -1,0 +1,304 @@
+"""The design step: LQR gains on a lifted model, with every gain checked before it is returned.
+
+Cost (eq. 20): Σ_k Ψ_kᵀ 𝒬 Ψ_k + u_kᵀ R u_k with 𝒬 = blkdiag(Q**, 0) (``paper``
+weighting, §III-D: ηᵀQ**η = xᵀQx + w·tr(QΣ)) or blkdiag(0, w·I, 0) on vech(L) only
+(``reference`` weighting, the authors' code: it minimises tr Σ + uᵀRu and never
+penalises the state, see NOTES.md).
+
+**The constant coordinate.** Ψ = [η, ..., 1] has a mode with eigenvalue exactly 1
+that no input moves, so the Riccati equation on the full Ψ has no stabilising
+solution (the symplectic pencil has eigenvalues on the unit circle). deepksoc
+uses the *affine* formulation: write Ψ = [z; 1], so z⁺ = A_z z + a + B_z u with
+the drift a = A[z, c]. For the average cost the optimal policy is
+
+    u = ū − K (z − z̄),    K = LQR gain of (A_z, B_z, Q_z, R),
+
+where (z̄, ū) is the cheapest equilibrium,
+    min z̄ᵀQ_z z̄ + 2 q_cᵀ z̄ + ūᵀRū  s.t.  z̄ = A_z z̄ + a + B_z ū,
+solved through its KKT system. In Ψ coordinates u = −K_Ψ Ψ with
+K_Ψ = [K, −(ū + K z̄)]: the constant column carries the offset that steers the
+lifted state to the best operating point; the other columns are the plain LQR
+gain, unchanged by the constant. (Alternatively ``discount=γ < 1`` solves the
+Riccati equation for (√γ A, √γ B) on all of Ψ; it also shrinks the gain on the
+other modes and is offered for comparison.)
+
+Checks before a gain is returned: stabilisability of (A_z, B_z) and detectability
+of (A_z, Q_z^{1/2}) by the PBH rank test on every mode with |λ| ≥ 1; the Riccati
+residual; P symmetric positive semi-definite; the closed-loop spectral radius of
+A_z − B_z K below 1 (every mode but the constant); and the sizes of K and P
+against thresholds (``max_gain``, ``max_riccati``) — an enormous gain or Riccati
+solution means the problem is numerically ill-posed, and is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state
+from deepksoc.errors import (
+    ConfigError,
+    DesignError,
+    ShapeError,
+    UndetectableError,
+    UnstabilisableError,
+)
+
+RICCATI_RTOL = 1e-8
+# A gain or Riccati solution this large means the lifted problem is ill-posed (a mode
+# that is barely controllable, a barely detectable cost): refuse rather than return it.
+MAX_GAIN = 1e6
+MAX_RICCATI = 1e10
+PBH_RTOL = 1e-9
+
+
+@dataclass
+class LQRResult:
+    """K (m, N) with u = −K Ψ; P the Riccati solution on the non-constant coordinates."""
+
+    K: Tensor
+    P: Tensor
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+def _np(name: str, x) -> np.ndarray:
+    t = x if isinstance(x, Tensor) else torch.as_tensor(np.asarray(x, dtype=np.float64))
+    t = t.detach().to(torch.float64)
+    checks.finite(name, t)
+    return t.cpu().numpy()
+
+
+def _pbh(A: np.ndarray, M: np.ndarray, side: str) -> tuple[complex, float] | None:
+    """First eigenvalue with |λ| ≥ 1 failing the PBH rank test, or None.
+
+    side 'input': rank [A − λI, B] = n (stabilisability); 'output': rank [A − λI; C] = n.
+    """
+    n = A.shape[0]
+    scale = max(1.0, np.abs(A).max(), np.abs(M).max() if M.size else 0.0)
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) < 1.0 - 1e-12:
+            continue
+        shifted = A - lam * np.eye(n)
+        test = np.hstack([shifted, M]) if side == "input" else np.vstack([shifted, M])
+        sv = np.linalg.svd(test, compute_uv=False)
+        if sv[n - 1] <= PBH_RTOL * scale * max(test.shape):
+            return complex(lam), float(sv[n - 1])
+    return None
+
+
+def _fmt(lam: complex) -> str:
+    return f"{lam.real:.6g}{lam.imag:+.6g}j (|λ| = {abs(lam):.6g})"
+
+
+def _psd_sqrt(Q: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(0.5 * (Q + Q.T))
+    return (V * np.sqrt(np.clip(w, 0, None))).T
+
+
+def lqr(
+    A,
+    B,
+    Q,
+    R,
+    *,
+    constant_index: int | None = None,
+    discount: float | None = None,
+    max_gain: float = MAX_GAIN,
+    max_riccati: float = MAX_RICCATI,
+) -> LQRResult:
+    """Infinite-horizon LQR for Ψ⁺ = AΨ + Bu, cost ΨᵀQΨ + uᵀRu; u = −KΨ.
+
+    Args:
+        A (N, N), B (N, m), Q (N, N) symmetric PSD, R (m, m) symmetric PD.
+        constant_index: coordinate of Ψ that is identically 1 (its row of A must be
+            e_c and of B zero); handled by the affine formulation (module docstring).
+        discount: γ in (0, 1]: solve the discounted problem instead (no affine split).
+        max_gain, max_riccati: refuse ‖K‖ or ‖P‖ (max abs entry) beyond these.
+    Returns:
+        :class:`LQRResult` with K (m, N) and a report of every check.
+    Raises:
+        UnstabilisableError / UndetectableError naming the offending eigenvalue;
+        DesignError for a failed or untrustworthy solve; ShapeError / CovarianceError
+        for bad matrices.
+    """
+    A, B, Q, R = _np("A", A), _np("B", B), _np("Q", Q), _np("R", R)
+    N = A.shape[0]
+    if A.ndim != 2 or A.shape != (N, N):
+        raise ShapeError(f"A: expected a square matrix, got shape {A.shape}")
+    if B.ndim != 2 or B.shape[0] != N:
+        raise ShapeError(f"B: expected shape ({N}, m), got {B.shape}")
+    m = B.shape[1]
+    if Q.shape != (N, N):
+        raise ShapeError(f"Q: expected shape ({N}, {N}), got {Q.shape}")
+    if R.shape != (m, m):
+        raise ShapeError(f"R: expected shape ({m}, {m}), got {R.shape}")
+    checks.psd_matrix("Q", torch.from_numpy(Q), atol=1e-10)
+    checks.spd_matrix("R", torch.from_numpy(R))
+    if discount is not None and not (0 < discount <= 1):
+        raise ConfigError(f"discount must be in (0, 1], got {discount}")
+    report: dict[str, Any] = {"lifted_dim": N, "input_dim": m}
+
+    c = constant_index
+    if c is not None and discount is None:
+        if not (0 <= c < N):
+            raise ShapeError(f"constant_index {c} outside 0..{N - 1}")
+        e = np.zeros(N)
+        e[c] = 1.0
+        if not (np.allclose(A[c], e, atol=1e-12) and np.allclose(B[c], 0.0, atol=1e-12)):
+            raise DesignError(
+                f"coordinate {c} is declared constant but its row of [A B] is not [e_{c}, 0]"
+            )
+        keep = [i for i in range(N) if i != c]
+        Az, Bz, Qz = A[np.ix_(keep, keep)], B[keep], Q[np.ix_(keep, keep)]
+        drift, q_c = A[keep, c], Q[keep, c]
+        report["method"] = "affine (constant coordinate split off)"
+    else:
+        keep = list(range(N))
+        g = 1.0 if discount is None else float(discount)
+        Az, Bz, Qz = np.sqrt(g) * A, np.sqrt(g) * B, Q
+        drift = q_c = None
+        report["method"] = "standard" if discount is None else f"discounted (γ = {discount})"
+
+    bad = _pbh(Az, Bz, "input")
+    if bad is not None:
+        raise UnstabilisableError(
+            f"(A, B) is not stabilisable: the mode λ = {_fmt(bad[0])} cannot be reached by "
+            f"the input (PBH rank test, smallest singular value {bad[1]:.3g})",
+            eigenvalue=bad[0],
+        )
+    bad = _pbh(Az, _psd_sqrt(Qz), "output")
+    if bad is not None:
+        raise UndetectableError(
+            f"(A, Q^1/2) is not detectable: the mode λ = {_fmt(bad[0])} is not stable and "
+            f"the cost never sees it (PBH rank test, smallest singular value {bad[1]:.3g}); "
+            f"weight it in Q or make it stable",
+            eigenvalue=bad[0],
+        )
+    try:
+        P = scipy.linalg.solve_discrete_are(Az, Bz, Qz, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"the discrete Riccati equation has no stabilising solution: {exc}") from exc
+    P = 0.5 * (P + P.T)
+    S = R + Bz.T @ P @ Bz
+    K = np.linalg.solve(S, Bz.T @ P @ Az)
+    residual = Az.T @ P @ Az - P - Az.T @ P @ Bz @ K + Qz
+    rel = float(np.linalg.norm(residual) / max(1.0, np.linalg.norm(P)))
+    report["riccati_residual"] = rel
+    if not np.isfinite(rel) or rel > RICCATI_RTOL:
+        raise DesignError(f"Riccati residual {rel:.3g} exceeds {RICCATI_RTOL:g}: the solve is inaccurate")
+    p_min = float(np.linalg.eigvalsh(P).min())
+    if p_min < -1e-9 * max(1.0, np.abs(P).max()):
+        raise DesignError(f"Riccati solution is not positive semi-definite (eigenvalue {p_min:.3g})")
+    # Judge the gain on the true (undiscounted) closed loop.
+    Acl = A[np.ix_(keep, keep)] - B[keep] @ K
+    eig_cl = np.linalg.eigvals(Acl)
+    if discount is not None and c is not None:
+        # the constant keeps eigenvalue 1 in the true closed loop: judge the other modes
+        eig_cl = np.delete(eig_cl, np.argmin(np.abs(eig_cl - 1.0)))
+    rho = float(np.abs(eig_cl).max()) if eig_cl.size else 0.0
+    report["spectral_radius"] = rho
+    report["closed_loop_abs_eigs"] = sorted(np.abs(eig_cl).round(6).tolist(), reverse=True)
+    if not rho < 1.0:
+        worst = complex(eig_cl[np.argmax(np.abs(eig_cl))])
+        raise DesignError(f"the closed loop A − BK is unstable: eigenvalue {_fmt(worst)}")
+    report["gain_max_abs"] = float(np.abs(K).max())
+    report["riccati_max_abs"] = float(np.abs(P).max())
+    if report["gain_max_abs"] > max_gain or report["riccati_max_abs"] > max_riccati:
+        raise DesignError(
+            f"refusing an absurd design: max |K| = {report['gain_max_abs']:.3g} "
+            f"(limit {max_gain:g}), max |P| = {report['riccati_max_abs']:.3g} (limit "
+            f"{max_riccati:g}); the lifted model is close to unstabilisable or the cost "
+            f"close to undetectable"
+        )
+
+    K_full = np.zeros((m, N))
+    K_full[:, keep] = K
+    if c is not None and discount is None:
+        z_bar, u_bar = _cheapest_equilibrium(Az, Bz, drift, Qz, q_c, R)
+        K_full[:, c] = -(u_bar + K @ z_bar)
+        report["equilibrium_u"] = u_bar.tolist()
+        report["equilibrium_cost"] = float(
+            z_bar @ Qz @ z_bar + 2 * q_c @ z_bar + Q[c, c] + u_bar @ R @ u_bar
+        )
+    return LQRResult(K=torch.from_numpy(K_full), P=torch.from_numpy(P), report=report)
+
+
+def _cheapest_equilibrium(Az, Bz, drift, Qz, q_c, R):
+    """argmin z̄ᵀQz̄ + 2qᵀz̄ + ūᵀRū s.t. (I − A) z̄ − B ū = a, via the KKT system."""
+    n, m = Bz.shape
+    kkt = np.zeros((2 * n + m, 2 * n + m))
+    kkt[:n, :n] = 2 * Qz
+    kkt[n : n + m, n : n + m] = 2 * R
+    con = np.hstack([np.eye(n) - Az, -Bz])
+    kkt[n + m :, : n + m] = con
+    kkt[: n + m, n + m :] = con.T
+    rhs = np.concatenate([-2 * q_c, np.zeros(m), drift])
+    sol, *_ = np.linalg.lstsq(kkt, rhs, rcond=None)
+    if np.linalg.norm(kkt @ sol - rhs) > 1e-8 * max(1.0, np.linalg.norm(rhs)):
+        raise DesignError("the lifted model has no equilibrium the input can hold (KKT system inconsistent)")
+    return sol[:n], sol[n : n + m]
+
+
+# -- cost configurations ------------------------------------------------------------------
+def cost_matrices(model, weighting: str, Q, R, uncertainty_weight: float = 1.0):
+    """(𝒬 (N, N), R (m, m)) for a lifted model.
+
+    weighting: 'paper' — blkdiag(Q**, 0) with Q** = blkdiag(Q, w·Q_1, ..., w·Q_n);
+               'reference' — w·I on vech(L) only (the authors' code), 0 elsewhere.
+    """
+    n, N = model.state_dim, model.lifted_dim
+    Qx = _matrix_or_identity("Q", Q, n)
+    Rm = _matrix_or_identity("R", R, model.input_dim)
+    d = info_state.eta_dim(n)
+    if weighting == "paper":
+        block = info_state.cost_weight(Qx, uncertainty_weight)
+    elif weighting == "reference":
+        if not uncertainty_weight >= 0:
+            raise ConfigError(f"uncertainty_weight must be >= 0, got {uncertainty_weight}")
+        block = torch.block_diag(torch.zeros(n, n, dtype=torch.float64),
+                                 uncertainty_weight * torch.eye(d - n, dtype=torch.float64))
+    else:
+        raise ConfigError(f"design.weighting must be 'paper' or 'reference', got {weighting!r}")
+    Qpsi = torch.zeros(N, N, dtype=torch.float64)
+    Qpsi[:d, :d] = block
+    return Qpsi, Rm
+
+
+def _matrix_or_identity(name: str, value, size: int) -> Tensor:
+    if value is None or (isinstance(value, str) and value == "identity"):
+        return torch.eye(size, dtype=torch.float64)
+    t = checks.as_tensor(name, value, torch.float64)
+    if t.dim() == 0:
+        t = t * torch.eye(size, dtype=torch.float64)
+    if t.shape != (size, size):
+        raise ShapeError(f"design.{name}: expected shape ({size}, {size}), got {tuple(t.shape)}")
+    return t
+
+
+def design_lifted(model, weighting: str = "paper", Q=None, R=None, uncertainty_weight: float = 1.0,
+                  discount: float | None = None) -> LQRResult:
+    """LQR gain K_Ψ for any lifted model (DMD or deep) under a cost configuration."""
+    Qpsi, Rm = cost_matrices(model, weighting, Q, R, uncertainty_weight)
+    with torch.no_grad():
+        A, B = model.A.detach().double(), model.B.detach().double()
+    result = lqr(A, B, Qpsi, Rm, constant_index=model.constant_index, discount=discount)
+    result.report.update(weighting=weighting, uncertainty_weight=uncertainty_weight)
+    return result
+
+
+def ce_gain(system, Q=None, R=None) -> LQRResult:
+    """Certainty-equivalence LQR gain for the plant: u = −K x.
+
+    Exact (A, B) for a linear f; otherwise the Jacobians of f at the origin.
+    """
+    n, m = system.state_dim, system.input_dim
+    x0 = torch.zeros(1, n, dtype=system.dtype)
+    u0 = torch.zeros(1, m, dtype=system.dtype)
+    A = system.jac_f(x0, u0)[0]
+    B = system.jac_f_u(x0, u0)[0]
+    return lqr(A, B, _matrix_or_identity("Q", Q, n), _matrix_or_identity("R", R, m))

@@ -1,0 +1,155 @@
+"""Linear DMD / eDMD with a fixed dictionary, fitted in closed form (eq. 19).
+
+Ψ(η) = [η, φ_1(η), ..., 1]: η first (so C = [I 0]), then the configured extra
+observables, then the constant. [A, B] solves
+
+    min ‖Ψ⁺ − AΨ⁻ − BU‖_F² + ridge·‖[A B]‖_F²
+
+over all transitions of all trajectories. Features are scaled to unit RMS before
+the solve (the authors scale rows by their means) — this changes nothing in exact
+arithmetic without ridge, but keeps the least-squares problem well conditioned;
+the fitted matrices are mapped back to the unscaled coordinates. The constant's
+row of [A B] is set to [e_const, 0] exactly instead of being fitted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state
+from deepksoc.errors import ConfigError, ShapeError
+from deepksoc.models.lifted import LiftedModel
+
+# name -> (feature map on η, number of features for eta dimension d)
+OBSERVABLES = {
+    "elu": (lambda eta: torch.nn.functional.elu(eta), lambda d: d),
+    "elu_neg": (lambda eta: torch.nn.functional.elu(-eta), lambda d: d),
+    "square": (lambda eta: eta * eta, lambda d: d),
+    "poly2": (
+        lambda eta: torch.stack(
+            [eta[..., i] * eta[..., j] for i in range(eta.shape[-1]) for j in range(i, eta.shape[-1])],
+            -1,
+        ),
+        lambda d: d * (d + 1) // 2,
+    ),
+}
+
+
+class DMDModel(LiftedModel):
+    """Lifted model with a fixed dictionary: [η, extra observables..., 1 (optional)]."""
+
+    kind = "dmd"
+
+    def __init__(self, state_dim: int, input_dim: int, observables: Sequence[str] = (),
+                 constant: bool = True, A: Tensor | None = None, B: Tensor | None = None):
+        super().__init__(state_dim, input_dim)
+        unknown = [o for o in observables if o not in OBSERVABLES]
+        if unknown:
+            raise ConfigError(
+                f"model.observables: unknown {unknown}; choose from {sorted(OBSERVABLES)}"
+            )
+        self.observables = list(observables)
+        self.constant = bool(constant)
+        N = self.eta_dim + sum(OBSERVABLES[o][1](self.eta_dim) for o in self.observables)
+        N += int(self.constant)
+        self.register_buffer("_A", torch.zeros(N, N, dtype=torch.float64) if A is None else A)
+        self.register_buffer("_B", torch.zeros(N, input_dim, dtype=torch.float64) if B is None else B)
+        if self._A.shape != (N, N) or self._B.shape != (N, input_dim):
+            raise ShapeError(
+                f"DMD model: A {tuple(self._A.shape)} / B {tuple(self._B.shape)} do not match "
+                f"the dictionary size {N} and input dimension {input_dim}"
+            )
+
+    @property
+    def A(self) -> Tensor:
+        return self._A
+
+    @property
+    def B(self) -> Tensor:
+        return self._B
+
+    @property
+    def constant_index(self) -> int | None:
+        return self.lifted_dim - 1 if self.constant else None
+
+    def encode(self, eta: Tensor) -> Tensor:
+        self.check_eta(eta)
+        parts = [eta] + [OBSERVABLES[o][0](eta) for o in self.observables]
+        if self.constant:
+            parts.append(torch.ones_like(eta[..., :1]))
+        return torch.cat(parts, -1)
+
+    def hparams(self) -> dict:
+        return {"state_dim": self.state_dim, "input_dim": self.input_dim,
+                "observables": list(self.observables), "constant": self.constant}
+
+
+def fit_dmd(
+    eta: Tensor,
+    u: Tensor,
+    *,
+    observables: Sequence[str] = (),
+    constant: bool = True,
+    ridge: float = 0.0,
+    scale: bool = True,
+) -> DMDModel:
+    """Fit [A, B] by least squares over every transition in ``eta`` (N, T+1, d), ``u`` (N, T, m).
+
+    Args:
+        observables: extra dictionary functions after η (names in ``OBSERVABLES``).
+        constant: append the constant feature 1 (the paper's Ψ = [η; 1]).
+        ridge: Tikhonov weight on [A B] (in the scaled coordinates); 0 is plain DMD.
+        scale: scale features to unit RMS before solving (conditioning only).
+    Raises:
+        ShapeError / NonFiniteError on bad arrays; ConfigError if the regressors are
+        rank deficient without ridge (the data do not excite every direction).
+    """
+    checks.shape("eta", eta, (None, None, None))
+    N, T1, d = eta.shape
+    n = info_state.state_dim_of(d)
+    checks.shape("u", u, (N, T1 - 1, None))
+    checks.finite("eta", eta)
+    checks.finite("u", u)
+    if T1 < 2:
+        raise ShapeError("eta: need at least two time steps to fit a transition")
+    if not ridge >= 0:
+        raise ConfigError(f"model.ridge must be >= 0, got {ridge}")
+    m = u.shape[-1]
+    model = DMDModel(n, m, observables, constant)
+    eta = eta.to(torch.float64)
+    u = u.to(torch.float64)
+    with torch.no_grad():
+        psi = model.encode(eta)  # (N, T+1, Nψ)
+    Np = psi.shape[-1]
+    X = psi[:, :-1].reshape(-1, Np).numpy()
+    Y = psi[:, 1:].reshape(-1, Np).numpy()
+    U = u.reshape(-1, m).numpy()
+    Z = np.concatenate([X, U], 1)  # regressors (samples, Nψ + m)
+    c = model.constant_index
+    fit_rows = [i for i in range(Np) if i != c]
+    sz = np.sqrt((Z**2).mean(0)) if scale else np.ones(Z.shape[1])
+    sz[sz == 0] = 1.0
+    Zs = Z / sz
+    if ridge > 0:
+        G = Zs.T @ Zs + ridge * Zs.shape[0] * np.eye(Zs.shape[1])
+        W = np.linalg.solve(G, Zs.T @ Y[:, fit_rows]).T
+    else:
+        rank = np.linalg.matrix_rank(Zs)
+        if rank < Zs.shape[1]:
+            raise ConfigError(
+                f"DMD: the regressors [Ψ; u] have rank {rank} < {Zs.shape[1]}: the data do not "
+                f"excite every lifted direction (drop observables, add data or use model.ridge > 0)"
+            )
+        W = np.linalg.lstsq(Zs, Y[:, fit_rows], rcond=None)[0].T
+    W = W / sz  # back to unscaled regressors
+    AB = np.zeros((Np, Np + m))
+    AB[fit_rows] = W
+    if c is not None:
+        AB[c, c] = 1.0  # the constant stays 1 and no input moves it
+    model._A.copy_(torch.from_numpy(AB[:, :Np]))
+    model._B.copy_(torch.from_numpy(AB[:, Np:]))
+    return model

@@ -1,0 +1,159 @@
+"""Model and gain files: torch ``weights_only`` archives of tensors and primitives, with checksums.
+
+A model file holds ``{"format": "deepksoc-model", "format_version", "kind",
+"hparams", "state", "sha256", "meta"}``; a gain file holds the gain K_Ψ, the
+design report and configuration, and the sha256 of the model file it was designed
+for, so a gain is never silently paired with another model. Both load with
+``torch.load(weights_only=True)``: no code runs on load.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from deepksoc.errors import ModelFileError
+
+MODEL_FORMAT_VERSION = 1
+GAIN_FORMAT_VERSION = 1
+
+
+def _tensor_digest(state: dict[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(state):
+        h.update(k.encode())
+        h.update(state[k].detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def safe_torch_load(path: str | os.PathLike, what: str) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such {what} file")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for bad archives
+        raise ModelFileError(
+            f"{path}: cannot be read as a {what} file ({type(exc).__name__}: {str(exc)[:300]}); "
+            f"it may be truncated, corrupted, or contain code (only tensors and plain values load)"
+        ) from exc
+
+
+def save_model(model, path: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    return atomic_torch_save(
+        {
+            "format": "deepksoc-model",
+            "format_version": MODEL_FORMAT_VERSION,
+            "kind": model.kind,
+            "hparams": model.hparams(),
+            "state": state,
+            "sha256": _tensor_digest(state),
+            "meta": meta or {},
+        },
+        path,
+    )
+
+
+def load_model(path: str | os.PathLike):
+    """Rebuild a lifted model from a model file (DMD) or a Lightning checkpoint (deep)."""
+    from deepksoc.models import MODEL_KINDS
+
+    blob = safe_torch_load(path, "model")
+    if not isinstance(blob, dict) or blob.get("format") != "deepksoc-model":
+        raise ModelFileError(f"{path}: not a deepksoc model file")
+    if blob.get("format_version") != MODEL_FORMAT_VERSION:
+        raise ModelFileError(
+            f"{path}: model format version {blob.get('format_version')!r}, this deepksoc reads "
+            f"{MODEL_FORMAT_VERSION}; refit the model"
+        )
+    kind = blob.get("kind")
+    if kind not in MODEL_KINDS:
+        raise ModelFileError(f"{path}: unknown model kind {kind!r}; known: {sorted(MODEL_KINDS)}")
+    if _tensor_digest(blob["state"]) != blob.get("sha256"):
+        raise ModelFileError(f"{path}: checksum mismatch: the model file is corrupted")
+    model = MODEL_KINDS[kind](**blob["hparams"])
+    try:
+        model.load_state_dict(blob["state"])
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: parameters do not fit a {kind} model: {exc}") from exc
+    model.meta = blob.get("meta", {})
+    return model
+
+
+def gain_path_for(model_path: str | os.PathLike) -> Path:
+    """Where the design step writes the gain of a model: ``<model stem>.gain.pt`` beside it."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".gain.pt")
+
+
+def save_gain(path, K: torch.Tensor, report: dict, design: dict, model_path) -> Path:
+    return atomic_torch_save(
+        {
+            "format": "deepksoc-gain",
+            "format_version": GAIN_FORMAT_VERSION,
+            "K": K.detach().cpu().double(),
+            "report": _plain(report),
+            "design": _plain(design),
+            "model_file": str(Path(model_path).name),
+            "model_sha256": file_sha256(model_path),
+        },
+        path,
+    )
+
+
+def load_gain(path, model_path=None) -> dict:
+    blob = safe_torch_load(path, "gain")
+    if not isinstance(blob, dict) or blob.get("format") != "deepksoc-gain":
+        raise ModelFileError(f"{path}: not a deepksoc gain file")
+    if blob.get("format_version") != GAIN_FORMAT_VERSION:
+        raise ModelFileError(f"{path}: gain format version {blob.get('format_version')!r} is not "
+                             f"{GAIN_FORMAT_VERSION}; rerun the design step")
+    if model_path is not None and file_sha256(model_path) != blob.get("model_sha256"):
+        raise ModelFileError(
+            f"{path}: this gain was designed for another model than {model_path} (sha256 "
+            f"differs); rerun the design step on it"
+        )
+    return blob
+
+
+def _plain(obj):
+    """Reports as plain Python (weights_only loading accepts only primitives and tensors)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    if isinstance(obj, torch.Tensor):
+        return obj.tolist()
+    return float(obj) if hasattr(obj, "__float__") else str(obj)

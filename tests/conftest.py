@@ -1,0 +1,39 @@
+import os
+
+import pytest
+import torch
+
+# Tests must not depend on the machine's thread count for bitwise comparisons.
+torch.set_num_threads(min(2, os.cpu_count() or 1))
+
+
+@pytest.fixture
+def paper():
+    from deepksoc import systems
+
+    return systems.make("paper")
+
+
+@pytest.fixture
+def linear():
+    from deepksoc import systems
+
+    return systems.make("linear")
+
+
+def random_linear(seed: int, n: int = 3, m: int = 1, p: int = 2, radius: float = 0.95):
+    """A random linear-Gaussian system with spectral radius `radius` (None: leave A as drawn)."""
+    from deepksoc.systems import LinearSystem
+
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(n, n, generator=g, dtype=torch.float64)
+    if radius is not None:
+        A = A * (radius / torch.linalg.eigvals(A).abs().max())
+    B = torch.randn(n, m, generator=g, dtype=torch.float64)
+    C = torch.randn(p, n, generator=g, dtype=torch.float64)
+    Mw = torch.randn(n, n, generator=g, dtype=torch.float64)
+    Mv = torch.randn(p, p, generator=g, dtype=torch.float64)
+    W = Mw @ Mw.T / n + 0.05 * torch.eye(n, dtype=torch.float64)
+    V = Mv @ Mv.T / p + 0.05 * torch.eye(p, dtype=torch.float64)
+    return LinearSystem(A=A, B=B, C=C, process_cov=W, measurement_cov=V,
+                        initial_mean=torch.zeros(n), initial_cov=torch.eye(n), name="random")

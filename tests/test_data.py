@@ -1,0 +1,170 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from deepksoc import data, simulate
+from deepksoc.errors import DatasetError
+
+
+def _dataset(paper, n=4, T=6, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        paper, n, T, input_signal=simulate.GaussianInput(0.2),
+        initial_mean=simulate.GaussianMean(1.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        generator=g)
+    return simulate.rollout(paper, mean0, cov0, u)
+
+
+def test_round_trip(tmp_path, paper):
+    r = _dataset(paper)
+    path = data.save(tmp_path / "d.npz", r.eta, r.u, {"system": paper.params(), "seed": 0})
+    ds = data.load(path)
+    assert torch.equal(ds.eta, r.eta) and torch.equal(ds.u, r.u)
+    torch.testing.assert_close(ds.mean, r.mean)
+    torch.testing.assert_close(ds.cov, r.cov)
+    assert ds.eta.shape == (4, 7, 9) and ds.u.shape == (4, 6, 1) and ds.cov.shape == (4, 7, 3, 3)
+    assert ds.meta["system"]["name"] == "paper"
+    assert ds.meta["format_version"] == data.FORMAT_VERSION
+    assert "paper" in ds.summary()
+
+
+def _saved(tmp_path, paper):
+    r = _dataset(paper)
+    return data.save(tmp_path / "d.npz", r.eta, r.u, {"seed": 0})
+
+
+def test_missing_file_is_refused(tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset"):
+        data.load(tmp_path / "nope.npz")
+
+
+def test_truncated_file_is_refused(tmp_path, paper):
+    path = _saved(tmp_path, paper)
+    blob = path.read_bytes()
+    for cut in (len(blob) // 3, len(blob) - 100, 10):
+        path.write_bytes(blob[:cut])
+        with pytest.raises(DatasetError, match="unreadable or truncated"):
+            data.load(path)
+
+
+def test_bit_flip_is_refused(tmp_path, paper):
+    path = _saved(tmp_path, paper)
+    blob = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo("eta.npy")
+    # flip a bit inside eta's payload (past its local header and .npy header)
+    pos = info.header_offset + 30 + len(info.filename) + 128 + 40
+    blob[pos] ^= 0x10
+    path.write_bytes(bytes(blob))
+    with pytest.raises(DatasetError, match="corrupted|unreadable"):
+        data.load(path)
+
+
+def _rewrite(path, mutate):
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(bytes(arrays["__meta__"]).decode())
+    mutate(arrays, meta)
+    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(path, **arrays)
+
+
+def test_other_format_version_is_refused(tmp_path, paper):
+    path = _saved(tmp_path, paper)
+    _rewrite(path, lambda a, m: m.update(format_version=0))
+    with pytest.raises(DatasetError, match="format version 0.*regenerate"):
+        data.load(path)
+
+
+def test_checksum_mismatch_is_refused(tmp_path, paper):
+    path = _saved(tmp_path, paper)
+
+    def tamper(a, m):
+        a["u"] = a["u"] + 1.0
+
+    _rewrite(path, tamper)
+    with pytest.raises(DatasetError, match="checksum mismatch in array 'u'"):
+        data.load(path)
+
+
+def test_inconsistent_shapes_are_refused(tmp_path, paper):
+    path = _saved(tmp_path, paper)
+
+    def tamper(a, m):
+        a["u"] = a["u"][:, :-1]
+        m["shapes"]["u"] = list(a["u"].shape)
+        m["sha256"]["u"] = __import__("hashlib").sha256(a["u"].tobytes()).hexdigest()
+
+    _rewrite(path, tamper)
+    with pytest.raises(DatasetError, match="disagree"):
+        data.load(path)
+
+
+def test_foreign_npz_and_pickles_are_refused(tmp_path):
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, x=np.zeros(3))
+    with pytest.raises(DatasetError, match="not a deepksoc dataset"):
+        data.load(foreign)
+    evil = tmp_path / "evil.npz"
+    np.savez(evil, __meta__=np.array([{"format_version": 1}], dtype=object))
+    with pytest.raises(DatasetError, match="unreadable"):
+        data.load(evil)
+
+
+_WRITER = """
+import sys, torch
+from deepksoc import data
+g = torch.Generator().manual_seed(0)
+eta = torch.randn(400, 2001, 9, generator=g, dtype=torch.float64)
+eta[..., 3] = eta[..., 3].abs() + 1; eta[..., 6] = eta[..., 6].abs() + 1; eta[..., 8] = eta[..., 8].abs() + 1
+u = torch.randn(400, 2000, 1, generator=g, dtype=torch.float64)
+print("start", flush=True)
+data.save(sys.argv[1], eta, u, {"seed": 0})
+print("done", flush=True)
+"""
+
+
+def test_killed_write_leaves_nothing_loadable(tmp_path):
+    target = tmp_path / "big.npz"
+    outcomes = set()
+    for delay in (0.0, 0.05, 0.15, 0.3, 0.6):
+        target.unlink(missing_ok=True)
+        proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(target)],
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "start"
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        if target.exists():
+            data.load(target)  # complete, or it would not be there
+            outcomes.add("complete")
+        else:
+            outcomes.add("absent")
+        for part in tmp_path.glob(".big.npz.*.part"):
+            try:
+                ds = data.load(part)
+            except DatasetError:
+                pass  # a partial temp file is refused
+            else:
+                assert ds.eta.shape == (400, 2001, 9)  # only a complete one could load
+            part.unlink()
+    assert "absent" in outcomes  # at least one kill landed mid-write
+
+
+def test_save_creates_folders_and_replaces_atomically(tmp_path, paper):
+    r = _dataset(paper)
+    path = tmp_path / "a" / "b" / "d.npz"
+    data.save(path, r.eta, r.u, {"seed": 1})
+    r2 = _dataset(paper, seed=3)
+    data.save(path, r2.eta, r2.u, {"seed": 3})
+    assert data.load(path).meta["seed"] == 3
+    assert not list(path.parent.glob("*.part"))
+    assert os.listdir(path.parent) == ["d.npz"]

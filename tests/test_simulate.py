@@ -1,0 +1,159 @@
+import numpy as np
+import pytest
+import torch
+from conftest import random_linear
+from kalman_reference import kalman_predictor
+
+from deepksoc import ekf, simulate
+from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
+from deepksoc.systems import LinearSystem
+
+
+def _ce_inputs(system, n, T, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return simulate.sample_ce_inputs(
+        system, n, T, input_signal=simulate.GaussianInput(0.5),
+        initial_mean=simulate.GaussianMean(2.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        generator=g)
+
+
+@pytest.mark.parametrize("compile", [False, True])
+def test_batched_rollout_equals_single_trajectory_steps(paper, compile):
+    mean0, cov0, u = _ce_inputs(paper, 6, 15)
+    batched = simulate.rollout(paper, mean0, cov0, u, compile=compile)
+    assert batched.eta.shape == (6, 16, 9)
+    for b in range(6):
+        mean, cov = mean0[b : b + 1], cov0[b : b + 1]
+        for k in range(15):
+            mean, cov = ekf.step(paper, mean, cov, u[b : b + 1, k])
+            torch.testing.assert_close(batched.mean[b, k + 1], mean[0], rtol=1e-11, atol=1e-12)
+            torch.testing.assert_close(batched.cov[b, k + 1], cov[0], rtol=1e-10, atol=1e-12)
+
+
+def test_rollout_is_deterministic_bit_for_bit(paper):
+    a = simulate.rollout(paper, *_ce_inputs(paper, 20, 30, seed=5))
+    b = simulate.rollout(paper, *_ce_inputs(paper, 20, 30, seed=5))
+    c = simulate.rollout(paper, *_ce_inputs(paper, 20, 30, seed=6))
+    assert torch.equal(a.eta, b.eta)
+    assert not torch.equal(a.eta, c.eta)
+
+
+def test_rollout_starts_at_the_encoded_prior(paper):
+    mean0, cov0, u = _ce_inputs(paper, 3, 4)
+    r = simulate.rollout(paper, mean0, cov0, u)
+    torch.testing.assert_close(r.mean[:, 0], mean0)
+    torch.testing.assert_close(r.cov[:, 0], cov0)
+
+
+def test_rollout_refuses_bad_input(paper):
+    mean0, cov0, u = _ce_inputs(paper, 3, 4)
+    with pytest.raises(ShapeError, match="u"):
+        simulate.rollout(paper, mean0, cov0, u[:2])
+    bad = cov0.clone()
+    bad[2] = -bad[2]
+    with pytest.raises(CovarianceError, match=r"cov0\[2\]"):
+        simulate.rollout(paper, mean0, bad, u)
+    with pytest.raises(ConfigError, match="compile"):
+        simulate.rollout(paper, mean0, cov0, u, compile="yes")
+
+
+def test_rollout_divergence_names_trajectory_and_step():
+    # Unobserved (C = 0) and exploding: Σ_{k+1} = 1e200 Σ_k + 1 overflows to inf.
+    sys = LinearSystem(A=[[1e100]], B=[[1.0]], C=[[0.0]], process_cov=[[1.0]],
+                       measurement_cov=[[1.0]])
+    mean0 = torch.zeros(3, 1, dtype=torch.float64)
+    cov0 = torch.tensor([[[1e-250]], [[1.0]], [[1e-250]]], dtype=torch.float64)
+    u = torch.zeros(3, 10, 1, dtype=torch.float64)
+    with pytest.raises(FilterDivergenceError, match="trajectory 0 at step 3") as info:
+        simulate.rollout(sys, mean0, cov0, u)
+    assert info.value.trajectories == [0, 1, 2] and info.value.steps == [3, 2, 3]
+
+
+def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant():
+    sys = random_linear(3, n=3, m=1, p=2)
+    g = torch.Generator().manual_seed(1)
+    noise = simulate.sample_noise(sys, 4, 30, g)
+    K = torch.tensor([[0.2, -0.1, 0.3]], dtype=torch.float64)
+    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise)
+    assert run.diverged.tolist() == [-1] * 4
+    n = lambda t: t.numpy()  # noqa: E731
+    for b in range(4):
+        ys = [n(sys.C @ run.x[b, k] + noise.v[k, :, b]) for k in range(30)]
+        xs, Ps = kalman_predictor(n(sys.A), n(sys.B), n(sys.C), n(sys.D), n(sys.process_cov),
+                                  n(sys.measurement_cov), n(sys.initial_mean),
+                                  n(sys.initial_cov), n(run.u[b]), ys)
+        np.testing.assert_allclose(n(run.mean[b]), np.stack(xs), rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(n(run.cov[b]), np.stack(Ps), rtol=1e-9, atol=1e-10)
+        # and the plant is x+ = A x + B u + w
+        np.testing.assert_allclose(
+            n(run.x[b, 1:]),
+            n(run.x[b, :-1] @ sys.A.T + run.u[b] @ sys.B.T + noise.w[:, :, b]), atol=1e-12)
+
+
+@pytest.mark.parametrize("compile", [False, True])
+def test_closed_loop_common_random_numbers(paper, compile):
+    g = torch.Generator().manual_seed(2)
+    noise = simulate.sample_noise(paper, 5, 20, g)
+    policy = lambda m, c: -0.3 * m[:, 1:2]  # noqa: E731
+    a = simulate.closed_loop(paper, policy, noise, compile=compile)
+    b = simulate.closed_loop(paper, policy, noise, compile=compile)
+    assert torch.equal(a.x, b.x) and torch.equal(a.eta, b.eta)
+
+
+def test_truncated_noise_respects_the_mahalanobis_bound(paper):
+    g = torch.Generator().manual_seed(0)
+    noise = simulate.sample_noise(paper, 200, 50, g, truncation=2.0)
+    W = paper.process_cov
+    w = noise.w.permute(0, 2, 1).reshape(-1, 3)
+    md = torch.sqrt(torch.einsum("bi,ij,bj->b", w, torch.linalg.inv(W), w))
+    assert float(md.max()) <= 2.0 + 1e-12
+    plain = simulate.sample_noise(paper, 200, 50, torch.Generator().manual_seed(0))
+    wp = plain.w.permute(0, 2, 1).reshape(-1, 3)
+    mdp = torch.sqrt(torch.einsum("bi,ij,bj->b", wp, torch.linalg.inv(W), wp))
+    assert float(mdp.max()) > 2.0  # the bound is doing something
+
+
+def test_noise_statistics_match_the_system(paper):
+    noise = simulate.sample_noise(paper, 2000, 50, torch.Generator().manual_seed(4))
+    w = noise.w.permute(0, 2, 1).reshape(-1, 3)
+    torch.testing.assert_close(torch.cov(w.T), paper.process_cov, atol=0.01, rtol=0)
+    assert abs(float(noise.v.var()) - 0.2) < 0.01
+
+
+def test_closed_loop_marks_diverged_runs_and_keeps_the_others():
+    sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+                       measurement_cov=[[0.01]])
+    noise = simulate.sample_noise(sys, 3, 2000, torch.Generator().manual_seed(0))
+
+    def policy(mean, cov):  # stabilises rows 0 and 2, leaves row 1 unstable
+        gain = torch.tensor([[1.5], [0.0], [1.5]], dtype=torch.float64)
+        return -gain * mean
+
+    run = simulate.closed_loop(sys, policy, noise)
+    assert run.diverged[1] > 0 and run.diverged[0] == -1 and run.diverged[2] == -1
+    s = int(run.diverged[1])
+    assert bool(torch.isnan(run.x[1, s:]).all())
+    assert bool(torch.isfinite(run.x[[0, 2]]).all())
+
+
+def test_policy_with_wrong_output_shape_is_refused(paper):
+    noise = simulate.sample_noise(paper, 2, 3, torch.Generator().manual_seed(0))
+    with pytest.raises(ShapeError, match="policy returned"):
+        simulate.closed_loop(paper, lambda m, c: m, noise)
+
+
+@pytest.mark.parametrize("make,needle", [
+    (lambda: simulate.GaussianInput(std=-1), "std"),
+    (lambda: simulate.UniformInput(low=1, high=0), "high > low"),
+    (lambda: simulate.DiagUniformCov(low=-1, high=1), "low"),
+])
+def test_generator_settings_are_validated(make, needle):
+    with pytest.raises(ConfigError, match=needle):
+        make()
+
+
+def test_sample_ce_inputs_refuses_non_positive_sizes(paper):
+    with pytest.raises(ConfigError, match="n_traj"):
+        _ce_inputs(paper, 0, 5)
+    with pytest.raises(ConfigError, match="horizon"):
+        _ce_inputs(paper, 3, -1)

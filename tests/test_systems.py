@@ -1,0 +1,118 @@
+import shutil
+
+import pytest
+import torch
+
+from deepksoc import config, ekf, systems
+from deepksoc.errors import CovarianceError, ConfigError, UnknownNameError
+from deepksoc.systems.base import _batched_jacobian
+
+
+def test_paper_system_matches_section_iv(paper):
+    assert (paper.state_dim, paper.input_dim, paper.output_dim) == (3, 1, 1)
+    torch.testing.assert_close(paper.process_cov, 0.2 * torch.eye(3, dtype=torch.float64))
+    torch.testing.assert_close(paper.measurement_cov, torch.tensor([[0.2]], dtype=torch.float64))
+    x = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    u = torch.tensor([[0.5], [1.0]], dtype=torch.float64)
+    torch.testing.assert_close(paper.f(x, u), x @ paper.A.T + u @ paper.B.T)
+    # ELU(6 - 3) = 3 and ELU(-3) = e^-3 - 1
+    torch.testing.assert_close(paper.h(x, u)[:, 0],
+                               torch.tensor([3.0, torch.exp(torch.tensor(-3.0)) - 1],
+                                            dtype=torch.float64))
+    assert paper.informative(x).tolist() == [True, False]
+    assert all(p.dtype == torch.float64 for p in (paper.A, paper.process_cov, paper.initial_cov))
+
+
+@pytest.mark.parametrize("name", ["paper", "linear"])
+def test_analytic_jacobians_equal_autograd(name):
+    sys = systems.make(name)
+    g = torch.Generator().manual_seed(0)
+    x = 2.0 * torch.randn(64, sys.state_dim, generator=g, dtype=torch.float64) + 1.0
+    u = torch.randn(64, sys.input_dim, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(sys.jac_f(x, u), _batched_jacobian(sys.f, x, u))
+    torch.testing.assert_close(sys.jac_h(x, u), _batched_jacobian(sys.h, x, u))
+
+
+def test_default_jacobians_come_from_autodiff():
+    from custom_system import DampedPendulum
+
+    sys = DampedPendulum()
+    x = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
+    u = torch.zeros(1, 1, dtype=torch.float64)
+    expected_f = torch.tensor([[[1.0, 0.1], [-0.1 * torch.cos(torch.tensor(0.3)), 1 - 0.05]]],
+                              dtype=torch.float64)
+    torch.testing.assert_close(sys.jac_f(x, u), expected_f)
+    torch.testing.assert_close(sys.jac_h(x, u),
+                               torch.tensor([[[torch.cos(torch.tensor(0.3)), 0.0]]],
+                                            dtype=torch.float64))
+
+
+def test_make_with_overrides():
+    sys = systems.make("paper", process_var=0.1, measurement_var=0.5)
+    torch.testing.assert_close(sys.process_cov, 0.1 * torch.eye(3, dtype=torch.float64))
+    assert float(sys.measurement_cov) == 0.5
+
+
+def test_unknown_system_name_lists_the_registered_ones():
+    with pytest.raises(UnknownNameError, match="unknown system 'papr'.*linear, paper"):
+        systems.make("papr")
+
+
+def test_unknown_override_key_is_named():
+    with pytest.raises(ConfigError, match="procss_var"):
+        systems.make("paper", procss_var=0.1)
+
+
+@pytest.mark.parametrize(
+    "overrides,needle",
+    [
+        ({"process_var": -0.2}, "process_cov: must be positive definite"),
+        ({"measurement_var": 0.0}, "measurement_cov: must be positive definite"),
+        ({"initial_var": float("nan")}, "initial_cov: contains NaN"),
+        ({"A": [[1.0, 0.0], [0.0, 1.0]]}, r"A: expected shape \(3, 3\)"),
+    ],
+)
+def test_bad_paper_config_values_are_refused(overrides, needle):
+    with pytest.raises((CovarianceError, ConfigError, ValueError), match=needle):
+        systems.make("paper", **overrides)
+
+
+@pytest.mark.parametrize(
+    "overrides,needle",
+    [
+        ({"process_cov": [[0.1, 0.0], [0.0, -0.1]]}, "process_cov: must be positive definite"),
+        ({"process_cov": [[0.1, 0.05], [0.0, 0.1]]}, "process_cov: not symmetric"),
+        ({"measurement_cov": [[0.2, 0.0]]}, "measurement_cov: expected shape"),
+        ({"B": [[1.0], [0.0], [2.0]]}, "B: expected shape"),
+    ],
+)
+def test_bad_linear_config_values_are_refused(overrides, needle):
+    with pytest.raises((CovarianceError, ConfigError), match=needle):
+        systems.make("linear", **overrides)
+
+
+def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
+    conf = tmp_path / "conf"
+    shutil.copytree(config.config_dir(), conf)
+    (conf / "system" / "pendulum.yaml").write_text(
+        "_target_: custom_system.DampedPendulum\nname: pendulum\ndt: 0.1\ndamping: 0.5\n"
+        "process_var: 0.01\nmeasurement_var: 0.05\n"
+    )
+    monkeypatch.setenv("DEEPKSOC_CONFIG_DIR", str(conf))
+    assert "pendulum" in systems.available()
+    sys = systems.make("pendulum", damping=0.2)
+    assert sys.damping == 0.2
+    mean, cov = ekf.step(sys, sys.initial_mean[None], sys.initial_cov[None],
+                         torch.zeros(1, 1, dtype=torch.float64),
+                         torch.tensor([[0.4]], dtype=torch.float64))
+    assert mean.shape == (1, 2) and cov.shape == (1, 2, 2)
+
+
+def test_target_that_is_not_a_system_is_refused():
+    with pytest.raises(ConfigError, match="not a deepksoc System"):
+        systems.from_config({"_target_": "collections.OrderedDict"})
+
+
+def test_missing_target_is_refused():
+    with pytest.raises(ConfigError, match="_target_"):
+        systems.from_config({"name": "x"})
