@@ -1,27 +1,75 @@
-"""``make demo``: the main job on the paper's example (§IV).
+"""``make demo``: the paper's whole method on its example (§IV), end to end.
 
-Generates the authors' training dataset (one 10,000-step CE trajectory) and
-prints its summary.
+simulate (CE-mode training data, Fig. 1) -> fit linear DMD (eq. 19) -> design the
+LQR gain K_Ψ (paper weighting Q**, §III-D) -> closed-loop Monte Carlo (Fig. 2) of
+CE-LQR, SOC-LQR (DMD) and the full-information floor; prints the table and where
+the figures are. ``python -m deepksoc.demo demo.n_seeds=20`` etc. for a quick run.
 """
 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+from deepksoc import evaluate
+from deepksoc.cli import design as design_cli
+from deepksoc.cli import evaluate as evaluate_cli
+from deepksoc.cli import fit as fit_cli
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.config import config_dir
+from deepksoc.errors import ConfigError
+
+DEFAULTS = {"n_seeds": 200, "horizon": 1000, "out_dir": "outputs/demo", "data_dir": "data",
+            "weighting": "paper"}
 
 
-def main(argv: list[str] | None = None) -> None:
-    overrides = list(sys.argv[1:] if argv is None else argv)
+def main(argv: list[str] | None = None) -> dict:
+    args = list(sys.argv[1:] if argv is None else argv)
+    opts = dict(DEFAULTS)
+    for a in args:
+        key, _, value = a.partition("=")
+        key = key.removeprefix("demo.")
+        if key not in opts or not value:
+            raise ConfigError(f"demo: unknown option {a!r}; options: "
+                              + ", ".join(f"demo.{k}=..." for k in opts))
+        opts[key] = type(DEFAULTS[key])(value)
+    data_dir = Path(opts["data_dir"])
+    out_dir = Path(opts["out_dir"])
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = compose(config_name="simulate", overrides=["data=paper", *overrides])
-    print("== 1. CE-mode training data (Fig. 1): python -m deepksoc.simulate data=paper")
-    path, ds = simulate_cli.generate(cfg)
-    print(ds.summary())
-    print(f"wrote {path}")
+        sim_cfg = compose(config_name="simulate", overrides=[
+            "data=paper", f"out={data_dir / 'paper_paper_N1_T10000_seed0.npz'}"])
+        print("== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate data=paper")
+        data_path, ds = simulate_cli.generate(sim_cfg)
+        print(ds.summary())
+        print(f"wrote {data_path}\n")
+
+        print("== 2/4 linear DMD, Ψ = [η; 1] (eq. 19): python -m deepksoc.fit")
+        fit_cfg = compose(config_name="fit", overrides=[
+            f"data_path={data_path}", f"out={data_dir / 'models' / 'dmd-paper.pt'}"])
+        model_path, model = fit_cli.fit(fit_cfg)
+        print(f"lifted dimension {model.lifted_dim}; wrote {model_path}\n")
+
+        print(f"== 3/4 LQR design, {opts['weighting']} weighting: python -m deepksoc.design")
+        des_cfg = compose(config_name="design", overrides=[
+            f"model_path={model_path}", f"design={opts['weighting']}"])
+        gain_path, result = design_cli.design(des_cfg)
+        r = result.report
+        print(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
+              f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")
+
+        print(f"== 4/4 closed loop: {opts['n_seeds']} seeds x {opts['horizon']} steps, real plant "
+              f"+ real eKF: python -m deepksoc.evaluate")
+        ev_cfg = compose(config_name="evaluate", overrides=[
+            f"eval.model={model_path}", f"eval.n_seeds={opts['n_seeds']}",
+            f"eval.horizon={opts['horizon']}", "eval.progress=false"])
+        ev, paths = evaluate_cli.run(ev_cfg, out_dir=out_dir)
+    print(evaluate.summary_table(ev, ["realised_cost", "wide_sense_cost", "reference_cost",
+                                      "estimation_error_per_entry", "frac_observable"]))
+    print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor.")
+    print("\n".join(f"{k}: {v}" for k, v in paths.items()))
+    return {"evaluation": ev, "paths": paths}
 
 
 if __name__ == "__main__":

@@ -302,3 +302,9 @@ def ce_gain(system, Q=None, R=None) -> LQRResult:
     A = system.jac_f(x0, u0)[0]
     B = system.jac_f_u(x0, u0)[0]
     return lqr(A, B, _matrix_or_identity("Q", Q, n), _matrix_or_identity("R", R, m))
+
+
+if __name__ == "__main__":  # pragma: no cover - exercised through the CLI tests
+    from deepksoc.cli.design import main
+
+    main()

@@ -385,7 +385,8 @@ def closed_loop(
 ) -> ClosedLoop:
     """Run the true plant and the eKF on real measurements under ``policy`` (Fig. 2).
 
-    At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}); y_k = h(x_k, u_k) + v_k; the eKF
+    At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
+    also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the eKF
     updates with y_k and predicts with u_k; x_{k+1} = f(x_k, u_k) + w_k.
 
     Args:
@@ -420,11 +421,12 @@ def closed_loop(
         from tqdm.auto import tqdm
 
         steps = tqdm(steps, desc="closed loop", unit="step", leave=False)
+    needs_x = getattr(policy, "needs_true_state", False)
     diverged = torch.full((B,), -1, dtype=torch.long)
     placeholder = _placeholder_eta(n, dtype)
     for k in steps:
         mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
-        u = policy(mean_k, cov_k)
+        u = policy(mean_k, cov_k, true_state=x[k].T) if needs_x else policy(mean_k, cov_k)
         if not isinstance(u, Tensor) or u.shape != (B, m):
             got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")

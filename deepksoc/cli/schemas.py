@@ -7,7 +7,7 @@ are typed ``Any`` here: their keys are checked by the class they build.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -32,6 +32,65 @@ class SimulateSchema:
     compile: Any = "auto"  # true, false or "auto"
 
 
+@dataclass
+class DMDSchema:
+    kind: str = "dmd"
+    observables: list[str] = field(default_factory=list)
+    constant: bool = True
+    ridge: float = 0.0
+    scale: bool = True
+
+
+@dataclass
+class FitSchema:
+    model: DMDSchema = field(default_factory=DMDSchema)
+    data_path: str = MISSING
+    out: Optional[str] = None
+
+
+@dataclass
+class DesignCostSchema:
+    name: str = MISSING
+    weighting: str = "paper"
+    Q: Any = "identity"
+    R: Any = "identity"
+    uncertainty_weight: float = 1.0
+    discount: Optional[float] = None
+
+
+@dataclass
+class DesignSchema:
+    design: DesignCostSchema = field(default_factory=DesignCostSchema)
+    model_path: str = MISSING
+    out: Optional[str] = None
+
+
+@dataclass
+class EvalSchema:
+    n_seeds: int = 200
+    horizon: int = 1000
+    seed: int = 10000
+    truncation: Optional[float] = None
+    x0: str = "zero"
+    Q: Any = "identity"
+    R: Any = "identity"
+    policies: list[str] = field(default_factory=lambda: ["ce_lqr", "full_information"])
+    model: Optional[str] = None  # lifted model file -> policy "soc_lqr"
+    models: dict[str, str] = field(default_factory=dict)  # more: +eval.models.NAME=PATH
+    progress: bool = True
+
+
+@dataclass
+class EvaluateSchema:
+    system: Any = MISSING
+    eval: EvalSchema = field(default_factory=EvalSchema)
+    out_dir: Optional[str] = None
+    compile: Any = "auto"
+
+
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="simulate_schema", node=SimulateSchema)
+    cs.store(name="fit_schema", node=FitSchema)
+    cs.store(name="design_schema", node=DesignSchema)
+    cs.store(name="evaluate_schema", node=EvaluateSchema)

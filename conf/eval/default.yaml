@@ -1,0 +1,11 @@
+n_seeds: 200
+horizon: 1000
+seed: 10000          # evaluation seeds are seed .. seed + n_seeds - 1 (tuning uses others)
+truncation: null     # Mahalanobis bound of the truncated Gaussians (§IV), null: plain Gaussian
+x0: zero             # true initial state: zero (the authors' closed loop) or prior
+Q: identity
+R: identity
+policies: [ce_lqr, full_information]   # built from the plant; add zero for u = 0
+model: null          # lifted model file (gain beside it) -> the policy "soc_lqr"
+models: {}           # more SOC-LQR policies: +eval.models.NAME=PATH
+progress: true

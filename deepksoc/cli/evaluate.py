@@ -1,0 +1,75 @@
+"""``python -m deepksoc.evaluate``: closed-loop Monte Carlo of CE-LQR, SOC-LQR(s) and yardsticks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from deepksoc import design, evaluate, policies, systems
+from deepksoc.cli import schemas
+from deepksoc.config import config_dir
+from deepksoc.errors import ConfigError
+
+BUILTIN = ("ce_lqr", "full_information", "zero")
+
+
+def build_policies(system, cfg) -> dict:
+    """The configured policies: built-ins from the plant, SOC-LQR from model files."""
+    e = cfg.eval
+    Q, R = _value(e.Q), _value(e.R)
+    out = {}
+    K = None
+    for name in e.policies:
+        if name not in BUILTIN:
+            raise ConfigError(f"eval.policies: unknown policy {name!r}; built-ins are {BUILTIN}, "
+                              f"SOC-LQR policies go in eval.models")
+        if name in ("ce_lqr", "full_information") and K is None:
+            K = design.ce_gain(system, Q, R).K
+        out[name] = {"ce_lqr": lambda: policies.CELQR(K),
+                     "full_information": lambda: policies.FullInformationLQR(K),
+                     "zero": lambda: policies.ZeroInput(system.input_dim)}[name]()
+    named = dict(e.models)
+    if e.model:
+        named = {"soc_lqr": e.model, **named}
+    for name, path in named.items():
+        if name in out:
+            raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
+        policy = policies.load(path)
+        if policy.model.state_dim != system.state_dim:
+            raise ConfigError(
+                f"eval.models.{name}: model {path} was fitted for state dimension "
+                f"{policy.model.state_dim}, system '{system.name}' has {system.state_dim}")
+        out[name] = policy
+    return out
+
+
+def run(cfg: DictConfig, out_dir: str | Path | None = None):
+    system = systems.from_config(cfg.system)
+    e = cfg.eval
+    pols = build_policies(system, cfg)
+    ev = evaluate.evaluate(
+        system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
+        Q=_value(e.Q), R=_value(e.R), truncation=e.truncation, x0=e.x0,
+        compile=cfg.get("compile", "auto"), progress=bool(e.progress))
+    out_dir = out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir
+    threshold = getattr(system, "threshold", None)
+    paths = evaluate.write_results(ev, out_dir, threshold=threshold,
+                                   title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")
+    return ev, paths
+
+
+def _value(v):
+    return OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
+
+
+schemas.register()
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    ev, paths = run(cfg)
+    print(evaluate.summary_table(ev))
+    print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))

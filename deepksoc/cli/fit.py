@@ -1,0 +1,42 @@
+"""``python -m deepksoc.fit``: fit a DMD lifted model to a dataset on disk and save it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from deepksoc import data as datasets
+from deepksoc import models
+from deepksoc.cli import schemas
+from deepksoc.config import config_dir
+from deepksoc.errors import ConfigError
+
+
+def default_model_path(data_path, kind: str) -> Path:
+    p = Path(data_path)
+    return p.parent / "models" / f"{kind}-{p.stem}.pt"
+
+
+def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
+    m = cfg.model
+    if m.kind != "dmd":
+        raise ConfigError(f"model.kind: python -m deepksoc.fit fits 'dmd', got {m.kind!r}")
+    ds = datasets.load(cfg.data_path)
+    model = models.fit_dmd(ds.eta, ds.u, observables=list(m.observables), constant=m.constant,
+                           ridge=float(m.ridge), scale=m.scale)
+    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, m.kind)
+    meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
+            "system": ds.meta.get("system", {})}
+    models.save_model(model, out, meta)
+    return out, model
+
+
+schemas.register()
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="fit")
+def main(cfg: DictConfig) -> None:
+    out, model = fit(cfg)
+    print(f"fitted {model.kind}: lifted dimension {model.lifted_dim}; wrote {out}")
