@@ -186,6 +186,16 @@ def lqr(
     P = 0.5 * (P + P.T)
     S = R + Bz.T @ P @ Bz
     K = np.linalg.solve(S, Bz.T @ P @ Az)
+    # Size first: an ill-posed problem also has an inaccurate residual, and "absurd" is the diagnosis.
+    report["gain_max_abs"] = float(np.abs(K).max())
+    report["riccati_max_abs"] = float(np.abs(P).max())
+    if report["gain_max_abs"] > max_gain or report["riccati_max_abs"] > max_riccati:
+        raise DesignError(
+            f"refusing an absurd design: max |K| = {report['gain_max_abs']:.3g} "
+            f"(limit {max_gain:g}), max |P| = {report['riccati_max_abs']:.3g} (limit "
+            f"{max_riccati:g}); the lifted model is close to unstabilisable or the cost "
+            f"close to undetectable"
+        )
     residual = Az.T @ P @ Az - P - Az.T @ P @ Bz @ K + Qz
     rel = float(np.linalg.norm(residual) / max(1.0, np.linalg.norm(P)))
     report["riccati_residual"] = rel
@@ -206,15 +216,6 @@ def lqr(
     if not rho < 1.0:
         worst = complex(eig_cl[np.argmax(np.abs(eig_cl))])
         raise DesignError(f"the closed loop A − BK is unstable: eigenvalue {_fmt(worst)}")
-    report["gain_max_abs"] = float(np.abs(K).max())
-    report["riccati_max_abs"] = float(np.abs(P).max())
-    if report["gain_max_abs"] > max_gain or report["riccati_max_abs"] > max_riccati:
-        raise DesignError(
-            f"refusing an absurd design: max |K| = {report['gain_max_abs']:.3g} "
-            f"(limit {max_gain:g}), max |P| = {report['riccati_max_abs']:.3g} (limit "
-            f"{max_riccati:g}); the lifted model is close to unstabilisable or the cost "
-            f"close to undetectable"
-        )
 
     K_full = np.zeros((m, N))
     K_full[:, keep] = K

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from deepksoc import config, ekf, systems
-from deepksoc.errors import CovarianceError, ConfigError, UnknownNameError
+from deepksoc.errors import ConfigError, CovarianceError, UnknownNameError
 from deepksoc.systems.base import _batched_jacobian
 
 

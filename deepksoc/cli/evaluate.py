@@ -20,17 +20,20 @@ def build_policies(system, cfg) -> dict:
     """The configured policies: built-ins from the plant, SOC-LQR from model files."""
     e = cfg.eval
     Q, R = _value(e.Q), _value(e.R)
+    unknown = [p for p in e.policies if p not in BUILTIN]
+    if unknown:
+        raise ConfigError(f"eval.policies: unknown policy {unknown[0]!r}; built-ins are {BUILTIN}, "
+                          f"SOC-LQR policies go in eval.model / eval.models")
     out = {}
-    K = None
+    if {"ce_lqr", "full_information"} & set(e.policies):
+        K = design.ce_gain(system, Q, R).K
     for name in e.policies:
-        if name not in BUILTIN:
-            raise ConfigError(f"eval.policies: unknown policy {name!r}; built-ins are {BUILTIN}, "
-                              f"SOC-LQR policies go in eval.models")
-        if name in ("ce_lqr", "full_information") and K is None:
-            K = design.ce_gain(system, Q, R).K
-        out[name] = {"ce_lqr": lambda: policies.CELQR(K),
-                     "full_information": lambda: policies.FullInformationLQR(K),
-                     "zero": lambda: policies.ZeroInput(system.input_dim)}[name]()
+        if name == "ce_lqr":
+            out[name] = policies.CELQR(K)
+        elif name == "full_information":
+            out[name] = policies.FullInformationLQR(K)
+        else:
+            out[name] = policies.ZeroInput(system.input_dim)
     named = dict(e.models)
     if e.model:
         named = {"soc_lqr": e.model, **named}

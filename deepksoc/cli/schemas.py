@@ -7,7 +7,7 @@ are typed ``Any`` here: their keys are checked by the class they build.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -45,7 +45,7 @@ class DMDSchema:
 class FitSchema:
     model: DMDSchema = field(default_factory=DMDSchema)
     data_path: str = MISSING
-    out: Optional[str] = None
+    out: str | None = None
 
 
 @dataclass
@@ -55,14 +55,14 @@ class DesignCostSchema:
     Q: Any = "identity"
     R: Any = "identity"
     uncertainty_weight: float = 1.0
-    discount: Optional[float] = None
+    discount: float | None = None
 
 
 @dataclass
 class DesignSchema:
     design: DesignCostSchema = field(default_factory=DesignCostSchema)
     model_path: str = MISSING
-    out: Optional[str] = None
+    out: str | None = None
 
 
 @dataclass
@@ -70,12 +70,12 @@ class EvalSchema:
     n_seeds: int = 200
     horizon: int = 1000
     seed: int = 10000
-    truncation: Optional[float] = None
+    truncation: float | None = None
     x0: str = "zero"
     Q: Any = "identity"
     R: Any = "identity"
     policies: list[str] = field(default_factory=lambda: ["ce_lqr", "full_information"])
-    model: Optional[str] = None  # lifted model file -> policy "soc_lqr"
+    model: str | None = None  # lifted model file -> policy "soc_lqr"
     models: dict[str, str] = field(default_factory=dict)  # more: +eval.models.NAME=PATH
     progress: bool = True
 
@@ -84,7 +84,7 @@ class EvalSchema:
 class EvaluateSchema:
     system: Any = MISSING
     eval: EvalSchema = field(default_factory=EvalSchema)
-    out_dir: Optional[str] = None
+    out_dir: str | None = None
     compile: Any = "auto"
 
 

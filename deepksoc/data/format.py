@@ -170,10 +170,9 @@ def load(path: str | os.PathLike) -> Dataset:
     for k, a in arrays.items():
         if a.dtype != np.float64:
             raise DatasetError(f"{path}: array '{k}' has dtype {a.dtype}, expected float64")
-        if list(a.shape) != meta.get("shapes", {}).get(k):
-            raise DatasetError(
-                f"{path}: array '{k}' has shape {list(a.shape)}, metadata says {meta.get('shapes', {}).get(k)}"
-            )
+        declared = meta.get("shapes", {}).get(k)
+        if list(a.shape) != declared:
+            raise DatasetError(f"{path}: array '{k}' has shape {list(a.shape)}, metadata says {declared}")
         if _sha256(a) != meta.get("sha256", {}).get(k):
             raise DatasetError(f"{path}: checksum mismatch in array '{k}': the file is corrupted")
     _check_shapes({k: a.shape for k, a in arrays.items()}, str(path))

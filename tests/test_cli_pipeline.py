@@ -1,0 +1,104 @@
+import csv
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from deepksoc import demo, evaluate, policies
+from deepksoc.cli import design as design_cli
+from deepksoc.cli import evaluate as evaluate_cli
+from deepksoc.cli import fit as fit_cli
+from deepksoc.cli import simulate as simulate_cli
+from deepksoc.config import config_dir
+from deepksoc.errors import ConfigError, DatasetError
+
+
+def _compose(name, *overrides):
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+@pytest.fixture
+def model_path(tmp_path):
+    data_path, _ = simulate_cli.generate(_compose(
+        "simulate", "data=many", "data.n_traj=30", "data.horizon=40", f"out={tmp_path / 'd.npz'}"))
+    path, _ = fit_cli.fit(_compose("fit", f"data_path={data_path}"))
+    assert path == tmp_path / "models" / "dmd-d.pt"
+    return path
+
+
+@pytest.mark.parametrize("weighting", ["paper", "reference"])
+def test_fit_design_evaluate(tmp_path, model_path, weighting):
+    gain_path, result = design_cli.design(_compose(
+        "design", f"model_path={model_path}", f"design={weighting}"))
+    assert gain_path.name == "dmd-d.gain.pt"
+    assert result.report["riccati_residual"] < 1e-8
+    cfg = _compose("evaluate", f"eval.model={model_path}", "eval.n_seeds=3", "eval.horizon=25",
+                   "eval.policies=[ce_lqr,full_information,zero]", "eval.progress=false")
+    ev, paths = evaluate_cli.run(cfg, out_dir=tmp_path / "eval")
+    assert ev.policies == ["ce_lqr", "full_information", "zero", "soc_lqr"]
+    with open(paths["results"]) as fh:
+        header = next(csv.reader(fh))
+    assert tuple(header) == evaluate.COLUMNS
+
+
+def test_design_with_uncertainty_weight_and_discount(model_path):
+    _, r1 = design_cli.design(_compose("design", f"model_path={model_path}",
+                                       "design.uncertainty_weight=3.0"))
+    _, r2 = design_cli.design(_compose("design", f"model_path={model_path}",
+                                       "design.discount=0.99"))
+    assert r1.report["uncertainty_weight"] == 3.0
+    assert "discounted" in r2.report["method"]
+    assert policies.load(model_path).design["discount"] == 0.99  # the last design wins
+
+
+def test_evaluate_refuses_unknown_policy(model_path):
+    cfg = _compose("evaluate", "eval.policies=[ce_lqr,mpc]", "eval.n_seeds=1", "eval.horizon=2")
+    with pytest.raises(ConfigError, match="unknown policy 'mpc'"):
+        evaluate_cli.run(cfg, out_dir="/tmp/unused")
+
+
+def test_evaluate_refuses_a_model_of_another_system(model_path):
+    cfg = _compose("evaluate", "system=linear", f"eval.model={model_path}", "eval.n_seeds=1",
+                   "eval.horizon=2")
+    design_cli.design(_compose("design", f"model_path={model_path}"))
+    with pytest.raises(ConfigError, match="state dimension 3.*'linear' has 2"):
+        evaluate_cli.run(cfg, out_dir="/tmp/unused")
+
+
+def test_fit_refuses_a_missing_dataset(tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset"):
+        fit_cli.fit(_compose("fit", f"data_path={tmp_path / 'none.npz'}"))
+
+
+@pytest.mark.parametrize("module,override,needle", [
+    ("deepksoc.fit", "model.ridg=1", "ridg"),
+    ("deepksoc.design", "design.uncertainty_weight=abc", "design.uncertainty_weight"),
+    ("deepksoc.evaluate", "eval.n_seed=3", "n_seed"),
+    ("deepksoc.design", "design=nosuch", "design/nosuch"),
+])
+def test_cli_refuses_mistyped_keys(tmp_path, module, override, needle):
+    proc = subprocess.run([sys.executable, "-m", module, override, "model_path=x", "data_path=x",
+                           f"hydra.run.dir={tmp_path}"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode != 0 and needle in proc.stderr + proc.stdout
+
+
+def test_cli_fit_requires_the_dataset_path(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "deepksoc.fit", f"hydra.run.dir={tmp_path}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "data_path" in proc.stderr + proc.stdout
+
+
+def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
+    out = demo.main([f"demo.data_dir={tmp_path / 'data'}", f"demo.out_dir={tmp_path / 'out'}",
+                     "demo.n_seeds=2", "demo.horizon=20"])
+    text = capsys.readouterr().out
+    assert "soc_lqr" in text and "ce_lqr" in text and "full_information" in text
+    assert out["paths"]["results"].is_file()
+
+
+def test_demo_refuses_unknown_options():
+    with pytest.raises(ConfigError, match="unknown option"):
+        demo.main(["demo.n_seed=2"])

@@ -1,0 +1,174 @@
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from deepksoc import design, models
+from deepksoc.errors import (
+    ConfigError,
+    CovarianceError,
+    DesignError,
+    UndetectableError,
+    UnstabilisableError,
+)
+
+
+def _dare_residual(A, B, Q, R, K, P):
+    return A.T @ P @ A - P - A.T @ P @ B @ K + Q
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 6), m=st.integers(1, 3),
+       radius=st.floats(0.2, 1.8))
+def test_lqr_gain_solves_the_riccati_equation_or_refuses(seed, n, m, radius):
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n))
+    A *= radius / max(1e-9, np.abs(np.linalg.eigvals(A)).max())
+    B = rng.standard_normal((n, m))
+    M = rng.standard_normal((n, n))
+    Q = M @ M.T + 1e-3 * np.eye(n)
+    R = np.eye(m)
+    try:
+        res = design.lqr(A, B, Q, R)
+    except (UnstabilisableError, DesignError):
+        return  # a clear refusal is an allowed outcome
+    K, P = res.K.numpy(), res.P.numpy()
+    assert np.abs(_dare_residual(A, B, Q, R, K, P)).max() <= 1e-7 * max(1, np.abs(P).max())
+    assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
+    P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    np.testing.assert_allclose(P, P_ref, rtol=1e-7, atol=1e-9)
+
+
+def test_unstabilisable_pair_is_refused_with_the_eigenvalue():
+    A = np.diag([1.5, 0.5])
+    B = np.array([[0.0], [1.0]])  # the unstable mode 1.5 is not reachable
+    with pytest.raises(UnstabilisableError, match=r"1\.5") as info:
+        design.lqr(A, B, np.eye(2), np.eye(1))
+    assert abs(info.value.eigenvalue - 1.5) < 1e-12
+
+
+def test_undetectable_pair_is_refused_with_the_eigenvalue():
+    A = np.diag([1.2, 0.5])
+    B = np.eye(2)
+    Q = np.diag([0.0, 1.0])  # the unstable mode 1.2 is invisible to the cost
+    with pytest.raises(UndetectableError, match=r"1\.2") as info:
+        design.lqr(A, B, Q, np.eye(2))
+    assert abs(info.value.eigenvalue - 1.2) < 1e-12
+
+
+def test_stable_undetected_modes_are_fine():
+    A = np.diag([0.9, 0.5])
+    res = design.lqr(A, np.eye(2), np.diag([0.0, 1.0]), np.eye(2))
+    assert res.report["spectral_radius"] < 1
+
+
+@pytest.mark.parametrize("Q,R,err,needle", [
+    (-np.eye(2), np.eye(1), CovarianceError, "Q: must be positive semi-definite"),
+    (np.eye(2), np.zeros((1, 1)), CovarianceError, "R: must be positive definite"),
+    (np.eye(3), np.eye(1), ValueError, r"Q: expected shape \(2, 2\)"),
+    (np.array([[1.0, 1.0], [0.0, 1.0]]), np.eye(1), CovarianceError, "Q: not symmetric"),
+])
+def test_bad_weights_are_refused(Q, R, err, needle):
+    with pytest.raises(err, match=needle):
+        design.lqr(np.diag([0.5, 0.2]), np.array([[1.0], [0.0]]), Q, R)
+
+
+def test_nan_in_A_is_refused():
+    with pytest.raises(ValueError, match="A: contains NaN"):
+        design.lqr(np.array([[np.nan]]), np.eye(1), np.eye(1), np.eye(1))
+
+
+def test_absurd_gains_are_refused():
+    # barely controllable unstable mode: the gain must be astronomically large
+    A = np.array([[2.0]])
+    B = np.array([[1e-8]])
+    with pytest.raises(DesignError, match="absurd"):
+        design.lqr(A, B, np.eye(1), np.eye(1))
+
+
+def _affine_model(seed=0, d=5):
+    """A DMD model with a constant whose non-constant part is a known (A, B, drift)."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((d, d))
+    A *= 1.1 / np.abs(np.linalg.eigvals(A)).max()  # open loop unstable
+    B = rng.standard_normal((d, 1))
+    a = rng.standard_normal(d)
+    Af = np.zeros((d + 1, d + 1))
+    Af[:d, :d], Af[:d, d], Af[d, d] = A, a, 1.0
+    Bf = np.vstack([B, np.zeros((1, 1))])
+    return Af, Bf, A, B, a
+
+
+def test_constant_coordinate_affine_formulation():
+    Af, Bf, A, B, a = _affine_model()
+    d = A.shape[0]
+    Q = np.zeros((d + 1, d + 1))
+    Q[:d, :d] = np.eye(d)
+    res = design.lqr(Af, Bf, Q, np.eye(1), constant_index=d)
+    K = res.K.numpy()
+    # the non-constant columns are the plain LQR gain of (A, B)
+    P = scipy.linalg.solve_discrete_are(A, B, np.eye(d), np.eye(1))
+    K_plain = np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)
+    np.testing.assert_allclose(K[:, :d], K_plain, rtol=1e-9, atol=1e-10)
+    # the closed loop converges to the cheapest equilibrium, whose cost is reported
+    psi = np.concatenate([np.zeros(d), [1.0]])
+    for _ in range(3000):
+        psi = Af @ psi - Bf @ (K @ psi)
+    z, u = psi[:d], -(K @ psi)
+    np.testing.assert_allclose(z, A @ z + a + B @ u, atol=1e-9)
+    assert z @ z + u @ u == pytest.approx(res.report["equilibrium_cost"], rel=1e-8)
+    # and no other equilibrium is cheaper: perturb ū along the equilibrium manifold
+    M = np.eye(d) - A
+    for du in (-0.1, 0.1):
+        u2 = u + du
+        z2 = np.linalg.solve(M, a + B @ u2)
+        assert z2 @ z2 + u2 @ u2 >= z @ z + u @ u - 1e-12
+
+
+def test_discounted_gain_approaches_the_affine_gain():
+    Af, Bf, A, B, _ = _affine_model(1)
+    d = A.shape[0]
+    Q = np.zeros((d + 1, d + 1))
+    Q[:d, :d] = np.eye(d)
+    affine = design.lqr(Af, Bf, Q, np.eye(1), constant_index=d).K.numpy()
+    disc = design.lqr(Af, Bf, Q, np.eye(1), constant_index=d, discount=0.999999).K.numpy()
+    np.testing.assert_allclose(disc, affine, rtol=1e-3, atol=1e-3)
+
+
+def test_naive_riccati_on_the_constant_is_refused():
+    Af, Bf, A, B, _ = _affine_model(2)
+    d = A.shape[0]
+    Q = np.eye(d + 1)  # even weighting the constant, its mode 1 is not stabilisable
+    with pytest.raises(UnstabilisableError, match=r"\|λ\| = 1"):
+        design.lqr(Af, Bf, Q, np.eye(1))
+
+
+def test_false_constant_declaration_is_refused():
+    Af, Bf, *_ = _affine_model(3)
+    Af[-1, 0] = 0.1
+    with pytest.raises(DesignError, match="declared constant"):
+        design.lqr(Af, Bf, np.eye(Af.shape[0]), np.eye(1), constant_index=Af.shape[0] - 1)
+
+
+def test_cost_matrices_paper_and_reference():
+    eta = torch.randn(1, 4, 10, dtype=torch.float64)
+    m = models.DMDModel(3, 1)
+    Qp, R = design.cost_matrices(m, "paper", None, None, 2.0)
+    assert Qp.shape == (10, 10) and float(Qp[9].abs().sum()) == 0.0
+    torch.testing.assert_close(Qp[:9, :9], torch.block_diag(torch.eye(3), 2 * torch.eye(6)).double())
+    Qr, _ = design.cost_matrices(m, "reference", None, None)
+    assert float(Qr[:3].abs().sum()) == 0.0
+    torch.testing.assert_close(Qr[3:9, 3:9], torch.eye(6, dtype=torch.float64))
+    with pytest.raises(ConfigError, match="weighting"):
+        design.cost_matrices(m, "papr", None, None)
+    del eta
+
+
+def test_ce_gain_uses_exact_matrices_for_linear_plants(paper):
+    res = design.ce_gain(paper)
+    A, B = paper.A.numpy(), paper.B.numpy()
+    P = scipy.linalg.solve_discrete_are(A, B, np.eye(3), np.eye(1))
+    K = np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)
+    np.testing.assert_allclose(res.K.numpy(), K, rtol=1e-10)
