@@ -216,6 +216,7 @@ def rollout(
     *,
     generator: torch.Generator | None = None,
     compile: CompileMode = "auto",
+    out: Tensor | None = None,
 ) -> Rollout:
     """Certainty-equivalence rollouts of the information state (eq. 9, Fig. 1).
 
@@ -229,6 +230,10 @@ def rollout(
             see :func:`sample_ce_inputs`).
         compile: fuse the step with ``torch.compile`` (True), never (False), or
             when the batch is large enough to repay compilation ("auto").
+        out: optional float64 buffer of shape (T+1, d, B) (time-major, batch last: the
+            layout the kernel writes) to fill instead of allocating one; reusing it
+            across calls saves the first-touch cost of fresh memory, which for large
+            batches is a large part of a rollout. The result's ``eta`` is a view of it.
     Returns:
         :class:`Rollout` with ``eta`` (B, T+1, d), ``u``, and derived ``mean``, ``cov``.
     Raises:
@@ -247,8 +252,14 @@ def rollout(
     dtype = system.dtype
     eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
     d = eta0.shape[-1]
-    u_t = u.to(dtype).permute(1, 2, 0)  # (T, m, B) view: the kernel reads one u per trajectory
-    out = torch.empty(T + 1, d, B, dtype=dtype)
+    # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
+    u_t = u.to(dtype).permute(1, 2, 0).contiguous()
+    if out is None:
+        out = torch.empty(T + 1, d, B, dtype=dtype)
+    else:
+        checks.shape("out", out, (T + 1, d, B))
+        if out.dtype != dtype or not out.is_contiguous():
+            raise ShapeError(f"out: expected a contiguous {dtype} tensor, got {out.dtype}")
     out[0] = eta0.T
     compiled = _use_compiled(system, B * T, compile)
     for k in range(T):

@@ -72,10 +72,10 @@ def main() -> None:
     ref = numpy_loop_rate(system, 5000)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system")
     print(f"per-trajectory numpy loop: {ref:.3g} trajectory-steps/s\n")
-    header = ("| batch | T | CE fused (steps/s) | × numpy loop | CE eager | closed loop fused "
-              "| closed loop + noise draw | compile (s) |")
+    header = ("| batch | T | CE fused | × numpy loop | CE fused, reused buffer (out=) | × numpy loop "
+              "| CE eager | closed loop fused | closed loop + noise draw | compile (s) |")
     print(header)
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
 
     def policy(mean, cov):
@@ -94,6 +94,10 @@ def main() -> None:
         simulate.closed_loop(system, policy, noise1, compile=True)
         compile_s = time.perf_counter() - start
         t_fused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=True), args.repeats)
+        buf = torch.empty(T + 1, 9, B, dtype=torch.float64)
+        t_reused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=True, out=buf),
+                           args.repeats + 1)
+        del buf
         if args.no_eager or B * T > 2_000_000 and B == 1:
             eager = "–"
         else:
@@ -106,8 +110,9 @@ def main() -> None:
             simulate.closed_loop(system, policy, simulate.sample_noise(system, B, T, g), compile=True)
 
         t_cln = best_of(with_noise, 1)
-        rate = B * T / t_fused
-        print(f"| {B:,} | {T} | {rate:.3g} | {rate / ref:,.0f}× | {eager} | {B * T / t_cl:.3g} "
+        rate, rate_r = B * T / t_fused, B * T / t_reused
+        print(f"| {B:,} | {T} | {rate:.3g} | {rate / ref:,.0f}× | {rate_r:.3g} | {rate_r / ref:,.0f}× "
+              f"| {eager} | {B * T / t_cl:.3g} "
               f"| {B * T / t_cln:.3g} | {compile_s:.1f} |", flush=True)
 
 

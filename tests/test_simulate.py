@@ -157,3 +157,14 @@ def test_sample_ce_inputs_refuses_non_positive_sizes(paper):
         _ce_inputs(paper, 0, 5)
     with pytest.raises(ConfigError, match="horizon"):
         _ce_inputs(paper, 3, -1)
+
+
+def test_rollout_into_a_reused_buffer(paper):
+    mean0, cov0, u = _ce_inputs(paper, 5, 8)
+    fresh = simulate.rollout(paper, mean0, cov0, u)
+    buf = torch.full((9, 9, 5), float("nan"), dtype=torch.float64)
+    reused = simulate.rollout(paper, mean0, cov0, u, out=buf)
+    assert torch.equal(fresh.eta, reused.eta)
+    assert reused.eta.data_ptr() == buf.data_ptr()
+    with pytest.raises(ShapeError, match="out"):
+        simulate.rollout(paper, mean0, cov0, u, out=torch.empty(9, 9, 4, dtype=torch.float64))

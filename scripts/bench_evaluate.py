@@ -1,0 +1,66 @@
+"""Closed-loop evaluation speed: S seeds x N steps of the paper system, one batch per policy.
+
+Target: 1000 seeds x 1000 steps in <= 30 s on a 2-core CPU for CE-LQR, SOC-LQR (DMD)
+and the full-information floor together.
+
+    python scripts/bench_evaluate.py [--seeds 1000] [--horizon 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from deepksoc import design, evaluate, models, policies, simulate, systems
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=1000)
+    ap.add_argument("--horizon", type=int, default=1000)
+    args = ap.parse_args()
+    system = systems.make("paper")
+    g = torch.Generator().manual_seed(0)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        system, 1, 10_000, input_signal=simulate.GaussianInput(0.2),
+        initial_mean=simulate.GaussianMean(1.0), initial_cov=simulate.DiagUniformCov(0.0, 1.0),
+        generator=g)
+    r = simulate.rollout(system, mean0, cov0, u)
+    model = models.fit_dmd(r.eta, r.u)
+    K = design.ce_gain(system).K
+    pols = {"ce_lqr": policies.CELQR(K),
+            "soc_lqr": policies.SOCLQR(model, design.design_lifted(model, "paper").K),
+            "full_information": policies.FullInformationLQR(K)}
+    evaluate.evaluate(system, pols, n_seeds=4, horizon=5)  # warm-up (compilation)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}\n")
+    print("| what | seeds x steps | seconds | seed-steps/s |")
+    print("|---|---:|---:|---:|")
+    start = time.perf_counter()
+    noise = evaluate.seed_noise(system, range(args.seeds), args.horizon, x0="zero")
+    t_noise = time.perf_counter() - start
+    print(f"| noise draw (per-seed generators) | {args.seeds} x {args.horizon} | {t_noise:.2f} | "
+          f"{args.seeds * args.horizon / t_noise:.3g} |")
+    total = t_noise
+    for name, policy in pols.items():
+        start = time.perf_counter()
+        run = simulate.closed_loop(system, policy, noise)
+        evaluate.run_metrics(system, run, torch.eye(3, dtype=torch.float64),
+                             torch.eye(1, dtype=torch.float64))
+        dt = time.perf_counter() - start
+        total += dt
+        print(f"| closed loop + metrics: {name} | {args.seeds} x {args.horizon} | {dt:.2f} | "
+              f"{args.seeds * args.horizon / dt:.3g} |")
+    start = time.perf_counter()
+    ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, x0="zero")
+    t_all = time.perf_counter() - start
+    evaluate.summary_table(ev)
+    print(f"| evaluate(): all three policies, end to end | {args.seeds} x {args.horizon} | "
+          f"{t_all:.2f} | {3 * args.seeds * args.horizon / t_all:.3g} |")
+    print(f"\ntarget <= 30 s for the three policies: {'met' if t_all <= 30 else 'NOT met'} "
+          f"({t_all:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()

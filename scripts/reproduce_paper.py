@@ -1,0 +1,87 @@
+"""Table 1 of the paper, in both cost configurations, over several training draws.
+
+For each training draw d (dataset seed d): the authors' data (one CE trajectory of
+10,000 steps, u ~ N(0, 0.2²), x0 = randn(3), Σ0 = diag(rand(3))), linear DMD with
+Ψ = [η; 1], then LQR designs with the ``reference`` weight (identity on vech L: the
+authors' code) and the ``paper`` weight (Q** on [x, vech L], §III-D). Every
+controller runs on the same evaluation seeds (true state starting at 0, real eKF).
+
+    python scripts/reproduce_paper.py [--draws 10] [--seeds 200] [--horizon 1000]
+
+Prints, per draw, the medians over evaluation seeds, then the median over the
+draws that gave a working controller (design succeeded and no seed diverged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+
+from deepksoc import design, evaluate, models, policies, systems
+from deepksoc.cli import simulate as simulate_cli
+from deepksoc.config import config_dir
+from deepksoc.errors import DesignError
+
+METRICS = ["realised_cost", "reference_cost", "estimation_error_per_entry", "frac_observable"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--draws", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=200)
+    ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--eval-seed", type=int, default=10_000)
+    args = ap.parse_args()
+    system = systems.make("paper")
+    ce = policies.CELQR(design.ce_gain(system).K)
+    full = policies.FullInformationLQR(design.ce_gain(system).K)
+    per_draw: dict[str, list[dict]] = {}
+    working = {"reference": 0, "paper": 0}
+    tmp = Path(tempfile.mkdtemp(prefix="deepksoc-repro-"))
+    print(f"{args.draws} training draws; {args.seeds} evaluation seeds x {args.horizon} steps; "
+          f"true x0 = 0\n")
+    print("| draw | policy | " + " | ".join(METRICS) + " | diverged |")
+    print("|---" * (len(METRICS) + 3) + "|")
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        for d in range(args.draws):
+            cfg = compose(config_name="simulate",
+                          overrides=["data=paper", f"data.seed={d}", f"out={tmp / f'd{d}.npz'}"])
+            _, ds = simulate_cli.generate(cfg)
+            model = models.fit_dmd(ds.eta, ds.u)
+            pols = {"ce_lqr": ce, "full_information": full}
+            for weighting in ("reference", "paper"):
+                try:
+                    K = design.design_lifted(model, weighting).K
+                    pols[f"soc_lqr_{weighting}"] = policies.SOCLQR(model, K)
+                except DesignError as exc:
+                    print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
+            ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon,
+                                   seed=args.eval_seed, x0="zero")
+            for name in pols:
+                row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
+                row["diverged"] = len(ev.diverged[name])
+                per_draw.setdefault(name, []).append(row)
+                if name.startswith("soc_lqr_") and row["diverged"] == 0:
+                    working[name.removeprefix("soc_lqr_")] += 1
+                cells = " | ".join(f"{row[m]:.3g}" for m in METRICS)
+                print(f"| {d} | {name} | {cells} | {row['diverged']}/{args.seeds} |", flush=True)
+    print(f"\nworking SOC-LQR controllers: reference {working['reference']}/{args.draws}, "
+          f"paper {working['paper']}/{args.draws}\n")
+    print("Median over working draws of the per-draw medians (min-max over draws):\n")
+    print("| policy | " + " | ".join(METRICS) + " |")
+    print("|---" * (len(METRICS) + 1) + "|")
+    for name, rows in per_draw.items():
+        ok = [r for r in rows if r["diverged"] == 0]
+        cells = []
+        for m in METRICS:
+            v = np.array([r[m] for r in ok])
+            cells.append(f"{np.median(v):.3g} ({v.min():.3g}–{v.max():.3g})" if v.size else "–")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
