@@ -42,3 +42,8 @@ def instantiate(cfg: DictConfig | dict, what: str, **kwargs: Any) -> Any:
         if isinstance(cause, DeepKSOCError):
             raise cause from None
         raise ConfigError(f"{what}: cannot build {cfg._target_}: {cause or exc}") from exc
+
+
+def plain(value: Any) -> Any:
+    """An OmegaConf node as plain Python (lists, dicts); anything else unchanged."""
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value

@@ -26,7 +26,6 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +34,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import simulate
+from deepksoc._atomic import atomic_write
 from deepksoc.design import _matrix_or_identity
 from deepksoc.errors import ConfigError
 
@@ -186,20 +186,6 @@ def summary_table(ev: Evaluation, metrics=METRICS) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: float | None = None,
                   title: str = "") -> dict[str, Path]:
     """summary.md and the figures first, results.csv last: its presence marks a finished run."""
@@ -208,14 +194,14 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
              "results": out / "results.csv"}
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
     text = f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median [95% bootstrap CI]\n\n"
-    _atomic_write_text(paths["summary"], text + summary_table(ev) + "\n")
+    atomic_write(paths["summary"], lambda fh: fh.write(text + summary_table(ev) + "\n"), "w")
     figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=COLUMNS)
     writer.writeheader()
     for r in ev.rows:
         writer.writerow({k: (r[k] if isinstance(r[k], str) else repr(r[k])) for k in COLUMNS})
-    _atomic_write_text(paths["results"], buf.getvalue())
+    atomic_write(paths["results"], lambda fh: fh.write(buf.getvalue()), "w")
     return paths
 
 
@@ -257,10 +243,7 @@ def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = No
 
 
 def _save_fig(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.part")
-    fig.savefig(tmp, dpi=110, format="png")
-    os.replace(tmp, path)
+    atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))
 
 
 if __name__ == "__main__":  # pragma: no cover - exercised through the CLI tests

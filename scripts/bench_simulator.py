@@ -97,7 +97,6 @@ def main() -> None:
         buf = torch.empty(T + 1, 9, B, dtype=torch.float64)
         t_reused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=True, out=buf),
                            args.repeats + 1)
-        del buf
         if args.no_eager or B * T > 2_000_000 and B == 1:
             eager = "–"
         else:

@@ -10,23 +10,19 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import design as design_lib
 from deepksoc import models
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir
+from deepksoc.config import config_dir, plain
 
 
 def design(cfg: DictConfig) -> tuple[Path, design_lib.LQRResult]:
     model = models.load_model(cfg.model_path)
     c = cfg.design
     result = design_lib.design_lifted(
-        model, c.weighting, _value(c.Q), _value(c.R), float(c.uncertainty_weight),
+        model, c.weighting, plain(c.Q), plain(c.R), float(c.uncertainty_weight),
         discount=c.discount)
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
     models.save_gain(out, result.K, result.report, OmegaConf.to_container(c, resolve=True),
                      cfg.model_path)
     return out, result
-
-
-def _value(v):
-    return OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
 
 
 schemas.register()

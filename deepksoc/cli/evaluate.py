@@ -6,11 +6,11 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from deepksoc import design, evaluate, policies, systems
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir
+from deepksoc.config import config_dir, plain
 from deepksoc.errors import ConfigError
 
 BUILTIN = ("ce_lqr", "full_information", "zero")
@@ -19,7 +19,7 @@ BUILTIN = ("ce_lqr", "full_information", "zero")
 def build_policies(system, cfg) -> dict:
     """The configured policies: built-ins from the plant, SOC-LQR from model files."""
     e = cfg.eval
-    Q, R = _value(e.Q), _value(e.R)
+    Q, R = plain(e.Q), plain(e.R)
     unknown = [p for p in e.policies if p not in BUILTIN]
     if unknown:
         raise ConfigError(f"eval.policies: unknown policy {unknown[0]!r}; built-ins are {BUILTIN}, "
@@ -55,17 +55,13 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     pols = build_policies(system, cfg)
     ev = evaluate.evaluate(
         system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
-        Q=_value(e.Q), R=_value(e.R), truncation=e.truncation, x0=e.x0,
+        Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
         compile=cfg.get("compile", "auto"), progress=bool(e.progress))
     out_dir = out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir
     threshold = getattr(system, "threshold", None)
     paths = evaluate.write_results(ev, out_dir, threshold=threshold,
                                    title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")
     return ev, paths
-
-
-def _value(v):
-    return OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
 
 
 schemas.register()

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +32,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import __version__, info_state
+from deepksoc._atomic import atomic_write
 from deepksoc.errors import DatasetError
 
 FORMAT_VERSION = 1
@@ -110,30 +110,7 @@ def save(path: str | os.PathLike, eta: Tensor, u: Tensor, meta: dict[str, Any]) 
     except TypeError as exc:
         raise DatasetError(f"dataset metadata is not JSON-serialisable: {exc}") from exc
     arrays[META_KEY] = np.frombuffer(meta_bytes, dtype=np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return path
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
 def load(path: str | os.PathLike) -> Dataset:
