@@ -65,10 +65,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller sizes (no 10^6 row)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-eager", action="store_true", help="skip the eager columns")
+    ap.add_argument("--sizes", nargs="*", default=None, metavar="BxT",
+                    help="rows to run, e.g. 100000x100 (default: the full table)")
     args = ap.parse_args()
     torch.manual_seed(0)
     system = systems.make("paper")
     sizes = QUICK if args.quick else SIZES
+    if args.sizes:
+        sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
     ref = numpy_loop_rate(system, 5000)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system")
     print(f"per-trajectory numpy loop: {ref:.3g} trajectory-steps/s\n")
