@@ -88,9 +88,57 @@ class EvaluateSchema:
     compile: Any = "auto"
 
 
+@dataclass
+class DeepSchema:
+    kind: str = "deep"
+    latent_dim: int = 16
+    width: int = 64
+    depth: int = 2
+    activation: str = "elu"
+    constant: bool = True
+    horizon: int = 30
+    discount: float = 0.97
+    w_prediction: float = 1.0
+    w_latent: float = 0.1
+    w_stab: float = 1.0
+    stab_margin: float = 0.01
+    riccati_iters: int = 30
+    lr: float = 3e-3
+    weight_decay: float = 0.0
+    init_from_dmd: bool = True
+
+
+@dataclass
+class TrainOptions:
+    data_path: str | None = None
+    seed: int = 0
+    batch_size: int = 256
+    val_fraction: float = 0.2
+    segment: int | None = None
+    stride: int = 1
+    resume: str | None = None
+
+
+@dataclass
+class LoggerSchema:
+    name: str = "tb"
+
+
+@dataclass
+class TrainSchema:
+    system: Any = MISSING
+    data: DataSchema = field(default_factory=DataSchema)
+    model: DeepSchema = field(default_factory=DeepSchema)
+    trainer: Any = MISSING  # passed to lightning.Trainer unchanged
+    logger: LoggerSchema = field(default_factory=LoggerSchema)
+    design: DesignCostSchema = field(default_factory=DesignCostSchema)
+    train: TrainOptions = field(default_factory=TrainOptions)
+
+
 def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="simulate_schema", node=SimulateSchema)
     cs.store(name="fit_schema", node=FitSchema)
     cs.store(name="design_schema", node=DesignSchema)
     cs.store(name="evaluate_schema", node=EvaluateSchema)
+    cs.store(name="train_schema", node=TrainSchema)

@@ -76,6 +76,8 @@ def load_model(path: str | os.PathLike):
     """Rebuild a lifted model from a model file (DMD) or a Lightning checkpoint (deep)."""
     from deepksoc.models import MODEL_KINDS
 
+    if Path(path).suffix == ".ckpt":
+        return load_checkpoint(path)
     blob = safe_torch_load(path, "model")
     if not isinstance(blob, dict) or blob.get("format") != "deepksoc-model":
         raise ModelFileError(f"{path}: not a deepksoc model file")
@@ -95,6 +97,28 @@ def load_model(path: str | os.PathLike):
     except RuntimeError as exc:
         raise ModelFileError(f"{path}: parameters do not fit a {kind} model: {exc}") from exc
     model.meta = blob.get("meta", {})
+    return model
+
+
+def load_checkpoint(path: str | os.PathLike):
+    """The :class:`DeepKoopman` of a Lightning checkpoint (loaded with ``weights_only=True``)."""
+    from deepksoc.models.lightning_module import KoopmanModule
+
+    path = Path(path)
+    blob = safe_torch_load(path, "checkpoint")
+    if not isinstance(blob, dict) or "state_dict" not in blob:
+        raise ModelFileError(f"{path}: not a Lightning checkpoint (no state_dict)")
+    hp = blob.get("hyper_parameters", {})
+    missing = [k for k in ("state_dim", "input_dim") if k not in hp]
+    if missing:
+        raise ModelFileError(f"{path}: checkpoint of another model class (hyper-parameters lack "
+                             f"{missing}); deepksoc reads KoopmanModule checkpoints")
+    try:
+        module = KoopmanModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
+    model = module.model.eval()
+    model.meta = {"checkpoint": str(path)}
     return model
 
 

@@ -1,0 +1,93 @@
+"""Multi-step training windows over dataset files, split by trajectory.
+
+A window is (η_s, ..., η_{s+H}) with (u_s, ..., u_{s+H-1}) from one trajectory. The
+train/validation split is over trajectories (a seeded permutation), so no trajectory
+contributes windows to both. A dataset of a few long trajectories (the authors' single
+10,000-step run) can first be cut into non-overlapping segments (``segment``), which
+are then split like trajectories.
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from deepksoc import data as datasets
+from deepksoc.errors import ConfigError
+
+
+class Windows(Dataset):
+    def __init__(self, eta, u, horizon: int, stride: int = 1):
+        self.eta, self.u, self.H = eta, u, horizon
+        T = u.shape[1]
+        starts = torch.arange(0, T - horizon + 1, stride)
+        self.index = torch.cartesian_prod(torch.arange(eta.shape[0]), starts)
+
+    def __len__(self) -> int:
+        return self.index.shape[0]
+
+    def __getitem__(self, i):
+        t, s = (int(v) for v in self.index[i])
+        return self.eta[t, s : s + self.H + 1], self.u[t, s : s + self.H]
+
+
+def _segments(eta, u, length: int):
+    N, T, _ = u.shape
+    k = T // length
+    if k < 1:
+        raise ConfigError(f"data.segment={length} is longer than the trajectories ({T} steps)")
+    eta_s = torch.stack([eta[:, j * length : j * length + length + 1] for j in range(k)], 1)
+    u_s = torch.stack([u[:, j * length : (j + 1) * length] for j in range(k)], 1)
+    return eta_s.reshape(N * k, length + 1, -1), u_s.reshape(N * k, length, -1)
+
+
+class WindowDataModule(L.LightningDataModule):
+    """Seeded train/validation windows of H+1 steps from a dataset file."""
+
+    def __init__(self, path: str, horizon: int, batch_size: int = 256, val_fraction: float = 0.2,
+                 seed: int = 0, segment: int | None = None, stride: int = 1, num_workers: int = 0):
+        super().__init__()
+        if horizon < 1:
+            raise ConfigError(f"model.horizon must be >= 1, got {horizon}")
+        if not 0 < val_fraction < 1:
+            raise ConfigError(f"train.val_fraction must be in (0, 1), got {val_fraction}")
+        if batch_size < 1 or stride < 1:
+            raise ConfigError(f"batch_size and stride must be >= 1, got {batch_size}, {stride}")
+        self.path, self.horizon, self.batch_size = str(path), int(horizon), int(batch_size)
+        self.val_fraction, self.seed, self.segment = val_fraction, int(seed), segment
+        self.stride, self.num_workers = int(stride), int(num_workers)
+        self.train_set = self.val_set = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_set is not None:
+            return
+        ds = datasets.load(self.path)
+        eta, u = ds.eta, ds.u
+        if self.segment:
+            eta, u = _segments(eta, u, int(self.segment))
+        if u.shape[1] < self.horizon:
+            raise ConfigError(f"model.horizon={self.horizon} exceeds the trajectory length "
+                              f"{u.shape[1]} of {self.path}")
+        N = eta.shape[0]
+        n_val = max(1, int(round(self.val_fraction * N)))
+        if N - n_val < 1:
+            raise ConfigError(f"{self.path}: {N} trajectories cannot be split into train and "
+                              f"validation; use more trajectories or data.segment")
+        perm = torch.randperm(N, generator=torch.Generator().manual_seed(self.seed))
+        self.val_traj, self.train_traj = perm[:n_val].sort().values, perm[n_val:].sort().values
+        self.train_eta, self.train_u = eta[self.train_traj], u[self.train_traj]
+        self.val_eta, self.val_u = eta[self.val_traj], u[self.val_traj]
+        self.eta_mean = self.train_eta.reshape(-1, eta.shape[-1]).mean(0)
+        self.eta_std = self.train_eta.reshape(-1, eta.shape[-1]).std(0).clamp_min(1e-6)
+        self.train_set = Windows(self.train_eta, self.train_u, self.horizon, self.stride)
+        self.val_set = Windows(self.val_eta, self.val_u, self.horizon, self.stride)
+
+    def train_dataloader(self):
+        g = torch.Generator().manual_seed(self.seed + 1)
+        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, generator=g,
+                          num_workers=self.num_workers, drop_last=False)
+
+    def val_dataloader(self):
+        return DataLoader(self.val_set, batch_size=max(self.batch_size, 1024), shuffle=False,
+                          num_workers=self.num_workers)

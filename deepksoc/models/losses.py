@@ -1,0 +1,72 @@
+"""Training losses of the deep Koopman model (each logged on its own, weighted from config).
+
+* ``prediction``: multi-step prediction of η over a horizon H. The latent is rolled
+  forward from Ψ(η_0) with A and B only, η read through C = [I 0]; the error of step k
+  is normalised by the training std of η and weighted by γ^k (weights sum to 1).
+* ``latent``: the rolled latent against Ψ(η_k) of the data, on the learned coordinates
+  φ (the η block is already the prediction loss), same weights.
+* ``stabilisability``: with K from ``iters`` differentiable Riccati iterations on the
+  non-constant block (A_z, B_z) with Q = I, R = I,
+
+      L_stab = relu(ρ(A_z − B_z K) − (1 − δ))²,
+
+  ρ the spectral radius. It is exactly zero when that K places every mode but the
+  constant strictly inside the circle of radius 1 − δ, and positive with a gradient
+  that pushes the offending eigenvalues in otherwise.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def step_weights(horizon: int, discount: float, dtype=torch.float64) -> Tensor:
+    w = discount ** torch.arange(1, horizon + 1, dtype=dtype)
+    return w / w.sum()
+
+
+def rollout_losses(model, eta: Tensor, u: Tensor, weights: Tensor) -> dict[str, Tensor]:
+    """eta (B, H+1, d), u (B, H, m) -> {'prediction', 'latent', 'per_step' (H,)}."""
+    d = model.eta_dim
+    psi = model.encode(eta[:, 0])
+    target = model.encode(eta[:, 1:])  # (B, H, N)
+    A_t, B_t = model.A.T, model.B.T
+    scale = model.eta_std
+    pred_terms, latent_terms = [], []
+    for k in range(u.shape[1]):
+        psi = psi @ A_t + u[:, k] @ B_t
+        pred_terms.append((((psi[:, :d] - eta[:, k + 1]) / scale) ** 2).mean())
+        lat = psi[:, d : d + model.latent_dim] - target[:, k, d : d + model.latent_dim]
+        latent_terms.append((lat**2).mean() if lat.numel() else psi.new_zeros(()))
+    per_step = torch.stack(pred_terms)
+    return {
+        "prediction": (weights * per_step).sum(),
+        "latent": (weights * torch.stack(latent_terms)).sum(),
+        "per_step": per_step.detach(),
+    }
+
+
+def riccati_gain(A: Tensor, B: Tensor, iters: int) -> Tensor:
+    """K after ``iters`` value iterations of the DARE with Q = I, R = I (differentiable)."""
+    n, m = B.shape
+    Q = torch.eye(n, dtype=A.dtype, device=A.device)
+    R = torch.eye(m, dtype=A.dtype, device=A.device)
+    P = Q
+    for _ in range(iters):
+        S = R + B.T @ P @ B
+        P = Q + A.T @ P @ A - A.T @ P @ B @ torch.linalg.solve(S, B.T @ P @ A)
+        P = 0.5 * (P + P.T)
+    return torch.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def stabilisability_loss(model, margin: float = 0.01, iters: int = 30) -> Tensor:
+    """relu(ρ(A_z − B_z K) − (1 − δ))² on the non-constant block; see module docstring."""
+    A, B = model.A, model.B
+    c = model.constant_index
+    if c is not None:
+        keep = [i for i in range(A.shape[0]) if i != c]
+        A, B = A[keep][:, keep], B[keep]
+    K = riccati_gain(A, B, iters)
+    rho = torch.linalg.eigvals(A - B @ K).abs().max()
+    return torch.relu(rho - (1.0 - margin)) ** 2

@@ -1,0 +1,114 @@
+"""Deep Koopman vs DMD on the paper's plant: multi-step η prediction and closed loop.
+
+    python scripts/compare_models.py --ckpt outputs/train/RUN/checkpoints/best.ckpt \\
+        --data data/paper_many_N2000_T100_seed0.npz [--seeds 200] [--tune]
+
+* DMD (Ψ = [η; 1]) is fitted to the same training dataset as the deep model.
+* Prediction: held-out CE trajectories (a fresh dataset, seed 1 of the same data
+  settings), η rolled from η_0 with the lifted A, B only; RMS error of η normalised by the
+  training std, over steps 1..H, for H = 10, 30, 50.
+* Closed loop: CE-LQR, SOC-LQR (DMD), SOC-LQR (deep), full information; evaluation
+  seeds 10000.. (true x0 = 0), medians and 95% bootstrap intervals.
+* --tune: for each model, the design's uncertainty weight w is chosen among
+  {0.25, 0.5, 1, 2, 4} by median realised cost on validation seeds 20000.. (distinct from
+  the reported ones), then both tuned designs are evaluated on the reported seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from deepksoc import data as datasets
+from deepksoc import design, evaluate, models, policies, simulate, systems
+
+WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
+METRICS = ["realised_cost", "wide_sense_cost", "estimation_error", "frac_observable"]
+
+
+def heldout(meta: dict, n_traj: int, horizon: int, system):
+    d = meta["data"]
+    g = torch.Generator().manual_seed(int(d["seed"]) + 1)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        system, n_traj, horizon,
+        input_signal=simulate.GaussianInput(d["input"]["std"]),
+        initial_mean=simulate.GaussianMean(d["initial_mean"]["std"]),
+        initial_cov=simulate.DiagUniformCov(d["initial_cov"]["low"], d["initial_cov"]["high"]),
+        generator=g)
+    r = simulate.rollout(system, mean0, cov0, u)
+    return r.eta.contiguous(), r.u
+
+
+def prediction_error(model, eta, u, std, H) -> float:
+    with torch.no_grad():
+        pred = model.predict(eta[:, 0], u[:, :H])
+    err = ((pred[:, 1:] - eta[:, 1 : H + 1]) / std) ** 2
+    return float(err.mean().sqrt())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--seeds", type=int, default=200)
+    ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--tune", action="store_true")
+    ap.add_argument("--val-seeds", type=int, default=50)
+    args = ap.parse_args()
+    system = systems.make("paper")
+    ds = datasets.load(args.data)
+    start = time.perf_counter()
+    dmd = models.fit_dmd(ds.eta, ds.u)
+    t_dmd = time.perf_counter() - start
+    deep = models.load_model(args.ckpt)
+    std = deep.eta_std
+    eta_h, u_h = heldout(ds.meta, 200, 60, system)
+    print(f"training data {args.data}: {ds.n_traj} x {ds.horizon}; DMD fit {t_dmd:.2f} s\n")
+    print("## Multi-step η prediction, held-out CE trajectories (normalised RMS)\n")
+    print("| H | DMD | deep | deep / DMD |\n|---:|---:|---:|---:|")
+    for H in (10, 30, 50):
+        a, b = prediction_error(dmd, eta_h, u_h, std, H), prediction_error(deep, eta_h, u_h, std, H)
+        print(f"| {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
+
+    K = design.ce_gain(system).K
+    base = {"ce_lqr": policies.CELQR(K), "full_information": policies.FullInformationLQR(K)}
+
+    def soc(model, w):
+        return policies.SOCLQR(model, design.design_lifted(model, "paper", uncertainty_weight=w).K)
+
+    def table(pols, seed, n):
+        ev = evaluate.evaluate(system, pols, n_seeds=n, horizon=args.horizon, seed=seed, x0="zero")
+        return ev
+
+    print(f"\n## Closed loop, paper weighting w = 1, {args.seeds} seeds x {args.horizon} steps\n")
+    ev = table({**base, "soc_lqr_dmd": soc(dmd, 1.0), "soc_lqr_deep": soc(deep, 1.0)}, 10_000,
+               args.seeds)
+    print(evaluate.summary_table(ev, METRICS))
+    if not args.tune:
+        return
+    print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds)\n")
+    print("| w | DMD realised (median) | deep realised (median) |\n|---:|---:|---:|")
+    best = {}
+    for w in WEIGHTS:
+        row = {}
+        for name, model in (("dmd", dmd), ("deep", deep)):
+            try:
+                v = table({name: soc(model, w)}, 20_000, args.val_seeds)
+                row[name] = float(np.nanmedian(v.column(name, "realised_cost")))
+            except Exception as exc:  # noqa: BLE001 - a refused design is a result here
+                row[name] = float("nan")
+                print(f"(w={w}, {name}: {type(exc).__name__}: {exc})")
+            if np.isfinite(row[name]) and row[name] < best.get(name, (None, np.inf))[1]:
+                best[name] = (w, row[name])
+        print(f"| {w} | {row['dmd']:.3g} | {row['deep']:.3g} |")
+    print(f"\nchosen: DMD w = {best['dmd'][0]}, deep w = {best['deep'][0]}\n")
+    ev = table({**base, "soc_lqr_dmd_tuned": soc(dmd, best["dmd"][0]),
+                "soc_lqr_deep_tuned": soc(deep, best["deep"][0])}, 10_000, args.seeds)
+    print(evaluate.summary_table(ev, METRICS))
+
+
+if __name__ == "__main__":
+    main()

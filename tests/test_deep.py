@@ -1,0 +1,155 @@
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from deepksoc import design, models, policies, simulate, systems
+from deepksoc.cli import simulate as simulate_cli
+from deepksoc.cli import train as train_cli
+from deepksoc.config import config_dir
+from deepksoc.errors import ConfigError, ModelFileError
+from deepksoc.models import losses
+from deepksoc.models.deep import DeepKoopman
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return compose(config_name="train", overrides=list(overrides))
+
+
+def _sim_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return compose(config_name="simulate", overrides=list(overrides))
+
+
+def test_encoder_keeps_eta_first_and_constant_last():
+    m = DeepKoopman(3, 1, latent_dim=5)
+    eta = torch.randn(4, 9, dtype=torch.float64)
+    psi = m.encode(eta)
+    assert psi.shape == (4, 15) and m.constant_index == 14
+    torch.testing.assert_close(psi[:, :9], eta)
+    assert bool((psi[:, -1] == 1).all())
+    A, B = m.A, m.B
+    torch.testing.assert_close(A[14], torch.eye(15, dtype=torch.float64)[14])
+    assert float(B[14].abs().sum()) == 0.0
+
+
+def test_stabilisability_loss_zero_with_margin_positive_with_gradient_otherwise():
+    m = DeepKoopman(1, 1, latent_dim=0, constant=False)  # η = [x, l]: 2 coordinates
+    with torch.no_grad():
+        m.A_z.copy_(torch.diag(torch.tensor([1.5, 0.5], dtype=torch.float64)))
+        m.B_z.copy_(torch.tensor([[1.0], [0.0]], dtype=torch.float64))
+    assert float(losses.stabilisability_loss(m, margin=0.05)) == 0.0  # stabilisable, with margin
+    with torch.no_grad():
+        m.A_z.copy_(torch.diag(torch.tensor([0.5, 1.5], dtype=torch.float64)))  # 1.5 unreachable
+    loss = losses.stabilisability_loss(m, margin=0.05)
+    loss.backward()
+    assert float(loss) > 0.0
+    assert float(m.A_z.grad.abs().sum()) > 0.0
+
+
+def test_riccati_iterations_converge_to_the_dare_gain():
+    A = torch.tensor([[1.2, 0.3], [0.0, 0.8]], dtype=torch.float64)
+    B = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
+    K = losses.riccati_gain(A, B, iters=200)
+    ref = design.lqr(A, B, torch.eye(2), torch.eye(1)).K
+    torch.testing.assert_close(K, ref, rtol=1e-8, atol=1e-10)
+
+
+def test_prediction_loss_is_zero_for_an_exact_model():
+    # a linear η-dynamics fitted exactly by the η-block: zero multi-step error
+    m = DeepKoopman(1, 1, latent_dim=0, constant=False)
+    A = torch.tensor([[0.9, 0.1], [0.0, 0.7]], dtype=torch.float64)
+    Bm = torch.tensor([[1.0], [0.0]], dtype=torch.float64)
+    with torch.no_grad():
+        m.A_z.copy_(A)
+        m.B_z.copy_(Bm)
+    eta = torch.empty(3, 6, 2, dtype=torch.float64)
+    eta[:, 0] = torch.randn(3, 2, dtype=torch.float64)
+    u = torch.randn(3, 5, 1, dtype=torch.float64)
+    for k in range(5):
+        eta[:, k + 1] = eta[:, k] @ A.T + u[:, k] @ Bm.T
+    out = losses.rollout_losses(m, eta, u, losses.step_weights(5, 0.9))
+    assert float(out["prediction"]) < 1e-20
+
+
+def test_bad_model_settings_are_refused():
+    with pytest.raises(ConfigError, match="activation"):
+        DeepKoopman(3, 1, activation="swish")
+    with pytest.raises(ConfigError, match="depth"):
+        DeepKoopman(3, 1, depth=0)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    data = tmp_path_factory.mktemp("data")
+    path = data / "d.npz"
+    simulate_cli.generate(_sim_cfg("data=many", "data.n_traj=40", "data.horizon=30", f"out={path}"))
+    cfg = _cfg("model.horizon=5", "model.latent_dim=4", "model.width=16", "trainer.max_epochs=3",
+               "trainer.enable_progress_bar=false", "train.batch_size=64", f"train.data_path={path}")
+    return train_cli.train(cfg, run_dir=run), cfg
+
+
+def test_short_training_lowers_the_validation_loss(trained):
+    out, _ = trained
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(out["tb_dir"]), size_guidance={"images": 0, "scalars": 0})
+    acc.Reload()
+    vals = [e.value for e in acc.Scalars("val/multistep")]
+    assert len(vals) >= 3 and vals[-1] < vals[0]
+
+
+def test_tensorboard_has_every_tag(trained):
+    out, _ = trained
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(out["tb_dir"]), size_guidance={"images": 0, "scalars": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    for t in ("train/prediction", "train/latent", "train/stabilisability", "val/prediction",
+              "val/latent", "val/stabilisability", "val/multistep"):
+        assert t in tags["scalars"], t
+    assert any(t.startswith("lr-") for t in tags["scalars"])
+    assert "eigenvalues/A" in tags["images"] and "validation/rollout" in tags["images"]
+    assert (out["tb_dir"] / "hparams.yaml").is_file() or any(out["tb_dir"].glob("events*"))
+
+
+def test_checkpoint_round_trip_identical_predictions_and_gains(trained):
+    out, cfg = trained
+    from deepksoc.models.lightning_module import KoopmanModule
+
+    module = KoopmanModule.load_from_checkpoint(out["best"], map_location="cpu", weights_only=True)
+    again = models.load_model(out["best"])
+    eta = torch.randn(5, 9, dtype=torch.float64).abs()
+    u = torch.randn(5, 4, 1, dtype=torch.float64)
+    torch.testing.assert_close(module.model.predict(eta, u), again.predict(eta, u), rtol=0, atol=0)
+    K1 = design.design_lifted(module.model, "paper").K
+    K2 = design.design_lifted(again, "paper").K
+    torch.testing.assert_close(K1, K2, rtol=0, atol=0)
+    policy = policies.load(out["best"])
+    torch.testing.assert_close(policy.K, models.load_gain(out["gain"])["K"])
+    paper = systems.make("paper")
+    noise = simulate.sample_noise(paper, 3, 20, torch.Generator().manual_seed(0))
+    run = simulate.closed_loop(paper, policy, noise)
+    assert run.diverged.tolist() == [-1, -1, -1]
+
+
+def test_resume_from_last_checkpoint_continues(trained, tmp_path):
+    out, cfg = trained
+    cfg2 = cfg.copy()
+    cfg2.trainer.max_epochs = 4
+    cfg2.train.resume = str(out["last"])
+    res = train_cli.train(cfg2, run_dir=tmp_path)
+    assert res["metrics"]["epochs"] == 4
+
+
+def test_foreign_checkpoint_is_refused(tmp_path):
+    torch.save({"state_dict": {}, "hyper_parameters": {"lr": 1}}, tmp_path / "x.ckpt")
+    with pytest.raises(ModelFileError, match="another model class"):
+        models.load_model(tmp_path / "x.ckpt")
+
+
+def test_train_refuses_the_dmd_model_group():
+    with pytest.raises(Exception, match="observables|kind"):
+        _cfg("model=dmd")
