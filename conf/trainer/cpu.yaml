@@ -8,3 +8,11 @@ deterministic: true
 enable_progress_bar: true
 log_every_n_steps: 10
 gradient_clip_val: 1.0
+num_nodes: 1
+max_steps: -1
+fast_dev_run: false
+limit_train_batches: 1.0
+limit_val_batches: 1.0
+check_val_every_n_epoch: 1
+accumulate_grad_batches: 1
+# any other lightning.Trainer argument: +trainer.NAME=VALUE

@@ -78,6 +78,9 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     start = time.perf_counter()
     trainer.fit(module, datamodule=dm, ckpt_path=t.resume)
     seconds = time.perf_counter() - start
+    if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
+        # fast_dev_run disables checkpointing; keep the run usable downstream all the same
+        trainer.save_checkpoint(ckpt_dir / "last.ckpt")
     best = Path(checkpoint.best_model_path or ckpt_dir / "last.ckpt")
     model = models.load_model(best)
     c = cfg.design
@@ -85,7 +88,10 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                                       float(c.uncertainty_weight), discount=c.discount)
     gain = models.save_gain(models.gain_path_for(best), result.K, result.report,
                             OmegaConf.to_container(c, resolve=True), best)
-    metrics = {"val_multistep": float(checkpoint.best_model_score or float("nan")),
+    score = checkpoint.best_model_score
+    if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
+        score = trainer.callback_metrics.get("val/multistep", float("nan"))
+    metrics = {"val_multistep": float(score),
                "train_seconds": round(seconds, 1), "epochs": trainer.current_epoch,
                "spectral_radius": result.report["spectral_radius"]}
     logger.log_hyperparams(_flat_hparams(cfg), {"hp/val_multistep": metrics["val_multistep"],
