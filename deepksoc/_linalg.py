@@ -49,11 +49,6 @@ def symmetrise(a: Tensor) -> Tensor:
     return 0.5 * (a + a.transpose(-1, -2))
 
 
-def mm(a: Tensor, b: Tensor) -> Tensor:
-    """Broadcast matrix product of dense tensors (..., i, k) x (..., k, j)."""
-    return torch.matmul(a, b)
-
-
 def mv(a: Tensor, x: Tensor) -> Tensor:
     """Matrix-vector product (..., i, k) x (..., k) -> (..., i) as pointwise ops.
 
@@ -144,10 +139,6 @@ class ScalarOps:
     @staticmethod
     def add(a, b):
         return [[x + y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
-
-    @staticmethod
-    def sub(a, b):
-        return [[x - y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
 
     @staticmethod
     def eye_minus(a):
@@ -243,7 +234,6 @@ class DenseOps:
 
     mm = staticmethod(torch.matmul)
     add = staticmethod(torch.add)
-    sub = staticmethod(torch.sub)
 
     @staticmethod
     def eye_minus(a: Tensor) -> Tensor:
