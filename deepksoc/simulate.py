@@ -279,12 +279,14 @@ def _first_bad_step(out: Tensor) -> Tensor:
 
 
 def _raise_on_divergence(out: Tensor, what: str) -> None:
-    # One contiguous reduction: a NaN or inf anywhere makes the sum non-finite
-    # (finite values large enough to overflow it would be a divergence too).
+    # One contiguous reduction: a NaN or inf anywhere makes the sum non-finite; only then
+    # pay for the elementwise scan (which also tells an overflowing sum of finite values apart).
     if bool(torch.isfinite(out.sum())):
         return
     first = _first_bad_step(out)
     idx = (first >= 0).nonzero().flatten()
+    if idx.numel() == 0:
+        return  # every entry is finite: only the sum overflowed
     steps = first[idx]
     raise FilterDivergenceError(
         f"{what}: the covariance lost positive definiteness (or the mean became non-finite) "

@@ -168,3 +168,11 @@ def test_rollout_into_a_reused_buffer(paper):
     assert reused.eta.data_ptr() == buf.data_ptr()
     with pytest.raises(ShapeError, match="out"):
         simulate.rollout(paper, mean0, cov0, u, out=torch.empty(9, 9, 4, dtype=torch.float64))
+
+
+def test_huge_but_finite_states_are_not_mistaken_for_divergence():
+    sys = LinearSystem(A=[[1.0]], B=[[1.0]], C=[[1.0]], process_cov=[[1.0]], measurement_cov=[[1.0]])
+    mean0 = torch.full((4, 1), 1e307, dtype=torch.float64)  # the sum over the batch overflows
+    cov0 = torch.ones(4, 1, 1, dtype=torch.float64)
+    r = simulate.rollout(sys, mean0, cov0, torch.zeros(4, 3, 1, dtype=torch.float64))
+    assert bool(torch.isfinite(r.eta).all())
