@@ -93,12 +93,15 @@ def test_cli_fit_requires_the_dataset_path(tmp_path):
 
 def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
     out = demo.main([f"demo.data_dir={tmp_path / 'data'}", f"demo.out_dir={tmp_path / 'out'}",
-                     "demo.n_seeds=2", "demo.horizon=20"])
+                     "demo.n_seeds=2", "demo.horizon=20", "demo.deep_epochs=1"])
     text = capsys.readouterr().out
     assert "soc_lqr" in text and "ce_lqr" in text and "full_information" in text
+    assert "soc_lqr_deep" in text
     assert out["paths"]["results"].is_file()
 
 
 def test_demo_refuses_unknown_options():
     with pytest.raises(ConfigError, match="unknown option"):
         demo.main(["demo.n_seed=2"])
+    with pytest.raises(ConfigError, match="demo.n_seeds"):
+        demo.main(["demo.n_seeds=many"])
