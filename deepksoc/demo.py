@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
               f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")
 
-        models_override = [f"eval.model={model_path}"]
+        models_override = [f"+eval.models.soc_lqr_dmd={model_path}"]
         if opts["deep_epochs"] > 0:
             print(f"== deep Koopman, {opts['deep_epochs']} epochs on the same data: "
                   f"python -m deepksoc.train data=paper train.segment=100")
