@@ -11,13 +11,20 @@
   seeds 10000.. (true x0 = 0), medians and 95% bootstrap intervals.
 * --tune: for each model, the design's uncertainty weight w is chosen among
   {0.25, 0.5, 1, 2, 4} by median realised cost on validation seeds 20000.. (distinct from
-  the reported ones), then both tuned designs are evaluated on the reported seeds.
+  the reported ones) with a Hydra sweep of the evaluator,
+      python -m deepksoc.evaluate -m eval.uncertainty_weight=0.25,0.5,1,2,4 eval.seed=20000 ...
+  then both tuned designs are evaluated on the reported seeds.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -89,20 +96,30 @@ def main() -> None:
     print(evaluate.summary_table(ev, METRICS))
     if not args.tune:
         return
-    print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds)\n")
+    tmp = Path(tempfile.mkdtemp(prefix="deepksoc-tune-"))
+    dmd_path = models.save_model(dmd, tmp / "dmd.pt")
+    res = design.design_lifted(dmd, "paper")
+    models.save_gain(models.gain_path_for(dmd_path), res.K, res.report,
+                     {"weighting": "paper", "Q": "identity", "R": "identity",
+                      "uncertainty_weight": 1.0, "discount": None}, dmd_path)
+    sweep = [sys.executable, "-m", "deepksoc.evaluate", "-m",
+             "eval.uncertainty_weight=" + ",".join(str(w) for w in WEIGHTS),
+             "eval.seed=20000", f"eval.n_seeds={args.val_seeds}", f"eval.horizon={args.horizon}",
+             "eval.policies=[]", f"+eval.models.dmd={dmd_path}", f"+eval.models.deep={args.ckpt}",
+             "eval.progress=false", f"hydra.sweep.dir={tmp / 'sweep'}"]
+    print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds): Hydra sweep\n")
+    print("    " + " ".join(sweep[1:]) + "\n")
+    subprocess.run(sweep, check=True, capture_output=True, text=True)
     print("| w | DMD realised (median) | deep realised (median) |\n|---:|---:|---:|")
     best = {}
-    for w in WEIGHTS:
-        row = {}
-        for name, model in (("dmd", dmd), ("deep", deep)):
-            try:
-                v = table({name: soc(model, w)}, 20_000, args.val_seeds)
-                row[name] = float(np.nanmedian(v.column(name, "realised_cost")))
-            except Exception as exc:  # noqa: BLE001 - a refused design is a result here
-                row[name] = float("nan")
-                print(f"(w={w}, {name}: {type(exc).__name__}: {exc})")
-            if np.isfinite(row[name]) and row[name] < best.get(name, (None, np.inf))[1]:
-                best[name] = (w, row[name])
+    for job, w in enumerate(WEIGHTS):
+        with open(tmp / "sweep" / str(job) / "results.csv") as fh:
+            rows = list(csv.DictReader(fh))
+        row = {name: float(np.nanmedian([float(r["realised_cost"]) for r in rows
+                                         if r["policy"] == name])) for name in ("dmd", "deep")}
+        for name, v in row.items():
+            if np.isfinite(v) and v < best.get(name, (None, np.inf))[1]:
+                best[name] = (w, v)
         print(f"| {w} | {row['dmd']:.3g} | {row['deep']:.3g} |")
     print(f"\nchosen: DMD w = {best['dmd'][0]}, deep w = {best['deep'][0]}\n")
     ev = table({**base, "soc_lqr_dmd_tuned": soc(dmd, best["dmd"][0]),

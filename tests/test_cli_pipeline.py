@@ -105,3 +105,16 @@ def test_demo_refuses_unknown_options():
         demo.main(["demo.n_seed=2"])
     with pytest.raises(ConfigError, match="demo.n_seeds"):
         demo.main(["demo.n_seeds=many"])
+
+
+def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_path):
+    design_cli.design(_compose("design", f"model_path={model_path}"))
+    base = ["eval.policies=[]", f"+eval.models.m={model_path}", "eval.n_seeds=2", "eval.horizon=20",
+            "eval.progress=false"]
+    ev1, _ = evaluate_cli.run(_compose("evaluate", *base), out_dir=tmp_path / "a")
+    ev2, _ = evaluate_cli.run(_compose("evaluate", *base, "eval.uncertainty_weight=1.0"),
+                              out_dir=tmp_path / "b")
+    ev3, _ = evaluate_cli.run(_compose("evaluate", *base, "eval.uncertainty_weight=3.0"),
+                              out_dir=tmp_path / "c")
+    assert ev1.rows == ev2.rows  # w = 1 is the stored design
+    assert ev1.rows != ev3.rows

@@ -8,4 +8,5 @@ R: identity
 policies: [ce_lqr, full_information]   # built from the plant; add zero for u = 0
 model: null          # lifted model file (gain beside it) -> the policy "soc_lqr"
 models: {}           # more SOC-LQR policies: +eval.models.NAME=PATH
+uncertainty_weight: null   # set: redesign the SOC-LQR policies with this w (tuning sweeps)
 progress: true

@@ -41,6 +41,12 @@ def build_policies(system, cfg) -> dict:
         if name in out:
             raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
         policy = policies.load(path)
+        if e.uncertainty_weight is not None:
+            d = dict(policy.design)
+            result = design.design_lifted(
+                policy.model, d.get("weighting", "paper"), d.get("Q"), d.get("R"),
+                float(e.uncertainty_weight), discount=d.get("discount"))
+            policy = policies.SOCLQR(policy.model, result.K)
         if policy.model.state_dim != system.state_dim:
             raise ConfigError(
                 f"eval.models.{name}: model {path} was fitted for state dimension "
@@ -68,7 +74,9 @@ schemas.register()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="evaluate")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float:
     ev, paths = run(cfg)
     print(evaluate.summary_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
+    # for sweepers: the median realised cost of the last policy listed
+    return float(evaluate.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])

@@ -77,6 +77,8 @@ class EvalSchema:
     policies: list[str] = field(default_factory=lambda: ["ce_lqr", "full_information"])
     model: str | None = None  # lifted model file -> policy "soc_lqr"
     models: dict[str, str] = field(default_factory=dict)  # more: +eval.models.NAME=PATH
+    # if set: redesign every SOC-LQR policy with this weight on tr(QΣ) (sweepable)
+    uncertainty_weight: float | None = None
     progress: bool = True
 
 
