@@ -168,3 +168,12 @@ def test_save_creates_folders_and_replaces_atomically(tmp_path, paper):
     assert data.load(path).meta["seed"] == 3
     assert not list(path.parent.glob("*.part"))
     assert os.listdir(path.parent) == ["d.npz"]
+
+
+def test_written_files_get_the_usual_permissions(tmp_path, paper):
+    import stat
+
+    path = _saved(tmp_path, paper)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
