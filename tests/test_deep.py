@@ -112,7 +112,8 @@ def test_tensorboard_has_every_tag(trained):
         assert t in tags["scalars"], t
     assert any(t.startswith("lr-") for t in tags["scalars"])
     assert "eigenvalues/A" in tags["images"] and "validation/rollout" in tags["images"]
-    assert (out["tb_dir"] / "hparams.yaml").is_file() or any(out["tb_dir"].glob("events*"))
+    assert "hp/val_multistep" in tags["scalars"] and "hp/spectral_radius" in tags["scalars"]
+    assert (out["tb_dir"] / "hparams.yaml").is_file()
 
 
 def test_checkpoint_round_trip_identical_predictions_and_gains(trained):
