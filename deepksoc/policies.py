@@ -99,11 +99,13 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None) -> SOCL
         gain = path
         blob = models.load_gain(gain)
         path = path.with_name(blob["model_file"])
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such model file or checkpoint")
     gain = models.gain_path_for(path) if gain is None else Path(gain)
     if not Path(gain).is_file():
         raise ModelFileError(
             f"{gain}: no gain beside model {path}; run the design step "
-            f"(python -m deepksoc.design model={path}) first"
+            f"(python -m deepksoc.design model_path={path}) first"
         )
     model = models.load_model(path)
     blob = models.load_gain(gain, model_path=path)

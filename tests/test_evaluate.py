@@ -149,8 +149,11 @@ def test_gain_for_another_model_is_refused(tmp_path, paper):
     models.save_model(model, path)
     with pytest.raises(ModelFileError, match="designed for another model"):
         policies.load(path)
-    with pytest.raises(ModelFileError, match="no gain"):
+    with pytest.raises(ModelFileError, match="no such model"):
         policies.load(tmp_path / "nope.pt")
+    models.save_model(model, tmp_path / "gainless.pt")
+    with pytest.raises(ModelFileError, match="no gain beside.*model_path="):
+        policies.load(tmp_path / "gainless.pt")
 
 
 def test_policy_refuses_a_state_of_the_wrong_size(tmp_path, paper):
