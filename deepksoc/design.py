@@ -253,8 +253,8 @@ def cost_matrices(model, weighting: str, Q, R, uncertainty_weight: float = 1.0):
                'reference' — w·I on vech(L) only (the authors' code), 0 elsewhere.
     """
     n, N = model.state_dim, model.lifted_dim
-    Qx = _matrix_or_identity("Q", Q, n)
-    Rm = _matrix_or_identity("R", R, model.input_dim)
+    Qx = weight_matrix("Q", Q, n)
+    Rm = weight_matrix("R", R, model.input_dim)
     d = info_state.eta_dim(n)
     if weighting == "paper":
         block = info_state.cost_weight(Qx, uncertainty_weight)
@@ -270,7 +270,8 @@ def cost_matrices(model, weighting: str, Q, R, uncertainty_weight: float = 1.0):
     return Qpsi, Rm
 
 
-def _matrix_or_identity(name: str, value, size: int) -> Tensor:
+def weight_matrix(name: str, value, size: int) -> Tensor:
+    """A cost weight from config: None or 'identity' -> I, a scalar -> s·I, else a (size, size) matrix."""
     if value is None or (isinstance(value, str) and value == "identity"):
         return torch.eye(size, dtype=torch.float64)
     t = checks.as_tensor(name, value, torch.float64)
@@ -302,7 +303,7 @@ def ce_gain(system, Q=None, R=None) -> LQRResult:
     u0 = torch.zeros(1, m, dtype=system.dtype)
     A = system.jac_f(x0, u0)[0]
     B = system.jac_f_u(x0, u0)[0]
-    return lqr(A, B, _matrix_or_identity("Q", Q, n), _matrix_or_identity("R", R, m))
+    return lqr(A, B, weight_matrix("Q", Q, n), weight_matrix("R", R, m))
 
 
 if __name__ == "__main__":  # pragma: no cover - exercised through the CLI tests

@@ -35,7 +35,7 @@ from torch import Tensor
 
 from deepksoc import simulate
 from deepksoc._atomic import atomic_write
-from deepksoc.design import _matrix_or_identity
+from deepksoc.design import weight_matrix
 from deepksoc.errors import ConfigError
 
 METRICS = (
@@ -138,8 +138,8 @@ def evaluate(
             raise ConfigError(f"eval.{key} must be a positive integer, got {val!r}")
     if not policies:
         raise ConfigError("eval: no policies to evaluate")
-    Qm = _matrix_or_identity("Q", Q, system.state_dim)
-    Rm = _matrix_or_identity("R", R, system.input_dim)
+    Qm = weight_matrix("Q", Q, system.state_dim)
+    Rm = weight_matrix("R", R, system.input_dim)
     seeds = list(range(seed, seed + n_seeds))
     noise = seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
     rows, diverged, traces = [], {}, {}

@@ -15,7 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from deepksoc import design as design_lib
-from deepksoc import models, systems
+from deepksoc import info_state, models, systems
 from deepksoc.cli import schemas
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.config import config_dir, plain
@@ -57,9 +57,10 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                           val_fraction=float(t.val_fraction), seed=int(t.seed),
                           segment=t.segment, stride=int(t.stride))
     dm.setup("fit")
-    if dm.train_eta.shape[-1] != models.lifted.info_state.eta_dim(system.state_dim):
+    d = info_state.eta_dim(system.state_dim)
+    if dm.train_eta.shape[-1] != d:
         raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
-                          f"'{system.name}' needs {models.lifted.info_state.eta_dim(system.state_dim)}")
+                          f"'{system.name}' needs {d}")
     module = KoopmanModule(
         state_dim=system.state_dim, input_dim=system.input_dim, latent_dim=int(m.latent_dim),
         width=int(m.width), depth=int(m.depth), activation=str(m.activation),
