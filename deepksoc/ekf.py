@@ -130,7 +130,8 @@ def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None) -> None
         at = "" if step_index is None else f" at step {step_index}"
         raise FilterDivergenceError(
             f"eKF diverged{at}: the predicted covariance lost positive definiteness (or the "
-            f"mean became non-finite) for {len(idx)} trajectories, first indices {idx[:10]}",
+            f"mean became non-finite) in {len(idx)} of {bad.numel()} trajectories: "
+            f"trajectories {idx[:10]}{' ...' if len(idx) > 10 else ''}",
             trajectories=idx,
             steps=[step_index] * len(idx) if step_index is not None else [],
         )

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from deepksoc import data as datasets
-from deepksoc import design, evaluate, models, policies, simulate, systems
+from deepksoc import design, evaluate, info_state, models, policies, simulate, systems
 
 WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
 METRICS = ["realised_cost", "wide_sense_cost", "estimation_error", "frac_observable"]
@@ -54,6 +54,18 @@ def prediction_error(model, eta, u, std, H) -> float:
         pred = model.predict(eta[:, 0], u[:, :H])
     err = ((pred[:, 1:] - eta[:, 1 : H + 1]) / std) ** 2
     return float(err.mean().sqrt())
+
+
+def closed_loop_windows(system, policy, n_seeds: int, starts, H: int):
+    """η at the given steps of SOC-LQR closed loops (the states the controller visits), with
+    the CE-mode continuation over H steps under the inputs the closed loop applied."""
+    noise = evaluate.seed_noise(system, range(30_000, 30_000 + n_seeds), max(starts) + H, x0="zero")
+    run = simulate.closed_loop(system, policy, noise)
+    eta0 = torch.cat([run.eta[:, k] for k in starts])
+    u = torch.cat([run.u[:, k : k + H] for k in starts])
+    mean0, cov0 = info_state.decode(eta0)
+    ce = simulate.rollout(system, mean0, cov0, u, compile=False)
+    return ce.eta, ce.u
 
 
 def main() -> None:
@@ -81,6 +93,16 @@ def main() -> None:
         print(f"| {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
 
     K = design.ce_gain(system).K
+    soc_dmd = policies.SOCLQR(dmd, design.design_lifted(dmd, "paper").K)
+    eta_c, u_c = closed_loop_windows(system, soc_dmd, 100, (100, 200, 300), 50)
+    print("\n## The same, from the states the closed loop visits\n")
+    print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD, w = 1) closed loops, x0 = 0; CE-mode")
+    print("continuation under the inputs the closed loop applied)\n")
+    print("| H | DMD | deep | deep / DMD |\n|---:|---:|---:|---:|")
+    for H in (10, 30, 50):
+        a, b = prediction_error(dmd, eta_c, u_c, std, H), prediction_error(deep, eta_c, u_c, std, H)
+        print(f"| {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
+
     base = {"ce_lqr": policies.CELQR(K), "full_information": policies.FullInformationLQR(K)}
 
     def soc(model, w):

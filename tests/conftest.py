@@ -2,6 +2,13 @@ import os
 
 import pytest
 import torch
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (CI must not flake on a rare draw);
+# HYPOTHESIS_PROFILE=explore draws fresh ones, e.g. when hunting for counterexamples.
+settings.register_profile("ci", derandomize=True, database=None, deadline=None)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 # Tests must not depend on the machine's thread count for bitwise comparisons.
 torch.set_num_threads(min(2, os.cpu_count() or 1))

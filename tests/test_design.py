@@ -41,6 +41,40 @@ def test_lqr_gain_solves_the_riccati_equation_or_refuses(seed, n, m, radius):
     np.testing.assert_allclose(P, P_ref, rtol=1e-7, atol=1e-9)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 6), m=st.integers(1, 2),
+       radius=st.floats(0.2, 1.8), hidden=st.one_of(st.none(), st.floats(0.2, 0.9), st.floats(1.1, 1.8)))
+def test_lqr_refuses_exactly_the_unstabilisable_systems(seed, n, m, radius, hidden):
+    """A random system, optionally with one mode λ = ``hidden`` the input cannot reach, seen
+    through a random change of basis: the design succeeds (Riccati residual, stable loop) unless
+    that mode is unstable, and then it is refused naming λ."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n))
+    A *= radius / max(1e-9, np.abs(np.linalg.eigvals(A)).max())
+    B = rng.standard_normal((n, m))
+    if hidden is not None:
+        A[0, :], A[:, 0], A[0, 0] = 0.0, 0.0, hidden
+        B[0] = 0.0
+        A[1:, 0] = rng.standard_normal(n - 1)  # the hidden mode still drives the others
+    T = rng.standard_normal((n, n)) + 3 * np.eye(n)
+    A, B = np.linalg.solve(T, A @ T), np.linalg.solve(T, B)
+    Q, R = np.eye(n), np.eye(m)
+    if hidden is not None and hidden > 1:
+        with pytest.raises(UnstabilisableError) as info:
+            design.lqr(A, B, Q, R)
+        assert abs(info.value.eigenvalue - hidden) < 1e-6
+        return
+    try:
+        res = design.lqr(A, B, Q, R)
+    except DesignError as exc:  # only the documented size refusal is allowed here
+        assert "absurd" in str(exc)
+        return
+    K, P = res.K.numpy(), res.P.numpy()
+    assert np.abs(_dare_residual(A, B, Q, R, K, P)).max() <= 1e-7 * max(1, np.abs(P).max())
+    assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
+    assert res.report["spectral_radius"] < 1
+
+
 def test_unstabilisable_pair_is_refused_with_the_eigenvalue():
     A = np.diag([1.5, 0.5])
     B = np.array([[0.0], [1.0]])  # the unstable mode 1.5 is not reachable

@@ -3,6 +3,8 @@ import pytest
 import scipy.linalg
 import torch
 from conftest import random_linear
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from kalman_reference import kalman_predictor
 
 from deepksoc import _linalg, ekf
@@ -35,6 +37,31 @@ def test_ekf_equals_kalman_filter_on_linear_system(seed):
         for k in range(T + 1):
             np.testing.assert_allclose(_np(means[k][b]), xs[k], rtol=1e-10, atol=1e-10)
             np.testing.assert_allclose(_np(covs[k][b]), Ps[k], rtol=1e-10, atol=1e-10)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), m=st.integers(1, 2), p=st.integers(1, 3),
+       radius=st.floats(0.3, 1.5), T=st.integers(1, 20))
+def test_ekf_equals_kalman_filter_on_random_stable_and_unstable_systems(seed, n, m, p, radius, T):
+    sys = random_linear(seed % 100_000, n=n, m=m, p=p, radius=radius)
+    g = torch.Generator().manual_seed(seed)
+    B = 3
+    M = torch.randn(B, n, n, generator=g, dtype=torch.float64)
+    cov0 = M @ M.transpose(1, 2) + 0.1 * torch.eye(n, dtype=torch.float64)  # random SPD Σ0
+    mean0 = torch.randn(B, n, generator=g, dtype=torch.float64)
+    us = torch.randn(B, T, m, generator=g, dtype=torch.float64)
+    ys = torch.randn(B, T, p, generator=g, dtype=torch.float64)
+    mean, cov = mean0, cov0
+    for k in range(T):
+        mean, cov = ekf.step(sys, mean, cov, us[:, k], ys[:, k])
+    for b in range(B):
+        xs, Ps = kalman_predictor(_np(sys.A), _np(sys.B), _np(sys.C), _np(sys.D),
+                                  _np(sys.process_cov), _np(sys.measurement_cov),
+                                  _np(mean0[b]), _np(cov0[b]), _np(us[b]), _np(ys[b]))
+        scale = max(1.0, np.abs(Ps[-1]).max())
+        np.testing.assert_allclose(_np(cov[b]), Ps[-1], rtol=1e-8, atol=1e-9 * scale)
+        np.testing.assert_allclose(_np(mean[b]), xs[-1], rtol=1e-8,
+                                   atol=1e-8 * max(1.0, np.abs(xs[-1]).max()))
 
 
 def test_covariance_converges_to_filtering_riccati_solution():

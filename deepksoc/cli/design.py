@@ -10,10 +10,11 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import design as design_lib
 from deepksoc import models
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir, plain
+from deepksoc.config import config_dir, plain, require_complete
 
 
 def design(cfg: DictConfig) -> tuple[Path, design_lib.LQRResult]:
+    require_complete(cfg, "deepksoc.design")
     model = models.load_model(cfg.model_path)
     c = cfg.design
     result = design_lib.design_lifted(

@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 
 from deepksoc import design, evaluate, policies, systems
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir, plain
+from deepksoc.config import config_dir, plain, require_complete
 from deepksoc.errors import ConfigError
 
 BUILTIN = ("ce_lqr", "full_information", "zero")
@@ -56,14 +56,17 @@ def build_policies(system, cfg) -> dict:
 
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None):
+    require_complete(cfg, "deepksoc.evaluate")
     system = systems.from_config(cfg.system)
     e = cfg.eval
     pols = build_policies(system, cfg)
+    out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
+    # results.csv marks a finished run: an older one must not vouch for this run if it dies
+    (out_dir / "results.csv").unlink(missing_ok=True)
     ev = evaluate.evaluate(
         system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
         Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
         compile=cfg.get("compile", "auto"), progress=bool(e.progress))
-    out_dir = out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir
     threshold = getattr(system, "threshold", None)
     paths = evaluate.write_results(ev, out_dir, threshold=threshold,
                                    title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")

@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 from deepksoc import data as datasets
 from deepksoc import models
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir
+from deepksoc.config import config_dir, require_complete
 from deepksoc.errors import ConfigError
 
 
@@ -20,6 +20,7 @@ def default_model_path(data_path, kind: str) -> Path:
 
 
 def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
+    require_complete(cfg, "deepksoc.fit")
     m = cfg.model
     if m.kind != "dmd":
         raise ConfigError(f"model.kind: python -m deepksoc.fit fits 'dmd', got {m.kind!r}")

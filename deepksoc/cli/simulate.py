@@ -15,12 +15,13 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import data as datasets
 from deepksoc import simulate, systems
 from deepksoc.cli import schemas
-from deepksoc.config import config_dir, instantiate
+from deepksoc.config import config_dir, instantiate, require_complete
 from deepksoc.errors import ConfigError
 
 
 def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     """Sample (x0, Σ0, u) from the seed, roll the CE filter out, write the dataset atomically."""
+    require_complete(cfg, "deepksoc.simulate")
     system = systems.from_config(cfg.system)
     d = cfg.data
     if not isinstance(d.seed, int) or d.seed < 0:

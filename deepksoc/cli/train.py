@@ -18,7 +18,7 @@ from deepksoc import design as design_lib
 from deepksoc import info_state, models, systems
 from deepksoc.cli import schemas
 from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import config_dir, plain
+from deepksoc.config import config_dir, plain, require_complete
 from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError
 
@@ -42,8 +42,9 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
-    from deepksoc.models.lightning_module import KoopmanModule
+    from deepksoc.models.lightning_module import AtomicCheckpointIO, KoopmanModule
 
+    require_complete(cfg, "deepksoc.train")
     run_dir = Path(run_dir or HydraConfig.get().runtime.output_dir)
     system = systems.from_config(cfg.system)
     t = cfg.train
@@ -75,8 +76,11 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                                  mode="min", save_last=True)
     logger = TensorBoardLogger(save_dir=str(run_dir), name=str(cfg.logger.name), version="")
     trainer = L.Trainer(**plain(cfg.trainer), logger=logger, default_root_dir=str(run_dir),
+                        plugins=[AtomicCheckpointIO()],
                         callbacks=[checkpoint, LearningRateMonitor(logging_interval="epoch")])
     start = time.perf_counter()
+    if t.resume:
+        _check_resumable(Path(t.resume), module)
     trainer.fit(module, datamodule=dm, ckpt_path=t.resume)
     seconds = time.perf_counter() - start
     if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
@@ -100,6 +104,22 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     logger.finalize("success")
     return {"metrics": metrics, "best": best, "last": ckpt_dir / "last.ckpt", "gain": gain,
             "tb_dir": Path(logger.log_dir), "dataset": path}
+
+
+def _check_resumable(path: Path, module) -> None:
+    """Refuse, before Lightning half-restores it, a checkpoint this run cannot continue."""
+    from deepksoc.errors import ModelFileError
+    from deepksoc.models.io import safe_torch_load
+
+    if not path.is_file():
+        raise ModelFileError(f"train.resume: no such checkpoint {path}")
+    hp = safe_torch_load(path, "checkpoint").get("hyper_parameters", {})
+    keys = ("state_dim", "input_dim", "latent_dim", "width", "depth", "constant", "horizon")
+    differ = {k: (hp.get(k), module.hparams[k]) for k in keys if hp.get(k) != module.hparams[k]}
+    if differ:
+        detail = ", ".join(f"{k}: checkpoint {a!r} vs this run {b!r}" for k, (a, b) in differ.items())
+        raise ModelFileError(f"train.resume: {path} was trained with other settings ({detail}); "
+                             f"resume with the run's own config")
 
 
 def _flat_hparams(cfg) -> dict:

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from deepksoc import data as datasets
 from deepksoc.errors import ConfigError
 
 
 class Windows(Dataset):
+    """Windows (η_s..η_{s+H}, u_s..u_{s+H-1}); indexing with a 1-D tensor of window indices
+    returns a whole batch in one gather (the DataLoader then runs with ``batch_size=None``)."""
+
     def __init__(self, eta, u, horizon: int, stride: int = 1):
         self.eta, self.u, self.H = eta, u, horizon
         T = u.shape[1]
@@ -28,8 +31,39 @@ class Windows(Dataset):
         return self.index.shape[0]
 
     def __getitem__(self, i):
+        if isinstance(i, torch.Tensor):
+            t, s = self.index[i].unbind(-1)
+            steps = s[:, None] + torch.arange(self.H + 1)
+            return self.eta[t[:, None], steps], self.u[t[:, None], steps[:, :-1]]
         t, s = (int(v) for v in self.index[i])
         return self.eta[t, s : s + self.H + 1], self.u[t, s : s + self.H]
+
+
+class BatchIndices(Sampler):
+    """Batches of window indices; shuffled with a generator seeded by ``seed + epoch``.
+
+    Lightning calls ``set_epoch`` before every epoch, so the order of epoch k does not
+    depend on how many epochs this process has run: a run resumed from ``last.ckpt``
+    sees the same batches as one never interrupted, and ends at the same weights.
+    """
+
+    def __init__(self, n: int, batch_size: int, shuffle: bool, seed: int = 0):
+        self.n, self.batch_size, self.shuffle, self.seed = n, batch_size, shuffle, seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return -(-self.n // self.batch_size)
+
+    def __iter__(self):
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+            order = torch.randperm(self.n, generator=g)
+        else:
+            order = torch.arange(self.n)
+        yield from order.split(self.batch_size)
 
 
 def _segments(eta, u, length: int):
@@ -84,10 +118,11 @@ class WindowDataModule(L.LightningDataModule):
         self.val_set = Windows(self.val_eta, self.val_u, self.horizon, self.stride)
 
     def train_dataloader(self):
-        g = torch.Generator().manual_seed(self.seed + 1)
-        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, generator=g,
-                          num_workers=self.num_workers, drop_last=False)
+        return self._loader(self.train_set, self.batch_size, shuffle=True)
 
     def val_dataloader(self):
-        return DataLoader(self.val_set, batch_size=max(self.batch_size, 1024), shuffle=False,
-                          num_workers=self.num_workers)
+        return self._loader(self.val_set, max(self.batch_size, 1024), shuffle=False)
+
+    def _loader(self, windows: Windows, batch_size: int, shuffle: bool) -> DataLoader:
+        sampler = BatchIndices(len(windows), batch_size, shuffle, seed=self.seed + 1)
+        return DataLoader(windows, sampler=sampler, batch_size=None, num_workers=self.num_workers)

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import lightning as L
 import torch
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from deepksoc._atomic import atomic_write
 from deepksoc.models import losses
 from deepksoc.models.deep import DeepKoopman
 
@@ -61,3 +63,14 @@ class KoopmanModule(L.LightningModule):
         max_epochs = max(1, int(self.trainer.max_epochs or 1)) if self.trainer else 1
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max_epochs)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Checkpoints written through :func:`deepksoc._atomic.atomic_write` (temporary file,
+    fsync, rename): a run killed while saving leaves the previous ``last.ckpt`` intact,
+    never a truncated one that ``--resume`` would choke on."""
+
+    def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+        if storage_options is not None:
+            raise TypeError("AtomicCheckpointIO takes no storage_options")
+        atomic_write(path, lambda fh: torch.save(checkpoint, fh))

@@ -28,21 +28,27 @@ def step_weights(horizon: int, discount: float, dtype=torch.float64) -> Tensor:
 
 def rollout_losses(model, eta: Tensor, u: Tensor, weights: Tensor) -> dict[str, Tensor]:
     """eta (B, H+1, d), u (B, H, m) -> {'prediction', 'latent', 'per_step' (H,)}."""
-    d = model.eta_dim
+    d, n_lat = model.eta_dim, model.latent_dim
     psi = model.encode(eta[:, 0])
-    target = model.encode(eta[:, 1:])  # (B, H, N)
-    A_t, B_t = model.A.T, model.B.T
-    scale = model.eta_std
-    pred_terms, latent_terms = [], []
-    for k in range(u.shape[1]):
-        psi = psi @ A_t + u[:, k] @ B_t
-        pred_terms.append((((psi[:, :d] - eta[:, k + 1]) / scale) ** 2).mean())
-        lat = psi[:, d : d + model.latent_dim] - target[:, k, d : d + model.latent_dim]
-        latent_terms.append((lat**2).mean() if lat.numel() else psi.new_zeros(()))
-    per_step = torch.stack(pred_terms)
+    A_t = model.A.T
+    # every step's input term in one product; unbind (not indexing) so that the backward
+    # pass stacks the H gradients once instead of scattering each into a zero tensor
+    drive = (u @ model.B.T).unbind(1)
+    # the loop holds only the recursion; the errors are taken on the stacked rollout at once
+    rolled = []
+    for drive_k in drive:
+        psi = psi @ A_t + drive_k
+        rolled.append(psi)
+    rolled = torch.stack(rolled, 1)  # (B, H, N)
+    per_step = (((rolled[..., :d] - eta[:, 1:]) / model.eta_std) ** 2).mean((0, 2))
+    if n_lat:
+        target = model.features(eta[:, 1:])  # (B, H, latent)
+        latent = ((rolled[..., d : d + n_lat] - target) ** 2).mean((0, 2))
+    else:
+        latent = per_step.new_zeros(per_step.shape)
     return {
         "prediction": (weights * per_step).sum(),
-        "latent": (weights * torch.stack(latent_terms)).sum(),
+        "latent": (weights * latent).sum(),
         "per_step": per_step.detach(),
     }
 
@@ -67,6 +73,10 @@ def stabilisability_loss(model, margin: float = 0.01, iters: int = 30) -> Tensor
     if c is not None:
         keep = [i for i in range(A.shape[0]) if i != c]
         A, B = A[keep][:, keep], B[keep]
+    with torch.no_grad():  # the usual case, a pair stabilisable with margin, costs no backward
+        K = riccati_gain(A, B, iters)
+        if float(torch.linalg.eigvals(A - B @ K).abs().max()) < 1.0 - margin:
+            return A.new_zeros(())  # exactly zero, and so is its gradient
     K = riccati_gain(A, B, iters)
     rho = torch.linalg.eigvals(A - B @ K).abs().max()
     return torch.relu(rho - (1.0 - margin)) ** 2

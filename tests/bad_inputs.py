@@ -1,0 +1,535 @@
+"""The catalogue of bad inputs: every way each entry point's input can be wrong, the typed
+error it must raise, and a pattern its message must match (the bad thing named).
+
+``tests/test_bad_inputs.py`` runs every case; ``scripts/error_catalogue.py`` runs them too
+and writes ``docs/errors.md`` (one row per case, with the message actually raised), which
+a test keeps in step with this list.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+import subprocess
+import sys
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from deepksoc import data, design, ekf, info_state, models, policies, simulate, systems
+from deepksoc.cli import design as design_cli
+from deepksoc.cli import evaluate as evaluate_cli
+from deepksoc.cli import fit as fit_cli
+from deepksoc.cli import simulate as simulate_cli
+from deepksoc.cli import train as train_cli
+from deepksoc.config import compose
+from deepksoc.errors import (
+    ConfigError,
+    CovarianceError,
+    DatasetError,
+    DesignError,
+    FilterDivergenceError,
+    ModelFileError,
+    NonFiniteError,
+    ShapeError,
+    UndetectableError,
+    UnknownNameError,
+    UnstabilisableError,
+)
+
+F64 = torch.float64
+
+
+class CLIExit(Exception):
+    """A command-line run that exited non-zero; the message is the end of its stderr."""
+
+
+@dataclass(frozen=True)
+class Case:
+    entry: str          # the entry point
+    wrong: str          # what is wrong with the input
+    error: type         # the error it must raise
+    match: str          # regex the message must match
+    call: Callable      # call(ws) -> raises
+
+
+class Workspace:
+    """Files the cases break or feed in, built on first use in ``root``."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.paper = systems.make("paper")
+        self.linear = systems.make("linear")
+
+    def path(self, name: str) -> Path:
+        return self.root / name
+
+    @cached_property
+    def dataset(self) -> Path:
+        path = self.path("paper.npz")
+        simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
+                                                   "compile=false", f"out={path}"]))
+        return path
+
+    @cached_property
+    def linear_dataset(self) -> Path:
+        path = self.path("linear.npz")
+        simulate_cli.generate(compose("simulate", ["system=linear", "data=many", "data.n_traj=20",
+                                                   "data.horizon=12", "compile=false", f"out={path}"]))
+        return path
+
+    def _model_with_gain(self, dataset: Path, name: str) -> Path:
+        path, _ = fit_cli.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}"]))
+        design_cli.design(compose("design", [f"model_path={path}"]))
+        return path
+
+    @cached_property
+    def dmd(self) -> Path:
+        return self._model_with_gain(self.dataset, "dmd.pt")
+
+    @cached_property
+    def linear_dmd(self) -> Path:
+        return self._model_with_gain(self.linear_dataset, "linear-dmd.pt")
+
+    @cached_property
+    def checkpoint(self) -> Path:
+        """A KoopmanModule checkpoint as Lightning writes one (no training needed)."""
+        import lightning
+
+        from deepksoc.models.lightning_module import KoopmanModule
+
+        module = KoopmanModule(state_dim=3, input_dim=1, latent_dim=2, width=4)
+        path = self.path("deep.ckpt")
+        torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                    "pytorch-lightning_version": lightning.__version__}, path)
+        return path
+
+    def copy(self, src: Path, name: str, edit: Callable[[bytes], bytes] = lambda b: b) -> Path:
+        out = self.path(name)
+        out.write_bytes(edit(src.read_bytes()))
+        return out
+
+    def rewrite_npz(self, src: Path, name: str, edit: Callable[[dict, dict], None]) -> Path:
+        """A copy of dataset ``src`` with arrays/metadata changed by ``edit(arrays, meta)``."""
+        import json
+
+        with np.load(src, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        meta = json.loads(bytes(arrays.pop("__meta__")).decode())
+        edit(arrays, meta)
+        out = self.path(name)
+        with open(out, "wb") as fh:
+            np.savez(fh, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+        return out
+
+    def cli(self, module: str, *overrides: str) -> None:
+        done = subprocess.run([sys.executable, "-m", module, *overrides,
+                               f"hydra.run.dir={self.path('hydra')}"],
+                              capture_output=True, text=True, timeout=300)
+        if done.returncode != 0:
+            lines = [ln.strip() for ln in done.stderr.splitlines() if ln.strip()]
+            ours = [ln for ln in lines if ln.startswith("deepksoc.errors.")]
+            # a deepksoc error ends a traceback; a Hydra composition error is a few lines alone
+            raise CLIExit(f"exit {done.returncode}: {ours[-1] if ours else ' '.join(lines[:3])}")
+
+
+# --- helpers building inputs ------------------------------------------------------------
+
+def _batch(B=2, n=3):
+    mean = torch.zeros(B, n, dtype=F64)
+    cov = torch.eye(n, dtype=F64).repeat(B, 1, 1)
+    u = torch.zeros(B, 1, dtype=F64)
+    return mean, cov, u
+
+
+def _step(**change):
+    def call(ws):
+        mean, cov, u = _batch()
+        args = {"mean": mean, "cov": cov, "u": u, "y": None}
+        for k, f in change.items():
+            args[k] = f(args[k])
+        ekf.step(ws.paper, args["mean"], args["cov"], args["u"], args["y"])
+    return call
+
+
+def _set(index, value):
+    def f(t):
+        t = t.clone()
+        t[index] = value
+        return t
+    return f
+
+
+def _not_pd(cov):
+    cov = cov.clone()
+    cov[1] = torch.diag(torch.tensor([1.0, -1.0, 1.0], dtype=F64))
+    return cov
+
+
+def _asym(cov):
+    cov = cov.clone()
+    cov[0, 0, 1] = 0.5
+    return cov
+
+
+def _diverging_step(ws):
+    # a valid filter whose prediction overflows: x+ = A x with |x| ~ 1e300
+    system = systems.make("linear", A=[[1e10, 0.0], [0.0, 0.5]])
+    mean = torch.tensor([[1.0, 0.0], [1e300, 0.0]], dtype=F64)
+    cov = torch.eye(2, dtype=F64).repeat(2, 1, 1)
+    ekf.step(system, mean, cov, torch.zeros(2, 1, dtype=F64))
+
+
+def _lqr(A=None, B=None, Q=None, R=None, **kw):
+    def call(ws):
+        a = torch.tensor([[1.2, 0.3], [0.0, 0.8]], dtype=F64) if A is None else torch.as_tensor(A, dtype=F64)
+        b = torch.tensor([[0.0], [1.0]], dtype=F64) if B is None else torch.as_tensor(B, dtype=F64)
+        q = torch.eye(2, dtype=F64) if Q is None else torch.as_tensor(Q, dtype=F64)
+        r = torch.eye(1, dtype=F64) if R is None else torch.as_tensor(R, dtype=F64)
+        design.lqr(a, b, q, r, **kw)
+    return call
+
+
+def _unstabilisable_dmd(ws) -> Path:
+    """A DMD model file whose lifted A has a mode at 1.5 that B cannot reach."""
+    m = models.load_model(ws.dmd)
+    A, B = m.A.clone(), m.B.clone()
+    A[0, :] = 0.0
+    A[:, 0] = 0.0
+    A[0, 0] = 1.5
+    B[0] = 0.0
+    bad = models.DMDModel(3, 1, observables=m.observables, constant=m.constant, A=A, B=B)
+    return models.save_model(bad, ws.path("unstabilisable.pt"))
+
+
+def _train(ws, *overrides):
+    cfg = compose("train", [f"train.data_path={ws.dataset}", "trainer=debug", "model.horizon=3",
+                            "model.latent_dim=2", "model.width=4", *overrides])
+    train_cli.train(cfg, run_dir=ws.path("train"))
+
+
+def _evaluate(ws, *overrides):
+    cfg = compose("evaluate", ["eval.n_seeds=2", "eval.horizon=5", "eval.progress=false",
+                               "compile=false", *overrides])
+    evaluate_cli.run(cfg, out_dir=ws.path("eval"))
+
+
+def _simulate(ws, *overrides):
+    simulate_cli.generate(compose("simulate", ["data.n_traj=2", "data.horizon=3", "compile=false",
+                                               f"out={ws.path('sim.npz')}", *overrides]))
+
+
+class _Evil:
+    """Unpickling this runs code: it would create the file named by its argument."""
+
+    def __init__(self, target: str):
+        self.target = target
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.target),))
+
+
+def _evil_model(ws):
+    target = ws.path("pwned")
+    path = ws.path("evil.pt")
+    torch.save({"format": "deepksoc-model", "payload": _Evil(str(target))}, path)
+    try:
+        models.load_model(path)
+    finally:
+        assert not target.exists(), "the payload ran"
+
+
+def _evil_dataset(ws):
+    target = ws.path("pwned-data")
+    path = ws.path("evil.npz")
+    buf = io.BytesIO()
+    pickle.dump(_Evil(str(target)), buf)
+    np.savez(path, __meta__=np.array([_Evil(str(target))], dtype=object))
+    try:
+        data.load(path)
+    finally:
+        assert not target.exists(), "the payload ran"
+
+
+def _truncate(frac):
+    return lambda b: b[: int(len(b) * frac)]
+
+
+def _flip(offset_frac):
+    def edit(b):
+        b = bytearray(b)
+        i = int(len(b) * offset_frac)
+        b[i] ^= 0xFF
+        return bytes(b)
+    return edit
+
+
+def _flip_array_byte(ws, name):
+    """Flip one byte inside the stored 'eta' array of a dataset (the zip stays valid)."""
+    def edit(arrays, meta):
+        a = arrays["eta"].copy()
+        a.reshape(-1).view(np.uint8)[100] ^= 0x01
+        arrays["eta"] = a
+    return ws.rewrite_npz(ws.dataset, name, edit)
+
+
+def _flip_model_tensor(ws):
+    blob = torch.load(ws.dmd, weights_only=True)
+    blob["state"]["_A"][0, 0] += 1e-9
+    path = ws.path("flipped-model.pt")
+    torch.save(blob, path)
+    return path
+
+
+def _other_version_model(ws):
+    blob = torch.load(ws.dmd, weights_only=True)
+    blob["format_version"] = 99
+    path = ws.path("v99-model.pt")
+    torch.save(blob, path)
+    return path
+
+
+def _gain_of_other_model(ws):
+    model = ws.copy(ws.dmd, "other.pt")
+    other = models.load_model(ws.linear_dmd)
+    models.save_model(other, model)  # a different model under the name the gain expects
+    ws.copy(models.gain_path_for(ws.dmd), "other.gain.pt")
+    policies.load(model)
+
+
+def _foreign_zip(ws):
+    path = ws.path("foreign.npz")
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("hello.txt", "not numpy")
+    data.load(path)
+
+
+CASES: list[Case] = [
+    # ekf.step -----------------------------------------------------------------------
+    Case("ekf.step", "mean with an extra dimension", ShapeError, r"mean: expected shape \(\*, 3\)",
+         _step(mean=lambda m: m[..., None])),
+    Case("ekf.step", "cov of another batch size", ShapeError, r"cov: expected shape \(2, 3, 3\)",
+         _step(cov=lambda c: c[:1])),
+    Case("ekf.step", "u of the wrong input dimension", ShapeError, r"u: expected shape \(2, 1\)",
+         _step(u=lambda u: torch.zeros(2, 2, dtype=F64))),
+    Case("ekf.step", "y of the wrong output dimension", ShapeError, r"y: expected shape \(2, 1\)",
+         _step(y=lambda y: torch.zeros(2, 3, dtype=F64))),
+    Case("ekf.step", "NaN in the mean", NonFiniteError, r"mean: contains NaN or inf at index \(1, 2\)",
+         _step(mean=_set((1, 2), float("nan")))),
+    Case("ekf.step", "inf in u", NonFiniteError, r"u: contains NaN or inf", _step(u=_set((0, 0), float("inf")))),
+    Case("ekf.step", "NaN in y", NonFiniteError, r"y: contains NaN or inf",
+         _step(y=lambda y: torch.full((2, 1), float("nan"), dtype=F64))),
+    Case("ekf.step", "NaN in cov", NonFiniteError, r"cov: contains NaN or inf",
+         _step(cov=_set((0, 1, 1), float("nan")))),
+    Case("ekf.step", "non-symmetric cov", CovarianceError, r"cov\[0\].*symmetric", _step(cov=_asym)),
+    Case("ekf.step", "cov not positive definite (one trajectory)", CovarianceError,
+         r"cov\[1\].*positive definite", _step(cov=_not_pd)),
+    Case("ekf.step", "prediction overflows (diverging filter)", FilterDivergenceError,
+         r"1 of 2 trajectories: trajectories \[1\]", _diverging_step),
+    # info_state ---------------------------------------------------------------------
+    Case("info_state.encode", "mean and cov of different batch shapes", ShapeError, r"do not match",
+         lambda ws: info_state.encode(torch.zeros(2, 3, dtype=F64), torch.eye(3, dtype=F64).repeat(3, 1, 1))),
+    Case("info_state.encode", "NaN in cov", NonFiniteError, r"encode: cov: contains NaN",
+         lambda ws: info_state.encode(torch.zeros(3, dtype=F64), torch.full((3, 3), float("nan"), dtype=F64))),
+    Case("info_state.encode", "cov not positive definite (batch index named)", CovarianceError,
+         r"cov\[1\] is not positive definite",
+         lambda ws: info_state.encode(torch.zeros(2, 3, dtype=F64), _not_pd(torch.eye(3, dtype=F64).repeat(2, 1, 1)))),
+    Case("info_state.decode", "η of a length no state dimension gives", ShapeError, r"8",
+         lambda ws: info_state.decode(torch.zeros(8, dtype=F64))),
+    Case("info_state.decode", "NaN in η", NonFiniteError, r"decode: eta: contains NaN",
+         lambda ws: info_state.decode(torch.full((9,), float("nan"), dtype=F64))),
+    Case("info_state.cost_weight", "Q not positive semi-definite", CovarianceError, r"Q: must be positive semi-definite",
+         lambda ws: info_state.cost_weight(-torch.eye(3, dtype=F64))),
+    Case("info_state.cost_weight", "Q not symmetric", CovarianceError, r"Q.*symmetric",
+         lambda ws: info_state.cost_weight(torch.tensor([[1.0, 1.0], [0.0, 1.0]], dtype=F64))),
+    Case("info_state.cost_weight", "negative uncertainty weight", CovarianceError, r"uncertainty_weight",
+         lambda ws: info_state.cost_weight(torch.eye(3, dtype=F64), -1.0)),
+    # design.lqr ---------------------------------------------------------------------
+    Case("design.lqr", "A not square", ShapeError, r"A: expected a square matrix", _lqr(A=[[1.0, 0.0]])),
+    Case("design.lqr", "B with the wrong number of rows", ShapeError, r"B: expected shape \(2, m\)",
+         _lqr(B=[[1.0], [0.0], [0.0]])),
+    Case("design.lqr", "Q of the wrong size", ShapeError, r"Q: expected shape \(2, 2\)", _lqr(Q=torch.eye(3))),
+    Case("design.lqr", "R of the wrong size", ShapeError, r"R: expected shape \(1, 1\)", _lqr(R=torch.eye(2))),
+    Case("design.lqr", "NaN in A", NonFiniteError, r"A", _lqr(A=[[float("nan"), 0.0], [0.0, 1.0]])),
+    Case("design.lqr", "Q not positive semi-definite", CovarianceError, r"Q: must be positive semi-definite",
+         _lqr(Q=[[1.0, 0.0], [0.0, -1.0]])),
+    Case("design.lqr", "Q not symmetric", CovarianceError, r"Q.*symmetric", _lqr(Q=[[1.0, 0.5], [0.0, 1.0]])),
+    Case("design.lqr", "R not positive definite (zero)", CovarianceError, r"R: must be positive definite",
+         _lqr(R=[[0.0]])),
+    Case("design.lqr", "discount outside (0, 1]", ConfigError, r"discount must be in \(0, 1\]", _lqr(discount=1.5)),
+    Case("design.lqr", "unstabilisable (A, B)", UnstabilisableError, r"not stabilisable: the mode λ = 1\.5",
+         _lqr(A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]])),
+    Case("design.lqr", "undetectable (A, Q^1/2)", UndetectableError, r"not detectable: the mode λ = 1\.2",
+         _lqr(A=[[1.2, 0.0], [0.0, 0.5]], B=[[1.0], [1.0]], Q=[[0.0, 0.0], [0.0, 1.0]])),
+    Case("design.lqr", "nearly unstabilisable: absurd gain", DesignError, r"absurd design: max \|K\|",
+         _lqr(A=[[3.0, 0.0], [0.0, 0.5]], B=[[1e-6], [1.0]])),
+    Case("design.lqr", "constant coordinate whose row is not [e_c, 0]", DesignError, r"declared constant",
+         _lqr(constant_index=0)),
+    Case("design.lqr", "constant index out of range", ShapeError, r"constant_index 5", _lqr(constant_index=5)),
+    # systems ------------------------------------------------------------------------
+    Case("systems.make", "unknown system name", UnknownNameError, r"unknown system 'nosuch'.*registered",
+         lambda ws: systems.make("nosuch")),
+    Case("systems.make", "mistyped parameter", ConfigError, r"unknown key\(s\) \['procss_var'\]",
+         lambda ws: systems.make("paper", procss_var=0.1)),
+    Case("systems.make", "negative noise variance", CovarianceError, r"process",
+         lambda ws: systems.make("paper", process_var=-0.1)),
+    Case("systems.make", "A of the wrong shape", ConfigError, r"A: expected shape \(3, 3\), got \(1, 1\)", lambda ws: systems.make("paper", A=[[1.0]])),
+    # simulate (library) ---------------------------------------------------------------
+    Case("simulate.rollout", "u of the wrong shape", ShapeError, r"u",
+         lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 5, dtype=F64))),
+    Case("simulate.rollout", "NaN in u", NonFiniteError, r"u",
+         lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.full((2, 5, 1), float("nan"), dtype=F64))),
+    Case("simulate.rollout", "Σ0 not positive definite", CovarianceError, r"cov0\[1\]",
+         lambda ws: simulate.rollout(ws.paper, _batch()[0], _not_pd(_batch()[1]), torch.zeros(2, 5, 1, dtype=F64))),
+    # simulate (entry point) -----------------------------------------------------------
+    Case("simulate", "zero trajectories", ConfigError, r"data.n_traj", lambda ws: _simulate(ws, "data.n_traj=0")),
+    Case("simulate", "negative horizon", ConfigError, r"data.horizon", lambda ws: _simulate(ws, "data.horizon=-1")),
+    Case("simulate", "negative seed", ConfigError, r"data.seed", lambda ws: _simulate(ws, "data.seed=-3")),
+    Case("simulate", "negative input std", ConfigError, r"std", lambda ws: _simulate(ws, "data.input.std=-1")),
+    Case("simulate", "initial covariance range with low > high", ConfigError, r"low",
+         lambda ws: _simulate(ws, "data.initial_cov.low=3", "data.initial_cov.high=1")),
+    Case("simulate", "mistyped key", ConfigError, r"n_trj", lambda ws: _simulate(ws, "data.n_trj=3")),
+    Case("simulate", "ill-typed value", ConfigError, r"data.n_traj", lambda ws: _simulate(ws, "data.n_traj=abc")),
+    Case("simulate", "unknown system", ConfigError, r"system/nosuch|nosuch", lambda ws: _simulate(ws, "system=nosuch")),
+    Case("simulate", "mistyped system parameter", ConfigError, r"procss_var",
+         lambda ws: _simulate(ws, "system.procss_var=1")),
+    Case("simulate", "compile mode not true/false/auto", ConfigError, r"compile",
+         lambda ws: _simulate(ws, "compile=sometimes")),
+    Case("python -m deepksoc.simulate", "mistyped key on the command line", CLIExit, r"n_trj",
+         lambda ws: ws.cli("deepksoc.simulate", "data.n_trj=3")),
+    # deepksoc.data.load ---------------------------------------------------------------
+    Case("data.load", "no such file", DatasetError, r"no such dataset file", lambda ws: data.load(ws.path("none.npz"))),
+    Case("data.load", "not a zip/npz at all", DatasetError, r"unreadable or truncated",
+         lambda ws: data.load(ws.copy(ws.dataset, "text.npz", lambda b: b"hello"))),
+    Case("data.load", "a zip without deepksoc metadata", DatasetError, r"not a deepksoc dataset", _foreign_zip),
+    Case("data.load", "truncated file", DatasetError, r"unreadable or truncated",
+         lambda ws: data.load(ws.copy(ws.dataset, "trunc.npz", _truncate(0.6)))),
+    Case("data.load", "bit-flipped array (zip intact)", DatasetError, r"checksum mismatch in array 'eta'",
+         lambda ws: data.load(_flip_array_byte(ws, "flip.npz"))),
+    Case("data.load", "another format version", DatasetError, r"format version 0.*regenerate",
+         lambda ws: data.load(ws.rewrite_npz(ws.dataset, "v0.npz",
+                                             lambda a, m: m.__setitem__("format_version", 0)))),
+    Case("data.load", "arrays that disagree with the metadata", DatasetError, r"array 'u' has shape",
+         lambda ws: data.load(ws.rewrite_npz(ws.dataset, "short.npz",
+                                             lambda a, m: a.__setitem__("u", a["u"][:, :-1])))),
+    Case("data.load", "a pickle payload (code) inside", DatasetError, r"unreadable", _evil_dataset),
+    # models.load_model / policies.load ------------------------------------------------
+    Case("models.load_model", "no such file", ModelFileError, r"no such model file",
+         lambda ws: models.load_model(ws.path("none.pt"))),
+    Case("models.load_model", "truncated model file", ModelFileError, r"truncated, corrupted",
+         lambda ws: models.load_model(ws.copy(ws.dmd, "trunc.pt", _truncate(0.5)))),
+    Case("models.load_model", "corrupted parameters (checksum)", ModelFileError, r"checksum mismatch",
+         lambda ws: models.load_model(_flip_model_tensor(ws))),
+    Case("models.load_model", "another model format version", ModelFileError, r"format version 99",
+         lambda ws: models.load_model(_other_version_model(ws))),
+    Case("models.load_model", "a pickle payload (code) inside", ModelFileError, r"contain code", _evil_model),
+    Case("models.load_model", "a dataset passed as a model", ModelFileError, r"cannot be read as a model",
+         lambda ws: models.load_model(ws.dataset)),
+    Case("models.load_model", "checkpoint of another model class", ModelFileError, r"another model class",
+         lambda ws: (torch.save({"state_dict": {}, "hyper_parameters": {"lr": 1}}, ws.path("x.ckpt")),
+                     models.load_model(ws.path("x.ckpt")))),
+    Case("models.load_model", "truncated checkpoint", ModelFileError, r"truncated, corrupted",
+         lambda ws: models.load_model(ws.copy(ws.checkpoint, "trunc.ckpt", _truncate(0.5)))),
+    Case("policies.load", "no such model", ModelFileError, r"no such model file",
+         lambda ws: policies.load(ws.path("none.pt"))),
+    Case("policies.load", "model without a designed gain", ModelFileError, r"run the design step",
+         lambda ws: policies.load(ws.copy(ws.dmd, "nogain.pt"))),
+    Case("policies.load", "gain designed for another model", ModelFileError, r"designed for another model",
+         _gain_of_other_model),
+    Case("policies.load", "gain file truncated", ModelFileError, r"gain",
+         lambda ws: (ws.copy(ws.dmd, "tg.pt"),
+                     ws.copy(models.gain_path_for(ws.dmd), "tg.gain.pt", _truncate(0.5)),
+                     policies.load(ws.path("tg.pt")))),
+    # design (entry point) -------------------------------------------------------------
+    Case("design", "model_path not given", ConfigError, r"required value\(s\) not set: model_path",
+         lambda ws: design_cli.design(compose("design", []))),
+    Case("design", "model file missing", ModelFileError, r"no such model file",
+         lambda ws: design_cli.design(compose("design", [f"model_path={ws.path('none.pt')}"]))),
+    Case("design", "unstabilisable lifted model", UnstabilisableError, r"not stabilisable.*1\.5",
+         lambda ws: design_cli.design(compose("design", [f"model_path={_unstabilisable_dmd(ws)}"]))),
+    Case("design", "unknown weighting", ConfigError, r"design/nosuch|nosuch",
+         lambda ws: compose("design", ["design=nosuch"])),
+    Case("design", "R not positive definite", CovarianceError, r"R",
+         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", "design.R=[[0.0]]"]))),
+    Case("design", "negative uncertainty weight", CovarianceError, r"uncertainty_weight",
+         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}",
+                                                         "design.uncertainty_weight=-1"]))),
+    # fit (DMD entry point) ------------------------------------------------------------
+    Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: fit_cli.fit(compose("fit", []))),
+    Case("fit", "unknown observable", ConfigError, r"model.observables: unknown \['cube'\]",
+         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model.observables=[cube]"]))),
+    Case("fit", "dataset missing", DatasetError, r"no such dataset file",
+         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.path('none.npz')}"]))),
+    # train (entry point) --------------------------------------------------------------
+    Case("train", "DMD model group given to the trainer", ConfigError, r"kind|observables",
+         lambda ws: _train(ws, "model=dmd")),
+    Case("train", "horizon longer than the trajectories", ConfigError, r"model.horizon=50 exceeds",
+         lambda ws: _train(ws, "model.horizon=50")),
+    Case("train", "validation fraction outside (0, 1)", ConfigError, r"train.val_fraction",
+         lambda ws: _train(ws, "train.val_fraction=1.5")),
+    Case("train", "zero batch size", ConfigError, r"batch_size", lambda ws: _train(ws, "train.batch_size=0")),
+    Case("train", "unknown activation", ConfigError, r"model.activation: unknown 'swish'",
+         lambda ws: _train(ws, "model.activation=swish")),
+    Case("train", "negative latent size", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=-1")),
+    Case("train", "mistyped key", ConfigError, r"latnt_dim", lambda ws: _train(ws, "model.latnt_dim=4")),
+    Case("train", "ill-typed value", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=abc")),
+    Case("train", "dataset of another system (η dimension)", ConfigError, r"dimension 5.*needs 9",
+         lambda ws: _train(ws, f"train.data_path={ws.linear_dataset}")),
+    Case("train", "dataset file missing", DatasetError, r"no such dataset file",
+         lambda ws: _train(ws, f"train.data_path={ws.path('none.npz')}")),
+    Case("train", "resume from a missing checkpoint", ModelFileError, r"train.resume: no such checkpoint",
+         lambda ws: _train(ws, f"train.resume={ws.path('none.ckpt')}")),
+    Case("train", "resume from a checkpoint of other settings", ModelFileError, r"latent_dim: checkpoint 2 vs",
+         lambda ws: _train(ws, f"train.resume={ws.checkpoint}", "model.latent_dim=3")),
+    Case("python -m deepksoc.train", "mistyped key on the command line", CLIExit, r"latnt_dim",
+         lambda ws: ws.cli("deepksoc.train", "model.latnt_dim=4")),
+    # evaluate (entry point) -----------------------------------------------------------
+    Case("evaluate", "unknown policy", ConfigError, r"eval.policies: unknown policy 'greedy'",
+         lambda ws: _evaluate(ws, "eval.policies=[greedy]")),
+    Case("evaluate", "zero seeds", ConfigError, r"n_seeds", lambda ws: _evaluate(ws, "eval.n_seeds=0")),
+    Case("evaluate", "zero horizon", ConfigError, r"horizon", lambda ws: _evaluate(ws, "eval.horizon=0")),
+    Case("evaluate", "unknown initial-state rule", ConfigError, r"x0", lambda ws: _evaluate(ws, "eval.x0=random")),
+    Case("evaluate", "Q not positive semi-definite", CovarianceError, r"Q",
+         lambda ws: _evaluate(ws, "eval.Q=[[-1,0,0],[0,1,0],[0,0,1]]")),
+    Case("evaluate", "mistyped key", ConfigError, r"n_seed\b", lambda ws: _evaluate(ws, "eval.n_seed=3")),
+    Case("evaluate", "model file missing", ModelFileError, r"no such model file",
+         lambda ws: _evaluate(ws, f"eval.model={ws.path('none.pt')}")),
+    Case("evaluate", "model of another system (dimension mismatch)", ConfigError,
+         r"state dimension 2, system 'paper' has 3", lambda ws: _evaluate(ws, f"eval.model={ws.linear_dmd}")),
+    Case("evaluate", "checkpoint of another system (dimension mismatch)", ConfigError, r"state dimension 2",
+         lambda ws: _evaluate(ws, f"eval.model={_linear_checkpoint(ws)}")),
+    Case("python -m deepksoc.evaluate", "model file missing on the command line", CLIExit, r"no such model file",
+         lambda ws: ws.cli("deepksoc.evaluate", f"eval.model={ws.path('none.pt')}")),
+]
+
+
+def _linear_checkpoint(ws) -> Path:
+    """A deep checkpoint of the 2-state linear system, with its gain designed."""
+    import lightning
+
+    from deepksoc.models.lightning_module import KoopmanModule
+
+    module = KoopmanModule(state_dim=2, input_dim=1, latent_dim=2, width=4)
+    with torch.no_grad():
+        module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
+        module.model.B_z.fill_(1.0)
+    path = ws.path("linear-deep.ckpt")
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    design_cli.design(compose("design", [f"model_path={path}"]))
+    return path
+
+
+def message_of(case: Case, ws: Workspace) -> str:
+    """Run ``case`` and return the message of the error it raised (AssertionError if none,
+    or if it is of another type)."""
+    try:
+        case.call(ws)
+    except case.error as exc:
+        return str(exc)
+    raise AssertionError(f"{case.entry}: {case.wrong}: no {case.error.__name__} raised")

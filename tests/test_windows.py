@@ -1,0 +1,56 @@
+import torch
+
+from deepksoc import data
+from deepksoc.data.windows import BatchIndices, WindowDataModule, Windows
+
+
+def _dataset(tmp_path, paper, n_traj=10, T=12):
+    from deepksoc import simulate
+
+    g = torch.Generator().manual_seed(0)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        paper, n_traj, T, input_signal=simulate.GaussianInput(0.5),
+        initial_mean=simulate.GaussianMean(2.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        generator=g)
+    r = simulate.rollout(paper, mean0, cov0, u, compile=False)
+    return data.save(tmp_path / "d.npz", r.eta, r.u, {"seed": 0})
+
+
+def test_split_is_by_trajectory_and_seeded(tmp_path, paper):
+    path = _dataset(tmp_path, paper)
+    a = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=3)
+    b = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=3)
+    c = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=4)
+    for dm in (a, b, c):
+        dm.setup("fit")
+    assert set(a.train_traj.tolist()).isdisjoint(a.val_traj.tolist())
+    assert sorted(a.train_traj.tolist() + a.val_traj.tolist()) == list(range(10))
+    assert torch.equal(a.val_traj, b.val_traj) and not torch.equal(a.val_traj, c.val_traj)
+    ds = data.load(path)
+    # every validation window comes from a held-out trajectory, none from a training one
+    val_eta = torch.cat([eta for eta, _ in a.val_dataloader()])
+    for w in val_eta[:, 0]:
+        hits = (ds.eta == w).all(-1).any(-1).nonzero().flatten().tolist()
+        assert set(hits) <= set(a.val_traj.tolist())
+
+
+def test_batch_gather_equals_item_by_item(tmp_path, paper):
+    ds = data.load(_dataset(tmp_path, paper))
+    w = Windows(ds.eta, ds.u, horizon=5, stride=2)
+    idx = torch.tensor([0, 3, 7, len(w) - 1])
+    eta, u = w[idx]
+    for j, i in enumerate(idx.tolist()):
+        e_i, u_i = w[i]
+        assert torch.equal(eta[j], e_i) and torch.equal(u[j], u_i)
+    assert eta.shape == (4, 6, 9) and u.shape == (4, 5, 1)
+
+
+def test_epoch_order_depends_only_on_seed_and_epoch():
+    a, b = BatchIndices(50, 8, shuffle=True, seed=1), BatchIndices(50, 8, shuffle=True, seed=1)
+    a.set_epoch(3)
+    list(b)  # a process that already ran other epochs ...
+    b.set_epoch(3)  # ... sees the same order for epoch 3
+    assert [x.tolist() for x in a] == [x.tolist() for x in b]
+    b.set_epoch(4)
+    assert [x.tolist() for x in a] != [x.tolist() for x in b]
+    assert sorted(torch.cat(list(a)).tolist()) == list(range(50)) and len(a) == 7
