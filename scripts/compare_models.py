@@ -10,7 +10,7 @@
 * Closed loop: CE-LQR, SOC-LQR (DMD), SOC-LQR (deep), full information; evaluation
   seeds 10000.. (true x0 = 0), medians and 95% bootstrap intervals.
 * --tune: for each model, the design's uncertainty weight w is chosen among
-  {0.25, 0.5, 1, 2, 4} by median realised cost on validation seeds 20000.. (distinct from
+  {0.25, 0.5, 1, 2, 4} (``--weights``) by median realised cost on validation seeds 20000.. (distinct from
   the reported ones) with a Hydra sweep of the evaluator,
       python -m deepksoc.evaluate -m eval.uncertainty_weight=0.25,0.5,1,2,4 eval.seed=20000 ...
   then both tuned designs are evaluated on the reported seeds.
@@ -36,7 +36,8 @@ WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
 METRICS = ["realised_cost", "wide_sense_cost", "estimation_error", "frac_observable"]
 
 
-def heldout(meta: dict, n_traj: int, horizon: int, system):
+def heldout(meta: dict, n_traj: int, horizon: int, system, input_scale: float = 1.0):
+    """Fresh CE trajectories of the training data's settings (seed + 1), the inputs scaled."""
     d = meta["data"]
     g = torch.Generator().manual_seed(int(d["seed"]) + 1)
     mean0, cov0, u = simulate.sample_ce_inputs(
@@ -45,7 +46,7 @@ def heldout(meta: dict, n_traj: int, horizon: int, system):
         initial_mean=simulate.GaussianMean(d["initial_mean"]["std"]),
         initial_cov=simulate.DiagUniformCov(d["initial_cov"]["low"], d["initial_cov"]["high"]),
         generator=g)
-    r = simulate.rollout(system, mean0, cov0, u)
+    r = simulate.rollout(system, mean0, cov0, u * input_scale)
     return r.eta.contiguous(), r.u
 
 
@@ -68,6 +69,14 @@ def closed_loop_windows(system, policy, n_seeds: int, starts, H: int):
     return ce.eta, ce.u
 
 
+def paired(ev, deep: str, dmd: str) -> str:
+    """Per-seed realised-cost difference deep − DMD (common random numbers: same noise per seed)."""
+    d = ev.column(deep, "realised_cost") - ev.column(dmd, "realised_cost")
+    med, lo, hi = evaluate.bootstrap_median(d)
+    return (f"paired, per seed: realised_cost deep − DMD median {med:+.3g} [{lo:+.3g}, {hi:+.3g}]; "
+            f"deep lower on {np.mean(d[np.isfinite(d)] < 0):.0%} of the seeds")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", required=True)
@@ -76,6 +85,8 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=1000)
     ap.add_argument("--tune", action="store_true")
     ap.add_argument("--val-seeds", type=int, default=50)
+    ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS),
+                    help="the grid of uncertainty weights w the tuning sweep tries")
     args = ap.parse_args()
     system = systems.make("paper")
     ds = datasets.load(args.data)
@@ -91,6 +102,14 @@ def main() -> None:
     for H in (10, 30, 50):
         a, b = prediction_error(dmd, eta_h, u_h, std, H), prediction_error(deep, eta_h, u_h, std, H)
         print(f"| {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
+
+    print("\n## The same held-out starts, the inputs scaled (0: autonomous CE dynamics)\n")
+    print("| input scale | H = 10 deep / DMD | H = 30 | H = 50 |\n|---:|---:|---:|---:|")
+    for scale in (0.0, 0.5, 1.0):
+        eta_s, u_s = heldout(ds.meta, 200, 60, system, input_scale=scale)
+        ratios = [prediction_error(deep, eta_s, u_s, std, H) / prediction_error(dmd, eta_s, u_s, std, H)
+                  for H in (10, 30, 50)]
+        print(f"| {scale} | " + " | ".join(f"{r:.2f}" for r in ratios) + " |")
 
     K = design.ce_gain(system).K
     soc_dmd = policies.SOCLQR(dmd, design.design_lifted(dmd, "paper").K)
@@ -116,6 +135,7 @@ def main() -> None:
     ev = table({**base, "soc_lqr_dmd": soc(dmd, 1.0), "soc_lqr_deep": soc(deep, 1.0)}, 10_000,
                args.seeds)
     print(evaluate.summary_table(ev, METRICS))
+    print("\n" + paired(ev, "soc_lqr_deep", "soc_lqr_dmd"))
     if not args.tune:
         return
     tmp = Path(tempfile.mkdtemp(prefix="deepksoc-tune-"))
@@ -125,7 +145,7 @@ def main() -> None:
                      {"weighting": "paper", "Q": "identity", "R": "identity",
                       "uncertainty_weight": 1.0, "discount": None}, dmd_path)
     sweep = [sys.executable, "-m", "deepksoc.evaluate", "-m",
-             "eval.uncertainty_weight=" + ",".join(str(w) for w in WEIGHTS),
+             "eval.uncertainty_weight=" + ",".join(str(w) for w in args.weights),
              "eval.seed=20000", f"eval.n_seeds={args.val_seeds}", f"eval.horizon={args.horizon}",
              "eval.policies=[]", f"+eval.models.dmd={dmd_path}", f"+eval.models.deep={args.ckpt}",
              "eval.progress=false", f"hydra.sweep.dir={tmp / 'sweep'}"]
@@ -134,7 +154,7 @@ def main() -> None:
     subprocess.run(sweep, check=True, capture_output=True, text=True)
     print("| w | DMD realised (median) | deep realised (median) |\n|---:|---:|---:|")
     best = {}
-    for job, w in enumerate(WEIGHTS):
+    for job, w in enumerate(args.weights):
         with open(tmp / "sweep" / str(job) / "results.csv") as fh:
             rows = list(csv.DictReader(fh))
         row = {name: float(np.nanmedian([float(r["realised_cost"]) for r in rows
@@ -147,6 +167,7 @@ def main() -> None:
     ev = table({**base, "soc_lqr_dmd_tuned": soc(dmd, best["dmd"][0]),
                 "soc_lqr_deep_tuned": soc(deep, best["deep"][0])}, 10_000, args.seeds)
     print(evaluate.summary_table(ev, METRICS))
+    print("\n" + paired(ev, "soc_lqr_deep_tuned", "soc_lqr_dmd_tuned"))
 
 
 if __name__ == "__main__":
