@@ -8,8 +8,6 @@ a test keeps in step with this list.
 
 from __future__ import annotations
 
-import io
-import pickle
 import subprocess
 import sys
 import zipfile
@@ -247,8 +245,6 @@ def _evil_model(ws):
 def _evil_dataset(ws):
     target = ws.path("pwned-data")
     path = ws.path("evil.npz")
-    buf = io.BytesIO()
-    pickle.dump(_Evil(str(target)), buf)
     np.savez(path, __meta__=np.array([_Evil(str(target))], dtype=object))
     try:
         data.load(path)
@@ -307,6 +303,23 @@ def _foreign_zip(ws):
     with zipfile.ZipFile(path, "w") as z:
         z.writestr("hello.txt", "not numpy")
     data.load(path)
+
+
+def _linear_checkpoint(ws) -> Path:
+    """A deep checkpoint of the 2-state linear system, with its gain designed."""
+    import lightning
+
+    from deepksoc.models.lightning_module import KoopmanModule
+
+    module = KoopmanModule(state_dim=2, input_dim=1, latent_dim=2, width=4)
+    with torch.no_grad():
+        module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
+        module.model.B_z.fill_(1.0)
+    path = ws.path("linear-deep.ckpt")
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    design_cli.design(compose("design", [f"model_path={path}"]))
+    return path
 
 
 CASES: list[Case] = [
@@ -506,23 +519,6 @@ CASES: list[Case] = [
     Case("python -m deepksoc.evaluate", "model file missing on the command line", CLIExit, r"no such model file",
          lambda ws: ws.cli("deepksoc.evaluate", f"eval.model={ws.path('none.pt')}")),
 ]
-
-
-def _linear_checkpoint(ws) -> Path:
-    """A deep checkpoint of the 2-state linear system, with its gain designed."""
-    import lightning
-
-    from deepksoc.models.lightning_module import KoopmanModule
-
-    module = KoopmanModule(state_dim=2, input_dim=1, latent_dim=2, width=4)
-    with torch.no_grad():
-        module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
-        module.model.B_z.fill_(1.0)
-    path = ws.path("linear-deep.ckpt")
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
-    design_cli.design(compose("design", [f"model_path={path}"]))
-    return path
 
 
 def message_of(case: Case, ws: Workspace) -> str:
