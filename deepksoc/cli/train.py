@@ -78,9 +78,9 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     trainer = L.Trainer(**plain(cfg.trainer), logger=logger, default_root_dir=str(run_dir),
                         plugins=[AtomicCheckpointIO()],
                         callbacks=[checkpoint, LearningRateMonitor(logging_interval="epoch")])
-    start = time.perf_counter()
     if t.resume:
         _check_resumable(Path(t.resume), module)
+    start = time.perf_counter()
     trainer.fit(module, datamodule=dm, ckpt_path=t.resume)
     seconds = time.perf_counter() - start
     if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
