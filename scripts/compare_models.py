@@ -26,11 +26,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import closed_loop_data
 import numpy as np
 import torch
 
 from deepksoc import data as datasets
-from deepksoc import design, evaluate, info_state, models, policies, simulate, systems
+from deepksoc import design, evaluate, models, policies, simulate, systems
 
 WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
 METRICS = ["realised_cost", "wide_sense_cost", "estimation_error", "frac_observable"]
@@ -39,6 +40,12 @@ METRICS = ["realised_cost", "wide_sense_cost", "estimation_error", "frac_observa
 def heldout(meta: dict, n_traj: int, horizon: int, system, input_scale: float = 1.0):
     """Fresh CE trajectories of the training data's settings (seed + 1), the inputs scaled."""
     d = meta["data"]
+    if d.get("name") == "closed_loop":  # scripts/closed_loop_data.py: the same recipe, seed + 1
+        eta, u, _ = closed_loop_data.generate(
+            system, policies.load(d["policy_model"]), loops=max(1, n_traj // d["n_starts"]),
+            first=d["first"], every=d["every"], n_starts=d["n_starts"], horizon=horizon,
+            explore=d["explore"] * input_scale, seed=int(d["seed"]) + 1)
+        return eta, u
     g = torch.Generator().manual_seed(int(d["seed"]) + 1)
     mean0, cov0, u = simulate.sample_ce_inputs(
         system, n_traj, horizon,
@@ -55,18 +62,6 @@ def prediction_error(model, eta, u, std, H) -> float:
         pred = model.predict(eta[:, 0], u[:, :H])
     err = ((pred[:, 1:] - eta[:, 1 : H + 1]) / std) ** 2
     return float(err.mean().sqrt())
-
-
-def closed_loop_windows(system, policy, n_seeds: int, starts, H: int):
-    """η at the given steps of SOC-LQR closed loops (the states the controller visits), with
-    the CE-mode continuation over H steps under the inputs the closed loop applied."""
-    noise = evaluate.seed_noise(system, range(30_000, 30_000 + n_seeds), max(starts) + H, x0="zero")
-    run = simulate.closed_loop(system, policy, noise)
-    eta0 = torch.cat([run.eta[:, k] for k in starts])
-    u = torch.cat([run.u[:, k : k + H] for k in starts])
-    mean0, cov0 = info_state.decode(eta0)
-    ce = simulate.rollout(system, mean0, cov0, u, compile=False)
-    return ce.eta, ce.u
 
 
 def paired(ev, deep: str, dmd: str) -> str:
@@ -113,10 +108,11 @@ def main() -> None:
 
     K = design.ce_gain(system).K
     soc_dmd = policies.SOCLQR(dmd, design.design_lifted(dmd, "paper").K)
-    eta_c, u_c = closed_loop_windows(system, soc_dmd, 100, (100, 200, 300), 50)
+    eta_c, u_c, _ = closed_loop_data.generate(system, soc_dmd, loops=100, first=100, every=100,
+                                              n_starts=3, horizon=50, explore=0.0, seed=30)
     print("\n## The same, from the states the closed loop visits\n")
-    print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD, w = 1) closed loops, x0 = 0; CE-mode")
-    print("continuation under the inputs the closed loop applied)\n")
+    print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD, w = 1) closed loops, seeds 70000..,")
+    print("x0 = 0; continued in CE mode under the same policy; scripts/closed_loop_data.py)\n")
     print("| H | DMD | deep | deep / DMD |\n|---:|---:|---:|---:|")
     for H in (10, 30, 50):
         a, b = prediction_error(dmd, eta_c, u_c, std, H), prediction_error(deep, eta_c, u_c, std, H)
