@@ -85,6 +85,7 @@ def test_killed_simulate_leaves_nothing_loadable_and_a_rerun_is_identical(tmp_pa
             with pytest.raises(DatasetError):
                 data.load(part)
             part.unlink()
+    print(f"simulate: {killed} of {KILLS} kills landed before the process finished")
     assert killed >= 1
     _run(_python_m("deepksoc.simulate", *args, f"out={target}"))
     again = data.load(target)
@@ -165,6 +166,7 @@ def test_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_comple
                 assert len(list(csv.DictReader(fh))) == n_rows
         for part in _parts(out):
             part.unlink()
+    print(f"evaluate: {killed} of {KILLS} kills landed before the process finished")
     assert killed >= 1
     _run(_python_m("deepksoc.evaluate", *args))
     with open(results) as fh:
