@@ -253,8 +253,8 @@ def cost_matrices(model, weighting: str, Q, R, uncertainty_weight: float = 1.0):
                'reference' — w·I on vech(L) only (the authors' code), 0 elsewhere.
     """
     n, N = model.state_dim, model.lifted_dim
-    Qx = weight_matrix("Q", Q, n)
-    Rm = weight_matrix("R", R, model.input_dim)
+    Qx = weight_matrix("design.Q", Q, n)
+    Rm = weight_matrix("design.R", R, model.input_dim, definite=True)
     d = info_state.eta_dim(n)
     if weighting == "paper":
         block = info_state.cost_weight(Qx, uncertainty_weight)
@@ -270,15 +270,18 @@ def cost_matrices(model, weighting: str, Q, R, uncertainty_weight: float = 1.0):
     return Qpsi, Rm
 
 
-def weight_matrix(name: str, value, size: int) -> Tensor:
-    """A cost weight from config: None or 'identity' -> I, a scalar -> s·I, else a (size, size) matrix."""
+def weight_matrix(name: str, value, size: int, definite: bool = False) -> Tensor:
+    """A cost weight from config: None or 'identity' -> I, a scalar -> s·I, else a (size, size)
+    matrix; checked symmetric and positive semi-definite (definite: positive definite), with
+    ``name`` (the config key, e.g. ``eval.Q``) in the message."""
     if value is None or (isinstance(value, str) and value == "identity"):
         return torch.eye(size, dtype=torch.float64)
     t = checks.as_tensor(name, value, torch.float64)
     if t.dim() == 0:
         t = t * torch.eye(size, dtype=torch.float64)
     if t.shape != (size, size):
-        raise ShapeError(f"design.{name}: expected shape ({size}, {size}), got {tuple(t.shape)}")
+        raise ShapeError(f"{name}: expected shape ({size}, {size}), got {tuple(t.shape)}")
+    (checks.spd_matrix if definite else checks.psd_matrix)(name, t)
     return t
 
 
@@ -303,7 +306,7 @@ def ce_gain(system, Q=None, R=None) -> LQRResult:
     u0 = torch.zeros(1, m, dtype=system.dtype)
     A = system.jac_f(x0, u0)[0]
     B = system.jac_f_u(x0, u0)[0]
-    return lqr(A, B, weight_matrix("Q", Q, n), weight_matrix("R", R, m))
+    return lqr(A, B, weight_matrix("Q", Q, n), weight_matrix("R", R, m, definite=True))
 
 
 if __name__ == "__main__":  # pragma: no cover - exercised through the CLI tests

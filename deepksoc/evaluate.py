@@ -139,7 +139,7 @@ def evaluate(
     if not policies:
         raise ConfigError("eval: no policies to evaluate")
     Qm = weight_matrix("Q", Q, system.state_dim)
-    Rm = weight_matrix("R", R, system.input_dim)
+    Rm = weight_matrix("R", R, system.input_dim, definite=True)
     seeds = list(range(seed, seed + n_seeds))
     noise = seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
     rows, diverged, traces = [], {}, {}

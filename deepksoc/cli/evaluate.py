@@ -59,6 +59,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     require_complete(cfg, "deepksoc.evaluate")
     system = systems.from_config(cfg.system)
     e = cfg.eval
+    # checked here so that a bad weight is named by its key before any policy is built
+    design.weight_matrix("eval.Q", plain(e.Q), system.state_dim)
+    design.weight_matrix("eval.R", plain(e.R), system.input_dim, definite=True)
     pols = build_policies(system, cfg)
     out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
