@@ -205,6 +205,22 @@ def _unstabilisable_dmd(ws) -> Path:
     return models.save_model(bad, ws.path("unstabilisable.pt"))
 
 
+def _undetectable_dmd(ws) -> Path:
+    """A DMD model with one extra observable (Ψ = [η, elu(η), 1]) whose coordinate 9 is an
+    unstable mode (1.5) that the input drives but nothing feeds back into η: the paper's cost,
+    which weights the η block only, never sees it."""
+    N = 9 + 9 + 1
+    A = torch.zeros(N, N, dtype=F64)
+    A[:9, :9] = 0.5 * torch.eye(9, dtype=F64)
+    A[9, 9] = 1.5
+    A[10:18, 10:18] = 0.5 * torch.eye(8, dtype=F64)
+    A[N - 1, N - 1] = 1.0
+    B = torch.zeros(N, 1, dtype=F64)
+    B[:18] = 1.0
+    bad = models.DMDModel(3, 1, observables=["elu"], constant=True, A=A, B=B)
+    return models.save_model(bad, ws.path("undetectable.pt"))
+
+
 def _train(ws, *overrides):
     cfg = compose("train", [f"train.data_path={ws.dataset}", "trainer=debug", "model.horizon=3",
                             "model.latent_dim=2", "model.width=4", *overrides])
@@ -465,6 +481,9 @@ CASES: list[Case] = [
          lambda ws: design_cli.design(compose("design", [f"model_path={ws.path('none.pt')}"]))),
     Case("design", "unstabilisable lifted model", UnstabilisableError, r"not stabilisable.*1\.5",
          lambda ws: design_cli.design(compose("design", [f"model_path={_unstabilisable_dmd(ws)}"]))),
+    Case("design", "undetectable lifted model (an unstable mode the cost never sees)", UndetectableError,
+         r"not detectable: the mode λ = 1\.5",
+         lambda ws: design_cli.design(compose("design", [f"model_path={_undetectable_dmd(ws)}"]))),
     Case("design", "unknown weighting", ConfigError, r"design/nosuch|nosuch",
          lambda ws: compose("design", ["design=nosuch"])),
     Case("design", "R not positive definite", CovarianceError, r"design.R: must be positive definite",
