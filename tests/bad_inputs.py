@@ -97,15 +97,10 @@ class Workspace:
     @cached_property
     def checkpoint(self) -> Path:
         """A KoopmanModule checkpoint as Lightning writes one (no training needed)."""
-        import lightning
-
         from deepksoc.models.lightning_module import KoopmanModule
 
-        module = KoopmanModule(state_dim=3, input_dim=1, latent_dim=2, width=4)
-        path = self.path("deep.ckpt")
-        torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                    "pytorch-lightning_version": lightning.__version__}, path)
-        return path
+        return _save_checkpoint(KoopmanModule(state_dim=3, input_dim=1, latent_dim=2, width=4),
+                                self.path("deep.ckpt"))
 
     def copy(self, src: Path, name: str, edit: Callable[[bytes], bytes] = lambda b: b) -> Path:
         out = self.path(name)
@@ -137,6 +132,15 @@ class Workspace:
 
 
 # --- helpers building inputs ------------------------------------------------------------
+
+def _save_checkpoint(module, path: Path) -> Path:
+    """The checkpoint layout Lightning writes, without a Trainer."""
+    import lightning
+
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    return path
+
 
 def _batch(B=2, n=3):
     mean = torch.zeros(B, n, dtype=F64)
@@ -323,17 +327,13 @@ def _foreign_zip(ws):
 
 def _linear_checkpoint(ws) -> Path:
     """A deep checkpoint of the 2-state linear system, with its gain designed."""
-    import lightning
-
     from deepksoc.models.lightning_module import KoopmanModule
 
     module = KoopmanModule(state_dim=2, input_dim=1, latent_dim=2, width=4)
     with torch.no_grad():
         module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
         module.model.B_z.fill_(1.0)
-    path = ws.path("linear-deep.ckpt")
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
+    path = _save_checkpoint(module, ws.path("linear-deep.ckpt"))
     design_cli.design(compose("design", [f"model_path={path}"]))
     return path
 

@@ -12,11 +12,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from deepksoc import data
 from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import config_dir
+from deepksoc.config import compose
 from deepksoc.errors import DatasetError
 
 KILLS = 3  # kill points per entry point: one when its output starts being written, two at random
@@ -94,16 +93,11 @@ def test_killed_simulate_leaves_nothing_loadable_and_a_rerun_is_identical(tmp_pa
 
 # --- train ------------------------------------------------------------------------------
 
-def _sim_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return compose(config_name="simulate", overrides=list(overrides))
-
-
 @pytest.fixture(scope="module")
 def train_data(tmp_path_factory):
     path = tmp_path_factory.mktemp("data") / "d.npz"
-    simulate_cli.generate(_sim_cfg("data=many", "data.n_traj=200", "data.horizon=30",
-                                   "compile=false", f"out={path}"))
+    simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=200", "data.horizon=30",
+                                                "compile=false", f"out={path}"]))
     return path
 
 
