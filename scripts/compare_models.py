@@ -79,6 +79,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=200)
     ap.add_argument("--horizon", type=int, default=1000)
     ap.add_argument("--tune", action="store_true")
+    ap.add_argument("--prediction-only", action="store_true",
+                    help="stop after the prediction tables (a quick screen of a training run)")
     ap.add_argument("--val-seeds", type=int, default=50)
     ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS),
                     help="the grid of uncertainty weights w the tuning sweep tries")
@@ -106,6 +108,8 @@ def main() -> None:
                   for H in (10, 30, 50)]
         print(f"| {scale} | " + " | ".join(f"{r:.2f}" for r in ratios) + " |")
 
+    if args.prediction_only:
+        return
     K = design.ce_gain(system).K
     soc_dmd = policies.SOCLQR(dmd, design.design_lifted(dmd, "paper").K)
     eta_c, u_c, _ = closed_loop_data.generate(system, soc_dmd, loops=100, first=100, every=100,

@@ -62,6 +62,25 @@ def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
     assert out["gain"].is_file()
 
 
+def test_float32_training_reads_back_in_float64(tmp_path, tiny_data):
+    """trainer.precision=32-true trains float32 parameters (not silently float64), and the
+    design reads the best checkpoint back as a float64 model with the very same weights."""
+    import torch
+
+    from deepksoc import models
+    from deepksoc.models.io import safe_torch_load
+
+    cfg = _compose("train", *TINY, f"train.data_path={tiny_data}", "trainer=debug",
+                   "trainer.precision=32-true")
+    out = train_cli.train(cfg, run_dir=tmp_path)
+    state = safe_torch_load(out["best"], "checkpoint")["state_dict"]
+    assert {v.dtype for v in state.values() if v.is_floating_point()} == {torch.float32}
+    model = models.load_model(out["best"])
+    assert model.A.dtype == torch.float64
+    assert torch.equal(model.A_z, state["model.A_z"].double())
+    assert out["gain"].is_file()
+
+
 def _run(args, tmp_path, timeout=240):
     return subprocess.run([sys.executable, "-m", "deepksoc.train", *args,
                            f"hydra.sweep.dir={tmp_path / 'multi'}", f"hydra.run.dir={tmp_path / 'run'}"],

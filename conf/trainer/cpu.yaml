@@ -2,7 +2,7 @@
 accelerator: cpu
 devices: 1
 strategy: auto
-precision: 64-true     # the filter, the model and the design are in float64
+precision: 64-true     # 32-true trains float32 parameters (faster); design reads them in float64
 max_epochs: 30
 deterministic: true
 enable_progress_bar: true

@@ -22,6 +22,8 @@ from deepksoc.config import config_dir, plain, require_complete
 from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError
 
+DOUBLE_PRECISION = ("64-true", "64", "double")
+
 
 def dataset_path(cfg: DictConfig) -> Path:
     """``train.data_path`` if given, else the configured dataset, generated once and reused."""
@@ -71,6 +73,11 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         riccati_iters=int(m.riccati_iters), lr=float(m.lr), weight_decay=float(m.weight_decay))
     if m.init_from_dmd:
         module.model.init_from_dmd(models.fit_dmd(dm.train_eta, dm.train_u, ridge=1e-9))
+    if str(cfg.trainer.precision) not in DOUBLE_PRECISION:
+        # Lightning itself converts the module for 64-true; every other setting (32-true,
+        # the mixed and half ones) expects float32 parameters. The saved model is read
+        # back in float64 for the design either way.
+        module.float()
     ckpt_dir = run_dir / "checkpoints"
     checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/multistep",
                                  mode="min", save_last=True)

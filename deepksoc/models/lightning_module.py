@@ -29,7 +29,8 @@ class KoopmanModule(L.LightningModule):
         self.register_buffer("weights", losses.step_weights(horizon, discount), persistent=False)
 
     def _losses(self, batch):
-        eta, u = batch
+        # datasets are float64; a run at trainer.precision=32-true trains in float32
+        eta, u = (t.to(self.dtype) for t in batch)
         out = losses.rollout_losses(self.model, eta, u, self.weights.to(eta))
         out["stabilisability"] = losses.stabilisability_loss(
             self.model, self.hparams.stab_margin, self.hparams.riccati_iters)

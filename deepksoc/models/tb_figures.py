@@ -36,12 +36,12 @@ def log_epoch_figures(module) -> None:
     dm = getattr(module.trainer, "datamodule", None)
     if dm is None or getattr(dm, "val_eta", None) is None:
         return
-    eta, u = dm.val_eta[:1].to(module.device), dm.val_u[:1].to(module.device)
+    eta, u = (t[:1].to(module.device, module.dtype) for t in (dm.val_eta, dm.val_u))
     H = min(u.shape[1], 100)
     with torch.no_grad():
-        pred = module.model.predict(eta[:, 0], u[:, :H])[0].cpu()
+        pred = module.model.predict(eta[:, 0], u[:, :H])[0].cpu().double()
     n = module.model.state_dim
-    true = eta[0, : H + 1].cpu()
+    true = eta[0, : H + 1].cpu().double()
 
     def tr(e):
         from deepksoc import info_state
