@@ -4,9 +4,11 @@
         --data data/paper_many_N2000_T100_seed0.npz [--seeds 200] [--tune]
 
 * DMD (Ψ = [η; 1]) is fitted to the same training dataset as the deep model.
-* Prediction: held-out CE trajectories (a fresh dataset, seed 1 of the same data
-  settings), η rolled from η_0 with the lifted A, B only; RMS error of η normalised by the
-  training std, over steps 1..H, for H = 10, 30, 50.
+* Prediction: 2000 held-out CE trajectories (``--heldout``; a fresh dataset, seed 1 of the
+  same data settings; 200 leave the H = 50 ratio uncertain by about ±0.02), η rolled from
+  η_0 with the lifted A, B only; RMS error of η normalised by the training std, over steps
+  1..H, for H = 10, 30, 50. ``scripts/prediction_floor.py`` gives the best error any lifted
+  linear model can reach on the same trajectories.
 * Closed loop: CE-LQR, SOC-LQR (DMD), SOC-LQR (deep), full information; evaluation
   seeds 10000.. (true x0 = 0), medians and 95% bootstrap intervals.
 * --tune: for each model, the design's uncertainty weight w is chosen among
@@ -78,6 +80,8 @@ def main() -> None:
     ap.add_argument("--data", required=True)
     ap.add_argument("--seeds", type=int, default=200)
     ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--heldout", type=int, default=2000,
+                    help="held-out CE trajectories for the prediction tables")
     ap.add_argument("--tune", action="store_true")
     ap.add_argument("--prediction-only", action="store_true",
                     help="stop after the prediction tables (a quick screen of a training run)")
@@ -92,9 +96,9 @@ def main() -> None:
     t_dmd = time.perf_counter() - start
     deep = models.load_model(args.ckpt)
     std = deep.eta_std
-    eta_h, u_h = heldout(ds.meta, 200, 60, system)
+    eta_h, u_h = heldout(ds.meta, args.heldout, 60, system)
     print(f"training data {args.data}: {ds.n_traj} x {ds.horizon}; DMD fit {t_dmd:.2f} s\n")
-    print("## Multi-step η prediction, held-out CE trajectories (normalised RMS)\n")
+    print(f"## Multi-step η prediction, {args.heldout} held-out CE trajectories (normalised RMS)\n")
     print("| H | DMD | deep | deep / DMD |\n|---:|---:|---:|---:|")
     for H in (10, 30, 50):
         a, b = prediction_error(dmd, eta_h, u_h, std, H), prediction_error(deep, eta_h, u_h, std, H)
@@ -103,7 +107,7 @@ def main() -> None:
     print("\n## The same held-out starts, the inputs scaled (0: autonomous CE dynamics)\n")
     print("| input scale | H = 10 deep / DMD | H = 30 | H = 50 |\n|---:|---:|---:|---:|")
     for scale in (0.0, 0.5, 1.0):
-        eta_s, u_s = heldout(ds.meta, 200, 60, system, input_scale=scale)
+        eta_s, u_s = heldout(ds.meta, args.heldout, 60, system, input_scale=scale)
         ratios = [prediction_error(deep, eta_s, u_s, std, H) / prediction_error(dmd, eta_s, u_s, std, H)
                   for H in (10, 30, 50)]
         print(f"| {scale} | " + " | ".join(f"{r:.2f}" for r in ratios) + " |")

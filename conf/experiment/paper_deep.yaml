@@ -1,7 +1,7 @@
 # @package _global_
 # The deep model of the README's "Deep Koopman vs DMD" section: the paper's plant, many short
-# CE trajectories, H = 40 with equal step weights, 32 learned observables, 70 epochs
-# (about 8 minutes on a 2-core CPU).
+# CE trajectories, H = 40 with equal step weights, 32 learned observables from a 4 × 64 MLP,
+# 70 epochs in float32 (about 8 minutes on a 2-core CPU; the design reads it in float64).
 defaults:
   - override /data: many
   - override /model: deep
@@ -10,9 +10,11 @@ data:
   horizon: 100
 model:
   latent_dim: 32
+  depth: 4
   horizon: 40
   discount: 1.0
 train:
   stride: 2
 trainer:
   max_epochs: 70
+  precision: 32-true
