@@ -516,6 +516,8 @@ CASES: list[Case] = [
          lambda ws: _train(ws, f"train.data_path={ws.linear_dataset}")),
     Case("train", "dataset file missing", DatasetError, r"no such dataset file",
          lambda ws: _train(ws, f"train.data_path={ws.path('none.npz')}")),
+    Case("train", "half-precision parameters", ConfigError, r"trainer.precision=16-true keeps A and B",
+         lambda ws: _train(ws, "trainer.precision=16-true")),
     Case("train", "resume from a missing checkpoint", ModelFileError, r"train.resume: no such checkpoint",
          lambda ws: _train(ws, f"train.resume={ws.path('none.ckpt')}")),
     Case("train", "resume from a checkpoint of other settings", ModelFileError, r"latent_dim: checkpoint 2 vs",

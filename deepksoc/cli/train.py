@@ -22,7 +22,8 @@ from deepksoc.config import config_dir, plain, require_complete
 from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError
 
-DOUBLE_PRECISION = ("64-true", "64", "double")
+DOUBLE_PRECISION = ("64-true", "64")  # Lightning's spellings of float64
+HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed settings)
 
 
 def dataset_path(cfg: DictConfig) -> Path:
@@ -73,7 +74,12 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         riccati_iters=int(m.riccati_iters), lr=float(m.lr), weight_decay=float(m.weight_decay))
     if m.init_from_dmd:
         module.model.init_from_dmd(models.fit_dmd(dm.train_eta, dm.train_u, ridge=1e-9))
-    if str(cfg.trainer.precision) not in DOUBLE_PRECISION:
+    precision = str(cfg.trainer.precision)
+    if precision in HALF_PRECISION:
+        raise ConfigError(f"trainer.precision={precision} keeps A and B in half precision, which "
+                          f"the stabilisability loss (Riccati solves, eigenvalues) cannot use; "
+                          f"use 64-true, 32-true or a mixed setting (16-mixed, bf16-mixed)")
+    if precision not in DOUBLE_PRECISION:
         # Lightning itself converts the module for 64-true; every other setting (32-true,
         # the mixed and half ones) expects float32 parameters. The saved model is read
         # back in float64 for the design either way.
