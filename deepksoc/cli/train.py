@@ -80,9 +80,9 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                           f"the stabilisability loss (Riccati solves, eigenvalues) cannot use; "
                           f"use 64-true, 32-true or a mixed setting (16-mixed, bf16-mixed)")
     if precision not in DOUBLE_PRECISION:
-        # Lightning itself converts the module for 64-true; every other setting (32-true,
-        # the mixed and half ones) expects float32 parameters. The saved model is read
-        # back in float64 for the design either way.
+        # Lightning itself converts the module for 64-true; 32-true and the mixed settings
+        # expect float32 parameters. The saved model is read back in float64 for the design
+        # either way.
         module.float()
     ckpt_dir = run_dir / "checkpoints"
     checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/multistep",
