@@ -59,11 +59,15 @@ def heldout(meta: dict, n_traj: int, horizon: int, system, input_scale: float = 
     return r.eta.contiguous(), r.u
 
 
-def prediction_error(model, eta, u, std, H) -> float:
+def per_step_error(model, eta, u, std, H) -> torch.Tensor:
+    """Mean squared error of the normalised η at steps 1..H, η rolled from η_0: (H,)."""
     with torch.no_grad():
         pred = model.predict(eta[:, 0], u[:, :H])
-    err = ((pred[:, 1:] - eta[:, 1 : H + 1]) / std) ** 2
-    return float(err.mean().sqrt())
+    return (((pred[:, 1:] - eta[:, 1 : H + 1]) / std) ** 2).mean((0, 2))
+
+
+def prediction_error(model, eta, u, std, H) -> float:
+    return float(per_step_error(model, eta, u, std, H).mean().sqrt())
 
 
 def paired(ev, deep: str, dmd: str) -> str:

@@ -101,9 +101,7 @@ def main() -> None:
                 for name, dep in (("linear in u", False), ("state-dependent input", True))}
 
     def model_steps(m):
-        with torch.no_grad():
-            pred = m.predict(eta_h[:, 0], u_h[:, :H])
-        return (((pred[:, 1:] - eta_h[:, 1 : H + 1]) / std) ** 2).mean((0, 2))
+        return compare_models.per_step_error(m, eta_h, u_h, std, H)
 
     rows = {"DMD": model_steps(dmd)}
     rows.update({f"deep {c}": model_steps(m) for c, m in zip(args.ckpt, deeps, strict=True)})
