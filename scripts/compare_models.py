@@ -59,6 +59,15 @@ def heldout(meta: dict, n_traj: int, horizon: int, system, input_scale: float = 
     return r.eta.contiguous(), r.u
 
 
+def load_deep(path):
+    """The deep model of a training checkpoint; anything else is refused by name."""
+    model = models.load_model(path)
+    if model.kind != "deep":
+        raise SystemExit(f"--ckpt {path}: a {model.kind} model; pass the best.ckpt of a "
+                         f"python -m deepksoc.train run (DMD is fitted here from --data)")
+    return model
+
+
 def per_step_error(model, eta, u, std, H) -> torch.Tensor:
     """Mean squared error of the normalised η at steps 1..H, η rolled from η_0: (H,)."""
     with torch.no_grad():
@@ -98,7 +107,7 @@ def main() -> None:
     start = time.perf_counter()
     dmd = models.fit_dmd(ds.eta, ds.u)
     t_dmd = time.perf_counter() - start
-    deep = models.load_model(args.ckpt)
+    deep = load_deep(args.ckpt)
     std = deep.eta_std
     eta_h, u_h = heldout(ds.meta, args.heldout, 60, system)
     print(f"training data {args.data}: {ds.n_traj} x {ds.horizon}; DMD fit {t_dmd:.2f} s\n")

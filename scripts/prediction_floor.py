@@ -83,7 +83,7 @@ def main() -> None:
     system = systems.make("paper")
     ds = datasets.load(args.data)
     dmd = models.fit_dmd(ds.eta, ds.u)
-    deeps = [models.load_model(c) for c in args.ckpt]
+    deeps = [compare_models.load_deep(c) for c in args.ckpt]
     mean, std = deeps[0].eta_mean, deeps[0].eta_std
     H = 50
     eta_h, u_h = compare_models.heldout(ds.meta, args.heldout, H + 10, system)
