@@ -33,6 +33,13 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], mode: str
     return path
 
 
+def is_partial(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is the temporary file of a write that never finished (its name is
+    ``.<target>.*.part``): loaders refuse it even when its content happens to be complete."""
+    name = Path(path).name
+    return name.startswith(".") and name.endswith(".part")
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -14,14 +14,33 @@ _ENV = "DEEPKSOC_CONFIG_DIR"
 
 
 def config_dir() -> Path:
-    """The ``conf/`` folder: ``$DEEPKSOC_CONFIG_DIR`` if set, else the repository's."""
-    path = Path(os.environ.get(_ENV, Path(__file__).resolve().parents[1] / "conf"))
+    """The ``conf/`` folder: ``$DEEPKSOC_CONFIG_DIR`` if set, else the one shipped inside the
+    package (``deepksoc/conf``, package data: found by an installed wheel as by a checkout)."""
+    path = Path(os.environ.get(_ENV, Path(__file__).resolve().parent / "conf"))
     if not (path / "system").is_dir():
         raise ConfigError(
-            f"config folder {path} has no system/ group; install deepksoc from its repository "
-            f"(pip install -e .) or set {_ENV} to a folder holding deepksoc's conf/"
+            f"config folder {path} has no system/ group; set {_ENV} to a folder holding a copy "
+            f"of deepksoc's conf/ (or reinstall deepksoc: its configs ship with the package)"
         )
     return path
+
+
+def build(option: str, **kwargs: Any) -> Any:
+    """The object of one config file, e.g. ``build("model/dmd")`` (a partial of ``fit_dmd``),
+    ``build("data/paper.input")`` (a node inside one): a Python caller gets the configured
+    component without restating its settings. ``kwargs`` replace keys of that node or add the
+    constructor's run-time arguments (an unknown one is refused by the class it builds).
+    """
+    file, _, node = option.partition(".")
+    path = config_dir() / f"{file}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"no config {file}.yaml under {config_dir()}")
+    cfg = OmegaConf.load(path)
+    for key in filter(None, node.split(".")):
+        if key not in cfg:
+            raise ConfigError(f"{file}.yaml has no key {key!r}")
+        cfg = cfg[key]
+    return instantiate(cfg, option, **kwargs)
 
 
 def instantiate(cfg: DictConfig | dict, what: str, **kwargs: Any) -> Any:
@@ -60,7 +79,7 @@ def compose(config_name: str, overrides=()) -> DictConfig:
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from deepksoc.cli import schemas
+    from deepksoc import schemas
 
     schemas.register()
     try:
@@ -80,3 +99,14 @@ def require_complete(cfg: DictConfig, command: str) -> None:
             f"{command}: required value(s) not set: {', '.join(missing)}; give them on the "
             f"command line, e.g. python -m {command} {missing[0]}=..."
         )
+
+
+def compile_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    """``{"compile": cfg.compile}``, or ``{}`` when the config leaves it null (the library's choice)."""
+    value = cfg.get("compile")
+    return {} if value is None else {"compile": value}
+
+
+def container(cfg: DictConfig) -> dict[str, Any]:
+    """A config node as plain, JSON-able Python (Enums as their names), for files' metadata."""
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

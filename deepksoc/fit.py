@@ -1,6 +1,7 @@
-"""``python -m deepksoc.fit``: see :mod:`deepksoc.cli.fit`."""
+"""``python -m deepksoc.fit``: the command line lives in :mod:`deepksoc.cli.fit`; this module holds
+nothing else, so running it imports no library module twice."""
 
-if __name__ == "__main__":  # pragma: no cover - exercised through the CLI tests
+if __name__ == "__main__":
     from deepksoc.cli.fit import main
 
     main()

@@ -14,21 +14,36 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
 from deepksoc import checks, info_state
+from deepksoc.costs import Weighting, weighting_of
 from deepksoc.errors import ModelFileError, ShapeError
 
 
+class Objective(NamedTuple):
+    """The cost a policy's design minimises (the evaluator's ``design_objective``):
+    x̂ᵀQx̂ + w·tr(QΣ) + uᵀRu on the filter's (x̂, Σ) (``reference`` weighting: w·tr Σ + uᵀRu),
+    or xᵀQx + uᵀRu on the true state (``on_true_state``). Q, R as in config (None: I)."""
+
+    weighting: Weighting
+    w: float
+    Q: Any
+    R: Any
+    on_true_state: bool = False
+
+
 class CELQR:
-    """u = −K x_{k|k-1} (K: (m, n))."""
+    """u = −K x_{k|k-1} (K: (m, n)), the LQR gain for weights Q, R (its design ignores Σ: w = 0)."""
 
     name = "ce_lqr"
 
-    def __init__(self, K: Tensor):
+    def __init__(self, K: Tensor, Q=None, R=None):
         self.K = torch.as_tensor(K, dtype=torch.float64)
+        self.objective = Objective(Weighting.paper, 0.0, Q, R)
 
     def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
         return -(mean @ self.K.T)
@@ -40,8 +55,9 @@ class FullInformationLQR:
     name = "full_information"
     needs_true_state = True
 
-    def __init__(self, K: Tensor):
+    def __init__(self, K: Tensor, Q=None, R=None):
         self.K = torch.as_tensor(K, dtype=torch.float64)
+        self.objective = Objective(Weighting.paper, 0.0, Q, R, on_true_state=True)
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if true_state is None:
@@ -50,7 +66,10 @@ class FullInformationLQR:
 
 
 class ZeroInput:
+    """u = 0 (no design: no objective)."""
+
     name = "zero"
+    objective = None
 
     def __init__(self, input_dim: int):
         self.input_dim = int(input_dim)
@@ -60,13 +79,23 @@ class ZeroInput:
 
 
 class SOCLQR:
-    """u = −K_Ψ Ψ(M(x_{k|k-1}, Σ_{k|k-1})) for a lifted model and its gain K_Ψ (m, N)."""
+    """u = −K_Ψ Ψ(M(x_{k|k-1}, Σ_{k|k-1})) for a lifted model and its gain K_Ψ (m, N).
+
+    ``design``: the design config the gain came from (weighting, Q, R, uncertainty_weight);
+    it gives the policy's :class:`Objective`, None when unknown.
+    """
 
     name = "soc_lqr"
 
-    def __init__(self, model, K: Tensor):
+    def __init__(self, model, K: Tensor, design: dict | None = None):
         self.model = model
         self.K = torch.as_tensor(K, dtype=torch.float64)
+        self.design = dict(design or {})
+        self.objective = None
+        if all(k in self.design for k in ("weighting", "uncertainty_weight", "Q", "R")):
+            d = self.design
+            self.objective = Objective(weighting_of(d["weighting"]), float(d["uncertainty_weight"]),
+                                       d["Q"], d["R"])
         if self.K.shape != (model.input_dim, model.lifted_dim):
             raise ShapeError(
                 f"gain K has shape {tuple(self.K.shape)}, the model needs "
@@ -83,6 +112,14 @@ class SOCLQR:
         with torch.no_grad():
             psi = self.model.encode(eta.to(self.K.dtype))
         return -(psi @ self.K.T)
+
+
+def soc_lqr(model, design: dict) -> SOCLQR:
+    """The SOC-LQR policy of a lifted model, its gain designed under ``design`` (a
+    ``conf/design`` node as a plain dict, e.g. a gain file's with another uncertainty_weight)."""
+    from deepksoc.design import from_config
+
+    return SOCLQR(model, from_config(model, design).K, design=design)
 
 
 def load(path: str | os.PathLike, gain: str | os.PathLike | None = None) -> SOCLQR:
@@ -111,7 +148,6 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None) -> SOCL
     blob = models.load_gain(gain, model_path=path)
     K = blob["K"]
     checks.finite(f"{gain}: K", K)
-    policy = SOCLQR(model, K)
-    policy.design = blob.get("design", {})
+    policy = SOCLQR(model, K, design=blob.get("design", {}))
     policy.report = blob.get("report", {})
     return policy

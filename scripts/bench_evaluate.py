@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from deepksoc import design, evaluate, models, policies, simulate, systems
+from deepksoc import config, data, design, evaluate, policies, simulate, systems
 
 
 def main() -> None:
@@ -22,23 +22,23 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=1000)
     args = ap.parse_args()
     system = systems.make("paper")
-    g = torch.Generator().manual_seed(0)
-    mean0, cov0, u = simulate.sample_ce_inputs(
-        system, 1, 10_000, input_signal=simulate.GaussianInput(0.2),
-        initial_mean=simulate.GaussianMean(1.0), initial_cov=simulate.DiagUniformCov(0.0, 1.0),
-        generator=g)
-    r = simulate.rollout(system, mean0, cov0, u)
-    model = models.fit_dmd(r.eta, r.u)
-    K = design.ce_gain(system).K
-    pols = {"ce_lqr": policies.CELQR(K),
-            "soc_lqr": policies.SOCLQR(model, design.design_lifted(model, "paper").K),
-            "full_information": policies.FullInformationLQR(K)}
-    evaluate.evaluate(system, pols, n_seeds=4, horizon=5)  # warm-up (compilation)
+    r = data.generate(system, config.compose("simulate", ["data=paper"]).data)
+    model = config.build("model/dmd")(r.eta, r.u)
+    e = config.compose("evaluate").eval
+    settings = dict(Q=config.plain(e.Q), R=config.plain(e.R), truncation=e.truncation, x0=e.x0,
+               seed=int(e.seed))
+    K = design.ce_gain(system, settings["Q"], settings["R"]).K
+    pols = {"ce_lqr": policies.CELQR(K, settings["Q"], settings["R"]),
+            "soc_lqr": policies.soc_lqr(model, config.container(
+                config.compose("design", ["model_path=unused"]).design)),
+            "full_information": policies.FullInformationLQR(K, settings["Q"], settings["R"])}
+    evaluate.evaluate(system, pols, n_seeds=4, horizon=5, **settings)  # warm-up (compilation)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}\n")
     print("| what | seeds x steps | seconds | seed-steps/s |")
     print("|---|---:|---:|---:|")
     start = time.perf_counter()
-    noise = evaluate.seed_noise(system, range(args.seeds), args.horizon, x0="zero")
+    noise = simulate.seed_noise(system, range(args.seeds), args.horizon, truncation=e.truncation,
+                                x0=e.x0)
     t_noise = time.perf_counter() - start
     print(f"| noise draw (per-seed generators) | {args.seeds} x {args.horizon} | {t_noise:.2f} | "
           f"{args.seeds * args.horizon / t_noise:.3g} |")
@@ -47,13 +47,13 @@ def main() -> None:
         start = time.perf_counter()
         run = simulate.closed_loop(system, policy, noise)
         evaluate.run_metrics(system, run, torch.eye(3, dtype=torch.float64),
-                             torch.eye(1, dtype=torch.float64))
+                             torch.eye(1, dtype=torch.float64), policy.objective)
         dt = time.perf_counter() - start
         total += dt
         print(f"| closed loop + metrics: {name} | {args.seeds} x {args.horizon} | {dt:.2f} | "
               f"{args.seeds * args.horizon / dt:.3g} |")
     start = time.perf_counter()
-    ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, x0="zero")
+    ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, **settings)
     t_all = time.perf_counter() - start
     evaluate.summary_table(ev)
     print(f"| evaluate(): all three policies, end to end | {args.seeds} x {args.horizon} | "

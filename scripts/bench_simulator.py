@@ -88,9 +88,9 @@ def main() -> None:
     for B, T in sizes:
         g = torch.Generator().manual_seed(0)
         mean0, cov0, u = simulate.sample_ce_inputs(
-            system, B, T, input_signal=simulate.GaussianInput(0.2),
-            initial_mean=simulate.GaussianMean(1.0),
-            initial_cov=simulate.DiagUniformCov(0.1, 1.0), generator=g,
+            system, B, T, input_signal=simulate.GaussianInput(std=0.2, mean=0.0),
+            initial_mean=simulate.GaussianMean(std=1.0, mean=0.0),
+            initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0), generator=g,
         )
         start = time.perf_counter()
         simulate.rollout(system, mean0, cov0, u[:, :1], compile=True)

@@ -9,18 +9,25 @@ the typed error and the message it actually raised.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import re
 import sys
 import tempfile
 from collections import Counter
 from pathlib import Path
 
+from deepksoc._atomic import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
 
-from bad_inputs import CASES, Workspace, message_of  # noqa: E402
 
-from deepksoc._atomic import atomic_write  # noqa: E402
+def _catalogue():
+    """tests/bad_inputs.py, loaded from its file (the tests' module, not an importable package)."""
+    spec = importlib.util.spec_from_file_location("bad_inputs", ROOT / "tests" / "bad_inputs.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["bad_inputs"] = module  # dataclasses resolve their module by name
+    spec.loader.exec_module(module)
+    return module
 
 HEADER = """# Bad inputs and the errors they raise
 
@@ -57,6 +64,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "docs" / "errors.md"))
     args = ap.parse_args()
+    catalogue = _catalogue()
+    CASES, Workspace, message_of = catalogue.CASES, catalogue.Workspace, catalogue.message_of
     with tempfile.TemporaryDirectory(prefix="deepksoc-errors-") as tmp:
         ws = Workspace(Path(tmp))
         rows = []

@@ -19,11 +19,10 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
-from deepksoc import design, evaluate, models, policies, systems
+from deepksoc import config, design, evaluate, policies, systems
 from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import config_dir
+from deepksoc.config import compose, plain
 from deepksoc.errors import DesignError
 
 METRICS = ["realised_cost", "reference_cost", "estimation_error_per_entry", "frac_observable"]
@@ -34,11 +33,16 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=10)
     ap.add_argument("--seeds", type=int, default=200)
     ap.add_argument("--horizon", type=int, default=1000)
-    ap.add_argument("--eval-seed", type=int, default=10_000)
+    ap.add_argument("--eval-seed", type=int, default=None, help="default: eval.seed")
     args = ap.parse_args()
     system = systems.make("paper")
-    ce = policies.CELQR(design.ce_gain(system).K)
-    full = policies.FullInformationLQR(design.ce_gain(system).K)
+    e = compose("evaluate").eval
+    Q, R = plain(e.Q), plain(e.R)
+    K = design.ce_gain(system, Q, R).K
+    ce, full = policies.CELQR(K, Q, R), policies.FullInformationLQR(K, Q, R)
+    seed = int(e.seed) if args.eval_seed is None else args.eval_seed
+    costs = {w: config.container(compose("design", [f"design={w}", "model_path=unused"]).design)
+             for w in ("reference", "paper")}
     per_draw: dict[str, list[dict]] = {}
     working = {"reference": 0, "paper": 0}
     tmp = Path(tempfile.mkdtemp(prefix="deepksoc-repro-"))
@@ -46,29 +50,26 @@ def main() -> None:
           f"true x0 = 0\n")
     print("| draw | policy | " + " | ".join(METRICS) + " | diverged |")
     print("|---" * (len(METRICS) + 3) + "|")
-    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        for d in range(args.draws):
-            cfg = compose(config_name="simulate",
-                          overrides=["data=paper", f"data.seed={d}", f"out={tmp / f'd{d}.npz'}"])
-            _, ds = simulate_cli.generate(cfg)
-            model = models.fit_dmd(ds.eta, ds.u)
-            pols = {"ce_lqr": ce, "full_information": full}
-            for weighting in ("reference", "paper"):
-                try:
-                    K = design.design_lifted(model, weighting).K
-                    pols[f"soc_lqr_{weighting}"] = policies.SOCLQR(model, K)
-                except DesignError as exc:
-                    print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
-            ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon,
-                                   seed=args.eval_seed, x0="zero")
-            for name in pols:
-                row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
-                row["diverged"] = len(ev.diverged[name])
-                per_draw.setdefault(name, []).append(row)
-                if name.startswith("soc_lqr_") and row["diverged"] == 0:
-                    working[name.removeprefix("soc_lqr_")] += 1
-                cells = " | ".join(f"{row[m]:.3g}" for m in METRICS)
-                print(f"| {d} | {name} | {cells} | {row['diverged']}/{args.seeds} |", flush=True)
+    for d in range(args.draws):
+        cfg = compose("simulate", ["data=paper", f"data.seed={d}", f"out={tmp / f'd{d}.npz'}"])
+        _, ds = simulate_cli.generate(cfg)
+        model = config.build("model/dmd")(ds.eta, ds.u)
+        pols = {"ce_lqr": ce, "full_information": full}
+        for weighting, cost in costs.items():
+            try:
+                pols[f"soc_lqr_{weighting}"] = policies.soc_lqr(model, cost)
+            except DesignError as exc:
+                print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
+        ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
+                               Q=Q, R=R, truncation=e.truncation, x0=e.x0)
+        for name in pols:
+            row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
+            row["diverged"] = len(ev.diverged[name])
+            per_draw.setdefault(name, []).append(row)
+            if name.startswith("soc_lqr_") and row["diverged"] == 0:
+                working[name.removeprefix("soc_lqr_")] += 1
+            cells = " | ".join(f"{row[m]:.3g}" for m in METRICS)
+            print(f"| {d} | {name} | {cells} | {row['diverged']}/{args.seeds} |", flush=True)
     print(f"\nworking SOC-LQR controllers: reference {working['reference']}/{args.draws}, "
           f"paper {working['paper']}/{args.draws}\n")
     print("Median over working draws of the per-draw medians (min-max over draws):\n")

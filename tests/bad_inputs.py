@@ -97,9 +97,7 @@ class Workspace:
     @cached_property
     def checkpoint(self) -> Path:
         """A KoopmanModule checkpoint as Lightning writes one (no training needed)."""
-        from deepksoc.models.lightning_module import KoopmanModule
-
-        return _save_checkpoint(KoopmanModule(state_dim=3, input_dim=1, latent_dim=2, width=4),
+        return _save_checkpoint(_module(3, "model.latent_dim=2", "model.width=4"),
                                 self.path("deep.ckpt"))
 
     def copy(self, src: Path, name: str, edit: Callable[[bytes], bytes] = lambda b: b) -> Path:
@@ -140,6 +138,14 @@ def _save_checkpoint(module, path: Path) -> Path:
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
                 "pytorch-lightning_version": lightning.__version__}, path)
     return path
+
+
+def _module(state_dim, *overrides):
+    """A KoopmanModule of conf/model/deep.yaml (overrides: 'model.KEY=VALUE')."""
+    from deepksoc.config import instantiate
+
+    return instantiate(compose("train", list(overrides)).model, "model", _convert_="all",
+                       state_dim=state_dim, input_dim=1)
 
 
 def _batch(B=2, n=3):
@@ -327,9 +333,7 @@ def _foreign_zip(ws):
 
 def _linear_checkpoint(ws) -> Path:
     """A deep checkpoint of the 2-state linear system, with its gain designed."""
-    from deepksoc.models.lightning_module import KoopmanModule
-
-    module = KoopmanModule(state_dim=2, input_dim=1, latent_dim=2, width=4)
+    module = _module(2, "model.latent_dim=2", "model.width=4")
     with torch.no_grad():
         module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
         module.model.B_z.fill_(1.0)
@@ -429,6 +433,15 @@ CASES: list[Case] = [
          lambda ws: _simulate(ws, "system.procss_var=1")),
     Case("simulate", "compile mode not true/false/auto", ConfigError, r"compile",
          lambda ws: _simulate(ws, "compile=sometimes")),
+    Case("simulate", "closed-loop recipe without its policy", ConfigError, r"not set: data.recipe.policy",
+         lambda ws: _simulate(ws, "data=closed_loop")),
+    Case("simulate", "closed-loop recipe: n_traj not a multiple of starts", ConfigError,
+         r"multiple of data.recipe.starts",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", "data.n_traj=5",
+                              "data.recipe.first=1", "data.recipe.every=1", "data.recipe.starts=2")),
+    Case("simulate", "closed-loop recipe: policy file missing", ModelFileError, r"no such model file",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.path('none.pt')}",
+                              "data.n_traj=2", "data.recipe.starts=2")),
     Case("python -m deepksoc.simulate", "mistyped key on the command line", CLIExit, r"n_trj",
          lambda ws: ws.cli("deepksoc.simulate", "data.n_trj=3")),
     # deepksoc.data.load ---------------------------------------------------------------
@@ -486,6 +499,8 @@ CASES: list[Case] = [
          lambda ws: design_cli.design(compose("design", [f"model_path={_undetectable_dmd(ws)}"]))),
     Case("design", "unknown weighting", ConfigError, r"design/nosuch|nosuch",
          lambda ws: compose("design", ["design=nosuch"])),
+    Case("design", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*design.weighting",
+         lambda ws: compose("design", [f"model_path={ws.dmd}", "design.weighting=papr"])),
     Case("design", "R not positive definite", CovarianceError, r"design.R: must be positive definite",
          lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", "design.R=[[0.0]]"]))),
     Case("design", "Q of the wrong size", ShapeError, r"design.Q: expected shape \(3, 3\), got \(2, 2\)",
@@ -497,18 +512,25 @@ CASES: list[Case] = [
     Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: fit_cli.fit(compose("fit", []))),
     Case("fit", "unknown observable", ConfigError, r"model.observables: unknown \['cube'\]",
          lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model.observables=[cube]"]))),
+    Case("fit", "deep model group given to the DMD fit", ConfigError, r"(?s)model/deep.*not in 'DMDSchema'",
+         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model=deep"]))),
     Case("fit", "dataset missing", DatasetError, r"no such dataset file",
          lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.path('none.npz')}"]))),
     # train (entry point) --------------------------------------------------------------
-    Case("train", "DMD model group given to the trainer", ConfigError, r"kind|observables",
+    Case("train", "DMD model group given to the trainer", ConfigError, r"(?s)model/dmd.*not in 'DeepSchema'",
          lambda ws: _train(ws, "model=dmd")),
     Case("train", "horizon longer than the trajectories", ConfigError, r"model.horizon=50 exceeds",
          lambda ws: _train(ws, "model.horizon=50")),
-    Case("train", "validation fraction outside (0, 1)", ConfigError, r"train.val_fraction",
-         lambda ws: _train(ws, "train.val_fraction=1.5")),
-    Case("train", "zero batch size", ConfigError, r"batch_size", lambda ws: _train(ws, "train.batch_size=0")),
-    Case("train", "unknown activation", ConfigError, r"model.activation: unknown 'swish'",
+    Case("train", "validation fraction outside (0, 1)", ConfigError, r"datamodule.val_fraction",
+         lambda ws: _train(ws, "datamodule.val_fraction=1.5")),
+    Case("train", "zero batch size", ConfigError, r"datamodule.batch_size",
+         lambda ws: _train(ws, "datamodule.batch_size=0")),
+    Case("train", "unknown activation", ConfigError, r"(?s)'swish'.*model.activation",
          lambda ws: _train(ws, "model.activation=swish")),
+    Case("train", "precision Lightning does not know", ConfigError, r"trainer.precision=48-true",
+         lambda ws: _train(ws, "trainer.precision=48-true")),
+    Case("train", "callbacks without a ModelCheckpoint", ConfigError, r"no ModelCheckpoint",
+         lambda ws: _train(ws, "~callbacks.model_checkpoint")),
     Case("train", "negative latent size", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=-1")),
     Case("train", "mistyped key", ConfigError, r"latnt_dim", lambda ws: _train(ws, "model.latnt_dim=4")),
     Case("train", "ill-typed value", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=abc")),
@@ -529,7 +551,8 @@ CASES: list[Case] = [
          lambda ws: _evaluate(ws, "eval.policies=[greedy]")),
     Case("evaluate", "zero seeds", ConfigError, r"n_seeds", lambda ws: _evaluate(ws, "eval.n_seeds=0")),
     Case("evaluate", "zero horizon", ConfigError, r"horizon", lambda ws: _evaluate(ws, "eval.horizon=0")),
-    Case("evaluate", "unknown initial-state rule", ConfigError, r"x0", lambda ws: _evaluate(ws, "eval.x0=random")),
+    Case("evaluate", "unknown initial-state rule", ConfigError, r"(?s)'random'.*eval.x0",
+         lambda ws: _evaluate(ws, "eval.x0=random")),
     Case("evaluate", "Q not positive semi-definite", CovarianceError, r"eval.Q: must be positive semi-definite",
          lambda ws: _evaluate(ws, "eval.Q=[[-1,0,0],[0,1,0],[0,0,1]]")),
     Case("evaluate", "R not positive definite", CovarianceError, r"eval.R: must be positive definite",
@@ -543,6 +566,14 @@ CASES: list[Case] = [
          lambda ws: _evaluate(ws, f"eval.model={_linear_checkpoint(ws)}")),
     Case("python -m deepksoc.evaluate", "model file missing on the command line", CLIExit, r"no such model file",
          lambda ws: ws.cli("deepksoc.evaluate", f"eval.model={ws.path('none.pt')}")),
+]
+
+
+CASES += [
+    # demo (entry point) -------------------------------------------------------------
+    Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
+    Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",
+         lambda ws: compose("demo", ["demo.weighting=papr"])),
 ]
 
 

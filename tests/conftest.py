@@ -44,3 +44,33 @@ def random_linear(seed: int, n: int = 3, m: int = 1, p: int = 2, radius: float =
     V = Mv @ Mv.T / p + 0.05 * torch.eye(p, dtype=torch.float64)
     return LinearSystem(A=A, B=B, C=C, process_cov=W, measurement_cov=V,
                         initial_mean=torch.zeros(n), initial_cov=torch.eye(n), name="random")
+
+
+def fit_dmd(eta, u, **settings):
+    """DMD with conf/model/dmd.yaml's settings (the paper's Ψ = [η; 1]), ``settings`` overriding."""
+    from deepksoc import config
+
+    return config.build("model/dmd", **settings)(eta, u)
+
+
+def ce_inputs(system, n_traj, horizon, seed=0):
+    """(mean0, cov0, u) drawn with the signals of conf/data/many.yaml."""
+    from deepksoc import config, simulate
+
+    return simulate.sample_ce_inputs(
+        system, n_traj, horizon, input_signal=config.build("data/many.input"),
+        initial_mean=config.build("data/many.initial_mean"),
+        initial_cov=config.build("data/many.initial_cov"),
+        generator=torch.Generator().manual_seed(seed))
+
+
+# closed-loop settings the evaluation tests share: identity weights, plain Gaussians
+EVAL = dict(Q=None, R=None, truncation=None)
+
+
+def deep_module(state_dim=3, input_dim=1, *overrides):
+    """A KoopmanModule built from conf/model/deep.yaml (``overrides``: 'model.KEY=VALUE')."""
+    from deepksoc.config import compose, instantiate
+
+    cfg = compose("train", list(overrides))
+    return instantiate(cfg.model, "model", state_dim=state_dim, input_dim=input_dim)

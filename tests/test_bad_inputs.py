@@ -17,7 +17,10 @@ def ws(tmp_path_factory):
     return Workspace(tmp_path_factory.mktemp("bad-inputs"))
 
 
-@pytest.mark.parametrize("case", CASES, ids=[f"{c.entry}: {c.wrong}" for c in CASES])
+# the command-line cases start a Python process each: slow (make test-fast leaves them out)
+@pytest.mark.parametrize("case", [
+    pytest.param(c, marks=[pytest.mark.slow] if c.error is CLIExit else []) for c in CASES
+], ids=[f"{c.entry}: {c.wrong}" for c in CASES])
 def test_bad_input_is_refused_with_a_typed_error_naming_it(case, ws):
     assert issubclass(case.error, DeepKSOCError) or case.error is CLIExit
     message = message_of(case, ws)

@@ -5,7 +5,8 @@ import sys
 import pytest
 from hydra import compose, initialize_config_dir
 
-from deepksoc import demo, evaluate, policies
+from deepksoc import evaluate, policies
+from deepksoc.cli import demo
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
 from deepksoc.cli import fit as fit_cli
@@ -72,6 +73,7 @@ def test_fit_refuses_a_missing_dataset(tmp_path):
         fit_cli.fit(_compose("fit", f"data_path={tmp_path / 'none.npz'}"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module,override,needle", [
     ("deepksoc.fit", "model.ridg=1", "ridg"),
     ("deepksoc.design", "design.uncertainty_weight=abc", "design.uncertainty_weight"),
@@ -85,15 +87,18 @@ def test_cli_refuses_mistyped_keys(tmp_path, module, override, needle):
     assert proc.returncode != 0 and needle in proc.stderr + proc.stdout
 
 
+@pytest.mark.slow
 def test_cli_fit_requires_the_dataset_path(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "deepksoc.fit", f"hydra.run.dir={tmp_path}"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "data_path" in proc.stderr + proc.stdout
 
 
+@pytest.mark.slow
 def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
-    out = demo.main([f"demo.data_dir={tmp_path / 'data'}", f"demo.out_dir={tmp_path / 'out'}",
-                     "demo.n_seeds=2", "demo.horizon=20", "demo.deep_epochs=1"])
+    out = demo.run(_compose("demo", f"demo.data_dir={tmp_path / 'data'}",
+                            f"demo.out_dir={tmp_path / 'out'}", "demo.n_seeds=2", "demo.horizon=20",
+                            "demo.deep_epochs=1"))
     text = capsys.readouterr().out
     assert "soc_lqr" in text and "ce_lqr" in text and "full_information" in text
     assert "soc_lqr_deep" in text
@@ -101,10 +106,14 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
 
 
 def test_demo_refuses_unknown_options():
-    with pytest.raises(ConfigError, match="unknown option"):
-        demo.main(["demo.n_seed=2"])
+    from deepksoc.config import compose
+
+    with pytest.raises(ConfigError, match="n_seed"):
+        compose("demo", ["demo.n_seed=2"])
     with pytest.raises(ConfigError, match="demo.n_seeds"):
-        demo.main(["demo.n_seeds=many"])
+        compose("demo", ["demo.n_seeds=many"])
+    with pytest.raises(ConfigError, match="demo.weighting"):
+        compose("demo", ["demo.weighting=papr"])
 
 
 def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_path):

@@ -53,6 +53,7 @@ def test_bad_values_are_refused_with_the_key(tmp_path):
     assert not (tmp_path / "x.npz").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("override,needle", [
     ("data.n_trj=3", "n_trj"),
     ("data.n_traj=abc", "data.n_traj"),
@@ -69,6 +70,7 @@ def test_cli_refuses_mistyped_overrides(tmp_path, override, needle):
     assert not (tmp_path / "x.npz").exists()
 
 
+@pytest.mark.slow
 def test_cli_end_to_end(tmp_path):
     out = tmp_path / "d.npz"
     proc = subprocess.run(

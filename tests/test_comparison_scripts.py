@@ -1,20 +1,23 @@
 """The README's comparison commands run end to end at tiny sizes (scripts/compare_models.py
---prediction-only, scripts/prediction_floor.py) and agree with each other."""
+--prediction-only, scripts/prediction_floor.py), and the errors they print agree with an
+independent computation: the held-out set redrawn from the dataset's recorded recipe and the
+models stepped by hand, Ψ_{k+1} = AΨ_k + Bu_k."""
 
 import re
+import runpy
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
+from deepksoc import config, models, simulate, systems
+from deepksoc import data as datasets
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.cli import train as train_cli
 from deepksoc.config import compose
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-
-import compare_models  # noqa: E402
-import prediction_floor  # noqa: E402
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 @pytest.fixture(scope="module")
@@ -24,14 +27,14 @@ def trained(tmp_path_factory):
     simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=16", "data.horizon=12",
                                                f"out={data}"]))
     cfg = compose("train", ["model.horizon=4", "model.latent_dim=2", "model.width=8",
-                            "train.batch_size=32", f"train.data_path={data}", "trainer=debug"])
+                            "datamodule.batch_size=32", f"train.data_path={data}", "trainer=debug"])
     return data, train_cli.train(cfg, run_dir=tmp / "run")["best"]
 
 
 def _run(script, capsys, monkeypatch, *args):
-    monkeypatch.setattr(sys, "argv", [script.__file__, *map(str, args)])
+    monkeypatch.setattr(sys, "argv", [str(SCRIPTS / script), *map(str, args)])
     capsys.readouterr()
-    script.main()
+    runpy.run_path(str(SCRIPTS / script), run_name="__main__")
     return capsys.readouterr().out
 
 
@@ -40,15 +43,40 @@ def _row(text, first):
     return [float(v) for v in re.findall(r"\d+\.\d+", line.split("|", 2)[2])]
 
 
-def test_prediction_tables_of_both_scripts_agree(trained, capsys, monkeypatch):
+def _by_hand(model, eta, u, std, H):
+    """RMS over steps 1..H of the normalised η error, the latent stepped one product at a time."""
+    psi = model.encode(eta[:, 0])
+    errs = []
+    with torch.no_grad():
+        for k in range(H):
+            psi = psi @ model.A.T + u[:, k] @ model.B.T
+            errs.append((((psi[:, : model.eta_dim] - eta[:, k + 1]) / std) ** 2).mean())
+    return float(torch.stack(errs).mean().sqrt())
+
+
+def test_prediction_tables_agree_with_an_independent_computation(trained, capsys, monkeypatch):
     data, ckpt = trained
-    cmp = _run(compare_models, capsys, monkeypatch, "--ckpt", ckpt, "--data", data,
+    cmp = _run("compare_models.py", capsys, monkeypatch, "--ckpt", ckpt, "--data", data,
                "--prediction-only", "--heldout", 60)
-    floor = _run(prediction_floor, capsys, monkeypatch, "--ckpt", ckpt, "--data", data,
+    floor = _run("prediction_floor.py", capsys, monkeypatch, "--ckpt", ckpt, "--data", data,
                  "--fit-traj", 400, "--heldout", 60)
-    dmd_rms = [_row(cmp, H)[0] for H in (10, 30, 50)]
-    deep_rms = [_row(cmp, H)[1] for H in (10, 30, 50)]
-    # the same held-out trajectories and error in both: the DMD and deep rows match
-    assert _row(floor, "DMD")[0::2] == pytest.approx(dmd_rms, abs=1e-4)
-    assert _row(floor, f"deep {ckpt}")[0::2] == pytest.approx(deep_rms, abs=1e-4)
+    # the held-out set: the same recipe as the dataset's, drawn here from its own settings
+    ds = datasets.load(data)
+    system = systems.make("paper")
+    d = ds.meta["data"]
+    assert d["name"] == "many" and d["seed"] == 0
+    g = torch.Generator().manual_seed(1)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        system, 60, 60, input_signal=config.build("data/many.input"),
+        initial_mean=config.build("data/many.initial_mean"),
+        initial_cov=config.build("data/many.initial_cov"), generator=g)
+    held = simulate.rollout(system, mean0, cov0, u, compile=False)
+    deep = models.load_model(ckpt)
+    dmd = config.build("model/dmd")(ds.eta, ds.u)
+    for H in (10, 30, 50):
+        want = [_by_hand(dmd, held.eta, held.u, deep.eta_std, H),
+                _by_hand(deep, held.eta, held.u, deep.eta_std, H)]
+        assert _row(cmp, H)[:2] == pytest.approx(want, abs=1e-4), H
+    assert _row(floor, "DMD")[0::2] == pytest.approx(
+        [_by_hand(dmd, held.eta, held.u, deep.eta_std, H) for H in (10, 30, 50)], abs=1e-4)
     assert "floor, linear in u" in floor and "floor, state-dependent input" in floor

@@ -17,8 +17,9 @@ from deepksoc.errors import DatasetError
 def _dataset(paper, n=4, T=6, seed=0):
     g = torch.Generator().manual_seed(seed)
     mean0, cov0, u = simulate.sample_ce_inputs(
-        paper, n, T, input_signal=simulate.GaussianInput(0.2),
-        initial_mean=simulate.GaussianMean(1.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        paper, n, T, input_signal=simulate.GaussianInput(std=0.2, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=1.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
         generator=g)
     return simulate.rollout(paper, mean0, cov0, u)
 
@@ -132,6 +133,7 @@ print("done", flush=True)
 """
 
 
+@pytest.mark.slow
 def test_killed_write_leaves_nothing_loadable(tmp_path):
     target = tmp_path / "big.npz"
     outcomes = set()

@@ -21,8 +21,15 @@ def _sim_cfg(*overrides):
         return compose(config_name="simulate", overrides=list(overrides))
 
 
+def _deep(state_dim, input_dim, **kw):
+    """A DeepKoopman with conf/model/deep.yaml's architecture, ``kw`` overriding."""
+    c = _cfg().model
+    arch = {k: c[k] for k in ("latent_dim", "width", "depth", "activation", "constant")}
+    return DeepKoopman(state_dim, input_dim, **{**arch, **kw})
+
+
 def test_encoder_keeps_eta_first_and_constant_last():
-    m = DeepKoopman(3, 1, latent_dim=5)
+    m = _deep(3, 1, latent_dim=5)
     eta = torch.randn(4, 9, dtype=torch.float64)
     psi = m.encode(eta)
     assert psi.shape == (4, 15) and m.constant_index == 14
@@ -34,7 +41,7 @@ def test_encoder_keeps_eta_first_and_constant_last():
 
 
 def test_stabilisability_loss_zero_with_margin_positive_with_gradient_otherwise():
-    m = DeepKoopman(1, 1, latent_dim=0, constant=False)  # η = [x, l]: 2 coordinates
+    m = _deep(1, 1, latent_dim=0, constant=False)  # η = [x, l]: 2 coordinates
     with torch.no_grad():
         m.A_z.copy_(torch.diag(torch.tensor([1.5, 0.5], dtype=torch.float64)))
         m.B_z.copy_(torch.tensor([[1.0], [0.0]], dtype=torch.float64))
@@ -47,6 +54,28 @@ def test_stabilisability_loss_zero_with_margin_positive_with_gradient_otherwise(
     assert float(m.A_z.grad.abs().sum()) > 0.0
 
 
+def test_the_loss_tests_stabilisability_and_the_design_also_detectability():
+    """The loss's K comes from Q = I, R = I, not the design's 𝒬 (which weights η only): it asks
+    whether *some* gain stabilises (A_z, B_z); whether the design's cost sees every unstable
+    mode is the design's own check. A mode at 1.5 that the input reaches but the cost cannot
+    see: zero loss, refused design. A mode at 1.5 the input cannot reach: both refuse."""
+    from deepksoc.errors import UndetectableError, UnstabilisableError
+
+    m = _deep(1, 1, latent_dim=1, constant=False)  # Ψ = [η (2), φ (1)]: 𝒬 is 0 on φ
+    with torch.no_grad():
+        m.A_z.copy_(torch.diag(torch.tensor([0.5, 0.5, 1.5], dtype=torch.float64)))
+        m.B_z.copy_(torch.tensor([[1.0], [1.0], [1.0]], dtype=torch.float64))
+    cost = _cfg().design
+    assert float(losses.stabilisability_loss(m, margin=0.01)) == 0.0
+    with pytest.raises(UndetectableError):
+        design.from_config(m, cost)
+    with torch.no_grad():
+        m.B_z[2] = 0.0
+    assert float(losses.stabilisability_loss(m, margin=0.01)) > 0.0
+    with pytest.raises(UnstabilisableError):
+        design.from_config(m, cost)
+
+
 def test_riccati_iterations_converge_to_the_dare_gain():
     A = torch.tensor([[1.2, 0.3], [0.0, 0.8]], dtype=torch.float64)
     B = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
@@ -57,7 +86,7 @@ def test_riccati_iterations_converge_to_the_dare_gain():
 
 def test_prediction_loss_is_zero_for_an_exact_model():
     # a linear η-dynamics fitted exactly by the η-block: zero multi-step error
-    m = DeepKoopman(1, 1, latent_dim=0, constant=False)
+    m = _deep(1, 1, latent_dim=0, constant=False)
     A = torch.tensor([[0.9, 0.1], [0.0, 0.7]], dtype=torch.float64)
     Bm = torch.tensor([[1.0], [0.0]], dtype=torch.float64)
     with torch.no_grad():
@@ -74,9 +103,9 @@ def test_prediction_loss_is_zero_for_an_exact_model():
 
 def test_bad_model_settings_are_refused():
     with pytest.raises(ConfigError, match="activation"):
-        DeepKoopman(3, 1, activation="swish")
+        _deep(3, 1, activation="swish")
     with pytest.raises(ConfigError, match="depth"):
-        DeepKoopman(3, 1, depth=0)
+        _deep(3, 1, depth=0)
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +115,7 @@ def trained(tmp_path_factory):
     path = data / "d.npz"
     simulate_cli.generate(_sim_cfg("data=many", "data.n_traj=40", "data.horizon=30", f"out={path}"))
     cfg = _cfg("model.horizon=5", "model.latent_dim=4", "model.width=16", "trainer.max_epochs=3",
-               "trainer.enable_progress_bar=false", "train.batch_size=64", f"train.data_path={path}")
+               "trainer.enable_progress_bar=false", "datamodule.batch_size=64", f"train.data_path={path}")
     return train_cli.train(cfg, run_dir=run), cfg
 
 
@@ -125,8 +154,8 @@ def test_checkpoint_round_trip_identical_predictions_and_gains(trained):
     eta = torch.randn(5, 9, dtype=torch.float64).abs()
     u = torch.randn(5, 4, 1, dtype=torch.float64)
     torch.testing.assert_close(module.model.predict(eta, u), again.predict(eta, u), rtol=0, atol=0)
-    K1 = design.design_lifted(module.model, "paper").K
-    K2 = design.design_lifted(again, "paper").K
+    K1 = design.from_config(module.model, cfg.design).K
+    K2 = design.from_config(again, cfg.design).K
     torch.testing.assert_close(K1, K2, rtol=0, atol=0)
     policy = policies.load(out["best"])
     torch.testing.assert_close(policy.K, models.load_gain(out["gain"])["K"])
@@ -152,5 +181,5 @@ def test_foreign_checkpoint_is_refused(tmp_path):
 
 
 def test_train_refuses_the_dmd_model_group():
-    with pytest.raises(Exception, match="observables|kind"):
+    with pytest.raises(Exception, match=r"(?s)model/dmd.*not in 'DeepSchema'"):
         _cfg("model=dmd")

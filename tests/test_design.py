@@ -30,14 +30,19 @@ def test_lqr_gain_solves_the_riccati_equation_or_refuses(seed, n, m, radius):
     M = rng.standard_normal((n, n))
     Q = M @ M.T + 1e-3 * np.eye(n)
     R = np.eye(m)
-    try:
-        res = design.lqr(A, B, Q, R)
-    except (UnstabilisableError, DesignError):
-        return  # a clear refusal is an allowed outcome
+    # a random B makes (A, B) controllable and Q > 0 makes the cost observable: the DARE has a
+    # stabilising solution, so the only refusal allowed is of a solution beyond the size limits
+    P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    K_ref = np.linalg.solve(R + B.T @ P_ref @ B, B.T @ P_ref @ A)
+    oversized = np.abs(K_ref).max() > design.MAX_GAIN or np.abs(P_ref).max() > design.MAX_RICCATI
+    if oversized:
+        with pytest.raises(DesignError, match="absurd"):
+            design.lqr(A, B, Q, R)
+        return
+    res = design.lqr(A, B, Q, R)
     K, P = res.K.numpy(), res.P.numpy()
     assert np.abs(_dare_residual(A, B, Q, R, K, P)).max() <= 1e-7 * max(1, np.abs(P).max())
     assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
-    P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
     np.testing.assert_allclose(P, P_ref, rtol=1e-7, atol=1e-9)
 
 
@@ -64,11 +69,13 @@ def test_lqr_refuses_exactly_the_unstabilisable_systems(seed, n, m, radius, hidd
             design.lqr(A, B, Q, R)
         assert abs(info.value.eigenvalue - hidden) < 1e-6
         return
-    try:
-        res = design.lqr(A, B, Q, R)
-    except DesignError as exc:  # only the documented size refusal is allowed here
-        assert "absurd" in str(exc)
+    P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    K_ref = np.linalg.solve(R + B.T @ P_ref @ B, B.T @ P_ref @ A)
+    if np.abs(K_ref).max() > design.MAX_GAIN or np.abs(P_ref).max() > design.MAX_RICCATI:
+        with pytest.raises(DesignError, match="absurd"):  # the one refusal allowed here
+            design.lqr(A, B, Q, R)
         return
+    res = design.lqr(A, B, Q, R)
     K, P = res.K.numpy(), res.P.numpy()
     assert np.abs(_dare_residual(A, B, Q, R, K, P)).max() <= 1e-7 * max(1, np.abs(P).max())
     assert np.abs(np.linalg.eigvals(A - B @ K)).max() < 1
@@ -188,15 +195,15 @@ def test_false_constant_declaration_is_refused():
 
 def test_cost_matrices_paper_and_reference():
     eta = torch.randn(1, 4, 10, dtype=torch.float64)
-    m = models.DMDModel(3, 1)
+    m = models.DMDModel(3, 1, observables=[], constant=True)
     Qp, R = design.cost_matrices(m, "paper", None, None, 2.0)
     assert Qp.shape == (10, 10) and float(Qp[9].abs().sum()) == 0.0
     torch.testing.assert_close(Qp[:9, :9], torch.block_diag(torch.eye(3), 2 * torch.eye(6)).double())
-    Qr, _ = design.cost_matrices(m, "reference", None, None)
+    Qr, _ = design.cost_matrices(m, "reference", None, None, 1.0)
     assert float(Qr[:3].abs().sum()) == 0.0
     torch.testing.assert_close(Qr[3:9, 3:9], torch.eye(6, dtype=torch.float64))
     with pytest.raises(ConfigError, match="weighting"):
-        design.cost_matrices(m, "papr", None, None)
+        design.cost_matrices(m, "papr", None, None, 1.0)
     del eta
 
 

@@ -1,5 +1,6 @@
 import pytest
 import torch
+from conftest import fit_dmd
 
 from deepksoc import models
 from deepksoc.errors import ConfigError, ModelFileError, NonFiniteError, ShapeError
@@ -22,7 +23,7 @@ def _linear_eta_data(seed, n=2, m=1, N=6, T=30, drift=False):
 
 def test_dmd_recovers_a_known_linear_model_exactly():
     eta, u, A, B, _ = _linear_eta_data(0)
-    m = models.fit_dmd(eta, u, constant=False)
+    m = fit_dmd(eta, u, constant=False)
     torch.testing.assert_close(m.A, A, rtol=1e-9, atol=1e-10)
     torch.testing.assert_close(m.B, B, rtol=1e-9, atol=1e-10)
     assert m.constant_index is None
@@ -30,7 +31,7 @@ def test_dmd_recovers_a_known_linear_model_exactly():
 
 def test_dmd_with_constant_recovers_the_affine_drift():
     eta, u, A, B, a = _linear_eta_data(1, drift=True)
-    m = models.fit_dmd(eta, u)
+    m = fit_dmd(eta, u)
     d = eta.shape[-1]
     assert m.lifted_dim == d + 1 and m.constant_index == d
     torch.testing.assert_close(m.A[:d, :d], A, rtol=1e-9, atol=1e-10)
@@ -41,13 +42,13 @@ def test_dmd_with_constant_recovers_the_affine_drift():
 
 def test_dmd_prediction_matches_the_data_it_recovers():
     eta, u, *_ = _linear_eta_data(2)
-    m = models.fit_dmd(eta, u, constant=False)
+    m = fit_dmd(eta, u, constant=False)
     torch.testing.assert_close(m.predict(eta[:, 0], u), eta, rtol=1e-8, atol=1e-9)
 
 
 def test_encoder_keeps_eta_first_and_adds_observables():
     eta, u, *_ = _linear_eta_data(3)
-    m = models.fit_dmd(eta, u, observables=["elu", "square"], ridge=1e-8)
+    m = fit_dmd(eta, u, observables=["elu", "square"], ridge=1e-8)
     psi = m.encode(eta[:, 0])
     d = eta.shape[-1]
     assert psi.shape[-1] == 3 * d + 1
@@ -59,14 +60,14 @@ def test_encoder_keeps_eta_first_and_adds_observables():
 def test_scaling_changes_nothing_but_conditioning():
     eta, u, *_ = _linear_eta_data(4)
     eta = eta * torch.tensor([1e3, 1, 1e-2, 1, 1], dtype=torch.float64)
-    a = models.fit_dmd(eta, u, scale=True)
-    b = models.fit_dmd(eta, u, scale=False)
+    a = fit_dmd(eta, u, scale=True)
+    b = fit_dmd(eta, u, scale=False)
     torch.testing.assert_close(a.A, b.A, rtol=1e-6, atol=1e-8)
 
 
 def test_model_file_round_trip(tmp_path):
     eta, u, *_ = _linear_eta_data(5)
-    m = models.fit_dmd(eta, u, observables=["elu"], ridge=1e-6)
+    m = fit_dmd(eta, u, observables=["elu"], ridge=1e-6)
     path = models.save_model(m, tmp_path / "m.pt", {"note": "x"})
     back = models.load_model(path)
     assert back.observables == ["elu"] and back.constant
@@ -76,7 +77,7 @@ def test_model_file_round_trip(tmp_path):
 
 def test_corrupted_or_foreign_model_files_are_refused(tmp_path):
     eta, u, *_ = _linear_eta_data(6)
-    path = models.save_model(models.fit_dmd(eta, u), tmp_path / "m.pt")
+    path = models.save_model(fit_dmd(eta, u), tmp_path / "m.pt")
     blob = torch.load(path, weights_only=True)
     blob["state"]["_A"][0, 0] += 1.0
     torch.save(blob, tmp_path / "tampered.pt")
@@ -112,22 +113,22 @@ def test_a_pickle_payload_never_executes(tmp_path):
 def test_fit_refuses_bad_input():
     eta, u, *_ = _linear_eta_data(7)
     with pytest.raises(ShapeError, match="u"):
-        models.fit_dmd(eta, u[:, :-1])
+        fit_dmd(eta, u[:, :-1])
     with pytest.raises(ShapeError, match="not n"):
-        models.fit_dmd(eta[..., :4], u)
+        fit_dmd(eta[..., :4], u)
     bad = eta.clone()
     bad[2, 3, 1] = float("nan")
     with pytest.raises(NonFiniteError, match=r"eta.*\(2, 3, 1\)"):
-        models.fit_dmd(bad, u)
+        fit_dmd(bad, u)
     with pytest.raises(ConfigError, match="unknown.*'cubic'"):
-        models.fit_dmd(eta, u, observables=["cubic"])
+        fit_dmd(eta, u, observables=["cubic"])
     with pytest.raises(ConfigError, match="ridge"):
-        models.fit_dmd(eta, u, ridge=-1.0)
+        fit_dmd(eta, u, ridge=-1.0)
 
 
 def test_rank_deficient_data_are_refused_without_ridge():
     eta, u, *_ = _linear_eta_data(8)
     u = torch.zeros_like(u)  # the input never moves: B is not identifiable
     with pytest.raises(ConfigError, match="rank"):
-        models.fit_dmd(eta, u)
-    models.fit_dmd(eta, u, ridge=1e-6)  # ridge makes it well posed
+        fit_dmd(eta, u)
+    fit_dmd(eta, u, ridge=1e-6)  # ridge makes it well posed

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
+from conftest import EVAL, fit_dmd
 
 from deepksoc import design, evaluate, models, policies, simulate
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
@@ -16,6 +17,7 @@ def _lqg_system():
                         measurement_cov=[[0.01, 0.0], [0.0, 0.01]], name="lqg")
 
 
+@pytest.mark.slow  # 200 seeds x 2000 steps: a statistical oracle
 def test_ce_lqr_cost_agrees_with_lqg_theory():
     sys = _lqg_system()
     A, B, W, V = (t.numpy() for t in (sys.A, sys.B, sys.process_cov, sys.measurement_cov))
@@ -29,7 +31,7 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
     floor = np.trace(P @ W)
     ev = evaluate.evaluate(sys, {"ce": policies.CELQR(res.K),
                                  "full": policies.FullInformationLQR(res.K)},
-                           n_seeds=200, horizon=2000, seed=0)
+                           n_seeds=200, horizon=2000, seed=0, x0="prior", **EVAL)
     for name, target in (("ce", theory), ("full", floor)):
         v = ev.column(name, "realised_cost")
         se = v.std(ddof=1) / np.sqrt(v.size)
@@ -41,7 +43,7 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
 def test_common_random_numbers_identical_policies_identical_rows(paper):
     K = design.ce_gain(paper).K
     ev = evaluate.evaluate(paper, {"a": policies.CELQR(K), "b": policies.CELQR(K.clone())},
-                           n_seeds=6, horizon=50, seed=3)
+                           n_seeds=6, horizon=50, seed=3, x0="prior", **EVAL)
     rows_a = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "a"]
     rows_b = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "b"]
     assert rows_a == rows_b
@@ -49,34 +51,68 @@ def test_common_random_numbers_identical_policies_identical_rows(paper):
 
 def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
     K = design.ce_gain(paper).K
-    few = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=2, horizon=40, seed=7)
-    many = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=5, horizon=40, seed=7)
+    run = dict(horizon=40, seed=7, x0="prior", **EVAL)
+    few = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=2, **run)
+    many = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=5, **run)
     assert few.rows == many.rows[:2]
 
 
-def test_metrics_match_their_definitions(paper):
-    K = design.ce_gain(paper).K
-    noise = evaluate.seed_noise(paper, [0, 1], 30)
-    run = simulate.closed_loop(paper, policies.CELQR(K), noise)
-    Q, R = torch.eye(3, dtype=torch.float64), torch.eye(1, dtype=torch.float64)
-    m = evaluate.run_metrics(paper, run, Q, R)
-    x, u, mean, cov = run.x[0], run.u[0], run.mean[0], run.cov[0]
+def test_metrics_match_their_definitions_with_coupled_weights():
+    """Every metric against a hand computation on one run, with non-diagonal Q and R."""
+    sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0, 0.0], [0.5, 1.0]], C=[[1.0, 0.0]],
+                       process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]],
+                       informative_threshold=0.3)
+    Q = torch.tensor([[2.0, 0.5], [0.5, 1.0]], dtype=torch.float64)
+    R = torch.tensor([[1.0, 0.3], [0.3, 0.8]], dtype=torch.float64)
+    K = design.ce_gain(sys, Q, R).K
+    noise = simulate.seed_noise(sys, [0, 1], 30, truncation=None, x0="prior")
+    run = simulate.closed_loop(sys, policies.CELQR(K, Q, R), noise)
+    x, u, mean, cov = run.x[1], run.u[1], run.mean[1], run.cov[1]
     N = 30
-    realised = (sum(float(x[k] @ x[k] + u[k] @ u[k]) for k in range(N)) + float(x[N] @ x[N])) / N
-    reference = sum(float(torch.trace(cov[k]) + u[k] @ u[k]) for k in range(N)) / N
-    err = sum(float(((mean[k] - x[k]) ** 2).sum()) for k in range(N)) / N
-    frac = sum(float(x[k].sum() >= 3) for k in range(N)) / N
-    assert float(m["realised_cost"][0]) == pytest.approx(realised)
-    assert float(m["reference_cost"][0]) == pytest.approx(reference)
-    assert float(m["estimation_error"][0]) == pytest.approx(err)
-    assert float(m["estimation_error_per_entry"][0]) == pytest.approx(err / 3)
-    assert float(m["frac_observable"][0]) == pytest.approx(frac)
+
+    def q(v, M):
+        return float(v @ M @ v)
+
+    def tr(M):
+        return float(torch.trace(M))
+
+    objectives = {
+        "paper": policies.Objective(design.Weighting.paper, 2.5, Q.tolist(), R.tolist()),
+        "reference": policies.Objective(design.Weighting.reference, 0.7, Q.tolist(), R.tolist()),
+        "true state": policies.Objective(design.Weighting.paper, 0.0, Q.tolist(), R.tolist(),
+                                         on_true_state=True),
+    }
+    m = {name: evaluate.run_metrics(sys, run, Q, R, obj) for name, obj in objectives.items()}
+    est = [q(mean[k], Q) + tr(Q @ cov[k]) for k in range(N + 1)]
+    realised = (sum(q(x[k], Q) + q(u[k], R) for k in range(N)) + q(x[N], Q)) / N
+    wide = (sum(est[k] + q(u[k], R) for k in range(N)) + est[N]) / N
+    paper_obj = [q(mean[k], Q) + 2.5 * tr(Q @ cov[k]) for k in range(N + 1)]
+    ref_obj = [0.7 * tr(cov[k]) for k in range(N + 1)]
+    expected = {
+        "realised_cost": realised,
+        "wide_sense_cost": wide,
+        "reference_cost": sum(tr(Q @ cov[k]) + q(u[k], R) for k in range(N)) / N,
+        "estimation_error": sum(float(((mean[k] - x[k]) ** 2).sum()) for k in range(N)) / N,
+        "trace_cov": sum(tr(cov[k]) for k in range(N)) / N,
+        "frac_observable": sum(float(x[k].sum() >= 0.3) for k in range(N)) / N,
+    }
+    expected["estimation_error_per_entry"] = expected["estimation_error"] / 2
+    for name, value in expected.items():
+        assert float(m["paper"][name][1]) == pytest.approx(value, rel=1e-12), name
+    assert float(m["paper"]["design_objective"][1]) == pytest.approx(
+        (sum(paper_obj[k] + q(u[k], R) for k in range(N)) + paper_obj[N]) / N, rel=1e-12)
+    assert float(m["reference"]["design_objective"][1]) == pytest.approx(
+        (sum(ref_obj[k] + q(u[k], R) for k in range(N)) + ref_obj[N]) / N, rel=1e-12)
+    assert float(m["true state"]["design_objective"][1]) == pytest.approx(realised, rel=1e-12)
+    assert float(m["paper"]["design_weight"][1]) == 2.5
+    assert np.isnan(float(evaluate.run_metrics(sys, run, Q, R, None)["design_objective"][1]))
 
 
 def test_diverged_seeds_are_reported_not_folded_into_medians():
     sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
-    ev = evaluate.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=1500)
+    ev = evaluate.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=1500, seed=0,
+                           x0="prior", **EVAL)
     assert ev.diverged["zero"] == [0, 1, 2]
     assert np.isnan(ev.column("zero", "realised_cost")).all()
     table = evaluate.summary_table(ev)
@@ -86,7 +122,7 @@ def test_diverged_seeds_are_reported_not_folded_into_medians():
 def test_results_files(tmp_path, paper):
     K = design.ce_gain(paper).K
     ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K), "zero": policies.ZeroInput(1)},
-                           n_seeds=4, horizon=30)
+                           n_seeds=4, horizon=30, seed=0, x0="prior", **EVAL)
     paths = evaluate.write_results(ev, tmp_path, threshold=3.0)
     with open(paths["results"]) as fh:
         rows = list(csv.DictReader(fh))
@@ -106,25 +142,30 @@ def test_bootstrap_interval_contains_the_median():
 
 def test_bad_evaluation_settings_are_refused(paper):
     with pytest.raises(ConfigError, match="n_seeds"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=0, horizon=5)
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=0, horizon=5, seed=0,
+                          x0="prior", **EVAL)
     with pytest.raises(ConfigError, match="x0"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, x0="random")
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+                          x0="random", **EVAL)
     with pytest.raises(ConfigError, match="truncation"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5,
-                          truncation=-1.0)
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+                          x0="prior", Q=None, R=None, truncation=-1.0)
 
 
 def _dmd_with_gain(tmp_path, paper):
     g = torch.Generator().manual_seed(0)
     mean0, cov0, u = simulate.sample_ce_inputs(
-        paper, 20, 50, input_signal=simulate.GaussianInput(0.5),
-        initial_mean=simulate.GaussianMean(2.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        paper, 20, 50, input_signal=simulate.GaussianInput(std=0.5, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=2.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
         generator=g)
     r = simulate.rollout(paper, mean0, cov0, u)
-    model = models.fit_dmd(r.eta, r.u)
+    model = fit_dmd(r.eta, r.u)
     path = models.save_model(model, tmp_path / "dmd.pt")
-    res = design.design_lifted(model, "paper")
-    models.save_gain(models.gain_path_for(path), res.K, res.report, {"weighting": "paper"}, path)
+    cost = {"weighting": "paper", "Q": "identity", "R": "identity", "uncertainty_weight": 1.0,
+            "discount": None}
+    res = design.from_config(model, cost)
+    models.save_gain(models.gain_path_for(path), res.K, res.report, cost, path)
     return model, res, path
 
 

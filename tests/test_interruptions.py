@@ -18,6 +18,8 @@ from deepksoc.cli import simulate as simulate_cli
 from deepksoc.config import compose
 from deepksoc.errors import DatasetError
 
+pytestmark = pytest.mark.slow  # real processes, killed and rerun: make test-fast leaves them out
+
 KILLS = 3  # kill points per entry point: one when its output starts being written, two at random
 
 
@@ -103,7 +105,7 @@ def train_data(tmp_path_factory):
 
 def _train_args(data_path, run_dir, *extra):
     return ["model.horizon=5", "model.latent_dim=4", "model.width=16", "trainer.max_epochs=4",
-            "trainer.enable_progress_bar=false", "train.batch_size=64",
+            "trainer.enable_progress_bar=false", "datamodule.batch_size=64",
             f"train.data_path={data_path}", f"hydra.run.dir={run_dir}", *extra]
 
 

@@ -1,14 +1,10 @@
-"""scripts/prediction_floor.py: the regression floor contains every lifted linear model."""
+"""deepksoc.models.floor: the regression floor contains every lifted linear model."""
 
 import itertools
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-
-import prediction_floor  # noqa: E402
+from deepksoc.models import floor as prediction_floor
 
 
 def test_monomials_are_every_product_up_to_the_degree_once():

@@ -12,12 +12,17 @@ from deepksoc.systems import LinearSystem
 def _ce_inputs(system, n, T, seed=0):
     g = torch.Generator().manual_seed(seed)
     return simulate.sample_ce_inputs(
-        system, n, T, input_signal=simulate.GaussianInput(0.5),
-        initial_mean=simulate.GaussianMean(2.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        system, n, T, input_signal=simulate.GaussianInput(std=0.5, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=2.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
         generator=g)
 
 
-@pytest.mark.parametrize("compile", [False, True])
+# compile=True pays for torch.compile once per process: slow
+COMPILE = [False, pytest.param(True, marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("compile", COMPILE)
 def test_batched_rollout_equals_single_trajectory_steps(paper, compile):
     mean0, cov0, u = _ce_inputs(paper, 6, 15)
     batched = simulate.rollout(paper, mean0, cov0, u, compile=compile)
@@ -69,11 +74,17 @@ def test_rollout_divergence_names_trajectory_and_step():
     assert info.value.trajectories == [0, 1, 2] and info.value.steps == [3, 2, 3]
 
 
-def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant():
-    sys = random_linear(3, n=3, m=1, p=2)
+@pytest.mark.parametrize("n,p", [(3, 2), (8, 3)], ids=["unrolled backend", "dense backend"])
+def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p):
+    """n = 3 runs the unrolled scalar kernel, n = 8 (> UNROLL_MAX_DIM) the dense LAPACK one:
+    both are the exact Kalman filter on a linear plant."""
+    from deepksoc import _linalg
+
+    assert (_linalg.ops_for(n, p) is _linalg.DENSE) == (n > _linalg.UNROLL_MAX_DIM)
+    sys = random_linear(3, n=n, m=1, p=p)
     g = torch.Generator().manual_seed(1)
     noise = simulate.sample_noise(sys, 4, 30, g)
-    K = torch.tensor([[0.2, -0.1, 0.3]], dtype=torch.float64)
+    K = 0.1 * torch.randn(1, n, generator=g, dtype=torch.float64)
     run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise)
     assert run.diverged.tolist() == [-1] * 4
     n = lambda t: t.numpy()  # noqa: E731
@@ -90,7 +101,7 @@ def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant():
             n(run.x[b, :-1] @ sys.A.T + run.u[b] @ sys.B.T + noise.w[:, :, b]), atol=1e-12)
 
 
-@pytest.mark.parametrize("compile", [False, True])
+@pytest.mark.parametrize("compile", COMPILE)
 def test_closed_loop_common_random_numbers(paper, compile):
     g = torch.Generator().manual_seed(2)
     noise = simulate.sample_noise(paper, 5, 20, g)
@@ -143,7 +154,7 @@ def test_policy_with_wrong_output_shape_is_refused(paper):
 
 
 @pytest.mark.parametrize("make,needle", [
-    (lambda: simulate.GaussianInput(std=-1), "std"),
+    (lambda: simulate.GaussianInput(std=-1, mean=0.0), "std"),
     (lambda: simulate.UniformInput(low=1, high=0), "high > low"),
     (lambda: simulate.DiagUniformCov(low=-1, high=1), "low"),
 ])

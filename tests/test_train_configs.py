@@ -17,29 +17,57 @@ def _compose(name, *overrides, hydra=False):
         return compose(config_name=name, overrides=list(overrides), return_hydra_config=hydra)
 
 
-GROUP_OVERRIDES = {
-    "simulate": ["data=paper", "data=many", "system=linear"],
-    "fit": ["model=dmd"],
-    "design": ["design=paper", "design=reference"],
-    "evaluate": ["eval=default", "system=linear"],
-    "train": ["trainer=cpu", "trainer=gpu", "trainer=debug", "experiment=paper_deep",
-              "logger=tensorboard", "design=reference"],
-}
+# (entry point, group override, a key it sets, the value that shows the override took effect)
+GROUP_OVERRIDES = [
+    ("simulate", "data=paper", "data.n_traj", 1),
+    ("simulate", "data=many", "data.n_traj", 2000),
+    ("simulate", "system=linear", "system._target_", "deepksoc.systems.LinearSystem"),
+    ("fit", "model=dmd", "model._target_", "deepksoc.models.fit_dmd"),
+    ("design", "design=paper", "design.weighting", "paper"),
+    ("design", "design=reference", "design.weighting", "reference"),
+    ("evaluate", "eval=default", "eval.x0", "zero"),
+    ("evaluate", "system=linear", "system.name", "linear"),
+    ("train", "trainer=cpu", "trainer.accelerator", "cpu"),
+    ("train", "trainer=gpu", "trainer.accelerator", "gpu"),
+    ("train", "trainer=debug", "trainer.fast_dev_run", 2),
+    ("train", "experiment=paper_deep", "model.depth", 4),
+    ("train", "experiment=paper_deep", "trainer.precision", "32-true"),
+    ("train", "experiment=paper_deep", "datamodule.stride", 2),
+    ("train", "logger=tensorboard", "logger._target_", "lightning.pytorch.loggers.TensorBoardLogger"),
+    ("train", "callbacks=default", "callbacks.model_checkpoint.monitor", "val/multistep"),
+    ("train", "datamodule=windows", "datamodule.horizon", 30),
+    ("train", "design=reference", "design.weighting", "reference"),
+    ("demo", "demo.deep_epochs=0", "demo.deep_epochs", 0),
+]
 
 
-@pytest.mark.parametrize("name,override",
-                         [(n, o) for n, opts in GROUP_OVERRIDES.items() for o in opts])
-def test_every_config_composes(name, override):
+@pytest.mark.parametrize("name,override,key,value", GROUP_OVERRIDES,
+                         ids=[f"{n}:{o}:{k}" for n, o, k, _ in GROUP_OVERRIDES])
+def test_every_config_composes_and_its_override_takes_effect(name, override, key, value):
     extra = {"fit": ["data_path=x"], "design": ["model_path=x"]}.get(name, [])
     cfg = _compose(name, override, *extra)
     OmegaConf.to_container(cfg, resolve=True)
+    got = OmegaConf.select(cfg, key)
+    assert str(getattr(got, "value", got)) == str(value), (override, key, got)
 
 
-@pytest.mark.parametrize("override", ["hydra/launcher=local_parallel", "hydra/launcher=slurm",
-                                      "hydra/sweeper=optuna_search"])
-def test_sweep_configs_compose(override):
+SWEEPS = [
+    ("hydra/launcher=local_parallel", "launcher",
+     "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", {"n_jobs": 2}),
+    ("hydra/launcher=slurm", "launcher",
+     "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher", {"timeout_min": 60}),
+    ("hydra/sweeper=optuna_search", "sweeper",
+     "hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper", {"direction": "minimize"}),
+]
+
+
+@pytest.mark.parametrize("override,part,target,settings", SWEEPS, ids=[s[0] for s in SWEEPS])
+def test_sweep_configs_compose_the_chosen_plugin(override, part, target, settings):
+    default = _compose("train", hydra=True).hydra[part]._target_
     cfg = _compose("train", override, hydra=True)
-    assert cfg.hydra.launcher or cfg.hydra.sweeper
+    assert cfg.hydra[part]._target_ == target != default
+    for k, v in settings.items():
+        assert cfg.hydra[part][k] == v
 
 
 @pytest.fixture(scope="module")
@@ -50,11 +78,11 @@ def tiny_data(tmp_path_factory):
     return path
 
 
-TINY = ["model.horizon=4", "model.latent_dim=2", "model.width=8", "train.batch_size=32"]
+TINY = ["model.horizon=4", "model.latent_dim=2", "model.width=8", "datamodule.batch_size=32"]
 
 
 @pytest.mark.parametrize("extra", [["trainer=debug"], ["experiment=paper_deep", "trainer.fast_dev_run=1"],
-                                   ["trainer=debug", "model.constant=false", "model.init_from_dmd=false"]])
+                                   ["trainer=debug", "model.constant=false", "train.init_from_dmd=false"]])
 def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
     cfg = _compose("train", *TINY, f"train.data_path={tiny_data}", "trainer.enable_progress_bar=false",
                    *extra)
@@ -89,18 +117,21 @@ def _run(args, tmp_path, timeout=240):
 
 @pytest.mark.parametrize("override,needle", [("model.latnt_dim=4", "latnt_dim"),
                                              ("model.latent_dim=abc", "model.latent_dim"),
-                                             ("train.batch_size=1.5", "train.batch_size"),
+                                             ("datamodule.batch_size=1.5", "datamodule.batch_size"),
+                                             ("model.activation=swish", "model.activation"),
                                              ("trainer=tpu", "trainer/tpu")])
 def test_mistyped_and_ill_typed_overrides_are_refused(override, needle):
     with pytest.raises(Exception, match=needle.replace(".", r"\.")):
         _compose("train", override)
 
 
+@pytest.mark.slow
 def test_the_cli_refuses_a_mistyped_override_at_start(tmp_path):
     proc = _run(["model.latnt_dim=4"], tmp_path)
     assert proc.returncode != 0 and "latnt_dim" in proc.stderr + proc.stdout
 
 
+@pytest.mark.slow
 def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
     proc = _run(["-m", "hydra/launcher=local_parallel", "model.latent_dim=2,3", *TINY[:1], *TINY[2:],
                  f"train.data_path={tiny_data}", "trainer=debug"], tmp_path)
@@ -113,6 +144,7 @@ def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
         assert list((run / "tb").glob("events*"))
 
 
+@pytest.mark.slow
 def test_optuna_sweep_runs_trials(tmp_path, tiny_data):
     proc = _run(["-m", "hydra/sweeper=optuna_search", "hydra.sweeper.n_trials=2", *TINY,
                  f"train.data_path={tiny_data}", "trainer=debug"], tmp_path)

@@ -1,7 +1,7 @@
 import torch
 
 from deepksoc import data
-from deepksoc.data.windows import BatchIndices, WindowDataModule, Windows
+from deepksoc.data.windows import BatchIndices, Windows
 
 
 def _dataset(tmp_path, paper, n_traj=10, T=12):
@@ -9,18 +9,26 @@ def _dataset(tmp_path, paper, n_traj=10, T=12):
 
     g = torch.Generator().manual_seed(0)
     mean0, cov0, u = simulate.sample_ce_inputs(
-        paper, n_traj, T, input_signal=simulate.GaussianInput(0.5),
-        initial_mean=simulate.GaussianMean(2.0), initial_cov=simulate.DiagUniformCov(0.1, 1.0),
+        paper, n_traj, T, input_signal=simulate.GaussianInput(std=0.5, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=2.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
         generator=g)
     r = simulate.rollout(paper, mean0, cov0, u, compile=False)
     return data.save(tmp_path / "d.npz", r.eta, r.u, {"seed": 0})
 
 
+def _windows(path, **settings):
+    """The DataModule of conf/datamodule/windows.yaml, ``settings`` overriding."""
+    from deepksoc import config
+
+    return config.build("datamodule/windows", path=str(path), **{"seed": 0, **settings})
+
+
 def test_split_is_by_trajectory_and_seeded(tmp_path, paper):
     path = _dataset(tmp_path, paper)
-    a = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=3)
-    b = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=3)
-    c = WindowDataModule(path, horizon=4, val_fraction=0.3, seed=4)
+    a = _windows(path, horizon=4, val_fraction=0.3, seed=3)
+    b = _windows(path, horizon=4, val_fraction=0.3, seed=3)
+    c = _windows(path, horizon=4, val_fraction=0.3, seed=4)
     for dm in (a, b, c):
         dm.setup("fit")
     assert set(a.train_traj.tolist()).isdisjoint(a.val_traj.tolist())

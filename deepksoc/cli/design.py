@@ -5,24 +5,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from deepksoc import design as design_lib
-from deepksoc import models
-from deepksoc.cli import schemas
-from deepksoc.config import config_dir, plain, require_complete
+from deepksoc import models, schemas
+from deepksoc.config import config_dir, container, require_complete
 
 
 def design(cfg: DictConfig) -> tuple[Path, design_lib.LQRResult]:
     require_complete(cfg, "deepksoc.design")
     model = models.load_model(cfg.model_path)
-    c = cfg.design
-    result = design_lib.design_lifted(
-        model, c.weighting, plain(c.Q), plain(c.R), float(c.uncertainty_weight),
-        discount=c.discount)
+    result = design_lib.from_config(model, cfg.design)
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
-    models.save_gain(out, result.K, result.report, OmegaConf.to_container(c, resolve=True),
-                     cfg.model_path)
+    models.save_gain(out, result.K, result.report, container(cfg.design), cfg.model_path)
     return out, result
 
 

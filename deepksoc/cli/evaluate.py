@@ -8,9 +8,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from deepksoc import design, evaluate, policies, systems
-from deepksoc.cli import schemas
-from deepksoc.config import config_dir, plain, require_complete
+from deepksoc import design, evaluate, policies, schemas, systems
+from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
+from deepksoc.costs import weight_matrix
 from deepksoc.errors import ConfigError
 
 BUILTIN = ("ce_lqr", "full_information", "zero")
@@ -29,9 +29,9 @@ def build_policies(system, cfg) -> dict:
         K = design.ce_gain(system, Q, R).K
     for name in e.policies:
         if name == "ce_lqr":
-            out[name] = policies.CELQR(K)
+            out[name] = policies.CELQR(K, Q, R)
         elif name == "full_information":
-            out[name] = policies.FullInformationLQR(K)
+            out[name] = policies.FullInformationLQR(K, Q, R)
         else:
             out[name] = policies.ZeroInput(system.input_dim)
     named = dict(e.models)
@@ -42,11 +42,8 @@ def build_policies(system, cfg) -> dict:
             raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
         policy = policies.load(path)
         if e.uncertainty_weight is not None:
-            d = dict(policy.design)
-            result = design.design_lifted(
-                policy.model, d.get("weighting", "paper"), d.get("Q"), d.get("R"),
-                float(e.uncertainty_weight), discount=d.get("discount"))
-            policy = policies.SOCLQR(policy.model, result.K)
+            policy = policies.soc_lqr(policy.model, {**policy.design,
+                                                     "uncertainty_weight": float(e.uncertainty_weight)})
         if policy.model.state_dim != system.state_dim:
             raise ConfigError(
                 f"eval.models.{name}: model {path} was fitted for state dimension "
@@ -60,8 +57,8 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     system = systems.from_config(cfg.system)
     e = cfg.eval
     # checked here so that a bad weight is named by its key before any policy is built
-    design.weight_matrix("eval.Q", plain(e.Q), system.state_dim)
-    design.weight_matrix("eval.R", plain(e.R), system.input_dim, definite=True)
+    weight_matrix("eval.Q", plain(e.Q), system.state_dim)
+    weight_matrix("eval.R", plain(e.R), system.input_dim, definite=True)
     pols = build_policies(system, cfg)
     out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
@@ -69,7 +66,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     ev = evaluate.evaluate(
         system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
         Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
-        compile=cfg.get("compile", "auto"), progress=bool(e.progress))
+        progress=bool(e.progress), **compile_kwargs(cfg))
     threshold = getattr(system, "threshold", None)
     paths = evaluate.write_results(ev, out_dir, threshold=threshold,
                                    title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import models
-from deepksoc.cli import schemas
-from deepksoc.config import config_dir, require_complete
+from deepksoc import models, schemas
+from deepksoc.config import config_dir, instantiate, require_complete
 from deepksoc.errors import ConfigError
 
 
@@ -21,13 +21,14 @@ def default_model_path(data_path, kind: str) -> Path:
 
 def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     require_complete(cfg, "deepksoc.fit")
-    m = cfg.model
-    if m.kind != "dmd":
-        raise ConfigError(f"model.kind: python -m deepksoc.fit fits 'dmd', got {m.kind!r}")
+    fit_model = instantiate(cfg.model, "model")
+    if not (isinstance(fit_model, functools.partial) and fit_model.func is models.fit_dmd):
+        raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd), "
+                          f"got {cfg.model._target_}; the deep model is trained by "
+                          f"python -m deepksoc.train")
     ds = datasets.load(cfg.data_path)
-    model = models.fit_dmd(ds.eta, ds.u, observables=list(m.observables), constant=m.constant,
-                           ridge=float(m.ridge), scale=m.scale)
-    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, m.kind)
+    model = fit_model(ds.eta, ds.u)
+    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model.kind)
     meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
             "system": ds.meta.get("system", {})}
     models.save_model(model, out, meta)

@@ -9,39 +9,25 @@ import time
 from pathlib import Path
 
 import hydra
-import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import simulate, systems
-from deepksoc.cli import schemas
-from deepksoc.config import config_dir, instantiate, require_complete
-from deepksoc.errors import ConfigError
+from deepksoc import schemas, systems
+from deepksoc.config import compile_kwargs, config_dir, container, require_complete
 
 
 def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
-    """Sample (x0, Σ0, u) from the seed, roll the CE filter out, write the dataset atomically."""
+    """Run the data config's recipe from its seed and write the dataset atomically; its
+    metadata records the system and the whole data config (recipe, signals, seed)."""
     require_complete(cfg, "deepksoc.simulate")
     system = systems.from_config(cfg.system)
-    d = cfg.data
-    if not isinstance(d.seed, int) or d.seed < 0:
-        raise ConfigError(f"data.seed must be a non-negative integer, got {d.seed!r}")
-    generator = torch.Generator().manual_seed(int(d.seed))
-    mean0, cov0, u = simulate.sample_ce_inputs(
-        system, int(d.n_traj), int(d.horizon),
-        input_signal=instantiate(d.input, "data.input"),
-        initial_mean=instantiate(d.initial_mean, "data.initial_mean"),
-        initial_cov=instantiate(d.initial_cov, "data.initial_cov"),
-        generator=generator,
-    )
-    compile_mode = cfg.get("compile", "auto")
     start = time.perf_counter()
-    result = simulate.rollout(system, mean0, cov0, u, compile=compile_mode)
+    result = datasets.generate(system, cfg.data, **compile_kwargs(cfg))
     elapsed = time.perf_counter() - start
     meta = {
         "system": system.params(),
-        "data": OmegaConf.to_container(d, resolve=True),
-        "seed": int(d.seed),
+        "data": container(cfg.data),
+        "seed": int(cfg.data.seed),
         "mode": "certainty-equivalence",
         "rollout_seconds": round(elapsed, 3),
     }

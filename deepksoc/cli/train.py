@@ -1,7 +1,10 @@
 """``python -m deepksoc.train``: train the deep Koopman model, checkpoint it, design K_Ψ on the best.
 
-Each run's folder (Hydra's) holds its config (.hydra/), checkpoints/ (best.ckpt, last.ckpt),
-the TensorBoard logs (tb/), and best.gain.pt beside best.ckpt.
+Every component is built from its config group by ``_target_``: the model (``model/``, with its
+optimiser and scheduler as partials), the windows (``datamodule/``), the trainer
+(``trainer/``), the logger (``logger/``) and the callbacks (``callbacks/``). Each run's folder
+(Hydra's) holds its config (.hydra/), checkpoints/ (best.ckpt, last.ckpt), the TensorBoard logs
+(tb/), and best.gain.pt beside best.ckpt.
 """
 
 from __future__ import annotations
@@ -14,16 +17,18 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import design as design_lib
-from deepksoc import info_state, models, systems
-from deepksoc.cli import schemas
+from deepksoc import design, info_state, models, schemas, systems
 from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import config_dir, plain, require_complete
+from deepksoc.config import config_dir, container, instantiate, require_complete
 from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError
 
 DOUBLE_PRECISION = ("64-true", "64")  # Lightning's spellings of float64
 HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed settings)
+# OmegaConf checks Enums by name, and Lightning's spellings ("32-true") are no names: the
+# precision is checked here, before anything is built
+PRECISIONS = ("64-true", "64", "32-true", "32", "16-mixed", "bf16-mixed", "16", "bf16",
+              *HALF_PRECISION)
 
 
 def dataset_path(cfg: DictConfig) -> Path:
@@ -34,78 +39,100 @@ def dataset_path(cfg: DictConfig) -> Path:
     path = Path("data") / f"{cfg.system.name}_{d.name}_N{d.n_traj}_T{d.horizon}_seed{d.seed}.npz"
     if not path.is_file():
         sim_cfg = OmegaConf.create({"system": cfg.system, "data": d, "out": str(path),
-                                    "compile": "auto"})
+                                    "compile": None})
         simulate_cli.generate(sim_cfg)
     return path
 
 
-def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
-    """Fit, checkpoint, design. Returns metrics and paths (tests call this directly)."""
-    import lightning as L
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
-    from lightning.pytorch.loggers import TensorBoardLogger
-
-    from deepksoc.models.lightning_module import AtomicCheckpointIO, KoopmanModule
-
-    require_complete(cfg, "deepksoc.train")
-    run_dir = Path(run_dir or HydraConfig.get().runtime.output_dir)
-    system = systems.from_config(cfg.system)
-    t = cfg.train
-    m = cfg.model
-    if m.kind != "deep":
-        raise ConfigError(f"model.kind: python -m deepksoc.train trains 'deep', got {m.kind!r} "
-                          f"(DMD is fitted in closed form by python -m deepksoc.fit)")
-    L.seed_everything(int(t.seed), workers=True)
-    path = dataset_path(cfg)
-    dm = WindowDataModule(path, horizon=int(m.horizon), batch_size=int(t.batch_size),
-                          val_fraction=float(t.val_fraction), seed=int(t.seed),
-                          segment=t.segment, stride=int(t.stride))
-    dm.setup("fit")
-    d = info_state.eta_dim(system.state_dim)
-    if dm.train_eta.shape[-1] != d:
-        raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
-                          f"'{system.name}' needs {d}")
-    module = KoopmanModule(
-        state_dim=system.state_dim, input_dim=system.input_dim, latent_dim=int(m.latent_dim),
-        width=int(m.width), depth=int(m.depth), activation=str(m.activation),
-        constant=bool(m.constant), eta_mean=dm.eta_mean.tolist(), eta_std=dm.eta_std.tolist(),
-        horizon=int(m.horizon), discount=float(m.discount), w_prediction=float(m.w_prediction),
-        w_latent=float(m.w_latent), w_stab=float(m.w_stab), stab_margin=float(m.stab_margin),
-        riccati_iters=int(m.riccati_iters), lr=float(m.lr), weight_decay=float(m.weight_decay))
-    if m.init_from_dmd:
-        module.model.init_from_dmd(models.fit_dmd(dm.train_eta, dm.train_u, ridge=1e-9))
+def check_precision(cfg: DictConfig) -> str:
     precision = str(cfg.trainer.precision)
     if precision in HALF_PRECISION:
         raise ConfigError(f"trainer.precision={precision} keeps A and B in half precision, which "
                           f"the stabilisability loss (Riccati solves, eigenvalues) cannot use; "
                           f"use 64-true, 32-true or a mixed setting (16-mixed, bf16-mixed)")
+    if precision not in PRECISIONS:
+        raise ConfigError(f"trainer.precision={precision}: not a Lightning precision; choose "
+                          f"from {', '.join(p for p in PRECISIONS if p not in HALF_PRECISION)}")
+    return precision
+
+
+def build_module(cfg: DictConfig, system, dm: WindowDataModule):
+    """The KoopmanModule of ``cfg.model`` for this plant and these data's η statistics."""
+    from deepksoc.models.lightning_module import KoopmanModule
+
+    # _convert_: plain lists in the hyper-parameters, which the checkpoint stores (weights_only)
+    module = instantiate(cfg.model, "model", _convert_="all", state_dim=system.state_dim,
+                         input_dim=system.input_dim, eta_mean=dm.eta_mean.tolist(),
+                         eta_std=dm.eta_std.tolist())
+    if not isinstance(module, KoopmanModule):
+        raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
+                          f"{cfg.model._target_} built a {type(module).__name__}")
+    if cfg.train.init_from_dmd:
+        dmd = models.fit_dmd(dm.train_eta, dm.train_u, observables=[], constant=True,
+                             ridge=1e-9, scale=True)
+        module.model.init_from_dmd(dmd)
+    return module
+
+
+def build_callbacks(cfg: DictConfig, ckpt_dir: Path) -> dict:
+    out = {}
+    for name, node in (cfg.callbacks or {}).items():
+        extra = {}
+        if node.get("_target_", "").endswith("ModelCheckpoint") and node.get("dirpath") is None:
+            extra["dirpath"] = str(ckpt_dir)
+        out[name] = instantiate(node, f"callbacks.{name}", **extra)
+    return out
+
+
+def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+    """Fit, checkpoint, design. Returns metrics and paths (tests call this directly)."""
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from deepksoc.models.lightning_module import AtomicCheckpointIO
+
+    require_complete(cfg, "deepksoc.train")
+    precision = check_precision(cfg)
+    run_dir = Path(run_dir or HydraConfig.get().runtime.output_dir)
+    system = systems.from_config(cfg.system)
+    L.seed_everything(int(cfg.train.seed), workers=True)
+    path = dataset_path(cfg)
+    dm = instantiate(cfg.datamodule, "datamodule", path=str(path))
+    dm.setup("fit")
+    d = info_state.eta_dim(system.state_dim)
+    if dm.train_eta.shape[-1] != d:
+        raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
+                          f"'{system.name}' needs {d}")
+    module = build_module(cfg, system, dm)
     if precision not in DOUBLE_PRECISION:
         # Lightning itself converts the module for 64-true; 32-true and the mixed settings
         # expect float32 parameters. The saved model is read back in float64 for the design
         # either way.
         module.float()
     ckpt_dir = run_dir / "checkpoints"
-    checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/multistep",
-                                 mode="min", save_last=True)
-    logger = TensorBoardLogger(save_dir=str(run_dir), name=str(cfg.logger.name), version="")
-    trainer = L.Trainer(**plain(cfg.trainer), logger=logger, default_root_dir=str(run_dir),
-                        plugins=[AtomicCheckpointIO()],
-                        callbacks=[checkpoint, LearningRateMonitor(logging_interval="epoch")])
-    if t.resume:
-        _check_resumable(Path(t.resume), module)
+    callbacks = build_callbacks(cfg, ckpt_dir)
+    checkpoint = next((c for c in callbacks.values() if isinstance(c, ModelCheckpoint)), None)
+    if checkpoint is None:
+        raise ConfigError("callbacks: no ModelCheckpoint configured; training would keep no "
+                          "best.ckpt for the design step (callbacks=default has one)")
+    logger = instantiate(cfg.logger, "logger",
+                         **({"save_dir": str(run_dir)} if cfg.logger.get("save_dir") is None else {}))
+    trainer = instantiate(cfg.trainer, "trainer", logger=logger, default_root_dir=str(run_dir),
+                          plugins=[AtomicCheckpointIO()], callbacks=list(callbacks.values()))
+    resume = cfg.train.resume
+    if resume:
+        _check_resumable(Path(resume), module)
     start = time.perf_counter()
-    trainer.fit(module, datamodule=dm, ckpt_path=t.resume)
+    trainer.fit(module, datamodule=dm, ckpt_path=resume)
     seconds = time.perf_counter() - start
     if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
         # fast_dev_run disables checkpointing; keep the run usable downstream all the same
         trainer.save_checkpoint(ckpt_dir / "last.ckpt")
     best = Path(checkpoint.best_model_path or ckpt_dir / "last.ckpt")
     model = models.load_model(best)
-    c = cfg.design
-    result = design_lib.design_lifted(model, c.weighting, plain(c.Q), plain(c.R),
-                                      float(c.uncertainty_weight), discount=c.discount)
+    result = design.from_config(model, cfg.design)
     gain = models.save_gain(models.gain_path_for(best), result.K, result.report,
-                            OmegaConf.to_container(c, resolve=True), best)
+                            container(cfg.design), best)
     score = checkpoint.best_model_score
     if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
         score = trainer.callback_metrics.get("val/multistep", float("nan"))
@@ -137,10 +164,16 @@ def _check_resumable(path: Path, module) -> None:
 
 def _flat_hparams(cfg) -> dict:
     out = {}
-    for group in ("model", "train", "design"):
-        for k, v in OmegaConf.to_container(cfg[group], resolve=True).items():
-            if isinstance(v, (int, float, str, bool)):
-                out[f"{group}.{k}"] = v
+
+    def walk(prefix, node):
+        for k, v in node.items():
+            if isinstance(v, dict):
+                walk(f"{prefix}.{k}", v)
+            elif isinstance(v, (int, float, str, bool)) and not k.startswith("_"):
+                out[f"{prefix}.{k}"] = v
+
+    for group in ("model", "datamodule", "train", "design"):
+        walk(group, container(cfg[group]))
     return out
 
 

@@ -1,5 +1,6 @@
-"""Datasets on disk: the CE-mode trajectories every lifted model is fitted to."""
+"""Datasets on disk: the CE-mode trajectories every lifted model is fitted to, and their recipes."""
 
 from deepksoc.data.format import FORMAT_VERSION, Dataset, load, save
+from deepksoc.data.recipes import generate, regenerate
 
-__all__ = ["Dataset", "load", "save", "FORMAT_VERSION"]
+__all__ = ["Dataset", "load", "save", "FORMAT_VERSION", "generate", "regenerate"]

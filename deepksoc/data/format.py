@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import __version__, info_state
-from deepksoc._atomic import atomic_write
+from deepksoc._atomic import atomic_write, is_partial
 from deepksoc.errors import DatasetError
 
 FORMAT_VERSION = 1
@@ -123,6 +123,9 @@ def load(path: str | os.PathLike) -> Dataset:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such dataset file (generate one with python -m deepksoc.simulate)")
+    if is_partial(path):
+        raise DatasetError(f"{path}: the temporary file of an interrupted write, not a dataset; "
+                           f"rerun the step that writes it")
     try:
         with np.load(path, allow_pickle=False) as npz:
             names = set(npz.files)

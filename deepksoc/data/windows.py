@@ -70,24 +70,29 @@ def _segments(eta, u, length: int):
     N, T, _ = u.shape
     k = T // length
     if k < 1:
-        raise ConfigError(f"data.segment={length} is longer than the trajectories ({T} steps)")
+        raise ConfigError(f"datamodule.segment={length} is longer than the trajectories ({T} steps)")
     eta_s = torch.stack([eta[:, j * length : j * length + length + 1] for j in range(k)], 1)
     u_s = torch.stack([u[:, j * length : (j + 1) * length] for j in range(k)], 1)
     return eta_s.reshape(N * k, length + 1, -1), u_s.reshape(N * k, length, -1)
 
 
 class WindowDataModule(L.LightningDataModule):
-    """Seeded train/validation windows of H+1 steps from a dataset file."""
+    """Seeded train/validation windows of H+1 steps from a dataset file.
 
-    def __init__(self, path: str, horizon: int, batch_size: int = 256, val_fraction: float = 0.2,
-                 seed: int = 0, segment: int | None = None, stride: int = 1, num_workers: int = 0):
+    Built from ``conf/datamodule/windows.yaml`` (the home of its settings; none has a default
+    here): ``horizon`` is the model's H, ``seed`` the run's.
+    """
+
+    def __init__(self, path: str, horizon: int, *, batch_size: int, val_fraction: float,
+                 seed: int, segment: int | None, stride: int, num_workers: int):
         super().__init__()
         if horizon < 1:
             raise ConfigError(f"model.horizon must be >= 1, got {horizon}")
         if not 0 < val_fraction < 1:
-            raise ConfigError(f"train.val_fraction must be in (0, 1), got {val_fraction}")
+            raise ConfigError(f"datamodule.val_fraction must be in (0, 1), got {val_fraction}")
         if batch_size < 1 or stride < 1:
-            raise ConfigError(f"batch_size and stride must be >= 1, got {batch_size}, {stride}")
+            raise ConfigError(f"datamodule.batch_size and datamodule.stride must be >= 1, got "
+                              f"{batch_size}, {stride}")
         self.path, self.horizon, self.batch_size = str(path), int(horizon), int(batch_size)
         self.val_fraction, self.seed, self.segment = val_fraction, int(seed), segment
         self.stride, self.num_workers = int(stride), int(num_workers)
@@ -107,7 +112,7 @@ class WindowDataModule(L.LightningDataModule):
         n_val = max(1, int(round(self.val_fraction * N)))
         if N - n_val < 1:
             raise ConfigError(f"{self.path}: {N} trajectories cannot be split into train and "
-                              f"validation; use more trajectories or data.segment")
+                              f"validation; use more trajectories or datamodule.segment")
         perm = torch.randperm(N, generator=torch.Generator().manual_seed(self.seed))
         self.val_traj, self.train_traj = perm[:n_val].sort().values, perm[n_val:].sort().values
         self.train_eta, self.train_u = eta[self.train_traj], u[self.train_traj]

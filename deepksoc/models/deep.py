@@ -9,6 +9,8 @@ column a = A[:, c]) and B. A plain ``nn.Module``, usable without Lightning.
 
 from __future__ import annotations
 
+from enum import Enum
+
 import torch
 from torch import Tensor, nn
 
@@ -16,11 +18,20 @@ from deepksoc.errors import ConfigError
 from deepksoc.models.lifted import LiftedModel
 
 ACTIVATIONS = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU}
+Activation = Enum("Activation", {name: name for name in ACTIVATIONS}, type=str)
+Activation.__doc__ = "The MLP's activation (``model.activation``)."
+
+
+def activation_name(value) -> str:
+    """The plain name of an activation (an :class:`Activation` or its name); ConfigError if unknown."""
+    name = str(getattr(value, "value", value))
+    if name not in ACTIVATIONS:
+        raise ConfigError(f"model.activation: unknown {name!r}; choose from {sorted(ACTIVATIONS)}")
+    return name
 
 
 def mlp(d_in: int, d_out: int, width: int, depth: int, activation: str) -> nn.Sequential:
-    if activation not in ACTIVATIONS:
-        raise ConfigError(f"model.activation: unknown {activation!r}; choose from {sorted(ACTIVATIONS)}")
+    activation = activation_name(activation)
     if depth < 1 or width < 1:
         raise ConfigError(f"model.depth and model.width must be >= 1, got {depth}, {width}")
     layers: list[nn.Module] = []
@@ -41,19 +52,21 @@ class DeepKoopman(LiftedModel):
         width, depth, activation: the MLP.
         constant: append the constant feature.
         eta_mean, eta_std: input normalisation (length-d lists); identity when None.
+
+    The hyper-parameters have no defaults: ``conf/model/deep.yaml`` is their home.
     """
 
     kind = "deep"
 
-    def __init__(self, state_dim: int, input_dim: int, latent_dim: int = 16, width: int = 64,
-                 depth: int = 2, activation: str = "elu", constant: bool = True,
+    def __init__(self, state_dim: int, input_dim: int, *, latent_dim: int, width: int,
+                 depth: int, activation: str, constant: bool,
                  eta_mean: list[float] | None = None, eta_std: list[float] | None = None):
         super().__init__(state_dim, input_dim)
         if latent_dim < 0:
             raise ConfigError(f"model.latent_dim must be >= 0, got {latent_dim}")
         d = self.eta_dim
         self.latent_dim, self.width, self.depth = int(latent_dim), int(width), int(depth)
-        self.activation, self.constant = activation, bool(constant)
+        self.activation, self.constant = activation_name(activation), bool(constant)
         self.phi = mlp(d, self.latent_dim, width, depth, activation) if latent_dim else None
         mean = torch.zeros(d) if eta_mean is None else torch.as_tensor(eta_mean)
         std = torch.ones(d) if eta_std is None else torch.as_tensor(eta_std)

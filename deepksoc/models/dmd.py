@@ -44,8 +44,8 @@ class DMDModel(LiftedModel):
 
     kind = "dmd"
 
-    def __init__(self, state_dim: int, input_dim: int, observables: Sequence[str] = (),
-                 constant: bool = True, A: Tensor | None = None, B: Tensor | None = None):
+    def __init__(self, state_dim: int, input_dim: int, *, observables: Sequence[str],
+                 constant: bool, A: Tensor | None = None, B: Tensor | None = None):
         super().__init__(state_dim, input_dim)
         unknown = [o for o in observables if o not in OBSERVABLES]
         if unknown:
@@ -92,12 +92,15 @@ def fit_dmd(
     eta: Tensor,
     u: Tensor,
     *,
-    observables: Sequence[str] = (),
-    constant: bool = True,
-    ridge: float = 0.0,
-    scale: bool = True,
+    observables: Sequence[str],
+    constant: bool,
+    ridge: float,
+    scale: bool,
 ) -> DMDModel:
     """Fit [A, B] by least squares over every transition in ``eta`` (N, T+1, d), ``u`` (N, T, m).
+
+    The settings have no defaults: ``conf/model/dmd.yaml`` is their home (``observables=[]``,
+    ``constant=True``, ``ridge=0``, ``scale=True`` is the paper's plain DMD, Ψ = [η; 1]).
 
     Args:
         observables: extra dictionary functions after η (names in ``OBSERVABLES``).
@@ -119,7 +122,7 @@ def fit_dmd(
     if not ridge >= 0:
         raise ConfigError(f"model.ridge must be >= 0, got {ridge}")
     m = u.shape[-1]
-    model = DMDModel(n, m, observables, constant)
+    model = DMDModel(n, m, observables=list(observables), constant=constant)
     eta = eta.to(torch.float64)
     u = u.to(torch.float64)
     with torch.no_grad():

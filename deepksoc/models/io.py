@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from deepksoc._atomic import atomic_write
+from deepksoc._atomic import atomic_write, is_partial
 from deepksoc.errors import ModelFileError
 
 MODEL_FORMAT_VERSION = 1
@@ -47,6 +47,9 @@ def safe_torch_load(path: str | os.PathLike, what: str) -> Any:
     path = Path(path)
     if not path.is_file():
         raise ModelFileError(f"{path}: no such {what} file")
+    if is_partial(path):
+        raise ModelFileError(f"{path}: the temporary file of an interrupted write, not a {what} "
+                             f"file; rerun the step that writes it")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for bad archives
@@ -97,6 +100,15 @@ def load_model(path: str | os.PathLike):
     except RuntimeError as exc:
         raise ModelFileError(f"{path}: parameters do not fit a {kind} model: {exc}") from exc
     model.meta = blob.get("meta", {})
+    return model
+
+
+def load_deep(path: str | os.PathLike):
+    """The deep model of a training checkpoint; a model of another kind is refused by name."""
+    model = load_model(path)
+    if model.kind != "deep":
+        raise ModelFileError(f"{path}: a {model.kind} model, not a deep one; pass the best.ckpt "
+                             f"of a python -m deepksoc.train run")
     return model
 
 

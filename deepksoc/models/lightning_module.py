@@ -1,7 +1,10 @@
 """Lightning wiring of the deep Koopman model: losses, logging, optimiser. The maths lives in
-:mod:`deepksoc.models.deep` and :mod:`deepksoc.models.losses`."""
+:mod:`deepksoc.models.deep` and :mod:`deepksoc.models.losses`; the module is built from
+``conf/model/deep.yaml`` by ``_target_`` (the optimiser and scheduler as ``_partial_``)."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import lightning as L
 import torch
@@ -9,23 +12,34 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from deepksoc._atomic import atomic_write
 from deepksoc.models import losses
-from deepksoc.models.deep import DeepKoopman
+from deepksoc.models.deep import DeepKoopman, activation_name
+
+TERMS = ("total", "prediction", "latent", "stabilisability")
 
 
 class KoopmanModule(L.LightningModule):
-    """Trains a :class:`DeepKoopman`. Hyper-parameters are primitives only, so
-    ``KoopmanModule.load_from_checkpoint(path)`` alone rebuilds the model (weights_only)."""
+    """Trains a :class:`DeepKoopman`.
 
-    def __init__(self, state_dim: int, input_dim: int, latent_dim: int = 16, width: int = 64,
-                 depth: int = 2, activation: str = "elu", constant: bool = True,
-                 eta_mean: list[float] | None = None, eta_std: list[float] | None = None,
-                 horizon: int = 30, discount: float = 0.97, w_prediction: float = 1.0,
-                 w_latent: float = 0.1, w_stab: float = 1.0, stab_margin: float = 0.01,
-                 riccati_iters: int = 30, lr: float = 1e-3, weight_decay: float = 0.0):
+    The hyper-parameters are primitives without defaults (``conf/model/deep.yaml`` is their
+    home), saved in the checkpoint, so ``KoopmanModule.load_from_checkpoint(path)`` alone
+    rebuilds the model (weights_only). ``optimizer`` and ``scheduler`` are partials
+    (``optimizer(params)``, ``scheduler(optimizer)``) needed for training only: they are not
+    saved as hyper-parameters, and a module loaded for inference has none.
+    """
+
+    def __init__(self, state_dim: int, input_dim: int, *, latent_dim: int, width: int, depth: int,
+                 activation: str, constant: bool, horizon: int, discount: float,
+                 w_prediction: float, w_latent: float, w_stab: float, stab_margin: float,
+                 riccati_iters: int, eta_mean: list[float] | None = None,
+                 eta_std: list[float] | None = None, optimizer: Callable | None = None,
+                 scheduler: Callable | None = None):
         super().__init__()
-        self.save_hyperparameters()
-        self.model = DeepKoopman(state_dim, input_dim, latent_dim, width, depth, activation,
-                                 constant, eta_mean, eta_std)
+        activation = activation_name(activation)  # an Enum from the config: save the plain name
+        self.save_hyperparameters(ignore=["optimizer", "scheduler"])
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.model = DeepKoopman(state_dim, input_dim, latent_dim=latent_dim, width=width,
+                                 depth=depth, activation=activation, constant=constant,
+                                 eta_mean=eta_mean, eta_std=eta_std)
         self.register_buffer("weights", losses.step_weights(horizon, discount), persistent=False)
 
     def _losses(self, batch):
@@ -41,14 +55,14 @@ class KoopmanModule(L.LightningModule):
 
     def training_step(self, batch, batch_idx):
         out = self._losses(batch)
-        for k in ("total", "prediction", "latent", "stabilisability"):
+        for k in TERMS:
             self.log(f"train/{k}", out[k], on_step=False, on_epoch=True, batch_size=batch[0].shape[0])
         return out["total"]
 
     def validation_step(self, batch, batch_idx):
         out = self._losses(batch)
         n = batch[0].shape[0]
-        for k in ("total", "prediction", "latent", "stabilisability"):
+        for k in TERMS:
             self.log(f"val/{k}", out[k], on_epoch=True, batch_size=n)
         # the checkpoint monitor: unweighted mean multi-step η error over the horizon
         self.log("val/multistep", out["per_step"].mean(), on_epoch=True, prog_bar=True, batch_size=n)
@@ -59,10 +73,13 @@ class KoopmanModule(L.LightningModule):
         tb_figures.log_epoch_figures(self)
 
     def configure_optimizers(self):
-        opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr,
-                               weight_decay=self.hparams.weight_decay)
-        max_epochs = max(1, int(self.trainer.max_epochs or 1)) if self.trainer else 1
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max_epochs)
+        if self.optimizer_factory is None:
+            raise RuntimeError("KoopmanModule was built without an optimizer (a module loaded "
+                               "for inference); build it from conf/model/deep.yaml to train")
+        opt = self.optimizer_factory(self.parameters())
+        if self.scheduler_factory is None:
+            return opt
+        sched = self.scheduler_factory(opt)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 

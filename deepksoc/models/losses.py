@@ -13,12 +13,22 @@
   ρ the spectral radius. It is exactly zero when that K places every mode but the
   constant strictly inside the circle of radius 1 − δ, and positive with a gradient
   that pushes the offending eigenvalues in otherwise.
+
+  Why Q = I, R = I and not the design's 𝒬 and R: the loss asks whether *some* gain
+  stabilises (A_z, B_z) with margin, which an LQR gain with Q ≻ 0 answers for any R ≻ 0;
+  the design's 𝒬 is only semi-definite (zero on φ), so its gain leaves unseen modes alone and
+  would not test them. Whether the design's cost sees every unstable mode (detectability) is
+  the design step's own check. A finite number of iterations from P = Q under-converges on
+  barely stabilisable pairs, which makes the loss conservative (positive a little early),
+  never blind (tests/test_deep.py).
 """
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor
+
+from deepksoc.models import prediction
 
 
 def step_weights(horizon: int, discount: float, dtype=torch.float64) -> Tensor:
@@ -29,19 +39,12 @@ def step_weights(horizon: int, discount: float, dtype=torch.float64) -> Tensor:
 def rollout_losses(model, eta: Tensor, u: Tensor, weights: Tensor) -> dict[str, Tensor]:
     """eta (B, H+1, d), u (B, H, m) -> {'prediction', 'latent', 'per_step' (H,)}."""
     d, n_lat = model.eta_dim, model.latent_dim
-    psi = model.encode(eta[:, 0])
-    A_t = model.A.T
-    # every step's input term in one product; unbind (not indexing) so that the backward
-    # pass stacks the H gradients once instead of scattering each into a zero tensor
-    drive = (u @ model.B.T).unbind(1)
-    # the loop holds only the recursion; the errors are taken on the stacked rollout at once
-    rolled = []
-    for drive_k in drive:
-        psi = psi @ A_t + drive_k
-        rolled.append(psi)
-    rolled = torch.stack(rolled, 1)  # (B, H, N)
-    per_step = (((rolled[..., :d] - eta[:, 1:]) / model.eta_std) ** 2).mean((0, 2))
+    rolled = prediction.rolled_latent(model, eta[:, 0], u)  # (B, H, N)
+    per_step = prediction.per_step_error(model, eta, u, model.eta_std, rolled=rolled)
     if n_lat:
+        # The target φ(η_k) is not detached: the encoder is trained to be predictable by A, B
+        # (the Koopman consistency), as well as A, B to predict it; the prediction loss on η,
+        # which φ cannot lower by collapsing, keeps the features informative.
         target = model.features(eta[:, 1:])  # (B, H, latent)
         latent = ((rolled[..., d : d + n_lat] - target) ** 2).mean((0, 2))
     else:

@@ -15,15 +15,15 @@ from torch import Tensor
 from deepksoc import _linalg
 from deepksoc.systems.base import System
 
-A_PAPER = [[0.63, 0.54, 0.0], [0.74, 0.96, 0.68], [0.1, -0.86, 0.54]]
-B_PAPER = [[0.0], [1.0], [0.0]]
-
 
 class PaperSystem(System):
     """§IV's Hammerstein–Wiener plant, with analytic Jacobians.
 
+    The settings have no defaults: ``conf/system/paper.yaml`` holds the paper's values
+    (``systems.make("paper", process_var=0.1)`` builds it with an override).
+
     Args:
-        A, B: the linear dynamics (defaults are the paper's).
+        A, B: the linear dynamics.
         process_var, measurement_var: Σw = process_var·I3, Σv = measurement_var
             (variances, as in the authors' code).
         initial_mean, initial_var: prior x0 ~ N(initial_mean, initial_var·I3).
@@ -32,14 +32,15 @@ class PaperSystem(System):
 
     def __init__(
         self,
-        name: str = "paper",
-        A=A_PAPER,
-        B=B_PAPER,
-        process_var: float = 0.2,
-        measurement_var: float = 0.2,
-        initial_mean=(0.0, 0.0, 0.0),
-        initial_var: float = 1.0,
-        threshold: float = 3.0,
+        *,
+        name: str,
+        A,
+        B,
+        process_var: float,
+        measurement_var: float,
+        initial_mean,
+        initial_var: float,
+        threshold: float,
         dtype: torch.dtype = torch.float64,
     ):
         super().__init__(

@@ -1,0 +1,81 @@
+"""``make demo`` = ``python -m deepksoc.demo``: the paper's whole method on its example (§IV).
+
+simulate (CE-mode training data, Fig. 1) -> fit linear DMD (eq. 19) -> design the LQR gain K_Ψ
+(paper weighting Q**, §III-D) -> train the deep Koopman model on the same data
+(``demo.deep_epochs``, 0 to skip) -> closed-loop Monte Carlo (Fig. 2) of CE-LQR, SOC-LQR (DMD),
+SOC-LQR (deep) and the full-information floor; prints the table and where the files are.
+Settings: ``conf/demo.yaml``, e.g. ``python -m deepksoc.demo demo.n_seeds=20 demo.deep_epochs=0``.
+Each step is composed from its own entry point's config, as its command line would be.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from deepksoc import evaluate, schemas
+from deepksoc.cli import design as design_cli
+from deepksoc.cli import evaluate as evaluate_cli
+from deepksoc.cli import fit as fit_cli
+from deepksoc.cli import simulate as simulate_cli
+from deepksoc.cli import train as train_cli
+from deepksoc.config import compose, config_dir
+
+TABLE = ["realised_cost", "wide_sense_cost", "design_objective", "reference_cost",
+         "estimation_error_per_entry", "frac_observable"]
+
+
+def run(cfg: DictConfig) -> dict:
+    o = cfg.demo
+    data_dir, out_dir = Path(o.data_dir), Path(o.out_dir)
+    weighting = o.weighting.value
+    sim_cfg = compose("simulate", ["data=paper", f"out={data_dir / 'paper_paper_N1_T10000_seed0.npz'}"])
+    print("== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate data=paper")
+    data_path, ds = simulate_cli.generate(sim_cfg)
+    print(ds.summary())
+    print(f"wrote {data_path}\n")
+
+    print("== 2/4 linear DMD, Ψ = [η; 1] (eq. 19): python -m deepksoc.fit")
+    fit_cfg = compose("fit", [f"data_path={data_path}", f"out={data_dir / 'models' / 'dmd-paper.pt'}"])
+    model_path, model = fit_cli.fit(fit_cfg)
+    print(f"lifted dimension {model.lifted_dim}; wrote {model_path}\n")
+
+    print(f"== 3/4 LQR design, {weighting} weighting: python -m deepksoc.design")
+    gain_path, result = design_cli.design(compose("design", [f"model_path={model_path}",
+                                                             f"design={weighting}"]))
+    r = result.report
+    print(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
+          f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")
+
+    models_override = [f"+eval.models.soc_lqr_dmd={model_path}"]
+    if o.deep_epochs > 0:
+        print(f"== deep Koopman, {o.deep_epochs} epochs on the same data: "
+              f"python -m deepksoc.train data=paper datamodule.segment=100")
+        train_cfg = compose("train", [
+            "data=paper", "datamodule.segment=100", f"train.data_path={data_path}",
+            f"trainer.max_epochs={o.deep_epochs}", "trainer.enable_progress_bar=false",
+            f"design={weighting}"])
+        trained = train_cli.train(train_cfg, run_dir=out_dir / "deep")
+        print(f"best checkpoint {trained['best']} (val multi-step error "
+              f"{trained['metrics']['val_multistep']:.4g}, {trained['metrics']['train_seconds']} s)\n")
+        models_override.append(f"+eval.models.soc_lqr_deep={trained['best']}")
+
+    print(f"== 4/4 closed loop: {o.n_seeds} seeds x {o.horizon} steps, real plant "
+          f"+ real eKF: python -m deepksoc.evaluate")
+    ev_cfg = compose("evaluate", [*models_override, f"eval.n_seeds={o.n_seeds}",
+                                  f"eval.horizon={o.horizon}", "eval.progress=false"])
+    ev, paths = evaluate_cli.run(ev_cfg, out_dir=out_dir)
+    print(evaluate.summary_table(ev, TABLE))
+    print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor.")
+    print("\n".join(f"{k}: {v}" for k, v in paths.items()))
+    return {"evaluation": ev, "paths": paths}
+
+
+schemas.register()
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="demo")
+def main(cfg: DictConfig) -> None:
+    run(cfg)

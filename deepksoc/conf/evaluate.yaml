@@ -1,0 +1,13 @@
+# python -m deepksoc.evaluate eval.model=data/models/dmd-....pt [+eval.models.other=PATH]
+defaults:
+  - evaluate_schema
+  - system: paper
+  - eval: default
+  - _self_
+out_dir: null        # default: the Hydra run folder
+compile: null       # true | false | auto; null: the library's choice
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

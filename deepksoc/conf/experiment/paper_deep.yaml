@@ -1,0 +1,20 @@
+# @package _global_
+# The deep model of docs/deep-vs-dmd.md: the paper's plant, many short CE trajectories,
+# H = 40 with equal step weights, 32 learned observables from a 4 × 64 MLP, 70 epochs in
+# float32 (about 8 minutes on a 2-core CPU; the design reads it in float64).
+defaults:
+  - override /data: many
+  - override /model: deep
+data:
+  n_traj: 2000
+  horizon: 100
+model:
+  latent_dim: 32
+  depth: 4
+  horizon: 40
+  discount: 1.0
+datamodule:
+  stride: 2
+trainer:
+  max_epochs: 70
+  precision: 32-true

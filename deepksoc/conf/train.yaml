@@ -1,0 +1,29 @@
+# python -m deepksoc.train [experiment=paper_deep] [model.latent_dim=32] [trainer=gpu] ...
+# sweeps: python -m deepksoc.train -m model.latent_dim=8,16,32 [hydra/launcher=local_parallel]
+defaults:
+  - train_schema
+  - system: paper
+  - data: many
+  - model: deep
+  - datamodule: windows
+  - trainer: cpu
+  - logger: tensorboard
+  - callbacks: default
+  - design: paper
+  - _self_
+  - optional experiment: null
+
+train:
+  data_path: null      # a dataset file; null: the data group's dataset, generated once into data/
+  seed: 0              # weights, the train/validation split and the batch order
+  init_from_dmd: true  # start the η-block of A, B from the closed-form DMD fit of the training windows
+  resume: null         # a last.ckpt to continue from
+
+hydra:
+  run:
+    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,19 @@
+# lightning.Trainer, built by _target_ with the logger and callbacks: any Trainer argument can be
+# set here or overridden (+trainer.NAME=VALUE for one not listed).
+_target_: lightning.Trainer
+accelerator: cpu
+devices: 1
+strategy: auto
+precision: 64-true     # 32-true trains float32 parameters (faster); design reads them in float64
+max_epochs: 30
+deterministic: true
+enable_progress_bar: true
+log_every_n_steps: 10
+gradient_clip_val: 1.0
+num_nodes: 1
+max_steps: -1
+fast_dev_run: false
+limit_train_batches: 1.0
+limit_val_batches: 1.0
+check_val_every_n_epoch: 1
+accumulate_grad_batches: 1

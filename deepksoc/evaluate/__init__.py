@@ -1,0 +1,24 @@
+"""Closed-loop Monte Carlo evaluation of policies against the real plant and the real eKF.
+
+:func:`evaluate` (:mod:`.monte_carlo`) runs every policy on the same seeds with the same noise;
+:mod:`.metrics` defines the per-seed metrics (realised cost on the true state, the wide-sense
+cost, the design's own objective, estimation error, ...); :mod:`.report` gives medians with BCa
+bootstrap intervals, paired per-seed comparisons, results.csv, summary.md and Fig. 3/4.
+
+``python -m deepksoc.evaluate`` (Hydra, :mod:`deepksoc.cli.evaluate`) writes them into its run folder.
+"""
+
+from deepksoc.evaluate.metrics import METRICS, design_objective, run_metrics
+from deepksoc.evaluate.monte_carlo import Evaluation, evaluate
+from deepksoc.evaluate.report import (
+    COLUMNS,
+    bootstrap_median,
+    figures,
+    paired,
+    paired_text,
+    summary_table,
+    write_results,
+)
+
+__all__ = ["evaluate", "Evaluation", "run_metrics", "design_objective", "METRICS", "COLUMNS",
+           "bootstrap_median", "paired", "paired_text", "summary_table", "write_results", "figures"]

@@ -1,0 +1,101 @@
+"""Per-seed metrics of a closed-loop run, time-averaged over k = 0..N−1 (eq. 3 and eq. 4 add the
+terminal term /N):
+
+    realised_cost              (1/N)[x_NᵀQx_N + Σ x_kᵀQx_k + u_kᵀRu_k]   true state (eq. 3)
+    wide_sense_cost            (1/N)[terminal + Σ x̂ᵀQx̂ + tr(QΣ) + uᵀRu]  filter's view (eq. 4)
+    design_objective           the objective the policy's design minimises, on the same run:
+                               (1/N)[terminal + Σ x̂ᵀQ_d x̂ + w·tr(Q_d Σ) + uᵀR_d u] for SOC-LQR
+                               with the paper weighting (w·tr Σ + uᵀR_d u for the reference one),
+                               w = 0 for CE-LQR, the realised cost for full information, NaN
+                               for a policy without a design
+    design_weight              that w
+    reference_cost             (1/N) Σ tr(QΣ_{k|k-1}) + uᵀRu         Table 1's "achieved cost"
+    estimation_error           (1/N) Σ ‖x_{k|k-1} − x_k‖²
+    estimation_error_per_entry estimation_error / n                   the authors' ε
+    trace_cov                  (1/N) Σ tr Σ_{k|k-1}
+    frac_observable            fraction of steps with the true state in the system's
+                               informative region (paper: Σx ≥ 3); NaN if it has none
+
+x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's weights (``eval.Q``,
+``eval.R``), Q_d, R_d the design's. A diverged run gets NaN in every metric.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from deepksoc import simulate
+from deepksoc.costs import Weighting, weight_matrix
+
+METRICS = (
+    "realised_cost",
+    "wide_sense_cost",
+    "design_objective",
+    "design_weight",
+    "reference_cost",
+    "estimation_error",
+    "estimation_error_per_entry",
+    "trace_cov",
+    "frac_observable",
+)
+
+
+def _quad(v: Tensor, M: Tensor) -> Tensor:
+    return torch.einsum("bti,ij,btj->bt", v, M, v)
+
+
+def design_objective(system, run: simulate.ClosedLoop, objective) -> tuple[Tensor, Tensor]:
+    """(objective (B,), w (B,)) of ``objective`` (a :class:`deepksoc.policies.Objective`, or None)."""
+    B, N = run.u.shape[0], run.u.shape[1]
+    nan = torch.full((B,), float("nan"), dtype=run.x.dtype)
+    if objective is None:
+        return nan, nan
+    n, m = system.state_dim, system.input_dim
+    Q = weight_matrix("design.Q", objective.Q, n)
+    R = weight_matrix("design.R", objective.R, m, definite=True)
+    control = _quad(run.u, R)
+    if objective.on_true_state:
+        state = _quad(run.x, Q)
+    else:
+        cov = run.cov
+        if objective.weighting is Weighting.reference:
+            state = torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1) * objective.w
+        else:
+            state = _quad(run.mean, Q) + objective.w * torch.einsum("ij,btji->bt", Q, cov)
+    value = (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
+    return value, torch.full_like(value, float(objective.w))
+
+
+def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
+                objective=None) -> dict[str, Tensor]:
+    """Per-seed metrics (B,) of a closed-loop run (module docstring); NaN for diverged seeds."""
+    x, u = run.x, run.u
+    N = u.shape[1]
+    n = system.state_dim
+    mean, cov = run.mean, run.cov
+    tr_q = torch.einsum("ij,btji->bt", Q, cov)
+    state = _quad(x, Q)
+    est = _quad(mean, Q) + tr_q
+    control = _quad(u, R)
+    err = ((mean[:, :N] - x[:, :N]) ** 2).sum(-1)
+    objective_value, objective_w = design_objective(system, run, objective)
+    out = {
+        "realised_cost": (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N,
+        "wide_sense_cost": (est[:, :N].sum(1) + control.sum(1) + est[:, N]) / N,
+        "design_objective": objective_value,
+        "design_weight": objective_w,
+        "reference_cost": (tr_q[:, :N] + control).mean(1),
+        "estimation_error": err.mean(1),
+        "estimation_error_per_entry": err.mean(1) / n,
+        "trace_cov": torch.diagonal(cov[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1),
+    }
+    region = system.informative(x[:, :N].reshape(-1, n))
+    if region is None:
+        out["frac_observable"] = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
+    else:
+        out["frac_observable"] = region.reshape(x.shape[0], N).to(x.dtype).mean(1)
+    bad = run.diverged >= 0
+    for k in out:
+        out[k] = torch.where(bad, torch.full_like(out[k], float("nan")), out[k])
+    return out

@@ -1,0 +1,76 @@
+"""Closed-loop Monte Carlo: every policy on the same seeds with the same noise (common random
+numbers). Seed s draws its true x0, process and measurement noise from its own generator, so a
+seed's numbers do not depend on how many seeds run."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from deepksoc import simulate
+from deepksoc.costs import weight_matrix
+from deepksoc.errors import ConfigError
+from deepksoc.evaluate.metrics import METRICS, run_metrics
+
+
+@dataclass
+class Evaluation:
+    """rows: one dict per (policy, seed); traces: a few seeds' trajectories per policy for figures."""
+
+    rows: list[dict]
+    diverged: dict[str, list[int]]
+    traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    def column(self, policy: str, metric: str) -> np.ndarray:
+        return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
+
+    @property
+    def policies(self) -> list[str]:
+        return list(dict.fromkeys(r["policy"] for r in self.rows))
+
+
+def evaluate(
+    system,
+    policies: dict,
+    *,
+    n_seeds: int,
+    horizon: int,
+    seed: int,
+    Q,
+    R,
+    truncation: float | None,
+    x0: simulate.InitialState | str,
+    compile: simulate.CompileMode = "auto",
+    progress: bool = False,
+    trace_seeds: int = 3,
+) -> Evaluation:
+    """Run every policy on seeds seed..seed+n_seeds−1 for ``horizon`` steps; metrics per seed.
+
+    The run settings (``conf/eval/default.yaml`` is their home) have no defaults here; Q and R
+    are the metrics' weights (None or 'identity': I).
+    """
+    simulate.ce.check_counts("eval", n_seeds=n_seeds, horizon=horizon)
+    if not policies:
+        raise ConfigError("eval: no policies to evaluate")
+    Qm = weight_matrix("eval.Q", Q, system.state_dim)
+    Rm = weight_matrix("eval.R", R, system.input_dim, definite=True)
+    seeds = list(range(seed, seed + n_seeds))
+    noise = simulate.seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
+    rows, diverged, traces = [], {}, {}
+    for name, policy in policies.items():
+        run = simulate.closed_loop(system, policy, noise, compile=compile, progress=progress)
+        per_seed = run_metrics(system, run, Qm, Rm, getattr(policy, "objective", None))
+        for i, s in enumerate(seeds):
+            rows.append({"policy": name, "seed": s,
+                         **{k: float(per_seed[k][i]) for k in METRICS}})
+        diverged[name] = [seeds[i] for i in (run.diverged >= 0).nonzero().flatten().tolist()]
+        k = min(trace_seeds, n_seeds)
+        traces[name] = {
+            "x": run.x[:k].numpy(), "mean": run.mean[:k].numpy(),
+            "mean_filt": run.mean_filt[:k].numpy(),
+            "trace_cov": torch.diagonal(run.cov[:k], dim1=-2, dim2=-1).sum(-1).numpy(),
+            "u": run.u[:k].numpy(),
+        }
+    return Evaluation(rows=rows, diverged=diverged, traces=traces)

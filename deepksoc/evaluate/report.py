@@ -1,0 +1,142 @@
+"""Reporting an :class:`~deepksoc.evaluate.monte_carlo.Evaluation`: medians with bootstrap
+intervals, paired per-seed comparisons, the summary, results.csv and the figures."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import scipy.stats
+
+from deepksoc._atomic import atomic_write
+from deepksoc.evaluate.metrics import METRICS
+from deepksoc.evaluate.monte_carlo import Evaluation
+
+COLUMNS = ("policy", "seed") + METRICS
+CONFIDENCE = 0.95
+
+
+def bootstrap_median(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Median and its 95% bootstrap interval (``scipy.stats.bootstrap``, BCa), ignoring NaN
+    (diverged) entries.
+
+    BCa needs a spread-out sample: for a constant sample the interval is the point itself, and
+    where BCa's acceleration cannot be computed (ties everywhere) the percentile interval is used.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    med = float(np.median(v))
+    if v.size == 1 or np.ptp(v) == 0:
+        return med, med, med
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # BCa warns (and returns NaN) on degenerate samples
+            ci = scipy.stats.bootstrap((v,), np.median, n_resamples=n_boot, method=method,
+                                       confidence_level=CONFIDENCE,
+                                       random_state=np.random.default_rng(seed)).confidence_interval
+        if np.isfinite(ci.low) and np.isfinite(ci.high):
+            return med, float(ci.low), float(ci.high)
+    return med, float("nan"), float("nan")
+
+
+def paired(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -> dict[str, float]:
+    """Per-seed difference a − b of ``metric`` (common random numbers: the same noise per seed):
+    its median with a 95% interval, and the fraction of seeds on which a is lower."""
+    d = ev.column(a, metric) - ev.column(b, metric)
+    med, lo, hi = bootstrap_median(d)
+    ok = d[np.isfinite(d)]
+    return {"median": med, "low": lo, "high": hi,
+            "fraction_lower": float(np.mean(ok < 0)) if ok.size else float("nan")}
+
+
+def paired_text(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -> str:
+    p = paired(ev, a, b, metric)
+    return (f"paired, per seed: {metric} {a} − {b} median {p['median']:+.3g} "
+            f"[{p['low']:+.3g}, {p['high']:+.3g}]; {a} lower on {p['fraction_lower']:.0%} of the seeds")
+
+
+def summary_table(ev: Evaluation, metrics=METRICS) -> str:
+    """Markdown: one row per policy, median [95% CI] per metric, and the diverged count."""
+    head = "| policy | " + " | ".join(metrics) + " | diverged |"
+    lines = [head, "|---" * (len(metrics) + 2) + "|"]
+    for p in ev.policies:
+        cells = []
+        for m in metrics:
+            med, lo, hi = bootstrap_median(ev.column(p, m))
+            if not np.isfinite(med):
+                cells.append("–")
+            elif lo == hi == med:
+                cells.append(f"{med:.3g}")
+            else:
+                cells.append(f"{med:.3g} [{lo:.3g}, {hi:.3g}]")
+        n = len(ev.column(p, metrics[0]))
+        lines.append(f"| {p} | " + " | ".join(cells) + f" | {len(ev.diverged.get(p, []))}/{n} |")
+    return "\n".join(lines)
+
+
+def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: float | None = None,
+                  title: str = "") -> dict[str, Path]:
+    """summary.md and the figures first, results.csv last: its presence marks a finished run."""
+    out = Path(out_dir)
+    paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
+             "results": out / "results.csv"}
+    n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
+    text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median "
+            f"[95% bootstrap CI, BCa]\n\n")
+    atomic_write(paths["summary"], lambda fh: fh.write(text + summary_table(ev) + "\n"), "w")
+    figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS)
+    writer.writeheader()
+    for r in ev.rows:
+        writer.writerow({k: (r[k] if isinstance(r[k], str) else repr(r[k])) for k in COLUMNS})
+    atomic_write(paths["results"], lambda fh: fh.write(buf.getvalue()), "w")
+    return paths
+
+
+def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = None) -> None:
+    """Fig. 3: Σx_{k|k} and tr Σ_{k|k-1} over time per controller; Fig. 4: true Σx and the
+    filter's prediction Σx_{k|k-1}, per controller (first seed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for name, tr in ev.traces.items():
+        axes[0].plot(tr["mean_filt"][0].sum(-1), label=name, lw=0.8)
+        axes[1].plot(tr["trace_cov"][0], label=name, lw=0.8)
+    if threshold is not None:
+        axes[0].axhline(threshold, color="k", ls="--", lw=0.6, label="informative boundary")
+    axes[0].set_ylabel(r"$\sum_i x^i_{k|k}$")
+    axes[1].set_ylabel(r"tr $\Sigma_{k|k-1}$")
+    axes[1].set_yscale("log")
+    axes[1].set_xlabel("step k")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    _save_fig(fig, fig3)
+    plt.close(fig)
+
+    names = list(ev.traces)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names) + 0.5), sharex=True,
+                             squeeze=False)
+    for ax, name in zip(axes[:, 0], names):
+        tr = ev.traces[name]
+        ax.plot(tr["x"][0].sum(-1), lw=0.8, label=r"true $\sum_i x^i_k$")
+        ax.plot(tr["mean"][0].sum(-1), lw=0.8, ls="--", label=r"estimate $\sum_i x^i_{k|k-1}$")
+        ax.set_title(name, fontsize=8)
+        ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel("step k")
+    fig.tight_layout()
+    _save_fig(fig, fig4)
+    plt.close(fig)
+
+
+def _save_fig(fig, path: Path) -> None:
+    atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))

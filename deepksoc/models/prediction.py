@@ -1,0 +1,46 @@
+"""Multi-step prediction with a lifted model, and its error: one definition for the training
+loss, the model comparison and the prediction floor.
+
+The latent is rolled forward from Ψ(η_0) with A and B only (no re-encoding), which is what the
+LQR design assumes; η is read back through C = [I 0].
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def rolled_latent(model, eta0: Tensor, u: Tensor) -> Tensor:
+    """Ψ_1..Ψ_H rolled from Ψ(η_0): eta0 (B, d), u (B, H, m) -> (B, H, N)."""
+    psi = model.encode(eta0)
+    A_t = model.A.T
+    # every step's input term in one product; unbind (not indexing) so that the backward
+    # pass stacks the H gradients once instead of scattering each into a zero tensor
+    drive = (u @ model.B.T).unbind(1)
+    rolled = []
+    for drive_k in drive:
+        psi = psi @ A_t + drive_k
+        rolled.append(psi)
+    return torch.stack(rolled, 1)
+
+
+def per_step_error(model, eta: Tensor, u: Tensor, std: Tensor, rolled: Tensor | None = None) -> Tensor:
+    """Mean squared error of the normalised η at steps 1..H, η rolled from η_0 alone: (H,).
+
+    Args:
+        eta: (B, H+1, d) the true trajectory; u: (B, H, m) its inputs.
+        std: (d,) the normalisation of η (the training set's std).
+        rolled: the latent of :func:`rolled_latent`, when the caller already has it.
+    """
+    if rolled is None:
+        rolled = rolled_latent(model, eta[:, 0], u)
+    d = model.eta_dim
+    return (((rolled[..., :d] - eta[:, 1:]) / std) ** 2).mean((0, 2))
+
+
+def rms_error(model, eta: Tensor, u: Tensor, std: Tensor, horizon: int) -> float:
+    """Normalised RMS error of η over steps 1..horizon (the comparison's number)."""
+    with torch.no_grad():
+        e = per_step_error(model, eta[:, : horizon + 1], u[:, :horizon], std)
+    return float(e.mean().sqrt())

@@ -1,0 +1,180 @@
+"""Structured-config schemas: the type of every key, so that a mistyped or ill-typed override
+fails at composition with the key's name. They hold no defaults (every field is ``MISSING``):
+the YAML files in ``conf/`` are the one home of each value.
+
+Choice fields are Enums (OmegaConf checks them by name). Groups whose content is an object
+built by ``_target_`` with open-ended keys (system, input signals, trainer, logger, callbacks)
+are typed ``Any``: their keys are checked by the class they build.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from deepksoc.costs import Weighting
+from deepksoc.models.deep import Activation
+from deepksoc.simulate.noise import InitialState
+
+
+def _node(cls):
+    return field(default_factory=cls)
+
+
+@dataclass
+class DataSchema:
+    name: str = MISSING
+    n_traj: int = MISSING
+    horizon: int = MISSING
+    seed: int = MISSING
+    recipe: Any = MISSING
+    input: Any = MISSING
+    initial_mean: Any = MISSING
+    initial_cov: Any = MISSING
+
+
+@dataclass
+class SimulateSchema:
+    system: Any = MISSING
+    data: DataSchema = _node(DataSchema)
+    out: str = MISSING
+    compile: Any = MISSING  # true, false, "auto", or null (the library's choice)
+
+
+@dataclass
+class DMDSchema:
+    _target_: str = MISSING
+    _partial_: bool = MISSING
+    observables: list[str] = MISSING
+    constant: bool = MISSING
+    ridge: float = MISSING
+    scale: bool = MISSING
+
+
+@dataclass
+class FitSchema:
+    model: DMDSchema = _node(DMDSchema)
+    data_path: str = MISSING
+    out: str | None = MISSING
+
+
+@dataclass
+class DesignCostSchema:
+    name: str = MISSING
+    weighting: Weighting = MISSING
+    Q: Any = MISSING
+    R: Any = MISSING
+    uncertainty_weight: float = MISSING
+    discount: float | None = MISSING
+
+
+@dataclass
+class DesignSchema:
+    design: DesignCostSchema = _node(DesignCostSchema)
+    model_path: str = MISSING
+    out: str | None = MISSING
+
+
+@dataclass
+class EvalSchema:
+    n_seeds: int = MISSING
+    horizon: int = MISSING
+    seed: int = MISSING
+    truncation: float | None = MISSING
+    x0: InitialState = MISSING
+    Q: Any = MISSING
+    R: Any = MISSING
+    policies: list[str] = MISSING
+    model: str | None = MISSING
+    models: dict[str, str] = MISSING
+    uncertainty_weight: float | None = MISSING
+    progress: bool = MISSING
+
+
+@dataclass
+class EvaluateSchema:
+    system: Any = MISSING
+    eval: EvalSchema = _node(EvalSchema)
+    out_dir: str | None = MISSING
+    compile: Any = MISSING
+
+
+@dataclass
+class DeepSchema:
+    _target_: str = MISSING
+    latent_dim: int = MISSING
+    width: int = MISSING
+    depth: int = MISSING
+    activation: Activation = MISSING
+    constant: bool = MISSING
+    horizon: int = MISSING
+    discount: float = MISSING
+    w_prediction: float = MISSING
+    w_latent: float = MISSING
+    w_stab: float = MISSING
+    stab_margin: float = MISSING
+    riccati_iters: int = MISSING
+    optimizer: Any = MISSING
+    scheduler: Any = MISSING
+
+
+@dataclass
+class WindowsSchema:
+    _target_: str = MISSING
+    horizon: int = MISSING
+    batch_size: int = MISSING
+    val_fraction: float = MISSING
+    seed: int = MISSING
+    segment: int | None = MISSING
+    stride: int = MISSING
+    num_workers: int = MISSING
+
+
+@dataclass
+class TrainOptions:
+    data_path: str | None = MISSING
+    seed: int = MISSING
+    init_from_dmd: bool = MISSING
+    resume: str | None = MISSING
+
+
+@dataclass
+class TrainSchema:
+    system: Any = MISSING
+    data: DataSchema = _node(DataSchema)
+    model: DeepSchema = _node(DeepSchema)
+    datamodule: WindowsSchema = _node(WindowsSchema)
+    trainer: Any = MISSING  # lightning.Trainer's arguments, passed unchanged
+    logger: Any = MISSING
+    callbacks: Any = MISSING
+    design: DesignCostSchema = _node(DesignCostSchema)
+    train: TrainOptions = _node(TrainOptions)
+
+
+@dataclass
+class DemoOptions:
+    n_seeds: int = MISSING
+    horizon: int = MISSING
+    out_dir: str = MISSING
+    data_dir: str = MISSING
+    weighting: Weighting = MISSING
+    deep_epochs: int = MISSING
+
+
+@dataclass
+class DemoSchema:
+    demo: DemoOptions = _node(DemoOptions)
+
+
+SCHEMAS = {"simulate_schema": SimulateSchema, "fit_schema": FitSchema,
+           "design_schema": DesignSchema, "evaluate_schema": EvaluateSchema,
+           "train_schema": TrainSchema, "demo_schema": DemoSchema}
+
+
+def register() -> None:
+    cs = ConfigStore.instance()
+    for name, node in SCHEMAS.items():
+        cs.store(name=name, node=node)

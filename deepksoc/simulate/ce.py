@@ -1,0 +1,183 @@
+"""Certainty-equivalence rollouts of the information state (eq. 9, Fig. 1).
+
+With the innovation forced to zero, η = [x, vech(L)] evolves deterministically;
+these rollouts are the training data of every lifted model. :func:`rollout` runs a
+given input sequence; :func:`rollout_policy` closes the loop in CE mode, the inputs
+computed from η by a policy at every step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state
+from deepksoc.errors import ConfigError, ShapeError
+from deepksoc.simulate.kernels import CompileMode, raise_on_divergence, run_kernel, use_compiled
+from deepksoc.systems.base import System
+
+Policy = Callable[[Tensor, Tensor], Tensor]
+
+
+@dataclass
+class Rollout:
+    """CE-mode trajectories. eta (B, T+1, d); u (B, T, m); mean and cov derived from η."""
+
+    eta: Tensor
+    u: Tensor
+
+    @property
+    def state_dim(self) -> int:
+        return info_state.state_dim_of(self.eta.shape[-1])
+
+    @property
+    def mean(self) -> Tensor:
+        """x^p_k: (B, T+1, n)."""
+        return self.eta[..., : self.state_dim]
+
+    @property
+    def cov(self) -> Tensor:
+        """Σ^p_{k|k-1} = L Lᵀ: (B, T+1, n, n)."""
+        return info_state.decode(self.eta)[1]
+
+
+def _check_prior(system: System, mean0: Tensor, cov0: Tensor) -> int:
+    checks.shape("mean0", mean0, (None, system.state_dim))
+    B = mean0.shape[0]
+    checks.shape("cov0", cov0, (B, system.state_dim, system.state_dim))
+    checks.finite("mean0", mean0)
+    checks.spd_batch("cov0", cov0)
+    return B
+
+
+def _buffer(out: Tensor | None, shape: tuple[int, ...], dtype) -> Tensor:
+    if out is None:
+        return torch.empty(*shape, dtype=dtype)
+    checks.shape("out", out, shape)
+    if out.dtype != dtype or not out.is_contiguous():
+        raise ShapeError(f"out: expected a contiguous {dtype} tensor, got {out.dtype}")
+    return out
+
+
+def rollout(
+    system: System,
+    mean0: Tensor,
+    cov0: Tensor,
+    u: Tensor,
+    *,
+    compile: CompileMode = "auto",
+    out: Tensor | None = None,
+) -> Rollout:
+    """Certainty-equivalence rollouts of the information state under given inputs.
+
+    Args:
+        system: the plant.
+        mean0: x^p_0 (B, n).
+        cov0: Σ_{0|-1} (B, n, n), symmetric positive definite.
+        u: inputs (B, T, m).
+        compile: fuse the step with ``torch.compile`` (True), never (False), or
+            when the batch is large enough to repay compilation ("auto").
+        out: optional float64 buffer of shape (T+1, d, B) (time-major, batch last: the
+            layout the kernel writes) to fill instead of allocating one; reusing it
+            across calls saves the first-touch cost of fresh memory, which for large
+            batches is a large part of a rollout. The result's ``eta`` is a view of it.
+    Returns:
+        :class:`Rollout` with ``eta`` (B, T+1, d), ``u``, and derived ``mean``, ``cov``.
+    Raises:
+        FilterDivergenceError naming the trajectories (and first steps) whose
+        covariance lost positive definiteness.
+    """
+    B = _check_prior(system, mean0, cov0)
+    checks.shape("u", u, (B, None, system.input_dim))
+    checks.finite("u", u)
+    T = u.shape[1]
+    dtype = system.dtype
+    eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
+    # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
+    u_t = u.to(dtype).permute(1, 2, 0).contiguous()
+    out = _buffer(out, (T + 1, eta0.shape[-1], B), dtype)
+    out[0] = eta0.T
+    compiled = use_compiled(system, B * T, compile)
+    for k in range(T):
+        _, compiled = run_kernel(system, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
+    raise_on_divergence(out, "CE rollout")
+    # A (B, T+1, d) view of the time-major storage: a transposing copy would cost
+    # more than the whole rollout; .contiguous() is the caller's when needed.
+    return Rollout(eta=out.permute(2, 0, 1), u=u.to(dtype))
+
+
+def rollout_policy(
+    system: System,
+    policy: Policy,
+    mean0: Tensor,
+    cov0: Tensor,
+    horizon: int,
+    *,
+    exploration: Tensor | None = None,
+    compile: CompileMode = "auto",
+) -> Rollout:
+    """CE rollouts in closed loop: u_k = policy(x^p_k, Σ^p_k) (+ exploration_k), then the CE step.
+
+    Args:
+        policy: maps mean (B, n), cov (B, n, n) to u (B, m).
+        mean0, cov0: the starting information states, (B, n) and (B, n, n).
+        horizon: number of steps T.
+        exploration: optional (B, T, m) added to the policy's inputs.
+    Returns:
+        :class:`Rollout` with η (B, T+1, d) and the applied inputs u (B, T, m).
+    """
+    B = _check_prior(system, mean0, cov0)
+    if not isinstance(horizon, int) or horizon < 1:
+        raise ConfigError(f"horizon must be a positive integer, got {horizon!r}")
+    m, dtype = system.input_dim, system.dtype
+    if exploration is not None:
+        checks.shape("exploration", exploration, (B, horizon, m))
+        checks.finite("exploration", exploration)
+    eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
+    out = torch.empty(horizon + 1, eta0.shape[-1], B, dtype=dtype)
+    u_all = torch.empty(horizon, m, B, dtype=dtype)
+    out[0] = eta0.T
+    compiled = use_compiled(system, B * horizon, compile)
+    for k in range(horizon):
+        mean_k, cov_k = info_state.decode_unchecked(out[k].T)
+        u = policy(mean_k, cov_k)
+        if not isinstance(u, Tensor) or u.shape != (B, m):
+            got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
+            raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
+        if exploration is not None:
+            u = u + exploration[:, k]
+        u_all[k] = u.T
+        _, compiled = run_kernel(system, "ce", compiled, compile, out[k], u_all[k], out[k + 1])
+        # a policy fed a NaN state would spread it: stop at the first divergence
+        raise_on_divergence(out[k + 1 : k + 2], f"CE closed loop (step {k + 1})")
+    return Rollout(eta=out.permute(2, 0, 1), u=u_all.permute(2, 0, 1))
+
+
+def sample_ce_inputs(
+    system: System,
+    n_traj: int,
+    horizon: int,
+    *,
+    input_signal,
+    initial_mean,
+    initial_cov,
+    generator: torch.Generator,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Draw (mean0 (N, n), cov0 (N, n, n), u (N, T, m)) in a fixed order from ``generator``."""
+    check_counts(n_traj=n_traj, horizon=horizon)
+    if hasattr(initial_cov, "bind"):
+        initial_cov.bind(system)
+    mean0 = initial_mean.sample(n_traj, system.state_dim, generator, system.dtype)
+    cov0 = initial_cov.sample(n_traj, system.state_dim, generator, system.dtype)
+    u = input_signal.sample(n_traj, horizon, system.input_dim, generator, system.dtype)
+    return mean0, cov0, u
+
+
+def check_counts(prefix: str = "data", **counts) -> None:
+    """Each count must be a positive integer; the message names ``prefix.key``."""
+    for key, val in counts.items():
+        if not isinstance(val, int) or isinstance(val, bool) or val < 1:
+            raise ConfigError(f"{prefix}.{key} must be a positive integer, got {val!r}")

@@ -1,0 +1,128 @@
+"""Measured mode (Fig. 2): the true plant with its noise, the filter on the real measurements,
+and a policy u_k = policy(x_{k|k-1}, Σ_{k|k-1}), every trajectory of the batch stepped together."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state
+from deepksoc.errors import ShapeError
+from deepksoc.simulate.ce import Policy
+from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
+from deepksoc.simulate.noise import Noise
+from deepksoc.systems.base import System
+
+
+@dataclass
+class ClosedLoop:
+    """Measured-mode trajectories, batch first.
+
+    x (B, T+1, n) true state; eta (B, T+1, d) from (x_{k|k-1}, Σ_{k|k-1});
+    mean_filt (B, T, n) x_{k|k}; u (B, T, m); diverged (B,) first step at which the
+    filter or plant became non-finite / non-PD, -1 where it never did.
+    """
+
+    x: Tensor
+    eta: Tensor
+    mean_filt: Tensor
+    u: Tensor
+    diverged: Tensor
+
+    @property
+    def mean(self) -> Tensor:
+        return self.eta[..., : self.x.shape[-1]]
+
+    @property
+    def cov(self) -> Tensor:
+        return info_state.decode(torch.nan_to_num(self.eta))[1]
+
+
+def closed_loop(
+    system: System,
+    policy: Policy,
+    noise: Noise,
+    *,
+    mean0: Tensor | None = None,
+    cov0: Tensor | None = None,
+    compile: CompileMode = "auto",
+    progress: bool = False,
+) -> ClosedLoop:
+    """Run the true plant and the eKF on real measurements under ``policy`` (Fig. 2).
+
+    At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
+    also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the eKF
+    updates with y_k and predicts with u_k; x_{k+1} = f(x_k, u_k) + w_k.
+
+    Args:
+        policy: maps mean (B, n), cov (B, n, n) to u (B, m).
+        noise: from :func:`sample_noise`; reuse it across policies for common random numbers.
+        mean0, cov0: the filter's prior, (B, n) and (B, n, n); the system's by default.
+    Returns:
+        :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
+        holds their first bad step and their records are NaN from then on, so an
+        evaluator reports them instead of folding NaN into statistics. The other
+        trajectories of the batch are unaffected.
+    """
+    n, m = system.state_dim, system.input_dim
+    dtype = system.dtype
+    T, _, B = noise.w.shape
+    if mean0 is None:
+        mean0 = system.initial_mean.expand(B, n)
+    if cov0 is None:
+        cov0 = system.initial_cov.expand(B, n, n)
+    checks.shape("mean0", mean0, (B, n))
+    checks.shape("cov0", cov0, (B, n, n))
+    checks.spd_batch("cov0", cov0)
+    eta = torch.empty(T + 1, info_state.eta_dim(n), B, dtype=dtype)
+    x = torch.empty(T + 1, n, B, dtype=dtype)
+    mean_filt = torch.empty(T, n, B, dtype=dtype)
+    u_all = torch.empty(T, m, B, dtype=dtype)
+    eta[0] = info_state.encode(mean0.to(dtype), cov0.to(dtype)).T
+    x[0] = noise.x0.T
+    compiled = use_compiled(system, B * T, compile)
+    steps = range(T)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc="closed loop", unit="step", leave=False)
+    needs_x = getattr(policy, "needs_true_state", False)
+    diverged = torch.full((B,), -1, dtype=torch.long)
+    placeholder = _placeholder_eta(n, dtype)
+    for k in steps:
+        mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
+        u = policy(mean_k, cov_k, true_state=x[k].T) if needs_x else policy(mean_k, cov_k)
+        if not isinstance(u, Tensor) or u.shape != (B, m):
+            got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
+            raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
+        u_all[k] = u.T
+        (x[k + 1], eta[k + 1], mean_filt[k]), compiled = run_kernel(
+            system, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k], noise.v[k]
+        )
+        ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
+              & torch.isfinite(u_all[k]).all(0))
+        if not bool(ok.all()):
+            newly = ~ok & (diverged < 0)
+            diverged[newly] = k + 1
+            # Park diverged runs on a harmless finite state so that the batch goes on;
+            # their records are blanked to NaN below.
+            eta[k + 1][:, ~ok] = placeholder
+            x[k + 1][:, ~ok] = 0.0
+    for b in (diverged >= 0).nonzero().flatten().tolist():
+        s = int(diverged[b])
+        eta[s:, :, b] = float("nan")
+        x[s:, :, b] = float("nan")
+        mean_filt[s - 1 :, :, b] = float("nan")
+        u_all[s - 1 :, :, b] = float("nan")
+    return ClosedLoop(
+        x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
+        u=u_all.permute(2, 0, 1), diverged=diverged,
+    )
+
+
+def _placeholder_eta(n: int, dtype) -> Tensor:
+    """η of (zero mean, identity covariance), (d, 1): where diverged runs are parked."""
+    eye = torch.eye(n, dtype=dtype)
+    return info_state.encode(torch.zeros(1, n, dtype=dtype), eye[None]).T

@@ -1,0 +1,103 @@
+"""The compiled / eager filter kernels of the rollouts, cached per system.
+
+A rollout steps one kernel per time step: the unrolled scalar backend fused by
+``torch.compile`` for small systems and large batches, the dense (LAPACK) backend
+otherwise (see :mod:`deepksoc._linalg`).
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+import weakref
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg, ekf
+from deepksoc.errors import ConfigError, FilterDivergenceError
+from deepksoc.systems.base import System
+
+CompileMode = bool | Literal["auto"]
+# Below this many trajectory-steps the eager dense kernel finishes before compilation would.
+AUTO_COMPILE_MIN_WORK = 500_000
+
+_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_STEPS = {"ce": ekf.ce_eta_step_into, "measured": ekf.measured_eta_step}
+
+
+def kernel(system: System, which: str, compiled: bool):
+    """The ``which`` ('ce' or 'measured') step of ``system``, compiled or eager (cached)."""
+    per_system = _KERNELS.setdefault(system, {})
+    key = (which, compiled)
+    if key not in per_system:
+        fn = _STEPS[which]
+        if compiled:
+            per_system[key] = torch.compile(
+                functools.partial(fn, _linalg.SCALAR, system), dynamic=True, fullgraph=True
+            )
+        else:
+            per_system[key] = functools.partial(fn, _linalg.DENSE, system)
+    return per_system[key]
+
+
+def use_compiled(system: System, work: int, compile: CompileMode) -> bool:
+    """Whether a rollout of ``work`` trajectory-steps runs the compiled kernel."""
+    unrollable = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
+    if compile == "auto":
+        return unrollable and work >= AUTO_COMPILE_MIN_WORK
+    if compile not in (True, False):
+        raise ConfigError(f"compile must be True, False or 'auto', got {compile!r}")
+    if compile and not unrollable:
+        raise ConfigError(
+            f"compile=True needs state and output dims <= {_linalg.UNROLL_MAX_DIM} "
+            f"(got n={system.state_dim}, p={system.output_dim}); use compile=False"
+        )
+    return bool(compile)
+
+
+def run_kernel(system, which, compiled, compile_mode, *args):
+    """Call the kernel; an 'auto' compile that fails falls back to eager with a warning."""
+    try:
+        return kernel(system, which, compiled)(*args), compiled
+    except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+        if not compiled or compile_mode is True:
+            raise
+        warnings.warn(
+            f"torch.compile failed ({type(exc).__name__}: {exc}); running the eager kernel. "
+            f"Pass compile=False to silence this.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return kernel(system, which, False)(*args), False
+
+
+def first_bad_step(out: Tensor) -> Tensor:
+    """out (T+1, d, B) -> (B,) first step with a non-finite entry, -1 where none."""
+    bad = ~torch.isfinite(out).all(1)  # (T+1, B)
+    any_bad = bad.any(0)
+    first = bad.to(torch.int8).argmax(0)
+    return torch.where(any_bad, first, torch.full_like(first, -1))
+
+
+def raise_on_divergence(out: Tensor, what: str) -> None:
+    """FilterDivergenceError naming the trajectories and first steps of ``out`` (T+1, d, B)
+    that hold a non-finite entry (the kernels mark a lost positive definiteness with NaN)."""
+    # One contiguous reduction: a NaN or inf anywhere makes the sum non-finite; only then
+    # pay for the elementwise scan (which also tells an overflowing sum of finite values apart).
+    if bool(torch.isfinite(out.sum())):
+        return
+    first = first_bad_step(out)
+    idx = (first >= 0).nonzero().flatten()
+    if idx.numel() == 0:
+        return  # every entry is finite: only the sum overflowed
+    steps = first[idx]
+    raise FilterDivergenceError(
+        f"{what}: the covariance lost positive definiteness (or the mean became non-finite) "
+        f"in {idx.numel()} of {first.numel()} trajectories; first: trajectory "
+        f"{int(idx[0])} at step {int(steps[0])}. Check the system's Jacobians and noise "
+        f"covariances, or shorten the horizon if the plant is unstable.",
+        trajectories=idx.tolist(),
+        steps=steps.tolist(),
+    )

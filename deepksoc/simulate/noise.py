@@ -1,0 +1,109 @@
+"""The randomness of a closed-loop run, drawn once so that every policy sees the same (common
+random numbers).
+
+Seed s draws its true x0 and all of its noise from its own generator, so a seed's numbers do
+not depend on how many seeds run beside it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks
+from deepksoc.errors import ConfigError
+from deepksoc.systems.base import System
+
+
+class InitialState(str, Enum):
+    """Where the true state of a closed loop starts: at 0 (the authors' runs) or from the prior."""
+
+    zero = "zero"
+    prior = "prior"
+
+
+@dataclass
+class Noise:
+    """Pre-drawn randomness of a closed-loop run, batch last for the kernel.
+
+    x0 (B, n) initial true states; w (T, n, B) process noise; v (T, p, B) measurement noise.
+    """
+
+    x0: Tensor
+    w: Tensor
+    v: Tensor
+
+
+def _gaussian(n_draws: int, dim: int, chol: Tensor, generator, truncation, dtype):
+    """(n_draws, dim) draws of N(0, L Lᵀ), optionally rejected beyond Mahalanobis ``truncation``."""
+    z = torch.randn(n_draws, dim, generator=generator, dtype=dtype)
+    if truncation is not None:
+        # MD(Lz) = ||z||: rejection needs only the standard draws.
+        for _ in range(1000):
+            reject = z.norm(dim=-1) > truncation
+            if not bool(reject.any()):
+                break
+            z[reject] = torch.randn(int(reject.sum()), dim, generator=generator, dtype=dtype)
+        else:
+            raise ConfigError(f"noise truncation {truncation} rejects almost every draw")
+    return z @ chol.T
+
+
+def sample_noise(
+    system: System,
+    n_traj: int,
+    horizon: int,
+    generator: torch.Generator,
+    *,
+    truncation: float | None = None,
+    x0_mean: Tensor | None = None,
+    x0_cov: Tensor | None = None,
+) -> Noise:
+    """Draw the initial true states and all process/measurement noise of a closed-loop run.
+
+    Args:
+        truncation: if set, every Gaussian draw (x0, w_k, v_k) is rejected and redrawn
+            beyond this Mahalanobis distance (the paper's truncated Gaussians, §IV).
+        x0_mean, x0_cov: distribution of the true x0; the system's prior by default.
+            A zero covariance (e.g. ``torch.zeros``) starts every run at ``x0_mean``.
+    """
+    if truncation is not None and not truncation > 0:
+        raise ConfigError(f"noise truncation must be > 0 (a Mahalanobis distance), got {truncation}")
+    n, p, dtype = system.state_dim, system.output_dim, system.dtype
+    mean = system.initial_mean if x0_mean is None else torch.as_tensor(x0_mean, dtype=dtype)
+    cov = system.initial_cov if x0_cov is None else torch.as_tensor(x0_cov, dtype=dtype)
+    checks.psd_matrix("x0_cov", cov)
+    # A PSD factor that also allows a zero (deterministic) initial state.
+    evals, evecs = torch.linalg.eigh(cov)
+    cov_factor = evecs * evals.clamp_min(0).sqrt()
+    x0 = mean + _gaussian(n_traj, n, cov_factor, generator, truncation, dtype)
+    lw = torch.linalg.cholesky(system.process_cov)
+    lv = torch.linalg.cholesky(system.measurement_cov)
+    w = _gaussian(horizon * n_traj, n, lw, generator, truncation, dtype)
+    v = _gaussian(horizon * n_traj, p, lv, generator, truncation, dtype)
+    w = w.reshape(horizon, n_traj, n).permute(0, 2, 1).contiguous()
+    v = v.reshape(horizon, n_traj, p).permute(0, 2, 1).contiguous()
+    return Noise(x0=x0, w=w, v=v)
+
+
+def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
+               x0: InitialState | str) -> Noise:
+    """The noise of each seed from its own generator (``manual_seed(seed)``), stacked on the batch."""
+    try:
+        x0 = InitialState(getattr(x0, "value", x0))
+    except ValueError:
+        raise ConfigError(f"eval.x0 must be 'zero' or 'prior', got {x0!r}") from None
+    kwargs = {}
+    if x0 is InitialState.zero:
+        n, dtype = system.state_dim, system.dtype
+        kwargs = dict(x0_mean=torch.zeros(n, dtype=dtype), x0_cov=torch.zeros(n, n, dtype=dtype))
+    parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(int(s)),
+                          truncation=truncation, **kwargs) for s in seeds]
+    return Noise(
+        x0=torch.cat([p.x0 for p in parts], 0),
+        w=torch.cat([p.w for p in parts], 2),
+        v=torch.cat([p.v for p in parts], 2),
+    )

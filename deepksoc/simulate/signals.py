@@ -1,0 +1,89 @@
+"""Input signals and initial-condition distributions of the CE datasets (built by ``_target_``).
+
+Each takes its settings without defaults: the data configs (``conf/data/*.yaml``) are their
+one home. Samplers draw from an explicit ``torch.Generator``, in the order the recipes call them.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks
+from deepksoc.errors import ConfigError
+from deepksoc.systems.base import System
+
+
+class GaussianInput:
+    """White Gaussian input u_k ~ N(mean, std²), independent over time and entries."""
+
+    def __init__(self, *, std: float, mean: float):
+        if not std >= 0:
+            raise ConfigError(f"input.std must be >= 0, got {std}")
+        self.std, self.mean = float(std), float(mean)
+
+    def sample(self, n_traj, horizon, input_dim, generator, dtype=torch.float64) -> Tensor:
+        z = torch.randn(n_traj, horizon, input_dim, generator=generator, dtype=dtype)
+        return self.mean + self.std * z
+
+
+class UniformInput:
+    """White uniform input u_k ~ U(low, high)."""
+
+    def __init__(self, *, low: float, high: float):
+        if not high > low:
+            raise ConfigError(f"input: need high > low, got low={low}, high={high}")
+        self.low, self.high = float(low), float(high)
+
+    def sample(self, n_traj, horizon, input_dim, generator, dtype=torch.float64) -> Tensor:
+        r = torch.rand(n_traj, horizon, input_dim, generator=generator, dtype=dtype)
+        return self.low + (self.high - self.low) * r
+
+
+class GaussianMean:
+    """Initial means x0 ~ N(mean, std² I); ``mean`` a scalar or a length-n list."""
+
+    def __init__(self, *, std: float, mean: float | list[float]):
+        if not std >= 0:
+            raise ConfigError(f"initial_mean.std must be >= 0, got {std}")
+        self.std, self.mean = float(std), mean
+
+    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
+        center = checks.as_tensor("initial_mean.mean", self.mean, dtype)
+        z = torch.randn(n_traj, state_dim, generator=generator, dtype=dtype)
+        return center + self.std * z
+
+
+class DiagUniformCov:
+    """Initial covariances Σ0 = diag(U(low, high)^n), the authors' diag(rand(3))."""
+
+    def __init__(self, *, low: float, high: float):
+        if not (0 <= low < high):
+            raise ConfigError(f"initial_cov: need 0 <= low < high, got low={low}, high={high}")
+        self.low, self.high = float(low), float(high)
+
+    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
+        d = self.low + (self.high - self.low) * torch.rand(
+            n_traj, state_dim, generator=generator, dtype=dtype
+        )
+        return torch.diag_embed(d)
+
+
+class ScaledPriorCov:
+    """Initial covariances Σ0 = s · Σ_{0|-1} of the system, s ~ U(low, high) per trajectory."""
+
+    def __init__(self, *, low: float, high: float, prior=None):
+        if not (0 < low <= high):
+            raise ConfigError(f"initial_cov: need 0 < low <= high, got low={low}, high={high}")
+        self.low, self.high = float(low), float(high)
+        self.prior = prior
+
+    def bind(self, system: System) -> ScaledPriorCov:
+        self.prior = system.initial_cov
+        return self
+
+    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
+        if self.prior is None:
+            raise ConfigError("ScaledPriorCov needs the system's prior: call .bind(system)")
+        s = self.low + (self.high - self.low) * torch.rand(n_traj, generator=generator, dtype=dtype)
+        return s[:, None, None] * self.prior.to(dtype)
