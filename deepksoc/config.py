@@ -76,12 +76,17 @@ def compose(config_name: str, overrides=()) -> DictConfig:
     """
     from hydra import compose as _compose
     from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
     from deepksoc import schemas
 
     schemas.register()
+    # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
+    # Hydra is initialised already: set it aside for this composition, then put it back
+    outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
+    GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
             return _compose(config_name=config_name, overrides=list(overrides))
@@ -89,6 +94,9 @@ def compose(config_name: str, overrides=()) -> DictConfig:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         detail = str(exc) if cause is exc else f"{exc} ({cause})"
         raise ConfigError(f"{config_name}: {detail}") from exc
+    finally:
+        if outer is not None:
+            GlobalHydra.instance().initialize(outer)
 
 
 def require_complete(cfg: DictConfig, command: str) -> None:

@@ -76,3 +76,15 @@ class UndetectableError(DesignError):
 
 class ModelFileError(DeepKSOCError, ValueError):
     """A model, gain or checkpoint file is missing, corrupted, or does not fit its use."""
+
+
+class SystemMismatchError(ConfigError):
+    """A dataset, model, gain or checkpoint records another system than the one configured.
+
+    Attributes:
+        fields: the names of the parameters that differ.
+    """
+
+    def __init__(self, message: str, fields=()):
+        super().__init__(message)
+        self.fields = list(fields)

@@ -122,16 +122,24 @@ def soc_lqr(model, design: dict) -> SOCLQR:
     return SOCLQR(model, from_config(model, design).K, design=design)
 
 
-def load(path: str | os.PathLike, gain: str | os.PathLike | None = None) -> SOCLQR:
+def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, system=None,
+         allow_system_mismatch: bool = False) -> SOCLQR:
     """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it.
 
     Args:
         path: the model file; or a gain file (``*.gain.pt``), whose model is found beside it.
         gain: the gain file; ``<model stem>.gain.pt`` by default.
+        system: if given, the model must record this system (``SystemMismatchError`` naming
+            the differing fields otherwise, a warning with ``allow_system_mismatch``).
     """
     from deepksoc import models
+    from deepksoc.systems import check_recorded
 
     path = Path(path)
+    if path.suffix == ".npz":
+        raise ModelFileError(f"{path}: a dataset, not a model; fit a model to it with "
+                             f"python -m deepksoc.fit data_path={path}, then design its gain "
+                             f"with python -m deepksoc.design model_path=<the model file>")
     if path.name.endswith(".gain.pt") and gain is None:
         gain = path
         blob = models.load_gain(gain)
@@ -145,6 +153,9 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None) -> SOCL
             f"(python -m deepksoc.design model_path={path}) first"
         )
     model = models.load_model(path)
+    if system is not None:
+        check_recorded(models.recorded_system(model), system, f"model {path}",
+                       allow=allow_system_mismatch, key="allow_system_mismatch")
     blob = models.load_gain(gain, model_path=path)
     K = blob["K"]
     checks.finite(f"{gain}: K", K)

@@ -56,9 +56,12 @@ class DMDSchema:
 
 @dataclass
 class FitSchema:
+    system: Any = MISSING
     model: DMDSchema = _node(DMDSchema)
     data_path: str = MISSING
     out: str | None = MISSING
+    overwrite: bool = MISSING
+    allow_system_mismatch: bool = MISSING
 
 
 @dataclass
@@ -73,9 +76,11 @@ class DesignCostSchema:
 
 @dataclass
 class DesignSchema:
+    system: Any = MISSING
     design: DesignCostSchema = _node(DesignCostSchema)
     model_path: str = MISSING
     out: str | None = MISSING
+    allow_system_mismatch: bool = MISSING
 
 
 @dataclass
@@ -91,7 +96,7 @@ class EvalSchema:
     model: str | None = MISSING
     models: dict[str, str] = MISSING
     uncertainty_weight: float | None = MISSING
-    progress: bool = MISSING
+    progress: bool | None = MISSING
 
 
 @dataclass
@@ -100,6 +105,7 @@ class EvaluateSchema:
     eval: EvalSchema = _node(EvalSchema)
     out_dir: str | None = MISSING
     compile: Any = MISSING
+    allow_system_mismatch: bool = MISSING
 
 
 @dataclass
@@ -152,6 +158,7 @@ class TrainSchema:
     callbacks: Any = MISSING
     design: DesignCostSchema = _node(DesignCostSchema)
     train: TrainOptions = _node(TrainOptions)
+    allow_system_mismatch: bool = MISSING
 
 
 @dataclass

@@ -35,6 +35,7 @@ from deepksoc.errors import (
     ModelFileError,
     NonFiniteError,
     ShapeError,
+    SystemMismatchError,
     UndetectableError,
     UnknownNameError,
     UnstabilisableError,
@@ -81,18 +82,19 @@ class Workspace:
                                                    "data.horizon=12", "compile=false", f"out={path}"]))
         return path
 
-    def _model_with_gain(self, dataset: Path, name: str) -> Path:
-        path, _ = fit_cli.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}"]))
-        design_cli.design(compose("design", [f"model_path={path}"]))
+    def _model_with_gain(self, dataset: Path, name: str, system: str) -> Path:
+        path, _ = fit_cli.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}",
+                                              f"system={system}"]))
+        design_cli.design(compose("design", [f"model_path={path}", f"system={system}"]))
         return path
 
     @cached_property
     def dmd(self) -> Path:
-        return self._model_with_gain(self.dataset, "dmd.pt")
+        return self._model_with_gain(self.dataset, "dmd.pt", "paper")
 
     @cached_property
     def linear_dmd(self) -> Path:
-        return self._model_with_gain(self.linear_dataset, "linear-dmd.pt")
+        return self._model_with_gain(self.linear_dataset, "linear-dmd.pt", "linear")
 
     @cached_property
     def checkpoint(self) -> Path:
@@ -123,10 +125,10 @@ class Workspace:
                                f"hydra.run.dir={self.path('hydra')}"],
                               capture_output=True, text=True, timeout=300)
         if done.returncode != 0:
+            # a typed error or a refused configuration: one block, no traceback, status 2
+            assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
             lines = [ln.strip() for ln in done.stderr.splitlines() if ln.strip()]
-            ours = [ln for ln in lines if ln.startswith("deepksoc.errors.")]
-            # a deepksoc error ends a traceback; a Hydra composition error is a few lines alone
-            raise CLIExit(f"exit {done.returncode}: {ours[-1] if ours else ' '.join(lines[:3])}")
+            raise CLIExit(f"exit {done.returncode}: {' '.join(lines[:3])}")
 
 
 # --- helpers building inputs ------------------------------------------------------------
@@ -144,8 +146,9 @@ def _module(state_dim, *overrides):
     """A KoopmanModule of conf/model/deep.yaml (overrides: 'model.KEY=VALUE')."""
     from deepksoc.config import instantiate
 
+    system = systems.make("paper" if state_dim == 3 else "linear")
     return instantiate(compose("train", list(overrides)).model, "model", _convert_="all",
-                       state_dim=state_dim, input_dim=1)
+                       state_dim=state_dim, input_dim=1, system=system.params())
 
 
 def _batch(B=2, n=3):
@@ -338,7 +341,7 @@ def _linear_checkpoint(ws) -> Path:
         module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
         module.model.B_z.fill_(1.0)
     path = _save_checkpoint(module, ws.path("linear-deep.ckpt"))
-    design_cli.design(compose("design", [f"model_path={path}"]))
+    design_cli.design(compose("design", [f"model_path={path}", "system=linear"]))
     return path
 
 
@@ -470,7 +473,7 @@ CASES: list[Case] = [
     Case("models.load_model", "another model format version", ModelFileError, r"format version 99",
          lambda ws: models.load_model(_other_version_model(ws))),
     Case("models.load_model", "a pickle payload (code) inside", ModelFileError, r"contain code", _evil_model),
-    Case("models.load_model", "a dataset passed as a model", ModelFileError, r"cannot be read as a model",
+    Case("models.load_model", "a dataset passed as a model", ModelFileError, r"a dataset, not a model.*deepksoc.fit",
          lambda ws: models.load_model(ws.dataset)),
     Case("models.load_model", "checkpoint of another model class", ModelFileError, r"another model class",
          lambda ws: (torch.save({"state_dict": {}, "hyper_parameters": {"lr": 1}}, ws.path("x.ckpt")),
@@ -569,7 +572,30 @@ CASES: list[Case] = [
 ]
 
 
+OTHER_PLANT = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
+MISMATCH = r"made for system 'paper'.*differ in process_cov.*allow_system_mismatch=true"
+
 CASES += [
+    # a file of another system with the same dimensions (issue: accepted silently before) -----
+    Case("fit", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
+         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", OTHER_PLANT,
+                                                f"out={ws.path('other-sys.pt')}"]))),
+    Case("fit", "an existing model file fitted with other settings", ConfigError,
+         r"holds a model fitted with .*overwrite=true",
+         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model.ridge=0.5",
+                                                f"out={ws.dmd}"]))),
+    Case("train", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
+         lambda ws: _train(ws, OTHER_PLANT)),
+    Case("design", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
+         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", OTHER_PLANT,
+                                                         f"out={ws.path('other.gain.pt')}"]))),
+    Case("evaluate", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
+         lambda ws: _evaluate(ws, f"eval.model={ws.dmd}", OTHER_PLANT)),
+    Case("evaluate", "eval.model pointing at a dataset", ModelFileError,
+         r"a dataset, not a model.*python -m deepksoc.fit data_path=",
+         lambda ws: _evaluate(ws, f"eval.model={ws.dataset}")),
+    Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
+         lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",

@@ -22,3 +22,10 @@ class DampedPendulum(System):
 
     def h(self, x, u):
         return torch.sin(x[:, :1])
+
+
+class BrokenPendulum(DampedPendulum):
+    """A plant with a bug: f raises (the command line must keep the traceback)."""
+
+    def f(self, x, u):
+        raise RuntimeError("a bug in f")

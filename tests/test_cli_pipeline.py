@@ -127,3 +127,71 @@ def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_p
                               out_dir=tmp_path / "c")
     assert ev1.rows == ev2.rows  # w = 1 is the stored design
     assert ev1.rows != ev3.rows
+
+
+OTHER = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
+
+
+def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
+    """A dataset / model of the paper's plant, read with another Σw configured: fit, design,
+    evaluate, train and policies.load refuse it naming both systems and the differing field;
+    allow_system_mismatch=true goes on with a warning."""
+    from deepksoc import systems
+    from deepksoc.cli import train as train_cli
+    from deepksoc.errors import SystemMismatchError
+
+    data = tmp_path / "d.npz"
+    design_cli.design(_compose("design", f"model_path={model_path}"))
+    calls = {
+        "fit": lambda *o: fit_cli.fit(_compose("fit", f"data_path={data}", OTHER,
+                                               f"out={tmp_path / 'm2.pt'}", *o)),
+        "design": lambda *o: design_cli.design(_compose("design", f"model_path={model_path}", OTHER,
+                                                        f"out={tmp_path / 'g2.pt'}", *o)),
+        "evaluate": lambda *o: evaluate_cli.run(_compose(
+            "evaluate", f"eval.model={model_path}", "eval.n_seeds=1", "eval.horizon=3",
+            "eval.policies=[]", "eval.progress=false", OTHER, *o), out_dir=tmp_path / "ev"),
+        "train": lambda *o: train_cli.train(_compose(
+            "train", f"train.data_path={data}", "trainer=debug", "model.horizon=3",
+            "model.latent_dim=2", "model.width=4", OTHER, *o), run_dir=tmp_path / "tr"),
+    }
+    for name, call in calls.items():
+        with pytest.raises(SystemMismatchError, match=r"made for system 'paper'.*process_cov") as info:
+            call()
+        assert info.value.fields == ["process_cov"], name
+        with pytest.warns(UserWarning, match="process_cov.*going on"):
+            call("allow_system_mismatch=true")
+    other = systems.make("paper", process_var=0.1)
+    with pytest.raises(SystemMismatchError, match="process_cov"):
+        policies.load(model_path, system=other)
+    policies.load(model_path, system=systems.make("paper"))  # its own system: accepted
+
+
+def test_a_dataset_given_as_a_model_is_named_as_such(tmp_path, model_path):
+    from deepksoc.errors import ModelFileError
+
+    data = tmp_path / "d.npz"
+    with pytest.raises(ModelFileError, match=r"a dataset, not a model.*python -m deepksoc.fit"):
+        evaluate_cli.run(_compose("evaluate", f"eval.model={data}", "eval.n_seeds=1",
+                                  "eval.horizon=2"), out_dir=tmp_path / "ev")
+
+
+def test_fit_names_models_by_their_settings_and_never_overwrites_another_silently(tmp_path, model_path):
+    data = tmp_path / "d.npz"
+    elu, _ = fit_cli.fit(_compose("fit", f"data_path={data}", "model.observables=[elu]",
+                                  "model.ridge=1e-6"))
+    assert elu.name == "dmd+elu-ridge1e-06-d.pt" and model_path.name == "dmd-d.pt"
+    assert models_of(model_path).lifted_dim == 10 and models_of(elu).lifted_dim == 19
+    again, _ = fit_cli.fit(_compose("fit", f"data_path={data}"))  # the same settings: fine
+    assert again == model_path
+    with pytest.raises(ConfigError, match="overwrite=true"):
+        fit_cli.fit(_compose("fit", f"data_path={data}", "model.ridge=1e-3", f"out={model_path}"))
+    assert models_of(model_path).lifted_dim == 10
+    fit_cli.fit(_compose("fit", f"data_path={data}", "model.observables=[elu]", "model.ridge=1e-6",
+                         f"out={model_path}", "overwrite=true"))
+    assert models_of(model_path).lifted_dim == 19
+
+
+def models_of(path):
+    from deepksoc import models
+
+    return models.load_model(path)

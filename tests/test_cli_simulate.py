@@ -79,3 +79,33 @@ def test_cli_end_to_end(tmp_path):
         capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "wrote" in proc.stdout and data.load(out).n_traj == 2
+    # the run folder's log says what the run did
+    text = (tmp_path / "run" / "simulate.log").read_text()
+    assert "2 trajectories x 5 steps" in text and f"wrote {out}" in text
+
+
+@pytest.mark.slow
+def test_a_piped_run_has_no_progress_bars_and_logs_what_it_did(tmp_path):
+    """Output to a pipe (a log file, CI): no carriage-return progress lines, no Lightning tips."""
+    from deepksoc.cli import fit as fit_cli
+    from deepksoc.config import compose
+
+    data_path, _ = cli.generate(compose("simulate", [
+        "data=many", "data.n_traj=12", "data.horizon=12", f"out={tmp_path / 'd.npz'}"]))
+    model, _ = fit_cli.fit(compose("fit", [f"data_path={data_path}"]))
+    for module, args, log in (
+            ("deepksoc.design", [f"model_path={model}"], "design.log"),
+            ("deepksoc.evaluate", [f"eval.model={model}", "eval.n_seeds=2", "eval.horizon=30"],
+             "evaluate.log"),
+            ("deepksoc.train", [f"train.data_path={data_path}", "trainer.max_epochs=2",
+                                "model.horizon=4", "model.latent_dim=2", "model.width=8"],
+             "train.log")):
+        proc = subprocess.run([sys.executable, "-m", module, *args,
+                               f"hydra.run.dir={tmp_path / module}"],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "\r" not in proc.stdout + proc.stderr, module
+        assert "Tip:" not in proc.stdout + proc.stderr and "LeafSpec" not in proc.stderr
+        text = (tmp_path / module / log).read_text()
+        assert "wrote" in text or "best checkpoint" in text, (module, text)
+    assert "epoch 2/2" in (tmp_path / "deepksoc.train" / "train.log").read_text()

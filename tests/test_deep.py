@@ -143,6 +143,14 @@ def test_tensorboard_has_every_tag(trained):
     assert "eigenvalues/A" in tags["images"] and "validation/rollout" in tags["images"]
     assert "hp/val_multistep" in tags["scalars"] and "hp/spectral_radius" in tags["scalars"]
     assert (out["tb_dir"] / "hparams.yaml").is_file()
+    # one event file per run; the final metrics, not Lightning's placeholder, at the last step
+    assert len(list(out["tb_dir"].glob("events.out.tfevents.*"))) == 1
+    assert "hp_metric" not in tags["scalars"]
+    (final,) = acc.Scalars("hp/val_multistep")
+    assert final.value == pytest.approx(out["metrics"]["val_multistep"])
+    assert final.step >= max(e.step for e in acc.Scalars("train/total"))  # after training, not 0
+    steps = [e.step for e in acc.Scalars("val/multistep")]
+    assert steps == sorted(steps)
 
 
 def test_checkpoint_round_trip_identical_predictions_and_gains(trained):

@@ -203,3 +203,21 @@ def test_policy_refuses_a_state_of_the_wrong_size(tmp_path, paper):
         policies.SOCLQR(model, res.K)(torch.zeros(1, 2), torch.eye(2)[None])
     with pytest.raises(ShapeError, match="gain K"):
         policies.SOCLQR(model, res.K[:, :-1])
+
+
+def test_figures_say_what_they_plot(paper):
+    """Read the labels back from the figures and check them against the data plotted."""
+    K = design.ce_gain(paper).K
+    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K)}, n_seeds=1, horizon=15, seed=0,
+                           x0="prior", **EVAL)
+    tr = ev.traces["ce_lqr"]
+    top, bottom = evaluate.figure3(ev, threshold=3.0).axes
+    assert "x^i_{k|k}" in top.get_ylabel() and "filtered" in top.get_ylabel()
+    np.testing.assert_allclose(top.lines[0].get_ydata(), tr["mean_filt"][0].sum(-1))
+    assert "Sigma_{k|k-1}" in bottom.get_ylabel()
+    np.testing.assert_allclose(bottom.lines[0].get_ydata(), tr["trace_cov"][0])
+    (ax,) = evaluate.figure4(ev).axes
+    true, estimate = ax.get_legend().get_texts()
+    assert "x^i_k" in true.get_text() and "x^i_{k|k-1}" in estimate.get_text()
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), tr["x"][0].sum(-1))
+    np.testing.assert_allclose(ax.lines[1].get_ydata(), tr["mean"][0].sum(-1))

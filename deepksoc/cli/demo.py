@@ -16,6 +16,7 @@ import hydra
 from omegaconf import DictConfig
 
 from deepksoc import evaluate, schemas
+from deepksoc.cli import _entry as entry
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
 from deepksoc.cli import fit as fit_cli
@@ -38,7 +39,7 @@ def run(cfg: DictConfig) -> dict:
     print(f"wrote {data_path}\n")
 
     print("== 2/4 linear DMD, Ψ = [η; 1] (eq. 19): python -m deepksoc.fit")
-    fit_cfg = compose("fit", [f"data_path={data_path}", f"out={data_dir / 'models' / 'dmd-paper.pt'}"])
+    fit_cfg = compose("fit", [f"data_path={data_path}"])  # the model's default name, as on the command line
     model_path, model = fit_cli.fit(fit_cfg)
     print(f"lifted dimension {model.lifted_dim}; wrote {model_path}\n")
 
@@ -77,5 +78,11 @@ schemas.register()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="demo")
-def main(cfg: DictConfig) -> None:
+@entry.task("deepksoc.demo")
+def hydra_main(cfg: DictConfig) -> None:
     run(cfg)
+
+
+def main() -> None:
+    """The command line (``python -m deepksoc.demo``, ``deepksoc-demo``)."""
+    entry.run(hydra_main)

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import logging
+import time
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from deepksoc import design, evaluate, policies, schemas, systems
+from deepksoc import design, evaluate, models, policies, schemas, systems
+from deepksoc.cli import _entry as entry
 from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
 from deepksoc.costs import weight_matrix
 from deepksoc.errors import ConfigError
 
 BUILTIN = ("ce_lqr", "full_information", "zero")
+log = logging.getLogger("deepksoc.evaluate")
 
 
 def build_policies(system, cfg) -> dict:
@@ -41,13 +45,16 @@ def build_policies(system, cfg) -> dict:
         if name in out:
             raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
         policy = policies.load(path)
-        if e.uncertainty_weight is not None:
-            policy = policies.soc_lqr(policy.model, {**policy.design,
-                                                     "uncertainty_weight": float(e.uncertainty_weight)})
         if policy.model.state_dim != system.state_dim:
             raise ConfigError(
                 f"eval.models.{name}: model {path} was fitted for state dimension "
                 f"{policy.model.state_dim}, system '{system.name}' has {system.state_dim}")
+        systems.check_recorded(models.recorded_system(policy.model), system,
+                               f"eval.models.{name}: model {path}",
+                               allow=bool(cfg.allow_system_mismatch))
+        if e.uncertainty_weight is not None:
+            policy = policies.soc_lqr(policy.model, {**policy.design,
+                                                     "uncertainty_weight": float(e.uncertainty_weight)})
         out[name] = policy
     return out
 
@@ -63,13 +70,20 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
     (out_dir / "results.csv").unlink(missing_ok=True)
+    log.info("evaluate: system %s, policies %s, seeds %d..%d x %d steps, true x0 %s",
+             system.name, ", ".join(pols), e.seed, e.seed + e.n_seeds - 1, e.horizon, e.x0.value)
+    start = time.perf_counter()
+    progress = entry.on_terminal() if e.progress is None else bool(e.progress)
     ev = evaluate.evaluate(
         system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
         Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
-        progress=bool(e.progress), **compile_kwargs(cfg))
+        progress=progress, **compile_kwargs(cfg))
+    log.info("closed loops done in %.1f s; diverged: %s", time.perf_counter() - start,
+             {k: len(v) for k, v in ev.diverged.items()})
     threshold = getattr(system, "threshold", None)
     paths = evaluate.write_results(ev, out_dir, threshold=threshold,
                                    title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")
+    log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return ev, paths
 
 
@@ -77,9 +91,15 @@ schemas.register()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="evaluate")
-def main(cfg: DictConfig) -> float:
+@entry.task("deepksoc.evaluate")
+def hydra_main(cfg: DictConfig) -> float:
     ev, paths = run(cfg)
     print(evaluate.summary_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
     # for sweepers: the median realised cost of the last policy listed
     return float(evaluate.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])
+
+
+def main() -> None:
+    """The command line (``python -m deepksoc.evaluate``, ``deepksoc-evaluate``)."""
+    entry.run(hydra_main)

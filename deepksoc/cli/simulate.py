@@ -5,6 +5,7 @@ Example: ``python -m deepksoc.simulate system=paper data=many data.n_traj=2000 d
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -13,7 +14,10 @@ from omegaconf import DictConfig
 
 from deepksoc import data as datasets
 from deepksoc import schemas, systems
+from deepksoc.cli import _entry as entry
 from deepksoc.config import compile_kwargs, config_dir, container, require_complete
+
+log = logging.getLogger("deepksoc.simulate")
 
 
 def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
@@ -21,9 +25,13 @@ def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     metadata records the system and the whole data config (recipe, signals, seed)."""
     require_complete(cfg, "deepksoc.simulate")
     system = systems.from_config(cfg.system)
+    d = cfg.data
+    log.info("simulate: system %s, data=%s (recipe %s), %d trajectories x %d steps, seed %d",
+             system.name, d.name, d.recipe._target_.rsplit(".", 1)[-1], d.n_traj, d.horizon, d.seed)
     start = time.perf_counter()
     result = datasets.generate(system, cfg.data, **compile_kwargs(cfg))
     elapsed = time.perf_counter() - start
+    log.info("CE rollouts done in %.2f s", elapsed)
     meta = {
         "system": system.params(),
         "data": container(cfg.data),
@@ -32,6 +40,7 @@ def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
         "rollout_seconds": round(elapsed, 3),
     }
     path = datasets.save(cfg.out, result.eta, result.u, meta)
+    log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
     return path, datasets.load(path)
 
 
@@ -39,7 +48,13 @@ schemas.register()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="simulate")
-def main(cfg: DictConfig) -> None:
+@entry.task("deepksoc.simulate")
+def hydra_main(cfg: DictConfig) -> None:
     path, ds = generate(cfg)
     print(ds.summary())
     print(f"wrote {path}")
+
+
+def main() -> None:
+    """The command line (``python -m deepksoc.simulate``, ``deepksoc-simulate``)."""
+    entry.run(hydra_main)

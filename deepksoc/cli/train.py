@@ -9,19 +9,24 @@ optimiser and scheduler as partials), the windows (``datamodule/``), the trainer
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
 from deepksoc import design, info_state, models, schemas, systems
+from deepksoc.cli import _entry as entry
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.config import config_dir, container, instantiate, require_complete
 from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError
+
+log = logging.getLogger("deepksoc.train")
 
 DOUBLE_PRECISION = ("64-true", "64")  # Lightning's spellings of float64
 HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed settings)
@@ -37,10 +42,13 @@ def dataset_path(cfg: DictConfig) -> Path:
         return Path(cfg.train.data_path)
     d = cfg.data
     path = Path("data") / f"{cfg.system.name}_{d.name}_N{d.n_traj}_T{d.horizon}_seed{d.seed}.npz"
-    if not path.is_file():
-        sim_cfg = OmegaConf.create({"system": cfg.system, "data": d, "out": str(path),
-                                    "compile": None})
-        simulate_cli.generate(sim_cfg)
+    if path.is_file():
+        log.info("data: %s (the data group's dataset, generated before)", path)
+        return path
+    log.info("data: generating %s (data=%s: %d trajectories x %d steps, once; later runs "
+             "reuse it)", path, d.name, d.n_traj, d.horizon)
+    sim_cfg = OmegaConf.create({"system": cfg.system, "data": d, "out": str(path), "compile": None})
+    simulate_cli.generate(sim_cfg)
     return path
 
 
@@ -63,7 +71,7 @@ def build_module(cfg: DictConfig, system, dm: WindowDataModule):
     # _convert_: plain lists in the hyper-parameters, which the checkpoint stores (weights_only)
     module = instantiate(cfg.model, "model", _convert_="all", state_dim=system.state_dim,
                          input_dim=system.input_dim, eta_mean=dm.eta_mean.tolist(),
-                         eta_std=dm.eta_std.tolist())
+                         eta_std=dm.eta_std.tolist(), system=system.params())
     if not isinstance(module, KoopmanModule):
         raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
                           f"{cfg.model._target_} built a {type(module).__name__}")
@@ -87,7 +95,6 @@ def build_callbacks(cfg: DictConfig, ckpt_dir: Path) -> dict:
 def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     """Fit, checkpoint, design. Returns metrics and paths (tests call this directly)."""
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint
 
     from deepksoc.models.lightning_module import AtomicCheckpointIO
 
@@ -103,6 +110,8 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     if dm.train_eta.shape[-1] != d:
         raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
                           f"'{system.name}' needs {d}")
+    systems.check_recorded(dm.meta.get("system"), system, f"dataset {path}",
+                           allow=bool(cfg.allow_system_mismatch))
     module = build_module(cfg, system, dm)
     if precision not in DOUBLE_PRECISION:
         # Lightning itself converts the module for 64-true; 32-true and the mixed settings
@@ -117,33 +126,72 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                           "best.ckpt for the design step (callbacks=default has one)")
     logger = instantiate(cfg.logger, "logger",
                          **({"save_dir": str(run_dir)} if cfg.logger.get("save_dir") is None else {}))
+    report = FinalReport(cfg, checkpoint, ckpt_dir)
+    progress = cfg.trainer.enable_progress_bar
     trainer = instantiate(cfg.trainer, "trainer", logger=logger, default_root_dir=str(run_dir),
-                          plugins=[AtomicCheckpointIO()], callbacks=list(callbacks.values()))
+                          plugins=[AtomicCheckpointIO()],
+                          callbacks=[*callbacks.values(), EpochTimer(), report],
+                          enable_progress_bar=entry.on_terminal() if progress is None else progress)
     resume = cfg.train.resume
     if resume:
         _check_resumable(Path(resume), module)
-    start = time.perf_counter()
+    log.info("training %s on %s: %d train / %d validation trajectories, %d epochs, precision %s; "
+             "run folder %s", cfg.model._target_.rsplit(".", 1)[-1], path, len(dm.train_traj),
+             len(dm.val_traj), cfg.trainer.max_epochs, precision, run_dir)
     trainer.fit(module, datamodule=dm, ckpt_path=resume)
-    seconds = time.perf_counter() - start
-    if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
-        # fast_dev_run disables checkpointing; keep the run usable downstream all the same
-        trainer.save_checkpoint(ckpt_dir / "last.ckpt")
-    best = Path(checkpoint.best_model_path or ckpt_dir / "last.ckpt")
-    model = models.load_model(best)
-    result = design.from_config(model, cfg.design)
-    gain = models.save_gain(models.gain_path_for(best), result.K, result.report,
-                            container(cfg.design), best)
-    score = checkpoint.best_model_score
-    if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
-        score = trainer.callback_metrics.get("val/multistep", float("nan"))
-    metrics = {"val_multistep": float(score),
-               "train_seconds": round(seconds, 1), "epochs": trainer.current_epoch,
-               "spectral_radius": result.report["spectral_radius"]}
-    logger.log_hyperparams(_flat_hparams(cfg), {"hp/val_multistep": metrics["val_multistep"],
-                                                "hp/spectral_radius": metrics["spectral_radius"]})
-    logger.finalize("success")
-    return {"metrics": metrics, "best": best, "last": ckpt_dir / "last.ckpt", "gain": gain,
-            "tb_dir": Path(logger.log_dir), "dataset": path}
+    out = report.result
+    log.info("best checkpoint %s (val/multistep %.4g), gain %s; %.1f s", out["best"],
+             out["metrics"]["val_multistep"], out["gain"], out["metrics"]["train_seconds"])
+    return {**out, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir), "dataset": path}
+
+
+class EpochTimer(Callback):
+    """Logs each epoch's time and how long the rest of the run will take at that pace."""
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        self.start = time.perf_counter()
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        seconds = time.perf_counter() - self.start
+        left = max(0, int(trainer.max_epochs or 0) - trainer.current_epoch - 1)
+        log.info("epoch %d/%s: %.1f s, about %.1f min to go", trainer.current_epoch + 1,
+                 trainer.max_epochs, seconds, left * seconds / 60)
+
+
+class FinalReport(Callback):
+    """At the end of training, before the logger closes: the design step on the best checkpoint
+    (its gain written beside it), and the hyper-parameters with their final metrics into the
+    run's one TensorBoard event file (at the last step, no placeholder)."""
+
+    def __init__(self, cfg: DictConfig, checkpoint, ckpt_dir: Path):
+        self.cfg, self.checkpoint, self.ckpt_dir = cfg, checkpoint, ckpt_dir
+        self.result: dict = {}
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self.start = time.perf_counter()
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        seconds = time.perf_counter() - self.start
+        checkpoint, ckpt_dir = self.checkpoint, self.ckpt_dir
+        if not checkpoint.best_model_path and not (ckpt_dir / "last.ckpt").is_file():
+            # fast_dev_run disables checkpointing; keep the run usable downstream all the same
+            trainer.save_checkpoint(ckpt_dir / "last.ckpt")
+        best = Path(checkpoint.best_model_path or ckpt_dir / "last.ckpt")
+        result = design.from_config(models.load_model(best), self.cfg.design)
+        gain = models.save_gain(models.gain_path_for(best), result.K, result.report,
+                                container(self.cfg.design), best)
+        score = checkpoint.best_model_score
+        if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
+            score = trainer.callback_metrics.get("val/multistep", float("nan"))
+        metrics = {"val_multistep": float(score), "train_seconds": round(seconds, 1),
+                   "epochs": trainer.current_epoch,
+                   "spectral_radius": result.report["spectral_radius"]}
+        hp_metrics = {"hp/val_multistep": metrics["val_multistep"],
+                      "hp/spectral_radius": metrics["spectral_radius"]}
+        if trainer.logger is not None:
+            trainer.logger.log_hyperparams(_flat_hparams(self.cfg), hp_metrics,
+                                           step=trainer.global_step)
+        self.result = {"metrics": metrics, "best": best, "gain": gain}
 
 
 def _check_resumable(path: Path, module) -> None:
@@ -181,9 +229,15 @@ schemas.register()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
-def main(cfg: DictConfig) -> float:
+@entry.task("deepksoc.train")
+def hydra_main(cfg: DictConfig) -> float:
     torch.set_default_dtype(torch.float64)
     out = train(cfg)
     print(f"best checkpoint {out['best']} (val/multistep {out['metrics']['val_multistep']:.4g}); "
           f"gain {out['gain']}; {out['metrics']['train_seconds']} s")
     return out["metrics"]["val_multistep"]  # the value an Optuna sweeper minimises
+
+
+def main() -> None:
+    """The command line (``python -m deepksoc.train``, ``deepksoc-train``)."""
+    entry.run(hydra_main)

@@ -19,6 +19,8 @@ train:
   init_from_dmd: true  # start the η-block of A, B from the closed-form DMD fit of the training windows
   resume: null         # a last.ckpt to continue from
 
+allow_system_mismatch: false   # train on a dataset recorded for another system than `system` (warns)
+
 hydra:
   run:
     dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}

@@ -102,6 +102,7 @@ class WindowDataModule(L.LightningDataModule):
         if self.train_set is not None:
             return
         ds = datasets.load(self.path)
+        self.meta = ds.meta
         eta, u = ds.eta, ds.u
         if self.segment:
             eta, u = _segments(eta, u, int(self.segment))

@@ -100,9 +100,13 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
     return paths
 
 
-def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = None) -> None:
-    """Fig. 3: Σx_{k|k} and tr Σ_{k|k-1} over time per controller; Fig. 4: true Σx and the
-    filter's prediction Σx_{k|k-1}, per controller (first seed)."""
+FIG3_LABELS = (r"filtered $\sum_i x^i_{k|k}$", r"predicted tr $\Sigma_{k|k-1}$")
+FIG4_LABELS = (r"true $\sum_i x^i_k$", r"predicted $\sum_i x^i_{k|k-1}$")
+
+
+def figure3(ev: Evaluation, threshold: float | None = None):
+    """Fig. 3: the filtered Σx_{k|k} and the predicted tr Σ_{k|k-1} over time, per controller
+    (first seed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -114,28 +118,43 @@ def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = No
         axes[1].plot(tr["trace_cov"][0], label=name, lw=0.8)
     if threshold is not None:
         axes[0].axhline(threshold, color="k", ls="--", lw=0.6, label="informative boundary")
-    axes[0].set_ylabel(r"$\sum_i x^i_{k|k}$")
-    axes[1].set_ylabel(r"tr $\Sigma_{k|k-1}$")
+    for ax, label in zip(axes, FIG3_LABELS):
+        ax.set_ylabel(label)
     axes[1].set_yscale("log")
     axes[1].set_xlabel("step k")
     axes[0].legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    _save_fig(fig, fig3)
-    plt.close(fig)
+    return fig
+
+
+def figure4(ev: Evaluation):
+    """Fig. 4: the true Σx_k and the filter's prediction Σx_{k|k-1}, per controller (first seed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
     names = list(ev.traces)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names) + 0.5), sharex=True,
                              squeeze=False)
     for ax, name in zip(axes[:, 0], names):
         tr = ev.traces[name]
-        ax.plot(tr["x"][0].sum(-1), lw=0.8, label=r"true $\sum_i x^i_k$")
-        ax.plot(tr["mean"][0].sum(-1), lw=0.8, ls="--", label=r"estimate $\sum_i x^i_{k|k-1}$")
+        ax.plot(tr["x"][0].sum(-1), lw=0.8, label=FIG4_LABELS[0])
+        ax.plot(tr["mean"][0].sum(-1), lw=0.8, ls="--", label=FIG4_LABELS[1])
         ax.set_title(name, fontsize=8)
         ax.legend(fontsize=7)
     axes[-1, 0].set_xlabel("step k")
     fig.tight_layout()
-    _save_fig(fig, fig4)
-    plt.close(fig)
+    return fig
+
+
+def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = None) -> None:
+    """Write :func:`figure3` and :func:`figure4` (atomically)."""
+    import matplotlib.pyplot as plt
+
+    for fig, path in ((figure3(ev, threshold), fig3), (figure4(ev), fig4)):
+        _save_fig(fig, path)
+        plt.close(fig)
 
 
 def _save_fig(fig, path: Path) -> None:

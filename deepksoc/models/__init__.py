@@ -2,11 +2,20 @@
 
 from deepksoc.models.deep import DeepKoopman
 from deepksoc.models.dmd import OBSERVABLES, DMDModel, fit_dmd
-from deepksoc.models.io import gain_path_for, load_deep, load_gain, load_model, save_gain, save_model
+from deepksoc.models.io import (
+    gain_path_for,
+    load_deep,
+    load_gain,
+    load_model,
+    recorded_system,
+    save_gain,
+    save_model,
+)
 from deepksoc.models.lifted import LiftedModel
 
 # kind -> class rebuilt from its primitive hyper-parameters by load_model
 MODEL_KINDS = {"dmd": DMDModel, "deep": DeepKoopman}
 
 __all__ = ["LiftedModel", "DMDModel", "DeepKoopman", "fit_dmd", "OBSERVABLES", "MODEL_KINDS",
-           "load_model", "load_deep", "save_model", "save_gain", "load_gain", "gain_path_for"]
+           "load_model", "load_deep", "recorded_system", "save_model", "save_gain", "load_gain",
+           "gain_path_for"]

@@ -79,6 +79,10 @@ def load_model(path: str | os.PathLike):
     """Rebuild a lifted model from a model file (DMD) or a Lightning checkpoint (deep)."""
     from deepksoc.models import MODEL_KINDS
 
+    if Path(path).suffix == ".npz":
+        raise ModelFileError(f"{path}: a dataset, not a model; fit one to it with "
+                             f"python -m deepksoc.fit data_path={path} (or train one with "
+                             f"python -m deepksoc.train train.data_path={path})")
     if Path(path).suffix == ".ckpt":
         return load_checkpoint(path)
     blob = safe_torch_load(path, "model")
@@ -130,8 +134,13 @@ def load_checkpoint(path: str | os.PathLike):
     except (RuntimeError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
     model = module.model.eval()
-    model.meta = {"checkpoint": str(path)}
+    model.meta = {"checkpoint": str(path), "system": hp.get("system")}
     return model
+
+
+def recorded_system(model) -> dict | None:
+    """The system a loaded model was made for (``System.params()`` of its data), if recorded."""
+    return (getattr(model, "meta", None) or {}).get("system")
 
 
 def gain_path_for(model_path: str | os.PathLike) -> Path:

@@ -24,15 +24,16 @@ class KoopmanModule(L.LightningModule):
     home), saved in the checkpoint, so ``KoopmanModule.load_from_checkpoint(path)`` alone
     rebuilds the model (weights_only). ``optimizer`` and ``scheduler`` are partials
     (``optimizer(params)``, ``scheduler(optimizer)``) needed for training only: they are not
-    saved as hyper-parameters, and a module loaded for inference has none.
+    saved as hyper-parameters, and a module loaded for inference has none. ``system`` is the
+    plant's ``System.params()``, recorded so that every later step can check it.
     """
 
     def __init__(self, state_dim: int, input_dim: int, *, latent_dim: int, width: int, depth: int,
                  activation: str, constant: bool, horizon: int, discount: float,
                  w_prediction: float, w_latent: float, w_stab: float, stab_margin: float,
                  riccati_iters: int, eta_mean: list[float] | None = None,
-                 eta_std: list[float] | None = None, optimizer: Callable | None = None,
-                 scheduler: Callable | None = None):
+                 eta_std: list[float] | None = None, system: dict | None = None,
+                 optimizer: Callable | None = None, scheduler: Callable | None = None):
         super().__init__()
         activation = activation_name(activation)  # an Enum from the config: save the plain name
         self.save_hyperparameters(ignore=["optimizer", "scheduler"])

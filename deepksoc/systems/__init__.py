@@ -15,8 +15,10 @@ from deepksoc.errors import ConfigError, UnknownNameError
 from deepksoc.systems.base import System
 from deepksoc.systems.linear import LinearSystem
 from deepksoc.systems.paper import PaperSystem
+from deepksoc.systems.recorded import check as check_recorded
 
-__all__ = ["System", "PaperSystem", "LinearSystem", "make", "from_config", "available"]
+__all__ = ["System", "PaperSystem", "LinearSystem", "make", "from_config", "available",
+           "check_recorded"]
 
 
 def available() -> list[str]:

@@ -9,4 +9,4 @@ policies: [ce_lqr, full_information]   # built from the plant; add zero for u = 
 model: null          # lifted model file (gain beside it) -> the policy "soc_lqr"
 models: {}           # more SOC-LQR policies: +eval.models.NAME=PATH
 uncertainty_weight: null   # set: redesign the SOC-LQR policies with this w (tuning sweeps)
-progress: true
+progress: null       # progress bars; null: on a terminal only

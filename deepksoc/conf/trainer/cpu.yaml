@@ -5,9 +5,9 @@ accelerator: cpu
 devices: 1
 strategy: auto
 precision: 64-true     # 32-true trains float32 parameters (faster); design reads them in float64
-max_epochs: 30
+max_epochs: 10         # about 3 minutes on data=many on a 2-core CPU; each epoch logs its time
 deterministic: true
-enable_progress_bar: true
+enable_progress_bar: null   # null: on a terminal only
 log_every_n_steps: 10
 gradient_clip_val: 1.0
 num_nodes: 1

@@ -1,0 +1,77 @@
+"""What every command line shares: a typed error ends the run with one clear block on stderr
+and exit status 2 (no traceback unless ``HYDRA_FULL_ERROR=1`` or ``DEEPKSOC_VERBOSE=1``),
+and the libraries' chatter is kept off a run's output.
+
+Hydra reports its own composition errors (a mistyped key, an ill-typed value) in a few lines
+without a traceback and exits with 1; :func:`run` turns that into 2 as well. An unexpected
+exception keeps Hydra's report with its traceback and status 1.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import sys
+import warnings
+
+from deepksoc.errors import DeepKSOCError
+
+USAGE_ERROR = 2
+_task_started = False
+
+
+def verbose() -> bool:
+    return any(os.environ.get(k, "") not in ("", "0") for k in ("HYDRA_FULL_ERROR", "DEEPKSOC_VERBOSE"))
+
+
+def quiet_libraries() -> None:
+    """Lightning's advertising tips and a deprecation warning it triggers itself say nothing
+    about the run; they are dropped (every other warning and log line stays)."""
+    warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated")
+
+    class _NoTips(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            return "Tip:" not in record.getMessage()
+
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+        logging.getLogger(name).addFilter(_NoTips())
+
+
+def on_terminal() -> bool:
+    """Progress bars only where someone watches: a terminal, not a pipe or a log file."""
+    return sys.stderr.isatty()
+
+
+def task(command: str):
+    """Decorate a Hydra task function (under ``@hydra.main``): typed errors end the run cleanly."""
+
+    def decorate(fn):
+        @functools.wraps(fn)
+        def wrapper(cfg):
+            global _task_started
+            _task_started = True
+            quiet_libraries()
+            try:
+                return fn(cfg)
+            except DeepKSOCError as exc:
+                if verbose():
+                    raise
+                print(f"python -m {command}: {type(exc).__name__}: {exc}\n"
+                      f"(set HYDRA_FULL_ERROR=1 for the traceback)", file=sys.stderr)
+                sys.exit(USAGE_ERROR)
+
+        return wrapper
+
+    return decorate
+
+
+def run(hydra_main) -> None:
+    """Run a ``@hydra.main`` function; a configuration Hydra refused before the task started
+    exits with status 2, like a typed error inside it."""
+    try:
+        hydra_main()
+    except SystemExit as exc:
+        if exc.code == 1 and not _task_started:
+            raise SystemExit(USAGE_ERROR) from None
+        raise
