@@ -93,7 +93,8 @@ def main() -> None:
         return policies.soc_lqr(model, {**config.container(design_cfg), "uncertainty_weight": w})
 
     soc_dmd = soc(dmd, float(design_cfg.uncertainty_weight))
-    recipe = simulate.ClosedLoopStates(policy=soc_dmd, first=100, every=100, starts=3)
+    recipe = simulate.ClosedLoopStates(policy=soc_dmd, first=100, every=100, starts=3,
+                                       allow_system_mismatch=False)
     visited = recipe(system, n_traj=300, horizon=50,
                      input_signal=simulate.GaussianInput(std=0.0, mean=0.0),
                      initial_mean=simulate.GaussianMean(std=0.0, mean=0.0),
@@ -121,7 +122,7 @@ def main() -> None:
     if not args.tune:
         return
     tmp = Path(tempfile.mkdtemp(prefix="deepksoc-tune-"))
-    dmd_path = models.save_model(dmd, tmp / "dmd.pt")
+    dmd_path = models.save_model(dmd, tmp / "dmd.pt", {"system": system.params()})
     res = design.from_config(dmd, design_cfg)
     models.save_gain(models.gain_path_for(dmd_path), res.K, res.report,
                      config.container(design_cfg), dmd_path)

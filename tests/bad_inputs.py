@@ -594,6 +594,9 @@ CASES += [
     Case("evaluate", "eval.model pointing at a dataset", ModelFileError,
          r"a dataset, not a model.*python -m deepksoc.fit data_path=",
          lambda ws: _evaluate(ws, f"eval.model={ws.dataset}")),
+    Case("simulate", "closed-loop recipe: policy model of another system", SystemMismatchError, MISMATCH,
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", OTHER_PLANT,
+                              "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
          lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
     # demo (entry point) -------------------------------------------------------------

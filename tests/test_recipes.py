@@ -45,7 +45,8 @@ def test_rollout_policy_refuses_bad_input(paper):
 
 
 def _closed_loop_recipe(policy, **kw):
-    return simulate.ClosedLoopStates(policy=policy, **{"first": 4, "every": 3, "starts": 2, **kw})
+    return simulate.ClosedLoopStates(policy=policy, **{"first": 4, "every": 3, "starts": 2,
+                                                       "allow_system_mismatch": False, **kw})
 
 
 SIGNALS = dict(initial_mean=simulate.GaussianMean(std=0.0, mean=0.0),
@@ -125,7 +126,7 @@ def test_the_closed_loop_data_config_writes_a_dataset(tmp_path, paper):
     ds = data.load(simulate_cli.generate(compose("simulate", [
         "data=many", "data.n_traj=20", "data.horizon=30", f"out={tmp_path / 'train.npz'}"]))[0])
     model = fit_dmd(ds.eta, ds.u)
-    model_path = models.save_model(model, tmp_path / "dmd.pt")
+    model_path = models.save_model(model, tmp_path / "dmd.pt", {"system": paper.params()})
     cost = config.container(compose("design", ["model_path=x"]).design)
     res = design.from_config(model, cost)
     models.save_gain(models.gain_path_for(model_path), res.K, res.report, cost, model_path)

@@ -45,23 +45,27 @@ class ClosedLoopStates:
 
     Args:
         policy: a policy ``(mean, cov) -> u``, or the path of a model / gain file for
-            :func:`deepksoc.policies.load`.
+            :func:`deepksoc.policies.load` (its recorded system must be the simulated one).
         first, every, starts: where in each closed loop the CE trajectories start.
+        allow_system_mismatch: use a model file recorded for another system (with a warning).
     """
 
-    def __init__(self, *, policy, first: int, every: int, starts: int):
+    def __init__(self, *, policy, first: int, every: int, starts: int,
+                 allow_system_mismatch: bool):
         if not (isinstance(first, int) and first >= 0):
             raise ConfigError(f"data.recipe.first must be an integer >= 0, got {first!r}")
         check_counts("data.recipe", every=every, starts=starts)
         self.policy, self.first, self.every, self.starts = policy, first, every, starts
+        self.allow_system_mismatch = bool(allow_system_mismatch)
 
-    def _policy(self):
+    def _policy(self, system):
         if isinstance(self.policy, (str, os.PathLike)):
             # policies sit downstream of the simulator: a recipe that names its policy by file
             # is the one place the simulator reads one
             from deepksoc import policies
 
-            return policies.load(self.policy)
+            return policies.load(self.policy, system=system,
+                                 allow_system_mismatch=self.allow_system_mismatch)
         if not callable(self.policy):
             raise ConfigError(f"data.recipe.policy: a policy or a model file, got {self.policy!r}")
         return self.policy
@@ -72,7 +76,7 @@ class ClosedLoopStates:
         if n_traj % self.starts:
             raise ConfigError(f"data.n_traj={n_traj} is not a multiple of data.recipe.starts="
                               f"{self.starts} (each closed loop gives that many trajectories)")
-        policy = self._policy()
+        policy = self._policy(system)
         loops, n, dtype = n_traj // self.starts, system.state_dim, system.dtype
         if hasattr(initial_cov, "bind"):
             initial_cov.bind(system)

@@ -13,6 +13,7 @@ recipe:
   first: 100
   every: 20
   starts: 20
+  allow_system_mismatch: false   # a policy model recorded for another system (warns)
 input:                 # exploration added to the policy's inputs
   _target_: deepksoc.simulate.GaussianInput
   std: 0.3
