@@ -133,8 +133,10 @@ def test_the_cli_refuses_a_mistyped_override_at_start(tmp_path):
 
 @pytest.mark.slow
 def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
+    # not fast_dev_run, which replaces the logger with a dummy (no TensorBoard files)
     proc = _run(["-m", "hydra/launcher=local_parallel", "model.latent_dim=2,3", *TINY[:1], *TINY[2:],
-                 f"train.data_path={tiny_data}", "trainer=debug"], tmp_path)
+                 f"train.data_path={tiny_data}", "trainer=debug", "trainer.fast_dev_run=false",
+                 "trainer.limit_train_batches=2", "trainer.limit_val_batches=2"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for job in ("0", "1"):
         run = tmp_path / "multi" / job
