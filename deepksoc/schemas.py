@@ -40,7 +40,7 @@ class DataSchema:
 class SimulateSchema:
     system: Any = MISSING
     data: DataSchema = _node(DataSchema)
-    out: str = MISSING
+    out: str | None = MISSING
     compile: Any = MISSING  # true, false, "auto", or null (the library's choice)
 
 

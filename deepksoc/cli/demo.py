@@ -15,6 +15,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from deepksoc import data as datasets
 from deepksoc import evaluate, schemas
 from deepksoc.cli import _entry as entry
 from deepksoc.cli import design as design_cli
@@ -32,7 +33,8 @@ def run(cfg: DictConfig) -> dict:
     o = cfg.demo
     data_dir, out_dir = Path(o.data_dir), Path(o.out_dir)
     weighting = o.weighting.value
-    sim_cfg = compose("simulate", ["data=paper", f"out={data_dir / 'paper_paper_N1_T10000_seed0.npz'}"])
+    sim_cfg = compose("simulate", ["data=paper"])
+    sim_cfg.out = str(data_dir / datasets.default_path(sim_cfg.system.name, sim_cfg.data).name)
     print("== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate data=paper")
     data_path, ds = simulate_cli.generate(sim_cfg)
     print(ds.summary())

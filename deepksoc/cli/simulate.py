@@ -39,7 +39,8 @@ def generate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
         "mode": "certainty-equivalence",
         "rollout_seconds": round(elapsed, 3),
     }
-    path = datasets.save(cfg.out, result.eta, result.u, meta)
+    out = cfg.out or datasets.default_path(system.name, cfg.data)
+    path = datasets.save(out, result.eta, result.u, meta)
     log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
     return path, datasets.load(path)
 

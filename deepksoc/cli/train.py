@@ -19,6 +19,7 @@ from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
+from deepksoc import data as datasets
 from deepksoc import design, info_state, models, schemas, systems
 from deepksoc.cli import _entry as entry
 from deepksoc.cli import simulate as simulate_cli
@@ -41,7 +42,7 @@ def dataset_path(cfg: DictConfig) -> Path:
     if cfg.train.data_path:
         return Path(cfg.train.data_path)
     d = cfg.data
-    path = Path("data") / f"{cfg.system.name}_{d.name}_N{d.n_traj}_T{d.horizon}_seed{d.seed}.npz"
+    path = datasets.default_path(cfg.system.name, d)
     if path.is_file():
         log.info("data: %s (the data group's dataset, generated before)", path)
         return path

@@ -5,7 +5,7 @@ defaults:
   - data: paper
   - _self_
 
-out: data/${system.name}_${data.name}_N${data.n_traj}_T${data.horizon}_seed${data.seed}.npz
+out: null      # null: data/<system>_<data>_N<n_traj>_T<horizon>_seed<seed>.npz (deepksoc.data.default_path)
 compile: null   # fuse the filter step with torch.compile: true | false | auto; null: the library's choice
 
 hydra:

@@ -8,6 +8,7 @@ signal, initial conditions) and every setting of each, instead of restating them
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -16,6 +17,13 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import simulate
 from deepksoc.config import instantiate
 from deepksoc.errors import ConfigError, DatasetError
+
+
+def default_path(system_name: str, data_cfg) -> Path:
+    """Where a data config's dataset is written when no ``out`` is given (and where
+    ``python -m deepksoc.train`` looks for it): ``data/<system>_<data>_N<n>_T<T>_seed<s>.npz``."""
+    d = data_cfg
+    return Path("data") / f"{system_name}_{d['name']}_N{d['n_traj']}_T{d['horizon']}_seed{d['seed']}.npz"
 
 
 def generate(system, data_cfg: DictConfig | dict, *, compile: simulate.CompileMode = "auto",
