@@ -105,6 +105,14 @@ def step(
         FilterDivergenceError naming the trajectories whose Σ_{k+1|k} is not
         positive definite or whose mean is not finite.
     """
+    check_step_inputs(system, mean, cov, u, y)
+    out = update_predict(system, mean, cov, u, y)
+    raise_if_diverged(out.mean_next, out.cov_next, step_index=None)
+    return out.mean_next, out.cov_next
+
+
+def check_step_inputs(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None) -> None:
+    """The checks every filter's step applies to its inputs (shapes, finiteness, Σ SPD)."""
     n, m, p = system.state_dim, system.input_dim, system.output_dim
     checks.shape("mean", mean, (None, n))
     B = mean.shape[0]
@@ -116,12 +124,9 @@ def step(
     if y is not None:
         checks.shape("y", y, (B, p))
         checks.finite("y", y)
-    out = update_predict(system, mean, cov, u, y)
-    raise_if_diverged(out.mean_next, out.cov_next, step_index=None)
-    return out.mean_next, out.cov_next
 
 
-def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None) -> None:
+def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None, filter_name: str = "eKF") -> None:
     """FilterDivergenceError if any trajectory's mean is non-finite or Σ not positive definite."""
     _, info = torch.linalg.cholesky_ex(cov)
     bad = (info != 0) | ~torch.isfinite(mean).all(-1) | ~torch.isfinite(cov).all((-1, -2))
@@ -129,7 +134,7 @@ def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None) -> None
         idx = bad.nonzero().flatten().tolist()
         at = "" if step_index is None else f" at step {step_index}"
         raise FilterDivergenceError(
-            f"eKF diverged{at}: the predicted covariance lost positive definiteness (or the "
+            f"{filter_name} diverged{at}: the predicted covariance lost positive definiteness (or the "
             f"mean became non-finite) in {len(idx)} of {bad.numel()} trajectories: "
             f"trajectories {idx[:10]}{' ...' if len(idx) > 10 else ''}",
             trajectories=idx,

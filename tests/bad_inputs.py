@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deepksoc import data, design, ekf, info_state, models, policies, simulate, systems
+from deepksoc import data, design, ekf, info_state, models, policies, simulate, systems, ukf
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
 from deepksoc.cli import fit as fit_cli
@@ -572,6 +572,13 @@ CASES: list[Case] = [
 ]
 
 
+def _ukf(**params):
+    def call(ws):
+        mean, cov, u = _batch()
+        ukf.step(ws.paper, mean, cov, u, **params)
+    return call
+
+
 OTHER_PLANT = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
 MISMATCH = r"made for system 'paper'.*differ in process_cov.*allow_system_mismatch=true"
 
@@ -599,6 +606,14 @@ CASES += [
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
          lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
+    # ukf.step ------------------------------------------------------------------------
+    Case("ukf.step", "alpha not positive", ConfigError, r"ukf: alpha must be > 0", _ukf(alpha=0.0)),
+    Case("ukf.step", "kappa leaving no sigma points (n + λ <= 0)", ConfigError, r"n \+ λ", _ukf(kappa=-3.0)),
+    Case("ukf.step", "negative centre covariance weight", ConfigError, r"Wc_0 = .* < 0.*raise beta",
+         _ukf(alpha=0.1, beta=0.0)),
+    Case("ukf.step", "cov not positive definite (one trajectory)", CovarianceError,
+         r"cov\[1\].*positive definite",
+         lambda ws: ukf.step(ws.paper, _batch()[0], _not_pd(_batch()[1]), _batch()[2])),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",

@@ -1,0 +1,174 @@
+"""deepksoc.ukf: the exact Kalman filter on linear systems, the unscented transform against its
+definition and Monte Carlo, the certainty-equivalence step, and its refusals."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import random_linear
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from kalman_reference import kalman_predictor
+
+from deepksoc import ukf
+from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
+from deepksoc.systems import LinearSystem, System
+
+PARAMS = st.sampled_from([(1.0, 2.0, 0.0), (0.5, 2.0, 1.0), (1e-1, 2.0, 3.0), (2.0, 0.0, 0.0)])
+
+
+def _np(t):
+    return t.detach().numpy()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), m=st.integers(1, 2), p=st.integers(1, 3),
+       radius=st.floats(0.3, 1.5), T=st.integers(1, 15), params=PARAMS)
+def test_ukf_equals_kalman_filter_on_random_linear_systems(seed, n, m, p, radius, T, params):
+    alpha, beta, kappa = params
+    if alpha**2 * (n + kappa) <= 0:
+        return
+    sys = random_linear(seed % 100_000, n=n, m=m, p=p, radius=radius)
+    g = torch.Generator().manual_seed(seed)
+    B = 3
+    M = torch.randn(B, n, n, generator=g, dtype=torch.float64)
+    cov0 = M @ M.transpose(1, 2) + 0.1 * torch.eye(n, dtype=torch.float64)
+    mean0 = torch.randn(B, n, generator=g, dtype=torch.float64)
+    us = torch.randn(B, T, m, generator=g, dtype=torch.float64)
+    ys = torch.randn(B, T, p, generator=g, dtype=torch.float64)
+    mean, cov = mean0, cov0
+    try:
+        for k in range(T):
+            mean, cov = ukf.step(sys, mean, cov, us[:, k], ys[:, k], alpha=alpha, beta=beta, kappa=kappa)
+    except ConfigError:  # a negative centre weight for this n: refused by name, tested below
+        return
+    for b in range(B):
+        xs, Ps = kalman_predictor(_np(sys.A), _np(sys.B), _np(sys.C), _np(sys.D),
+                                  _np(sys.process_cov), _np(sys.measurement_cov),
+                                  _np(mean0[b]), _np(cov0[b]), _np(us[b]), _np(ys[b]))
+        scale = max(1.0, np.abs(Ps[-1]).max())
+        np.testing.assert_allclose(_np(cov[b]), Ps[-1], rtol=1e-7, atol=1e-8 * scale)
+        np.testing.assert_allclose(_np(mean[b]), xs[-1], rtol=1e-7,
+                                   atol=1e-7 * max(1.0, np.abs(xs[-1]).max()))
+
+
+def _transform(fn, mean, cov, params=(1.0, 2.0, 0.0)):
+    w = ukf.weights(mean.shape[-1], *params)
+    pts = ukf.sigma_points(mean, cov, w.spread)
+    vals = fn(pts.reshape(-1, mean.shape[-1])).reshape(pts.shape[0], pts.shape[1], -1)
+    mu = torch.einsum("p,bpq->bq", w.wm, vals)
+    d = vals - mu[:, None]
+    return mu, torch.einsum("p,bpi,bpj->bij", w.wc, d, d)
+
+
+def test_the_unscented_transform_is_exact_for_a_linear_map():
+    g = torch.Generator().manual_seed(0)
+    A = torch.randn(2, 4, generator=g, dtype=torch.float64)
+    c = torch.randn(2, dtype=torch.float64, generator=g)
+    mean = torch.randn(3, 4, generator=g, dtype=torch.float64)
+    L = torch.tril(torch.randn(3, 4, 4, generator=g, dtype=torch.float64)) + 2 * torch.eye(4)
+    cov = L @ L.transpose(-1, -2)
+    for params in ((1.0, 2.0, 0.0), (0.5, 2.0, 1.0)):
+        mu, S = _transform(lambda x: x @ A.T + c, mean, cov, params)
+        torch.testing.assert_close(mu, mean @ A.T + c, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(S, A @ cov @ A.T, rtol=1e-11, atol=1e-11)
+
+
+def test_the_unscented_transform_of_a_quadratic_matches_monte_carlo():
+    """h(x) = (x1², x2 + x1/2) of a Gaussian with independent coordinates: the mean is exact,
+    and with κ = 3 − n (Julier's choice, which matches the Gaussian's fourth moment along each
+    axis) so is the covariance, which Monte Carlo confirms within its sampling error. (2n + 1
+    points cannot carry every fourth moment: a product of two squared coordinates is off by
+    2·s1·s2, and the defaults κ = 0, β = 2 over-count the variance of x1² by s⁴ in 2-D; the
+    transform is exact with them for a scalar, checked last.)"""
+    mean = torch.tensor([[0.7, -0.4]], dtype=torch.float64)
+    var = torch.tensor([0.5, 0.3], dtype=torch.float64)
+    cov = torch.diag(var)[None]
+
+    def h(x):
+        return torch.stack([x[:, 0] ** 2, x[:, 1] + 0.5 * x[:, 0]], -1)
+
+    mu, S = _transform(h, mean, cov, params=(1.0, 0.0, 1.0))
+    (m1, m2), (s1, s2) = mean[0].tolist(), var.tolist()
+    exact_mean = torch.tensor([m1**2 + s1, m2 + 0.5 * m1], dtype=torch.float64)
+    exact_cov = torch.tensor([[4 * m1**2 * s1 + 2 * s1**2, m1 * s1],  # cov(x1², x1/2) = m1·s1
+                              [m1 * s1, s2 + 0.25 * s1]], dtype=torch.float64)
+    torch.testing.assert_close(mu[0], exact_mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(S[0], exact_cov, rtol=1e-12, atol=1e-12)
+    g = torch.Generator().manual_seed(1)
+    M = 400_000
+    vals = h(torch.randn(M, 2, generator=g, dtype=torch.float64) * var.sqrt() + mean)
+    torch.testing.assert_close(vals.mean(0), mu[0], rtol=0, atol=5 * float(vals.std(0).max()) / M**0.5)
+    torch.testing.assert_close(torch.cov(vals.T), S[0], rtol=0.02, atol=0.01)
+    # the scalar quadratic's variance 4m²s² + 2s⁴ is exact with the defaults (β = 2)
+    _, S1 = _transform(lambda x: x**2, mean[:, :1], cov[:, :1, :1])
+    assert float(S1) == pytest.approx(4 * m1**2 * s1 + 2 * s1**2, rel=1e-12)
+
+
+class _Curved(System):
+    """x+ = (x1 + 0.1 sin x2, 0.9 x2) + (0, u); y = x1² + x2: nonlinear in both f and h."""
+
+    def __init__(self):
+        super().__init__(name="curved", state_dim=2, input_dim=1, output_dim=1, process_cov=0.05,
+                         measurement_cov=[[0.1]], initial_mean=[0.0, 0.0], initial_cov=0.5)
+
+    def f(self, x, u):
+        return torch.stack([x[:, 0] + 0.1 * torch.sin(x[:, 1]), 0.9 * x[:, 1] + u[:, 0]], -1)
+
+    def h(self, x, u):
+        return (x[:, 0] ** 2 + x[:, 1])[:, None]
+
+
+def test_the_ce_step_takes_y_as_the_predicted_measurement():
+    sys = _Curved()
+    g = torch.Generator().manual_seed(2)
+    mean = torch.randn(4, 2, generator=g, dtype=torch.float64)
+    cov = torch.eye(2, dtype=torch.float64).repeat(4, 1, 1) * 0.3
+    u = torch.randn(4, 1, generator=g, dtype=torch.float64)
+    w = ukf.weights(2, 1.0, 2.0, 0.0)
+    ce = ukf.update_predict(sys, mean, cov, u, None, w)
+    assert torch.equal(ce.mean_filt, mean)  # the mean stays on its prediction
+    y_hat = torch.einsum("p,bpq->bq", w.wm, sys.h(ukf.sigma_points(mean, cov, w.spread).reshape(-1, 2),
+                                                 u.repeat_interleave(5, 0)).reshape(4, 5, 1))
+    measured = ukf.update_predict(sys, mean, cov, u, y_hat, w)
+    torch.testing.assert_close(ce.mean_next, measured.mean_next, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(ce.cov_next, measured.cov_next, rtol=1e-12, atol=1e-12)
+    # and the covariance did update: below the prediction from Σ_{k|k-1} without a measurement
+    pts = ukf.sigma_points(mean, cov, w.spread)
+    fx = sys.f(pts.reshape(-1, 2), u.repeat_interleave(5, 0)).reshape(4, 5, 2)
+    d = fx - torch.einsum("p,bpq->bq", w.wm, fx)[:, None]
+    no_update = torch.einsum("p,bpi,bpj->bij", w.wc, d, d) + sys.process_cov
+    assert bool((torch.diagonal(no_update - ce.cov_next, dim1=-2, dim2=-1).sum(-1) > 1e-3).all())
+
+
+@pytest.mark.parametrize("params,needle", [
+    ((0.0, 2.0, 0.0), "alpha must be > 0"),
+    ((1.0, 2.0, -3.0), "n \\+ λ"),
+    ((0.1, 0.0, 0.0), "centre covariance weight Wc_0"),
+    ((float("nan"), 2.0, 0.0), "alpha must be a finite number"),
+])
+def test_bad_parameters_are_refused_by_name(paper, params, needle):
+    alpha, beta, kappa = params
+    mean, cov = torch.zeros(1, 3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)[None]
+    with pytest.raises(ConfigError, match=needle):
+        ukf.step(paper, mean, cov, torch.zeros(1, 1, dtype=torch.float64), alpha=alpha, beta=beta,
+                 kappa=kappa)
+
+
+def test_bad_inputs_are_refused_as_by_the_ekf(paper):
+    mean, cov, u = torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 1)
+    mean, cov, u = mean.double(), cov.double(), u.double()
+    with pytest.raises(ShapeError, match="cov"):
+        ukf.step(paper, mean, cov[:1], u)
+    bad = cov.clone()
+    bad[1] = -bad[1]
+    with pytest.raises(CovarianceError, match=r"cov\[1\]"):
+        ukf.step(paper, mean, bad, u)
+
+
+def test_divergence_names_the_trajectory():
+    sys = LinearSystem(A=[[1e200]], B=[[1.0]], C=[[1.0]], process_cov=[[1.0]], measurement_cov=[[1.0]])
+    mean = torch.zeros(3, 1, dtype=torch.float64)
+    cov = torch.tensor([[[1e-300]], [[1e200]], [[1e-300]]], dtype=torch.float64)
+    with pytest.raises(FilterDivergenceError, match=r"UKF diverged.*\[1\]") as info:
+        ukf.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
+    assert info.value.trajectories == [1]
