@@ -83,6 +83,14 @@ def update_predict(
     )
 
 
+def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+    """The eKF's predicted measurement and innovation covariance at (x_{k|k-1}, Σ_{k|k-1}):
+    ŷ = h(x, u) (B, p), S = H Σ Hᵀ + Σv (B, p, p), H = ∂h/∂x at x. Unchecked (metrics)."""
+    H = system.jac_h(mean, u)
+    S = H @ cov @ H.transpose(-1, -2) + system.measurement_cov.to(mean)
+    return system.h(mean, u), S
+
+
 def step(
     system: System,
     mean: Tensor,

@@ -132,6 +132,7 @@ def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_p
 OTHER = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
 
 
+@pytest.mark.slow  # four entry points, each twice
 def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
     """A dataset / model of the paper's plant, read with another Σw configured: fit, design,
     evaluate, train and policies.load refuse it naming both systems and the differing field;

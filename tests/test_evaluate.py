@@ -108,6 +108,7 @@ def test_metrics_match_their_definitions_with_coupled_weights():
     assert np.isnan(float(evaluate.run_metrics(sys, run, Q, R, None)["design_objective"][1]))
 
 
+@pytest.mark.slow  # 1500 steps to diverge
 def test_diverged_seeds_are_reported_not_folded_into_medians():
     sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
@@ -221,3 +222,51 @@ def test_figures_say_what_they_plot(paper):
     assert "x^i_k" in true.get_text() and "x^i_{k|k-1}" in estimate.get_text()
     np.testing.assert_allclose(ax.lines[0].get_ydata(), tr["x"][0].sum(-1))
     np.testing.assert_allclose(ax.lines[1].get_ydata(), tr["mean"][0].sum(-1))
+
+
+def test_consistency_metrics_match_their_definitions():
+    """NEES, NIS and error-to-trace against a hand computation on one run (2 states, 1 output)."""
+    sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0], [0.5]], C=[[1.0, 0.3]],
+                       process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]])
+    K = design.ce_gain(sys).K
+    noise = simulate.seed_noise(sys, [4], 25, truncation=None, x0="prior")
+    run = simulate.closed_loop(sys, policies.CELQR(K), noise)
+    m = evaluate.run_metrics(sys, run, torch.eye(2, dtype=torch.float64),
+                             torch.eye(1, dtype=torch.float64))
+    x, mean, cov = run.x[0], run.mean[0], run.cov[0]
+    C, V = sys.C, sys.measurement_cov
+    nees = nis = err = tr = 0.0
+    for k in range(25):
+        e = mean[k] - x[k]
+        nees += float(e @ torch.linalg.solve(cov[k], e))
+        y = C @ x[k] + noise.v[k, :, 0]  # what the filter received
+        nu = y - C @ mean[k]
+        nis += float(nu @ torch.linalg.solve(C @ cov[k] @ C.T + V, nu))
+        err += float(e @ e)
+        tr += float(torch.trace(cov[k]))
+    torch.testing.assert_close(run.y[0], (x[:25] @ C.T) + noise.v[:, :, 0])
+    assert float(m["nees"][0]) == pytest.approx(nees / 25, rel=1e-10)
+    assert float(m["nis"][0]) == pytest.approx(nis / 25, rel=1e-10)
+    assert float(m["error_to_trace"][0]) == pytest.approx(err / tr, rel=1e-12)
+
+
+@pytest.mark.slow  # 300 seeds x 200 steps: a statistical oracle
+def test_the_exact_kalman_filter_is_consistent():
+    """On a linear plant the eKF is the Kalman filter: E[NEES] = n, E[NIS] = p, error ≈ trace."""
+    sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0], [0.5]], C=[[1.0, 0.3]],
+                       process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]])
+    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(design.ce_gain(sys).K)}, n_seeds=300,
+                           horizon=200, seed=0, x0="prior", **EVAL)
+    for metric, expected in (("nees", 2.0), ("nis", 1.0), ("error_to_trace", 1.0)):
+        v = ev.column("ce", metric)
+        assert abs(v.mean() - expected) < 5 * v.std(ddof=1) / np.sqrt(v.size) + 0.01, metric
+    lo, hi = evaluate.chi2_band(2, 300 * 200)
+    assert lo < 2 < hi and hi - lo < 0.05
+
+
+def test_chi2_band_is_the_distribution_of_a_mean():
+    """Means of K independent χ²(d) draws fall in the band 95% of the time."""
+    rng = np.random.default_rng(0)
+    lo, hi = evaluate.chi2_band(3, 50)
+    means = rng.chisquare(3, size=(4000, 50)).mean(1)
+    assert 0.93 < np.mean((means >= lo) & (means <= hi)) < 0.97

@@ -131,6 +131,7 @@ def test_noise_statistics_match_the_system(paper):
     assert abs(float(noise.v.var()) - 0.2) < 0.01
 
 
+@pytest.mark.slow  # 1500 steps to diverge
 def test_closed_loop_marks_diverged_runs_and_keeps_the_others():
     sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])

@@ -71,6 +71,7 @@ def run(cfg: DictConfig) -> dict:
                                   f"eval.horizon={o.horizon}", "eval.progress=false"])
     ev, paths = evaluate_cli.run(ev_cfg, out_dir=out_dir)
     print(evaluate.summary_table(ev, TABLE))
+    print("\n" + evaluate.consistency_table(ev))
     print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor.")
     print("\n".join(f"{k}: {v}" for k, v in paths.items()))
     return {"evaluation": ev, "paths": paths}

@@ -95,6 +95,7 @@ schemas.register()
 def hydra_main(cfg: DictConfig) -> float:
     ev, paths = run(cfg)
     print(evaluate.summary_table(ev))
+    print("\n" + evaluate.consistency_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
     # for sweepers: the median realised cost of the last policy listed
     return float(evaluate.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])

@@ -13,6 +13,8 @@ from deepksoc.evaluate.monte_carlo import Evaluation, evaluate
 from deepksoc.evaluate.report import (
     COLUMNS,
     bootstrap_median,
+    chi2_band,
+    consistency_table,
     figure3,
     figure4,
     figures,
@@ -23,5 +25,5 @@ from deepksoc.evaluate.report import (
 )
 
 __all__ = ["evaluate", "Evaluation", "run_metrics", "design_objective", "METRICS", "COLUMNS",
-           "bootstrap_median", "paired", "paired_text", "summary_table", "write_results", "figures",
-           "figure3", "figure4"]
+           "bootstrap_median", "chi2_band", "consistency_table", "paired", "paired_text",
+           "summary_table", "write_results", "figures", "figure3", "figure4"]

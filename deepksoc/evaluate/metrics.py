@@ -15,6 +15,12 @@ terminal term /N):
     trace_cov                  (1/N) Σ tr Σ_{k|k-1}
     frac_observable            fraction of steps with the true state in the system's
                                informative region (paper: Σx ≥ 3); NaN if it has none
+    nees                       (1/N) Σ e_kᵀ Σ_{k|k-1}⁻¹ e_k, e_k = x_{k|k-1} − x_k: n for a
+                               consistent filter (normalised estimation error squared)
+    nis                        (1/N) Σ ν_kᵀ S_k⁻¹ ν_k, ν_k = y_k − ŷ_k, S_k the eKF's innovation
+                               covariance H Σ Hᵀ + Σv: p for a consistent filter
+    error_to_trace             (Σ ‖e_k‖²) / (Σ tr Σ_{k|k-1}): 1 when the filter's own
+                               uncertainty matches its error, < 1 over-cautious, > 1 overconfident
 
 x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's weights (``eval.Q``,
 ``eval.R``), Q_d, R_d the design's. A diverged run gets NaN in every metric.
@@ -25,7 +31,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from deepksoc import simulate
+from deepksoc import ekf, simulate
 from deepksoc.costs import Weighting, weight_matrix
 
 METRICS = (
@@ -38,11 +44,43 @@ METRICS = (
     "estimation_error_per_entry",
     "trace_cov",
     "frac_observable",
+    "nees",
+    "nis",
+    "error_to_trace",
 )
 
 
 def _quad(v: Tensor, M: Tensor) -> Tensor:
     return torch.einsum("bti,ij,btj->bt", v, M, v)
+
+
+def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
+    """vᵀ M⁻¹ v for v (..., q), M (..., q, q) SPD; NaN where M is not positive definite."""
+    low, info = torch.linalg.cholesky_ex(M)
+    eye = torch.eye(M.shape[-1], dtype=M.dtype).expand_as(M)
+    low = torch.where((info != 0)[..., None, None], eye, low)
+    z = torch.linalg.solve_triangular(low, v[..., None], upper=False)[..., 0]
+    return torch.where(info != 0, torch.full_like(z[..., 0], float("nan")), (z * z).sum(-1))
+
+
+def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
+    """Per-seed NEES, NIS and error-to-trace (module docstring) of the run's eKF."""
+    x, u, y = run.x, run.u, run.y
+    B, N = u.shape[:2]
+    n, m = system.state_dim, system.input_dim
+    mean, cov = run.mean[:, :N], run.cov[:, :N]
+    e = mean - x[:, :N]
+    ok = torch.isfinite(e).all(-1) & torch.isfinite(y).all(-1)  # (B, N): diverged steps out
+    e, y_ok = torch.nan_to_num(e), torch.nan_to_num(y)
+    y_hat, S = ekf.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
+                              torch.nan_to_num(u).reshape(-1, m))
+    nis = _mahalanobis(y_ok - y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:]))
+    nees = _mahalanobis(e, cov)
+    err = (e * e).sum(-1)
+    tr = torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1)
+    return {"nees": torch.where(ok, nees, torch.nan).mean(1),
+            "nis": torch.where(ok, nis, torch.nan).mean(1),
+            "error_to_trace": err.sum(1) / tr.sum(1)}
 
 
 def design_objective(system, run: simulate.ClosedLoop, objective) -> tuple[Tensor, Tensor]:
@@ -90,6 +128,7 @@ def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
         "estimation_error_per_entry": err.mean(1) / n,
         "trace_cov": torch.diagonal(cov[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1),
     }
+    out.update(consistency(system, run))
     region = system.informative(x[:, :N].reshape(-1, n))
     if region is None:
         out["frac_observable"] = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)

@@ -17,11 +17,15 @@ from deepksoc.evaluate.metrics import METRICS, run_metrics
 
 @dataclass
 class Evaluation:
-    """rows: one dict per (policy, seed); traces: a few seeds' trajectories per policy for figures."""
+    """rows: one dict per (policy, seed); traces: a few seeds' trajectories per policy for
+    figures; the run's sizes (state and output dimensions, steps) for the consistency bands."""
 
     rows: list[dict]
     diverged: dict[str, list[int]]
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    state_dim: int = 0
+    output_dim: int = 0
+    horizon: int = 0
 
     def column(self, policy: str, metric: str) -> np.ndarray:
         return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
@@ -73,4 +77,5 @@ def evaluate(
             "trace_cov": torch.diagonal(run.cov[:k], dim1=-2, dim2=-1).sum(-1).numpy(),
             "u": run.u[:k].numpy(),
         }
-    return Evaluation(rows=rows, diverged=diverged, traces=traces)
+    return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
+                      output_dim=system.output_dim, horizon=horizon)

@@ -61,6 +61,37 @@ def paired_text(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -
             f"[{p['low']:+.3g}, {p['high']:+.3g}]; {a} lower on {p['fraction_lower']:.0%} of the seeds")
 
 
+def chi2_band(dof_per_term: int, terms: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The two-sided band of the mean of ``terms`` independent χ²(dof) values: K·mean ~ χ²(K·dof)
+    (Bar-Shalom, Li & Kirubarajan, §5.4)."""
+    lo, hi = scipy.stats.chi2.ppf([(1 - confidence) / 2, (1 + confidence) / 2], terms * dof_per_term)
+    return float(lo / terms), float(hi / terms)
+
+
+def consistency_table(ev: Evaluation) -> str:
+    """Per policy: the mean NEES and NIS over seeds and steps, each with the 95% χ² band a
+    consistent filter's mean would fall in (seeds × steps terms, taken as independent), and
+    whether it does; and the mean error-to-trace ratio."""
+    lines = [f"| policy | mean NEES | χ² band (n = {ev.state_dim}) | inside | mean NIS | χ² band "
+             f"(p = {ev.output_dim}) | inside | error / trace |", "|---|---:|---|---|---:|---|---|---:|"]
+    for p in ev.policies:
+        cells = []
+        for metric, dof in (("nees", ev.state_dim), ("nis", ev.output_dim)):
+            v = ev.column(p, metric)
+            v = v[np.isfinite(v)]
+            if not v.size:
+                cells += ["–", "–", "–"]
+                continue
+            lo, hi = chi2_band(dof, v.size * ev.horizon)
+            mean = float(v.mean())
+            cells += [f"{mean:.3g}", f"[{lo:.3g}, {hi:.3g}]", "yes" if lo <= mean <= hi else "no"]
+        ratio = ev.column(p, "error_to_trace")
+        ratio = ratio[np.isfinite(ratio)]
+        cells.append(f"{ratio.mean():.3g}" if ratio.size else "–")
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def summary_table(ev: Evaluation, metrics=METRICS) -> str:
     """Markdown: one row per policy, median [95% CI] per metric, and the diverged count."""
     head = "| policy | " + " | ".join(metrics) + " | diverged |"
@@ -89,7 +120,8 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
     text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median "
             f"[95% bootstrap CI, BCa]\n\n")
-    atomic_write(paths["summary"], lambda fh: fh.write(text + summary_table(ev) + "\n"), "w")
+    text += summary_table(ev) + "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
+    atomic_write(paths["summary"], lambda fh: fh.write(text), "w")
     figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=COLUMNS)

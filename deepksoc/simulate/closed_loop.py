@@ -21,14 +21,16 @@ class ClosedLoop:
     """Measured-mode trajectories, batch first.
 
     x (B, T+1, n) true state; eta (B, T+1, d) from (x_{k|k-1}, Σ_{k|k-1});
-    mean_filt (B, T, n) x_{k|k}; u (B, T, m); diverged (B,) first step at which the
-    filter or plant became non-finite / non-PD, -1 where it never did.
+    mean_filt (B, T, n) x_{k|k}; u (B, T, m); y (B, T, p) the measurements the filter
+    received; diverged (B,) first step at which the filter or plant became non-finite /
+    non-PD, -1 where it never did.
     """
 
     x: Tensor
     eta: Tensor
     mean_filt: Tensor
     u: Tensor
+    y: Tensor
     diverged: Tensor
 
     @property
@@ -110,15 +112,20 @@ def closed_loop(
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
+    # the measurements, as the kernel formed them (y_k = h(x_k, u_k) + v_k), for the innovation
+    # metrics: recomputed for all steps at once rather than carried out of the fused step
+    xs, us = x[:T].permute(0, 2, 1).reshape(T * B, n), u_all.permute(0, 2, 1).reshape(T * B, m)
+    y = system.h(xs, us).reshape(T, B, -1).permute(1, 0, 2) + noise.v.permute(2, 0, 1)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
         eta[s:, :, b] = float("nan")
         x[s:, :, b] = float("nan")
         mean_filt[s - 1 :, :, b] = float("nan")
         u_all[s - 1 :, :, b] = float("nan")
+        y[b, s - 1 :] = float("nan")
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
-        u=u_all.permute(2, 0, 1), diverged=diverged,
+        u=u_all.permute(2, 0, 1), y=y, diverged=diverged,
     )
 
 
