@@ -35,7 +35,9 @@ def quiet_libraries() -> None:
             return "Tip:" not in record.getMessage()
 
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
-        logging.getLogger(name).addFilter(_NoTips())
+        log = logging.getLogger(name)
+        if not any(type(f).__name__ == "_NoTips" for f in log.filters):  # once, even in a sweep
+            log.addFilter(_NoTips())
 
 
 def on_terminal() -> bool:

@@ -3,6 +3,7 @@ and a policy u_k = policy(x_{k|k-1}, Σ_{k|k-1}), every trajectory of the batch 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -37,8 +38,9 @@ class ClosedLoop:
     def mean(self) -> Tensor:
         return self.eta[..., : self.x.shape[-1]]
 
-    @property
+    @functools.cached_property
     def cov(self) -> Tensor:
+        """Σ_{k|k-1} (B, T+1, n, n), decoded once (every metric reads it)."""
         return info_state.decode(torch.nan_to_num(self.eta))[1]
 
 
