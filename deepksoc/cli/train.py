@@ -77,6 +77,8 @@ def build_module(cfg: DictConfig, system, dm: WindowDataModule):
         raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
                           f"{cfg.model._target_} built a {type(module).__name__}")
     if cfg.train.init_from_dmd:
+        # the plain Ψ = [η; 1] fit whatever model/dmd.yaml says (init_from_dmd copies that
+        # block); a tiny ridge keeps it well posed on any set of windows
         dmd = models.fit_dmd(dm.train_eta, dm.train_u, observables=[], constant=True,
                              ridge=1e-9, scale=True)
         module.model.init_from_dmd(dmd)
