@@ -5,7 +5,7 @@ import torch
 from conftest import random_linear
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kalman_reference import kalman_predictor
+from kalman_reference import assert_final_step_is_kalman, kalman_predictor, random_filter_problem
 
 from deepksoc import _linalg, ekf
 from deepksoc.errors import CovarianceError, FilterDivergenceError, NonFiniteError, ShapeError
@@ -44,24 +44,11 @@ def test_ekf_equals_kalman_filter_on_linear_system(seed):
        radius=st.floats(0.3, 1.5), T=st.integers(1, 20))
 def test_ekf_equals_kalman_filter_on_random_stable_and_unstable_systems(seed, n, m, p, radius, T):
     sys = random_linear(seed % 100_000, n=n, m=m, p=p, radius=radius)
-    g = torch.Generator().manual_seed(seed)
-    B = 3
-    M = torch.randn(B, n, n, generator=g, dtype=torch.float64)
-    cov0 = M @ M.transpose(1, 2) + 0.1 * torch.eye(n, dtype=torch.float64)  # random SPD Σ0
-    mean0 = torch.randn(B, n, generator=g, dtype=torch.float64)
-    us = torch.randn(B, T, m, generator=g, dtype=torch.float64)
-    ys = torch.randn(B, T, p, generator=g, dtype=torch.float64)
-    mean, cov = mean0, cov0
+    problem = random_filter_problem(sys, seed, T)  # random SPD Σ0
+    mean, cov, us, ys = problem
     for k in range(T):
         mean, cov = ekf.step(sys, mean, cov, us[:, k], ys[:, k])
-    for b in range(B):
-        xs, Ps = kalman_predictor(_np(sys.A), _np(sys.B), _np(sys.C), _np(sys.D),
-                                  _np(sys.process_cov), _np(sys.measurement_cov),
-                                  _np(mean0[b]), _np(cov0[b]), _np(us[b]), _np(ys[b]))
-        scale = max(1.0, np.abs(Ps[-1]).max())
-        np.testing.assert_allclose(_np(cov[b]), Ps[-1], rtol=1e-8, atol=1e-9 * scale)
-        np.testing.assert_allclose(_np(mean[b]), xs[-1], rtol=1e-8,
-                                   atol=1e-8 * max(1.0, np.abs(xs[-1]).max()))
+    assert_final_step_is_kalman(sys, problem, mean, cov, rtol=1e-8)
 
 
 def test_covariance_converges_to_filtering_riccati_solution():

@@ -1,13 +1,12 @@
 """deepksoc.ukf: the exact Kalman filter on linear systems, the unscented transform against its
 definition and Monte Carlo, the certainty-equivalence step, and its refusals."""
 
-import numpy as np
 import pytest
 import torch
 from conftest import random_linear
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from kalman_reference import kalman_predictor
+from kalman_reference import assert_final_step_is_kalman, random_filter_problem
 
 from deepksoc import ukf
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
@@ -28,27 +27,14 @@ def test_ukf_equals_kalman_filter_on_random_linear_systems(seed, n, m, p, radius
     if alpha**2 * (n + kappa) <= 0:
         return
     sys = random_linear(seed % 100_000, n=n, m=m, p=p, radius=radius)
-    g = torch.Generator().manual_seed(seed)
-    B = 3
-    M = torch.randn(B, n, n, generator=g, dtype=torch.float64)
-    cov0 = M @ M.transpose(1, 2) + 0.1 * torch.eye(n, dtype=torch.float64)
-    mean0 = torch.randn(B, n, generator=g, dtype=torch.float64)
-    us = torch.randn(B, T, m, generator=g, dtype=torch.float64)
-    ys = torch.randn(B, T, p, generator=g, dtype=torch.float64)
-    mean, cov = mean0, cov0
+    problem = random_filter_problem(sys, seed, T)
+    mean, cov, us, ys = problem
     try:
         for k in range(T):
             mean, cov = ukf.step(sys, mean, cov, us[:, k], ys[:, k], alpha=alpha, beta=beta, kappa=kappa)
     except ConfigError:  # a negative centre weight for this n: refused by name, tested below
         return
-    for b in range(B):
-        xs, Ps = kalman_predictor(_np(sys.A), _np(sys.B), _np(sys.C), _np(sys.D),
-                                  _np(sys.process_cov), _np(sys.measurement_cov),
-                                  _np(mean0[b]), _np(cov0[b]), _np(us[b]), _np(ys[b]))
-        scale = max(1.0, np.abs(Ps[-1]).max())
-        np.testing.assert_allclose(_np(cov[b]), Ps[-1], rtol=1e-7, atol=1e-8 * scale)
-        np.testing.assert_allclose(_np(mean[b]), xs[-1], rtol=1e-7,
-                                   atol=1e-7 * max(1.0, np.abs(xs[-1]).max()))
+    assert_final_step_is_kalman(sys, problem, mean, cov, rtol=1e-7)
 
 
 def _transform(fn, mean, cov, params=(1.0, 2.0, 0.0)):
