@@ -36,8 +36,8 @@ def generate(system, data_cfg: DictConfig | dict, *, compile: simulate.CompileMo
     the input signal (0: the autonomous CE dynamics from the same starts).
     """
     d = OmegaConf.create(data_cfg) if isinstance(data_cfg, dict) else data_cfg
-    seed = int(d.seed) if seed is None else int(seed)
-    if isinstance(seed, bool) or seed < 0:
+    seed = d.seed if seed is None else seed
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ConfigError(f"data.seed must be a non-negative integer, got {seed!r}")
     signal = instantiate(d.input, "data.input")
     if input_scale != 1.0:
