@@ -88,3 +88,16 @@ class SystemMismatchError(ConfigError):
     def __init__(self, message: str, fields=()):
         super().__init__(message)
         self.fields = list(fields)
+
+
+class FilterMismatchError(ConfigError):
+    """A dataset, model or gain was made with another filter than the one configured.
+
+    Attributes:
+        recorded, configured: the two filters' settings (``Filter.params()``).
+    """
+
+    def __init__(self, message: str, recorded=None, configured=None):
+        super().__init__(message)
+        self.recorded = recorded
+        self.configured = configured

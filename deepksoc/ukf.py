@@ -32,22 +32,22 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from deepksoc import ekf
+from deepksoc import _linalg, ekf
 from deepksoc._linalg import symmetrise
 from deepksoc.errors import ConfigError
 from deepksoc.systems.base import System
 
 
 class Weights(NamedTuple):
-    """Sigma-point weights for state size n: mean ``wm`` (2n+1,), covariance ``wc`` (2n+1,),
-    and the spread √(n + λ)."""
+    """Sigma-point weights for state size n: mean ``wm`` and covariance ``wc`` (2n+1 floats
+    each, plain numbers so that compiled kernels fold them in), and the spread √(n + λ)."""
 
-    wm: Tensor
-    wc: Tensor
+    wm: tuple[float, ...]
+    wc: tuple[float, ...]
     spread: float
 
 
-def weights(n: int, alpha: float, beta: float, kappa: float, dtype=torch.float64) -> Weights:
+def weights(n: int, alpha: float, beta: float, kappa: float) -> Weights:
     """The scaled sigma-point weights (module docstring); ConfigError naming a bad parameter."""
     for name, value in (("alpha", alpha), ("beta", beta), ("kappa", kappa)):
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
@@ -64,10 +64,8 @@ def weights(n: int, alpha: float, beta: float, kappa: float, dtype=torch.float64
         raise ConfigError(f"ukf: alpha={alpha}, beta={beta}, kappa={kappa} give the centre "
                           f"covariance weight Wc_0 = {wc0:.3g} < 0 for n = {n}, which can make "
                           f"the covariance indefinite; raise beta (to >= {floor:.3g}) or alpha")
-    rest = torch.full((2 * n,), 0.5 / (n + lam), dtype=dtype)
-    wm = torch.cat([torch.tensor([lam / (n + lam)], dtype=dtype), rest])
-    wc = torch.cat([torch.tensor([wc0], dtype=dtype), rest])
-    return Weights(wm, wc, math.sqrt(n + lam))
+    rest = (0.5 / (n + lam),) * (2 * n)
+    return Weights((lam / (n + lam),) + rest, (wc0,) + rest, math.sqrt(n + lam))
 
 
 def sigma_points(mean: Tensor, cov: Tensor, spread: float) -> Tensor:
@@ -90,8 +88,13 @@ def _through(fn, points: Tensor, u: Tensor) -> Tensor:
 
 def _moments(values: Tensor, w: Weights) -> tuple[Tensor, Tensor]:
     """Weighted mean (B, q) and the centred values (B, P, q)."""
-    mean = torch.einsum("p,bpq->bq", w.wm, values)
+    mean = torch.einsum("p,bpq->bq", values.new_tensor(w.wm), values)
     return mean, values - mean[:, None]
+
+
+def _weighted_outer(wc: tuple[float, ...], a: Tensor, b: Tensor) -> Tensor:
+    """Σ_p wc_p a_p b_pᵀ for a (B, P, i), b (B, P, j) -> (B, i, j)."""
+    return torch.einsum("p,bpi,bpj->bij", a.new_tensor(wc), a, b)
 
 
 def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
@@ -103,8 +106,8 @@ def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tens
     y_pts = _through(system.h, points, u)
     y_hat, dy = _moments(y_pts, w)
     dx = points - mean[:, None]
-    S = torch.einsum("p,bpi,bpj->bij", w.wc, dy, dy) + R
-    C = torch.einsum("p,bpi,bpj->bij", w.wc, dx, dy)  # (B, n, p)
+    S = _weighted_outer(w.wc, dy, dy) + R
+    C = _weighted_outer(w.wc, dx, dy)  # (B, n, p)
     low, info = torch.linalg.cholesky_ex(S)
     gain = torch.cholesky_solve(C.transpose(-1, -2), low).transpose(-1, -2)  # C S⁻¹ (B, n, p)
     gain = torch.where((info != 0)[:, None, None], torch.full_like(gain, float("nan")), gain)
@@ -113,8 +116,109 @@ def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tens
     points = sigma_points(mean_filt, cov_filt, w.spread)
     x_pts = _through(system.f, points, u)
     mean_next, dx = _moments(x_pts, w)
-    cov_next = symmetrise(torch.einsum("p,bpi,bpj->bij", w.wc, dx, dx) + W)
+    cov_next = symmetrise(_weighted_outer(w.wc, dx, dx) + W)
     return ekf.StepOutput(mean_filt, mean_next, cov_next)
+
+
+def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
+    """One unchecked UKF step on backend ``ops`` (see :mod:`deepksoc._linalg`), the form the
+    rollout kernels call: ``mean`` a column and ``cov`` a matrix in the backend's form, u (B, m)
+    and y (B, p) batch first. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) in the backend's form."""
+    if ops is not _linalg.SCALAR:
+        out = update_predict(system, ops.col_to_batch_first(mean), cov, u, y, w)
+        return ops.col_from_batch_first(out.mean_filt), ops.col_from_batch_first(out.mean_next), \
+            out.cov_next
+    return _scalar_update_predict(system, mean, cov, u, y, w)
+
+
+# -- the unrolled form: every sigma point a list of (B,) tensors, so that under torch.compile
+# the whole step (points, f and h on them, moments, gain) fuses into one loop over the batch.
+
+def _scalar_points(rows: list[Tensor], low: dict, spread: float) -> list[list[Tensor]]:
+    n = len(rows)
+    points = [rows]
+    for i in range(n):
+        step = {r: spread * low[(r, i)] for r in range(i, n)}
+        points.append([rows[r] + step[r] if r in step else rows[r] for r in range(n)])
+        points.append([rows[r] - step[r] if r in step else rows[r] for r in range(n)])
+    return points
+
+
+def _scalar_through(fn, points: list[list[Tensor]], u: Tensor) -> list[list[Tensor]]:
+    out = []
+    for p in points:
+        # stacked on a leading dim and viewed batch-first: the compiler writes each coordinate
+        # as one contiguous vector store (a stack on the last dim is one strided store per entry)
+        v = fn(torch.stack(p, 0).T, u)
+        out.append([v[:, j] for j in range(v.shape[1])])
+    return out
+
+
+def _wsum(terms) -> Tensor:
+    """Σ weight · value over (weight, value) pairs, without the 0 + … of builtins.sum."""
+    terms = iter(terms)
+    wt, v = next(terms)
+    acc = wt * v
+    for wt, v in terms:
+        acc = acc + wt * v
+    return acc
+
+
+def _scalar_mean(values: list[list[Tensor]], wm: list[float]) -> list[Tensor]:
+    # the default centre weight Wm_0 = 0 (λ = 0): its term is left out, not multiplied by 0
+    used = [(wt, v) for wt, v in zip(wm, values) if wt != 0.0]
+    return [_wsum((wt, v[j]) for wt, v in used) for j in range(len(values[0]))]
+
+
+def _scalar_cross(a: list, b: list[list[Tensor]], wc: list[float]) -> list[list[Tensor]]:
+    """Σ_i wc_i a_i b_iᵀ as a nested list; a_i is None where it is zero (the centre's dx)."""
+    used = [(wt, ai, bi) for wt, ai, bi in zip(wc, a, b) if ai is not None and wt != 0.0]
+    rows, cols = len(used[0][1]), len(used[0][2])
+    return [[_wsum((wt, ai[r] * bi[c]) for wt, ai, bi in used) for c in range(cols)]
+            for r in range(rows)]
+
+
+def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
+    ops = _linalg.SCALAR
+    wm, wc = w.wm, w.wc
+    R = system.measurement_cov.to(u)
+    W = system.process_cov.to(u)
+    rows = [r[0] for r in mean]
+    n, p = len(rows), R.shape[0]
+    points = _scalar_points(rows, ops.cholesky(cov), w.spread)
+    y_pts = _scalar_through(system.h, points, u)
+    y_hat = _scalar_mean(y_pts, wm)
+    dy = [[v[j] - y_hat[j] for j in range(p)] for v in y_pts]
+    dx = [None] + [[v[j] - rows[j] for j in range(n)] for v in points[1:]]
+    S = _scalar_cross(dy, dy, wc)
+    S = [[S[i][j] + R[i, j] for j in range(p)] for i in range(p)]
+    C = _scalar_cross(dx, dy, wc)  # (n, p)
+    gain_t = ops.solve_spd(S, ops.t(C))  # (C S⁻¹)ᵀ = S⁻¹ Cᵀ (p, n)
+    # Σ_{k|k} = Σ − K S Kᵀ = Σ − K Cᵀ (K S = C)
+    kc = ops.mm(ops.t(gain_t), ops.t(C))
+    cov_filt = ops.symmetrise([[cov[i][j] - kc[i][j] for j in range(n)] for i in range(n)])
+    if y is None:
+        mean_filt = mean
+        rows_filt = rows
+    else:
+        innov = [y[:, j] - y_hat[j] for j in range(p)]
+        rows_filt = [rows[i] + sum(gain_t[j][i] * innov[j] for j in range(p)) for i in range(n)]
+        mean_filt = _linalg.Column([[r] for r in rows_filt])
+    points = _scalar_points(rows_filt, ops.cholesky(cov_filt), w.spread)
+    x_pts = _scalar_through(system.f, points, u)
+    mean_next = _scalar_mean(x_pts, wm)
+    dxn = [[v[j] - mean_next[j] for j in range(n)] for v in x_pts]
+    P = _scalar_cross(dxn, dxn, wc)
+    cov_next = ops.symmetrise([[P[i][j] + W[i, j] for j in range(n)] for i in range(n)])
+    return mean_filt, _linalg.Column([[r] for r in mean_next]), cov_next
+
+
+def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights) -> tuple[Tensor, Tensor]:
+    """The UKF's predicted measurement ŷ (B, p) and innovation covariance S (B, p, p) at
+    (x_{k|k-1}, Σ_{k|k-1}). Unchecked (metrics)."""
+    points = sigma_points(mean, cov, w.spread)
+    y_hat, dy = _moments(_through(system.h, points, u), w)
+    return y_hat, _weighted_outer(w.wc, dy, dy) + system.measurement_cov.to(mean)
 
 
 def step(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None, *,
@@ -136,7 +240,7 @@ def step(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None 
         positive definite or whose mean is not finite.
     """
     ekf.check_step_inputs(system, mean, cov, u, y)
-    w = weights(system.state_dim, alpha, beta, kappa, mean.dtype)
+    w = weights(system.state_dim, alpha, beta, kappa)
     out = update_predict(system, mean, cov, u, y, w)
     ekf.raise_if_diverged(out.mean_next, out.cov_next, step_index=None, filter_name="UKF")
     return out.mean_next, out.cov_next

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import checks, info_state
+from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.simulate.kernels import CompileMode, raise_on_divergence, run_kernel, use_compiled
 from deepksoc.systems.base import System
@@ -68,6 +68,7 @@ def rollout(
     cov0: Tensor,
     u: Tensor,
     *,
+    filter: filters.Filter | str = "ekf",
     compile: CompileMode = "auto",
     out: Tensor | None = None,
 ) -> Rollout:
@@ -78,6 +79,8 @@ def rollout(
         mean0: x^p_0 (B, n).
         cov0: Σ_{0|-1} (B, n, n), symmetric positive definite.
         u: inputs (B, T, m).
+        filter: the filter whose CE dynamics η follows: a :mod:`deepksoc.filters` filter or
+            its name ('ekf', the paper's; 'ukf' with ``conf/filter/ukf.yaml``'s settings).
         compile: fuse the step with ``torch.compile`` (True), never (False), or
             when the batch is large enough to repay compilation ("auto").
         out: optional float64 buffer of shape (T+1, d, B) (time-major, batch last: the
@@ -90,6 +93,7 @@ def rollout(
         FilterDivergenceError naming the trajectories (and first steps) whose
         covariance lost positive definiteness.
     """
+    filt = filters.resolve(filter, system)
     B = _check_prior(system, mean0, cov0)
     checks.shape("u", u, (B, None, system.input_dim))
     checks.finite("u", u)
@@ -102,7 +106,7 @@ def rollout(
     out[0] = eta0.T
     compiled = use_compiled(system, B * T, compile)
     for k in range(T):
-        _, compiled = run_kernel(system, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
+        _, compiled = run_kernel(system, filt, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
     raise_on_divergence(out, "CE rollout")
     # A (B, T+1, d) view of the time-major storage: a transposing copy would cost
     # more than the whole rollout; .contiguous() is the caller's when needed.
@@ -117,6 +121,7 @@ def rollout_policy(
     horizon: int,
     *,
     exploration: Tensor | None = None,
+    filter: filters.Filter | str = "ekf",
     compile: CompileMode = "auto",
 ) -> Rollout:
     """CE rollouts in closed loop: u_k = policy(x^p_k, Σ^p_k) (+ exploration_k), then the CE step.
@@ -126,9 +131,11 @@ def rollout_policy(
         mean0, cov0: the starting information states, (B, n) and (B, n, n).
         horizon: number of steps T.
         exploration: optional (B, T, m) added to the policy's inputs.
+        filter: the filter, as for :func:`rollout`.
     Returns:
         :class:`Rollout` with η (B, T+1, d) and the applied inputs u (B, T, m).
     """
+    filt = filters.resolve(filter, system)
     B = _check_prior(system, mean0, cov0)
     if not isinstance(horizon, int) or horizon < 1:
         raise ConfigError(f"horizon must be a positive integer, got {horizon!r}")
@@ -150,7 +157,8 @@ def rollout_policy(
         if exploration is not None:
             u = u + exploration[:, k]
         u_all[k] = u.T
-        _, compiled = run_kernel(system, "ce", compiled, compile, out[k], u_all[k], out[k + 1])
+        _, compiled = run_kernel(system, filt, "ce", compiled, compile, out[k], u_all[k],
+                                 out[k + 1])
         # a policy fed a NaN state would spread it: stop at the first divergence
         raise_on_divergence(out[k + 1 : k + 2], f"CE closed loop (step {k + 1})")
     return Rollout(eta=out.permute(2, 0, 1), u=u_all.permute(2, 0, 1))

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import checks, info_state
+from deepksoc import checks, filters, info_state
 from deepksoc.errors import ShapeError
 from deepksoc.simulate.ce import Policy
 from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
@@ -51,25 +51,28 @@ def closed_loop(
     *,
     mean0: Tensor | None = None,
     cov0: Tensor | None = None,
+    filter: filters.Filter | str = "ekf",
     compile: CompileMode = "auto",
     progress: bool = False,
 ) -> ClosedLoop:
-    """Run the true plant and the eKF on real measurements under ``policy`` (Fig. 2).
+    """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
     At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
-    also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the eKF
+    also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the filter
     updates with y_k and predicts with u_k; x_{k+1} = f(x_k, u_k) + w_k.
 
     Args:
         policy: maps mean (B, n), cov (B, n, n) to u (B, m).
         noise: from :func:`sample_noise`; reuse it across policies for common random numbers.
         mean0, cov0: the filter's prior, (B, n) and (B, n, n); the system's by default.
+        filter: the filter in the loop, as for :func:`deepksoc.simulate.rollout`.
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
         evaluator reports them instead of folding NaN into statistics. The other
         trajectories of the batch are unaffected.
     """
+    filt = filters.resolve(filter, system)
     n, m = system.state_dim, system.input_dim
     dtype = system.dtype
     T, _, B = noise.w.shape
@@ -103,7 +106,8 @@ def closed_loop(
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
         u_all[k] = u.T
         (x[k + 1], eta[k + 1], mean_filt[k]), compiled = run_kernel(
-            system, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k], noise.v[k]
+            system, filt, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k],
+            noise.v[k]
         )
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))

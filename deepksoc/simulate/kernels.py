@@ -15,8 +15,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, ekf
+from deepksoc import _linalg
 from deepksoc.errors import ConfigError, FilterDivergenceError
+from deepksoc.simulate import steps
 from deepksoc.systems.base import System
 
 CompileMode = bool | Literal["auto"]
@@ -24,22 +25,34 @@ CompileMode = bool | Literal["auto"]
 AUTO_COMPILE_MIN_WORK = 500_000
 
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_STEPS = {"ce": ekf.ce_eta_step_into, "measured": ekf.measured_eta_step}
+_STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
 
 
-def kernel(system: System, which: str, compiled: bool):
-    """The ``which`` ('ce' or 'measured') step of ``system``, compiled or eager (cached)."""
+def kernel(system: System, filt, which: str, compiled: bool):
+    """The ``which`` ('ce' or 'measured') step of ``system`` under filter ``filt``, compiled or
+    eager (cached per system, filter and kind)."""
     per_system = _KERNELS.setdefault(system, {})
-    key = (which, compiled)
+    key = (filt, which, compiled)
     if key not in per_system:
         fn = _STEPS[which]
         if compiled:
-            per_system[key] = torch.compile(
-                functools.partial(fn, _linalg.SCALAR, system), dynamic=True, fullgraph=True
-            )
+            per_system[key] = _batch_dynamic(torch.compile(
+                functools.partial(fn, _linalg.SCALAR, filt, system), dynamic=None, fullgraph=True))
         else:
-            per_system[key] = functools.partial(fn, _linalg.DENSE, system)
+            per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
     return per_system[key]
+
+
+def _batch_dynamic(compiled_fn):
+    """Mark only the batch (last) dimension of every argument dynamic: one compilation serves
+    every batch size, while the state sizes stay constants the compiler unrolls (with every
+    dimension symbolic, reductions over the state become loops and the kernel ~1.5x slower)."""
+    def call(*args):
+        for a in args:
+            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+        return compiled_fn(*args)
+
+    return call
 
 
 def use_compiled(system: System, work: int, compile: CompileMode) -> bool:
@@ -57,10 +70,10 @@ def use_compiled(system: System, work: int, compile: CompileMode) -> bool:
     return bool(compile)
 
 
-def run_kernel(system, which, compiled, compile_mode, *args):
+def run_kernel(system, filt, which, compiled, compile_mode, *args):
     """Call the kernel; an 'auto' compile that fails falls back to eager with a warning."""
     try:
-        return kernel(system, which, compiled)(*args), compiled
+        return kernel(system, filt, which, compiled)(*args), compiled
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
         if not compiled or compile_mode is True:
             raise
@@ -70,7 +83,7 @@ def run_kernel(system, which, compiled, compile_mode, *args):
             RuntimeWarning,
             stacklevel=3,
         )
-        return kernel(system, which, False)(*args), False
+        return kernel(system, filt, which, False)(*args), False
 
 
 def first_bad_step(out: Tensor) -> Tensor:

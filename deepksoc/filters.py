@@ -1,0 +1,165 @@
+"""The filters that carry the information state: the extended Kalman filter (the paper's) and
+the unscented Kalman filter, one interface for every step of the pipeline.
+
+A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/ekf.yaml``,
+``conf/filter/ukf.yaml``; ``filter=ukf`` on any command line). Datasets record it in their
+metadata, models the filter of their data, and a step that reads a file refuses another filter
+than the configured one (:func:`check_recorded`), as it does for the system.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from torch import Tensor
+
+from deepksoc import ekf, ukf
+from deepksoc.errors import ConfigError, FilterMismatchError
+from deepksoc.systems.base import System
+
+NAMES = ("ekf", "ukf")
+
+
+@dataclass(frozen=True)
+class EKF:
+    """The extended Kalman filter of :mod:`deepksoc.ekf` (Jacobians at the estimate)."""
+
+    name: ClassVar[str] = "ekf"
+    label: ClassVar[str] = "eKF"
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.name}
+
+    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+        return ekf.update_predict_ops(ops, system, mean, cov, u, y)
+
+    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None):
+        return ekf.step(system, mean, cov, u, y)
+
+    def innovation(self, system: System, mean: Tensor, cov: Tensor, u: Tensor):
+        return ekf.innovation(system, mean, cov, u)
+
+    def check(self, system: System) -> None:
+        """Every system with Jacobians suits the eKF: nothing to refuse."""
+
+
+@dataclass(frozen=True)
+class UKF:
+    """The unscented Kalman filter of :mod:`deepksoc.ukf`; α, β, κ have their home in
+    ``conf/filter/ukf.yaml`` (the module docstring says why 1, 2, 0)."""
+
+    alpha: float
+    beta: float
+    kappa: float
+    name: ClassVar[str] = "ukf"
+    label: ClassVar[str] = "UKF"
+
+    def __post_init__(self):
+        for key in ("alpha", "beta", "kappa"):
+            value = getattr(self, key)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) \
+                    or not math.isfinite(value):
+                raise ConfigError(f"filter.{key} must be a finite number, got {value!r}")
+            object.__setattr__(self, key, float(value))
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.name, "alpha": self.alpha, "beta": self.beta, "kappa": self.kappa}
+
+    def weights(self, n: int) -> ukf.Weights:
+        return ukf.weights(n, self.alpha, self.beta, self.kappa)
+
+    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+        return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
+
+    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None):
+        return ukf.step(system, mean, cov, u, y, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
+
+    def innovation(self, system: System, mean: Tensor, cov: Tensor, u: Tensor):
+        return ukf.innovation(system, mean, cov, u, self.weights(system.state_dim))
+
+    def check(self, system: System) -> None:
+        """Refuse parameters that give no sigma-point set for this system's state size."""
+        self.weights(system.state_dim)
+
+
+Filter = EKF | UKF
+
+
+def resolve(spec, system: System | None = None) -> Filter:
+    """A filter from a filter object, a name ('ekf', 'ukf': its config group's settings) or a
+    config node with ``_target_``; with ``system``, also checked against its state size."""
+    if isinstance(spec, str):
+        built = _configured(spec)
+    elif isinstance(spec, (EKF, UKF)):
+        built = spec
+    else:
+        built = _from_node(spec)
+    if system is not None:
+        built.check(system)
+    return built
+
+
+@functools.lru_cache(maxsize=None)
+def _configured(name: str) -> Filter:
+    from deepksoc import config
+
+    if name not in NAMES:
+        raise ConfigError(f"filter: unknown filter {name!r}; choose one of {', '.join(NAMES)}")
+    return _checked_type(config.build(f"filter/{name}"))
+
+
+def _from_node(node) -> Filter:
+    from deepksoc import config
+
+    return _checked_type(config.instantiate(node, "filter"))
+
+
+def _checked_type(built) -> Filter:
+    if not isinstance(built, (EKF, UKF)):
+        raise ConfigError(f"filter: _target_ must build a deepksoc.filters filter, got "
+                          f"{type(built).__name__}")
+    return built
+
+
+def from_record(record: dict | None) -> Filter:
+    """The filter a file records (``Filter.params()``); files written before deepksoc recorded
+    filters hold none and were all made by the eKF, its only filter then."""
+    if not record:
+        return EKF()
+    name = record.get("name")
+    if name == "ekf":
+        return EKF()
+    if name == "ukf":
+        return UKF(**{k: record[k] for k in ("alpha", "beta", "kappa")})
+    raise ConfigError(f"unknown recorded filter {record!r}; this deepksoc knows {', '.join(NAMES)}")
+
+
+def describe(f: Filter) -> str:
+    """'eKF' or 'UKF(α=1, β=2, κ=0)' for messages and tables."""
+    if isinstance(f, UKF):
+        return f"UKF(alpha={f.alpha:g}, beta={f.beta:g}, kappa={f.kappa:g})"
+    return f.label
+
+
+def check_recorded(recorded: Filter, current: Filter, what: str, *, allow: bool,
+                   key: str) -> None:
+    """Refuse ``what`` (a file, named in the message) if it was made with another filter.
+
+    Raises:
+        FilterMismatchError naming both filters and the setting that lets it go on.
+    """
+    if recorded == current:
+        return
+    message = (f"{what} was made with the {describe(recorded)}, the configured filter is the "
+               f"{describe(current)}")
+    if allow:
+        warnings.warn(f"{message}; going on with the {current.label} ({key}=true)", UserWarning,
+                      stacklevel=2)
+        return
+    raise FilterMismatchError(f"{message}. Configure filter={recorded.name} (with its settings), "
+                              f"or set {key}=true to run it with the {current.label} anyway",
+                              recorded=recorded.params(), configured=current.params())

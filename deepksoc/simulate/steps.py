@@ -1,0 +1,75 @@
+"""The information-state steps the rollouts run, for any filter of :mod:`deepksoc.filters`.
+
+The rollouts carry η in batch-last layout (d, B): the Cholesky factor is what the dataset
+stores anyway, Σ = L Lᵀ is a few multiplications to rebuild, and one (d, B) tensor in and
+out per step is the least memory traffic a step can have. ``ops`` is the backend of
+:mod:`deepksoc._linalg`; the compiled kernels use the scalar one.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg
+from deepksoc.systems.base import System
+
+
+
+
+def _eta_to_state(ops, eta_t: Tensor, n: int):
+    """(d, B) -> (mean column, Σ) in the backend's form."""
+    if ops is _linalg.DENSE:
+        mean = eta_t[:n].T.unsqueeze(-1)
+        low = _linalg.unvech(eta_t[n:].T, n)
+        return mean, low @ low.transpose(-1, -2)
+    rows, cols = _linalg.vech_indices(n)
+    low = {(i, j): eta_t[n + t] for t, (i, j) in enumerate(zip(rows, cols))}
+    cov = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = low[(i, 0)] * low[(j, 0)]
+            for k in range(1, j + 1):
+                acc = acc + low[(i, k)] * low[(j, k)]
+            cov[i][j] = acc
+            cov[j][i] = acc
+    return _linalg.Column([[eta_t[i]] for i in range(n)], eta_t[:n].T), cov
+
+
+def _state_to_eta(ops, mean, cov) -> Tensor:
+    """(mean column, Σ) in the backend's form -> η (d, B); NaN entries where Σ is not PD."""
+    if ops is _linalg.DENSE:
+        return torch.cat([mean.squeeze(-1), ops.chol_vech(cov)], -1).T
+    n = len(mean)
+    low = ops.cholesky(cov)
+    rows, cols = _linalg.vech_indices(n)
+    return torch.stack([r[0] for r in mean] + [low[(i, j)] for i, j in zip(rows, cols)], 0)
+
+
+def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
+    """Certainty-equivalence step of η under filter ``filt`` (eq. 9): η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
+    mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
+    _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
+    return _state_to_eta(ops, mean_next, cov_next)
+
+
+def ce_eta_step_into(ops, filt, system: System, eta_t: Tensor, u_t: Tensor, out_t: Tensor) -> None:
+    """:func:`ce_eta_step` writing η_{k+1} into ``out_t`` (d, B): compiled, the fused
+    kernel stores straight into the dataset buffer instead of a temporary."""
+    out_t.copy_(ce_eta_step(ops, filt, system, eta_t, u_t))
+
+
+def measured_eta_step(
+    ops, filt, system: System, x_t: Tensor, eta_t: Tensor, u_t: Tensor, w_t: Tensor, v_t: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Closed-loop step: plant and filter ``filt`` on the real measurement.
+
+    x_k (n, B) true state, η_k (d, B) from (x_{k|k-1}, Σ_{k|k-1}), u_k (m, B),
+    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)).
+    """
+    x, u = x_t.T, u_t.T
+    y = system.h(x, u) + v_t.T
+    mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
+    mean_filt, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u, y)
+    x_next = system.f(x, u).T + w_t
+    return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T
