@@ -145,21 +145,25 @@ def describe(f: Filter) -> str:
     return f.label
 
 
-def check_recorded(recorded: Filter, current: Filter, what: str, *, allow: bool,
-                   key: str) -> None:
+def check_recorded(recorded: Filter | None, current: Filter, what: str, *, allow: bool = False,
+                   key: str | None = None) -> None:
     """Refuse ``what`` (a file, named in the message) if it was made with another filter.
 
+    Args:
+        allow: warn instead of refusing (the caller's ``key``, e.g. eval.allow_filter_mismatch).
+        key: the setting that allows a mismatch, for the message; None where none does.
     Raises:
-        FilterMismatchError naming both filters and the setting that lets it go on.
+        FilterMismatchError naming both filters (and the setting that lets it go on).
     """
-    if recorded == current:
-        return
+    if recorded is None or recorded == current:
+        return  # None: a model that records no filter (fitted in memory); nothing to check
     message = (f"{what} was made with the {describe(recorded)}, the configured filter is the "
                f"{describe(current)}")
     if allow:
         warnings.warn(f"{message}; going on with the {current.label} ({key}=true)", UserWarning,
                       stacklevel=2)
         return
-    raise FilterMismatchError(f"{message}. Configure filter={recorded.name} (with its settings), "
-                              f"or set {key}=true to run it with the {current.label} anyway",
+    escape = f", or set {key}=true to run it with the {current.label} anyway" if key else ""
+    raise FilterMismatchError(f"{message}. Configure filter={recorded.name} (with its "
+                              f"settings){escape}",
                               recorded=recorded.params(), configured=current.params())

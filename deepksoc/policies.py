@@ -1,8 +1,9 @@
 """Feedback policies u = policy(x_{k|k-1}, Σ_{k|k-1}), batched: mean (B, n), cov (B, n, n) -> (B, m).
 
-* :class:`CELQR` — certainty equivalence: u = −K x_{k|k-1}, K the plant's LQR gain.
+* :class:`CELQR` — certainty equivalence: u = −K x_{k|k-1}, K the plant's LQR gain (with
+  whichever filter the loop runs).
 * :class:`SOCLQR` — the paper's dual controller (Fig. 2): u = −K_Ψ Ψ(η'_k) with
-  η'_k = M(x_{k|k-1}, Σ_{k|k-1}) from the real eKF.
+  η'_k = M(x_{k|k-1}, Σ_{k|k-1}) from the real filter, the one its model's data were made with.
 * :class:`FullInformationLQR` — LQR on the true state: the floor no output-feedback
   policy can beat (the closed loop hands it the true state).
 * :class:`ZeroInput` — u = 0, a yardstick.
@@ -82,13 +83,18 @@ class SOCLQR:
     """u = −K_Ψ Ψ(M(x_{k|k-1}, Σ_{k|k-1})) for a lifted model and its gain K_Ψ (m, N).
 
     ``design``: the design config the gain came from (weighting, Q, R, uncertainty_weight);
-    it gives the policy's :class:`Objective`, None when unknown.
+    it gives the policy's :class:`Objective`, None when unknown. ``filter``: the filter of the
+    model's data (its record; None for a model that records none), the one the policy is made to
+    run with; the evaluator refuses another one unless told otherwise.
     """
 
     name = "soc_lqr"
 
     def __init__(self, model, K: Tensor, design: dict | None = None):
+        from deepksoc.models.io import recorded_filter
+
         self.model = model
+        self.filter = recorded_filter(model)
         self.K = torch.as_tensor(K, dtype=torch.float64)
         self.design = dict(design or {})
         self.objective = None
@@ -161,4 +167,5 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
     checks.finite(f"{gain}: K", K)
     policy = SOCLQR(model, K, design=blob.get("design", {}))
     policy.report = blob.get("report", {})
+    policy.source = str(path)
     return policy

@@ -17,6 +17,7 @@ from omegaconf import MISSING
 
 from deepksoc.costs import Weighting
 from deepksoc.models.deep import Activation
+from deepksoc.evaluate.monte_carlo import Posterior
 from deepksoc.simulate.noise import InitialState
 
 
@@ -39,6 +40,7 @@ class DataSchema:
 @dataclass
 class SimulateSchema:
     system: Any = MISSING
+    filter: Any = MISSING  # conf/filter/*.yaml, built by _target_
     data: DataSchema = _node(DataSchema)
     out: str | None = MISSING
     compile: Any = MISSING  # true, false, "auto", or null (the library's choice)
@@ -97,11 +99,15 @@ class EvalSchema:
     models: dict[str, str] = MISSING
     uncertainty_weight: float | None = MISSING
     progress: bool | None = MISSING
+    allow_filter_mismatch: bool = MISSING
+    posterior: Posterior = MISSING
+    particles: int = MISSING
 
 
 @dataclass
 class EvaluateSchema:
     system: Any = MISSING
+    filter: Any = MISSING
     eval: EvalSchema = _node(EvalSchema)
     out_dir: str | None = MISSING
     compile: Any = MISSING
@@ -150,6 +156,7 @@ class TrainOptions:
 @dataclass
 class TrainSchema:
     system: Any = MISSING
+    filter: Any = MISSING
     data: DataSchema = _node(DataSchema)
     model: DeepSchema = _node(DeepSchema)
     datamodule: WindowsSchema = _node(WindowsSchema)
@@ -169,6 +176,7 @@ class DemoOptions:
     data_dir: str = MISSING
     weighting: Weighting = MISSING
     deep_epochs: int = MISSING
+    filters: list[str] = MISSING
 
 
 @dataclass

@@ -25,8 +25,7 @@ def main() -> None:
     r = data.generate(system, config.compose("simulate", ["data=paper"]).data)
     model = config.build("model/dmd")(r.eta, r.u)
     e = config.compose("evaluate").eval
-    settings = dict(Q=config.plain(e.Q), R=config.plain(e.R), truncation=e.truncation, x0=e.x0,
-               seed=int(e.seed))
+    settings = dict(evaluate.run_settings(e), seed=int(e.seed), filter="ekf")
     K = design.ce_gain(system, settings["Q"], settings["R"]).K
     pols = {"ce_lqr": policies.CELQR(K, settings["Q"], settings["R"]),
             "soc_lqr": policies.soc_lqr(model, config.container(

@@ -99,7 +99,8 @@ def main() -> None:
                      input_signal=simulate.GaussianInput(std=0.0, mean=0.0),
                      initial_mean=simulate.GaussianMean(std=0.0, mean=0.0),
                      initial_cov=simulate.ScaledPriorCov(low=1.0, high=1.0),
-                     generator=torch.Generator().manual_seed(30), compile="auto")
+                     generator=torch.Generator().manual_seed(30), filter=ds.filter,
+                     compile="auto")
     print("\n## The same, from the states the closed loop visits\n")
     print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD, design=paper) closed loops from x0 = 0,")
     print("continued in CE mode under the same policy: deepksoc.simulate.ClosedLoopStates, seed 30)\n")
@@ -111,7 +112,7 @@ def main() -> None:
 
     def table(pols, seed, n):
         return evaluate.evaluate(system, pols, n_seeds=n, horizon=args.horizon, seed=seed,
-                                 Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0)
+                                 filter=ds.filter, **evaluate.run_settings(e))
 
     w0 = float(design_cfg.uncertainty_weight)
     print(f"\n## Closed loop, design=paper (w = {w0:g}), {args.seeds} seeds x {args.horizon} steps\n")

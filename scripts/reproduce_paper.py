@@ -61,7 +61,7 @@ def main() -> None:
             except DesignError as exc:
                 print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
         ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
-                               Q=Q, R=R, truncation=e.truncation, x0=e.x0)
+                               filter=ds.filter, **evaluate.run_settings(e))
         for name in pols:
             row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
             row["diverged"] = len(ev.diverged[name])

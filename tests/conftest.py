@@ -65,7 +65,8 @@ def ce_inputs(system, n_traj, horizon, seed=0):
 
 
 # closed-loop settings the evaluation tests share: identity weights, plain Gaussians
-EVAL = dict(Q=None, R=None, truncation=None)
+EVAL = dict(Q=None, R=None, truncation=None, filter="ekf", allow_filter_mismatch=False,
+            posterior="none", particles=100)
 
 
 def deep_module(state_dim=3, input_dim=1, *overrides):

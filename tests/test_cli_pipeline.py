@@ -125,8 +125,11 @@ def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_p
                               out_dir=tmp_path / "b")
     ev3, _ = evaluate_cli.run(_compose("evaluate", *base, "eval.uncertainty_weight=3.0"),
                               out_dir=tmp_path / "c")
-    assert ev1.rows == ev2.rows  # w = 1 is the stored design
-    assert ev1.rows != ev3.rows
+    def realised(ev):
+        return [r["realised_cost"] for r in ev.rows]
+
+    assert realised(ev1) == realised(ev2)  # w = 1 is the stored design
+    assert realised(ev1) != realised(ev3)
 
 
 OTHER = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions

@@ -43,7 +43,8 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
 def test_common_random_numbers_identical_policies_identical_rows(paper):
     K = design.ce_gain(paper).K
     ev = evaluate.evaluate(paper, {"a": policies.CELQR(K), "b": policies.CELQR(K.clone())},
-                           n_seeds=6, horizon=50, seed=3, x0="prior", **EVAL)
+                           n_seeds=6, horizon=50, seed=3, x0="prior",
+                           **{**EVAL, "posterior": "pf"})  # the particle filter's draws too
     rows_a = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "a"]
     rows_b = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "b"]
     assert rows_a == rows_b
@@ -51,7 +52,7 @@ def test_common_random_numbers_identical_policies_identical_rows(paper):
 
 def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
     K = design.ce_gain(paper).K
-    run = dict(horizon=40, seed=7, x0="prior", **EVAL)
+    run = dict(horizon=40, seed=7, x0="prior", **{**EVAL, "posterior": "pf"})
     few = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=2, **run)
     many = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=5, **run)
     assert few.rows == many.rows[:2]
@@ -150,7 +151,16 @@ def test_bad_evaluation_settings_are_refused(paper):
                           x0="random", **EVAL)
     with pytest.raises(ConfigError, match="truncation"):
         evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
-                          x0="prior", Q=None, R=None, truncation=-1.0)
+                          x0="prior", **{**EVAL, "truncation": -1.0})
+    with pytest.raises(ConfigError, match="eval.posterior"):
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+                          x0="prior", **{**EVAL, "posterior": "kalman"})
+    with pytest.raises(ConfigError, match="eval.particles"):
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+                          x0="prior", **{**EVAL, "posterior": "pf", "particles": 0})
+    with pytest.raises(ConfigError, match="unknown filter 'kf'"):
+        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+                          x0="prior", **{**EVAL, "filter": "kf"})
 
 
 def _dmd_with_gain(tmp_path, paper):

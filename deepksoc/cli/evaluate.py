@@ -10,7 +10,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from deepksoc import design, evaluate, models, policies, schemas, systems
+from deepksoc import design, evaluate, filters, models, policies, schemas, systems
 from deepksoc.cli import _entry as entry
 from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
 from deepksoc.costs import weight_matrix
@@ -62,6 +62,7 @@ def build_policies(system, cfg) -> dict:
 def run(cfg: DictConfig, out_dir: str | Path | None = None):
     require_complete(cfg, "deepksoc.evaluate")
     system = systems.from_config(cfg.system)
+    filt = filters.resolve(cfg.filter, system)
     e = cfg.eval
     # checked here so that a bad weight is named by its key before any policy is built
     weight_matrix("eval.Q", plain(e.Q), system.state_dim)
@@ -70,19 +71,20 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
     (out_dir / "results.csv").unlink(missing_ok=True)
-    log.info("evaluate: system %s, policies %s, seeds %d..%d x %d steps, true x0 %s",
-             system.name, ", ".join(pols), e.seed, e.seed + e.n_seeds - 1, e.horizon, e.x0.value)
+    log.info("evaluate: system %s, %s, policies %s, seeds %d..%d x %d steps, true x0 %s, "
+             "posterior %s", system.name, filters.describe(filt), ", ".join(pols), e.seed,
+             e.seed + e.n_seeds - 1, e.horizon, e.x0.value, e.posterior.value)
     start = time.perf_counter()
     progress = entry.on_terminal() if e.progress is None else bool(e.progress)
     ev = evaluate.evaluate(
         system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
-        Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
-        progress=progress, **compile_kwargs(cfg))
+        filter=filt, progress=progress, **evaluate.run_settings(e), **compile_kwargs(cfg))
     log.info("closed loops done in %.1f s; diverged: %s", time.perf_counter() - start,
              {k: len(v) for k, v in ev.diverged.items()})
     threshold = getattr(system, "threshold", None)
     paths = evaluate.write_results(ev, out_dir, threshold=threshold,
-                                   title=f"{system.name}: {e.n_seeds} seeds x {e.horizon} steps")
+                                   title=f"{system.name}, {filters.describe(filt)}: {e.n_seeds} "
+                                         f"seeds x {e.horizon} steps")
     log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return ev, paths
 

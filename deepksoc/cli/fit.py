@@ -11,7 +11,7 @@ import hydra
 from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import models, schemas, systems
+from deepksoc import filters, models, schemas, systems
 from deepksoc.cli import _entry as entry
 from deepksoc.config import config_dir, container, instantiate, require_complete
 from deepksoc.errors import ConfigError, ModelFileError
@@ -62,17 +62,18 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     ds = datasets.load(cfg.data_path)
     systems.check_recorded(ds.meta.get("system"), system, f"dataset {cfg.data_path}",
                            allow=bool(cfg.allow_system_mismatch))
+    filt = ds.filter  # the model is of the dataset's CE dynamics: it remembers their filter
     settings = {k: v for k, v in container(cfg.model).items() if not k.startswith("_")}
     out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings))
     if out.exists() and not cfg.overwrite:
         _refuse_other_settings(out, settings, str(cfg.data_path))
     start = time.perf_counter()
     model = fit_model(ds.eta, ds.u)
-    log.info("fitted %s (%s) to %s: %d trajectories x %d steps, lifted dimension %d, %.2f s",
-             model.kind, model_tag(settings), cfg.data_path, ds.n_traj, ds.horizon,
-             model.lifted_dim, time.perf_counter() - start)
+    log.info("fitted %s (%s) to %s (%s): %d trajectories x %d steps, lifted dimension %d, %.2f s",
+             model.kind, model_tag(settings), cfg.data_path, filters.describe(filt), ds.n_traj,
+             ds.horizon, model.lifted_dim, time.perf_counter() - start)
     meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
-            "system": system.params(), "fit": settings}
+            "system": system.params(), "filter": filt.params(), "fit": settings}
     models.save_model(model, out, meta)
     log.info("wrote %s", out)
     return out, model

@@ -20,7 +20,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
 from deepksoc import data as datasets
-from deepksoc import design, info_state, models, schemas, systems
+from deepksoc import design, filters, info_state, models, schemas, systems
 from deepksoc.cli import _entry as entry
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.config import config_dir, container, instantiate, require_complete
@@ -42,13 +42,14 @@ def dataset_path(cfg: DictConfig) -> Path:
     if cfg.train.data_path:
         return Path(cfg.train.data_path)
     d = cfg.data
-    path = datasets.default_path(cfg.system.name, d)
+    path = datasets.default_path(cfg.system.name, d, filters.resolve(cfg.filter))
     if path.is_file():
         log.info("data: %s (the data group's dataset, generated before)", path)
         return path
     log.info("data: generating %s (data=%s: %d trajectories x %d steps, once; later runs "
              "reuse it)", path, d.name, d.n_traj, d.horizon)
-    sim_cfg = OmegaConf.create({"system": cfg.system, "data": d, "out": str(path), "compile": None})
+    sim_cfg = OmegaConf.create({"system": cfg.system, "filter": cfg.filter, "data": d,
+                                "out": str(path), "compile": None})
     simulate_cli.generate(sim_cfg)
     return path
 
@@ -65,14 +66,15 @@ def check_precision(cfg: DictConfig) -> str:
     return precision
 
 
-def build_module(cfg: DictConfig, system, dm: WindowDataModule):
+def build_module(cfg: DictConfig, system, filt, dm: WindowDataModule):
     """The KoopmanModule of ``cfg.model`` for this plant and these data's η statistics."""
     from deepksoc.models.lightning_module import KoopmanModule
 
     # _convert_: plain lists in the hyper-parameters, which the checkpoint stores (weights_only)
     module = instantiate(cfg.model, "model", _convert_="all", state_dim=system.state_dim,
                          input_dim=system.input_dim, eta_mean=dm.eta_mean.tolist(),
-                         eta_std=dm.eta_std.tolist(), system=system.params())
+                         eta_std=dm.eta_std.tolist(), system=system.params(),
+                         filter=filt.params())
     if not isinstance(module, KoopmanModule):
         raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
                           f"{cfg.model._target_} built a {type(module).__name__}")
@@ -115,7 +117,10 @@ def train(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
                           f"'{system.name}' needs {d}")
     systems.check_recorded(dm.meta.get("system"), system, f"dataset {path}",
                            allow=bool(cfg.allow_system_mismatch))
-    module = build_module(cfg, system, dm)
+    # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
+    filt = filters.resolve(cfg.filter, system)
+    filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
+    module = build_module(cfg, system, filt, dm)
     if precision not in DOUBLE_PRECISION:
         # Lightning itself converts the module for 64-true; 32-true and the mixed settings
         # expect float32 parameters. The saved model is read back in float64 for the design

@@ -10,6 +10,7 @@ demo:
   data_dir: data
   weighting: paper     # paper | reference (design/<weighting>.yaml)
   deep_epochs: 20      # 0 skips the deep Koopman model
+  filters: [ekf, ukf]  # the whole pipeline once per filter (conf/filter/*.yaml)
 hydra:
   run:
     dir: ${demo.out_dir}

@@ -2,6 +2,7 @@
 defaults:
   - evaluate_schema
   - system: paper
+  - filter: ekf
   - eval: default
   - _self_
 out_dir: null        # default: the Hydra run folder

@@ -3,6 +3,7 @@
 defaults:
   - train_schema
   - system: paper
+  - filter: ekf
   - data: many
   - model: deep
   - datamodule: windows

@@ -58,12 +58,22 @@ class Dataset:
     def horizon(self) -> int:
         return self.u.shape[1]
 
+    @property
+    def filter(self):
+        """The filter whose CE dynamics the dataset holds (its metadata's record)."""
+        from deepksoc import filters
+
+        return filters.from_record(self.meta.get("filter"))
+
     def summary(self) -> str:
         n = self.mean.shape[-1]
         tr = torch.diagonal(self.cov, dim1=-2, dim2=-1).sum(-1)
+        from deepksoc import filters
+
         sys_name = self.meta.get("system", {}).get("name", "?")
         lines = [
-            f"dataset: system={sys_name}  trajectories N={self.n_traj}  horizon T={self.horizon}  "
+            f"dataset: system={sys_name}  filter={filters.describe(self.filter)}  "
+            f"trajectories N={self.n_traj}  horizon T={self.horizon}  "
             f"state n={n}  eta d={self.eta.shape[-1]}  input m={self.u.shape[-1]}",
             f"  seed={self.meta.get('seed')}  format v{self.meta.get('format_version')}  "
             f"deepksoc {self.meta.get('deepksoc_version')}",

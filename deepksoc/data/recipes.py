@@ -14,23 +14,28 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import simulate
+from deepksoc import filters, simulate
 from deepksoc.config import instantiate
 from deepksoc.errors import ConfigError, DatasetError
 
 
-def default_path(system_name: str, data_cfg) -> Path:
+def default_path(system_name: str, data_cfg, filt) -> Path:
     """Where a data config's dataset is written when no ``out`` is given (and where
-    ``python -m deepksoc.train`` looks for it): ``data/<system>_<data>_N<n>_T<T>_seed<s>.npz``."""
+    ``python -m deepksoc.train`` looks for it): ``data/<system>_<data>_N<n>_T<T>_seed<s>.npz``
+    for the eKF's data, ``…_seed<s>_<filter>.npz`` for another filter's (its settings, when not
+    the configured defaults, are in the metadata, and a step reading the file checks them)."""
     d = data_cfg
-    return Path("data") / f"{system_name}_{d['name']}_N{d['n_traj']}_T{d['horizon']}_seed{d['seed']}.npz"
+    suffix = "" if filt.name == "ekf" else f"_{filt.name}"
+    return Path("data") / (f"{system_name}_{d['name']}_N{d['n_traj']}_T{d['horizon']}"
+                           f"_seed{d['seed']}{suffix}.npz")
 
 
-def generate(system, data_cfg: DictConfig | dict, *, compile: simulate.CompileMode = "auto",
+def generate(system, data_cfg: DictConfig | dict, *, filter, compile: simulate.CompileMode = "auto",
              seed: int | None = None, n_traj: int | None = None, horizon: int | None = None,
              input_scale: float = 1.0) -> simulate.Rollout:
-    """Run the recipe of a data config: its recipe, signals and initial conditions built by
-    ``_target_``, drawn from ``torch.Generator().manual_seed(seed)``.
+    """Run the recipe of a data config under ``filter`` (a :mod:`deepksoc.filters` filter or
+    its name): its recipe, signals and initial conditions built by ``_target_``, drawn from
+    ``torch.Generator().manual_seed(seed)``.
 
     ``seed``, ``n_traj`` and ``horizon`` default to the config's; ``input_scale`` multiplies
     the input signal (0: the autonomous CE dynamics from the same starts).
@@ -50,12 +55,13 @@ def generate(system, data_cfg: DictConfig | dict, *, compile: simulate.CompileMo
                   initial_mean=instantiate(d.initial_mean, "data.initial_mean"),
                   initial_cov=instantiate(d.initial_cov, "data.initial_cov"),
                   generator=torch.Generator().manual_seed(seed),
-                  compile=compile)
+                  filter=filters.resolve(filter, system), compile=compile)
 
 
 def regenerate(meta: dict[str, Any], system, *, n_traj: int, horizon: int, seed_offset: int = 1,
                input_scale: float = 1.0) -> simulate.Rollout:
-    """Fresh trajectories of a dataset's recipe: its recorded data config, seed + ``seed_offset``.
+    """Fresh trajectories of a dataset's recipe: its recorded data config and filter, seed +
+    ``seed_offset``.
 
     Args:
         meta: a dataset's metadata (``Dataset.meta``); ``meta['data']`` is its data config.
@@ -67,5 +73,6 @@ def regenerate(meta: dict[str, Any], system, *, n_traj: int, horizon: int, seed_
     if not isinstance(d, dict) or "recipe" not in d:
         raise DatasetError("dataset metadata records no data recipe (written by an older deepksoc?); "
                            "regenerate the dataset with python -m deepksoc.simulate")
-    return generate(system, d, seed=int(d["seed"]) + seed_offset, n_traj=n_traj, horizon=horizon,
+    return generate(system, d, filter=filters.from_record(meta.get("filter")),
+                    seed=int(d["seed"]) + seed_offset, n_traj=n_traj, horizon=horizon,
                     input_scale=input_scale)

@@ -9,7 +9,7 @@ bootstrap intervals, paired per-seed comparisons, results.csv, summary.md and Fi
 """
 
 from deepksoc.evaluate.metrics import METRICS, design_objective, run_metrics
-from deepksoc.evaluate.monte_carlo import Evaluation, evaluate
+from deepksoc.evaluate.monte_carlo import Evaluation, Posterior, evaluate, run_settings
 from deepksoc.evaluate.report import (
     COLUMNS,
     bootstrap_median,
@@ -24,6 +24,6 @@ from deepksoc.evaluate.report import (
     write_results,
 )
 
-__all__ = ["evaluate", "Evaluation", "run_metrics", "design_objective", "METRICS", "COLUMNS",
+__all__ = ["evaluate", "Evaluation", "Posterior", "run_settings", "run_metrics", "design_objective", "METRICS", "COLUMNS",
            "bootstrap_median", "chi2_band", "consistency_table", "paired", "paired_text",
            "summary_table", "write_results", "figures", "figure3", "figure4"]

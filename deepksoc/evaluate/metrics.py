@@ -17,10 +17,16 @@ terminal term /N):
                                informative region (paper: Σx ≥ 3); NaN if it has none
     nees                       (1/N) Σ e_kᵀ Σ_{k|k-1}⁻¹ e_k, e_k = x_{k|k-1} − x_k: n for a
                                consistent filter (normalised estimation error squared)
-    nis                        (1/N) Σ ν_kᵀ S_k⁻¹ ν_k, ν_k = y_k − ŷ_k, S_k the eKF's innovation
-                               covariance H Σ Hᵀ + Σv: p for a consistent filter
+    nis                        (1/N) Σ ν_kᵀ S_k⁻¹ ν_k, ν_k = y_k − ŷ_k, with ŷ_k and S_k the
+                               running filter's predicted measurement and innovation covariance
+                               (eKF: h(x̂), H Σ Hᵀ + Σv; UKF: sigma-point moments): p for a
+                               consistent filter
     error_to_trace             (Σ ‖e_k‖²) / (Σ tr Σ_{k|k-1}): 1 when the filter's own
                                uncertainty matches its error, < 1 over-cautious, > 1 overconfident
+    posterior_error            (1/N) Σ ‖x̄_k − x_k‖², x̄_k the mean of a bootstrap particle filter
+                               on the same measurements (≈ the Bayes predictive posterior,
+                               ``eval.posterior=pf``); NaN when no posterior is run
+    posterior_trace            (1/N) Σ tr of the particles' covariance; NaN likewise
 
 x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's weights (``eval.Q``,
 ``eval.R``), Q_d, R_d the design's. A diverged run gets NaN in every metric.
@@ -31,7 +37,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from deepksoc import ekf, simulate
+from deepksoc import simulate
 from deepksoc.costs import Weighting, weight_matrix
 
 METRICS = (
@@ -47,6 +53,8 @@ METRICS = (
     "nees",
     "nis",
     "error_to_trace",
+    "posterior_error",
+    "posterior_trace",
 )
 
 
@@ -64,7 +72,7 @@ def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
 
 
 def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
-    """Per-seed NEES, NIS and error-to-trace (module docstring) of the run's eKF."""
+    """Per-seed NEES, NIS and error-to-trace (module docstring) of the run's filter."""
     x, u, y = run.x, run.u, run.y
     B, N = u.shape[:2]
     n, m = system.state_dim, system.input_dim
@@ -72,8 +80,8 @@ def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
     e = mean - x[:, :N]
     ok = torch.isfinite(e).all(-1) & torch.isfinite(y).all(-1)  # (B, N): diverged steps out
     e, y_ok = torch.nan_to_num(e), torch.nan_to_num(y)
-    y_hat, S = ekf.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
-                              torch.nan_to_num(u).reshape(-1, m))
+    y_hat, S = run.filter.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
+                                     torch.nan_to_num(u).reshape(-1, m))
     nis = _mahalanobis(y_ok - y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:]))
     nees = _mahalanobis(e, cov)
     err = (e * e).sum(-1)
@@ -106,8 +114,12 @@ def design_objective(system, run: simulate.ClosedLoop, objective) -> tuple[Tenso
 
 
 def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
-                objective=None) -> dict[str, Tensor]:
-    """Per-seed metrics (B,) of a closed-loop run (module docstring); NaN for diverged seeds."""
+                objective=None, posterior=None) -> dict[str, Tensor]:
+    """Per-seed metrics (B,) of a closed-loop run (module docstring); NaN for diverged seeds.
+
+    ``posterior``: the (mean (B, N, n), cov (B, N, n, n)) of a posterior yardstick run on the
+    same measurements (:func:`deepksoc.pf.bootstrap`), or None.
+    """
     x, u = run.x, run.u
     N = u.shape[1]
     n = system.state_dim
@@ -129,6 +141,12 @@ def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
         "trace_cov": torch.diagonal(cov[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1),
     }
     out.update(consistency(system, run))
+    if posterior is None:
+        out["posterior_error"] = out["posterior_trace"] = torch.full_like(err[:, 0], float("nan"))
+    else:
+        pm, pc = posterior
+        out["posterior_error"] = ((pm[:, :N] - x[:, :N]) ** 2).sum(-1).mean(1)
+        out["posterior_trace"] = torch.diagonal(pc[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1)
     region = system.informative(x[:, :N].reshape(-1, n))
     if region is None:
         out["frac_observable"] = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)

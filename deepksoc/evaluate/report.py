@@ -16,7 +16,7 @@ from deepksoc._atomic import atomic_write
 from deepksoc.evaluate.metrics import METRICS
 from deepksoc.evaluate.monte_carlo import Evaluation
 
-COLUMNS = ("policy", "seed") + METRICS
+COLUMNS = ("policy", "filter", "seed") + METRICS
 CONFIDENCE = 0.95
 
 

@@ -134,13 +134,22 @@ def load_checkpoint(path: str | os.PathLike):
     except (RuntimeError, TypeError, KeyError) as exc:
         raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
     model = module.model.eval()
-    model.meta = {"checkpoint": str(path), "system": hp.get("system")}
+    model.meta = {"checkpoint": str(path), "system": hp.get("system"), "filter": hp.get("filter")}
     return model
 
 
 def recorded_system(model) -> dict | None:
     """The system a loaded model was made for (``System.params()`` of its data), if recorded."""
     return (getattr(model, "meta", None) or {}).get("system")
+
+
+def recorded_filter(model):
+    """The filter of a loaded model's data (:func:`deepksoc.filters.from_record`); None for a
+    model that records none (fitted in memory, or a file older than the filter records)."""
+    from deepksoc import filters
+
+    record = (getattr(model, "meta", None) or {}).get("filter")
+    return None if record is None else filters.from_record(record)
 
 
 def gain_path_for(model_path: str | os.PathLike) -> Path:

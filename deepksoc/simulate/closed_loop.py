@@ -24,7 +24,7 @@ class ClosedLoop:
     x (B, T+1, n) true state; eta (B, T+1, d) from (x_{k|k-1}, Σ_{k|k-1});
     mean_filt (B, T, n) x_{k|k}; u (B, T, m); y (B, T, p) the measurements the filter
     received; diverged (B,) first step at which the filter or plant became non-finite /
-    non-PD, -1 where it never did.
+    non-PD, -1 where it never did; filter the filter that ran.
     """
 
     x: Tensor
@@ -33,6 +33,7 @@ class ClosedLoop:
     u: Tensor
     y: Tensor
     diverged: Tensor
+    filter: filters.Filter
 
     @property
     def mean(self) -> Tensor:
@@ -131,7 +132,7 @@ def closed_loop(
         y[b, s - 1 :] = float("nan")
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
-        u=u_all.permute(2, 0, 1), y=y, diverged=diverged,
+        u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
     )
 
 

@@ -8,7 +8,7 @@ the data config's ``recipe`` key, recorded in the dataset's metadata).
   the input signal added as exploration.
 
 A recipe is called as ``recipe(system, n_traj=, horizon=, input_signal=, initial_mean=,
-initial_cov=, generator=, compile=)`` and returns a :class:`~deepksoc.simulate.ce.Rollout`.
+initial_cov=, generator=, filter=, compile=)`` and returns a :class:`~deepksoc.simulate.ce.Rollout`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import os
 
 import torch
 
-from deepksoc import info_state
+from deepksoc import filters, info_state
 from deepksoc.errors import ConfigError, FilterDivergenceError
 from deepksoc.simulate.ce import Rollout, check_counts, rollout, rollout_policy, sample_ce_inputs
 from deepksoc.simulate.closed_loop import closed_loop
@@ -28,24 +28,25 @@ class RandomInputs:
     """N CE trajectories from (x0, Σ0) ~ (initial_mean, initial_cov) under u ~ input_signal."""
 
     def __call__(self, system, *, n_traj, horizon, input_signal, initial_mean, initial_cov,
-                 generator, compile) -> Rollout:
+                 generator, filter, compile) -> Rollout:
         mean0, cov0, u = sample_ce_inputs(system, n_traj, horizon, input_signal=input_signal,
                                           initial_mean=initial_mean, initial_cov=initial_cov,
                                           generator=generator)
-        return rollout(system, mean0, cov0, u, compile=compile)
+        return rollout(system, mean0, cov0, u, filter=filter, compile=compile)
 
 
 class ClosedLoopStates:
     """CE continuations from the states of measured-mode closed loops.
 
-    ``n_traj / starts`` closed loops run the real plant and the real eKF under ``policy``, the
+    ``n_traj / starts`` closed loops run the real plant and the real filter under ``policy``, the
     true x0 drawn from ``initial_mean``, the filter's prior (system mean, Σ0 from
     ``initial_cov``). At steps ``first, first + every, ...`` (``starts`` of them) each loop's
     η starts a CE trajectory of ``horizon`` steps under u = policy(η) + input_signal.
 
     Args:
         policy: a policy ``(mean, cov) -> u``, or the path of a model / gain file for
-            :func:`deepksoc.policies.load` (its recorded system must be the simulated one).
+            :func:`deepksoc.policies.load` (its recorded system must be the simulated one, its
+            filter the dataset's).
         first, every, starts: where in each closed loop the CE trajectories start.
         allow_system_mismatch: use a model file recorded for another system (with a warning).
     """
@@ -58,25 +59,28 @@ class ClosedLoopStates:
         self.policy, self.first, self.every, self.starts = policy, first, every, starts
         self.allow_system_mismatch = bool(allow_system_mismatch)
 
-    def _policy(self, system):
+    def _policy(self, system, filt):
         if isinstance(self.policy, (str, os.PathLike)):
             # policies sit downstream of the simulator: a recipe that names its policy by file
             # is the one place the simulator reads one
             from deepksoc import policies
 
-            return policies.load(self.policy, system=system,
-                                 allow_system_mismatch=self.allow_system_mismatch)
+            policy = policies.load(self.policy, system=system,
+                                   allow_system_mismatch=self.allow_system_mismatch)
+            filters.check_recorded(policy.filter, filt, f"data.recipe.policy {self.policy}")
+            return policy
         if not callable(self.policy):
             raise ConfigError(f"data.recipe.policy: a policy or a model file, got {self.policy!r}")
         return self.policy
 
     def __call__(self, system, *, n_traj, horizon, input_signal, initial_mean, initial_cov,
-                 generator, compile) -> Rollout:
+                 generator, filter, compile) -> Rollout:
         check_counts(n_traj=n_traj, horizon=horizon)
+        filt = filters.resolve(filter, system)
         if n_traj % self.starts:
             raise ConfigError(f"data.n_traj={n_traj} is not a multiple of data.recipe.starts="
                               f"{self.starts} (each closed loop gives that many trajectories)")
-        policy = self._policy(system)
+        policy = self._policy(system, filt)
         loops, n, dtype = n_traj // self.starts, system.state_dim, system.dtype
         if hasattr(initial_cov, "bind"):
             initial_cov.bind(system)
@@ -87,7 +91,7 @@ class ClosedLoopStates:
                              x0_mean=torch.zeros(n, dtype=dtype), x0_cov=torch.zeros(n, n, dtype=dtype))
         noise.x0 = x0
         run = closed_loop(system, policy, noise, mean0=system.initial_mean.expand(loops, n),
-                          cov0=cov0, compile=compile)
+                          cov0=cov0, filter=filt, compile=compile)
         bad = (run.diverged >= 0).nonzero().flatten().tolist()
         if bad:
             raise FilterDivergenceError(
@@ -96,7 +100,7 @@ class ClosedLoopStates:
         mean, cov = info_state.decode(torch.cat([run.eta[:, k] for k in at]))
         exploration = input_signal.sample(n_traj, horizon, system.input_dim, generator, dtype)
         return rollout_policy(system, policy, mean, cov, horizon, exploration=exploration,
-                              compile=compile)
+                              filter=filt, compile=compile)
 
 
 class ScaledInput:

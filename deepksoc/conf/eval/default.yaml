@@ -10,3 +10,6 @@ model: null          # lifted model file (gain beside it) -> the policy "soc_lqr
 models: {}           # more SOC-LQR policies: +eval.models.NAME=PATH
 uncertainty_weight: null   # set: redesign the SOC-LQR policies with this w (tuning sweeps)
 progress: null       # progress bars; null: on a terminal only
+allow_filter_mismatch: false   # run models made with another filter than `filter` (warns)
+posterior: none      # pf: a bootstrap particle filter on the same measurements (posterior_error, posterior_trace)
+particles: 2000      # particles per seed of eval.posterior=pf

@@ -1,0 +1,106 @@
+"""A bootstrap particle filter: the posterior yardstick beside the policy's filter.
+
+Given a closed loop's inputs u_k and measurements y_k, M particles per seed approximate the
+predictive posterior p(x_k | y_0 … y_{k−1}), the density whose mean and covariance the eKF's
+and UKF's (x_{k|k−1}, Σ_{k|k−1}) approximate. Per step: the particles' mean and covariance are
+recorded; each particle is weighted by N(y_k; h(X, u_k), Σv); systematic resampling (one
+uniform per seed and step) draws M equally weighted particles; each is moved by
+f(X, u_k) + w, w ~ N(0, Σw). All seeds × particles step as one batch.
+
+The model is the Gaussian one of :class:`~deepksoc.systems.base.System`; closed loops drawn
+with ``eval.truncation`` have truncated noise the particle filter does not know of (a small
+bias at the usual bounds). With M particles the Monte Carlo error of the mean is O(1/√M).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks
+from deepksoc.errors import ConfigError
+from deepksoc.systems.base import System
+
+# The particle filter's draws are a stream of their own: seeding it like the plant noise
+# (``manual_seed(seed)``) would reuse the very numbers the closed loop drew.
+STREAM = 0x5EED_0F_9F
+# Process-noise draws are made this many steps at a time per seed (memory ~ B·M·n·8 bytes each).
+_BLOCK_BYTES = 64 * 2**20
+
+
+def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
+    """Indices (B, M) of systematic resampling: weights (B, M) normalised, offsets (B,) in [0, 1).
+
+    Particle j is kept as many times as the grid (i + offset)/M falls into its slice of the
+    cumulative weights: every particle with weight ≥ 1/M survives; the variance is the lowest
+    of the common schemes (Douc, Cappé & Moulines 2005).
+    """
+    B, M = weights.shape
+    cum = torch.cumsum(weights, -1)
+    cum[:, -1] = 1.0  # rounding must not leave the last grid point beyond the end
+    grid = (torch.arange(M, dtype=weights.dtype) + offsets[:, None]) / M
+    return torch.searchsorted(cum, grid).clamp_max(M - 1)
+
+
+def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
+              mean0: Tensor | None = None, cov0: Tensor | None = None,
+              progress: bool = False) -> tuple[Tensor, Tensor]:
+    """The particle filter's predictive moments along recorded inputs and measurements.
+
+    Args:
+        u: inputs (B, N, m); y: measurements (B, N, p). Steps where a seed's y or u is not
+            finite (a diverged closed loop) leave its particles unweighted.
+        particles: M per seed.
+        seeds: B integers: seed s draws from ``torch.Generator().manual_seed(s ^ STREAM)``, so a
+            seed's numbers do not depend on the other seeds.
+        mean0, cov0: the prior of x_0, (B, n) and (B, n, n); the system's by default.
+    Returns:
+        mean (B, N, n) and cov (B, N, n, n) of p(x_k | y_0 … y_{k−1}), k = 0 … N−1.
+    """
+    if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
+        raise ConfigError(f"eval.particles must be an integer >= 2, got {particles!r}")
+    n, m, p, dtype = system.state_dim, system.input_dim, system.output_dim, system.dtype
+    checks.shape("u", u, (None, None, m))
+    B, N = u.shape[:2]
+    checks.shape("y", y, (B, N, p))
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != B:
+        raise ConfigError(f"pf: {len(seeds)} seeds for {B} trajectories")
+    M = particles
+    mean0 = system.initial_mean.expand(B, n) if mean0 is None else mean0
+    cov0 = system.initial_cov.expand(B, n, n) if cov0 is None else cov0
+    gens = [torch.Generator().manual_seed(s ^ STREAM) for s in seeds]
+    lw, lv = (torch.linalg.cholesky(c) for c in (system.process_cov, system.measurement_cov))
+    z0 = torch.stack([torch.randn(M, n, generator=g, dtype=dtype) for g in gens])
+    X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
+    block = max(1, _BLOCK_BYTES // (B * M * n * 8))
+    means = torch.empty(B, N, n, dtype=dtype)
+    covs = torch.empty(B, N, n, n, dtype=dtype)
+    steps = range(N)
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc="particle filter", unit="step", leave=False)
+    for k in steps:
+        if k % block == 0:
+            todo = min(block, N - k)
+            w_draws = torch.stack([torch.randn(todo, M, n, generator=g, dtype=dtype) for g in gens])
+            offsets = torch.stack([torch.rand(todo, generator=g, dtype=dtype) for g in gens])
+        mu = X.mean(1)
+        d = X - mu[:, None]
+        means[:, k] = mu
+        covs[:, k] = d.transpose(-1, -2) @ d / (M - 1)
+        uk, yk = u[:, k], y[:, k]
+        ok = torch.isfinite(uk).all(-1) & torch.isfinite(yk).all(-1)
+        uk, yk = torch.nan_to_num(uk), torch.nan_to_num(yk)
+        u_rep = uk[:, None].expand(B, M, m).reshape(B * M, m)
+        pred = system.h(X.reshape(B * M, n), u_rep).reshape(B, M, p)
+        r = torch.linalg.solve_triangular(lv, (yk[:, None] - pred).reshape(-1, p).T,
+                                          upper=False).T.reshape(B, M, p)
+        logw = -0.5 * (r * r).sum(-1)
+        logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
+        weights = torch.softmax(logw, -1)
+        idx = systematic_resample(weights, offsets[:, k % block])
+        X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
+        X = system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n) + w_draws[:, k % block] @ lw.T
+    return means, covs
