@@ -83,7 +83,11 @@ class UKF:
 
     def check(self, system: System) -> None:
         """Refuse parameters that give no sigma-point set for this system's state size."""
-        self.weights(system.state_dim)
+        try:
+            self.weights(system.state_dim)
+        except ConfigError as exc:
+            raise ConfigError(f"filter (conf/filter/ukf.yaml, system '{system.name}'): "
+                              f"{exc}") from None
 
 
 Filter = EKF | UKF

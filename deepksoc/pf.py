@@ -14,6 +14,7 @@ bias at the usual bounds). With M particles the Monte Carlo error of the mean is
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -51,8 +52,10 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         u: inputs (B, N, m); y: measurements (B, N, p). Steps where a seed's y or u is not
             finite (a diverged closed loop) leave its particles unweighted.
         particles: M per seed.
-        seeds: B integers: seed s draws from ``torch.Generator().manual_seed(s ^ STREAM)``, so a
-            seed's numbers do not depend on the other seeds.
+        seeds: B integers: seed s draws from ``numpy.random.default_rng(s ^ STREAM)`` (numpy's
+            ziggurat normals: the particles' noise is most of the particle filter's time, and
+            torch's generator is several times slower), so a seed's numbers do not depend on the
+            other seeds.
         mean0, cov0: the prior of x_0, (B, n) and (B, n, n); the system's by default.
     Returns:
         mean (B, N, n) and cov (B, N, n, n) of p(x_k | y_0 … y_{k−1}), k = 0 … N−1.
@@ -69,9 +72,14 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
     M = particles
     mean0 = system.initial_mean.expand(B, n) if mean0 is None else mean0
     cov0 = system.initial_cov.expand(B, n, n) if cov0 is None else cov0
-    gens = [torch.Generator().manual_seed(s ^ STREAM) for s in seeds]
+    gens = [np.random.default_rng(s ^ STREAM) for s in seeds]
+
+    def draw(shape, uniform=False):
+        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in gens]
+        return torch.from_numpy(np.stack(per_seed)).to(dtype)
+
     lw, lv = (torch.linalg.cholesky(c) for c in (system.process_cov, system.measurement_cov))
-    z0 = torch.stack([torch.randn(M, n, generator=g, dtype=dtype) for g in gens])
+    z0 = draw((M, n))
     X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
     block = max(1, _BLOCK_BYTES // (B * M * n * 8))
     means = torch.empty(B, N, n, dtype=dtype)
@@ -84,8 +92,8 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
     for k in steps:
         if k % block == 0:
             todo = min(block, N - k)
-            w_draws = torch.stack([torch.randn(todo, M, n, generator=g, dtype=dtype) for g in gens])
-            offsets = torch.stack([torch.rand(todo, generator=g, dtype=dtype) for g in gens])
+            w_draws = draw((todo, M, n))
+            offsets = draw((todo,), uniform=True)
         mu = X.mean(1)
         d = X - mu[:, None]
         means[:, k] = mu

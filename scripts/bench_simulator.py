@@ -1,13 +1,14 @@
-"""Throughput of the batched eKF simulator on the paper's plant (float64).
+"""Throughput of the batched filter simulator on the paper's plant (float64), eKF and UKF.
 
-Prints trajectory-steps per second of
+Prints, per filter, trajectory-steps per second of
   * CE-mode rollouts including η (the dataset path), fused with torch.compile and eager,
-  * measured-mode closed loop (plant + noise + eKF on real y + a linear policy),
-beside a per-trajectory numpy loop that steps one filter at a time (the way the
+  * measured-mode closed loop (plant + noise + filter on real y + a linear policy),
+beside a per-trajectory numpy loop that steps one eKF at a time (the way the
 authors' code and filterpy work), with the ratio. Compilation is done once per
-batch size before timing and reported separately.
+batch size before timing and reported separately. ``--targets`` times only the issue's
+target row (B = 10⁵, T = 20, end to end, fresh buffers) for both filters.
 
-    python scripts/bench_simulator.py [--quick] [--repeats 3]
+    python scripts/bench_simulator.py [--quick] [--repeats 3] [--filters ekf ukf] [--targets]
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ def main() -> None:
     ap.add_argument("--no-eager", action="store_true", help="skip the eager columns")
     ap.add_argument("--sizes", nargs="*", default=None, metavar="BxT",
                     help="rows to run, e.g. 100000x100 (default: the full table)")
+    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
+    ap.add_argument("--targets", action="store_true",
+                    help="only the CE rollout at B = 1e5, T = 20 (fresh buffers), per filter")
     args = ap.parse_args()
     torch.manual_seed(0)
     system = systems.make("paper")
@@ -76,46 +80,54 @@ def main() -> None:
     ref = numpy_loop_rate(system, 5000)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system")
     print(f"per-trajectory numpy loop: {ref:.3g} trajectory-steps/s\n")
-    header = ("| batch | T | CE fused | × numpy loop | CE fused, reused buffer (out=) | × numpy loop "
-              "| CE eager | closed loop fused | closed loop + noise draw | compile (s) |")
+    if args.targets:
+        sizes = [(100_000, 20)]
+    header = ("| filter | batch | T | CE fused | × numpy loop | CE fused, reused buffer (out=) "
+              "| × numpy loop | CE eager | closed loop fused | closed loop + noise draw | compile (s) |")
     print(header)
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
 
     def policy(mean, cov):
         return -(mean @ K.T)
 
-    for B, T in sizes:
+    for filt, (B, T) in ((f, size) for f in args.filters for size in sizes):
         g = torch.Generator().manual_seed(0)
         mean0, cov0, u = simulate.sample_ce_inputs(
             system, B, T, input_signal=simulate.GaussianInput(std=0.2, mean=0.0),
             initial_mean=simulate.GaussianMean(std=1.0, mean=0.0),
             initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0), generator=g,
         )
+        run = dict(filter=filt, compile=True)
         start = time.perf_counter()
-        simulate.rollout(system, mean0, cov0, u[:, :1], compile=True)
+        simulate.rollout(system, mean0, cov0, u[:, :1], **run)
         noise1 = simulate.sample_noise(system, B, 1, g)
-        simulate.closed_loop(system, policy, noise1, compile=True)
+        simulate.closed_loop(system, policy, noise1, **run)
         compile_s = time.perf_counter() - start
-        t_fused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=True), args.repeats)
+        t_fused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, **run), args.repeats)
         buf = torch.empty(T + 1, 9, B, dtype=torch.float64)
-        t_reused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=True, out=buf),
+        t_reused = best_of(lambda: simulate.rollout(system, mean0, cov0, u, out=buf, **run),
                            args.repeats + 1)
+        rate, rate_r = B * T / t_fused, B * T / t_reused
+        if args.targets:
+            print(f"| {filt} | {B:,} | {T} | {rate:.3g} | {rate / ref:,.0f}× | {rate_r:.3g} "
+                  f"| {rate_r / ref:,.0f}× | – | – | – | {compile_s:.1f} |", flush=True)
+            continue
         if args.no_eager or B * T > 2_000_000 and B == 1:
             eager = "–"
         else:
-            t_eager = best_of(lambda: simulate.rollout(system, mean0, cov0, u, compile=False), 1)
+            t_eager = best_of(lambda: simulate.rollout(system, mean0, cov0, u, filter=filt,
+                                                       compile=False), 1)
             eager = f"{B * T / t_eager:.3g}"
         noise = simulate.sample_noise(system, B, T, g)
-        t_cl = best_of(lambda: simulate.closed_loop(system, policy, noise, compile=True), args.repeats)
+        t_cl = best_of(lambda: simulate.closed_loop(system, policy, noise, **run), args.repeats)
 
         def with_noise():
-            simulate.closed_loop(system, policy, simulate.sample_noise(system, B, T, g), compile=True)
+            simulate.closed_loop(system, policy, simulate.sample_noise(system, B, T, g), **run)
 
         t_cln = best_of(with_noise, 1)
-        rate, rate_r = B * T / t_fused, B * T / t_reused
-        print(f"| {B:,} | {T} | {rate:.3g} | {rate / ref:,.0f}× | {rate_r:.3g} | {rate_r / ref:,.0f}× "
-              f"| {eager} | {B * T / t_cl:.3g} "
+        print(f"| {filt} | {B:,} | {T} | {rate:.3g} | {rate / ref:,.0f}× | {rate_r:.3g} "
+              f"| {rate_r / ref:,.0f}× | {eager} | {B * T / t_cl:.3g} "
               f"| {B * T / t_cln:.3g} | {compile_s:.1f} |", flush=True)
 
 

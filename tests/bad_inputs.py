@@ -32,6 +32,7 @@ from deepksoc.errors import (
     DatasetError,
     DesignError,
     FilterDivergenceError,
+    FilterMismatchError,
     ModelFileError,
     NonFiniteError,
     ShapeError,
@@ -74,6 +75,17 @@ class Workspace:
         simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
                                                    "compile=false", f"out={path}"]))
         return path
+
+    @cached_property
+    def ukf_dataset(self) -> Path:
+        path = self.path("paper-ukf.npz")
+        simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
+                                                   "filter=ukf", "compile=false", f"out={path}"]))
+        return path
+
+    @cached_property
+    def ukf_dmd(self) -> Path:
+        return self._model_with_gain(self.ukf_dataset, "ukf-dmd.pt", "paper")
 
     @cached_property
     def linear_dataset(self) -> Path:
@@ -614,6 +626,33 @@ CASES += [
     Case("ukf.step", "cov not positive definite (one trajectory)", CovarianceError,
          r"cov\[1\].*positive definite",
          lambda ws: ukf.step(ws.paper, _batch()[0], _not_pd(_batch()[1]), _batch()[2])),
+    # filters (issue 12) ----------------------------------------------------------------
+    Case("simulate", "unknown filter", ConfigError, r"(?s)Could not find 'filter/kf'.*ekf.*ukf",
+         lambda ws: _simulate(ws, "filter=kf")),
+    Case("simulate", "UKF alpha not positive", ConfigError, r"filter \(conf/filter/ukf.yaml.*alpha must be > 0",
+         lambda ws: _simulate(ws, "filter=ukf", "filter.alpha=0")),
+    Case("simulate", "UKF parameters with a negative centre covariance weight", ConfigError,
+         r"filter \(conf/filter/ukf.yaml.*Wc_0 = .* < 0.*raise beta",
+         lambda ws: _simulate(ws, "filter=ukf", "filter.alpha=0.1", "filter.beta=0")),
+    Case("simulate", "UKF parameter not a number", ConfigError, r"filter.beta must be a finite number",
+         lambda ws: _simulate(ws, "filter=ukf", "filter.beta=.nan")),
+    Case("evaluate", "model of another filter's data", FilterMismatchError,
+         r"model .*ukf-dmd.pt\) was made with the UKF.*configured filter is the eKF.*"
+         r"filter=ukf.*eval.allow_filter_mismatch=true",
+         lambda ws: _evaluate(ws, f"eval.model={ws.ukf_dmd}")),
+    Case("train", "dataset of another filter", FilterMismatchError,
+         r"dataset .*paper-ukf.npz was made with the UKF.*configured filter is the eKF.*filter=ukf",
+         lambda ws: train_cli.train(compose("train", [f"train.data_path={ws.ukf_dataset}", "trainer=debug",
+                                                      "model.horizon=3"]), run_dir=ws.path("train"))),
+    Case("simulate", "closed-loop recipe: policy model of another filter", FilterMismatchError,
+         r"data.recipe.policy .* was made with the eKF.*configured filter is the UKF",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", "filter=ukf",
+                              "data.n_traj=2", "data.recipe.starts=2")),
+    Case("evaluate", "posterior not none or pf", ConfigError, r"(?s)'kalman'.*eval.posterior",
+         lambda ws: _evaluate(ws, "eval.posterior=kalman")),
+    Case("evaluate", "particle filter with fewer than 2 particles", ConfigError,
+         r"eval.particles must be an integer >= 2",
+         lambda ws: _evaluate(ws, "eval.posterior=pf", "eval.particles=1")),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",

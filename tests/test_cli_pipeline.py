@@ -100,9 +100,18 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
                             f"demo.out_dir={tmp_path / 'out'}", "demo.n_seeds=2", "demo.horizon=20",
                             "demo.deep_epochs=1"))
     text = capsys.readouterr().out
-    assert "soc_lqr" in text and "ce_lqr" in text and "full_information" in text
-    assert "soc_lqr_deep" in text
-    assert out["paths"]["results"].is_file()
+    for filt in ("eKF", "UKF"):
+        for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "full_information"):
+            assert f"| {policy} ({filt}) |" in text
+    for filt in ("ekf", "ukf"):
+        assert out["paths"][filt]["results"].is_file()
+        assert {r["filter"] for r in out["evaluations"][filt].rows} == {filt}
+    # each filter's models were made from the CE data of that filter
+    from deepksoc import filters, models
+
+    ukf_models = list((tmp_path / "data" / "models").glob("*_ukf.pt"))
+    assert len(ukf_models) == 1
+    assert models.recorded_filter(models.load_model(ukf_models[0])) == filters.resolve("ukf")
 
 
 def test_demo_refuses_unknown_options():
@@ -114,6 +123,8 @@ def test_demo_refuses_unknown_options():
         compose("demo", ["demo.n_seeds=many"])
     with pytest.raises(ConfigError, match="demo.weighting"):
         compose("demo", ["demo.weighting=papr"])
+    with pytest.raises(ConfigError, match="demo.filters"):
+        demo.run(compose("demo", ["demo.filters=[]"]))
 
 
 def test_evaluate_can_redesign_with_another_uncertainty_weight(tmp_path, model_path):

@@ -4,7 +4,7 @@ import torch
 from conftest import random_linear
 from kalman_reference import kalman_predictor
 
-from deepksoc import ekf, simulate
+from deepksoc import ekf, filters, simulate
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
 from deepksoc.systems import LinearSystem
 
@@ -22,15 +22,19 @@ def _ce_inputs(system, n, T, seed=0):
 COMPILE = [False, pytest.param(True, marks=pytest.mark.slow)]
 
 
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
 @pytest.mark.parametrize("compile", COMPILE)
-def test_batched_rollout_equals_single_trajectory_steps(paper, compile):
+def test_batched_rollout_equals_single_trajectory_steps(paper, compile, filt):
+    """The fused (compile=True: the unrolled kernel) and eager rollouts of either filter are its
+    checked step, one trajectory at a time."""
     mean0, cov0, u = _ce_inputs(paper, 6, 15)
-    batched = simulate.rollout(paper, mean0, cov0, u, compile=compile)
+    batched = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=compile)
     assert batched.eta.shape == (6, 16, 9)
+    step = filters.resolve(filt).step
     for b in range(6):
         mean, cov = mean0[b : b + 1], cov0[b : b + 1]
         for k in range(15):
-            mean, cov = ekf.step(paper, mean, cov, u[b : b + 1, k])
+            mean, cov = step(paper, mean, cov, u[b : b + 1, k])
             torch.testing.assert_close(batched.mean[b, k + 1], mean[0], rtol=1e-11, atol=1e-12)
             torch.testing.assert_close(batched.cov[b, k + 1], cov[0], rtol=1e-10, atol=1e-12)
 
@@ -74,10 +78,14 @@ def test_rollout_divergence_names_trajectory_and_step():
     assert info.value.trajectories == [0, 1, 2] and info.value.steps == [3, 2, 3]
 
 
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+@pytest.mark.parametrize("compile", COMPILE)
 @pytest.mark.parametrize("n,p", [(3, 2), (8, 3)], ids=["unrolled backend", "dense backend"])
-def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p):
+def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p, compile, filt):
     """n = 3 runs the unrolled scalar kernel, n = 8 (> UNROLL_MAX_DIM) the dense LAPACK one:
-    both are the exact Kalman filter on a linear plant."""
+    both filters, on both, are the exact Kalman filter on a linear plant."""
+    if compile and n > 3:
+        pytest.skip("compile=True needs the unrolled backend")
     from deepksoc import _linalg
 
     assert (_linalg.ops_for(n, p) is _linalg.DENSE) == (n > _linalg.UNROLL_MAX_DIM)
@@ -85,8 +93,8 @@ def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p):
     g = torch.Generator().manual_seed(1)
     noise = simulate.sample_noise(sys, 4, 30, g)
     K = 0.1 * torch.randn(1, n, generator=g, dtype=torch.float64)
-    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise)
-    assert run.diverged.tolist() == [-1] * 4
+    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filt, compile=compile)
+    assert run.diverged.tolist() == [-1] * 4 and run.filter == filters.resolve(filt)
     n = lambda t: t.numpy()  # noqa: E731
     for b in range(4):
         ys = [n(sys.C @ run.x[b, k] + noise.v[k, :, b]) for k in range(30)]

@@ -3,7 +3,9 @@
 simulate (CE-mode training data, Fig. 1) -> fit linear DMD (eq. 19) -> design the LQR gain K_Ψ
 (paper weighting Q**, §III-D) -> train the deep Koopman model on the same data
 (``demo.deep_epochs``, 0 to skip) -> closed-loop Monte Carlo (Fig. 2) of CE-LQR, SOC-LQR (DMD),
-SOC-LQR (deep) and the full-information floor; prints the table and where the files are.
+SOC-LQR (deep) and the full-information floor; the whole pipeline once per filter of
+``demo.filters`` (eKF and UKF), each model fitted on the CE data of its own filter; prints one
+table and where the files are.
 Settings: ``conf/demo.yaml``, e.g. ``python -m deepksoc.demo demo.n_seeds=20 demo.deep_epochs=0``.
 Each step is composed from its own entry point's config, as its command line would be.
 """
@@ -16,7 +18,7 @@ import hydra
 from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import evaluate, schemas
+from deepksoc import evaluate, filters, schemas
 from deepksoc.cli import _entry as entry
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
@@ -24,6 +26,7 @@ from deepksoc.cli import fit as fit_cli
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.cli import train as train_cli
 from deepksoc.config import compose, config_dir
+from deepksoc.errors import ConfigError
 
 TABLE = ["realised_cost", "wide_sense_cost", "design_objective", "reference_cost",
          "estimation_error_per_entry", "frac_observable"]
@@ -31,11 +34,33 @@ TABLE = ["realised_cost", "wide_sense_cost", "design_objective", "reference_cost
 
 def run(cfg: DictConfig) -> dict:
     o = cfg.demo
-    data_dir, out_dir = Path(o.data_dir), Path(o.out_dir)
+    if not o.filters:
+        raise ConfigError("demo.filters: empty; name at least one filter (ekf, ukf)")
+    out_dir = Path(o.out_dir)
+    evaluations, paths = {}, {}
+    for filt in o.filters:
+        ev, paths[filt] = run_filter(o, filt, out_dir / filt)
+        evaluations[filt] = ev
+    print(f"\n== the table: {o.n_seeds} seeds x {o.horizon} steps, median [95% BCa interval]\n")
+    print(combined(evaluations, lambda ev: evaluate.summary_table(ev, TABLE)))
+    print("\n" + combined(evaluations, evaluate.consistency_table))
+    print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor. "
+          "Each SOC-LQR model was fitted on CE data of the filter of its row.")
+    for filt, p in paths.items():
+        print(f"{filt}: " + ", ".join(f"{k} {v}" for k, v in p.items()))
+    return {"evaluations": evaluations, "paths": paths}
+
+
+def run_filter(o, filt: str, out_dir: Path):
+    """The pipeline with one filter: its CE data, DMD, design, deep model, closed loop."""
+    data_dir = Path(o.data_dir)
     weighting = o.weighting.value
-    sim_cfg = compose("simulate", ["data=paper"])
-    sim_cfg.out = str(data_dir / datasets.default_path(sim_cfg.system.name, sim_cfg.data).name)
-    print("== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate data=paper")
+    label = filters.describe(filters.resolve(filt))
+    sim_cfg = compose("simulate", ["data=paper", f"filter={filt}"])
+    sim_cfg.out = str(data_dir / datasets.default_path(sim_cfg.system.name, sim_cfg.data,
+                                                       filters.resolve(filt)).name)
+    print(f"==== {label}\n== 1/4 CE-mode training data (Fig. 1): "
+          f"python -m deepksoc.simulate data=paper filter={filt}")
     data_path, ds = simulate_cli.generate(sim_cfg)
     print(ds.summary())
     print(f"wrote {data_path}\n")
@@ -55,26 +80,35 @@ def run(cfg: DictConfig) -> dict:
     models_override = [f"+eval.models.soc_lqr_dmd={model_path}"]
     if o.deep_epochs > 0:
         print(f"== deep Koopman, {o.deep_epochs} epochs on the same data: "
-              f"python -m deepksoc.train data=paper datamodule.segment=100")
+              f"python -m deepksoc.train data=paper datamodule.segment=100 filter={filt}")
         train_cfg = compose("train", [
             "data=paper", "datamodule.segment=100", f"train.data_path={data_path}",
-            f"trainer.max_epochs={o.deep_epochs}", "trainer.enable_progress_bar=false",
-            f"design={weighting}"])
+            f"filter={filt}", f"trainer.max_epochs={o.deep_epochs}",
+            "trainer.enable_progress_bar=false", f"design={weighting}"])
         trained = train_cli.train(train_cfg, run_dir=out_dir / "deep")
         print(f"best checkpoint {trained['best']} (val multi-step error "
               f"{trained['metrics']['val_multistep']:.4g}, {trained['metrics']['train_seconds']} s)\n")
         models_override.append(f"+eval.models.soc_lqr_deep={trained['best']}")
 
     print(f"== 4/4 closed loop: {o.n_seeds} seeds x {o.horizon} steps, real plant "
-          f"+ real eKF: python -m deepksoc.evaluate")
-    ev_cfg = compose("evaluate", [*models_override, f"eval.n_seeds={o.n_seeds}",
+          f"+ real {label}: python -m deepksoc.evaluate filter={filt}")
+    ev_cfg = compose("evaluate", [*models_override, f"filter={filt}", f"eval.n_seeds={o.n_seeds}",
                                   f"eval.horizon={o.horizon}", "eval.progress=false"])
     ev, paths = evaluate_cli.run(ev_cfg, out_dir=out_dir)
     print(evaluate.summary_table(ev, TABLE))
-    print("\n" + evaluate.consistency_table(ev))
-    print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor.")
-    print("\n".join(f"{k}: {v}" for k, v in paths.items()))
-    return {"evaluation": ev, "paths": paths}
+    print()
+    return ev, paths
+
+
+def combined(evaluations: dict, table) -> str:
+    """``table(ev)`` (a markdown table, one row per policy) of every filter's evaluation under
+    one header, the rows labelled 'policy (filter)'."""
+    blocks = {filt: table(ev).splitlines() for filt, ev in evaluations.items()}
+    rows = next(iter(blocks.values()))[:2]
+    for filt, block in blocks.items():
+        label = filters.resolve(filt).label
+        rows += [line.replace(" |", f" ({label}) |", 1) for line in block[2:]]
+    return "\n".join(rows)
 
 
 schemas.register()

@@ -104,7 +104,7 @@ def rollout(
     u_t = u.to(dtype).permute(1, 2, 0).contiguous()
     out = _buffer(out, (T + 1, eta0.shape[-1], B), dtype)
     out[0] = eta0.T
-    compiled = use_compiled(system, B * T, compile)
+    compiled = use_compiled(system, B, T, compile)
     for k in range(T):
         _, compiled = run_kernel(system, filt, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
     raise_on_divergence(out, "CE rollout")
@@ -147,7 +147,7 @@ def rollout_policy(
     out = torch.empty(horizon + 1, eta0.shape[-1], B, dtype=dtype)
     u_all = torch.empty(horizon, m, B, dtype=dtype)
     out[0] = eta0.T
-    compiled = use_compiled(system, B * horizon, compile)
+    compiled = use_compiled(system, B, horizon, compile)
     for k in range(horizon):
         mean_k, cov_k = info_state.decode_unchecked(out[k].T)
         u = policy(mean_k, cov_k)

@@ -90,7 +90,7 @@ def closed_loop(
     u_all = torch.empty(T, m, B, dtype=dtype)
     eta[0] = info_state.encode(mean0.to(dtype), cov0.to(dtype)).T
     x[0] = noise.x0.T
-    compiled = use_compiled(system, B * T, compile)
+    compiled = use_compiled(system, B, T, compile)
     steps = range(T)
     if progress:
         from tqdm.auto import tqdm

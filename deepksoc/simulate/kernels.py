@@ -21,8 +21,11 @@ from deepksoc.simulate import steps
 from deepksoc.systems.base import System
 
 CompileMode = bool | Literal["auto"]
-# Below this many trajectory-steps the eager dense kernel finishes before compilation would.
+# Below this many trajectory-steps the eager dense kernel finishes before compilation would...
 AUTO_COMPILE_MIN_WORK = 500_000
+# ... unless the steps are many: eager, every step pays the Python overhead of its small ops
+# (≈1 ms for the eKF, ≈4 ms for the UKF on this CPU), compiled a fraction of it.
+AUTO_COMPILE_MIN_STEPS = 5_000
 
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
@@ -55,11 +58,12 @@ def _batch_dynamic(compiled_fn):
     return call
 
 
-def use_compiled(system: System, work: int, compile: CompileMode) -> bool:
-    """Whether a rollout of ``work`` trajectory-steps runs the compiled kernel."""
+def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -> bool:
+    """Whether a rollout of ``batch`` trajectories of ``steps`` steps runs the compiled kernel."""
     unrollable = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
     if compile == "auto":
-        return unrollable and work >= AUTO_COMPILE_MIN_WORK
+        return unrollable and (batch * steps >= AUTO_COMPILE_MIN_WORK
+                               or steps >= AUTO_COMPILE_MIN_STEPS)
     if compile not in (True, False):
         raise ConfigError(f"compile must be True, False or 'auto', got {compile!r}")
     if compile and not unrollable:

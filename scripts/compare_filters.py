@@ -1,0 +1,143 @@
+"""Which filter: the paper's controllers with the eKF and with the UKF, against a particle filter.
+
+For each filter of ``--filters`` this takes the models ``make demo`` made from that filter's CE
+data (DMD: ``<data-dir>/models/dmd-<dataset>.pt``; deep: ``<demo-dir>/<filter>/deep/checkpoints/
+best.ckpt``, each with its gain beside it), tunes each lifted model's uncertainty weight w on
+validation seeds 20000.. (the median realised cost over ``--val-seeds`` seeds, grid ``--weights``),
+and evaluates CE-LQR, SOC-LQR (DMD), SOC-LQR (deep) and full information with that filter in the
+loop and a bootstrap particle filter beside it (``eval.posterior=pf``) on the evaluation seeds
+of ``conf/eval/default.yaml``. It then compares the deep and DMD models' multi-step prediction on
+held-out CE trajectories of each filter's recipe.
+
+    make demo && python scripts/compare_filters.py [--seeds 200] [--horizon 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepksoc import data as datasets
+from deepksoc import design, evaluate, filters, models, policies, systems
+from deepksoc.config import compose, container, plain
+from deepksoc.models.prediction import rms_error
+
+WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
+VALIDATION_SEED = 20000
+HORIZONS = (10, 30, 50)
+
+
+def lifted_models(system, filt, data_dir: Path, demo_dir: Path) -> dict:
+    """The demo's DMD model and deep checkpoint of filter ``filt`` (SOC-LQR policies)."""
+    data_cfg = compose("simulate", ["data=paper", f"filter={filt.name}"]).data
+    stem = datasets.default_path(system.name, data_cfg, filt).stem
+    paths = {"dmd": data_dir / "models" / f"dmd-{stem}.pt",
+             "deep": demo_dir / filt.name / "deep" / "checkpoints" / "best.ckpt"}
+    missing = [str(p) for p in paths.values() if not p.is_file()]
+    if missing:
+        raise SystemExit(f"missing {', '.join(missing)}: run make demo first")
+    return {k: policies.load(p, system=system) for k, p in paths.items()}
+
+
+def tune(system, filt, model, design_cfg: dict, e, n_seeds: int, horizon: int, grid) -> tuple:
+    """The w of ``grid`` with the lowest median realised cost on the validation seeds."""
+    pols = {f"w={w:g}": policies.soc_lqr(model, {**design_cfg, "uncertainty_weight": w})
+            for w in grid}
+    ev = evaluate.evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=VALIDATION_SEED,
+                           filter=filt, **{**evaluate.run_settings(e), "posterior": "none"})
+    medians = {w: float(np.nanmedian(ev.column(f"w={w:g}", "realised_cost"))) for w in grid}
+    return min(medians, key=medians.get), medians
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
+    ap.add_argument("--seeds", type=int, default=200)
+    ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--val-seeds", type=int, default=50)
+    ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS))
+    ap.add_argument("--particles", type=int, default=None,
+                    help="particles of the posterior yardstick (default: eval.particles)")
+    ap.add_argument("--data-dir", type=Path, default=Path("data"))
+    ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"))
+    args = ap.parse_args()
+    cfg = compose("evaluate")
+    e, system = cfg.eval, systems.from_config(cfg.system)
+    settings = {**evaluate.run_settings(e), "posterior": "pf"}
+    if args.particles is not None:
+        settings["particles"] = args.particles
+    design_cfg = container(compose("design", ["model_path=unused"]).design)
+    K = design.ce_gain(system, plain(e.Q), plain(e.R)).K
+    evaluations, chosen = {}, {}
+    for name in args.filters:
+        filt = filters.resolve(name, system)
+        lifted = lifted_models(system, filt, args.data_dir, args.demo_dir)
+        pols = {"ce_lqr": policies.CELQR(K, plain(e.Q), plain(e.R))}
+        for kind, policy in lifted.items():
+            w, medians = tune(system, filt, policy.model, design_cfg, e, args.val_seeds,
+                              args.horizon, args.weights)
+            chosen[(name, kind)] = (w, medians)
+            pols[f"soc_lqr_{kind}"] = policies.soc_lqr(policy.model,
+                                                       {**design_cfg, "uncertainty_weight": w})
+        pols["full_information"] = policies.FullInformationLQR(K, plain(e.Q), plain(e.R))
+        start = time.perf_counter()
+        evaluations[name] = evaluate.evaluate(system, pols, n_seeds=args.seeds,
+                                              horizon=args.horizon, seed=int(e.seed),
+                                              filter=filt, **settings)
+        print(f"{filters.describe(filt)}: evaluated in {time.perf_counter() - start:.0f} s",
+              flush=True)
+    print(f"\n## Uncertainty weight w, tuned on validation seeds {VALIDATION_SEED}.. "
+          f"({args.val_seeds} seeds x {args.horizon} steps): median realised cost\n")
+    print("| filter | model | " + " | ".join(f"w = {w:g}" for w in args.weights) + " | chosen |")
+    print("|---|---|" + "---:|" * (len(args.weights) + 1))
+    for (name, kind), (w, medians) in chosen.items():
+        print(f"| {name} | {kind} | " + " | ".join(f"{medians[v]:.3g}" for v in args.weights)
+              + f" | {w:g} |")
+    print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
+          f"particle filter with {settings['particles']} particles; median [95% BCa interval]\n")
+    print(table(evaluations, system.state_dim))
+    print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
+          "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")
+    print("| filter | H | DMD | deep | deep / DMD |\n|---|---:|---:|---:|---:|")
+    for name in args.filters:
+        filt = filters.resolve(name, system)
+        lifted = lifted_models(system, filt, args.data_dir, args.demo_dir)
+        ds = datasets.load(lifted["dmd"].model.meta["dataset"])
+        held = datasets.regenerate(ds.meta, system, n_traj=500, horizon=60)
+        dmd, deep = lifted["dmd"].model, lifted["deep"].model
+        for H in HORIZONS:
+            a = rms_error(dmd, held.eta, held.u, deep.eta_std, H)
+            b = rms_error(deep, held.eta, held.u, deep.eta_std, H)
+            print(f"| {filt.label} | {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
+
+
+COLUMNS = ("realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
+           "posterior_error", "frac_observable")
+
+
+def table(evaluations: dict, n: int) -> str:
+    """Markdown: one row per (filter, policy); medians with intervals, the mean NEES and
+    whether it lies in its 95% χ² band."""
+    lines = ["| filter | policy | " + " | ".join(COLUMNS) + " | mean NEES (band) |",
+             "|---|---|" + "---|" * (len(COLUMNS) + 1)]
+    for name, ev in evaluations.items():
+        for p in ev.policies:
+            cells = []
+            for m in COLUMNS:
+                med, lo, hi = evaluate.bootstrap_median(ev.column(p, m))
+                cells.append(f"{med:.3g}" if lo == hi == med else f"{med:.3g} [{lo:.3g}, {hi:.3g}]")
+            nees = ev.column(p, "nees")
+            nees = nees[np.isfinite(nees)]
+            lo, hi = evaluate.chi2_band(n, nees.size * ev.horizon)
+            mean = float(nees.mean())
+            inside = "inside" if lo <= mean <= hi else "outside"
+            cells.append(f"{mean:.3g} ([{lo:.3g}, {hi:.3g}], {inside})")
+            lines.append(f"| {filters.resolve(name).label} | {p} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""deepksoc.filters and deepksoc.pf: the filter values and their records, the particle filter
+against the exact Kalman filter, systematic resampling, and the filter checks of the pipeline."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import EVAL
+from kalman_reference import kalman_predictor
+
+from deepksoc import design, evaluate, filters, pf, policies, simulate, systems
+from deepksoc.errors import ConfigError, FilterMismatchError
+
+
+def test_filters_are_built_from_their_config_and_round_trip_through_their_record():
+    ukf = filters.resolve("ukf")
+    assert isinstance(ukf, filters.UKF) and (ukf.alpha, ukf.beta, ukf.kappa) == (1.0, 2.0, 0.0)
+    assert isinstance(filters.resolve("ekf"), filters.EKF)
+    other = filters.UKF(alpha=0.5, beta=2.0, kappa=1.0)
+    for f in (filters.resolve("ekf"), ukf, other):
+        assert filters.from_record(f.params()) == f
+    assert filters.from_record(None) == filters.EKF()  # files from before the records: eKF data
+    assert ukf != other and hash(ukf) != hash(other)  # kernels are cached per filter value
+    with pytest.raises(ConfigError, match="unknown filter 'pf'"):
+        filters.resolve("pf")
+    with pytest.raises(ConfigError, match="unknown recorded filter"):
+        filters.from_record({"name": "enkf"})
+
+
+def test_a_mismatch_names_both_filters_and_the_way_out():
+    ekf_, ukf_ = filters.resolve("ekf"), filters.resolve("ukf")
+    filters.check_recorded(ukf_, ukf_, "x")
+    filters.check_recorded(None, ukf_, "x")  # nothing recorded: nothing to check
+    with pytest.raises(FilterMismatchError, match=r"model m.pt was made with the UKF\(alpha=1, "
+                       r"beta=2, kappa=0\), the configured filter is the eKF.*filter=ukf.*k=true"):
+        filters.check_recorded(ukf_, ekf_, "model m.pt", key="k")
+    with pytest.warns(UserWarning, match="going on with the eKF"):
+        filters.check_recorded(ukf_, ekf_, "model m.pt", allow=True, key="k")
+
+
+def test_systematic_resampling_keeps_each_particle_floor_or_ceil_of_m_times_its_weight():
+    g = torch.Generator().manual_seed(0)
+    B, M = 50, 37
+    w = torch.rand(B, M, generator=g, dtype=torch.float64) ** 3
+    w = w / w.sum(-1, keepdim=True)
+    idx = pf.systematic_resample(w, torch.rand(B, generator=g, dtype=torch.float64))
+    counts = torch.zeros(B, M, dtype=torch.float64).scatter_add_(1, idx, torch.ones(B, M, dtype=torch.float64))
+    assert torch.all(counts >= torch.floor(M * w) - 1e-9) and torch.all(counts <= torch.ceil(M * w) + 1e-9)
+    assert torch.all(idx[:, 1:] >= idx[:, :-1])  # a sorted grid gives sorted indices
+
+
+def _pf_error(sys, noise, K, M):
+    """Standardised RMS distance of the particle filter's predictive moments from the Kalman
+    predictor's, over seeds and steps, on a closed loop of the linear plant."""
+    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, compile=False)
+    B, N = run.u.shape[:2]
+    pm, pc = pf.bootstrap(sys, run.u, run.y, particles=M, seeds=range(B))
+    a = [t.numpy() for t in (sys.A, sys.B, sys.C, sys.D, sys.process_cov, sys.measurement_cov)]
+    mean_err, cov_err = [], []
+    for b in range(B):
+        xs, Ps = kalman_predictor(*a, sys.initial_mean.numpy(), sys.initial_cov.numpy(),
+                                  run.u[b].numpy(), run.y[b].numpy())
+        xs, Ps = np.stack(xs[:N]), np.stack(Ps[:N])
+        std = np.sqrt(np.diagonal(Ps, axis1=1, axis2=2))
+        mean_err.append((pm[b].numpy() - xs) / std)
+        cov_err.append((pc[b].numpy() - Ps) / (std[:, :, None] * std[:, None, :]))
+    return float(np.sqrt(np.mean(np.square(mean_err)))), float(np.sqrt(np.mean(np.square(cov_err))))
+
+
+def test_the_particle_filter_converges_to_the_kalman_filter_as_particles_grow():
+    """On a linear-Gaussian plant the Bayes posterior is the Kalman filter's: the particle
+    filter's mean and covariance approach it with an error that shrinks like 1/√M."""
+    # the configured linear plant: its measurements are no sharper than the prediction, so the
+    # bootstrap proposal keeps most particles alive (a sharp likelihood would need far more)
+    sys = systems.make("linear")
+    g = torch.Generator().manual_seed(3)
+    noise = simulate.sample_noise(sys, 6, 25, g)
+    K = 0.1 * torch.randn(1, 2, generator=g, dtype=torch.float64)
+    errors = {M: _pf_error(sys, noise, K, M) for M in (200, 3200)}
+    for M, (mean_err, cov_err) in errors.items():
+        # a standardised error of c/√M: c ≈ 1 for independent draws, more for resampled ones
+        assert mean_err < 3 / np.sqrt(M) and cov_err < 5 / np.sqrt(M), (M, mean_err, cov_err)
+    assert errors[3200][0] < errors[200][0] / 2  # ×16 particles: ~×4 smaller
+
+
+def test_the_particle_filter_is_seeded_per_seed_and_refuses_bad_settings(paper):
+    g = torch.Generator().manual_seed(0)
+    u = torch.randn(3, 10, 1, generator=g, dtype=torch.float64)
+    y = torch.randn(3, 10, 1, generator=g, dtype=torch.float64)
+    a = pf.bootstrap(paper, u, y, particles=50, seeds=[5, 6, 7])
+    b = pf.bootstrap(paper, u[1:], y[1:], particles=50, seeds=[6, 7])
+    torch.testing.assert_close(a[0][1:], b[0], rtol=0, atol=1e-12)
+    with pytest.raises(ConfigError, match="eval.particles"):
+        pf.bootstrap(paper, u, y, particles=1, seeds=[1, 2, 3])
+    with pytest.raises(ConfigError, match="2 seeds for 3"):
+        pf.bootstrap(paper, u, y, particles=10, seeds=[1, 2])
+
+
+def test_evaluate_runs_every_policy_with_its_filter_and_refuses_a_model_of_another(paper):
+    K = design.ce_gain(paper).K
+    soc = policies.CELQR(K)
+    soc.filter = filters.resolve("ukf")  # as an SOC-LQR policy of a UKF model records it
+    run = dict(n_seeds=2, horizon=30, seed=0, x0="zero")
+    with pytest.raises(FilterMismatchError, match="policy 'soc'.*UKF.*eKF.*eval.allow_filter_mismatch"):
+        evaluate.evaluate(paper, {"soc": soc}, **run, **EVAL)
+    ev = evaluate.evaluate(paper, {"soc": soc, "ce": policies.CELQR(K)}, **run,
+                           **{**EVAL, "filter": "ukf", "posterior": "pf"})
+    assert {r["filter"] for r in ev.rows} == {"ukf"} and ev.filter == "ukf"
+    assert all(np.isfinite(r["posterior_error"]) and r["posterior_trace"] > 0 for r in ev.rows)
+    with pytest.warns(UserWarning, match="going on with the eKF"):
+        evaluate.evaluate(paper, {"soc": soc}, **run, **{**EVAL, "allow_filter_mismatch": True})
+
+
+def test_the_ukf_and_ekf_closed_loops_differ_only_in_the_filter(paper):
+    """Same seeds, same policy: the true state's noise is common, the filters' estimates are not."""
+    K = design.ce_gain(paper).K
+    noise = simulate.seed_noise(paper, range(3), 40, truncation=None, x0="zero")
+    policy = policies.CELQR(K)
+    a = simulate.closed_loop(paper, policy, noise, filter="ekf", compile=False)
+    b = simulate.closed_loop(paper, policy, noise, filter="ukf", compile=False)
+    torch.testing.assert_close(a.x[:, :1], b.x[:, :1])  # x0 and the first input are the prior's
+    assert not torch.allclose(a.eta[:, 5:], b.eta[:, 5:])
