@@ -69,19 +69,19 @@ class Workspace:
     def path(self, name: str) -> Path:
         return self.root / name
 
-    @cached_property
-    def dataset(self) -> Path:
-        path = self.path("paper.npz")
+    def _small_dataset(self, name: str, *overrides: str) -> Path:
+        path = self.path(name)
         simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
-                                                   "compile=false", f"out={path}"]))
+                                                   "compile=false", f"out={path}", *overrides]))
         return path
 
     @cached_property
+    def dataset(self) -> Path:
+        return self._small_dataset("paper.npz")
+
+    @cached_property
     def ukf_dataset(self) -> Path:
-        path = self.path("paper-ukf.npz")
-        simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
-                                                   "filter=ukf", "compile=false", f"out={path}"]))
-        return path
+        return self._small_dataset("paper-ukf.npz", "filter=ukf")
 
     @cached_property
     def ukf_dmd(self) -> Path:
@@ -89,10 +89,7 @@ class Workspace:
 
     @cached_property
     def linear_dataset(self) -> Path:
-        path = self.path("linear.npz")
-        simulate_cli.generate(compose("simulate", ["system=linear", "data=many", "data.n_traj=20",
-                                                   "data.horizon=12", "compile=false", f"out={path}"]))
-        return path
+        return self._small_dataset("linear.npz", "system=linear")
 
     def _model_with_gain(self, dataset: Path, name: str, system: str) -> Path:
         path, _ = fit_cli.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}",
