@@ -107,7 +107,7 @@ def resolve(spec, system: System | None = None) -> Filter:
     return built
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _configured(name: str) -> Filter:
     from deepksoc import config
 

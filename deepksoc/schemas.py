@@ -16,8 +16,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from deepksoc.costs import Weighting
-from deepksoc.models.deep import Activation
 from deepksoc.evaluate.monte_carlo import Posterior
+from deepksoc.models.deep import Activation
 from deepksoc.simulate.noise import InitialState
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from deepksoc import data as datasets
-from deepksoc import design, evaluate, filters, models, policies, systems
+from deepksoc import design, evaluate, filters, policies, systems
 from deepksoc.config import compose, container, plain
 from deepksoc.models.prediction import rms_error
 

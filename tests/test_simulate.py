@@ -4,7 +4,7 @@ import torch
 from conftest import random_linear
 from kalman_reference import kalman_predictor
 
-from deepksoc import ekf, filters, simulate
+from deepksoc import filters, simulate
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
 from deepksoc.systems import LinearSystem
 

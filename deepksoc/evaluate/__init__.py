@@ -24,6 +24,7 @@ from deepksoc.evaluate.report import (
     write_results,
 )
 
-__all__ = ["evaluate", "Evaluation", "Posterior", "run_settings", "run_metrics", "design_objective", "METRICS", "COLUMNS",
+__all__ = ["evaluate", "Evaluation", "Posterior", "run_settings", "run_metrics", "design_objective",
+           "METRICS", "COLUMNS",
            "bootstrap_median", "chi2_band", "consistency_table", "paired", "paired_text",
            "summary_table", "write_results", "figures", "figure3", "figure4"]

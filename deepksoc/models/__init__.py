@@ -18,5 +18,6 @@ from deepksoc.models.lifted import LiftedModel
 MODEL_KINDS = {"dmd": DMDModel, "deep": DeepKoopman}
 
 __all__ = ["LiftedModel", "DMDModel", "DeepKoopman", "fit_dmd", "OBSERVABLES", "MODEL_KINDS",
-           "load_model", "load_deep", "recorded_filter", "recorded_system", "save_model", "save_gain", "load_gain",
+           "load_model", "load_deep", "recorded_filter", "recorded_system", "save_model", "save_gain",
+           "load_gain",
            "gain_path_for"]

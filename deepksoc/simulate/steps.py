@@ -15,8 +15,6 @@ from deepksoc import _linalg
 from deepksoc.systems.base import System
 
 
-
-
 def _eta_to_state(ops, eta_t: Tensor, n: int):
     """(d, B) -> (mean column, Σ) in the backend's form."""
     if ops is _linalg.DENSE:
