@@ -65,6 +65,18 @@ def mv(a: Tensor, x: Tensor) -> Tensor:
     return torch.stack(rows, -1)
 
 
+def mv_rows(a: Tensor, x: list[Tensor]) -> list[Tensor]:
+    """The rows of a x for a (i, k) and x as its k coordinates (each (B,)): pointwise code for
+    systems' ``f_rows`` / ``h_rows``."""
+    out = []
+    for i in range(a.shape[0]):
+        acc = a[i, 0] * x[0]
+        for k in range(1, a.shape[1]):
+            acc = acc + a[i, k] * x[k]
+        out.append(acc)
+    return out
+
+
 def _nan_unless_positive(x: Tensor) -> Tensor:
     # sqrt(0) = 0 would give inf later and rounding could hide a zero pivot: mark it NaN here.
     return torch.where(x > 0, x, torch.full_like(x, float("nan")))
@@ -117,6 +129,19 @@ class ScalarOps:
         # Stack along a leading dim and view it batch-first: column slices x[:, i]
         # stay contiguous, so systems' f/h vectorise over the batch when compiled.
         return torch.stack([row[0] for row in m], 0).T
+
+    @staticmethod
+    def apply_f(system, col, u: Tensor):
+        """f of a column state, as a column: coordinate by coordinate (``System.f_rows``)."""
+        return Column([[r] for r in system.f_rows([row[0] for row in col], u)])
+
+    @staticmethod
+    def apply_h(system, col, u: Tensor):
+        return Column([[r] for r in system.h_rows([row[0] for row in col], u)])
+
+    @staticmethod
+    def sub(a, b):
+        return [[x - y for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
 
     @staticmethod
     def t(a):
@@ -227,6 +252,16 @@ class DenseOps:
     @staticmethod
     def col_to_batch_first(m: Tensor) -> Tensor:
         return m.squeeze(-1)
+
+    @staticmethod
+    def apply_f(system, col: Tensor, u: Tensor) -> Tensor:
+        return system.f(col.squeeze(-1), u).unsqueeze(-1)
+
+    @staticmethod
+    def apply_h(system, col: Tensor, u: Tensor) -> Tensor:
+        return system.h(col.squeeze(-1), u).unsqueeze(-1)
+
+    sub = staticmethod(torch.sub)
 
     @staticmethod
     def t(a: Tensor) -> Tensor:

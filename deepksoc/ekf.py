@@ -59,11 +59,11 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     if y is None:
         mean_filt = mean
     else:
-        innovation = ops.col_from_batch_first(y - system.h(x_pred, u))
+        innovation = ops.sub(ops.col_from_batch_first(y), ops.apply_h(system, mean, u))
         mean_filt = ops.add(mean, ops.mm(gain, innovation))
     x_filt = ops.col_to_batch_first(mean_filt)
     F = ops.from_batch_first(system.jac_f(x_filt, u))
-    mean_next = ops.col_from_batch_first(system.f(x_filt, u))
+    mean_next = ops.apply_f(system, mean_filt, u)
     cov_next = ops.symmetrise(ops.add(ops.mm(ops.mm(F, cov_filt), ops.t(F)), W))
     return mean_filt, mean_next, cov_next
 

@@ -144,14 +144,9 @@ def _scalar_points(rows: list[Tensor], low: dict, spread: float) -> list[list[Te
     return points
 
 
-def _scalar_through(fn, points: list[list[Tensor]], u: Tensor) -> list[list[Tensor]]:
-    out = []
-    for p in points:
-        # stacked on a leading dim and viewed batch-first: the compiler writes each coordinate
-        # as one contiguous vector store (a stack on the last dim is one strided store per entry)
-        v = fn(torch.stack(p, 0).T, u)
-        out.append([v[:, j] for j in range(v.shape[1])])
-    return out
+def _scalar_through(fn_rows, points: list[list[Tensor]], u: Tensor) -> list[list[Tensor]]:
+    """``System.f_rows`` / ``h_rows`` of every sigma point."""
+    return [list(fn_rows(p, u)) for p in points]
 
 
 def _wsum(terms) -> Tensor:
@@ -186,7 +181,7 @@ def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | Non
     rows = [r[0] for r in mean]
     n, p = len(rows), R.shape[0]
     points = _scalar_points(rows, ops.cholesky(cov), w.spread)
-    y_pts = _scalar_through(system.h, points, u)
+    y_pts = _scalar_through(system.h_rows, points, u)
     y_hat = _scalar_mean(y_pts, wm)
     dy = [[v[j] - y_hat[j] for j in range(p)] for v in y_pts]
     dx = [None] + [[v[j] - rows[j] for j in range(n)] for v in points[1:]]
@@ -205,7 +200,7 @@ def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | Non
         rows_filt = [rows[i] + sum(gain_t[j][i] * innov[j] for j in range(p)) for i in range(n)]
         mean_filt = _linalg.Column([[r] for r in rows_filt])
     points = _scalar_points(rows_filt, ops.cholesky(cov_filt), w.spread)
-    x_pts = _scalar_through(system.f, points, u)
+    x_pts = _scalar_through(system.f_rows, points, u)
     mean_next = _scalar_mean(x_pts, wm)
     dxn = [[v[j] - mean_next[j] for j in range(n)] for v in x_pts]
     P = _scalar_cross(dxn, dxn, wc)

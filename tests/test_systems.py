@@ -33,6 +33,20 @@ def test_analytic_jacobians_equal_autograd(name):
     torch.testing.assert_close(sys.jac_h(x, u), _batched_jacobian(sys.h, x, u))
 
 
+def test_coordinate_forms_equal_f_and_h():
+    """f_rows / h_rows (what the compiled kernels call) equal f / h: the overrides of the
+    built-in systems and the default of a user's system (stack, call, split)."""
+    from custom_system import DampedPendulum
+
+    g = torch.Generator().manual_seed(1)
+    for sys in (systems.make("paper"), systems.make("linear"), DampedPendulum()):
+        x = 2.0 * torch.randn(16, sys.state_dim, generator=g, dtype=torch.float64) + 1.0
+        u = torch.randn(16, sys.input_dim, generator=g, dtype=torch.float64)
+        rows = list(x.unbind(-1))
+        torch.testing.assert_close(torch.stack(sys.f_rows(rows, u), -1), sys.f(x, u), rtol=0, atol=1e-14)
+        torch.testing.assert_close(torch.stack(sys.h_rows(rows, u), -1), sys.h(x, u), rtol=0, atol=1e-14)
+
+
 def test_default_jacobians_come_from_autodiff():
     from custom_system import DampedPendulum
 

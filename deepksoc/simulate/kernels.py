@@ -28,6 +28,11 @@ AUTO_COMPILE_MIN_WORK = 500_000
 AUTO_COMPILE_MIN_STEPS = 5_000
 
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# The C++ backend decides from the batch size seen at compilation whether a loop is worth
+# threads; kernels are cached across processes and serve every batch size, so one compiled for
+# a small batch would run a large one on one core. Always emit the parallel loop instead and
+# let OpenMP size the team at run time.
+COMPILE_OPTIONS = {"cpp.dynamic_threads": True}
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
 
 
@@ -40,7 +45,8 @@ def kernel(system: System, filt, which: str, compiled: bool):
         fn = _STEPS[which]
         if compiled:
             per_system[key] = _batch_dynamic(torch.compile(
-                functools.partial(fn, _linalg.SCALAR, filt, system), dynamic=None, fullgraph=True))
+                functools.partial(fn, _linalg.SCALAR, filt, system), dynamic=None, fullgraph=True,
+                options=COMPILE_OPTIONS))
         else:
             per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
     return per_system[key]

@@ -65,9 +65,15 @@ def measured_eta_step(
     x_k (n, B) true state, η_k (d, B) from (x_{k|k-1}, Σ_{k|k-1}), u_k (m, B),
     w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)).
     """
-    x, u = x_t.T, u_t.T
-    y = system.h(x, u) + v_t.T
+    u = u_t.T
+    if ops is _linalg.SCALAR:  # coordinate by coordinate: no (B, n) temporaries (System.f_rows)
+        x_rows = list(x_t)
+        y = torch.stack([h + v for h, v in zip(system.h_rows(x_rows, u), v_t)], 0).T
+        x_next = torch.stack([f + w for f, w in zip(system.f_rows(x_rows, u), w_t)], 0)
+    else:
+        x = x_t.T
+        y = system.h(x, u) + v_t.T
+        x_next = system.f(x, u).T + w_t
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
     mean_filt, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u, y)
-    x_next = system.f(x, u).T + w_t
     return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T

@@ -70,6 +70,18 @@ class System:
         raise NotImplementedError
 
     # -- optional -----------------------------------------------------------------------------
+    def f_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        """f with the state as its n coordinates, each (B,), returning f's n coordinates: the
+        form the compiled filter kernels call. The default stacks, calls ``f`` and splits; a
+        system whose f is written coordinate by coordinate overrides it, so that the compiled
+        step keeps no (B, n) temporary in memory (on CPU a stack is a buffer written out and
+        read back, most of a fused step's time)."""
+        return list(self.f(_stack_rows(x), u).unbind(-1))
+
+    def h_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        """h coordinate by coordinate, as :meth:`f_rows`."""
+        return list(self.h(_stack_rows(x), u).unbind(-1))
+
     def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
         """∂f/∂x at (x, u): (B, n, n). Autodiff unless overridden."""
         return _batched_jacobian(self.f, x, u)
@@ -117,6 +129,11 @@ class System:
         if spd:
             checks.spd_matrix(label, t)
         return t
+
+
+def _stack_rows(rows: list[Tensor]) -> Tensor:
+    # stacked on a leading dim and viewed batch first: each coordinate stays one contiguous row
+    return torch.stack(rows, 0).T
 
 
 def _batched_jacobian(fn, x: Tensor, u: Tensor) -> Tensor:

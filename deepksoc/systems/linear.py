@@ -57,6 +57,14 @@ class LinearSystem(System):
     def h(self, x: Tensor, u: Tensor) -> Tensor:
         return _linalg.mv(self.C, x) + _linalg.mv(self.D, u)
 
+    def f_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        bu = _linalg.mv_rows(self.B, list(u.unbind(-1)))
+        return [ax + b for ax, b in zip(_linalg.mv_rows(self.A, x), bu)]
+
+    def h_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        du = _linalg.mv_rows(self.D, list(u.unbind(-1)))
+        return [cx + d for cx, d in zip(_linalg.mv_rows(self.C, x), du)]
+
     def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
         return self.A.expand(x.shape[0], *self.A.shape)
 

@@ -61,6 +61,13 @@ class PaperSystem(System):
     def h(self, x: Tensor, u: Tensor) -> Tensor:
         return torch.nn.functional.elu(x.sum(-1, keepdim=True) - self.threshold)
 
+    def f_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        bu = _linalg.mv_rows(self.B, [u[:, 0]])
+        return [ax + b for ax, b in zip(_linalg.mv_rows(self.A, x), bu)]
+
+    def h_rows(self, x: list[Tensor], u: Tensor) -> list[Tensor]:
+        return [torch.nn.functional.elu(x[0] + x[1] + x[2] - self.threshold)]
+
     def jac_f(self, x: Tensor, u: Tensor) -> Tensor:
         return self.A.expand(x.shape[0], 3, 3)
 
