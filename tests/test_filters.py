@@ -43,7 +43,8 @@ def test_systematic_resampling_keeps_each_particle_floor_or_ceil_of_m_times_its_
     w = torch.rand(B, M, generator=g, dtype=torch.float64) ** 3
     w = w / w.sum(-1, keepdim=True)
     idx = pf.systematic_resample(w, torch.rand(B, generator=g, dtype=torch.float64))
-    counts = torch.zeros(B, M, dtype=torch.float64).scatter_add_(1, idx, torch.ones(B, M, dtype=torch.float64))
+    ones = torch.ones(B, M, dtype=torch.float64)
+    counts = torch.zeros(B, M, dtype=torch.float64).scatter_add_(1, idx, ones)
     assert torch.all(counts >= torch.floor(M * w) - 1e-9) and torch.all(counts <= torch.ceil(M * w) + 1e-9)
     assert torch.all(idx[:, 1:] >= idx[:, :-1])  # a sorted grid gives sorted indices
 

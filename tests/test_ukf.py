@@ -15,6 +15,14 @@ from deepksoc.systems import LinearSystem, System
 PARAMS = st.sampled_from([(1.0, 2.0, 0.0), (0.5, 2.0, 1.0), (1e-1, 2.0, 3.0), (2.0, 0.0, 0.0)])
 
 
+def _wm(w):
+    return torch.tensor(w.wm, dtype=torch.float64)
+
+
+def _wc(w):
+    return torch.tensor(w.wc, dtype=torch.float64)
+
+
 def _np(t):
     return t.detach().numpy()
 
@@ -41,9 +49,9 @@ def _transform(fn, mean, cov, params=(1.0, 2.0, 0.0)):
     w = ukf.weights(mean.shape[-1], *params)
     pts = ukf.sigma_points(mean, cov, w.spread)
     vals = fn(pts.reshape(-1, mean.shape[-1])).reshape(pts.shape[0], pts.shape[1], -1)
-    mu = torch.einsum("p,bpq->bq", torch.tensor(w.wm, dtype=torch.float64), vals)
+    mu = torch.einsum("p,bpq->bq", _wm(w), vals)
     d = vals - mu[:, None]
-    return mu, torch.einsum("p,bpi,bpj->bij", torch.tensor(w.wc, dtype=torch.float64), d, d)
+    return mu, torch.einsum("p,bpi,bpj->bij", _wc(w), d, d)
 
 
 def test_the_unscented_transform_is_exact_for_a_linear_map():
@@ -113,7 +121,7 @@ def test_the_ce_step_takes_y_as_the_predicted_measurement():
     w = ukf.weights(2, 1.0, 2.0, 0.0)
     ce = ukf.update_predict(sys, mean, cov, u, None, w)
     assert torch.equal(ce.mean_filt, mean)  # the mean stays on its prediction
-    y_hat = torch.einsum("p,bpq->bq", torch.tensor(w.wm, dtype=torch.float64), sys.h(ukf.sigma_points(mean, cov, w.spread).reshape(-1, 2),
+    y_hat = torch.einsum("p,bpq->bq", _wm(w), sys.h(ukf.sigma_points(mean, cov, w.spread).reshape(-1, 2),
                                                  u.repeat_interleave(5, 0)).reshape(4, 5, 1))
     measured = ukf.update_predict(sys, mean, cov, u, y_hat, w)
     torch.testing.assert_close(ce.mean_next, measured.mean_next, rtol=1e-12, atol=1e-12)
@@ -122,7 +130,7 @@ def test_the_ce_step_takes_y_as_the_predicted_measurement():
     pts = ukf.sigma_points(mean, cov, w.spread)
     fx = sys.f(pts.reshape(-1, 2), u.repeat_interleave(5, 0)).reshape(4, 5, 2)
     d = fx - torch.einsum("p,bpq->bq", torch.tensor(w.wm, dtype=torch.float64), fx)[:, None]
-    no_update = torch.einsum("p,bpi,bpj->bij", torch.tensor(w.wc, dtype=torch.float64), d, d) + sys.process_cov
+    no_update = torch.einsum("p,bpi,bpj->bij", _wc(w), d, d) + sys.process_cov
     assert bool((torch.diagonal(no_update - ce.cov_next, dim1=-2, dim2=-1).sum(-1) > 1e-3).all())
 
 

@@ -45,7 +45,8 @@ def _state_to_eta(ops, mean, cov) -> Tensor:
 
 
 def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
-    """Certainty-equivalence step of η under filter ``filt`` (eq. 9): η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
+    """Certainty-equivalence step of η under filter ``filt`` (eq. 9):
+    η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
     _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
     return _state_to_eta(ops, mean_next, cov_next)
