@@ -1,8 +1,8 @@
 """Which filter: the paper's controllers with the eKF and with the UKF, against a particle filter.
 
 For each filter of ``--filters`` this takes the models ``make demo`` made from that filter's CE
-data (DMD: ``<data-dir>/models/dmd-<dataset>.pt``; deep: ``<demo-dir>/<filter>/deep/checkpoints/
-best.ckpt``, each with its gain beside it), tunes each lifted model's uncertainty weight w on
+data and evaluated (DMD and deep, each with its gain beside it, as listed in
+``<demo-dir>/<filter>/models.json``), tunes each lifted model's uncertainty weight w on
 validation seeds 20000.. (the median realised cost over ``--val-seeds`` seeds, grid ``--weights``),
 and evaluates CE-LQR, SOC-LQR (DMD), SOC-LQR (deep) and full information with that filter in the
 loop and a bootstrap particle filter beside it (``eval.posterior=pf``) on the evaluation seeds
@@ -15,6 +15,7 @@ held-out CE trajectories of each filter's recipe.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -30,16 +31,17 @@ VALIDATION_SEED = 20000
 HORIZONS = (10, 30, 50)
 
 
-def lifted_models(system, filt, data_dir: Path, demo_dir: Path) -> dict:
-    """The demo's DMD model and deep checkpoint of filter ``filt`` (SOC-LQR policies)."""
-    data_cfg = compose("simulate", ["data=paper", f"filter={filt.name}"]).data
-    stem = datasets.default_path(system.name, data_cfg, filt).stem
-    paths = {"dmd": data_dir / "models" / f"dmd-{stem}.pt",
-             "deep": demo_dir / filt.name / "deep" / "checkpoints" / "best.ckpt"}
-    missing = [str(p) for p in paths.values() if not p.is_file()]
-    if missing:
-        raise SystemExit(f"missing {', '.join(missing)}: run make demo first")
-    return {k: policies.load(p, system=system) for k, p in paths.items()}
+def lifted_models(system, filt, demo_dir: Path) -> dict:
+    """The DMD model and deep checkpoint the demo evaluated with filter ``filt`` (SOC-LQR
+    policies, from its ``models.json``)."""
+    listing = demo_dir / filt.name / "models.json"
+    if not listing.is_file():
+        raise SystemExit(f"{listing}: missing; run make demo (with demo.deep_epochs > 0) first")
+    paths = json.loads(listing.read_text())
+    if set(paths) != {"soc_lqr_dmd", "soc_lqr_deep"}:
+        raise SystemExit(f"{listing}: lists {sorted(paths)}; the comparison needs the DMD and the "
+                         f"deep model (run make demo with demo.deep_epochs > 0)")
+    return {k.removeprefix("soc_lqr_"): policies.load(p, system=system) for k, p in paths.items()}
 
 
 def tune(system, filt, model, design_cfg: dict, e, n_seeds: int, horizon: int, grid) -> tuple:
@@ -61,7 +63,6 @@ def main() -> None:
     ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS))
     ap.add_argument("--particles", type=int, default=None,
                     help="particles of the posterior yardstick (default: eval.particles)")
-    ap.add_argument("--data-dir", type=Path, default=Path("data"))
     ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"))
     args = ap.parse_args()
     cfg = compose("evaluate")
@@ -74,7 +75,7 @@ def main() -> None:
     evaluations, chosen = {}, {}
     for name in args.filters:
         filt = filters.resolve(name, system)
-        lifted = lifted_models(system, filt, args.data_dir, args.demo_dir)
+        lifted = lifted_models(system, filt, args.demo_dir)
         pols = {"ce_lqr": policies.CELQR(K, plain(e.Q), plain(e.R))}
         for kind, policy in lifted.items():
             w, medians = tune(system, filt, policy.model, design_cfg, e, args.val_seeds,
@@ -104,7 +105,7 @@ def main() -> None:
     print("| filter | H | DMD | deep | deep / DMD |\n|---|---:|---:|---:|---:|")
     for name in args.filters:
         filt = filters.resolve(name, system)
-        lifted = lifted_models(system, filt, args.data_dir, args.demo_dir)
+        lifted = lifted_models(system, filt, args.demo_dir)
         ds = datasets.load(lifted["dmd"].model.meta["dataset"])
         held = datasets.regenerate(ds.meta, system, n_traj=500, horizon=60)
         dmd, deep = lifted["dmd"].model, lifted["deep"].model

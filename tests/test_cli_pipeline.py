@@ -1,4 +1,6 @@
 import csv
+import json
+import os
 import subprocess
 import sys
 
@@ -105,6 +107,8 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path, capsys):
             assert f"| {policy} ({filt}) |" in text
     for filt in ("ekf", "ukf"):
         assert out["paths"][filt]["results"].is_file()
+        listed = json.loads(out["paths"][filt]["models"].read_text())
+        assert set(listed) == {"soc_lqr_dmd", "soc_lqr_deep"} and all(map(os.path.isfile, listed.values()))
         assert {r["filter"] for r in out["evaluations"][filt].rows} == {filt}
     # each filter's models were made from the CE data of that filter
     from deepksoc import filters, models

@@ -12,6 +12,7 @@ Each step is composed from its own entry point's config, as its command line wou
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import hydra
@@ -19,6 +20,7 @@ from omegaconf import DictConfig
 
 from deepksoc import data as datasets
 from deepksoc import evaluate, filters, schemas
+from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
@@ -77,7 +79,7 @@ def run_filter(o, filt: str, out_dir: Path):
     print(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
           f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")
 
-    models_override = [f"+eval.models.soc_lqr_dmd={model_path}"]
+    evaluated = {"soc_lqr_dmd": str(model_path)}
     if o.deep_epochs > 0:
         print(f"== deep Koopman, {o.deep_epochs} epochs on the same data: "
               f"python -m deepksoc.train data=paper datamodule.segment=100 filter={filt}")
@@ -88,13 +90,18 @@ def run_filter(o, filt: str, out_dir: Path):
         trained = train_cli.train(train_cfg, run_dir=out_dir / "deep")
         print(f"best checkpoint {trained['best']} (val multi-step error "
               f"{trained['metrics']['val_multistep']:.4g}, {trained['metrics']['train_seconds']} s)\n")
-        models_override.append(f"+eval.models.soc_lqr_deep={trained['best']}")
+        evaluated["soc_lqr_deep"] = str(trained["best"])
 
     print(f"== 4/4 closed loop: {o.n_seeds} seeds x {o.horizon} steps, real plant "
           f"+ real {label}: python -m deepksoc.evaluate filter={filt}")
-    ev_cfg = compose("evaluate", [*models_override, f"filter={filt}", f"eval.n_seeds={o.n_seeds}",
+    ev_cfg = compose("evaluate", [*(f"+eval.models.{k}={v}" for k, v in evaluated.items()),
+                                  f"filter={filt}", f"eval.n_seeds={o.n_seeds}",
                                   f"eval.horizon={o.horizon}", "eval.progress=false"])
     ev, paths = evaluate_cli.run(ev_cfg, out_dir=out_dir)
+    # which model files this run evaluated (a rerun's checkpoint is best-v1.ckpt, not best.ckpt):
+    # what scripts/compare_filters.py reads
+    paths["models"] = atomic_write(out_dir / "models.json",
+                                   lambda fh: fh.write(json.dumps(evaluated, indent=1)), "w")
     print(evaluate.summary_table(ev, TABLE))
     print()
     return ev, paths
