@@ -63,8 +63,9 @@ def _parts(folder: Path):
 
 # --- simulate ---------------------------------------------------------------------------
 
-def test_killed_simulate_leaves_nothing_loadable_and_a_rerun_is_identical(tmp_path):
-    args = ["data=many", "data.n_traj=2000", "data.horizon=200", "compile=false",
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+def test_killed_simulate_leaves_nothing_loadable_and_a_rerun_is_identical(tmp_path, filt):
+    args = ["data=many", "data.n_traj=2000", "data.horizon=200", "compile=false", f"filter={filt}",
             f"hydra.run.dir={tmp_path / 'hydra'}"]
     ref = tmp_path / "ref.npz"
     t0 = time.monotonic()
@@ -138,10 +139,12 @@ def test_killed_training_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path
 
 # --- evaluate ---------------------------------------------------------------------------
 
-def test_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_completes(tmp_path):
+@pytest.mark.parametrize("extra", [[], ["filter=ukf", "eval.posterior=pf", "eval.particles=50"]],
+                         ids=["eKF", "UKF with the particle filter"])
+def test_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_completes(tmp_path, extra):
     out = tmp_path / "eval"
     args = ["eval.n_seeds=300", "eval.horizon=300", "eval.progress=false", "compile=false",
-            f"out_dir={out}", f"hydra.run.dir={tmp_path / 'hydra'}"]
+            f"out_dir={out}", f"hydra.run.dir={tmp_path / 'hydra'}", *extra]
     t0 = time.monotonic()
     _run(_python_m("deepksoc.evaluate", *args))
     duration = time.monotonic() - t0
