@@ -218,22 +218,9 @@ def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights)
 
 def step(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None, *,
          alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> tuple[Tensor, Tensor]:
-    """One checked UKF step for a batch of filters; the contract of :func:`deepksoc.ekf.step`.
-
-    Args:
-        system: the plant.
-        mean: x_{k|k-1} (B, n).
-        cov: Σ_{k|k-1} (B, n, n), symmetric positive definite.
-        u: u_k (B, m).
-        y: y_k (B, p), or None for the certainty-equivalence step (innovation zero).
-        alpha, beta, kappa: the sigma-point parameters (module docstring).
-    Returns:
-        (x_{k+1|k} (B, n), Σ_{k+1|k} (B, n, n)).
-    Raises:
-        ShapeError, NonFiniteError, CovarianceError on bad input; ConfigError on bad
-        parameters; FilterDivergenceError naming the trajectories whose Σ_{k+1|k} is not
-        positive definite or whose mean is not finite.
-    """
+    """One checked UKF step for a batch of filters: the arguments, result and errors of
+    :func:`deepksoc.ekf.step`, plus the sigma-point parameters ``alpha``, ``beta``, ``kappa``
+    (module docstring), refused by name with ConfigError where they give no valid set."""
     ekf.check_step_inputs(system, mean, cov, u, y)
     w = weights(system.state_dim, alpha, beta, kappa)
     out = update_predict(system, mean, cov, u, y, w)
