@@ -3,7 +3,7 @@
 One step maps (x_{k|k-1}, Σ_{k|k-1}) and (u_k, y_k) to (x_{k+1|k}, Σ_{k+1|k}):
 
     measurement update, linearised at x_{k|k-1}:
-        H_k = ∂h/∂x (x_{k|k-1}, u_k),   S_k = H_k Σ_{k|k-1} H_kᵀ + Σv
+        H_k = ∂h/∂x (x_{k|k-1}, u_k),   S_k = H_k Σ_{k|k-1} H_kᵀ + Σv(x_{k|k-1}, u_k)
         Ω_k = Σ_{k|k-1} H_kᵀ S_k⁻¹                          (a solve, not an inverse)
         x_{k|k} = x_{k|k-1} + Ω_k (y_k − h(x_{k|k-1}, u_k))
         Σ_{k|k} = (I − Ω_k H_k) Σ_{k|k-1} (I − Ω_k H_k)ᵀ + Ω_k Σv Ω_kᵀ   (Joseph form)
@@ -46,7 +46,7 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     """
     x_pred = ops.col_to_batch_first(mean)
     B = x_pred.shape[0]
-    R = ops.from_batch_first(system.measurement_cov.to(x_pred).expand(B, -1, -1))
+    R = ops.from_batch_first(system.measurement_cov_at(x_pred, u))  # Σv at x_{k|k-1}
     W = ops.from_batch_first(system.process_cov.to(x_pred).expand(B, -1, -1))
     H = ops.from_batch_first(system.jac_h(x_pred, u))  # (p, n)
     HS = ops.mm(H, cov)  # H Σ  (p, n)
@@ -87,7 +87,7 @@ def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Te
     """The eKF's predicted measurement and innovation covariance at (x_{k|k-1}, Σ_{k|k-1}):
     ŷ = h(x, u) (B, p), S = H Σ Hᵀ + Σv (B, p, p), H = ∂h/∂x at x. Unchecked (metrics)."""
     H = system.jac_h(mean, u)
-    S = H @ cov @ H.transpose(-1, -2) + system.measurement_cov.to(mean)
+    S = H @ cov @ H.transpose(-1, -2) + system.measurement_cov_at(mean, u)
     return system.h(mean, u), S
 
 

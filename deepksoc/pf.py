@@ -3,7 +3,7 @@
 Given a closed loop's inputs u_k and measurements y_k, M particles per seed approximate the
 predictive posterior p(x_k | y_0 … y_{k−1}), the density whose mean and covariance the eKF's
 and UKF's (x_{k|k−1}, Σ_{k|k−1}) approximate. Per step: the particles' mean and covariance are
-recorded; each particle is weighted by N(y_k; h(X, u_k), Σv); systematic resampling (one
+recorded; each particle is weighted by N(y_k; h(X, u_k), Σv(X, u_k)); systematic resampling (one
 uniform per seed and step) draws M equally weighted particles; each is moved by
 f(X, u_k) + w, w ~ N(0, Σw). All seeds × particles step as one batch.
 
@@ -103,12 +103,22 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         uk, yk = torch.nan_to_num(uk), torch.nan_to_num(yk)
         u_rep = uk[:, None].expand(B, M, m).reshape(B * M, m)
         pred = system.h(X.reshape(B * M, n), u_rep).reshape(B, M, p)
-        r = torch.linalg.solve_triangular(lv, (yk[:, None] - pred).reshape(-1, p).T,
-                                          upper=False).T.reshape(B, M, p)
-        logw = -0.5 * (r * r).sum(-1)
+        logw = _log_likelihood(system, lv, X, u_rep, yk[:, None] - pred)
         logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
         weights = torch.softmax(logw, -1)
         idx = systematic_resample(weights, offsets[:, k % block])
         X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
         X = system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n) + w_draws[:, k % block] @ lw.T
     return means, covs
+
+
+def _log_likelihood(system: System, lv: Tensor, X: Tensor, u_rep: Tensor, resid: Tensor) -> Tensor:
+    """log N(resid; 0, Σv) per particle up to a constant: resid (B, M, p) -> (B, M)."""
+    B, M, p = resid.shape
+    if not system.state_dependent_noise:  # one factor for all; its log-determinant cancels
+        r = torch.linalg.solve_triangular(lv, resid.reshape(-1, p).T, upper=False).T
+        return -0.5 * (r * r).sum(-1).reshape(B, M)
+    low = torch.linalg.cholesky(system.measurement_cov_at(X.reshape(B * M, -1), u_rep))
+    r = torch.linalg.solve_triangular(low, resid.reshape(-1, p, 1), upper=False).squeeze(-1)
+    log_det = torch.log(torch.diagonal(low, dim1=-2, dim2=-1)).sum(-1)
+    return (-0.5 * (r * r).sum(-1) - log_det).reshape(B, M)

@@ -5,10 +5,13 @@ One step maps (x_{k|k-1}, Σ_{k|k-1}) and (u_k, y_k) to (x_{k+1|k}, Σ_{k+1|k}):
 
     measurement update, sigma points X_i of (x_{k|k-1}, Σ_{k|k-1}):
         Y_i = h(X_i, u_k),  ŷ = Σ Wm_i Y_i
-        S = Σ Wc_i (Y_i − ŷ)(Y_i − ŷ)ᵀ + Σv,   C = Σ Wc_i (X_i − x)(Y_i − ŷ)ᵀ
+        S = Σ Wc_i (Y_i − ŷ)(Y_i − ŷ)ᵀ + Σ Wm_i Σv(X_i, u_k),   C = Σ Wc_i (X_i − x)(Y_i − ŷ)ᵀ
         K = C S⁻¹ (a solve),  x_{k|k} = x_{k|k-1} + K (y_k − ŷ),  Σ_{k|k} = Σ_{k|k-1} − K S Kᵀ
     time update, sigma points X'_i of (x_{k|k}, Σ_{k|k}):
         x_{k+1|k} = Σ Wm_i f(X'_i, u_k),  Σ_{k+1|k} = Σ Wc_i (f(X'_i) − x_{k+1|k})(…)ᵀ + Σw
+
+With a constant Σv the last sum is Σv; a state-dependent one is averaged over the sigma points
+(the transform's E[Σv(x)], exact for a Σv quadratic in x with the default set).
 
 ``y=None`` is the certainty-equivalence step: y is taken as the predicted measurement mean ŷ,
 so the innovation is zero and x_{k|k} = x_{k|k-1}, while the covariance still updates.
@@ -97,16 +100,24 @@ def _weighted_outer(wc: tuple[float, ...], a: Tensor, b: Tensor) -> Tensor:
     return torch.einsum("p,bpi,bpj->bij", a.new_tensor(wc), a, b)
 
 
+def _noise_cov(system: System, points: Tensor, u: Tensor, w: Weights) -> Tensor:
+    """Σv (B, p, p): the constant one, or Σ Wm_i Σv(X_i, u) over the sigma points."""
+    if not system.state_dependent_noise:
+        return system.measurement_cov.to(points)
+    per_point = _through(system.measurement_cov_at, points, u)  # (B, P, p·p)
+    p = system.output_dim
+    return torch.einsum("p,bpq->bq", points.new_tensor(w.wm), per_point).reshape(-1, p, p)
+
+
 def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
                    w: Weights) -> ekf.StepOutput:
     """One unchecked UKF step on batch-first tensors (module docstring)."""
-    R = system.measurement_cov.to(mean)
     W = system.process_cov.to(mean)
     points = sigma_points(mean, cov, w.spread)
     y_pts = _through(system.h, points, u)
     y_hat, dy = _moments(y_pts, w)
     dx = points - mean[:, None]
-    S = _weighted_outer(w.wc, dy, dy) + R
+    S = _weighted_outer(w.wc, dy, dy) + _noise_cov(system, points, u, w)
     C = _weighted_outer(w.wc, dx, dy)  # (B, n, p)
     low, info = torch.linalg.cholesky_ex(S)
     gain = torch.cholesky_solve(C.transpose(-1, -2), low).transpose(-1, -2)  # C S⁻¹ (B, n, p)
@@ -176,17 +187,22 @@ def _scalar_cross(a: list, b: list[list[Tensor]], wc: list[float]) -> list[list[
 def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
     ops = _linalg.SCALAR
     wm, wc = w.wm, w.wc
-    R = system.measurement_cov.to(u)
     W = system.process_cov.to(u)
     rows = [r[0] for r in mean]
-    n, p = len(rows), R.shape[0]
+    n, p = len(rows), system.output_dim
     points = _scalar_points(rows, ops.cholesky(cov), w.spread)
+    if system.state_dependent_noise:
+        # the points stacked into one (B, P, n) batch: Σv has no coordinate-wise form
+        stacked = torch.stack([torch.stack(pt, -1) for pt in points], 1)
+        R = ops.from_batch_first(_noise_cov(system, stacked, u, w))
+    else:
+        R = system.measurement_cov.to(u)
     y_pts = _scalar_through(system.h_rows, points, u)
     y_hat = _scalar_mean(y_pts, wm)
     dy = [[v[j] - y_hat[j] for j in range(p)] for v in y_pts]
     dx = [None] + [[v[j] - rows[j] for j in range(n)] for v in points[1:]]
     S = _scalar_cross(dy, dy, wc)
-    S = [[S[i][j] + R[i, j] for j in range(p)] for i in range(p)]
+    S = [[S[i][j] + R[i][j] for j in range(p)] for i in range(p)]
     C = _scalar_cross(dx, dy, wc)  # (n, p)
     gain_t = ops.solve_spd(S, ops.t(C))  # (C S⁻¹)ᵀ = S⁻¹ Cᵀ (p, n)
     # Σ_{k|k} = Σ − K S Kᵀ = Σ − K Cᵀ (K S = C)
@@ -213,7 +229,7 @@ def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights)
     (x_{k|k-1}, Σ_{k|k-1}). Unchecked (metrics)."""
     points = sigma_points(mean, cov, w.spread)
     y_hat, dy = _moments(_through(system.h, points, u), w)
-    return y_hat, _weighted_outer(w.wc, dy, dy) + system.measurement_cov.to(mean)
+    return y_hat, _weighted_outer(w.wc, dy, dy) + _noise_cov(system, points, u, w)
 
 
 def step(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None, *,

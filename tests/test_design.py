@@ -5,7 +5,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deepksoc import design, models
+from deepksoc import design, models, systems
 from deepksoc.errors import (
     ConfigError,
     CovarianceError,
@@ -178,12 +178,32 @@ def test_discounted_gain_approaches_the_affine_gain():
     np.testing.assert_allclose(disc, affine, rtol=1e-3, atol=1e-3)
 
 
-def test_naive_riccati_on_the_constant_is_refused():
+def test_an_undeclared_held_coordinate_is_split_off_like_the_constant():
+    # a coordinate no input moves and that keeps its value (row [e_i, 0]) has no stabilising
+    # Riccati solution; split off, its column is the constant's, scaled by its value
     Af, Bf, A, B, _ = _affine_model(2)
     d = A.shape[0]
-    Q = np.eye(d + 1)  # even weighting the constant, its mode 1 is not stabilisable
+    Q = np.eye(d + 1)
+    declared = design.lqr(Af, Bf, Q, np.eye(1), constant_index=d)
+    held = design.lqr(Af, Bf, Q, np.eye(1))
+    np.testing.assert_allclose(held.K.numpy(), declared.K.numpy(), rtol=1e-10, atol=1e-12)
+    assert held.report["held_coordinates"] == [d]
+
+
+def test_a_held_mode_that_moves_is_still_refused():
+    # the same unit mode in mixed coordinates is no coordinate's row: refused, not split
+    Af, Bf, *_ = _affine_model(2)
+    T = np.random.default_rng(0).standard_normal(Af.shape) + 3 * np.eye(Af.shape[0])
     with pytest.raises(UnstabilisableError, match=r"\|λ\| = 1"):
-        design.lqr(Af, Bf, Q, np.eye(1))
+        design.lqr(T @ Af @ np.linalg.inv(T), T @ Bf, np.eye(Af.shape[0]), np.eye(1))
+
+
+def test_unknown_gain_ce_gain_is_the_scalar_lqr_gain_at_the_prior_gain():
+    system = systems.make("unknown_gain", initial_mean=[0.0, 2.0])
+    b = 2.0
+    p = scipy.linalg.solve_discrete_are(np.eye(1), np.array([[b]]), np.eye(1), np.eye(1))[0, 0]
+    k = b * p / (1.0 + b * b * p)
+    np.testing.assert_allclose(design.ce_gain(system).K.numpy(), [[k, 0.0]], atol=1e-12)
 
 
 def test_false_constant_declaration_is_refused():

@@ -46,10 +46,12 @@ def _plain(value):
 def ce_gain(system, Q=None, R=None) -> LQRResult:
     """Certainty-equivalence LQR gain for the plant: u = −K x.
 
-    Exact (A, B) for a linear f; otherwise the Jacobians of f at the origin.
+    Exact (A, B) for a linear f; otherwise the Jacobians of f at the prior mean x_{0|-1} and
+    u = 0 (the certainty-equivalent guess before any measurement: for the unknown-gain plant,
+    the prior gain; an origin with b = 0 would have no input authority).
     """
     n, m = system.state_dim, system.input_dim
-    x0 = torch.zeros(1, n, dtype=system.dtype)
+    x0 = system.initial_mean[None]
     u0 = torch.zeros(1, m, dtype=system.dtype)
     A = system.jac_f(x0, u0)[0]
     B = system.jac_f_u(x0, u0)[0]

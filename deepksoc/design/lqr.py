@@ -49,6 +49,8 @@ RICCATI_RTOL = 1e-8
 MAX_GAIN = 1e6
 MAX_RICCATI = 1e10
 PBH_RTOL = 1e-9
+# A row of [A B] this close to [e_i, 0] is a held coordinate (split off like the constant).
+HELD_ATOL = 1e-9
 
 
 @dataclass
@@ -67,9 +69,10 @@ class Problem(NamedTuple):
     B: np.ndarray
     Q: np.ndarray
     keep: list[int]
-    drift: np.ndarray | None  # a = A[keep, c] (affine split), else None
-    q_c: np.ndarray | None  # Q[keep, c]
+    drift: np.ndarray | None  # A[keep, split] (affine split), else None
+    q_c: np.ndarray | None  # Q[keep, split]
     method: str
+    split: list[int]  # the constant coordinate (first, if any) and the held ones
 
 
 def lqr(A, B, Q, R, *, constant_index: int | None = None, discount: float | None = None,
@@ -100,6 +103,7 @@ def lqr(A, B, Q, R, *, constant_index: int | None = None, discount: float | None
     check_residual(problem.A, problem.B, problem.Q, P, K, report)
     check_psd(P)
     check_closed_loop(A, B, problem.keep, K, constant_index, discount, report)
+    report["held_coordinates"] = [i for i in problem.split if i != constant_index]
     return LQRResult(K=torch.from_numpy(assemble_gain(A, B, Q, R, problem, K, constant_index,
                                                       report)),
                      P=torch.from_numpy(P), report=report)
@@ -126,23 +130,43 @@ def validated(A, B, Q, R, discount):
 
 
 def split_constant(A, B, Q, c: int | None, discount: float | None) -> Problem:
-    """The affine split off the constant coordinate ``c``, or the (discounted) whole problem."""
+    """The affine split off the constant coordinate ``c`` and every held coordinate, or the
+    (discounted) whole problem."""
     N = A.shape[0]
-    if c is not None and discount is None:
-        if not (0 <= c < N):
-            raise ShapeError(f"constant_index {c} outside 0..{N - 1}")
-        e = np.zeros(N)
-        e[c] = 1.0
-        if not (np.allclose(A[c], e, atol=1e-12) and np.allclose(B[c], 0.0, atol=1e-12)):
-            raise DesignError(
-                f"coordinate {c} is declared constant but its row of [A B] is not [e_{c}, 0]"
-            )
-        keep = [i for i in range(N) if i != c]
-        return Problem(A[np.ix_(keep, keep)], B[keep], Q[np.ix_(keep, keep)], keep,
-                       A[keep, c], Q[keep, c], "affine (constant coordinate split off)")
+    if c is not None and not (0 <= c < N):
+        raise ShapeError(f"constant_index {c} outside 0..{N - 1}")
+    if c is not None and discount is None and not _held(A, B, c, atol=1e-12):
+        raise DesignError(
+            f"coordinate {c} is declared constant but its row of [A B] is not [e_{c}, 0]"
+        )
+    if discount is None:
+        held = held_coordinates(A, B, exclude=c)
+        split = ([] if c is None else [c]) + held
+        if split:
+            keep = [i for i in range(N) if i not in split]
+            what = " and ".join((["constant coordinate"] if c is not None else [])
+                                + ([f"held coordinates {held}"] if held else []))
+            return Problem(A[np.ix_(keep, keep)], B[keep], Q[np.ix_(keep, keep)], keep,
+                           A[np.ix_(keep, split)], Q[np.ix_(keep, split)],
+                           f"affine ({what} split off)", split)
     g = 1.0 if discount is None else float(discount)
     return Problem(np.sqrt(g) * A, np.sqrt(g) * B, Q, list(range(N)), None, None,
-                   "standard" if discount is None else f"discounted (γ = {discount})")
+                   "standard" if discount is None else f"discounted (γ = {discount})", [])
+
+
+def held_coordinates(A, B, exclude: int | None = None, atol: float = HELD_ATOL) -> list[int]:
+    """Coordinates i whose row of [A B] is [e_i, 0]: they keep their value whatever the input
+    (the prior-gain estimate b̂ of the unknown-gain plant in CE mode). Such a mode has
+    eigenvalue 1 and no input reaches it, so the Riccati equation on all of Ψ has no
+    stabilising solution; like the constant, each is split off and handled by the affine
+    formulation, its value an offset the gain answers linearly."""
+    return [i for i in range(A.shape[0]) if i != exclude and _held(A, B, i, atol)]
+
+
+def _held(A, B, i: int, atol: float) -> bool:
+    e = np.zeros(A.shape[0])
+    e[i] = 1.0
+    return bool(np.allclose(A[i], e, rtol=0, atol=atol) and np.allclose(B[i], 0.0, rtol=0, atol=atol))
 
 
 def check_stabilisable(A, B) -> None:
@@ -220,22 +244,27 @@ def check_closed_loop(A, B, keep, K, c, discount, report: dict) -> None:
 
 
 def assemble_gain(A, B, Q, R, problem: Problem, K, c, report: dict) -> np.ndarray:
-    """K_Ψ (m, N): K on the kept coordinates and, after an affine split, the offset column."""
+    """K_Ψ (m, N): K on the kept coordinates and, after an affine split, one offset column per
+    split coordinate: the cheapest equilibrium is linear in their values (z̄ = Z e, ū = U e),
+    so u = ū − K(z − z̄) gives the column −(U + K Z)."""
     K_full = np.zeros((B.shape[1], A.shape[0]))
     K_full[:, problem.keep] = K
     if problem.drift is not None:
-        z_bar, u_bar = cheapest_equilibrium(problem.A, problem.B, problem.drift, problem.Q,
-                                            problem.q_c, R)
-        K_full[:, c] = -(u_bar + K @ z_bar)
-        report["equilibrium_u"] = u_bar.tolist()
-        report["equilibrium_cost"] = float(
-            z_bar @ problem.Q @ z_bar + 2 * problem.q_c @ z_bar + Q[c, c] + u_bar @ R @ u_bar
-        )
+        Z, U = cheapest_equilibrium(problem.A, problem.B, problem.drift, problem.Q,
+                                    problem.q_c, R)
+        K_full[:, problem.split] = -(U + K @ Z)
+        if c is not None:  # the constant is the first split coordinate, its value 1
+            z_bar, u_bar = Z[:, 0], U[:, 0]
+            report["equilibrium_u"] = u_bar.tolist()
+            report["equilibrium_cost"] = float(
+                z_bar @ problem.Q @ z_bar + 2 * problem.q_c[:, 0] @ z_bar + Q[c, c]
+                + u_bar @ R @ u_bar)
     return K_full
 
 
 def cheapest_equilibrium(Az, Bz, drift, Qz, q_c, R):
-    """argmin z̄ᵀQz̄ + 2qᵀz̄ + ūᵀRū s.t. (I − A) z̄ − B ū = a, via the KKT system."""
+    """argmin z̄ᵀQz̄ + 2qᵀz̄ + ūᵀRū s.t. (I − A) z̄ − B ū = a, via the KKT system; a, q may be
+    matrices (one column per split coordinate), giving one (z̄, ū) column each."""
     n, m = Bz.shape
     kkt = np.zeros((2 * n + m, 2 * n + m))
     kkt[:n, :n] = 2 * Qz
@@ -243,7 +272,8 @@ def cheapest_equilibrium(Az, Bz, drift, Qz, q_c, R):
     con = np.hstack([np.eye(n) - Az, -Bz])
     kkt[n + m :, : n + m] = con
     kkt[: n + m, n + m :] = con.T
-    rhs = np.concatenate([-2 * q_c, np.zeros(m), drift])
+    q_c, drift = q_c.reshape(n, -1), drift.reshape(n, -1)
+    rhs = np.concatenate([-2 * q_c, np.zeros((m, q_c.shape[1])), drift])
     sol, *_ = np.linalg.lstsq(kkt, rhs, rcond=None)
     if np.linalg.norm(kkt @ sol - rhs) > 1e-8 * max(1.0, np.linalg.norm(rhs)):
         raise DesignError("the lifted model has no equilibrium the input can hold (KKT system inconsistent)")

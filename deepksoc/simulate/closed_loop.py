@@ -10,10 +10,10 @@ import torch
 from torch import Tensor
 
 from deepksoc import checks, filters, info_state
-from deepksoc.errors import ShapeError
+from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.simulate.ce import Policy
 from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
-from deepksoc.simulate.noise import Noise
+from deepksoc.simulate.noise import Noise, scale_measurement_noise
 from deepksoc.systems.base import System
 
 
@@ -84,6 +84,11 @@ def closed_loop(
     checks.shape("mean0", mean0, (B, n))
     checks.shape("cov0", cov0, (B, n, n))
     checks.spd_batch("cov0", cov0)
+    if noise.v_standard != system.state_dependent_noise:
+        raise ConfigError(
+            f"noise was drawn for a system with {'state-dependent' if noise.v_standard else 'constant'}"
+            f" measurement noise, '{system.name}' has {'state-dependent' if system.state_dependent_noise else 'constant'}"
+            " Σv: draw it with sample_noise/seed_noise for this system")
     eta = torch.empty(T + 1, info_state.eta_dim(n), B, dtype=dtype)
     x = torch.empty(T + 1, n, B, dtype=dtype)
     mean_filt = torch.empty(T, n, B, dtype=dtype)
@@ -122,7 +127,10 @@ def closed_loop(
     # the measurements, as the kernel formed them (y_k = h(x_k, u_k) + v_k), for the innovation
     # metrics: recomputed for all steps at once rather than carried out of the fused step
     xs, us = x[:T].permute(0, 2, 1).reshape(T * B, n), u_all.permute(0, 2, 1).reshape(T * B, m)
-    y = system.h(xs, us).reshape(T, B, -1).permute(1, 0, 2) + noise.v.permute(2, 0, 1)
+    vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
+    if noise.v_standard:
+        vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
+    y = (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
         eta[s:, :, b] = float("nan")

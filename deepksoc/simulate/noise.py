@@ -29,12 +29,15 @@ class InitialState(str, Enum):
 class Noise:
     """Pre-drawn randomness of a closed-loop run, batch last for the kernel.
 
-    x0 (B, n) initial true states; w (T, n, B) process noise; v (T, p, B) measurement noise.
+    x0 (B, n) initial true states; w (T, n, B) process noise; v (T, p, B) measurement noise,
+    or, where ``v_standard`` (a system with state-dependent Σv), its standard normal draws z,
+    which the plant scales to v = chol(Σv(x_k, u_k)) z at each step.
     """
 
     x0: Tensor
     w: Tensor
     v: Tensor
+    v_standard: bool = False
 
 
 def _gaussian(n_draws: int, dim: int, chol: Tensor, generator, truncation, dtype):
@@ -81,12 +84,21 @@ def sample_noise(
     cov_factor = evecs * evals.clamp_min(0).sqrt()
     x0 = mean + _gaussian(n_traj, n, cov_factor, generator, truncation, dtype)
     lw = torch.linalg.cholesky(system.process_cov)
-    lv = torch.linalg.cholesky(system.measurement_cov)
+    standard = system.state_dependent_noise
+    # truncation acts on the standard draws (MD(Lz) = ‖z‖), so it means the same either way
+    lv = torch.eye(p, dtype=dtype) if standard else torch.linalg.cholesky(system.measurement_cov)
     w = _gaussian(horizon * n_traj, n, lw, generator, truncation, dtype)
     v = _gaussian(horizon * n_traj, p, lv, generator, truncation, dtype)
     w = w.reshape(horizon, n_traj, n).permute(0, 2, 1).contiguous()
     v = v.reshape(horizon, n_traj, p).permute(0, 2, 1).contiguous()
-    return Noise(x0=x0, w=w, v=v)
+    return Noise(x0=x0, w=w, v=v, v_standard=standard)
+
+
+def scale_measurement_noise(system: System, x: Tensor, u: Tensor, z: Tensor) -> Tensor:
+    """v = chol(Σv(x, u)) z for batch-first x (B, n), u (B, m), z (B, p): the plant's noise of
+    a system with state-dependent Σv."""
+    low = torch.linalg.cholesky(system.measurement_cov_at(x, u))
+    return (low @ z.unsqueeze(-1)).squeeze(-1)
 
 
 def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
@@ -106,4 +118,5 @@ def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
         x0=torch.cat([p.x0 for p in parts], 0),
         w=torch.cat([p.w for p in parts], 2),
         v=torch.cat([p.v for p in parts], 2),
+        v_standard=system.state_dependent_noise,
     )

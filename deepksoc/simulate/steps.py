@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import _linalg
+from deepksoc.simulate import noise
 from deepksoc.systems.base import System
 
 
@@ -64,10 +65,15 @@ def measured_eta_step(
     """Closed-loop step: plant and filter ``filt`` on the real measurement.
 
     x_k (n, B) true state, η_k (d, B) from (x_{k|k-1}, Σ_{k|k-1}), u_k (m, B),
-    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)).
+    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)). For a system
+    with state-dependent Σv, v_k holds standard normal draws, scaled here at the true state.
     """
     u = u_t.T
-    if ops is _linalg.SCALAR:  # coordinate by coordinate: no (B, n) temporaries (System.f_rows)
+    if system.state_dependent_noise:
+        x = x_t.T
+        y = system.h(x, u) + noise.scale_measurement_noise(system, x, u, v_t.T)
+        x_next = system.f(x, u).T + w_t
+    elif ops is _linalg.SCALAR:  # coordinate by coordinate: no (B, n) temporaries (System.f_rows)
         x_rows = list(x_t)
         y = torch.stack([h + v for h, v in zip(system.h_rows(x_rows, u), v_t)], 0).T
         x_next = torch.stack([f + w for f, w in zip(system.f_rows(x_rows, u), w_t)], 0)

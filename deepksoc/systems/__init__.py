@@ -13,11 +13,13 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc.config import config_dir, instantiate
 from deepksoc.errors import ConfigError, UnknownNameError
 from deepksoc.systems.base import System
+from deepksoc.systems.light_dark import LightDarkSystem
 from deepksoc.systems.linear import LinearSystem
 from deepksoc.systems.paper import PaperSystem
 from deepksoc.systems.recorded import check as check_recorded
+from deepksoc.systems.unknown_gain import UnknownGainSystem
 
-__all__ = ["System", "PaperSystem", "LinearSystem", "make", "from_config", "available",
+__all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem", "make", "from_config", "available",
            "check_recorded"]
 
 

@@ -3,7 +3,9 @@
 A system is a plain object holding its noise covariances and prior, with
 batched ``f`` and ``h``. Jacobians default to ``torch.func`` autodiff; a system
 may override ``jac_f`` / ``jac_h`` with analytic ones (faster, and exact where
-autodiff of a kink picks a side).
+autodiff of a kink picks a side). The measurement noise may depend on the state:
+a system that overrides ``measurement_cov_at`` has y = h(x, u) + v with
+v ~ N(0, Σv(x, u)), and every filter, the plant and the particle filter use it.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ class System:
         name: registry name (written into dataset metadata).
         state_dim, input_dim, output_dim: n, m, p.
         process_cov: Σw (n, n), positive definite (Assumption 1).
-        measurement_cov: Σv (p, p), positive definite.
+        measurement_cov: Σv (p, p), positive definite: the measurement noise, or, for a
+            system that overrides ``measurement_cov_at``, its least value (recorded only).
         initial_mean: x_{0|-1} (n,).
         initial_cov: Σ_{0|-1} (n, n), positive definite.
         dtype: float64 by default: filtering and design are done in double.
@@ -94,13 +97,28 @@ class System:
         """∂f/∂u at (x, u): (B, n, m). Autodiff unless overridden."""
         return _batched_jacobian(lambda uu, xx: self.f(xx, uu), u, x)
 
+    def measurement_cov_at(self, x: Tensor, u: Tensor) -> Tensor:
+        """Σv(x, u): (B, p, p), positive definite, the covariance of v_k given x_k = x, u_k = u.
+
+        The constant ``measurement_cov`` unless overridden. The plant draws v from it at the
+        true state; the eKF evaluates it at x_{k|k-1}, the UKF averages it over its sigma
+        points (exact for a Σv quadratic in x), the particle filter at every particle.
+        """
+        p = self.output_dim
+        return self.measurement_cov.to(x).expand(x.shape[0], p, p)
+
+    @property
+    def state_dependent_noise(self) -> bool:
+        """Whether Σv depends on (x, u), i.e. ``measurement_cov_at`` is overridden."""
+        return type(self).measurement_cov_at is not System.measurement_cov_at
+
     def informative(self, x: Tensor) -> Tensor | None:
         """Boolean (B,) mask of states in the region the system calls well observed, or None."""
         return None
 
     def params(self) -> dict[str, Any]:
         """JSON-able description written into dataset metadata."""
-        return {
+        out = {
             "name": self.name,
             "class": f"{type(self).__module__}.{type(self).__qualname__}",
             "state_dim": self.state_dim,
@@ -111,6 +129,9 @@ class System:
             "initial_mean": self.initial_mean.tolist(),
             "initial_cov": self.initial_cov.tolist(),
         }
+        if self.state_dependent_noise:  # only then: older records stay equal to current ones
+            out["state_dependent_noise"] = True
+        return out
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(name={self.name!r}, n={self.state_dim}, "
