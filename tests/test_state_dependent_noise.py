@@ -72,7 +72,9 @@ def test_the_plant_draws_its_noise_at_the_true_state():
     # far in the dark the measurements scatter with the variance Σv(x) of the true state
     sys = systems.make("light_dark", process_var=1e-8)
     noise = seed_noise(sys, range(400), 3, truncation=None, x0="zero")
-    zero = lambda m, c: torch.zeros(m.shape[0], 2, dtype=m.dtype)
+    def zero(mean, cov):
+        return torch.zeros(mean.shape[0], 2, dtype=mean.dtype)
+
     run = simulate.closed_loop(sys, zero, noise, compile=False)
     var = float(run.y[:, 0].var(0).mean())  # x = 0: Σv = 0.5·25 + 0.01 per axis
     assert abs(var / 12.51 - 1) < 0.2

@@ -85,10 +85,11 @@ def closed_loop(
     checks.shape("cov0", cov0, (B, n, n))
     checks.spd_batch("cov0", cov0)
     if noise.v_standard != system.state_dependent_noise:
+        kind = {True: "state-dependent", False: "constant"}
         raise ConfigError(
-            f"noise was drawn for a system with {'state-dependent' if noise.v_standard else 'constant'}"
-            f" measurement noise, '{system.name}' has {'state-dependent' if system.state_dependent_noise else 'constant'}"
-            " Σv: draw it with sample_noise/seed_noise for this system")
+            f"noise was drawn for a system with {kind[noise.v_standard]} measurement noise, "
+            f"'{system.name}' has {kind[system.state_dependent_noise]} Σv: draw it with "
+            f"sample_noise/seed_noise for this system")
     eta = torch.empty(T + 1, info_state.eta_dim(n), B, dtype=dtype)
     x = torch.empty(T + 1, n, B, dtype=dtype)
     mean_filt = torch.empty(T, n, B, dtype=dtype)

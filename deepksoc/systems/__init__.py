@@ -19,7 +19,8 @@ from deepksoc.systems.paper import PaperSystem
 from deepksoc.systems.recorded import check as check_recorded
 from deepksoc.systems.unknown_gain import UnknownGainSystem
 
-__all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem", "make", "from_config", "available",
+__all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
+           "make", "from_config", "available",
            "check_recorded"]
 
 
