@@ -8,7 +8,8 @@
   policy can beat (the closed loop hands it the true state).
 * :class:`ZeroInput` — u = 0, a yardstick.
 
-:func:`load` turns a saved lifted model and its gain into an SOC-LQR policy in one call.
+:func:`load` turns a saved lifted model and its gain into an SOC-LQR policy in one call, and a
+policy-search checkpoint (:mod:`deepksoc.search`) into its searched policy.
 """
 
 from __future__ import annotations
@@ -108,6 +109,16 @@ class SOCLQR:
                 f"({model.input_dim}, {model.lifted_dim})"
             )
 
+    @property
+    def state_dim(self) -> int:
+        return self.model.state_dim
+
+    @property
+    def recorded_system(self) -> dict | None:
+        from deepksoc.models.io import recorded_system
+
+        return recorded_system(self.model)
+
     def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
         if mean.shape[-1] != self.model.state_dim:
             raise ShapeError(
@@ -129,11 +140,13 @@ def soc_lqr(model, design: dict) -> SOCLQR:
 
 
 def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, system=None,
-         allow_system_mismatch: bool = False) -> SOCLQR:
-    """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it.
+         allow_system_mismatch: bool = False):
+    """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it; or the
+    searched policy of a ``python -m deepksoc.search`` checkpoint.
 
     Args:
-        path: the model file; or a gain file (``*.gain.pt``), whose model is found beside it.
+        path: the model file; a gain file (``*.gain.pt``), whose model is found beside it; or
+            a policy-search checkpoint (no gain).
         gain: the gain file; ``<model stem>.gain.pt`` by default.
         system: if given, the model must record this system (``SystemMismatchError`` naming
             the differing fields otherwise, a warning with ``allow_system_mismatch``).
@@ -142,6 +155,16 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
     from deepksoc.systems import check_recorded
 
     path = Path(path)
+    from deepksoc import search
+
+    if search.is_search_checkpoint(path):
+        if gain is not None:
+            raise ModelFileError(f"{path}: a policy-search checkpoint has no gain; drop gain=")
+        policy = search.load_policy(path)
+        if system is not None:
+            check_recorded(policy.recorded_system, system, f"policy {path}",
+                           allow=allow_system_mismatch, key="allow_system_mismatch")
+        return policy
     if path.suffix == ".npz":
         raise ModelFileError(f"{path}: a dataset, not a model; fit a model to it with "
                              f"python -m deepksoc.fit data_path={path}, then design its gain "

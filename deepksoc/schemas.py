@@ -18,6 +18,7 @@ from omegaconf import MISSING
 from deepksoc.costs import Weighting
 from deepksoc.evaluate.monte_carlo import Posterior
 from deepksoc.models.deep import Activation
+from deepksoc.search.policy import PolicyClass
 from deepksoc.simulate.noise import InitialState
 
 
@@ -169,6 +170,45 @@ class TrainSchema:
 
 
 @dataclass
+class PolicySearchSchema:
+    _target_: str = MISSING
+    policy: PolicyClass = MISSING
+    width: int = MISSING
+    depth: int = MISSING
+    lr: float = MISSING
+
+
+@dataclass
+class SearchOptions:
+    n_seeds: int = MISSING
+    window: int = MISSING
+    burn_in: int = MISSING
+    episode: int = MISSING
+    steps_per_epoch: int = MISSING
+    val_seeds: int = MISSING
+    val_horizon: int = MISSING
+    val_seed: int = MISSING
+    seed: int = MISSING
+    x0: InitialState = MISSING
+    truncation: float | None = MISSING
+    Q: Any = MISSING
+    R: Any = MISSING
+    resume: str | None = MISSING
+
+
+@dataclass
+class SearchSchema:
+    system: Any = MISSING
+    filter: Any = MISSING
+    policy: PolicySearchSchema = _node(PolicySearchSchema)
+    trainer: Any = MISSING
+    logger: Any = MISSING
+    callbacks: Any = MISSING
+    search: SearchOptions = _node(SearchOptions)
+    allow_system_mismatch: bool = MISSING
+
+
+@dataclass
 class DemoOptions:
     n_seeds: int = MISSING
     horizon: int = MISSING
@@ -186,7 +226,7 @@ class DemoSchema:
 
 SCHEMAS = {"simulate_schema": SimulateSchema, "fit_schema": FitSchema,
            "design_schema": DesignSchema, "evaluate_schema": EvaluateSchema,
-           "train_schema": TrainSchema, "demo_schema": DemoSchema}
+           "train_schema": TrainSchema, "demo_schema": DemoSchema, "search_schema": SearchSchema}
 
 
 def register() -> None:

@@ -23,6 +23,7 @@ from deepksoc import data, design, ekf, info_state, models, policies, simulate, 
 from deepksoc.cli import design as design_cli
 from deepksoc.cli import evaluate as evaluate_cli
 from deepksoc.cli import fit as fit_cli
+from deepksoc.cli import search as search_cli
 from deepksoc.cli import simulate as simulate_cli
 from deepksoc.cli import train as train_cli
 from deepksoc.config import compose
@@ -86,6 +87,12 @@ class Workspace:
     @cached_property
     def ukf_dmd(self) -> Path:
         return self._model_with_gain(self.ukf_dataset, "ukf-dmd.pt", "paper")
+
+    @cached_property
+    def searched(self) -> Path:
+        """best.ckpt of a tiny policy search with the eKF."""
+        run = self.path("searched")
+        return search_cli.search_run(compose("search", SEARCH_SHORT), run_dir=run)["best"]
 
     @cached_property
     def linear_dataset(self) -> Path:
@@ -253,6 +260,15 @@ def _evaluate(ws, *overrides):
     cfg = compose("evaluate", ["eval.n_seeds=2", "eval.horizon=5", "eval.progress=false",
                                "compile=false", *overrides])
     evaluate_cli.run(cfg, out_dir=ws.path("eval"))
+
+
+SEARCH_SHORT = ["search.n_seeds=8", "search.window=3", "search.burn_in=0", "search.episode=6",
+                "search.steps_per_epoch=1", "search.val_seeds=2", "search.val_horizon=5",
+                "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
+
+
+def _search(ws, *overrides):
+    search_cli.search_run(compose("search", [*SEARCH_SHORT, *overrides]), run_dir=ws.path("search"))
 
 
 def _simulate(ws, *overrides):
@@ -650,6 +666,39 @@ CASES += [
     Case("evaluate", "particle filter with fewer than 2 particles", ConfigError,
          r"eval.particles must be an integer >= 2",
          lambda ws: _evaluate(ws, "eval.posterior=pf", "eval.particles=1")),
+    # dual-control systems and state-dependent noise (issue 13) -----------------------------
+    Case("systems.make", "light-dark: measurement-noise floor zero", ConfigError,
+         r"system 'light_dark': floor must be > 0", lambda ws: systems.make("light_dark", floor=0.0)),
+    Case("systems.make", "light-dark: negative slope", ConfigError,
+         r"system 'light_dark': slope must be a number >= 0", lambda ws: systems.make("light_dark", slope=-1.0)),
+    Case("systems.make", "unknown gain: zero gain drift (Σw not positive definite)", CovarianceError,
+         r"system 'unknown_gain': process_cov", lambda ws: systems.make("unknown_gain", gain_drift_var=0.0)),
+    Case("simulate.closed_loop", "noise drawn for a constant-Σv system, run on a state-dependent one",
+         ConfigError, r"constant measurement noise, 'light_dark' has state-dependent Σv",
+         lambda ws: simulate.closed_loop(systems.make("light_dark"), lambda m, c: torch.zeros(1, 2, dtype=F64),
+                                         simulate.seed_noise(ws.linear, [0], 2, truncation=None, x0="zero"))),
+    Case("evaluate", "unknown gain started at the origin (b = 0: no input authority)", ConfigError,
+         r"x0=zero: the input of system 'unknown_gain' has no effect at the origin.*eval.x0=prior",
+         lambda ws: _evaluate(ws, "system=unknown_gain", "eval.x0=zero")),
+    # search (entry point) -------------------------------------------------------------
+    Case("search", "window not a positive integer", ConfigError, r"search.window must be a positive integer",
+         lambda ws: _search(ws, "search.window=0")),
+    Case("search", "negative burn-in", ConfigError, r"search.burn_in must be an integer >= 0",
+         lambda ws: _search(ws, "search.burn_in=-1")),
+    Case("search", "policy class not affine or mlp", ConfigError, r"(?s)'tree'.*policy.policy",
+         lambda ws: _search(ws, "policy.policy=tree")),
+    Case("search", "MLP without hidden units", ConfigError, r"policy=mlp needs width >= 1",
+         lambda ws: _search(ws, "policy=mlp", "policy.width=0")),
+    Case("search", "resume from a missing checkpoint", ModelFileError, r"search.resume: no such checkpoint",
+         lambda ws: _search(ws, "search.resume=/nonexistent/last.ckpt")),
+    Case("search", "resume from a deep model's checkpoint", ModelFileError,
+         r"search.resume: .* is not a policy-search checkpoint",
+         lambda ws: _search(ws, f"search.resume={_linear_checkpoint(ws)}")),
+    Case("search", "search.Q of the wrong shape", ShapeError, r"search.Q",
+         lambda ws: _search(ws, "search.Q=[[1.0]]")),
+    Case("evaluate", "searched policy of another filter", FilterMismatchError,
+         r"policy 'search' \(model .*best.ckpt\) was made with the eKF.*configured filter is the UKF",
+         lambda ws: _evaluate(ws, f"+eval.models.search={ws.searched}", "filter=ukf")),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",

@@ -137,6 +137,38 @@ def test_killed_training_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path
     assert not _parts(run_dir / "checkpoints")
 
 
+# --- search -----------------------------------------------------------------------------
+
+def _search_args(run_dir, *extra):
+    return ["search.n_seeds=64", "search.window=20", "search.burn_in=5", "search.episode=60",
+            "search.steps_per_epoch=6", "search.val_seeds=16", "search.val_horizon=100",
+            "trainer.max_epochs=4", "trainer.enable_progress_bar=false",
+            f"hydra.run.dir={run_dir}", *extra]
+
+
+@pytest.mark.parametrize("extra", [[], ["policy=mlp", "policy.width=8", "filter=ukf"]],
+                         ids=["affine, eKF", "MLP, UKF"])
+def test_killed_policy_search_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, extra):
+    ref_dir = tmp_path / "ref"
+    _run(_python_m("deepksoc.search", *_search_args(ref_dir, *extra)))
+    reference = _weights(ref_dir / "checkpoints" / "last.ckpt")
+    rng = random.Random(2)
+    run_dir = tmp_path / "run"
+    last = run_dir / "checkpoints" / "last.ckpt"
+    killed = _kill_at(_python_m("deepksoc.search", *_search_args(run_dir, *extra)),
+                      last.is_file, rng.uniform(0.1, 0.5))
+    assert killed, "the search finished before the kill: make the epochs longer"
+    state = torch.load(last, map_location="cpu", weights_only=True)  # complete, or absent
+    assert state["epoch"] < 3 and "search_loop" in state  # the carried loops are saved
+    _run(_python_m("deepksoc.search", *_search_args(run_dir, *extra, f"search.resume={last}")))
+    resumed = _weights(last)
+    assert resumed.keys() == reference.keys()
+    for k in reference:
+        # stated tolerance: bit-for-bit on this CPU (noise seeded per optimiser step)
+        torch.testing.assert_close(resumed[k], reference[k], rtol=0, atol=1e-12, msg=k)
+    assert not _parts(run_dir / "checkpoints")
+
+
 # --- evaluate ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("extra", [[], ["filter=ukf", "eval.posterior=pf", "eval.particles=50"]],

@@ -45,14 +45,13 @@ def build_policies(system, cfg) -> dict:
         if name in out:
             raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
         policy = policies.load(path)
-        if policy.model.state_dim != system.state_dim:
+        if policy.state_dim != system.state_dim:
             raise ConfigError(
-                f"eval.models.{name}: model {path} was fitted for state dimension "
-                f"{policy.model.state_dim}, system '{system.name}' has {system.state_dim}")
-        systems.check_recorded(models.recorded_system(policy.model), system,
-                               f"eval.models.{name}: model {path}",
+                f"eval.models.{name}: {path} was made for state dimension {policy.state_dim}, "
+                f"system '{system.name}' has {system.state_dim}")
+        systems.check_recorded(policy.recorded_system, system, f"eval.models.{name}: {path}",
                                allow=bool(cfg.allow_system_mismatch))
-        if e.uncertainty_weight is not None:
+        if e.uncertainty_weight is not None and isinstance(policy, policies.SOCLQR):
             policy = policies.soc_lqr(policy.model, {**policy.design,
                                                      "uncertainty_weight": float(e.uncertainty_weight)})
         out[name] = policy

@@ -101,6 +101,19 @@ def scale_measurement_noise(system: System, x: Tensor, u: Tensor, z: Tensor) -> 
     return (low @ z.unsqueeze(-1)).squeeze(-1)
 
 
+def zero_start(system: System) -> dict:
+    """The ``sample_noise`` arguments of a true x0 at the origin; ConfigError where the input
+    moves nothing there (the unknown-gain plant's origin has gain b = 0): such a run would
+    measure only noise, whatever the policy."""
+    n, m, dtype = system.state_dim, system.input_dim, system.dtype
+    zero = torch.zeros(1, n, dtype=dtype)
+    if not bool(system.jac_f_u(zero, torch.zeros(1, m, dtype=dtype)).abs().gt(0).any()):
+        raise ConfigError(f"x0=zero: the input of system '{system.name}' has no effect at the "
+                          f"origin (∂f/∂u = 0 there), so no policy could act; start from the "
+                          f"prior instead (eval.x0=prior / search.x0=prior)")
+    return dict(x0_mean=torch.zeros(n, dtype=dtype), x0_cov=torch.zeros(n, n, dtype=dtype))
+
+
 def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
                x0: InitialState | str) -> Noise:
     """The noise of each seed from its own generator (``manual_seed(seed)``), stacked on the batch."""
@@ -108,10 +121,7 @@ def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
         x0 = InitialState(getattr(x0, "value", x0))
     except ValueError:
         raise ConfigError(f"eval.x0 must be 'zero' or 'prior', got {x0!r}") from None
-    kwargs = {}
-    if x0 is InitialState.zero:
-        n, dtype = system.state_dim, system.dtype
-        kwargs = dict(x0_mean=torch.zeros(n, dtype=dtype), x0_cov=torch.zeros(n, n, dtype=dtype))
+    kwargs = zero_start(system) if x0 is InitialState.zero else {}
     parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(int(s)),
                           truncation=truncation, **kwargs) for s in seeds]
     return Noise(

@@ -6,5 +6,5 @@ slope: 0.5             # Σv per axis = 0.5 (5 - x1)^2 + 0.01
 floor: 0.01
 process_var: 0.01      # Σw = 0.01 I2
 initial_mean: [2.0, 2.0]
-initial_var: 1.0       # x0 ~ N([2, 2], I2)
+initial_var: 5.0       # x0 ~ N([2, 2], 5 I2): the vehicle starts lost
 informative_var: 1.0   # informative(x): measurement variance <= 1 (|5 - x1| <= 1.4)

@@ -1,0 +1,7 @@
+# Direct policy search, u = -(G eta + g) - MLP((eta - mean)/std), started at the CE-LQR gain
+# (the MLP's last layer starts at zero).
+_target_: deepksoc.search.PolicySearchModule
+policy: mlp
+width: 64
+depth: 2
+lr: 0.001            # Adam

@@ -1,0 +1,93 @@
+"""The differentiable closed loop the policy search trains through: the true plant with
+reparameterised noise, the filter on the sampled measurements, the policy on the filter's η,
+every trajectory of the batch stepped together in float64.
+
+Gradients flow through everything the realised cost depends on: the plant (x⁺ = f(x, u) + w),
+the measurement (y = h(x, u) + v, v scaled at the true state where Σv depends on it), and the
+filter's mean and covariance (the Jacobians or sigma points at the estimate), so a policy is
+credited for what its inputs teach the filter (the dual effect), not only for regulation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg, info_state
+from deepksoc.simulate.noise import (
+    InitialState,
+    sample_noise,
+    scale_measurement_noise,
+    zero_start,
+)
+from deepksoc.systems.base import System
+
+
+@dataclass
+class LoopState:
+    """x (B, n) true state, mean (B, n) x_{k|k-1}, cov (B, n, n) Σ_{k|k-1}; steps since reset."""
+
+    x: Tensor
+    mean: Tensor
+    cov: Tensor
+    steps: int = 0
+
+    def detached(self) -> "LoopState":
+        return LoopState(self.x.detach(), self.mean.detach(), self.cov.detach(), self.steps)
+
+
+def encode(mean: Tensor, cov: Tensor) -> Tensor:
+    """η of (mean, Σ), differentiable, NaN where Σ is not positive definite (no raise: a run
+    that lost definiteness is dropped from the loss and restarted)."""
+    return torch.cat([mean, _linalg.cholesky_vech(cov)], -1)
+
+
+def reset(system: System, n_traj: int, generator: torch.Generator, *, x0: InitialState | str,
+          truncation: float | None) -> LoopState:
+    """Fresh loops: the true x0 as ``eval.x0`` says (zero or from the prior), the filter at the prior."""
+    n = system.state_dim
+    zero = InitialState(getattr(x0, "value", x0)) is InitialState.zero
+    kwargs = zero_start(system) if zero else {}
+    x = sample_noise(system, n_traj, 0, generator, truncation=truncation, **kwargs).x0
+    return LoopState(x, system.initial_mean.expand(n_traj, n).clone(),
+                     system.initial_cov.expand(n_traj, n, n).clone())
+
+
+def step(system: System, filt, policy, state: LoopState, w: Tensor, v: Tensor, Q: Tensor,
+         R: Tensor) -> tuple[LoopState, Tensor]:
+    """One closed-loop step: u = π(η); y = h(x, u) + v; the filter updates and predicts;
+    x⁺ = f(x, u) + w. w (B, n), v (B, p) (standard draws for state-dependent Σv).
+    Returns the next state and the stage cost xᵀQx + uᵀRu (B,)."""
+    x = state.x
+    u = policy(encode(state.mean, state.cov))
+    if system.state_dependent_noise:
+        v = scale_measurement_noise(system, x, u, v)
+    y = system.h(x, u) + v
+    ops = _linalg.DENSE
+    _, mean_next, cov_next = filt.update_predict_ops(ops, system, ops.col_from_batch_first(state.mean),
+                                                     state.cov, u, y)
+    cost = ((x @ Q) * x).sum(-1) + ((u @ R) * u).sum(-1)
+    nxt = LoopState(system.f(x, u) + w, ops.col_to_batch_first(mean_next), cov_next,
+                    state.steps + 1)
+    return nxt, cost
+
+
+def run(system: System, filt, policy, state: LoopState, steps: int, generator: torch.Generator,
+        Q: Tensor, R: Tensor, *, truncation: float | None) -> tuple[LoopState, Tensor]:
+    """``steps`` steps with fresh noise from ``generator``: the final state and the stage
+    costs (steps, B). Gradients flow unless the caller runs it under ``torch.no_grad``."""
+    B = state.x.shape[0]
+    noise = sample_noise(system, B, steps, generator, truncation=truncation)
+    costs = []
+    for k in range(steps):
+        state, cost = step(system, filt, policy, state, noise.w[k].T, noise.v[k].T, Q, R)
+        costs.append(cost)
+    return state, torch.stack(costs, 0)
+
+
+def broken(state: LoopState) -> Tensor:
+    """(B,) mask of loops whose state or filter is no longer finite."""
+    return ~(torch.isfinite(state.x).all(-1) & torch.isfinite(state.mean).all(-1)
+             & torch.isfinite(state.cov).all((-1, -2)))

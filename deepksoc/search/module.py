@@ -1,0 +1,160 @@
+"""Lightning wiring of the policy search: the loss of a training step is the realised cost of
+a window of the batched closed loop, validation the realised cost of fixed held-out seeds.
+
+Per optimiser step: the batch of closed loops, carried over from the previous step (detached:
+truncated backpropagation through time), runs ``window`` steps on fresh noise with gradients;
+every ``episode`` steps the batch restarts from the prior and first runs ``burn_in`` steps
+without gradients, so that the windows see the states the loop visits rather than only its
+start. Each optimiser step's noise comes from a generator seeded by (seed, step), and the
+carried loops are saved in the checkpoint: a resumed run continues the same sequence.
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader
+
+from deepksoc import filters, simulate
+from deepksoc.costs import weight_matrix
+from deepksoc.errors import ConfigError
+from deepksoc.search import loop
+from deepksoc.search.policy import BeliefPolicy, SearchedPolicy, policy_class
+from deepksoc.simulate.ce import check_counts
+
+KIND = "policy_search"
+# hyper-parameters a resumed run must share with its checkpoint
+RESUME_KEYS = ("state_dim", "input_dim", "policy", "width", "depth", "n_seeds", "window",
+               "burn_in", "episode", "seed")
+
+
+class PolicySearchModule(L.LightningModule):
+    """Trains a :class:`BeliefPolicy` by backpropagation through the closed loop.
+
+    Hyper-parameters are primitives without defaults (``conf/policy/*.yaml`` and the ``search``
+    node of ``conf/search.yaml`` are their home), saved in the checkpoint so that
+    :func:`deepksoc.search.load_policy` rebuilds the policy with ``weights_only``. ``plant`` is
+    the :class:`~deepksoc.systems.base.System` to train on (not saved: ``system`` records its
+    ``params()``, ``filter`` the filter's).
+    """
+
+    def __init__(self, state_dim: int, input_dim: int, *, policy: str, width: int, depth: int,
+                 lr: float, n_seeds: int, window: int, burn_in: int, episode: int,
+                 steps_per_epoch: int, val_seeds: int, val_horizon: int, val_seed: int,
+                 seed: int, x0: str, truncation: float | None, Q, R, gain0,
+                 eta_mean=None, eta_std=None, system: dict | None = None,
+                 filter: dict | None = None, kind: str = KIND, plant=None):
+        super().__init__()
+        check_counts("search", n_seeds=n_seeds, window=window, episode=episode,
+                     steps_per_epoch=steps_per_epoch, val_seeds=val_seeds, val_horizon=val_horizon)
+        if not (isinstance(burn_in, int) and burn_in >= 0):
+            raise ConfigError(f"search.burn_in must be an integer >= 0, got {burn_in!r}")
+        # plain values in the hyper-parameters: the checkpoint loads with weights_only
+        x0 = getattr(x0, "value", x0)
+        policy = policy_class(policy).value
+        self.save_hyperparameters(ignore=["plant"])
+        self.plant = plant
+        self.policy = BeliefPolicy(state_dim, input_dim, policy=policy, width=width, depth=depth,
+                                   gain0=gain0, eta_mean=eta_mean, eta_std=eta_std)
+        self.loop_state: loop.LoopState | None = None
+
+    # -- the pieces of a step ----------------------------------------------------------------
+    def _plant(self):
+        if self.plant is None:
+            raise RuntimeError("PolicySearchModule was built without its plant (a module loaded "
+                               "for inference); build it with plant=<the System> to train")
+        return self.plant
+
+    def _filter(self):
+        return filters.from_record(self.hparams.filter)
+
+    def _weights(self):
+        h = self.hparams
+        return (weight_matrix("search.Q", h.Q, h.state_dim),
+                weight_matrix("search.R", h.R, h.input_dim, definite=True))
+
+    def _generator(self, salt: int) -> torch.Generator:
+        return torch.Generator().manual_seed(int(self.hparams.seed) * 1_000_003 + salt)
+
+    def _restart(self, generator) -> loop.LoopState:
+        h = self.hparams
+        plant = self._plant()
+        state = loop.reset(plant, h.n_seeds, generator, x0=h.x0, truncation=h.truncation)
+        if h.burn_in:
+            Q, R = self._weights()
+            with torch.no_grad():
+                state, _ = loop.run(plant, self._filter(), self.policy, state, h.burn_in,
+                                    generator, Q, R, truncation=h.truncation)
+            state.steps = 0
+        return state
+
+    # -- Lightning ---------------------------------------------------------------------------
+    def train_dataloader(self):
+        return DataLoader(range(self.hparams.steps_per_epoch), batch_size=None)
+
+    def val_dataloader(self):
+        return DataLoader([0], batch_size=None)
+
+    def training_step(self, batch, batch_idx):
+        h = self.hparams
+        gen = self._generator(2 * self.global_step + 1)
+        state = self.loop_state
+        if state is None or state.steps >= h.episode:
+            state = self._restart(gen)
+        Q, R = self._weights()
+        steps = min(h.window, h.episode - state.steps)
+        state, costs = loop.run(self._plant(), self._filter(), self.policy, state, steps, gen,
+                                Q, R, truncation=h.truncation)
+        per_loop = costs.mean(0)
+        bad = loop.broken(state) | ~torch.isfinite(per_loop)
+        self.loop_state = state.detached()
+        if bool(bad.any()):  # a loop that blew up leaves the loss and restarts
+            fresh = self._restart(self._generator(2 * self.global_step + 2))
+            for name in ("x", "mean", "cov"):
+                getattr(self.loop_state, name)[bad] = getattr(fresh, name)[bad]
+        self.log("train/broken_loops", bad.sum().to(per_loop.dtype), on_step=True, on_epoch=False)
+        if bool(bad.all()):
+            return None  # nothing to learn from: Lightning skips the step
+        loss = per_loop[~bad].mean()
+        self.log("train/realised_cost", loss, on_step=True, on_epoch=True, prog_bar=True,
+                 batch_size=int((~bad).sum()))
+        return loss
+
+    def validation_step(self, batch, batch_idx):
+        cost = validation_cost(self._plant(), self.searched_policy(), self.hparams)
+        self.log("val/realised_cost", cost, prog_bar=True, batch_size=1)
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.policy.parameters(), lr=self.hparams.lr)
+
+    def on_save_checkpoint(self, checkpoint) -> None:
+        s = self.loop_state
+        if s is not None:
+            checkpoint["search_loop"] = {"x": s.x, "mean": s.mean, "cov": s.cov, "steps": s.steps}
+
+    def on_load_checkpoint(self, checkpoint) -> None:
+        s = checkpoint.get("search_loop")
+        if s is not None:
+            self.loop_state = loop.LoopState(s["x"], s["mean"], s["cov"], int(s["steps"]))
+
+    def searched_policy(self) -> SearchedPolicy:
+        """The current policy as the evaluator runs it (a deep copy: training goes on)."""
+        import copy
+
+        h = self.hparams
+        return SearchedPolicy(copy.deepcopy(self.policy), filter=self._filter(), system=h.system,
+                              Q=h.Q, R=h.R)
+
+
+def validation_cost(plant, policy, h) -> float:
+    """Mean realised cost of ``policy`` on the validation seeds (the evaluator's closed loop
+    and its metric, common random numbers across validations)."""
+    from deepksoc.evaluate.metrics import run_metrics
+
+    seeds = range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds))
+    noise = simulate.seed_noise(plant, seeds, int(h.val_horizon), truncation=h.truncation, x0=h.x0)
+    run = simulate.closed_loop(plant, policy, noise, filter=policy.filter, compile=False)
+    Q = weight_matrix("search.Q", h.Q, h.state_dim)
+    R = weight_matrix("search.R", h.R, h.input_dim, definite=True)
+    return float(torch.nan_to_num(run_metrics(plant, run, Q, R, None, None)["realised_cost"],
+                                  nan=float("inf")).mean())

@@ -1,0 +1,97 @@
+"""Direct policy search (deepksoc.search): it lowers the realised cost of its start policy,
+its checkpoint loads as a policy giving the same inputs, the evaluator runs it, and bad
+settings are refused by name."""
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from deepksoc import evaluate, filters, info_state, policies, search, systems
+from deepksoc.cli import search as search_cli
+from deepksoc.config import compose
+from deepksoc.errors import ConfigError, FilterMismatchError, ModelFileError
+
+SHORT = ["search.n_seeds=64", "search.window=20", "search.burn_in=10", "search.episode=100",
+         "search.steps_per_epoch=4", "search.val_seeds=32", "search.val_horizon=200",
+         "trainer.max_epochs=2", "trainer.enable_progress_bar=false"]
+
+
+def _search(tmp_path, *overrides):
+    cfg = compose("search", [*SHORT, *overrides])
+    return search_cli.search_run(cfg, run_dir=tmp_path)
+
+
+@pytest.fixture(scope="module")
+def affine_run(tmp_path_factory):
+    return _search(tmp_path_factory.mktemp("affine"))
+
+
+def test_the_search_lowers_the_realised_cost_of_its_start_policy(affine_run):
+    # the start is CE-LQR (far from the best affine policy with the eKF on the paper's plant);
+    # best_cost and start_cost are measured on the same validation seeds and noise
+    assert affine_run["best_cost"] < 0.95 * affine_run["start_cost"]
+    assert affine_run["best"].is_file() and affine_run["last"].is_file()
+    assert list(affine_run["tb_dir"].glob("events.out.tfevents.*"))
+
+
+def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, paper):
+    loaded = policies.load(affine_run["best"], system=paper)
+    assert isinstance(loaded, search.SearchedPolicy)
+    assert loaded.filter == filters.EKF() and loaded.state_dim == 3
+    blob = torch.load(affine_run["best"], weights_only=True)
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(16, 3, generator=g, dtype=torch.float64)
+    M = torch.randn(16, 3, 3, generator=g, dtype=torch.float64)
+    cov = M @ M.transpose(1, 2) + 0.1 * torch.eye(3, dtype=torch.float64)
+    eta = info_state.encode(mean, cov)
+    G, b = blob["state_dict"]["policy.gain"], blob["state_dict"]["policy.bias"]
+    torch.testing.assert_close(loaded(mean, cov), -(eta @ G.T + b), rtol=0, atol=1e-13)
+    # its validation cost is what the evaluator's loop gives it on the validation seeds
+    hp = blob["hyper_parameters"]
+    again = search.validation_cost(paper, loaded, SimpleNamespace(**hp))
+    assert again == pytest.approx(affine_run["best_cost"], rel=1e-9)
+
+
+def test_the_evaluator_runs_a_searched_policy_and_refuses_it_with_another_filter(affine_run, paper):
+    loaded = policies.load(affine_run["best"])
+    ev = evaluate.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000, Q=None,
+                           R=None, truncation=None, x0="zero", filter="ekf",
+                           allow_filter_mismatch=False, posterior="none", particles=10)
+    assert all(r["realised_cost"] == r["design_objective"] for r in ev.rows)  # it minimises that
+    with pytest.raises(FilterMismatchError, match="eKF"):
+        evaluate.evaluate(paper, {"search": loaded}, n_seeds=2, horizon=10, seed=0, Q=None,
+                          R=None, truncation=None, x0="zero", filter="ukf",
+                          allow_filter_mismatch=False, posterior="none", particles=10)
+
+
+def test_the_mlp_starts_at_the_ce_lqr_gain_and_trains(tmp_path, paper):
+    out = _search(tmp_path, "policy=mlp", "policy.width=8", "trainer.max_epochs=1",
+                  "search.steps_per_epoch=2")
+    loaded = policies.load(out["best"])
+    assert loaded.net.net is not None and out["best_cost"] <= out["start_cost"] + 1e-9
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["search.window=0"], "search.window must be a positive integer"),
+    (["search.burn_in=-1"], "search.burn_in"),
+    (["policy=mlp", "policy.width=0"], "policy=mlp needs width >= 1"),
+    (["policy.policy=tree"], "policy"),
+    (["search.resume=/nonexistent/last.ckpt"], "search.resume: no such checkpoint"),
+])
+def test_bad_settings_are_refused_by_name(tmp_path, overrides, needle):
+    with pytest.raises((ConfigError, ModelFileError), match=needle):
+        _search(tmp_path, *overrides)
+
+
+def test_resuming_from_a_run_of_other_settings_is_refused(tmp_path, affine_run):
+    with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
+        _search(tmp_path, "search.window=30", f"search.resume={affine_run['last']}")
+
+
+@pytest.mark.parametrize("name", ["light_dark", "unknown_gain"])
+def test_the_search_runs_on_the_dual_control_systems(tmp_path, name):
+    out = _search(tmp_path, f"system={name}", "search.x0=prior", "trainer.max_epochs=1",
+                  "search.steps_per_epoch=2")
+    assert out["best"].is_file()
+    assert policies.load(out["best"], system=systems.make(name)).state_dim == 2
