@@ -19,15 +19,13 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from deepksoc import data as datasets
 from deepksoc import design, evaluate, filters, policies, systems
 from deepksoc.config import compose, container, plain
 from deepksoc.models.prediction import rms_error
 
-WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
-VALIDATION_SEED = 20000
+WEIGHTS = evaluate.tuning.WEIGHTS
+VALIDATION_SEED = evaluate.tuning.VALIDATION_SEED
 HORIZONS = (10, 30, 50)
 
 
@@ -42,16 +40,6 @@ def lifted_models(system, filt, demo_dir: Path) -> dict:
         raise SystemExit(f"{listing}: lists {sorted(paths)}; the comparison needs the DMD and the "
                          f"deep model (run make demo with demo.deep_epochs > 0)")
     return {k.removeprefix("soc_lqr_"): policies.load(p, system=system) for k, p in paths.items()}
-
-
-def tune(system, filt, model, design_cfg: dict, e, n_seeds: int, horizon: int, grid) -> tuple:
-    """The w of ``grid`` with the lowest median realised cost on the validation seeds."""
-    pols = {f"w={w:g}": policies.soc_lqr(model, {**design_cfg, "uncertainty_weight": w})
-            for w in grid}
-    ev = evaluate.evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=VALIDATION_SEED,
-                           filter=filt, **{**evaluate.run_settings(e), "posterior": "none"})
-    medians = {w: float(np.nanmedian(ev.column(f"w={w:g}", "realised_cost"))) for w in grid}
-    return min(medians, key=medians.get), medians
 
 
 def main() -> None:
@@ -78,8 +66,9 @@ def main() -> None:
         lifted = lifted_models(system, filt, args.demo_dir)
         pols = {"ce_lqr": policies.CELQR(K, plain(e.Q), plain(e.R))}
         for kind, policy in lifted.items():
-            w, medians = tune(system, filt, policy.model, design_cfg, e, args.val_seeds,
-                              args.horizon, args.weights)
+            w, medians = evaluate.tune_weight(system, filt, policy.model, design_cfg, e,
+                                              n_seeds=args.val_seeds, horizon=args.horizon,
+                                              grid=args.weights)
             chosen[(name, kind)] = (w, medians)
             pols[f"soc_lqr_{kind}"] = policies.soc_lqr(policy.model,
                                                        {**design_cfg, "uncertainty_weight": w})
@@ -99,7 +88,7 @@ def main() -> None:
               + f" | {w:g} |")
     print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
           f"particle filter with {settings['particles']} particles; median [95% BCa interval]\n")
-    print(table(evaluations, system.state_dim))
+    print(evaluate.comparison_table(evaluations))
     print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
           "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")
     print("| filter | H | DMD | deep | deep / DMD |\n|---|---:|---:|---:|---:|")
@@ -113,31 +102,6 @@ def main() -> None:
             a = rms_error(dmd, held.eta, held.u, deep.eta_std, H)
             b = rms_error(deep, held.eta, held.u, deep.eta_std, H)
             print(f"| {filt.label} | {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
-
-
-COLUMNS = ("realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
-           "posterior_error", "frac_observable")
-
-
-def table(evaluations: dict, n: int) -> str:
-    """Markdown: one row per (filter, policy); medians with intervals, the mean NEES and
-    whether it lies in its 95% χ² band."""
-    lines = ["| filter | policy | " + " | ".join(COLUMNS) + " | mean NEES (band) |",
-             "|---|---|" + "---|" * (len(COLUMNS) + 1)]
-    for name, ev in evaluations.items():
-        for p in ev.policies:
-            cells = []
-            for m in COLUMNS:
-                med, lo, hi = evaluate.bootstrap_median(ev.column(p, m))
-                cells.append(f"{med:.3g}" if lo == hi == med else f"{med:.3g} [{lo:.3g}, {hi:.3g}]")
-            nees = ev.column(p, "nees")
-            nees = nees[np.isfinite(nees)]
-            lo, hi = evaluate.chi2_band(n, nees.size * ev.horizon)
-            mean = float(nees.mean())
-            inside = "inside" if lo <= mean <= hi else "outside"
-            cells.append(f"{mean:.3g} ([{lo:.3g}, {hi:.3g}], {inside})")
-            lines.append(f"| {filters.resolve(name).label} | {p} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -233,3 +233,25 @@ def test_ce_gain_uses_exact_matrices_for_linear_plants(paper):
     P = scipy.linalg.solve_discrete_are(A, B, np.eye(3), np.eye(1))
     K = np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)
     np.testing.assert_allclose(res.K.numpy(), K, rtol=1e-10)
+
+
+def test_a_badly_scaled_riccati_solution_is_polished_to_the_tolerance():
+    """A lifted coordinate the data keep at zero (entries ~1e-30, as a DMD fit of the
+    light-dark UKF data has) leaves scipy's Schur solution with a residual of ~1e-6; the
+    Riccati map's fixed-point iterations bring it under the tolerance."""
+    A = np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0],
+                  [-0.002723, -2.8e-05, 0.934316, 0, 0.009209, 0.030285], [0, 0, 0, 0, 0, 0],
+                  [-0.002758, -3.5e-05, 0.010475, 0, 0.932646, 0.030586], [0, 0, 0, 0, 0, 1.0]])
+    A[3] = [-2.42e-34, 1.07e-34, -8.55e-34, 5.57e-55, -1.01e-33, -1.01e-34]
+    A[:3, 3] = [-2.21e-33, 1.74e-33, -1.90e-28]
+    A[4, 3] = -1.43e-27
+    B = np.array([[1.0, 0], [0, 1.0], [-0.000122, -6.8e-05], [0, 0], [-2.2e-05, -3.2e-05], [0, 0]])
+    Q = np.diag([1.0, 1, 1, 1, 1, 0])
+    keep = [0, 1, 2, 3, 4]
+    P = scipy.linalg.solve_discrete_are(A[np.ix_(keep, keep)], B[keep], Q[np.ix_(keep, keep)], np.eye(2))
+    raw = A[np.ix_(keep, keep)]
+    K = np.linalg.solve(np.eye(2) + B[keep].T @ P @ B[keep], B[keep].T @ P @ raw)
+    res = raw.T @ P @ raw - P - raw.T @ P @ B[keep] @ K + Q[np.ix_(keep, keep)]
+    assert np.linalg.norm(res) / np.linalg.norm(P) > design.RICCATI_RTOL  # the case exists
+    result = design.lqr(A, B, Q, np.eye(2), constant_index=5)
+    assert result.report["riccati_residual"] < design.RICCATI_RTOL

@@ -132,3 +132,17 @@ def test_rank_deficient_data_are_refused_without_ridge():
     with pytest.raises(ConfigError, match="rank"):
         fit_dmd(eta, u)
     fit_dmd(eta, u, ridge=1e-6)  # ridge makes it well posed
+
+
+def test_a_coordinate_at_rounding_level_is_a_zero_not_a_direction():
+    """A filter that keeps an entry of chol Σ at zero leaves it at ~1e-30 (rounding): with a
+    ridge it gets no weight, rather than being scaled up to unit RMS and fitted to noise."""
+    eta, u, A, B, _ = _linear_eta_data(9)
+    tiny = 1e-30 * torch.randn(eta.shape[:2], generator=torch.Generator().manual_seed(1),
+                               dtype=torch.float64)
+    eta = eta.clone()
+    eta[..., 3] = tiny  # a coordinate the data never move
+    m = fit_dmd(eta, u, ridge=1e-9)
+    assert float(m.A.abs().max()) < 10 and float(m.B.abs().max()) < 10
+    with pytest.raises(ConfigError, match="rank"):
+        fit_dmd(eta, u)

@@ -10,7 +10,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from deepksoc import design, evaluate, filters, models, policies, schemas, systems
+from deepksoc import design, evaluate, filters, policies, schemas, systems
 from deepksoc.cli import _entry as entry
 from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
 from deepksoc.costs import weight_matrix

@@ -51,6 +51,7 @@ MAX_RICCATI = 1e10
 PBH_RTOL = 1e-9
 # A row of [A B] this close to [e_i, 0] is a held coordinate (split off like the constant).
 HELD_ATOL = 1e-9
+POLISH_ITERATIONS = 100
 
 
 @dataclass
@@ -191,14 +192,40 @@ def check_detectable(A, Q) -> None:
 
 
 def solve_riccati(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
-    """(P, K) of the discrete algebraic Riccati equation, P symmetrised."""
+    """(P, K) of the discrete algebraic Riccati equation, P symmetrised.
+
+    scipy's Schur-method solution is polished by fixed-point iterations of the Riccati map
+    (contractive at the stabilising solution) when its residual is above the tolerance: a
+    coordinate the data keep at zero (entries of 1e-30 in A) leaves the pencil badly scaled and
+    the direct solution a few digits short.
+    """
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"the discrete Riccati equation has no stabilising solution: {exc}") from exc
     P = 0.5 * (P + P.T)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    return P, K
+    K = _gain(A, B, R, P)
+    best = (_residual(A, B, Q, P, K), P, K)
+    for _ in range(POLISH_ITERATIONS):
+        if not best[0] > 0.01 * RICCATI_RTOL:
+            break
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+        P = 0.5 * (P + P.T)
+        K = _gain(A, B, R, P)
+        res = _residual(A, B, Q, P, K)
+        if not res < best[0]:
+            break
+        best = (res, P, K)
+    return best[1], best[2]
+
+
+def _gain(A, B, R, P):
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def _residual(A, B, Q, P, K) -> float:
+    residual = A.T @ P @ A - P - A.T @ P @ B @ K + Q
+    return float(np.linalg.norm(residual) / max(1.0, np.linalg.norm(P)))
 
 
 def check_size(K, P, max_gain: float, max_riccati: float, report: dict) -> None:
@@ -216,8 +243,7 @@ def check_size(K, P, max_gain: float, max_riccati: float, report: dict) -> None:
 
 
 def check_residual(A, B, Q, P, K, report: dict) -> None:
-    residual = A.T @ P @ A - P - A.T @ P @ B @ K + Q
-    rel = float(np.linalg.norm(residual) / max(1.0, np.linalg.norm(P)))
+    rel = _residual(A, B, Q, P, K)
     report["riccati_residual"] = rel
     if not np.isfinite(rel) or rel > RICCATI_RTOL:
         raise DesignError(f"Riccati residual {rel:.3g} exceeds {RICCATI_RTOL:g}: the solve is inaccurate")

@@ -14,6 +14,7 @@ from deepksoc.evaluate.report import (
     COLUMNS,
     bootstrap_median,
     chi2_band,
+    comparison_table,
     consistency_table,
     figure3,
     figure4,
@@ -23,8 +24,9 @@ from deepksoc.evaluate.report import (
     summary_table,
     write_results,
 )
+from deepksoc.evaluate.tuning import tune_weight
 
 __all__ = ["evaluate", "Evaluation", "Posterior", "run_settings", "run_metrics", "design_objective",
            "METRICS", "COLUMNS",
-           "bootstrap_median", "chi2_band", "consistency_table", "paired", "paired_text",
-           "summary_table", "write_results", "figures", "figure3", "figure4"]
+           "bootstrap_median", "chi2_band", "comparison_table", "consistency_table", "paired", "paired_text",
+           "summary_table", "write_results", "tune_weight", "figures", "figure3", "figure4"]

@@ -92,6 +92,36 @@ def consistency_table(ev: Evaluation) -> str:
     return "\n".join(lines)
 
 
+COMPARISON_COLUMNS = ("realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
+                      "posterior_error", "frac_observable")
+
+
+def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
+    """Markdown, one row per (filter, policy) of ``evaluations`` ({filter name: Evaluation}):
+    medians with 95% intervals, the mean NEES and whether it lies in its 95% χ² band."""
+    from deepksoc import filters
+
+    lines = ["| filter | policy | " + " | ".join(columns) + " | mean NEES (band) |",
+             "|---|---|" + "---|" * (len(columns) + 1)]
+    for name, ev in evaluations.items():
+        for p in ev.policies:
+            cells = []
+            for m in columns:
+                med, lo, hi = bootstrap_median(ev.column(p, m))
+                cells.append(f"{med:.3g}" if lo == hi == med else f"{med:.3g} [{lo:.3g}, {hi:.3g}]")
+            nees = ev.column(p, "nees")
+            nees = nees[np.isfinite(nees)]
+            if nees.size:
+                lo, hi = chi2_band(ev.state_dim, nees.size * ev.horizon)
+                mean = float(nees.mean())
+                inside = "inside" if lo <= mean <= hi else "outside"
+                cells.append(f"{mean:.3g} ([{lo:.3g}, {hi:.3g}], {inside})")
+            else:
+                cells.append("–")
+            lines.append(f"| {filters.resolve(name).label} | {p} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def summary_table(ev: Evaluation, metrics=METRICS) -> str:
     """Markdown: one row per policy, median [95% CI] per metric, and the diverged count."""
     head = "| policy | " + " | ".join(metrics) + " | diverged |"

@@ -88,6 +88,9 @@ class DMDModel(LiftedModel):
                 "observables": list(self.observables), "constant": self.constant}
 
 
+ZERO_RMS = 1e-12  # a regressor with an RMS this far below the largest is taken as zero
+
+
 def fit_dmd(
     eta: Tensor,
     u: Tensor,
@@ -135,7 +138,9 @@ def fit_dmd(
     c = model.constant_index
     fit_rows = [i for i in range(Np) if i != c]
     sz = np.sqrt((Z**2).mean(0)) if scale else np.ones(Z.shape[1])
-    sz[sz == 0] = 1.0
+    # a feature at rounding level (a Cholesky entry the filter keeps at zero, up to 1e-30) is
+    # zero, not a direction to blow up to unit scale: left unscaled, the ridge pins its weight
+    sz[sz <= ZERO_RMS * sz.max()] = 1.0
     Zs = Z / sz
     if ridge > 0:
         G = Zs.T @ Zs + ridge * Zs.shape[0] * np.eye(Zs.shape[1])

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, info_state
+from deepksoc import _linalg
 from deepksoc.simulate.noise import (
     InitialState,
     sample_noise,
@@ -34,7 +34,7 @@ class LoopState:
     cov: Tensor
     steps: int = 0
 
-    def detached(self) -> "LoopState":
+    def detached(self) -> LoopState:
         return LoopState(self.x.detach(), self.mean.detach(), self.cov.detach(), self.steps)
 
 
