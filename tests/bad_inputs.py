@@ -694,7 +694,7 @@ CASES += [
     Case("search", "resume from a deep model's checkpoint", ModelFileError,
          r"search.resume: .* is not a policy-search checkpoint",
          lambda ws: _search(ws, f"search.resume={_linear_checkpoint(ws)}")),
-    Case("search", "search.Q of the wrong shape", ShapeError, r"search.Q",
+    Case("search", "search.Q of the wrong shape", ShapeError, r"search.Q: expected shape \(3, 3\)",
          lambda ws: _search(ws, "search.Q=[[1.0]]")),
     Case("evaluate", "searched policy of another filter", FilterMismatchError,
          r"policy 'search' \(model .*best.ckpt\) was made with the eKF.*configured filter is the UKF",

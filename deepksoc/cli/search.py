@@ -24,6 +24,7 @@ from deepksoc import design, filters, info_state, schemas, search, simulate, sys
 from deepksoc.cli import _entry as entry
 from deepksoc.cli.train import EpochTimer, build_callbacks
 from deepksoc.config import config_dir, container, instantiate, plain, require_complete
+from deepksoc.costs import weight_matrix
 from deepksoc.errors import ConfigError, ModelFileError
 
 log = logging.getLogger("deepksoc.search")
@@ -75,6 +76,9 @@ def search_run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     system = systems.from_config(cfg.system)
     filt = filters.resolve(cfg.filter, system)
     s = cfg.search
+    # checked here so that a bad weight is named by its key before anything is built
+    weight_matrix("search.Q", plain(s.Q), system.state_dim)
+    weight_matrix("search.R", plain(s.R), system.input_dim, definite=True)
     L.seed_everything(int(s.seed), workers=True)
     K0 = design.ce_gain(system, plain(s.Q), plain(s.R)).K
     eta_mean, eta_std = start_statistics(system, filt, K0, s)
