@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from deepksoc import design, ekf, policies, simulate, systems
+from deepksoc import design, ekf, policies, simulate, systems, ukf
 from deepksoc.errors import ConfigError
 from deepksoc.simulate.noise import seed_noise
 from deepksoc.systems.base import System, _batched_jacobian
@@ -65,9 +65,11 @@ def test_light_dark_ce_covariance_shrinks_faster_at_the_light():
     assert trace[0] < 0.05 < 0.5 < trace[1]
 
 
-def test_the_unknown_gain_ekf_is_the_exact_kalman_filter_for_known_inputs():
+@pytest.mark.parametrize("step", [ekf.step, ukf.step], ids=["eKF", "UKF"])
+def test_the_unknown_gain_filters_are_the_exact_kalman_filter_for_known_inputs(step):
     """Once u is fixed, x⁺ = x + b·u is linear in (x, b): a time-varying Kalman filter with
-    A_k = [[1, u_k], [0, 1]], C = [1, 0], written out by hand, is what the eKF computes."""
+    A_k = [[1, u_k], [0, 1]], C = [1, 0], written out by hand, is what the eKF computes, and the
+    UKF too (its transforms are exact for maps linear in the state)."""
     sys = systems.make("unknown_gain")
     g = torch.Generator().manual_seed(2)
     T = 30
@@ -77,7 +79,7 @@ def test_the_unknown_gain_ekf_is_the_exact_kalman_filter_for_known_inputs():
     x, P = sys.initial_mean.numpy().copy(), sys.initial_cov.numpy().copy()
     W, V, C = sys.process_cov.numpy(), sys.measurement_cov.numpy(), np.array([[1.0, 0.0]])
     for k in range(T):
-        mean, cov = ekf.step(sys, mean, cov, us[k : k + 1], ys[k : k + 1])
+        mean, cov = step(sys, mean, cov, us[k : k + 1], ys[k : k + 1])
         S = C @ P @ C.T + V
         K = P @ C.T / S
         x = x + (K * (ys[k].numpy() - C @ x)).ravel()

@@ -65,6 +65,7 @@ def test_the_evaluator_runs_a_searched_policy_and_refuses_it_with_another_filter
                           allow_filter_mismatch=False, posterior="none", particles=10)
 
 
+@pytest.mark.slow
 def test_the_mlp_starts_at_the_ce_lqr_gain_and_trains(tmp_path, paper):
     out = _search(tmp_path, "policy=mlp", "policy.width=8", "trainer.max_epochs=1",
                   "search.steps_per_epoch=2")
@@ -89,6 +90,7 @@ def test_resuming_from_a_run_of_other_settings_is_refused(tmp_path, affine_run):
         _search(tmp_path, "search.window=30", f"search.resume={affine_run['last']}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["light_dark", "unknown_gain"])
 def test_the_search_runs_on_the_dual_control_systems(tmp_path, name):
     out = _search(tmp_path, f"system={name}", "search.x0=prior", "trainer.max_epochs=1",

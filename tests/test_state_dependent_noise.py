@@ -33,7 +33,7 @@ def test_the_flag_follows_the_override():
 
 
 @pytest.mark.parametrize("filter", ["ekf", "ukf"])
-@pytest.mark.parametrize("compile", [False, True])
+@pytest.mark.parametrize("compile", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_constant_sigma_v_gives_identical_results_through_both_paths(filter, compile):
     plain, state_path = _pair()
     K = torch.tensor([[0.2, 0.4]], dtype=torch.float64)
