@@ -81,11 +81,7 @@ def main() -> None:
               flush=True)
     print(f"\n## Uncertainty weight w, tuned on validation seeds {VALIDATION_SEED}.. "
           f"({args.val_seeds} seeds x {args.horizon} steps): median realised cost\n")
-    print("| filter | model | " + " | ".join(f"w = {w:g}" for w in args.weights) + " | chosen |")
-    print("|---|---|" + "---:|" * (len(args.weights) + 1))
-    for (name, kind), (w, medians) in chosen.items():
-        print(f"| {name} | {kind} | " + " | ".join(f"{medians[v]:.3g}" for v in args.weights)
-              + f" | {w:g} |")
+    print(evaluate.tuning.weight_table(chosen, args.weights))
     print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
           f"particle filter with {settings['particles']} particles; median [95% BCa interval]\n")
     print(evaluate.comparison_table(evaluations))

@@ -53,12 +53,13 @@ def eval_group(system: str) -> str:
     return system if (config_dir() / "eval" / f"{system}.yaml").is_file() else "default"
 
 
-def lifted(system_name: str, filt: str, out: Path, deep_epochs: int) -> dict:
+def lifted(system_name: str, filt: str, out: Path, deep_epochs: int, n_traj: int | None) -> dict:
     """The DMD model file and the deep checkpoint of ``filt``'s CE data (made once)."""
     listing = out / "models.json"
     if listing.is_file():
         return json.loads(listing.read_text())
-    sim_cfg = compose("simulate", [f"system={system_name}", "data=many", f"filter={filt}"])
+    sim_cfg = compose("simulate", [f"system={system_name}", "data=many", f"filter={filt}",
+                                   *([f"data.n_traj={n_traj}"] if n_traj else [])])
     sim_cfg.out = str(datasets.default_path(system_name, sim_cfg.data, filters.resolve(filt)))
     data_path = Path(sim_cfg.out)
     if not data_path.is_file():
@@ -110,6 +111,8 @@ def main() -> None:
     ap.add_argument("--search-epochs", type=int, default=20)
     ap.add_argument("--particles", type=int, default=None,
                     help="particles of the posterior yardstick (default: eval.particles)")
+    ap.add_argument("--n-traj", type=int, default=None,
+                    help="CE trajectories of the training data (default: data=many's)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     name = args.system
@@ -127,7 +130,7 @@ def main() -> None:
         filt = filters.resolve(filt_name, system)
         out = out_root / filt_name
         start = time.perf_counter()
-        files = lifted(name, filt_name, out, args.deep_epochs)
+        files = lifted(name, filt_name, out, args.deep_epochs, args.n_traj)
         pols = {"ce_lqr": policies.CELQR(K, Q, R)}
         for kind in ("dmd", "deep"):
             model = policies.load(files[kind], system=system).model
@@ -155,11 +158,7 @@ def report(args, e, settings, evaluations, chosen) -> None:
     print(f"\n## {args.system}: uncertainty weight w, tuned on validation seeds "
           f"{evaluate.tuning.VALIDATION_SEED}.. ({args.val_seeds} seeds x {e.horizon} steps): "
           f"median realised cost\n")
-    print("| filter | model | " + " | ".join(f"w = {w:g}" for w in args.weights) + " | chosen |")
-    print("|---|---|" + "---:|" * (len(args.weights) + 1))
-    for (filt, kind), (w, medians) in chosen.items():
-        print(f"| {filt} | {kind} | " + " | ".join(f"{medians[v]:.3g}" for v in args.weights)
-              + f" | {w:g} |")
+    print(evaluate.tuning.weight_table(chosen, args.weights))
     print(f"\n## {args.system}: {args.seeds} seeds x {e.horizon} steps (seeds {e.seed}.., true x0 "
           f"{e.x0.value}), particle filter with {settings['particles']} particles; median "
           f"[95% BCa interval]\n")

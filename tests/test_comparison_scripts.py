@@ -80,3 +80,23 @@ def test_prediction_tables_agree_with_an_independent_computation(trained, capsys
     assert _row(floor, "DMD")[0::2] == pytest.approx(
         [_by_hand(dmd, held.eta, held.u, deep.eta_std, H) for H in (10, 30, 50)], abs=1e-4)
     assert "floor, linear in u" in floor and "floor, state-dependent input" in floor
+
+
+@pytest.mark.slow
+def test_compare_systems_runs_every_controller_and_a_rerun_reuses_its_steps(tmp_path, capsys,
+                                                                            monkeypatch):
+    """scripts/compare_systems.py at tiny sizes: one row per controller, and a rerun (what a
+    killed comparison does) reuses every finished step and prints the same tables."""
+    monkeypatch.chdir(tmp_path)
+    args = ["--system", "light_dark", "--filters", "ekf", "--seeds", "3", "--val-seeds", "2",
+            "--weights", "0.5", "1", "--deep-epochs", "1", "--search-epochs", "1",
+            "--particles", "20", "--n-traj", "20", "--out", tmp_path / "cmp"]
+    first = _run("compare_systems.py", capsys, monkeypatch, *args)
+    for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
+                   "full_information"):
+        assert re.search(rf"\| eKF \| {policy} \| \d", first), policy
+    made = {p: p.stat().st_mtime_ns for p in (tmp_path / "cmp").rglob("*.ckpt")}
+    second = _run("compare_systems.py", capsys, monkeypatch, *args)
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "cmp").rglob("*.ckpt")} == made
+    table = lambda out: out[out.index("## light_dark: 3 seeds"):]  # noqa: E731
+    assert table(second) == table(first)

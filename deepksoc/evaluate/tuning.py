@@ -23,3 +23,13 @@ def tune_weight(system, filt, model, design_cfg: dict, e, *, n_seeds: int, horiz
                   **{**run_settings(e), "posterior": "none"})
     medians = {w: float(np.nanmedian(ev.column(f"w={w:g}", "realised_cost"))) for w in grid}
     return min(medians, key=medians.get), medians
+
+
+def weight_table(chosen: dict, grid) -> str:
+    """Markdown of tunings {(filter, model): (w, {w: median})}: one row each, the chosen w last."""
+    lines = ["| filter | model | " + " | ".join(f"w = {w:g}" for w in grid) + " | chosen |",
+             "|---|---|" + "---:|" * (len(grid) + 1)]
+    for (filt, kind), (w, medians) in chosen.items():
+        lines.append(f"| {filt} | {kind} | " + " | ".join(f"{medians[v]:.3g}" for v in grid)
+                     + f" | {w:g} |")
+    return "\n".join(lines)
