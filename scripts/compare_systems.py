@@ -2,7 +2,8 @@
 
 For each filter this runs the whole method on ``--system`` and the baselines around it:
 
-1. CE-mode data (``data=many``) of that filter, DMD (Ψ = [η; 1], with the ridge of 10⁻⁹ that the
+1. CE-mode data of that filter (``conf/data/<system>.yaml`` where it exists, ``data=many``
+   otherwise), DMD (Ψ = [η; 1], with the ridge of 10⁻⁹ that the
    deep model's DMD start uses: in the light-dark data Σ stays diagonal, so one coordinate of η
    is identically zero) fitted and its gain designed, the deep Koopman model trained
    (``--deep-epochs``) on the same data;
@@ -49,8 +50,9 @@ SEARCHES = ("affine", "mlp")
 MAX_EPISODE, BURN_IN, WINDOW = 300, 50, 50
 
 
-def eval_group(system: str) -> str:
-    return system if (config_dir() / "eval" / f"{system}.yaml").is_file() else "default"
+def option(group: str, system: str, fallback: str) -> str:
+    """The system's own option of a config group (``conf/<group>/<system>.yaml``) if it has one."""
+    return system if (config_dir() / group / f"{system}.yaml").is_file() else fallback
 
 
 def lifted(system_name: str, filt: str, out: Path, deep_epochs: int, n_traj: int | None) -> dict:
@@ -58,7 +60,8 @@ def lifted(system_name: str, filt: str, out: Path, deep_epochs: int, n_traj: int
     listing = out / "models.json"
     if listing.is_file():
         return json.loads(listing.read_text())
-    sim_cfg = compose("simulate", [f"system={system_name}", "data=many", f"filter={filt}",
+    data = option("data", system_name, "many")
+    sim_cfg = compose("simulate", [f"system={system_name}", f"data={data}", f"filter={filt}",
                                    *([f"data.n_traj={n_traj}"] if n_traj else [])])
     sim_cfg.out = str(datasets.default_path(system_name, sim_cfg.data, filters.resolve(filt)))
     data_path = Path(sim_cfg.out)
@@ -69,7 +72,7 @@ def lifted(system_name: str, filt: str, out: Path, deep_epochs: int, n_traj: int
                                                 "model.ridge=1e-9"]))
     design_cli.design(compose("design", [f"system={system_name}", f"model_path={model_path}"]))
     trained = train_cli.train(compose("train", [
-        f"system={system_name}", "data=many", f"train.data_path={data_path}", f"filter={filt}",
+        f"system={system_name}", f"data={data}", f"train.data_path={data_path}", f"filter={filt}",
         f"trainer.max_epochs={deep_epochs}", "trainer.enable_progress_bar=false"]),
         run_dir=out / "deep")
     paths = {"dmd": str(model_path), "deep": str(trained["best"]), "data": str(data_path)}
@@ -117,7 +120,7 @@ def main() -> None:
     args = ap.parse_args()
     name = args.system
     out_root = args.out or Path("outputs/compare") / name
-    cfg = compose("evaluate", [f"system={name}", f"eval={eval_group(name)}"])
+    cfg = compose("evaluate", [f"system={name}", f"eval={option('eval', name, 'default')}"])
     e, system = cfg.eval, systems.from_config(cfg.system)
     settings = {**evaluate.run_settings(e), "posterior": "pf"}
     if args.particles is not None:
@@ -163,6 +166,16 @@ def report(args, e, settings, evaluations, chosen) -> None:
           f"{e.x0.value}), particle filter with {settings['particles']} particles; median "
           f"[95% BCa interval]\n")
     print(evaluate.comparison_table(evaluations))
+    print("\n## The tail of the realised cost (what a median hides: the search minimises the mean)\n")
+    print("| filter | policy | median | mean | 90% quantile | 99% quantile | max |\n"
+          "|---|---|---:|---:|---:|---:|---:|")
+    for filt, ev in evaluations.items():
+        for p in ev.policies:
+            c = ev.column(p, "realised_cost")
+            c = np.where(np.isfinite(c), c, np.inf)  # a diverged seed is the worst, not left out
+            q = np.quantile(c, [0.5, 0.9, 0.99])
+            print(f"| {filters.resolve(filt).label} | {p} | {q[0]:.3g} | {np.mean(c):.3g} | "
+                  f"{q[1]:.3g} | {q[2]:.3g} | {np.max(c):.3g} |")
     print("\n## Paired per seed (common random numbers), realised cost\n")
     print("| filter | comparison | median difference [95%] | first lower on |\n|---|---|---|---:|")
     for filt, ev in evaluations.items():
