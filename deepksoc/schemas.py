@@ -193,6 +193,7 @@ class SearchOptions:
     truncation: float | None = MISSING
     Q: Any = MISSING
     R: Any = MISSING
+    cost_cap: float = MISSING
     resume: str | None = MISSING
 
 

@@ -171,31 +171,43 @@ def report(args, e, settings, evaluations, chosen) -> None:
           "|---|---|---:|---:|---:|---:|---:|")
     for filt, ev in evaluations.items():
         for p in ev.policies:
-            c = ev.column(p, "realised_cost")
-            c = np.where(np.isfinite(c), c, np.inf)  # a diverged seed is the worst, not left out
+            c = _costs(ev, p)
             q = np.quantile(c, [0.5, 0.9, 0.99])
             print(f"| {filters.resolve(filt).label} | {p} | {q[0]:.3g} | {np.mean(c):.3g} | "
                   f"{q[1]:.3g} | {q[2]:.3g} | {np.max(c):.3g} |")
     print("\n## Paired per seed (common random numbers), realised cost\n")
     print("| filter | comparison | median difference [95%] | first lower on |\n|---|---|---|---:|")
+    ceilings = {filt: ceiling_of(ev) for filt, ev in evaluations.items()}
     for filt, ev in evaluations.items():
-        label = filters.resolve(filt).label
-        ceiling = min(SEARCHES, key=lambda k: np.nanmedian(ev.column(f"search_{k}", "realised_cost")))
+        label, top = filters.resolve(filt).label, ceilings[filt]
         pairs = [("soc_lqr_deep", "soc_lqr_dmd")] + [
-            (p, f"search_{ceiling}") for p in ev.policies
-            if p not in (f"search_{ceiling}", "full_information")]
+            (p, top) for p in ev.policies if p not in (top, "full_information")]
         for a, b in pairs:
             d = evaluate.paired(ev, a, b)
             print(f"| {label} | {a} − {b} | {d['median']:+.3g} [{d['low']:+.3g}, {d['high']:+.3g}] "
                   f"| {d['fraction_lower']:.0%} |")
-    print("\n## Distance to the ceiling (median realised cost / the better search policy's)\n")
-    print("| filter | " + " | ".join(next(iter(evaluations.values())).policies) + " |")
-    print("|---|" + "---:|" * len(next(iter(evaluations.values())).policies))
+    print("\n## Distance to the ceiling: realised cost over the ceiling's (the search policy with the "
+          "lower mean, the search's objective), of the medians and of the means\n")
+    names = next(iter(evaluations.values())).policies
+    print("| filter | ceiling | statistic | " + " | ".join(names) + " |")
+    print("|---|---|---|" + "---:|" * len(names))
     for filt, ev in evaluations.items():
-        meds = {p: float(np.nanmedian(ev.column(p, "realised_cost"))) for p in ev.policies}
-        best = min(meds[f"search_{k}"] for k in SEARCHES)
-        print(f"| {filters.resolve(filt).label} | " + " | ".join(f"{meds[p] / best:.2f}"
-                                                                 for p in ev.policies) + " |")
+        top = ceilings[filt]
+        for stat, fn in (("median", np.median), ("mean", np.mean)):
+            vals = {p: float(fn(_costs(ev, p))) for p in ev.policies}
+            print(f"| {filters.resolve(filt).label} | {top} | {stat} | "
+                  + " | ".join(f"{vals[p] / vals[top]:.3g}" for p in names) + " |")
+
+
+def _costs(ev, policy) -> np.ndarray:
+    """Realised costs per seed, a diverged seed as +inf (the worst), not left out."""
+    c = ev.column(policy, "realised_cost")
+    return np.where(np.isfinite(c), c, np.inf)
+
+
+def ceiling_of(ev) -> str:
+    """The search policy with the lower mean realised cost (what the search minimises)."""
+    return min((f"search_{k}" for k in SEARCHES), key=lambda p: float(np.mean(_costs(ev, p))))
 
 
 if __name__ == "__main__":

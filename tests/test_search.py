@@ -4,6 +4,7 @@ settings are refused by name."""
 
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 import torch
 
@@ -97,3 +98,25 @@ def test_the_search_runs_on_the_dual_control_systems(tmp_path, name):
                   "search.steps_per_epoch=2")
     assert out["best"].is_file()
     assert policies.load(out["best"], system=systems.make(name)).state_dim == 2
+
+
+def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
+    """Where some seeds blow up the mean is infinite for every policy; capped, a diverged seed
+    counts as the cap and the others as themselves, up to the cap."""
+    class HalfBroken:
+        filter = "ekf"
+
+        def __call__(self, mean, cov):
+            u = -mean[:, 1:2]
+            u[: mean.shape[0] // 2] = float("nan")  # seeds 0..3 diverge at the first step
+            return u
+
+    cap = 12.0
+    h = SimpleNamespace(val_seed=0, val_seeds=8, val_horizon=20, truncation=None, x0="zero",
+                        state_dim=3, input_dim=1, Q=None, R=None, cost_cap=cap)
+    cost = search.validation_cost(paper, HalfBroken(), h)
+    ev = evaluate.evaluate(paper, {"ok": lambda m, c: -m[:, 1:2]}, n_seeds=8, horizon=20, seed=0,
+                           Q=None, R=None, truncation=None, x0="zero", filter="ekf",
+                           allow_filter_mismatch=False, posterior="none", particles=10)
+    others = np.minimum(ev.column("ok", "realised_cost")[4:], cap)  # the rows run independently
+    assert cost == pytest.approx((4 * cap + others.sum()) / 8, rel=1e-12)

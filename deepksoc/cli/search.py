@@ -47,7 +47,7 @@ def start_statistics(system, filt, K0, s) -> tuple[list[float], list[float]]:
 def module_settings(s) -> dict:
     """The ``search`` node's loop settings as the module's keyword arguments."""
     keys = ("n_seeds", "window", "burn_in", "episode", "steps_per_epoch", "val_seeds",
-            "val_horizon", "val_seed", "seed", "x0", "truncation", "Q", "R")
+            "val_horizon", "val_seed", "seed", "x0", "truncation", "Q", "R", "cost_cap")
     return {k: plain(s[k]) if k in ("Q", "R") else _value(s[k]) for k in keys}
 
 

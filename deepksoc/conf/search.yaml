@@ -25,6 +25,7 @@ search:
   truncation: null
   Q: identity            # the realised cost's weights, as eval.Q / eval.R
   R: identity
+  cost_cap: 10000.0      # validation: a seed's realised cost counts at most this (a diverged seed: this)
   resume: null           # a last.ckpt to continue from
 
 trainer:

@@ -108,6 +108,9 @@ def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
             cells = []
             for m in columns:
                 med, lo, hi = bootstrap_median(ev.column(p, m))
+                if not np.isfinite(med):
+                    cells.append("–")  # no seed has it (no informative region, all diverged)
+                    continue
                 cells.append(f"{med:.3g}" if lo == hi == med else f"{med:.3g} [{lo:.3g}, {hi:.3g}]")
             nees = ev.column(p, "nees")
             nees = nees[np.isfinite(nees)]

@@ -41,12 +41,14 @@ class PolicySearchModule(L.LightningModule):
     def __init__(self, state_dim: int, input_dim: int, *, policy: str, width: int, depth: int,
                  lr: float, n_seeds: int, window: int, burn_in: int, episode: int,
                  steps_per_epoch: int, val_seeds: int, val_horizon: int, val_seed: int,
-                 seed: int, x0: str, truncation: float | None, Q, R, gain0,
+                 seed: int, x0: str, truncation: float | None, Q, R, cost_cap: float, gain0,
                  eta_mean=None, eta_std=None, system: dict | None = None,
                  filter: dict | None = None, kind: str = KIND, plant=None):
         super().__init__()
         check_counts("search", n_seeds=n_seeds, window=window, episode=episode,
                      steps_per_epoch=steps_per_epoch, val_seeds=val_seeds, val_horizon=val_horizon)
+        if not (isinstance(cost_cap, (int, float)) and cost_cap > 0):
+            raise ConfigError(f"search.cost_cap must be a number > 0, got {cost_cap!r}")
         if not (isinstance(burn_in, int) and burn_in >= 0):
             raise ConfigError(f"search.burn_in must be an integer >= 0, got {burn_in!r}")
         # plain values in the hyper-parameters: the checkpoint loads with weights_only
@@ -124,6 +126,17 @@ class PolicySearchModule(L.LightningModule):
         cost = validation_cost(self._plant(), self.searched_policy(), self.hparams)
         self.log("val/realised_cost", cost, prog_bar=True, batch_size=1)
 
+    def on_before_optimizer_step(self, optimizer) -> None:
+        # A loop that blew up is left out of the loss, but its NaN can still reach the gradient
+        # through the batched operations (0 · NaN); such a step is skipped, not taken.
+        grads = [p.grad for p in self.policy.parameters() if p.grad is not None]
+        finite = all(bool(torch.isfinite(g).all()) for g in grads)
+        if not finite:
+            for g in grads:
+                g.zero_()
+        self.log("train/skipped_steps", float(not finite), on_step=False, on_epoch=True,
+                 reduce_fx="sum", batch_size=1)
+
     def configure_optimizers(self):
         return torch.optim.Adam(self.policy.parameters(), lr=self.hparams.lr)
 
@@ -148,7 +161,10 @@ class PolicySearchModule(L.LightningModule):
 
 def validation_cost(plant, policy, h) -> float:
     """Mean realised cost of ``policy`` on the validation seeds (the evaluator's closed loop
-    and its metric, common random numbers across validations)."""
+    and its metric, common random numbers across validations), each seed's cost capped at
+    ``h.cost_cap`` and a diverged seed counted at the cap: where a policy blows up on some seeds
+    (a CE gain on an unknown gain of the wrong sign), the uncapped mean is infinite for every
+    policy and ranks none; capped, it ranks by how rarely and how badly they blow up."""
     from deepksoc.evaluate.metrics import run_metrics
 
     seeds = range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds))
@@ -156,5 +172,6 @@ def validation_cost(plant, policy, h) -> float:
     run = simulate.closed_loop(plant, policy, noise, filter=policy.filter, compile=False)
     Q = weight_matrix("search.Q", h.Q, h.state_dim)
     R = weight_matrix("search.R", h.R, h.input_dim, definite=True)
-    return float(torch.nan_to_num(run_metrics(plant, run, Q, R, None, None)["realised_cost"],
-                                  nan=float("inf")).mean())
+    cost = run_metrics(plant, run, Q, R, None, None)["realised_cost"]
+    cap = float(h.cost_cap)
+    return float(torch.nan_to_num(cost, nan=cap, posinf=cap).clamp(max=cap).mean())
