@@ -683,6 +683,8 @@ CASES += [
     # search (entry point) -------------------------------------------------------------
     Case("search", "window not a positive integer", ConfigError, r"search.window must be a positive integer",
          lambda ws: _search(ws, "search.window=0")),
+    Case("search", "validation cost cap not positive", ConfigError, r"search.cost_cap must be a number > 0",
+         lambda ws: _search(ws, "search.cost_cap=0")),
     Case("search", "negative burn-in", ConfigError, r"search.burn_in must be an integer >= 0",
          lambda ws: _search(ws, "search.burn_in=-1")),
     Case("search", "policy class not affine or mlp", ConfigError, r"(?s)'tree'.*policy.policy",
