@@ -196,3 +196,23 @@ def test_huge_but_finite_states_are_not_mistaken_for_divergence():
     cov0 = torch.ones(4, 1, 1, dtype=torch.float64)
     r = simulate.rollout(sys, mean0, cov0, torch.zeros(4, 3, 1, dtype=torch.float64))
     assert bool(torch.isfinite(r.eta).all())
+
+
+@pytest.mark.slow
+def test_more_compiled_kernels_than_dynamos_default_recompile_limit():
+    """Every CE kernel is one code object bound to a (system, filter); with dynamo's default
+    limit of 8 compilations per code object the ninth (state size, output size, filter) here
+    fails (measured: FailOnRecompileLimitHit after 8); deepksoc raises the limit."""
+    from deepksoc.simulate import kernels
+
+    for filt in ("ekf", "ukf"):
+        for n in (1, 2, 3):
+            for p in (1, 2):
+                sys = LinearSystem(A=0.5 * torch.eye(n), B=torch.ones(n, 1), C=torch.ones(p, n),
+                                   process_cov=0.1 * torch.eye(n), measurement_cov=0.2 * torch.eye(p))
+                eye = torch.eye(n, dtype=torch.float64).expand(4, n, n)
+                out = simulate.rollout(sys, torch.zeros(4, n, dtype=torch.float64), eye,
+                                       torch.zeros(4, 2, 1, dtype=torch.float64), compile=True,
+                                       filter=filt)
+                assert torch.isfinite(out.eta).all()
+    assert torch._dynamo.config.recompile_limit >= kernels.RECOMPILE_LIMIT

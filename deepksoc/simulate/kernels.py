@@ -34,6 +34,11 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # let OpenMP size the team at run time.
 COMPILE_OPTIONS = {"cpp.dynamic_threads": True}
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
+# Dynamo caches compilations per code object, and every kernel is one of the two step functions
+# above bound to a (system, filter): a process that compiles for several systems and filters
+# (each with its batch-size specialisations) shares one recompile limit among all of them, and
+# the default (8) then makes a fullgraph kernel fail. Raised, never lowered, when compiling.
+RECOMPILE_LIMIT = 64
 
 
 def kernel(system: System, filt, which: str, compiled: bool):
@@ -44,12 +49,18 @@ def kernel(system: System, filt, which: str, compiled: bool):
     if key not in per_system:
         fn = _STEPS[which]
         if compiled:
+            _raise_recompile_limit()
             per_system[key] = _batch_dynamic(torch.compile(
                 functools.partial(fn, _linalg.SCALAR, filt, system), dynamic=None, fullgraph=True,
                 options=COMPILE_OPTIONS))
         else:
             per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
     return per_system[key]
+
+
+def _raise_recompile_limit() -> None:
+    config = torch._dynamo.config
+    config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
 
 
 def _batch_dynamic(compiled_fn):
