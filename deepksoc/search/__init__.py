@@ -22,7 +22,7 @@ __all__ = ["BeliefPolicy", "PolicyClass", "PolicySearchModule", "SearchedPolicy"
            "is_search_checkpoint", "validation_cost", "KIND"]
 
 
-def _hparams(path: Path) -> dict:
+def _checkpoint(path: Path) -> dict:
     from deepksoc.models.io import safe_torch_load
 
     blob = safe_torch_load(path, "checkpoint")
@@ -36,7 +36,7 @@ def is_search_checkpoint(path: str | os.PathLike) -> bool:
     path = Path(path)
     if path.suffix != ".ckpt" or not path.is_file():
         return False
-    return _hparams(path).get("hyper_parameters", {}).get("kind") == KIND
+    return _checkpoint(path).get("hyper_parameters", {}).get("kind") == KIND
 
 
 def load_policy(path: str | os.PathLike) -> SearchedPolicy:
@@ -44,7 +44,7 @@ def load_policy(path: str | os.PathLike) -> SearchedPolicy:
     from deepksoc import filters
 
     path = Path(path)
-    blob = _hparams(path)
+    blob = _checkpoint(path)
     hp = blob.get("hyper_parameters", {})
     if hp.get("kind") != KIND:
         raise ModelFileError(f"{path}: not a policy-search checkpoint")
