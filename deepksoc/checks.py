@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from deepksoc import _linalg
 from deepksoc.errors import CovarianceError, NonFiniteError, ShapeError
 
 SYMMETRY_RTOL = 1e-8
@@ -75,8 +76,11 @@ def psd_matrix(name: str, m: Tensor, atol: float = 1e-12) -> None:
         )
 
 
-def spd_batch(name: str, m: Tensor) -> None:
-    """A batch (B, n, n) of covariances: finite, symmetric, positive definite; names the index."""
+def spd_batch(name: str, m: Tensor) -> Tensor:
+    """A batch (B, n, n) of covariances: finite, symmetric, positive definite; names the index.
+
+    Returns vech of the lower Cholesky factors (B, n(n+1)/2), the test of definiteness, which
+    callers that encode η reuse instead of factorising again."""
     finite(name, m)
     asym = (m - m.transpose(-1, -2)).abs().amax(dim=(-1, -2))
     scale = m.abs().amax(dim=(-1, -2)).clamp_min(1.0)
@@ -86,8 +90,8 @@ def spd_batch(name: str, m: Tensor) -> None:
         raise CovarianceError(
             f"{name}[{i}]: not symmetric (max |S - S^T| = {float(asym[i]):.3g})"
         )
-    _, info = torch.linalg.cholesky_ex(m)
-    bad = info.nonzero()
+    ell = _linalg.cholesky_vech(m)
+    bad = (~torch.isfinite(ell).all(-1)).nonzero()
     if bad.numel():
         i = int(bad[0, 0])
         eig_min = float(torch.linalg.eigvalsh(m[i]).min())
@@ -95,6 +99,7 @@ def spd_batch(name: str, m: Tensor) -> None:
             f"{name}[{i}]: not positive definite (smallest eigenvalue {eig_min:.3g}); "
             f"{bad.shape[0]} of {m.shape[0]} matrices fail"
         )
+    return ell
 
 
 def _symmetric(name: str, m: Tensor) -> None:

@@ -216,3 +216,34 @@ def test_more_compiled_kernels_than_dynamos_default_recompile_limit():
                                        filter=filt)
                 assert torch.isfinite(out.eta).all()
     assert torch._dynamo.config.recompile_limit >= kernels.RECOMPILE_LIMIT
+
+
+def test_huge_page_buffer_holds_a_rollout_and_is_released(paper):
+    """Above HUGE_PAGE_MIN_BYTES the output lives in its own mapping: the rollout in it equals
+    the one in ordinary memory, and dropping the result unmaps it (no growth over many)."""
+    import gc
+    import os
+
+    from deepksoc.simulate import kernels
+
+    def resident_bytes():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+    T = 2
+    B = kernels.HUGE_PAGE_MIN_BYTES // (8 * 9 * (T + 1)) + 1
+    mean0, cov0, u = _ce_inputs(paper, B, T)
+    big = simulate.rollout(paper, mean0, cov0, u, compile=False)
+    half = slice(0, B // 2), slice(B // 2, B)
+    small = torch.cat([simulate.rollout(paper, mean0[s], cov0[s], u[s], compile=False).eta
+                       for s in half])
+    assert torch.equal(big.eta, small)
+    del big
+    gc.collect()
+    before = resident_bytes()
+    kept = [kernels.fresh_buffer((T + 1, 9, B), torch.float64).fill_(1.0) for _ in range(3)]
+    assert resident_bytes() - before > 2 * kernels.HUGE_PAGE_MIN_BYTES  # the probe sees memory
+    del kept
+    for _ in range(20):
+        kernels.fresh_buffer((T + 1, 9, B), torch.float64).fill_(1.0)
+    assert resident_bytes() - before < 2 * kernels.HUGE_PAGE_MIN_BYTES

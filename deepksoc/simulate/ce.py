@@ -16,7 +16,13 @@ from torch import Tensor
 
 from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
-from deepksoc.simulate.kernels import CompileMode, raise_on_divergence, run_kernel, use_compiled
+from deepksoc.simulate.kernels import (
+    CompileMode,
+    fresh_buffer,
+    raise_on_divergence,
+    run_kernel,
+    use_compiled,
+)
 from deepksoc.systems.base import System
 
 Policy = Callable[[Tensor, Tensor], Tensor]
@@ -44,18 +50,19 @@ class Rollout:
         return info_state.decode(self.eta)[1]
 
 
-def _check_prior(system: System, mean0: Tensor, cov0: Tensor) -> int:
+def _initial_eta(system: System, mean0: Tensor, cov0: Tensor) -> Tensor:
+    """Checked (mean0, cov0) -> η₀ (B, d), reusing the definiteness test's Cholesky factor."""
     checks.shape("mean0", mean0, (None, system.state_dim))
     B = mean0.shape[0]
     checks.shape("cov0", cov0, (B, system.state_dim, system.state_dim))
     checks.finite("mean0", mean0)
-    checks.spd_batch("cov0", cov0)
-    return B
+    ell = checks.spd_batch("cov0", cov0.to(system.dtype))
+    return torch.cat([mean0.to(system.dtype), ell], -1)
 
 
 def _buffer(out: Tensor | None, shape: tuple[int, ...], dtype) -> Tensor:
     if out is None:
-        return torch.empty(*shape, dtype=dtype)
+        return fresh_buffer(shape, dtype)
     checks.shape("out", out, shape)
     if out.dtype != dtype or not out.is_contiguous():
         raise ShapeError(f"out: expected a contiguous {dtype} tensor, got {out.dtype}")
@@ -94,12 +101,12 @@ def rollout(
         covariance lost positive definiteness.
     """
     filt = filters.resolve(filter, system)
-    B = _check_prior(system, mean0, cov0)
+    eta0 = _initial_eta(system, mean0, cov0)
+    B = eta0.shape[0]
     checks.shape("u", u, (B, None, system.input_dim))
     checks.finite("u", u)
     T = u.shape[1]
     dtype = system.dtype
-    eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
     # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
     u_t = u.to(dtype).permute(1, 2, 0).contiguous()
     out = _buffer(out, (T + 1, eta0.shape[-1], B), dtype)
@@ -136,15 +143,15 @@ def rollout_policy(
         :class:`Rollout` with η (B, T+1, d) and the applied inputs u (B, T, m).
     """
     filt = filters.resolve(filter, system)
-    B = _check_prior(system, mean0, cov0)
+    eta0 = _initial_eta(system, mean0, cov0)
+    B = eta0.shape[0]
     if not isinstance(horizon, int) or horizon < 1:
         raise ConfigError(f"horizon must be a positive integer, got {horizon!r}")
     m, dtype = system.input_dim, system.dtype
     if exploration is not None:
         checks.shape("exploration", exploration, (B, horizon, m))
         checks.finite("exploration", exploration)
-    eta0 = info_state.encode(mean0.to(dtype), cov0.to(dtype))
-    out = torch.empty(horizon + 1, eta0.shape[-1], B, dtype=dtype)
+    out = fresh_buffer((horizon + 1, eta0.shape[-1], B), dtype)
     u_all = torch.empty(horizon, m, B, dtype=dtype)
     out[0] = eta0.T
     compiled = use_compiled(system, B, horizon, compile)

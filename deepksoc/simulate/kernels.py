@@ -8,6 +8,8 @@ otherwise (see :mod:`deepksoc._linalg`).
 from __future__ import annotations
 
 import functools
+import math
+import mmap
 import warnings
 import weakref
 from typing import Literal
@@ -34,6 +36,7 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # let OpenMP size the team at run time.
 COMPILE_OPTIONS = {"cpp.dynamic_threads": True}
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
+_COMPILED_STEPS = {**_STEPS, "ce": steps.ce_eta_step_into_rows}
 # Dynamo caches compilations per code object, and every kernel is one of the two step functions
 # above bound to a (system, filter): a process that compiles for several systems and filters
 # (each with its batch-size specialisations) shares one recompile limit among all of them, and
@@ -47,14 +50,14 @@ def kernel(system: System, filt, which: str, compiled: bool):
     per_system = _KERNELS.setdefault(system, {})
     key = (filt, which, compiled)
     if key not in per_system:
-        fn = _STEPS[which]
         if compiled:
             _raise_recompile_limit()
-            per_system[key] = _batch_dynamic(torch.compile(
-                functools.partial(fn, _linalg.SCALAR, filt, system), dynamic=None, fullgraph=True,
-                options=COMPILE_OPTIONS))
+            fn = _batch_dynamic(torch.compile(
+                functools.partial(_COMPILED_STEPS[which], _linalg.SCALAR, filt, system),
+                dynamic=None, fullgraph=True, options=COMPILE_OPTIONS))
+            per_system[key] = _into_rows(fn) if which == "ce" else fn
         else:
-            per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
+            per_system[key] = functools.partial(_STEPS[which], _linalg.DENSE, filt, system)
     return per_system[key]
 
 
@@ -73,6 +76,23 @@ def _batch_dynamic(compiled_fn):
         return compiled_fn(*args)
 
     return call
+
+
+def _into_rows(compiled_rows_fn):
+    """(η_k, u_k, out_t) -> the compiled row-wise CE step, storing into the rows of out_t.
+
+    η_k and out_t are slices of one rollout buffer; dynamo treats views of one storage as
+    aliased inputs and the compiled step then computes into a temporary and copies. They never
+    overlap, so each is handed over as its own storage on the same memory (CPU tensors only:
+    the simulator runs on the CPU), and the fused loop writes the buffer directly (1.3x)."""
+    def call(eta_t, u_t, out_t):
+        compiled_rows_fn(_own_storage(eta_t), u_t, *(_own_storage(row) for row in out_t))
+
+    return call
+
+
+def _own_storage(t: Tensor) -> Tensor:
+    return torch.from_numpy(t.numpy())
 
 
 def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -> bool:
@@ -105,6 +125,23 @@ def run_kernel(system, filt, which, compiled, compile_mode, *args):
             stacklevel=3,
         )
         return kernel(system, filt, which, False)(*args), False
+
+
+# Rollout buffers from this size on are mapped with transparent huge pages where the OS offers
+# them (Linux "madvise" mode): the first touch of fresh memory, a page fault per 4 KiB, was a
+# third of a large CE rollout; with 2 MiB pages it costs less than half as much.
+HUGE_PAGE_MIN_BYTES = 8 << 20
+
+
+def fresh_buffer(shape: tuple[int, ...], dtype: torch.dtype) -> Tensor:
+    """An uninitialised CPU tensor for a rollout's output, huge-page backed when large."""
+    nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
+    if nbytes < HUGE_PAGE_MIN_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return torch.empty(shape, dtype=dtype)
+    mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    mapped.madvise(mmap.MADV_HUGEPAGE)
+    # the tensor holds the mapping: it is unmapped when the last view of the tensor goes
+    return torch.frombuffer(mapped, dtype=dtype).view(shape)
 
 
 def first_bad_step(out: Tensor) -> Tensor:

@@ -39,10 +39,15 @@ def _state_to_eta(ops, mean, cov) -> Tensor:
     """(mean column, Σ) in the backend's form -> η (d, B); NaN entries where Σ is not PD."""
     if ops is _linalg.DENSE:
         return torch.cat([mean.squeeze(-1), ops.chol_vech(cov)], -1).T
+    return torch.stack(_eta_rows(ops, mean, cov), 0)
+
+
+def _eta_rows(ops, mean, cov) -> list[Tensor]:
+    """Scalar backend: (mean column, Σ) -> the d rows (B,) of η."""
     n = len(mean)
     low = ops.cholesky(cov)
     rows, cols = _linalg.vech_indices(n)
-    return torch.stack([r[0] for r in mean] + [low[(i, j)] for i, j in zip(rows, cols)], 0)
+    return [r[0] for r in mean] + [low[(i, j)] for i, j in zip(rows, cols)]
 
 
 def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
@@ -54,9 +59,21 @@ def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor
 
 
 def ce_eta_step_into(ops, filt, system: System, eta_t: Tensor, u_t: Tensor, out_t: Tensor) -> None:
-    """:func:`ce_eta_step` writing η_{k+1} into ``out_t`` (d, B): compiled, the fused
-    kernel stores straight into the dataset buffer instead of a temporary."""
+    """:func:`ce_eta_step` writing η_{k+1} into ``out_t`` (d, B)."""
     out_t.copy_(ce_eta_step(ops, filt, system, eta_t, u_t))
+
+
+def ce_eta_step_into_rows(ops, filt, system: System, eta_t: Tensor, u_t: Tensor,
+                          *out_rows: Tensor) -> None:
+    """:func:`ce_eta_step` writing row i of η_{k+1} into ``out_rows[i]`` (B,), scalar backend.
+
+    Compiled, each row is its own graph output, so the fused loop stores it straight into the
+    dataset buffer; a stacked η₊ copied into ``out_t`` costs a temporary written and read back
+    (inductor realises a stack of more than eight rows as its own buffer)."""
+    mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
+    _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
+    for dst, row in zip(out_rows, _eta_rows(ops, mean_next, cov_next), strict=True):
+        dst.copy_(row)
 
 
 def measured_eta_step(
