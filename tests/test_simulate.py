@@ -247,3 +247,19 @@ def test_huge_page_buffer_holds_a_rollout_and_is_released(paper):
     for _ in range(20):
         kernels.fresh_buffer((T + 1, 9, B), torch.float64).fill_(1.0)
     assert resident_bytes() - before < 2 * kernels.HUGE_PAGE_MIN_BYTES
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+def test_row_wise_compiled_step_equals_the_stacked_one(paper, filt, monkeypatch):
+    """The compiled CE step that stores row by row into the buffer (large batches) writes the
+    same η as the stacked one and as the eager step."""
+    from deepksoc.simulate import kernels
+
+    mean0, cov0, u = _ce_inputs(paper, 7, 12)
+    stacked = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=True).eta
+    monkeypatch.setattr(kernels, "ROWS_MIN_BATCH", 1)
+    rows = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=True).eta
+    eager = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=False).eta
+    assert torch.equal(rows, stacked)
+    torch.testing.assert_close(rows, eager, rtol=1e-11, atol=1e-12)

@@ -4,6 +4,7 @@ and a policy u_k = policy(x_{k|k-1}, Σ_{k|k-1}), every trajectory of the batch 
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import dataclass
 
 import torch
@@ -24,7 +25,8 @@ class ClosedLoop:
     x (B, T+1, n) true state; eta (B, T+1, d) from (x_{k|k-1}, Σ_{k|k-1});
     mean_filt (B, T, n) x_{k|k}; u (B, T, m); y (B, T, p) the measurements the filter
     received; diverged (B,) first step at which the filter or plant became non-finite /
-    non-PD, -1 where it never did; filter the filter that ran.
+    non-PD, -1 where it never did; filter the filter that ran; policy_seconds (T,) the wall
+    time of the policy's call at each step, for the whole batch.
     """
 
     x: Tensor
@@ -34,6 +36,7 @@ class ClosedLoop:
     y: Tensor
     diverged: Tensor
     filter: filters.Filter
+    policy_seconds: Tensor
 
     @property
     def mean(self) -> Tensor:
@@ -58,7 +61,8 @@ def closed_loop(
 ) -> ClosedLoop:
     """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
-    At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
+    A policy with a ``reset()`` method (one that carries state, such as a receding-horizon
+    plan) is reset first. At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
     also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the filter
     updates with y_k and predicts with u_k; x_{k+1} = f(x_k, u_k) + w_k.
 
@@ -105,9 +109,14 @@ def closed_loop(
     needs_x = getattr(policy, "needs_true_state", False)
     diverged = torch.full((B,), -1, dtype=torch.long)
     placeholder = _placeholder_eta(n, dtype)
+    policy_seconds = torch.empty(T, dtype=torch.float64)
+    if callable(getattr(policy, "reset", None)):
+        policy.reset()
     for k in steps:
         mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
+        start = time.perf_counter()
         u = policy(mean_k, cov_k, true_state=x[k].T) if needs_x else policy(mean_k, cov_k)
+        policy_seconds[k] = time.perf_counter() - start
         if not isinstance(u, Tensor) or u.shape != (B, m):
             got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
@@ -142,6 +151,7 @@ def closed_loop(
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
         u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
+        policy_seconds=policy_seconds,
     )
 
 

@@ -36,7 +36,9 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # let OpenMP size the team at run time.
 COMPILE_OPTIONS = {"cpp.dynamic_threads": True}
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
-_COMPILED_STEPS = {**_STEPS, "ce": steps.ce_eta_step_into_rows}
+# From this batch size on the compiled CE step stores row by row into the rollout buffer
+# (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
+ROWS_MIN_BATCH = 8192
 # Dynamo caches compilations per code object, and every kernel is one of the two step functions
 # above bound to a (system, filter): a process that compiles for several systems and filters
 # (each with its batch-size specialisations) shares one recompile limit among all of them, and
@@ -52,10 +54,10 @@ def kernel(system: System, filt, which: str, compiled: bool):
     if key not in per_system:
         if compiled:
             _raise_recompile_limit()
-            fn = _batch_dynamic(torch.compile(
-                functools.partial(_COMPILED_STEPS[which], _linalg.SCALAR, filt, system),
-                dynamic=None, fullgraph=True, options=COMPILE_OPTIONS))
-            per_system[key] = _into_rows(fn) if which == "ce" else fn
+            compiled_step = functools.partial(_compiled, system, filt)
+            per_system[key] = (_ce_by_batch(compiled_step(steps.ce_eta_step_into),
+                                            compiled_step(steps.ce_eta_step_into_rows))
+                               if which == "ce" else compiled_step(_STEPS[which]))
         else:
             per_system[key] = functools.partial(_STEPS[which], _linalg.DENSE, filt, system)
     return per_system[key]
@@ -78,15 +80,25 @@ def _batch_dynamic(compiled_fn):
     return call
 
 
-def _into_rows(compiled_rows_fn):
-    """(η_k, u_k, out_t) -> the compiled row-wise CE step, storing into the rows of out_t.
+def _compiled(system, filt, fn):
+    """``fn`` bound to (scalar backend, filt, system), fused by torch.compile (lazily: nothing
+    compiles until the first call)."""
+    return _batch_dynamic(torch.compile(functools.partial(fn, _linalg.SCALAR, filt, system),
+                                        dynamic=None, fullgraph=True, options=COMPILE_OPTIONS))
+
+
+def _ce_by_batch(stacked_fn, rows_fn):
+    """(η_k, u_k, out_t) -> the compiled CE step; from ROWS_MIN_BATCH trajectories on, the
+    row-wise one storing straight into the rows of out_t.
 
     η_k and out_t are slices of one rollout buffer; dynamo treats views of one storage as
     aliased inputs and the compiled step then computes into a temporary and copies. They never
     overlap, so each is handed over as its own storage on the same memory (CPU tensors only:
     the simulator runs on the CPU), and the fused loop writes the buffer directly (1.3x)."""
     def call(eta_t, u_t, out_t):
-        compiled_rows_fn(_own_storage(eta_t), u_t, *(_own_storage(row) for row in out_t))
+        if eta_t.shape[-1] < ROWS_MIN_BATCH:
+            return stacked_fn(eta_t, u_t, out_t)
+        return rows_fn(_own_storage(eta_t), u_t, *(_own_storage(row) for row in out_t))
 
     return call
 
