@@ -18,6 +18,7 @@ from omegaconf import MISSING
 from deepksoc.costs import Weighting
 from deepksoc.evaluate.monte_carlo import Posterior
 from deepksoc.models.deep import Activation
+from deepksoc.mpc import Start, Terminal
 from deepksoc.search.policy import PolicyClass
 from deepksoc.simulate.noise import InitialState
 
@@ -106,10 +107,29 @@ class EvalSchema:
 
 
 @dataclass
+class MPCSchema:
+    _target_: str = MISSING
+    horizon: int = MISSING
+    iterations: int = MISSING
+    optimizer: Any = MISSING
+    uncertainty_weight: float = MISSING
+    terminal: Terminal = MISSING
+    model: str | None = MISSING
+    terminal_steps: int = MISSING
+    starts: list[Start] = MISSING
+    random_starts: int = MISSING
+    random_scale: float = MISSING
+    u_min: float | None = MISSING
+    u_max: float | None = MISSING
+    seed: int = MISSING
+
+
+@dataclass
 class EvaluateSchema:
     system: Any = MISSING
     filter: Any = MISSING
     eval: EvalSchema = _node(EvalSchema)
+    mpc: MPCSchema = _node(MPCSchema)
     out_dir: str | None = MISSING
     compile: Any = MISSING
     allow_system_mismatch: bool = MISSING

@@ -597,6 +597,42 @@ CASES: list[Case] = [
 ]
 
 
+def _mpc(ws, *overrides):
+    _evaluate(ws, "eval.policies=[mpc]", "mpc.horizon=2", "mpc.iterations=1", *overrides)
+
+
+CASES += [
+    # the belief-space MPC (eval.policies=[...,mpc], conf/policy/mpc) ------------------------
+    Case("evaluate: mpc", "zero horizon", ConfigError, r"mpc.horizon must be a positive integer",
+         lambda ws: _mpc(ws, "mpc.horizon=0")),
+    Case("evaluate: mpc", "negative iterations", ConfigError, r"mpc.iterations must be a non-negative",
+         lambda ws: _mpc(ws, "mpc.iterations=-1")),
+    Case("evaluate: mpc", "unknown terminal cost", ConfigError, r"(?s)'tail'.*mpc.terminal",
+         lambda ws: _mpc(ws, "mpc.terminal=tail")),
+    Case("evaluate: mpc", "unknown start", ConfigError, r"(?s)'random'.*mpc.starts",
+         lambda ws: _mpc(ws, "mpc.starts=[warm,random]")),
+    Case("evaluate: mpc", "no start at all", ConfigError, r"mpc.starts: at least one",
+         lambda ws: _mpc(ws, "mpc.starts=[]")),
+    Case("evaluate: mpc", "lifted terminal without a model", ConfigError,
+         r"mpc.terminal=lifted needs mpc.model", lambda ws: _mpc(ws, "mpc.terminal=lifted")),
+    Case("evaluate: mpc", "a model with another terminal", ConfigError,
+         r"mpc.model is only read with mpc.terminal=lifted",
+         lambda ws: _mpc(ws, f"mpc.model={ws.dmd}")),
+    Case("evaluate: mpc", "lifted terminal of another system's model", ConfigError,
+         r"mpc.model .*state dimension 2",
+         lambda ws: _mpc(ws, "mpc.terminal=lifted", f"mpc.model={ws.linear_dmd}")),
+    Case("evaluate: mpc", "bounds the wrong way round", ConfigError, r"mpc.u_min must be below mpc.u_max",
+         lambda ws: _mpc(ws, "mpc.u_min=1", "mpc.u_max=-1")),
+    Case("evaluate: mpc", "random starts without a scale", ConfigError, r"mpc.random_scale must be",
+         lambda ws: _mpc(ws, "mpc.random_starts=2", "mpc.random_scale=0")),
+    Case("evaluate: mpc", "negative uncertainty weight", ConfigError, r"mpc.uncertainty_weight",
+         lambda ws: _mpc(ws, "mpc.uncertainty_weight=-1")),
+    Case("evaluate: mpc", "mistyped key", ConfigError, r"horizn", lambda ws: _mpc(ws, "mpc.horizn=3")),
+    Case("evaluate: mpc", "an added key the MPC does not take", ConfigError, r"mpc: .*horizn",
+         lambda ws: _mpc(ws, "+mpc.horizn=3")),
+]
+
+
 def _ukf(**params):
     def call(ws):
         mean, cov, u = _batch()

@@ -57,8 +57,8 @@ def test_design_with_uncertainty_weight_and_discount(model_path):
 
 
 def test_evaluate_refuses_unknown_policy(model_path):
-    cfg = _compose("evaluate", "eval.policies=[ce_lqr,mpc]", "eval.n_seeds=1", "eval.horizon=2")
-    with pytest.raises(ConfigError, match="unknown policy 'mpc'"):
+    cfg = _compose("evaluate", "eval.policies=[ce_lqr,greedy]", "eval.n_seeds=1", "eval.horizon=2")
+    with pytest.raises(ConfigError, match="unknown policy 'greedy'"):
         evaluate_cli.run(cfg, out_dir="/tmp/unused")
 
 

@@ -12,16 +12,17 @@ from omegaconf import DictConfig
 
 from deepksoc import design, evaluate, filters, policies, schemas, systems
 from deepksoc.cli import _entry as entry
-from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
+from deepksoc.config import compile_kwargs, config_dir, instantiate, plain, require_complete
 from deepksoc.costs import weight_matrix
 from deepksoc.errors import ConfigError
 
-BUILTIN = ("ce_lqr", "full_information", "zero")
+BUILTIN = ("ce_lqr", "full_information", "zero", "mpc")
 log = logging.getLogger("deepksoc.evaluate")
 
 
-def build_policies(system, cfg) -> dict:
-    """The configured policies: built-ins from the plant, SOC-LQR from model files."""
+def build_policies(system, cfg, filt) -> dict:
+    """The configured policies: built-ins from the plant (the MPC from the ``mpc`` node, planning
+    with the loop's filter ``filt``), SOC-LQR and searched policies from their files."""
     e = cfg.eval
     Q, R = plain(e.Q), plain(e.R)
     unknown = [p for p in e.policies if p not in BUILTIN]
@@ -36,6 +37,13 @@ def build_policies(system, cfg) -> dict:
             out[name] = policies.CELQR(K, Q, R)
         elif name == "full_information":
             out[name] = policies.FullInformationLQR(K, Q, R)
+        elif name == "mpc":
+            # partial: Hydra would turn the filter (a dataclass) passed to it into a config
+            build = instantiate(cfg.mpc, "mpc", _partial_=True, _convert_="all")
+            try:
+                out[name] = build(system=system, filter=filt, Q=Q, R=R)
+            except TypeError as exc:  # a key added to the node that the class does not take
+                raise ConfigError(f"mpc: cannot build {cfg.mpc._target_}: {exc}") from exc
         else:
             out[name] = policies.ZeroInput(system.input_dim)
     named = dict(e.models)
@@ -66,7 +74,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None):
     # checked here so that a bad weight is named by its key before any policy is built
     weight_matrix("eval.Q", plain(e.Q), system.state_dim)
     weight_matrix("eval.R", plain(e.R), system.input_dim, definite=True)
-    pols = build_policies(system, cfg)
+    pols = build_policies(system, cfg, filt)
     out_dir = Path(out_dir or cfg.get("out_dir") or HydraConfig.get().runtime.output_dir)
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
     (out_dir / "results.csv").unlink(missing_ok=True)

@@ -4,6 +4,7 @@ defaults:
   - system: paper
   - filter: ekf
   - eval: default
+  - policy/mpc@mpc: default   # eval.policies=[...,mpc]
   - _self_
 out_dir: null        # default: the Hydra run folder
 compile: null       # true | false | auto; null: the library's choice

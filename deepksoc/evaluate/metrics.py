@@ -27,6 +27,9 @@ terminal term /N):
                                on the same measurements (≈ the Bayes predictive posterior,
                                ``eval.posterior=pf``); NaN when no posterior is run
     posterior_trace            (1/N) Σ tr of the particles' covariance; NaN likewise
+    online_compute             the policy's wall time per step per trajectory, in seconds: the
+                               median over steps of its call's time for the whole batch / B
+                               (every seed of a run gets the run's value)
 
 x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's weights (``eval.Q``,
 ``eval.R``), Q_d, R_d the design's. A diverged run gets NaN in every metric.
@@ -55,6 +58,7 @@ METRICS = (
     "error_to_trace",
     "posterior_error",
     "posterior_trace",
+    "online_compute",
 )
 
 
@@ -147,6 +151,9 @@ def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
         pm, pc = posterior
         out["posterior_error"] = ((pm[:, :N] - x[:, :N]) ** 2).sum(-1).mean(1)
         out["posterior_trace"] = torch.diagonal(pc[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1)
+    B = x.shape[0]
+    out["online_compute"] = torch.full((B,), float(run.policy_seconds.median()) / B,
+                                       dtype=x.dtype)
     region = system.informative(x[:, :N].reshape(-1, n))
     if region is None:
         out["frac_observable"] = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)

@@ -1,0 +1,20 @@
+# Belief-space MPC (deepksoc.mpc.BeliefMPC) on the wide-sense cost along the running filter's
+# certainty-equivalence dynamics: python -m deepksoc.evaluate eval.policies=[ce_lqr,mpc] mpc.horizon=20
+# (the system, the filter and eval.Q / eval.R come from the evaluation)
+_target_: deepksoc.mpc.BeliefMPC
+horizon: 20            # H, planned steps
+iterations: 20         # optimiser steps per closed-loop step (fixed budget)
+optimizer:             # any torch.optim class, given the plan as its one parameter
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 0.05
+uncertainty_weight: 1.0   # w on tr(QΣ): 1 is the wide-sense cost
+terminal: ce_lqr       # ce_lqr: x̂ᵀPx̂ + w·tr(PΣ) | lifted: a lifted model's LQR cost-to-go | none
+model: null            # the lifted model file of terminal=lifted
+terminal_steps: 200    # lifted terminal: steps of its closed-loop tail
+starts: [warm, ce_lqr, zero]   # initialisations optimised side by side (warm: last plan shifted)
+random_starts: 0       # more starts: the warm start + N(0, random_scale²) noise
+random_scale: 0.1
+u_min: null            # optional input bounds
+u_max: null
+seed: 0                # the random starts' generator, reseeded at each run

@@ -1,0 +1,302 @@
+"""Belief-space model predictive control: the expert baseline the paper calls cumbersome.
+
+At every step, from the running filter's (x_{k|k-1}, Σ_{k|k-1}), :class:`BeliefMPC` minimises
+the wide-sense cost over a horizon H,
+
+    J(u_0..u_{H−1}) = Σ_{j<H} [x̂_jᵀQx̂_j + w·tr(QΣ_j) + u_jᵀRu_j] + V(x̂_H, Σ_H),
+
+along the certainty-equivalence dynamics of the *same* filter (innovation zero: the mean
+follows its prediction, the covariance its Riccati update, which is where the inputs buy
+information), by torch autograd through the filter's dense step, every closed-loop trajectory
+and every initialisation optimised together as one batch. It applies the first input of the
+best plan and keeps the plan, shifted by one step, as the next step's warm start.
+
+The terminal V is the certainty-equivalence LQR's cost-to-go x̂ᵀPx̂ + w·tr(PΣ) (P the plant's
+Riccati solution for Q, R at the prior mean; ``terminal: ce_lqr``), the lifted model's
+(``terminal: lifted``: Ψ(η)ᵀ P_M Ψ(η), the cost of its LQR gain over ``terminal_steps`` steps
+of the lifted dynamics, designed for the same Q, R, w), or nothing (``none``).
+
+The objective is non-convex (the eKF's Jacobians switch at the paper's ELU kink), so several
+initialisations run side by side: the warm start, the CE-LQR gain rolled out along the same
+dynamics, zero, and optional random perturbations of the warm start; each trajectory keeps its
+best plan over every start and iterate, so a step's plan is never worse than its warm start on J.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from enum import Enum
+
+import torch
+from torch import Tensor
+
+from deepksoc import _linalg, checks, filters
+from deepksoc.costs import Weighting, weight_matrix
+from deepksoc.errors import ConfigError
+
+
+class Terminal(str, Enum):
+    """The terminal cost V of the horizon (module docstring)."""
+
+    ce_lqr = "ce_lqr"
+    lifted = "lifted"
+    none = "none"
+
+
+class Start(str, Enum):
+    """An initialisation of the plan: the previous plan shifted by one (at the first step of a
+    run: the CE-LQR rollout), the CE-LQR gain rolled out along the CE dynamics, or zero."""
+
+    warm = "warm"
+    ce_lqr = "ce_lqr"
+    zero = "zero"
+
+
+class BeliefMPC:
+    """Receding-horizon minimisation of the wide-sense cost along the filter's CE dynamics.
+
+    Args (``conf/policy/mpc/default.yaml`` is their home; the evaluator passes the system,
+    its filter and ``eval.Q``/``eval.R``):
+        system, filter: the plant and the filter the loop runs (a name or a filter object).
+        Q, R: the stage weights (None or 'identity': I).
+        horizon: H, the planned steps.
+        iterations: optimiser steps per closed-loop step (a fixed budget).
+        optimizer: a ``torch.optim`` class or partial taking the parameters (Adam, LBFGS, ...).
+        uncertainty_weight: w on tr(QΣ) (1 is the wide-sense cost).
+        terminal: ``ce_lqr``, ``lifted`` or ``none`` (:class:`Terminal`).
+        model: the lifted model file of ``terminal: lifted`` (null otherwise).
+        terminal_steps: the lifted terminal's tail length M.
+        starts: the initialisations (:class:`Start` names), each optimised.
+        random_starts: further starts: the warm start plus Gaussian noise of std
+            ``random_scale``, drawn from a generator seeded by ``seed`` at each run's start.
+        u_min, u_max: optional input bounds (projected after every optimiser step).
+    """
+
+    name = "mpc"
+
+    def __init__(self, system, filter, Q, R, *, horizon: int, iterations: int, optimizer,
+                 uncertainty_weight: float, terminal: Terminal | str, model: str | None,
+                 terminal_steps: int, starts, random_starts: int, random_scale: float,
+                 u_min: float | None, u_max: float | None, seed: int):
+        from deepksoc.policies import Objective
+
+        _positive_int("mpc.horizon", horizon)
+        _positive_int("mpc.terminal_steps", terminal_steps)
+        _count("mpc.iterations", iterations)
+        _count("mpc.random_starts", random_starts)
+        if not (math.isfinite(uncertainty_weight) and uncertainty_weight >= 0):
+            raise ConfigError(f"mpc.uncertainty_weight must be finite and >= 0, "
+                              f"got {uncertainty_weight!r}")
+        if random_starts and not (math.isfinite(random_scale) and random_scale > 0):
+            raise ConfigError(f"mpc.random_scale must be finite and > 0 with random starts, "
+                              f"got {random_scale!r}")
+        if u_min is not None and u_max is not None and not u_min < u_max:
+            raise ConfigError(f"mpc.u_min must be below mpc.u_max, got {u_min} and {u_max}")
+        self.system = system
+        self.filter = filters.resolve(filter, system)
+        self.Q = weight_matrix("eval.Q", Q, system.state_dim)
+        self.R = weight_matrix("eval.R", R, system.input_dim, definite=True)
+        self.horizon, self.iterations = int(horizon), int(iterations)
+        self.optimizer = optimizer
+        self.w = float(uncertainty_weight)
+        self.terminal = _enum(Terminal, "mpc.terminal", terminal)
+        self.starts = [_enum(Start, "mpc.starts", s) for s in starts]
+        if not self.starts and not random_starts:
+            raise ConfigError("mpc.starts: at least one initialisation (warm, ce_lqr, zero) or "
+                              "mpc.random_starts > 0")
+        self.random_starts, self.random_scale = int(random_starts), float(random_scale)
+        self.u_min, self.u_max, self.seed = u_min, u_max, int(seed)
+        self.objective = Objective(Weighting.paper, self.w, Q, R)
+        from deepksoc import design
+
+        ce = design.ce_gain(system, Q, R)
+        self.K_ce = ce.K
+        self._terminal_cost = self._build_terminal(ce, model, int(terminal_steps))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start and restart the random starts' generator (a new run)."""
+        self._plan: Tensor | None = None
+        self._generator = torch.Generator().manual_seed(self.seed)
+
+    # the policy --------------------------------------------------------------------------
+
+    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+        B, m = mean.shape[0], self.system.input_dim
+        if self._plan is None or self._plan.shape[0] != B:
+            warm = None
+        else:  # shift by one; the last input repeated
+            warm = torch.cat([self._plan[:, 1:], self._plan[:, -1:]], 1)
+        plan, _ = self.plan(mean, cov, warm)
+        self._plan = plan
+        return plan[:, 0].reshape(B, m)
+
+    def plan(self, mean: Tensor, cov: Tensor, warm: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The best plan (B, H, m) from every start and iterate, and its objective J (B,).
+
+        ``warm`` (B, H, m): the warm start (None: the CE-LQR rollout stands in for it)."""
+        B, H, m = mean.shape[0], self.horizon, self.system.input_dim
+        mean, cov = mean.detach().to(self.system.dtype), cov.detach().to(self.system.dtype)
+        ce = self.ce_lqr_plan(mean, cov)
+        if warm is None:
+            warm = ce
+        checks.shape("warm", warm, (B, H, m))
+        candidates = []
+        for s in self.starts:
+            if s is Start.warm:
+                candidates.append(warm)
+            elif s is Start.ce_lqr and not (Start.warm in self.starts and warm is ce):
+                candidates.append(ce)
+            elif s is Start.zero:
+                candidates.append(torch.zeros_like(warm))
+        for _ in range(self.random_starts):
+            noise = torch.randn(warm.shape, generator=self._generator, dtype=warm.dtype)
+            candidates.append(warm + self.random_scale * noise)
+        S = len(candidates)
+        u = self._project(torch.stack(candidates, 0).reshape(S * B, H, m)).clone()
+        means, covs = mean.repeat(S, 1), cov.repeat(S, 1, 1)
+        best_u, best_j = u.clone(), torch.full((S * B,), math.inf, dtype=u.dtype)
+
+        def record(j: Tensor, u_now: Tensor) -> None:
+            better = torch.isfinite(j) & (j < best_j)
+            best_j[better] = j[better]
+            best_u[better] = u_now[better]
+
+        u.requires_grad_(True)
+        opt = self.optimizer([u])
+
+        def closure():
+            opt.zero_grad()
+            j = self.objective_of(means, covs, u)
+            record(j.detach(), u.detach())
+            finite = torch.isfinite(j)
+            loss = torch.where(finite, j, torch.zeros_like(j)).sum()
+            loss.backward()
+            # a plan that made the filter diverge must not poison the others' steps
+            torch.nan_to_num_(u.grad, nan=0.0, posinf=0.0, neginf=0.0)
+            return loss.detach()
+
+        for _ in range(self.iterations):
+            opt.step(closure)
+            with torch.no_grad():
+                u.copy_(self._project(u))
+        with torch.no_grad():
+            record(self.objective_of(means, covs, u), u.detach())
+        best_j, pick = best_j.reshape(S, B).min(0)
+        plans = best_u.reshape(S, B, H, m)[pick, torch.arange(B)]
+        # every start diverged: fall back on the CE-LQR rollout, its cost marking the failure
+        none = ~torch.isfinite(best_j)
+        plans[none] = ce[none]
+        return plans.detach(), best_j
+
+    # the objective -----------------------------------------------------------------------
+
+    def objective_of(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        """J (B,) of plans u (B, H, m) from (x̂, Σ) (B, n), (B, n, n), differentiable in u."""
+        ops = _linalg.DENSE
+        Q, R, w = self.Q, self.R, self.w
+        col, c = ops.col_from_batch_first(mean), cov
+        total = torch.zeros(mean.shape[0], dtype=mean.dtype)
+        for j in range(u.shape[1]):
+            x = ops.col_to_batch_first(col)
+            total = total + _quad(x, Q) + w * _trace_product(Q, c) + _quad(u[:, j], R)
+            _, col, c = self.filter.update_predict_ops(ops, self.system, col, c, u[:, j], None)
+        return total + self._terminal_cost(ops.col_to_batch_first(col), c)
+
+    def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
+        """u_j = −K x̂_j along the CE dynamics from (x̂, Σ): (B, H, m), no gradient."""
+        ops = _linalg.DENSE
+        col, c = ops.col_from_batch_first(mean), cov
+        out = []
+        with torch.no_grad():
+            for _ in range(self.horizon):
+                u = self._project(-(ops.col_to_batch_first(col) @ self.K_ce.T))
+                out.append(u)
+                _, col, c = self.filter.update_predict_ops(ops, self.system, col, c, u, None)
+        return torch.stack(out, 1)
+
+    def _project(self, u: Tensor) -> Tensor:
+        if self.u_min is None and self.u_max is None:
+            return u
+        return u.clamp(self.u_min, self.u_max)
+
+    def _build_terminal(self, ce, model_path: str | None, steps: int):
+        n = self.system.state_dim
+        if self.terminal is not Terminal.lifted and model_path is not None:
+            raise ConfigError(f"mpc.model is only read with mpc.terminal=lifted "
+                              f"(terminal is {self.terminal.value}); drop it")
+        if self.terminal is Terminal.none:
+            return lambda mean, cov: torch.zeros(mean.shape[0], dtype=mean.dtype)
+        if self.terminal is Terminal.ce_lqr:
+            held = set(ce.report.get("held_coordinates", []))
+            keep = [i for i in range(n) if i not in held]
+            P = torch.zeros(n, n, dtype=torch.float64)
+            P[torch.tensor(keep)[:, None], torch.tensor(keep)[None, :]] = ce.P
+            return functools.partial(_belief_quadratic, P, self.w)
+        if model_path is None:
+            raise ConfigError("mpc.terminal=lifted needs mpc.model: a lifted model file")
+        return _lifted_terminal(self, model_path, steps)
+
+
+def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):
+    """V(x̂, Σ) = Ψ(η)ᵀ P_M Ψ(η): the lifted model's LQR gain (designed for mpc's Q, R, w)
+    run for M steps on the lifted dynamics, P_M = Σ_{j<M} (A−BK)ʲᵀ(𝒬 + KᵀRK)(A−BK)ʲ."""
+    from deepksoc import design, models, systems
+    from deepksoc.costs import cost_matrices
+
+    model = models.load_model(path)
+    if model.state_dim != mpc.system.state_dim:
+        raise ConfigError(f"mpc.model {path}: state dimension {model.state_dim}, the system "
+                          f"has {mpc.system.state_dim}")
+    systems.check_recorded(models.recorded_system(model), mpc.system, f"mpc.model {path}",
+                           allow=False)
+    gain = design.design_lifted(model, Weighting.paper, mpc.Q, mpc.R,
+                                uncertainty_weight=mpc.w, discount=None).K
+    Qpsi, Rm = cost_matrices(model, Weighting.paper, mpc.Q, mpc.R, mpc.w)
+    with torch.no_grad():
+        A, B = model.A.detach().double(), model.B.detach().double()
+    closed = A - B @ gain
+    stage = Qpsi + gain.T @ Rm @ gain
+    P, power = torch.zeros_like(stage), torch.eye(A.shape[0], dtype=A.dtype)
+    for _ in range(steps):
+        P = P + power.T @ stage @ power
+        power = closed @ power
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+
+    def value(mean: Tensor, cov: Tensor) -> Tensor:
+        psi = model.encode(torch.cat([mean, _linalg.cholesky_vech(cov)], -1))
+        return ((psi @ P) * psi).sum(-1)
+
+    return value
+
+
+def _belief_quadratic(P: Tensor, w: float, mean: Tensor, cov: Tensor) -> Tensor:
+    return _quad(mean, P) + w * _trace_product(P, cov)
+
+
+def _quad(x: Tensor, M: Tensor) -> Tensor:
+    return ((x @ M) * x).sum(-1)
+
+
+def _trace_product(M: Tensor, cov: Tensor) -> Tensor:
+    return (M * cov).sum((-1, -2))
+
+
+def _enum(kind, key: str, value):
+    try:
+        return kind(getattr(value, "value", value))
+    except ValueError:
+        raise ConfigError(f"{key} must be one of {[k.value for k in kind]}, got {value!r}") from None
+
+
+def _positive_int(key: str, value) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ConfigError(f"{key} must be a positive integer, got {value!r}")
+
+
+def _count(key: str, value) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ConfigError(f"{key} must be a non-negative integer, got {value!r}")

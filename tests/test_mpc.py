@@ -1,0 +1,156 @@
+"""The belief-space MPC: its plan never loses to its warm start, it is LQR where LQR is optimal,
+it plans along the running filter's CE dynamics, and the evaluator runs it and times it."""
+
+import csv
+import functools
+import time
+
+import pytest
+import torch
+
+from deepksoc import design, evaluate, filters, simulate, systems
+from deepksoc.config import compose
+from deepksoc.mpc import BeliefMPC
+from deepksoc.systems import LinearSystem
+
+
+def _mpc(system, filt="ekf", **kw):
+    settings = dict(horizon=5, iterations=3, optimizer=functools.partial(torch.optim.Adam, lr=0.05),
+                    uncertainty_weight=1.0, terminal="ce_lqr", model=None, terminal_steps=50,
+                    starts=["warm", "ce_lqr", "zero"], random_starts=0, random_scale=0.1,
+                    u_min=None, u_max=None, seed=0)
+    settings.update(kw)
+    return BeliefMPC(system, filt, None, None, **settings)
+
+
+def _beliefs(system, B, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    n = system.state_dim
+    mean = system.initial_mean + torch.randn(B, n, generator=g, dtype=torch.float64)
+    root = torch.randn(B, n, n, generator=g, dtype=torch.float64)
+    return mean, 0.3 * root @ root.transpose(-1, -2) + 0.1 * torch.eye(n, dtype=torch.float64)
+
+
+LBFGS = functools.partial(torch.optim.LBFGS, lr=1.0, max_iter=60, tolerance_grad=1e-13,
+                          tolerance_change=1e-15, line_search_fn="strong_wolfe")
+
+
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+@pytest.mark.parametrize("system_name", ["paper", "light_dark"])
+def test_plan_is_never_worse_than_its_warm_start(filt, system_name):
+    """On its own objective, per trajectory, whatever the warm start (here a random one, far
+    from any optimum, with a large step size that makes Adam overshoot)."""
+    system = systems.make(system_name)
+    mpc = _mpc(system, filt, starts=["warm"], optimizer=functools.partial(torch.optim.Adam, lr=2.0))
+    mean, cov = _beliefs(system, 6)
+    warm = torch.randn(6, 5, system.input_dim, generator=torch.Generator().manual_seed(1),
+                       dtype=torch.float64)
+    plan, j = mpc.plan(mean, cov, warm)
+    j_warm = mpc.objective_of(mean, cov, warm)
+    torch.testing.assert_close(j, mpc.objective_of(mean, cov, plan))
+    assert bool((j <= j_warm).all())
+    assert bool((j < j_warm).any())  # and the optimiser does move
+
+
+def _linear():
+    return LinearSystem(A=[[1.1, 0.3], [0.0, 0.8]], B=[[0.0], [1.0]], C=[[1.0, 0.0]],
+                        process_cov=0.1 * torch.eye(2), measurement_cov=[[0.5]])
+
+
+def test_linear_system_long_horizon_without_uncertainty_weight_is_lqr():
+    """w = 0, no terminal cost, H = 40: the open-loop optimum's first input is the LQR gain's."""
+    system = _linear()
+    mpc = _mpc(system, horizon=40, iterations=1, optimizer=LBFGS, uncertainty_weight=0.0,
+               terminal="none", starts=["zero"])
+    mean, cov = _beliefs(system, 4)
+    K = design.ce_gain(system).K
+    # stated tolerance: L-BFGS on 40 coupled inputs stops at ~1e-6 relative
+    torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-4, atol=1e-6)
+
+
+def test_lqr_terminal_makes_a_short_horizon_exact():
+    """With the LQR cost-to-go as terminal cost, H = 2 already gives the LQR input (Bellman)."""
+    system = _linear()
+    mpc = _mpc(system, horizon=2, iterations=3, optimizer=LBFGS, uncertainty_weight=0.0,
+               starts=["zero"])
+    mean, cov = _beliefs(system, 4)
+    K = design.ce_gain(system).K
+    torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("filt", ["ekf", "ukf"])
+def test_objective_follows_the_filters_certainty_equivalence_dynamics(filt):
+    """J of a plan = the stage costs along simulate.rollout (the same filter in CE mode) plus
+    the terminal x̂ᵀPx̂ + w·tr(PΣ)."""
+    system = systems.make("paper")
+    mpc = _mpc(system, filt, uncertainty_weight=0.7)
+    mean, cov = _beliefs(system, 3)
+    u = 0.3 * torch.randn(3, 5, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    r = simulate.rollout(system, mean, cov, u, filter=filt, compile=False)
+    x, S = r.mean, r.cov
+    tr = torch.diagonal(S, dim1=-2, dim2=-1).sum(-1)
+    stage = (x[:, :5] ** 2).sum(-1) + 0.7 * tr[:, :5] + (u ** 2).sum(-1)
+    P = design.ce_gain(system).P
+    terminal = ((x[:, 5] @ P) * x[:, 5]).sum(-1) + 0.7 * (P * S[:, 5]).sum((-1, -2))
+    torch.testing.assert_close(mpc.objective_of(mean, cov, u), stage.sum(1) + terminal)
+
+
+def test_input_bounds_hold_and_a_run_is_reproducible():
+    system = systems.make("paper")
+    mpc = _mpc(system, u_min=-0.2, u_max=0.2, random_starts=2)
+    noise = simulate.seed_noise(system, [1, 2, 3], 8, truncation=None, x0="zero")
+    a = simulate.closed_loop(system, mpc, noise, compile=False)
+    b = simulate.closed_loop(system, mpc, noise, compile=False)  # reset: no warm start carried
+    assert float(a.u.abs().max()) <= 0.2
+    assert torch.equal(a.u, b.u)
+
+
+def test_mpc_plans_with_the_loops_filter_or_is_refused():
+    system = systems.make("paper")
+    mpc = _mpc(system, "ukf")
+    assert mpc.filter == filters.resolve("ukf", system)
+    from deepksoc.errors import FilterMismatchError
+
+    with pytest.raises(FilterMismatchError, match="ukf"):
+        evaluate.evaluate(system, {"mpc": mpc}, n_seeds=1, horizon=2, seed=0, Q=None, R=None,
+                          truncation=None, x0="zero", filter="ekf", allow_filter_mismatch=False,
+                          posterior="none", particles=1)
+
+
+class _Sleeper:
+    """u = 0 after a known wall time per call."""
+
+    def __init__(self, seconds):
+        self.seconds = seconds
+
+    def __call__(self, mean, cov):
+        time.sleep(self.seconds)
+        return mean.new_zeros(mean.shape[0], 1)
+
+
+def test_online_compute_is_the_policys_time_per_step_per_trajectory():
+    system = systems.make("paper")
+    ev = evaluate.evaluate(system, {"sleeper": _Sleeper(0.02), "instant": _Sleeper(0.0)},
+                           n_seeds=4, horizon=5, seed=0, Q=None, R=None, truncation=None,
+                           x0="zero", filter="ekf", allow_filter_mismatch=False,
+                           posterior="none", particles=1, compile=False)
+    slow, fast = ev.column("sleeper", "online_compute"), ev.column("instant", "online_compute")
+    assert (slow >= 0.02 / 4).all() and (slow < 0.02).all()  # per trajectory: the call / B
+    assert (fast < slow).all()
+
+
+def test_evaluate_runs_the_configured_mpc(tmp_path):
+    from deepksoc.cli import evaluate as evaluate_cli
+
+    cfg = compose("evaluate", ["eval.policies=[ce_lqr,mpc]", "mpc.horizon=3", "mpc.iterations=2",
+                               "eval.n_seeds=2", "eval.horizon=4", "eval.progress=false"])
+    ev, paths = evaluate_cli.run(cfg, out_dir=tmp_path)
+    with open(paths["results"]) as fh:
+        rows = list(csv.DictReader(fh))
+    mpc_rows = [r for r in rows if r["policy"] == "mpc"]
+    assert len(mpc_rows) == 2
+    assert all(float(r["online_compute"]) > 0 for r in rows)
+    # its design objective is the wide-sense cost (w = 1): the same column, the same numbers
+    for r in mpc_rows:
+        assert float(r["design_objective"]) == pytest.approx(float(r["wide_sense_cost"]))
+    assert "online_compute" in paths["summary"].read_text()
