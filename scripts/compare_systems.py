@@ -103,20 +103,48 @@ def searched(system_name: str, filt: str, kind: str, e, out: Path, epochs: int) 
     return result["best"]
 
 
+def controllers(name: str, system, filt, e, out: Path, args, chosen: dict) -> dict:
+    """CE-LQR, SOC-LQR (DMD, deep: w tuned), policy search (affine, MLP) and full information
+    for ``filt`` on ``system``, every model and search made once under ``out``; the tuning
+    goes into ``chosen[(filter, kind)]``. ``args``: this script's options."""
+    Q, R = plain(e.Q), plain(e.R)
+    K = design.ce_gain(system, Q, R).K
+    design_cfg = container(compose("design", ["model_path=unused"]).design)
+    files = lifted(name, filt.name, out, args.deep_epochs, args.n_traj)
+    pols = {"ce_lqr": policies.CELQR(K, Q, R)}
+    for kind in ("dmd", "deep"):
+        model = policies.load(files[kind], system=system).model
+        w, medians = evaluate.tune_weight(system, filt, model, design_cfg, e,
+                                          n_seeds=args.val_seeds, horizon=int(e.horizon),
+                                          grid=args.weights)
+        chosen[(filt.name, kind)] = (w, medians)
+        pols[f"soc_lqr_{kind}"] = policies.soc_lqr(model, {**design_cfg, "uncertainty_weight": w})
+    for kind in SEARCHES:
+        pols[f"search_{kind}"] = policies.load(
+            searched(name, filt.name, kind, e, out, args.search_epochs), system=system)
+    pols["full_information"] = policies.FullInformationLQR(K, Q, R)
+    return pols
+
+
+def arguments(ap: argparse.ArgumentParser) -> None:
+    """The options of the models, tunings and searches (shared with compare_controllers)."""
+    ap.add_argument("--val-seeds", type=int, default=50)
+    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluate.tuning.WEIGHTS))
+    ap.add_argument("--deep-epochs", type=int, default=10)
+    ap.add_argument("--search-epochs", type=int, default=20)
+    ap.add_argument("--n-traj", type=int, default=None,
+                    help="CE trajectories of the training data (default: data=many's)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--system", required=True, choices=systems.available())
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
     ap.add_argument("--seeds", type=int, default=200)
-    ap.add_argument("--val-seeds", type=int, default=50)
-    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluate.tuning.WEIGHTS))
-    ap.add_argument("--deep-epochs", type=int, default=10)
-    ap.add_argument("--search-epochs", type=int, default=20)
     ap.add_argument("--particles", type=int, default=None,
                     help="particles of the posterior yardstick (default: eval.particles)")
-    ap.add_argument("--n-traj", type=int, default=None,
-                    help="CE trajectories of the training data (default: data=many's)")
     ap.add_argument("--out", type=Path, default=None)
+    arguments(ap)
     args = ap.parse_args()
     name = args.system
     out_root = args.out or Path("outputs/compare") / name
@@ -125,27 +153,12 @@ def main() -> None:
     settings = {**evaluate.run_settings(e), "posterior": "pf"}
     if args.particles is not None:
         settings["particles"] = args.particles
-    design_cfg = container(compose("design", ["model_path=unused"]).design)
-    Q, R = plain(e.Q), plain(e.R)
-    K = design.ce_gain(system, Q, R).K
     evaluations, chosen, timings = {}, {}, {}
     for filt_name in args.filters:
         filt = filters.resolve(filt_name, system)
         out = out_root / filt_name
         start = time.perf_counter()
-        files = lifted(name, filt_name, out, args.deep_epochs, args.n_traj)
-        pols = {"ce_lqr": policies.CELQR(K, Q, R)}
-        for kind in ("dmd", "deep"):
-            model = policies.load(files[kind], system=system).model
-            w, medians = evaluate.tune_weight(system, filt, model, design_cfg, e,
-                                              n_seeds=args.val_seeds, horizon=int(e.horizon),
-                                              grid=args.weights)
-            chosen[(filt_name, kind)] = (w, medians)
-            pols[f"soc_lqr_{kind}"] = policies.soc_lqr(model, {**design_cfg, "uncertainty_weight": w})
-        for kind in SEARCHES:
-            pols[f"search_{kind}"] = policies.load(
-                searched(name, filt_name, kind, e, out, args.search_epochs), system=system)
-        pols["full_information"] = policies.FullInformationLQR(K, Q, R)
+        pols = controllers(name, system, filt, e, out, args, chosen)
         timings[filt_name] = time.perf_counter() - start
         ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=int(e.horizon),
                                seed=int(e.seed), filter=filt, **settings)
