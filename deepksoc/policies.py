@@ -7,6 +7,8 @@
 * :class:`FullInformationLQR` — LQR on the true state: the floor no output-feedback
   policy can beat (the closed loop hands it the true state).
 * :class:`ZeroInput` — u = 0, a yardstick.
+* :class:`~deepksoc.mpc.BeliefMPC` — belief-space MPC, the expert baseline: the wide-sense cost
+  minimised online along the filter's CE dynamics (:mod:`deepksoc.mpc`; ``eval.policies=[mpc]``).
 
 :func:`load` turns a saved lifted model and its gain into an SOC-LQR policy in one call, and a
 policy-search checkpoint (:mod:`deepksoc.search`) into its searched policy.
@@ -192,3 +194,6 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
     policy.report = blob.get("report", {})
     policy.source = str(path)
     return policy
+
+
+from deepksoc.mpc import BeliefMPC  # noqa: E402, F401 (re-exported: every policy is in this module)
