@@ -154,3 +154,35 @@ def test_evaluate_runs_the_configured_mpc(tmp_path):
     for r in mpc_rows:
         assert float(r["design_objective"]) == pytest.approx(float(r["wide_sense_cost"]))
     assert "online_compute" in paths["summary"].read_text()
+
+
+def test_lifted_terminal_of_one_step_is_the_wide_sense_stage_cost(tmp_path):
+    """terminal=lifted with M = 1 is one stage of the lifted LQR policy u = −KΨ:
+    Ψᵀ𝒬Ψ + uᵀRu = x̂_HᵀQx̂_H + w·tr(QΣ_H) + ‖KΨ(η_H)‖² (η is the first block of Ψ and
+    𝒬 = blkdiag(Q**, 0)), K the model's gain for the same w."""
+    from conftest import fit_dmd
+
+    from deepksoc import models
+
+    system = systems.make("paper")
+    mean0, cov0, u0 = simulate.sample_ce_inputs(
+        system, 20, 30, input_signal=simulate.GaussianInput(std=0.5, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=2.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
+        generator=torch.Generator().manual_seed(0))
+    r = simulate.rollout(system, mean0, cov0, u0)
+    model = fit_dmd(r.eta, r.u)
+    path = models.save_model(model, tmp_path / "dmd.pt", meta={"system": system.params()})
+    K = design.design_lifted(model, "paper", None, None, uncertainty_weight=0.7, discount=None).K
+    lifted = _mpc(system, uncertainty_weight=0.7, terminal="lifted", model=str(path),
+                  terminal_steps=1)
+    bare = _mpc(system, uncertainty_weight=0.7, terminal="none")
+    mean, cov = _beliefs(system, 3)
+    u = 0.3 * torch.randn(3, 5, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    end = simulate.rollout(system, mean, cov, u, compile=False)
+    x, S = end.mean[:, 5], end.cov[:, 5]
+    psi = model.encode(end.eta[:, 5])
+    expected = ((x ** 2).sum(-1) + 0.7 * torch.diagonal(S, dim1=-2, dim2=-1).sum(-1)
+                + ((psi @ K.T) ** 2).sum(-1))
+    torch.testing.assert_close(lifted.objective_of(mean, cov, u) - bare.objective_of(mean, cov, u),
+                               expected)
