@@ -116,19 +116,28 @@ def _nees(ev: Evaluation, policy: str) -> str:
     return f"{mean:.3g} ({'inside' if lo <= mean <= hi else 'outside'})"
 
 
+def _rows(full: Evaluation, mpc: Evaluation) -> list[tuple[Evaluation, str, str]]:
+    """(evaluation, policy, label): every controller on the full run, then the MPC with the
+    policies beside it on its own (fewer) seeds and steps."""
+    return ([(full, p, p) for p in full.policies]
+            + [(mpc, p, f"{p} (MPC's seeds)") for p in BESIDE_MPC] + [(mpc, "mpc", "mpc")])
+
+
 def table(results: dict) -> str:
     lines = ["| system | filter | policy | seeds × steps | " + " | ".join(COLUMNS)
-             + " | mean NEES (95% band) | diverged |",
-             "|---|---|---|---|" + "---|" * (len(COLUMNS) + 2)]
+             + " | mean realised_cost | mean NEES (95% band) | diverged |",
+             "|---|---|---|---|" + "---|" * (len(COLUMNS) + 3)]
     for name, per_filter in results.items():
         for filt_name, (full, mpc) in per_filter.items():
             label = filters.resolve(filt_name).label
-            rows = [(full, p) for p in full.policies] + [(mpc, "mpc")]
-            for ev, p in rows:
-                n = len(ev.column(p, "realised_cost"))
+            for ev, p, shown in _rows(full, mpc):
+                costs = ev.column(p, "realised_cost")
+                n = len(costs)
                 cells = [_cell(ev, p, m) for m in COLUMNS]
-                lines.append(f"| {name} | {label} | {p} | {n} × {ev.horizon} | " + " | ".join(cells)
-                             + f" | {_nees(ev, p)} | {len(ev.diverged.get(p, []))}/{n} |")
+                mean = float(np.mean(np.where(np.isfinite(costs), costs, np.inf)))
+                lines.append(f"| {name} | {label} | {shown} | {n} × {ev.horizon} | "
+                             + " | ".join(cells) + f" | {mean:.3g} | {_nees(ev, p)} | "
+                             f"{len(ev.diverged.get(p, []))}/{n} |")
     return "\n".join(lines)
 
 
@@ -149,7 +158,7 @@ def paired_table(results: dict) -> str:
 
 def plot(results: dict, path: Path) -> None:
     """Realised cost (median) against online compute, one panel per system, one point per
-    (controller, filter)."""
+    (controller, filter): filled on the full run, hollow on the MPC's run."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,14 +168,17 @@ def plot(results: dict, path: Path) -> None:
     markers = {"ekf": "o", "ukf": "s"}
     for ax, (name, per_filter) in zip(axes[0], results.items()):
         for filt_name, (full, mpc) in per_filter.items():
-            rows = [(full, p) for p in full.policies] + [(mpc, "mpc")]
-            for i, (ev, p) in enumerate(rows):
+            colours = {p: f"C{i}" for i, p in enumerate([*full.policies, "mpc"])}
+            for ev, p, shown in _rows(full, mpc):
                 cost = evaluate.bootstrap_median(ev.column(p, "realised_cost"))[0]
                 compute = evaluate.bootstrap_median(ev.column(p, "online_compute"))[0]
                 if not (np.isfinite(cost) and np.isfinite(compute)):
                     continue
-                ax.scatter(compute, cost, marker=markers.get(filt_name, "^"), color=f"C{i}",
-                           label=f"{p} ({filters.resolve(filt_name).label})")
+                # hollow: the MPC's run (its fewer seeds and steps), filled: the full run
+                hollow = ev is mpc
+                ax.scatter(compute, cost, marker=markers.get(filt_name, "^"),
+                           facecolors="none" if hollow else colours[p], edgecolors=colours[p],
+                           label=f"{shown} ({filters.resolve(filt_name).label})")
         ax.set_xscale("log")
         ax.set_xlabel("online compute per step per trajectory (s)")
         ax.set_ylabel("realised cost (median)")

@@ -100,3 +100,27 @@ def test_compare_systems_runs_every_controller_and_a_rerun_reuses_its_steps(tmp_
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "cmp").rglob("*.ckpt")} == made
     table = lambda out: out[out.index("## light_dark: 3 seeds"):]  # noqa: E731
     assert table(second) == table(first)
+
+
+@pytest.mark.slow
+def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs(tmp_path, capsys,
+                                                                                 monkeypatch):
+    """scripts/compare_controllers.py at tiny sizes: a row per controller, the MPC and the
+    policies beside it on its seeds, the paired table, the plot; a rerun reuses every run."""
+    monkeypatch.chdir(tmp_path)
+    args = ["--systems", "light_dark", "--filters", "ekf", "--seeds", "3", "--val-seeds", "2",
+            "--weights", "1", "--deep-epochs", "1", "--search-epochs", "1", "--particles", "20",
+            "--n-traj", "20", "--mpc-seeds", "2", "--mpc-steps", "3", "--mpc", "mpc.horizon=2",
+            "mpc.iterations=1", "--out", tmp_path / "ctl", "--plot", tmp_path / "plot.png"]
+    first = _run("compare_controllers.py", capsys, monkeypatch, *args)
+    for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
+                   "full_information", r"ce_lqr \(MPC's seeds\)", "mpc"):
+        assert re.search(rf"\| light_dark \| eKF \| {policy} \| \d+ × \d+ \| \d", first), policy
+    assert re.search(r"\| light_dark \| eKF \| soc_lqr_dmd \| [+-]", first)  # the paired row
+    assert (tmp_path / "plot.png").stat().st_size > 0
+    runs = {p: p.stat().st_mtime_ns for p in (tmp_path / "ctl").rglob("*.json")}
+    assert len(runs) == 2
+    second = _run("compare_controllers.py", capsys, monkeypatch, *args)
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "ctl").rglob("*.json")} == runs
+    table = lambda out: out[out.index("## Controllers compared"):]  # noqa: E731
+    assert table(second) == table(first)
