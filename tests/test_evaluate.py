@@ -45,9 +45,15 @@ def test_common_random_numbers_identical_policies_identical_rows(paper):
     ev = evaluate.evaluate(paper, {"a": policies.CELQR(K), "b": policies.CELQR(K.clone())},
                            n_seeds=6, horizon=50, seed=3, x0="prior",
                            **{**EVAL, "posterior": "pf"})  # the particle filter's draws too
-    rows_a = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "a"]
-    rows_b = [{k: v for k, v in r.items() if k != "policy"} for r in ev.rows if r["policy"] == "b"]
+    rows_a = [_seeded(r, "policy") for r in ev.rows if r["policy"] == "a"]
+    rows_b = [_seeded(r, "policy") for r in ev.rows if r["policy"] == "b"]
     assert rows_a == rows_b
+
+
+def _seeded(row, *drop):
+    """A results row without the policy's wall time (a measurement of this machine, not a
+    function of the seed) and without ``drop``."""
+    return {k: v for k, v in row.items() if k not in ("online_compute", *drop)}
 
 
 def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
@@ -55,7 +61,7 @@ def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
     run = dict(horizon=40, seed=7, x0="prior", **{**EVAL, "posterior": "pf"})
     few = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=2, **run)
     many = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=5, **run)
-    assert few.rows == many.rows[:2]
+    assert [_seeded(r) for r in few.rows] == [_seeded(r) for r in many.rows[:2]]
 
 
 def test_metrics_match_their_definitions_with_coupled_weights():
