@@ -50,6 +50,12 @@ SEARCHES = ("affine", "mlp")
 MAX_EPISODE, BURN_IN, WINDOW = 300, 50, 50
 
 
+# The paper's own data recipe is the authors' single 10,000-step trajectory, which the deep
+# model's windows cannot split into training and validation trajectories: its models here are
+# fitted on data=many, as in the deep-vs-DMD comparison (docs/deep-koopman.md).
+TRAINING_DATA = {"paper": "many"}
+
+
 def option(group: str, system: str, fallback: str) -> str:
     """The system's own option of a config group (``conf/<group>/<system>.yaml``) if it has one."""
     return system if (config_dir() / group / f"{system}.yaml").is_file() else fallback
@@ -60,7 +66,7 @@ def lifted(system_name: str, filt: str, out: Path, deep_epochs: int, n_traj: int
     listing = out / "models.json"
     if listing.is_file():
         return json.loads(listing.read_text())
-    data = option("data", system_name, "many")
+    data = TRAINING_DATA.get(system_name) or option("data", system_name, "many")
     sim_cfg = compose("simulate", [f"system={system_name}", f"data={data}", f"filter={filt}",
                                    *([f"data.n_traj={n_traj}"] if n_traj else [])])
     sim_cfg.out = str(datasets.default_path(system_name, sim_cfg.data, filters.resolve(filt)))
