@@ -53,19 +53,21 @@ def test_plan_is_never_worse_than_its_warm_start(filt, system_name):
 
 
 def _linear():
-    return LinearSystem(A=[[1.1, 0.3], [0.0, 0.8]], B=[[0.0], [1.0]], C=[[1.0, 0.0]],
+    # stable, so that the 40-step problem is well conditioned for L-BFGS (with an unstable
+    # mode its early inputs act 1.1^40 times more on the cost than its late ones)
+    return LinearSystem(A=[[0.95, 0.3], [0.0, 0.8]], B=[[0.0], [1.0]], C=[[1.0, 0.0]],
                         process_cov=0.1 * torch.eye(2), measurement_cov=[[0.5]])
 
 
 def test_linear_system_long_horizon_without_uncertainty_weight_is_lqr():
     """w = 0, no terminal cost, H = 40: the open-loop optimum's first input is the LQR gain's."""
     system = _linear()
-    mpc = _mpc(system, horizon=40, iterations=1, optimizer=LBFGS, uncertainty_weight=0.0,
+    mpc = _mpc(system, horizon=40, iterations=2, optimizer=LBFGS, uncertainty_weight=0.0,
                terminal="none", starts=["zero"])
     mean, cov = _beliefs(system, 4)
     K = design.ce_gain(system).K
-    # stated tolerance: L-BFGS on 40 coupled inputs stops at ~1e-6 relative
-    torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-4, atol=1e-6)
+    # stated tolerance: L-BFGS reaches ~1e-9 relative here; the truncation at H = 40 is ~1e-8
+    torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-6, atol=1e-8)
 
 
 def test_lqr_terminal_makes_a_short_horizon_exact():
