@@ -164,7 +164,7 @@ def plot(results: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results) + 2.5, 4), squeeze=False)
     markers = {"ekf": "o", "ukf": "s"}
     for ax, (name, per_filter) in zip(axes[0], results.items()):
         for filt_name, (full, mpc) in per_filter.items():
@@ -183,8 +183,9 @@ def plot(results: dict, path: Path) -> None:
         ax.set_xlabel("online compute per step per trajectory (s)")
         ax.set_ylabel("realised cost (median)")
         ax.set_title(name)
-        ax.legend(fontsize=6)
-    fig.tight_layout()
+    handles, labels = axes[0, -1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=6, loc="center right")
+    fig.tight_layout(rect=(0, 0, 1 - 2.4 / fig.get_figwidth(), 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))
     plt.close(fig)
@@ -209,7 +210,8 @@ def main() -> None:
     results = {name: run_system(name, args) for name in args.systems}
     mpc_cfg = compose("evaluate", list(args.mpc)).mpc
     print(f"\n## Controllers compared (MPC: horizon {mpc_cfg.horizon}, {mpc_cfg.iterations} "
-          f"iterations, terminal {mpc_cfg.terminal}, w {mpc_cfg.uncertainty_weight}); median "
+          f"iterations, terminal {getattr(mpc_cfg.terminal, 'value', mpc_cfg.terminal)}, w "
+          f"{mpc_cfg.uncertainty_weight}); median "
           f"[95% BCa interval]; online compute in seconds per step per trajectory\n")
     print(table(results))
     print("\n## Paired per seed on the MPC's seeds (common random numbers)\n")
