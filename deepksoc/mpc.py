@@ -239,6 +239,19 @@ class BeliefMPC:
         return _lifted_terminal(self, model_path, steps)
 
 
+def from_config(node, system, filter, Q, R) -> BeliefMPC:
+    """The MPC of a ``conf/policy/mpc`` node, planning for ``system`` with ``filter`` under the
+    stage weights Q, R (the evaluation's)."""
+    from deepksoc.config import instantiate
+
+    # partial: Hydra would turn the filter (a dataclass) passed to it into a config
+    build = instantiate(node, "mpc", _partial_=True, _convert_="all")
+    try:
+        return build(system=system, filter=filter, Q=Q, R=R)
+    except TypeError as exc:  # a key added to the node that the class does not take
+        raise ConfigError(f"mpc: cannot build {node._target_}: {exc}") from exc
+
+
 def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):
     """V(x̂, Σ) = Ψ(η)ᵀ P_M Ψ(η): the lifted model's LQR gain (designed for mpc's Q, R, w)
     run for M steps on the lifted dynamics, P_M = Σ_{j<M} (A−BK)ʲᵀ(𝒬 + KᵀRK)(A−BK)ʲ."""

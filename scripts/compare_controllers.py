@@ -35,8 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import compare_systems  # noqa: E402 (the scripts folder is not a package)
 
 from deepksoc import evaluate, filters, systems  # noqa: E402
+from deepksoc import mpc as mpc_policy  # noqa: E402
 from deepksoc._atomic import atomic_write  # noqa: E402
-from deepksoc.config import compose, instantiate, plain  # noqa: E402
+from deepksoc.config import compose, plain  # noqa: E402
 from deepksoc.evaluate.monte_carlo import Evaluation  # noqa: E402
 
 SYSTEMS = ("paper", "light_dark", "unknown_gain")
@@ -63,8 +64,7 @@ def cached_evaluation(path: Path, run) -> Evaluation:
 
 def build_mpc(system, filt, e, overrides):
     cfg = compose("evaluate", [f"system={system.name}", *overrides])
-    return instantiate(cfg.mpc, "mpc", _partial_=True, _convert_="all")(
-        system=system, filter=filt, Q=plain(e.Q), R=plain(e.R))
+    return mpc_policy.from_config(cfg.mpc, system, filt, plain(e.Q), plain(e.R))
 
 
 def run_system(name: str, args) -> dict:

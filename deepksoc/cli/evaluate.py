@@ -10,9 +10,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from deepksoc import design, evaluate, filters, policies, schemas, systems
+from deepksoc import design, evaluate, filters, mpc, policies, schemas, systems
 from deepksoc.cli import _entry as entry
-from deepksoc.config import compile_kwargs, config_dir, instantiate, plain, require_complete
+from deepksoc.config import compile_kwargs, config_dir, plain, require_complete
 from deepksoc.costs import weight_matrix
 from deepksoc.errors import ConfigError
 
@@ -38,12 +38,7 @@ def build_policies(system, cfg, filt) -> dict:
         elif name == "full_information":
             out[name] = policies.FullInformationLQR(K, Q, R)
         elif name == "mpc":
-            # partial: Hydra would turn the filter (a dataclass) passed to it into a config
-            build = instantiate(cfg.mpc, "mpc", _partial_=True, _convert_="all")
-            try:
-                out[name] = build(system=system, filter=filt, Q=Q, R=R)
-            except TypeError as exc:  # a key added to the node that the class does not take
-                raise ConfigError(f"mpc: cannot build {cfg.mpc._target_}: {exc}") from exc
+            out[name] = mpc.from_config(cfg.mpc, system, filt, Q, R)
         else:
             out[name] = policies.ZeroInput(system.input_dim)
     named = dict(e.models)
