@@ -170,6 +170,20 @@ class ScalarOps:
         return [[(1.0 - x) if i == j else -x for j, x in enumerate(row)] for i, row in enumerate(a)]
 
     @staticmethod
+    def sandwich(m, s):
+        """m s mᵀ for symmetric s: the lower triangle computed, the upper the same entries."""
+        ms = ScalarOps.mm(m, s)
+        r, inner = len(m), len(m[0])
+        out = [[None] * r for _ in range(r)]
+        for i in range(r):
+            for j in range(i + 1):
+                acc = ms[i][0] * m[j][0]
+                for k in range(1, inner):
+                    acc = acc + ms[i][k] * m[j][k]
+                out[i][j] = out[j][i] = acc
+        return out
+
+    @staticmethod
     def symmetrise(a):
         n = len(a)
         return [[a[i][j] if i == j else 0.5 * (a[i][j] + a[j][i]) for j in range(n)]
@@ -270,11 +284,15 @@ class DenseOps:
     mm = staticmethod(torch.matmul)
     add = staticmethod(torch.add)
 
+    symmetrise = staticmethod(symmetrise)
+
+    @staticmethod
+    def sandwich(m: Tensor, s: Tensor) -> Tensor:
+        return symmetrise(m @ s @ m.transpose(-1, -2))
+
     @staticmethod
     def eye_minus(a: Tensor) -> Tensor:
         return torch.eye(a.shape[-1], dtype=a.dtype, device=a.device) - a
-
-    symmetrise = staticmethod(symmetrise)
 
     @staticmethod
     def chol_vech(s: Tensor) -> Tensor:

@@ -83,8 +83,7 @@ def spd_batch(name: str, m: Tensor) -> Tensor:
     callers that encode η reuse instead of factorising again."""
     finite(name, m)
     asym = (m - m.transpose(-1, -2)).abs().amax(dim=(-1, -2))
-    scale = m.abs().amax(dim=(-1, -2)).clamp_min(1.0)
-    bad = (asym > SYMMETRY_RTOL * scale).nonzero()
+    bad = (asymmetry_excess(m, asym) > 0).nonzero()
     if bad.numel():
         i = int(bad[0, 0])
         raise CovarianceError(
@@ -100,6 +99,14 @@ def spd_batch(name: str, m: Tensor) -> Tensor:
             f"{bad.shape[0]} of {m.shape[0]} matrices fail"
         )
     return ell
+
+
+def asymmetry_excess(m: Tensor, asym: Tensor | None = None) -> Tensor:
+    """(B, n, n) -> (B,): max |S − Sᵀ| beyond the tolerance :func:`spd_batch` allows (> 0:
+    refused). Pure tensor code, so the compiled rollouts screen their priors with it."""
+    if asym is None:
+        asym = (m - m.transpose(-1, -2)).abs().amax(dim=(-1, -2))
+    return asym - SYMMETRY_RTOL * m.abs().amax(dim=(-1, -2)).clamp_min(1.0)
 
 
 def _symmetric(name: str, m: Tensor) -> None:

@@ -15,8 +15,10 @@ One step maps (x_{k|k-1}, Σ_{k|k-1}) and (u_k, y_k) to (x_{k+1|k}, Σ_{k+1|k}):
 x_{k|k} = x_{k|k-1} and the information state evolves deterministically.
 
 The Joseph form keeps Σ symmetric positive semi-definite under rounding, where
-the short form (I − ΩH)Σ can lose definiteness; both covariances are also
-symmetrised explicitly.
+the short form (I − ΩH)Σ can lose definiteness (and where, with Σ ≫ Σv, its
+expansion Σ − ΩHΣ − (ΩHΣ)ᵀ + ΩSΩᵀ cancels to rounding noise). Both covariances
+are exactly symmetric: each is computed as M Σ Mᵀ (+ a covariance), of which the
+unrolled backend computes the lower triangle only and the dense one symmetrises.
 """
 
 from __future__ import annotations
@@ -54,8 +56,7 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     gain_t = ops.solve_spd(S, HS)  # Ωᵀ = S⁻¹ H Σ  (p, n), Σ symmetric
     gain = ops.t(gain_t)  # Ω (n, p)
     G = ops.eye_minus(ops.mm(gain, H))
-    cov_filt = ops.add(ops.mm(ops.mm(G, cov), ops.t(G)), ops.mm(ops.mm(gain, R), gain_t))
-    cov_filt = ops.symmetrise(cov_filt)
+    cov_filt = ops.add(ops.sandwich(G, cov), ops.sandwich(gain, R))
     if y is None:
         mean_filt = mean
     else:
@@ -64,7 +65,7 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     x_filt = ops.col_to_batch_first(mean_filt)
     F = ops.from_batch_first(system.jac_f(x_filt, u))
     mean_next = ops.apply_f(system, mean_filt, u)
-    cov_next = ops.symmetrise(ops.add(ops.mm(ops.mm(F, cov_filt), ops.t(F)), W))
+    cov_next = ops.add(ops.sandwich(F, cov_filt), W)
     return mean_filt, mean_next, cov_next
 
 

@@ -261,5 +261,56 @@ def test_row_wise_compiled_step_equals_the_stacked_one(paper, filt, monkeypatch)
     monkeypatch.setattr(kernels, "ROWS_MIN_BATCH", 1)
     rows = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=True).eta
     eager = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=False).eta
-    assert torch.equal(rows, stacked)
+    # η₀ too comes from a compiled pass on the row-wise path (step zero): equal up to rounding
+    torch.testing.assert_close(rows, stacked, rtol=1e-13, atol=1e-14)
     torch.testing.assert_close(rows, eager, rtol=1e-11, atol=1e-12)
+
+
+def _bad_rollout_inputs(paper):
+    mean0, cov0, u = _ce_inputs(paper, 6, 5)
+    nan_mean, inf_u, asym, not_pd = mean0.clone(), u.clone(), cov0.clone(), cov0.clone()
+    nan_mean[4, 1] = float("nan")
+    inf_u[3, 2, 0] = float("inf")
+    asym[2, 0, 1] += 0.5
+    not_pd[5] = -not_pd[5]
+    return {"nan mean0": (nan_mean, cov0, u), "inf u": (mean0, cov0, inf_u),
+            "asymmetric cov0": (mean0, asym, u), "cov0 not PD": (mean0, not_pd, u)}
+
+
+@pytest.mark.slow
+def test_large_batch_path_screens_and_refuses_as_the_eager_checks(paper, monkeypatch):
+    """From ROWS_MIN_BATCH trajectories on, a compiled rollout checks its inputs by one fused
+    screen (step zero) and its steps by the sums its kernels return; every input the eager
+    checks refuse it refuses with the same error and message, divergence is named by
+    trajectory and step, huge finite values pass, and valid inputs give the same η."""
+    from deepksoc.simulate import kernels
+
+    def outcome(*args, **kw):
+        try:
+            return simulate.rollout(*args, **kw).eta
+        except Exception as exc:  # noqa: BLE001 - compared across the two paths
+            return type(exc), str(exc)
+
+    cases = _bad_rollout_inputs(paper)
+    eager = {name: outcome(paper, *args, compile=True) for name, args in cases.items()}
+    mean0, cov0, u = _ce_inputs(paper, 6, 5)
+    small = simulate.rollout(paper, mean0, cov0, u, compile=True).eta
+    monkeypatch.setattr(kernels, "ROWS_MIN_BATCH", 1)
+    for name, args in cases.items():
+        got = outcome(paper, *args, compile=True)
+        assert isinstance(eager[name], tuple) and got == eager[name], name
+    torch.testing.assert_close(simulate.rollout(paper, mean0, cov0, u, compile=True).eta, small,
+                               rtol=1e-13, atol=1e-14)
+    exploding = LinearSystem(A=[[1e100]], B=[[1.0]], C=[[0.0]], process_cov=[[1.0]],
+                             measurement_cov=[[1.0]])
+    cov = torch.tensor([[[1e-250]], [[1.0]], [[1e-250]]], dtype=torch.float64)
+    with pytest.raises(FilterDivergenceError, match="trajectory 0 at step 3") as info:
+        simulate.rollout(exploding, torch.zeros(3, 1, dtype=torch.float64), cov,
+                         torch.zeros(3, 10, 1, dtype=torch.float64), compile=True)
+    assert info.value.trajectories == [0, 1, 2] and info.value.steps == [3, 2, 3]
+    plain = LinearSystem(A=[[1.0]], B=[[1.0]], C=[[1.0]], process_cov=[[1.0]],
+                         measurement_cov=[[1.0]])
+    huge = simulate.rollout(plain, torch.full((4, 1), 1e307, dtype=torch.float64),
+                            torch.ones(4, 1, 1, dtype=torch.float64),
+                            torch.zeros(4, 3, 1, dtype=torch.float64), compile=True)
+    assert bool(torch.isfinite(huge.eta).all())

@@ -16,6 +16,7 @@ from torch import Tensor
 
 from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
+from deepksoc.simulate import kernels
 from deepksoc.simulate.kernels import (
     CompileMode,
     fresh_buffer,
@@ -101,20 +102,31 @@ def rollout(
         covariance lost positive definiteness.
     """
     filt = filters.resolve(filter, system)
-    eta0 = _initial_eta(system, mean0, cov0)
-    B = eta0.shape[0]
+    n, dtype = system.state_dim, system.dtype
+    checks.shape("mean0", mean0, (None, n))
+    B = mean0.shape[0]
+    checks.shape("cov0", cov0, (B, n, n))
     checks.shape("u", u, (B, None, system.input_dim))
-    checks.finite("u", u)
     T = u.shape[1]
-    dtype = system.dtype
-    # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
-    u_t = u.to(dtype).permute(1, 2, 0).contiguous()
-    out = _buffer(out, (T + 1, eta0.shape[-1], B), dtype)
-    out[0] = eta0.T
+    out = _buffer(out, (T + 1, info_state.eta_dim(n), B), dtype)
     compiled = use_compiled(system, B, T, compile)
+    # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
+    u_t = None
+    if compiled and B >= kernels.ROWS_MIN_BATCH:
+        u_t = kernels.ce_step_zero(system, compile, mean0.to(dtype), cov0.to(dtype), u.to(dtype),
+                                   out[0])
+    if u_t is None:
+        out[0] = _initial_eta(system, mean0, cov0).T
+        checks.finite("u", u)
+        u_t = u.to(dtype).permute(1, 2, 0).contiguous()
+    totals = []
     for k in range(T):
-        _, compiled = run_kernel(system, filt, "ce", compiled, compile, out[k], u_t[k], out[k + 1])
-    raise_on_divergence(out, "CE rollout")
+        total, compiled = run_kernel(system, filt, "ce", compiled, compile, out[k], u_t[k],
+                                     out[k + 1])
+        totals.append(total)
+    # the row-wise kernels summed every η they wrote: scan the buffer only if a sum is not finite
+    if None in totals or not bool(torch.isfinite(torch.stack(totals).sum())):
+        raise_on_divergence(out, "CE rollout")
     # A (B, T+1, d) view of the time-major storage: a transposing copy would cost
     # more than the whole rollout; .contiguous() is the caller's when needed.
     return Rollout(eta=out.permute(2, 0, 1), u=u.to(dtype))

@@ -89,7 +89,8 @@ def _compiled(system, filt, fn):
 
 def _ce_by_batch(stacked_fn, rows_fn):
     """(η_k, u_k, out_t) -> the compiled CE step; from ROWS_MIN_BATCH trajectories on, the
-    row-wise one storing straight into the rows of out_t.
+    row-wise one storing straight into the rows of out_t and returning the sum of η_{k+1}
+    (None below).
 
     η_k and out_t are slices of one rollout buffer; dynamo treats views of one storage as
     aliased inputs and the compiled step then computes into a temporary and copies. They never
@@ -105,6 +106,42 @@ def _ce_by_batch(stacked_fn, rows_fn):
 
 def _own_storage(t: Tensor) -> Tensor:
     return torch.from_numpy(t.numpy())
+
+
+_STEP_ZERO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0: Tensor,
+                 u: Tensor, eta0_out: Tensor) -> Tensor | None:
+    """η₀ into ``eta0_out`` (d, B) and u (B, T, m) time-major (T, m, B), by one compiled pass
+    that also screens the inputs (:func:`steps.ce_inputs_into`); None where the screen finds
+    something wrong (or, under 'auto', compilation fails), and the caller's eager checks name
+    it. For compiled rollouts of ROWS_MIN_BATCH trajectories and more, where the eager checks
+    and the transposing copy cost as much as a third of the steps."""
+    B, T, m = u.shape
+    if system not in _STEP_ZERO:
+        _raise_recompile_limit()
+        _STEP_ZERO[system] = torch.compile(
+            functools.partial(steps.ce_inputs_into, _linalg.SCALAR, system),
+            dynamic=None, fullgraph=True, options=COMPILE_OPTIONS)
+    u_t = torch.empty(T, m, B, dtype=u.dtype)
+    args = (mean0, cov0, u, u_t, *(_own_storage(row) for row in eta0_out))
+    for a, dims in zip(args, ((0,), (0,), (0, 1), (0, 2)), strict=False):
+        for dim in dims:
+            torch._dynamo.maybe_mark_dynamic(a, dim)
+    for row in args[4:]:
+        torch._dynamo.maybe_mark_dynamic(row, 0)
+    try:
+        screen = _STEP_ZERO[system](*args)
+    except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+        if compile_mode is True:
+            raise
+        warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); checking the "
+                      f"rollout's inputs eagerly. Pass compile=False to silence this.",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    total, asymmetry = screen.tolist()
+    return u_t if math.isfinite(total) and asymmetry <= 0 else None
 
 
 def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -> bool:
@@ -140,20 +177,26 @@ def run_kernel(system, filt, which, compiled, compile_mode, *args):
 
 
 # Rollout buffers from this size on are mapped with transparent huge pages where the OS offers
-# them (Linux "madvise" mode): the first touch of fresh memory, a page fault per 4 KiB, was a
-# third of a large CE rollout; with 2 MiB pages it costs less than half as much.
+# them (Linux "madvise" mode) and touched, page by page on every thread, before the kernels
+# write them: the first touch of fresh memory (the OS zeroing each page) was a third of a large
+# CE rollout. Left to the kernels, it costs twice the pre-touch: their threads fault on the
+# same pages while one of them zeroes it.
 HUGE_PAGE_MIN_BYTES = 8 << 20
 
 
 def fresh_buffer(shape: tuple[int, ...], dtype: torch.dtype) -> Tensor:
-    """An uninitialised CPU tensor for a rollout's output, huge-page backed when large."""
+    """An uninitialised CPU tensor for a rollout's output; when large, huge-page backed and
+    already faulted in."""
     nbytes = math.prod(shape) * torch.empty((), dtype=dtype).element_size()
     if nbytes < HUGE_PAGE_MIN_BYTES or not hasattr(mmap, "MADV_HUGEPAGE"):
         return torch.empty(shape, dtype=dtype)
     mapped = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
     mapped.madvise(mmap.MADV_HUGEPAGE)
     # the tensor holds the mapping: it is unmapped when the last view of the tensor goes
-    return torch.frombuffer(mapped, dtype=dtype).view(shape)
+    out = torch.frombuffer(mapped, dtype=dtype)
+    # one byte per base page: torch splits the fill across its threads, each faulting its own
+    out.view(torch.uint8)[:: mmap.PAGESIZE].fill_(0)
+    return out.view(shape)
 
 
 def first_bad_step(out: Tensor) -> Tensor:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg
+from deepksoc import _linalg, checks
 from deepksoc.simulate import noise
 from deepksoc.systems.base import System
 
@@ -50,6 +50,29 @@ def _eta_rows(ops, mean, cov) -> list[Tensor]:
     return [r[0] for r in mean] + [low[(i, j)] for i, j in zip(rows, cols)]
 
 
+def ce_inputs_into(ops, system: System, mean0: Tensor, cov0: Tensor, u: Tensor, u_t: Tensor,
+                   *eta0_rows: Tensor) -> Tensor:
+    """Step zero of a compiled CE rollout, scalar backend, in one pass over its inputs: η₀ =
+    [x₀, vech chol Σ₀] into ``eta0_rows`` (B,) and u (B, T, m) time-major into ``u_t``.
+
+    Returns the screen of the checks the eager path makes: [the sum of x₀, Σ₀, u and η₀
+    (non-finite where an entry is NaN or inf or a Σ₀ is not positive definite), the largest
+    :func:`checks.asymmetry_excess` of Σ₀ (> 0 where one is refused)]. The caller runs the eager
+    checks, which name the culprit, only where the screen fails."""
+    n = system.state_dim
+    low = ops.cholesky(ops.from_batch_first(cov0))
+    rows, cols = _linalg.vech_indices(n)
+    values = [mean0[:, i] for i in range(n)] + [low[(i, j)] for i, j in zip(rows, cols)]
+    total = values[0]
+    for dst, value in zip(eta0_rows, values, strict=True):
+        dst.copy_(value)
+    for value in values[1:]:
+        total = total + value
+    u_t.copy_(u.permute(1, 2, 0))
+    return torch.stack([total.sum() + cov0.sum() + u.sum(),
+                        checks.asymmetry_excess(cov0).amax()])
+
+
 def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
     """Certainty-equivalence step of η under filter ``filt`` (eq. 9):
     η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
@@ -64,16 +87,23 @@ def ce_eta_step_into(ops, filt, system: System, eta_t: Tensor, u_t: Tensor, out_
 
 
 def ce_eta_step_into_rows(ops, filt, system: System, eta_t: Tensor, u_t: Tensor,
-                          *out_rows: Tensor) -> None:
-    """:func:`ce_eta_step` writing row i of η_{k+1} into ``out_rows[i]`` (B,), scalar backend.
+                          *out_rows: Tensor) -> Tensor:
+    """:func:`ce_eta_step` writing row i of η_{k+1} into ``out_rows[i]`` (B,), scalar backend;
+    returns the sum of η_{k+1}, non-finite where an entry is (the rollout's divergence screen,
+    reduced in the same pass).
 
     Compiled, each row is its own graph output, so the fused loop stores it straight into the
     dataset buffer; a stacked η₊ copied into ``out_t`` costs a temporary written and read back
     (inductor realises a stack of more than eight rows as its own buffer)."""
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
     _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
-    for dst, row in zip(out_rows, _eta_rows(ops, mean_next, cov_next), strict=True):
+    rows = _eta_rows(ops, mean_next, cov_next)
+    for dst, row in zip(out_rows, rows, strict=True):
         dst.copy_(row)
+    total = rows[0]
+    for row in rows[1:]:
+        total = total + row
+    return total.sum()
 
 
 def measured_eta_step(
