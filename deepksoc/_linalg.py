@@ -170,18 +170,23 @@ class ScalarOps:
         return [[(1.0 - x) if i == j else -x for j, x in enumerate(row)] for i, row in enumerate(a)]
 
     @staticmethod
-    def sandwich(m, s):
-        """m s mᵀ for symmetric s: the lower triangle computed, the upper the same entries."""
-        ms = ScalarOps.mm(m, s)
-        r, inner = len(m), len(m[0])
+    def symmetric_product(a, b):
+        """a bᵀ where it is known to be symmetric: the lower triangle computed, the upper the
+        same entries."""
+        r, inner = len(a), len(a[0])
         out = [[None] * r for _ in range(r)]
         for i in range(r):
             for j in range(i + 1):
-                acc = ms[i][0] * m[j][0]
+                acc = a[i][0] * b[j][0]
                 for k in range(1, inner):
-                    acc = acc + ms[i][k] * m[j][k]
+                    acc = acc + a[i][k] * b[j][k]
                 out[i][j] = out[j][i] = acc
         return out
+
+    @classmethod
+    def sandwich(cls, m, s):
+        """m s mᵀ for symmetric s (:meth:`symmetric_product`)."""
+        return cls.symmetric_product(cls.mm(m, s), m)
 
     @staticmethod
     def symmetrise(a):
@@ -285,6 +290,10 @@ class DenseOps:
     add = staticmethod(torch.add)
 
     symmetrise = staticmethod(symmetrise)
+
+    @staticmethod
+    def symmetric_product(a: Tensor, b: Tensor) -> Tensor:
+        return symmetrise(a @ b.transpose(-1, -2))
 
     @staticmethod
     def sandwich(m: Tensor, s: Tensor) -> Tensor:

@@ -17,8 +17,9 @@ x_{k|k} = x_{k|k-1} and the information state evolves deterministically.
 The Joseph form keeps Σ symmetric positive semi-definite under rounding, where
 the short form (I − ΩH)Σ can lose definiteness (and where, with Σ ≫ Σv, its
 expansion Σ − ΩHΣ − (ΩHΣ)ᵀ + ΩSΩᵀ cancels to rounding noise). Both covariances
-are exactly symmetric: each is computed as M Σ Mᵀ (+ a covariance), of which the
-unrolled backend computes the lower triangle only and the dense one symmetrises.
+are exactly symmetric: each is a product known to be symmetric (plus a covariance),
+of which the unrolled backend computes the lower triangle only and the dense one
+symmetrises the whole.
 """
 
 from __future__ import annotations
@@ -56,7 +57,9 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     gain_t = ops.solve_spd(S, HS)  # Ωᵀ = S⁻¹ H Σ  (p, n), Σ symmetric
     gain = ops.t(gain_t)  # Ω (n, p)
     G = ops.eye_minus(ops.mm(gain, H))
-    cov_filt = ops.add(ops.sandwich(G, cov), ops.sandwich(gain, R))
+    # (I − ΩH)Σ as Σ − Ω(HΣ): HΣ is at hand, and the rounding is that of forming I − ΩH
+    cov_filt = ops.add(ops.symmetric_product(ops.sub(cov, ops.mm(gain, HS)), G),
+                       ops.sandwich(gain, R))
     if y is None:
         mean_filt = mean
     else:

@@ -273,8 +273,13 @@ def _bad_rollout_inputs(paper):
     inf_u[3, 2, 0] = float("inf")
     asym[2, 0, 1] += 0.5
     not_pd[5] = -not_pd[5]
+    # rank two: the last pivot fl(0.1²) − 0.1·0.1 is 0 when rounded as the entry was, and
+    # 8e-19 > 0 where fused into one multiply-add (the screen is compiled without)
+    singular = cov0.clone()
+    singular[1] = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.1], [0.0, 0.1, 0.1 * 0.1]])
     return {"nan mean0": (nan_mean, cov0, u), "inf u": (mean0, cov0, inf_u),
-            "asymmetric cov0": (mean0, asym, u), "cov0 not PD": (mean0, not_pd, u)}
+            "asymmetric cov0": (mean0, asym, u), "cov0 not PD": (mean0, not_pd, u),
+            "cov0 singular": (mean0, singular, u)}
 
 
 @pytest.mark.slow

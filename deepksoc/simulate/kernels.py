@@ -34,7 +34,10 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # threads; kernels are cached across processes and serve every batch size, so one compiled for
 # a small batch would run a large one on one core. Always emit the parallel loop instead and
 # let OpenMP size the team at run time.
-COMPILE_OPTIONS = {"cpp.dynamic_threads": True}
+PARALLEL_OPTIONS = {"cpp.dynamic_threads": True}
+# The steps also let the C++ compiler fuse multiply-adds (FMA): they are chains of them; 4%
+# faster, and a fused multiply-add rounds once where the pair rounds twice.
+COMPILE_OPTIONS = {**PARALLEL_OPTIONS, "cpp.enable_floating_point_contract_flag": "fast"}
 _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
 # From this batch size on the compiled CE step stores row by row into the rollout buffer
 # (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
@@ -123,7 +126,9 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
         _raise_recompile_limit()
         _STEP_ZERO[system] = torch.compile(
             functools.partial(steps.ce_inputs_into, _linalg.SCALAR, system),
-            dynamic=None, fullgraph=True, options=COMPILE_OPTIONS)
+            # no FMA: the screen's Cholesky rounds as the eager check's does, so that a
+            # singular Σ₀ the check refuses cannot pass as barely positive definite
+            dynamic=None, fullgraph=True, options=PARALLEL_OPTIONS)
     u_t = torch.empty(T, m, B, dtype=u.dtype)
     args = (mean0, cov0, u, u_t, *(_own_storage(row) for row in eta0_out))
     for a, dims in zip(args, ((0,), (0,), (0, 1), (0, 2)), strict=False):
