@@ -1,10 +1,14 @@
 """The filters that carry the information state: the extended Kalman filter (the paper's) and
-the unscented Kalman filter, one interface for every step of the pipeline.
+the unscented Kalman filter, one interface for every step of the pipeline; and the bootstrap
+particle filter, for closed loops only.
 
 A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/ekf.yaml``,
-``conf/filter/ukf.yaml``; ``filter=ukf`` on any command line). Datasets record it in their
-metadata, models the filter of their data, and a step that reads a file refuses another filter
-than the configured one (:func:`check_recorded`), as it does for the system.
+``conf/filter/ukf.yaml``, ``conf/filter/pf.yaml``; ``filter=ukf`` on any command line). Datasets
+record it in their metadata, models the filter of their data, and a step that reads a file
+refuses another filter than the configured one (:func:`check_recorded`), as it does for the
+system. The particle filter has no certainty-equivalence dynamics (its η, the particles' mean
+and covariance, is not a function of the previous η): it can feed a policy in a closed loop
+(``simulate.closed_loop``, ``deepksoc.evaluate filter=pf``), and every other step refuses it.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from deepksoc import ekf, ukf
 from deepksoc.errors import ConfigError, FilterMismatchError
 from deepksoc.systems.base import System
 
-NAMES = ("ekf", "ukf")
+NAMES = ("ekf", "ukf", "pf")
 
 
 @dataclass(frozen=True)
@@ -90,18 +94,51 @@ class UKF:
                               f"{exc}") from None
 
 
-Filter = EKF | UKF
+@dataclass(frozen=True)
+class PF:
+    """The bootstrap particle filter of :mod:`deepksoc.pf` as the policy's filter, closed loops
+    only: η_k is the mean and covariance of its ``particles`` per seed. ``particles`` has its
+    home in ``conf/filter/pf.yaml``."""
+
+    particles: int
+    name: ClassVar[str] = "pf"
+    label: ClassVar[str] = "PF"
+
+    def __post_init__(self):
+        if not isinstance(self.particles, int) or isinstance(self.particles, bool) \
+                or self.particles < 2:
+            raise ConfigError(f"filter.particles must be an integer >= 2, got {self.particles!r}")
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.name, "particles": self.particles}
+
+    def check(self, system: System) -> None:
+        """Every system with a Gaussian noise model suits the particle filter."""
 
 
-def resolve(spec, system: System | None = None) -> Filter:
-    """A filter from a filter object, a name ('ekf', 'ukf': its config group's settings) or a
-    config node with ``_target_``; with ``system``, also checked against its state size."""
+Filter = EKF | UKF | PF
+GaussianFilter = EKF | UKF
+
+
+def resolve(spec, system: System | None = None, *, closed_loop: bool = False) -> Filter:
+    """A filter from a filter object, a name ('ekf', 'ukf', 'pf': its config group's settings)
+    or a config node with ``_target_``; with ``system``, also checked against its state size.
+
+    The particle filter only where the caller runs closed loops (``closed_loop=True``): every
+    other step needs the certainty-equivalence dynamics of a Gaussian filter, and refuses it.
+    """
     if isinstance(spec, str):
         built = _configured(spec)
-    elif isinstance(spec, (EKF, UKF)):
+    elif isinstance(spec, (EKF, UKF, PF)):
         built = spec
     else:
         built = _from_node(spec)
+    if isinstance(built, PF) and not closed_loop:
+        raise ConfigError(
+            "filter=pf: the particle filter has no certainty-equivalence dynamics (its η, the "
+            "particles' moments, is no function of the previous η); it can only feed a policy "
+            "in a closed loop (deepksoc.evaluate, simulate.closed_loop). Rollouts, datasets, "
+            "training, policy search and the MPC need filter=ekf or filter=ukf")
     if system is not None:
         built.check(system)
     return built
@@ -123,7 +160,7 @@ def _from_node(node) -> Filter:
 
 
 def _checked_type(built) -> Filter:
-    if not isinstance(built, (EKF, UKF)):
+    if not isinstance(built, (EKF, UKF, PF)):
         raise ConfigError(f"filter: _target_ must build a deepksoc.filters filter, got "
                           f"{type(built).__name__}")
     return built
@@ -139,13 +176,16 @@ def from_record(record: dict | None) -> Filter:
         return EKF()
     if name == "ukf":
         return UKF(**{k: record[k] for k in ("alpha", "beta", "kappa")})
-    raise ConfigError(f"unknown recorded filter {record!r}; this deepksoc knows {', '.join(NAMES)}")
+    raise ConfigError(f"unknown recorded filter {record!r}; files record ekf or ukf (the "
+                      f"particle filter makes no datasets or models)")
 
 
 def describe(f: Filter) -> str:
     """'eKF' or 'UKF(α=1, β=2, κ=0)' for messages and tables."""
     if isinstance(f, UKF):
         return f"UKF(alpha={f.alpha:g}, beta={f.beta:g}, kappa={f.kappa:g})"
+    if isinstance(f, PF):
+        return f"PF({f.particles} particles)"
     return f.label
 
 

@@ -25,6 +25,9 @@ from deepksoc.systems.base import System
 # The particle filter's draws are a stream of their own: seeding it like the plant noise
 # (``manual_seed(seed)``) would reuse the very numbers the closed loop drew.
 STREAM = 0x5EED_0F_9F
+# ... and the particle filter that feeds a closed loop's policy (filter=pf) a third, so that the
+# yardstick beside it is an independent run.
+LOOP_STREAM = 0x5EED_1F_9F
 # Process-noise draws are made this many steps at a time per seed (memory ~ B·M·n·8 bytes each).
 _BLOCK_BYTES = 64 * 2**20
 
@@ -43,6 +46,79 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
     return torch.searchsorted(cum, grid).clamp_max(M - 1)
 
 
+class ParticleFilter:
+    """The bootstrap filter of the module docstring, stepped one measurement at a time: the
+    yardstick (:func:`bootstrap`) and the closed loop's ``filter=pf`` both run it.
+
+    Args:
+        particles: M per seed (an integer >= 2; ``key`` names the setting in errors).
+        seeds: B integers: seed s draws from ``numpy.random.default_rng(s ^ stream)`` (numpy's
+            ziggurat normals: the particles' noise is most of the particle filter's time, and
+            torch's generator is several times slower), so a seed's numbers do not depend on
+            the other seeds.
+        horizon: the number of steps it will be stepped (its draws come in blocks).
+        mean0, cov0: the prior of x_0, (B, n) and (B, n, n).
+    """
+
+    def __init__(self, system: System, *, particles: int, seeds, horizon: int, mean0: Tensor,
+                 cov0: Tensor, stream: int = STREAM, key: str = "eval.particles"):
+        if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
+            raise ConfigError(f"{key} must be an integer >= 2, got {particles!r}")
+        self.system, self.M, self.horizon = system, particles, horizon
+        self.seeds = [int(s) for s in seeds]
+        B, n = len(self.seeds), system.state_dim
+        checks.shape("mean0", mean0, (B, n))
+        checks.shape("cov0", cov0, (B, n, n))
+        self._gens = [np.random.default_rng(s ^ stream) for s in self.seeds]
+        self._lw, self._lv = (torch.linalg.cholesky(c)
+                              for c in (system.process_cov, system.measurement_cov))
+        z0 = self._draw((particles, n))
+        self.X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
+        self._block = max(1, _BLOCK_BYTES // (B * particles * n * 8))
+        self.k = 0
+
+    def _draw(self, shape, uniform=False) -> Tensor:
+        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in self._gens]
+        return torch.from_numpy(np.stack(per_seed)).to(self.system.dtype)
+
+    def moments(self) -> tuple[Tensor, Tensor]:
+        """The particles' mean (B, n) and covariance (B, n, n): those of p(x_k | y_0 … y_{k−1})."""
+        mu = self.X.mean(1)
+        d = self.X - mu[:, None]
+        return mu, d.transpose(-1, -2) @ d / (self.M - 1)
+
+    def update_predict(self, u: Tensor, y: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Weigh by y_k (B, p), resample, move with u_k (B, m). Seeds whose u or y is not finite
+        are left unweighted. Returns x_{k|k} (B, n), the weighted mean, and the predicted
+        measurement's mean ŷ (B, p) and covariance S (B, p, p) under the particles (with the
+        mean Σv), for the innovation metrics."""
+        system, X, M = self.system, self.X, self.M
+        B, _, n = X.shape
+        m, p = system.input_dim, system.output_dim
+        if self.k % self._block == 0:
+            todo = max(1, min(self._block, self.horizon - self.k))
+            self._w_draws = self._draw((todo, M, n))
+            self._offsets = self._draw((todo,), uniform=True)
+        j = self.k % self._block
+        ok = torch.isfinite(u).all(-1) & torch.isfinite(y).all(-1)
+        u, y = torch.nan_to_num(u), torch.nan_to_num(y)
+        u_rep = u[:, None].expand(B, M, m).reshape(B * M, m)
+        pred = system.h(X.reshape(B * M, n), u_rep).reshape(B, M, p)
+        logw = _log_likelihood(system, self._lv, X, u_rep, y[:, None] - pred)
+        logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
+        weights = torch.softmax(logw, -1)
+        mean_filt = (weights[..., None] * X).sum(1)
+        y_hat = pred.mean(1)
+        dy = pred - y_hat[:, None]
+        S = dy.transpose(-1, -2) @ dy / (M - 1) + _mean_noise_cov(system, X, u_rep)
+        idx = systematic_resample(weights, self._offsets[:, j])
+        X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
+        self.X = (system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n)
+                  + self._w_draws[:, j] @ self._lw.T)
+        self.k += 1
+        return mean_filt, y_hat, S
+
+
 def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
               mean0: Tensor | None = None, cov0: Tensor | None = None,
               progress: bool = False) -> tuple[Tensor, Tensor]:
@@ -52,16 +128,11 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         u: inputs (B, N, m); y: measurements (B, N, p). Steps where a seed's y or u is not
             finite (a diverged closed loop) leave its particles unweighted.
         particles: M per seed.
-        seeds: B integers: seed s draws from ``numpy.random.default_rng(s ^ STREAM)`` (numpy's
-            ziggurat normals: the particles' noise is most of the particle filter's time, and
-            torch's generator is several times slower), so a seed's numbers do not depend on the
-            other seeds.
+        seeds: B integers, as for :class:`ParticleFilter`.
         mean0, cov0: the prior of x_0, (B, n) and (B, n, n); the system's by default.
     Returns:
         mean (B, N, n) and cov (B, N, n, n) of p(x_k | y_0 … y_{k−1}), k = 0 … N−1.
     """
-    if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
-        raise ConfigError(f"eval.particles must be an integer >= 2, got {particles!r}")
     n, m, p, dtype = system.state_dim, system.input_dim, system.output_dim, system.dtype
     checks.shape("u", u, (None, None, m))
     B, N = u.shape[:2]
@@ -69,19 +140,10 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
     seeds = [int(s) for s in seeds]
     if len(seeds) != B:
         raise ConfigError(f"pf: {len(seeds)} seeds for {B} trajectories")
-    M = particles
-    mean0 = system.initial_mean.expand(B, n) if mean0 is None else mean0
-    cov0 = system.initial_cov.expand(B, n, n) if cov0 is None else cov0
-    gens = [np.random.default_rng(s ^ STREAM) for s in seeds]
-
-    def draw(shape, uniform=False):
-        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in gens]
-        return torch.from_numpy(np.stack(per_seed)).to(dtype)
-
-    lw, lv = (torch.linalg.cholesky(c) for c in (system.process_cov, system.measurement_cov))
-    z0 = draw((M, n))
-    X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
-    block = max(1, _BLOCK_BYTES // (B * M * n * 8))
+    filt = ParticleFilter(
+        system, particles=particles, seeds=seeds, horizon=N,
+        mean0=system.initial_mean.expand(B, n) if mean0 is None else mean0,
+        cov0=system.initial_cov.expand(B, n, n) if cov0 is None else cov0)
     means = torch.empty(B, N, n, dtype=dtype)
     covs = torch.empty(B, N, n, n, dtype=dtype)
     steps = range(N)
@@ -90,26 +152,18 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
 
         steps = tqdm(steps, desc="particle filter", unit="step", leave=False)
     for k in steps:
-        if k % block == 0:
-            todo = min(block, N - k)
-            w_draws = draw((todo, M, n))
-            offsets = draw((todo,), uniform=True)
-        mu = X.mean(1)
-        d = X - mu[:, None]
-        means[:, k] = mu
-        covs[:, k] = d.transpose(-1, -2) @ d / (M - 1)
-        uk, yk = u[:, k], y[:, k]
-        ok = torch.isfinite(uk).all(-1) & torch.isfinite(yk).all(-1)
-        uk, yk = torch.nan_to_num(uk), torch.nan_to_num(yk)
-        u_rep = uk[:, None].expand(B, M, m).reshape(B * M, m)
-        pred = system.h(X.reshape(B * M, n), u_rep).reshape(B, M, p)
-        logw = _log_likelihood(system, lv, X, u_rep, yk[:, None] - pred)
-        logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
-        weights = torch.softmax(logw, -1)
-        idx = systematic_resample(weights, offsets[:, k % block])
-        X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
-        X = system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n) + w_draws[:, k % block] @ lw.T
+        means[:, k], covs[:, k] = filt.moments()
+        filt.update_predict(u[:, k], y[:, k])
     return means, covs
+
+
+def _mean_noise_cov(system: System, X: Tensor, u_rep: Tensor) -> Tensor:
+    """Σv averaged over the particles (B, p, p): the constant Σv unless it depends on x."""
+    B, M, n = X.shape
+    if not system.state_dependent_noise:
+        return system.measurement_cov.expand(B, -1, -1)
+    return system.measurement_cov_at(X.reshape(B * M, n), u_rep).reshape(B, M, *(
+        system.measurement_cov.shape)).mean(1)
 
 
 def _log_likelihood(system: System, lv: Tensor, X: Tensor, u_rep: Tensor, resid: Tensor) -> Tensor:

@@ -20,8 +20,15 @@ def test_filters_are_built_from_their_config_and_round_trip_through_their_record
         assert filters.from_record(f.params()) == f
     assert filters.from_record(None) == filters.EKF()  # files from before the records: eKF data
     assert ukf != other and hash(ukf) != hash(other)  # kernels are cached per filter value
-    with pytest.raises(ConfigError, match="unknown filter 'pf'"):
+    with pytest.raises(ConfigError, match="unknown filter 'kf'"):
+        filters.resolve("kf")
+    # the particle filter: built from its config for closed loops, refused everywhere else
+    assert filters.resolve("pf", closed_loop=True) == filters.PF(particles=2000)
+    with pytest.raises(ConfigError, match="filter=pf: the particle filter has no certainty-"):
         filters.resolve("pf")
+    for bad in (1, 0, 2.5, True, "100"):
+        with pytest.raises(ConfigError, match="filter.particles must be an integer >= 2"):
+            filters.PF(particles=bad)
     with pytest.raises(ConfigError, match="unknown recorded filter"):
         filters.from_record({"name": "enkf"})
 
@@ -120,3 +127,50 @@ def test_the_ukf_and_ekf_closed_loops_differ_only_in_the_filter(paper):
     b = simulate.closed_loop(paper, policy, noise, filter="ukf", compile=False)
     torch.testing.assert_close(a.x[:, :1], b.x[:, :1])  # x0 and the first input are the prior's
     assert not torch.allclose(a.eta[:, 5:], b.eta[:, 5:])
+
+
+def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_moments(paper):
+    """filter=pf in the loop: η_k is the mean and covariance of the particles that have seen
+    y_0 … y_{k−1}, x_{k|k} their weighted mean, the innovation moments theirs; exactly the
+    stepwise particle filter run afterwards on the loop's u and y, from its own stream; and two
+    runs are identical."""
+    seeds, T, M = [3, 4, 5], 12, 64
+    noise = simulate.seed_noise(paper, seeds, T, truncation=None, x0="prior")
+    K = design.ce_gain(paper).K
+    run = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.PF(particles=M))
+    B, n = len(seeds), paper.state_dim
+    again = pf.ParticleFilter(paper, particles=M, seeds=seeds, horizon=T,
+                              mean0=paper.initial_mean.expand(B, n),
+                              cov0=paper.initial_cov.expand(B, n, n), stream=pf.LOOP_STREAM)
+    for k in range(T):
+        mean, cov = again.moments()
+        torch.testing.assert_close(run.mean[:, k], mean, rtol=0, atol=0)
+        torch.testing.assert_close(run.cov[:, k], cov, rtol=1e-12, atol=1e-14)  # via Cholesky
+        mean_filt, y_hat, S = again.update_predict(run.u[:, k], run.y[:, k])
+        torch.testing.assert_close(run.mean_filt[:, k], mean_filt, rtol=0, atol=0)
+        torch.testing.assert_close(run.innovation[0][:, k], y_hat, rtol=0, atol=0)
+        torch.testing.assert_close(run.innovation[1][:, k], S, rtol=0, atol=0)
+    torch.testing.assert_close(run.mean[:, T], again.moments()[0], rtol=0, atol=0)
+    rerun = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter="pf")
+    assert run.filter.particles == M and rerun.filter == filters.resolve("pf", closed_loop=True)
+    twice = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.PF(particles=M))
+    assert torch.equal(run.eta, twice.eta) and torch.equal(run.u, twice.u)
+
+
+def test_evaluate_with_the_particle_filter_reports_its_consistency(paper):
+    """CE-LQR fed by the particle filter: rows of filter 'pf', finite NEES and NIS (from the
+    particles' innovation moments, by hand here), and a yardstick beside it that is a run of
+    its own (another stream)."""
+    pol = {"ce_lqr": policies.CELQR(design.ce_gain(paper).K)}
+    ev = evaluate.evaluate(paper, pol, n_seeds=3, horizon=15, seed=7, x0="prior",
+                           **{**EVAL, "filter": "pf", "posterior": "pf", "particles": 40})
+    rows = ev.rows
+    assert {r["filter"] for r in rows} == {"pf"} and len(rows) == 3
+    noise = simulate.seed_noise(paper, [7, 8, 9], 15, truncation=None, x0="prior")
+    run = simulate.closed_loop(paper, pol["ce_lqr"], noise, filter=filters.resolve("pf", closed_loop=True))
+    y_hat, S = run.innovation
+    r = run.y - y_hat
+    nis = (r[..., 0] ** 2 / S[..., 0, 0]).mean(1)
+    for row, want in zip(rows, nis.tolist(), strict=True):
+        assert row["nis"] == pytest.approx(want, rel=1e-9)
+        assert np.isfinite(row["nees"]) and row["posterior_error"] != pytest.approx(row["estimation_error"])

@@ -172,8 +172,10 @@ def test_killed_policy_search_resumes_to_the_weights_of_an_uninterrupted_run(tmp
 # --- evaluate ---------------------------------------------------------------------------
 
 @pytest.mark.parametrize("extra", [[], ["filter=ukf", "eval.posterior=pf", "eval.particles=50"],
-                                   ["eval.policies=[ce_lqr,mpc]", "mpc.horizon=2", "mpc.iterations=1"]],
-                         ids=["eKF", "UKF with the particle filter", "belief MPC"])
+                                   ["eval.policies=[ce_lqr,mpc]", "mpc.horizon=2", "mpc.iterations=1"],
+                                   ["filter=pf", "filter.particles=50"]],
+                         ids=["eKF", "UKF with the particle filter", "belief MPC",
+                              "particle filter in the loop"])
 def test_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_completes(tmp_path, extra):
     out = tmp_path / "eval"
     args = ["eval.n_seeds=300", "eval.horizon=300", "eval.progress=false", "compile=false",

@@ -64,7 +64,7 @@ def build_policies(system, cfg, filt) -> dict:
 def run(cfg: DictConfig, out_dir: str | Path | None = None):
     require_complete(cfg, "deepksoc.evaluate")
     system = systems.from_config(cfg.system)
-    filt = filters.resolve(cfg.filter, system)
+    filt = filters.resolve(cfg.filter, system, closed_loop=True)
     e = cfg.eval
     # checked here so that a bad weight is named by its key before any policy is built
     weight_matrix("eval.Q", plain(e.Q), system.state_dim)

@@ -84,8 +84,11 @@ def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
     e = mean - x[:, :N]
     ok = torch.isfinite(e).all(-1) & torch.isfinite(y).all(-1)  # (B, N): diverged steps out
     e, y_ok = torch.nan_to_num(e), torch.nan_to_num(y)
-    y_hat, S = run.filter.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
-                                     torch.nan_to_num(u).reshape(-1, m))
+    if run.innovation is not None:
+        y_hat, S = (torch.nan_to_num(t) for t in run.innovation)
+    else:
+        y_hat, S = run.filter.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
+                                         torch.nan_to_num(u).reshape(-1, m))
     nis = _mahalanobis(y_ok - y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:]))
     nees = _mahalanobis(e, cov)
     err = (e * e).sum(-1)

@@ -85,7 +85,7 @@ def evaluate(
     simulate.ce.check_counts("eval", n_seeds=n_seeds, horizon=horizon)
     if not policies:
         raise ConfigError("eval: no policies to evaluate")
-    filt = filters.resolve(filter, system)
+    filt = filters.resolve(filter, system, closed_loop=True)
     try:
         posterior = Posterior(getattr(posterior, "value", posterior))
     except ValueError:

@@ -121,7 +121,8 @@ def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
                 cells.append(f"{mean:.3g} ([{lo:.3g}, {hi:.3g}], {inside})")
             else:
                 cells.append("–")
-            lines.append(f"| {filters.resolve(name).label} | {p} | " + " | ".join(cells) + " |")
+            label = filters.resolve(name, closed_loop=True).label
+            lines.append(f"| {label} | {p} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

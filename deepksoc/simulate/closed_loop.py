@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import checks, filters, info_state
+from deepksoc import _linalg, checks, filters, info_state, pf
 from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.simulate.ce import Policy
 from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
@@ -37,6 +37,9 @@ class ClosedLoop:
     diverged: Tensor
     filter: filters.Filter
     policy_seconds: Tensor
+    # (ŷ_k (B, T, p), S_k (B, T, p, p)) where the filter's predicted measurement is not a
+    # function of η (the particle filter's); None where ``filter.innovation`` recomputes it
+    innovation: tuple[Tensor, Tensor] | None = None
 
     @property
     def mean(self) -> Tensor:
@@ -70,14 +73,18 @@ def closed_loop(
         policy: maps mean (B, n), cov (B, n, n) to u (B, m).
         noise: from :func:`sample_noise`; reuse it across policies for common random numbers.
         mean0, cov0: the filter's prior, (B, n) and (B, n, n); the system's by default.
-        filter: the filter in the loop, as for :func:`deepksoc.simulate.rollout`.
+        filter: the filter in the loop, as for :func:`deepksoc.simulate.rollout`, or the
+            particle filter ('pf', :class:`deepksoc.filters.PF`): its particles start as draws
+            from the prior, η_k is their mean and covariance, and its draws come per seed
+            from ``noise.seeds`` (0 … B−1 for noise from one generator), a stream of their
+            own (:data:`deepksoc.pf.LOOP_STREAM`).
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
         evaluator reports them instead of folding NaN into statistics. The other
         trajectories of the batch are unaffected.
     """
-    filt = filters.resolve(filter, system)
+    filt = filters.resolve(filter, system, closed_loop=True)
     n, m = system.state_dim, system.input_dim
     dtype = system.dtype
     T, _, B = noise.w.shape
@@ -98,9 +105,20 @@ def closed_loop(
     x = torch.empty(T + 1, n, B, dtype=dtype)
     mean_filt = torch.empty(T, n, B, dtype=dtype)
     u_all = torch.empty(T, m, B, dtype=dtype)
-    eta[0] = info_state.encode(mean0.to(dtype), cov0.to(dtype)).T
     x[0] = noise.x0.T
-    compiled = use_compiled(system, B, T, compile)
+    particles = None
+    if isinstance(filt, filters.PF):
+        particles = pf.ParticleFilter(
+            system, particles=filt.particles, seeds=noise.seeds or range(B), horizon=T,
+            mean0=mean0.to(dtype), cov0=cov0.to(dtype), stream=pf.LOOP_STREAM,
+            key="filter.particles")
+        eta[0] = _particle_eta(particles)
+        y_in = torch.empty(T, B, system.output_dim, dtype=dtype)
+        y_hat = torch.empty_like(y_in)
+        S = torch.empty(T, B, system.output_dim, system.output_dim, dtype=dtype)
+    else:
+        eta[0] = info_state.encode(mean0.to(dtype), cov0.to(dtype)).T
+    compiled = use_compiled(system, B, T, compile) and particles is None
     steps = range(T)
     if progress:
         from tqdm.auto import tqdm
@@ -121,10 +139,16 @@ def closed_loop(
             got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
         u_all[k] = u.T
-        (x[k + 1], eta[k + 1], mean_filt[k]), compiled = run_kernel(
-            system, filt, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k],
-            noise.v[k]
-        )
+        if particles is None:
+            (x[k + 1], eta[k + 1], mean_filt[k]), compiled = run_kernel(
+                system, filt, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k],
+                noise.v[k]
+            )
+        else:
+            x[k + 1], y_in[k] = _plant_step(system, x[k].T, u, noise, k)
+            filtered, y_hat[k], S[k] = particles.update_predict(u, y_in[k])
+            mean_filt[k] = filtered.T
+            eta[k + 1] = _particle_eta(particles)
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
         if not bool(ok.all()):
@@ -134,13 +158,18 @@ def closed_loop(
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
-    # the measurements, as the kernel formed them (y_k = h(x_k, u_k) + v_k), for the innovation
-    # metrics: recomputed for all steps at once rather than carried out of the fused step
-    xs, us = x[:T].permute(0, 2, 1).reshape(T * B, n), u_all.permute(0, 2, 1).reshape(T * B, m)
-    vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
-    if noise.v_standard:
-        vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
-    y = (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2)
+    if particles is None:
+        # the measurements, as the kernel formed them (y_k = h(x_k, u_k) + v_k), for the
+        # innovation metrics: recomputed for all steps at once rather than carried out of the
+        # fused step
+        xs = x[:T].permute(0, 2, 1).reshape(T * B, n)
+        us = u_all.permute(0, 2, 1).reshape(T * B, m)
+        vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
+        if noise.v_standard:
+            vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
+        y = (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2)
+    else:
+        y = y_in.permute(1, 0, 2)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
         eta[s:, :, b] = float("nan")
@@ -148,11 +177,33 @@ def closed_loop(
         mean_filt[s - 1 :, :, b] = float("nan")
         u_all[s - 1 :, :, b] = float("nan")
         y[b, s - 1 :] = float("nan")
+    innovation = None
+    if particles is not None:
+        innovation = (y_hat.permute(1, 0, 2), S.permute(1, 0, 2, 3))
+        for b in (diverged >= 0).nonzero().flatten().tolist():
+            for part in innovation:
+                part[b, int(diverged[b]) - 1 :] = float("nan")
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
         u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
-        policy_seconds=policy_seconds,
+        policy_seconds=policy_seconds, innovation=innovation,
     )
+
+
+def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
+    """x_k (B, n), u_k (B, m) -> (x_{k+1} (n, B), y_k (B, p)) with step k of ``noise``: the
+    plant the fused kernels step, for a filter outside them."""
+    v = noise.v[k].T
+    if noise.v_standard:
+        v = scale_measurement_noise(system, x, u, v)
+    return (system.f(x, u) + noise.w[k].T).T, system.h(x, u) + v
+
+
+def _particle_eta(particles: pf.ParticleFilter) -> Tensor:
+    """η (d, B) of the particles' moments; NaN where their covariance is not positive definite
+    (the loop marks those runs diverged)."""
+    mean, cov = particles.moments()
+    return torch.cat([mean, _linalg.cholesky_vech(_linalg.symmetrise(cov))], -1).T
 
 
 def _placeholder_eta(n: int, dtype) -> Tensor:

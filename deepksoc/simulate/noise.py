@@ -38,6 +38,9 @@ class Noise:
     w: Tensor
     v: Tensor
     v_standard: bool = False
+    # the seeds :func:`seed_noise` drew each trajectory from (None for one generator's draws):
+    # randomness a closed loop adds (the particle filter's) is drawn per seed from them
+    seeds: tuple[int, ...] | None = None
 
 
 def _gaussian(n_draws: int, dim: int, chol: Tensor, generator, truncation, dtype):
@@ -129,4 +132,5 @@ def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
         w=torch.cat([p.w for p in parts], 2),
         v=torch.cat([p.v for p in parts], 2),
         v_standard=system.state_dependent_noise,
+        seeds=tuple(int(s) for s in seeds),
     )
