@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 
 from torch import Tensor
 
-from deepksoc import ekf, ukf
+from deepksoc import ekf, pf, ukf
 from deepksoc.errors import ConfigError, FilterMismatchError
 from deepksoc.systems.base import System
 
@@ -105,9 +105,7 @@ class PF:
     label: ClassVar[str] = "PF"
 
     def __post_init__(self):
-        if not isinstance(self.particles, int) or isinstance(self.particles, bool) \
-                or self.particles < 2:
-            raise ConfigError(f"filter.particles must be an integer >= 2, got {self.particles!r}")
+        pf.check_particles(self.particles, "filter.particles")
 
     def params(self) -> dict[str, Any]:
         return {"name": self.name, "particles": self.particles}
@@ -117,7 +115,6 @@ class PF:
 
 
 Filter = EKF | UKF | PF
-GaussianFilter = EKF | UKF
 
 
 def resolve(spec, system: System | None = None, *, closed_loop: bool = False) -> Filter:

@@ -46,6 +46,12 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
     return torch.searchsorted(cum, grid).clamp_max(M - 1)
 
 
+def check_particles(particles, key: str) -> None:
+    """Refuse a particle count that is not an integer >= 2, naming its setting ``key``."""
+    if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
+        raise ConfigError(f"{key} must be an integer >= 2, got {particles!r}")
+
+
 class ParticleFilter:
     """The bootstrap filter of the module docstring, stepped one measurement at a time: the
     yardstick (:func:`bootstrap`) and the closed loop's ``filter=pf`` both run it.
@@ -62,14 +68,13 @@ class ParticleFilter:
 
     def __init__(self, system: System, *, particles: int, seeds, horizon: int, mean0: Tensor,
                  cov0: Tensor, stream: int = STREAM, key: str = "eval.particles"):
-        if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
-            raise ConfigError(f"{key} must be an integer >= 2, got {particles!r}")
+        check_particles(particles, key)
         self.system, self.M, self.horizon = system, particles, horizon
-        self.seeds = [int(s) for s in seeds]
-        B, n = len(self.seeds), system.state_dim
+        seeds = [int(s) for s in seeds]
+        B, n = len(seeds), system.state_dim
         checks.shape("mean0", mean0, (B, n))
         checks.shape("cov0", cov0, (B, n, n))
-        self._gens = [np.random.default_rng(s ^ stream) for s in self.seeds]
+        self._gens = [np.random.default_rng(s ^ stream) for s in seeds]
         self._lw, self._lv = (torch.linalg.cholesky(c)
                               for c in (system.process_cov, system.measurement_cov))
         z0 = self._draw((particles, n))
@@ -87,11 +92,11 @@ class ParticleFilter:
         d = self.X - mu[:, None]
         return mu, d.transpose(-1, -2) @ d / (self.M - 1)
 
-    def update_predict(self, u: Tensor, y: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def update_predict(self, u: Tensor, y: Tensor, *, innovation: bool = False):
         """Weigh by y_k (B, p), resample, move with u_k (B, m). Seeds whose u or y is not finite
-        are left unweighted. Returns x_{k|k} (B, n), the weighted mean, and the predicted
-        measurement's mean ŷ (B, p) and covariance S (B, p, p) under the particles (with the
-        mean Σv), for the innovation metrics."""
+        are left unweighted. Returns x_{k|k} (B, n), the weighted mean, and, with
+        ``innovation``, the predicted measurement's mean ŷ (B, p) and covariance S (B, p, p)
+        under the particles (with the mean Σv) for the innovation metrics (else None)."""
         system, X, M = self.system, self.X, self.M
         B, _, n = X.shape
         m, p = system.input_dim, system.output_dim
@@ -108,15 +113,17 @@ class ParticleFilter:
         logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
         weights = torch.softmax(logw, -1)
         mean_filt = (weights[..., None] * X).sum(1)
-        y_hat = pred.mean(1)
-        dy = pred - y_hat[:, None]
-        S = dy.transpose(-1, -2) @ dy / (M - 1) + _mean_noise_cov(system, X, u_rep)
+        moments = None
+        if innovation:
+            y_hat = pred.mean(1)
+            dy = pred - y_hat[:, None]
+            moments = y_hat, dy.transpose(-1, -2) @ dy / (M - 1) + _mean_noise_cov(system, X, u_rep)
         idx = systematic_resample(weights, self._offsets[:, j])
         X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
         self.X = (system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n)
                   + self._w_draws[:, j] @ self._lw.T)
         self.k += 1
-        return mean_filt, y_hat, S
+        return mean_filt, moments
 
 
 def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,

@@ -146,7 +146,7 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
         mean, cov = again.moments()
         torch.testing.assert_close(run.mean[:, k], mean, rtol=0, atol=0)
         torch.testing.assert_close(run.cov[:, k], cov, rtol=1e-12, atol=1e-14)  # via Cholesky
-        mean_filt, y_hat, S = again.update_predict(run.u[:, k], run.y[:, k])
+        mean_filt, (y_hat, S) = again.update_predict(run.u[:, k], run.y[:, k], innovation=True)
         torch.testing.assert_close(run.mean_filt[:, k], mean_filt, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[0][:, k], y_hat, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[1][:, k], S, rtol=0, atol=0)

@@ -147,7 +147,7 @@ def closed_loop(
         else:
             u_k = u_all[k].T  # the policy's input in the system's dtype
             x[k + 1], y_in[k] = _plant_step(system, x[k].T, u_k, noise, k)
-            filtered, y_hat[k], S[k] = particles.update_predict(u_k, y_in[k])
+            filtered, (y_hat[k], S[k]) = particles.update_predict(u_k, y_in[k], innovation=True)
             mean_filt[k] = filtered.T
             eta[k + 1] = _particle_eta(particles)
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
