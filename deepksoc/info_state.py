@@ -50,15 +50,20 @@ def encode(mean: Tensor, cov: Tensor) -> Tensor:
         )
     checks.finite("encode: mean", mean)
     checks.finite("encode: cov", cov)
-    ell = _linalg.cholesky_vech(_linalg.symmetrise(cov))
-    bad = ~torch.isfinite(ell).all(-1)
+    eta = encode_unchecked(mean, cov)
+    bad = ~torch.isfinite(eta[..., n:]).all(-1)
     if bool(bad.any()):
         index = tuple(bad.nonzero()[0].tolist())
         raise CovarianceError(
             f"encode: cov{list(index)} is not positive definite "
             f"({int(bad.sum())} of {bad.numel()} matrices fail)"
         )
-    return torch.cat([mean, ell], dim=-1)
+    return eta
+
+
+def encode_unchecked(mean: Tensor, cov: Tensor) -> Tensor:
+    """:func:`encode` without its checks: NaN factor entries where Σ is not positive definite."""
+    return torch.cat([mean, _linalg.cholesky_vech(_linalg.symmetrise(cov))], dim=-1)
 
 
 def decode(eta: Tensor) -> tuple[Tensor, Tensor]:

@@ -110,7 +110,8 @@ def rollout(
     T = u.shape[1]
     out = _buffer(out, (T + 1, info_state.eta_dim(n), B), dtype)
     compiled = use_compiled(system, B, T, compile)
-    # (T, m, B) contiguous: a strided view would cost the kernel a cache miss per trajectory-step
+    # u as (T, m, B) contiguous: a strided view would cost the kernel a cache miss per
+    # trajectory-step
     u_t = None
     if compiled and B >= kernels.ROWS_MIN_BATCH:
         u_t = kernels.ce_step_zero(system, compile, mean0.to(dtype), cov0.to(dtype), u.to(dtype),

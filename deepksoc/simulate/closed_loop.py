@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, checks, filters, info_state, pf
+from deepksoc import checks, filters, info_state, pf
 from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.simulate.ce import Policy
 from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
@@ -171,6 +171,7 @@ def closed_loop(
         y = (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2)
     else:
         y = y_in.permute(1, 0, 2)
+    innovation = None if particles is None else (y_hat.permute(1, 0, 2), S.permute(1, 0, 2, 3))
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
         eta[s:, :, b] = float("nan")
@@ -178,12 +179,8 @@ def closed_loop(
         mean_filt[s - 1 :, :, b] = float("nan")
         u_all[s - 1 :, :, b] = float("nan")
         y[b, s - 1 :] = float("nan")
-    innovation = None
-    if particles is not None:
-        innovation = (y_hat.permute(1, 0, 2), S.permute(1, 0, 2, 3))
-        for b in (diverged >= 0).nonzero().flatten().tolist():
-            for part in innovation:
-                part[b, int(diverged[b]) - 1 :] = float("nan")
+        for part in innovation or ():
+            part[b, s - 1 :] = float("nan")
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
         u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
@@ -203,8 +200,7 @@ def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
 def _particle_eta(particles: pf.ParticleFilter) -> Tensor:
     """η (d, B) of the particles' moments; NaN where their covariance is not positive definite
     (the loop marks those runs diverged)."""
-    mean, cov = particles.moments()
-    return torch.cat([mean, _linalg.cholesky_vech(_linalg.symmetrise(cov))], -1).T
+    return info_state.encode_unchecked(*particles.moments()).T
 
 
 def _placeholder_eta(n: int, dtype) -> Tensor:

@@ -130,20 +130,15 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
             # singular Σ₀ the check refuses cannot pass as barely positive definite
             dynamic=None, fullgraph=True, options=PARALLEL_OPTIONS)
     u_t = torch.empty(T, m, B, dtype=u.dtype)
-    args = (mean0, cov0, u, u_t, *(_own_storage(row) for row in eta0_out))
-    for a, dims in zip(args, ((0,), (0,), (0, 1), (0, 2)), strict=False):
+    rows = [_own_storage(row) for row in eta0_out]
+    # B (and T) dynamic, the state sizes constants, as for the steps (:func:`_batch_dynamic`)
+    for a, dims in [(mean0, (0,)), (cov0, (0,)), (u, (0, 1)), (u_t, (0, 2))] + [(r, (0,)) for r in rows]:
         for dim in dims:
             torch._dynamo.maybe_mark_dynamic(a, dim)
-    for row in args[4:]:
-        torch._dynamo.maybe_mark_dynamic(row, 0)
     try:
-        screen = _STEP_ZERO[system](*args)
+        screen = _STEP_ZERO[system](mean0, cov0, u, u_t, *rows)
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
-        if compile_mode is True:
-            raise
-        warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); checking the "
-                      f"rollout's inputs eagerly. Pass compile=False to silence this.",
-                      RuntimeWarning, stacklevel=3)
+        _fall_back(exc, compile_mode, "checking the rollout's inputs eagerly")
         return None
     total, asymmetry = screen.tolist()
     return u_t if math.isfinite(total) and asymmetry <= 0 else None
@@ -170,15 +165,19 @@ def run_kernel(system, filt, which, compiled, compile_mode, *args):
     try:
         return kernel(system, filt, which, compiled)(*args), compiled
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
-        if not compiled or compile_mode is True:
+        if not compiled:
             raise
-        warnings.warn(
-            f"torch.compile failed ({type(exc).__name__}: {exc}); running the eager kernel. "
-            f"Pass compile=False to silence this.",
-            RuntimeWarning,
-            stacklevel=3,
-        )
+        _fall_back(exc, compile_mode, "running the eager kernel")
         return kernel(system, filt, which, False)(*args), False
+
+
+def _fall_back(exc: Exception, compile_mode: CompileMode, instead: str) -> None:
+    """Re-raise a compilation failure under compile=True; under 'auto', warn and let the
+    caller go on eagerly (``instead`` says how)."""
+    if compile_mode is True:
+        raise exc
+    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); {instead}. Pass "
+                  f"compile=False to silence this.", RuntimeWarning, stacklevel=4)
 
 
 # Rollout buffers from this size on are mapped with transparent huge pages where the OS offers
