@@ -8,6 +8,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
+from deepksoc._faults import checkpoint
+
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], mode: str = "wb") -> Path:
     """Call ``write(fh)`` on a temporary file beside ``path``, fsync it, rename it into place.
@@ -25,6 +27,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], mode: str
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        checkpoint(f"write:{path.name}")  # a test's kill point: the file written, not renamed
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -38,6 +41,18 @@ def is_partial(path: str | os.PathLike) -> bool:
     ``.<target>.*.part``): loaders refuse it even when its content happens to be complete."""
     name = Path(path).name
     return name.startswith(".") and name.endswith(".part")
+
+
+def readable(path: str | os.PathLike, what: str, error: type[Exception], hint: str = "") -> Path:
+    """``path`` as a Path if it is a complete file; else ``error`` saying it is missing (with
+    ``hint``, e.g. the command that makes one) or the leftover of an interrupted write."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: no such {what} file{f' ({hint})' if hint else ''}")
+    if is_partial(path):
+        raise error(f"{path}: the temporary file of an interrupted write, not a {what} file; "
+                    f"rerun the step that writes it")
+    return path
 
 
 def _umask() -> int:

@@ -6,13 +6,15 @@ argument and, for batched inputs, the first offending batch index.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from enum import Enum
 
 import torch
 from torch import Tensor
 
 from deepksoc import _linalg
-from deepksoc.errors import CovarianceError, NonFiniteError, ShapeError
+from deepksoc.errors import ConfigError, CovarianceError, NonFiniteError, ShapeError
 
 SYMMETRY_RTOL = 1e-8
 
@@ -113,3 +115,46 @@ def _symmetric(name: str, m: Tensor) -> None:
     asym = float((m - m.T).abs().max())
     if asym > SYMMETRY_RTOL * max(1.0, float(m.abs().max())):
         raise CovarianceError(f"{name}: not symmetric (max |M - M^T| = {asym:.3g})")
+
+
+# -- settings -----------------------------------------------------------------------------
+
+def option(kind: type[Enum], key: str, value) -> Enum:
+    """``value`` (a member of the Enum ``kind`` or its name) as a member; ConfigError naming the
+    setting ``key`` and the choices otherwise."""
+    try:
+        return kind(getattr(value, "value", value))
+    except ValueError:
+        raise ConfigError(f"{key} must be one of {[k.value for k in kind]}, got {value!r}") from None
+
+
+def integer(key: str, value, *, minimum: int) -> int:
+    """An integer setting (a bool is none) of at least ``minimum``."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+        raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def positive_int(key: str, value) -> int:
+    """A setting that counts something and must be at least 1 (a bool is no count)."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ConfigError(f"{key} must be a positive integer, got {value!r}")
+    return value
+
+
+def count(key: str, value) -> int:
+    """A setting that counts something and may be 0 (a bool is no count)."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ConfigError(f"{key} must be a non-negative integer, got {value!r}")
+    return value
+
+
+def finite_number(key: str, value, *, minimum: float | None = None, strict: bool = False) -> float:
+    """A real setting (not a bool), finite, and ``>= minimum`` (``> minimum`` when ``strict``)."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and minimum is not None:
+        ok = value > minimum if strict else value >= minimum
+    if not ok:
+        bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
+        raise ConfigError(f"{key} must be a finite number{bound}, got {value!r}")
+    return float(value)

@@ -1,4 +1,9 @@
-"""Where the Hydra configs live and how objects are built from them."""
+"""Where the Hydra configs live and how objects are built from them.
+
+Composing an entry point's config as its command line would is :func:`deepksoc.pipeline.compose`
+(it needs the structured schemas, which sit above this module); this module builds objects from
+config files and nodes, and is all that the systems and filters need.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc.errors import ConfigError
+from deepksoc.errors import ConfigError, DeepKSOCError
 
 _ENV = "DEEPKSOC_CONFIG_DIR"
 
@@ -48,8 +53,6 @@ def instantiate(cfg: DictConfig | dict, what: str, **kwargs: Any) -> Any:
     from hydra.errors import InstantiationException
     from hydra.utils import instantiate as _instantiate
 
-    from deepksoc.errors import DeepKSOCError
-
     if isinstance(cfg, dict):
         cfg = OmegaConf.create(cfg)
     if "_target_" not in cfg:
@@ -66,37 +69,6 @@ def instantiate(cfg: DictConfig | dict, what: str, **kwargs: Any) -> Any:
 def plain(value: Any) -> Any:
     """An OmegaConf node as plain Python (lists, dicts); anything else unchanged."""
     return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
-
-
-def compose(config_name: str, overrides=()) -> DictConfig:
-    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, as the CLI does.
-
-    A mistyped key, an ill-typed value or an unknown group option raises :class:`ConfigError`
-    carrying Hydra's message, which names the key (Hydra's own exceptions are chained).
-    """
-    from hydra import compose as _compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
-
-    from deepksoc import schemas
-
-    schemas.register()
-    # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
-    # Hydra is initialised already: set it aside for this composition, then put it back
-    outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-            return _compose(config_name=config_name, overrides=list(overrides))
-    except (HydraException, OmegaConfBaseException) as exc:
-        cause = exc.__cause__ if exc.__cause__ is not None else exc
-        detail = str(exc) if cause is exc else f"{exc} ({cause})"
-        raise ConfigError(f"{config_name}: {detail}") from exc
-    finally:
-        if outer is not None:
-            GlobalHydra.instance().initialize(outer)
 
 
 def require_complete(cfg: DictConfig, command: str) -> None:

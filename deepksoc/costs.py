@@ -1,34 +1,35 @@
-"""Cost weights: the state/input weights of the configs and the lifted weight 𝒬 of the design.
+"""The cost: one typed object for the weights every step shares (``conf/cost/*.yaml``).
 
 The wide-sense cost (eq. 4) xᵀQx + w·tr(QΣ) + uᵀRu is a quadratic form in η (§III-D):
 ηᵀQ**η = xᵀQx + w·tr(QΣ) with Q** = :func:`deepksoc.info_state.cost_weight`. On a lifted
-model Ψ = [η, ...] the design weights Ψ with 𝒬 = blkdiag(Q**, 0) (``paper``), or with w·I on
-vech(L) only (``reference``: the authors' code, which minimises tr Σ + uᵀRu and never
-penalises the state; docs/paper-notes.md).
+model Ψ = [η, ...] the design weights Ψ with 𝒬 = blkdiag(Q**, 0) (``weighting: paper``), or
+with w·I on vech(L) only (``reference``: the authors' code, which minimises tr Σ + uᵀRu and
+never penalises the state; docs/paper-notes.md).
+
+A :class:`Cost` is validated once, when it is built; the design (its lifted weights), the
+metrics (the realised cost's Q and R), the belief MPC (its stage cost), the policy search and
+the tuning of w all take it, and a design at another w is ``cost.replace(uncertainty_weight=w)``.
+An :class:`Objective` is what a policy's design minimised: a cost, on the filter's belief or on
+the true state.
 """
 
 from __future__ import annotations
 
-from enum import Enum
+import dataclasses
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
 from deepksoc import checks, info_state
-from deepksoc.errors import ConfigError, ShapeError
-
-
-class Weighting(str, Enum):
-    """Which lifted cost the design minimises (``design.weighting``)."""
-
-    paper = "paper"
-    reference = "reference"
+from deepksoc.errors import ShapeError
+from deepksoc.options import Weighting
 
 
 def weight_matrix(name: str, value, size: int, definite: bool = False) -> Tensor:
     """A cost weight from config: None or 'identity' -> I, a scalar -> s·I, else a (size, size)
     matrix; checked symmetric and positive semi-definite (definite: positive definite), with
-    ``name`` (the config key, e.g. ``eval.Q``) in the message."""
+    ``name`` (the config key, e.g. ``cost.Q``) in the message."""
     if value is None or (isinstance(value, str) and value == "identity"):
         return torch.eye(size, dtype=torch.float64)
     t = checks.as_tensor(name, value, torch.float64)
@@ -40,33 +41,117 @@ def weight_matrix(name: str, value, size: int, definite: bool = False) -> Tensor
     return t
 
 
-def weighting_of(value) -> Weighting:
-    """A :class:`Weighting` from its name (or itself); ConfigError naming ``design.weighting``."""
-    try:
-        return Weighting(getattr(value, "value", value))
-    except ValueError:
-        raise ConfigError(f"design.weighting must be 'paper' or 'reference', got {value!r}") from None
+def _checked_spec(name: str, value, definite: bool):
+    """A weight as configured (None, 'identity', a number or a square matrix), checked for all
+    that does not depend on the system's dimensions; returned as plain Python."""
+    if value is None or (isinstance(value, str) and value == "identity"):
+        return "identity"
+    t = checks.as_tensor(name, value, torch.float64)
+    if t.dim() not in (0, 2) or (t.dim() == 2 and t.shape[0] != t.shape[1]):
+        raise ShapeError(f"{name}: expected a number or a square matrix, got shape {tuple(t.shape)}")
+    weight_matrix(name, t, t.shape[0] if t.dim() == 2 else 1, definite)
+    return t.tolist()
 
 
-def cost_matrices(model, weighting: Weighting | str, Q, R, uncertainty_weight: float):
-    """(𝒬 (N, N), R (m, m)) for a lifted model.
+def quadratic(v: Tensor, M: Tensor) -> Tensor:
+    """vᵀMv over the last dimension: v (..., q), M (q, q) -> (...)."""
+    return ((v @ M) * v).sum(-1)
 
-    weighting: 'paper' — blkdiag(Q**, 0) with Q** = blkdiag(Q, w·Q_1, ..., w·Q_n);
-               'reference' — w·I on vech(L) only (the authors' code), 0 elsewhere.
-    Q, R: the state and input weights (None or 'identity': I); checked as ``design.Q``/``design.R``.
+
+def trace_product(M: Tensor, cov: Tensor) -> Tensor:
+    """tr(M Σ) for symmetric M (q, q) and Σ (..., q, q) -> (...)."""
+    return (M * cov).sum((-1, -2))
+
+
+@dataclasses.dataclass(frozen=True)
+class Cost:
+    """xᵀQx + w·tr(QΣ) + uᵀRu on the belief (the ``paper`` weighting), or w·tr Σ + uᵀRu
+    (``reference``); the realised cost xᵀQx + uᵀRu on the true state uses Q and R.
+
+    Args (``conf/cost/paper.yaml`` is their home):
+        Q, R: the state and input weights: 'identity' (or None), a number s (s·I), or a matrix;
+            Q symmetric positive semi-definite, R positive definite.
+        uncertainty_weight: w ≥ 0 on tr(QΣ) (1: the paper's wide-sense cost).
+        weighting: :class:`~deepksoc.options.Weighting` (or its name).
+    Raises:
+        ConfigError, ShapeError, CovarianceError naming ``cost.<key>``.
     """
-    weighting = weighting_of(weighting)
-    n, N = model.state_dim, model.lifted_dim
-    Qx = weight_matrix("design.Q", Q, n)
-    Rm = weight_matrix("design.R", R, model.input_dim, definite=True)
-    d = info_state.eta_dim(n)
-    if weighting is Weighting.paper:
-        block = info_state.cost_weight(Qx, uncertainty_weight)
-    else:
-        if not uncertainty_weight >= 0:
-            raise ConfigError(f"uncertainty_weight must be >= 0, got {uncertainty_weight}")
-        block = torch.block_diag(torch.zeros(n, n, dtype=torch.float64),
-                                 uncertainty_weight * torch.eye(d - n, dtype=torch.float64))
-    Qpsi = torch.zeros(N, N, dtype=torch.float64)
-    Qpsi[:d, :d] = block
-    return Qpsi, Rm
+
+    Q: Any
+    R: Any
+    uncertainty_weight: float
+    weighting: Weighting
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "weighting", checks.option(Weighting, "cost.weighting", self.weighting))
+        set_(self, "uncertainty_weight",
+             checks.finite_number("cost.uncertainty_weight", self.uncertainty_weight, minimum=0.0))
+        set_(self, "Q", _checked_spec("cost.Q", self.Q, definite=False))
+        set_(self, "R", _checked_spec("cost.R", self.R, definite=True))
+
+    # -- building and recording ----------------------------------------------------------------
+    def replace(self, **changes) -> Cost:
+        """The same cost with ``changes`` (e.g. ``uncertainty_weight=2.0``), validated anew."""
+        return dataclasses.replace(self, **changes)
+
+    def record(self) -> dict[str, Any]:
+        """Plain, JSON-able values (files record the cost a gain was designed for)."""
+        return {"Q": self.Q, "R": self.R, "uncertainty_weight": self.uncertainty_weight,
+                "weighting": self.weighting.value}
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> Cost:
+        return cls(**{k: record[k] for k in ("Q", "R", "uncertainty_weight", "weighting")})
+
+    # -- the weights on a system's dimensions --------------------------------------------------
+    def state_weight(self, n: int) -> Tensor:
+        """Q (n, n)."""
+        return weight_matrix("cost.Q", self.Q, n)
+
+    def input_weight(self, m: int) -> Tensor:
+        """R (m, m), positive definite."""
+        return weight_matrix("cost.R", self.R, m, definite=True)
+
+    def lifted(self, model) -> tuple[Tensor, Tensor]:
+        """(𝒬 (N, N), R (m, m)) for a lifted model (module docstring): blkdiag(Q**, 0) for the
+        paper weighting, w·I on vech(L) for the reference one."""
+        n, N = model.state_dim, model.lifted_dim
+        Qx, Rm = self.state_weight(n), self.input_weight(model.input_dim)
+        d = info_state.eta_dim(n)
+        w = self.uncertainty_weight
+        if self.weighting is Weighting.paper:
+            block = info_state.cost_weight(Qx, w)
+        else:
+            block = torch.block_diag(torch.zeros(n, n, dtype=torch.float64),
+                                     w * torch.eye(d - n, dtype=torch.float64))
+        Qpsi = torch.zeros(N, N, dtype=torch.float64)
+        Qpsi[:d, :d] = block
+        return Qpsi, Rm
+
+    def realised(self, x: Tensor, u: Tensor) -> Tensor:
+        """The realised cost of trajectories (eq. 3, averaged over the N steps with the terminal
+        state): (1/N)[x_NᵀQx_N + Σ_{k<N} x_kᵀQx_k + u_kᵀRu_k] for the true states x (B, N+1, n)
+        and inputs u (B, N, m) -> (B,)."""
+        N = u.shape[1]
+        state = quadratic(x, self.state_weight(x.shape[-1]))
+        control = quadratic(u, self.input_weight(u.shape[-1]))
+        return (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
+
+    def belief_state_cost(self, mean: Tensor, cov: Tensor, Q: Tensor | None = None) -> Tensor:
+        """The state part of the stage cost on a belief: x̂ᵀQx̂ + w·tr(QΣ) (paper) or w·tr Σ
+        (reference); mean (..., n), cov (..., n, n) -> (...). ``Q``: the bound weight, if at hand."""
+        if Q is None:
+            Q = self.state_weight(mean.shape[-1])
+        w = self.uncertainty_weight
+        if self.weighting is Weighting.reference:
+            return w * torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1)
+        return quadratic(mean, Q) + w * trace_product(Q, cov)
+
+
+class Objective(NamedTuple):
+    """The cost a policy's design minimises (the evaluator's ``design_objective``): ``cost``
+    on the filter's belief, or xᵀQx + uᵀRu on the true state (``on_true_state``)."""
+
+    cost: Cost
+    on_true_state: bool = False

@@ -40,17 +40,16 @@ class StepOutput(NamedTuple):
     cov_next: Tensor  # Σ_{k+1|k} (B, n, n)
 
 
-def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
-    """One unchecked eKF step on backend ``ops`` (see :mod:`deepksoc._linalg`).
+def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+    """The measurement update on backend ``ops`` (see :mod:`deepksoc._linalg`), unchecked:
+    (x_{k|k-1}, Σ_{k|k-1}) and y_k -> (x_{k|k}, Σ_{k|k}), linearised at x_{k|k-1}.
 
-    ``mean`` is a column matrix and ``cov`` a matrix in the backend's form; u (B, m)
-    and y (B, p) are batch-first tensors. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k})
-    in the backend's form. Pure tensor code: safe to ``torch.compile``.
+    ``mean`` is a column matrix and ``cov`` a matrix in the backend's form; u (B, m) and y
+    (B, p) are batch-first tensors (y None: the certainty-equivalence update, x_{k|k} =
+    x_{k|k-1}). Pure tensor code: safe to ``torch.compile``.
     """
     x_pred = ops.col_to_batch_first(mean)
-    B = x_pred.shape[0]
     R = ops.from_batch_first(system.measurement_cov_at(x_pred, u))  # Σv at x_{k|k-1}
-    W = ops.from_batch_first(system.process_cov.to(x_pred).expand(B, -1, -1))
     H = ops.from_batch_first(system.jac_h(x_pred, u))  # (p, n)
     HS = ops.mm(H, cov)  # H Σ  (p, n)
     S = ops.add(ops.mm(HS, ops.t(H)), R)  # (p, p)
@@ -61,15 +60,45 @@ def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | No
     cov_filt = ops.add(ops.symmetric_product(ops.sub(cov, ops.mm(gain, HS)), G),
                        ops.sandwich(gain, R))
     if y is None:
-        mean_filt = mean
-    else:
-        innovation = ops.sub(ops.col_from_batch_first(y), ops.apply_h(system, mean, u))
-        mean_filt = ops.add(mean, ops.mm(gain, innovation))
+        return mean, cov_filt
+    innovation = ops.sub(ops.col_from_batch_first(y), ops.apply_h(system, mean, u))
+    return ops.add(mean, ops.mm(gain, innovation)), cov_filt
+
+
+def predict_ops(ops, system: System, mean_filt, cov_filt, u: Tensor):
+    """The time update on backend ``ops``, unchecked: (x_{k|k}, Σ_{k|k}) and u_k ->
+    (x_{k+1|k}, Σ_{k+1|k}), linearised at x_{k|k}."""
     x_filt = ops.col_to_batch_first(mean_filt)
+    W = ops.from_batch_first(system.process_cov.to(x_filt).expand(x_filt.shape[0], -1, -1))
     F = ops.from_batch_first(system.jac_f(x_filt, u))
-    mean_next = ops.apply_f(system, mean_filt, u)
-    cov_next = ops.add(ops.sandwich(F, cov_filt), W)
+    return ops.apply_f(system, mean_filt, u), ops.add(ops.sandwich(F, cov_filt), W)
+
+
+def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+    """One unchecked eKF step on backend ``ops``: :func:`update_ops`, then :func:`predict_ops`.
+    Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) in the backend's form: the rollouts' kernels and
+    the differentiable loops (MPC, policy search) call it."""
+    mean_filt, cov_filt = update_ops(ops, system, mean, cov, u, y)
+    mean_next, cov_next = predict_ops(ops, system, mean_filt, cov_filt, u)
     return mean_filt, mean_next, cov_next
+
+
+def _batch_first(fn, system: System, mean: Tensor, cov: Tensor, *args):
+    """``fn`` (an ``*_ops`` step) on batch-first tensors (B, n), (B, n, n), the backend of
+    :func:`deepksoc._linalg.ops_for`."""
+    ops = _linalg.ops_for(system.state_dim, system.output_dim)
+    mean, cov = fn(ops, system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), *args)
+    return ops.col_to_batch_first(mean), ops.to_batch_first(cov)
+
+
+def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None):
+    """:func:`update_ops` on batch-first tensors: (x_{k|k} (B, n), Σ_{k|k} (B, n, n))."""
+    return _batch_first(update_ops, system, mean, cov, u, y)
+
+
+def predict(system: System, mean: Tensor, cov: Tensor, u: Tensor):
+    """:func:`predict_ops` on batch-first tensors: (x_{k+1|k} (B, n), Σ_{k+1|k} (B, n, n))."""
+    return _batch_first(predict_ops, system, mean, cov, u)
 
 
 def update_predict(

@@ -1,58 +1,176 @@
-"""The filters that carry the information state: the extended Kalman filter (the paper's) and
-the unscented Kalman filter, one interface for every step of the pipeline; and the bootstrap
-particle filter, for closed loops only.
+"""The filters that carry the belief, one protocol for all: the extended Kalman filter (the
+paper's), the unscented Kalman filter and the bootstrap particle filter.
 
-A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/ekf.yaml``,
-``conf/filter/ukf.yaml``, ``conf/filter/pf.yaml``; ``filter=ukf`` on any command line). Datasets
-record it in their metadata, models the filter of their data, and a step that reads a file
-refuses another filter than the configured one (:func:`check_recorded`), as it does for the
-system. The particle filter has no certainty-equivalence dynamics (its η, the particles' mean
-and covariance, is not a function of the previous η): it can feed a policy in a closed loop
-(``simulate.closed_loop``, ``deepksoc.evaluate filter=pf``), and every other step refuses it.
+Every filter is a :class:`BeliefFilter`: it starts a belief from the prior, updates it with a
+measurement y_k, predicts it with an input u_k, and gives the belief's moments (x_{k|k-1},
+Σ_{k|k-1}: the information state η the policies read) and its predicted measurement's moments
+(ŷ_k, S_k: the innovation metrics). The closed loop (:func:`deepksoc.simulate.closed_loop`)
+runs any of them through that protocol.
+
+The Gaussian filters (:class:`GaussianFilter`: :class:`EKF`, :class:`UKF`) carry a belief that
+*is* its moments, so the information state evolves by a deterministic certainty-equivalence
+step when the innovation is zero (eq. 9): the step the CE rollouts, the datasets, training, the
+policy search and the belief MPC need, and the one the rollouts' fused kernels compile. The
+particle filter (:class:`PF`) has no such step (its η, the particles' moments, is no function
+of the previous η); :meth:`BeliefFilter.certainty_equivalent` is the one place that refuses it.
+
+A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/*.yaml``;
+``filter=ukf`` on any command line) once, by the entry point (:func:`resolve`), and handed to
+the library functions as an object. Datasets record it in their metadata, models the filter of
+their data, and a step that reads a file refuses another filter than the configured one
+(:func:`check_recorded`), as it does for the system.
 """
 
 from __future__ import annotations
 
-import functools
-import math
 import warnings
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 from torch import Tensor
 
-from deepksoc import ekf, pf, ukf
+from deepksoc import checks, config, ekf, pf, ukf
 from deepksoc.errors import ConfigError, FilterMismatchError
 from deepksoc.systems.base import System
 
-NAMES = ("ekf", "ukf", "pf")
+
+class Gaussian(NamedTuple):
+    """The belief of a Gaussian filter: its mean (B, n) and covariance (B, n, n)."""
+
+    mean: Tensor
+    cov: Tensor
+
+
+class BeliefFilter(ABC):
+    """The protocol every filter implements. A belief is the filter's own state (for the
+    Gaussian filters a :class:`Gaussian`); batch-first tensors throughout."""
+
+    name: ClassVar[str]
+    label: ClassVar[str]
+    title: ClassVar[str]  # the filter in words, for messages
+    # whether the belief is its moments: then η determines it and the CE step exists
+    gaussian: ClassVar[bool]
+
+    def params(self) -> dict[str, Any]:
+        """The settings, as files record them."""
+        return {"name": self.name}
+
+    def describe(self) -> str:
+        """A label with the settings, for messages and tables (e.g. 'UKF(alpha=1, ...)')."""
+        return self.label
+
+    @property
+    def file_suffix(self) -> str:
+        """What a dataset's default file name adds for this filter's data ('' for the eKF's,
+        the paper's: their names predate the other filters)."""
+        return f"_{self.name}"
+
+    def check(self, system: System) -> None:  # noqa: B027 - a filter may have nothing to check
+        """Refuse settings that do not suit ``system`` (nothing to refuse by default)."""
+
+    def certainty_equivalent(self) -> GaussianFilter:
+        """The filter whose certainty-equivalence step rollouts, datasets, training, the search
+        and the MPC run: the filter itself for a Gaussian one; refused otherwise."""
+        raise ConfigError(
+            f"filter={self.name}: the {self.title} has no certainty-equivalence dynamics (its η "
+            f"is no function of the previous η); it can only feed a policy in a closed loop "
+            f"(deepksoc.evaluate, simulate.closed_loop). Rollouts, datasets, training, policy "
+            f"search and the MPC need filter=ekf or filter=ukf")
+
+    @abstractmethod
+    def start(self, system: System, mean0: Tensor, cov0: Tensor, *, seeds, horizon: int):
+        """The belief of the prior x_0 ~ N(mean0, cov0) (B, n), (B, n, n); ``seeds`` (B
+        integers) and ``horizon`` size the draws of a filter that samples."""
+
+    @abstractmethod
+    def moments(self, belief) -> tuple[Tensor, Tensor]:
+        """(x_{k|k-1} (B, n), Σ_{k|k-1} (B, n, n)) of a predicted belief."""
+
+    @abstractmethod
+    def update(self, system: System, belief, u: Tensor, y: Tensor):
+        """The measurement update with y_k (B, p) under u_k (B, m): (belief, x_{k|k} (B, n))."""
+
+    @abstractmethod
+    def predict(self, system: System, belief, u: Tensor):
+        """The time update with u_k (B, m): the belief of step k + 1."""
+
+    @abstractmethod
+    def innovation(self, system: System, belief, u: Tensor) -> tuple[Tensor, Tensor]:
+        """The predicted measurement's mean ŷ_k (B, p) and covariance S_k (B, p, p)."""
+
+
+class GaussianFilter(BeliefFilter):
+    """A filter whose belief is a Gaussian (mean, covariance), with a certainty-equivalence step.
+
+    Subclasses provide :meth:`update_predict_ops` (the step on a backend of
+    :mod:`deepksoc._linalg`, which the compiled kernels and the differentiable loops run),
+    the batch-first ``_update``/``_predict``/``innovation`` and the checked :meth:`step`."""
+
+    gaussian: ClassVar[bool] = True
+
+    def certainty_equivalent(self) -> GaussianFilter:
+        return self
+
+    def start(self, system, mean0, cov0, *, seeds=None, horizon=0) -> Gaussian:
+        return Gaussian(mean0, cov0)
+
+    def moments(self, belief: Gaussian) -> tuple[Tensor, Tensor]:
+        return belief.mean, belief.cov
+
+    def update(self, system, belief: Gaussian, u, y):
+        mean, cov = self._update(system, belief.mean, belief.cov, u, y)
+        return Gaussian(mean, cov), mean
+
+    def predict(self, system, belief: Gaussian, u) -> Gaussian:
+        return Gaussian(*self._predict(system, belief.mean, belief.cov, u))
+
+    @abstractmethod
+    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+        """(x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) on backend ``ops``; y None: the CE step (eq. 9)."""
+
+    @abstractmethod
+    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
+             y: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """One checked predictor step: (x_{k+1|k}, Σ_{k+1|k}) (:func:`deepksoc.ekf.step`)."""
+
+    @abstractmethod
+    def _update(self, system, mean, cov, u, y) -> tuple[Tensor, Tensor]: ...
+
+    @abstractmethod
+    def _predict(self, system, mean, cov, u) -> tuple[Tensor, Tensor]: ...
 
 
 @dataclass(frozen=True)
-class EKF:
+class EKF(GaussianFilter):
     """The extended Kalman filter of :mod:`deepksoc.ekf` (Jacobians at the estimate)."""
 
     name: ClassVar[str] = "ekf"
     label: ClassVar[str] = "eKF"
+    title: ClassVar[str] = "extended Kalman filter"
 
-    def params(self) -> dict[str, Any]:
-        return {"name": self.name}
+    @property
+    def file_suffix(self) -> str:
+        return ""
 
-    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+    def update_predict_ops(self, ops, system, mean, cov, u, y):
         return ekf.update_predict_ops(ops, system, mean, cov, u, y)
 
-    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None):
+    def step(self, system, mean, cov, u, y=None):
         return ekf.step(system, mean, cov, u, y)
 
-    def innovation(self, system: System, mean: Tensor, cov: Tensor, u: Tensor):
-        return ekf.innovation(system, mean, cov, u)
+    def _update(self, system, mean, cov, u, y):
+        return ekf.update(system, mean, cov, u, y)
 
-    def check(self, system: System) -> None:
-        """Every system with Jacobians suits the eKF: nothing to refuse."""
+    def _predict(self, system, mean, cov, u):
+        return ekf.predict(system, mean, cov, u)
+
+    def innovation(self, system, belief: Gaussian, u):
+        return ekf.innovation(system, belief.mean, belief.cov, u)
 
 
 @dataclass(frozen=True)
-class UKF:
+class UKF(GaussianFilter):
     """The unscented Kalman filter of :mod:`deepksoc.ukf`; α, β, κ have their home in
     ``conf/filter/ukf.yaml`` (the module docstring says why 1, 2, 0)."""
 
@@ -61,29 +179,20 @@ class UKF:
     kappa: float
     name: ClassVar[str] = "ukf"
     label: ClassVar[str] = "UKF"
+    title: ClassVar[str] = "unscented Kalman filter"
 
     def __post_init__(self):
         for key in ("alpha", "beta", "kappa"):
-            value = getattr(self, key)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) \
-                    or not math.isfinite(value):
-                raise ConfigError(f"filter.{key} must be a finite number, got {value!r}")
-            object.__setattr__(self, key, float(value))
+            object.__setattr__(self, key, checks.finite_number(f"filter.{key}", getattr(self, key)))
 
     def params(self) -> dict[str, Any]:
         return {"name": self.name, "alpha": self.alpha, "beta": self.beta, "kappa": self.kappa}
 
+    def describe(self) -> str:
+        return f"UKF(alpha={self.alpha:g}, beta={self.beta:g}, kappa={self.kappa:g})"
+
     def weights(self, n: int) -> ukf.Weights:
         return ukf.weights(n, self.alpha, self.beta, self.kappa)
-
-    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
-        return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
-
-    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None):
-        return ukf.step(system, mean, cov, u, y, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
-
-    def innovation(self, system: System, mean: Tensor, cov: Tensor, u: Tensor):
-        return ukf.innovation(system, mean, cov, u, self.weights(system.state_dim))
 
     def check(self, system: System) -> None:
         """Refuse parameters that give no sigma-point set for this system's state size."""
@@ -93,101 +202,119 @@ class UKF:
             raise ConfigError(f"filter (conf/filter/ukf.yaml, system '{system.name}'): "
                               f"{exc}") from None
 
+    def update_predict_ops(self, ops, system, mean, cov, u, y):
+        return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
+
+    def step(self, system, mean, cov, u, y=None):
+        return ukf.step(system, mean, cov, u, y, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
+
+    def _update(self, system, mean, cov, u, y):
+        return ukf.update(system, mean, cov, u, y, self.weights(system.state_dim))
+
+    def _predict(self, system, mean, cov, u):
+        return ukf.predict(system, mean, cov, u, self.weights(system.state_dim))
+
+    def innovation(self, system, belief: Gaussian, u):
+        return ukf.innovation(system, belief.mean, belief.cov, u, self.weights(system.state_dim))
+
 
 @dataclass(frozen=True)
-class PF:
+class PF(BeliefFilter):
     """The bootstrap particle filter of :mod:`deepksoc.pf` as the policy's filter, closed loops
-    only: η_k is the mean and covariance of its ``particles`` per seed. ``particles`` has its
-    home in ``conf/filter/pf.yaml``."""
+    only: η_k is the mean and covariance of its ``particles`` per seed (its home:
+    ``conf/filter/pf.yaml``); its belief is a :class:`deepksoc.pf.ParticleFilter`, drawn per
+    seed from a stream of its own (:data:`deepksoc.pf.LOOP_STREAM`)."""
 
     particles: int
     name: ClassVar[str] = "pf"
     label: ClassVar[str] = "PF"
+    title: ClassVar[str] = "particle filter"
+    gaussian: ClassVar[bool] = False
 
     def __post_init__(self):
-        pf.check_particles(self.particles, "filter.particles")
+        checks.integer("filter.particles", self.particles, minimum=2)
 
     def params(self) -> dict[str, Any]:
         return {"name": self.name, "particles": self.particles}
 
-    def check(self, system: System) -> None:
-        """Every system with a Gaussian noise model suits the particle filter."""
+    def describe(self) -> str:
+        return f"PF({self.particles} particles)"
+
+    def start(self, system, mean0, cov0, *, seeds, horizon) -> pf.ParticleFilter:
+        return pf.ParticleFilter(system, particles=self.particles, seeds=seeds, horizon=horizon,
+                                 mean0=mean0.to(system.dtype), cov0=cov0.to(system.dtype),
+                                 stream=pf.LOOP_STREAM, key="filter.particles")
+
+    def moments(self, belief: pf.ParticleFilter):
+        return belief.moments()
+
+    def update(self, system, belief: pf.ParticleFilter, u, y):
+        return belief, belief.update(u, y)
+
+    def predict(self, system, belief: pf.ParticleFilter, u) -> pf.ParticleFilter:
+        belief.predict(u)
+        return belief
+
+    def innovation(self, system, belief: pf.ParticleFilter, u):
+        return belief.innovation(u)
 
 
-Filter = EKF | UKF | PF
+# the paper's filter: the library functions' default
+PAPER_FILTER = EKF()
+# the filters a file can record (the particle filter makes no datasets or models)
+RECORDED = {"ekf": EKF, "ukf": UKF}
 
 
-def resolve(spec, system: System | None = None, *, closed_loop: bool = False) -> Filter:
-    """A filter from a filter object, a name ('ekf', 'ukf', 'pf': its config group's settings)
-    or a config node with ``_target_``; with ``system``, also checked against its state size.
-
-    The particle filter only where the caller runs closed loops (``closed_loop=True``): every
-    other step needs the certainty-equivalence dynamics of a Gaussian filter, and refuses it.
-    """
-    if isinstance(spec, str):
-        built = _configured(spec)
-    elif isinstance(spec, (EKF, UKF, PF)):
+def resolve(spec, system: System | None = None) -> BeliefFilter:
+    """The filter of a config: a name ('ekf', 'ukf', 'pf': its config file's settings), a
+    config node with ``_target_``, or a filter object; with ``system``, checked against it.
+    The entry points call it once and pass the object on."""
+    if isinstance(spec, BeliefFilter):
         built = spec
+    elif isinstance(spec, str):
+        if not (config.config_dir() / "filter" / f"{spec}.yaml").is_file():
+            raise ConfigError(f"filter: unknown filter {spec!r}; choose one of "
+                              f"{', '.join(available())}")
+        built = config.build(f"filter/{spec}")
     else:
-        built = _from_node(spec)
-    if isinstance(built, PF) and not closed_loop:
-        raise ConfigError(
-            "filter=pf: the particle filter has no certainty-equivalence dynamics (its η, the "
-            "particles' moments, is no function of the previous η); it can only feed a policy "
-            "in a closed loop (deepksoc.evaluate, simulate.closed_loop). Rollouts, datasets, "
-            "training, policy search and the MPC need filter=ekf or filter=ukf")
+        built = config.instantiate(spec, "filter")
+    if not isinstance(built, BeliefFilter):
+        raise ConfigError(f"filter: _target_ must build a deepksoc.filters.BeliefFilter, got "
+                          f"{type(built).__name__}")
     if system is not None:
         built.check(system)
     return built
 
 
-@functools.cache
-def _configured(name: str) -> Filter:
-    from deepksoc import config
-
-    if name not in NAMES:
-        raise ConfigError(f"filter: unknown filter {name!r}; choose one of {', '.join(NAMES)}")
-    return _checked_type(config.build(f"filter/{name}"))
+def available() -> list[str]:
+    """The names of the configured filters (``conf/filter/*.yaml``)."""
+    return sorted(p.stem for p in (config.config_dir() / "filter").glob("*.yaml"))
 
 
-def _from_node(node) -> Filter:
-    from deepksoc import config
-
-    return _checked_type(config.instantiate(node, "filter"))
-
-
-def _checked_type(built) -> Filter:
-    if not isinstance(built, (EKF, UKF, PF)):
-        raise ConfigError(f"filter: _target_ must build a deepksoc.filters filter, got "
-                          f"{type(built).__name__}")
-    return built
+def require(value, key: str = "filter") -> BeliefFilter:
+    """``value`` if it is a filter object; a library function takes one (its entry point
+    resolved it once), and a name is refused with the call that builds the object."""
+    if not isinstance(value, BeliefFilter):
+        raise ConfigError(f"{key}: expected a deepksoc filter object, got {value!r}; build one "
+                          f"with deepksoc.filters.resolve({value!r}) (or EKF(), UKF(...), PF(...))")
+    return value
 
 
-def from_record(record: dict | None) -> Filter:
-    """The filter a file records (``Filter.params()``); files written before deepksoc recorded
-    filters hold none and were all made by the eKF, its only filter then."""
+def from_record(record: dict | None) -> GaussianFilter:
+    """The filter a file records (``BeliefFilter.params()``); files written before deepksoc
+    recorded filters hold none and were all made by the eKF, its only filter then."""
     if not record:
         return EKF()
-    name = record.get("name")
-    if name == "ekf":
-        return EKF()
-    if name == "ukf":
-        return UKF(**{k: record[k] for k in ("alpha", "beta", "kappa")})
-    raise ConfigError(f"unknown recorded filter {record!r}; files record ekf or ukf (the "
-                      f"particle filter makes no datasets or models)")
+    kind = RECORDED.get(record.get("name"))
+    if kind is None:
+        raise ConfigError(f"unknown recorded filter {record!r}; files record "
+                          f"{' or '.join(RECORDED)} (the particle filter makes no datasets or "
+                          f"models)")
+    return kind(**{k: v for k, v in record.items() if k != "name"})
 
 
-def describe(f: Filter) -> str:
-    """'eKF' or 'UKF(α=1, β=2, κ=0)' for messages and tables."""
-    if isinstance(f, UKF):
-        return f"UKF(alpha={f.alpha:g}, beta={f.beta:g}, kappa={f.kappa:g})"
-    if isinstance(f, PF):
-        return f"PF({f.particles} particles)"
-    return f.label
-
-
-def check_recorded(recorded: Filter | None, current: Filter, what: str, *, allow: bool = False,
-                   key: str | None = None) -> None:
+def check_recorded(recorded: BeliefFilter | None, current: BeliefFilter, what: str, *,
+                   allow: bool = False, key: str | None = None) -> None:
     """Refuse ``what`` (a file, named in the message) if it was made with another filter.
 
     Args:
@@ -198,8 +325,8 @@ def check_recorded(recorded: Filter | None, current: Filter, what: str, *, allow
     """
     if recorded is None or recorded == current:
         return  # None: a model that records no filter (fitted in memory); nothing to check
-    message = (f"{what} was made with the {describe(recorded)}, the configured filter is the "
-               f"{describe(current)}")
+    message = (f"{what} was made with the {recorded.describe()}, the configured filter is the "
+               f"{current.describe()}")
     if allow:
         warnings.warn(f"{message}; going on with the {current.label} ({key}=true)", UserWarning,
                       stacklevel=2)

@@ -26,48 +26,33 @@ from __future__ import annotations
 
 import functools
 import math
-from enum import Enum
 
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, checks, filters
-from deepksoc.costs import Weighting, weight_matrix
+from deepksoc import _linalg, checks, design, info_state, models, systems
+from deepksoc.costs import Cost, Objective, quadratic, trace_product
 from deepksoc.errors import ConfigError
+from deepksoc.filters import BeliefFilter
+from deepksoc.options import Start, Terminal
+from deepksoc.simulate.policy import Policy, PolicyRecord
 
 
-class Terminal(str, Enum):
-    """The terminal cost V of the horizon (module docstring)."""
-
-    ce_lqr = "ce_lqr"
-    lifted = "lifted"
-    none = "none"
-
-
-class Start(str, Enum):
-    """An initialisation of the plan: the previous plan shifted by one (at the first step of a
-    run: the CE-LQR rollout), the CE-LQR gain rolled out along the CE dynamics, or zero."""
-
-    warm = "warm"
-    ce_lqr = "ce_lqr"
-    zero = "zero"
-
-
-class BeliefMPC:
+class BeliefMPC(Policy):
     """Receding-horizon minimisation of the wide-sense cost along the filter's CE dynamics.
 
-    Args (``conf/policy/mpc/default.yaml`` is their home; the evaluator passes the system,
-    its filter and ``eval.Q``/``eval.R``):
-        system, filter: the plant and the filter the loop runs (a name or a filter object).
-        Q, R: the stage weights (None or 'identity': I).
+    Args (``conf/policy/mpc.yaml`` is the home of their values; the evaluation passes the
+    system, its filter and the cost, whose Q, R and w are the stage cost's):
+        system, filter: the plant and the filter the loop runs (a Gaussian one: its CE
+            dynamics are the plan's).
+        cost: the :class:`~deepksoc.costs.Cost` of the stages.
         horizon: H, the planned steps.
         iterations: optimiser steps per closed-loop step (a fixed budget).
         optimizer: a ``torch.optim`` class or partial taking the parameters (Adam, LBFGS, ...).
-        uncertainty_weight: w on tr(QΣ) (1 is the wide-sense cost).
-        terminal: ``ce_lqr``, ``lifted`` or ``none`` (:class:`Terminal`).
+        terminal: ``ce_lqr``, ``lifted`` or ``none`` (:class:`~deepksoc.options.Terminal`).
         model: the lifted model file of ``terminal: lifted`` (null otherwise).
         terminal_steps: the lifted terminal's tail length M.
-        starts: the initialisations (:class:`Start` names), each optimised.
+        starts: the initialisations (:class:`~deepksoc.options.Start` names), each optimised.
         random_starts: further starts: the warm start plus Gaussian noise of std
             ``random_scale``, drawn from a generator seeded by ``seed`` at each run's start.
         u_min, u_max: optional input bounds (projected after every optimiser step).
@@ -75,42 +60,38 @@ class BeliefMPC:
 
     name = "mpc"
 
-    def __init__(self, system, filter, Q, R, *, horizon: int, iterations: int, optimizer,
-                 uncertainty_weight: float, terminal: Terminal | str, model: str | None,
+    def __init__(self, *, system, filter: BeliefFilter, cost: Cost, horizon: int,
+                 iterations: int, optimizer, terminal: Terminal | str, model: str | None,
                  terminal_steps: int, starts, random_starts: int, random_scale: float,
                  u_min: float | None, u_max: float | None, seed: int):
-        from deepksoc.policies import Objective
-
-        _positive_int("mpc.horizon", horizon)
-        _positive_int("mpc.terminal_steps", terminal_steps)
-        _count("mpc.iterations", iterations)
-        _count("mpc.random_starts", random_starts)
-        if not (math.isfinite(uncertainty_weight) and uncertainty_weight >= 0):
-            raise ConfigError(f"mpc.uncertainty_weight must be finite and >= 0, "
-                              f"got {uncertainty_weight!r}")
+        checks.positive_int("policy.mpc.horizon", horizon)
+        checks.positive_int("policy.mpc.terminal_steps", terminal_steps)
+        checks.count("policy.mpc.iterations", iterations)
+        checks.count("policy.mpc.random_starts", random_starts)
         if random_starts and not (math.isfinite(random_scale) and random_scale > 0):
-            raise ConfigError(f"mpc.random_scale must be finite and > 0 with random starts, "
-                              f"got {random_scale!r}")
+            raise ConfigError(f"policy.mpc.random_scale must be finite and > 0 with random "
+                              f"starts, got {random_scale!r}")
         if u_min is not None and u_max is not None and not u_min < u_max:
-            raise ConfigError(f"mpc.u_min must be below mpc.u_max, got {u_min} and {u_max}")
+            raise ConfigError(f"policy.mpc.u_min must be below policy.mpc.u_max, got {u_min} "
+                              f"and {u_max}")
         self.system = system
-        self.filter = filters.resolve(filter, system)
-        self.Q = weight_matrix("eval.Q", Q, system.state_dim)
-        self.R = weight_matrix("eval.R", R, system.input_dim, definite=True)
+        self.planning_filter = filter.certainty_equivalent()
+        self.record = PolicyRecord(filter=filter)
+        self.cost = cost
+        self.Q = cost.state_weight(system.state_dim)
+        self.R = cost.input_weight(system.input_dim)
         self.horizon, self.iterations = int(horizon), int(iterations)
         self.optimizer = optimizer
-        self.w = float(uncertainty_weight)
-        self.terminal = _enum(Terminal, "mpc.terminal", terminal)
-        self.starts = [_enum(Start, "mpc.starts", s) for s in starts]
+        self.w = cost.uncertainty_weight
+        self.terminal = checks.option(Terminal, "policy.mpc.terminal", terminal)
+        self.starts = [checks.option(Start, "policy.mpc.starts", s) for s in starts]
         if not self.starts and not random_starts:
-            raise ConfigError("mpc.starts: at least one initialisation (warm, ce_lqr, zero) or "
-                              "mpc.random_starts > 0")
+            raise ConfigError("policy.mpc.starts: at least one initialisation (warm, ce_lqr, "
+                              "zero) or policy.mpc.random_starts > 0")
         self.random_starts, self.random_scale = int(random_starts), float(random_scale)
         self.u_min, self.u_max, self.seed = u_min, u_max, int(seed)
-        self.objective = Objective(Weighting.paper, self.w, Q, R)
-        from deepksoc import design
-
-        ce = design.ce_gain(system, Q, R)
+        self.objective = Objective(cost)
+        ce = design.ce_gain(system, cost)
         self.K_ce = ce.K
         self._terminal_cost = self._build_terminal(ce, model, int(terminal_steps))
         self.reset()
@@ -122,7 +103,7 @@ class BeliefMPC:
 
     # the policy --------------------------------------------------------------------------
 
-    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         B, m = mean.shape[0], self.system.input_dim
         if self._plan is None or self._plan.shape[0] != B:
             warm = None
@@ -195,13 +176,13 @@ class BeliefMPC:
     def objective_of(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
         """J (B,) of plans u (B, H, m) from (x̂, Σ) (B, n), (B, n, n), differentiable in u."""
         ops = _linalg.DENSE
-        Q, R, w = self.Q, self.R, self.w
+        Q, R, filt = self.Q, self.R, self.planning_filter
         col, c = ops.col_from_batch_first(mean), cov
         total = torch.zeros(mean.shape[0], dtype=mean.dtype)
         for j in range(u.shape[1]):
             x = ops.col_to_batch_first(col)
-            total = total + _quad(x, Q) + w * _trace_product(Q, c) + _quad(u[:, j], R)
-            _, col, c = self.filter.update_predict_ops(ops, self.system, col, c, u[:, j], None)
+            total = total + self.cost.belief_state_cost(x, c, Q) + quadratic(u[:, j], R)
+            _, col, c = filt.update_predict_ops(ops, self.system, col, c, u[:, j], None)
         return total + self._terminal_cost(ops.col_to_batch_first(col), c)
 
     def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
@@ -213,7 +194,8 @@ class BeliefMPC:
             for _ in range(self.horizon):
                 u = self._project(-(ops.col_to_batch_first(col) @ self.K_ce.T))
                 out.append(u)
-                _, col, c = self.filter.update_predict_ops(ops, self.system, col, c, u, None)
+                _, col, c = self.planning_filter.update_predict_ops(ops, self.system, col, c, u,
+                                                                    None)
         return torch.stack(out, 1)
 
     def _project(self, u: Tensor) -> Tensor:
@@ -224,7 +206,7 @@ class BeliefMPC:
     def _build_terminal(self, ce, model_path: str | None, steps: int):
         n = self.system.state_dim
         if self.terminal is not Terminal.lifted and model_path is not None:
-            raise ConfigError(f"mpc.model is only read with mpc.terminal=lifted "
+            raise ConfigError(f"policy.mpc.model is only read with policy.mpc.terminal=lifted "
                               f"(terminal is {self.terminal.value}); drop it")
         if self.terminal is Terminal.none:
             return lambda mean, cov: torch.zeros(mean.shape[0], dtype=mean.dtype)
@@ -235,38 +217,22 @@ class BeliefMPC:
             P[torch.tensor(keep)[:, None], torch.tensor(keep)[None, :]] = ce.P
             return functools.partial(_belief_quadratic, P, self.w)
         if model_path is None:
-            raise ConfigError("mpc.terminal=lifted needs mpc.model: a lifted model file")
+            raise ConfigError("policy.mpc.terminal=lifted needs policy.mpc.model: a lifted model "
+                              "file")
         return _lifted_terminal(self, model_path, steps)
 
 
-def from_config(node, system, filter, Q, R) -> BeliefMPC:
-    """The MPC of a ``conf/policy/mpc`` node, planning for ``system`` with ``filter`` under the
-    stage weights Q, R (the evaluation's)."""
-    from deepksoc.config import instantiate
-
-    # partial: Hydra would turn the filter (a dataclass) passed to it into a config
-    build = instantiate(node, "mpc", _partial_=True, _convert_="all")
-    try:
-        return build(system=system, filter=filter, Q=Q, R=R)
-    except TypeError as exc:  # a key added to the node that the class does not take
-        raise ConfigError(f"mpc: cannot build {node._target_}: {exc}") from exc
-
-
 def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):
-    """V(x̂, Σ) = Ψ(η)ᵀ P_M Ψ(η): the lifted model's LQR gain (designed for mpc's Q, R, w)
-    run for M steps on the lifted dynamics, P_M = Σ_{j<M} (A−BK)ʲᵀ(𝒬 + KᵀRK)(A−BK)ʲ."""
-    from deepksoc import design, models, systems
-    from deepksoc.costs import cost_matrices
-
+    """V(x̂, Σ) = Ψ(η)ᵀ P_M Ψ(η): the lifted model's LQR gain (designed for the MPC's cost) run
+    for M steps on the lifted dynamics, P_M = Σ_{j<M} (A−BK)ʲᵀ(𝒬 + KᵀRK)(A−BK)ʲ."""
     model = models.load_model(path)
     if model.state_dim != mpc.system.state_dim:
-        raise ConfigError(f"mpc.model {path}: state dimension {model.state_dim}, the system "
-                          f"has {mpc.system.state_dim}")
-    systems.check_recorded(models.recorded_system(model), mpc.system, f"mpc.model {path}",
-                           allow=False)
-    gain = design.design_lifted(model, Weighting.paper, mpc.Q, mpc.R,
-                                uncertainty_weight=mpc.w, discount=None).K
-    Qpsi, Rm = cost_matrices(model, Weighting.paper, mpc.Q, mpc.R, mpc.w)
+        raise ConfigError(f"policy.mpc.model {path}: state dimension {model.state_dim}, the "
+                          f"system has {mpc.system.state_dim}")
+    systems.check_recorded(models.recorded_system(model), mpc.system,
+                           f"policy.mpc.model {path}", allow=False)
+    gain = design.lifted_gain(model, mpc.cost, discount=None).K
+    Qpsi, Rm = mpc.cost.lifted(model)
     with torch.no_grad():
         A, B = model.A.detach().double(), model.B.detach().double()
     closed = A - B @ gain
@@ -280,36 +246,11 @@ def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):
         p.requires_grad_(False)
 
     def value(mean: Tensor, cov: Tensor) -> Tensor:
-        psi = model.encode(torch.cat([mean, _linalg.cholesky_vech(cov)], -1))
-        return ((psi @ P) * psi).sum(-1)
+        psi = model.encode(info_state.encode_unchecked(mean, cov))
+        return quadratic(psi, P)
 
     return value
 
 
 def _belief_quadratic(P: Tensor, w: float, mean: Tensor, cov: Tensor) -> Tensor:
-    return _quad(mean, P) + w * _trace_product(P, cov)
-
-
-def _quad(x: Tensor, M: Tensor) -> Tensor:
-    return ((x @ M) * x).sum(-1)
-
-
-def _trace_product(M: Tensor, cov: Tensor) -> Tensor:
-    return (M * cov).sum((-1, -2))
-
-
-def _enum(kind, key: str, value):
-    try:
-        return kind(getattr(value, "value", value))
-    except ValueError:
-        raise ConfigError(f"{key} must be one of {[k.value for k in kind]}, got {value!r}") from None
-
-
-def _positive_int(key: str, value) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise ConfigError(f"{key} must be a positive integer, got {value!r}")
-
-
-def _count(key: str, value) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ConfigError(f"{key} must be a non-negative integer, got {value!r}")
+    return quadratic(mean, P) + w * trace_product(P, cov)

@@ -46,15 +46,10 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
     return torch.searchsorted(cum, grid).clamp_max(M - 1)
 
 
-def check_particles(particles, key: str) -> None:
-    """Refuse a particle count that is not an integer >= 2, naming its setting ``key``."""
-    if not isinstance(particles, int) or isinstance(particles, bool) or particles < 2:
-        raise ConfigError(f"{key} must be an integer >= 2, got {particles!r}")
-
-
 class ParticleFilter:
     """The bootstrap filter of the module docstring, stepped one measurement at a time: the
-    yardstick (:func:`bootstrap`) and the closed loop's ``filter=pf`` both run it.
+    belief that :class:`deepksoc.filters.PF` carries through a closed loop (``filter=pf``) and
+    that the yardstick (:func:`bootstrap`) runs beside the policy's filter.
 
     Args:
         particles: M per seed (an integer >= 2; ``key`` names the setting in errors).
@@ -68,7 +63,7 @@ class ParticleFilter:
 
     def __init__(self, system: System, *, particles: int, seeds, horizon: int, mean0: Tensor,
                  cov0: Tensor, stream: int = STREAM, key: str = "eval.particles"):
-        check_particles(particles, key)
+        checks.integer(key, particles, minimum=2)
         self.system, self.M, self.horizon = system, particles, horizon
         seeds = [int(s) for s in seeds]
         B, n = len(seeds), system.state_dim
@@ -92,38 +87,51 @@ class ParticleFilter:
         d = self.X - mu[:, None]
         return mu, d.transpose(-1, -2) @ d / (self.M - 1)
 
-    def update_predict(self, u: Tensor, y: Tensor, *, innovation: bool = False):
-        """Weigh by y_k (B, p), resample, move with u_k (B, m). Seeds whose u or y is not finite
-        are left unweighted. Returns x_{k|k} (B, n), the weighted mean, and, with
-        ``innovation``, the predicted measurement's mean ŷ (B, p) and covariance S (B, p, p)
-        under the particles (with the mean Σv) for the innovation metrics (else None)."""
+    def _predicted_measurements(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        """u repeated per particle (B·M, m) and h of every particle (B, M, p)."""
         system, X, M = self.system, self.X, self.M
         B, _, n = X.shape
-        m, p = system.input_dim, system.output_dim
+        u_rep = u[:, None].expand(B, M, system.input_dim).reshape(B * M, system.input_dim)
+        return u_rep, system.h(X.reshape(B * M, n), u_rep).reshape(B, M, system.output_dim)
+
+    def innovation(self, u: Tensor) -> tuple[Tensor, Tensor]:
+        """The predicted measurement's mean ŷ (B, p) and covariance S (B, p, p) under the
+        particles (with the mean Σv), for the innovation metrics."""
+        u_rep, pred = self._predicted_measurements(torch.nan_to_num(u))
+        y_hat = pred.mean(1)
+        dy = pred - y_hat[:, None]
+        return y_hat, dy.transpose(-1, -2) @ dy / (self.M - 1) + _mean_noise_cov(
+            self.system, self.X, u_rep)
+
+    def update(self, u: Tensor, y: Tensor) -> Tensor:
+        """Weigh by y_k (B, p) under u_k (B, m) and resample systematically; seeds whose u or y
+        is not finite are left unweighted. Returns x_{k|k} (B, n), the weighted mean."""
+        X, M = self.X, self.M
+        B, _, n = X.shape
         if self.k % self._block == 0:
             todo = max(1, min(self._block, self.horizon - self.k))
             self._w_draws = self._draw((todo, M, n))
             self._offsets = self._draw((todo,), uniform=True)
-        j = self.k % self._block
         ok = torch.isfinite(u).all(-1) & torch.isfinite(y).all(-1)
         u, y = torch.nan_to_num(u), torch.nan_to_num(y)
-        u_rep = u[:, None].expand(B, M, m).reshape(B * M, m)
-        pred = system.h(X.reshape(B * M, n), u_rep).reshape(B, M, p)
-        logw = _log_likelihood(system, self._lv, X, u_rep, y[:, None] - pred)
+        u_rep, pred = self._predicted_measurements(u)
+        logw = _log_likelihood(self.system, self._lv, X, u_rep, y[:, None] - pred)
         logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
         weights = torch.softmax(logw, -1)
         mean_filt = (weights[..., None] * X).sum(1)
-        moments = None
-        if innovation:
-            y_hat = pred.mean(1)
-            dy = pred - y_hat[:, None]
-            moments = y_hat, dy.transpose(-1, -2) @ dy / (M - 1) + _mean_noise_cov(system, X, u_rep)
-        idx = systematic_resample(weights, self._offsets[:, j])
-        X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
+        idx = systematic_resample(weights, self._offsets[:, self.k % self._block])
+        self.X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
+        return mean_filt
+
+    def predict(self, u: Tensor) -> None:
+        """Move every particle with u_k (B, m): f(X, u_k) + w, w ~ N(0, Σw)."""
+        system, X, M = self.system, self.X, self.M
+        B, _, n = X.shape
+        u_rep = torch.nan_to_num(u)[:, None].expand(B, M, system.input_dim).reshape(
+            B * M, system.input_dim)
         self.X = (system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n)
-                  + self._w_draws[:, j] @ self._lw.T)
+                  + self._w_draws[:, self.k % self._block] @ self._lw.T)
         self.k += 1
-        return mean_filt, moments
 
 
 def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
@@ -160,7 +168,8 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         steps = tqdm(steps, desc="particle filter", unit="step", leave=False)
     for k in steps:
         means[:, k], covs[:, k] = filt.moments()
-        filt.update_predict(u[:, k], y[:, k])
+        filt.update(u[:, k], y[:, k])
+        filt.predict(u[:, k])
     return means, covs
 
 

@@ -1,5 +1,8 @@
 """Feedback policies u = policy(x_{k|k-1}, Σ_{k|k-1}), batched: mean (B, n), cov (B, n, n) -> (B, m).
 
+Every one is a :class:`~deepksoc.simulate.policy.Policy` (re-exported here): called on a batch
+belief, ``reset()`` between runs, a record of what made it, the cost its design minimised.
+
 * :class:`CELQR` — certainty equivalence: u = −K x_{k|k-1}, K the plant's LQR gain (with
   whichever filter the loop runs).
 * :class:`SOCLQR` — the paper's dual controller (Fig. 2): u = −K_Ψ Ψ(η'_k) with
@@ -7,61 +10,66 @@
 * :class:`FullInformationLQR` — LQR on the true state: the floor no output-feedback
   policy can beat (the closed loop hands it the true state).
 * :class:`ZeroInput` — u = 0, a yardstick.
-* :class:`~deepksoc.mpc.BeliefMPC` — belief-space MPC, the expert baseline: the wide-sense cost
-  minimised online along the filter's CE dynamics (:mod:`deepksoc.mpc`; ``eval.policies=[mpc]``).
+* :class:`deepksoc.mpc.BeliefMPC` — belief-space MPC, the expert baseline, and
+  :class:`deepksoc.search.SearchedPolicy`, the policy-search ceiling.
 
-:func:`load` turns a saved lifted model and its gain into an SOC-LQR policy in one call, and a
-policy-search checkpoint (:mod:`deepksoc.search`) into its searched policy.
+The built-in policies are built from ``conf/policy/<name>.yaml`` by ``_target_``, each given
+the plant, the loop's filter and the cost (:func:`build`); :func:`evaluation_policies` builds
+an evaluation's whole set. :func:`load` turns a saved lifted model and its gain into an SOC-LQR
+policy in one call, and a policy-search checkpoint into its searched policy.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor
 
-from deepksoc import checks, info_state
-from deepksoc.costs import Weighting, weighting_of
-from deepksoc.errors import ModelFileError, ShapeError
+from deepksoc import checks, config, design, info_state, models, search, systems
+from deepksoc.costs import Cost, Objective
+from deepksoc.errors import ConfigError, ModelFileError, ShapeError
+from deepksoc.filters import BeliefFilter
+from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, as_policy
+
+__all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SOCLQR",
+           "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "build", "evaluation_policies"]
 
 
-class Objective(NamedTuple):
-    """The cost a policy's design minimises (the evaluator's ``design_objective``):
-    x̂ᵀQx̂ + w·tr(QΣ) + uᵀRu on the filter's (x̂, Σ) (``reference`` weighting: w·tr Σ + uᵀRu),
-    or xᵀQx + uᵀRu on the true state (``on_true_state``). Q, R as in config (None: I)."""
-
-    weighting: Weighting
-    w: float
-    Q: Any
-    R: Any
-    on_true_state: bool = False
-
-
-class CELQR:
-    """u = −K x_{k|k-1} (K: (m, n)), the LQR gain for weights Q, R (its design ignores Σ: w = 0)."""
+class CELQR(Policy):
+    """u = −K x_{k|k-1} (K: (m, n)), the LQR gain for the cost's Q, R (its design ignores Σ:
+    its objective is the cost with w = 0)."""
 
     name = "ce_lqr"
 
-    def __init__(self, K: Tensor, Q=None, R=None):
+    def __init__(self, K: Tensor, cost: Cost):
         self.K = torch.as_tensor(K, dtype=torch.float64)
-        self.objective = Objective(Weighting.paper, 0.0, Q, R)
+        self.objective = Objective(cost.replace(uncertainty_weight=0.0))
 
-    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+    @classmethod
+    def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost) -> CELQR:
+        """``conf/policy/ce_lqr.yaml``: the plant's certainty-equivalence gain."""
+        return cls(design.ce_gain(system, cost).K, cost)
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return -(mean @ self.K.T)
 
 
-class FullInformationLQR:
+class FullInformationLQR(Policy):
     """u = −K x_k on the true state; ``closed_loop`` passes it ``true_state``."""
 
     name = "full_information"
     needs_true_state = True
 
-    def __init__(self, K: Tensor, Q=None, R=None):
+    def __init__(self, K: Tensor, cost: Cost):
         self.K = torch.as_tensor(K, dtype=torch.float64)
-        self.objective = Objective(Weighting.paper, 0.0, Q, R, on_true_state=True)
+        self.objective = Objective(cost, on_true_state=True)
+
+    @classmethod
+    def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost) -> FullInformationLQR:
+        """``conf/policy/full_information.yaml``: the plant's LQR gain on the true state."""
+        return cls(design.ce_gain(system, cost).K, cost)
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if true_state is None:
@@ -69,59 +77,58 @@ class FullInformationLQR:
         return -(true_state @ self.K.T)
 
 
-class ZeroInput:
+class ZeroInput(Policy):
     """u = 0 (no design: no objective)."""
 
     name = "zero"
-    objective = None
 
     def __init__(self, input_dim: int):
-        self.input_dim = int(input_dim)
+        self.input_dim = checks.positive_int("input_dim", input_dim)
 
-    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+    @classmethod
+    def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost) -> ZeroInput:
+        """``conf/policy/zero.yaml``."""
+        return cls(system.input_dim)
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return mean.new_zeros(mean.shape[0], self.input_dim)
 
 
-class SOCLQR:
+class SOCLQR(Policy):
     """u = −K_Ψ Ψ(M(x_{k|k-1}, Σ_{k|k-1})) for a lifted model and its gain K_Ψ (m, N).
 
-    ``design``: the design config the gain came from (weighting, Q, R, uncertainty_weight);
-    it gives the policy's :class:`Objective`, None when unknown. ``filter``: the filter of the
-    model's data (its record; None for a model that records none), the one the policy is made to
-    run with; the evaluator refuses another one unless told otherwise.
+    ``cost``: the cost the gain was designed for (the policy's objective; None when unknown);
+    ``discount``: the design's γ (``design.discount``), kept for :meth:`redesigned`. The record's
+    filter is the model's data's, the one the policy is made to run with; the evaluator refuses
+    another one unless told otherwise.
     """
 
     name = "soc_lqr"
 
-    def __init__(self, model, K: Tensor, design: dict | None = None):
-        from deepksoc.models.io import recorded_filter
-
+    def __init__(self, model, K: Tensor, cost: Cost | None = None, *,
+                 discount: float | None = None, source: str | None = None):
         self.model = model
-        self.filter = recorded_filter(model)
         self.K = torch.as_tensor(K, dtype=torch.float64)
-        self.design = dict(design or {})
-        self.objective = None
-        if all(k in self.design for k in ("weighting", "uncertainty_weight", "Q", "R")):
-            d = self.design
-            self.objective = Objective(weighting_of(d["weighting"]), float(d["uncertainty_weight"]),
-                                       d["Q"], d["R"])
         if self.K.shape != (model.input_dim, model.lifted_dim):
             raise ShapeError(
                 f"gain K has shape {tuple(self.K.shape)}, the model needs "
                 f"({model.input_dim}, {model.lifted_dim})"
             )
+        self.cost, self.discount = cost, discount
+        self.objective = None if cost is None else Objective(cost)
+        self.record = PolicyRecord(filter=models.recorded_filter(model),
+                                   system=models.recorded_system(model), source=source)
+        self.report: dict = {}
 
     @property
     def state_dim(self) -> int:
         return self.model.state_dim
 
-    @property
-    def recorded_system(self) -> dict | None:
-        from deepksoc.models.io import recorded_system
+    def redesigned(self, cost: Cost) -> SOCLQR:
+        """The policy of the same model with its gain designed anew for ``cost``."""
+        return soc_lqr(self.model, cost, discount=self.discount, source=self.record.source)
 
-        return recorded_system(self.model)
-
-    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if mean.shape[-1] != self.model.state_dim:
             raise ShapeError(
                 f"mean has state dimension {mean.shape[-1]}, the model was fitted for "
@@ -133,16 +140,17 @@ class SOCLQR:
         return -(psi @ self.K.T)
 
 
-def soc_lqr(model, design: dict) -> SOCLQR:
-    """The SOC-LQR policy of a lifted model, its gain designed under ``design`` (a
-    ``conf/design`` node as a plain dict, e.g. a gain file's with another uncertainty_weight)."""
-    from deepksoc.design import from_config
-
-    return SOCLQR(model, from_config(model, design).K, design=design)
+def soc_lqr(model, cost: Cost, *, discount: float | None = None,
+            source: str | None = None) -> SOCLQR:
+    """The SOC-LQR policy of a lifted model, its gain designed for ``cost``."""
+    result = design.lifted_gain(model, cost, discount=discount)
+    policy = SOCLQR(model, result.K, cost, discount=discount, source=source)
+    policy.report = result.report
+    return policy
 
 
 def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, system=None,
-         allow_system_mismatch: bool = False):
+         allow_system_mismatch: bool = False) -> Policy:
     """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it; or the
     searched policy of a ``python -m deepksoc.search`` checkpoint.
 
@@ -150,31 +158,30 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
         path: the model file; a gain file (``*.gain.pt``), whose model is found beside it; or
             a policy-search checkpoint (no gain).
         gain: the gain file; ``<model stem>.gain.pt`` by default.
-        system: if given, the model must record this system (``SystemMismatchError`` naming
+        system: if given, the policy must record this system (``SystemMismatchError`` naming
             the differing fields otherwise, a warning with ``allow_system_mismatch``).
     """
-    from deepksoc import models
-    from deepksoc.systems import check_recorded
-
     path = Path(path)
-    from deepksoc import search
-
     if search.is_search_checkpoint(path):
         if gain is not None:
             raise ModelFileError(f"{path}: a policy-search checkpoint has no gain; drop gain=")
         policy = search.load_policy(path)
-        if system is not None:
-            check_recorded(policy.recorded_system, system, f"policy {path}",
-                           allow=allow_system_mismatch, key="allow_system_mismatch")
-        return policy
+    else:
+        policy = _load_soc_lqr(path, gain)
+    if system is not None:
+        systems.check_recorded(policy.record.system, system, f"policy {path}",
+                               allow=allow_system_mismatch, key="allow_system_mismatch")
+    return policy
+
+
+def _load_soc_lqr(path: Path, gain) -> SOCLQR:
     if path.suffix == ".npz":
         raise ModelFileError(f"{path}: a dataset, not a model; fit a model to it with "
                              f"python -m deepksoc.fit data_path={path}, then design its gain "
                              f"with python -m deepksoc.design model_path=<the model file>")
     if path.name.endswith(".gain.pt") and gain is None:
         gain = path
-        blob = models.load_gain(gain)
-        path = path.with_name(blob["model_file"])
+        path = path.with_name(models.load_gain(gain)["model_file"])
     if not path.is_file():
         raise ModelFileError(f"{path}: no such model file or checkpoint")
     gain = models.gain_path_for(path) if gain is None else Path(gain)
@@ -184,16 +191,60 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
             f"(python -m deepksoc.design model_path={path}) first"
         )
     model = models.load_model(path)
-    if system is not None:
-        check_recorded(models.recorded_system(model), system, f"model {path}",
-                       allow=allow_system_mismatch, key="allow_system_mismatch")
     blob = models.load_gain(gain, model_path=path)
     K = blob["K"]
     checks.finite(f"{gain}: K", K)
-    policy = SOCLQR(model, K, design=blob.get("design", {}))
+    cost = Cost.from_record(blob["cost"]) if blob.get("cost") else None
+    policy = SOCLQR(model, K, cost, discount=blob.get("design", {}).get("discount"),
+                    source=str(path))
     policy.report = blob.get("report", {})
-    policy.source = str(path)
     return policy
 
 
-from deepksoc.mpc import BeliefMPC  # noqa: E402, F401 (re-exported: every policy is in this module)
+def build(node, *, system, filter: BeliefFilter, cost: Cost, name: str = "policy") -> Policy:
+    """The policy of a ``conf/policy/<name>.yaml`` node (``_target_``), for ``system``, the
+    loop's ``filter`` and ``cost``; ConfigError naming ``policy.<name>`` if it builds no Policy."""
+    # partial: Hydra would turn the filter and the cost (dataclasses) passed to it into configs
+    make = config.instantiate(node, f"policy.{name}", _partial_=True, _convert_="all")
+    try:
+        policy = make(system=system, filter=filter, cost=cost)
+    except TypeError as exc:  # a key added to the node that the class does not take
+        raise ConfigError(f"policy.{name}: cannot build {node['_target_']}: {exc}") from exc
+    if not isinstance(policy, Policy):
+        raise ConfigError(f"policy.{name}: {node['_target_']} built a {type(policy).__name__}, "
+                          f"not a deepksoc Policy")
+    return policy
+
+
+def evaluation_policies(nodes, names, model_paths: dict, *, system, filter: BeliefFilter,
+                        cost: Cost, allow_system_mismatch: bool, redesign: bool) -> dict:
+    """An evaluation's policies, in order: each name of ``names`` built from its node of
+    ``nodes`` (the composed ``policy`` config: ``conf/policy/*.yaml``), then each lifted model or
+    search checkpoint of ``model_paths`` ({name: path}) loaded with :func:`load`.
+
+    Args:
+        allow_system_mismatch: load files recorded for another system (with a warning).
+        redesign: design every SOC-LQR policy's gain anew for ``cost`` (a sweep over
+            ``cost.uncertainty_weight``), instead of its gain file's.
+    """
+    unknown = [p for p in names if p not in nodes]
+    if unknown:
+        raise ConfigError(f"eval.policies: unknown policy {unknown[0]!r}; configured: "
+                          f"{', '.join(nodes)} (conf/policy/; add one with "
+                          f"+policy@policy.NAME=NAME), lifted models go in eval.model / eval.models")
+    out = {name: build(nodes[name], system=system, filter=filter, cost=cost, name=name)
+           for name in names}
+    for name, path in model_paths.items():
+        if name in out:
+            raise ConfigError(f"eval.models: name {name!r} is already a built-in policy")
+        policy = load(path)
+        if policy.state_dim != system.state_dim:
+            raise ConfigError(
+                f"eval.models.{name}: {path} was made for state dimension {policy.state_dim}, "
+                f"system '{system.name}' has {system.state_dim}")
+        systems.check_recorded(policy.record.system, system, f"eval.models.{name}: {path}",
+                               allow=allow_system_mismatch)
+        if redesign and isinstance(policy, SOCLQR):
+            policy = policy.redesigned(cost)
+        out[name] = policy
+    return out

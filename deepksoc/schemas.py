@@ -1,10 +1,14 @@
-"""Structured-config schemas: the type of every key, so that a mistyped or ill-typed override
-fails at composition with the key's name. They hold no defaults (every field is ``MISSING``):
-the YAML files in ``conf/`` are the one home of each value.
+"""Structured-config schemas: the type of every key of the entry points' own nodes, so that a
+mistyped or ill-typed override fails at composition with the key's name. They hold no defaults
+(every field is ``MISSING``): the YAML files in ``conf/`` are the one home of each value.
 
 Choice fields are Enums (OmegaConf checks them by name). Groups whose content is an object
-built by ``_target_`` with open-ended keys (system, input signals, trainer, logger, callbacks)
-are typed ``Any``: their keys are checked by the class they build.
+built by ``_target_`` whose class checks its own keys (system, filter, cost, policies, input
+signals, trainer, logger, callbacks) are typed ``Any``: a key is written in the class's
+signature and given its value in YAML, not restated here.
+
+:func:`register` puts them in Hydra's config store; the two composers call it (the command
+lines' ``@hydra.main``, through :mod:`deepksoc.cli._entry`, and :func:`deepksoc.pipeline.compose`).
 """
 
 from __future__ import annotations
@@ -15,12 +19,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from deepksoc.costs import Weighting
-from deepksoc.evaluate.monte_carlo import Posterior
-from deepksoc.models.deep import Activation
-from deepksoc.mpc import Start, Terminal
-from deepksoc.search.policy import PolicyClass
-from deepksoc.simulate.noise import InitialState
+from deepksoc.options import Activation, InitialState, PolicyClass, Posterior
 
 
 def _node(cls):
@@ -69,19 +68,15 @@ class FitSchema:
 
 
 @dataclass
-class DesignCostSchema:
-    name: str = MISSING
-    weighting: Weighting = MISSING
-    Q: Any = MISSING
-    R: Any = MISSING
-    uncertainty_weight: float = MISSING
+class DesignOptions:
     discount: float | None = MISSING
 
 
 @dataclass
 class DesignSchema:
     system: Any = MISSING
-    design: DesignCostSchema = _node(DesignCostSchema)
+    cost: Any = MISSING  # conf/cost/*.yaml, built by _target_ (deepksoc.costs.Cost)
+    design: DesignOptions = _node(DesignOptions)
     model_path: str = MISSING
     out: str | None = MISSING
     allow_system_mismatch: bool = MISSING
@@ -94,12 +89,10 @@ class EvalSchema:
     seed: int = MISSING
     truncation: float | None = MISSING
     x0: InitialState = MISSING
-    Q: Any = MISSING
-    R: Any = MISSING
     policies: list[str] = MISSING
     model: str | None = MISSING
     models: dict[str, str] = MISSING
-    uncertainty_weight: float | None = MISSING
+    redesign: bool = MISSING
     progress: bool | None = MISSING
     allow_filter_mismatch: bool = MISSING
     posterior: Posterior = MISSING
@@ -107,29 +100,12 @@ class EvalSchema:
 
 
 @dataclass
-class MPCSchema:
-    _target_: str = MISSING
-    horizon: int = MISSING
-    iterations: int = MISSING
-    optimizer: Any = MISSING
-    uncertainty_weight: float = MISSING
-    terminal: Terminal = MISSING
-    model: str | None = MISSING
-    terminal_steps: int = MISSING
-    starts: list[Start] = MISSING
-    random_starts: int = MISSING
-    random_scale: float = MISSING
-    u_min: float | None = MISSING
-    u_max: float | None = MISSING
-    seed: int = MISSING
-
-
-@dataclass
 class EvaluateSchema:
     system: Any = MISSING
     filter: Any = MISSING
+    cost: Any = MISSING
     eval: EvalSchema = _node(EvalSchema)
-    mpc: MPCSchema = _node(MPCSchema)
+    policy: Any = MISSING  # {name: conf/policy/<name>.yaml node}, built by _target_
     out_dir: str | None = MISSING
     compile: Any = MISSING
     allow_system_mismatch: bool = MISSING
@@ -184,7 +160,8 @@ class TrainSchema:
     trainer: Any = MISSING  # lightning.Trainer's arguments, passed unchanged
     logger: Any = MISSING
     callbacks: Any = MISSING
-    design: DesignCostSchema = _node(DesignCostSchema)
+    cost: Any = MISSING
+    design: DesignOptions = _node(DesignOptions)
     train: TrainOptions = _node(TrainOptions)
     allow_system_mismatch: bool = MISSING
 
@@ -211,8 +188,6 @@ class SearchOptions:
     seed: int = MISSING
     x0: InitialState = MISSING
     truncation: float | None = MISSING
-    Q: Any = MISSING
-    R: Any = MISSING
     cost_cap: float = MISSING
     resume: str | None = MISSING
 
@@ -221,7 +196,8 @@ class SearchOptions:
 class SearchSchema:
     system: Any = MISSING
     filter: Any = MISSING
-    policy: PolicySearchSchema = _node(PolicySearchSchema)
+    cost: Any = MISSING
+    search_policy: PolicySearchSchema = _node(PolicySearchSchema)
     trainer: Any = MISSING
     logger: Any = MISSING
     callbacks: Any = MISSING
@@ -235,7 +211,7 @@ class DemoOptions:
     horizon: int = MISSING
     out_dir: str = MISSING
     data_dir: str = MISSING
-    weighting: Weighting = MISSING
+    cost: str = MISSING
     deep_epochs: int = MISSING
     filters: list[str] = MISSING
 
@@ -251,6 +227,7 @@ SCHEMAS = {"simulate_schema": SimulateSchema, "fit_schema": FitSchema,
 
 
 def register() -> None:
+    """Store every schema in Hydra's config store (idempotent)."""
     cs = ConfigStore.instance()
     for name, node in SCHEMAS.items():
         cs.store(name=name, node=node)

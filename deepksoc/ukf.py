@@ -35,7 +35,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, ekf
+from deepksoc import _linalg, checks, ekf
 from deepksoc._linalg import symmetrise
 from deepksoc.errors import ConfigError
 from deepksoc.systems.base import System
@@ -53,8 +53,7 @@ class Weights(NamedTuple):
 def weights(n: int, alpha: float, beta: float, kappa: float) -> Weights:
     """The scaled sigma-point weights (module docstring); ConfigError naming a bad parameter."""
     for name, value in (("alpha", alpha), ("beta", beta), ("kappa", kappa)):
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            raise ConfigError(f"ukf: {name} must be a finite number, got {value!r}")
+        checks.finite_number(f"ukf: {name}", value)
     if not alpha > 0:
         raise ConfigError(f"ukf: alpha must be > 0 (the spread of the sigma points), got {alpha}")
     lam = alpha**2 * (n + kappa) - n
@@ -109,10 +108,10 @@ def _noise_cov(system: System, points: Tensor, u: Tensor, w: Weights) -> Tensor:
     return torch.einsum("p,bpq->bq", points.new_tensor(w.wm), per_point).reshape(-1, p, p)
 
 
-def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
-                   w: Weights) -> ekf.StepOutput:
-    """One unchecked UKF step on batch-first tensors (module docstring)."""
-    W = system.process_cov.to(mean)
+def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
+           w: Weights) -> tuple[Tensor, Tensor]:
+    """The UKF's measurement update on batch-first tensors, unchecked: (x_{k|k}, Σ_{k|k})
+    (module docstring; y None: the certainty-equivalence update, x_{k|k} = x_{k|k-1})."""
     points = sigma_points(mean, cov, w.spread)
     y_pts = _through(system.h, points, u)
     y_hat, dy = _moments(y_pts, w)
@@ -123,12 +122,23 @@ def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tens
     gain = torch.cholesky_solve(C.transpose(-1, -2), low).transpose(-1, -2)  # C S⁻¹ (B, n, p)
     gain = torch.where((info != 0)[:, None, None], torch.full_like(gain, float("nan")), gain)
     mean_filt = mean if y is None else mean + torch.einsum("bij,bj->bi", gain, y - y_hat)
-    cov_filt = symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
+    return mean_filt, symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
+
+
+def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,
+            w: Weights) -> tuple[Tensor, Tensor]:
+    """The UKF's time update on batch-first tensors, unchecked: (x_{k+1|k}, Σ_{k+1|k})."""
     points = sigma_points(mean_filt, cov_filt, w.spread)
     x_pts = _through(system.f, points, u)
     mean_next, dx = _moments(x_pts, w)
-    cov_next = symmetrise(_weighted_outer(w.wc, dx, dx) + W)
-    return ekf.StepOutput(mean_filt, mean_next, cov_next)
+    return mean_next, symmetrise(_weighted_outer(w.wc, dx, dx) + system.process_cov.to(mean_filt))
+
+
+def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
+                   w: Weights) -> ekf.StepOutput:
+    """One unchecked UKF step on batch-first tensors: :func:`update`, then :func:`predict`."""
+    mean_filt, cov_filt = update(system, mean, cov, u, y, w)
+    return ekf.StepOutput(mean_filt, *predict(system, mean_filt, cov_filt, u, w))
 
 
 def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):

@@ -13,24 +13,26 @@ import time
 
 import torch
 
-from deepksoc import config, data, design, evaluate, policies, simulate, systems
+from deepksoc import config, data, evaluate, filters, policies, simulate, systems
+from deepksoc.pipeline import compose, steps
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=1000)
-    ap.add_argument("--horizon", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, default=1000, help="seeds (1000)")
+    ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
     args = ap.parse_args()
-    system = systems.make("paper")
-    r = data.generate(system, config.compose("simulate", ["data=paper"]).data)
+    system, ekf = systems.make("paper"), filters.EKF()
+    r = data.generate(system, compose("simulate", ["data=paper"]).data, filter=ekf)
     model = config.build("model/dmd")(r.eta, r.u)
-    e = config.compose("evaluate").eval
-    settings = dict(evaluate.run_settings(e), seed=int(e.seed), filter="ekf")
-    K = design.ce_gain(system, settings["Q"], settings["R"]).K
-    pols = {"ce_lqr": policies.CELQR(K, settings["Q"], settings["R"]),
-            "soc_lqr": policies.soc_lqr(model, config.container(
-                config.compose("design", ["model_path=unused"]).design)),
-            "full_information": policies.FullInformationLQR(K, settings["Q"], settings["R"])}
+    cfg = compose("evaluate")
+    e, cost = cfg.eval, steps.build_cost(cfg.cost)
+    settings = dict(evaluate.run_settings(e), seed=int(e.seed), filter=ekf, cost=cost)
+    pols = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
+                                        system=system, filter=ekf, cost=cost,
+                                        allow_system_mismatch=False, redesign=False)
+    pols = {"ce_lqr": pols["ce_lqr"], "soc_lqr": policies.soc_lqr(model, cost),
+            "full_information": pols["full_information"]}
     evaluate.evaluate(system, pols, n_seeds=4, horizon=5, **settings)  # warm-up (compilation)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}\n")
     print("| what | seeds x steps | seconds | seed-steps/s |")
@@ -45,8 +47,7 @@ def main() -> None:
     for name, policy in pols.items():
         start = time.perf_counter()
         run = simulate.closed_loop(system, policy, noise)
-        evaluate.run_metrics(system, run, torch.eye(3, dtype=torch.float64),
-                             torch.eye(1, dtype=torch.float64), policy.objective)
+        evaluate.run_metrics(system, run, cost, policy.objective)
         dt = time.perf_counter() - start
         total += dt
         print(f"| closed loop + metrics: {name} | {args.seeds} x {args.horizon} | {dt:.2f} | "

@@ -20,9 +20,9 @@ import time
 from pathlib import Path
 
 from deepksoc import data as datasets
-from deepksoc import design, evaluate, filters, policies, systems
-from deepksoc.config import compose, container, plain
+from deepksoc import evaluate, filters, policies, systems
 from deepksoc.models.prediction import rms_error
+from deepksoc.pipeline import compose, steps
 
 WEIGHTS = evaluate.tuning.WEIGHTS
 VALIDATION_SEED = evaluate.tuning.VALIDATION_SEED
@@ -44,40 +44,42 @@ def lifted_models(system, filt, demo_dir: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
-    ap.add_argument("--seeds", type=int, default=200)
-    ap.add_argument("--horizon", type=int, default=1000)
-    ap.add_argument("--val-seeds", type=int, default=50)
-    ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS))
+    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
+    ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
+    ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
+    ap.add_argument("--val-seeds", type=int, default=50, help="validation seeds of the w tuning (50)")
+    ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS),
+                    help="the uncertainty weights w tried (0.25 0.5 1 2 4)")
     ap.add_argument("--particles", type=int, default=None,
                     help="particles of the posterior yardstick (default: eval.particles)")
-    ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"))
+    ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"),
+                    help="where make demo wrote its models (outputs/demo)")
     args = ap.parse_args()
     cfg = compose("evaluate")
-    e, system = cfg.eval, systems.from_config(cfg.system)
+    e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
     settings = {**evaluate.run_settings(e), "posterior": "pf"}
     if args.particles is not None:
         settings["particles"] = args.particles
-    design_cfg = container(compose("design", ["model_path=unused"]).design)
-    K = design.ce_gain(system, plain(e.Q), plain(e.R)).K
     evaluations, chosen = {}, {}
     for name in args.filters:
         filt = filters.resolve(name, system)
-        lifted = lifted_models(system, filt, args.demo_dir)
-        pols = {"ce_lqr": policies.CELQR(K, plain(e.Q), plain(e.R))}
-        for kind, policy in lifted.items():
-            w, medians = evaluate.tune_weight(system, filt, policy.model, design_cfg, e,
+        yardsticks = policies.evaluation_policies(
+            cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
+            allow_system_mismatch=False, redesign=False)
+        pols = {"ce_lqr": yardsticks["ce_lqr"]}
+        for kind, policy in lifted_models(system, filt, args.demo_dir).items():
+            w, medians = evaluate.tune_weight(system, filt, policy.model, cost, evaluate.run_settings(e),
                                               n_seeds=args.val_seeds, horizon=args.horizon,
                                               grid=args.weights)
             chosen[(name, kind)] = (w, medians)
             pols[f"soc_lqr_{kind}"] = policies.soc_lqr(policy.model,
-                                                       {**design_cfg, "uncertainty_weight": w})
-        pols["full_information"] = policies.FullInformationLQR(K, plain(e.Q), plain(e.R))
+                                                       cost.replace(uncertainty_weight=w))
+        pols["full_information"] = yardsticks["full_information"]
         start = time.perf_counter()
         evaluations[name] = evaluate.evaluate(system, pols, n_seeds=args.seeds,
                                               horizon=args.horizon, seed=int(e.seed),
-                                              filter=filt, **settings)
-        print(f"{filters.describe(filt)}: evaluated in {time.perf_counter() - start:.0f} s",
+                                              filter=filt, cost=cost, **settings)
+        print(f"{filt.describe()}: evaluated in {time.perf_counter() - start:.0f} s",
               flush=True)
     print(f"\n## Uncertainty weight w, tuned on validation seeds {VALIDATION_SEED}.. "
           f"({args.val_seeds} seeds x {args.horizon} steps): median realised cost\n")

@@ -22,11 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _catalogue():
-    """tests/bad_inputs.py, loaded from its file (the tests' module, not an importable package)."""
-    spec = importlib.util.spec_from_file_location("bad_inputs", ROOT / "tests" / "bad_inputs.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["bad_inputs"] = module  # dataclasses resolve their module by name
-    spec.loader.exec_module(module)
+    """tests/bad_inputs.py (and tests/artefacts.py, which it reads), loaded from their files:
+    the tests' modules, not an importable package."""
+    for name in ("artefacts", "bad_inputs"):
+        spec = importlib.util.spec_from_file_location(name, ROOT / "tests" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # dataclasses resolve their module by name
+        spec.loader.exec_module(module)
     return module
 
 HEADER = """# Bad inputs and the errors they raise
@@ -63,7 +65,7 @@ def _cell(text: str, root: str, limit: int = 360) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "errors.md"))
+    ap.add_argument("--out", default=str(ROOT / "docs" / "errors.md"), help="(docs/errors.md)")
     args = ap.parse_args()
     catalogue = _catalogue()
     CASES, Workspace, message_of = catalogue.CASES, catalogue.Workspace, catalogue.message_of

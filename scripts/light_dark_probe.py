@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import torch
 
-from deepksoc import design, evaluate, policies, systems
-from deepksoc.config import compose, plain
+from deepksoc import design, evaluate, filters, policies, systems
+from deepksoc.pipeline import compose, steps
 
 THRESHOLDS = (0.5, 1.0, 2.0, 4.0)
 
@@ -35,13 +35,13 @@ def main() -> None:
     overrides = {k: float(v) for k, v in (a.split("=", 1) for a in sys.argv[1:])}
     system = systems.make("light_dark", **overrides)
     cfg = compose("evaluate", ["system=light_dark", "eval=light_dark"])
-    e = cfg.eval
-    K = design.ce_gain(system, plain(e.Q), plain(e.R)).K
-    pols = {"ce_lqr": policies.CELQR(K, plain(e.Q), plain(e.R)),
+    e, cost = cfg.eval, steps.build_cost(cfg.cost)
+    K = design.ce_gain(system, cost).K
+    pols = {"ce_lqr": policies.CELQR(K, cost),
             **{f"probe (tr Σ > {t:g})": probing(system, K, t) for t in THRESHOLDS}}
     ev = evaluate.evaluate(system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon),
-                           seed=int(e.seed), filter="ekf", **{**evaluate.run_settings(e),
-                                                               "posterior": "none"})
+                           seed=int(e.seed), filter=filters.EKF(), cost=cost,
+                           **{**evaluate.run_settings(e), "posterior": "none"})
     print(f"light_dark {overrides or ''}: {e.n_seeds} seeds x {e.horizon} steps, eKF\n")
     print("| policy | realised cost, median [95%] | mean | frac_observable (mean) |\n|---|---|---:|---:|")
     for p in pols:

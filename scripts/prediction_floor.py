@@ -22,14 +22,16 @@ H = 50
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--ckpt", nargs="+", required=True)
-    ap.add_argument("--fit-traj", type=int, default=20_000)
-    ap.add_argument("--heldout", type=int, default=2000)
-    ap.add_argument("--ridge", type=float, default=1e-6)
+    ap.add_argument("--data", required=True, help="the deep models' training dataset")
+    ap.add_argument("--ckpt", nargs="+", required=True, help="deep checkpoints")
+    ap.add_argument("--fit-traj", type=int, default=20_000,
+                    help="trajectories the floor is fitted on (20000)")
+    ap.add_argument("--heldout", type=int, default=2000, help="held-out trajectories (2000)")
+    ap.add_argument("--ridge", type=float, default=1e-6, help="the floor's ridge (1e-6)")
     args = ap.parse_args()
-    system = systems.make("paper")
     ds = datasets.load(args.data)
+    system = systems.make(ds.meta["system"]["name"])
+    systems.check_recorded(ds.meta["system"], system, f"dataset {args.data}", allow=False)
     dmd = config.build("model/dmd")(ds.eta, ds.u)
     deeps = [models.load_deep(c) for c in args.ckpt]
     mean, std = deeps[0].eta_mean, deeps[0].eta_std

@@ -20,29 +20,29 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import config, design, evaluate, policies, systems
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import compose, plain
+from deepksoc import config, evaluate, filters, policies, systems
 from deepksoc.errors import DesignError
+from deepksoc.pipeline import compose, steps
 
 METRICS = ["realised_cost", "reference_cost", "estimation_error_per_entry", "frac_observable"]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--draws", type=int, default=10)
-    ap.add_argument("--seeds", type=int, default=200)
-    ap.add_argument("--horizon", type=int, default=1000)
-    ap.add_argument("--eval-seed", type=int, default=None, help="default: eval.seed")
+    ap.add_argument("--draws", type=int, default=10, help="training draws (10)")
+    ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
+    ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
+    ap.add_argument("--eval-seed", type=int, default=None, help="first evaluation seed (eval.seed)")
     args = ap.parse_args()
     system = systems.make("paper")
-    e = compose("evaluate").eval
-    Q, R = plain(e.Q), plain(e.R)
-    K = design.ce_gain(system, Q, R).K
-    ce, full = policies.CELQR(K, Q, R), policies.FullInformationLQR(K, Q, R)
+    cfg = compose("evaluate")
+    e, cost = cfg.eval, steps.build_cost(cfg.cost)
+    yardsticks = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
+                                              system=system, filter=filters.EKF(), cost=cost,
+                                              allow_system_mismatch=False, redesign=False)
+    ce, full = yardsticks["ce_lqr"], yardsticks["full_information"]
     seed = int(e.seed) if args.eval_seed is None else args.eval_seed
-    costs = {w: config.container(compose("design", [f"design={w}", "model_path=unused"]).design)
-             for w in ("reference", "paper")}
+    costs = {w: config.build(f"cost/{w}") for w in ("reference", "paper")}
     per_draw: dict[str, list[dict]] = {}
     working = {"reference": 0, "paper": 0}
     tmp = Path(tempfile.mkdtemp(prefix="deepksoc-repro-"))
@@ -51,8 +51,8 @@ def main() -> None:
     print("| draw | policy | " + " | ".join(METRICS) + " | diverged |")
     print("|---" * (len(METRICS) + 3) + "|")
     for d in range(args.draws):
-        cfg = compose("simulate", ["data=paper", f"data.seed={d}", f"out={tmp / f'd{d}.npz'}"])
-        _, ds = simulate_cli.generate(cfg)
+        _, ds = steps.simulate(compose("simulate", ["data=paper", f"data.seed={d}",
+                                                    f"out={tmp / f'd{d}.npz'}"]))
         model = config.build("model/dmd")(ds.eta, ds.u)
         pols = {"ce_lqr": ce, "full_information": full}
         for weighting, cost in costs.items():
@@ -61,7 +61,7 @@ def main() -> None:
             except DesignError as exc:
                 print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
         ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
-                               filter=ds.filter, **evaluate.run_settings(e))
+                               filter=ds.filter, cost=cost, **evaluate.run_settings(e))
         for name in pols:
             row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
             row["diverged"] = len(ev.diverged[name])

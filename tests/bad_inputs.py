@@ -8,8 +8,6 @@ a test keeps in step with this list.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,15 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from artefacts import TINY_EVAL, TINY_SEARCH, TINY_TRAIN, Artefacts, run_cli
 
-from deepksoc import data, design, ekf, info_state, models, policies, simulate, systems, ukf
-from deepksoc.cli import design as design_cli
-from deepksoc.cli import evaluate as evaluate_cli
-from deepksoc.cli import fit as fit_cli
-from deepksoc.cli import search as search_cli
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.cli import train as train_cli
-from deepksoc.config import compose
+from deepksoc import costs, data, design, ekf, filters, info_state, models, policies, simulate, systems, ukf
+from deepksoc.cli import demo as demo_cli
 from deepksoc.errors import (
     ConfigError,
     CovarianceError,
@@ -42,12 +35,13 @@ from deepksoc.errors import (
     UnknownNameError,
     UnstabilisableError,
 )
+from deepksoc.pipeline import compose, steps, training
 
 F64 = torch.float64
 
 
 class CLIExit(Exception):
-    """A command-line run that exited non-zero; the message is the end of its stderr."""
+    """A command-line run that exited non-zero; the message is the start of its stderr."""
 
 
 @dataclass(frozen=True)
@@ -59,58 +53,13 @@ class Case:
     call: Callable      # call(ws) -> raises
 
 
-class Workspace:
+class Workspace(Artefacts):
     """Files the cases break or feed in, built on first use in ``root``."""
 
     def __init__(self, root: Path):
-        self.root = Path(root)
+        super().__init__(root)
         self.paper = systems.make("paper")
         self.linear = systems.make("linear")
-
-    def path(self, name: str) -> Path:
-        return self.root / name
-
-    def _small_dataset(self, name: str, *overrides: str) -> Path:
-        path = self.path(name)
-        simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=20", "data.horizon=12",
-                                                   "compile=false", f"out={path}", *overrides]))
-        return path
-
-    @cached_property
-    def dataset(self) -> Path:
-        return self._small_dataset("paper.npz")
-
-    @cached_property
-    def ukf_dataset(self) -> Path:
-        return self._small_dataset("paper-ukf.npz", "filter=ukf")
-
-    @cached_property
-    def ukf_dmd(self) -> Path:
-        return self._model_with_gain(self.ukf_dataset, "ukf-dmd.pt", "paper")
-
-    @cached_property
-    def searched(self) -> Path:
-        """best.ckpt of a tiny policy search with the eKF."""
-        run = self.path("searched")
-        return search_cli.search_run(compose("search", SEARCH_SHORT), run_dir=run)["best"]
-
-    @cached_property
-    def linear_dataset(self) -> Path:
-        return self._small_dataset("linear.npz", "system=linear")
-
-    def _model_with_gain(self, dataset: Path, name: str, system: str) -> Path:
-        path, _ = fit_cli.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}",
-                                              f"system={system}"]))
-        design_cli.design(compose("design", [f"model_path={path}", f"system={system}"]))
-        return path
-
-    @cached_property
-    def dmd(self) -> Path:
-        return self._model_with_gain(self.dataset, "dmd.pt", "paper")
-
-    @cached_property
-    def linear_dmd(self) -> Path:
-        return self._model_with_gain(self.linear_dataset, "linear-dmd.pt", "linear")
 
     @cached_property
     def checkpoint(self) -> Path:
@@ -136,15 +85,13 @@ class Workspace:
             np.savez(fh, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
         return out
 
-    def cli(self, module: str, *overrides: str) -> None:
-        done = subprocess.run([sys.executable, "-m", module, *overrides,
-                               f"hydra.run.dir={self.path('hydra')}"],
-                              capture_output=True, text=True, timeout=300)
-        if done.returncode != 0:
+    def cli(self, step: str, *overrides: str) -> None:
+        code, _, err = run_cli(step, *overrides, run_dir=self.path("hydra"))
+        if code != 0:
             # a typed error or a refused configuration: one block, no traceback, status 2
-            assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
-            lines = [ln.strip() for ln in done.stderr.splitlines() if ln.strip()]
-            raise CLIExit(f"exit {done.returncode}: {' '.join(lines[:3])}")
+            assert code == 2 and "Traceback" not in err, err[-2000:]
+            lines = [ln.strip() for ln in err.splitlines() if ln.strip()]
+            raise CLIExit(f"exit {code}: {' '.join(lines[:3])}")
 
 
 # --- helpers building inputs ------------------------------------------------------------
@@ -251,29 +198,22 @@ def _undetectable_dmd(ws) -> Path:
 
 
 def _train(ws, *overrides):
-    cfg = compose("train", [f"train.data_path={ws.dataset}", "trainer=debug", "model.horizon=3",
-                            "model.latent_dim=2", "model.width=4", *overrides])
-    train_cli.train(cfg, run_dir=ws.path("train"))
+    cfg = compose("train", [f"train.data_path={ws.dataset}", "trainer=debug", *TINY_TRAIN,
+                            *overrides])
+    training.train(cfg, ws.path("train"), replace=True)
 
 
 def _evaluate(ws, *overrides):
-    cfg = compose("evaluate", ["eval.n_seeds=2", "eval.horizon=5", "eval.progress=false",
-                               "compile=false", *overrides])
-    evaluate_cli.run(cfg, out_dir=ws.path("eval"))
-
-
-SEARCH_SHORT = ["search.n_seeds=8", "search.window=3", "search.burn_in=0", "search.episode=6",
-                "search.steps_per_epoch=1", "search.val_seeds=2", "search.val_horizon=5",
-                "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
+    steps.evaluate(compose("evaluate", [*TINY_EVAL, *overrides]), ws.path("eval"), replace=True)
 
 
 def _search(ws, *overrides):
-    search_cli.search_run(compose("search", [*SEARCH_SHORT, *overrides]), run_dir=ws.path("search"))
+    training.search(compose("search", [*TINY_SEARCH, *overrides]), ws.path("search"), replace=True)
 
 
 def _simulate(ws, *overrides):
-    simulate_cli.generate(compose("simulate", ["data.n_traj=2", "data.horizon=3", "compile=false",
-                                               f"out={ws.path('sim.npz')}", *overrides]))
+    steps.simulate(compose("simulate", ["data.n_traj=2", "data.horizon=3", "compile=false",
+                                        f"out={ws.path('sim.npz')}", *overrides]))
 
 
 class _Evil:
@@ -366,7 +306,7 @@ def _linear_checkpoint(ws) -> Path:
         module.model.A_z.copy_(0.5 * torch.eye(module.model.A_z.shape[0], dtype=F64))
         module.model.B_z.fill_(1.0)
     path = _save_checkpoint(module, ws.path("linear-deep.ckpt"))
-    design_cli.design(compose("design", [f"model_path={path}", "system=linear"]))
+    steps.design_gain(compose("design", [f"model_path={path}", "system=linear"]))
     return path
 
 
@@ -461,17 +401,17 @@ CASES: list[Case] = [
          lambda ws: _simulate(ws, "system.procss_var=1")),
     Case("simulate", "compile mode not true/false/auto", ConfigError, r"compile",
          lambda ws: _simulate(ws, "compile=sometimes")),
-    Case("simulate", "closed-loop recipe without its policy", ConfigError, r"not set: data.recipe.policy",
+    Case("simulate", "closed-loop recipe without its policy", ConfigError, r"not set: data.recipe.policy.path",
          lambda ws: _simulate(ws, "data=closed_loop")),
     Case("simulate", "closed-loop recipe: n_traj not a multiple of starts", ConfigError,
          r"multiple of data.recipe.starts",
-         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", "data.n_traj=5",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", "data.n_traj=5",
                               "data.recipe.first=1", "data.recipe.every=1", "data.recipe.starts=2")),
     Case("simulate", "closed-loop recipe: policy file missing", ModelFileError, r"no such model file",
-         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.path('none.pt')}",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.path('none.pt')}",
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("python -m deepksoc.simulate", "mistyped key on the command line", CLIExit, r"n_trj",
-         lambda ws: ws.cli("deepksoc.simulate", "data.n_trj=3")),
+         lambda ws: ws.cli("simulate", "data.n_trj=3")),
     # deepksoc.data.load ---------------------------------------------------------------
     Case("data.load", "no such file", DatasetError, r"no such dataset file", lambda ws: data.load(ws.path("none.npz"))),
     Case("data.load", "not a zip/npz at all", DatasetError, r"unreadable or truncated",
@@ -517,33 +457,38 @@ CASES: list[Case] = [
                      policies.load(ws.path("tg.pt")))),
     # design (entry point) -------------------------------------------------------------
     Case("design", "model_path not given", ConfigError, r"required value\(s\) not set: model_path",
-         lambda ws: design_cli.design(compose("design", []))),
+         lambda ws: steps.design_gain(compose("design", []))),
     Case("design", "model file missing", ModelFileError, r"no such model file",
-         lambda ws: design_cli.design(compose("design", [f"model_path={ws.path('none.pt')}"]))),
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.path('none.pt')}"]))),
     Case("design", "unstabilisable lifted model", UnstabilisableError, r"not stabilisable.*1\.5",
-         lambda ws: design_cli.design(compose("design", [f"model_path={_unstabilisable_dmd(ws)}"]))),
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_unstabilisable_dmd(ws)}"]))),
     Case("design", "undetectable lifted model (an unstable mode the cost never sees)", UndetectableError,
          r"not detectable: the mode λ = 1\.5",
-         lambda ws: design_cli.design(compose("design", [f"model_path={_undetectable_dmd(ws)}"]))),
-    Case("design", "unknown weighting", ConfigError, r"design/nosuch|nosuch",
-         lambda ws: compose("design", ["design=nosuch"])),
-    Case("design", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*design.weighting",
-         lambda ws: compose("design", [f"model_path={ws.dmd}", "design.weighting=papr"])),
-    Case("design", "R not positive definite", CovarianceError, r"design.R: must be positive definite",
-         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", "design.R=[[0.0]]"]))),
-    Case("design", "Q of the wrong size", ShapeError, r"design.Q: expected shape \(3, 3\), got \(2, 2\)",
-         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", "design.Q=[[1,0],[0,1]]"]))),
-    Case("design", "negative uncertainty weight", CovarianceError, r"uncertainty_weight",
-         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}",
-                                                         "design.uncertainty_weight=-1"]))),
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_undetectable_dmd(ws)}"]))),
+    Case("design", "unknown cost", ConfigError, r"cost/nosuch",
+         lambda ws: compose("design", ["cost=nosuch"])),
+    Case("design", "weighting not paper or reference", ConfigError,
+         r"cost.weighting must be one of \['paper', 'reference'\], got 'papr'",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "cost.weighting=papr"]))),
+    Case("design", "R not positive definite", CovarianceError, r"cost.R: must be positive definite",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "cost.R=[[0.0]]"]))),
+    Case("design", "Q of the wrong size", ShapeError, r"cost.Q: expected shape \(3, 3\), got \(2, 2\)",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "cost.Q=[[1,0],[0,1]]"]))),
+    Case("design", "negative uncertainty weight", ConfigError, r"cost.uncertainty_weight must be a finite number >= 0",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}",
+                                                         "cost.uncertainty_weight=-1"]))),
+    Case("design", "discount outside (0, 1]", ConfigError, r"discount must be in \(0, 1\]",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "design.discount=2"]))),
+    Case("design", "a key the cost does not take", ConfigError, r"cost: cannot build deepksoc.costs.Cost.*terminal",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "+cost.terminal=1"]))),
     # fit (DMD entry point) ------------------------------------------------------------
-    Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: fit_cli.fit(compose("fit", []))),
+    Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: steps.fit(compose("fit", []))),
     Case("fit", "unknown observable", ConfigError, r"model.observables: unknown \['cube'\]",
-         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model.observables=[cube]"]))),
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", "model.observables=[cube]"]))),
     Case("fit", "deep model group given to the DMD fit", ConfigError, r"(?s)model/deep.*not in 'DMDSchema'",
-         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model=deep"]))),
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", "model=deep"]))),
     Case("fit", "dataset missing", DatasetError, r"no such dataset file",
-         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.path('none.npz')}"]))),
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.path('none.npz')}"]))),
     # train (entry point) --------------------------------------------------------------
     Case("train", "DMD model group given to the trainer", ConfigError, r"(?s)model/dmd.*not in 'DeepSchema'",
          lambda ws: _train(ws, "model=dmd")),
@@ -573,7 +518,7 @@ CASES: list[Case] = [
     Case("train", "resume from a checkpoint of other settings", ModelFileError, r"latent_dim: checkpoint 2 vs",
          lambda ws: _train(ws, f"train.resume={ws.checkpoint}", "model.latent_dim=3")),
     Case("python -m deepksoc.train", "mistyped key on the command line", CLIExit, r"latnt_dim",
-         lambda ws: ws.cli("deepksoc.train", "model.latnt_dim=4")),
+         lambda ws: ws.cli("train", "model.latnt_dim=4")),
     # evaluate (entry point) -----------------------------------------------------------
     Case("evaluate", "unknown policy", ConfigError, r"eval.policies: unknown policy 'greedy'",
          lambda ws: _evaluate(ws, "eval.policies=[greedy]")),
@@ -581,10 +526,15 @@ CASES: list[Case] = [
     Case("evaluate", "zero horizon", ConfigError, r"horizon", lambda ws: _evaluate(ws, "eval.horizon=0")),
     Case("evaluate", "unknown initial-state rule", ConfigError, r"(?s)'random'.*eval.x0",
          lambda ws: _evaluate(ws, "eval.x0=random")),
-    Case("evaluate", "Q not positive semi-definite", CovarianceError, r"eval.Q: must be positive semi-definite",
-         lambda ws: _evaluate(ws, "eval.Q=[[-1,0,0],[0,1,0],[0,0,1]]")),
-    Case("evaluate", "R not positive definite", CovarianceError, r"eval.R: must be positive definite",
-         lambda ws: _evaluate(ws, "eval.R=0")),
+    Case("evaluate", "Q not positive semi-definite", CovarianceError, r"cost.Q: must be positive semi-definite",
+         lambda ws: _evaluate(ws, "cost.Q=[[-1,0,0],[0,1,0],[0,0,1]]")),
+    Case("evaluate", "R not positive definite", CovarianceError, r"cost.R: must be positive definite",
+         lambda ws: _evaluate(ws, "cost.R=0")),
+    Case("evaluate", "Q of another state size", ShapeError, r"cost.Q: expected shape \(3, 3\), got \(2, 2\)",
+         lambda ws: _evaluate(ws, "cost.Q=[[1,0],[0,1]]")),
+    Case("evaluate", "a policy node that builds no Policy", ConfigError,
+         r"policy.odd: builtins.dict built a dict, not a deepksoc Policy",
+         lambda ws: _evaluate(ws, "+policy.odd._target_=builtins.dict", "eval.policies=[odd]")),
     Case("evaluate", "mistyped key", ConfigError, r"n_seed\b", lambda ws: _evaluate(ws, "eval.n_seed=3")),
     Case("evaluate", "model file missing", ModelFileError, r"no such model file",
          lambda ws: _evaluate(ws, f"eval.model={ws.path('none.pt')}")),
@@ -593,43 +543,44 @@ CASES: list[Case] = [
     Case("evaluate", "checkpoint of another system (dimension mismatch)", ConfigError, r"state dimension 2",
          lambda ws: _evaluate(ws, f"eval.model={_linear_checkpoint(ws)}")),
     Case("python -m deepksoc.evaluate", "model file missing on the command line", CLIExit, r"no such model file",
-         lambda ws: ws.cli("deepksoc.evaluate", f"eval.model={ws.path('none.pt')}")),
+         lambda ws: ws.cli("evaluate", f"eval.model={ws.path('none.pt')}")),
 ]
 
 
 def _mpc(ws, *overrides):
-    _evaluate(ws, "eval.policies=[mpc]", "mpc.horizon=2", "mpc.iterations=1", *overrides)
+    _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.horizon=2", "policy.mpc.iterations=1", *overrides)
 
 
 CASES += [
     # the belief-space MPC (eval.policies=[...,mpc], conf/policy/mpc) ------------------------
-    Case("evaluate: mpc", "zero horizon", ConfigError, r"mpc.horizon must be a positive integer",
-         lambda ws: _mpc(ws, "mpc.horizon=0")),
-    Case("evaluate: mpc", "negative iterations", ConfigError, r"mpc.iterations must be a non-negative",
-         lambda ws: _mpc(ws, "mpc.iterations=-1")),
-    Case("evaluate: mpc", "unknown terminal cost", ConfigError, r"(?s)'tail'.*mpc.terminal",
-         lambda ws: _mpc(ws, "mpc.terminal=tail")),
-    Case("evaluate: mpc", "unknown start", ConfigError, r"(?s)'random'.*mpc.starts",
-         lambda ws: _mpc(ws, "mpc.starts=[warm,random]")),
-    Case("evaluate: mpc", "no start at all", ConfigError, r"mpc.starts: at least one",
-         lambda ws: _mpc(ws, "mpc.starts=[]")),
+    Case("evaluate: mpc", "zero horizon", ConfigError, r"policy.mpc.horizon must be a positive integer",
+         lambda ws: _mpc(ws, "policy.mpc.horizon=0")),
+    Case("evaluate: mpc", "negative iterations", ConfigError, r"policy.mpc.iterations must be a non-negative",
+         lambda ws: _mpc(ws, "policy.mpc.iterations=-1")),
+    Case("evaluate: mpc", "unknown terminal cost", ConfigError, r"policy.mpc.terminal must be one of .*'tail'",
+         lambda ws: _mpc(ws, "policy.mpc.terminal=tail")),
+    Case("evaluate: mpc", "unknown start", ConfigError, r"policy.mpc.starts must be one of .*'random'",
+         lambda ws: _mpc(ws, "policy.mpc.starts=[warm,random]")),
+    Case("evaluate: mpc", "no start at all", ConfigError, r"policy.mpc.starts: at least one",
+         lambda ws: _mpc(ws, "policy.mpc.starts=[]")),
     Case("evaluate: mpc", "lifted terminal without a model", ConfigError,
-         r"mpc.terminal=lifted needs mpc.model", lambda ws: _mpc(ws, "mpc.terminal=lifted")),
+         r"policy.mpc.terminal=lifted needs policy.mpc.model", lambda ws: _mpc(ws, "policy.mpc.terminal=lifted")),
     Case("evaluate: mpc", "a model with another terminal", ConfigError,
-         r"mpc.model is only read with mpc.terminal=lifted",
-         lambda ws: _mpc(ws, f"mpc.model={ws.dmd}")),
+         r"policy.mpc.model is only read with policy.mpc.terminal=lifted",
+         lambda ws: _mpc(ws, f"policy.mpc.model={ws.dmd}")),
     Case("evaluate: mpc", "lifted terminal of another system's model", ConfigError,
-         r"mpc.model .*state dimension 2",
-         lambda ws: _mpc(ws, "mpc.terminal=lifted", f"mpc.model={ws.linear_dmd}")),
-    Case("evaluate: mpc", "bounds the wrong way round", ConfigError, r"mpc.u_min must be below mpc.u_max",
-         lambda ws: _mpc(ws, "mpc.u_min=1", "mpc.u_max=-1")),
-    Case("evaluate: mpc", "random starts without a scale", ConfigError, r"mpc.random_scale must be",
-         lambda ws: _mpc(ws, "mpc.random_starts=2", "mpc.random_scale=0")),
-    Case("evaluate: mpc", "negative uncertainty weight", ConfigError, r"mpc.uncertainty_weight",
-         lambda ws: _mpc(ws, "mpc.uncertainty_weight=-1")),
-    Case("evaluate: mpc", "mistyped key", ConfigError, r"horizn", lambda ws: _mpc(ws, "mpc.horizn=3")),
-    Case("evaluate: mpc", "an added key the MPC does not take", ConfigError, r"mpc: .*horizn",
-         lambda ws: _mpc(ws, "+mpc.horizn=3")),
+         r"policy.mpc.model .*state dimension 2",
+         lambda ws: _mpc(ws, "policy.mpc.terminal=lifted", f"policy.mpc.model={ws.linear_dmd}")),
+    Case("evaluate: mpc", "bounds the wrong way round", ConfigError,
+         r"policy.mpc.u_min must be below policy.mpc.u_max",
+         lambda ws: _mpc(ws, "policy.mpc.u_min=1", "policy.mpc.u_max=-1")),
+    Case("evaluate: mpc", "random starts without a scale", ConfigError, r"policy.mpc.random_scale must be",
+         lambda ws: _mpc(ws, "policy.mpc.random_starts=2", "policy.mpc.random_scale=0")),
+    Case("evaluate: mpc", "negative uncertainty weight (the cost's)", ConfigError, r"cost.uncertainty_weight",
+         lambda ws: _mpc(ws, "cost.uncertainty_weight=-1")),
+    Case("evaluate: mpc", "mistyped key", ConfigError, r"horizn", lambda ws: _mpc(ws, "policy.mpc.horizn=3")),
+    Case("evaluate: mpc", "an added key the MPC does not take", ConfigError, r"policy.mpc: .*horizn",
+         lambda ws: _mpc(ws, "+policy.mpc.horizn=3")),
 ]
 
 
@@ -646,16 +597,16 @@ MISMATCH = r"made for system 'paper'.*differ in process_cov.*allow_system_mismat
 CASES += [
     # a file of another system with the same dimensions (issue: accepted silently before) -----
     Case("fit", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", OTHER_PLANT,
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", OTHER_PLANT,
                                                 f"out={ws.path('other-sys.pt')}"]))),
     Case("fit", "an existing model file fitted with other settings", ConfigError,
          r"holds a model fitted with .*overwrite=true",
-         lambda ws: fit_cli.fit(compose("fit", [f"data_path={ws.dataset}", "model.ridge=0.5",
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", "model.ridge=0.5",
                                                 f"out={ws.dmd}"]))),
     Case("train", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
          lambda ws: _train(ws, OTHER_PLANT)),
     Case("design", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: design_cli.design(compose("design", [f"model_path={ws.dmd}", OTHER_PLANT,
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", OTHER_PLANT,
                                                          f"out={ws.path('other.gain.pt')}"]))),
     Case("evaluate", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
          lambda ws: _evaluate(ws, f"eval.model={ws.dmd}", OTHER_PLANT)),
@@ -663,7 +614,7 @@ CASES += [
          r"a dataset, not a model.*python -m deepksoc.fit data_path=",
          lambda ws: _evaluate(ws, f"eval.model={ws.dataset}")),
     Case("simulate", "closed-loop recipe: policy model of another system", SystemMismatchError, MISMATCH,
-         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", OTHER_PLANT,
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", OTHER_PLANT,
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
          lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
@@ -691,11 +642,11 @@ CASES += [
          lambda ws: _evaluate(ws, f"eval.model={ws.ukf_dmd}")),
     Case("train", "dataset of another filter", FilterMismatchError,
          r"dataset .*paper-ukf.npz was made with the UKF.*configured filter is the eKF.*filter=ukf",
-         lambda ws: train_cli.train(compose("train", [f"train.data_path={ws.ukf_dataset}", "trainer=debug",
-                                                      "model.horizon=3"]), run_dir=ws.path("train"))),
+         lambda ws: training.train(compose("train", [f"train.data_path={ws.ukf_dataset}", "trainer=debug",
+                                                     "model.horizon=3"]), ws.path("train"), replace=True)),
     Case("simulate", "closed-loop recipe: policy model of another filter", FilterMismatchError,
          r"data.recipe.policy .* was made with the eKF.*configured filter is the UKF",
-         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy={ws.dmd}", "filter=ukf",
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", "filter=ukf",
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("evaluate", "posterior not none or pf", ConfigError, r"(?s)'kalman'.*eval.posterior",
          lambda ws: _evaluate(ws, "eval.posterior=kalman")),
@@ -715,9 +666,29 @@ CASES += [
     Case("simulate", "filter=pf (datasets are CE rollouts)", ConfigError,
          r"filter=pf: the particle filter has no certainty-equivalence dynamics",
          lambda ws: _simulate(ws, "filter=pf")),
-    Case("simulate.rollout", "filter='pf'", ConfigError,
+    Case("simulate.rollout", "the particle filter", ConfigError,
          r"filter=pf: the particle filter has no certainty-equivalence dynamics",
-         lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 3, 1, dtype=F64), filter="pf")),
+         lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 3, 1, dtype=F64),
+                                    filter=filters.PF(particles=8))),
+    Case("simulate.rollout", "a filter given by its name", ConfigError,
+         r"filter: expected a deepksoc filter object, got 'ukf'.*filters.resolve\('ukf'\)",
+         lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 3, 1, dtype=F64), filter="ukf")),
+    Case("simulate.closed_loop", "a policy that is neither a Policy nor a function", ConfigError,
+         r"policy: expected a deepksoc Policy or a function \(mean, cov\) -> u, got int",
+         lambda ws: simulate.closed_loop(ws.paper, 3, simulate.seed_noise(ws.paper, [0], 2, truncation=None,
+                                                                          x0="zero"))),
+    Case("filters.from_record", "a file recording the particle filter", ConfigError,
+         r"unknown recorded filter .*'pf'.*files record ekf or ukf",
+         lambda ws: filters.from_record({"name": "pf", "particles": 8})),
+    Case("costs.Cost", "state weight neither a number nor a square matrix", ShapeError,
+         r"cost.Q: expected a number or a square matrix, got shape \(3,\)",
+         lambda ws: costs.Cost(Q=[1.0, 1.0, 1.0], R="identity", uncertainty_weight=1.0, weighting="paper")),
+    Case("costs.Cost", "input weight not positive definite", CovarianceError, r"cost.R: must be positive definite",
+         lambda ws: costs.Cost(Q="identity", R=[[1.0, 0.0], [0.0, 0.0]], uncertainty_weight=1.0,
+                               weighting="paper")),
+    Case("costs.Cost", "uncertainty weight not a number", ConfigError,
+         r"cost.uncertainty_weight must be a finite number >= 0, got 'big'",
+         lambda ws: costs.Cost(Q="identity", R="identity", uncertainty_weight="big", weighting="paper")),
     Case("train", "filter=pf", ConfigError, r"filter=pf: the particle filter has no certainty-equivalence",
          lambda ws: _train(ws, "filter=pf")),
     Case("search", "filter=pf", ConfigError, r"filter=pf: the particle filter has no certainty-equivalence",
@@ -726,7 +697,7 @@ CASES += [
     Case("systems.make", "light-dark: measurement-noise floor zero", ConfigError,
          r"system 'light_dark': floor must be > 0", lambda ws: systems.make("light_dark", floor=0.0)),
     Case("systems.make", "light-dark: negative slope", ConfigError,
-         r"system 'light_dark': slope must be a number >= 0", lambda ws: systems.make("light_dark", slope=-1.0)),
+         r"system 'light_dark': slope must be a finite number >= 0", lambda ws: systems.make("light_dark", slope=-1.0)),
     Case("systems.make", "unknown gain: zero gain drift (Σw not positive definite)", CovarianceError,
          r"system 'unknown_gain': process_cov", lambda ws: systems.make("unknown_gain", gain_drift_var=0.0)),
     Case("simulate.closed_loop", "noise drawn for a constant-Σv system, run on a state-dependent one",
@@ -739,28 +710,28 @@ CASES += [
     # search (entry point) -------------------------------------------------------------
     Case("search", "window not a positive integer", ConfigError, r"search.window must be a positive integer",
          lambda ws: _search(ws, "search.window=0")),
-    Case("search", "validation cost cap not positive", ConfigError, r"search.cost_cap must be a number > 0",
+    Case("search", "validation cost cap not positive", ConfigError, r"search.cost_cap must be a finite number > 0",
          lambda ws: _search(ws, "search.cost_cap=0")),
     Case("search", "negative burn-in", ConfigError, r"search.burn_in must be an integer >= 0",
          lambda ws: _search(ws, "search.burn_in=-1")),
-    Case("search", "policy class not affine or mlp", ConfigError, r"(?s)'tree'.*policy.policy",
-         lambda ws: _search(ws, "policy.policy=tree")),
+    Case("search", "policy class not affine or mlp", ConfigError, r"(?s)'tree'.*search_policy.policy",
+         lambda ws: _search(ws, "search_policy.policy=tree")),
     Case("search", "MLP without hidden units", ConfigError, r"policy=mlp needs width >= 1",
-         lambda ws: _search(ws, "policy=mlp", "policy.width=0")),
+         lambda ws: _search(ws, "search_policy=mlp", "search_policy.width=0")),
     Case("search", "resume from a missing checkpoint", ModelFileError, r"search.resume: no such checkpoint",
          lambda ws: _search(ws, "search.resume=/nonexistent/last.ckpt")),
     Case("search", "resume from a deep model's checkpoint", ModelFileError,
          r"search.resume: .* is not a policy-search checkpoint",
          lambda ws: _search(ws, f"search.resume={_linear_checkpoint(ws)}")),
-    Case("search", "search.Q of the wrong shape", ShapeError, r"search.Q: expected shape \(3, 3\)",
-         lambda ws: _search(ws, "search.Q=[[1.0]]")),
+    Case("search", "cost.Q of the wrong shape", ShapeError, r"cost.Q: expected shape \(3, 3\)",
+         lambda ws: _search(ws, "cost.Q=[[1,0],[0,1]]")),
     Case("evaluate", "searched policy of another filter", FilterMismatchError,
          r"policy 'search' \(model .*best.ckpt\) was made with the eKF.*configured filter is the UKF",
          lambda ws: _evaluate(ws, f"+eval.models.search={ws.searched}", "filter=ukf")),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
-    Case("demo", "weighting not paper or reference", ConfigError, r"(?s)'papr'.*demo.weighting",
-         lambda ws: compose("demo", ["demo.weighting=papr"])),
+    Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of paper, reference",
+         lambda ws: demo_cli.run(compose("demo", ["demo.cost=papr"]))),
 ]
 
 

@@ -1,3 +1,8 @@
+"""Shared fixtures. What several test files need is built once per session (:class:`Artefacts`:
+tiny CE datasets of each filter, DMD models with their gains, a one-epoch deep checkpoint, a
+policy-search checkpoint), and the systems are session objects, so that the compiled kernels,
+cached per system, compile once."""
+
 import os
 
 import pytest
@@ -14,18 +19,30 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 torch.set_num_threads(min(2, os.cpu_count() or 1))
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def paper():
     from deepksoc import systems
 
     return systems.make("paper")
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def linear():
     from deepksoc import systems
 
     return systems.make("linear")
+
+
+@pytest.fixture(scope="session")
+def cost():
+    """The paper's cost (conf/cost/paper.yaml): Q = I, R = I, w = 1."""
+    return paper_cost()
+
+
+def paper_cost(**changes):
+    from deepksoc import config
+
+    return config.build("cost/paper").replace(**changes) if changes else config.build("cost/paper")
 
 
 def random_linear(seed: int, n: int = 3, m: int = 1, p: int = 2, radius: float = 0.95):
@@ -64,14 +81,33 @@ def ce_inputs(system, n_traj, horizon, seed=0):
         generator=torch.Generator().manual_seed(seed))
 
 
-# closed-loop settings the evaluation tests share: identity weights, plain Gaussians
-EVAL = dict(Q=None, R=None, truncation=None, filter="ekf", allow_filter_mismatch=False,
-            posterior="none", particles=100)
+def filt(name: str):
+    """The filter of conf/filter/<name>.yaml."""
+    from deepksoc import filters
+
+    return filters.resolve(name)
+
+
+def eval_settings(**changes):
+    """Closed-loop settings the evaluation tests share: the eKF, the paper's cost, plain
+    Gaussians, no posterior yardstick."""
+    from deepksoc import filters
+
+    return {**dict(cost=paper_cost(), truncation=None, filter=filters.EKF(),
+                   allow_filter_mismatch=False, posterior="none", particles=100), **changes}
 
 
 def deep_module(state_dim=3, input_dim=1, *overrides):
     """A KoopmanModule built from conf/model/deep.yaml (``overrides``: 'model.KEY=VALUE')."""
-    from deepksoc.config import compose, instantiate
+    from deepksoc.config import instantiate
+    from deepksoc.pipeline import compose
 
     cfg = compose("train", list(overrides))
     return instantiate(cfg.model, "model", state_dim=state_dim, input_dim=input_dim)
+
+
+@pytest.fixture(scope="session")
+def artefacts(tmp_path_factory):
+    from artefacts import Artefacts
+
+    return Artefacts(tmp_path_factory.mktemp("artefacts"))

@@ -11,24 +11,15 @@ from pathlib import Path
 import pytest
 import torch
 
-from deepksoc import config, models, simulate, systems
+from deepksoc import config, filters, models, simulate, systems
 from deepksoc import data as datasets
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.cli import train as train_cli
-from deepksoc.config import compose
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("cmp")
-    data = tmp / "d.npz"
-    simulate_cli.generate(compose("simulate", ["data=many", "data.n_traj=16", "data.horizon=12",
-                                               f"out={data}"]))
-    cfg = compose("train", ["model.horizon=4", "model.latent_dim=2", "model.width=8",
-                            "datamodule.batch_size=32", f"train.data_path={data}", "trainer=debug"])
-    return data, train_cli.train(cfg, run_dir=tmp / "run")["best"]
+def trained(artefacts):
+    return artefacts.dataset, artefacts.deep["best"]
 
 
 def _run(script, capsys, monkeypatch, *args):
@@ -70,7 +61,7 @@ def test_prediction_tables_agree_with_an_independent_computation(trained, capsys
         system, 60, 60, input_signal=config.build("data/many.input"),
         initial_mean=config.build("data/many.initial_mean"),
         initial_cov=config.build("data/many.initial_cov"), generator=g)
-    held = simulate.rollout(system, mean0, cov0, u, compile=False)
+    held = simulate.rollout(system, mean0, cov0, u, filter=filters.EKF(), compile=False)
     deep = models.load_model(ckpt)
     dmd = config.build("model/dmd")(ds.eta, ds.u)
     for H in (10, 30, 50):
@@ -110,8 +101,8 @@ def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs
     monkeypatch.chdir(tmp_path)
     args = ["--systems", "light_dark", "--filters", "ekf", "--seeds", "3", "--val-seeds", "2",
             "--weights", "1", "--deep-epochs", "1", "--search-epochs", "1", "--particles", "20",
-            "--n-traj", "20", "--mpc-seeds", "2", "--mpc-steps", "3", "--mpc", "mpc.horizon=2",
-            "mpc.iterations=1", "--out", tmp_path / "ctl", "--plot", tmp_path / "plot.png"]
+            "--n-traj", "20", "--mpc-seeds", "2", "--mpc-steps", "3", "--mpc", "policy.mpc.horizon=2",
+            "policy.mpc.iterations=1", "--out", tmp_path / "ctl", "--plot", tmp_path / "plot.png"]
     first = _run("compare_controllers.py", capsys, monkeypatch, *args)
     for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
                    "full_information", r"ce_lqr \(MPC's seeds\)", "mpc"):

@@ -3,14 +3,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import zipfile
 
 import numpy as np
 import pytest
 import torch
 
-from deepksoc import data, simulate
+from deepksoc import data, simulate, systems
 from deepksoc.errors import DatasetError
 
 
@@ -124,41 +123,28 @@ _WRITER = """
 import sys, torch
 from deepksoc import data
 g = torch.Generator().manual_seed(0)
-eta = torch.randn(400, 2001, 9, generator=g, dtype=torch.float64)
+eta = torch.randn(40, 201, 9, generator=g, dtype=torch.float64)
 eta[..., 3] = eta[..., 3].abs() + 1; eta[..., 6] = eta[..., 6].abs() + 1; eta[..., 8] = eta[..., 8].abs() + 1
-u = torch.randn(400, 2000, 1, generator=g, dtype=torch.float64)
-print("start", flush=True)
+u = torch.randn(40, 200, 1, generator=g, dtype=torch.float64)
 data.save(sys.argv[1], eta, u, {"seed": 0})
-print("done", flush=True)
 """
 
 
 @pytest.mark.slow
-def test_killed_write_leaves_nothing_loadable(tmp_path):
+def test_a_write_killed_before_its_rename_leaves_nothing_loadable(tmp_path):
+    """Killed (deterministically: the kill point between the fsynced temporary copy and the
+    rename) while an old version is in place: the old one stays, the copy is refused by name."""
     target = tmp_path / "big.npz"
-    outcomes = set()
-    for delay in (0.0, 0.05, 0.15, 0.3, 0.6):
-        target.unlink(missing_ok=True)
-        proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(target)],
-                                stdout=subprocess.PIPE, text=True)
-        assert proc.stdout.readline().strip() == "start"
-        time.sleep(delay)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        if target.exists():
-            data.load(target)  # complete, or it would not be there
-            outcomes.add("complete")
-        else:
-            outcomes.add("absent")
-        for part in tmp_path.glob(".big.npz.*.part"):
-            try:
-                ds = data.load(part)
-            except DatasetError:
-                pass  # a partial temp file is refused
-            else:
-                assert ds.eta.shape == (400, 2001, 9)  # only a complete one could load
-            part.unlink()
-    assert "absent" in outcomes  # at least one kill landed mid-write
+    old = _dataset(systems.make("paper"))
+    data.save(target, old.eta, old.u, {"seed": 1})
+    proc = subprocess.run([sys.executable, "-c", _WRITER, str(target)], capture_output=True,
+                          text=True, timeout=120,
+                          env={**os.environ, "DEEPKSOC_KILL_AT": "write:big.npz"})
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert data.load(target).meta["seed"] == 1  # the old file, whole
+    (part,) = tmp_path.glob(".big.npz.*.part")
+    with pytest.raises(DatasetError, match="temporary file of an interrupted write"):
+        data.load(part)
 
 
 def test_save_creates_folders_and_replaces_atomically(tmp_path, paper):

@@ -1,24 +1,20 @@
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from conftest import paper_cost
 
-from deepksoc import design, models, policies, simulate, systems
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.cli import train as train_cli
-from deepksoc.config import config_dir
+from deepksoc import design, models, policies, simulate
 from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.models import losses
 from deepksoc.models.deep import DeepKoopman
+from deepksoc.pipeline import compose, steps, training
 
 
 def _cfg(*overrides):
-    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return compose(config_name="train", overrides=list(overrides))
+    return compose("train", list(overrides))
 
 
 def _sim_cfg(*overrides):
-    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return compose(config_name="simulate", overrides=list(overrides))
+    return compose("simulate", list(overrides))
 
 
 def _deep(state_dim, input_dim, **kw):
@@ -65,15 +61,15 @@ def test_the_loss_tests_stabilisability_and_the_design_also_detectability():
     with torch.no_grad():
         m.A_z.copy_(torch.diag(torch.tensor([0.5, 0.5, 1.5], dtype=torch.float64)))
         m.B_z.copy_(torch.tensor([[1.0], [1.0], [1.0]], dtype=torch.float64))
-    cost = _cfg().design
+    cost = paper_cost()
     assert float(losses.stabilisability_loss(m, margin=0.01)) == 0.0
     with pytest.raises(UndetectableError):
-        design.from_config(m, cost)
+        design.lifted_gain(m, cost, discount=None)
     with torch.no_grad():
         m.B_z[2] = 0.0
     assert float(losses.stabilisability_loss(m, margin=0.01)) > 0.0
     with pytest.raises(UnstabilisableError):
-        design.from_config(m, cost)
+        design.lifted_gain(m, cost, discount=None)
 
 
 def test_riccati_iterations_converge_to_the_dare_gain():
@@ -113,10 +109,10 @@ def trained(tmp_path_factory):
     run = tmp_path_factory.mktemp("run")
     data = tmp_path_factory.mktemp("data")
     path = data / "d.npz"
-    simulate_cli.generate(_sim_cfg("data=many", "data.n_traj=40", "data.horizon=30", f"out={path}"))
+    steps.simulate(_sim_cfg("data=many", "data.n_traj=40", "data.horizon=30", f"out={path}"))
     cfg = _cfg("model.horizon=5", "model.latent_dim=4", "model.width=16", "trainer.max_epochs=3",
                "trainer.enable_progress_bar=false", "datamodule.batch_size=64", f"train.data_path={path}")
-    return train_cli.train(cfg, run_dir=run), cfg
+    return training.train(cfg, run), cfg
 
 
 def test_short_training_lowers_the_validation_loss(trained):
@@ -153,7 +149,7 @@ def test_tensorboard_has_every_tag(trained):
     assert steps == sorted(steps)
 
 
-def test_checkpoint_round_trip_identical_predictions_and_gains(trained):
+def test_checkpoint_round_trip_identical_predictions_and_gains(trained, paper):
     out, cfg = trained
     from deepksoc.models.lightning_module import KoopmanModule
 
@@ -162,12 +158,11 @@ def test_checkpoint_round_trip_identical_predictions_and_gains(trained):
     eta = torch.randn(5, 9, dtype=torch.float64).abs()
     u = torch.randn(5, 4, 1, dtype=torch.float64)
     torch.testing.assert_close(module.model.predict(eta, u), again.predict(eta, u), rtol=0, atol=0)
-    K1 = design.from_config(module.model, cfg.design).K
-    K2 = design.from_config(again, cfg.design).K
+    K1 = design.lifted_gain(module.model, paper_cost(), discount=None).K
+    K2 = design.lifted_gain(again, paper_cost(), discount=None).K
     torch.testing.assert_close(K1, K2, rtol=0, atol=0)
     policy = policies.load(out["best"])
     torch.testing.assert_close(policy.K, models.load_gain(out["gain"])["K"])
-    paper = systems.make("paper")
     noise = simulate.sample_noise(paper, 3, 20, torch.Generator().manual_seed(0))
     run = simulate.closed_loop(paper, policy, noise)
     assert run.diverged.tolist() == [-1, -1, -1]
@@ -178,7 +173,7 @@ def test_resume_from_last_checkpoint_continues(trained, tmp_path):
     cfg2 = cfg.copy()
     cfg2.trainer.max_epochs = 4
     cfg2.train.resume = str(out["last"])
-    res = train_cli.train(cfg2, run_dir=tmp_path)
+    res = training.train(cfg2, tmp_path)
     assert res["metrics"]["epochs"] == 4
 
 

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
+from conftest import paper_cost
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -203,7 +204,7 @@ def test_unknown_gain_ce_gain_is_the_scalar_lqr_gain_at_the_prior_gain():
     b = 2.0
     p = scipy.linalg.solve_discrete_are(np.eye(1), np.array([[b]]), np.eye(1), np.eye(1))[0, 0]
     k = b * p / (1.0 + b * b * p)
-    np.testing.assert_allclose(design.ce_gain(system).K.numpy(), [[k, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(design.ce_gain(system, paper_cost()).K.numpy(), [[k, 0.0]], atol=1e-12)
 
 
 def test_false_constant_declaration_is_refused():
@@ -213,22 +214,37 @@ def test_false_constant_declaration_is_refused():
         design.lqr(Af, Bf, np.eye(Af.shape[0]), np.eye(1), constant_index=Af.shape[0] - 1)
 
 
-def test_cost_matrices_paper_and_reference():
-    eta = torch.randn(1, 4, 10, dtype=torch.float64)
+def test_lifted_cost_paper_and_reference():
     m = models.DMDModel(3, 1, observables=[], constant=True)
-    Qp, R = design.cost_matrices(m, "paper", None, None, 2.0)
+    Qp, R = paper_cost(uncertainty_weight=2.0).lifted(m)
     assert Qp.shape == (10, 10) and float(Qp[9].abs().sum()) == 0.0
     torch.testing.assert_close(Qp[:9, :9], torch.block_diag(torch.eye(3), 2 * torch.eye(6)).double())
-    Qr, _ = design.cost_matrices(m, "reference", None, None, 1.0)
+    torch.testing.assert_close(R, torch.eye(1, dtype=torch.float64))
+    Qr, _ = paper_cost(weighting="reference").lifted(m)
     assert float(Qr[:3].abs().sum()) == 0.0
     torch.testing.assert_close(Qr[3:9, 3:9], torch.eye(6, dtype=torch.float64))
-    with pytest.raises(ConfigError, match="weighting"):
-        design.cost_matrices(m, "papr", None, None, 1.0)
-    del eta
+    with pytest.raises(ConfigError, match="cost.weighting"):
+        paper_cost(weighting="papr")
+
+
+def test_the_lifted_weight_is_the_wide_sense_cost_on_eta():
+    """Ψᵀ𝒬Ψ = xᵀQx + w·tr(QΣ) for Ψ = [η, 1] (Proposition 3), with a coupled Q."""
+    from deepksoc import info_state
+
+    cost = paper_cost(Q=[[2.0, 0.5, 0.0], [0.5, 1.0, 0.2], [0.0, 0.2, 1.5]], uncertainty_weight=0.7)
+    m = models.DMDModel(3, 1, observables=[], constant=True)
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(4, 3, generator=g, dtype=torch.float64)
+    L = torch.randn(4, 3, 3, generator=g, dtype=torch.float64).tril() + 3 * torch.eye(3)
+    cov = L @ L.transpose(-1, -2)
+    psi = m.encode(info_state.encode(mean, cov))
+    Qpsi, _ = cost.lifted(m)
+    lifted = torch.einsum("bi,ij,bj->b", psi, Qpsi, psi)
+    torch.testing.assert_close(lifted, cost.belief_state_cost(mean, cov), rtol=1e-12, atol=1e-12)
 
 
 def test_ce_gain_uses_exact_matrices_for_linear_plants(paper):
-    res = design.ce_gain(paper)
+    res = design.ce_gain(paper, paper_cost())
     A, B = paper.A.numpy(), paper.B.numpy()
     P = scipy.linalg.solve_discrete_are(A, B, np.eye(3), np.eye(1))
     K = np.linalg.solve(np.eye(1) + B.T @ P @ B, B.T @ P @ A)

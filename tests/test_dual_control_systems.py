@@ -4,8 +4,9 @@ filter, and the unknown-gain eKF as the exact Kalman filter for a known input se
 import numpy as np
 import pytest
 import torch
+from conftest import paper_cost
 
-from deepksoc import design, ekf, policies, simulate, systems, ukf
+from deepksoc import design, ekf, filters, policies, simulate, systems, ukf
 from deepksoc.errors import ConfigError
 from deepksoc.simulate.noise import seed_noise
 from deepksoc.systems.base import System, _batched_jacobian
@@ -36,13 +37,13 @@ def test_ce_rollout_and_closed_loop_run_with_each_filter(name, filter):
     u = 0.3 * torch.randn(B, T, sys.input_dim, generator=g, dtype=torch.float64)
     mean0 = sys.initial_mean.expand(B, -1)
     cov0 = sys.initial_cov.expand(B, -1, -1)
-    ce = simulate.rollout(sys, mean0, cov0, u, filter=filter, compile=False)
+    ce = simulate.rollout(sys, mean0, cov0, u, filter=filters.resolve(filter), compile=False)
     assert torch.isfinite(ce.eta).all()
     # CE mode: the mean follows f alone
     torch.testing.assert_close(ce.eta[:, 1, : sys.state_dim], sys.f(mean0, u[:, 0]))
-    policy = policies.CELQR(design.ce_gain(sys).K)
+    policy = policies.CELQR(design.ce_gain(sys, paper_cost()).K, paper_cost())
     noise = seed_noise(sys, range(B), T, truncation=None, x0="prior")
-    run = simulate.closed_loop(sys, policy, noise, filter=filter, compile=False)
+    run = simulate.closed_loop(sys, policy, noise, filter=filters.resolve(filter), compile=False)
     assert (run.diverged < 0).all() and torch.isfinite(run.eta).all()
 
 

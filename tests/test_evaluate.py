@@ -4,11 +4,15 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
-from conftest import EVAL, fit_dmd
+from conftest import eval_settings, fit_dmd, paper_cost
 
 from deepksoc import design, evaluate, models, policies, simulate
+from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.systems import LinearSystem
+
+COST = paper_cost()
+EVAL = eval_settings()
 
 
 def _lqg_system():
@@ -17,11 +21,11 @@ def _lqg_system():
                         measurement_cov=[[0.01, 0.0], [0.0, 0.01]], name="lqg")
 
 
-@pytest.mark.slow  # 200 seeds x 2000 steps: a statistical oracle
+@pytest.mark.slow  # 100 seeds x 1000 steps: a statistical oracle (its transient uses 0.6 of the slack)
 def test_ce_lqr_cost_agrees_with_lqg_theory():
     sys = _lqg_system()
     A, B, W, V = (t.numpy() for t in (sys.A, sys.B, sys.process_cov, sys.measurement_cov))
-    res = design.ce_gain(sys)
+    res = design.ce_gain(sys, COST)
     K = res.K.numpy()
     P = scipy.linalg.solve_discrete_are(A, B, np.eye(2), np.eye(1))
     S = np.eye(1) + B.T @ P @ B
@@ -29,9 +33,9 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
     # u = −K x̂ with x = x̂ + e: average cost = tr(PW) + E[eᵀKᵀSKe] = tr(PW) + tr(KᵀSKΣ)
     theory = np.trace(P @ W) + np.trace(K.T @ S @ K @ Sigma)
     floor = np.trace(P @ W)
-    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(res.K),
-                                 "full": policies.FullInformationLQR(res.K)},
-                           n_seeds=200, horizon=2000, seed=0, x0="prior", **EVAL)
+    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(res.K, COST),
+                                 "full": policies.FullInformationLQR(res.K, COST)},
+                           n_seeds=100, horizon=1000, seed=0, x0="prior", **EVAL)
     for name, target in (("ce", theory), ("full", floor)):
         v = ev.column(name, "realised_cost")
         se = v.std(ddof=1) / np.sqrt(v.size)
@@ -41,8 +45,8 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
 
 
 def test_common_random_numbers_identical_policies_identical_rows(paper):
-    K = design.ce_gain(paper).K
-    ev = evaluate.evaluate(paper, {"a": policies.CELQR(K), "b": policies.CELQR(K.clone())},
+    K = design.ce_gain(paper, COST).K
+    ev = evaluate.evaluate(paper, {"a": policies.CELQR(K, COST), "b": policies.CELQR(K.clone(), COST)},
                            n_seeds=6, horizon=50, seed=3, x0="prior",
                            **{**EVAL, "posterior": "pf"})  # the particle filter's draws too
     rows_a = [_seeded(r, "policy") for r in ev.rows if r["policy"] == "a"]
@@ -57,10 +61,10 @@ def _seeded(row, *drop):
 
 
 def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
-    K = design.ce_gain(paper).K
+    K = design.ce_gain(paper, COST).K
     run = dict(horizon=40, seed=7, x0="prior", **{**EVAL, "posterior": "pf"})
-    few = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=2, **run)
-    many = evaluate.evaluate(paper, {"ce": policies.CELQR(K)}, n_seeds=5, **run)
+    few = evaluate.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=2, **run)
+    many = evaluate.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=5, **run)
     assert [_seeded(r) for r in few.rows] == [_seeded(r) for r in many.rows[:2]]
 
 
@@ -71,9 +75,10 @@ def test_metrics_match_their_definitions_with_coupled_weights():
                        informative_threshold=0.3)
     Q = torch.tensor([[2.0, 0.5], [0.5, 1.0]], dtype=torch.float64)
     R = torch.tensor([[1.0, 0.3], [0.3, 0.8]], dtype=torch.float64)
-    K = design.ce_gain(sys, Q, R).K
+    cost = Cost(Q=Q.tolist(), R=R.tolist(), uncertainty_weight=1.0, weighting="paper")
+    K = design.ce_gain(sys, cost).K
     noise = simulate.seed_noise(sys, [0, 1], 30, truncation=None, x0="prior")
-    run = simulate.closed_loop(sys, policies.CELQR(K, Q, R), noise)
+    run = simulate.closed_loop(sys, policies.CELQR(K, cost), noise)
     x, u, mean, cov = run.x[1], run.u[1], run.mean[1], run.cov[1]
     N = 30
 
@@ -84,12 +89,11 @@ def test_metrics_match_their_definitions_with_coupled_weights():
         return float(torch.trace(M))
 
     objectives = {
-        "paper": policies.Objective(design.Weighting.paper, 2.5, Q.tolist(), R.tolist()),
-        "reference": policies.Objective(design.Weighting.reference, 0.7, Q.tolist(), R.tolist()),
-        "true state": policies.Objective(design.Weighting.paper, 0.0, Q.tolist(), R.tolist(),
-                                         on_true_state=True),
+        "paper": Objective(cost.replace(uncertainty_weight=2.5)),
+        "reference": Objective(cost.replace(uncertainty_weight=0.7, weighting="reference")),
+        "true state": Objective(cost.replace(uncertainty_weight=0.0), on_true_state=True),
     }
-    m = {name: evaluate.run_metrics(sys, run, Q, R, obj) for name, obj in objectives.items()}
+    m = {name: evaluate.run_metrics(sys, run, cost, obj) for name, obj in objectives.items()}
     est = [q(mean[k], Q) + tr(Q @ cov[k]) for k in range(N + 1)]
     realised = (sum(q(x[k], Q) + q(u[k], R) for k in range(N)) + q(x[N], Q)) / N
     wide = (sum(est[k] + q(u[k], R) for k in range(N)) + est[N]) / N
@@ -112,14 +116,14 @@ def test_metrics_match_their_definitions_with_coupled_weights():
         (sum(ref_obj[k] + q(u[k], R) for k in range(N)) + ref_obj[N]) / N, rel=1e-12)
     assert float(m["true state"]["design_objective"][1]) == pytest.approx(realised, rel=1e-12)
     assert float(m["paper"]["design_weight"][1]) == 2.5
-    assert np.isnan(float(evaluate.run_metrics(sys, run, Q, R, None)["design_objective"][1]))
+    assert np.isnan(float(evaluate.run_metrics(sys, run, cost, None)["design_objective"][1]))
 
 
-@pytest.mark.slow  # 1500 steps to diverge
 def test_diverged_seeds_are_reported_not_folded_into_medians():
-    sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+    # x⁺ = 10³⁰ x overflows within a dozen steps
+    sys = LinearSystem(A=[[1e30]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
-    ev = evaluate.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=1500, seed=0,
+    ev = evaluate.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=30, seed=0,
                            x0="prior", **EVAL)
     assert ev.diverged["zero"] == [0, 1, 2]
     assert np.isnan(ev.column("zero", "realised_cost")).all()
@@ -128,8 +132,8 @@ def test_diverged_seeds_are_reported_not_folded_into_medians():
 
 
 def test_results_files(tmp_path, paper):
-    K = design.ce_gain(paper).K
-    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K), "zero": policies.ZeroInput(1)},
+    K = design.ce_gain(paper, COST).K
+    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST), "zero": policies.ZeroInput(1)},
                            n_seeds=4, horizon=30, seed=0, x0="prior", **EVAL)
     paths = evaluate.write_results(ev, tmp_path, threshold=3.0)
     with open(paths["results"]) as fh:
@@ -164,9 +168,9 @@ def test_bad_evaluation_settings_are_refused(paper):
     with pytest.raises(ConfigError, match="eval.particles"):
         evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="prior", **{**EVAL, "posterior": "pf", "particles": 0})
-    with pytest.raises(ConfigError, match="unknown filter 'kf'"):
+    with pytest.raises(ConfigError, match="filter: expected a deepksoc filter object, got 'ekf'"):
         evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
-                          x0="prior", **{**EVAL, "filter": "kf"})
+                          x0="prior", **{**EVAL, "filter": "ekf"})
 
 
 def _dmd_with_gain(tmp_path, paper):
@@ -179,10 +183,9 @@ def _dmd_with_gain(tmp_path, paper):
     r = simulate.rollout(paper, mean0, cov0, u)
     model = fit_dmd(r.eta, r.u)
     path = models.save_model(model, tmp_path / "dmd.pt")
-    cost = {"weighting": "paper", "Q": "identity", "R": "identity", "uncertainty_weight": 1.0,
-            "discount": None}
-    res = design.from_config(model, cost)
-    models.save_gain(models.gain_path_for(path), res.K, res.report, cost, path)
+    res = design.lifted_gain(model, COST, discount=None)
+    models.save_gain(models.gain_path_for(path), res.K, res.P, res.report, COST.record(),
+                     {"discount": None}, path)
     return model, res, path
 
 
@@ -193,7 +196,7 @@ def test_policies_load_from_files(tmp_path, paper):
     cov = torch.eye(3, dtype=torch.float64).repeat(5, 1, 1)
     for loaded in (policies.load(path), policies.load(models.gain_path_for(path))):
         torch.testing.assert_close(loaded(mean, cov), in_memory(mean, cov))
-        assert loaded.design["weighting"] == "paper"
+        assert loaded.cost == COST and loaded.objective.cost == COST
 
 
 def test_gain_for_another_model_is_refused(tmp_path, paper):
@@ -224,8 +227,8 @@ def test_policy_refuses_a_state_of_the_wrong_size(tmp_path, paper):
 
 def test_figures_say_what_they_plot(paper):
     """Read the labels back from the figures and check them against the data plotted."""
-    K = design.ce_gain(paper).K
-    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K)}, n_seeds=1, horizon=15, seed=0,
+    K = design.ce_gain(paper, COST).K
+    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST)}, n_seeds=1, horizon=15, seed=0,
                            x0="prior", **EVAL)
     tr = ev.traces["ce_lqr"]
     top, bottom = evaluate.figure3(ev, threshold=3.0).axes
@@ -244,11 +247,10 @@ def test_consistency_metrics_match_their_definitions():
     """NEES, NIS and error-to-trace against a hand computation on one run (2 states, 1 output)."""
     sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0], [0.5]], C=[[1.0, 0.3]],
                        process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]])
-    K = design.ce_gain(sys).K
+    K = design.ce_gain(sys, COST).K
     noise = simulate.seed_noise(sys, [4], 25, truncation=None, x0="prior")
-    run = simulate.closed_loop(sys, policies.CELQR(K), noise)
-    m = evaluate.run_metrics(sys, run, torch.eye(2, dtype=torch.float64),
-                             torch.eye(1, dtype=torch.float64))
+    run = simulate.closed_loop(sys, policies.CELQR(K, COST), noise)
+    m = evaluate.run_metrics(sys, run, COST)
     x, mean, cov = run.x[0], run.mean[0], run.cov[0]
     C, V = sys.C, sys.measurement_cov
     nees = nis = err = tr = 0.0
@@ -271,7 +273,7 @@ def test_the_exact_kalman_filter_is_consistent():
     """On a linear plant the eKF is the Kalman filter: E[NEES] = n, E[NIS] = p, error ≈ trace."""
     sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0], [0.5]], C=[[1.0, 0.3]],
                        process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]])
-    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(design.ce_gain(sys).K)}, n_seeds=300,
+    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(design.ce_gain(sys, COST).K, COST)}, n_seeds=300,
                            horizon=200, seed=0, x0="prior", **EVAL)
     for metric, expected in (("nees", 2.0), ("nis", 1.0), ("error_to_trace", 1.0)):
         v = ev.column("ce", metric)

@@ -4,11 +4,15 @@ against the exact Kalman filter, systematic resampling, and the filter checks of
 import numpy as np
 import pytest
 import torch
-from conftest import EVAL
+from conftest import eval_settings, paper_cost
 from kalman_reference import kalman_predictor
 
 from deepksoc import design, evaluate, filters, pf, policies, simulate, systems
 from deepksoc.errors import ConfigError, FilterMismatchError
+
+COST = paper_cost()
+EVAL = eval_settings()
+EKF, UKF = filters.resolve("ekf"), filters.resolve("ukf")
 
 
 def test_filters_are_built_from_their_config_and_round_trip_through_their_record():
@@ -22,10 +26,13 @@ def test_filters_are_built_from_their_config_and_round_trip_through_their_record
     assert ukf != other and hash(ukf) != hash(other)  # kernels are cached per filter value
     with pytest.raises(ConfigError, match="unknown filter 'kf'"):
         filters.resolve("kf")
-    # the particle filter: built from its config for closed loops, refused everywhere else
-    assert filters.resolve("pf", closed_loop=True) == filters.PF(particles=2000)
+    # the particle filter: built from its config; asked for a CE step, refused by name
+    pf_ = filters.resolve("pf")
+    assert pf_ == filters.PF(particles=2000) and not pf_.gaussian
     with pytest.raises(ConfigError, match="filter=pf: the particle filter has no certainty-"):
-        filters.resolve("pf")
+        pf_.certainty_equivalent()
+    assert ukf.certainty_equivalent() is ukf and ukf.gaussian
+    assert (EKF.file_suffix, ukf.file_suffix, EKF.describe()) == ("", "_ukf", "eKF")
     for bad in (1, 0, 2.5, True, "100"):
         with pytest.raises(ConfigError, match="filter.particles must be an integer >= 2"):
             filters.PF(particles=bad)
@@ -104,15 +111,15 @@ def test_the_particle_filter_is_seeded_per_seed_and_refuses_bad_settings(paper):
 
 
 def test_evaluate_runs_every_policy_with_its_filter_and_refuses_a_model_of_another(paper):
-    K = design.ce_gain(paper).K
-    soc = policies.CELQR(K)
-    soc.filter = filters.resolve("ukf")  # as an SOC-LQR policy of a UKF model records it
+    K = design.ce_gain(paper, COST).K
+    soc = policies.CELQR(K, COST)
+    soc.record = policies.PolicyRecord(filter=UKF)  # as an SOC-LQR policy of a UKF model records it
     run = dict(n_seeds=2, horizon=30, seed=0, x0="zero")
     with pytest.raises(FilterMismatchError, match="policy 'soc'.*UKF.*eKF.*eval.allow_filter_mismatch"):
         evaluate.evaluate(paper, {"soc": soc}, **run, **EVAL)
-    ev = evaluate.evaluate(paper, {"soc": soc, "ce": policies.CELQR(K)}, **run,
-                           **{**EVAL, "filter": "ukf", "posterior": "pf"})
-    assert {r["filter"] for r in ev.rows} == {"ukf"} and ev.filter == "ukf"
+    ev = evaluate.evaluate(paper, {"soc": soc, "ce": policies.CELQR(K, COST)}, **run,
+                           **{**EVAL, "filter": UKF, "posterior": "pf"})
+    assert {r["filter"] for r in ev.rows} == {"ukf"} and (ev.filter, ev.filter_label) == ("ukf", "UKF")
     assert all(np.isfinite(r["posterior_error"]) and r["posterior_trace"] > 0 for r in ev.rows)
     with pytest.warns(UserWarning, match="going on with the eKF"):
         evaluate.evaluate(paper, {"soc": soc}, **run, **{**EVAL, "allow_filter_mismatch": True})
@@ -120,11 +127,11 @@ def test_evaluate_runs_every_policy_with_its_filter_and_refuses_a_model_of_anoth
 
 def test_the_ukf_and_ekf_closed_loops_differ_only_in_the_filter(paper):
     """Same seeds, same policy: the true state's noise is common, the filters' estimates are not."""
-    K = design.ce_gain(paper).K
+    K = design.ce_gain(paper, COST).K
     noise = simulate.seed_noise(paper, range(3), 40, truncation=None, x0="zero")
-    policy = policies.CELQR(K)
-    a = simulate.closed_loop(paper, policy, noise, filter="ekf", compile=False)
-    b = simulate.closed_loop(paper, policy, noise, filter="ukf", compile=False)
+    policy = policies.CELQR(K, COST)
+    a = simulate.closed_loop(paper, policy, noise, filter=EKF, compile=False)
+    b = simulate.closed_loop(paper, policy, noise, filter=UKF, compile=False)
     torch.testing.assert_close(a.x[:, :1], b.x[:, :1])  # x0 and the first input are the prior's
     assert not torch.allclose(a.eta[:, 5:], b.eta[:, 5:])
 
@@ -136,7 +143,7 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
     runs are identical."""
     seeds, T, M = [3, 4, 5], 12, 64
     noise = simulate.seed_noise(paper, seeds, T, truncation=None, x0="prior")
-    K = design.ce_gain(paper).K
+    K = design.ce_gain(paper, COST).K
     run = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.PF(particles=M))
     B, n = len(seeds), paper.state_dim
     again = pf.ParticleFilter(paper, particles=M, seeds=seeds, horizon=T,
@@ -146,13 +153,15 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
         mean, cov = again.moments()
         torch.testing.assert_close(run.mean[:, k], mean, rtol=0, atol=0)
         torch.testing.assert_close(run.cov[:, k], cov, rtol=1e-12, atol=1e-14)  # via Cholesky
-        mean_filt, (y_hat, S) = again.update_predict(run.u[:, k], run.y[:, k], innovation=True)
+        y_hat, S = again.innovation(run.u[:, k])
+        mean_filt = again.update(run.u[:, k], run.y[:, k])
+        again.predict(run.u[:, k])
         torch.testing.assert_close(run.mean_filt[:, k], mean_filt, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[0][:, k], y_hat, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[1][:, k], S, rtol=0, atol=0)
     torch.testing.assert_close(run.mean[:, T], again.moments()[0], rtol=0, atol=0)
-    rerun = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter="pf")
-    assert run.filter.particles == M and rerun.filter == filters.resolve("pf", closed_loop=True)
+    rerun = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.resolve("pf"))
+    assert run.filter.particles == M and rerun.filter == filters.resolve("pf")
     twice = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.PF(particles=M))
     assert torch.equal(run.eta, twice.eta) and torch.equal(run.u, twice.u)
 
@@ -161,16 +170,55 @@ def test_evaluate_with_the_particle_filter_reports_its_consistency(paper):
     """CE-LQR fed by the particle filter: rows of filter 'pf', finite NEES and NIS (from the
     particles' innovation moments, by hand here), and a yardstick beside it that is a run of
     its own (another stream)."""
-    pol = {"ce_lqr": policies.CELQR(design.ce_gain(paper).K)}
+    pol = {"ce_lqr": policies.CELQR(design.ce_gain(paper, COST).K, COST)}
     ev = evaluate.evaluate(paper, pol, n_seeds=3, horizon=15, seed=7, x0="prior",
-                           **{**EVAL, "filter": "pf", "posterior": "pf", "particles": 40})
+                           **{**EVAL, "filter": filters.resolve("pf"), "posterior": "pf",
+                              "particles": 40})
     rows = ev.rows
     assert {r["filter"] for r in rows} == {"pf"} and len(rows) == 3
     noise = simulate.seed_noise(paper, [7, 8, 9], 15, truncation=None, x0="prior")
-    run = simulate.closed_loop(paper, pol["ce_lqr"], noise, filter=filters.resolve("pf", closed_loop=True))
+    run = simulate.closed_loop(paper, pol["ce_lqr"], noise, filter=filters.resolve("pf"))
     y_hat, S = run.innovation
     r = run.y - y_hat
     nis = (r[..., 0] ** 2 / S[..., 0, 0]).mean(1)
     for row, want in zip(rows, nis.tolist(), strict=True):
         assert row["nis"] == pytest.approx(want, rel=1e-9)
         assert np.isfinite(row["nees"]) and row["posterior_error"] != pytest.approx(row["estimation_error"])
+
+
+class _ProtocolEKF(filters.EKF):
+    """The eKF without its fast path: the closed loop steps it through the belief-filter
+    protocol (start, innovation, update, predict, moments) as it does the particle filter."""
+
+    gaussian = False
+
+
+class _ProtocolUKF(filters.UKF):
+    gaussian = False
+
+
+@pytest.mark.parametrize("fast,slow", [(EKF, _ProtocolEKF()),
+                                       (UKF, _ProtocolUKF(alpha=1.0, beta=2.0, kappa=0.0))],
+                         ids=["ekf", "ukf"])
+def test_the_fused_kernel_and_the_protocol_step_the_same_closed_loop(paper, fast, slow):
+    """closed_loop has one loop body: a Gaussian filter's fused kernel (the fast path) and the
+    protocol every filter implements give the same run, the innovation moments included."""
+    noise = simulate.seed_noise(paper, range(4), 30, truncation=None, x0="prior")
+    K = design.ce_gain(paper, COST).K
+    a = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=fast, compile=False)
+    b = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=slow, compile=False)
+    for name in ("x", "eta", "mean_filt", "u", "y"):
+        torch.testing.assert_close(getattr(b, name), getattr(a, name), rtol=1e-12, atol=1e-12,
+                                   msg=name)
+    for got, want in zip(b.innovation, a.innovation, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_library_functions_take_filter_objects_and_refuse_names(paper):
+    noise = simulate.seed_noise(paper, [0], 3, truncation=None, x0="zero")
+    with pytest.raises(ConfigError, match=r"expected a deepksoc filter object, got 'ukf'.*resolve\('ukf'\)"):
+        simulate.closed_loop(paper, lambda m, c: -m[:, :1], noise, filter="ukf")
+    with pytest.raises(ConfigError, match="unknown filter 'kf'; choose one of ekf, pf, ukf"):
+        filters.resolve("kf")
+    with pytest.raises(ConfigError, match="must build a deepksoc.filters.BeliefFilter"):
+        filters.resolve({"_target_": "builtins.dict"})

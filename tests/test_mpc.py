@@ -7,20 +7,23 @@ import time
 
 import pytest
 import torch
+from conftest import eval_settings, paper_cost
 
 from deepksoc import design, evaluate, filters, simulate, systems
-from deepksoc.config import compose
 from deepksoc.mpc import BeliefMPC
 from deepksoc.systems import LinearSystem
 
+COST = paper_cost()
 
-def _mpc(system, filt="ekf", **kw):
+
+def _mpc(system, filt="ekf", uncertainty_weight=1.0, **kw):
     settings = dict(horizon=5, iterations=3, optimizer=functools.partial(torch.optim.Adam, lr=0.05),
-                    uncertainty_weight=1.0, terminal="ce_lqr", model=None, terminal_steps=50,
+                    terminal="ce_lqr", model=None, terminal_steps=50,
                     starts=["warm", "ce_lqr", "zero"], random_starts=0, random_scale=0.1,
                     u_min=None, u_max=None, seed=0)
     settings.update(kw)
-    return BeliefMPC(system, filt, None, None, **settings)
+    return BeliefMPC(system=system, filter=filters.resolve(filt),
+                     cost=COST.replace(uncertainty_weight=uncertainty_weight), **settings)
 
 
 def _beliefs(system, B, seed=0):
@@ -65,7 +68,7 @@ def test_linear_system_long_horizon_without_uncertainty_weight_is_lqr():
     mpc = _mpc(system, horizon=40, iterations=2, optimizer=LBFGS, uncertainty_weight=0.0,
                terminal="none", starts=["zero"])
     mean, cov = _beliefs(system, 4)
-    K = design.ce_gain(system).K
+    K = design.ce_gain(system, COST).K
     # stated tolerance: L-BFGS reaches ~1e-9 relative here; the truncation at H = 40 is ~1e-8
     torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-6, atol=1e-8)
 
@@ -76,7 +79,7 @@ def test_lqr_terminal_makes_a_short_horizon_exact():
     mpc = _mpc(system, horizon=2, iterations=3, optimizer=LBFGS, uncertainty_weight=0.0,
                starts=["zero"])
     mean, cov = _beliefs(system, 4)
-    K = design.ce_gain(system).K
+    K = design.ce_gain(system, COST).K
     torch.testing.assert_close(mpc(mean, cov), -(mean @ K.T), rtol=1e-6, atol=1e-8)
 
 
@@ -88,11 +91,11 @@ def test_objective_follows_the_filters_certainty_equivalence_dynamics(filt):
     mpc = _mpc(system, filt, uncertainty_weight=0.7)
     mean, cov = _beliefs(system, 3)
     u = 0.3 * torch.randn(3, 5, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    r = simulate.rollout(system, mean, cov, u, filter=filt, compile=False)
+    r = simulate.rollout(system, mean, cov, u, filter=filters.resolve(filt), compile=False)
     x, S = r.mean, r.cov
     tr = torch.diagonal(S, dim1=-2, dim2=-1).sum(-1)
     stage = (x[:, :5] ** 2).sum(-1) + 0.7 * tr[:, :5] + (u ** 2).sum(-1)
-    P = design.ce_gain(system).P
+    P = design.ce_gain(system, COST).P
     terminal = ((x[:, 5] @ P) * x[:, 5]).sum(-1) + 0.7 * (P * S[:, 5]).sum((-1, -2))
     torch.testing.assert_close(mpc.objective_of(mean, cov, u), stage.sum(1) + terminal)
 
@@ -110,13 +113,14 @@ def test_input_bounds_hold_and_a_run_is_reproducible():
 def test_mpc_plans_with_the_loops_filter_or_is_refused():
     system = systems.make("paper")
     mpc = _mpc(system, "ukf")
-    assert mpc.filter == filters.resolve("ukf", system)
-    from deepksoc.errors import FilterMismatchError
+    assert mpc.planning_filter == mpc.record.filter == filters.resolve("ukf", system)
+    from deepksoc.errors import ConfigError, FilterMismatchError
 
     with pytest.raises(FilterMismatchError, match="ukf"):
-        evaluate.evaluate(system, {"mpc": mpc}, n_seeds=1, horizon=2, seed=0, Q=None, R=None,
-                          truncation=None, x0="zero", filter="ekf", allow_filter_mismatch=False,
-                          posterior="none", particles=1)
+        evaluate.evaluate(system, {"mpc": mpc}, n_seeds=1, horizon=2, seed=0, x0="zero",
+                          **eval_settings())
+    with pytest.raises(ConfigError, match="filter=pf: the particle filter has no certainty"):
+        _mpc(system, "pf")
 
 
 class _Sleeper:
@@ -133,20 +137,20 @@ class _Sleeper:
 def test_online_compute_is_the_policys_time_per_step_per_trajectory():
     system = systems.make("paper")
     ev = evaluate.evaluate(system, {"sleeper": _Sleeper(0.02), "instant": _Sleeper(0.0)},
-                           n_seeds=4, horizon=5, seed=0, Q=None, R=None, truncation=None,
-                           x0="zero", filter="ekf", allow_filter_mismatch=False,
-                           posterior="none", particles=1, compile=False)
+                           n_seeds=4, horizon=5, seed=0, x0="zero", compile=False,
+                           **eval_settings())
     slow, fast = ev.column("sleeper", "online_compute"), ev.column("instant", "online_compute")
     assert (slow >= 0.02 / 4).all() and (slow < 0.02).all()  # per trajectory: the call / B
     assert (fast < slow).all()
 
 
 def test_evaluate_runs_the_configured_mpc(tmp_path):
-    from deepksoc.cli import evaluate as evaluate_cli
+    from deepksoc.pipeline import compose, steps
 
-    cfg = compose("evaluate", ["eval.policies=[ce_lqr,mpc]", "mpc.horizon=3", "mpc.iterations=2",
-                               "eval.n_seeds=2", "eval.horizon=4", "eval.progress=false"])
-    ev, paths = evaluate_cli.run(cfg, out_dir=tmp_path)
+    cfg = compose("evaluate", ["eval.policies=[ce_lqr,mpc]", "policy.mpc.horizon=3",
+                               "policy.mpc.iterations=2", "eval.n_seeds=2", "eval.horizon=4",
+                               "eval.progress=false"])
+    ev, paths = steps.evaluate(cfg, tmp_path)
     with open(paths["results"]) as fh:
         rows = list(csv.DictReader(fh))
     mpc_rows = [r for r in rows if r["policy"] == "mpc"]
@@ -158,24 +162,16 @@ def test_evaluate_runs_the_configured_mpc(tmp_path):
     assert "online_compute" in paths["summary"].read_text()
 
 
-def test_lifted_terminal_of_one_step_is_the_wide_sense_stage_cost(tmp_path):
+def test_lifted_terminal_of_one_step_is_the_wide_sense_stage_cost(tmp_path, artefacts):
     """terminal=lifted with M = 1 is one stage of the lifted LQR policy u = −KΨ:
     Ψᵀ𝒬Ψ + uᵀRu = x̂_HᵀQx̂_H + w·tr(QΣ_H) + ‖KΨ(η_H)‖² (η is the first block of Ψ and
     𝒬 = blkdiag(Q**, 0)), K the model's gain for the same w."""
-    from conftest import fit_dmd
-
     from deepksoc import models
 
     system = systems.make("paper")
-    mean0, cov0, u0 = simulate.sample_ce_inputs(
-        system, 20, 30, input_signal=simulate.GaussianInput(std=0.5, mean=0.0),
-        initial_mean=simulate.GaussianMean(std=2.0, mean=0.0),
-        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0),
-        generator=torch.Generator().manual_seed(0))
-    r = simulate.rollout(system, mean0, cov0, u0)
-    model = fit_dmd(r.eta, r.u)
-    path = models.save_model(model, tmp_path / "dmd.pt", meta={"system": system.params()})
-    K = design.design_lifted(model, "paper", None, None, uncertainty_weight=0.7, discount=None).K
+    path = artefacts.dmd
+    model = models.load_model(path)
+    K = design.lifted_gain(model, COST.replace(uncertainty_weight=0.7), discount=None).K
     lifted = _mpc(system, uncertainty_weight=0.7, terminal="lifted", model=str(path),
                   terminal_steps=1)
     bare = _mpc(system, uncertainty_weight=0.7, terminal="none")

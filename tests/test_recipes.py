@@ -5,9 +5,7 @@ import pytest
 import torch
 from conftest import ce_inputs
 
-from deepksoc import config, data, ekf, info_state, policies, simulate
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.config import compose
+from deepksoc import data, ekf, filters, info_state, policies, simulate
 from deepksoc.errors import ConfigError, DatasetError, FilterDivergenceError, ShapeError
 
 
@@ -50,7 +48,8 @@ def _closed_loop_recipe(policy, **kw):
 
 
 SIGNALS = dict(initial_mean=simulate.GaussianMean(std=0.0, mean=0.0),
-               initial_cov=simulate.ScaledPriorCov(low=1.0, high=1.0), filter="ekf", compile=False)
+               initial_cov=simulate.ScaledPriorCov(low=1.0, high=1.0), filter=filters.EKF(),
+               compile=False)
 
 
 @pytest.mark.parametrize("filt", ["ekf", "ukf"])
@@ -59,21 +58,22 @@ def test_closed_loop_states_start_where_the_closed_loop_is_and_follow_the_ce_fil
     recipe = _closed_loop_recipe(policy)
     quiet = simulate.GaussianInput(std=0.0, mean=0.0)
     r = recipe(paper, n_traj=6, horizon=5, input_signal=quiet,
-               generator=torch.Generator().manual_seed(0), **{**SIGNALS, "filter": filt})
+               generator=torch.Generator().manual_seed(0),
+               **{**SIGNALS, "filter": filters.resolve(filt)})
     assert r.eta.shape == (6, 6, 9) and r.u.shape == (6, 5, 1)
     # the starts are the η of the closed loops the same generator draws
     g = torch.Generator().manual_seed(0)
-    x0 = SIGNALS["initial_mean"].sample(3, 3, g)
-    cov0 = SIGNALS["initial_cov"].bind(paper).sample(3, 3, g)
+    x0 = SIGNALS["initial_mean"].sample(paper, 3, g)
+    cov0 = SIGNALS["initial_cov"].sample(paper, 3, g)
     noise = simulate.sample_noise(paper, 3, 8, g, x0_mean=torch.zeros(3), x0_cov=torch.zeros(3, 3))
     noise.x0 = x0
     run = simulate.closed_loop(paper, policy, noise, mean0=paper.initial_mean.expand(3, 3), cov0=cov0,
-                               filter=filt)
+                               filter=filters.resolve(filt))
     torch.testing.assert_close(r.eta[:3, 0], run.eta[:, 4])
     torch.testing.assert_close(r.eta[3:, 0], run.eta[:, 7])
     # ... and what follows is the CE filter under the policy's own inputs
     mean, cov = info_state.decode(r.eta[:, 0])
-    again = simulate.rollout(paper, mean, cov, r.u, filter=filt, compile=False)
+    again = simulate.rollout(paper, mean, cov, r.u, filter=filters.resolve(filt), compile=False)
     torch.testing.assert_close(r.eta, again.eta)
     torch.testing.assert_close(r.u, policy(*info_state.decode(r.eta[:, :-1])))
 
@@ -92,7 +92,9 @@ def test_closed_loop_exploration_is_seeded_and_bad_settings_are_refused(paper):
         recipe(paper, n_traj=5, horizon=4, input_signal=signal,
                generator=torch.Generator().manual_seed(0), **SIGNALS)
     with pytest.raises(ConfigError, match="data.recipe.every"):
-        _closed_loop_recipe(None, every=0)
+        _closed_loop_recipe(_Linear([0, 0, 0]), every=0)
+    with pytest.raises(ConfigError, match="policy: expected a deepksoc Policy or a function"):
+        _closed_loop_recipe(None)
 
 
 def test_a_diverging_closed_loop_is_named(paper):
@@ -104,12 +106,14 @@ def test_a_diverging_closed_loop_is_named(paper):
 
 
 def test_regenerate_follows_every_target_and_setting_of_the_recipe(tmp_path, paper):
+    from deepksoc.pipeline import compose, steps
+
     """A dataset drawn with a uniform input of nonzero mean: its regenerated held-out set uses
     that signal (not a Gaussian), and with seed offset 0 it is the dataset itself."""
     cfg = compose("simulate", ["data=many", "data.n_traj=5", "data.horizon=6", "data.seed=3",
                                f"out={tmp_path / 'u.npz'}"])
     cfg.data.input = {"_target_": "deepksoc.simulate.UniformInput", "low": 1.0, "high": 2.0}
-    path, ds = simulate_cli.generate(cfg)
+    path, ds = steps.simulate(cfg)
     same = data.regenerate(ds.meta, paper, n_traj=5, horizon=6, seed_offset=0)
     torch.testing.assert_close(same.eta, ds.eta)
     held = data.regenerate(ds.meta, paper, n_traj=50, horizon=6)
@@ -119,21 +123,13 @@ def test_regenerate_follows_every_target_and_setting_of_the_recipe(tmp_path, pap
         data.regenerate({"data": {"name": "old"}}, paper, n_traj=2, horizon=2)
 
 
-def test_the_closed_loop_data_config_writes_a_dataset(tmp_path, paper):
+def test_the_closed_loop_data_config_writes_a_dataset(tmp_path, paper, artefacts):
     """python -m deepksoc.simulate data=closed_loop, at tiny size, with a designed DMD policy."""
-    from conftest import fit_dmd
+    from deepksoc.pipeline import compose, steps
 
-    from deepksoc import design, models
-
-    ds = data.load(simulate_cli.generate(compose("simulate", [
-        "data=many", "data.n_traj=20", "data.horizon=30", f"out={tmp_path / 'train.npz'}"]))[0])
-    model = fit_dmd(ds.eta, ds.u)
-    model_path = models.save_model(model, tmp_path / "dmd.pt", {"system": paper.params()})
-    cost = config.container(compose("design", ["model_path=x"]).design)
-    res = design.from_config(model, cost)
-    models.save_gain(models.gain_path_for(model_path), res.K, res.report, cost, model_path)
-    path, cl = simulate_cli.generate(compose("simulate", [
-        "data=closed_loop", f"data.recipe.policy={model_path}", "data.n_traj=6",
+    model_path = artefacts.dmd
+    path, cl = steps.simulate(compose("simulate", [
+        "data=closed_loop", f"data.recipe.policy.path={model_path}", "data.n_traj=6",
         "data.recipe.starts=3", "data.recipe.first=5", "data.recipe.every=2", "data.horizon=4",
         f"out={tmp_path / 'cl.npz'}"]))
     assert cl.eta.shape == (6, 5, 9)

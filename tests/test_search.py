@@ -2,16 +2,14 @@
 its checkpoint loads as a policy giving the same inputs, the evaluator runs it, and bad
 settings are refused by name."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 import torch
+from conftest import eval_settings, paper_cost
 
-from deepksoc import evaluate, filters, info_state, policies, search, systems
-from deepksoc.cli import search as search_cli
-from deepksoc.config import compose
+from deepksoc import evaluate, filters, info_state, policies, search, simulate, systems
 from deepksoc.errors import ConfigError, FilterMismatchError, ModelFileError
+from deepksoc.pipeline import compose, training
 
 SHORT = ["search.n_seeds=64", "search.window=20", "search.burn_in=10", "search.episode=100",
          "search.steps_per_epoch=4", "search.val_seeds=32", "search.val_horizon=200",
@@ -20,7 +18,7 @@ SHORT = ["search.n_seeds=64", "search.window=20", "search.burn_in=10", "search.e
 
 def _search(tmp_path, *overrides):
     cfg = compose("search", [*SHORT, *overrides])
-    return search_cli.search_run(cfg, run_dir=tmp_path)
+    return training.search(cfg, tmp_path)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +37,8 @@ def test_the_search_lowers_the_realised_cost_of_its_start_policy(affine_run):
 def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, paper):
     loaded = policies.load(affine_run["best"], system=paper)
     assert isinstance(loaded, search.SearchedPolicy)
-    assert loaded.filter == filters.EKF() and loaded.state_dim == 3
+    assert loaded.record.filter == filters.EKF() and loaded.state_dim == 3
+    assert loaded.record.source == str(affine_run["best"]) and loaded.objective.on_true_state
     blob = torch.load(affine_run["best"], weights_only=True)
     g = torch.Generator().manual_seed(0)
     mean = torch.randn(16, 3, generator=g, dtype=torch.float64)
@@ -50,25 +49,26 @@ def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, 
     torch.testing.assert_close(loaded(mean, cov), -(eta @ G.T + b), rtol=0, atol=1e-13)
     # its validation cost is what the evaluator's loop gives it on the validation seeds
     hp = blob["hyper_parameters"]
-    again = search.validation_cost(paper, loaded, SimpleNamespace(**hp))
+    seeds = range(hp["val_seed"], hp["val_seed"] + hp["val_seeds"])
+    again = search.validation_cost(paper, loaded, seeds=seeds, horizon=hp["val_horizon"],
+                                   x0=hp["x0"], truncation=hp["truncation"],
+                                   cost=paper_cost(), cap=hp["cost_cap"])
     assert again == pytest.approx(affine_run["best_cost"], rel=1e-9)
 
 
 def test_the_evaluator_runs_a_searched_policy_and_refuses_it_with_another_filter(affine_run, paper):
     loaded = policies.load(affine_run["best"])
-    ev = evaluate.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000, Q=None,
-                           R=None, truncation=None, x0="zero", filter="ekf",
-                           allow_filter_mismatch=False, posterior="none", particles=10)
+    ev = evaluate.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000,
+                           x0="zero", **eval_settings())
     assert all(r["realised_cost"] == r["design_objective"] for r in ev.rows)  # it minimises that
     with pytest.raises(FilterMismatchError, match="eKF"):
-        evaluate.evaluate(paper, {"search": loaded}, n_seeds=2, horizon=10, seed=0, Q=None,
-                          R=None, truncation=None, x0="zero", filter="ukf",
-                          allow_filter_mismatch=False, posterior="none", particles=10)
+        evaluate.evaluate(paper, {"search": loaded}, n_seeds=2, horizon=10, seed=0, x0="zero",
+                          **eval_settings(filter=filters.resolve("ukf")))
 
 
 @pytest.mark.slow
 def test_the_mlp_starts_at_the_ce_lqr_gain_and_trains(tmp_path, paper):
-    out = _search(tmp_path, "policy=mlp", "policy.width=8", "trainer.max_epochs=1",
+    out = _search(tmp_path, "search_policy=mlp", "search_policy.width=8", "trainer.max_epochs=1",
                   "search.steps_per_epoch=2")
     loaded = policies.load(out["best"])
     assert loaded.net.net is not None and out["best_cost"] <= out["start_cost"] + 1e-9
@@ -77,8 +77,8 @@ def test_the_mlp_starts_at_the_ce_lqr_gain_and_trains(tmp_path, paper):
 @pytest.mark.parametrize("overrides, needle", [
     (["search.window=0"], "search.window must be a positive integer"),
     (["search.burn_in=-1"], "search.burn_in"),
-    (["policy=mlp", "policy.width=0"], "policy=mlp needs width >= 1"),
-    (["policy.policy=tree"], "policy"),
+    (["search_policy=mlp", "search_policy.width=0"], "search_policy=mlp needs width >= 1"),
+    (["search_policy.policy=tree"], "search_policy.policy"),
     (["search.resume=/nonexistent/last.ckpt"], "search.resume: no such checkpoint"),
 ])
 def test_bad_settings_are_refused_by_name(tmp_path, overrides, needle):
@@ -103,20 +103,18 @@ def test_the_search_runs_on_the_dual_control_systems(tmp_path, name):
 def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
     """Where some seeds blow up the mean is infinite for every policy; capped, a diverged seed
     counts as the cap and the others as themselves, up to the cap."""
-    class HalfBroken:
-        filter = "ekf"
+    class HalfBroken(simulate.Policy):
+        record = simulate.PolicyRecord(filter=filters.EKF())
 
-        def __call__(self, mean, cov):
+        def __call__(self, mean, cov, true_state=None):
             u = -mean[:, 1:2]
             u[: mean.shape[0] // 2] = float("nan")  # seeds 0..3 diverge at the first step
             return u
 
     cap = 12.0
-    h = SimpleNamespace(val_seed=0, val_seeds=8, val_horizon=20, truncation=None, x0="zero",
-                        state_dim=3, input_dim=1, Q=None, R=None, cost_cap=cap)
-    cost = search.validation_cost(paper, HalfBroken(), h)
+    cost = search.validation_cost(paper, HalfBroken(), seeds=range(8), horizon=20, x0="zero",
+                                  truncation=None, cost=paper_cost(), cap=cap)
     ev = evaluate.evaluate(paper, {"ok": lambda m, c: -m[:, 1:2]}, n_seeds=8, horizon=20, seed=0,
-                           Q=None, R=None, truncation=None, x0="zero", filter="ekf",
-                           allow_filter_mismatch=False, posterior="none", particles=10)
+                           x0="zero", **eval_settings())
     others = np.minimum(ev.column("ok", "realised_cost")[4:], cap)  # the rows run independently
     assert cost == pytest.approx((4 * cap + others.sum()) / 8, rel=1e-12)

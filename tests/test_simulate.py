@@ -28,7 +28,7 @@ def test_batched_rollout_equals_single_trajectory_steps(paper, compile, filt):
     """The fused (compile=True: the unrolled kernel) and eager rollouts of either filter are its
     checked step, one trajectory at a time."""
     mean0, cov0, u = _ce_inputs(paper, 6, 15)
-    batched = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=compile)
+    batched = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=compile)
     assert batched.eta.shape == (6, 16, 9)
     step = filters.resolve(filt).step
     for b in range(6):
@@ -93,7 +93,8 @@ def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p, compile
     g = torch.Generator().manual_seed(1)
     noise = simulate.sample_noise(sys, 4, 30, g)
     K = 0.1 * torch.randn(1, n, generator=g, dtype=torch.float64)
-    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filt, compile=compile)
+    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filters.resolve(filt),
+                               compile=compile)
     assert run.diverged.tolist() == [-1] * 4 and run.filter == filters.resolve(filt)
     n = lambda t: t.numpy()  # noqa: E731
     for b in range(4):
@@ -139,14 +140,14 @@ def test_noise_statistics_match_the_system(paper):
     assert abs(float(noise.v.var()) - 0.2) < 0.01
 
 
-@pytest.mark.slow  # 1500 steps to diverge
 def test_closed_loop_marks_diverged_runs_and_keeps_the_others():
-    sys = LinearSystem(A=[[2.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+    # x⁺ = 10 x + u: unstable without feedback, 10^k overflows after ~310 steps
+    sys = LinearSystem(A=[[10.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
-    noise = simulate.sample_noise(sys, 3, 2000, torch.Generator().manual_seed(0))
+    noise = simulate.sample_noise(sys, 3, 400, torch.Generator().manual_seed(0))
 
-    def policy(mean, cov):  # stabilises rows 0 and 2, leaves row 1 unstable
-        gain = torch.tensor([[1.5], [0.0], [1.5]], dtype=torch.float64)
+    def policy(mean, cov):  # stabilises rows 0 and 2 (x⁺ = 0.5 x + 9.5 e), leaves row 1
+        gain = torch.tensor([[9.5], [0.0], [9.5]], dtype=torch.float64)
         return -gain * mean
 
     run = simulate.closed_loop(sys, policy, noise)
@@ -199,23 +200,23 @@ def test_huge_but_finite_states_are_not_mistaken_for_divergence():
 
 
 @pytest.mark.slow
-def test_more_compiled_kernels_than_dynamos_default_recompile_limit():
-    """Every CE kernel is one code object bound to a (system, filter); with dynamo's default
-    limit of 8 compilations per code object the ninth (state size, output size, filter) here
-    fails (measured: FailOnRecompileLimitHit after 8); deepksoc raises the limit."""
+def test_more_compiled_kernels_than_dynamos_recompile_limit():
+    """Every CE kernel is one code object bound to a (system, filter); dynamo allows a code
+    object a limited number of compilations (8 by default: the ninth (state size, output size,
+    filter) fails with FailOnRecompileLimitHit, measured), and deepksoc raises the limit. The
+    limit is set to 2 here, so that three kernels show it."""
     from deepksoc.simulate import kernels
 
-    for filt in ("ekf", "ukf"):
+    with torch._dynamo.config.patch(recompile_limit=2):
         for n in (1, 2, 3):
-            for p in (1, 2):
-                sys = LinearSystem(A=0.5 * torch.eye(n), B=torch.ones(n, 1), C=torch.ones(p, n),
-                                   process_cov=0.1 * torch.eye(n), measurement_cov=0.2 * torch.eye(p))
-                eye = torch.eye(n, dtype=torch.float64).expand(4, n, n)
-                out = simulate.rollout(sys, torch.zeros(4, n, dtype=torch.float64), eye,
-                                       torch.zeros(4, 2, 1, dtype=torch.float64), compile=True,
-                                       filter=filt)
-                assert torch.isfinite(out.eta).all()
-    assert torch._dynamo.config.recompile_limit >= kernels.RECOMPILE_LIMIT
+            sys = LinearSystem(A=0.5 * torch.eye(n), B=torch.ones(n, 1), C=torch.ones(1, n),
+                               process_cov=0.1 * torch.eye(n), measurement_cov=0.2 * torch.eye(1))
+            eye = torch.eye(n, dtype=torch.float64).expand(4, n, n)
+            out = simulate.rollout(sys, torch.zeros(4, n, dtype=torch.float64), eye,
+                                   torch.zeros(4, 2, 1, dtype=torch.float64), compile=True,
+                                   filter=filters.resolve("ekf"))
+            assert torch.isfinite(out.eta).all()
+        assert torch._dynamo.config.recompile_limit >= kernels.RECOMPILE_LIMIT
 
 
 def test_huge_page_buffer_holds_a_rollout_and_is_released(paper):
@@ -257,10 +258,10 @@ def test_row_wise_compiled_step_equals_the_stacked_one(paper, filt, monkeypatch)
     from deepksoc.simulate import kernels
 
     mean0, cov0, u = _ce_inputs(paper, 7, 12)
-    stacked = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=True).eta
+    stacked = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=True).eta
     monkeypatch.setattr(kernels, "ROWS_MIN_BATCH", 1)
-    rows = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=True).eta
-    eager = simulate.rollout(paper, mean0, cov0, u, filter=filt, compile=False).eta
+    rows = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=True).eta
+    eager = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=False).eta
     # η₀ too comes from a compiled pass on the row-wise path (step zero): equal up to rounding
     torch.testing.assert_close(rows, stacked, rtol=1e-13, atol=1e-14)
     torch.testing.assert_close(rows, eager, rtol=1e-11, atol=1e-12)

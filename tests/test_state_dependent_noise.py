@@ -6,7 +6,7 @@ each of them."""
 import pytest
 import torch
 
-from deepksoc import ekf, pf, simulate, systems, ukf
+from deepksoc import ekf, filters, pf, simulate, systems, ukf
 from deepksoc.errors import ConfigError
 from deepksoc.simulate.noise import seed_noise
 
@@ -40,12 +40,12 @@ def test_a_constant_sigma_v_gives_identical_results_through_both_paths(filter, c
     runs = []
     for sys in (plain, state_path):
         noise = seed_noise(sys, range(5), 30, truncation=None, x0="prior")
-        runs.append(simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filter,
+        runs.append(simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filters.resolve(filter),
                                          compile=compile))
     a, b = runs
     for field in ("x", "eta", "u", "y"):
         torch.testing.assert_close(getattr(b, field), getattr(a, field), rtol=1e-12, atol=1e-12)
-    ce = [simulate.rollout(s, a.mean[:, 0], a.cov[:, 0], a.u, filter=filter, compile=compile)
+    ce = [simulate.rollout(s, a.mean[:, 0], a.cov[:, 0], a.u, filter=filters.resolve(filter), compile=compile)
           for s in (plain, state_path)]
     torch.testing.assert_close(ce[1].eta, ce[0].eta, rtol=1e-12, atol=1e-12)
     pa, pb = (pf.bootstrap(s, a.u, a.y, particles=64, seeds=range(5)) for s in (plain, state_path))

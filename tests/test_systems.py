@@ -124,9 +124,9 @@ def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
 
 def test_target_that_is_not_a_system_is_refused():
     with pytest.raises(ConfigError, match="not a deepksoc System"):
-        systems.from_config({"_target_": "collections.OrderedDict"})
+        systems.from_node({"_target_": "collections.OrderedDict"})
 
 
 def test_missing_target_is_refused():
     with pytest.raises(ConfigError, match="_target_"):
-        systems.from_config({"name": "x"})
+        systems.from_node({"name": "x"})

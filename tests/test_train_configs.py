@@ -4,15 +4,17 @@ import subprocess
 import sys
 
 import pytest
+from artefacts import TINY_TRAIN
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepksoc.cli import simulate as simulate_cli
-from deepksoc.cli import train as train_cli
+from deepksoc import schemas
 from deepksoc.config import config_dir
+from deepksoc.pipeline import training
 
 
 def _compose(name, *overrides, hydra=False):
+    schemas.register()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         return compose(config_name=name, overrides=list(overrides), return_hydra_config=hydra)
 
@@ -23,10 +25,17 @@ GROUP_OVERRIDES = [
     ("simulate", "data=many", "data.n_traj", 2000),
     ("simulate", "system=linear", "system._target_", "deepksoc.systems.LinearSystem"),
     ("fit", "model=dmd", "model._target_", "deepksoc.models.fit_dmd"),
-    ("design", "design=paper", "design.weighting", "paper"),
-    ("design", "design=reference", "design.weighting", "reference"),
+    ("design", "cost=paper", "cost.weighting", "paper"),
+    ("design", "cost=reference", "cost.weighting", "reference"),
+    ("design", "design=default", "design.discount", None),
     ("evaluate", "eval=default", "eval.x0", "zero"),
+    ("evaluate", "eval=light_dark", "eval.horizon", 50),
     ("evaluate", "system=linear", "system.name", "linear"),
+    ("evaluate", "filter=ukf", "filter.alpha", 1.0),
+    ("evaluate", "cost=reference", "cost.weighting", "reference"),
+    ("evaluate", "policy@policy.mpc=mpc", "policy.mpc.horizon", 20),
+    ("search", "search_policy=mlp", "search_policy.policy", "mlp"),
+    ("search", "cost=paper", "cost.uncertainty_weight", 1.0),
     ("train", "trainer=cpu", "trainer.accelerator", "cpu"),
     ("train", "trainer=gpu", "trainer.accelerator", "gpu"),
     ("train", "trainer=debug", "trainer.fast_dev_run", 2),
@@ -36,7 +45,7 @@ GROUP_OVERRIDES = [
     ("train", "logger=tensorboard", "logger._target_", "lightning.pytorch.loggers.TensorBoardLogger"),
     ("train", "callbacks=default", "callbacks.model_checkpoint.monitor", "val/multistep"),
     ("train", "datamodule=windows", "datamodule.horizon", 30),
-    ("train", "design=reference", "design.weighting", "reference"),
+    ("train", "cost=reference", "cost.weighting", "reference"),
     ("demo", "demo.deep_epochs=0", "demo.deep_epochs", 0),
 ]
 
@@ -71,14 +80,11 @@ def test_sweep_configs_compose_the_chosen_plugin(override, part, target, setting
 
 
 @pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    path = tmp_path_factory.mktemp("d") / "d.npz"
-    simulate_cli.generate(_compose("simulate", "data=many", "data.n_traj=12", "data.horizon=12",
-                                   f"out={path}"))
-    return path
+def tiny_data(artefacts):
+    return artefacts.dataset
 
 
-TINY = ["model.horizon=4", "model.latent_dim=2", "model.width=8", "datamodule.batch_size=32"]
+TINY = TINY_TRAIN[:4]
 
 
 @pytest.mark.parametrize("extra", [["trainer=debug"], ["experiment=paper_deep", "trainer.fast_dev_run=1"],
@@ -86,7 +92,7 @@ TINY = ["model.horizon=4", "model.latent_dim=2", "model.width=8", "datamodule.ba
 def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
     cfg = _compose("train", *TINY, f"train.data_path={tiny_data}", "trainer.enable_progress_bar=false",
                    *extra)
-    out = train_cli.train(cfg, run_dir=tmp_path)
+    out = training.train(cfg, tmp_path)
     assert out["gain"].is_file()
 
 
@@ -100,7 +106,7 @@ def test_float32_training_reads_back_in_float64(tmp_path, tiny_data):
 
     cfg = _compose("train", *TINY, f"train.data_path={tiny_data}", "trainer=debug",
                    "trainer.precision=32-true")
-    out = train_cli.train(cfg, run_dir=tmp_path)
+    out = training.train(cfg, tmp_path)
     state = safe_torch_load(out["best"], "checkpoint")["state_dict"]
     assert {v.dtype for v in state.values() if v.is_floating_point()} == {torch.float32}
     model = models.load_model(out["best"])
@@ -123,12 +129,6 @@ def _run(args, tmp_path, timeout=240):
 def test_mistyped_and_ill_typed_overrides_are_refused(override, needle):
     with pytest.raises(Exception, match=needle.replace(".", r"\.")):
         _compose("train", override)
-
-
-@pytest.mark.slow
-def test_the_cli_refuses_a_mistyped_override_at_start(tmp_path):
-    proc = _run(["model.latnt_dim=4"], tmp_path)
-    assert proc.returncode != 0 and "latnt_dim" in proc.stderr + proc.stdout
 
 
 @pytest.mark.slow

@@ -1,4 +1,5 @@
-"""What every command line shares: a typed error ends the run with one clear block on stderr
+"""What every command line shares: the structured schemas registered once, before Hydra composes
+(:func:`deepksoc.schemas.register`); a typed error ends the run with one clear block on stderr
 and exit status 2 (no traceback unless ``HYDRA_FULL_ERROR=1`` or ``DEEPKSOC_VERBOSE=1``),
 and the libraries' chatter is kept off a run's output.
 
@@ -14,7 +15,9 @@ import logging
 import os
 import sys
 import warnings
+from pathlib import Path
 
+from deepksoc import schemas
 from deepksoc.errors import DeepKSOCError
 
 USAGE_ERROR = 2
@@ -40,11 +43,6 @@ def quiet_libraries() -> None:
             log.addFilter(_NoTips())
 
 
-def on_terminal() -> bool:
-    """Progress bars only where someone watches: a terminal, not a pipe or a log file."""
-    return sys.stderr.isatty()
-
-
 def task(command: str):
     """Decorate a Hydra task function (under ``@hydra.main``): typed errors end the run cleanly."""
 
@@ -68,12 +66,24 @@ def task(command: str):
     return decorate
 
 
+def run_dir() -> Path:
+    """The running Hydra job's output folder (where a step writes when no folder is given)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(HydraConfig.get().runtime.output_dir)
+
+
 def run(hydra_main) -> None:
     """Run a ``@hydra.main`` function; a configuration Hydra refused before the task started
     exits with status 2, like a typed error inside it."""
+    global _task_started
+    _task_started = False  # a process may run several (the tests run them in-process)
     try:
         hydra_main()
     except SystemExit as exc:
         if exc.code == 1 and not _task_started:
             raise SystemExit(USAGE_ERROR) from None
         raise
+
+
+schemas.register()  # before any @hydra.main of the entry points composes

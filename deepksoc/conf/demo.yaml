@@ -8,7 +8,7 @@ demo:
   horizon: 1000        # closed-loop steps per seed
   out_dir: outputs/demo
   data_dir: data
-  weighting: paper     # paper | reference (design/<weighting>.yaml)
+  cost: paper          # the cost of every step: paper | reference (conf/cost/<name>.yaml)
   deep_epochs: 20      # 0 skips the deep Koopman model
   filters: [ekf, ukf]  # the whole pipeline once per filter (conf/filter/*.yaml)
 hydra:

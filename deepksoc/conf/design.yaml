@@ -1,8 +1,9 @@
-# python -m deepksoc.design model_path=data/models/....pt [design=reference] [design.uncertainty_weight=2]
+# python -m deepksoc.design model_path=data/models/....pt [cost=reference] [cost.uncertainty_weight=2]
 defaults:
   - design_schema
   - system: paper
-  - design: paper
+  - cost: paper
+  - design: default
   - _self_
 model_path: ???
 out: null            # default: <model stem>.gain.pt beside the model

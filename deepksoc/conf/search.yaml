@@ -1,11 +1,12 @@
-# python -m deepksoc.search [policy=affine|mlp] [filter=ekf|ukf] [system=paper|light_dark|unknown_gain]
+# python -m deepksoc.search [search_policy=affine|mlp] [filter=ekf|ukf] [system=paper|light_dark|unknown_gain]
 # The run folder holds checkpoints/best.ckpt (lowest validation realised cost), last.ckpt and tb/;
 # evaluate it with python -m deepksoc.evaluate +eval.models.search=<run>/checkpoints/best.ckpt
 defaults:
   - search_schema
   - system: paper
   - filter: ekf
-  - policy: affine
+  - cost: paper
+  - search_policy: affine
   - trainer: cpu
   - logger: tensorboard
   - callbacks: search
@@ -22,9 +23,7 @@ search:
   val_seed: 5000
   seed: 0                # the training noise and restarts
   x0: zero               # true initial state, as eval.x0: zero or prior
-  truncation: null
-  Q: identity            # the realised cost's weights, as eval.Q / eval.R
-  R: identity
+  truncation: null       # Mahalanobis bound of the noise (the realised cost weighs by the cost node)
   cost_cap: 10000.0      # validation: a seed's realised cost counts at most this (a diverged seed: this)
   resume: null           # a last.ckpt to continue from
 

@@ -10,7 +10,8 @@ defaults:
   - trainer: cpu
   - logger: tensorboard
   - callbacks: default
-  - design: paper
+  - cost: paper
+  - design: default
   - _self_
   - optional experiment: null
 

@@ -31,8 +31,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from deepksoc import __version__, info_state
-from deepksoc._atomic import atomic_write, is_partial
+from deepksoc import __version__, filters, info_state
+from deepksoc._atomic import atomic_write, readable
 from deepksoc.errors import DatasetError
 
 FORMAT_VERSION = 1
@@ -61,18 +61,14 @@ class Dataset:
     @property
     def filter(self):
         """The filter whose CE dynamics the dataset holds (its metadata's record)."""
-        from deepksoc import filters
-
         return filters.from_record(self.meta.get("filter"))
 
     def summary(self) -> str:
         n = self.mean.shape[-1]
         tr = torch.diagonal(self.cov, dim1=-2, dim2=-1).sum(-1)
-        from deepksoc import filters
-
         sys_name = self.meta.get("system", {}).get("name", "?")
         lines = [
-            f"dataset: system={sys_name}  filter={filters.describe(self.filter)}  "
+            f"dataset: system={sys_name}  filter={self.filter.describe()}  "
             f"trajectories N={self.n_traj}  horizon T={self.horizon}  "
             f"state n={n}  eta d={self.eta.shape[-1]}  input m={self.u.shape[-1]}",
             f"  seed={self.meta.get('seed')}  format v{self.meta.get('format_version')}  "
@@ -130,12 +126,7 @@ def load(path: str | os.PathLike) -> Dataset:
         DatasetError: the file is missing, not a dataset, truncated, corrupted (checksum
         mismatch), of another format version, or its arrays disagree in shape.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such dataset file (generate one with python -m deepksoc.simulate)")
-    if is_partial(path):
-        raise DatasetError(f"{path}: the temporary file of an interrupted write, not a dataset; "
-                           f"rerun the step that writes it")
+    path = readable(path, "dataset", DatasetError, "generate one with python -m deepksoc.simulate")
     try:
         with np.load(path, allow_pickle=False) as npz:
             names = set(npz.files)

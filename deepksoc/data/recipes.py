@@ -14,9 +14,9 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import filters, simulate
+from deepksoc import checks, filters, simulate
 from deepksoc.config import instantiate
-from deepksoc.errors import ConfigError, DatasetError
+from deepksoc.errors import DatasetError
 
 
 def default_path(system_name: str, data_cfg, filt) -> Path:
@@ -25,25 +25,23 @@ def default_path(system_name: str, data_cfg, filt) -> Path:
     for the eKF's data, ``…_seed<s>_<filter>.npz`` for another filter's (its settings, when not
     the configured defaults, are in the metadata, and a step reading the file checks them)."""
     d = data_cfg
-    suffix = "" if filt.name == "ekf" else f"_{filt.name}"
     return Path("data") / (f"{system_name}_{d['name']}_N{d['n_traj']}_T{d['horizon']}"
-                           f"_seed{d['seed']}{suffix}.npz")
+                           f"_seed{d['seed']}{filt.file_suffix}.npz")
 
 
-def generate(system, data_cfg: DictConfig | dict, *, filter, compile: simulate.CompileMode = "auto",
+def generate(system, data_cfg: DictConfig | dict, *, filter,
+             compile: simulate.CompileMode = "auto",
              seed: int | None = None, n_traj: int | None = None, horizon: int | None = None,
              input_scale: float = 1.0) -> simulate.Rollout:
-    """Run the recipe of a data config under ``filter`` (a :mod:`deepksoc.filters` filter or
-    its name): its recipe, signals and initial conditions built by ``_target_``, drawn from
-    ``torch.Generator().manual_seed(seed)``.
+    """Run the recipe of a data config under ``filter`` (a Gaussian :mod:`deepksoc.filters`
+    filter, resolved by the caller): its recipe, signals and initial conditions built by
+    ``_target_``, drawn from ``torch.Generator().manual_seed(seed)``.
 
     ``seed``, ``n_traj`` and ``horizon`` default to the config's; ``input_scale`` multiplies
     the input signal (0: the autonomous CE dynamics from the same starts).
     """
     d = OmegaConf.create(data_cfg) if isinstance(data_cfg, dict) else data_cfg
-    seed = d.seed if seed is None else seed
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ConfigError(f"data.seed must be a non-negative integer, got {seed!r}")
+    seed = checks.count("data.seed", d.seed if seed is None else seed)
     signal = instantiate(d.input, "data.input")
     if input_scale != 1.0:
         signal = simulate.ScaledInput(signal, input_scale)
@@ -55,7 +53,7 @@ def generate(system, data_cfg: DictConfig | dict, *, filter, compile: simulate.C
                   initial_mean=instantiate(d.initial_mean, "data.initial_mean"),
                   initial_cov=instantiate(d.initial_cov, "data.initial_cov"),
                   generator=torch.Generator().manual_seed(seed),
-                  filter=filters.resolve(filter, system), compile=compile)
+                  filter=filters.require(filter).certainty_equivalent(), compile=compile)
 
 
 def regenerate(meta: dict[str, Any], system, *, n_traj: int, horizon: int, seed_offset: int = 1,

@@ -1,17 +1,19 @@
-"""Closed-loop Monte Carlo evaluation of policies against the real plant and the real eKF.
+"""Closed-loop Monte Carlo evaluation of policies against the real plant and the real filter.
 
 :func:`evaluate` (:mod:`.monte_carlo`) runs every policy on the same seeds with the same noise;
 :mod:`.metrics` defines the per-seed metrics (realised cost on the true state, the wide-sense
 cost, the design's own objective, estimation error, ...); :mod:`.report` gives medians with BCa
-bootstrap intervals, paired per-seed comparisons, results.csv, summary.md and Fig. 3/4.
+bootstrap intervals, paired per-seed comparisons, results.csv, summary.md, Fig. 3/4, and the
+evaluations saved and read back; :mod:`.tuning` chooses the design's uncertainty weight.
 
 ``python -m deepksoc.evaluate`` (Hydra, :mod:`deepksoc.cli.evaluate`) writes them into its run folder.
 """
 
 from deepksoc.evaluate.metrics import METRICS, design_objective, run_metrics
-from deepksoc.evaluate.monte_carlo import Evaluation, Posterior, evaluate, run_settings
+from deepksoc.evaluate.monte_carlo import Evaluation, evaluate, run_settings
 from deepksoc.evaluate.report import (
     COLUMNS,
+    EVALUATION_FILE,
     bootstrap_median,
     chi2_band,
     comparison_table,
@@ -19,14 +21,18 @@ from deepksoc.evaluate.report import (
     figure3,
     figure4,
     figures,
+    labelled_table,
+    load_evaluation,
     paired,
     paired_text,
+    save_evaluation,
     summary_table,
     write_results,
 )
 from deepksoc.evaluate.tuning import tune_weight
 
-__all__ = ["evaluate", "Evaluation", "Posterior", "run_settings", "run_metrics", "design_objective",
-           "METRICS", "COLUMNS",
-           "bootstrap_median", "chi2_band", "comparison_table", "consistency_table", "paired", "paired_text",
-           "summary_table", "write_results", "tune_weight", "figures", "figure3", "figure4"]
+__all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
+           "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_median", "chi2_band",
+           "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
+           "summary_table", "write_results", "save_evaluation", "load_evaluation", "tune_weight",
+           "figures", "figure3", "figure4"]

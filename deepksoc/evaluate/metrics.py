@@ -31,8 +31,8 @@ terminal term /N):
                                median over steps of its call's time for the whole batch / B
                                (every seed of a run gets the run's value)
 
-x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's weights (``eval.Q``,
-``eval.R``), Q_d, R_d the design's. A diverged run gets NaN in every metric.
+x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's cost's (``cost.Q``,
+``cost.R``), Q_d, R_d those of the policy's design. A diverged run gets NaN in every metric.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import simulate
-from deepksoc.costs import Weighting, weight_matrix
+from deepksoc.costs import Cost, Objective, quadratic, trace_product
 
 METRICS = (
     "realised_cost",
@@ -62,10 +62,6 @@ METRICS = (
 )
 
 
-def _quad(v: Tensor, M: Tensor) -> Tensor:
-    return torch.einsum("bti,ij,btj->bt", v, M, v)
-
-
 def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
     """vᵀ M⁻¹ v for v (..., q), M (..., q, q) SPD; NaN where M is not positive definite."""
     low, info = torch.linalg.cholesky_ex(M)
@@ -75,21 +71,16 @@ def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
     return torch.where(info != 0, torch.full_like(z[..., 0], float("nan")), (z * z).sum(-1))
 
 
-def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
+def consistency(run: simulate.ClosedLoop) -> dict[str, Tensor]:
     """Per-seed NEES, NIS and error-to-trace (module docstring) of the run's filter."""
-    x, u, y = run.x, run.u, run.y
-    B, N = u.shape[:2]
-    n, m = system.state_dim, system.input_dim
+    x, y = run.x, run.y
+    N = run.u.shape[1]
     mean, cov = run.mean[:, :N], run.cov[:, :N]
     e = mean - x[:, :N]
     ok = torch.isfinite(e).all(-1) & torch.isfinite(y).all(-1)  # (B, N): diverged steps out
     e, y_ok = torch.nan_to_num(e), torch.nan_to_num(y)
-    if run.innovation is not None:
-        y_hat, S = (torch.nan_to_num(t) for t in run.innovation)
-    else:
-        y_hat, S = run.filter.innovation(system, mean.reshape(-1, n), cov.reshape(-1, n, n),
-                                         torch.nan_to_num(u).reshape(-1, m))
-    nis = _mahalanobis(y_ok - y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:]))
+    y_hat, S = run.innovation
+    nis = _mahalanobis(y_ok - y_hat, S)
     nees = _mahalanobis(e, cov)
     err = (e * e).sum(-1)
     tr = torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1)
@@ -98,47 +89,43 @@ def consistency(system, run: simulate.ClosedLoop) -> dict[str, Tensor]:
             "error_to_trace": err.sum(1) / tr.sum(1)}
 
 
-def design_objective(system, run: simulate.ClosedLoop, objective) -> tuple[Tensor, Tensor]:
-    """(objective (B,), w (B,)) of ``objective`` (a :class:`deepksoc.policies.Objective`, or None)."""
+def design_objective(run: simulate.ClosedLoop, objective: Objective | None) -> tuple[Tensor, Tensor]:
+    """(objective (B,), w (B,)) of a policy's :class:`~deepksoc.costs.Objective` (or None)."""
     B, N = run.u.shape[0], run.u.shape[1]
     nan = torch.full((B,), float("nan"), dtype=run.x.dtype)
     if objective is None:
         return nan, nan
-    n, m = system.state_dim, system.input_dim
-    Q = weight_matrix("design.Q", objective.Q, n)
-    R = weight_matrix("design.R", objective.R, m, definite=True)
-    control = _quad(run.u, R)
+    cost = objective.cost
     if objective.on_true_state:
-        state = _quad(run.x, Q)
+        value = cost.realised(run.x, run.u)
     else:
-        cov = run.cov
-        if objective.weighting is Weighting.reference:
-            state = torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1) * objective.w
-        else:
-            state = _quad(run.mean, Q) + objective.w * torch.einsum("ij,btji->bt", Q, cov)
-    value = (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
-    return value, torch.full_like(value, float(objective.w))
+        state = cost.belief_state_cost(run.mean, run.cov)
+        control = quadratic(run.u, cost.input_weight(run.u.shape[-1]))
+        value = (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
+    return value, torch.full_like(value, cost.uncertainty_weight)
 
 
-def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
-                objective=None, posterior=None) -> dict[str, Tensor]:
+def run_metrics(system, run: simulate.ClosedLoop, cost: Cost, objective: Objective | None = None,
+                posterior=None) -> dict[str, Tensor]:
     """Per-seed metrics (B,) of a closed-loop run (module docstring); NaN for diverged seeds.
 
-    ``posterior``: the (mean (B, N, n), cov (B, N, n, n)) of a posterior yardstick run on the
-    same measurements (:func:`deepksoc.pf.bootstrap`), or None.
+    ``cost``: the evaluation's (its Q and R weigh the realised and wide-sense costs);
+    ``objective``: what the policy's design minimised; ``posterior``: the (mean (B, N, n), cov
+    (B, N, n, n)) of a posterior yardstick run on the same measurements
+    (:func:`deepksoc.pf.bootstrap`), or None.
     """
     x, u = run.x, run.u
     N = u.shape[1]
     n = system.state_dim
+    Q, R = cost.state_weight(n), cost.input_weight(system.input_dim)
     mean, cov = run.mean, run.cov
-    tr_q = torch.einsum("ij,btji->bt", Q, cov)
-    state = _quad(x, Q)
-    est = _quad(mean, Q) + tr_q
-    control = _quad(u, R)
+    tr_q = trace_product(Q, cov)
+    est = quadratic(mean, Q) + tr_q
+    control = quadratic(u, R)
     err = ((mean[:, :N] - x[:, :N]) ** 2).sum(-1)
-    objective_value, objective_w = design_objective(system, run, objective)
+    objective_value, objective_w = design_objective(run, objective)
     out = {
-        "realised_cost": (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N,
+        "realised_cost": cost.realised(x, u),
         "wide_sense_cost": (est[:, :N].sum(1) + control.sum(1) + est[:, N]) / N,
         "design_objective": objective_value,
         "design_weight": objective_w,
@@ -147,7 +134,7 @@ def run_metrics(system, run: simulate.ClosedLoop, Q: Tensor, R: Tensor,
         "estimation_error_per_entry": err.mean(1) / n,
         "trace_cov": torch.diagonal(cov[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1),
     }
-    out.update(consistency(system, run))
+    out.update(consistency(run))
     if posterior is None:
         out["posterior_error"] = out["posterior_trace"] = torch.full_like(err[:, 0], float("nan"))
     else:

@@ -5,29 +5,22 @@ seed's numbers do not depend on how many seeds run."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 import torch
 
-from deepksoc import filters, pf, simulate
-from deepksoc.costs import weight_matrix
+from deepksoc import checks, filters, pf, simulate
+from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.evaluate.metrics import METRICS, run_metrics
-
-
-class Posterior(str, Enum):
-    """The posterior yardstick run beside the policy's filter: none, or the bootstrap particle
-    filter of :mod:`deepksoc.pf` (``eval.posterior=pf``)."""
-
-    none = "none"
-    pf = "pf"
+from deepksoc.options import InitialState, Posterior
 
 
 @dataclass
 class Evaluation:
     """rows: one dict per (policy, seed); traces: a few seeds' trajectories per policy for
-    figures; the run's sizes (state and output dimensions, steps) for the consistency bands."""
+    figures; the run's sizes (state and output dimensions, steps) for the consistency bands; the
+    filter that ran (its name, as in the rows, and its label for tables)."""
 
     rows: list[dict]
     diverged: dict[str, list[int]]
@@ -36,6 +29,7 @@ class Evaluation:
     output_dim: int = 0
     horizon: int = 0
     filter: str = ""
+    filter_label: str = ""
 
     def column(self, policy: str, metric: str) -> np.ndarray:
         return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
@@ -47,10 +41,8 @@ class Evaluation:
 
 def run_settings(e) -> dict:
     """The keyword arguments of :func:`evaluate` that an ``eval`` config node holds (all but
-    the sizes, the seed and the filter, which is a group of its own)."""
-    from deepksoc.config import plain
-
-    return dict(Q=plain(e.Q), R=plain(e.R), truncation=e.truncation, x0=e.x0,
+    the sizes, the seed, the filter and the cost, which are groups of their own)."""
+    return dict(truncation=e.truncation, x0=e.x0,
                 allow_filter_mismatch=bool(e.allow_filter_mismatch), posterior=e.posterior,
                 particles=int(e.particles))
 
@@ -62,11 +54,10 @@ def evaluate(
     n_seeds: int,
     horizon: int,
     seed: int,
-    Q,
-    R,
+    cost: Cost,
     truncation: float | None,
-    x0: simulate.InitialState | str,
-    filter: filters.Filter | str,
+    x0: InitialState | str,
+    filter: filters.BeliefFilter,
     allow_filter_mismatch: bool,
     posterior: Posterior | str,
     particles: int,
@@ -76,31 +67,27 @@ def evaluate(
 ) -> Evaluation:
     """Run every policy on seeds seed..seed+n_seeds−1 for ``horizon`` steps; metrics per seed.
 
-    The run settings (``conf/eval/default.yaml`` is their home) have no defaults here; Q and R
-    are the metrics' weights (None or 'identity': I). Every policy runs with ``filter``; a
-    policy that records another one (an SOC-LQR model of another filter's data) is refused
-    unless ``allow_filter_mismatch``. ``posterior='pf'`` runs the particle filter of
+    The run settings (``conf/eval/default.yaml`` is their home) have no defaults here; ``cost``
+    (``conf/cost/``) weighs the metrics. Every policy runs with ``filter``; a policy that
+    records another one (an SOC-LQR model of another filter's data) is refused unless
+    ``allow_filter_mismatch``. ``posterior='pf'`` runs the particle filter of
     :mod:`deepksoc.pf` (``particles`` per seed) on each policy's measurements.
     """
-    simulate.ce.check_counts("eval", n_seeds=n_seeds, horizon=horizon)
+    checks.positive_int("eval.n_seeds", n_seeds)
+    checks.positive_int("eval.horizon", horizon)
     if not policies:
         raise ConfigError("eval: no policies to evaluate")
-    filt = filters.resolve(filter, system, closed_loop=True)
-    try:
-        posterior = Posterior(getattr(posterior, "value", posterior))
-    except ValueError:
-        raise ConfigError(f"eval.posterior must be one of {[p.value for p in Posterior]}, "
-                          f"got {posterior!r}") from None
+    filt = filters.require(filter)
+    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
+    posterior = checks.option(Posterior, "eval.posterior", posterior)
     if posterior is Posterior.pf:
-        simulate.ce.check_counts("eval", particles=particles)
+        checks.integer("eval.particles", particles, minimum=2)
+    policies = {name: simulate.as_policy(p) for name, p in policies.items()}
     for name, policy in policies.items():
-        if getattr(policy, "filter", None) is not None:
-            source = getattr(policy, "source", None)
-            what = f"policy {name!r}" + (f" (model {source})" if source else "")
-            filters.check_recorded(policy.filter, filt, what,
-                                   allow=allow_filter_mismatch, key="eval.allow_filter_mismatch")
-    Qm = weight_matrix("eval.Q", Q, system.state_dim)
-    Rm = weight_matrix("eval.R", R, system.input_dim, definite=True)
+        source = policy.record.source
+        what = f"policy {name!r}" + (f" (model {source})" if source else "")
+        filters.check_recorded(policy.record.filter, filt, what,
+                               allow=allow_filter_mismatch, key="eval.allow_filter_mismatch")
     seeds = list(range(seed, seed + n_seeds))
     noise = simulate.seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
     rows, diverged, traces = [], {}, {}
@@ -111,7 +98,7 @@ def evaluate(
         if posterior is Posterior.pf:
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,
                                    progress=progress)
-        per_seed = run_metrics(system, run, Qm, Rm, getattr(policy, "objective", None), moments)
+        per_seed = run_metrics(system, run, cost, policy.objective, moments)
         for i, s in enumerate(seeds):
             rows.append({"policy": name, "filter": filt.name, "seed": s,
                          **{k: float(per_seed[k][i]) for k in METRICS}})
@@ -124,4 +111,5 @@ def evaluate(
             "u": run.u[:k].numpy(),
         }
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
-                      output_dim=system.output_dim, horizon=horizon, filter=filt.name)
+                      output_dim=system.output_dim, horizon=horizon, filter=filt.name,
+                      filter_label=filt.label)

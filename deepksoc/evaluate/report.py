@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import warnings
 from pathlib import Path
@@ -99,11 +100,9 @@ COMPARISON_COLUMNS = ("realised_cost", "wide_sense_cost", "design_objective", "e
 def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
     """Markdown, one row per (filter, policy) of ``evaluations`` ({filter name: Evaluation}):
     medians with 95% intervals, the mean NEES and whether it lies in its 95% χ² band."""
-    from deepksoc import filters
-
     lines = ["| filter | policy | " + " | ".join(columns) + " | mean NEES (band) |",
              "|---|---|" + "---|" * (len(columns) + 1)]
-    for name, ev in evaluations.items():
+    for ev in evaluations.values():
         for p in ev.policies:
             cells = []
             for m in columns:
@@ -121,9 +120,18 @@ def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
                 cells.append(f"{mean:.3g} ([{lo:.3g}, {hi:.3g}], {inside})")
             else:
                 cells.append("–")
-            label = filters.resolve(name, closed_loop=True).label
-            lines.append(f"| {label} | {p} | " + " | ".join(cells) + " |")
+            lines.append(f"| {ev.filter_label} | {p} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def labelled_table(evaluations: dict, table) -> str:
+    """``table(ev)`` (a markdown table, one row per policy) of every evaluation of
+    ``evaluations`` ({filter: Evaluation}) under one header, the rows labelled 'policy (filter)'."""
+    blocks = {name: (ev, table(ev).splitlines()) for name, ev in evaluations.items()}
+    rows = next(iter(blocks.values()))[1][:2]
+    for ev, block in blocks.values():
+        rows += [line.replace(" |", f" ({ev.filter_label}) |", 1) for line in block[2:]]
+    return "\n".join(rows)
 
 
 def summary_table(ev: Evaluation, metrics=METRICS) -> str:
@@ -164,6 +172,26 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
         writer.writerow({k: (r[k] if isinstance(r[k], str) else repr(r[k])) for k in COLUMNS})
     atomic_write(paths["results"], lambda fh: fh.write(buf.getvalue()), "w")
     return paths
+
+
+EVALUATION_FILE = "evaluation.json"
+
+
+def save_evaluation(ev: Evaluation, path: str | os.PathLike) -> Path:
+    """An evaluation's rows, divergences, sizes and filter as JSON (atomically; no traces:
+    the figures that need them are written beside it)."""
+    blob = {"rows": ev.rows, "diverged": ev.diverged, "state_dim": ev.state_dim,
+            "output_dim": ev.output_dim, "horizon": ev.horizon, "filter": ev.filter,
+            "filter_label": ev.filter_label}
+    return atomic_write(path, lambda fh: fh.write(json.dumps(blob)), "w")
+
+
+def load_evaluation(path: str | os.PathLike) -> Evaluation:
+    """The evaluation :func:`save_evaluation` wrote (without traces)."""
+    blob = json.loads(Path(path).read_text())
+    return Evaluation(rows=blob["rows"], diverged=blob["diverged"], state_dim=blob["state_dim"],
+                      output_dim=blob["output_dim"], horizon=blob["horizon"],
+                      filter=blob["filter"], filter_label=blob.get("filter_label", blob["filter"]))
 
 
 FIG3_LABELS = (r"filtered $\sum_i x^i_{k|k}$", r"predicted tr $\Sigma_{k|k-1}$")
@@ -225,3 +253,142 @@ def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = No
 
 def _save_fig(fig, path: Path) -> None:
     atomic_write(path, lambda fh: fig.savefig(fh, dpi=110, format="png"))
+
+
+# -- several evaluations side by side (the comparison scripts' tables and plot) ---------------
+
+def realised_costs(ev: Evaluation, policy: str) -> np.ndarray:
+    """Realised costs per seed, a diverged seed as +inf (the worst), not left out."""
+    c = ev.column(policy, "realised_cost")
+    return np.where(np.isfinite(c), c, np.inf)
+
+
+def tail_table(evaluations: dict) -> str:
+    """Per (filter, policy): the median, mean and upper quantiles of the realised cost (what a
+    median hides where some seeds blow up)."""
+    lines = ["| filter | policy | median | mean | 90% quantile | 99% quantile | max |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for ev in evaluations.values():
+        for p in ev.policies:
+            c = realised_costs(ev, p)
+            q = np.quantile(c, [0.5, 0.9, 0.99])
+            lines.append(f"| {ev.filter_label} | {p} | {q[0]:.3g} | {np.mean(c):.3g} | "
+                         f"{q[1]:.3g} | {q[2]:.3g} | {np.max(c):.3g} |")
+    return "\n".join(lines)
+
+
+def ceiling_of(ev: Evaluation, candidates) -> str:
+    """The candidate policy with the lowest mean realised cost (the policy search's objective)."""
+    return min(candidates, key=lambda p: float(np.mean(realised_costs(ev, p))))
+
+
+def paired_table(evaluations: dict, pairs_of) -> str:
+    """Paired per-seed differences of the realised cost: for each evaluation the pairs
+    ``pairs_of(ev)`` [(a, b), ...], the median of a − b [95%] and how often a is lower."""
+    lines = ["| filter | comparison | median difference [95%] | first lower on |",
+             "|---|---|---|---:|"]
+    for ev in evaluations.values():
+        for a, b in pairs_of(ev):
+            d = paired(ev, a, b)
+            lines.append(f"| {ev.filter_label} | {a} − {b} | {d['median']:+.3g} "
+                         f"[{d['low']:+.3g}, {d['high']:+.3g}] | {d['fraction_lower']:.0%} |")
+    return "\n".join(lines)
+
+
+def ratio_table(evaluations: dict, reference_of, label: str = "reference") -> str:
+    """Each policy's realised cost over the reference policy's (``reference_of(ev)``, headed
+    ``label``), of the medians and of the means."""
+    names = next(iter(evaluations.values())).policies
+    lines = [f"| filter | {label} | statistic | " + " | ".join(names) + " |",
+             "|---|---|---|" + "---:|" * len(names)]
+    for ev in evaluations.values():
+        top = reference_of(ev)
+        for stat, fn in (("median", np.median), ("mean", np.mean)):
+            vals = {p: float(fn(realised_costs(ev, p))) for p in ev.policies}
+            lines.append(f"| {ev.filter_label} | {top} | {stat} | "
+                         + " | ".join(f"{vals[p] / vals[top]:.3g}" for p in names) + " |")
+    return "\n".join(lines)
+
+
+def _cell(ev: Evaluation, policy: str, metric: str) -> str:
+    med, lo, hi = bootstrap_median(ev.column(policy, metric))
+    if not np.isfinite(med):
+        return "–"
+    if metric == "online_compute":
+        return f"{med:.2g}"
+    return f"{med:.3g}" if lo == hi == med else f"{med:.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def _nees(ev: Evaluation, policy: str) -> str:
+    v = ev.column(policy, "nees")
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return "–"
+    lo, hi = chi2_band(ev.state_dim, v.size * ev.horizon)
+    mean = float(v.mean())
+    return f"{mean:.3g} ({'inside' if lo <= mean <= hi else 'outside'})"
+
+
+def controllers_table(rows, columns) -> str:
+    """One line per (system, evaluation, policy, label) of ``rows``: the medians [95%] of
+    ``columns``, the mean realised cost, the mean NEES with its band, the diverged count."""
+    lines = ["| system | filter | policy | seeds × steps | " + " | ".join(columns)
+             + " | mean realised_cost | mean NEES (95% band) | diverged |",
+             "|---|---|---|---|" + "---|" * (len(columns) + 3)]
+    for system, ev, policy, label in rows:
+        n = len(ev.column(policy, "realised_cost"))
+        cells = [_cell(ev, policy, m) for m in columns]
+        lines.append(f"| {system} | {ev.filter_label} | {label} | {n} × {ev.horizon} | "
+                     + " | ".join(cells) + f" | {np.mean(realised_costs(ev, policy)):.3g} | "
+                     f"{_nees(ev, policy)} | {len(ev.diverged.get(policy, []))}/{n} |")
+    return "\n".join(lines)
+
+
+def against_table(rows, policy: str, others) -> str:
+    """For each (system, evaluation) of ``rows``: ``policy`` − each of ``others``, paired per
+    seed, in realised and in wide-sense cost."""
+    lines = [f"| system | filter | {policy} − | median difference of realised cost [95%] | "
+             f"{policy} lower on | {policy} wide-sense cost − | median difference [95%] |",
+             "|---|---|---|---|---:|---|---|"]
+    for system, ev in rows:
+        for other in others:
+            d = paired(ev, policy, other)
+            w = paired(ev, policy, other, "wide_sense_cost")
+            lines.append(f"| {system} | {ev.filter_label} | {other} | {d['median']:+.3g} "
+                         f"[{d['low']:+.3g}, {d['high']:+.3g}] | {d['fraction_lower']:.0%} | "
+                         f"{other} | {w['median']:+.3g} [{w['low']:+.3g}, {w['high']:+.3g}] |")
+    return "\n".join(lines)
+
+
+def cost_against_compute(panels: dict, path: Path) -> Path:
+    """Realised cost (median) against online compute, one panel per system: ``panels`` is
+    {system: [(evaluation, policy, label, hollow)]}, one point each (hollow: a run of fewer seeds
+    and steps); the marker tells the filter apart. Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels) + 2.5, 4), squeeze=False)
+    markers = {"ekf": "o", "ukf": "s"}
+    for ax, (name, points) in zip(axes[0], panels.items()):
+        colours = {}
+        for ev, policy, label, hollow in points:
+            colour = colours.setdefault(policy.split(" ")[0], f"C{len(colours)}")
+            cost = bootstrap_median(ev.column(policy, "realised_cost"))[0]
+            compute = bootstrap_median(ev.column(policy, "online_compute"))[0]
+            if not (np.isfinite(cost) and np.isfinite(compute)):
+                continue
+            ax.scatter(compute, cost, marker=markers.get(ev.filter, "^"),
+                       facecolors="none" if hollow else colour, edgecolors=colour,
+                       label=f"{label} ({ev.filter_label})")
+        ax.set_xscale("log")
+        ax.set_xlabel("online compute per step per trajectory (s)")
+        ax.set_ylabel("realised cost (median)")
+        ax.set_title(name)
+    handles, labels = axes[0, -1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=6, loc="center right")
+    fig.tight_layout(rect=(0, 0, 1 - 2.4 / fig.get_figwidth(), 1))
+    _save_fig(fig, Path(path))
+    plt.close(fig)
+    return Path(path)

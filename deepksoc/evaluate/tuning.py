@@ -1,26 +1,30 @@
 """Choosing the design's uncertainty weight w of a lifted model by its closed-loop realised cost
-on validation seeds (apart from the evaluation seeds), as the deep-vs-DMD comparisons do."""
+on validation seeds (apart from the evaluation seeds): the one tuner every comparison uses."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from deepksoc import policies
-from deepksoc.evaluate.monte_carlo import evaluate, run_settings
+from deepksoc.costs import Cost
+from deepksoc.evaluate.monte_carlo import evaluate
 
 WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
 VALIDATION_SEED = 20000
 
 
-def tune_weight(system, filt, model, design_cfg: dict, e, *, n_seeds: int, horizon: int,
-                grid=WEIGHTS, seed: int = VALIDATION_SEED) -> tuple[float, dict[float, float]]:
-    """The w of ``grid`` whose SOC-LQR policy has the lowest median realised cost over
-    ``n_seeds`` validation seeds from ``seed`` (run settings of the ``eval`` node ``e``, without
-    the posterior yardstick). Returns (w, {w: median})."""
-    pols = {f"w={w:g}": policies.soc_lqr(model, {**design_cfg, "uncertainty_weight": w})
-            for w in grid}
+def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int, horizon: int,
+                discount: float | None = None, grid=WEIGHTS,
+                seed: int = VALIDATION_SEED) -> tuple[float, dict[float, float]]:
+    """The w of ``grid`` whose SOC-LQR policy (``model``'s gain designed for
+    ``cost.replace(uncertainty_weight=w)``) has the lowest median realised cost over ``n_seeds``
+    validation seeds from ``seed``, under the evaluation's run ``settings``
+    (:func:`~deepksoc.evaluate.run_settings`; the posterior yardstick left out). Returns
+    (w, {w: median})."""
+    pols = {f"w={w:g}": policies.soc_lqr(model, cost.replace(uncertainty_weight=w),
+                                         discount=discount) for w in grid}
     ev = evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=seed, filter=filt,
-                  **{**run_settings(e), "posterior": "none"})
+                  cost=cost, **{**settings, "posterior": "none"})
     medians = {w: float(np.nanmedian(ev.column(f"w={w:g}", "realised_cost"))) for w in grid}
     return min(medians, key=medians.get), medians
 

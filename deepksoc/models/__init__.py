@@ -3,6 +3,7 @@
 from deepksoc.models.deep import DeepKoopman
 from deepksoc.models.dmd import OBSERVABLES, DMDModel, fit_dmd
 from deepksoc.models.io import (
+    MODEL_KINDS,
     gain_path_for,
     load_deep,
     load_gain,
@@ -13,9 +14,6 @@ from deepksoc.models.io import (
     save_model,
 )
 from deepksoc.models.lifted import LiftedModel
-
-# kind -> class rebuilt from its primitive hyper-parameters by load_model
-MODEL_KINDS = {"dmd": DMDModel, "deep": DeepKoopman}
 
 __all__ = ["LiftedModel", "DMDModel", "DeepKoopman", "fit_dmd", "OBSERVABLES", "MODEL_KINDS",
            "load_model", "load_deep", "recorded_filter", "recorded_system", "save_model", "save_gain",

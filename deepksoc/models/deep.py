@@ -9,25 +9,29 @@ column a = A[:, c]) and B. A plain ``nn.Module``, usable without Lightning.
 
 from __future__ import annotations
 
-from enum import Enum
-
 import torch
 from torch import Tensor, nn
 
+from deepksoc import checks
 from deepksoc.errors import ConfigError
 from deepksoc.models.lifted import LiftedModel
+from deepksoc.options import Activation
 
+# one module per name of :class:`deepksoc.options.Activation`
 ACTIVATIONS = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "gelu": nn.GELU, "silu": nn.SiLU}
-Activation = Enum("Activation", {name: name for name in ACTIVATIONS}, type=str)
-Activation.__doc__ = "The MLP's activation (``model.activation``)."
 
 
 def activation_name(value) -> str:
     """The plain name of an activation (an :class:`Activation` or its name); ConfigError if unknown."""
-    name = str(getattr(value, "value", value))
-    if name not in ACTIVATIONS:
-        raise ConfigError(f"model.activation: unknown {name!r}; choose from {sorted(ACTIVATIONS)}")
-    return name
+    return checks.option(Activation, "model.activation", value).value
+
+
+# The MLP's layers draw their initial weights, and the input normalisation is read, in this
+# dtype (the model is cast to float64 after): fixed, so that a model depends on its seed and
+# data alone, not on torch's default dtype in the process that builds it (the train command
+# line sets float64, the library leaves float32; the models the README and docs report were
+# made in float32).
+INIT_DTYPE = torch.float32
 
 
 def mlp(d_in: int, d_out: int, width: int, depth: int, activation: str) -> nn.Sequential:
@@ -37,9 +41,9 @@ def mlp(d_in: int, d_out: int, width: int, depth: int, activation: str) -> nn.Se
     layers: list[nn.Module] = []
     d = d_in
     for _ in range(depth):
-        layers += [nn.Linear(d, width), ACTIVATIONS[activation]()]
+        layers += [nn.Linear(d, width, dtype=INIT_DTYPE), ACTIVATIONS[activation]()]
         d = width
-    layers.append(nn.Linear(d, d_out))
+    layers.append(nn.Linear(d, d_out, dtype=INIT_DTYPE))
     return nn.Sequential(*layers)
 
 
@@ -68,8 +72,9 @@ class DeepKoopman(LiftedModel):
         self.latent_dim, self.width, self.depth = int(latent_dim), int(width), int(depth)
         self.activation, self.constant = activation_name(activation), bool(constant)
         self.phi = mlp(d, self.latent_dim, width, depth, activation) if latent_dim else None
-        mean = torch.zeros(d) if eta_mean is None else torch.as_tensor(eta_mean)
-        std = torch.ones(d) if eta_std is None else torch.as_tensor(eta_std)
+        # in INIT_DTYPE, as the weights: the normalisation too must not depend on the default dtype
+        mean = torch.zeros(d) if eta_mean is None else torch.as_tensor(eta_mean, dtype=INIT_DTYPE)
+        std = torch.ones(d) if eta_std is None else torch.as_tensor(eta_std, dtype=INIT_DTYPE)
         if mean.shape != (d,) or std.shape != (d,) or not bool((std > 0).all()):
             raise ConfigError(f"eta_mean/eta_std must have length {d} and std > 0")
         self.register_buffer("eta_mean", mean.double())

@@ -2,8 +2,9 @@
 
 A model file holds ``{"format": "deepksoc-model", "format_version", "kind",
 "hparams", "state", "sha256", "meta"}``; a gain file holds the gain K_Ψ, the
-design report and configuration, and the sha256 of the model file it was designed
-for, so a gain is never silently paired with another model. Both load with
+design report, the cost it was designed for (``Cost.record()``) and the design's other
+settings, and the sha256 of the model file it was designed for, so a gain is never
+silently paired with another model. Both load with
 ``torch.load(weights_only=True)``: no code runs on load.
 """
 
@@ -16,11 +17,18 @@ from typing import Any
 
 import torch
 
-from deepksoc._atomic import atomic_write, is_partial
+from deepksoc import filters
+from deepksoc._atomic import atomic_write, readable
 from deepksoc.errors import ModelFileError
+from deepksoc.models.deep import DeepKoopman
+from deepksoc.models.dmd import DMDModel
 
+# kind -> class rebuilt from its primitive hyper-parameters by load_model
+MODEL_KINDS = {"dmd": DMDModel, "deep": DeepKoopman}
 MODEL_FORMAT_VERSION = 1
-GAIN_FORMAT_VERSION = 1
+# 2: the cost and the design's settings recorded apart; version 1 files held both in "design"
+GAIN_FORMAT_VERSION = 2
+COST_KEYS = ("Q", "R", "uncertainty_weight", "weighting")
 
 
 def _tensor_digest(state: dict[str, torch.Tensor]) -> str:
@@ -44,12 +52,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
 
 
 def safe_torch_load(path: str | os.PathLike, what: str) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"{path}: no such {what} file")
-    if is_partial(path):
-        raise ModelFileError(f"{path}: the temporary file of an interrupted write, not a {what} "
-                             f"file; rerun the step that writes it")
+    path = readable(path, what, ModelFileError)
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for bad archives
@@ -77,8 +80,6 @@ def save_model(model, path: str | os.PathLike, meta: dict[str, Any] | None = Non
 
 def load_model(path: str | os.PathLike):
     """Rebuild a lifted model from a model file (DMD) or a Lightning checkpoint (deep)."""
-    from deepksoc.models import MODEL_KINDS
-
     if Path(path).suffix == ".npz":
         raise ModelFileError(f"{path}: a dataset, not a model; fit one to it with "
                              f"python -m deepksoc.fit data_path={path} (or train one with "
@@ -116,39 +117,45 @@ def load_deep(path: str | os.PathLike):
     return model
 
 
-def load_checkpoint(path: str | os.PathLike):
-    """The :class:`DeepKoopman` of a Lightning checkpoint (loaded with ``weights_only=True``)."""
-    from deepksoc.models.lightning_module import KoopmanModule
+# the hyper-parameters of a KoopmanModule checkpoint that rebuild its DeepKoopman
+DEEP_HPARAMS = ("state_dim", "input_dim", "latent_dim", "width", "depth", "activation",
+                "constant", "eta_mean", "eta_std")
 
+
+def load_checkpoint(path: str | os.PathLike):
+    """The :class:`DeepKoopman` of a training checkpoint (``weights_only``), rebuilt from its
+    primitive hyper-parameters and its ``model.`` weights: reading a model needs no Lightning."""
     path = Path(path)
     blob = safe_torch_load(path, "checkpoint")
     if not isinstance(blob, dict) or "state_dict" not in blob:
         raise ModelFileError(f"{path}: not a Lightning checkpoint (no state_dict)")
     hp = blob.get("hyper_parameters", {})
-    missing = [k for k in ("state_dim", "input_dim") if k not in hp]
+    missing = [k for k in DEEP_HPARAMS if k not in hp]
     if missing:
         raise ModelFileError(f"{path}: checkpoint of another model class (hyper-parameters lack "
                              f"{missing}); deepksoc reads KoopmanModule checkpoints")
+    state = {k.removeprefix("model."): v for k, v in blob["state_dict"].items()
+             if k.startswith("model.")}
     try:
-        module = KoopmanModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, TypeError, KeyError) as exc:
+        model = DeepKoopman(hp["state_dim"], hp["input_dim"],
+                            **{k: hp[k] for k in DEEP_HPARAMS[2:]})
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, KeyError, ValueError) as exc:
         raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
-    model = module.model.eval()
+    model.eval()
     model.meta = {"checkpoint": str(path), "system": hp.get("system"), "filter": hp.get("filter")}
     return model
 
 
 def recorded_system(model) -> dict | None:
     """The system a loaded model was made for (``System.params()`` of its data), if recorded."""
-    return (getattr(model, "meta", None) or {}).get("system")
+    return model.meta.get("system")
 
 
 def recorded_filter(model):
     """The filter of a loaded model's data (:func:`deepksoc.filters.from_record`); None for a
     model that records none (fitted in memory, or a file older than the filter records)."""
-    from deepksoc import filters
-
-    record = (getattr(model, "meta", None) or {}).get("filter")
+    record = model.meta.get("filter")
     return None if record is None else filters.from_record(record)
 
 
@@ -158,13 +165,19 @@ def gain_path_for(model_path: str | os.PathLike) -> Path:
     return p.with_name(p.stem + ".gain.pt")
 
 
-def save_gain(path, K: torch.Tensor, report: dict, design: dict, model_path) -> Path:
+def save_gain(path, K: torch.Tensor, P: torch.Tensor, report: dict, cost: dict, design: dict,
+              model_path) -> Path:
+    """Write a gain file: K_Ψ, the Riccati solution P, the design's report, the cost record
+    (``Cost.record()``) and the design's settings (``design.discount``), tied to the model file
+    by its sha256."""
     return atomic_torch_save(
         {
             "format": "deepksoc-gain",
             "format_version": GAIN_FORMAT_VERSION,
             "K": K.detach().cpu().double(),
+            "P": P.detach().cpu().double(),
             "report": _plain(report),
+            "cost": _plain(cost),
             "design": _plain(design),
             "model_file": str(Path(model_path).name),
             "model_sha256": file_sha256(model_path),
@@ -174,11 +187,18 @@ def save_gain(path, K: torch.Tensor, report: dict, design: dict, model_path) -> 
 
 
 def load_gain(path, model_path=None) -> dict:
+    """A gain file's contents (``cost`` and ``design`` as plain dicts); a version-1 file's
+    combined record is split into the two."""
     blob = safe_torch_load(path, "gain")
     if not isinstance(blob, dict) or blob.get("format") != "deepksoc-gain":
         raise ModelFileError(f"{path}: not a deepksoc gain file")
-    if blob.get("format_version") != GAIN_FORMAT_VERSION:
-        raise ModelFileError(f"{path}: gain format version {blob.get('format_version')!r} is not "
+    version = blob.get("format_version")
+    if version == 1:
+        both = blob.get("design", {})
+        blob = {**blob, "cost": {k: both[k] for k in COST_KEYS if k in both},
+                "design": {"discount": both.get("discount")}}
+    elif version != GAIN_FORMAT_VERSION:
+        raise ModelFileError(f"{path}: gain format version {version!r} is not "
                              f"{GAIN_FORMAT_VERSION}; rerun the design step")
     if model_path is not None and file_sha256(model_path) != blob.get("model_sha256"):
         raise ModelFileError(

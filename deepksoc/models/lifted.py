@@ -30,6 +30,8 @@ class LiftedModel(nn.Module):
         self.state_dim = int(state_dim)
         self.input_dim = int(input_dim)
         self.eta_dim = info_state.eta_dim(self.state_dim)
+        # what made the model (its data's system and filter, the file): set by the loaders
+        self.meta: dict = {}
 
     # -- interface ------------------------------------------------------------------------
     @property

@@ -7,10 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import lightning as L
-import torch
-from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from deepksoc._atomic import atomic_write
 from deepksoc.models import losses
 from deepksoc.models.deep import DeepKoopman, activation_name
 
@@ -84,14 +81,3 @@ class KoopmanModule(L.LightningModule):
             return opt
         sched = self.scheduler_factory(opt)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
-
-
-class AtomicCheckpointIO(TorchCheckpointIO):
-    """Checkpoints written through :func:`deepksoc._atomic.atomic_write` (temporary file,
-    fsync, rename): a run killed while saving leaves the previous ``last.ckpt`` intact,
-    never a truncated one that ``--resume`` would choke on."""
-
-    def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
-        if storage_options is not None:
-            raise TypeError("AtomicCheckpointIO takes no storage_options")
-        atomic_write(path, lambda fh: torch.save(checkpoint, fh))

@@ -15,13 +15,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg
-from deepksoc.simulate.noise import (
-    InitialState,
-    sample_noise,
-    scale_measurement_noise,
-    zero_start,
-)
+from deepksoc import _linalg, checks, info_state, simulate
+from deepksoc.costs import Cost, quadratic
+from deepksoc.options import InitialState
+from deepksoc.simulate.noise import sample_noise, scale_measurement_noise, zero_start
 from deepksoc.systems.base import System
 
 
@@ -38,17 +35,12 @@ class LoopState:
         return LoopState(self.x.detach(), self.mean.detach(), self.cov.detach(), self.steps)
 
 
-def encode(mean: Tensor, cov: Tensor) -> Tensor:
-    """η of (mean, Σ), differentiable, NaN where Σ is not positive definite (no raise: a run
-    that lost definiteness is dropped from the loss and restarted)."""
-    return torch.cat([mean, _linalg.cholesky_vech(cov)], -1)
-
-
 def reset(system: System, n_traj: int, generator: torch.Generator, *, x0: InitialState | str,
           truncation: float | None) -> LoopState:
-    """Fresh loops: the true x0 as ``eval.x0`` says (zero or from the prior), the filter at the prior."""
+    """Fresh loops: the true x0 as ``search.x0`` says (zero or from the prior), the filter at the
+    prior."""
     n = system.state_dim
-    zero = InitialState(getattr(x0, "value", x0)) is InitialState.zero
+    zero = checks.option(InitialState, "search.x0", x0) is InitialState.zero
     kwargs = zero_start(system) if zero else {}
     x = sample_noise(system, n_traj, 0, generator, truncation=truncation, **kwargs).x0
     return LoopState(x, system.initial_mean.expand(n_traj, n).clone(),
@@ -61,14 +53,16 @@ def step(system: System, filt, policy, state: LoopState, w: Tensor, v: Tensor, Q
     x⁺ = f(x, u) + w. w (B, n), v (B, p) (standard draws for state-dependent Σv).
     Returns the next state and the stage cost xᵀQx + uᵀRu (B,)."""
     x = state.x
-    u = policy(encode(state.mean, state.cov))
+    # differentiable, NaN where Σ is not positive definite (no raise: a run that lost
+    # definiteness is dropped from the loss and restarted)
+    u = policy(info_state.encode_unchecked(state.mean, state.cov))
     if system.state_dependent_noise:
         v = scale_measurement_noise(system, x, u, v)
     y = system.h(x, u) + v
     ops = _linalg.DENSE
     _, mean_next, cov_next = filt.update_predict_ops(ops, system, ops.col_from_batch_first(state.mean),
                                                      state.cov, u, y)
-    cost = ((x @ Q) * x).sum(-1) + ((u @ R) * u).sum(-1)
+    cost = quadratic(x, Q) + quadratic(u, R)
     nxt = LoopState(system.f(x, u) + w, ops.col_to_batch_first(mean_next), cov_next,
                     state.steps + 1)
     return nxt, cost
@@ -91,3 +85,37 @@ def broken(state: LoopState) -> Tensor:
     """(B,) mask of loops whose state or filter is no longer finite."""
     return ~(torch.isfinite(state.x).all(-1) & torch.isfinite(state.mean).all(-1)
              & torch.isfinite(state.cov).all((-1, -2)))
+
+
+def validation_cost(plant: System, policy, *, seeds, horizon: int, x0, truncation, cost: Cost,
+                    cap: float) -> float:
+    """Mean realised cost of ``policy`` on the validation ``seeds`` (the evaluator's closed
+    loop and realised cost, common random numbers across validations), each seed's cost capped
+    at ``cap`` and a diverged seed counted at the cap: where a policy blows up on some seeds (a
+    CE gain on an unknown gain of the wrong sign), the uncapped mean is infinite for every
+    policy and ranks none; capped, it ranks by how rarely and how badly they blow up."""
+    noise = simulate.seed_noise(plant, seeds, horizon, truncation=truncation, x0=x0,
+                                key="search.x0")
+    run = simulate.closed_loop(plant, policy, noise, filter=policy.record.filter, compile=False)
+    realised = cost.realised(run.x, run.u)
+    realised = torch.where(run.diverged >= 0, torch.full_like(realised, float("nan")), realised)
+    return float(torch.nan_to_num(realised, nan=cap, posinf=cap).clamp(max=cap).mean())
+
+
+# the MLP's input statistics come from the start policy on seeds apart from training and validation
+STATISTICS_SEED = 900_000
+STATISTICS_STEPS = 300
+
+
+def start_statistics(system: System, filt, K0: Tensor, *, seed: int, horizon: int, x0,
+                     truncation) -> tuple[list[float], list[float]]:
+    """Mean and standard deviation of η under the start policy u = −K0 x̂ (the CE-LQR gain) on
+    64 seeds from ``STATISTICS_SEED + seed``, over min(300, ``horizon``) steps: the MLP policy's
+    input normalisation."""
+    seeds = range(STATISTICS_SEED + seed, STATISTICS_SEED + seed + 64)
+    noise = simulate.seed_noise(system, seeds, min(STATISTICS_STEPS, horizon),
+                                truncation=truncation, x0=x0, key="search.x0")
+    run = simulate.closed_loop(system, lambda m, c: -(m @ K0.T), noise, filter=filt,
+                               compile=False)
+    eta = run.eta[(run.diverged < 0)].reshape(-1, info_state.eta_dim(system.state_dim))
+    return eta.mean(0).tolist(), eta.std(0).tolist()

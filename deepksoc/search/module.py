@@ -15,14 +15,13 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader
 
-from deepksoc import filters, simulate
-from deepksoc.costs import weight_matrix
-from deepksoc.errors import ConfigError
+from deepksoc import checks, filters
+from deepksoc.costs import Cost
+from deepksoc.options import InitialState
 from deepksoc.search import loop
-from deepksoc.search.policy import BeliefPolicy, SearchedPolicy, policy_class
-from deepksoc.simulate.ce import check_counts
+from deepksoc.search.policy import KIND, BeliefPolicy, SearchedPolicy, policy_class
+from deepksoc.simulate.policy import PolicyRecord
 
-KIND = "policy_search"
 # hyper-parameters a resumed run must share with its checkpoint
 RESUME_KEYS = ("state_dim", "input_dim", "policy", "width", "depth", "n_seeds", "window",
                "burn_in", "episode", "seed")
@@ -31,29 +30,30 @@ RESUME_KEYS = ("state_dim", "input_dim", "policy", "width", "depth", "n_seeds", 
 class PolicySearchModule(L.LightningModule):
     """Trains a :class:`BeliefPolicy` by backpropagation through the closed loop.
 
-    Hyper-parameters are primitives without defaults (``conf/policy/*.yaml`` and the ``search``
-    node of ``conf/search.yaml`` are their home), saved in the checkpoint so that
+    Hyper-parameters are primitives without defaults (``conf/search_policy/*.yaml`` and the
+    ``search`` node of ``conf/search.yaml`` are their home), saved in the checkpoint so that
     :func:`deepksoc.search.load_policy` rebuilds the policy with ``weights_only``. ``plant`` is
     the :class:`~deepksoc.systems.base.System` to train on (not saved: ``system`` records its
-    ``params()``, ``filter`` the filter's).
+    ``params()``, ``filter`` the filter's, ``cost`` the cost's ``record()``).
     """
 
     def __init__(self, state_dim: int, input_dim: int, *, policy: str, width: int, depth: int,
                  lr: float, n_seeds: int, window: int, burn_in: int, episode: int,
                  steps_per_epoch: int, val_seeds: int, val_horizon: int, val_seed: int,
-                 seed: int, x0: str, truncation: float | None, Q, R, cost_cap: float, gain0,
+                 seed: int, x0: str, truncation: float | None, cost: dict, cost_cap: float, gain0,
                  eta_mean=None, eta_std=None, system: dict | None = None,
                  filter: dict | None = None, kind: str = KIND, plant=None):
         super().__init__()
-        check_counts("search", n_seeds=n_seeds, window=window, episode=episode,
-                     steps_per_epoch=steps_per_epoch, val_seeds=val_seeds, val_horizon=val_horizon)
-        if not (isinstance(cost_cap, (int, float)) and cost_cap > 0):
-            raise ConfigError(f"search.cost_cap must be a number > 0, got {cost_cap!r}")
-        if not (isinstance(burn_in, int) and burn_in >= 0):
-            raise ConfigError(f"search.burn_in must be an integer >= 0, got {burn_in!r}")
+        for key, value in (("n_seeds", n_seeds), ("window", window), ("episode", episode),
+                           ("steps_per_epoch", steps_per_epoch), ("val_seeds", val_seeds),
+                           ("val_horizon", val_horizon)):
+            checks.positive_int(f"search.{key}", value)
+        checks.finite_number("search.cost_cap", cost_cap, minimum=0.0, strict=True)
+        checks.integer("search.burn_in", burn_in, minimum=0)
         # plain values in the hyper-parameters: the checkpoint loads with weights_only
-        x0 = getattr(x0, "value", x0)
+        x0 = checks.option(InitialState, "search.x0", x0).value
         policy = policy_class(policy).value
+        Cost.from_record(cost)  # refused here, by key, rather than at the first step
         self.save_hyperparameters(ignore=["plant"])
         self.plant = plant
         self.policy = BeliefPolicy(state_dim, input_dim, policy=policy, width=width, depth=depth,
@@ -70,10 +70,12 @@ class PolicySearchModule(L.LightningModule):
     def _filter(self):
         return filters.from_record(self.hparams.filter)
 
+    def _cost(self) -> Cost:
+        return Cost.from_record(self.hparams.cost)
+
     def _weights(self):
-        h = self.hparams
-        return (weight_matrix("search.Q", h.Q, h.state_dim),
-                weight_matrix("search.R", h.R, h.input_dim, definite=True))
+        h, cost = self.hparams, self._cost()
+        return cost.state_weight(h.state_dim), cost.input_weight(h.input_dim)
 
     def _generator(self, salt: int) -> torch.Generator:
         return torch.Generator().manual_seed(int(self.hparams.seed) * 1_000_003 + salt)
@@ -122,9 +124,16 @@ class PolicySearchModule(L.LightningModule):
                  batch_size=int((~bad).sum()))
         return loss
 
+    def validation_cost(self) -> float:
+        """The searched policy's capped mean realised cost on the validation seeds."""
+        h = self.hparams
+        return loop.validation_cost(self._plant(), self.searched_policy(),
+                                    seeds=range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds)),
+                                    horizon=int(h.val_horizon), x0=h.x0, truncation=h.truncation,
+                                    cost=self._cost(), cap=float(h.cost_cap))
+
     def validation_step(self, batch, batch_idx):
-        cost = validation_cost(self._plant(), self.searched_policy(), self.hparams)
-        self.log("val/realised_cost", cost, prog_bar=True, batch_size=1)
+        self.log("val/realised_cost", self.validation_cost(), prog_bar=True, batch_size=1)
 
     def on_before_optimizer_step(self, optimizer) -> None:
         # A loop that blew up is left out of the loss, but its NaN can still reach the gradient
@@ -155,23 +164,5 @@ class PolicySearchModule(L.LightningModule):
         import copy
 
         h = self.hparams
-        return SearchedPolicy(copy.deepcopy(self.policy), filter=self._filter(), system=h.system,
-                              Q=h.Q, R=h.R)
-
-
-def validation_cost(plant, policy, h) -> float:
-    """Mean realised cost of ``policy`` on the validation seeds (the evaluator's closed loop
-    and its metric, common random numbers across validations), each seed's cost capped at
-    ``h.cost_cap`` and a diverged seed counted at the cap: where a policy blows up on some seeds
-    (a CE gain on an unknown gain of the wrong sign), the uncapped mean is infinite for every
-    policy and ranks none; capped, it ranks by how rarely and how badly they blow up."""
-    from deepksoc.evaluate.metrics import run_metrics
-
-    seeds = range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds))
-    noise = simulate.seed_noise(plant, seeds, int(h.val_horizon), truncation=h.truncation, x0=h.x0)
-    run = simulate.closed_loop(plant, policy, noise, filter=policy.filter, compile=False)
-    Q = weight_matrix("search.Q", h.Q, h.state_dim)
-    R = weight_matrix("search.R", h.R, h.input_dim, definite=True)
-    cost = run_metrics(plant, run, Q, R, None, None)["realised_cost"]
-    cap = float(h.cost_cap)
-    return float(torch.nan_to_num(cost, nan=cap, posinf=cap).clamp(max=cap).mean())
+        return SearchedPolicy(copy.deepcopy(self.policy), cost=self._cost(),
+                              record=PolicyRecord(filter=self._filter(), system=h.system))

@@ -10,26 +10,22 @@ from CE-LQR and every step of it is measured against that start.
 
 from __future__ import annotations
 
-from enum import Enum
-
 import torch
 from torch import Tensor, nn
 
-from deepksoc import info_state
+from deepksoc import checks, info_state
+from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError
+from deepksoc.models.deep import INIT_DTYPE
+from deepksoc.options import PolicyClass
+from deepksoc.simulate.policy import Policy, PolicyRecord
 
-
-class PolicyClass(str, Enum):
-    affine = "affine"
-    mlp = "mlp"
+# what a policy-search checkpoint's hyper-parameters say it is (a deep model's say nothing)
+KIND = "policy_search"
 
 
 def policy_class(value) -> PolicyClass:
-    try:
-        return PolicyClass(getattr(value, "value", value))
-    except ValueError:
-        raise ConfigError(f"policy.policy must be one of {[p.value for p in PolicyClass]}, "
-                          f"got {value!r}") from None
+    return checks.option(PolicyClass, "search_policy.policy", value)
 
 
 class BeliefPolicy(nn.Module):
@@ -59,8 +55,8 @@ class BeliefPolicy(nn.Module):
         self.net = None
         if self.kind is PolicyClass.mlp:
             if not (isinstance(width, int) and width >= 1 and isinstance(depth, int) and depth >= 1):
-                raise ConfigError(f"policy=mlp needs width >= 1 and depth >= 1, got width={width!r}, "
-                                  f"depth={depth!r}")
+                raise ConfigError(f"search_policy=mlp needs width >= 1 and depth >= 1, got "
+                                  f"width={width!r}, depth={depth!r}")
             layers, size = [], d
             for _ in range(depth):
                 layers += [nn.Linear(size, width, dtype=torch.float64), nn.Tanh()]
@@ -69,8 +65,11 @@ class BeliefPolicy(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
             self.net = nn.Sequential(*layers, last)
-        mean = torch.zeros(d, dtype=torch.float64) if eta_mean is None else torch.as_tensor(eta_mean)
-        std = torch.ones(d, dtype=torch.float64) if eta_std is None else torch.as_tensor(eta_std)
+        # read in the deep model's INIT_DTYPE: the policy must not depend on the default dtype
+        mean = (torch.zeros(d, dtype=torch.float64) if eta_mean is None
+                else torch.as_tensor(eta_mean, dtype=INIT_DTYPE))
+        std = (torch.ones(d, dtype=torch.float64) if eta_std is None
+               else torch.as_tensor(eta_std, dtype=INIT_DTYPE))
         self.register_buffer("eta_mean", mean.to(torch.float64).reshape(d))
         self.register_buffer("eta_std", std.to(torch.float64).reshape(d).clamp_min(1e-8))
 
@@ -81,28 +80,22 @@ class BeliefPolicy(nn.Module):
         return u
 
 
-class SearchedPolicy:
+class SearchedPolicy(Policy):
     """A trained :class:`BeliefPolicy` as an evaluator policy: u = π(encode(x_{k|k-1}, Σ_{k|k-1})).
 
-    ``filter``: the filter it was trained with (the evaluator refuses another one unless told
-    otherwise); ``objective``: the realised cost on the true state (what the search minimises).
+    ``record``: the filter it was trained with (the evaluator refuses another one unless told
+    otherwise), the plant's record, the checkpoint; ``objective``: the realised cost on the true
+    state under ``cost`` (what the search minimises).
     """
 
     name = "policy_search"
 
-    def __init__(self, net: BeliefPolicy, *, filter=None, system: dict | None = None, Q=None,
-                 R=None, source: str | None = None):
-        from deepksoc.costs import Weighting
-        from deepksoc.policies import Objective
-
+    def __init__(self, net: BeliefPolicy, *, cost: Cost, record: PolicyRecord | None = None):
         self.net = net.eval()
-        self.filter = filter
-        self.recorded_system = system
+        self.record = record or PolicyRecord()
         self.state_dim = info_state.state_dim_of(net.eta_mean.shape[0])
-        self.objective = Objective(Weighting.paper, 0.0, Q, R, on_true_state=True)
-        self.source = source
+        self.objective = Objective(cost, on_true_state=True)
 
-    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         with torch.no_grad():
             return self.net(info_state.encode(mean, cov).to(torch.float64))
-

@@ -8,14 +8,13 @@ computed from η by a policy at every step.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from deepksoc import checks, filters, info_state
-from deepksoc.errors import ConfigError, ShapeError
+from deepksoc.errors import ShapeError
 from deepksoc.simulate import kernels
 from deepksoc.simulate.kernels import (
     CompileMode,
@@ -24,9 +23,8 @@ from deepksoc.simulate.kernels import (
     run_kernel,
     use_compiled,
 )
+from deepksoc.simulate.policy import as_policy
 from deepksoc.systems.base import System
-
-Policy = Callable[[Tensor, Tensor], Tensor]
 
 
 @dataclass
@@ -76,7 +74,7 @@ def rollout(
     cov0: Tensor,
     u: Tensor,
     *,
-    filter: filters.Filter | str = "ekf",
+    filter: filters.BeliefFilter = filters.PAPER_FILTER,
     compile: CompileMode = "auto",
     out: Tensor | None = None,
 ) -> Rollout:
@@ -87,8 +85,8 @@ def rollout(
         mean0: x^p_0 (B, n).
         cov0: Σ_{0|-1} (B, n, n), symmetric positive definite.
         u: inputs (B, T, m).
-        filter: the filter whose CE dynamics η follows: a :mod:`deepksoc.filters` filter or
-            its name ('ekf', the paper's; 'ukf' with ``conf/filter/ukf.yaml``'s settings).
+        filter: the filter whose CE dynamics η follows, a Gaussian one of :mod:`deepksoc.filters`
+            (the eKF, the paper's, by default).
         compile: fuse the step with ``torch.compile`` (True), never (False), or
             when the batch is large enough to repay compilation ("auto").
         out: optional float64 buffer of shape (T+1, d, B) (time-major, batch last: the
@@ -101,7 +99,7 @@ def rollout(
         FilterDivergenceError naming the trajectories (and first steps) whose
         covariance lost positive definiteness.
     """
-    filt = filters.resolve(filter, system)
+    filt = filters.require(filter).certainty_equivalent()
     n, dtype = system.state_dim, system.dtype
     checks.shape("mean0", mean0, (None, n))
     B = mean0.shape[0]
@@ -135,19 +133,20 @@ def rollout(
 
 def rollout_policy(
     system: System,
-    policy: Policy,
+    policy,
     mean0: Tensor,
     cov0: Tensor,
     horizon: int,
     *,
     exploration: Tensor | None = None,
-    filter: filters.Filter | str = "ekf",
+    filter: filters.BeliefFilter = filters.PAPER_FILTER,
     compile: CompileMode = "auto",
 ) -> Rollout:
     """CE rollouts in closed loop: u_k = policy(x^p_k, Σ^p_k) (+ exploration_k), then the CE step.
 
     Args:
-        policy: maps mean (B, n), cov (B, n, n) to u (B, m).
+        policy: a :class:`~deepksoc.simulate.policy.Policy` (or a function) mapping mean
+            (B, n), cov (B, n, n) to u (B, m); reset first.
         mean0, cov0: the starting information states, (B, n) and (B, n, n).
         horizon: number of steps T.
         exploration: optional (B, T, m) added to the policy's inputs.
@@ -155,11 +154,11 @@ def rollout_policy(
     Returns:
         :class:`Rollout` with η (B, T+1, d) and the applied inputs u (B, T, m).
     """
-    filt = filters.resolve(filter, system)
+    filt = filters.require(filter).certainty_equivalent()
+    policy = as_policy(policy)
     eta0 = _initial_eta(system, mean0, cov0)
     B = eta0.shape[0]
-    if not isinstance(horizon, int) or horizon < 1:
-        raise ConfigError(f"horizon must be a positive integer, got {horizon!r}")
+    checks.positive_int("horizon", horizon)
     m, dtype = system.input_dim, system.dtype
     if exploration is not None:
         checks.shape("exploration", exploration, (B, horizon, m))
@@ -168,6 +167,7 @@ def rollout_policy(
     u_all = torch.empty(horizon, m, B, dtype=dtype)
     out[0] = eta0.T
     compiled = use_compiled(system, B, horizon, compile)
+    policy.reset()
     for k in range(horizon):
         mean_k, cov_k = info_state.decode_unchecked(out[k].T)
         u = policy(mean_k, cov_k)
@@ -195,17 +195,9 @@ def sample_ce_inputs(
     generator: torch.Generator,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Draw (mean0 (N, n), cov0 (N, n, n), u (N, T, m)) in a fixed order from ``generator``."""
-    check_counts(n_traj=n_traj, horizon=horizon)
-    if hasattr(initial_cov, "bind"):
-        initial_cov.bind(system)
-    mean0 = initial_mean.sample(n_traj, system.state_dim, generator, system.dtype)
-    cov0 = initial_cov.sample(n_traj, system.state_dim, generator, system.dtype)
-    u = input_signal.sample(n_traj, horizon, system.input_dim, generator, system.dtype)
+    checks.positive_int("data.n_traj", n_traj)
+    checks.positive_int("data.horizon", horizon)
+    mean0 = initial_mean.sample(system, n_traj, generator)
+    cov0 = initial_cov.sample(system, n_traj, generator)
+    u = input_signal.sample(system, n_traj, horizon, generator)
     return mean0, cov0, u
-
-
-def check_counts(prefix: str = "data", **counts) -> None:
-    """Each count must be a positive integer; the message names ``prefix.key``."""
-    for key, val in counts.items():
-        if not isinstance(val, int) or isinstance(val, bool) or val < 1:
-            raise ConfigError(f"{prefix}.{key} must be a positive integer, got {val!r}")

@@ -5,16 +5,16 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
 
-from deepksoc import checks, filters, info_state, pf
+from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
-from deepksoc.simulate.ce import Policy
 from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
+from deepksoc.simulate.policy import as_policy
 from deepksoc.systems.base import System
 
 
@@ -35,11 +35,12 @@ class ClosedLoop:
     u: Tensor
     y: Tensor
     diverged: Tensor
-    filter: filters.Filter
+    filter: filters.BeliefFilter
     policy_seconds: Tensor
-    # (ŷ_k (B, T, p), S_k (B, T, p, p)) where the filter's predicted measurement is not a
-    # function of η (the particle filter's); None where ``filter.innovation`` recomputes it
-    innovation: tuple[Tensor, Tensor] | None = None
+    system: System
+    # (ŷ_k, S_k) recorded in the loop where the belief is not its moments (the particle
+    # filter's); otherwise computed from η on first use (:attr:`innovation`)
+    recorded_innovation: tuple[Tensor, Tensor] | None = field(default=None, repr=False)
 
     @property
     def mean(self) -> Tensor:
@@ -50,43 +51,55 @@ class ClosedLoop:
         """Σ_{k|k-1} (B, T+1, n, n), decoded once (every metric reads it)."""
         return info_state.decode(torch.nan_to_num(self.eta))[1]
 
+    @functools.cached_property
+    def innovation(self) -> tuple[Tensor, Tensor]:
+        """The running filter's predicted measurement ŷ_k (B, T, p) and innovation covariance
+        S_k (B, T, p, p) at every step (NaN-free: diverged steps hold placeholders)."""
+        if self.recorded_innovation is not None:
+            return tuple(torch.nan_to_num(t) for t in self.recorded_innovation)
+        B, N, m = self.u.shape
+        n = self.x.shape[-1]
+        belief = self.filter.start(self.system, self.mean[:, :N].reshape(-1, n),
+                                   self.cov[:, :N].reshape(-1, n, n))
+        y_hat, S = self.filter.innovation(self.system, belief,
+                                          torch.nan_to_num(self.u).reshape(-1, m))
+        return y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:])
+
 
 def closed_loop(
     system: System,
-    policy: Policy,
+    policy,
     noise: Noise,
     *,
     mean0: Tensor | None = None,
     cov0: Tensor | None = None,
-    filter: filters.Filter | str = "ekf",
+    filter: filters.BeliefFilter = filters.PAPER_FILTER,
     compile: CompileMode = "auto",
     progress: bool = False,
 ) -> ClosedLoop:
     """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
-    A policy with a ``reset()`` method (one that carries state, such as a receding-horizon
-    plan) is reset first. At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy with ``needs_true_state``
-    also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the filter
+    The policy (a :class:`~deepksoc.simulate.policy.Policy`, or a function (mean, cov) -> u)
+    is reset first. At step k: u_k = policy(x_{k|k-1}, Σ_{k|k-1}) (a policy that
+    ``needs_true_state`` also receives ``true_state=x_k``); y_k = h(x_k, u_k) + v_k; the filter
     updates with y_k and predicts with u_k; x_{k+1} = f(x_k, u_k) + w_k.
 
     Args:
-        policy: maps mean (B, n), cov (B, n, n) to u (B, m).
         noise: from :func:`sample_noise`; reuse it across policies for common random numbers.
         mean0, cov0: the filter's prior, (B, n) and (B, n, n); the system's by default.
-        filter: the filter in the loop, as for :func:`deepksoc.simulate.rollout`, or the
-            particle filter ('pf', :class:`deepksoc.filters.PF`): its particles start as draws
-            from the prior, η_k is their mean and covariance, and its draws come per seed
-            from ``noise.seeds`` (0 … B−1 for noise from one generator), a stream of their
-            own (:data:`deepksoc.pf.LOOP_STREAM`).
+        filter: the filter in the loop (:mod:`deepksoc.filters`). A Gaussian filter is stepped
+            with the plant by one fused kernel per step; any other (the particle filter) through
+            the belief-filter protocol, its draws per seed from ``noise.seeds`` (0 … B−1 for
+            noise from one generator).
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
         evaluator reports them instead of folding NaN into statistics. The other
         trajectories of the batch are unaffected.
     """
-    filt = filters.resolve(filter, system, closed_loop=True)
-    n, m = system.state_dim, system.input_dim
-    dtype = system.dtype
+    policy = as_policy(policy)
+    filt = filters.require(filter)
+    n, m, dtype = system.state_dim, system.input_dim, system.dtype
     T, _, B = noise.w.shape
     if mean0 is None:
         mean0 = system.initial_mean.expand(B, n)
@@ -106,50 +119,33 @@ def closed_loop(
     mean_filt = torch.empty(T, n, B, dtype=dtype)
     u_all = torch.empty(T, m, B, dtype=dtype)
     x[0] = noise.x0.T
-    particles = None
-    if isinstance(filt, filters.PF):
-        particles = pf.ParticleFilter(
-            system, particles=filt.particles, seeds=noise.seeds or range(B), horizon=T,
-            mean0=mean0.to(dtype), cov0=cov0.to(dtype), stream=pf.LOOP_STREAM,
-            key="filter.particles")
-        eta[0] = _particle_eta(particles)
-        y_in = torch.empty(T, B, system.output_dim, dtype=dtype)
-        y_hat = torch.empty_like(y_in)
-        S = torch.empty(T, B, system.output_dim, system.output_dim, dtype=dtype)
-    else:
-        eta[0] = info_state.encode(mean0.to(dtype), cov0.to(dtype)).T
-    compiled = use_compiled(system, B, T, compile) and particles is None
+    mean0, cov0 = mean0.to(dtype), cov0.to(dtype)
+    # the fast path: a Gaussian filter's step fused with the plant's; else the protocol's
+    stepper = (_KernelStep(system, filt, noise, compile) if filt.gaussian
+               else _BeliefStep(system, filt, noise, mean0, cov0))
+    eta[0] = stepper.first_eta(mean0, cov0)
     steps = range(T)
     if progress:
         from tqdm.auto import tqdm
 
         steps = tqdm(steps, desc="closed loop", unit="step", leave=False)
-    needs_x = getattr(policy, "needs_true_state", False)
     diverged = torch.full((B,), -1, dtype=torch.long)
     placeholder = _placeholder_eta(n, dtype)
     policy_seconds = torch.empty(T, dtype=torch.float64)
-    if callable(getattr(policy, "reset", None)):
-        policy.reset()
+    policy.reset()
     for k in steps:
         mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
         start = time.perf_counter()
-        u = policy(mean_k, cov_k, true_state=x[k].T) if needs_x else policy(mean_k, cov_k)
+        if policy.needs_true_state:
+            u = policy(mean_k, cov_k, true_state=x[k].T)
+        else:
+            u = policy(mean_k, cov_k)
         policy_seconds[k] = time.perf_counter() - start
         if not isinstance(u, Tensor) or u.shape != (B, m):
             got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
         u_all[k] = u.T
-        if particles is None:
-            (x[k + 1], eta[k + 1], mean_filt[k]), compiled = run_kernel(
-                system, filt, "measured", compiled, compile, x[k], eta[k], u_all[k], noise.w[k],
-                noise.v[k]
-            )
-        else:
-            u_k = u_all[k].T  # the policy's input in the system's dtype
-            x[k + 1], y_in[k] = _plant_step(system, x[k].T, u_k, noise, k)
-            filtered, (y_hat[k], S[k]) = particles.update_predict(u_k, y_in[k], innovation=True)
-            mean_filt[k] = filtered.T
-            eta[k + 1] = _particle_eta(particles)
+        x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
         if not bool(ok.all()):
@@ -159,19 +155,7 @@ def closed_loop(
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
-    if particles is None:
-        # the measurements, as the kernel formed them (y_k = h(x_k, u_k) + v_k), for the
-        # innovation metrics: recomputed for all steps at once rather than carried out of the
-        # fused step
-        xs = x[:T].permute(0, 2, 1).reshape(T * B, n)
-        us = u_all.permute(0, 2, 1).reshape(T * B, m)
-        vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
-        if noise.v_standard:
-            vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
-        y = (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2)
-    else:
-        y = y_in.permute(1, 0, 2)
-    innovation = None if particles is None else (y_hat.permute(1, 0, 2), S.permute(1, 0, 2, 3))
+    y, innovation = stepper.measurements(x, u_all)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
         eta[s:, :, b] = float("nan")
@@ -184,8 +168,73 @@ def closed_loop(
     return ClosedLoop(
         x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
         u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
-        policy_seconds=policy_seconds, innovation=innovation,
+        policy_seconds=policy_seconds, system=system, recorded_innovation=innovation,
     )
+
+
+class _KernelStep:
+    """A Gaussian filter and the plant in one kernel per step (compiled where it pays), η in
+    and out: (x_k, η_k, u_k) (batch last) -> (x_{k+1}, η_{k+1}, x_{k|k})."""
+
+    def __init__(self, system: System, filt, noise: Noise, compile_mode: CompileMode):
+        T, _, B = noise.w.shape
+        self.system, self.filt, self.noise, self.compile_mode = system, filt, noise, compile_mode
+        self.compiled = use_compiled(system, B, T, compile_mode)
+
+    def first_eta(self, mean0: Tensor, cov0: Tensor) -> Tensor:
+        return info_state.encode(mean0, cov0).T
+
+    def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
+        out, self.compiled = run_kernel(self.system, self.filt, "measured", self.compiled,
+                                        self.compile_mode, x_k, eta_k, u_k, self.noise.w[k],
+                                        self.noise.v[k])
+        return out
+
+    def measurements(self, x: Tensor, u_all: Tensor):
+        """y_k = h(x_k, u_k) + v_k (B, T, p) as the kernel formed them, recomputed for all steps
+        at once rather than carried out of the fused step; the innovation is η's."""
+        system, noise = self.system, self.noise
+        T, n, B = x.shape[0] - 1, x.shape[1], x.shape[2]
+        xs = x[:T].permute(0, 2, 1).reshape(T * B, n)
+        us = u_all.permute(0, 2, 1).reshape(T * B, -1)
+        vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
+        if noise.v_standard:
+            vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
+        return (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2), None
+
+
+class _BeliefStep:
+    """Any filter through the belief-filter protocol: the plant's step, the filter's update
+    with y_k and prediction with u_k; its innovation recorded as the loop goes."""
+
+    def __init__(self, system: System, filt, noise: Noise, mean0: Tensor, cov0: Tensor):
+        T, _, B = noise.w.shape
+        p = system.output_dim
+        self.system, self.filt, self.noise = system, filt, noise
+        self.belief = filt.start(system, mean0, cov0, seeds=noise.seeds or range(B), horizon=T)
+        self.y = torch.empty(T, B, p, dtype=system.dtype)
+        self.y_hat = torch.empty_like(self.y)
+        self.S = torch.empty(T, B, p, p, dtype=system.dtype)
+
+    def first_eta(self, mean0: Tensor, cov0: Tensor) -> Tensor:
+        return self._eta()
+
+    def _eta(self) -> Tensor:
+        """η (d, B) of the belief's moments; NaN where their covariance is not positive
+        definite (the loop marks those runs diverged)."""
+        return info_state.encode_unchecked(*self.filt.moments(self.belief)).T
+
+    def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
+        system, filt = self.system, self.filt
+        u = u_k.T  # the policy's input in the system's dtype, batch first
+        self.y_hat[k], self.S[k] = filt.innovation(system, self.belief, u)
+        x_next, self.y[k] = _plant_step(system, x_k.T, u, self.noise, k)
+        self.belief, filtered = filt.update(system, self.belief, u, self.y[k])
+        self.belief = filt.predict(system, self.belief, u)
+        return x_next, self._eta(), filtered.T
+
+    def measurements(self, x: Tensor, u_all: Tensor):
+        return self.y.permute(1, 0, 2), (self.y_hat.permute(1, 0, 2), self.S.permute(1, 0, 2, 3))
 
 
 def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
@@ -195,12 +244,6 @@ def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
     if noise.v_standard:
         v = scale_measurement_noise(system, x, u, v)
     return (system.f(x, u) + noise.w[k].T).T, system.h(x, u) + v
-
-
-def _particle_eta(particles: pf.ParticleFilter) -> Tensor:
-    """η (d, B) of the particles' moments; NaN where their covariance is not positive definite
-    (the loop marks those runs diverged)."""
-    return info_state.encode_unchecked(*particles.moments()).T
 
 
 def _placeholder_eta(n: int, dtype) -> Tensor:

@@ -8,21 +8,14 @@ not depend on how many seeds run beside it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
 
 import torch
 from torch import Tensor
 
 from deepksoc import checks
 from deepksoc.errors import ConfigError
+from deepksoc.options import InitialState
 from deepksoc.systems.base import System
-
-
-class InitialState(str, Enum):
-    """Where the true state of a closed loop starts: at 0 (the authors' runs) or from the prior."""
-
-    zero = "zero"
-    prior = "prior"
 
 
 @dataclass
@@ -118,12 +111,10 @@ def zero_start(system: System) -> dict:
 
 
 def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
-               x0: InitialState | str) -> Noise:
-    """The noise of each seed from its own generator (``manual_seed(seed)``), stacked on the batch."""
-    try:
-        x0 = InitialState(getattr(x0, "value", x0))
-    except ValueError:
-        raise ConfigError(f"eval.x0 must be 'zero' or 'prior', got {x0!r}") from None
+               x0: InitialState | str, key: str = "eval.x0") -> Noise:
+    """The noise of each seed from its own generator (``manual_seed(seed)``), stacked on the
+    batch; ``x0`` (its setting ``key``) says where the true state starts."""
+    x0 = checks.option(InitialState, key, x0)
     kwargs = zero_start(system) if x0 is InitialState.zero else {}
     parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(int(s)),
                           truncation=truncation, **kwargs) for s in seeds]

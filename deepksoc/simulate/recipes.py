@@ -13,15 +13,15 @@ initial_cov=, generator=, filter=, compile=)`` and returns a :class:`~deepksoc.s
 
 from __future__ import annotations
 
-import os
-
 import torch
 
-from deepksoc import filters, info_state
+from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, FilterDivergenceError
-from deepksoc.simulate.ce import Rollout, check_counts, rollout, rollout_policy, sample_ce_inputs
+from deepksoc.simulate.ce import Rollout, rollout, rollout_policy, sample_ce_inputs
 from deepksoc.simulate.closed_loop import closed_loop
 from deepksoc.simulate.noise import sample_noise
+from deepksoc.simulate.policy import as_policy
+from deepksoc.systems.recorded import check as check_recorded_system
 
 
 class RandomInputs:
@@ -44,48 +44,39 @@ class ClosedLoopStates:
     η starts a CE trajectory of ``horizon`` steps under u = policy(η) + input_signal.
 
     Args:
-        policy: a policy ``(mean, cov) -> u``, or the path of a model / gain file for
-            :func:`deepksoc.policies.load` (its recorded system must be the simulated one, its
-            filter the dataset's).
+        policy: a :class:`~deepksoc.simulate.policy.Policy` (in ``conf/data/closed_loop.yaml``
+            the node that loads one from a file, ``deepksoc.policies.load``); its record must
+            name the simulated system and the dataset's filter.
         first, every, starts: where in each closed loop the CE trajectories start.
-        allow_system_mismatch: use a model file recorded for another system (with a warning).
+        allow_system_mismatch: use a policy recorded for another system (with a warning).
     """
 
     def __init__(self, *, policy, first: int, every: int, starts: int,
                  allow_system_mismatch: bool):
-        if not (isinstance(first, int) and first >= 0):
-            raise ConfigError(f"data.recipe.first must be an integer >= 0, got {first!r}")
-        check_counts("data.recipe", every=every, starts=starts)
-        self.policy, self.first, self.every, self.starts = policy, first, every, starts
+        checks.integer("data.recipe.first", first, minimum=0)
+        checks.positive_int("data.recipe.every", every)
+        checks.positive_int("data.recipe.starts", starts)
+        self.policy = as_policy(policy)
+        self.first, self.every, self.starts = first, every, starts
         self.allow_system_mismatch = bool(allow_system_mismatch)
-
-    def _policy(self, system, filt):
-        if isinstance(self.policy, (str, os.PathLike)):
-            # policies sit downstream of the simulator: a recipe that names its policy by file
-            # is the one place the simulator reads one
-            from deepksoc import policies
-
-            policy = policies.load(self.policy, system=system,
-                                   allow_system_mismatch=self.allow_system_mismatch)
-            filters.check_recorded(policy.filter, filt, f"data.recipe.policy {self.policy}")
-            return policy
-        if not callable(self.policy):
-            raise ConfigError(f"data.recipe.policy: a policy or a model file, got {self.policy!r}")
-        return self.policy
 
     def __call__(self, system, *, n_traj, horizon, input_signal, initial_mean, initial_cov,
                  generator, filter, compile) -> Rollout:
-        check_counts(n_traj=n_traj, horizon=horizon)
-        filt = filters.resolve(filter, system)
+        checks.positive_int("data.n_traj", n_traj)
+        checks.positive_int("data.horizon", horizon)
+        filt = filters.require(filter).certainty_equivalent()
         if n_traj % self.starts:
             raise ConfigError(f"data.n_traj={n_traj} is not a multiple of data.recipe.starts="
                               f"{self.starts} (each closed loop gives that many trajectories)")
-        policy = self._policy(system, filt)
+        policy, record = self.policy, self.policy.record
+        what = f"data.recipe.policy {record.source or policy.name}"
+        if record.system is not None:
+            check_recorded_system(record.system, system, what, allow=self.allow_system_mismatch,
+                                  key="data.recipe.allow_system_mismatch")
+        filters.check_recorded(record.filter, filt, what)
         loops, n, dtype = n_traj // self.starts, system.state_dim, system.dtype
-        if hasattr(initial_cov, "bind"):
-            initial_cov.bind(system)
-        x0 = initial_mean.sample(loops, n, generator, dtype)
-        cov0 = initial_cov.sample(loops, n, generator, dtype)
+        x0 = initial_mean.sample(system, loops, generator)
+        cov0 = initial_cov.sample(system, loops, generator)
         at = [self.first + i * self.every for i in range(self.starts)]
         noise = sample_noise(system, loops, at[-1] + 1, generator,
                              x0_mean=torch.zeros(n, dtype=dtype), x0_cov=torch.zeros(n, n, dtype=dtype))
@@ -98,16 +89,6 @@ class ClosedLoopStates:
                 f"data recipe ClosedLoopStates: closed loops {bad[:10]} diverged under the policy",
                 trajectories=bad, steps=run.diverged[bad].tolist())
         mean, cov = info_state.decode(torch.cat([run.eta[:, k] for k in at]))
-        exploration = input_signal.sample(n_traj, horizon, system.input_dim, generator, dtype)
+        exploration = input_signal.sample(system, n_traj, horizon, generator)
         return rollout_policy(system, policy, mean, cov, horizon, exploration=exploration,
                               filter=filt, compile=compile)
-
-
-class ScaledInput:
-    """An input signal times ``scale`` (held-out sets at other input amplitudes; 0: autonomous)."""
-
-    def __init__(self, signal, scale: float):
-        self.signal, self.scale = signal, float(scale)
-
-    def sample(self, *args, **kwargs):
-        return self.scale * self.signal.sample(*args, **kwargs)

@@ -1,7 +1,10 @@
 """Input signals and initial-condition distributions of the CE datasets (built by ``_target_``).
 
 Each takes its settings without defaults: the data configs (``conf/data/*.yaml``) are their
-one home. Samplers draw from an explicit ``torch.Generator``, in the order the recipes call them.
+one home. Samplers draw from an explicit ``torch.Generator``, in the order the recipes call them,
+in the system's dtype and sizes: an input signal as ``sample(system, n_traj, horizon,
+generator)`` -> (N, T, m), an initial mean or covariance as ``sample(system, n_traj,
+generator)`` -> (N, n) or (N, n, n).
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ class GaussianInput:
             raise ConfigError(f"input.std must be >= 0, got {std}")
         self.std, self.mean = float(std), float(mean)
 
-    def sample(self, n_traj, horizon, input_dim, generator, dtype=torch.float64) -> Tensor:
-        z = torch.randn(n_traj, horizon, input_dim, generator=generator, dtype=dtype)
+    def sample(self, system: System, n_traj: int, horizon: int, generator) -> Tensor:
+        z = torch.randn(n_traj, horizon, system.input_dim, generator=generator, dtype=system.dtype)
         return self.mean + self.std * z
 
 
@@ -35,8 +38,8 @@ class UniformInput:
             raise ConfigError(f"input: need high > low, got low={low}, high={high}")
         self.low, self.high = float(low), float(high)
 
-    def sample(self, n_traj, horizon, input_dim, generator, dtype=torch.float64) -> Tensor:
-        r = torch.rand(n_traj, horizon, input_dim, generator=generator, dtype=dtype)
+    def sample(self, system: System, n_traj: int, horizon: int, generator) -> Tensor:
+        r = torch.rand(n_traj, horizon, system.input_dim, generator=generator, dtype=system.dtype)
         return self.low + (self.high - self.low) * r
 
 
@@ -48,9 +51,9 @@ class GaussianMean:
             raise ConfigError(f"initial_mean.std must be >= 0, got {std}")
         self.std, self.mean = float(std), mean
 
-    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
-        center = checks.as_tensor("initial_mean.mean", self.mean, dtype)
-        z = torch.randn(n_traj, state_dim, generator=generator, dtype=dtype)
+    def sample(self, system: System, n_traj: int, generator) -> Tensor:
+        center = checks.as_tensor("initial_mean.mean", self.mean, system.dtype)
+        z = torch.randn(n_traj, system.state_dim, generator=generator, dtype=system.dtype)
         return center + self.std * z
 
 
@@ -62,9 +65,9 @@ class DiagUniformCov:
             raise ConfigError(f"initial_cov: need 0 <= low < high, got low={low}, high={high}")
         self.low, self.high = float(low), float(high)
 
-    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
+    def sample(self, system: System, n_traj: int, generator) -> Tensor:
         d = self.low + (self.high - self.low) * torch.rand(
-            n_traj, state_dim, generator=generator, dtype=dtype
+            n_traj, system.state_dim, generator=generator, dtype=system.dtype
         )
         return torch.diag_embed(d)
 
@@ -72,18 +75,22 @@ class DiagUniformCov:
 class ScaledPriorCov:
     """Initial covariances Σ0 = s · Σ_{0|-1} of the system, s ~ U(low, high) per trajectory."""
 
-    def __init__(self, *, low: float, high: float, prior=None):
+    def __init__(self, *, low: float, high: float):
         if not (0 < low <= high):
             raise ConfigError(f"initial_cov: need 0 < low <= high, got low={low}, high={high}")
         self.low, self.high = float(low), float(high)
-        self.prior = prior
 
-    def bind(self, system: System) -> ScaledPriorCov:
-        self.prior = system.initial_cov
-        return self
+    def sample(self, system: System, n_traj: int, generator) -> Tensor:
+        s = self.low + (self.high - self.low) * torch.rand(n_traj, generator=generator,
+                                                           dtype=system.dtype)
+        return s[:, None, None] * system.initial_cov.to(system.dtype)
 
-    def sample(self, n_traj, state_dim, generator, dtype=torch.float64) -> Tensor:
-        if self.prior is None:
-            raise ConfigError("ScaledPriorCov needs the system's prior: call .bind(system)")
-        s = self.low + (self.high - self.low) * torch.rand(n_traj, generator=generator, dtype=dtype)
-        return s[:, None, None] * self.prior.to(dtype)
+
+class ScaledInput:
+    """An input signal times ``scale`` (held-out sets at other input amplitudes; 0: autonomous)."""
+
+    def __init__(self, signal, scale: float):
+        self.signal, self.scale = signal, float(scale)
+
+    def sample(self, system: System, n_traj: int, horizon: int, generator) -> Tensor:
+        return self.scale * self.signal.sample(system, n_traj, horizon, generator)

@@ -20,7 +20,7 @@ from deepksoc.systems.recorded import check as check_recorded
 from deepksoc.systems.unknown_gain import UnknownGainSystem
 
 __all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
-           "make", "from_config", "available",
+           "make", "from_node", "available",
            "check_recorded"]
 
 
@@ -46,10 +46,10 @@ def make(name: str, **overrides: Any) -> System:
         valid = ", ".join(k for k in cfg.keys() if k != "_target_")
         raise ConfigError(f"system '{name}': unknown key(s) {unknown}; valid keys: {valid}")
     cfg = OmegaConf.merge(cfg, OmegaConf.create(overrides))
-    return from_config(cfg)
+    return from_node(cfg)
 
 
-def from_config(cfg: DictConfig | dict) -> System:
+def from_node(cfg: DictConfig | dict) -> System:
     """Build a system from a composed ``system`` config group (with ``_target_``)."""
     system = instantiate(cfg, "system", _convert_="all")
     if not isinstance(system, System):

@@ -52,8 +52,7 @@ class System:
     ):
         for key, dim in (("state_dim", state_dim), ("input_dim", input_dim),
                          ("output_dim", output_dim)):
-            if not isinstance(dim, int) or isinstance(dim, bool) or dim < 1:
-                raise ConfigError(f"system '{name}': {key} must be a positive integer, got {dim!r}")
+            checks.positive_int(f"system '{name}': {key}", dim)
         self.name = name
         self.state_dim = state_dim
         self.input_dim = input_dim

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from deepksoc import checks
 from deepksoc.errors import ConfigError
 from deepksoc.systems.base import System
 
@@ -31,8 +32,7 @@ class LightDarkSystem(System):
                  process_var: float, initial_mean, initial_var: float, informative_var: float,
                  dtype: torch.dtype = torch.float64):
         for key, value in (("slope", slope), ("floor", floor), ("informative_var", informative_var)):
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value >= 0:
-                raise ConfigError(f"system '{name}': {key} must be a number >= 0, got {value!r}")
+            checks.finite_number(f"system '{name}': {key}", value, minimum=0.0)
         if not floor > 0:
             raise ConfigError(f"system '{name}': floor must be > 0 (Σv must stay positive "
                               f"definite at the light), got {floor!r}")

@@ -1,5 +1,5 @@
 # CE data from the states a closed loop visits ("train where the controller lives"):
-#   python -m deepksoc.simulate data=closed_loop data.recipe.policy=data/models/dmd-....pt
+#   python -m deepksoc.simulate data=closed_loop data.recipe.policy.path=data/models/dmd-....pt
 # n_traj / starts closed loops (real plant, real eKF, the policy) from x0 = 0; at steps
 # first, first + every, ... their η starts a CE trajectory under the same policy plus the
 # input signal as exploration.
@@ -9,7 +9,9 @@ horizon: 100
 seed: 0
 recipe:
   _target_: deepksoc.simulate.ClosedLoopStates
-  policy: ???          # a model file (or checkpoint) with its gain beside it
+  policy:              # the policy of a model file (its gain beside it) or a search checkpoint
+    _target_: deepksoc.policies.load
+    path: ???
   first: 100
   every: 20
   starts: 20

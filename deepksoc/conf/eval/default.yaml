@@ -3,12 +3,10 @@ horizon: 1000
 seed: 10000          # evaluation seeds are seed .. seed + n_seeds - 1 (tuning uses others)
 truncation: null     # Mahalanobis bound of the truncated Gaussians (§IV), null: plain Gaussian
 x0: zero             # true initial state: zero (the authors' closed loop) or prior
-Q: identity
-R: identity
-policies: [ce_lqr, full_information]   # built from the plant; add zero for u = 0
+policies: [ce_lqr, full_information]   # the nodes of `policy` to build; add zero for u = 0, mpc
 model: null          # lifted model file (gain beside it) -> the policy "soc_lqr"
 models: {}           # more SOC-LQR policies: +eval.models.NAME=PATH
-uncertainty_weight: null   # set: redesign the SOC-LQR policies with this w (tuning sweeps)
+redesign: false      # true: redesign every SOC-LQR policy for this run's cost (a sweep over cost.uncertainty_weight)
 progress: null       # progress bars; null: on a terminal only
 allow_filter_mismatch: false   # run models made with another filter than `filter` (warns)
 posterior: none      # pf: a bootstrap particle filter on the same measurements (posterior_error, posterior_trace)

@@ -1,6 +1,6 @@
 # Direct policy search, u = -(G eta + g) - MLP((eta - mean)/std), started at the CE-LQR gain
 # (the MLP's last layer starts at zero).
-_target_: deepksoc.search.PolicySearchModule
+_target_: deepksoc.search.module.PolicySearchModule
 policy: mlp
 width: 64
 depth: 2

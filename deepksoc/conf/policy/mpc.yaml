@@ -1,6 +1,6 @@
 # Belief-space MPC (deepksoc.mpc.BeliefMPC) on the wide-sense cost along the running filter's
-# certainty-equivalence dynamics: python -m deepksoc.evaluate eval.policies=[ce_lqr,mpc] mpc.horizon=20
-# (the system, the filter and eval.Q / eval.R come from the evaluation)
+# certainty-equivalence dynamics: python -m deepksoc.evaluate eval.policies=[ce_lqr,mpc] policy.mpc.horizon=20
+# (the system, the filter and the cost (Q, R, w) come from the evaluation)
 _target_: deepksoc.mpc.BeliefMPC
 horizon: 20            # H, planned steps
 iterations: 20         # optimiser steps per closed-loop step (fixed budget)
@@ -8,7 +8,6 @@ optimizer:             # any torch.optim class, given the plan as its one parame
   _target_: torch.optim.Adam
   _partial_: true
   lr: 0.05
-uncertainty_weight: 1.0   # w on tr(QΣ): 1 is the wide-sense cost
 terminal: ce_lqr       # ce_lqr: x̂ᵀPx̂ + w·tr(PΣ) | lifted: a lifted model's LQR cost-to-go | none
 model: null            # the lifted model file of terminal=lifted
 terminal_steps: 200    # lifted terminal: steps of its closed-loop tail

@@ -1,0 +1,2 @@
+# u = 0: a yardstick.
+_target_: deepksoc.policies.ZeroInput.from_plant

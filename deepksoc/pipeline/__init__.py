@@ -1,0 +1,52 @@
+"""The pipeline: the steps simulate → fit → design → train → evaluate (and the policy search)
+as functions of their composed configs, each cached by its config and resumable, and the one
+place that composes a config as its command line would (:func:`compose`).
+
+* :mod:`.steps` — simulate, fit, design, evaluate (no Lightning);
+* :mod:`.training` — train (the deep Koopman model) and search (the policy search), over one
+  Lightning run skeleton;
+* :mod:`.compare` — the models, searches and controllers the comparison scripts share.
+
+The entry points (:mod:`deepksoc.cli`) are two-line wrappers over these functions, the demo
+chains them, and the tests call them directly. A step whose output already exists, made from
+the same inputs and config, returns it instead of recomputing it; a training run killed in its
+folder resumes from its last checkpoint (:mod:`.cache`).
+"""
+
+from __future__ import annotations
+
+from omegaconf import DictConfig
+
+from deepksoc import config, schemas
+from deepksoc.errors import ConfigError
+
+__all__ = ["compose"]
+
+
+def compose(config_name: str, overrides=()) -> DictConfig:
+    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, as the CLI does.
+
+    A mistyped key, an ill-typed value or an unknown group option raises :class:`ConfigError`
+    carrying Hydra's message, which names the key (Hydra's own exceptions are chained).
+    """
+    from hydra import compose as _compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    schemas.register()
+    # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
+    # Hydra is initialised already: set it aside for this composition, then put it back
+    outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(config.config_dir()), version_base="1.3"):
+            return _compose(config_name=config_name, overrides=list(overrides))
+    except (HydraException, OmegaConfBaseException) as exc:
+        cause = exc.__cause__ if exc.__cause__ is not None else exc
+        detail = str(exc) if cause is exc else f"{exc} ({cause})"
+        raise ConfigError(f"{config_name}: {detail}") from exc
+    finally:
+        if outer is not None:
+            GlobalHydra.instance().initialize(outer)

@@ -1,0 +1,88 @@
+"""What the benchmark scripts time (scripts/bench_simulator.py, bench_evaluate.py): each rate
+beside a baseline measured in the same run, never an absolute time asserted anywhere."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from deepksoc import filters, simulate
+
+# (batch, horizon): horizons keep every row at a few million trajectory-steps.
+SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
+QUICK = [(1, 500), (100, 200), (10_000, 50), (100_000, 20)]
+
+
+def numpy_loop_rate(system, steps: int) -> float:
+    """Trajectory-steps/s of one eKF on the paper's plant stepped in a Python loop with numpy,
+    η (its Cholesky factor) included: the way the authors' code and filterpy work."""
+    A, Bm = system.A.numpy(), system.B.numpy()
+    W, R = system.process_cov.numpy(), system.measurement_cov.numpy()
+    rng = np.random.default_rng(0)
+    x, P = rng.standard_normal(3), np.diag(rng.random(3))
+    us = 0.2 * rng.standard_normal(steps)
+    eye = np.eye(3)
+    start = time.perf_counter()
+    for k in range(steps):
+        s = x.sum() - system.threshold
+        H = (1.0 if s > 0 else np.exp(s)) * np.ones((1, 3))
+        S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T
+        G = eye - K @ H
+        P = G @ P @ G.T + K @ R @ K.T
+        x = A @ x + Bm[:, 0] * us[k]
+        P = A @ P @ A.T + W
+        L = np.linalg.cholesky(P)
+        _eta = np.concatenate([x, L[np.tril_indices(3)]])
+    return steps / (time.perf_counter() - start)
+
+
+def best_of(fn, repeats: int) -> float:
+    """The shortest of ``repeats`` timings of ``fn()`` (seconds)."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
+                    targets_only: bool, eager: bool) -> dict[str, float | None]:
+    """Trajectory-steps/s of the CE rollout (fused, into a reused buffer, eager) and of the
+    closed loop (fused; with its noise drawn) at B trajectories × T steps, compilation done
+    once before timing and reported apart (seconds, ``compile``)."""
+    filt = filters.resolve(filter_name, system)
+    g = torch.Generator().manual_seed(0)
+    mean0, cov0, u = simulate.sample_ce_inputs(
+        system, B, T, input_signal=simulate.GaussianInput(std=0.2, mean=0.0),
+        initial_mean=simulate.GaussianMean(std=1.0, mean=0.0),
+        initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0), generator=g)
+    K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
+
+    def policy(mean, cov):
+        return -(mean @ K.T)
+
+    run = dict(filter=filt, compile=True)
+    start = time.perf_counter()
+    simulate.rollout(system, mean0, cov0, u[:, :1], **run)
+    simulate.closed_loop(system, policy, simulate.sample_noise(system, B, 1, g), **run)
+    out = {"compile": time.perf_counter() - start}
+    out["fused"] = B * T / best_of(lambda: simulate.rollout(system, mean0, cov0, u, **run), repeats)
+    buf = torch.empty(T + 1, 9, B, dtype=torch.float64)
+    out["reused"] = B * T / best_of(
+        lambda: simulate.rollout(system, mean0, cov0, u, out=buf, **run), repeats + 1)
+    out["eager"] = out["closed_loop"] = out["closed_loop_noise"] = None
+    if targets_only:
+        return out
+    if eager:
+        out["eager"] = B * T / best_of(lambda: simulate.rollout(system, mean0, cov0, u, filter=filt,
+                                                                compile=False), 1)
+    noise = simulate.sample_noise(system, B, T, g)
+    out["closed_loop"] = B * T / best_of(lambda: simulate.closed_loop(system, policy, noise, **run),
+                                         repeats)
+    out["closed_loop_noise"] = B * T / best_of(lambda: simulate.closed_loop(
+        system, policy, simulate.sample_noise(system, B, T, g), **run), 1)
+    return out

@@ -1,0 +1,267 @@
+"""The steps that need no Lightning: simulate, fit, design, evaluate.
+
+Each takes its entry point's composed config (:func:`deepksoc.pipeline.compose`, or Hydra's),
+resolves the system, the filter and the cost once, and hands the objects to the library. Each
+reuses an output that the same inputs and config made before: a dataset whose metadata records
+the same system, filter and data config; a model fitted with the same settings to the same
+dataset (sha256); a gain designed for the same model file, cost and settings; an evaluation
+folder marked finished with the same config and the same model files.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from deepksoc import data as datasets
+from deepksoc import design, filters, models, policies, systems
+from deepksoc import evaluate as evaluation
+from deepksoc._faults import checkpoint as kill_point
+from deepksoc.config import compile_kwargs, container, instantiate, plain, require_complete
+from deepksoc.costs import Cost
+from deepksoc.errors import ConfigError, DatasetError, ModelFileError
+from deepksoc.models.io import file_sha256
+from deepksoc.pipeline import cache
+
+log = logging.getLogger("deepksoc.pipeline")
+
+
+def build_cost(node) -> Cost:
+    """The :class:`~deepksoc.costs.Cost` of a config's ``cost`` node (``conf/cost/*.yaml``)."""
+    cost = instantiate(node, "cost", _convert_="all")
+    if not isinstance(cost, Cost):
+        raise ConfigError(f"cost: _target_ must build a deepksoc.costs.Cost, got "
+                          f"{type(cost).__name__}")
+    return cost
+
+
+# -- simulate ------------------------------------------------------------------------------
+
+def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
+    """Run the data config's recipe from its seed and write the dataset atomically; its
+    metadata records the system, the filter and the whole data config (recipe, signals, seed).
+    A dataset at the target that records all of them already is returned as it is."""
+    require_complete(cfg, "deepksoc.simulate")
+    system = systems.from_node(cfg.system)
+    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
+    d = cfg.data
+    out = Path(cfg.out or datasets.default_path(system.name, d, filt))
+    meta = {"system": system.params(), "filter": filt.params(), "data": container(d),
+            "seed": int(d.seed), "mode": "certainty-equivalence"}
+    done = _existing_dataset(out, meta)
+    if done is not None:
+        log.info("simulate: %s already holds this dataset (system, filter and data config "
+                 "recorded); reusing it", out)
+        return out, done
+    log.info("simulate: system %s, %s, data=%s (recipe %s), %d trajectories x %d steps, seed %d",
+             system.name, filt.describe(), d.name, d.recipe._target_.rsplit(".", 1)[-1],
+             d.n_traj, d.horizon, d.seed)
+    start = time.perf_counter()
+    result = datasets.generate(system, d, filter=filt, **compile_kwargs(cfg))
+    elapsed = time.perf_counter() - start
+    log.info("CE rollouts done in %.2f s", elapsed)
+    kill_point("simulate.rollouts")
+    path = datasets.save(out, result.eta, result.u, {**meta, "rollout_seconds": round(elapsed, 3)})
+    log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
+    return path, datasets.load(path)
+
+
+def _existing_dataset(path: Path, meta: dict) -> datasets.Dataset | None:
+    if not path.is_file():
+        return None
+    try:
+        ds = datasets.load(path)
+    except DatasetError:
+        return None  # broken or foreign: written anew
+    return ds if all(ds.meta.get(k) == v for k, v in meta.items()) else None
+
+
+# -- fit -----------------------------------------------------------------------------------
+
+def model_tag(settings: dict) -> str:
+    """What tells DMD models apart, for their file names: ``dmd`` for the paper's plain
+    Ψ = [η; 1], then ``+<observable>`` for each extra one, ``-ridge<r>``, ``-noconst``, ``-unscaled``."""
+    tag = "dmd" + "".join(f"+{o}" for o in settings["observables"])
+    if settings["ridge"]:
+        tag += f"-ridge{settings['ridge']:g}"
+    if not settings["constant"]:
+        tag += "-noconst"
+    if not settings["scale"]:
+        tag += "-unscaled"
+    return tag
+
+
+def default_model_path(data_path, tag: str) -> Path:
+    p = Path(data_path)
+    return p.parent / "models" / f"{tag}-{p.stem}.pt"
+
+
+def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
+    """Fit the closed-form model of ``cfg.model`` (DMD) to ``cfg.data_path`` and save it; the
+    model records its dataset (path and checksums), its fit settings, system and filter. The
+    file at the target is reused when it records the same; one fitted otherwise is refused
+    unless ``overwrite``."""
+    require_complete(cfg, "deepksoc.fit")
+    system = systems.from_node(cfg.system)
+    fit_model = instantiate(cfg.model, "model")
+    if not (isinstance(fit_model, functools.partial) and fit_model.func is models.fit_dmd):
+        raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd), "
+                          f"got {cfg.model._target_}; the deep model is trained by "
+                          f"python -m deepksoc.train")
+    ds = datasets.load(cfg.data_path)
+    systems.check_recorded(ds.meta.get("system"), system, f"dataset {cfg.data_path}",
+                           allow=bool(cfg.allow_system_mismatch))
+    filt = ds.filter  # the model is of the dataset's CE dynamics: it remembers their filter
+    settings = {k: v for k, v in container(cfg.model).items() if not k.startswith("_")}
+    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings))
+    meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
+            "system": system.params(), "filter": filt.params(), "fit": settings}
+    if out.exists():
+        existing = _existing_model(out)
+        if existing is not None and existing.meta == meta:
+            log.info("fit: %s already holds this fit (same settings, same dataset); reusing it", out)
+            return out, existing
+        if not cfg.overwrite:
+            _refuse_other_fit(out, existing, settings, str(cfg.data_path))
+    start = time.perf_counter()
+    model = fit_model(ds.eta, ds.u)
+    log.info("fitted %s (%s) to %s (%s): %d trajectories x %d steps, lifted dimension %d, %.2f s",
+             model.kind, model_tag(settings), cfg.data_path, filt.describe(), ds.n_traj,
+             ds.horizon, model.lifted_dim, time.perf_counter() - start)
+    models.save_model(model, out, meta)
+    model.meta = meta
+    log.info("wrote %s", out)
+    return out, model
+
+
+def _existing_model(path: Path):
+    try:
+        return models.load_model(path)
+    except ModelFileError:
+        return None
+
+
+def _refuse_other_fit(out: Path, existing, settings: dict, dataset: str) -> None:
+    """An existing model file fitted with other settings or to other data is not replaced silently."""
+    if existing is None:
+        raise ConfigError(f"out={out}: exists and is no model file this step wrote; choose "
+                          f"another out= or set overwrite=true")
+    before = (existing.meta.get("fit"), existing.meta.get("dataset"))
+    if before != (settings, dataset):
+        raise ConfigError(f"out={out}: holds a model fitted with {before[0]} to {before[1]}; this "
+                          f"fit is {settings} to {dataset}. Choose another out= or set "
+                          f"overwrite=true to replace it")
+
+
+# -- design --------------------------------------------------------------------------------
+
+def design_gain(cfg: DictConfig) -> tuple[Path, design.LQRResult]:
+    """Design the LQR gain of ``cfg.model_path`` under ``cfg.cost`` (and ``cfg.design``) and write
+    it beside the model; a gain there designed for the same model file, cost and settings is
+    returned as it is."""
+    require_complete(cfg, "deepksoc.design")
+    system = systems.from_node(cfg.system)
+    cost = build_cost(cfg.cost)
+    options = container(cfg.design)
+    model = models.load_model(cfg.model_path)
+    systems.check_recorded(models.recorded_system(model), system, f"model {cfg.model_path}",
+                           allow=bool(cfg.allow_system_mismatch))
+    out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
+    existing = _existing_gain(out, cfg.model_path)
+    if (existing is not None and existing.get("cost") == cost.record()
+            and existing.get("design") == options and "P" in existing):
+        log.info("design: %s already holds this design; reusing it", out)
+        return out, design.LQRResult(K=existing["K"], P=existing["P"], report=existing["report"])
+    result = design.lifted_gain(model, cost, discount=options["discount"])
+    models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
+                     cfg.model_path)
+    log.info("designed K_Ψ for %s (%s weighting, w = %g): Riccati residual %.1e, closed-loop "
+             "spectral radius %.4f; wrote %s", cfg.model_path, cost.weighting.value,
+             cost.uncertainty_weight, result.report["riccati_residual"],
+             result.report["spectral_radius"], out)
+    return out, result
+
+
+def _existing_gain(path: Path, model_path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        return models.load_gain(path, model_path=model_path)
+    except ModelFileError:
+        return None
+
+
+# -- evaluate ------------------------------------------------------------------------------
+
+# settings that change how an evaluation reports, not what it computes
+EVALUATE_IGNORES = ("eval.progress", "out_dir")
+
+
+def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: bool = False):
+    """Closed-loop Monte Carlo of the configured policies; results.csv, summary.md, the figures
+    and evaluation.json into ``out_dir`` (``cfg.out_dir`` if not given). A folder marked
+    finished by the same config and the same model files returns its evaluation; one of
+    another config is refused, or cleared with ``replace``. Returns (Evaluation, paths)."""
+    require_complete(cfg, "deepksoc.evaluate")
+    out = Path(out_dir or cfg.get("out_dir") or "")
+    if not str(out) or str(out) == ".":
+        raise ConfigError("evaluate: no out_dir: give out_dir=... (the command line uses its "
+                          "Hydra run folder)")
+    system = systems.from_node(cfg.system)
+    filt = filters.resolve(cfg.filter, system)
+    cost = build_cost(cfg.cost)
+    e = cfg.eval
+    # checked here so that a bad weight is named by its key before any policy is built
+    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
+    model_paths = dict(plain(e.models))
+    if e.model:
+        model_paths = {"soc_lqr": e.model, **model_paths}
+    pols = policies.evaluation_policies(
+        cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
+        allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
+    key = cache.config_key(cfg, EVALUATE_IGNORES) + _files_key(model_paths.values())
+    paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
+             "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
+    if cache.finished(out, "evaluate", key, replace=replace, outputs=[p.name for p in paths.values()]):
+        log.info("evaluate: %s holds this evaluation already; reusing it", out)
+        return evaluation.load_evaluation(paths["evaluation"]), paths
+    # results.csv marks a finished run: an older one must not vouch for this run if it dies
+    paths["results"].unlink(missing_ok=True)
+    log.info("evaluate: system %s, %s, policies %s, seeds %d..%d x %d steps, true x0 %s, "
+             "posterior %s", system.name, filt.describe(), ", ".join(pols), e.seed,
+             e.seed + e.n_seeds - 1, e.horizon, e.x0.value, e.posterior.value)
+    start = time.perf_counter()
+    progress = on_terminal() if e.progress is None else bool(e.progress)
+    ev = evaluation.evaluate(
+        system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
+        filter=filt, cost=cost, progress=progress, **evaluation.run_settings(e),
+        **compile_kwargs(cfg))
+    log.info("closed loops done in %.1f s; diverged: %s", time.perf_counter() - start,
+             {k: len(v) for k, v in ev.diverged.items()})
+    kill_point("evaluate.loops")
+    evaluation.write_results(ev, out, threshold=getattr(system, "threshold", None),
+                             title=f"{system.name}, {filt.describe()}: {e.n_seeds} seeds x "
+                                   f"{e.horizon} steps")
+    evaluation.save_evaluation(ev, paths["evaluation"])
+    cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
+    log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
+    return ev, paths
+
+
+def _files_key(paths) -> str:
+    """The model files an evaluation reads (and their gains), by content."""
+    parts = []
+    for path in paths:
+        for p in (Path(path), models.gain_path_for(path)):
+            parts.append(file_sha256(p) if p.is_file() else "-")
+    return "".join(parts)
+
+
+def on_terminal() -> bool:
+    """Progress bars only where someone watches: a terminal, not a pipe or a log file."""
+    return sys.stderr.isatty()

@@ -1,0 +1,411 @@
+"""The two Lightning runs, over one skeleton (:func:`run_lightning`): training the deep Koopman
+model (:func:`train`) and the direct policy search (:func:`search`).
+
+The skeleton builds every component from its config group by ``_target_`` (the callbacks, one
+of which must be a ``ModelCheckpoint``; the logger; the trainer, with atomic checkpoint writes),
+resumes from a checkpoint it checks first, logs each epoch's time, and at the end, before the
+logger closes, hands the best checkpoint to the run's own finish (the deep model's gain, the
+search's costs) and logs the hyper-parameters with the final metrics. A run folder (Hydra's)
+holds .hydra/, checkpoints/ (best.ckpt, last.ckpt), tb/ and, once finished, step.json: a rerun
+into the same folder with the same config returns the finished run, and a run killed there
+resumes from its last.ckpt.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+from omegaconf import DictConfig, OmegaConf
+
+from deepksoc import design, filters, info_state, models, systems
+from deepksoc._atomic import atomic_write
+from deepksoc._faults import checkpoint as kill_point
+from deepksoc.config import container, instantiate, require_complete
+from deepksoc.data.windows import WindowDataModule
+from deepksoc.errors import ConfigError, ModelFileError
+from deepksoc.models.io import safe_torch_load
+from deepksoc.models.lightning_module import KoopmanModule
+from deepksoc.pipeline import cache, steps
+from deepksoc.search import is_search_checkpoint
+from deepksoc.search.loop import start_statistics
+from deepksoc.search.module import RESUME_KEYS, PolicySearchModule
+
+DOUBLE_PRECISION = ("64-true", "64")  # Lightning's spellings of float64
+HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed settings)
+# OmegaConf checks Enums by name, and Lightning's spellings ("32-true") are no names: the
+# precision is checked here, before anything is built
+PRECISIONS = ("64-true", "64", "32-true", "32", "16-mixed", "bf16-mixed", "16", "bf16",
+              *HALF_PRECISION)
+# settings that change how a run looks, not what it computes
+IGNORES = ("train.resume", "search.resume", "trainer.enable_progress_bar")
+OUTPUTS = ("checkpoints", "tb")
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Checkpoints written through :func:`deepksoc._atomic.atomic_write` (temporary file,
+    fsync, rename): a run killed while saving leaves the previous ``last.ckpt`` intact,
+    never a truncated one that a resume would choke on."""
+
+    def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+        if storage_options is not None:
+            raise TypeError("AtomicCheckpointIO takes no storage_options")
+        atomic_write(path, lambda fh: torch.save(checkpoint, fh))
+
+
+class EpochTimer(Callback):
+    """Logs each epoch's time and how long the rest of the run will take at that pace; the kill
+    point ``<step>.epoch<N>`` as epoch N (1-based) starts, the epochs before it checkpointed."""
+
+    def __init__(self, log: logging.Logger, step: str):
+        # not `self.log`: Lightning binds its module's log() to that name on every callback
+        self.messages, self.step = log, step
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        kill_point(f"{self.step}.epoch{trainer.current_epoch + 1}")
+        self.start = time.perf_counter()
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        seconds = time.perf_counter() - self.start
+        left = max(0, int(trainer.max_epochs or 0) - trainer.current_epoch - 1)
+        self.messages.info("epoch %d/%s: %.1f s, about %.1f min to go",
+                           trainer.current_epoch + 1, trainer.max_epochs, seconds,
+                           left * seconds / 60)
+
+
+class _Finish(Callback):
+    """At the end of training, before the logger closes: the run's ``finish(trainer, best)``
+    (best: the best checkpoint, one saved now where none was monitored), then the
+    hyper-parameters with the metrics it returns into the run's one TensorBoard event file."""
+
+    def __init__(self, checkpoint: ModelCheckpoint, ckpt_dir: Path, finish: Callable,
+                 hparams: dict):
+        self.checkpoint, self.ckpt_dir, self.finish, self.hparams = (checkpoint, ckpt_dir,
+                                                                      finish, hparams)
+        self.result: dict = {}
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        self.start = time.perf_counter()
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        seconds = time.perf_counter() - self.start
+        if not self.checkpoint.best_model_path and not (self.ckpt_dir / "last.ckpt").is_file():
+            # fast_dev_run disables checkpointing; keep the run usable downstream all the same
+            trainer.save_checkpoint(self.ckpt_dir / "last.ckpt")
+        best = Path(self.checkpoint.best_model_path or self.ckpt_dir / "last.ckpt")
+        score = self.checkpoint.best_model_score
+        result = self.finish(trainer, best, None if score is None else float(score))
+        result["metrics"]["train_seconds"] = round(seconds, 1)
+        if trainer.logger is not None:
+            trainer.logger.log_hyperparams(self.hparams, result.pop("hp_metrics"),
+                                           step=trainer.global_step)
+        self.result = {**result, "best": best}
+
+
+def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: logging.Logger,
+                  resume: Path | None, check_resume: Callable, finish: Callable, hparams: dict,
+                  datamodule=None, extra_callbacks=()) -> dict:
+    """Fit ``module`` with the trainer, logger and callbacks of ``cfg``; returns ``finish``'s
+    result (its ``metrics`` with the training time) with ``best``, ``last`` and ``tb_dir``.
+
+    Args:
+        step: 'train' or 'search', for the kill points and messages.
+        resume: a checkpoint to continue from (``check_resume(path)`` first refuses one this
+            run cannot continue), or None.
+        finish: ``finish(trainer, best_checkpoint, best_score) -> {"metrics": {...},
+            "hp_metrics": {...}, ...}``, run before the logger closes.
+    """
+    ckpt_dir = run_dir / "checkpoints"
+    if resume is None:
+        _clear_leftovers(run_dir, log)
+    callbacks = {}
+    for name, node in (cfg.callbacks or {}).items():
+        extra = {}
+        if node.get("_target_", "").endswith("ModelCheckpoint") and node.get("dirpath") is None:
+            extra["dirpath"] = str(ckpt_dir)
+        callbacks[name] = instantiate(node, f"callbacks.{name}", **extra)
+    checkpoint = next((c for c in callbacks.values() if isinstance(c, ModelCheckpoint)), None)
+    if checkpoint is None:
+        raise ConfigError(f"callbacks: no ModelCheckpoint configured; the {step} would keep no "
+                          f"best.ckpt (callbacks=default and callbacks=search have one)")
+    logger = instantiate(cfg.logger, "logger",
+                         **({"save_dir": str(run_dir)} if cfg.logger.get("save_dir") is None else {}))
+    done = _Finish(checkpoint, ckpt_dir, finish, hparams)
+    progress = cfg.trainer.enable_progress_bar
+    trainer = instantiate(cfg.trainer, "trainer", logger=logger, default_root_dir=str(run_dir),
+                          plugins=[AtomicCheckpointIO()],
+                          callbacks=[*callbacks.values(), EpochTimer(log, step), *extra_callbacks,
+                                     done],
+                          enable_progress_bar=steps.on_terminal() if progress is None else progress)
+    if resume is not None:
+        check_resume(resume)
+        log.info("%s: resuming from %s", step, resume)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+    return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir)}
+
+
+def _clear_leftovers(run_dir: Path, log: logging.Logger) -> None:
+    """A run that starts afresh in a folder where a killed one left checkpoints or event files
+    (killed before its first last.ckpt) removes them: a folder holds one run, and Lightning
+    would otherwise name the new checkpoints best-v1.ckpt beside the stale ones."""
+    stale = [run_dir / name for name in OUTPUTS if (run_dir / name).exists()]
+    if stale:
+        log.info("removing what an interrupted run left in %s: %s", run_dir,
+                 ", ".join(p.name for p in stale))
+    for path in stale:
+        shutil.rmtree(path)
+
+
+def _resume_point(explicit, run_dir: Path) -> Path | None:
+    """The checkpoint to continue from: the configured one, else the run folder's own
+    last.ckpt, left there by a run that was killed."""
+    if explicit:
+        return Path(explicit)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    return last if last.is_file() else None
+
+
+def _check_hparams(path: Path, hparams: dict, keys, what: str) -> dict:
+    """Refuse, before Lightning half-restores it, a checkpoint of other settings."""
+    if not path.is_file():
+        raise ModelFileError(f"{what}: no such checkpoint {path}")
+    hp = safe_torch_load(path, "checkpoint").get("hyper_parameters", {})
+    differ = {k: (hp.get(k), hparams[k]) for k in keys if hp.get(k) != hparams[k]}
+    if differ:
+        detail = ", ".join(f"{k}: checkpoint {a!r} vs this run {b!r}" for k, (a, b) in differ.items())
+        raise ModelFileError(f"{what}: {path} was made with other settings ({detail}); resume "
+                             f"with the run's own config, or start in another run folder")
+    return hp
+
+
+def _finished(run_dir: Path, step: str, key: str, replace: bool) -> dict | None:
+    record = cache.finished(run_dir, step, key, replace=replace, outputs=OUTPUTS)
+    if record is None:
+        return None
+    return {k: (Path(v) if k in ("best", "last", "gain", "tb_dir", "dataset") else v)
+            for k, v in record.items()}
+
+
+def _flat(groups: dict) -> dict:
+    out = {}
+
+    def walk(prefix, node):
+        for k, v in node.items():
+            if isinstance(v, dict):
+                walk(f"{prefix}.{k}", v)
+            elif isinstance(v, (int, float, str, bool)) and not k.startswith("_"):
+                out[f"{prefix}.{k}"] = v
+
+    for group, node in groups.items():
+        walk(group, node)
+    return out
+
+
+# -- train: the deep Koopman model -----------------------------------------------------------
+
+TRAIN_LOG = logging.getLogger("deepksoc.train")
+
+
+def dataset_path(cfg: DictConfig) -> Path:
+    """``train.data_path`` if given, else the configured dataset, generated once and reused."""
+    if cfg.train.data_path:
+        return Path(cfg.train.data_path)
+    sim_cfg = OmegaConf.create({"system": cfg.system, "filter": cfg.filter, "data": cfg.data,
+                                "out": None, "compile": None})
+    return steps.simulate(sim_cfg)[0]
+
+
+def check_precision(cfg: DictConfig) -> str:
+    precision = str(cfg.trainer.precision)
+    if precision in HALF_PRECISION:
+        raise ConfigError(f"trainer.precision={precision} keeps A and B in half precision, which "
+                          f"the stabilisability loss (Riccati solves, eigenvalues) cannot use; "
+                          f"use 64-true, 32-true or a mixed setting (16-mixed, bf16-mixed)")
+    if precision not in PRECISIONS:
+        raise ConfigError(f"trainer.precision={precision}: not a Lightning precision; choose "
+                          f"from {', '.join(p for p in PRECISIONS if p not in HALF_PRECISION)}")
+    return precision
+
+
+def build_module(cfg: DictConfig, system, filt, dm: WindowDataModule) -> KoopmanModule:
+    """The KoopmanModule of ``cfg.model`` for this plant and these data's η statistics."""
+    # _convert_: plain lists in the hyper-parameters, which the checkpoint stores (weights_only)
+    module = instantiate(cfg.model, "model", _convert_="all", state_dim=system.state_dim,
+                         input_dim=system.input_dim, eta_mean=dm.eta_mean.tolist(),
+                         eta_std=dm.eta_std.tolist(), system=system.params(),
+                         filter=filt.params())
+    if not isinstance(module, KoopmanModule):
+        raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
+                          f"{cfg.model._target_} built a {type(module).__name__}")
+    if cfg.train.init_from_dmd:
+        # the plain Ψ = [η; 1] fit whatever model/dmd.yaml says (init_from_dmd copies that
+        # block); a tiny ridge keeps it well posed on any set of windows
+        dmd = models.fit_dmd(dm.train_eta, dm.train_u, observables=[], constant=True,
+                             ridge=1e-9, scale=True)
+        module.model.init_from_dmd(dmd)
+    return module
+
+
+# the hyper-parameters a resumed training run must share with its checkpoint
+TRAIN_RESUME_KEYS = ("state_dim", "input_dim", "latent_dim", "width", "depth", "constant",
+                     "horizon")
+
+
+def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dict:
+    """Fit the deep Koopman model, checkpoint it, design K_Ψ on the best checkpoint (its gain
+    written beside it). Returns metrics and paths (best, gain, last, tb_dir, dataset).
+
+    A run folder marked finished by the same config (and dataset) returns that run; one of
+    another config is refused, or cleared with ``replace``; one with a last.ckpt of a killed
+    run resumes from it."""
+    require_complete(cfg, "deepksoc.train")
+    precision = check_precision(cfg)
+    run_dir = Path(run_dir)
+    system = systems.from_node(cfg.system)
+    L.seed_everything(int(cfg.train.seed), workers=True)
+    path = dataset_path(cfg)
+    dm = instantiate(cfg.datamodule, "datamodule", path=str(path))
+    dm.setup("fit")
+    d = info_state.eta_dim(system.state_dim)
+    if dm.train_eta.shape[-1] != d:
+        raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
+                          f"'{system.name}' needs {d}")
+    systems.check_recorded(dm.meta.get("system"), system, f"dataset {path}",
+                           allow=bool(cfg.allow_system_mismatch))
+    # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
+    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
+    filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
+    cost = steps.build_cost(cfg.cost)
+    options = container(cfg.design)
+    key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
+    finished = _finished(run_dir, "train", key, replace)
+    if finished is not None:
+        TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
+        return finished
+    module = build_module(cfg, system, filt, dm)
+    if precision not in DOUBLE_PRECISION:
+        # Lightning itself converts the module for 64-true; 32-true and the mixed settings
+        # expect float32 parameters. The saved model is read back in float64 for the design
+        # either way.
+        module.float()
+
+    def finish(trainer, best: Path, score: float | None) -> dict:
+        result = design.lifted_gain(models.load_model(best), cost, discount=options["discount"])
+        gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,
+                                cost.record(), options, best)
+        if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
+            score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
+        metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
+                   "spectral_radius": result.report["spectral_radius"]}
+        return {"metrics": metrics, "gain": gain,
+                "hp_metrics": {"hp/val_multistep": score,
+                               "hp/spectral_radius": metrics["spectral_radius"]}}
+
+    def check_resume(resume: Path) -> None:
+        _check_hparams(resume, module.hparams, TRAIN_RESUME_KEYS, "train.resume")
+
+    TRAIN_LOG.info("training %s on %s: %d train / %d validation trajectories, %d epochs, "
+                   "precision %s; run folder %s", cfg.model._target_.rsplit(".", 1)[-1], path,
+                   len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
+                   run_dir)
+    hparams = _flat({g: container(cfg[g]) for g in ("model", "datamodule", "train", "cost",
+                                                     "design")})
+    out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
+                        resume=_resume_point(cfg.train.resume, run_dir), check_resume=check_resume,
+                        finish=finish, hparams=hparams, datamodule=dm)
+    out["dataset"] = path
+    TRAIN_LOG.info("best checkpoint %s (val/multistep %.4g), gain %s; %.1f s", out["best"],
+                   out["metrics"]["val_multistep"], out["gain"], out["metrics"]["train_seconds"])
+    cache.mark(run_dir, "train", key, out)
+    return out
+
+
+# -- search: the direct policy search --------------------------------------------------------
+
+SEARCH_LOG = logging.getLogger("deepksoc.search")
+SEARCH_SETTINGS = ("n_seeds", "window", "burn_in", "episode", "steps_per_epoch", "val_seeds",
+                   "val_horizon", "val_seed", "seed", "x0", "truncation", "cost_cap")
+
+
+class ValidationLog(Callback):
+    """Logs each validation's realised cost beside the epoch timer's line."""
+
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        cost = trainer.callback_metrics.get("val/realised_cost")
+        if cost is not None and not trainer.sanity_checking:
+            SEARCH_LOG.info("epoch %d: validation realised cost %.4g", trainer.current_epoch + 1,
+                            float(cost))
+
+
+def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dict:
+    """Build the plant, filter, cost and policy module, and train by backpropagation through
+    the closed loop. Returns costs and paths (best, last, tb_dir); cached and resumed like
+    :func:`train`."""
+    require_complete(cfg, "deepksoc.search")
+    run_dir = Path(run_dir)
+    system = systems.from_node(cfg.system)
+    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
+    cost = steps.build_cost(cfg.cost)
+    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
+    s = cfg.search
+    key = cache.config_key(cfg, IGNORES)
+    finished = _finished(run_dir, "search", key, replace)
+    if finished is not None:
+        SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
+        return finished
+    L.seed_everything(int(s.seed), workers=True)
+    K0 = design.ce_gain(system, cost).K
+    eta_mean, eta_std = start_statistics(
+        system, filt, K0, seed=int(s.seed), horizon=int(s.val_horizon), x0=s.x0,
+        truncation=s.truncation)
+    settings = {k: v for k, v in container(s).items() if k in SEARCH_SETTINGS}
+    module = instantiate(cfg.search_policy, "search_policy", _convert_="all",
+                         state_dim=system.state_dim, input_dim=system.input_dim,
+                         gain0=K0.tolist(), eta_mean=eta_mean, eta_std=eta_std,
+                         system=system.params(), filter=filt.params(), plant=system,
+                         cost=cost.record(), **settings)
+    if not isinstance(module, PolicySearchModule):
+        raise ConfigError(f"search_policy: python -m deepksoc.search trains a "
+                          f"PolicySearchModule, {cfg.search_policy._target_} built a "
+                          f"{type(module).__name__}")
+    resume = _resume_point(s.resume, run_dir)
+    start_cost = None
+    if resume is None:
+        start_cost = module.validation_cost()
+        SEARCH_LOG.info("start policy (CE-LQR gain): validation realised cost %.4g", start_cost)
+
+    def check_resume(path: Path) -> None:
+        if path.is_file() and not is_search_checkpoint(path):
+            raise ModelFileError(f"search.resume: {path} is not a policy-search checkpoint")
+        hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
+        filters.check_recorded(filters.from_record(hp.get("filter")), filt,
+                               f"search.resume: {path}")
+
+    def finish(trainer, best: Path, score: float | None) -> dict:
+        best_cost = float("nan") if score is None else score
+        return {"metrics": {"best_cost": best_cost}, "best_cost": best_cost,
+                "start_cost": start_cost, "hp_metrics": {"hp/val_realised_cost": best_cost}}
+
+    SEARCH_LOG.info("policy search: %s policy, system %s, %s, %d loops x %d-step windows, %d "
+                    "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
+                    filt.describe(), s.n_seeds, s.window, cfg.trainer.max_epochs,
+                    s.steps_per_epoch, run_dir)
+    hparams = _flat({"search_policy": container(cfg.search_policy), "search": settings,
+                     "cost": cost.record()})
+    out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
+                        resume=resume, check_resume=check_resume, finish=finish,
+                        hparams=hparams, extra_callbacks=[ValidationLog()])
+    out["seconds"] = out["metrics"]["train_seconds"]
+    SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %s); %.1f s",
+                    out["best"], out["best_cost"],
+                    "n/a" if start_cost is None else f"{start_cost:.4g}", out["seconds"])
+    cache.mark(run_dir, "search", key, out)
+    return out

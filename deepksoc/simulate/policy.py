@@ -1,0 +1,80 @@
+"""The policy contract: what every closed loop runs, whatever made the policy.
+
+A :class:`Policy` maps a batch belief (x_{k|k-1} (B, n), Σ_{k|k-1} (B, n, n)) to inputs
+u (B, m). It may carry state across steps (a receding-horizon plan), which :meth:`Policy.reset`
+forgets at the start of every run; it records what made it (:class:`PolicyRecord`: the filter
+and system it was made for, the file it came from), which the evaluator checks against the run's;
+it names the cost its design minimised (``objective``, the evaluator's ``design_objective``);
+and the full-information floor says ``needs_true_state``, so that the closed loop hands it the
+true state x_k in the same call (``true_state=``), and no other policy ever sees it.
+
+The concrete policies live in :mod:`deepksoc.policies`; a plain function ``(mean, cov) -> u``
+runs as a policy too (:func:`as_policy`).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from torch import Tensor
+
+from deepksoc.costs import Objective
+from deepksoc.errors import ConfigError
+from deepksoc.filters import BeliefFilter
+
+
+@dataclass(frozen=True)
+class PolicyRecord:
+    """What made a policy: the filter of its design's data or training (None: made for any
+    filter), the plant's ``System.params()`` (None: unrecorded), and the file it was loaded
+    from (None: built in memory)."""
+
+    filter: BeliefFilter | None = None
+    system: dict[str, Any] | None = None
+    source: str | None = None
+
+
+class Policy(ABC):
+    """u = π(x_{k|k-1}, Σ_{k|k-1}) for a batch (module docstring)."""
+
+    name: ClassVar[str] = "policy"
+    needs_true_state: ClassVar[bool] = False
+    record: PolicyRecord = PolicyRecord()
+    objective: Objective | None = None
+
+    @abstractmethod
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        """mean (B, n), cov (B, n, n) [, true_state (B, n)] -> u (B, m)."""
+
+    def reset(self) -> None:  # noqa: B027 - a stateless policy has nothing to reset
+        """Forget what an earlier run left behind (a stateless policy has nothing to forget)."""
+
+    def __repr__(self) -> str:
+        made = ", ".join(f"{k}={v}" for k, v in (
+            ("filter", self.record.filter and self.record.filter.describe()),
+            ("system", (self.record.system or {}).get("name")),
+            ("source", self.record.source)) if v)
+        return f"{type(self).__name__}({self.name}{', ' + made if made else ''})"
+
+
+class FunctionPolicy(Policy):
+    """A function ``(mean, cov) -> u`` as a policy: no record, no objective, nothing to reset."""
+
+    def __init__(self, fn: Callable[[Tensor, Tensor], Tensor], name: str = "function"):
+        self.fn, self.name = fn, name
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        return self.fn(mean, cov)
+
+
+def as_policy(policy) -> Policy:
+    """``policy`` if it is a :class:`Policy`; a plain function wrapped in a FunctionPolicy."""
+    if isinstance(policy, Policy):
+        return policy
+    if callable(policy):
+        return FunctionPolicy(policy)
+    raise ConfigError(f"policy: expected a deepksoc Policy or a function (mean, cov) -> u, got "
+                      f"{type(policy).__name__}")

@@ -1,0 +1,80 @@
+"""The command lines, run in this process through their own ``main`` (Hydra's parsing, the
+entries' error handling, their exit status and output): a typed error or a refused
+configuration prints one block and exits with status 2, without a traceback unless asked; an
+unexpected exception keeps its traceback and exits with 1; a run piped into a file shows no
+progress bars and logs what it did. tests/test_cli_smoke.py starts each in a fresh process."""
+
+import pytest
+from artefacts import TINY_EVAL, TINY_TRAIN, run_cli
+
+# the paper plant's keys that the test's broken pendulum does not take, removed from its node
+NOT_PENDULUM = ("A", "B", "initial_mean", "initial_var", "threshold")
+
+
+def test_a_typed_error_is_one_block_with_status_2(tmp_path):
+    code, _, err = run_cli("simulate", "data.n_traj=0", f"out={tmp_path / 'd.npz'}",
+                           run_dir=tmp_path, env={"HYDRA_FULL_ERROR": "", "DEEPKSOC_VERBOSE": ""})
+    assert code == 2 and "Traceback" not in err
+    assert err.startswith("python -m deepksoc.simulate: ConfigError: data.n_traj must be a "
+                          "positive integer")
+    assert not (tmp_path / "d.npz").exists()
+
+
+@pytest.mark.parametrize("step,override,needle", [
+    ("simulate", "data.n_trj=3", "n_trj"),
+    ("simulate", "data.n_traj=abc", "data.n_traj"),
+    ("simulate", "system=nosuch", "system/nosuch"),
+    ("simulate", "system.procss_var=1", "procss_var"),
+    ("fit", "model.ridg=1", "ridg"),
+    ("design", "design.discount=abc", "design.discount"),
+    ("design", "cost=nosuch", "cost/nosuch"),
+    ("evaluate", "eval.n_seed=3", "n_seed"),
+    ("train", "model.latnt_dim=4", "latnt_dim"),
+    ("search", "search.windw=3", "windw"),
+])
+def test_a_refused_configuration_exits_with_status_2_naming_the_key(tmp_path, step, override,
+                                                                   needle):
+    code, _, err = run_cli(step, override, "model_path=x", "data_path=x", run_dir=tmp_path,
+                           env={"HYDRA_FULL_ERROR": ""})
+    assert code == 2 and "Traceback" not in err and needle in err, err
+
+
+def test_a_required_value_left_unset_is_named(tmp_path):
+    code, _, err = run_cli("fit", run_dir=tmp_path)
+    assert code == 2 and "required value(s) not set: data_path" in err
+
+
+def test_the_traceback_is_there_when_asked_for(tmp_path):
+    code, _, err = run_cli("simulate", "data.n_traj=0", run_dir=tmp_path,
+                           env={"HYDRA_FULL_ERROR": "1"})
+    assert code != 0 and "Traceback" in err and "data.n_traj" in err
+
+
+def test_an_unexpected_exception_keeps_its_traceback(tmp_path):
+    """A system whose f raises a plain RuntimeError: a bug, not a bad input."""
+    code, _, err = run_cli("simulate", *(f"~system.{k}" for k in NOT_PENDULUM),
+                           "system._target_=custom_system.BrokenPendulum", "system.name=broken",
+                           "data.n_traj=2", "data.horizon=2", f"out={tmp_path / 'd.npz'}",
+                           run_dir=tmp_path, env={"HYDRA_FULL_ERROR": ""})
+    assert code == 1 and "Traceback" in err and "RuntimeError: a bug in f" in err
+
+
+def test_a_piped_run_has_no_progress_bars_and_logs_what_it_did(tmp_path, artefacts):
+    """Output to a pipe (a log file, CI): no carriage-return progress lines, no Lightning tips;
+    the run folder's log says what the run did."""
+    model = artefacts.dmd
+    for step, args, log in (
+            ("simulate", ["data.n_traj=2", "data.horizon=5", f"out={tmp_path / 'd.npz'}"],
+             "simulate.log"),
+            ("design", [f"model_path={model}", f"out={tmp_path / 'g.gain.pt'}"], "design.log"),
+            ("evaluate", [f"eval.model={model}", *TINY_EVAL], "evaluate.log"),
+            ("train", [f"train.data_path={artefacts.dataset}", "trainer.max_epochs=2",
+                       *TINY_TRAIN], "train.log")):
+        code, out, err = run_cli(step, *args, run_dir=tmp_path / step)
+        assert code == 0, err[-2000:]
+        assert "\r" not in out + err, step
+        assert "Tip:" not in out + err and "LeafSpec" not in err
+        text = (tmp_path / step / log).read_text()
+        assert "wrote" in text or "best checkpoint" in text, (step, text)
+    assert "2 trajectories x 5 steps" in (tmp_path / "simulate" / "simulate.log").read_text()
+    assert "epoch 2/2" in (tmp_path / "train" / "train.log").read_text()
