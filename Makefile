@@ -24,11 +24,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: setup
 	$(BIN)/python -m deepksoc.demo
 
+# a worker per core (pytest-xdist), each test file on one worker (its module fixtures built once)
+PARALLEL ?= -n auto --dist loadfile
+
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PARALLEL)
 
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest $(PARALLEL) -m "not slow"
 
 bench: setup
 	$(BIN)/python scripts/bench_simulator.py

@@ -15,8 +15,10 @@ settings.register_profile("ci", derandomize=True, database=None, deadline=None)
 settings.register_profile("explore", deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-# Tests must not depend on the machine's thread count for bitwise comparisons.
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+# Tests must not depend on the machine's thread count for bitwise comparisons: two threads, or
+# one per worker where pytest-xdist runs the suite in parallel (make test: a worker per core).
+# A test that compares with a process it starts passes this count on (OMP_NUM_THREADS).
+torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else min(2, os.cpu_count() or 1))
 
 
 @pytest.fixture(scope="session")

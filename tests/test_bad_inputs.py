@@ -17,9 +17,14 @@ def ws(tmp_path_factory):
     return Workspace(tmp_path_factory.mktemp("bad-inputs"))
 
 
-# the command-line cases start a Python process each: slow (make test-fast leaves them out)
+# the command-line cases and those of the Lightning entry points (a Trainer and its data built
+# for each) are slow: make test-fast leaves them out, make test runs every case
+SLOW_ENTRIES = ("train", "search", "demo")
+
+
 @pytest.mark.parametrize("case", [
-    pytest.param(c, marks=[pytest.mark.slow] if c.error is CLIExit else []) for c in CASES
+    pytest.param(c, marks=[pytest.mark.slow] if c.error is CLIExit or c.entry in SLOW_ENTRIES
+                 else []) for c in CASES
 ], ids=[f"{c.entry}: {c.wrong}" for c in CASES])
 def test_bad_input_is_refused_with_a_typed_error_naming_it(case, ws):
     assert issubclass(case.error, DeepKSOCError) or case.error is CLIExit

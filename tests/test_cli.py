@@ -59,6 +59,7 @@ def test_an_unexpected_exception_keeps_its_traceback(tmp_path):
     assert code == 1 and "Traceback" in err and "RuntimeError: a bug in f" in err
 
 
+@pytest.mark.slow  # four entry points, training among them
 def test_a_piped_run_has_no_progress_bars_and_logs_what_it_did(tmp_path, artefacts):
     """Output to a pipe (a log file, CI): no carriage-return progress lines, no Lightning tips;
     the run folder's log says what the run did."""

@@ -45,6 +45,7 @@ def _by_hand(model, eta, u, std, H):
     return float(torch.stack(errs).mean().sqrt())
 
 
+@pytest.mark.slow  # the session's deep checkpoint and two scripts
 def test_prediction_tables_agree_with_an_independent_computation(trained, capsys, monkeypatch):
     data, ckpt = trained
     cmp = _run("compare_models.py", capsys, monkeypatch, "--ckpt", ckpt, "--data", data,
@@ -73,45 +74,53 @@ def test_prediction_tables_agree_with_an_independent_computation(trained, capsys
     assert "floor, linear in u" in floor and "floor, state-dependent input" in floor
 
 
+@pytest.fixture(scope="module")
+def comparison_dir(tmp_path_factory):
+    """One working folder for both comparison scripts: the controllers' script reuses the
+    models and searches the systems' script made there (outputs/compare/<system>/<filter>)."""
+    return tmp_path_factory.mktemp("compare")
+
+
+TINY = ["--filters", "ekf", "--seeds", "3", "--val-seeds", "2", "--deep-epochs", "1",
+        "--search-epochs", "1", "--particles", "20", "--n-traj", "20"]
+
+
 @pytest.mark.slow
-def test_compare_systems_runs_every_controller_and_a_rerun_reuses_its_steps(tmp_path, capsys,
+def test_compare_systems_runs_every_controller_and_a_rerun_reuses_its_steps(comparison_dir, capsys,
                                                                             monkeypatch):
     """scripts/compare_systems.py at tiny sizes: one row per controller, and a rerun (what a
     killed comparison does) reuses every finished step and prints the same tables."""
-    monkeypatch.chdir(tmp_path)
-    args = ["--system", "light_dark", "--filters", "ekf", "--seeds", "3", "--val-seeds", "2",
-            "--weights", "0.5", "1", "--deep-epochs", "1", "--search-epochs", "1",
-            "--particles", "20", "--n-traj", "20", "--out", tmp_path / "cmp"]
+    monkeypatch.chdir(comparison_dir)
+    args = ["--system", "light_dark", *TINY, "--weights", "0.5", "1"]
     first = _run("compare_systems.py", capsys, monkeypatch, *args)
     for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
                    "full_information"):
         assert re.search(rf"\| eKF \| {policy} \| \d", first), policy
-    made = {p: p.stat().st_mtime_ns for p in (tmp_path / "cmp").rglob("*.ckpt")}
+    made = {p: p.stat().st_mtime_ns for p in (comparison_dir / "outputs").rglob("*.ckpt")}
     second = _run("compare_systems.py", capsys, monkeypatch, *args)
-    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "cmp").rglob("*.ckpt")} == made
+    assert {p: p.stat().st_mtime_ns for p in (comparison_dir / "outputs").rglob("*.ckpt")} == made
     table = lambda out: out[out.index("## light_dark: 3 seeds"):]  # noqa: E731
     assert table(second) == table(first)
 
 
 @pytest.mark.slow
-def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs(tmp_path, capsys,
+def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs(comparison_dir, capsys,
                                                                                  monkeypatch):
     """scripts/compare_controllers.py at tiny sizes: a row per controller, the MPC and the
     policies beside it on its seeds, the paired table, the plot; a rerun reuses every run."""
-    monkeypatch.chdir(tmp_path)
-    args = ["--systems", "light_dark", "--filters", "ekf", "--seeds", "3", "--val-seeds", "2",
-            "--weights", "1", "--deep-epochs", "1", "--search-epochs", "1", "--particles", "20",
-            "--n-traj", "20", "--mpc-seeds", "2", "--mpc-steps", "3", "--mpc", "policy.mpc.horizon=2",
-            "policy.mpc.iterations=1", "--out", tmp_path / "ctl", "--plot", tmp_path / "plot.png"]
+    monkeypatch.chdir(comparison_dir)
+    args = ["--systems", "light_dark", *TINY, "--weights", "1", "--mpc-seeds", "2",
+            "--mpc-steps", "3", "--mpc", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
+            "--out", comparison_dir / "ctl", "--plot", comparison_dir / "plot.png"]
     first = _run("compare_controllers.py", capsys, monkeypatch, *args)
     for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
                    "full_information", r"ce_lqr \(MPC's seeds\)", "mpc"):
         assert re.search(rf"\| light_dark \| eKF \| {policy} \| \d+ × \d+ \| \d", first), policy
     assert re.search(r"\| light_dark \| eKF \| soc_lqr_dmd \| [+-]", first)  # the paired row
-    assert (tmp_path / "plot.png").stat().st_size > 0
-    runs = {p: p.stat().st_mtime_ns for p in (tmp_path / "ctl").rglob("*.json")}
+    assert (comparison_dir / "plot.png").stat().st_size > 0
+    runs = {p: p.stat().st_mtime_ns for p in (comparison_dir / "ctl").rglob("*.json")}
     assert len(runs) == 2
     second = _run("compare_controllers.py", capsys, monkeypatch, *args)
-    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "ctl").rglob("*.json")} == runs
+    assert {p: p.stat().st_mtime_ns for p in (comparison_dir / "ctl").rglob("*.json")} == runs
     table = lambda out: out[out.index("## Controllers compared"):]  # noqa: E731
     assert table(second) == table(first)

@@ -1,3 +1,5 @@
+import functools
+
 import pytest
 import torch
 from conftest import paper_cost
@@ -17,11 +19,15 @@ def _sim_cfg(*overrides):
     return compose("simulate", list(overrides))
 
 
+@functools.cache
+def _architecture() -> dict:
+    c = _cfg().model
+    return {k: c[k] for k in ("latent_dim", "width", "depth", "activation", "constant")}
+
+
 def _deep(state_dim, input_dim, **kw):
     """A DeepKoopman with conf/model/deep.yaml's architecture, ``kw`` overriding."""
-    c = _cfg().model
-    arch = {k: c[k] for k in ("latent_dim", "width", "depth", "activation", "constant")}
-    return DeepKoopman(state_dim, input_dim, **{**arch, **kw})
+    return DeepKoopman(state_dim, input_dim, **{**_architecture(), **kw})
 
 
 def test_encoder_keeps_eta_first_and_constant_last():
@@ -115,6 +121,7 @@ def trained(tmp_path_factory):
     return training.train(cfg, run), cfg
 
 
+@pytest.mark.slow  # the module's training run: 3 epochs
 def test_short_training_lowers_the_validation_loss(trained):
     out, _ = trained
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -125,6 +132,7 @@ def test_short_training_lowers_the_validation_loss(trained):
     assert len(vals) >= 3 and vals[-1] < vals[0]
 
 
+@pytest.mark.slow
 def test_tensorboard_has_every_tag(trained):
     out, _ = trained
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -149,6 +157,7 @@ def test_tensorboard_has_every_tag(trained):
     assert steps == sorted(steps)
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_identical_predictions_and_gains(trained, paper):
     out, cfg = trained
     from deepksoc.models.lightning_module import KoopmanModule
@@ -168,6 +177,7 @@ def test_checkpoint_round_trip_identical_predictions_and_gains(trained, paper):
     assert run.diverged.tolist() == [-1, -1, -1]
 
 
+@pytest.mark.slow
 def test_resume_from_last_checkpoint_continues(trained, tmp_path):
     out, cfg = trained
     cfg2 = cfg.copy()

@@ -26,7 +26,9 @@ def _killed(step: str, args: list[str], point: str, run_dir: Path) -> None:
     """``python -m deepksoc.<step> ARGS`` with the kill point ``point``: it must die there."""
     done = subprocess.run([sys.executable, "-m", f"deepksoc.{step}", *args,
                            f"hydra.run.dir={run_dir}"], capture_output=True, text=True,
-                          timeout=300, env={**os.environ, "DEEPKSOC_KILL_AT": point})
+                          timeout=300, env={**os.environ, "DEEPKSOC_KILL_AT": point,
+                                            # its threads: this process's, for bitwise equality
+                                            "OMP_NUM_THREADS": str(torch.get_num_threads())})
     assert done.returncode == -signal.SIGKILL, (point, done.returncode, done.stderr[-2000:])
 
 

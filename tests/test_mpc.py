@@ -62,6 +62,7 @@ def _linear():
                         process_cov=0.1 * torch.eye(2), measurement_cov=[[0.5]])
 
 
+@pytest.mark.slow  # 40 steps of L-BFGS to convergence
 def test_linear_system_long_horizon_without_uncertainty_weight_is_lqr():
     """w = 0, no terminal cost, H = 40: the open-loop optimum's first input is the LQR gain's."""
     system = _linear()

@@ -14,7 +14,7 @@ from artefacts import TINY_DATA, TINY_EVAL, TINY_TRAIN
 from deepksoc import data, evaluate, filters, models, policies, systems
 from deepksoc.cli import demo
 from deepksoc.errors import ConfigError, DatasetError, ModelFileError, SystemMismatchError
-from deepksoc.pipeline import compose, steps, training
+from deepksoc.pipeline import compose, method, steps, training
 
 OTHER = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
 
@@ -123,6 +123,7 @@ def test_evaluate_refuses_unknown_policies_and_models_of_another_system(tmp_path
         steps.fit(compose("fit", [f"data_path={tmp_path / 'none.npz'}"]))
 
 
+@pytest.mark.slow  # four evaluations
 def test_evaluate_can_redesign_for_another_uncertainty_weight(tmp_path, model_path):
     base = ["eval.policies=[]", f"+eval.models.m={model_path}", *TINY_EVAL]
 
@@ -204,6 +205,7 @@ def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
 
 # -- train ---------------------------------------------------------------------------------
 
+@pytest.mark.slow  # three trainings
 def test_a_finished_training_run_is_reused_and_a_run_of_another_config_refused(tmp_path,
                                                                               artefacts):
     cfg = compose("train", [f"train.data_path={artefacts.dataset}", *TINY_TRAIN,
@@ -223,7 +225,14 @@ def test_a_finished_training_run_is_reused_and_a_run_of_another_config_refused(t
 # -- the demo ------------------------------------------------------------------------------
 
 @pytest.mark.slow
-def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_path, capsys):
+def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_path, capsys,
+                                                                           monkeypatch):
+    # the demo's data=paper trajectory, 600 steps instead of 10,000: an override of the
+    # simulate config the demo composes
+    def shorter(name, overrides=()):
+        return compose(name, [*overrides, *(["data.horizon=600"] if name == "simulate" else [])])
+
+    monkeypatch.setattr(method, "compose", shorter)
     args = [f"demo.data_dir={tmp_path / 'data'}", f"demo.out_dir={tmp_path / 'out'}",
             "demo.n_seeds=2", "demo.horizon=20", "demo.deep_epochs=1"]
     out = demo.run(compose("demo", args))

@@ -26,6 +26,7 @@ def affine_run(tmp_path_factory):
     return _search(tmp_path_factory.mktemp("affine"))
 
 
+@pytest.mark.slow  # the search of the module fixture: 8 optimiser steps of 64 closed loops
 def test_the_search_lowers_the_realised_cost_of_its_start_policy(affine_run):
     # the start is CE-LQR (far from the best affine policy with the eKF on the paper's plant);
     # best_cost and start_cost are measured on the same validation seeds and noise
@@ -34,6 +35,7 @@ def test_the_search_lowers_the_realised_cost_of_its_start_policy(affine_run):
     assert list(affine_run["tb_dir"].glob("events.out.tfevents.*"))
 
 
+@pytest.mark.slow
 def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, paper):
     loaded = policies.load(affine_run["best"], system=paper)
     assert isinstance(loaded, search.SearchedPolicy)
@@ -56,6 +58,7 @@ def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, 
     assert again == pytest.approx(affine_run["best_cost"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_the_evaluator_runs_a_searched_policy_and_refuses_it_with_another_filter(affine_run, paper):
     loaded = policies.load(affine_run["best"])
     ev = evaluate.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000,
@@ -86,6 +89,7 @@ def test_bad_settings_are_refused_by_name(tmp_path, overrides, needle):
         _search(tmp_path, *overrides)
 
 
+@pytest.mark.slow
 def test_resuming_from_a_run_of_other_settings_is_refused(tmp_path, affine_run):
     with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
         _search(tmp_path, "search.window=30", f"search.resume={affine_run['last']}")

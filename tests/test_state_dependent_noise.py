@@ -35,19 +35,24 @@ def test_the_flag_follows_the_override():
 @pytest.mark.parametrize("filter", ["ekf", "ukf"])
 @pytest.mark.parametrize("compile", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_a_constant_sigma_v_gives_identical_results_through_both_paths(filter, compile):
+    """The state-dependent path (compiled, or eager) against the constant path run eagerly (the
+    compiled constant path is the eager one to rounding: tests/test_simulate.py)."""
     plain, state_path = _pair()
     K = torch.tensor([[0.2, 0.4]], dtype=torch.float64)
+    filt = filters.resolve(filter)
     runs = []
-    for sys in (plain, state_path):
+    for sys, mode in ((plain, False), (state_path, compile)):
         noise = seed_noise(sys, range(5), 30, truncation=None, x0="prior")
-        runs.append(simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filters.resolve(filter),
-                                         compile=compile))
+        runs.append(simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filt,
+                                         compile=mode))
     a, b = runs
+    # stated tolerance: 1e-12 eager against eager; compiled, the kernels fuse multiply-adds
+    tol = 1e-10 if compile else 1e-12
     for field in ("x", "eta", "u", "y"):
-        torch.testing.assert_close(getattr(b, field), getattr(a, field), rtol=1e-12, atol=1e-12)
-    ce = [simulate.rollout(s, a.mean[:, 0], a.cov[:, 0], a.u, filter=filters.resolve(filter), compile=compile)
-          for s in (plain, state_path)]
-    torch.testing.assert_close(ce[1].eta, ce[0].eta, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(getattr(b, field), getattr(a, field), rtol=tol, atol=tol)
+    ce = [simulate.rollout(s, a.mean[:, 0], a.cov[:, 0], a.u, filter=filt, compile=mode)
+          for s, mode in ((plain, False), (state_path, compile))]
+    torch.testing.assert_close(ce[1].eta, ce[0].eta, rtol=tol, atol=tol)
     pa, pb = (pf.bootstrap(s, a.u, a.y, particles=64, seeds=range(5)) for s in (plain, state_path))
     torch.testing.assert_close(pb[0], pa[0], rtol=1e-12, atol=1e-12)
 

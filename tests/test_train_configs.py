@@ -87,6 +87,7 @@ def tiny_data(artefacts):
 TINY = TINY_TRAIN[:4]
 
 
+@pytest.mark.slow  # a training run each
 @pytest.mark.parametrize("extra", [["trainer=debug"], ["experiment=paper_deep", "trainer.fast_dev_run=1"],
                                    ["trainer=debug", "model.constant=false", "train.init_from_dmd=false"]])
 def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
@@ -96,6 +97,7 @@ def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
     assert out["gain"].is_file()
 
 
+@pytest.mark.slow
 def test_float32_training_reads_back_in_float64(tmp_path, tiny_data):
     """trainer.precision=32-true trains float32 parameters (not silently float64), and the
     design reads the best checkpoint back as a float64 model with the very same weights."""

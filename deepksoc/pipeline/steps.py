@@ -224,7 +224,8 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     pols = policies.evaluation_policies(
         cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
         allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
-    key = cache.config_key(cfg, EVALUATE_IGNORES) + _files_key(model_paths.values())
+    unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
+    key = cache.config_key(cfg, EVALUATE_IGNORES + unused) + _files_key(model_paths.values())
     paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
              "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
     if cache.finished(out, "evaluate", key, replace=replace, outputs=[p.name for p in paths.values()]):
