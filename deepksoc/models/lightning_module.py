@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import lightning as L
 
-from deepksoc.models import losses
+from deepksoc.models import losses, tb_figures
 from deepksoc.models.deep import DeepKoopman, activation_name
 
 TERMS = ("total", "prediction", "latent", "stabilisability")
@@ -68,8 +68,6 @@ class KoopmanModule(L.LightningModule):
         self.log("val/multistep", out["per_step"].mean(), on_epoch=True, prog_bar=True, batch_size=n)
 
     def on_validation_epoch_end(self):
-        from deepksoc.models import tb_figures
-
         tb_figures.log_epoch_figures(self)
 
     def configure_optimizers(self):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from deepksoc import info_state
+
 
 def _tb(module):
     logger = module.logger
@@ -44,8 +46,6 @@ def log_epoch_figures(module) -> None:
     true = eta[0, : H + 1].cpu().double()
 
     def tr(e):
-        from deepksoc import info_state
-
         return torch.diagonal(info_state.decode_unchecked(e)[1], dim1=-2, dim2=-1).sum(-1)
 
     fig, axes = plt.subplots(2, 1, figsize=(6, 4), sharex=True)
