@@ -15,27 +15,38 @@ SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
 QUICK = [(1, 500), (100, 200), (10_000, 50), (100_000, 20)]
 
 
-def numpy_loop_rate(system, steps: int) -> float:
-    """Trajectory-steps/s of one eKF on the paper's plant stepped in a Python loop with numpy,
-    η (its Cholesky factor) included: the way the authors' code and filterpy work."""
+def numpy_loop(system, x: np.ndarray, P: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """One eKF's CE information states on the paper's plant, stepped in a Python loop with
+    numpy, η (its Cholesky factor) included: the way the authors' code and filterpy work.
+
+    x (3,), P (3, 3) the predicted belief, us (T,) the inputs; returns η (T+1, 9), the same
+    sequence :func:`deepksoc.simulate.rollout` computes for one trajectory."""
     A, Bm = system.A.numpy(), system.B.numpy()
     W, R = system.process_cov.numpy(), system.measurement_cov.numpy()
-    rng = np.random.default_rng(0)
-    x, P = rng.standard_normal(3), np.diag(rng.random(3))
-    us = 0.2 * rng.standard_normal(steps)
-    eye = np.eye(3)
-    start = time.perf_counter()
-    for k in range(steps):
+    # vech by columns, info_state's order
+    eye, rows = np.eye(3), np.triu_indices(3)[::-1]
+    etas = np.empty((len(us) + 1, 9))
+    etas[0] = np.concatenate([x, np.linalg.cholesky(P)[rows]])
+    for k, u in enumerate(us):
         s = x.sum() - system.threshold
         H = (1.0 if s > 0 else np.exp(s)) * np.ones((1, 3))
         S = H @ P @ H.T + R
         K = np.linalg.solve(S, H @ P).T
         G = eye - K @ H
         P = G @ P @ G.T + K @ R @ K.T
-        x = A @ x + Bm[:, 0] * us[k]
+        x = A @ x + Bm[:, 0] * u
         P = A @ P @ A.T + W
-        L = np.linalg.cholesky(P)
-        _eta = np.concatenate([x, L[np.tril_indices(3)]])
+        etas[k + 1] = np.concatenate([x, np.linalg.cholesky(P)[rows]])
+    return etas
+
+
+def numpy_loop_rate(system, steps: int) -> float:
+    """Trajectory-steps/s of :func:`numpy_loop` over ``steps`` steps."""
+    rng = np.random.default_rng(0)
+    x, P = rng.standard_normal(3), np.diag(rng.random(3))
+    us = 0.2 * rng.standard_normal(steps)
+    start = time.perf_counter()
+    numpy_loop(system, x, P, us)
     return steps / (time.perf_counter() - start)
 
 
