@@ -21,12 +21,11 @@ from pathlib import Path
 
 from deepksoc import data as datasets
 from deepksoc import evaluate, filters, policies, systems
-from deepksoc.models.prediction import rms_error
+from deepksoc.models.prediction import error_rows, error_table
 from deepksoc.pipeline import compose, steps
 
 WEIGHTS = evaluate.tuning.WEIGHTS
 VALIDATION_SEED = evaluate.tuning.VALIDATION_SEED
-HORIZONS = (10, 30, 50)
 
 
 def lifted_models(system, filt, demo_dir: Path) -> dict:
@@ -66,14 +65,10 @@ def main() -> None:
         yardsticks = policies.evaluation_policies(
             cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
             allow_system_mismatch=False, redesign=False)
-        pols = {"ce_lqr": yardsticks["ce_lqr"]}
-        for kind, policy in lifted_models(system, filt, args.demo_dir).items():
-            w, medians = evaluate.tune_weight(system, filt, policy.model, cost, evaluate.run_settings(e),
-                                              n_seeds=args.val_seeds, horizon=args.horizon,
-                                              grid=args.weights)
-            chosen[(name, kind)] = (w, medians)
-            pols[f"soc_lqr_{kind}"] = policies.soc_lqr(policy.model,
-                                                       cost.replace(uncertainty_weight=w))
+        models = {kind: p.model for kind, p in lifted_models(system, filt, args.demo_dir).items()}
+        pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluate.tuned_soc_lqr(
+            system, filt, models, cost, evaluate.run_settings(e), n_seeds=args.val_seeds,
+            horizon=args.horizon, grid=args.weights, chosen=chosen)}
         pols["full_information"] = yardsticks["full_information"]
         start = time.perf_counter()
         evaluations[name] = evaluate.evaluate(system, pols, n_seeds=args.seeds,
@@ -89,18 +84,15 @@ def main() -> None:
     print(evaluate.comparison_table(evaluations))
     print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
           "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")
-    print("| filter | H | DMD | deep | deep / DMD |\n|---|---:|---:|---:|---:|")
+    rows = {}
     for name in args.filters:
         filt = filters.resolve(name, system)
         lifted = lifted_models(system, filt, args.demo_dir)
-        ds = datasets.load(lifted["dmd"].model.meta["dataset"])
-        held = datasets.regenerate(ds.meta, system, n_traj=500, horizon=60)
         dmd, deep = lifted["dmd"].model, lifted["deep"].model
-        for H in HORIZONS:
-            a = rms_error(dmd, held.eta, held.u, deep.eta_std, H)
-            b = rms_error(deep, held.eta, held.u, deep.eta_std, H)
-            print(f"| {filt.label} | {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
-
+        held = datasets.regenerate(datasets.load(dmd.meta["dataset"]).meta, system, n_traj=500,
+                                   horizon=60)
+        rows[filt.label] = error_rows(dmd, deep, held.eta, held.u, deep.eta_std)
+    print(error_table(rows, key="filter"))
 
 if __name__ == "__main__":
     main()

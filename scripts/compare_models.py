@@ -22,19 +22,11 @@ import torch
 
 from deepksoc import config, evaluate, models, policies, simulate, systems
 from deepksoc import data as datasets
-from deepksoc.models.prediction import rms_error
+from deepksoc.models.prediction import error_rows, error_table
 from deepksoc.pipeline import compose, steps
 
 METRICS = ["realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
            "frac_observable"]
-HORIZONS = (10, 30, 50)
-
-
-def prediction_table(dmd, deep, eta, u, std) -> None:
-    print("| H | DMD | deep | deep / DMD |\n|---:|---:|---:|---:|")
-    for H in HORIZONS:
-        a, b = rms_error(dmd, eta, u, std, H), rms_error(deep, eta, u, std, H)
-        print(f"| {H} | {a:.4f} | {b:.4f} | {b / a:.2f} |")
 
 
 def main() -> None:
@@ -57,16 +49,13 @@ def main() -> None:
     dmd, deep = config.build("model/dmd")(ds.eta, ds.u), models.load_deep(args.ckpt)
     std = deep.eta_std
     print(f"training data {args.data}: {ds.n_traj} x {ds.horizon}, system {system.name}\n")
-    print(f"## Multi-step η prediction, {args.heldout} held-out CE trajectories (normalised RMS)\n")
-    held = datasets.regenerate(ds.meta, system, n_traj=args.heldout, horizon=60)
-    prediction_table(dmd, deep, held.eta, held.u, std)
-    print("\n## The same held-out starts, the inputs scaled (0: autonomous CE dynamics)\n")
-    print("| input scale | H = 10 deep / DMD | H = 30 | H = 50 |\n|---:|---:|---:|---:|")
-    for scale in (0.0, 0.5, 1.0):
+    print(f"## Multi-step η prediction, {args.heldout} held-out CE trajectories of the dataset's "
+          "recipe, the inputs scaled (0: autonomous CE dynamics; normalised RMS)\n")
+    rows = {}
+    for scale in (1.0, 0.0, 0.5):
         r = datasets.regenerate(ds.meta, system, n_traj=args.heldout, horizon=60, input_scale=scale)
-        print(f"| {scale} | " + " | ".join(
-            f"{rms_error(deep, r.eta, r.u, std, H) / rms_error(dmd, r.eta, r.u, std, H):.2f}"
-            for H in HORIZONS) + " |")
+        rows[f"× {scale:g}"] = error_rows(dmd, deep, r.eta, r.u, std)
+    print(error_table(rows, key="inputs"))
     if args.prediction_only:
         return
     cfg = compose("evaluate", [f"system={system.name}"])
@@ -81,7 +70,7 @@ def main() -> None:
     print("\n## The same, from the states the closed loop visits\n")
     print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD) closed loops from x0 = 0, continued in")
     print("CE mode under the same policy: deepksoc.simulate.ClosedLoopStates, seed 30)\n")
-    prediction_table(dmd, deep, visited.eta, visited.u, std)
+    print(error_table({"visited": error_rows(dmd, deep, visited.eta, visited.u, std)}, key="states"))
     base = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
                                         system=system, filter=ds.filter, cost=cost,
                                         allow_system_mismatch=False, redesign=False)
@@ -96,13 +85,11 @@ def main() -> None:
     if not args.tune:
         return
     print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds): median realised cost\n")
-    chosen = {(ds.filter.label, kind): evaluate.tune_weight(
-        system, ds.filter, model, cost, evaluate.run_settings(e), n_seeds=args.val_seeds,
-        horizon=args.horizon, grid=args.weights) for kind, model in (("dmd", dmd), ("deep", deep))}
+    chosen = {}
+    tuned = evaluate.tuned_soc_lqr(system, ds.filter, {"dmd_tuned": dmd, "deep_tuned": deep}, cost,
+                                   evaluate.run_settings(e), n_seeds=args.val_seeds,
+                                   horizon=args.horizon, grid=args.weights, chosen=chosen)
     print(evaluate.tuning.weight_table(chosen, args.weights) + "\n")
-    tuned = {f"soc_lqr_{kind}_tuned": policies.soc_lqr(model, cost.replace(
-        uncertainty_weight=chosen[(ds.filter.label, kind)][0]))
-        for kind, model in (("dmd", dmd), ("deep", deep))}
     ev = evaluate.evaluate(system, {**base, **tuned}, **run)
     print(evaluate.summary_table(ev, METRICS) + "\n\n"
           + evaluate.paired_text(ev, "soc_lqr_deep_tuned", "soc_lqr_dmd_tuned"))

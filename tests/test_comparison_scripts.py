@@ -29,9 +29,11 @@ def _run(script, capsys, monkeypatch, *args):
     return capsys.readouterr().out
 
 
-def _row(text, first):
-    line = next(ln for ln in text.splitlines() if ln.startswith(f"| {first} |"))
-    return [float(v) for v in re.findall(r"\d+\.\d+", line.split("|", 2)[2])]
+def _row(text, *cells):
+    """The numbers of the table row that starts with ``cells``, after them."""
+    prefix = "| " + " | ".join(map(str, cells)) + " |"
+    line = next(ln for ln in text.splitlines() if ln.startswith(prefix))
+    return [float(v) for v in re.findall(r"\d+\.\d+", line[len(prefix):])]
 
 
 def _by_hand(model, eta, u, std, H):
@@ -68,7 +70,9 @@ def test_prediction_tables_agree_with_an_independent_computation(trained, capsys
     for H in (10, 30, 50):
         want = [_by_hand(dmd, held.eta, held.u, deep.eta_std, H),
                 _by_hand(deep, held.eta, held.u, deep.eta_std, H)]
-        assert _row(cmp, H)[:2] == pytest.approx(want, abs=1e-4), H
+        dmd_error, deep_error, ratio = _row(cmp, "× 1", H)
+        assert [dmd_error, deep_error] == pytest.approx(want, abs=1e-4), H
+        assert ratio == pytest.approx(want[1] / want[0], abs=0.006), H
     assert _row(floor, "DMD")[0::2] == pytest.approx(
         [_by_hand(dmd, held.eta, held.u, deep.eta_std, H) for H in (10, 30, 50)], abs=1e-4)
     assert "floor, linear in u" in floor and "floor, state-dependent input" in floor

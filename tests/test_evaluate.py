@@ -288,3 +288,21 @@ def test_chi2_band_is_the_distribution_of_a_mean():
     lo, hi = evaluate.chi2_band(3, 50)
     means = rng.chisquare(3, size=(4000, 50)).mean(1)
     assert 0.93 < np.mean((means >= lo) & (means <= hi)) < 0.97
+
+
+def test_tuned_soc_lqr_designs_each_model_at_the_weight_its_validation_seeds_chose(tmp_path, paper):
+    model, _, _ = _dmd_with_gain(tmp_path, paper)
+    grid = (0.5, 2.0)
+    settings = {"x0": "prior", **{k: v for k, v in EVAL.items() if k not in ("cost", "filter")}}
+    chosen = {}
+    pols = evaluate.tuned_soc_lqr(paper, EVAL["filter"], {"dmd": model}, COST, settings,
+                                  n_seeds=3, horizon=20, grid=grid, chosen=chosen)
+    w, medians = chosen[("eKF", "dmd")]
+    assert set(medians) == set(grid) and medians[w] == min(medians.values())
+    assert (w, medians) == evaluate.tune_weight(paper, EVAL["filter"], model, COST, settings,
+                                                n_seeds=3, horizon=20, grid=grid)
+    assert list(pols) == ["soc_lqr_dmd"] and pols["soc_lqr_dmd"].cost.uncertainty_weight == w
+    torch.testing.assert_close(
+        pols["soc_lqr_dmd"].K,
+        policies.soc_lqr(model, COST.replace(uncertainty_weight=w)).K, rtol=0, atol=0)
+    assert "| eKF | dmd |" in evaluate.tuning.weight_table(chosen, grid)

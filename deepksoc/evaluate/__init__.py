@@ -29,10 +29,10 @@ from deepksoc.evaluate.report import (
     summary_table,
     write_results,
 )
-from deepksoc.evaluate.tuning import tune_weight
+from deepksoc.evaluate.tuning import tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
            "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_median", "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "write_results", "save_evaluation", "load_evaluation", "tune_weight",
-           "figures", "figure3", "figure4"]
+           "tuned_soc_lqr", "figures", "figure3", "figure4"]

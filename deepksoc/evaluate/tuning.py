@@ -29,6 +29,20 @@ def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int
     return min(medians, key=medians.get), medians
 
 
+def tuned_soc_lqr(system, filt, models: dict, cost: Cost, settings: dict, *, n_seeds: int,
+                  horizon: int, grid=WEIGHTS, chosen: dict) -> dict:
+    """SOC-LQR of each lifted model in ``models`` ({kind: model}) at its own w by
+    :func:`tune_weight`, as {"soc_lqr_<kind>": policy}; each tuning goes into
+    ``chosen[(filt.label, kind)]`` for :func:`weight_table`."""
+    pols = {}
+    for kind, model in models.items():
+        w, medians = tune_weight(system, filt, model, cost, settings, n_seeds=n_seeds,
+                                 horizon=horizon, grid=grid)
+        chosen[(filt.label, kind)] = (w, medians)
+        pols[f"soc_lqr_{kind}"] = policies.soc_lqr(model, cost.replace(uncertainty_weight=w))
+    return pols
+
+
 def weight_table(chosen: dict, grid) -> str:
     """Markdown of tunings {(filter, model): (w, {w: median})}: one row each, the chosen w last."""
     lines = ["| filter | model | " + " | ".join(f"w = {w:g}" for w in grid) + " | chosen |",

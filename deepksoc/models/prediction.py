@@ -44,3 +44,24 @@ def rms_error(model, eta: Tensor, u: Tensor, std: Tensor, horizon: int) -> float
     with torch.no_grad():
         e = per_step_error(model, eta[:, : horizon + 1], u[:, :horizon], std)
     return float(e.mean().sqrt())
+
+
+HORIZONS = (10, 30, 50)
+
+
+def error_rows(first, second, eta: Tensor, u: Tensor, std: Tensor,
+               horizons=HORIZONS) -> list[tuple[int, float, float]]:
+    """(H, first's error, second's error) by :func:`rms_error` at each horizon H."""
+    return [(H, rms_error(first, eta, u, std, H), rms_error(second, eta, u, std, H))
+            for H in horizons]
+
+
+def error_table(rows: dict[str, list[tuple[int, float, float]]], *, key: str,
+                names: tuple[str, str] = ("DMD", "deep")) -> str:
+    """Markdown of :func:`error_rows` by label (the ``key`` column): both errors and their ratio."""
+    a, b = names
+    lines = [f"| {key} | H | {a} | {b} | {b} / {a} |", "|---|---:|---:|---:|---:|"]
+    for label, label_rows in rows.items():
+        lines += [f"| {label} | {H} | {ea:.4f} | {eb:.4f} | {eb / ea:.2f} |"
+                  for H, ea, eb in label_rows]
+    return "\n".join(lines)

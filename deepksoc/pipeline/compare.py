@@ -78,20 +78,17 @@ def controllers(name: str, filt, cfg, out: Path, *, deep_epochs: int, n_traj: in
                 val_seeds: int, weights, search_epochs: int, chosen: dict) -> dict:
     """CE-LQR, SOC-LQR (DMD, deep: w tuned), policy search (affine, MLP) and full information
     for the filter ``filt`` on system ``name`` under the evaluate config ``cfg``, every model
-    and search made once under ``out``; each tuning goes into ``chosen[(filter, kind)]``."""
+    and search made once under ``out``; each tuning goes into ``chosen[(filter label, kind)]``."""
     system = systems.from_node(cfg.system)
     cost, e = steps.build_cost(cfg.cost), cfg.eval
     files = lifted(name, filt.name, out, deep_epochs=deep_epochs, n_traj=n_traj)
     yardsticks = policies.evaluation_policies(
         cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
         allow_system_mismatch=False, redesign=False)
-    pols = {"ce_lqr": yardsticks["ce_lqr"]}
-    for kind in ("dmd", "deep"):
-        model = policies.load(files[kind], system=system).model
-        w, medians = evaluate.tune_weight(system, filt, model, cost, evaluate.run_settings(e),
-                                          n_seeds=val_seeds, horizon=int(e.horizon), grid=weights)
-        chosen[(filt.name, kind)] = (w, medians)
-        pols[f"soc_lqr_{kind}"] = policies.soc_lqr(model, cost.replace(uncertainty_weight=w))
+    models = {kind: policies.load(files[kind], system=system).model for kind in ("dmd", "deep")}
+    pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluate.tuned_soc_lqr(
+        system, filt, models, cost, evaluate.run_settings(e), n_seeds=val_seeds,
+        horizon=int(e.horizon), grid=weights, chosen=chosen)}
     for kind in SEARCHES:
         pols[f"search_{kind}"] = policies.load(
             searched(name, filt.name, kind, e, out, search_epochs), system=system)
