@@ -16,18 +16,75 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc.errors import ConfigError, DeepKSOCError
 
 _ENV = "DEEPKSOC_CONFIG_DIR"
+PACKAGED = Path(__file__).resolve().parent / "conf"
+# the entry points' primary configs: a folder holding all of them is a full copy of conf/
+ENTRY_CONFIGS = ("simulate", "fit", "design", "train", "evaluate", "search", "demo")
+
+
+def _user_dir() -> tuple[Path | None, bool]:
+    """``$DEEPKSOC_CONFIG_DIR`` (or None) and whether it is a full copy of the configs."""
+    value = os.environ.get(_ENV)
+    if not value:
+        return None, False
+    path = Path(value).expanduser().resolve()
+    if not path.is_dir():
+        raise ConfigError(f"{_ENV}={value}: no such folder")
+    held = [name for name in ENTRY_CONFIGS if (path / f"{name}.yaml").is_file()]
+    if held and len(held) < len(ENTRY_CONFIGS):
+        missing = sorted(set(ENTRY_CONFIGS) - set(held))
+        raise ConfigError(
+            f"{_ENV}={path} holds some entry points' configs ({', '.join(held)}) but not "
+            f"{', '.join(missing)}: it must be either a full copy of deepksoc's conf/ or a folder "
+            f"of added configs only (e.g. system/<yours>.yaml)")
+    return path, bool(held)
 
 
 def config_dir() -> Path:
-    """The ``conf/`` folder: ``$DEEPKSOC_CONFIG_DIR`` if set, else the one shipped inside the
-    package (``deepksoc/conf``, package data: found by an installed wheel as by a checkout)."""
-    path = Path(os.environ.get(_ENV, Path(__file__).resolve().parent / "conf"))
+    """The primary ``conf/`` folder: ``$DEEPKSOC_CONFIG_DIR`` when it is a full copy of the
+    configs, else the one shipped inside the package (``deepksoc/conf``, package data: found by
+    an installed wheel as by a checkout)."""
+    user, full = _user_dir()
+    path = user if full else PACKAGED
     if not (path / "system").is_dir():
         raise ConfigError(
             f"config folder {path} has no system/ group; set {_ENV} to a folder holding a copy "
             f"of deepksoc's conf/ (or reinstall deepksoc: its configs ship with the package)"
         )
     return path
+
+
+def added_config_dir() -> Path | None:
+    """``$DEEPKSOC_CONFIG_DIR`` when it holds added configs only (e.g. ``system/<yours>.yaml``):
+    searched after the primary folder (Hydra's ``hydra.searchpath``). A file there that the
+    primary folder has too is refused, since it would never be read."""
+    user, full = _user_dir()
+    if user is None or full:
+        return None
+    primary = config_dir()
+    shadowed = sorted(str(p.relative_to(user)) for p in user.rglob("*.yaml")
+                      if (primary / p.relative_to(user)).is_file())
+    if shadowed:
+        raise ConfigError(
+            f"{_ENV}={user}: {', '.join(shadowed)}: shipped with deepksoc too, and a folder of "
+            f"added configs cannot replace a shipped one; rename yours, or make {_ENV} a full copy of conf/ "
+            f"(cp -r {primary} <folder>) and edit it there")
+    return user
+
+
+def config_dirs() -> list[Path]:
+    """Every folder configs are read from, in the order they are searched."""
+    added = added_config_dir()
+    return [config_dir()] + ([added] if added is not None else [])
+
+
+def config_file(relative: str) -> Path | None:
+    """The first ``<folder>/<relative>`` of :func:`config_dirs` that exists, or None."""
+    return next((d / relative for d in config_dirs() if (d / relative).is_file()), None)
+
+
+def group_options(group: str) -> list[str]:
+    """The options of config group ``group`` (its YAML files' stems) in every config folder."""
+    return sorted({p.stem for d in config_dirs() for p in (d / group).glob("*.yaml")})
 
 
 def build(option: str, **kwargs: Any) -> Any:
@@ -37,9 +94,9 @@ def build(option: str, **kwargs: Any) -> Any:
     constructor's run-time arguments (an unknown one is refused by the class it builds).
     """
     file, _, node = option.partition(".")
-    path = config_dir() / f"{file}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"no config {file}.yaml under {config_dir()}")
+    path = config_file(f"{file}.yaml")
+    if path is None:
+        raise ConfigError(f"no config {file}.yaml under {', '.join(map(str, config_dirs()))}")
     cfg = OmegaConf.load(path)
     for key in filter(None, node.split(".")):
         if key not in cfg:

@@ -272,7 +272,7 @@ def resolve(spec, system: System | None = None) -> BeliefFilter:
     if isinstance(spec, BeliefFilter):
         built = spec
     elif isinstance(spec, str):
-        if not (config.config_dir() / "filter" / f"{spec}.yaml").is_file():
+        if config.config_file(f"filter/{spec}.yaml") is None:
             raise ConfigError(f"filter: unknown filter {spec!r}; choose one of "
                               f"{', '.join(available())}")
         built = config.build(f"filter/{spec}")
@@ -288,7 +288,7 @@ def resolve(spec, system: System | None = None) -> BeliefFilter:
 
 def available() -> list[str]:
     """The names of the configured filters (``conf/filter/*.yaml``)."""
-    return sorted(p.stem for p in (config.config_dir() / "filter").glob("*.yaml"))
+    return config.group_options("filter")
 
 
 def require(value, key: str = "filter") -> BeliefFilter:

@@ -1,6 +1,8 @@
 """Structured-config schemas: the type of every key of the entry points' own nodes, so that a
 mistyped or ill-typed override fails at composition with the key's name. They hold no defaults
-(every field is ``MISSING``): the YAML files in ``conf/`` are the one home of each value.
+(every field is ``MISSING``): the YAML files in ``conf/`` are the one home of each value. The
+one exception is ``system`` of the steps that read a file recording its system (fit, design,
+train, evaluate): None when no option is chosen (``- system: null`` in their defaults).
 
 Choice fields are Enums (OmegaConf checks them by name). Groups whose content is an object
 built by ``_target_`` whose class checks its own keys (system, filter, cost, policies, input
@@ -45,6 +47,7 @@ class SimulateSchema:
     data: DataSchema = _node(DataSchema)
     out: str | None = MISSING
     compile: Any = MISSING  # true, false, "auto", or null (the library's choice)
+    threads: int | None = MISSING
 
 
 @dataclass
@@ -59,12 +62,13 @@ class DMDSchema:
 
 @dataclass
 class FitSchema:
-    system: Any = MISSING
+    system: Any = None
     model: DMDSchema = _node(DMDSchema)
     data_path: str = MISSING
     out: str | None = MISSING
     overwrite: bool = MISSING
     allow_system_mismatch: bool = MISSING
+    threads: int | None = MISSING
 
 
 @dataclass
@@ -74,12 +78,14 @@ class DesignOptions:
 
 @dataclass
 class DesignSchema:
-    system: Any = MISSING
+    system: Any = None
     cost: Any = MISSING  # conf/cost/*.yaml, built by _target_ (deepksoc.costs.Cost)
     design: DesignOptions = _node(DesignOptions)
     model_path: str = MISSING
     out: str | None = MISSING
     allow_system_mismatch: bool = MISSING
+    overwrite: bool = MISSING
+    threads: int | None = MISSING
 
 
 @dataclass
@@ -97,11 +103,12 @@ class EvalSchema:
     allow_filter_mismatch: bool = MISSING
     posterior: Posterior = MISSING
     particles: int = MISSING
+    divergence_bound: float | None = MISSING
 
 
 @dataclass
 class EvaluateSchema:
-    system: Any = MISSING
+    system: Any = None
     filter: Any = MISSING
     cost: Any = MISSING
     eval: EvalSchema = _node(EvalSchema)
@@ -109,6 +116,8 @@ class EvaluateSchema:
     out_dir: str | None = MISSING
     compile: Any = MISSING
     allow_system_mismatch: bool = MISSING
+    overwrite: bool = MISSING
+    threads: int | None = MISSING
 
 
 @dataclass
@@ -152,7 +161,7 @@ class TrainOptions:
 
 @dataclass
 class TrainSchema:
-    system: Any = MISSING
+    system: Any = None
     filter: Any = MISSING
     data: DataSchema = _node(DataSchema)
     model: DeepSchema = _node(DeepSchema)
@@ -164,6 +173,8 @@ class TrainSchema:
     design: DesignOptions = _node(DesignOptions)
     train: TrainOptions = _node(TrainOptions)
     allow_system_mismatch: bool = MISSING
+    overwrite: bool = MISSING
+    threads: int | None = MISSING
 
 
 @dataclass
@@ -203,6 +214,8 @@ class SearchSchema:
     callbacks: Any = MISSING
     search: SearchOptions = _node(SearchOptions)
     allow_system_mismatch: bool = MISSING
+    overwrite: bool = MISSING
+    threads: int | None = MISSING
 
 
 @dataclass

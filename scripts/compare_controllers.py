@@ -1,18 +1,16 @@
 """Controllers compared: every system × controller × filter in one table, and cost against compute.
 
-For each system (paper, light-dark, unknown gain) and filter (eKF, UKF): the controllers of
-:mod:`deepksoc.pipeline.compare` (their models and searches shared with compare_systems.py under
-``outputs/compare/<system>/<filter>``) on ``--seeds`` seeds × the system's evaluation horizon,
-with the bootstrap particle filter beside the policy's filter; and the belief-space MPC
+For each system and filter: the controllers of :mod:`deepksoc.pipeline.compare` (models and
+searches under ``--models``; ``--models outputs/compare`` shares compare_systems.py's) on
+``--seeds`` seeds, the particle filter beside the policy's filter; and the belief-space MPC
 (``conf/policy/mpc.yaml``, overrides from ``--mpc``) with CE-LQR and SOC-LQR (DMD) beside it on
-``--mpc-seeds`` seeds × ``--mpc-steps`` steps (MPC costs seconds per step: fewer of both), for the
-paired differences. Online compute is each policy's wall time per step per trajectory (median
-over steps) on this machine. Prints one table, the paired MPC table and writes the plot of
-realised cost against online compute (``--plot``); each evaluation is kept under ``--out``, and
-a rerun reuses the finished ones.
+``--mpc-seeds`` × ``--mpc-steps`` (seconds per step: fewer of both), for the paired differences.
+Online compute: each policy's wall time per step per trajectory on this machine. Prints the
+tables and plots realised cost against compute (``--plot``); each evaluation is kept under
+``--out``, and a rerun reuses the finished ones.
 
-    python scripts/compare_controllers.py [--systems paper light_dark unknown_gain]
-        [--seeds 200] [--mpc-seeds 20] [--mpc-steps 200] [--mpc policy.mpc.horizon=10 ...]
+    python scripts/compare_controllers.py [--systems paper light_dark unknown_gain] [--seeds 200]
+        [--mpc-seeds 20] [--mpc-steps 200] [--mpc policy.mpc.horizon=10 ...]
 """
 
 from __future__ import annotations
@@ -41,7 +39,8 @@ def run_system(name: str, args) -> dict:
     for filt_name in args.filters:
         filt, here = filters.resolve(filt_name, system), args.out / name / filt_name
         start = time.perf_counter()
-        pols = compare.controllers(name, filt, cfg, Path("outputs/compare") / name / filt_name,
+        models = (args.models or args.out / "models") / name / filt_name
+        pols = compare.controllers(name, filt, cfg, models,
                                    deep_epochs=args.deep_epochs, n_traj=args.n_traj,
                                    val_seeds=args.val_seeds, weights=args.weights,
                                    search_epochs=args.search_epochs, chosen={})
@@ -61,7 +60,8 @@ def run_system(name: str, args) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=systems.available())
+    ap.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=systems.available(),
+                    help=f"systems ({' '.join(SYSTEMS)})")
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
     ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
     ap.add_argument("--mpc-seeds", type=int, default=20, help="the MPC's seeds (20)")
@@ -73,10 +73,13 @@ def main() -> None:
                     help="particles of the posterior yardstick (default: eval.particles)")
     ap.add_argument("--out", type=Path, default=Path("outputs/controllers"),
                     help="where the evaluations are kept (outputs/controllers)")
-    ap.add_argument("--plot", type=Path, default=Path("docs/controllers.png"),
-                    help="the plot of cost against compute (docs/controllers.png)")
+    ap.add_argument("--models", type=Path, default=None,
+                    help="where the models and searches are made or reused (<--out>/models)")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="the plot of cost against compute (<--out>/controllers.png)")
     compare.arguments(ap)
     args = ap.parse_args()
+    args.plot = args.plot or args.out / "controllers.png"
     results = {name: run_system(name, args) for name in args.systems}
     cfg = compare.evaluation(args.systems[0], *args.mpc)
     rows = []  # (system, evaluation, policy, label, from the MPC's run)
@@ -93,10 +96,7 @@ def main() -> None:
     print("\n## Paired per seed on the MPC's seeds (common random numbers)\n")
     print(evaluate.report.against_table([(name, mpc) for name, per in results.items()
                                          for _, mpc in per.values()], "mpc", BESIDE_MPC))
-    panels = {}
-    for name, ev, p, label, hollow in rows:
-        panels.setdefault(name, []).append((ev, p, label, hollow))
-    evaluate.report.cost_against_compute(panels, args.plot)
+    evaluate.report.cost_against_compute(rows, args.plot)
     print(f"\nplot: {args.plot}")
 
 

@@ -54,7 +54,7 @@ def main() -> None:
     ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"),
                     help="where make demo wrote its models (outputs/demo)")
     args = ap.parse_args()
-    cfg = compose("evaluate")
+    cfg = compose("evaluate", ["system=paper"])  # the demo's models
     e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
     settings = {**evaluate.run_settings(e), "posterior": "pf"}
     if args.particles is not None:

@@ -31,8 +31,8 @@ METRICS = ["realised_cost", "wide_sense_cost", "design_objective", "estimation_e
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ckpt", required=True, help="the deep model's checkpoint")
-    ap.add_argument("--data", required=True, help="the dataset it was trained on")
+    ap.add_argument("--ckpt", required=True, help="the deep model's checkpoint (required)")
+    ap.add_argument("--data", required=True, help="the dataset it was trained on (required)")
     ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
     ap.add_argument("--heldout", type=int, default=2000, help="held-out CE trajectories (2000)")

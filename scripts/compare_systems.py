@@ -24,12 +24,14 @@ from deepksoc.pipeline import compare, steps
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--system", required=True, choices=systems.available())
+    ap.add_argument("--system", required=True, choices=systems.available(),
+                    help="the system (required)")
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
     ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
     ap.add_argument("--particles", type=int, default=None,
                     help="particles of the posterior yardstick (default: eval.particles)")
-    ap.add_argument("--out", type=Path, default=None, help="outputs/compare/<system>")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="where its models, searches and evaluations go (outputs/compare/<system>)")
     compare.arguments(ap)
     args = ap.parse_args()
     cfg = compare.evaluation(args.system)

@@ -22,8 +22,8 @@ H = 50
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="the deep models' training dataset")
-    ap.add_argument("--ckpt", nargs="+", required=True, help="deep checkpoints")
+    ap.add_argument("--data", required=True, help="the deep models' training dataset (required)")
+    ap.add_argument("--ckpt", nargs="+", required=True, help="deep checkpoints (required)")
     ap.add_argument("--fit-traj", type=int, default=20_000,
                     help="trajectories the floor is fitted on (20000)")
     ap.add_argument("--heldout", type=int, default=2000, help="held-out trajectories (2000)")

@@ -8,6 +8,7 @@ a test keeps in step with this list.
 
 from __future__ import annotations
 
+import os
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -195,6 +196,36 @@ def _undetectable_dmd(ws) -> Path:
     B[:18] = 1.0
     bad = models.DMDModel(3, 1, observables=["elu"], constant=True, A=A, B=B)
     return models.save_model(bad, ws.path("undetectable.pt"))
+
+
+def _checkpoint_of_run(ws, max_epochs: int) -> Path:
+    """The workspace's checkpoint as a training run of ``max_epochs`` epochs leaves it."""
+    blob = torch.load(ws.checkpoint, weights_only=False)
+    path = ws.path(f"run-of-{max_epochs}.ckpt")
+    torch.save({**blob, training.RUN_KEY: {"max_epochs": max_epochs}}, path)
+    return path
+
+
+def _unrecorded_dmd(ws) -> Path:
+    """The session's DMD model saved without the record of its system (as one fitted in memory)."""
+    return models.save_model(models.load_model(ws.dmd), ws.path("unrecorded.pt"))
+
+
+def _with_config_dir(ws, files: dict[str, str], call: Callable) -> None:
+    """``call()`` with DEEPKSOC_CONFIG_DIR at a fresh folder holding ``files``."""
+    root = ws.path(f"conf-{len(list(ws.root.glob('conf-*')))}")
+    for name, text in files.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(text)
+    before = os.environ.get("DEEPKSOC_CONFIG_DIR")
+    os.environ["DEEPKSOC_CONFIG_DIR"] = str(root)
+    try:
+        call()
+    finally:
+        if before is None:
+            del os.environ["DEEPKSOC_CONFIG_DIR"]
+        else:
+            os.environ["DEEPKSOC_CONFIG_DIR"] = before
 
 
 def _train(ws, *overrides):
@@ -461,11 +492,11 @@ CASES: list[Case] = [
     Case("design", "model file missing", ModelFileError, r"no such model file",
          lambda ws: steps.design_gain(compose("design", [f"model_path={ws.path('none.pt')}"]))),
     Case("design", "unstabilisable lifted model", UnstabilisableError, r"not stabilisable.*1\.5",
-         lambda ws: steps.design_gain(compose("design", [f"model_path={_unstabilisable_dmd(ws)}"]))),
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_unstabilisable_dmd(ws)}", "system=paper"]))),
     Case("design", "undetectable lifted model (an unstable mode the cost never sees)", UndetectableError,
          r"not detectable: the mode λ = 1\.5",
-         lambda ws: steps.design_gain(compose("design", [f"model_path={_undetectable_dmd(ws)}"]))),
-    Case("design", "unknown cost", ConfigError, r"cost/nosuch",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_undetectable_dmd(ws)}", "system=paper"]))),
+    Case("design", "unknown cost", ConfigError, r"cost=nosuch: no option 'nosuch'.*options: paper, reference",
          lambda ws: compose("design", ["cost=nosuch"])),
     Case("design", "weighting not paper or reference", ConfigError,
          r"cost.weighting must be one of \['paper', 'reference'\], got 'papr'",
@@ -507,8 +538,9 @@ CASES: list[Case] = [
     Case("train", "negative latent size", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=-1")),
     Case("train", "mistyped key", ConfigError, r"latnt_dim", lambda ws: _train(ws, "model.latnt_dim=4")),
     Case("train", "ill-typed value", ConfigError, r"model.latent_dim", lambda ws: _train(ws, "model.latent_dim=abc")),
-    Case("train", "dataset of another system (η dimension)", ConfigError, r"dimension 5.*needs 9",
-         lambda ws: _train(ws, f"train.data_path={ws.linear_dataset}")),
+    Case("train", "dataset of another system (named: the η dimension differs)", SystemMismatchError,
+         r"linear.npz was made for system 'linear', the configured system is 'paper'",
+         lambda ws: _train(ws, "system=paper", f"train.data_path={ws.linear_dataset}")),
     Case("train", "dataset file missing", DatasetError, r"no such dataset file",
          lambda ws: _train(ws, f"train.data_path={ws.path('none.npz')}")),
     Case("train", "half-precision parameters", ConfigError, r"trainer.precision=16-true keeps A and B",
@@ -539,9 +571,10 @@ CASES: list[Case] = [
     Case("evaluate", "model file missing", ModelFileError, r"no such model file",
          lambda ws: _evaluate(ws, f"eval.model={ws.path('none.pt')}")),
     Case("evaluate", "model of another system (dimension mismatch)", ConfigError,
-         r"state dimension 2, system 'paper' has 3", lambda ws: _evaluate(ws, f"eval.model={ws.linear_dmd}")),
+         r"state dimension 2, system 'paper' has 3",
+         lambda ws: _evaluate(ws, "system=paper", f"eval.model={ws.linear_dmd}")),
     Case("evaluate", "checkpoint of another system (dimension mismatch)", ConfigError, r"state dimension 2",
-         lambda ws: _evaluate(ws, f"eval.model={_linear_checkpoint(ws)}")),
+         lambda ws: _evaluate(ws, "system=paper", f"eval.model={_linear_checkpoint(ws)}")),
     Case("python -m deepksoc.evaluate", "model file missing on the command line", CLIExit, r"no such model file",
          lambda ws: ws.cli("evaluate", f"eval.model={ws.path('none.pt')}")),
 ]
@@ -591,30 +624,30 @@ def _ukf(**params):
     return call
 
 
-OTHER_PLANT = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
-MISMATCH = r"made for system 'paper'.*differ in process_cov.*allow_system_mismatch=true"
+OTHER_PLANT = ("system=paper", "system.process_var=0.1")  # the paper's plant, another Σw
+MISMATCH = r"(?s)made for system 'paper'.*differ in.*process_cov.*allow_system_mismatch=true"
 
 CASES += [
     # a file of another system with the same dimensions (issue: accepted silently before) -----
     Case("fit", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", OTHER_PLANT,
+         lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", *OTHER_PLANT,
                                                 f"out={ws.path('other-sys.pt')}"]))),
     Case("fit", "an existing model file fitted with other settings", ConfigError,
          r"holds a model fitted with .*overwrite=true",
          lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", "model.ridge=0.5",
                                                 f"out={ws.dmd}"]))),
     Case("train", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: _train(ws, OTHER_PLANT)),
+         lambda ws: _train(ws, *OTHER_PLANT)),
     Case("design", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", OTHER_PLANT,
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", *OTHER_PLANT,
                                                          f"out={ws.path('other.gain.pt')}"]))),
     Case("evaluate", "model of another system (same dimensions)", SystemMismatchError, MISMATCH,
-         lambda ws: _evaluate(ws, f"eval.model={ws.dmd}", OTHER_PLANT)),
+         lambda ws: _evaluate(ws, f"eval.model={ws.dmd}", *OTHER_PLANT)),
     Case("evaluate", "eval.model pointing at a dataset", ModelFileError,
          r"a dataset, not a model.*python -m deepksoc.fit data_path=",
          lambda ws: _evaluate(ws, f"eval.model={ws.dataset}")),
     Case("simulate", "closed-loop recipe: policy model of another system", SystemMismatchError, MISMATCH,
-         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", OTHER_PLANT,
+         lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", *OTHER_PLANT,
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
          lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
@@ -627,7 +660,7 @@ CASES += [
          r"cov\[1\].*positive definite",
          lambda ws: ukf.step(ws.paper, _batch()[0], _not_pd(_batch()[1]), _batch()[2])),
     # filters (issue 12) ----------------------------------------------------------------
-    Case("simulate", "unknown filter", ConfigError, r"(?s)Could not find 'filter/kf'.*ekf.*ukf",
+    Case("simulate", "unknown filter", ConfigError, r"filter=kf: no option 'kf'.*ekf, pf, ukf.*did you mean filter=ukf",
          lambda ws: _simulate(ws, "filter=kf")),
     Case("simulate", "UKF alpha not positive", ConfigError, r"filter \(conf/filter/ukf.yaml.*alpha must be > 0",
          lambda ws: _simulate(ws, "filter=ukf", "filter.alpha=0")),
@@ -728,6 +761,40 @@ CASES += [
     Case("evaluate", "searched policy of another filter", FilterMismatchError,
          r"policy 'search' \(model .*best.ckpt\) was made with the eKF.*configured filter is the UKF",
          lambda ws: _evaluate(ws, f"+eval.models.search={ws.searched}", "filter=ukf")),
+    # a new user's first hour (issue 25) -------------------------------------------------
+    Case("evaluate", "a mistyped key appended with + (Hydra's own hint)", ConfigError,
+         r"\+eval.n_seed=5: eval.n_seed is not a setting .*did you mean eval.n_seeds\?",
+         lambda ws: _evaluate(ws, "+eval.n_seed=5")),
+    Case("simulate", "a misspelled system", ConfigError,
+         r"system=papr: no option 'papr' .*options: .*paper.*did you mean system=paper\?.*"
+         r"System subclass and system/<name>.yaml",
+         lambda ws: _simulate(ws, "system=papr")),
+    Case("evaluate", "a system parameter without system= (the system is read from the file)",
+         ConfigError, r"system.process_var=0.1: the system is read from the input file.*"
+                      r"system=<name> system.process_var=0.1",
+         lambda ws: _evaluate(ws, f"eval.model={ws.dmd}", "system.process_var=0.1")),
+    Case("design", "no system given and a model that records none", ConfigError,
+         r"system: not given, and model .*records none; give system=<name>",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_unrecorded_dmd(ws)}"]))),
+    Case("design", "an existing gain file of another design", ConfigError,
+         r"holds a gain designed for .*uncertainty_weight': 1.0.*this design is for "
+         r".*uncertainty_weight': 2.0.*overwrite=true",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}",
+                                                         "cost.uncertainty_weight=2"]))),
+    Case("evaluate", "divergence bound not positive", ConfigError,
+         r"divergence_bound must be a finite number > 0",
+         lambda ws: _evaluate(ws, "eval.divergence_bound=0")),
+    Case("train", "resume that changes trainer.max_epochs", ConfigError,
+         r"continues a run of trainer.max_epochs=\d+, and this one asks for 99.*Resume with",
+         lambda ws: _train(ws, f"train.resume={_checkpoint_of_run(ws, max_epochs=2)}",
+                           "trainer.max_epochs=99")),
+    Case("config", "a folder of added configs that restates a shipped one", ConfigError,
+         r"DEEPKSOC_CONFIG_DIR=.*system/paper.yaml: shipped with deepksoc too.*rename yours",
+         lambda ws: _with_config_dir(ws, {"system/paper.yaml": "name: mine\n"},
+                                     lambda: systems.make("paper"))),
+    Case("config", "a folder with some entry points' configs but not all", ConfigError,
+         r"DEEPKSOC_CONFIG_DIR=.* holds some entry points' configs \(fit\) but not .*full copy",
+         lambda ws: _with_config_dir(ws, {"fit.yaml": "{}\n"}, lambda: systems.make("paper"))),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of paper, reference",

@@ -96,7 +96,8 @@ def eval_settings(**changes):
     from deepksoc import filters
 
     return {**dict(cost=paper_cost(), truncation=None, filter=filters.EKF(),
-                   allow_filter_mismatch=False, posterior="none", particles=100), **changes}
+                   allow_filter_mismatch=False, posterior="none", particles=100,
+                   divergence_bound=None), **changes}
 
 
 def deep_module(state_dim=3, input_dim=1, *overrides):

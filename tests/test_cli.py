@@ -23,18 +23,19 @@ def test_a_typed_error_is_one_block_with_status_2(tmp_path):
 @pytest.mark.parametrize("step,override,needle", [
     ("simulate", "data.n_trj=3", "n_trj"),
     ("simulate", "data.n_traj=abc", "data.n_traj"),
-    ("simulate", "system=nosuch", "system/nosuch"),
+    ("simulate", "system=nosuch", "no option 'nosuch' in the config group 'system'"),
     ("simulate", "system.procss_var=1", "procss_var"),
     ("fit", "model.ridg=1", "ridg"),
     ("design", "design.discount=abc", "design.discount"),
-    ("design", "cost=nosuch", "cost/nosuch"),
+    ("design", "cost=nosuch", "no option 'nosuch' in the config group 'cost'"),
     ("evaluate", "eval.n_seed=3", "n_seed"),
     ("train", "model.latnt_dim=4", "latnt_dim"),
     ("search", "search.windw=3", "windw"),
 ])
 def test_a_refused_configuration_exits_with_status_2_naming_the_key(tmp_path, step, override,
                                                                    needle):
-    code, _, err = run_cli(step, override, "model_path=x", "data_path=x", run_dir=tmp_path,
+    required = {"fit": ["data_path=x"], "design": ["model_path=x"]}.get(step, [])
+    code, _, err = run_cli(step, override, *required, run_dir=tmp_path,
                            env={"HYDRA_FULL_ERROR": ""})
     assert code == 2 and "Traceback" not in err and needle in err, err
 

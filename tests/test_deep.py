@@ -178,13 +178,17 @@ def test_checkpoint_round_trip_identical_predictions_and_gains(trained, paper):
 
 
 @pytest.mark.slow
-def test_resume_from_last_checkpoint_continues(trained, tmp_path):
+def test_a_resume_that_changes_max_epochs_is_refused_saying_what_to_do(trained, tmp_path):
+    """Restored, the cosine schedule keeps its T_max: the added epochs would train at learning
+    rate 0 (a resume with the run's own max_epochs: tests/test_interruptions.py)."""
     out, cfg = trained
     cfg2 = cfg.copy()
     cfg2.trainer.max_epochs = 4
     cfg2.train.resume = str(out["last"])
-    res = training.train(cfg2, tmp_path)
-    assert res["metrics"]["epochs"] == 4
+    with pytest.raises(ConfigError, match=r"trainer.max_epochs=3.*asks for 4.*Resume with "
+                                          r"trainer.max_epochs=3.*another folder"):
+        training.train(cfg2, tmp_path)
+    assert not any(tmp_path.iterdir())
 
 
 def test_foreign_checkpoint_is_refused(tmp_path):

@@ -125,6 +125,31 @@ def test_a_killed_training_run_resumes_to_the_weights_of_an_uninterrupted_run(
     assert out["gain"].is_file() and not _parts(ckpts)
 
 
+def test_a_killed_run_resumed_by_its_checkpoint_from_elsewhere_continues_in_its_own_folder(
+        tmp_path, artefacts, trained_reference):
+    """train.resume=<run>/checkpoints/last.ckpt given to a run in another folder: the run
+    continues where its checkpoint lives (its best checkpoint and event file carry on), ends
+    at the uninterrupted run's weights, and leaves the other folder empty."""
+    run, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
+    _killed("train", _train_args(artefacts), "train.epoch3", run)
+    last = run / "checkpoints" / "last.ckpt"
+    out = training.train(compose("train", [*_train_args(artefacts), f"train.resume={last}"]),
+                         elsewhere)
+    assert out["last"] == last and out["best"].parent == run / "checkpoints"
+    _same_weights(out["last"], trained_reference["last"])
+    assert out["tb_dir"] == run / "tb"
+    assert not elsewhere.exists() or not any(elsewhere.iterdir())
+
+
+def test_two_fresh_training_runs_end_at_the_same_weights_bit_for_bit(tmp_path, artefacts,
+                                                                     trained_reference):
+    """What makes training bit-reproducible (docs/reliability.md): the seed, trainer.deterministic,
+    the thread count (threads:, here the step's default) and the same torch build and CPU."""
+    again = training.train(compose("train", _train_args(artefacts)), tmp_path)
+    _same_weights(again["last"], trained_reference["last"])
+    _same_weights(again["best"], trained_reference["best"])
+
+
 SEARCH = ["search.n_seeds=16", "search.window=5", "search.burn_in=2", "search.episode=20",
           "search.steps_per_epoch=2", "search.val_seeds=4", "search.val_horizon=20",
           "trainer.max_epochs=4", "trainer.enable_progress_bar=false"]

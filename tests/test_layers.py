@@ -14,8 +14,8 @@ PACKAGE = ROOT / "deepksoc"
 # The layers, lowest first: a module may import its own layer and the layers below it.
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
-                    "deepksoc._atomic", "deepksoc._linalg", "deepksoc.checks", "deepksoc.config",
-                    "deepksoc.schemas"]),
+                    "deepksoc._atomic", "deepksoc._linalg", "deepksoc.checks", "deepksoc.threads",
+                    "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),
     ("belief and cost", ["deepksoc.info_state", "deepksoc.costs"]),
     ("filters", ["deepksoc.ekf", "deepksoc.ukf", "deepksoc.pf", "deepksoc.filters"]),

@@ -16,7 +16,7 @@ from deepksoc.cli import demo
 from deepksoc.errors import ConfigError, DatasetError, ModelFileError, SystemMismatchError
 from deepksoc.pipeline import compose, method, steps, training
 
-OTHER = "system.process_var=0.1"  # the paper's plant with another Σw: same dimensions
+OTHER = ("system=paper", "system.process_var=0.1")  # the paper's plant with another Σw
 
 
 def _same(rows, other) -> bool:
@@ -84,7 +84,7 @@ def test_bad_values_are_refused_with_the_key_and_nothing_is_written(tmp_path):
 @pytest.mark.parametrize("cost", ["paper", "reference"])
 def test_fit_design_evaluate(tmp_path, model_path, cost):
     gain_path, result = steps.design_gain(compose("design", [f"model_path={model_path}",
-                                                             f"cost={cost}"]))
+                                                             f"cost={cost}", "overwrite=true"]))
     assert gain_path.name == "dmd-d.gain.pt" and result.report["riccati_residual"] < 1e-8
     assert policies.load(model_path).cost.weighting.value == cost
     cfg = compose("evaluate", [f"eval.model={model_path}", *TINY_EVAL,
@@ -96,10 +96,13 @@ def test_fit_design_evaluate(tmp_path, model_path, cost):
 
 
 def test_design_with_uncertainty_weight_and_discount(model_path):
+    with pytest.raises(ConfigError, match=r"holds a gain designed for .*overwrite=true"):
+        steps.design_gain(compose("design", [f"model_path={model_path}",
+                                             "cost.uncertainty_weight=3.0"]))
     _, r1 = steps.design_gain(compose("design", [f"model_path={model_path}",
-                                                 "cost.uncertainty_weight=3.0"]))
+                                                 "cost.uncertainty_weight=3.0", "overwrite=true"]))
     _, r2 = steps.design_gain(compose("design", [f"model_path={model_path}",
-                                                 "design.discount=0.99"]))
+                                                 "design.discount=0.99", "overwrite=true"]))
     assert r1.report["uncertainty_weight"] == 3.0 and "discounted" in r2.report["method"]
     loaded = policies.load(model_path)  # the last design wins
     assert loaded.discount == 0.99 and loaded.cost.uncertainty_weight == 1.0
@@ -149,7 +152,8 @@ def test_an_evaluation_folder_is_reused_for_its_config_and_refused_for_another(t
     redone, _ = steps.evaluate(other, tmp_path / "e", replace=True)
     assert {r["seed"] for r in redone.rows} == {5, 6}
     # a model refitted at the same path is another evaluation
-    models.save_model(models.load_model(model_path), model_path, {"refit": True})
+    refit = models.load_model(model_path)
+    models.save_model(refit, model_path, {**refit.meta, "refit": True})
     steps.design_gain(compose("design", [f"model_path={model_path}"]))
     with pytest.raises(ConfigError, match="another configuration"):
         steps.evaluate(cfg, tmp_path / "e")
@@ -181,21 +185,21 @@ def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
     allow_system_mismatch=true goes on with a warning."""
     data_path = tmp_path / "d.npz"
     calls = {
-        "fit": lambda *o: steps.fit(compose("fit", [f"data_path={data_path}", OTHER,
-                                                    f"out={tmp_path / 'm2.pt'}", *o])),
+        "fit": lambda *o: steps.fit(compose("fit", [f"data_path={data_path}",
+                                                    f"out={tmp_path / 'm2.pt'}", *OTHER, *o])),
         "design": lambda *o: steps.design_gain(compose("design", [
-            f"model_path={model_path}", OTHER, f"out={tmp_path / 'g2.pt'}", *o])),
+            f"model_path={model_path}", *OTHER, f"out={tmp_path / 'g2.pt'}", *o])),
         "evaluate": lambda *o: steps.evaluate(compose("evaluate", [
-            f"eval.model={model_path}", *TINY_EVAL, "eval.policies=[]", OTHER, *o]),
+            f"eval.model={model_path}", *TINY_EVAL, "eval.policies=[]", *OTHER, *o]),
             tmp_path / "ev", replace=True),
         "train": lambda *o: training.train(compose("train", [
-            f"train.data_path={data_path}", "trainer=debug", *TINY_TRAIN, OTHER, *o]),
+            f"train.data_path={data_path}", "trainer=debug", *TINY_TRAIN, *OTHER, *o]),
             tmp_path / "tr", replace=True),
     }
     for name, call in calls.items():
         with pytest.raises(SystemMismatchError, match=r"made for system 'paper'.*process_cov") as info:
             call()
-        assert info.value.fields == ["process_cov"], name
+        assert info.value.fields == ["arguments.process_var", "process_cov"], name
         with pytest.warns(UserWarning, match="process_cov.*going on"):
             call("allow_system_mismatch=true")
     with pytest.raises(SystemMismatchError, match="process_cov"):

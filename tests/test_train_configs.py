@@ -88,7 +88,7 @@ TINY = TINY_TRAIN[:4]
 
 
 @pytest.mark.slow  # a training run each
-@pytest.mark.parametrize("extra", [["trainer=debug"], ["experiment=paper_deep", "trainer.fast_dev_run=1"],
+@pytest.mark.parametrize("extra", [["trainer=debug"], ["experiment=paper_deep", "+trainer.fast_dev_run=1"],
                                    ["trainer=debug", "model.constant=false", "train.init_from_dmd=false"]])
 def test_train_runs_with_each_config_at_tiny_size(tmp_path, tiny_data, extra):
     cfg = _compose("train", *TINY, f"train.data_path={tiny_data}", "trainer.enable_progress_bar=false",
@@ -138,7 +138,7 @@ def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
     # not fast_dev_run, which replaces the logger with a dummy (no TensorBoard files)
     proc = _run(["-m", "hydra/launcher=local_parallel", "model.latent_dim=2,3", *TINY[:1], *TINY[2:],
                  f"train.data_path={tiny_data}", "trainer=debug", "trainer.fast_dev_run=false",
-                 "trainer.limit_train_batches=2", "trainer.limit_val_batches=2"], tmp_path)
+                 "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=2"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     for job in ("0", "1"):
         run = tmp_path / "multi" / job

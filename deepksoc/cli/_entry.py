@@ -17,7 +17,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from deepksoc import schemas
+from deepksoc import overrides, schemas
 from deepksoc.errors import DeepKSOCError
 
 USAGE_ERROR = 2
@@ -73,17 +73,41 @@ def run_dir() -> Path:
     return Path(HydraConfig.get().runtime.output_dir)
 
 
-def run(hydra_main) -> None:
-    """Run a ``@hydra.main`` function; a configuration Hydra refused before the task started
+def run(hydra_main, config_name: str) -> None:
+    """Run a ``@hydra.main`` function of ``conf/<config_name>.yaml``. Its overrides are checked
+    first (:func:`deepksoc.overrides.check`: a key the schema lacks, with or without ``+``, or a
+    group option with no file, exits with status 2 naming it), the folder of added configs is
+    put on Hydra's search path, and a configuration Hydra refused before the task started
     exits with status 2, like a typed error inside it."""
     global _task_started
     _task_started = False  # a process may run several (the tests run them in-process)
+    argv = sys.argv[1:]
+    try:
+        overrides.check(config_name, [a for a in argv if "=" in a and not a.startswith("-")],
+                        _config_dir_flags(argv))
+        sys.argv = [sys.argv[0], *overrides.with_searchpath(argv)]
+    except DeepKSOCError as exc:
+        if verbose():
+            raise
+        print(f"python -m deepksoc.{config_name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        raise SystemExit(USAGE_ERROR) from None
     try:
         hydra_main()
     except SystemExit as exc:
         if exc.code == 1 and not _task_started:
             raise SystemExit(USAGE_ERROR) from None
         raise
+
+
+def _config_dir_flags(argv) -> list[str]:
+    """The folders of ``--config-dir DIR`` / ``-cd DIR`` / ``--config-dir=DIR`` in ``argv``."""
+    out = []
+    for i, arg in enumerate(argv):
+        if arg in ("--config-dir", "-cd") and i + 1 < len(argv):
+            out.append(argv[i + 1])
+        elif arg.startswith("--config-dir="):
+            out.append(arg.partition("=")[2])
+    return out
 
 
 schemas.register()  # before any @hydra.main of the entry points composes

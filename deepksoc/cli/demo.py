@@ -22,7 +22,7 @@ from omegaconf import DictConfig
 from deepksoc import evaluate
 from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
+from deepksoc.config import config_dir, group_options
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compose, method, steps
 
@@ -34,9 +34,9 @@ def run(cfg: DictConfig) -> dict:
     o = cfg.demo
     if not o.filters:
         raise ConfigError("demo.filters: empty; name at least one filter (ekf, ukf)")
-    if not (config_dir() / "cost" / f"{o.cost}.yaml").is_file():
-        options = sorted(p.stem for p in (config_dir() / "cost").glob("*.yaml"))
-        raise ConfigError(f"demo.cost: no cost {o.cost!r}; choose one of {', '.join(options)}")
+    if o.cost not in group_options("cost"):
+        raise ConfigError(f"demo.cost: no cost {o.cost!r}; choose one of "
+                          f"{', '.join(group_options('cost'))}")
     evaluations, paths = {}, {}
     for filt in o.filters:
         evaluations[filt], paths[filt] = run_filter(o, filt, Path(o.out_dir) / filt)
@@ -80,4 +80,4 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """The command line (``python -m deepksoc.demo``, ``deepksoc-demo``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "demo")

@@ -23,4 +23,4 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """The command line (``python -m deepksoc.design``, ``deepksoc-design``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "design")

@@ -25,4 +25,4 @@ def hydra_main(cfg: DictConfig) -> float:
 
 def main() -> None:
     """The command line (``python -m deepksoc.evaluate``, ``deepksoc-evaluate``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "evaluate")

@@ -20,4 +20,4 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """The command line (``python -m deepksoc.fit``, ``deepksoc-fit``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "fit")

@@ -33,4 +33,4 @@ def hydra_main(cfg: DictConfig) -> float:
 
 def main() -> None:
     """The command line (``python -m deepksoc.search``, ``deepksoc-search``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "search")

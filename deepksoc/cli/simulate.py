@@ -24,4 +24,4 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     """The command line (``python -m deepksoc.simulate``, ``deepksoc-simulate``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "simulate")

@@ -31,4 +31,4 @@ def hydra_main(cfg: DictConfig) -> float:
 
 def main() -> None:
     """The command line (``python -m deepksoc.train``, ``deepksoc-train``)."""
-    entry.run(hydra_main)
+    entry.run(hydra_main, "train")

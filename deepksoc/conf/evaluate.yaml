@@ -3,7 +3,7 @@
 # eval.policies chooses which run.
 defaults:
   - evaluate_schema
-  - system: paper
+  - system: null       # null: the system the input file records (a dataset, model or checkpoint); system=<name> to name one
   - filter: ekf
   - cost: paper
   - eval: default
@@ -14,8 +14,13 @@ defaults:
   - _self_
 out_dir: null        # default: the Hydra run folder
 compile: null       # true | false | auto; null: the library's choice
+overwrite: false     # replace a folder that holds another configuration's evaluation (else refused)
+threads: 1           # torch's intra-op threads for this step; null: one per core (measured: docs/speed.md)
 allow_system_mismatch: false   # evaluate models recorded for another system than `system` (warns)
 hydra:
+  callbacks:   # a -m run writes <sweep dir>/sweep_summary.csv: each job's overrides, value, metrics, checkpoint
+    sweep_summary:
+      _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
   job:

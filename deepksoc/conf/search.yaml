@@ -33,9 +33,14 @@ trainer:
   log_every_n_steps: 5
   num_sanity_val_steps: 0
 
+overwrite: false     # replace a run folder that holds another configuration's run (else refused)
+threads: 1           # torch's intra-op threads for this step; null: one per core (measured: docs/speed.md)
 allow_system_mismatch: false
 
 hydra:
+  callbacks:   # a -m run writes <sweep dir>/sweep_summary.csv: each job's overrides, value, metrics, checkpoint
+    sweep_summary:
+      _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/search/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

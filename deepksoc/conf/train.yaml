@@ -2,7 +2,7 @@
 # sweeps: python -m deepksoc.train -m model.latent_dim=8,16,32 [hydra/launcher=local_parallel]
 defaults:
   - train_schema
-  - system: paper
+  - system: null       # null: the system the input file records (a dataset, model or checkpoint); system=<name> to name one
   - filter: ekf
   - data: many
   - model: deep
@@ -21,9 +21,14 @@ train:
   init_from_dmd: true  # start the η-block of A, B from the closed-form DMD fit of the training windows
   resume: null         # a last.ckpt to continue from
 
+overwrite: false     # replace a run folder that holds another configuration's run (else refused)
+threads: 1           # torch's intra-op threads for this step; null: one per core (measured: docs/speed.md)
 allow_system_mismatch: false   # train on a dataset recorded for another system than `system` (warns)
 
 hydra:
+  callbacks:   # a -m run writes <sweep dir>/sweep_summary.csv: each job's overrides, value, metrics, checkpoint
+    sweep_summary:
+      _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

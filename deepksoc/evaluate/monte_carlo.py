@@ -20,7 +20,8 @@ from deepksoc.options import InitialState, Posterior
 class Evaluation:
     """rows: one dict per (policy, seed); traces: a few seeds' trajectories per policy for
     figures; the run's sizes (state and output dimensions, steps) for the consistency bands; the
-    filter that ran (its name, as in the rows, and its label for tables)."""
+    filter that ran (its name, as in the rows, and its label for tables); the bound past which
+    a seed counted as diverged."""
 
     rows: list[dict]
     diverged: dict[str, list[int]]
@@ -30,6 +31,7 @@ class Evaluation:
     horizon: int = 0
     filter: str = ""
     filter_label: str = ""
+    divergence_bound: float | None = None
 
     def column(self, policy: str, metric: str) -> np.ndarray:
         return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
@@ -44,7 +46,7 @@ def run_settings(e) -> dict:
     the sizes, the seed, the filter and the cost, which are groups of their own)."""
     return dict(truncation=e.truncation, x0=e.x0,
                 allow_filter_mismatch=bool(e.allow_filter_mismatch), posterior=e.posterior,
-                particles=int(e.particles))
+                particles=int(e.particles), divergence_bound=e.divergence_bound)
 
 
 def evaluate(
@@ -61,6 +63,7 @@ def evaluate(
     allow_filter_mismatch: bool,
     posterior: Posterior | str,
     particles: int,
+    divergence_bound: float | None,
     compile: simulate.CompileMode = "auto",
     progress: bool = False,
     trace_seeds: int = 3,
@@ -71,7 +74,9 @@ def evaluate(
     (``conf/cost/``) weighs the metrics. Every policy runs with ``filter``; a policy that
     records another one (an SOC-LQR model of another filter's data) is refused unless
     ``allow_filter_mismatch``. ``posterior='pf'`` runs the particle filter of
-    :mod:`deepksoc.pf` (``particles`` per seed) on each policy's measurements.
+    :mod:`deepksoc.pf` (``particles`` per seed) on each policy's measurements. A seed whose
+    run became non-finite, or whose state or estimate passed ``divergence_bound``, is
+    reported as diverged (its metrics NaN), not folded into the statistics.
     """
     checks.positive_int("eval.n_seeds", n_seeds)
     checks.positive_int("eval.horizon", horizon)
@@ -93,7 +98,7 @@ def evaluate(
     rows, diverged, traces = [], {}, {}
     for name, policy in policies.items():
         run = simulate.closed_loop(system, policy, noise, filter=filt, compile=compile,
-                                   progress=progress)
+                                   progress=progress, divergence_bound=divergence_bound)
         moments = None
         if posterior is Posterior.pf:
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,
@@ -112,4 +117,4 @@ def evaluate(
         }
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
                       output_dim=system.output_dim, horizon=horizon, filter=filt.name,
-                      filter_label=filt.label)
+                      filter_label=filt.label, divergence_bound=divergence_bound)

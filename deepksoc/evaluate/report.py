@@ -153,6 +153,14 @@ def summary_table(ev: Evaluation, metrics=METRICS) -> str:
     return "\n".join(lines)
 
 
+def diverged_note(ev: Evaluation) -> str:
+    """What the diverged column counts."""
+    bound = ("" if ev.divergence_bound is None else
+             f", or whose true state or estimate passed ±{ev.divergence_bound:g} "
+             f"(eval.divergence_bound)")
+    return f"diverged: seeds whose run became non-finite{bound}; their metrics are left out."
+
+
 def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: float | None = None,
                   title: str = "") -> dict[str, Path]:
     """summary.md and the figures first, results.csv last: its presence marks a finished run."""
@@ -162,7 +170,8 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
     text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median "
             f"[95% bootstrap CI, BCa]\n\n")
-    text += summary_table(ev) + "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
+    text += summary_table(ev) + "\n\n" + diverged_note(ev)
+    text += "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
     atomic_write(paths["summary"], lambda fh: fh.write(text), "w")
     figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
     buf = io.StringIO()
@@ -182,7 +191,7 @@ def save_evaluation(ev: Evaluation, path: str | os.PathLike) -> Path:
     the figures that need them are written beside it)."""
     blob = {"rows": ev.rows, "diverged": ev.diverged, "state_dim": ev.state_dim,
             "output_dim": ev.output_dim, "horizon": ev.horizon, "filter": ev.filter,
-            "filter_label": ev.filter_label}
+            "filter_label": ev.filter_label, "divergence_bound": ev.divergence_bound}
     return atomic_write(path, lambda fh: fh.write(json.dumps(blob)), "w")
 
 
@@ -191,7 +200,8 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
     blob = json.loads(Path(path).read_text())
     return Evaluation(rows=blob["rows"], diverged=blob["diverged"], state_dim=blob["state_dim"],
                       output_dim=blob["output_dim"], horizon=blob["horizon"],
-                      filter=blob["filter"], filter_label=blob.get("filter_label", blob["filter"]))
+                      filter=blob["filter"], filter_label=blob.get("filter_label", blob["filter"]),
+                      divergence_bound=blob.get("divergence_bound"))
 
 
 FIG3_LABELS = (r"filtered $\sum_i x^i_{k|k}$", r"predicted tr $\Sigma_{k|k-1}$")
@@ -360,10 +370,13 @@ def against_table(rows, policy: str, others) -> str:
     return "\n".join(lines)
 
 
-def cost_against_compute(panels: dict, path: Path) -> Path:
-    """Realised cost (median) against online compute, one panel per system: ``panels`` is
-    {system: [(evaluation, policy, label, hollow)]}, one point each (hollow: a run of fewer seeds
+def cost_against_compute(points, path: Path) -> Path:
+    """Realised cost (median) against online compute, one panel per system: ``points`` are
+    (system, evaluation, policy, label, hollow), one point each (hollow: a run of fewer seeds
     and steps); the marker tells the filter apart. Written atomically."""
+    panels: dict = {}
+    for name, *point in points:
+        panels.setdefault(name, []).append(tuple(point))
     import matplotlib
 
     matplotlib.use("Agg")

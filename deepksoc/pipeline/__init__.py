@@ -19,6 +19,8 @@ from omegaconf import DictConfig
 
 from deepksoc import config, schemas
 from deepksoc.errors import ConfigError
+from deepksoc.overrides import check as check_overrides
+from deepksoc.overrides import with_searchpath
 
 __all__ = ["compose"]
 
@@ -36,13 +38,15 @@ def compose(config_name: str, overrides=()) -> DictConfig:
     from omegaconf.errors import OmegaConfBaseException
 
     schemas.register()
+    overrides = list(overrides)
+    check_overrides(config_name, overrides)
     # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
     # Hydra is initialised already: set it aside for this composition, then put it back
     outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config.config_dir()), version_base="1.3"):
-            return _compose(config_name=config_name, overrides=list(overrides))
+            return _compose(config_name=config_name, overrides=with_searchpath(overrides))
     except (HydraException, OmegaConfBaseException) as exc:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         detail = str(exc) if cause is exc else f"{exc} ({cause})"

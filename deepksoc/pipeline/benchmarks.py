@@ -1,14 +1,19 @@
-"""What the benchmark scripts time (scripts/bench_simulator.py, bench_evaluate.py): each rate
-beside a baseline measured in the same run, never an absolute time asserted anywhere."""
+"""What the benchmark scripts time (scripts/bench_simulator.py, bench_evaluate.py,
+bench_threads.py): each rate beside a baseline measured in the same run, never an absolute time
+asserted anywhere."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
 import torch
 
-from deepksoc import filters, simulate
+from deepksoc import filters, simulate, threads
 
 # (batch, horizon): horizons keep every row at a few million trajectory-steps.
 SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
@@ -96,4 +101,41 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
                                          repeats)
     out["closed_loop_noise"] = B * T / best_of(lambda: simulate.closed_loop(
         system, policy, simulate.sample_noise(system, B, T, g), **run), 1)
+    return out
+
+
+# -- threads --------------------------------------------------------------------------------
+
+_NEIGHBOUR = "import numpy as np\na = np.random.rand(1500, 1500)\nwhile True:\n    a @ a\n"
+
+
+@contextlib.contextmanager
+def neighbour(count: int = 2):
+    """Another CPU-bound job beside the block: numpy matrix products on ``count`` threads in a
+    subprocess (a shared machine's situation), stopped after it."""
+    env = {**os.environ, **{k: str(count) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                     "MKL_NUM_THREADS")}}
+    job = subprocess.Popen([sys.executable, "-c", _NEIGHBOUR], env=env)
+    try:
+        time.sleep(1.0)  # let it take the cores before timing starts
+        yield job
+    finally:
+        job.kill()
+        job.wait()
+
+
+def seconds_on_threads(work, counts, *, repeats: int = 1) -> dict[int, float]:
+    """{count: seconds}: the shortest of ``repeats`` runs of ``work(count)`` (which returns its
+    own seconds, or None to be timed whole) with torch on each thread count, after one untimed
+    run on that count (compilation, caches)."""
+    out = {}
+    for count in counts:
+        with threads.using(count):
+            work(count)
+            best = float("inf")
+            for _ in range(repeats):
+                start = time.perf_counter()
+                seconds = work(count)
+                best = min(best, time.perf_counter() - start if seconds is None else seconds)
+        out[count] = best
     return out

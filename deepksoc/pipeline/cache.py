@@ -20,14 +20,16 @@ from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 
 MARKER = "step.json"
+# settings no step's result depends on beyond rounding, left out of every key
+HOW_NOT_WHAT = ("threads", "overwrite")
 
 
 def config_key(cfg: DictConfig, ignore=()) -> str:
-    """sha256 of the resolved config (Hydra's own node and the dotted keys ``ignore`` left
-    out: settings that change how a run looks, not what it computes)."""
+    """sha256 of the resolved config (Hydra's own node, :data:`HOW_NOT_WHAT` and the dotted
+    keys ``ignore`` left out: settings that change how a run looks, not what it computes)."""
     plain = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     plain.pop("hydra", None)
-    for dotted in ignore:
+    for dotted in (*HOW_NOT_WHAT, *ignore):
         *path, last = dotted.split(".")
         node = plain
         for part in path:
@@ -49,8 +51,8 @@ def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=()) ->
         return record["result"]
     if not replace:
         raise ConfigError(f"{folder}: holds a finished {record.get('step')} run of another "
-                          f"configuration; choose another folder (hydra.run.dir=... / out_dir=...) "
-                          f"or remove it")
+                          f"configuration; choose another folder (hydra.run.dir=... / out_dir=...), "
+                          f"remove it, or set overwrite=true to replace it")
     for name in (MARKER, *outputs):
         path = Path(folder) / name
         if path.is_dir():

@@ -41,7 +41,7 @@ def arguments(ap) -> None:
 
 def option(group: str, system: str, fallback: str) -> str:
     """The system's own option of a config group (``conf/<group>/<system>.yaml``) if it has one."""
-    return system if (config.config_dir() / group / f"{system}.yaml").is_file() else fallback
+    return system if config.config_file(f"{group}/{system}.yaml") is not None else fallback
 
 
 def evaluation(system: str, *overrides: str):

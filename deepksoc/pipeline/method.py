@@ -52,7 +52,8 @@ def lifted_models(system: str, filter: str, run_dir: Path, *, data: str, deep_ep
 
     say(f"== 3/4 LQR design, cost={cost}: python -m deepksoc.design")
     gain_path, result = steps.design_gain(compose("design", [
-        f"system={system}", f"model_path={model_path}", f"cost={cost}"]))
+        f"system={system}", f"model_path={model_path}", f"cost={cost}",
+        f"overwrite={str(replace).lower()}"]))
     r = result.report
     say(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
         f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")

@@ -19,7 +19,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import design, filters, models, policies, systems
+from deepksoc import design, filters, models, policies, systems, threads
 from deepksoc import evaluate as evaluation
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import compile_kwargs, container, instantiate, plain, require_complete
@@ -42,6 +42,7 @@ def build_cost(node) -> Cost:
 
 # -- simulate ------------------------------------------------------------------------------
 
+@threads.of_config
 def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     """Run the data config's recipe from its seed and write the dataset atomically; its
     metadata records the system, the filter and the whole data config (recipe, signals, seed).
@@ -101,21 +102,22 @@ def default_model_path(data_path, tag: str) -> Path:
     return p.parent / "models" / f"{tag}-{p.stem}.pt"
 
 
+@threads.of_config
 def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     """Fit the closed-form model of ``cfg.model`` (DMD) to ``cfg.data_path`` and save it; the
     model records its dataset (path and checksums), its fit settings, system and filter. The
     file at the target is reused when it records the same; one fitted otherwise is refused
     unless ``overwrite``."""
     require_complete(cfg, "deepksoc.fit")
-    system = systems.from_node(cfg.system)
     fit_model = instantiate(cfg.model, "model")
     if not (isinstance(fit_model, functools.partial) and fit_model.func is models.fit_dmd):
         raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd), "
                           f"got {cfg.model._target_}; the deep model is trained by "
                           f"python -m deepksoc.train")
     ds = datasets.load(cfg.data_path)
-    systems.check_recorded(ds.meta.get("system"), system, f"dataset {cfg.data_path}",
-                           allow=bool(cfg.allow_system_mismatch))
+    system = systems.of_config_or_file(cfg.system, ds.meta.get("system"),
+                                       f"dataset {cfg.data_path}",
+                                       allow=bool(cfg.allow_system_mismatch))
     filt = ds.filter  # the model is of the dataset's CE dynamics: it remembers their filter
     settings = {k: v for k, v in container(cfg.model).items() if not k.startswith("_")}
     out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings))
@@ -160,24 +162,35 @@ def _refuse_other_fit(out: Path, existing, settings: dict, dataset: str) -> None
 
 # -- design --------------------------------------------------------------------------------
 
+@threads.of_config
 def design_gain(cfg: DictConfig) -> tuple[Path, design.LQRResult]:
     """Design the LQR gain of ``cfg.model_path`` under ``cfg.cost`` (and ``cfg.design``) and write
     it beside the model; a gain there designed for the same model file, cost and settings is
-    returned as it is."""
+    returned as it is, one designed otherwise is refused unless ``overwrite`` (as fit does)."""
     require_complete(cfg, "deepksoc.design")
-    system = systems.from_node(cfg.system)
     cost = build_cost(cfg.cost)
     options = container(cfg.design)
     model = models.load_model(cfg.model_path)
-    systems.check_recorded(models.recorded_system(model), system, f"model {cfg.model_path}",
-                           allow=bool(cfg.allow_system_mismatch))
+    systems.of_config_or_file(cfg.system, models.recorded_system(model), f"model {cfg.model_path}",
+                              allow=bool(cfg.allow_system_mismatch))
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
     existing = _existing_gain(out, cfg.model_path)
-    if (existing is not None and existing.get("cost") == cost.record()
-            and existing.get("design") == options and "P" in existing):
+    same = (existing is not None and existing.get("cost") == cost.record()
+            and existing.get("design") == options)
+    if same and "P" in existing:  # (a version-1 gain file has no P: designed again)
         log.info("design: %s already holds this design; reusing it", out)
         return out, design.LQRResult(K=existing["K"], P=existing["P"], report=existing["report"])
+    # designed before the file is looked at, so a bad cost or model is named before a collision
     result = design.lifted_gain(model, cost, discount=options["discount"])
+    # the gain beside a model refitted since is of no use to anyone: replaced, not refused
+    stale = existing is None and out == models.gain_path_for(cfg.model_path) and _is_gain(out)
+    if out.exists() and not same and not stale and not cfg.overwrite:
+        if existing is None:
+            raise ConfigError(f"out={out}: exists and is no gain of {cfg.model_path}; choose "
+                              f"another out= or set overwrite=true")
+        raise ConfigError(f"out={out}: holds a gain designed for {existing.get('cost')} with "
+                          f"{existing.get('design')}; this design is for {cost.record()} with "
+                          f"{options}. Choose another out= or set overwrite=true to replace it")
     models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
                      cfg.model_path)
     log.info("designed K_Ψ for %s (%s weighting, w = %g): Riccati residual %.1e, closed-loop "
@@ -185,6 +198,14 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.LQRResult]:
              cost.uncertainty_weight, result.report["riccati_residual"],
              result.report["spectral_radius"], out)
     return out, result
+
+
+def _is_gain(path: Path) -> bool:
+    try:
+        models.load_gain(path)
+    except ModelFileError:
+        return False
+    return True
 
 
 def _existing_gain(path: Path, model_path) -> dict | None:
@@ -202,6 +223,7 @@ def _existing_gain(path: Path, model_path) -> dict | None:
 EVALUATE_IGNORES = ("eval.progress", "out_dir")
 
 
+@threads.of_config
 def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: bool = False):
     """Closed-loop Monte Carlo of the configured policies; results.csv, summary.md, the figures
     and evaluation.json into ``out_dir`` (``cfg.out_dir`` if not given). A folder marked
@@ -212,15 +234,15 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     if not str(out) or str(out) == ".":
         raise ConfigError("evaluate: no out_dir: give out_dir=... (the command line uses its "
                           "Hydra run folder)")
-    system = systems.from_node(cfg.system)
-    filt = filters.resolve(cfg.filter, system)
-    cost = build_cost(cfg.cost)
     e = cfg.eval
-    # checked here so that a bad weight is named by its key before any policy is built
-    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
     model_paths = dict(plain(e.models))
     if e.model:
         model_paths = {"soc_lqr": e.model, **model_paths}
+    system = _evaluated_system(cfg.system, model_paths)
+    filt = filters.resolve(cfg.filter, system)
+    cost = build_cost(cfg.cost)
+    # checked here so that a bad weight is named by its key before any policy is built
+    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
     pols = policies.evaluation_policies(
         cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
         allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
@@ -228,7 +250,8 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     key = cache.config_key(cfg, EVALUATE_IGNORES + unused) + _files_key(model_paths.values())
     paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
              "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
-    if cache.finished(out, "evaluate", key, replace=replace, outputs=[p.name for p in paths.values()]):
+    if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
+                      outputs=[p.name for p in paths.values()]):
         log.info("evaluate: %s holds this evaluation already; reusing it", out)
         return evaluation.load_evaluation(paths["evaluation"]), paths
     # results.csv marks a finished run: an older one must not vouch for this run if it dies
@@ -252,6 +275,19 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
     log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
     return ev, paths
+
+
+def _evaluated_system(node, model_paths: dict):
+    """The configured system; where none is chosen, the one the first model file records (each
+    model is then checked against it as it loads), or :data:`deepksoc.systems.DEFAULT`."""
+    if node is not None:
+        return systems.from_node(node)
+    for name, path in model_paths.items():
+        record = policies.load(path).record.system
+        system = systems.from_record(record, f"eval.models.{name}: {path}")
+        log.info("evaluate: system %s, as %s records", system.name, path)
+        return system
+    return systems.from_node(systems.default_node())
 
 
 def _files_key(paths) -> str:

@@ -22,11 +22,12 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import design, filters, info_state, models, systems
+from deepksoc import design, filters, info_state, models, systems, threads
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
@@ -48,6 +49,7 @@ PRECISIONS = ("64-true", "64", "32-true", "32", "16-mixed", "bf16-mixed", "16", 
 # settings that change how a run looks, not what it computes
 IGNORES = ("train.resume", "search.resume", "trainer.enable_progress_bar")
 OUTPUTS = ("checkpoints", "tb")
+RUN_KEY = "deepksoc_run"  # the checkpoint entry of the run's own settings
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -94,6 +96,10 @@ class _Finish(Callback):
 
     def on_train_start(self, trainer, pl_module) -> None:
         self.start = time.perf_counter()
+
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint) -> None:
+        # what a resume must share with the run it continues (its schedule is set for it)
+        checkpoint[RUN_KEY] = {"max_epochs": trainer.max_epochs}
 
     def on_train_end(self, trainer, pl_module) -> None:
         seconds = time.perf_counter() - self.start
@@ -164,13 +170,34 @@ def _clear_leftovers(run_dir: Path, log: logging.Logger) -> None:
         shutil.rmtree(path)
 
 
-def _resume_point(explicit, run_dir: Path) -> Path | None:
-    """The checkpoint to continue from: the configured one, else the run folder's own
-    last.ckpt, left there by a run that was killed."""
+def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
+                 log: logging.Logger) -> tuple[Path | None, Path]:
+    """(checkpoint to continue from, run folder): the configured checkpoint, continued in the
+    run folder that holds it (``<run>/checkpoints/``: its best checkpoint, score and event
+    files carry on), else this folder's own last.ckpt, left there by a run that was killed.
+
+    A resume continues the run it comes from, whose learning-rate schedule was set for its
+    ``trainer.max_epochs``: a resume with another value is refused (restored, the schedule
+    would run out and train the new epochs at learning rate 0)."""
     if explicit:
-        return Path(explicit)
-    last = run_dir / "checkpoints" / "last.ckpt"
-    return last if last.is_file() else None
+        resume = Path(explicit)
+        if not resume.is_file():
+            raise ModelFileError(f"{key}: no such checkpoint {resume}")
+        if resume.parent.name == "checkpoints" and resume.parent.parent.resolve() != run_dir.resolve():
+            run_dir = resume.parent.parent
+            log.info("%s: continuing the run in its own folder %s", key, run_dir)
+    else:
+        last = run_dir / "checkpoints" / "last.ckpt"
+        resume = last if last.is_file() else None
+    if resume is not None:
+        recorded = safe_torch_load(resume, "checkpoint").get(RUN_KEY, {}).get("max_epochs")
+        if recorded is not None and recorded != max_epochs:
+            raise ConfigError(
+                f"{key}: {resume} continues a run of trainer.max_epochs={recorded}, and this one "
+                f"asks for {max_epochs}; its learning-rate schedule and best checkpoint belong "
+                f"to {recorded} epochs. Resume with trainer.max_epochs={recorded}, or train for "
+                f"{max_epochs} epochs as a new run in another folder (hydra.run.dir=...)")
+    return resume, run_dir
 
 
 def _check_hparams(path: Path, hparams: dict, keys, what: str) -> dict:
@@ -192,6 +219,17 @@ def _finished(run_dir: Path, step: str, key: str, replace: bool) -> dict | None:
         return None
     return {k: (Path(v) if k in ("best", "last", "gain", "tb_dir", "dataset") else v)
             for k, v in record.items()}
+
+
+def run_hparams(cfg: DictConfig, groups, step: str) -> dict:
+    """The scalar settings of ``groups`` of ``cfg`` (dotted keys), and, run by its own command
+    line (``python -m deepksoc.<step>``), each group's chosen option (``choice.system: paper``):
+    what TensorBoard's hparams view lists."""
+    out = _flat({g: container(cfg[g]) for g in groups if cfg.get(g) is not None})
+    if HydraConfig.initialized() and HydraConfig.get().job.config_name == step:
+        out.update({f"choice.{k}": str(v) for k, v in HydraConfig.get().runtime.choices.items()
+                    if not k.startswith("hydra") and v is not None})
+    return out
 
 
 def _flat(groups: dict) -> dict:
@@ -218,7 +256,8 @@ def dataset_path(cfg: DictConfig) -> Path:
     """``train.data_path`` if given, else the configured dataset, generated once and reused."""
     if cfg.train.data_path:
         return Path(cfg.train.data_path)
-    sim_cfg = OmegaConf.create({"system": cfg.system, "filter": cfg.filter, "data": cfg.data,
+    node = cfg.system if cfg.system is not None else systems.default_node()
+    sim_cfg = OmegaConf.create({"system": node, "filter": cfg.filter, "data": cfg.data,
                                 "out": None, "compile": None})
     return steps.simulate(sim_cfg)[0]
 
@@ -259,6 +298,7 @@ TRAIN_RESUME_KEYS = ("state_dim", "input_dim", "latent_dim", "width", "depth", "
                      "horizon")
 
 
+@threads.of_config
 def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dict:
     """Fit the deep Koopman model, checkpoint it, design K_Ψ on the best checkpoint (its gain
     written beside it). Returns metrics and paths (best, gain, last, tb_dir, dataset).
@@ -268,25 +308,25 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     run resumes from it."""
     require_complete(cfg, "deepksoc.train")
     precision = check_precision(cfg)
-    run_dir = Path(run_dir)
-    system = systems.from_node(cfg.system)
+    resume, run_dir = _resume_plan(cfg.train.resume, Path(run_dir), "train.resume",
+                                   cfg.trainer.max_epochs, TRAIN_LOG)
     L.seed_everything(int(cfg.train.seed), workers=True)
     path = dataset_path(cfg)
     dm = instantiate(cfg.datamodule, "datamodule", path=str(path))
     dm.setup("fit")
+    system = systems.of_config_or_file(cfg.system, dm.meta.get("system"), f"dataset {path}",
+                                       allow=bool(cfg.allow_system_mismatch))
     d = info_state.eta_dim(system.state_dim)
     if dm.train_eta.shape[-1] != d:
         raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
                           f"'{system.name}' needs {d}")
-    systems.check_recorded(dm.meta.get("system"), system, f"dataset {path}",
-                           allow=bool(cfg.allow_system_mismatch))
     # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
     filt = filters.resolve(cfg.filter, system).certainty_equivalent()
     filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
     cost = steps.build_cost(cfg.cost)
     options = container(cfg.design)
     key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
-    finished = _finished(run_dir, "train", key, replace)
+    finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite))
     if finished is not None:
         TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
         return finished
@@ -316,10 +356,10 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                    "precision %s; run folder %s", cfg.model._target_.rsplit(".", 1)[-1], path,
                    len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
                    run_dir)
-    hparams = _flat({g: container(cfg[g]) for g in ("model", "datamodule", "train", "cost",
-                                                     "design")})
+    hparams = run_hparams(cfg, ("system", "filter", "data", "model", "datamodule", "trainer",
+                                "train", "cost", "design"), "train")
     out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
-                        resume=_resume_point(cfg.train.resume, run_dir), check_resume=check_resume,
+                        resume=resume, check_resume=check_resume,
                         finish=finish, hparams=hparams, datamodule=dm)
     out["dataset"] = path
     TRAIN_LOG.info("best checkpoint %s (val/multistep %.4g), gain %s; %.1f s", out["best"],
@@ -345,19 +385,23 @@ class ValidationLog(Callback):
                             float(cost))
 
 
+@threads.of_config
 def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dict:
     """Build the plant, filter, cost and policy module, and train by backpropagation through
     the closed loop. Returns costs and paths (best, last, tb_dir); cached and resumed like
     :func:`train`."""
     require_complete(cfg, "deepksoc.search")
-    run_dir = Path(run_dir)
+    s = cfg.search
+    if s.resume and Path(s.resume).is_file() and not is_search_checkpoint(Path(s.resume)):
+        raise ModelFileError(f"search.resume: {s.resume} is not a policy-search checkpoint")
+    resume, run_dir = _resume_plan(s.resume, Path(run_dir), "search.resume",
+                                   cfg.trainer.max_epochs, SEARCH_LOG)
     system = systems.from_node(cfg.system)
     filt = filters.resolve(cfg.filter, system).certainty_equivalent()
     cost = steps.build_cost(cfg.cost)
     cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
-    s = cfg.search
     key = cache.config_key(cfg, IGNORES)
-    finished = _finished(run_dir, "search", key, replace)
+    finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite))
     if finished is not None:
         SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
         return finished
@@ -376,15 +420,12 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         raise ConfigError(f"search_policy: python -m deepksoc.search trains a "
                           f"PolicySearchModule, {cfg.search_policy._target_} built a "
                           f"{type(module).__name__}")
-    resume = _resume_point(s.resume, run_dir)
     start_cost = None
     if resume is None:
         start_cost = module.validation_cost()
         SEARCH_LOG.info("start policy (CE-LQR gain): validation realised cost %.4g", start_cost)
 
     def check_resume(path: Path) -> None:
-        if path.is_file() and not is_search_checkpoint(path):
-            raise ModelFileError(f"search.resume: {path} is not a policy-search checkpoint")
         hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
         filters.check_recorded(filters.from_record(hp.get("filter")), filt,
                                f"search.resume: {path}")
@@ -398,8 +439,8 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
                     "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
                     filt.describe(), s.n_seeds, s.window, cfg.trainer.max_epochs,
                     s.steps_per_epoch, run_dir)
-    hparams = _flat({"search_policy": container(cfg.search_policy), "search": settings,
-                     "cost": cost.record()})
+    hparams = run_hparams(cfg, ("system", "filter", "search_policy", "trainer", "cost"), "search")
+    hparams.update(_flat({"search": settings}))
     out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
                         resume=resume, check_resume=check_resume, finish=finish,
                         hparams=hparams, extra_callbacks=[ValidationLog()])

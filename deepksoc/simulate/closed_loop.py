@@ -76,6 +76,7 @@ def closed_loop(
     filter: filters.BeliefFilter = filters.PAPER_FILTER,
     compile: CompileMode = "auto",
     progress: bool = False,
+    divergence_bound: float | None = None,
 ) -> ClosedLoop:
     """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
@@ -91,6 +92,9 @@ def closed_loop(
             with the plant by one fused kernel per step; any other (the particle filter) through
             the belief-filter protocol, its draws per seed from ``noise.seeds`` (0 … B−1 for
             noise from one generator).
+        divergence_bound: a trajectory whose true state or estimate has an entry beyond ±this
+            counts as diverged from that step on, like one that became non-finite (a run that
+            grows without bound is no result; None: only non-finite ones).
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
@@ -99,6 +103,8 @@ def closed_loop(
     """
     policy = as_policy(policy)
     filt = filters.require(filter)
+    if divergence_bound is not None:
+        checks.finite_number("divergence_bound", divergence_bound, minimum=0.0, strict=True)
     n, m, dtype = system.state_dim, system.input_dim, system.dtype
     T, _, B = noise.w.shape
     if mean0 is None:
@@ -148,6 +154,9 @@ def closed_loop(
         x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
+        if divergence_bound is not None:
+            ok &= ((x[k + 1].abs() <= divergence_bound).all(0)
+                   & (eta[k + 1][:n].abs() <= divergence_bound).all(0))
         if not bool(ok.all()):
             newly = ~ok & (diverged < 0)
             diverged[newly] = k + 1

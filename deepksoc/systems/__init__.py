@@ -8,9 +8,11 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
+from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc.config import config_dir, instantiate
+from deepksoc.config import config_file, group_options, instantiate
 from deepksoc.errors import ConfigError, UnknownNameError
 from deepksoc.systems.base import System
 from deepksoc.systems.light_dark import LightDarkSystem
@@ -20,13 +22,16 @@ from deepksoc.systems.recorded import check as check_recorded
 from deepksoc.systems.unknown_gain import UnknownGainSystem
 
 __all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
-           "make", "from_node", "available",
-           "check_recorded"]
+           "make", "from_node", "from_record", "of_config_or_file", "available", "check_recorded",
+           "DEFAULT"]
+
+# the system of a step that neither its config nor any file it reads names
+DEFAULT = "paper"
 
 
 def available() -> list[str]:
     """Names of the registered systems (the YAML files in ``conf/system``)."""
-    return sorted(p.stem for p in (config_dir() / "system").glob("*.yaml"))
+    return group_options("system")
 
 
 def make(name: str, **overrides: Any) -> System:
@@ -34,8 +39,8 @@ def make(name: str, **overrides: Any) -> System:
 
     Example: ``make("paper", process_var=0.1)``.
     """
-    path = config_dir() / "system" / f"{name}.yaml"
-    if not path.is_file():
+    path = config_file(f"system/{name}.yaml")
+    if path is None:
         raise UnknownNameError(
             f"unknown system '{name}'; registered systems: {', '.join(available())} "
             f"(add one with a class and conf/system/{name}.yaml)"
@@ -49,11 +54,56 @@ def make(name: str, **overrides: Any) -> System:
     return from_node(cfg)
 
 
-def from_node(cfg: DictConfig | dict) -> System:
+def from_node(cfg: DictConfig | dict | None) -> System:
     """Build a system from a composed ``system`` config group (with ``_target_``)."""
+    if cfg is None:
+        raise ConfigError(f"system: none chosen; give system=<name> (one of "
+                          f"{', '.join(available())})")
     system = instantiate(cfg, "system", _convert_="all")
     if not isinstance(system, System):
         raise ConfigError(
             f"system config _target_ built a {type(system).__name__}, not a deepksoc System"
         )
     return system
+
+
+def from_record(record: dict | None, what: str) -> System:
+    """The system ``what`` (a file) records (:meth:`System.params`): its class built with the
+    arguments it recorded, or, for a record without them (older files), the registered system
+    of its name, which must then match the record."""
+    if not record:
+        raise ConfigError(f"system: not given, and {what} records none; give system=<name>")
+    arguments = record.get("arguments")
+    if arguments is None:
+        system = make(record["name"])
+    else:
+        unbuildable = {k: v for k, v in arguments.items()
+                       if isinstance(v, str) and v.startswith("<") and v.endswith(">")}
+        if unbuildable:
+            raise ConfigError(f"system: {what} records arguments that have no file form "
+                              f"({unbuildable}); give system=<name>")
+        if isinstance(arguments.get("dtype"), str):
+            arguments = {**arguments, "dtype": getattr(torch, arguments["dtype"].split(".")[-1])}
+        try:
+            cls = get_class(record["class"])
+        except Exception as exc:  # any import failure: the class is not there
+            raise ConfigError(f"system: {what} records the class {record['class']}, which "
+                              f"cannot be imported here ({exc}); give system=<name>") from exc
+        system = cls(**arguments)
+    check_recorded(record, system, what, allow=False)
+    return system
+
+
+def of_config_or_file(node, record: dict | None, what: str, *, allow: bool) -> System:
+    """The configured system (``node``), checked against ``record`` (the file ``what``'s);
+    or, where the config names none (``system`` left null), the one the file records."""
+    if node is None:
+        return from_record(record, what)
+    system = from_node(node)
+    check_recorded(record, system, what, allow=allow)
+    return system
+
+
+def default_node() -> DictConfig:
+    """The config node of :data:`DEFAULT` (``system/<DEFAULT>.yaml``)."""
+    return OmegaConf.load(config_file(f"system/{DEFAULT}.yaml"))

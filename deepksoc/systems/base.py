@@ -10,8 +10,13 @@ v ~ N(0, Σv(x, u)), and every filter, the plant and the particle filter use it.
 
 from __future__ import annotations
 
+import functools
+import inspect
+from collections.abc import Mapping, Sequence
+from enum import Enum
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -35,7 +40,16 @@ class System:
         initial_mean: x_{0|-1} (n,).
         initial_cov: Σ_{0|-1} (n, n), positive definite.
         dtype: float64 by default: filtering and design are done in double.
+
+    A system's identity (what a dataset, model or checkpoint records and a later step compares,
+    :meth:`params`) includes every argument its class was constructed with, recorded by the
+    constructor itself: a subclass lists nothing.
     """
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.__init__ = _recording_arguments(cls.__dict__["__init__"])
 
     def __init__(
         self,
@@ -130,7 +144,13 @@ class System:
         }
         if self.state_dependent_noise:  # only then: older records stay equal to current ones
             out["state_dependent_noise"] = True
+        out["arguments"] = {k: _jsonable(v) for k, v in self.arguments.items()}
         return out
+
+    @property
+    def arguments(self) -> dict[str, Any]:
+        """The arguments the outermost constructor was called with, defaults included."""
+        return dict(self.__dict__.get("_arguments", {}))
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(name={self.name!r}, n={self.state_dim}, "
@@ -161,3 +181,46 @@ def _batched_jacobian(fn, x: Tensor, u: Tensor) -> Tensor:
         return fn(xi.unsqueeze(0), ui.unsqueeze(0)).squeeze(0)
 
     return torch.func.vmap(torch.func.jacrev(single, argnums=0))(x, u)
+
+
+def _recording_arguments(init):
+    """``init`` that first records its arguments on the instance, when it is the outermost
+    constructor called (a subclass's ``super().__init__`` records nothing more)."""
+    signature = inspect.signature(init)
+
+    @functools.wraps(init)
+    def recording(self, *args, **kwargs):
+        if "_arguments" not in self.__dict__:
+            bound = signature.bind(self, *args, **kwargs)
+            bound.apply_defaults()
+            arguments = {}
+            for name, value in list(bound.arguments.items())[1:]:
+                kind = signature.parameters[name].kind
+                if kind is inspect.Parameter.VAR_KEYWORD:
+                    arguments.update(value)
+                elif kind is inspect.Parameter.VAR_POSITIONAL:
+                    arguments[name] = list(value)
+                else:
+                    arguments[name] = value
+            self.__dict__["_arguments"] = arguments
+        init(self, *args, **kwargs)
+
+    return recording
+
+
+def _jsonable(value):
+    """A constructor argument as JSON: arrays as nested lists, an object that has no JSON form
+    by its type's name (its identity is then its type)."""
+    if isinstance(value, (Tensor, np.ndarray)):
+        return value.tolist()
+    if isinstance(value, Enum):
+        return value.value
+    if isinstance(value, torch.dtype):
+        return str(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, Sequence):
+        return [_jsonable(v) for v in value]
+    return f"<{type(value).__module__}.{type(value).__qualname__}>"

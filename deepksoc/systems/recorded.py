@@ -13,25 +13,45 @@ from deepksoc.errors import SystemMismatchError
 from deepksoc.systems.base import System
 
 RTOL = 1e-12
+SHOWN = 5  # differing fields a message lists, one per line
 
 
-def differing_fields(recorded: dict[str, Any], current: dict[str, Any]) -> list[str]:
-    """Names of the parameters whose recorded and current values differ (arrays to 1e-12)."""
+# fields older records lack; compared only where the record has them
+LATER_FIELDS = ("arguments",)
+
+
+def differing_fields(recorded: dict[str, Any], current: dict[str, Any],
+                     prefix: str = "") -> list[str]:
+    """Names of the parameters whose recorded and current values differ (arrays to 1e-12),
+    nested ones dotted (``arguments.dt``)."""
     out = []
     for key in sorted(set(recorded) | set(current)):
+        if not prefix and key in LATER_FIELDS and key not in recorded:
+            continue
         a, b = recorded.get(key), current.get(key)
-        if isinstance(a, (list, int, float)) and isinstance(b, (list, int, float)) \
-                and not isinstance(a, bool) and not isinstance(b, bool):
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += differing_fields(a, b, f"{prefix}{key}.")
+        elif _numeric(a) and _numeric(b):
             try:
                 x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
             except ValueError:
-                out.append(key)
+                out.append(prefix + key)
                 continue
             if x.shape != y.shape or not np.allclose(x, y, rtol=RTOL, atol=RTOL):
-                out.append(key)
+                out.append(prefix + key)
         elif a != b:
-            out.append(key)
+            out.append(prefix + key)
     return out
+
+
+def _numeric(value) -> bool:
+    return isinstance(value, (list, int, float)) and not isinstance(value, bool)
+
+
+def _field(record: dict, dotted: str):
+    for part in dotted.split("."):
+        record = record.get(part) if isinstance(record, dict) else None
+    return record
 
 
 def _show(value) -> str:
@@ -58,13 +78,15 @@ def check(recorded: dict[str, Any] | None, system: System, what: str, *, allow: 
     fields = differing_fields(recorded, current)
     if not fields:
         return
-    detail = "; ".join(f"{f}: {_show(recorded.get(f))} there, {_show(current.get(f))} here"
-                       for f in fields)
+    shown = fields[:SHOWN]
+    detail = "".join(f"\n  {f}: {_show(_field(recorded, f))} there, {_show(_field(current, f))} here"
+                     for f in shown)
+    more = f"\n  ... and {len(fields) - SHOWN} more" if len(fields) > SHOWN else ""
     message = (f"{what} was made for system '{recorded.get('name')}', the configured system is "
-               f"'{system.name}'; they differ in {', '.join(fields)} ({detail})")
+               f"'{system.name}'; they differ in {len(fields)} field(s):{detail}{more}")
     if allow:
-        warnings.warn(f"{message}; going on ({key}=true)", UserWarning, stacklevel=2)
+        warnings.warn(f"{message}\ngoing on ({key}=true)", UserWarning, stacklevel=2)
         return
-    raise SystemMismatchError(f"{message}. Configure the same system (system="
+    raise SystemMismatchError(f"{message}\nConfigure the same system (system="
                               f"{recorded.get('name')} with its parameters), or set {key}=true "
                               f"to go on anyway", fields=fields)

@@ -11,3 +11,4 @@ progress: null       # progress bars; null: on a terminal only
 allow_filter_mismatch: false   # run models made with another filter than `filter` (warns)
 posterior: none      # pf: a bootstrap particle filter on the same measurements (posterior_error, posterior_trace)
 particles: 2000      # particles per seed of eval.posterior=pf
+divergence_bound: 1.0e6   # a seed whose true state or estimate passes ±this counts as diverged (as a non-finite one); null: only non-finite

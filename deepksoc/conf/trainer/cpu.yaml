@@ -1,5 +1,6 @@
 # lightning.Trainer, built by _target_ with the logger and callbacks: any Trainer argument can be
-# set here or overridden (+trainer.NAME=VALUE for one not listed).
+# set here or overridden (+trainer.NAME=VALUE for one not listed). Lightning's own defaults are
+# not restated: it warns about every limit_*_batches given, even at its default.
 _target_: lightning.Trainer
 accelerator: cpu
 devices: 1
@@ -10,10 +11,3 @@ deterministic: true
 enable_progress_bar: null   # null: on a terminal only
 log_every_n_steps: 10
 gradient_clip_val: 1.0
-num_nodes: 1
-max_steps: -1
-fast_dev_run: false
-limit_train_batches: 1.0
-limit_val_batches: 1.0
-check_val_every_n_epoch: 1
-accumulate_grad_batches: 1
