@@ -1,4 +1,5 @@
 import csv
+import functools
 
 import numpy as np
 import pytest
@@ -129,6 +130,21 @@ def test_diverged_seeds_are_reported_not_folded_into_medians():
     assert np.isnan(ev.column("zero", "realised_cost")).all()
     table = evaluate.summary_table(ev)
     assert "3/3" in table and "–" in table
+
+
+def test_a_run_that_grows_without_bound_is_counted_diverged_and_the_bound_reported(tmp_path):
+    """x⁺ = 1.5 x with no feedback stays finite (NaN never comes): the bound is what counts it."""
+    sys = LinearSystem(A=[[1.5]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+                       measurement_cov=[[0.01]])
+    run = functools.partial(evaluate.evaluate, sys, {"zero": policies.ZeroInput(1)}, n_seeds=3,
+                            horizon=200, seed=0, x0="prior")
+    assert run(**EVAL).diverged["zero"] == []
+    ev = run(**eval_settings(divergence_bound=1e6))
+    assert ev.diverged["zero"] == [0, 1, 2] and ev.divergence_bound == 1e6
+    paths = evaluate.write_results(ev, tmp_path)
+    assert "passed ±1e+06 (eval.divergence_bound)" in paths["summary"].read_text()
+    saved = evaluate.save_evaluation(ev, tmp_path / "evaluation.json")
+    assert evaluate.load_evaluation(saved).divergence_bound == 1e6
 
 
 def test_results_files(tmp_path, paper):

@@ -223,6 +223,14 @@ def test_a_finished_training_run_is_reused_and_a_run_of_another_config_refused(t
                               "trainer.max_epochs=2"])
     with pytest.raises(ConfigError, match="holds a finished train run of another configuration"):
         training.train(other, tmp_path)
+    with pytest.raises(ConfigError, match="overwrite=true"):
+        training.train(other, tmp_path)
+    overwritten = compose("train", [f"train.data_path={artefacts.dataset}", *TINY_TRAIN,
+                                    "trainer.max_epochs=2", "overwrite=true"])
+    assert training.train(overwritten, tmp_path)["metrics"]["epochs"] == 2
+    # the folder holds one run: no best-v1.ckpt beside a stale best.ckpt, one event file
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("*.ckpt")) == ["best.ckpt", "last.ckpt"]
+    assert len(list((tmp_path / "tb").glob("events.out.tfevents.*"))) == 1
     assert training.train(other, tmp_path, replace=True)["metrics"]["epochs"] == 2
 
 

@@ -157,6 +157,24 @@ def test_closed_loop_marks_diverged_runs_and_keeps_the_others():
     assert bool(torch.isfinite(run.x[[0, 2]]).all())
 
 
+def test_a_state_past_the_divergence_bound_counts_as_diverged_from_that_step():
+    """x⁺ = 1.5 x + w with no feedback stays finite for 400 steps (1.5⁴⁰⁰ ≈ 10⁷⁰): only a bound
+    calls it diverged, at the first step whose state or estimate passes it."""
+    sys = LinearSystem(A=[[1.5]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+                       measurement_cov=[[0.01]])
+    noise = simulate.sample_noise(sys, 3, 400, torch.Generator().manual_seed(0))
+    zero = lambda mean, cov: torch.zeros(3, 1, dtype=torch.float64)  # noqa: E731
+    free = simulate.closed_loop(sys, zero, noise)
+    assert free.diverged.tolist() == [-1, -1, -1] and bool(torch.isfinite(free.x).all())
+    bounded = simulate.closed_loop(sys, zero, noise, divergence_bound=1e6)
+    past = ((free.x.abs() > 1e6) | (free.mean.abs() > 1e6)).any(-1)  # (B, T + 1)
+    first = past.int().argmax(1)
+    assert bounded.diverged.tolist() == first.tolist() and bool((first > 0).all())
+    for b, s in enumerate(first.tolist()):
+        assert bool(torch.isnan(bounded.x[b, s:]).all())
+        torch.testing.assert_close(bounded.x[b, :s], free.x[b, :s], rtol=0, atol=0)
+
+
 def test_policy_with_wrong_output_shape_is_refused(paper):
     noise = simulate.sample_noise(paper, 2, 3, torch.Generator().manual_seed(0))
     with pytest.raises(ShapeError, match="policy returned"):

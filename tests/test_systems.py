@@ -3,8 +3,10 @@ import shutil
 import pytest
 import torch
 
-from deepksoc import config, ekf, systems
-from deepksoc.errors import ConfigError, CovarianceError, UnknownNameError
+from deepksoc import config, ekf, models, systems
+from deepksoc.errors import ConfigError, CovarianceError, SystemMismatchError, UnknownNameError
+from deepksoc.pipeline import compose, steps
+from deepksoc.systems import recorded
 from deepksoc.systems.base import _batched_jacobian
 
 
@@ -130,3 +132,65 @@ def test_target_that_is_not_a_system_is_refused():
 def test_missing_target_is_refused():
     with pytest.raises(ConfigError, match="_target_"):
         systems.from_node({"name": "x"})
+
+
+# -- a user system's identity and an added config folder (issue 25) -------------------------
+
+PENDULUM_YAML = ("_target_: custom_system.DampedPendulum\nname: pendulum\ndt: 0.1\n"
+                 "damping: 0.2\nprocess_var: 0.01\nmeasurement_var: 0.05\n")
+
+
+@pytest.fixture
+def pendulum_folder(tmp_path, monkeypatch):
+    """A folder holding only system/pendulum.yaml, as DEEPKSOC_CONFIG_DIR: added configs."""
+    (tmp_path / "mine" / "system").mkdir(parents=True)
+    (tmp_path / "mine" / "system" / "pendulum.yaml").write_text(PENDULUM_YAML)
+    monkeypatch.setenv("DEEPKSOC_CONFIG_DIR", str(tmp_path / "mine"))
+    return tmp_path / "mine"
+
+
+def test_a_systems_identity_holds_every_constructor_argument(pendulum_folder):
+    """dt and damping are the pendulum's own parameters, which System's fields do not hold:
+    built with others, the same name and the same covariances are another system."""
+    fitted = systems.make("pendulum")
+    assert fitted.params()["arguments"] == {"name": "pendulum", "dt": 0.1, "damping": 0.2,
+                                            "process_var": 0.01, "measurement_var": 0.05}
+    other = systems.make("pendulum", dt=0.05, damping=2.0)
+    with pytest.raises(SystemMismatchError) as info:
+        systems.check_recorded(fitted.params(), other, "dataset d.npz", allow=False)
+    assert info.value.fields == ["arguments.damping", "arguments.dt"]
+    assert ("\n  arguments.damping: 0.2 there, 2.0 here\n  arguments.dt: 0.1 there, 0.05 here"
+            in str(info.value))
+    systems.check_recorded(fitted.params(), systems.make("pendulum"), "dataset d.npz", allow=False)
+
+
+def test_a_mismatch_lists_at_most_the_first_few_fields_one_per_line():
+    record = systems.make("linear").params()
+    with pytest.raises(SystemMismatchError) as info:
+        systems.check_recorded(record, systems.make("paper"), "dataset d.npz", allow=False)
+    lines = str(info.value).splitlines()
+    assert len(info.value.fields) > recorded.SHOWN
+    assert sum(line.startswith("  ") for line in lines) == recorded.SHOWN + 1  # and "… N more"
+    assert all(len(line) < 400 for line in lines)
+
+
+def test_a_file_rebuilds_the_system_it_records(pendulum_folder):
+    made = systems.make("pendulum", damping=0.7)
+    again = systems.from_record(made.params(), "dataset d.npz")
+    assert type(again).__name__ == "DampedPendulum" and again.damping == 0.7
+    assert again.params() == made.params()
+
+
+def test_an_added_config_folder_is_seen_by_hydra_and_by_python(pendulum_folder, tmp_path):
+    """Only system/pendulum.yaml in DEEPKSOC_CONFIG_DIR: deepksoc's own configs stay found."""
+    assert "pendulum" in systems.available() and "paper" in systems.available()
+    path, ds = steps.simulate(compose("simulate", ["system=pendulum", "data.n_traj=4",
+                                                   "data.horizon=5", "compile=false",
+                                                   f"out={tmp_path / 'p.npz'}"]))
+    assert ds.meta["system"]["arguments"]["damping"] == 0.2
+    # fit reads the system from the dataset; a configured one with other parameters is refused
+    model_path, _ = steps.fit(compose("fit", [f"data_path={path}"]))
+    assert models.load_model(model_path).meta["system"]["name"] == "pendulum"
+    with pytest.raises(SystemMismatchError, match=r"arguments.dt: 0.1 there, 0.05 here"):
+        steps.fit(compose("fit", [f"data_path={path}", "system=pendulum", "system.dt=0.05",
+                                  f"out={tmp_path / 'other.pt'}"]))

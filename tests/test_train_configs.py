@@ -1,12 +1,17 @@
 """Every config in conf/ composes, and the training entry runs with it at tiny sizes."""
 
+import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from artefacts import TINY_TRAIN
+from google.protobuf import json_format
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tensorboard.plugins.hparams import plugin_data_pb2
 
 from deepksoc import schemas
 from deepksoc.config import config_dir
@@ -133,6 +138,15 @@ def test_mistyped_and_ill_typed_overrides_are_refused(override, needle):
         _compose("train", override)
 
 
+def _logged_hparams(tb_dir: Path) -> dict:
+    """The hyper-parameters of the run's TensorBoard event files (its hparams view)."""
+    acc = EventAccumulator(str(tb_dir))
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    info = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info
+    return {k: json_format.MessageToDict(v) for k, v in info.hparams.items()}
+
+
 @pytest.mark.slow
 def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
     # not fast_dev_run, which replaces the logger with a dummy (no TensorBoard files)
@@ -146,6 +160,18 @@ def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
         assert (run / "checkpoints" / "last.ckpt").is_file()
         assert list((run / "checkpoints").glob("*.gain.pt"))
         assert list((run / "tb").glob("events*"))
+        hparams = _logged_hparams(run / "tb")
+        assert hparams["choice.system"] == "paper" and hparams["choice.filter"] == "ekf"
+        assert hparams["system.name"] == "paper" and hparams["trainer.max_epochs"] == 1
+    # the sweep's summary: one row per job, from each job's own record, the best one marked
+    with open(tmp_path / "multi" / "sweep_summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [f"model.latent_dim={d}" in r["overrides"].split() for r, d in zip(rows, (2, 3))] == [True] * 2
+    assert [r["best"] for r in rows].count("True") == 1
+    best = next(r for r in rows if r["best"] == "True")
+    assert float(best["value"]) == min(float(r["value"]) for r in rows)
+    assert float(best["value"]) == float(best["metric.val_multistep"])
+    assert Path(best["checkpoint"]).is_file() and Path(best["folder"]).is_dir()
 
 
 @pytest.mark.slow

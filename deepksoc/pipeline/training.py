@@ -176,9 +176,10 @@ def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
     run folder that holds it (``<run>/checkpoints/``: its best checkpoint, score and event
     files carry on), else this folder's own last.ckpt, left there by a run that was killed.
 
-    A resume continues the run it comes from, whose learning-rate schedule was set for its
-    ``trainer.max_epochs``: a resume with another value is refused (restored, the schedule
-    would run out and train the new epochs at learning rate 0)."""
+    A folder marked finished is not resumed from. A resume continues the run it comes from,
+    whose learning-rate schedule was set for its ``trainer.max_epochs``: a resume with another
+    value is refused (restored, the schedule would run out and train the new epochs at
+    learning rate 0)."""
     if explicit:
         resume = Path(explicit)
         if not resume.is_file():
@@ -187,8 +188,9 @@ def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
             run_dir = resume.parent.parent
             log.info("%s: continuing the run in its own folder %s", key, run_dir)
     else:
+        # a killed run's last.ckpt; a finished run's is no resume (the folder's own check decides)
         last = run_dir / "checkpoints" / "last.ckpt"
-        resume = last if last.is_file() else None
+        resume = last if last.is_file() and not (run_dir / cache.MARKER).is_file() else None
     if resume is not None:
         recorded = safe_torch_load(resume, "checkpoint").get(RUN_KEY, {}).get("max_epochs")
         if recorded is not None and recorded != max_epochs:
@@ -221,14 +223,17 @@ def _finished(run_dir: Path, step: str, key: str, replace: bool) -> dict | None:
             for k, v in record.items()}
 
 
-def run_hparams(cfg: DictConfig, groups, step: str) -> dict:
-    """The scalar settings of ``groups`` of ``cfg`` (dotted keys), and, run by its own command
+def run_hparams(cfg: DictConfig, groups, step: str, system) -> dict:
+    """The scalar settings of ``groups`` of ``cfg`` (dotted keys), the system's name and
+    constructor arguments (configured or read from the dataset), and, run by its own command
     line (``python -m deepksoc.<step>``), each group's chosen option (``choice.system: paper``):
     what TensorBoard's hparams view lists."""
     out = _flat({g: container(cfg[g]) for g in groups if cfg.get(g) is not None})
+    out.update(_flat({"system": {**system.params()["arguments"], "name": system.name}}))
     if HydraConfig.initialized() and HydraConfig.get().job.config_name == step:
         out.update({f"choice.{k}": str(v) for k, v in HydraConfig.get().runtime.choices.items()
                     if not k.startswith("hydra") and v is not None})
+        out.setdefault("choice.system", system.name)  # system=null: the dataset's
     return out
 
 
@@ -356,8 +361,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                    "precision %s; run folder %s", cfg.model._target_.rsplit(".", 1)[-1], path,
                    len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
                    run_dir)
-    hparams = run_hparams(cfg, ("system", "filter", "data", "model", "datamodule", "trainer",
-                                "train", "cost", "design"), "train")
+    hparams = run_hparams(cfg, ("filter", "data", "model", "datamodule", "trainer", "train",
+                                "cost", "design"), "train", system)
     out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
                         resume=resume, check_resume=check_resume,
                         finish=finish, hparams=hparams, datamodule=dm)
@@ -439,7 +444,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
                     "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
                     filt.describe(), s.n_seeds, s.window, cfg.trainer.max_epochs,
                     s.steps_per_epoch, run_dir)
-    hparams = run_hparams(cfg, ("system", "filter", "search_policy", "trainer", "cost"), "search")
+    hparams = run_hparams(cfg, ("filter", "search_policy", "trainer", "cost"), "search", system)
     hparams.update(_flat({"search": settings}))
     out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
                         resume=resume, check_resume=check_resume, finish=finish,
