@@ -96,6 +96,10 @@ class BeliefMPC(Policy):
         self._terminal_cost = self._build_terminal(ce, model, int(terminal_steps))
         self.reset()
 
+    def details(self) -> dict:
+        return {"horizon": self.horizon, "iterations": self.iterations, "w": self.w,
+                "terminal": self.terminal.value, "starts": "+".join(s.value for s in self.starts)}
+
     def reset(self) -> None:
         """Forget the warm start and restart the random starts' generator (a new run)."""
         self._plan: Tensor | None = None

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.util
 import types
 import typing
 from collections.abc import Mapping
@@ -23,6 +24,14 @@ from omegaconf import OmegaConf
 
 from deepksoc import config, schemas
 from deepksoc.errors import ConfigError
+
+# the sweep configs deepksoc ships and the Hydra plugin (its module, its package) each needs
+PLUGINS = {("hydra/launcher", "local_parallel"): ("hydra_plugins.hydra_joblib_launcher",
+                                                   "hydra-joblib-launcher"),
+           ("hydra/launcher", "slurm"): ("hydra_plugins.hydra_submitit_launcher",
+                                          "hydra-submitit-launcher"),
+           ("hydra/sweeper", "optuna_search"): ("hydra_plugins.hydra_optuna_sweeper",
+                                                 "hydra-optuna-sweeper")}
 
 # what to say about a group a user adds options to
 HOW_TO_ADD = {"system": "add one with a System subclass and system/<name>.yaml "
@@ -62,6 +71,8 @@ def check(config_name: str, overrides, config_dirs=()) -> None:
     _check_system_parameters(config_name, parsed)
     for override in parsed:
         key = override.key_or_group
+        if key in ("hydra/launcher", "hydra/sweeper") and not override.is_delete():
+            _check_plugin(key, override)
         if key.startswith("hydra") or override.is_delete():
             continue
         group = key.partition("@")[0]
@@ -69,6 +80,22 @@ def check(config_name: str, overrides, config_dirs=()) -> None:
             _check_choice(group, override, dirs)
         elif schema is not None:
             _check_key(schema, key.split("."), override.input_line)
+
+
+def _check_plugin(group: str, override) -> None:
+    """A sweep config of deepksoc's whose Hydra plugin is not installed: say which to install
+    (Hydra itself reports only that the plugin's own config cannot be found)."""
+    needed = PLUGINS.get((group, override.get_value_element_as_str()))
+    if needed is None:
+        return
+    module, package = needed
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        found = False
+    if not found:
+        raise ConfigError(f"{override.input_line} needs the Hydra plugin {package}, which is not "
+                          f"installed: pip install 'deepksoc[sweep]' (or pip install {package})")
 
 
 def _check_system_parameters(config_name: str, parsed) -> None:

@@ -37,6 +37,12 @@ __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SO
            "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "build", "evaluation_policies"]
 
 
+def _shown(K: Tensor) -> str:
+    """A small gain in full, a large one by its shape."""
+    return str([[round(float(v), 4) for v in row] for row in K]) if K.numel() <= 6 else \
+        f"{K.shape[0]}x{K.shape[1]}"
+
+
 class CELQR(Policy):
     """u = −K x_{k|k-1} (K: (m, n)), the LQR gain for the cost's Q, R (its design ignores Σ:
     its objective is the cost with w = 0)."""
@@ -51,6 +57,9 @@ class CELQR(Policy):
     def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost) -> CELQR:
         """``conf/policy/ce_lqr.yaml``: the plant's certainty-equivalence gain."""
         return cls(design.ce_gain(system, cost).K, cost)
+
+    def details(self) -> dict:
+        return {"K": _shown(self.K)}
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return -(mean @ self.K.T)
@@ -70,6 +79,9 @@ class FullInformationLQR(Policy):
     def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost) -> FullInformationLQR:
         """``conf/policy/full_information.yaml``: the plant's LQR gain on the true state."""
         return cls(design.ce_gain(system, cost).K, cost)
+
+    def details(self) -> dict:
+        return {"K": _shown(self.K)}
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if true_state is None:
@@ -123,6 +135,11 @@ class SOCLQR(Policy):
     @property
     def state_dim(self) -> int:
         return self.model.state_dim
+
+    def details(self) -> dict:
+        return {"model": self.model.kind, "lifted_dim": self.model.lifted_dim,
+                "w": None if self.cost is None else self.cost.uncertainty_weight,
+                "discount": self.discount}
 
     def redesigned(self, cost: Cost) -> SOCLQR:
         """The policy of the same model with its gain designed anew for ``cost``."""

@@ -51,7 +51,7 @@ def run_system(name: str, args) -> dict:
         mpc_run = compare.cached_evaluation(here / "mpc.json", lambda: evaluate.evaluate(
             system, {**{k: pols[k] for k in BESIDE_MPC}, "mpc": mpc}, n_seeds=args.mpc_seeds,
             horizon=min(args.mpc_steps, int(e.horizon)), seed=int(e.seed), filter=filt,
-            progress=True, **settings))
+            progress=steps.on_terminal(), **settings))
         print(f"{name}, {filt.describe()}: {time.perf_counter() - start:.0f} s (reused where done)",
               flush=True)
         out[filt_name] = (full, mpc_run)

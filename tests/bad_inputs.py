@@ -19,7 +19,20 @@ import numpy as np
 import torch
 from artefacts import TINY_EVAL, TINY_SEARCH, TINY_TRAIN, Artefacts, run_cli
 
-from deepksoc import costs, data, design, ekf, filters, info_state, models, policies, simulate, systems, ukf
+from deepksoc import (
+    costs,
+    data,
+    design,
+    ekf,
+    filters,
+    info_state,
+    models,
+    overrides,
+    policies,
+    simulate,
+    systems,
+    ukf,
+)
 from deepksoc.cli import demo as demo_cli
 from deepksoc.errors import (
     ConfigError,
@@ -204,6 +217,23 @@ def _checkpoint_of_run(ws, max_epochs: int) -> Path:
     path = ws.path(f"run-of-{max_epochs}.ckpt")
     torch.save({**blob, training.RUN_KEY: {"max_epochs": max_epochs}}, path)
     return path
+
+
+def _npy_as_npz(ws) -> Path:
+    path = ws.path("array.npz")
+    with open(path, "wb") as fh:
+        np.save(fh, np.zeros(3))
+    return path
+
+
+def _without_plugin(choice, call: Callable) -> None:
+    """``call()`` as on a machine where the plugin of ``choice`` is not installed."""
+    module, package = overrides.PLUGINS[choice]
+    overrides.PLUGINS[choice] = ("hydra_plugins.not_installed_here", package)
+    try:
+        call()
+    finally:
+        overrides.PLUGINS[choice] = (module, package)
 
 
 def _unrecorded_dmd(ws) -> Path:
@@ -445,8 +475,12 @@ CASES: list[Case] = [
          lambda ws: ws.cli("simulate", "data.n_trj=3")),
     # deepksoc.data.load ---------------------------------------------------------------
     Case("data.load", "no such file", DatasetError, r"no such dataset file", lambda ws: data.load(ws.path("none.npz"))),
-    Case("data.load", "not a zip/npz at all", DatasetError, r"unreadable or truncated",
+    Case("data.load", "not a zip/npz at all (a text file)", DatasetError,
+         r"text.npz: not a deepksoc dataset: datasets are .npz \(zip\) archives.*starts with b'hello'",
          lambda ws: data.load(ws.copy(ws.dataset, "text.npz", lambda b: b"hello"))),
+    Case("data.load", "a single array saved as .npy, renamed .npz", DatasetError,
+         r"not a deepksoc dataset: .*a single NumPy array \(.npy\)",
+         lambda ws: data.load(_npy_as_npz(ws))),
     Case("data.load", "a zip without deepksoc metadata", DatasetError, r"not a deepksoc dataset", _foreign_zip),
     Case("data.load", "truncated file", DatasetError, r"unreadable or truncated",
          lambda ws: data.load(ws.copy(ws.dataset, "trunc.npz", _truncate(0.6)))),
@@ -795,6 +829,11 @@ CASES += [
     Case("config", "a folder with some entry points' configs but not all", ConfigError,
          r"DEEPKSOC_CONFIG_DIR=.* holds some entry points' configs \(fit\) but not .*full copy",
          lambda ws: _with_config_dir(ws, {"fit.yaml": "{}\n"}, lambda: systems.make("paper"))),
+    Case("python -m deepksoc.train", "a parallel sweep without its Hydra plugin installed", CLIExit,
+         r"hydra/launcher=local_parallel needs the Hydra plugin hydra-joblib-launcher.*"
+         r"pip install 'deepksoc\[sweep\]'",
+         lambda ws: _without_plugin(("hydra/launcher", "local_parallel"),
+                                    lambda: ws.cli("train", "-m", "hydra/launcher=local_parallel"))),
     # demo (entry point) -------------------------------------------------------------
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of paper, reference",

@@ -4,6 +4,9 @@ configuration prints one block and exits with status 2, without a traceback unle
 unexpected exception keeps its traceback and exits with 1; a run piped into a file shows no
 progress bars and logs what it did. tests/test_cli_smoke.py starts each in a fresh process."""
 
+import subprocess
+import sys
+
 import pytest
 from artefacts import TINY_EVAL, TINY_TRAIN, run_cli
 
@@ -80,3 +83,31 @@ def test_a_piped_run_has_no_progress_bars_and_logs_what_it_did(tmp_path, artefac
         assert "wrote" in text or "best checkpoint" in text, (step, text)
     assert "2 trajectories x 5 steps" in (tmp_path / "simulate" / "simulate.log").read_text()
     assert "epoch 2/2" in (tmp_path / "train" / "train.log").read_text()
+
+
+@pytest.mark.parametrize("step", ["simulate", "fit", "design", "train", "evaluate", "search", "demo"])
+def test_help_lists_the_groups_with_the_chosen_option_and_the_config(tmp_path, step):
+    code, out, err = run_cli(step, "--help", run_dir=tmp_path)
+    assert code == 0, err
+    assert out.startswith(f"python -m deepksoc.{step} [KEY=VALUE ...]")
+    assert "Config groups" in out and f"conf/{step}.yaml" in out and "--hydra-help" in out
+    assert "``" not in out and ":func:" not in out
+    assert not any(tmp_path.iterdir()), "--help ran the step"
+
+
+def test_help_shows_an_override_and_refuses_a_bad_one(tmp_path):
+    code, out, _ = run_cli("evaluate", "--help", "filter=ukf", "eval.n_seeds=7", run_dir=tmp_path)
+    assert code == 0 and "filter: ekf, pf, [ukf]" in out and "n_seeds: 7" in out
+    code, _, err = run_cli("evaluate", "--help", "eval.n_seed=7", run_dir=tmp_path)
+    assert code == 2 and "did you mean eval.n_seeds" in err
+
+
+def test_the_light_commands_import_neither_lightning_nor_the_compiler():
+    """python -m deepksoc.fit/design/simulate/evaluate --help start in ~2.5 s (docs/speed.md):
+    Lightning (3 s of import) and inductor load only where a step needs them."""
+    code = ("import sys, deepksoc.cli.fit, deepksoc.cli.design, deepksoc.cli.simulate, "
+            "deepksoc.cli.evaluate; heavy = [m for m in ('lightning', 'torch._inductor', "
+            "'scipy.stats', 'matplotlib.pyplot') if m in sys.modules]; print(heavy)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "[]"

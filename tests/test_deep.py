@@ -155,6 +155,11 @@ def test_tensorboard_has_every_tag(trained):
     assert final.step >= max(e.step for e in acc.Scalars("train/total"))  # after training, not 0
     steps = [e.step for e in acc.Scalars("val/multistep")]
     assert steps == sorted(steps)
+    # the eigenvalue image's scalar: one per epoch, the last that of the last checkpoint's A
+    radii = acc.Scalars("val/spectral_radius_A")
+    assert len(radii) == 3
+    A = models.load_model(out["last"]).A
+    assert radii[-1].value == pytest.approx(float(torch.linalg.eigvals(A).abs().max()), rel=1e-6)
 
 
 @pytest.mark.slow

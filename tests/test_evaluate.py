@@ -138,11 +138,16 @@ def test_a_run_that_grows_without_bound_is_counted_diverged_and_the_bound_report
                        measurement_cov=[[0.01]])
     run = functools.partial(evaluate.evaluate, sys, {"zero": policies.ZeroInput(1)}, n_seeds=3,
                             horizon=200, seed=0, x0="prior")
-    assert run(**EVAL).diverged["zero"] == []
+    free = run(**EVAL)
+    assert free.diverged["zero"] == []
     ev = run(**eval_settings(divergence_bound=1e6))
     assert ev.diverged["zero"] == [0, 1, 2] and ev.divergence_bound == 1e6
     paths = evaluate.write_results(ev, tmp_path)
     assert "passed ±1e+06 (eval.divergence_bound)" in paths["summary"].read_text()
+    # the console's table fits 120 columns even with costs of 10⁷⁰ and their intervals
+    console = evaluate.console_table(free)
+    assert max(map(len, console.splitlines())) <= 120 and "realised_cost" in console
+    assert len(evaluate.summary_table(free).splitlines()[0]) > 120  # the full one does not
     saved = evaluate.save_evaluation(ev, tmp_path / "evaluation.json")
     assert evaluate.load_evaluation(saved).divergence_bound == 1e6
 

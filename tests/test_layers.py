@@ -15,6 +15,7 @@ PACKAGE = ROOT / "deepksoc"
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
                     "deepksoc._atomic", "deepksoc._linalg", "deepksoc.checks", "deepksoc.threads",
+                    "deepksoc.library_noise",
                     "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),
     ("belief and cost", ["deepksoc.info_state", "deepksoc.costs"]),
@@ -31,7 +32,7 @@ LAYERS = [
              "deepksoc.fit", "deepksoc.train"]),
 ]
 # leaves: they import nothing of deepksoc at all
-LEAVES = ("deepksoc.errors", "deepksoc.options", "deepksoc._faults")
+LEAVES = ("deepksoc.errors", "deepksoc.options", "deepksoc._faults", "deepksoc.library_noise")
 
 
 def _modules() -> dict[str, Path]:

@@ -86,7 +86,12 @@ def test_fit_design_evaluate(tmp_path, model_path, cost):
     gain_path, result = steps.design_gain(compose("design", [f"model_path={model_path}",
                                                              f"cost={cost}", "overwrite=true"]))
     assert gain_path.name == "dmd-d.gain.pt" and result.report["riccati_residual"] < 1e-8
-    assert policies.load(model_path).cost.weighting.value == cost
+    loaded = policies.load(model_path)
+    assert loaded.cost.weighting.value == cost
+    assert repr(loaded) == (f"SOCLQR(soc_lqr, model=dmd, lifted_dim=10, w=1.0, filter=eKF, "
+                            f"system=paper, source={model_path})")
+    ce = policies.CELQR(torch.tensor([[1.0, 2.0, 3.0]]), loaded.cost)
+    assert repr(ce) == "CELQR(ce_lqr, K=[[1.0, 2.0, 3.0]])"
     cfg = compose("evaluate", [f"eval.model={model_path}", *TINY_EVAL,
                                "eval.policies=[ce_lqr,full_information,zero]"])
     ev, paths = steps.evaluate(cfg, tmp_path / "eval")

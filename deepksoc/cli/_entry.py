@@ -11,14 +11,17 @@ exception keeps Hydra's report with its traceback and status 1.
 from __future__ import annotations
 
 import functools
-import logging
+import inspect
 import os
+import re
 import sys
-import warnings
 from pathlib import Path
 
-from deepksoc import overrides, schemas
+from omegaconf import OmegaConf, open_dict
+
+from deepksoc import config, library_noise, overrides, schemas
 from deepksoc.errors import DeepKSOCError
+from deepksoc.pipeline import compose
 
 USAGE_ERROR = 2
 _task_started = False
@@ -26,21 +29,6 @@ _task_started = False
 
 def verbose() -> bool:
     return any(os.environ.get(k, "") not in ("", "0") for k in ("HYDRA_FULL_ERROR", "DEEPKSOC_VERBOSE"))
-
-
-def quiet_libraries() -> None:
-    """Lightning's advertising tips and a deprecation warning it triggers itself say nothing
-    about the run; they are dropped (every other warning and log line stays)."""
-    warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated")
-
-    class _NoTips(logging.Filter):
-        def filter(self, record: logging.LogRecord) -> bool:
-            return "Tip:" not in record.getMessage()
-
-    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
-        log = logging.getLogger(name)
-        if not any(type(f).__name__ == "_NoTips" for f in log.filters):  # once, even in a sweep
-            log.addFilter(_NoTips())
 
 
 def task(command: str):
@@ -51,7 +39,7 @@ def task(command: str):
         def wrapper(cfg):
             global _task_started
             _task_started = True
-            quiet_libraries()
+            library_noise.quiet()
             try:
                 return fn(cfg)
             except DeepKSOCError as exc:
@@ -82,6 +70,10 @@ def run(hydra_main, config_name: str) -> None:
     global _task_started
     _task_started = False  # a process may run several (the tests run them in-process)
     argv = sys.argv[1:]
+    if "--help" in argv or "-h" in argv:
+        print_help(config_name, sys.modules[hydra_main.__module__].__doc__ or "",
+                   [a for a in argv if a not in ("--help", "-h")])
+        return
     try:
         overrides.check(config_name, [a for a in argv if "=" in a and not a.startswith("-")],
                         _config_dir_flags(argv))
@@ -97,6 +89,39 @@ def run(hydra_main, config_name: str) -> None:
         if exc.code == 1 and not _task_started:
             raise SystemExit(USAGE_ERROR) from None
         raise
+
+
+def print_help(config_name: str, doc: str, overrides) -> None:
+    """``--help``: the command's purpose, each config group with its options and the one
+    chosen, and the composed config. Hydra's own ``--help`` lists the groups by composing the
+    config once per group (2–3 s here); this reads the group folders instead.
+    ``--hydra-help`` still prints Hydra's flags."""
+    try:
+        cfg = compose(config_name, overrides, with_hydra=True)
+    except DeepKSOCError as exc:
+        print(f"python -m deepksoc.{config_name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        raise SystemExit(USAGE_ERROR) from None
+    choices = {k: v for k, v in cfg.hydra.runtime.choices.items() if not k.startswith("hydra")}
+    lines = [f"python -m deepksoc.{config_name} [KEY=VALUE ...] [GROUP=OPTION ...] "
+             f"[-m for a sweep]", "", _plain(inspect.cleandoc(doc)), "", "Config groups (GROUP=OPTION; "
+             "the chosen one in brackets):"]
+    for group, chosen in sorted(choices.items()):
+        options = config.group_options(group.partition("@")[0])
+        shown = ", ".join(f"[{o}]" if o == chosen else o for o in options)
+        lines.append(f"  {group}: {shown}" + ("   (null: read from the input file)"
+                                              if chosen is None and group == "system" else ""))
+    with open_dict(cfg):
+        del cfg["hydra"]
+    lines += ["", f"The config (conf/{config_name}.yaml with the overrides given; every key can "
+              f"be overridden as KEY=VALUE):", "", OmegaConf.to_yaml(cfg).rstrip(), "",
+              "Hydra's own flags (--cfg, --multirun, --config-dir, ...): --hydra-help. "
+              "Every setting: docs/configuration.md; every error: docs/errors.md."]
+    print("\n".join(lines))
+
+
+def _plain(doc: str) -> str:
+    """A docstring's reST roles and literals as plain text (``x`` and :func:`x` as x)."""
+    return re.sub(r"(?::\w+:)?`{1,2}([^`]+)`{1,2}", r"\1", doc)
 
 
 def _config_dir_flags(argv) -> list[str]:

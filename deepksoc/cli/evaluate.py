@@ -16,7 +16,8 @@ from deepksoc.pipeline import steps
 @entry.task("deepksoc.evaluate")
 def hydra_main(cfg: DictConfig) -> float:
     ev, paths = steps.evaluate(cfg, cfg.out_dir or entry.run_dir())
-    print(evaluate.summary_table(ev))
+    print(evaluate.console_table(ev))
+    print(f"(median [95% CI] over seeds; every metric: {paths['summary']})")
     print("\n" + evaluate.consistency_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
     # for sweepers: the median realised cost of the last policy listed

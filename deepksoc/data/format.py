@@ -119,6 +119,19 @@ def save(path: str | os.PathLike, eta: Tensor, u: Tensor, meta: dict[str, Any]) 
     return atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
+def _check_is_zip(path) -> None:
+    """A dataset is a zip archive (.npz); anything else (a text file, a single .npy array)
+    would reach numpy's pickle fallback and be reported as "pickled (object) data"."""
+    with open(path, "rb") as fh:
+        head = fh.read(6)
+    if head.startswith(b"PK"):
+        return
+    kind = ("a single NumPy array (.npy)" if head.startswith(b"\x93NUMPY") else
+            f"a file that starts with {head!r}")
+    raise DatasetError(f"{path}: not a deepksoc dataset: datasets are .npz (zip) archives "
+                       f"written by python -m deepksoc.simulate, and this is {kind}")
+
+
 def load(path: str | os.PathLike) -> Dataset:
     """Read and verify a dataset written by :func:`save`.
 
@@ -127,6 +140,7 @@ def load(path: str | os.PathLike) -> Dataset:
         mismatch), of another format version, or its arrays disagree in shape.
     """
     path = readable(path, "dataset", DatasetError, "generate one with python -m deepksoc.simulate")
+    _check_is_zip(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             names = set(npz.files)

@@ -18,6 +18,7 @@ from deepksoc.evaluate.report import (
     chi2_band,
     comparison_table,
     consistency_table,
+    console_table,
     figure3,
     figure4,
     figures,
@@ -34,5 +35,5 @@ from deepksoc.evaluate.tuning import tune_weight, tuned_soc_lqr
 __all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
            "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_median", "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
-           "summary_table", "write_results", "save_evaluation", "load_evaluation", "tune_weight",
-           "tuned_soc_lqr", "figures", "figure3", "figure4"]
+           "summary_table", "console_table", "write_results", "save_evaluation",
+           "load_evaluation", "tune_weight", "tuned_soc_lqr", "figures", "figure3", "figure4"]

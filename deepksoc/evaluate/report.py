@@ -11,7 +11,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import scipy.stats
 
 from deepksoc._atomic import atomic_write
 from deepksoc.evaluate.metrics import METRICS
@@ -19,6 +18,14 @@ from deepksoc.evaluate.monte_carlo import Evaluation
 
 COLUMNS = ("policy", "filter", "seed") + METRICS
 CONFIDENCE = 0.95
+
+
+def _stats():
+    """scipy.stats, imported on first use: it is a quarter of every command's start-up
+    (``python -m deepksoc.fit --help`` included) and only the reports need it."""
+    import scipy.stats
+
+    return scipy.stats
 
 
 def bootstrap_median(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
@@ -38,7 +45,7 @@ def bootstrap_median(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> t
     for method in ("BCa", "percentile"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # BCa warns (and returns NaN) on degenerate samples
-            ci = scipy.stats.bootstrap((v,), np.median, n_resamples=n_boot, method=method,
+            ci = _stats().bootstrap((v,), np.median, n_resamples=n_boot, method=method,
                                        confidence_level=CONFIDENCE,
                                        random_state=np.random.default_rng(seed)).confidence_interval
         if np.isfinite(ci.low) and np.isfinite(ci.high):
@@ -65,7 +72,7 @@ def paired_text(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -
 def chi2_band(dof_per_term: int, terms: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """The two-sided band of the mean of ``terms`` independent χ²(dof) values: K·mean ~ χ²(K·dof)
     (Bar-Shalom, Li & Kirubarajan, §5.4)."""
-    lo, hi = scipy.stats.chi2.ppf([(1 - confidence) / 2, (1 + confidence) / 2], terms * dof_per_term)
+    lo, hi = _stats().chi2.ppf([(1 - confidence) / 2, (1 + confidence) / 2], terms * dof_per_term)
     return float(lo / terms), float(hi / terms)
 
 
@@ -132,6 +139,22 @@ def labelled_table(evaluations: dict, table) -> str:
     for ev, block in blocks.values():
         rows += [line.replace(" |", f" ({ev.filter_label}) |", 1) for line in block[2:]]
     return "\n".join(rows)
+
+
+# the console's table: these metrics, the last dropped first until its lines fit WIDTH
+CONSOLE_METRICS = ("realised_cost", "estimation_error", "trace_cov", "online_compute",
+                   "design_objective")
+WIDTH = 120
+
+
+def console_table(ev: Evaluation) -> str:
+    """:func:`summary_table` of as many :data:`CONSOLE_METRICS` as fit in :data:`WIDTH`
+    columns (at least the realised cost); summary.md holds every metric."""
+    for n in range(len(CONSOLE_METRICS), 0, -1):
+        table = summary_table(ev, CONSOLE_METRICS[:n])
+        if max(map(len, table.splitlines())) <= WIDTH:
+            break
+    return table
 
 
 def summary_table(ev: Evaluation, metrics=METRICS) -> str:

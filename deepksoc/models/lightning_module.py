@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import lightning as L
+import torch
 
 from deepksoc.models import losses, tb_figures
 from deepksoc.models.deep import DeepKoopman, activation_name
@@ -68,6 +69,10 @@ class KoopmanModule(L.LightningModule):
         self.log("val/multistep", out["per_step"].mean(), on_epoch=True, prog_bar=True, batch_size=n)
 
     def on_validation_epoch_end(self):
+        # beside the eigenvalue figure, a scalar to follow across epochs and runs
+        with torch.no_grad():
+            radius = torch.linalg.eigvals(self.model.A.detach()).abs().max()
+        self.log("val/spectral_radius_A", radius, batch_size=1)
         tb_figures.log_epoch_figures(self)
 
     def configure_optimizers(self):

@@ -31,7 +31,7 @@ def log_epoch_figures(module) -> None:
     ax.plot(np.cos(t), np.sin(t), "k-", lw=0.6)
     ax.scatter(eig.real, eig.imag, s=12)
     ax.set_aspect("equal")
-    ax.set_title(f"eig(A), epoch {step}")
+    ax.set_title(f"eig(A), epoch {step + 1}")  # 1-based, as the log and the progress bar
     tb.add_figure("eigenvalues/A", fig, global_step=step)
     plt.close(fig)
 

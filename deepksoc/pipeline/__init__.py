@@ -25,8 +25,9 @@ from deepksoc.overrides import with_searchpath
 __all__ = ["compose"]
 
 
-def compose(config_name: str, overrides=()) -> DictConfig:
-    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, as the CLI does.
+def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> DictConfig:
+    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, as the CLI does
+    (``with_hydra``: with the ``hydra`` node, whose ``runtime.choices`` names each group's option).
 
     A mistyped key, an ill-typed value or an unknown group option raises :class:`ConfigError`
     carrying Hydra's message, which names the key (Hydra's own exceptions are chained).
@@ -46,7 +47,8 @@ def compose(config_name: str, overrides=()) -> DictConfig:
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config.config_dir()), version_base="1.3"):
-            return _compose(config_name=config_name, overrides=with_searchpath(overrides))
+            return _compose(config_name=config_name, overrides=with_searchpath(overrides),
+                            return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException) as exc:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         detail = str(exc) if cause is exc else f"{exc} ({cause})"

@@ -23,11 +23,11 @@ from pathlib import Path
 import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
-from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar, TQDMProgressBar
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import design, filters, info_state, models, systems, threads
+from deepksoc import design, filters, info_state, library_noise, models, systems, threads
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
@@ -64,23 +64,44 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 
 class EpochTimer(Callback):
-    """Logs each epoch's time and how long the rest of the run will take at that pace; the kill
+    """Logs each epoch's losses and time, and how long the rest of the run will take at the
+    mean pace of the epochs so far (one slow epoch does not make the estimate jump); the kill
     point ``<step>.epoch<N>`` as epoch N (1-based) starts, the epochs before it checkpointed."""
 
     def __init__(self, log: logging.Logger, step: str):
         # not `self.log`: Lightning binds its module's log() to that name on every callback
         self.messages, self.step = log, step
+        self.seconds: list[float] = []
 
     def on_train_epoch_start(self, trainer, pl_module) -> None:
         kill_point(f"{self.step}.epoch{trainer.current_epoch + 1}")
         self.start = time.perf_counter()
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
-        seconds = time.perf_counter() - self.start
+        self.seconds.append(time.perf_counter() - self.start)
         left = max(0, int(trainer.max_epochs or 0) - trainer.current_epoch - 1)
-        self.messages.info("epoch %d/%s: %.1f s, about %.1f min to go",
-                           trainer.current_epoch + 1, trainer.max_epochs, seconds,
-                           left * seconds / 60)
+        to_go = left * sum(self.seconds) / len(self.seconds)
+        self.messages.info("epoch %d/%s: %s%.1f s, about %s to go", trainer.current_epoch + 1,
+                           trainer.max_epochs, _losses(trainer), self.seconds[-1],
+                           f"{to_go:.0f} s" if to_go < 120 else f"{to_go / 60:.1f} min")
+
+
+def _losses(trainer) -> str:
+    """The epoch's training loss and the metrics its module shows on the progress bar."""
+    metrics = trainer.callback_metrics
+    keys = [k for k in ("train/total", "val/total", *trainer.progress_bar_metrics)
+            if k in metrics and not k.endswith("_step")]
+    return "".join(f"{k.removesuffix('_epoch')} {float(metrics[k]):.4g}, "
+                   for k in dict.fromkeys(keys))
+
+
+class OneBasedProgressBar(TQDMProgressBar):
+    """Lightning's bar with epochs counted as the log counts them: "Epoch 1/3", not "Epoch 0"."""
+
+    def on_train_epoch_start(self, trainer, *args) -> None:
+        super().on_train_epoch_start(trainer, *args)
+        self.train_progress_bar.set_description(
+            f"Epoch {trainer.current_epoch + 1}/{trainer.max_epochs}")
 
 
 class _Finish(Callback):
@@ -146,16 +167,24 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
                          **({"save_dir": str(run_dir)} if cfg.logger.get("save_dir") is None else {}))
     done = _Finish(checkpoint, ckpt_dir, finish, hparams)
     progress = cfg.trainer.enable_progress_bar
+    show_bar = steps.on_terminal() if progress is None else bool(progress)
+    # a bar the config adds (+callbacks.bar=...) is used as it is
+    bar = ([OneBasedProgressBar()] if show_bar and not any(
+        isinstance(c, ProgressBar) for c in callbacks.values()) else [])
     trainer = instantiate(cfg.trainer, "trainer", logger=logger, default_root_dir=str(run_dir),
                           plugins=[AtomicCheckpointIO()],
                           callbacks=[*callbacks.values(), EpochTimer(log, step), *extra_callbacks,
-                                     done],
-                          enable_progress_bar=steps.on_terminal() if progress is None else progress)
+                                     done, *bar],
+                          enable_progress_bar=show_bar)
     if resume is not None:
         check_resume(resume)
         log.info("%s: resuming from %s", step, resume)
     trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
     return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir)}
+
+
+def _parameter_count(module) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
 def _clear_leftovers(run_dir: Path, log: logging.Logger) -> None:
@@ -312,6 +341,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     another config is refused, or cleared with ``replace``; one with a last.ckpt of a killed
     run resumes from it."""
     require_complete(cfg, "deepksoc.train")
+    library_noise.quiet()
     precision = check_precision(cfg)
     resume, run_dir = _resume_plan(cfg.train.resume, Path(run_dir), "train.resume",
                                    cfg.trainer.max_epochs, TRAIN_LOG)
@@ -357,10 +387,11 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     def check_resume(resume: Path) -> None:
         _check_hparams(resume, module.hparams, TRAIN_RESUME_KEYS, "train.resume")
 
-    TRAIN_LOG.info("training %s on %s: %d train / %d validation trajectories, %d epochs, "
-                   "precision %s; run folder %s", cfg.model._target_.rsplit(".", 1)[-1], path,
+    TRAIN_LOG.info("training %s (%d parameters) on %s: %d train / %d validation trajectories, "
+                   "%d epochs, precision %s, %d thread(s); run folder %s",
+                   cfg.model._target_.rsplit(".", 1)[-1], _parameter_count(module), path,
                    len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
-                   run_dir)
+                   torch.get_num_threads(), run_dir)
     hparams = run_hparams(cfg, ("filter", "data", "model", "datamodule", "trainer", "train",
                                 "cost", "design"), "train", system)
     out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
@@ -380,22 +411,13 @@ SEARCH_SETTINGS = ("n_seeds", "window", "burn_in", "episode", "steps_per_epoch",
                    "val_horizon", "val_seed", "seed", "x0", "truncation", "cost_cap")
 
 
-class ValidationLog(Callback):
-    """Logs each validation's realised cost beside the epoch timer's line."""
-
-    def on_validation_epoch_end(self, trainer, pl_module) -> None:
-        cost = trainer.callback_metrics.get("val/realised_cost")
-        if cost is not None and not trainer.sanity_checking:
-            SEARCH_LOG.info("epoch %d: validation realised cost %.4g", trainer.current_epoch + 1,
-                            float(cost))
-
-
 @threads.of_config
 def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dict:
     """Build the plant, filter, cost and policy module, and train by backpropagation through
     the closed loop. Returns costs and paths (best, last, tb_dir); cached and resumed like
     :func:`train`."""
     require_complete(cfg, "deepksoc.search")
+    library_noise.quiet()
     s = cfg.search
     if s.resume and Path(s.resume).is_file() and not is_search_checkpoint(Path(s.resume)):
         raise ModelFileError(f"search.resume: {s.resume} is not a policy-search checkpoint")
@@ -448,7 +470,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
     hparams.update(_flat({"search": settings}))
     out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
                         resume=resume, check_resume=check_resume, finish=finish,
-                        hparams=hparams, extra_callbacks=[ValidationLog()])
+                        hparams=hparams)
     out["seconds"] = out["metrics"]["train_seconds"]
     SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %s); %.1f s",
                     out["best"], out["best_cost"],

@@ -96,6 +96,10 @@ class SearchedPolicy(Policy):
         self.state_dim = info_state.state_dim_of(net.eta_mean.shape[0])
         self.objective = Objective(cost, on_true_state=True)
 
+    def details(self) -> dict:
+        return {"policy": self.net.kind,
+                "parameters": sum(p.numel() for p in self.net.parameters())}
+
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         with torch.no_grad():
             return self.net(info_state.encode(mean, cov).to(torch.float64))

@@ -52,8 +52,14 @@ class Policy(ABC):
     def reset(self) -> None:  # noqa: B027 - a stateless policy has nothing to reset
         """Forget what an earlier run left behind (a stateless policy has nothing to forget)."""
 
+    def details(self) -> dict:
+        """What this policy is beyond its class (its gain's size, its weight, its horizon):
+        shown by ``repr``."""
+        return {}
+
     def __repr__(self) -> str:
         made = ", ".join(f"{k}={v}" for k, v in (
+            *self.details().items(),
             ("filter", self.record.filter and self.record.filter.describe()),
             ("system", (self.record.system or {}).get("name")),
             ("source", self.record.source)) if v)

@@ -9,5 +9,6 @@ precision: 64-true     # 32-true trains float32 parameters (faster); design read
 max_epochs: 10         # about 3 minutes on data=many on a 2-core CPU; each epoch logs its time
 deterministic: true
 enable_progress_bar: null   # null: on a terminal only
+enable_model_summary: false   # the run's log line names the model and its parameter count
 log_every_n_steps: 10
 gradient_clip_val: 1.0
