@@ -84,3 +84,15 @@ def test_the_wheel_installed_elsewhere_runs_a_step(tmp_path):
         text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     assert (elsewhere / "d.npz").is_file() and "trajectories N=10" in done.stdout
+    # a folder of one's own with only system/<mine>.yaml: added to the packaged configs
+    mine = elsewhere / "my_configs" / "system"
+    mine.mkdir(parents=True)
+    (mine / "mylinear.yaml").write_text((ROOT / "conf" / "system" / "linear.yaml").read_text()
+                                        .replace("name: linear", "name: mylinear"))
+    done = subprocess.run(
+        [sys.executable, "-m", "deepksoc.simulate", "system=mylinear", "data.n_traj=4",
+         "data.horizon=5", "out=mine.npz", "hydra.run.dir=run2"], cwd=elsewhere,
+        env={**env, "DEEPKSOC_CONFIG_DIR": str(elsewhere / "my_configs")}, capture_output=True,
+        text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (elsewhere / "mine.npz").is_file()
