@@ -115,15 +115,15 @@ def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs
     monkeypatch.chdir(comparison_dir)
     args = ["--systems", "light_dark", *TINY, "--weights", "1", "--mpc-seeds", "2",
             "--mpc-steps", "3", "--mpc", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
-            "--out", comparison_dir / "ctl", "--plot", comparison_dir / "plot.png"]
+            "--out", comparison_dir / "ctl", "--models", comparison_dir / "outputs" / "compare"]
     first = _run("compare_controllers.py", capsys, monkeypatch, *args)
     for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",
                    "full_information", r"ce_lqr \(MPC's seeds\)", "mpc"):
         assert re.search(rf"\| light_dark \| eKF \| {policy} \| \d+ × \d+ \| \d", first), policy
     assert re.search(r"\| light_dark \| eKF \| soc_lqr_dmd \| [+-]", first)  # the paired row
-    assert (comparison_dir / "plot.png").stat().st_size > 0
+    assert (comparison_dir / "ctl" / "controllers.png").stat().st_size > 0  # under --out by default
     runs = {p: p.stat().st_mtime_ns for p in (comparison_dir / "ctl").rglob("*.json")}
-    assert len(runs) == 2
+    assert len(runs) == 2 and not (comparison_dir / "ctl" / "models").exists()  # --models reused
     second = _run("compare_controllers.py", capsys, monkeypatch, *args)
     assert {p: p.stat().st_mtime_ns for p in (comparison_dir / "ctl").rglob("*.json")} == runs
     table = lambda out: out[out.index("## Controllers compared"):]  # noqa: E731

@@ -202,10 +202,10 @@ def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
             tmp_path / "tr", replace=True),
     }
     for name, call in calls.items():
-        with pytest.raises(SystemMismatchError, match=r"made for system 'paper'.*process_cov") as info:
+        with pytest.raises(SystemMismatchError, match=r"(?s)made for system 'paper'.*process_cov") as info:
             call()
         assert info.value.fields == ["arguments.process_var", "process_cov"], name
-        with pytest.warns(UserWarning, match="process_cov.*going on"):
+        with pytest.warns(UserWarning, match="(?s)process_cov.*going on"):
             call("allow_system_mismatch=true")
     with pytest.raises(SystemMismatchError, match="process_cov"):
         policies.load(model_path, system=systems.make("paper", process_var=0.1))

@@ -2,6 +2,8 @@
 its checkpoint loads as a policy giving the same inputs, the evaluator runs it, and bad
 settings are refused by name."""
 
+import shutil
+
 import numpy as np
 import pytest
 import torch
@@ -91,8 +93,15 @@ def test_bad_settings_are_refused_by_name(tmp_path, overrides, needle):
 
 @pytest.mark.slow
 def test_resuming_from_a_run_of_other_settings_is_refused(tmp_path, affine_run):
-    with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
+    """A finished run is never continued; a killed one only with its own settings."""
+    with pytest.raises(ConfigError, match=r"search.resume: .*last.ckpt belongs to the finished "
+                                          r"search run in .*another configuration"):
         _search(tmp_path, "search.window=30", f"search.resume={affine_run['last']}")
+    killed = tmp_path / "killed" / "checkpoints"  # its run folder has no finished marker
+    killed.mkdir(parents=True)
+    shutil.copy(affine_run["last"], killed / "last.ckpt")
+    with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
+        _search(tmp_path, "search.window=30", f"search.resume={killed / 'last.ckpt'}")
 
 
 @pytest.mark.slow

@@ -244,8 +244,17 @@ def _check_hparams(path: Path, hparams: dict, keys, what: str) -> dict:
     return hp
 
 
-def _finished(run_dir: Path, step: str, key: str, replace: bool) -> dict | None:
-    record = cache.finished(run_dir, step, key, replace=replace, outputs=OUTPUTS)
+def _finished(run_dir: Path, step: str, key: str, replace: bool,
+              resume: Path | None = None, resume_key: str = "") -> dict | None:
+    try:
+        record = cache.finished(run_dir, step, key, replace=replace, outputs=OUTPUTS)
+    except ConfigError as exc:
+        if resume is None or (run_dir / "checkpoints") != resume.parent:
+            raise
+        raise ConfigError(f"{resume_key}: {resume} belongs to the finished {step} run in "
+                          f"{run_dir}, made with another configuration; a finished run is not "
+                          f"continued: train as a new run in another folder "
+                          f"(hydra.run.dir=...)") from exc
     if record is None:
         return None
     return {k: (Path(v) if k in ("best", "last", "gain", "tb_dir", "dataset") else v)
@@ -361,7 +370,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     cost = steps.build_cost(cfg.cost)
     options = container(cfg.design)
     key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
-    finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite))
+    finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
+                         "train.resume")
     if finished is not None:
         TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
         return finished
@@ -428,7 +438,8 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
     cost = steps.build_cost(cfg.cost)
     cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
     key = cache.config_key(cfg, IGNORES)
-    finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite))
+    finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,
+                         "search.resume")
     if finished is not None:
         SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
         return finished
