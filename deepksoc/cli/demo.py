@@ -67,9 +67,7 @@ def run_filter(o, filt: str, out_dir: Path):
     # which model files this run evaluated: what scripts/compare_filters.py reads
     paths["models"] = atomic_write(out_dir / "models.json",
                                    lambda fh: fh.write(json.dumps(evaluated, indent=1)), "w")
-    print(evaluate.summary_table(ev, TABLE))
-    print()
-    return ev, paths
+    return ev, paths  # its table is printed once, with the other filters', by run()
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="demo")

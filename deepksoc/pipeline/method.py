@@ -43,20 +43,15 @@ def lifted_models(system: str, filter: str, run_dir: Path, *, data: str, deep_ep
     say(f"==== {label}\n== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate "
         f"system={system} data={data} filter={filter}")
     data_path, ds = steps.simulate(sim)
-    say(f"{ds.summary()}\nwrote {data_path}\n")
+    say(f"{ds.summary()}\n")  # what was written, each step logs itself: said once
 
     say("== 2/4 linear DMD, Ψ = [η; 1] (eq. 19): python -m deepksoc.fit")
-    model_path, model = steps.fit(compose("fit", [f"system={system}", f"data_path={data_path}",
-                                                  *fit]))
-    say(f"lifted dimension {model.lifted_dim}; wrote {model_path}\n")
+    model_path, _ = steps.fit(compose("fit", [f"system={system}", f"data_path={data_path}",
+                                              *fit]))
 
     say(f"== 3/4 LQR design, cost={cost}: python -m deepksoc.design")
-    gain_path, result = steps.design_gain(compose("design", [
-        f"system={system}", f"model_path={model_path}", f"cost={cost}",
-        f"overwrite={str(replace).lower()}"]))
-    r = result.report
-    say(f"Riccati residual {r['riccati_residual']:.1e}, closed-loop spectral radius "
-        f"{r['spectral_radius']:.4f}; wrote {gain_path}\n")
+    steps.design_gain(compose("design", [f"system={system}", f"model_path={model_path}",
+                                         f"cost={cost}", f"overwrite={str(replace).lower()}"]))
     out = {"data": data_path, "dmd": model_path, "deep": None}
     if deep_epochs > 0:
         say(f"== deep Koopman, {deep_epochs} epochs on the same data: python -m deepksoc.train "
@@ -66,7 +61,5 @@ def lifted_models(system: str, filter: str, run_dir: Path, *, data: str, deep_ep
             f"filter={filter}", f"trainer.max_epochs={deep_epochs}",
             "trainer.enable_progress_bar=false", f"cost={cost}", *train]),
             Path(run_dir) / "deep", replace=replace)
-        say(f"best checkpoint {trained['best']} (val multi-step error "
-            f"{trained['metrics']['val_multistep']:.4g}, {trained['metrics']['train_seconds']} s)\n")
         out["deep"] = trained["best"]
     return out

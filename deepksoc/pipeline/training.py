@@ -408,8 +408,9 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                         resume=resume, check_resume=check_resume,
                         finish=finish, hparams=hparams, datamodule=dm)
     out["dataset"] = path
-    TRAIN_LOG.info("best checkpoint %s (val/multistep %.4g), gain %s; %.1f s", out["best"],
-                   out["metrics"]["val_multistep"], out["gain"], out["metrics"]["train_seconds"])
+    TRAIN_LOG.info("trained %s epoch(s) in %.1f s; best checkpoint %s (val/multistep %.4g), "
+                   "gain %s", out["metrics"]["epochs"], out["metrics"]["train_seconds"],
+                   out["best"], out["metrics"]["val_multistep"], out["gain"])
     cache.mark(run_dir, "train", key, out)
     return out
 
