@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from artefacts import TINY_TRAIN
 from google.protobuf import json_format
 from hydra import compose, initialize_config_dir
@@ -136,6 +137,22 @@ def _run(args, tmp_path, timeout=240):
 def test_mistyped_and_ill_typed_overrides_are_refused(override, needle):
     with pytest.raises(Exception, match=needle.replace(".", r"\.")):
         _compose("train", override)
+
+
+@pytest.mark.slow
+def test_an_optuna_sweep_says_which_folder_and_checkpoint_its_best_value_came_from(tmp_path,
+                                                                                   tiny_data):
+    proc = _run(["-m", "hydra/sweeper=optuna_search", "hydra.sweeper.n_trials=2",
+                 f"train.data_path={tiny_data}", *TINY[:1], "trainer=debug",
+                 "trainer.fast_dev_run=false", "+trainer.limit_train_batches=2",
+                 "+trainer.limit_val_batches=2"], tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    optuna = yaml.safe_load((tmp_path / "multi" / "optimization_results.yaml").read_text())
+    with open(tmp_path / "multi" / "sweep_summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    (best,) = [r for r in rows if r["best"] == "True"]
+    assert float(best["value"]) == pytest.approx(optuna["best_value"], rel=1e-12)
+    assert Path(best["checkpoint"]).is_file() and Path(best["folder"]).parent == tmp_path / "multi"
 
 
 def _logged_hparams(tb_dir: Path) -> dict:
