@@ -31,7 +31,7 @@ from deepksoc import checks, config, design, info_state, models, search, systems
 from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.filters import BeliefFilter
-from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, as_policy
+from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, Readout, as_policy, readout_from
 
 __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SOCLQR",
            "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "build", "evaluation_policies"]
@@ -61,6 +61,12 @@ class CELQR(Policy):
     def details(self) -> dict:
         return {"K": _shown(self.K)}
 
+    def readout(self) -> Readout:
+        n = self.K.shape[1]
+        eta_block = torch.zeros(self.K.shape[0], info_state.eta_dim(n), dtype=torch.float64)
+        eta_block[:, :n] = self.K
+        return readout_from(eta=eta_block, n=n)
+
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return -(mean @ self.K.T)
 
@@ -82,6 +88,9 @@ class FullInformationLQR(Policy):
 
     def details(self) -> dict:
         return {"K": _shown(self.K)}
+
+    def readout(self) -> Readout:
+        return readout_from(state=self.K, n=self.K.shape[1])
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if true_state is None:
@@ -140,6 +149,15 @@ class SOCLQR(Policy):
         return {"model": self.model.kind, "lifted_dim": self.model.lifted_dim,
                 "w": None if self.cost is None else self.cost.uncertainty_weight,
                 "discount": self.discount}
+
+    def readout(self) -> Readout | None:
+        """Ψ = [η; 1] (a DMD model without observables, the paper's): affine, fused; any other
+        dictionary (observables, a deep encoder) is stepped in Python."""
+        m = self.model
+        if not isinstance(m, models.DMDModel) or m.observables or not m.constant:
+            return None
+        d = m.eta_dim
+        return readout_from(eta=self.K[:, :d], constant=self.K[:, d], n=m.state_dim)
 
     def redesigned(self, cost: Cost) -> SOCLQR:
         """The policy of the same model with its gain designed anew for ``cost``."""

@@ -33,7 +33,8 @@ def main() -> None:
                                         allow_system_mismatch=False, redesign=False)
     pols = {"ce_lqr": pols["ce_lqr"], "soc_lqr": policies.soc_lqr(model, cost),
             "full_information": pols["full_information"]}
-    evaluate.evaluate(system, pols, n_seeds=4, horizon=5, **settings)  # warm-up (compilation)
+    for fuse in (False, True):  # warm-up (compilation of both kernels)
+        evaluate.evaluate(system, pols, n_seeds=4, horizon=5, fuse=fuse, **settings)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}\n")
     print("| what | seeds x steps | seconds | seed-steps/s |")
     print("|---|---:|---:|---:|")
@@ -43,21 +44,22 @@ def main() -> None:
     t_noise = time.perf_counter() - start
     print(f"| noise draw (per-seed generators) | {args.seeds} x {args.horizon} | {t_noise:.2f} | "
           f"{args.seeds * args.horizon / t_noise:.3g} |")
-    total = t_noise
     for name, policy in pols.items():
+        for fuse, how in ((False, "policy in Python (baseline)"), (True, "policy fused")):
+            start = time.perf_counter()
+            run = simulate.closed_loop(system, policy, noise, fuse=fuse)
+            evaluate.run_metrics(system, run, cost, policy.objective)
+            dt = time.perf_counter() - start
+            print(f"| closed loop + metrics: {name}, {how} | {args.seeds} x {args.horizon} | "
+                  f"{dt:.2f} | {args.seeds * args.horizon / dt:.3g} |")
+    for fuse, how in ((False, "policies in Python (baseline)"), (True, "policies fused")):
         start = time.perf_counter()
-        run = simulate.closed_loop(system, policy, noise)
-        evaluate.run_metrics(system, run, cost, policy.objective)
-        dt = time.perf_counter() - start
-        total += dt
-        print(f"| closed loop + metrics: {name} | {args.seeds} x {args.horizon} | {dt:.2f} | "
-              f"{args.seeds * args.horizon / dt:.3g} |")
-    start = time.perf_counter()
-    ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, **settings)
-    t_all = time.perf_counter() - start
-    evaluate.summary_table(ev)
-    print(f"| evaluate(): all three policies, end to end | {args.seeds} x {args.horizon} | "
-          f"{t_all:.2f} | {3 * args.seeds * args.horizon / t_all:.3g} |")
+        ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon,
+                               fuse=fuse, **settings)
+        t_all = time.perf_counter() - start
+        evaluate.summary_table(ev)
+        print(f"| evaluate(): all three policies, end to end, {how} | {args.seeds} x "
+              f"{args.horizon} | {t_all:.2f} | {3 * args.seeds * args.horizon / t_all:.3g} |")
     print(f"\ntarget <= 30 s for the three policies: {'met' if t_all <= 30 else 'NOT met'} "
           f"({t_all:.1f} s)")
 

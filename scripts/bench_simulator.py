@@ -2,7 +2,8 @@
 
 Prints, per filter, trajectory-steps per second of
   * CE-mode rollouts including η (the dataset path), fused with torch.compile and eager,
-  * measured-mode closed loop (plant + noise + filter on real y + a linear policy),
+  * measured-mode closed loop (plant + noise + filter on real y + a linear policy, called in
+    Python between fused steps, and the same policy inside the fused step),
 beside a per-trajectory numpy loop that steps one eKF at a time (the way the
 authors' code and filterpy work), with the ratio (:mod:`deepksoc.pipeline.benchmarks`).
 Compilation is done once per batch size before timing and reported separately. ``--targets``
@@ -43,14 +44,16 @@ def main() -> None:
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system")
     print(f"per-trajectory numpy loop: {ref:.3g} trajectory-steps/s\n")
     print("| filter | batch | T | CE fused | × numpy loop | CE fused, reused buffer (out=) "
-          "| × numpy loop | CE eager | closed loop fused | closed loop + noise draw | compile (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| × numpy loop | CE eager | closed loop fused | closed loop + noise draw "
+          "| closed loop, policy fused | + noise draw | compile (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for filt, (B, T) in ((f, size) for f in args.filters for size in sizes):
         r = benchmarks.simulator_rates(system, filt, B, T, repeats=args.repeats,
                                        targets_only=args.targets,
                                        eager=not (args.no_eager or (B * T > 2_000_000 and B == 1)))
         cells = [f"{r[k]:.3g}" if r[k] is not None else "–"
-                 for k in ("eager", "closed_loop", "closed_loop_noise")]
+                 for k in ("eager", "closed_loop", "closed_loop_noise", "closed_loop_fused",
+                           "closed_loop_fused_noise")]
         print(f"| {filt} | {B:,} | {T} | {r['fused']:.3g} | {r['fused'] / ref:,.0f}× | "
               f"{r['reused']:.3g} | {r['reused'] / ref:,.0f}× | " + " | ".join(cells)
               + f" | {r['compile']:.1f} |", flush=True)

@@ -211,6 +211,16 @@ def _undetectable_dmd(ws) -> Path:
     return models.save_model(bad, ws.path("undetectable.pt"))
 
 
+class _BadReadout(simulate.Policy):
+    """A policy claiming to be affine with a gain that fits no [η; x; 1]."""
+
+    def __call__(self, mean, cov, true_state=None):
+        return mean[:, :1]
+
+    def readout(self):
+        return simulate.Readout(torch.zeros(1, 5, dtype=F64))
+
+
 def _checkpoint_of_run(ws, max_epochs: int) -> Path:
     """The workspace's checkpoint as a training run of ``max_epochs`` epochs leaves it."""
     blob = torch.load(ws.checkpoint, weights_only=False)
@@ -744,6 +754,10 @@ CASES += [
          r"policy: expected a deepksoc Policy or a function \(mean, cov\) -> u, got int",
          lambda ws: simulate.closed_loop(ws.paper, 3, simulate.seed_noise(ws.paper, [0], 2, truncation=None,
                                                                           x0="zero"))),
+    Case("simulate.closed_loop", "an affine policy whose readout gain has the wrong size", ShapeError,
+         r"policy readout: K has shape \(1, 5\), expected \(1, 13\)",
+         lambda ws: simulate.closed_loop(ws.paper, _BadReadout(), simulate.seed_noise(
+             ws.paper, [0], 2, truncation=None, x0="zero"))),
     Case("filters.from_record", "a file recording the particle filter", ConfigError,
          r"unknown recorded filter .*'pf'.*files record ekf or ukf",
          lambda ws: filters.from_record({"name": "pf", "particles": 8})),

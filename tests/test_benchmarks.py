@@ -28,7 +28,7 @@ def test_the_simulator_benchmark_reports_every_rate_it_names(paper):
     rates = benchmarks.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=False,
                                        eager=True)
     assert set(rates) == {"compile", "fused", "reused", "eager", "closed_loop",
-                          "closed_loop_noise"}
+                          "closed_loop_noise", "closed_loop_fused", "closed_loop_fused_noise"}
     assert all(math.isfinite(v) and v > 0 for v in rates.values()), rates
     only = benchmarks.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=True,
                                       eager=False)

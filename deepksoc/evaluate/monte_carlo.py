@@ -67,6 +67,7 @@ def evaluate(
     compile: simulate.CompileMode = "auto",
     progress: bool = False,
     trace_seeds: int = 3,
+    fuse: bool = True,
 ) -> Evaluation:
     """Run every policy on seeds seed..seed+n_seeds−1 for ``horizon`` steps; metrics per seed.
 
@@ -76,7 +77,8 @@ def evaluate(
     ``allow_filter_mismatch``. ``posterior='pf'`` runs the particle filter of
     :mod:`deepksoc.pf` (``particles`` per seed) on each policy's measurements. A seed whose
     run became non-finite, or whose state or estimate passed ``divergence_bound``, is
-    reported as diverged (its metrics NaN), not folded into the statistics.
+    reported as diverged (its metrics NaN), not folded into the statistics. ``fuse``: compute
+    an affine policy inside the closed loop's fused step (:func:`deepksoc.simulate.closed_loop`).
     """
     checks.positive_int("eval.n_seeds", n_seeds)
     checks.positive_int("eval.horizon", horizon)
@@ -98,7 +100,8 @@ def evaluate(
     rows, diverged, traces = [], {}, {}
     for name, policy in policies.items():
         run = simulate.closed_loop(system, policy, noise, filter=filt, compile=compile,
-                                   progress=progress, divergence_bound=divergence_bound)
+                                   progress=progress, divergence_bound=divergence_bound,
+                                   fuse=fuse)
         moments = None
         if posterior is Posterior.pf:
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-from deepksoc import filters, simulate, threads
+from deepksoc import config, filters, policies, simulate, threads
 
 # (batch, horizon): horizons keep every row at a few million trajectory-steps.
 SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
@@ -68,8 +68,9 @@ def best_of(fn, repeats: int) -> float:
 def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
                     targets_only: bool, eager: bool) -> dict[str, float | None]:
     """Trajectory-steps/s of the CE rollout (fused, into a reused buffer, eager) and of the
-    closed loop (fused; with its noise drawn) at B trajectories × T steps, compilation done
-    once before timing and reported apart (seconds, ``compile``)."""
+    closed loop (fused filter and plant, the policy called in Python; the policy fused too;
+    each also with its noise drawn) at B trajectories × T steps, compilation done once before
+    timing and reported apart (seconds, ``compile``)."""
     filt = filters.resolve(filter_name, system)
     g = torch.Generator().manual_seed(0)
     mean0, cov0, u = simulate.sample_ce_inputs(
@@ -78,19 +79,22 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
         initial_cov=simulate.DiagUniformCov(low=0.1, high=1.0), generator=g)
     K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
 
-    def policy(mean, cov):
+    def policy(mean, cov):  # a plain function: the loop calls it every step
         return -(mean @ K.T)
 
+    fused = policies.CELQR(K, config.build("cost/paper"))  # the same u, inside the fused step
     run = dict(filter=filt, compile=True)
     start = time.perf_counter()
     simulate.rollout(system, mean0, cov0, u[:, :1], **run)
-    simulate.closed_loop(system, policy, simulate.sample_noise(system, B, 1, g), **run)
+    for p in (policy, fused):
+        simulate.closed_loop(system, p, simulate.sample_noise(system, B, 1, g), **run)
     out = {"compile": time.perf_counter() - start}
     out["fused"] = B * T / best_of(lambda: simulate.rollout(system, mean0, cov0, u, **run), repeats)
     buf = torch.empty(T + 1, 9, B, dtype=torch.float64)
     out["reused"] = B * T / best_of(
         lambda: simulate.rollout(system, mean0, cov0, u, out=buf, **run), repeats + 1)
-    out["eager"] = out["closed_loop"] = out["closed_loop_noise"] = None
+    out.update(dict.fromkeys(("eager", "closed_loop", "closed_loop_noise", "closed_loop_fused",
+                              "closed_loop_fused_noise")))
     if targets_only:
         return out
     if eager:
@@ -101,6 +105,10 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
                                          repeats)
     out["closed_loop_noise"] = B * T / best_of(lambda: simulate.closed_loop(
         system, policy, simulate.sample_noise(system, B, T, g), **run), 1)
+    out["closed_loop_fused"] = B * T / best_of(
+        lambda: simulate.closed_loop(system, fused, noise, **run), repeats)
+    out["closed_loop_fused_noise"] = B * T / best_of(lambda: simulate.closed_loop(
+        system, fused, simulate.sample_noise(system, B, T, g), **run), 1)
     return out
 
 

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from deepksoc import checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
-from deepksoc.simulate.kernels import CompileMode, run_kernel, use_compiled
+from deepksoc.simulate.kernels import CompileMode, fresh_buffer, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
 from deepksoc.simulate.policy import as_policy
 from deepksoc.systems.base import System
@@ -77,6 +77,7 @@ def closed_loop(
     compile: CompileMode = "auto",
     progress: bool = False,
     divergence_bound: float | None = None,
+    fuse: bool = True,
 ) -> ClosedLoop:
     """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
@@ -95,6 +96,12 @@ def closed_loop(
         divergence_bound: a trajectory whose true state or estimate has an entry beyond ±this
             counts as diverged from that step on, like one that became non-finite (a run that
             grows without bound is no result; None: only non-finite ones).
+        fuse: with a Gaussian filter, compute a policy that is affine in a feature of the
+            belief (its :meth:`~deepksoc.simulate.policy.Policy.readout`) inside the fused step,
+            so the loop does not return to Python between the policy and the filter; its
+            ``policy_seconds`` are then those of the policy's own call, timed on the run's
+            final beliefs. False: call the policy every step (the same results to rounding:
+            the policy there re-encodes η from (x, Σ)).
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
@@ -120,10 +127,10 @@ def closed_loop(
             f"noise was drawn for a system with {kind[noise.v_standard]} measurement noise, "
             f"'{system.name}' has {kind[system.state_dependent_noise]} Σv: draw it with "
             f"sample_noise/seed_noise for this system")
-    eta = torch.empty(T + 1, info_state.eta_dim(n), B, dtype=dtype)
-    x = torch.empty(T + 1, n, B, dtype=dtype)
-    mean_filt = torch.empty(T, n, B, dtype=dtype)
-    u_all = torch.empty(T, m, B, dtype=dtype)
+    eta = fresh_buffer((T + 1, info_state.eta_dim(n), B), dtype)
+    x = fresh_buffer((T + 1, n, B), dtype)
+    mean_filt = fresh_buffer((T, n, B), dtype)
+    u_all = fresh_buffer((T, m, B), dtype)
     x[0] = noise.x0.T
     mean0, cov0 = mean0.to(dtype), cov0.to(dtype)
     # the fast path: a Gaussian filter's step fused with the plant's; else the protocol's
@@ -139,19 +146,29 @@ def closed_loop(
     placeholder = _placeholder_eta(n, dtype)
     policy_seconds = torch.empty(T, dtype=torch.float64)
     policy.reset()
+    readout = policy.readout() if fuse and filt.gaussian else None
+    if readout is not None:
+        k_t = _checked_gain(readout, info_state.eta_dim(n) + n + 1, m).to(dtype)[..., None]
     for k in steps:
-        mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
-        start = time.perf_counter()
-        if policy.needs_true_state:
-            u = policy(mean_k, cov_k, true_state=x[k].T)
+        if readout is not None:
+            # no check between fused steps: an affine policy of one trajectory never sees
+            # another's, so a diverged run may go on as it is; found after the loop
+            x[k + 1], eta[k + 1], mean_filt[k], u_all[k] = stepper.with_policy(
+                k, x[k], eta[k], k_t)
+            continue
         else:
-            u = policy(mean_k, cov_k)
-        policy_seconds[k] = time.perf_counter() - start
-        if not isinstance(u, Tensor) or u.shape != (B, m):
-            got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
-            raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
-        u_all[k] = u.T
-        x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
+            mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
+            start = time.perf_counter()
+            if policy.needs_true_state:
+                u = policy(mean_k, cov_k, true_state=x[k].T)
+            else:
+                u = policy(mean_k, cov_k)
+            policy_seconds[k] = time.perf_counter() - start
+            if not isinstance(u, Tensor) or u.shape != (B, m):
+                got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
+                raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
+            u_all[k] = u.T
+            x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
         if divergence_bound is not None:
@@ -164,6 +181,9 @@ def closed_loop(
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
+    if readout is not None:
+        diverged = _first_bad_steps(x, eta, u_all, divergence_bound)
+        policy_seconds[:] = _policy_call_seconds(policy, eta[T], x[T])
     y, innovation = stepper.measurements(x, u_all)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
@@ -196,6 +216,14 @@ class _KernelStep:
     def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
         out, self.compiled = run_kernel(self.system, self.filt, "measured", self.compiled,
                                         self.compile_mode, x_k, eta_k, u_k, self.noise.w[k],
+                                        self.noise.v[k])
+        return out
+
+    def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, k_t: Tensor):
+        """The step with an affine policy inside, its gain ``k_t`` (m, d + n + 1, 1):
+        (x_{k+1}, η_{k+1}, x_{k|k}, u_k)."""
+        out, self.compiled = run_kernel(self.system, self.filt, "measured_policy", self.compiled,
+                                        self.compile_mode, x_k, eta_k, k_t, self.noise.w[k],
                                         self.noise.v[k])
         return out
 
@@ -253,6 +281,47 @@ def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
     if noise.v_standard:
         v = scale_measurement_noise(system, x, u, v)
     return (system.f(x, u) + noise.w[k].T).T, system.h(x, u) + v
+
+
+def _checked_gain(readout, width: int, m: int) -> Tensor:
+    """The readout's K, which must be (m, d + n + 1)."""
+    K = readout.K
+    if K.dim() != 2 or tuple(K.shape) != (m, width):
+        raise ShapeError(f"policy readout: K has shape {tuple(K.shape)}, expected {(m, width)} "
+                         f"(the system's inputs x [η; x; 1])")
+    return K
+
+
+def _first_bad_steps(x: Tensor, eta: Tensor, u_all: Tensor, bound: float | None) -> Tensor:
+    """(B,) the first step k + 1 at which a run's x_{k+1}, η_{k+1} or u_k is non-finite, or its
+    state or estimate passes ±``bound``; -1 where none: the per-step test of the unfused loop,
+    over the whole run at once."""
+    n = x.shape[1]
+    # a column's sum is non-finite where an entry is (or where finite entries overflow: those
+    # few columns are looked at entry by entry); one contiguous pass instead of a boolean copy
+    total = eta[1:].sum(1) + x[1:].sum(1) + u_all.sum(1)  # (T, B)
+    bad = ~torch.isfinite(total)
+    if bool(bad.any()):
+        k, b = bad.nonzero(as_tuple=True)
+        bad[k, b] = ~(torch.isfinite(eta[k + 1, :, b]).all(-1) & torch.isfinite(x[k + 1, :, b]).all(-1)
+                      & torch.isfinite(u_all[k, :, b]).all(-1))
+    if bound is not None:
+        bad |= (x[1:].abs() > bound).any(1) | (eta[1:, :n].abs() > bound).any(1)
+    first = bad.to(torch.int8).argmax(0) + 1
+    return torch.where(bad.any(0), first, torch.full_like(first, -1))
+
+
+def _policy_call_seconds(policy, eta_t: Tensor, x_t: Tensor, repeats: int = 3) -> float:
+    """A fused policy's online compute: its own call for the batch (the fastest of
+    ``repeats``), on the beliefs the run ended with."""
+    mean, cov = info_state.decode_unchecked(eta_t.T)
+    kwargs = {"true_state": x_t.T} if policy.needs_true_state else {}
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        policy(mean, cov, **kwargs)
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 def _placeholder_eta(n: int, dtype) -> Tensor:

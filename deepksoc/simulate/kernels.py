@@ -38,7 +38,8 @@ PARALLEL_OPTIONS = {"cpp.dynamic_threads": True}
 # The steps also let the C++ compiler fuse multiply-adds (FMA): they are chains of them; 4%
 # faster, and a fused multiply-add rounds once where the pair rounds twice.
 COMPILE_OPTIONS = {**PARALLEL_OPTIONS, "cpp.enable_floating_point_contract_flag": "fast"}
-_STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step}
+_STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step,
+          "measured_policy": steps.measured_policy_step}
 # From this batch size on the compiled CE step stores row by row into the rollout buffer
 # (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
 ROWS_MIN_BATCH = 8192
@@ -50,19 +51,20 @@ RECOMPILE_LIMIT = 64
 
 
 def kernel(system: System, filt, which: str, compiled: bool):
-    """The ``which`` ('ce' or 'measured') step of ``system`` under filter ``filt``, compiled or
-    eager (cached per system, filter and kind)."""
+    """The ``which`` ('ce', 'measured' or 'measured_policy') step of ``system`` under filter
+    ``filt``, compiled or eager (cached per system, filter and kind)."""
     per_system = _KERNELS.setdefault(system, {})
     key = (filt, which, compiled)
     if key not in per_system:
+        fn = _STEPS[which]
         if compiled:
             _raise_recompile_limit()
             compiled_step = functools.partial(_compiled, system, filt)
             per_system[key] = (_ce_by_batch(compiled_step(steps.ce_eta_step_into),
                                             compiled_step(steps.ce_eta_step_into_rows))
-                               if which == "ce" else compiled_step(_STEPS[which]))
+                               if which == "ce" else compiled_step(fn))
         else:
-            per_system[key] = functools.partial(_STEPS[which], _linalg.DENSE, filt, system)
+            per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
     return per_system[key]
 
 

@@ -8,6 +8,9 @@ it names the cost its design minimised (``objective``, the evaluator's ``design_
 and the full-information floor says ``needs_true_state``, so that the closed loop hands it the
 true state x_k in the same call (``true_state=``), and no other policy ever sees it.
 
+A policy that is affine in [η; x; 1] says so (:meth:`Policy.readout`: its gain on that vector),
+and the closed loop then computes it inside its fused step instead of calling it.
+
 The concrete policies live in :mod:`deepksoc.policies`; a plain function ``(mean, cov) -> u``
 runs as a policy too (:func:`as_policy`).
 """
@@ -19,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import torch
 from torch import Tensor
 
 from deepksoc.costs import Objective
@@ -37,6 +41,33 @@ class PolicyRecord:
     source: str | None = None
 
 
+@dataclass(frozen=True)
+class Readout:
+    """u = −K [η_k; x_k; 1] for a policy affine in the belief η = [x_{k|k-1}, vech L], the true
+    state and a constant: CE-LQR (K on x_{k|k-1}), the full-information floor (K on x_k), SOC-LQR
+    on a DMD model with Ψ = [η; 1] (its K_Ψ). The closed loop computes it inside its fused step;
+    every such policy of a (system, filter) shares that one compiled step, K being an argument.
+    K: (m, d + n + 1)."""
+
+    K: Tensor
+
+
+def readout_from(*, eta: Tensor | None = None, state: Tensor | None = None,
+                 constant: Tensor | None = None, n: int) -> Readout:
+    """The :class:`Readout` whose K has the blocks given (on η (m, d), on x (m, n), on the
+    constant (m,)), zero elsewhere."""
+    d = n + n * (n + 1) // 2
+    given = next(t for t in (eta, state, constant) if t is not None)
+    m = given.shape[0]
+    K = torch.zeros(m, d + n + 1, dtype=torch.float64)
+    for block, start, width in ((eta, 0, d), (state, d, n)):
+        if block is not None:
+            K[:, start:start + width] = block
+    if constant is not None:
+        K[:, -1] = constant
+    return Readout(K)
+
+
 class Policy(ABC):
     """u = π(x_{k|k-1}, Σ_{k|k-1}) for a batch (module docstring)."""
 
@@ -51,6 +82,11 @@ class Policy(ABC):
 
     def reset(self) -> None:  # noqa: B027 - a stateless policy has nothing to reset
         """Forget what an earlier run left behind (a stateless policy has nothing to forget)."""
+
+    def readout(self) -> Readout | None:
+        """The policy as u = −K [η; x; 1] where it is one (:class:`Readout`), so the closed loop
+        can fuse it into its step; None (the default): the loop calls the policy every step."""
+        return None
 
     def details(self) -> dict:
         """What this policy is beyond its class (its gain's size, its weight, its horizon):

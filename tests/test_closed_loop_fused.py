@@ -1,0 +1,104 @@
+"""The closed loop with the policy inside its fused step (an affine policy's ``readout``):
+the same runs as the loop that calls the policy every step, on every system and both Gaussian
+filters; divergence found the same way; a policy that is not affine keeps the old path."""
+
+import pytest
+import torch
+from conftest import ce_inputs, fit_dmd, paper_cost
+
+from deepksoc import design, filters, policies, simulate, systems
+from deepksoc.errors import ShapeError
+from deepksoc.simulate import Readout
+from deepksoc.systems import LinearSystem
+
+SYSTEMS = ["paper", "linear", "light_dark", "unknown_gain"]
+RECORDS = ("x", "eta", "mean_filt", "u", "y")
+
+
+def _policies(system, filt):
+    cost = paper_cost()
+    K = design.ce_gain(system, cost).K
+    mean0, cov0, u = ce_inputs(system, 20, 30)
+    ce = simulate.rollout(system, mean0, cov0, u, filter=filt.certainty_equivalent())
+    dmd = fit_dmd(ce.eta, u, ridge=1e-6)  # (a small batch does not excite every direction)
+    return {"ce_lqr": policies.CELQR(K, cost), "full_information": policies.FullInformationLQR(K, cost),
+            "soc_lqr": policies.soc_lqr(dmd, cost)}
+
+
+def _both(system, policy, filt, compile, steps=60, **kw):
+    noise = simulate.seed_noise(system, range(8), steps, truncation=None, x0="prior")
+    return [simulate.closed_loop(system, policy, noise, filter=filt, compile=compile, fuse=fuse,
+                                 **kw) for fuse in (True, False)]
+
+
+def _same(fused, called, tol):
+    """Every record equal to ``tol`` relative (and absolute, near zero); 0: bit for bit."""
+    assert fused.diverged.tolist() == called.diverged.tolist()
+    for name in RECORDS:
+        torch.testing.assert_close(getattr(fused, name), getattr(called, name), rtol=tol, atol=tol,
+                                   equal_nan=True, msg=lambda m, name=name: f"{name}: {m}")
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+@pytest.mark.parametrize("filter_name", ["ekf", "ukf"])
+def test_the_fused_loop_runs_as_the_loop_that_calls_the_policy(name, filter_name):
+    """Eager kernels: CE-LQR and the full-information floor bit for bit; SOC-LQR to 1e-12, as
+    the called policy re-encodes η from (x, Σ) (L of L Lᵀ, rounded) where the fused one reads
+    the filter's own η."""
+    system = systems.make(name)
+    filt = filters.resolve(filter_name, system)
+    for label, policy in _policies(system, filt).items():
+        assert policy.readout() is not None, label
+        fused, called = _both(system, policy, filt, compile=False)
+        _same(fused, called, tol=0.0 if label != "soc_lqr" else 1e-12)
+        assert bool((fused.policy_seconds > 0).all())
+
+
+@pytest.mark.slow  # two compilations per system and filter
+@pytest.mark.parametrize("name,filter_name", [("paper", "ekf"), ("paper", "ukf"), ("light_dark", "ekf"),
+                                              ("unknown_gain", "ukf")])
+def test_the_fused_compiled_loop_runs_as_the_compiled_loop_that_calls_the_policy(name, filter_name):
+    """Compiled, the fused step's u = −K[η; x; 1] is one fused multiply-add chain where the
+    called policy's is a BLAS product: equal to 1e-12."""
+    system = systems.make(name)
+    filt = filters.resolve(filter_name, system)
+    for policy in _policies(system, filt).values():
+        _same(*_both(system, policy, filt, compile=True), tol=1e-12)
+
+
+@pytest.mark.parametrize("bound", [None, 1e6])
+def test_divergence_is_found_as_in_the_loop_that_checks_every_step(bound):
+    """x⁺ = 1.5x + u (finite for 400 steps: the bound counts it) and x⁺ = 10³⁰x (non-finite
+    within a dozen steps), under a gain that does not stabilise them."""
+    for A, steps in ((1.5, 200), (1e30, 30)):
+        system = LinearSystem(A=[[A]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
+                              measurement_cov=[[0.01]])
+        policy = policies.CELQR(torch.tensor([[0.1]], dtype=torch.float64), paper_cost())
+        fused, called = _both(system, policy, filters.EKF(), compile=False, steps=steps,
+                              divergence_bound=bound)
+        _same(fused, called, tol=0.0)
+        assert bool((fused.diverged >= 0).all()) == (A > 2 or bound is not None)
+
+
+def test_a_policy_that_is_not_affine_keeps_the_loop_that_calls_it():
+    system = systems.make("paper")
+    mean0, cov0, u = ce_inputs(system, 20, 30)
+    ce = simulate.rollout(system, mean0, cov0, u)
+    with_elu = policies.soc_lqr(fit_dmd(ce.eta, u, observables=["elu"], ridge=1e-6), paper_cost())
+    assert with_elu.readout() is None
+    fused, called = _both(system, with_elu, filters.EKF(), compile=False)
+    _same(fused, called, tol=0.0)
+
+
+def test_a_readout_of_the_wrong_size_is_refused():
+    class Odd(simulate.Policy):
+        def __call__(self, mean, cov, true_state=None):
+            return mean[:, :1]
+
+        def readout(self):
+            return Readout(torch.zeros(1, 5, dtype=torch.float64))
+
+    system = systems.make("paper")
+    noise = simulate.seed_noise(system, range(2), 3, truncation=None, x0="zero")
+    with pytest.raises(ShapeError, match=r"readout: K has shape \(1, 5\), expected \(1, 13\)"):
+        simulate.closed_loop(system, Odd(), noise)
