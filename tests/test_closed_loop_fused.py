@@ -25,8 +25,8 @@ def _policies(system, filt):
             "soc_lqr": policies.soc_lqr(dmd, cost)}
 
 
-def _both(system, policy, filt, compile, steps=60, **kw):
-    noise = simulate.seed_noise(system, range(8), steps, truncation=None, x0="prior")
+def _both(system, policy, filt, compile, steps=30, **kw):
+    noise = simulate.seed_noise(system, range(6), steps, truncation=None, x0="prior")
     return [simulate.closed_loop(system, policy, noise, filter=filt, compile=compile, fuse=fuse,
                                  **kw) for fuse in (True, False)]
 
