@@ -327,3 +327,21 @@ def test_tuned_soc_lqr_designs_each_model_at_the_weight_its_validation_seeds_cho
         pols["soc_lqr_dmd"].K,
         policies.soc_lqr(model, COST.replace(uncertainty_weight=w)).K, rtol=0, atol=0)
     assert "| eKF | dmd |" in evaluate.tuning.weight_table(chosen, grid)
+
+
+@pytest.mark.parametrize("q", [1, 2, 3, 4, 5])
+def test_the_mahalanobis_norm_agrees_with_lapacks_and_marks_what_is_not_positive_definite(q):
+    from deepksoc.evaluate import metrics
+
+    g = torch.Generator().manual_seed(q)
+    A = torch.randn(200, q, q, generator=g, dtype=torch.float64)
+    M = A @ A.transpose(-1, -2) + 0.1 * torch.eye(q, dtype=torch.float64)
+    v = torch.randn(200, q, generator=g, dtype=torch.float64)
+    M[7] = -M[7]  # negative definite
+    M[9, 0, 0] = float("nan")
+    got = metrics._mahalanobis(v, M)
+    want = (v[..., None, :] @ torch.linalg.solve(M, v[..., None]))[..., 0, 0]
+    ok = torch.ones(200, dtype=torch.bool)
+    ok[[7, 9]] = False
+    torch.testing.assert_close(got[ok], want[ok], rtol=1e-10, atol=0)
+    assert bool(torch.isnan(got[~ok]).all())

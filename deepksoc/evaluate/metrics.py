@@ -62,13 +62,44 @@ METRICS = (
 )
 
 
+# Up to this size the Mahalanobis norm factorises M entry by entry over the whole batch:
+# LAPACK's batched Cholesky and triangular solve of 10⁶ 3×3 matrices took 0.3 s of an
+# evaluation's 0.75 s of metrics per policy (1000 seeds × 1000 steps), the unrolled one 0.03 s.
+UNROLLED_MAX = 4
+
+
 def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
     """vᵀ M⁻¹ v for v (..., q), M (..., q, q) SPD; NaN where M is not positive definite."""
+    if M.shape[-1] <= UNROLLED_MAX:
+        return _mahalanobis_unrolled(v, M)
     low, info = torch.linalg.cholesky_ex(M)
     eye = torch.eye(M.shape[-1], dtype=M.dtype).expand_as(M)
     low = torch.where((info != 0)[..., None, None], eye, low)
     z = torch.linalg.solve_triangular(low, v[..., None], upper=False)[..., 0]
     return torch.where(info != 0, torch.full_like(z[..., 0], float("nan")), (z * z).sum(-1))
+
+
+def _mahalanobis_unrolled(v: Tensor, M: Tensor) -> Tensor:
+    """:func:`_mahalanobis` by the Cholesky–Banachiewicz recursion and forward substitution
+    written out entry by entry, each a batched elementwise operation; a pivot that is not
+    positive (or not finite) marks M as not positive definite, as LAPACK's does."""
+    q = M.shape[-1]
+    low: dict[tuple[int, int], Tensor] = {}
+    bad = torch.zeros(M.shape[:-2], dtype=torch.bool)
+    z: list[Tensor] = []
+    for i in range(q):
+        for j in range(i + 1):
+            acc = M[..., i, j] - sum((low[i, k] * low[j, k] for k in range(j)),
+                                     torch.zeros_like(M[..., 0, 0]))
+            if i == j:
+                bad |= ~(acc > 0)
+                low[i, i] = torch.sqrt(torch.where(acc > 0, acc, torch.ones_like(acc)))
+            else:
+                low[i, j] = acc / low[j, j]
+        z.append((v[..., i] - sum((low[i, k] * z[k] for k in range(i)),
+                                  torch.zeros_like(v[..., 0]))) / low[i, i])
+    out = sum((zi * zi for zi in z), torch.zeros_like(v[..., 0]))
+    return torch.where(bad, torch.full_like(out, float("nan")), out)
 
 
 def consistency(run: simulate.ClosedLoop) -> dict[str, Tensor]:
