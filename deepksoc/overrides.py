@@ -20,6 +20,8 @@ import typing
 from collections.abc import Mapping
 from pathlib import Path
 
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
 from deepksoc import config, schemas
@@ -58,9 +60,6 @@ def with_searchpath(overrides) -> list[str]:
 def check(config_name: str, overrides, config_dirs=()) -> None:
     """Refuse an override of ``conf/<config_name>.yaml`` whose key is not in its schema or whose
     group option has no file (``config_dirs``: folders given besides deepksoc's own)."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-    from hydra.errors import HydraException
-
     schema = schemas.SCHEMAS.get(f"{config_name}_schema")
     dirs = [*config.config_dirs(), *map(Path, config_dirs)]
     texts = [t for t in overrides if not t.startswith("hydra.searchpath=")]
