@@ -19,16 +19,16 @@ LOGGERS = ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.
            "lightning.fabric.utilities.seed")
 
 
+class _Noise(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        return TIP not in message and not message.startswith(LINE_STARTS)
+
+
 def quiet() -> None:
     """Install the filters (once per process: a sweep's jobs call it again)."""
     warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated")
-
-    class _NoTips(logging.Filter):
-        def filter(self, record: logging.LogRecord) -> bool:
-            message = record.getMessage()
-            return TIP not in message and not message.startswith(LINE_STARTS)
-
     for name in LOGGERS:
         log = logging.getLogger(name)
-        if not any(type(f).__name__ == "_NoTips" for f in log.filters):
-            log.addFilter(_NoTips())
+        if not any(isinstance(f, _Noise) for f in log.filters):
+            log.addFilter(_Noise())

@@ -62,10 +62,7 @@ class CELQR(Policy):
         return {"K": _shown(self.K)}
 
     def readout(self) -> Readout:
-        n = self.K.shape[1]
-        eta_block = torch.zeros(self.K.shape[0], info_state.eta_dim(n), dtype=torch.float64)
-        eta_block[:, :n] = self.K
-        return readout_from(eta=eta_block, n=n)
+        return readout_from(eta=self.K, n=self.K.shape[1])  # x_{k|k-1}: η's first n entries
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return -(mean @ self.K.T)

@@ -89,17 +89,27 @@ def _mahalanobis_unrolled(v: Tensor, M: Tensor) -> Tensor:
     z: list[Tensor] = []
     for i in range(q):
         for j in range(i + 1):
-            acc = M[..., i, j] - sum((low[i, k] * low[j, k] for k in range(j)),
-                                     torch.zeros_like(M[..., 0, 0]))
+            acc = M[..., i, j]
+            if j:
+                acc = acc - _sum_of(low[i, k] * low[j, k] for k in range(j))
             if i == j:
                 bad |= ~(acc > 0)
                 low[i, i] = torch.sqrt(torch.where(acc > 0, acc, torch.ones_like(acc)))
             else:
                 low[i, j] = acc / low[j, j]
-        z.append((v[..., i] - sum((low[i, k] * z[k] for k in range(i)),
-                                  torch.zeros_like(v[..., 0]))) / low[i, i])
-    out = sum((zi * zi for zi in z), torch.zeros_like(v[..., 0]))
+        rest = v[..., i] - _sum_of(low[i, k] * z[k] for k in range(i)) if i else v[..., i]
+        z.append(rest / low[i, i])
+    out = _sum_of(zi * zi for zi in z)
     return torch.where(bad, torch.full_like(out, float("nan")), out)
+
+
+def _sum_of(terms) -> Tensor:
+    """t₀ + t₁ + … in that order (builtin sum would start from a zero tensor)."""
+    terms = iter(terms)
+    total = next(terms)
+    for t in terms:
+        total = total + t
+    return total
 
 
 def consistency(run: simulate.ClosedLoop) -> dict[str, Tensor]:

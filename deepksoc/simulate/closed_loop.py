@@ -156,19 +156,18 @@ def closed_loop(
             x[k + 1], eta[k + 1], mean_filt[k], u_all[k] = stepper.with_policy(
                 k, x[k], eta[k], k_t)
             continue
+        mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
+        start = time.perf_counter()
+        if policy.needs_true_state:
+            u = policy(mean_k, cov_k, true_state=x[k].T)
         else:
-            mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
-            start = time.perf_counter()
-            if policy.needs_true_state:
-                u = policy(mean_k, cov_k, true_state=x[k].T)
-            else:
-                u = policy(mean_k, cov_k)
-            policy_seconds[k] = time.perf_counter() - start
-            if not isinstance(u, Tensor) or u.shape != (B, m):
-                got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
-                raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
-            u_all[k] = u.T
-            x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
+            u = policy(mean_k, cov_k)
+        policy_seconds[k] = time.perf_counter() - start
+        if not isinstance(u, Tensor) or u.shape != (B, m):
+            got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
+            raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
+        u_all[k] = u.T
+        x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
         if divergence_bound is not None:

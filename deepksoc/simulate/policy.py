@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor
 
+from deepksoc import info_state
 from deepksoc.costs import Objective
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
@@ -54,15 +55,15 @@ class Readout:
 
 def readout_from(*, eta: Tensor | None = None, state: Tensor | None = None,
                  constant: Tensor | None = None, n: int) -> Readout:
-    """The :class:`Readout` whose K has the blocks given (on η (m, d), on x (m, n), on the
-    constant (m,)), zero elsewhere."""
-    d = n + n * (n + 1) // 2
-    given = next(t for t in (eta, state, constant) if t is not None)
-    m = given.shape[0]
+    """The :class:`Readout` whose K has the blocks given, zero elsewhere: on η's leading entries
+    (m, ≤ d; (m, n) is a gain on x_{k|k-1}), on x (m, n), on the constant (m,)."""
+    d = info_state.eta_dim(n)
+    m = next(t for t in (eta, state, constant) if t is not None).shape[0]
     K = torch.zeros(m, d + n + 1, dtype=torch.float64)
-    for block, start, width in ((eta, 0, d), (state, d, n)):
-        if block is not None:
-            K[:, start:start + width] = block
+    if eta is not None:
+        K[:, :eta.shape[1]] = eta
+    if state is not None:
+        K[:, d:d + n] = state
     if constant is not None:
         K[:, -1] = constant
     return Readout(K)
