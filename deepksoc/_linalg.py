@@ -27,6 +27,15 @@ from torch import Tensor
 UNROLL_MAX_DIM = 6
 
 
+def ordered_sum(terms) -> Tensor:
+    """t₀ + t₁ + … in that order (builtin sum would start from a zero tensor)."""
+    terms = iter(terms)
+    total = next(terms)
+    for t in terms:
+        total = total + t
+    return total
+
+
 def vech_indices(n: int) -> tuple[list[int], list[int]]:
     """Row and column indices of the lower triangle, column by column (eq. 15's half-vectorisation)."""
     rows, cols = [], []

@@ -102,3 +102,21 @@ def test_a_readout_of_the_wrong_size_is_refused():
     noise = simulate.seed_noise(system, range(2), 3, truncation=None, x0="zero")
     with pytest.raises(ShapeError, match=r"readout: K has shape \(1, 5\), expected \(1, 13\)"):
         simulate.closed_loop(system, Odd(), noise)
+
+
+@pytest.mark.parametrize("filter_name,compile", [("ekf", False), ("ukf", False),
+                                                 pytest.param("ekf", True, marks=pytest.mark.slow)])
+def test_policies_run_together_as_each_runs_alone(filter_name, compile):
+    """closed_loops batches the fused policies (each on its copy of the seeds, a batch size that
+    fills no whole vector block); every record is bit for bit that of the policy run alone, and
+    an unfused policy beside them changes nothing."""
+    system = systems.make("light_dark")
+    filt = filters.resolve(filter_name, system)
+    named = _policies(system, filt)
+    noise = simulate.seed_noise(system, range(13), 25, truncation=None, x0="prior")
+    together = simulate.closed_loops(system, {**named, "twin": named["ce_lqr"]}, noise, filter=filt,
+                                     compile=compile)
+    for label, policy in {**named, "twin": named["ce_lqr"]}.items():
+        alone = simulate.closed_loop(system, policy, noise, filter=filt, compile=compile)
+        _same(together[label], alone, tol=0.0)
+    _same(together["twin"], together["ce_lqr"], tol=0.0)

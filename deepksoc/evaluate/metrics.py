@@ -41,7 +41,9 @@ import torch
 from torch import Tensor
 
 from deepksoc import simulate
-from deepksoc.costs import Cost, Objective, quadratic, trace_product
+from deepksoc._linalg import ordered_sum
+from deepksoc.costs import Cost, Objective
+from deepksoc.options import Weighting
 
 METRICS = (
     "realised_cost",
@@ -81,68 +83,131 @@ def _mahalanobis(v: Tensor, M: Tensor) -> Tensor:
 
 def _mahalanobis_unrolled(v: Tensor, M: Tensor) -> Tensor:
     """:func:`_mahalanobis` by the Cholesky–Banachiewicz recursion and forward substitution
-    written out entry by entry, each a batched elementwise operation; a pivot that is not
-    positive (or not finite) marks M as not positive definite, as LAPACK's does."""
+    written out entry by entry (:func:`_mahalanobis_coords`), each a batched elementwise
+    operation."""
     q = M.shape[-1]
+    return _mahalanobis_coords([v[..., i] for i in range(q)],
+                               {(i, j): M[..., i, j] for i in range(q) for j in range(i + 1)})
+
+
+# -- the records as coordinates -------------------------------------------------------------
+# The closed loop writes its records time-major (T, ·, B); its batch-first tensors are views.
+# Every metric below works on coordinates, each a (T, B) view contiguous along the batch, so a
+# reduction never strides across the state (batch-first, vᵀMv over 10⁶ seed-steps took 40 ms).
+
+
+def _coords(t: Tensor) -> list[Tensor]:
+    """A batch-first record (B, T, q) -> its q coordinates, each (T, B)."""
+    return [t[..., i].T for i in range(t.shape[-1])]
+
+
+def _scaled(t: Tensor, s: float) -> Tensor:
+    return t if s == 1.0 else t * s
+
+
+def _quadratic(v: list[Tensor], M: Tensor) -> Tensor:
+    """vᵀMv from v's coordinates (each (T, B)) and a square M, its zero entries skipped."""
+    m = M.tolist()
+    terms = []
+    for i in range(len(v)):
+        if m[i][i]:
+            terms.append(_scaled(v[i] * v[i], m[i][i]))
+        for j in range(i):
+            if m[i][j] + m[j][i]:
+                terms.append(_scaled(v[i] * v[j], m[i][j] + m[j][i]))
+    return ordered_sum(terms) if terms else torch.zeros_like(v[0])
+
+
+def _trace_product(M: Tensor, cov: dict[tuple[int, int], Tensor]) -> Tensor:
+    """tr(MΣ) from Σ's lower-triangle entries ``cov[i, j]`` (i ≥ j), M square."""
+    m = M.tolist()
+    terms = [_scaled(cov[i, j], m[i][j] + m[j][i] if i != j else m[i][i])
+             for i, j in cov if (m[i][j] + m[j][i] if i != j else m[i][i])]
+    return ordered_sum(terms) if terms else torch.zeros_like(next(iter(cov.values())))
+
+
+def _trace(cov: dict[tuple[int, int], Tensor], n: int) -> Tensor:
+    return ordered_sum(cov[i, i] for i in range(n))
+
+
+def _time_average(stage: Tensor, terminal: Tensor | None = None) -> Tensor:
+    """(1/N)[Σ_{k<N} stage_k (+ terminal)] over the time (first) dimension -> (B,)."""
+    total = stage.sum(0)
+    return (total if terminal is None else total + terminal) / stage.shape[0]
+
+
+def _mahalanobis_coords(v: list[Tensor], M: dict[tuple[int, int], Tensor]) -> Tensor:
+    """vᵀM⁻¹v from v's coordinates and M's lower-triangle entries ``M[i, j]`` (i ≥ j), all of
+    one shape; NaN where M is not positive definite: a pivot that is not positive (or not
+    finite) marks it, as LAPACK's does."""
+    q = len(v)
+    if q > UNROLLED_MAX:
+        full = torch.stack([torch.stack([M[max(i, j), min(i, j)] for j in range(q)], -1)
+                            for i in range(q)], -2)
+        return _mahalanobis(torch.stack(v, -1), full)
     low: dict[tuple[int, int], Tensor] = {}
-    bad = torch.zeros(M.shape[:-2], dtype=torch.bool)
+    bad = torch.zeros(v[0].shape, dtype=torch.bool)
     z: list[Tensor] = []
     for i in range(q):
         for j in range(i + 1):
-            acc = M[..., i, j]
+            acc = M[i, j]
             if j:
-                acc = acc - _sum_of(low[i, k] * low[j, k] for k in range(j))
+                acc = acc - ordered_sum(low[i, k] * low[j, k] for k in range(j))
             if i == j:
                 bad |= ~(acc > 0)
                 low[i, i] = torch.sqrt(torch.where(acc > 0, acc, torch.ones_like(acc)))
             else:
                 low[i, j] = acc / low[j, j]
-        rest = v[..., i] - _sum_of(low[i, k] * z[k] for k in range(i)) if i else v[..., i]
+        rest = v[i] - ordered_sum(low[i, k] * z[k] for k in range(i)) if i else v[i]
         z.append(rest / low[i, i])
-    out = _sum_of(zi * zi for zi in z)
+    out = ordered_sum(zi * zi for zi in z)
     return torch.where(bad, torch.full_like(out, float("nan")), out)
-
-
-def _sum_of(terms) -> Tensor:
-    """t₀ + t₁ + … in that order (builtin sum would start from a zero tensor)."""
-    terms = iter(terms)
-    total = next(terms)
-    for t in terms:
-        total = total + t
-    return total
 
 
 def consistency(run: simulate.ClosedLoop) -> dict[str, Tensor]:
     """Per-seed NEES, NIS and error-to-trace (module docstring) of the run's filter."""
-    x, y = run.x, run.y
-    N = run.u.shape[1]
-    mean, cov = run.mean[:, :N], run.cov[:, :N]
-    e = mean - x[:, :N]
-    ok = torch.isfinite(e).all(-1) & torch.isfinite(y).all(-1)  # (B, N): diverged steps out
-    e, y_ok = torch.nan_to_num(e), torch.nan_to_num(y)
-    y_hat, S = run.innovation
-    nis = _mahalanobis(y_ok - y_hat, S)
-    nees = _mahalanobis(e, cov)
-    err = (e * e).sum(-1)
-    tr = torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1)
-    return {"nees": torch.where(ok, nees, torch.nan).mean(1),
-            "nis": torch.where(ok, nis, torch.nan).mean(1),
-            "error_to_trace": err.sum(1) / tr.sum(1)}
+    n, N = run.x.shape[-1], run.u.shape[1]
+    x, mean = _coords(run.x), run.mean_rows
+    cov = {ij: c[:N] for ij, c in run.cov_entries.items()}
+    e = [mean[i][:N] - x[i][:N] for i in range(n)]
+    y = _coords(run.y)
+    ok = torch.isfinite(ordered_sum(e)) & torch.isfinite(ordered_sum(y))  # (N, B): diverged steps out
+    e = [torch.nan_to_num(ei) for ei in e]
+    y_hat, S = run.innovation_by_step
+    p = len(y)
+    nu = [torch.nan_to_num(y[i]) - y_hat[..., i] for i in range(p)]
+    nis = _mahalanobis_coords(nu, {(i, j): S[..., i, j] for i in range(p) for j in range(i + 1)})
+    nees = _mahalanobis_coords(e, cov)
+    err = ordered_sum(ei * ei for ei in e)
+    tr = _trace(cov, n)
+    return {"nees": torch.where(ok, nees, torch.nan).mean(0),
+            "nis": torch.where(ok, nis, torch.nan).mean(0),
+            "error_to_trace": err.sum(0) / tr.sum(0)}
+
+
+def _belief_state_cost(cost: Cost, mean: list[Tensor], cov: dict, Q: Tensor) -> Tensor:
+    """:meth:`Cost.belief_state_cost` on coordinates, (T+1, B)."""
+    w = cost.uncertainty_weight
+    if cost.weighting is Weighting.reference:
+        return _scaled(_trace(cov, len(mean)), w)
+    return _quadratic(mean, Q) + _scaled(_trace_product(Q, cov), w)
 
 
 def design_objective(run: simulate.ClosedLoop, objective: Objective | None) -> tuple[Tensor, Tensor]:
     """(objective (B,), w (B,)) of a policy's :class:`~deepksoc.costs.Objective` (or None)."""
-    B, N = run.u.shape[0], run.u.shape[1]
+    B, N, m = run.u.shape
     nan = torch.full((B,), float("nan"), dtype=run.x.dtype)
     if objective is None:
         return nan, nan
     cost = objective.cost
+    R = cost.input_weight(m)
+    control = _quadratic(_coords(run.u), R)
     if objective.on_true_state:
-        value = cost.realised(run.x, run.u)
+        state = _quadratic(_coords(run.x), cost.state_weight(run.x.shape[-1]))
     else:
-        state = cost.belief_state_cost(run.mean, run.cov)
-        control = quadratic(run.u, cost.input_weight(run.u.shape[-1]))
-        value = (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
+        state = _belief_state_cost(cost, run.mean_rows, run.cov_entries,
+                                   cost.state_weight(run.x.shape[-1]))
+    value = _time_average(state[:N] + control, state[N])
     return value, torch.full_like(value, cost.uncertainty_weight)
 
 
@@ -155,41 +220,42 @@ def run_metrics(system, run: simulate.ClosedLoop, cost: Cost, objective: Objecti
     (B, N, n, n)) of a posterior yardstick run on the same measurements
     (:func:`deepksoc.pf.bootstrap`), or None.
     """
-    x, u = run.x, run.u
-    N = u.shape[1]
-    n = system.state_dim
+    N, n = run.u.shape[1], system.state_dim
     Q, R = cost.state_weight(n), cost.input_weight(system.input_dim)
-    mean, cov = run.mean, run.cov
-    tr_q = trace_product(Q, cov)
-    est = quadratic(mean, Q) + tr_q
-    control = quadratic(u, R)
-    err = ((mean[:, :N] - x[:, :N]) ** 2).sum(-1)
+    x, u, mean, cov = _coords(run.x), _coords(run.u), run.mean_rows, run.cov_entries
+    tr_q = _trace_product(Q, cov)
+    est = _quadratic(mean, Q) + tr_q
+    state = _quadratic(x, Q)
+    control = _quadratic(u, R)
+    err = ordered_sum((mean[i][:N] - x[i][:N]) ** 2 for i in range(n))
     objective_value, objective_w = design_objective(run, objective)
     out = {
-        "realised_cost": cost.realised(x, u),
-        "wide_sense_cost": (est[:, :N].sum(1) + control.sum(1) + est[:, N]) / N,
+        "realised_cost": _time_average(state[:N] + control, state[N]),
+        "wide_sense_cost": _time_average(est[:N] + control, est[N]),
         "design_objective": objective_value,
         "design_weight": objective_w,
-        "reference_cost": (tr_q[:, :N] + control).mean(1),
-        "estimation_error": err.mean(1),
-        "estimation_error_per_entry": err.mean(1) / n,
-        "trace_cov": torch.diagonal(cov[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1),
+        "reference_cost": _time_average(tr_q[:N] + control),
+        "estimation_error": _time_average(err),
+        "estimation_error_per_entry": _time_average(err) / n,
+        "trace_cov": _time_average(_trace(cov, n)[:N]),
     }
     out.update(consistency(run))
+    B = run.x.shape[0]
     if posterior is None:
-        out["posterior_error"] = out["posterior_trace"] = torch.full_like(err[:, 0], float("nan"))
+        out["posterior_error"] = out["posterior_trace"] = torch.full((B,), float("nan"),
+                                                                     dtype=run.x.dtype)
     else:
         pm, pc = posterior
-        out["posterior_error"] = ((pm[:, :N] - x[:, :N]) ** 2).sum(-1).mean(1)
+        out["posterior_error"] = ((pm[:, :N] - run.x[:, :N]) ** 2).sum(-1).mean(1)
         out["posterior_trace"] = torch.diagonal(pc[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1)
-    B = x.shape[0]
     out["online_compute"] = torch.full((B,), float(run.policy_seconds.median()) / B,
-                                       dtype=x.dtype)
-    region = system.informative(x[:, :N].reshape(-1, n))
+                                       dtype=run.x.dtype)
+    # time-major (N·B, n): the region's mask comes back as (N, B) coordinates
+    region = system.informative(run.x[:, :N].transpose(0, 1).reshape(-1, n))
     if region is None:
-        out["frac_observable"] = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
+        out["frac_observable"] = torch.full((B,), float("nan"), dtype=run.x.dtype)
     else:
-        out["frac_observable"] = region.reshape(x.shape[0], N).to(x.dtype).mean(1)
+        out["frac_observable"] = _time_average(region.reshape(N, B).to(run.x.dtype))
     bad = run.diverged >= 0
     for k in out:
         out[k] = torch.where(bad, torch.full_like(out[k], float("nan")), out[k])

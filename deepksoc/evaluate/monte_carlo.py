@@ -7,7 +7,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from deepksoc import checks, filters, pf, simulate
 from deepksoc.costs import Cost
@@ -98,10 +97,10 @@ def evaluate(
     seeds = list(range(seed, seed + n_seeds))
     noise = simulate.seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
     rows, diverged, traces = [], {}, {}
+    runs = simulate.closed_loops(system, policies, noise, filter=filt, compile=compile,
+                                 progress=progress, divergence_bound=divergence_bound, fuse=fuse)
     for name, policy in policies.items():
-        run = simulate.closed_loop(system, policy, noise, filter=filt, compile=compile,
-                                   progress=progress, divergence_bound=divergence_bound,
-                                   fuse=fuse)
+        run = runs[name]
         moments = None
         if posterior is Posterior.pf:
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,
@@ -115,7 +114,7 @@ def evaluate(
         traces[name] = {
             "x": run.x[:k].numpy(), "mean": run.mean[:k].numpy(),
             "mean_filt": run.mean_filt[:k].numpy(),
-            "trace_cov": torch.diagonal(run.cov[:k], dim1=-2, dim2=-1).sum(-1).numpy(),
+            "trace_cov": sum(run.cov_entries[i, i][:, :k] for i in range(system.state_dim)).T.numpy(),
             "u": run.u[:k].numpy(),
         }
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,

@@ -15,7 +15,7 @@ enters only through explicit ``torch.Generator`` objects, so a seed fixes a data
 """
 
 from deepksoc.simulate.ce import Rollout, rollout, rollout_policy, sample_ce_inputs
-from deepksoc.simulate.closed_loop import ClosedLoop, closed_loop
+from deepksoc.simulate.closed_loop import ClosedLoop, closed_loop, closed_loops
 from deepksoc.simulate.kernels import AUTO_COMPILE_MIN_WORK, CompileMode
 from deepksoc.simulate.noise import Noise, sample_noise, seed_noise
 from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, Readout, as_policy
@@ -30,7 +30,8 @@ from deepksoc.simulate.signals import (
 )
 
 __all__ = [
-    "rollout", "rollout_policy", "closed_loop", "sample_noise", "seed_noise", "sample_ce_inputs",
+    "rollout", "rollout_policy", "closed_loop", "closed_loops", "sample_noise", "seed_noise",
+    "sample_ce_inputs",
     "Rollout", "ClosedLoop", "Noise", "Policy", "PolicyRecord", "Readout", "FunctionPolicy", "as_policy",
     "CompileMode", "AUTO_COMPILE_MIN_WORK", "RandomInputs", "ClosedLoopStates", "ScaledInput",
     "GaussianInput", "UniformInput", "GaussianMean", "DiagUniformCov", "ScaledPriorCov",

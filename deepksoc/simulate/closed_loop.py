@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from deepksoc import checks, filters, info_state
+from deepksoc import _linalg, checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.simulate.kernels import CompileMode, fresh_buffer, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
@@ -48,22 +48,48 @@ class ClosedLoop:
 
     @functools.cached_property
     def cov(self) -> Tensor:
-        """Σ_{k|k-1} (B, T+1, n, n), decoded once (every metric reads it)."""
+        """Σ_{k|k-1} (B, T+1, n, n), decoded once."""
         return info_state.decode(torch.nan_to_num(self.eta))[1]
 
+    @property
+    def mean_rows(self) -> list[Tensor]:
+        """x_{k|k-1} as n coordinates, each (T+1, B) (views of the time-major records)."""
+        return [self.eta[..., i].T for i in range(self.x.shape[-1])]
+
     @functools.cached_property
+    def cov_entries(self) -> dict[tuple[int, int], Tensor]:
+        """Σ_{k|k-1}'s lower triangle, entry (i, j) (i ≥ j) a (T+1, B) tensor: Σ = LLᵀ from η's
+        vech(L), entry by entry (the metrics read Σ this way; NaN where the run diverged)."""
+        n = self.x.shape[-1]
+        rows, cols = _linalg.vech_indices(n)
+        low = {(i, j): self.eta[..., n + t].T for t, (i, j) in enumerate(zip(rows, cols))}
+        return {(i, j): _linalg.ordered_sum(low[i, k] * low[j, k] for k in range(j + 1))
+                for i in range(n) for j in range(i + 1)}
+
+    @property
     def innovation(self) -> tuple[Tensor, Tensor]:
         """The running filter's predicted measurement ŷ_k (B, T, p) and innovation covariance
         S_k (B, T, p, p) at every step (NaN-free: diverged steps hold placeholders)."""
+        y_hat, S = self.innovation_by_step
+        return y_hat.transpose(0, 1), S.transpose(0, 1)
+
+    @functools.cached_property
+    def innovation_by_step(self) -> tuple[Tensor, Tensor]:
+        """:attr:`innovation` time-major, ŷ_k (T, B, p) and S_k (T, B, p, p), as it is computed
+        (the metrics read it step by step)."""
         if self.recorded_innovation is not None:
-            return tuple(torch.nan_to_num(t) for t in self.recorded_innovation)
+            y_hat, S = (torch.nan_to_num(t) for t in self.recorded_innovation)
+            return y_hat.transpose(0, 1), S.transpose(0, 1)
         B, N, m = self.u.shape
         n = self.x.shape[-1]
-        belief = self.filter.start(self.system, self.mean[:, :N].reshape(-1, n),
-                                   self.cov[:, :N].reshape(-1, n, n))
-        y_hat, S = self.filter.innovation(self.system, belief,
-                                          torch.nan_to_num(self.u).reshape(-1, m))
-        return y_hat.reshape(B, N, -1), S.reshape(B, N, *S.shape[-2:])
+        mean = torch.stack([r[:N] for r in self.mean_rows], -1).view(N * B, n)
+        c = self.cov_entries
+        cov = torch.stack([c[max(i, j), min(i, j)][:N] for i in range(n) for j in range(n)],
+                          -1).view(N * B, n, n)
+        belief = self.filter.start(self.system, torch.nan_to_num(mean), torch.nan_to_num(cov))
+        u = torch.nan_to_num(self.u.transpose(0, 1)).reshape(N * B, m)
+        y_hat, S = self.filter.innovation(self.system, belief, u)
+        return y_hat.reshape(N, B, -1), S.reshape(N, B, *S.shape[-2:])
 
 
 def closed_loop(
@@ -108,11 +134,28 @@ def closed_loop(
         evaluator reports them instead of folding NaN into statistics. The other
         trajectories of the batch are unaffected.
     """
-    policy = as_policy(policy)
+    return closed_loops(system, {"policy": policy}, noise, mean0=mean0, cov0=cov0, filter=filter,
+                        compile=compile, progress=progress, divergence_bound=divergence_bound,
+                        fuse=fuse)["policy"]
+
+
+def closed_loops(system: System, policies: dict, noise: Noise, *,
+                 mean0: Tensor | None = None, cov0: Tensor | None = None,
+                 filter: filters.BeliefFilter = filters.PAPER_FILTER,
+                 compile: CompileMode = "auto", progress: bool = False,
+                 divergence_bound: float | None = None, fuse: bool = True) -> dict[str, ClosedLoop]:
+    """:func:`closed_loop` of every policy of ``policies`` (name -> policy) on the same
+    ``noise`` (common random numbers), one :class:`ClosedLoop` per name.
+
+    The policies that fuse (``fuse``, a Gaussian filter, a readout) run as one batch, each on
+    its own copy of the seeds, so that one kernel call per step serves all of them (the call,
+    not the arithmetic, is most of a step at a thousand seeds); every other policy runs alone.
+    A trajectory's numbers do not depend on which policies ran beside it."""
+    policies = {name: as_policy(p) for name, p in policies.items()}
     filt = filters.require(filter)
     if divergence_bound is not None:
         checks.finite_number("divergence_bound", divergence_bound, minimum=0.0, strict=True)
-    n, m, dtype = system.state_dim, system.input_dim, system.dtype
+    n = system.state_dim
     T, _, B = noise.w.shape
     if mean0 is None:
         mean0 = system.initial_mean.expand(B, n)
@@ -127,46 +170,89 @@ def closed_loop(
             f"noise was drawn for a system with {kind[noise.v_standard]} measurement noise, "
             f"'{system.name}' has {kind[system.state_dependent_noise]} Σv: draw it with "
             f"sample_noise/seed_noise for this system")
-    eta = fresh_buffer((T + 1, info_state.eta_dim(n), B), dtype)
-    x = fresh_buffer((T + 1, n, B), dtype)
-    mean_filt = fresh_buffer((T, n, B), dtype)
-    u_all = fresh_buffer((T, m, B), dtype)
-    x[0] = noise.x0.T
-    mean0, cov0 = mean0.to(dtype), cov0.to(dtype)
-    # the fast path: a Gaussian filter's step fused with the plant's; else the protocol's
-    stepper = (_KernelStep(system, filt, noise, compile) if filt.gaussian
-               else _BeliefStep(system, filt, noise, mean0, cov0))
-    eta[0] = stepper.first_eta(mean0, cov0)
-    steps = range(T)
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps = tqdm(steps, desc="closed loop", unit="step", leave=False)
-    diverged = torch.full((B,), -1, dtype=torch.long)
-    placeholder = _placeholder_eta(n, dtype)
-    policy_seconds = torch.empty(T, dtype=torch.float64)
-    policy.reset()
-    readout = policy.readout() if fuse and filt.gaussian else None
-    if readout is not None:
-        k_t = _checked_gain(readout, info_state.eta_dim(n) + n + 1, m).to(dtype)[..., None]
-    for k in steps:
+    mean0, cov0 = mean0.to(system.dtype), cov0.to(system.dtype)
+    readouts = {}
+    for name, policy in policies.items():
+        policy.reset()
+        readout = policy.readout() if fuse and filt.gaussian else None
         if readout is not None:
-            # no check between fused steps: an affine policy of one trajectory never sees
-            # another's, so a diverged run may go on as it is; found after the loop
-            x[k + 1], eta[k + 1], mean_filt[k], u_all[k] = stepper.with_policy(
-                k, x[k], eta[k], k_t)
-            continue
-        mean_k, cov_k = info_state.decode_unchecked(eta[k].T)
+            width = info_state.eta_dim(n) + n + 1
+            readouts[name] = _checked_gain(readout, width, system.input_dim).to(system.dtype)
+    runs = _fused_runs(system, filt, policies, readouts, noise, mean0, cov0, compile, progress,
+                       divergence_bound) if readouts else {}
+    for name, policy in policies.items():
+        if name not in readouts:
+            runs[name] = _called_run(system, filt, policy, noise, mean0, cov0, compile, progress,
+                                     divergence_bound)
+    return {name: runs[name] for name in policies}
+
+
+# Vectorised CPU loops take a batch in blocks of this many doubles and its remainder one by one
+# (without fused multiply-adds), so a trajectory's last bits would depend on where it sits in
+# the batch; padded to whole blocks, every trajectory sits in a block at the offset it has
+# alone, and its numbers are those of any batch it runs in (below the size at which threads
+# split a loop, at arbitrary offsets: there, to rounding).
+_LANES = 8
+
+
+def _padded(noise: Noise, mean0: Tensor, cov0: Tensor, parts: int):
+    """``parts`` copies of the run's seeds (noise, prior), each padded to whole blocks of
+    :data:`_LANES` with copies of trajectory 0 (finite, and diverging only with it)."""
+    B = noise.w.shape[-1]
+    cols = torch.cat([torch.arange(B), torch.zeros(-B % _LANES, dtype=torch.long)]).repeat(parts)
+    if len(cols) == B:
+        return noise, mean0, cov0
+    return (Noise(x0=noise.x0[cols], w=noise.w[..., cols], v=noise.v[..., cols],
+                  v_standard=noise.v_standard, seeds=None),
+            mean0[cols], cov0[cols])
+
+
+def _buffers(system: System, T: int, B: int):
+    """The time-major records (x, η, x_{k|k}, u) of a run of B trajectories of T steps."""
+    n, m, dtype = system.state_dim, system.input_dim, system.dtype
+    return (fresh_buffer((T + 1, n, B), dtype), fresh_buffer((T + 1, info_state.eta_dim(n), B), dtype),
+            fresh_buffer((T, n, B), dtype), fresh_buffer((T, m, B), dtype))
+
+
+def _steps(T: int, progress: bool):
+    if not progress:
+        return range(T)
+    from tqdm.auto import tqdm
+
+    return tqdm(range(T), desc="closed loop", unit="step", leave=False)
+
+
+def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress,
+                divergence_bound) -> ClosedLoop:
+    """The loop that calls the policy between steps, checking every step."""
+    n, m = system.state_dim, system.input_dim
+    T, _, B = noise.w.shape
+    # the fast path: a Gaussian filter's step fused with the plant's; else the protocol's
+    if filt.gaussian:
+        noise, mean0, cov0 = _padded(noise, mean0, cov0, parts=1)
+        stepper = _KernelStep(system, filt, noise, compile_mode)
+    else:
+        stepper = _BeliefStep(system, filt, noise, mean0, cov0)
+    width = noise.w.shape[-1]
+    x, eta, mean_filt, u_all = _buffers(system, T, width)
+    x[0] = noise.x0.T
+    eta[0] = stepper.first_eta(mean0, cov0)
+    diverged = torch.full((width,), -1, dtype=torch.long)
+    placeholder = _placeholder_eta(n, system.dtype)
+    policy_seconds = torch.empty(T, dtype=torch.float64)
+    for k in _steps(T, progress):
+        mean_k, cov_k = info_state.decode_unchecked(eta[k][:, :B].T)
         start = time.perf_counter()
         if policy.needs_true_state:
-            u = policy(mean_k, cov_k, true_state=x[k].T)
+            u = policy(mean_k, cov_k, true_state=x[k][:, :B].T)
         else:
             u = policy(mean_k, cov_k)
         policy_seconds[k] = time.perf_counter() - start
         if not isinstance(u, Tensor) or u.shape != (B, m):
             got = tuple(u.shape) if isinstance(u, Tensor) else type(u).__name__
             raise ShapeError(f"policy returned {got}, expected a tensor of shape {(B, m)}")
-        u_all[k] = u.T
+        u_all[k, :, :B] = u.T
+        u_all[k, :, B:] = u.T[:, :1]  # the padding repeats trajectory 0 (see _padded)
         x[k + 1], eta[k + 1], mean_filt[k] = stepper(k, x[k], eta[k], u_all[k])
         ok = (torch.isfinite(eta[k + 1]).all(0) & torch.isfinite(x[k + 1]).all(0)
               & torch.isfinite(u_all[k]).all(0))
@@ -180,9 +266,45 @@ def closed_loop(
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
-    if readout is not None:
-        diverged = _first_bad_steps(x, eta, u_all, divergence_bound)
-        policy_seconds[:] = _policy_call_seconds(policy, eta[T], x[T])
+    return _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged,
+                     policy_seconds, B)[0]
+
+
+def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode, progress,
+                divergence_bound) -> dict[str, ClosedLoop]:
+    """Every policy of ``gains`` (name -> K) on its own copy of the seeds, one batch, the
+    policy inside the fused step; no check between steps (an affine policy of one trajectory
+    never sees another's, so a diverged run may go on as it is): found after the loop."""
+    names = list(gains)
+    P = len(names)
+    T, _, B = noise.w.shape
+    noise, mean0, cov0 = _padded(noise, mean0, cov0, parts=P)
+    stride = noise.w.shape[-1] // P
+    x, eta, mean_filt, u_all = _buffers(system, T, P * stride)
+    x[0] = noise.x0.T
+    stepper = _KernelStep(system, filt, noise, compile_mode)
+    eta[0] = stepper.first_eta(mean0, cov0)
+    # the gains as a table (m, width, columns) and each trajectory's column; at least two
+    # columns: a dimension of size 1 would be specialised, and one compiled step serves any
+    table = torch.stack([gains[name] for name in names] * (2 if P == 1 else 1), -1)
+    column = torch.arange(P).repeat_interleave(stride)
+    for k in _steps(T, progress):
+        x[k + 1], eta[k + 1], mean_filt[k], u_all[k] = stepper.with_policy(
+            k, x[k], eta[k], table, column)
+    diverged = _first_bad_steps(x, eta, u_all, divergence_bound)
+    runs = _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, None, B, parts=P)
+    for name, run, part in zip(names, runs, range(P), strict=True):
+        cols = slice(part * stride, part * stride + B)
+        run.policy_seconds[:] = _policy_call_seconds(policies[name], eta[T][:, cols], x[T][:, cols])
+    return dict(zip(names, runs, strict=True))
+
+
+def _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, policy_seconds, B: int,
+              parts: int = 1) -> list[ClosedLoop]:
+    """The runs' records, NaN from each diverged run's first bad step on, split into ``parts``
+    runs of B trajectories, each the head of its equal share of the batch (the fused policies,
+    each on its padded copy of the seeds)."""
+    T = u_all.shape[0]
     y, innovation = stepper.measurements(x, u_all)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
@@ -193,11 +315,18 @@ def closed_loop(
         y[b, s - 1 :] = float("nan")
         for part in innovation or ():
             part[b, s - 1 :] = float("nan")
-    return ClosedLoop(
-        x=x.permute(2, 0, 1), eta=eta.permute(2, 0, 1), mean_filt=mean_filt.permute(2, 0, 1),
-        u=u_all.permute(2, 0, 1), y=y, diverged=diverged, filter=filt,
-        policy_seconds=policy_seconds, system=system, recorded_innovation=innovation,
-    )
+    stride = x.shape[-1] // parts
+    out = []
+    for part in range(parts):
+        b = slice(part * stride, part * stride + B)
+        out.append(ClosedLoop(
+            x=x.permute(2, 0, 1)[b], eta=eta.permute(2, 0, 1)[b],
+            mean_filt=mean_filt.permute(2, 0, 1)[b], u=u_all.permute(2, 0, 1)[b], y=y[b],
+            diverged=diverged[b], filter=filt,
+            policy_seconds=torch.empty(T, dtype=torch.float64) if policy_seconds is None
+            else policy_seconds, system=system,
+            recorded_innovation=None if innovation is None else tuple(t[b] for t in innovation)))
+    return out
 
 
 class _KernelStep:
@@ -218,12 +347,12 @@ class _KernelStep:
                                         self.noise.v[k])
         return out
 
-    def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, k_t: Tensor):
-        """The step with an affine policy inside, its gain ``k_t`` (m, d + n + 1, 1):
-        (x_{k+1}, η_{k+1}, x_{k|k}, u_k)."""
+    def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, table: Tensor, column: Tensor):
+        """The step with affine policies inside, trajectory b's gain ``table[..., column[b]]``
+        (m, d + n + 1): (x_{k+1}, η_{k+1}, x_{k|k}, u_k)."""
         out, self.compiled = run_kernel(self.system, self.filt, "measured_policy", self.compiled,
-                                        self.compile_mode, x_k, eta_k, k_t, self.noise.w[k],
-                                        self.noise.v[k])
+                                        self.compile_mode, x_k, eta_k, table, column,
+                                        self.noise.w[k], self.noise.v[k])
         return out
 
     def measurements(self, x: Tensor, u_all: Tensor):

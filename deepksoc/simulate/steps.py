@@ -133,13 +133,12 @@ def measured_eta_step(
     return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T
 
 
-def measured_policy_step(ops, filt, system: System, x_t: Tensor, eta_t: Tensor, k_t: Tensor,
-                         w_t: Tensor, v_t: Tensor) -> tuple[Tensor, ...]:
-    """:func:`measured_eta_step` with the policy inside: u_k = −K [η_k; x_k; 1], K = ``k_t[..., 0]``
-    (m, d + n + 1) (a trailing unit dimension: the kernels mark every argument's last dimension
-    as the batch's). Returns (x_{k+1}, η_{k+1}, x_{k|k}, u_k (m, B))."""
-    K = k_t[..., 0]
+def measured_policy_step(ops, filt, system: System, x_t: Tensor, eta_t: Tensor, table: Tensor,
+                         column: Tensor, w_t: Tensor, v_t: Tensor) -> tuple[Tensor, ...]:
+    """:func:`measured_eta_step` with the policy inside: u_k = −K_b [η_k; x_k; 1] for trajectory
+    b, K_b = ``table[..., column[b]]`` (m, d + n + 1) (several affine policies in one batch).
+    Returns (x_{k+1}, η_{k+1}, x_{k|k}, u_k (m, B))."""
+    K = table[..., column]  # (m, d + n + 1, B)
     d = eta_t.shape[0]
-    u_t = -((K[:, :d, None] * eta_t[None]).sum(1) + (K[:, d:-1, None] * x_t[None]).sum(1)
-            + K[:, -1:])
+    u_t = -((K[:, :d] * eta_t[None]).sum(1) + (K[:, d:-1] * x_t[None]).sum(1) + K[:, -1])
     return (*measured_eta_step(ops, filt, system, x_t, eta_t, u_t, w_t, v_t), u_t)
