@@ -104,6 +104,7 @@ class EvalSchema:
     posterior: Posterior = MISSING
     particles: int = MISSING
     divergence_bound: float | None = MISSING
+    kernel_cache: str | None = MISSING
 
 
 @dataclass

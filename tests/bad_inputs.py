@@ -278,6 +278,12 @@ def _evaluate(ws, *overrides):
     steps.evaluate(compose("evaluate", [*TINY_EVAL, *overrides]), ws.path("eval"), replace=True)
 
 
+def _a_file(ws, name: str) -> Path:
+    path = ws.path(name)
+    path.write_text("")
+    return path
+
+
 def _search(ws, *overrides):
     training.search(compose("search", [*TINY_SEARCH, *overrides]), ws.path("search"), replace=True)
 
@@ -832,6 +838,14 @@ CASES += [
     Case("evaluate", "divergence bound not positive", ConfigError,
          r"divergence_bound must be a finite number > 0",
          lambda ws: _evaluate(ws, "eval.divergence_bound=0")),
+    Case("evaluate", "a kernel cache that is a file", ConfigError,
+         r"eval.kernel_cache: .*not_a_folder exists and is not a directory",
+         lambda ws: _evaluate(ws, f"eval.kernel_cache={_a_file(ws, 'not_a_folder')}")),
+    Case("simulate.closed_loop", "a kernel cache that is not a path", ConfigError,
+         r"kernel_cache must be a directory path or null, got 5",
+         lambda ws: simulate.closed_loop(ws.paper, lambda m, c: m[:, :1] * 0,
+                                         simulate.seed_noise(ws.paper, [0], 2, truncation=None,
+                                                             x0="prior"), kernel_cache=5)),
     Case("train", "resume that changes trainer.max_epochs", ConfigError,
          r"continues a run of trainer.max_epochs=\d+, and this one asks for 99.*Resume with",
          lambda ws: _train(ws, f"train.resume={_checkpoint_of_run(ws, max_epochs=2)}",

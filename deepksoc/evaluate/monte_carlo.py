@@ -45,7 +45,8 @@ def run_settings(e) -> dict:
     the sizes, the seed, the filter and the cost, which are groups of their own)."""
     return dict(truncation=e.truncation, x0=e.x0,
                 allow_filter_mismatch=bool(e.allow_filter_mismatch), posterior=e.posterior,
-                particles=int(e.particles), divergence_bound=e.divergence_bound)
+                particles=int(e.particles), divergence_bound=e.divergence_bound,
+                kernel_cache=e.kernel_cache)
 
 
 def evaluate(
@@ -67,6 +68,7 @@ def evaluate(
     progress: bool = False,
     trace_seeds: int = 3,
     fuse: bool = True,
+    kernel_cache: str | None = None,
 ) -> Evaluation:
     """Run every policy on seeds seed..seed+n_seeds−1 for ``horizon`` steps; metrics per seed.
 
@@ -77,7 +79,9 @@ def evaluate(
     :mod:`deepksoc.pf` (``particles`` per seed) on each policy's measurements. A seed whose
     run became non-finite, or whose state or estimate passed ``divergence_bound``, is
     reported as diverged (its metrics NaN), not folded into the statistics. ``fuse``: compute
-    an affine policy inside the closed loop's fused step (:func:`deepksoc.simulate.closed_loop`).
+    an affine policy inside the closed loop's fused step (:func:`deepksoc.simulate.closed_loop`);
+    ``kernel_cache``: a directory that keeps the compiled closed-loop kernels across processes
+    (:mod:`deepksoc.simulate.kernel_cache`).
     """
     checks.positive_int("eval.n_seeds", n_seeds)
     checks.positive_int("eval.horizon", horizon)
@@ -94,11 +98,13 @@ def evaluate(
         what = f"policy {name!r}" + (f" (model {source})" if source else "")
         filters.check_recorded(policy.record.filter, filt, what,
                                allow=allow_filter_mismatch, key="eval.allow_filter_mismatch")
+    kernel_cache = simulate.kernel_cache.directory(kernel_cache, "eval.kernel_cache")
     seeds = list(range(seed, seed + n_seeds))
     noise = simulate.seed_noise(system, seeds, horizon, truncation=truncation, x0=x0)
     rows, diverged, traces = [], {}, {}
     runs = simulate.closed_loops(system, policies, noise, filter=filt, compile=compile,
-                                 progress=progress, divergence_bound=divergence_bound, fuse=fuse)
+                                 progress=progress, divergence_bound=divergence_bound, fuse=fuse,
+                                 kernel_cache=kernel_cache)
     for name, policy in policies.items():
         run = runs[name]
         moments = None

@@ -14,6 +14,7 @@ enters only through explicit ``torch.Generator`` objects, so a seed fixes a data
 ``python -m deepksoc.simulate`` (Hydra, :mod:`deepksoc.cli.simulate`) writes a dataset under ``data/``.
 """
 
+from deepksoc.simulate import kernel_cache
 from deepksoc.simulate.ce import Rollout, rollout, rollout_policy, sample_ce_inputs
 from deepksoc.simulate.closed_loop import ClosedLoop, closed_loop, closed_loops
 from deepksoc.simulate.kernels import AUTO_COMPILE_MIN_WORK, CompileMode
@@ -31,7 +32,7 @@ from deepksoc.simulate.signals import (
 
 __all__ = [
     "rollout", "rollout_policy", "closed_loop", "closed_loops", "sample_noise", "seed_noise",
-    "sample_ce_inputs",
+    "sample_ce_inputs", "kernel_cache",
     "Rollout", "ClosedLoop", "Noise", "Policy", "PolicyRecord", "Readout", "FunctionPolicy", "as_policy",
     "CompileMode", "AUTO_COMPILE_MIN_WORK", "RandomInputs", "ClosedLoopStates", "ScaledInput",
     "GaussianInput", "UniformInput", "GaussianMean", "DiagUniformCov", "ScaledPriorCov",

@@ -4,14 +4,17 @@ and a policy u_k = policy(x_{k|k-1}, Σ_{k|k-1}), every trajectory of the batch 
 from __future__ import annotations
 
 import functools
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 from torch import Tensor
 
 from deepksoc import _linalg, checks, filters, info_state
 from deepksoc.errors import ConfigError, ShapeError
+from deepksoc.simulate import kernel_cache as packages
 from deepksoc.simulate.kernels import CompileMode, fresh_buffer, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
 from deepksoc.simulate.policy import as_policy
@@ -104,6 +107,7 @@ def closed_loop(
     progress: bool = False,
     divergence_bound: float | None = None,
     fuse: bool = True,
+    kernel_cache: str | os.PathLike | None = None,
 ) -> ClosedLoop:
     """Run the true plant and the filter on real measurements under ``policy`` (Fig. 2).
 
@@ -128,6 +132,9 @@ def closed_loop(
             ``policy_seconds`` are then those of the policy's own call, timed on the run's
             final beliefs. False: call the policy every step (the same results to rounding:
             the policy there re-encodes η from (x, Σ)).
+        kernel_cache: a directory where compiled closed-loop kernels are kept as packages
+            (:mod:`~deepksoc.simulate.kernel_cache`): built there once (about a minute each),
+            loaded by every later process in milliseconds, the same results bit for bit.
     Returns:
         :class:`ClosedLoop`. Trajectories that diverge are not raised on: ``.diverged``
         holds their first bad step and their records are NaN from then on, so an
@@ -136,14 +143,15 @@ def closed_loop(
     """
     return closed_loops(system, {"policy": policy}, noise, mean0=mean0, cov0=cov0, filter=filter,
                         compile=compile, progress=progress, divergence_bound=divergence_bound,
-                        fuse=fuse)["policy"]
+                        fuse=fuse, kernel_cache=kernel_cache)["policy"]
 
 
 def closed_loops(system: System, policies: dict, noise: Noise, *,
                  mean0: Tensor | None = None, cov0: Tensor | None = None,
                  filter: filters.BeliefFilter = filters.PAPER_FILTER,
                  compile: CompileMode = "auto", progress: bool = False,
-                 divergence_bound: float | None = None, fuse: bool = True) -> dict[str, ClosedLoop]:
+                 divergence_bound: float | None = None, fuse: bool = True,
+                 kernel_cache: str | os.PathLike | None = None) -> dict[str, ClosedLoop]:
     """:func:`closed_loop` of every policy of ``policies`` (name -> policy) on the same
     ``noise`` (common random numbers), one :class:`ClosedLoop` per name.
 
@@ -153,6 +161,7 @@ def closed_loops(system: System, policies: dict, noise: Noise, *,
     A trajectory's numbers do not depend on which policies ran beside it."""
     policies = {name: as_policy(p) for name, p in policies.items()}
     filt = filters.require(filter)
+    cache = packages.directory(kernel_cache, "kernel_cache")
     if divergence_bound is not None:
         checks.finite_number("divergence_bound", divergence_bound, minimum=0.0, strict=True)
     n = system.state_dim
@@ -179,11 +188,11 @@ def closed_loops(system: System, policies: dict, noise: Noise, *,
             width = info_state.eta_dim(n) + n + 1
             readouts[name] = _checked_gain(readout, width, system.input_dim).to(system.dtype)
     runs = _fused_runs(system, filt, policies, readouts, noise, mean0, cov0, compile, progress,
-                       divergence_bound) if readouts else {}
+                       divergence_bound, cache) if readouts else {}
     for name, policy in policies.items():
         if name not in readouts:
             runs[name] = _called_run(system, filt, policy, noise, mean0, cov0, compile, progress,
-                                     divergence_bound)
+                                     divergence_bound, cache)
     return {name: runs[name] for name in policies}
 
 
@@ -223,14 +232,14 @@ def _steps(T: int, progress: bool):
 
 
 def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress,
-                divergence_bound) -> ClosedLoop:
+                divergence_bound, cache) -> ClosedLoop:
     """The loop that calls the policy between steps, checking every step."""
     n, m = system.state_dim, system.input_dim
     T, _, B = noise.w.shape
     # the fast path: a Gaussian filter's step fused with the plant's; else the protocol's
     if filt.gaussian:
         noise, mean0, cov0 = _padded(noise, mean0, cov0, parts=1)
-        stepper = _KernelStep(system, filt, noise, compile_mode)
+        stepper = _KernelStep(system, filt, noise, compile_mode, cache)
     else:
         stepper = _BeliefStep(system, filt, noise, mean0, cov0)
     width = noise.w.shape[-1]
@@ -271,7 +280,7 @@ def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress
 
 
 def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode, progress,
-                divergence_bound) -> dict[str, ClosedLoop]:
+                divergence_bound, cache) -> dict[str, ClosedLoop]:
     """Every policy of ``gains`` (name -> K) on its own copy of the seeds, one batch, the
     policy inside the fused step; no check between steps (an affine policy of one trajectory
     never sees another's, so a diverged run may go on as it is): found after the loop."""
@@ -282,7 +291,7 @@ def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode,
     stride = noise.w.shape[-1] // P
     x, eta, mean_filt, u_all = _buffers(system, T, P * stride)
     x[0] = noise.x0.T
-    stepper = _KernelStep(system, filt, noise, compile_mode)
+    stepper = _KernelStep(system, filt, noise, compile_mode, cache)
     eta[0] = stepper.first_eta(mean0, cov0)
     # the gains as a table (m, width, columns) and each trajectory's column; at least two
     # columns: a dimension of size 1 would be specialised, and one compiled step serves any
@@ -333,10 +342,12 @@ class _KernelStep:
     """A Gaussian filter and the plant in one kernel per step (compiled where it pays), η in
     and out: (x_k, η_k, u_k) (batch last) -> (x_{k+1}, η_{k+1}, x_{k|k})."""
 
-    def __init__(self, system: System, filt, noise: Noise, compile_mode: CompileMode):
+    def __init__(self, system: System, filt, noise: Noise, compile_mode: CompileMode,
+                 cache: Path | None):
         T, _, B = noise.w.shape
         self.system, self.filt, self.noise, self.compile_mode = system, filt, noise, compile_mode
         self.compiled = use_compiled(system, B, T, compile_mode)
+        self.cache = cache
 
     def first_eta(self, mean0: Tensor, cov0: Tensor) -> Tensor:
         return info_state.encode(mean0, cov0).T
@@ -344,7 +355,7 @@ class _KernelStep:
     def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
         out, self.compiled = run_kernel(self.system, self.filt, "measured", self.compiled,
                                         self.compile_mode, x_k, eta_k, u_k, self.noise.w[k],
-                                        self.noise.v[k])
+                                        self.noise.v[k], cache=self.cache)
         return out
 
     def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, table: Tensor, column: Tensor):
@@ -352,7 +363,7 @@ class _KernelStep:
         (m, d + n + 1): (x_{k+1}, η_{k+1}, x_{k|k}, u_k)."""
         out, self.compiled = run_kernel(self.system, self.filt, "measured_policy", self.compiled,
                                         self.compile_mode, x_k, eta_k, table, column,
-                                        self.noise.w[k], self.noise.v[k])
+                                        self.noise.w[k], self.noise.v[k], cache=self.cache)
         return out
 
     def measurements(self, x: Tensor, u_all: Tensor):

@@ -12,6 +12,7 @@ import math
 import mmap
 import warnings
 import weakref
+from pathlib import Path
 from typing import Literal
 
 import torch
@@ -19,7 +20,7 @@ from torch import Tensor
 
 from deepksoc import _linalg
 from deepksoc.errors import ConfigError, FilterDivergenceError
-from deepksoc.simulate import steps
+from deepksoc.simulate import kernel_cache, steps
 from deepksoc.systems.base import System
 
 CompileMode = bool | Literal["auto"]
@@ -50,14 +51,21 @@ ROWS_MIN_BATCH = 8192
 RECOMPILE_LIMIT = 64
 
 
-def kernel(system: System, filt, which: str, compiled: bool):
+def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None = None):
     """The ``which`` ('ce', 'measured' or 'measured_policy') step of ``system`` under filter
-    ``filt``, compiled or eager (cached per system, filter and kind)."""
+    ``filt``, compiled or eager (cached per system, filter and kind); compiled with a ``cache``
+    directory, a closed-loop kernel is the package kept there (:mod:`kernel_cache`)."""
     per_system = _KERNELS.setdefault(system, {})
-    key = (filt, which, compiled)
+    packaged = compiled and cache is not None and which in kernel_cache.PACKAGED
+    key = (filt, which, compiled, cache if packaged else None)
     if key not in per_system:
         fn = _STEPS[which]
-        if compiled:
+        if packaged:
+            path = kernel_cache.package_path(cache, system, filt, which, COMPILE_OPTIONS)
+            per_system[key] = kernel_cache.PackagedKernel(
+                functools.partial(fn, _linalg.SCALAR, filt, system), path,
+                kernel_cache.PACKAGED[which], COMPILE_OPTIONS)
+        elif compiled:
             _raise_recompile_limit()
             compiled_step = functools.partial(_compiled, system, filt)
             per_system[key] = (_ce_by_batch(compiled_step(steps.ce_eta_step_into),
@@ -162,10 +170,10 @@ def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -
     return bool(compile)
 
 
-def run_kernel(system, filt, which, compiled, compile_mode, *args):
+def run_kernel(system, filt, which, compiled, compile_mode, *args, cache: Path | None = None):
     """Call the kernel; an 'auto' compile that fails falls back to eager with a warning."""
     try:
-        return kernel(system, filt, which, compiled)(*args), compiled
+        return kernel(system, filt, which, compiled, cache)(*args), compiled
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
         if not compiled:
             raise

@@ -69,25 +69,42 @@ def sample_noise(
         x0_mean, x0_cov: distribution of the true x0; the system's prior by default.
             A zero covariance (e.g. ``torch.zeros``) starts every run at ``x0_mean``.
     """
-    if truncation is not None and not truncation > 0:
-        raise ConfigError(f"noise truncation must be > 0 (a Mahalanobis distance), got {truncation}")
-    n, p, dtype = system.state_dim, system.output_dim, system.dtype
-    mean = system.initial_mean if x0_mean is None else torch.as_tensor(x0_mean, dtype=dtype)
-    cov = system.initial_cov if x0_cov is None else torch.as_tensor(x0_cov, dtype=dtype)
-    checks.psd_matrix("x0_cov", cov)
-    # A PSD factor that also allows a zero (deterministic) initial state.
-    evals, evecs = torch.linalg.eigh(cov)
-    cov_factor = evecs * evals.clamp_min(0).sqrt()
-    x0 = mean + _gaussian(n_traj, n, cov_factor, generator, truncation, dtype)
-    lw = torch.linalg.cholesky(system.process_cov)
-    standard = system.state_dependent_noise
-    # truncation acts on the standard draws (MD(Lz) = ‖z‖), so it means the same either way
-    lv = torch.eye(p, dtype=dtype) if standard else torch.linalg.cholesky(system.measurement_cov)
-    w = _gaussian(horizon * n_traj, n, lw, generator, truncation, dtype)
-    v = _gaussian(horizon * n_traj, p, lv, generator, truncation, dtype)
-    w = w.reshape(horizon, n_traj, n).permute(0, 2, 1).contiguous()
-    v = v.reshape(horizon, n_traj, p).permute(0, 2, 1).contiguous()
-    return Noise(x0=x0, w=w, v=v, v_standard=standard)
+    law = _NoiseLaw(system, truncation, x0_mean, x0_cov)
+    x0, w, v = law.draw(n_traj, horizon, generator)
+    return Noise(x0=x0, w=w.permute(0, 2, 1).contiguous(), v=v.permute(0, 2, 1).contiguous(),
+                 v_standard=law.standard)
+
+
+class _NoiseLaw:
+    """The factors of a run's three Gaussians (x0, w, v), checked and factorised once for any
+    number of draws."""
+
+    def __init__(self, system: System, truncation: float | None, x0_mean: Tensor | None,
+                 x0_cov: Tensor | None):
+        if truncation is not None and not truncation > 0:
+            raise ConfigError(f"noise truncation must be > 0 (a Mahalanobis distance), got {truncation}")
+        n, p, dtype = system.state_dim, system.output_dim, system.dtype
+        self.n, self.p, self.dtype, self.truncation = n, p, dtype, truncation
+        self.mean = system.initial_mean if x0_mean is None else torch.as_tensor(x0_mean, dtype=dtype)
+        cov = system.initial_cov if x0_cov is None else torch.as_tensor(x0_cov, dtype=dtype)
+        checks.psd_matrix("x0_cov", cov)
+        # A PSD factor that also allows a zero (deterministic) initial state.
+        evals, evecs = torch.linalg.eigh(cov)
+        self.x0_factor = evecs * evals.clamp_min(0).sqrt()
+        self.lw = torch.linalg.cholesky(system.process_cov)
+        self.standard = system.state_dependent_noise
+        # truncation acts on the standard draws (MD(Lz) = ‖z‖), so it means the same either way
+        self.lv = (torch.eye(p, dtype=dtype) if self.standard
+                   else torch.linalg.cholesky(system.measurement_cov))
+
+    def draw(self, n_traj: int, horizon: int, generator: torch.Generator):
+        """x0 (n_traj, n), w (horizon, n_traj, n), v (horizon, n_traj, p), in this order from
+        ``generator``."""
+        n, p, dtype, trunc = self.n, self.p, self.dtype, self.truncation
+        x0 = self.mean + _gaussian(n_traj, n, self.x0_factor, generator, trunc, dtype)
+        w = _gaussian(horizon * n_traj, n, self.lw, generator, trunc, dtype)
+        v = _gaussian(horizon * n_traj, p, self.lv, generator, trunc, dtype)
+        return x0, w.view(horizon, n_traj, n), v.view(horizon, n_traj, p)
 
 
 def scale_measurement_noise(system: System, x: Tensor, u: Tensor, z: Tensor) -> Tensor:
@@ -116,12 +133,14 @@ def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
     batch; ``x0`` (its setting ``key``) says where the true state starts."""
     x0 = checks.option(InitialState, key, x0)
     kwargs = zero_start(system) if x0 is InitialState.zero else {}
-    parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(int(s)),
-                          truncation=truncation, **kwargs) for s in seeds]
-    return Noise(
-        x0=torch.cat([p.x0 for p in parts], 0),
-        w=torch.cat([p.w for p in parts], 2),
-        v=torch.cat([p.v for p in parts], 2),
-        v_standard=system.state_dependent_noise,
-        seeds=tuple(int(s) for s in seeds),
-    )
+    law = _NoiseLaw(system, truncation, kwargs.get("x0_mean"), kwargs.get("x0_cov"))
+    seeds = tuple(int(s) for s in seeds)
+    n, p, B, dtype = system.state_dim, system.output_dim, len(seeds), system.dtype
+    x0 = torch.empty(B, n, dtype=dtype)
+    w = torch.empty(B, horizon, n, dtype=dtype)  # seed-major while drawing: contiguous writes
+    v = torch.empty(B, horizon, p, dtype=dtype)
+    for b, s in enumerate(seeds):
+        x0[b], w_b, v_b = law.draw(1, horizon, torch.Generator().manual_seed(s))
+        w[b], v[b] = w_b[:, 0], v_b[:, 0]
+    return Noise(x0=x0, w=w.permute(1, 2, 0).contiguous(), v=v.permute(1, 2, 0).contiguous(),
+                 v_standard=law.standard, seeds=seeds)
