@@ -79,5 +79,5 @@ def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_
     # another system object: nothing of the first in memory; the package on disk serves it
     again = simulate.closed_loops(systems.make("paper"), pols, noise, compile=True,
                                   kernel_cache=tmp_path)
-    assert package.stat().st_mtime_ns == stamp and len(list(tmp_path.iterdir())) == 1
+    assert package.stat().st_mtime_ns == stamp and list(tmp_path.iterdir()) == [package]
     assert torch.equal(again["ce_lqr"].eta, packaged["ce_lqr"].eta)

@@ -109,8 +109,9 @@ class PackagedKernel:
         program = torch.export.export(_Step(self.fn), args, dynamic_shapes=(shapes,))
         partial = self.path.with_name(f"{self.path.stem}.{os.getpid()}.partial.pt2")
         try:
+            # a copy: the compiler adds its own keys to the dict it is given
             torch._inductor.aoti_compile_and_package(program, package_path=str(partial),
-                                                     inductor_configs=self.options)
+                                                     inductor_configs=dict(self.options))
             os.replace(partial, self.path)
         finally:
             partial.unlink(missing_ok=True)
