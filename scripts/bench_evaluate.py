@@ -1,67 +1,130 @@
-"""Closed-loop evaluation speed: S seeds x N steps of the paper system, one batch per policy.
+"""Closed-loop evaluation speed: S seeds x N steps of the paper system, CE-LQR, SOC-LQR (DMD)
+and the full-information floor, every row beside its baseline in the same run.
 
-Target: 1000 seeds x 1000 steps in <= 30 s on a 2-core CPU for CE-LQR, SOC-LQR (DMD)
-and the full-information floor together.
+Rows: the per-seed noise draw (against drawing each seed's noise with its own factorisations,
+the way it was drawn before); ``evaluate()`` end to end with the policies called in Python
+between the fused filter steps (the baseline), fused into the step (torch.compile), and fused
+with the kernel loaded from a package (``kernel_cache``); the compilation of each reported
+apart. ``--cli`` adds ``python -m deepksoc.evaluate`` run twice without and twice with
+``eval.kernel_cache``, each split into start-up, closed loops and writing, from its log.
 
-    python scripts/bench_evaluate.py [--seeds 1000] [--horizon 1000]
+Targets (issue 24): evaluate() <= 1 s; the CLI's second run <= 3 s beyond its start-up.
+
+    python scripts/bench_evaluate.py [--seeds 1000] [--horizon 1000] [--cli] [--cache DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import re
+import subprocess
+import sys
+import tempfile
 import time
+from datetime import datetime
+from pathlib import Path
 
 import torch
 
-from deepksoc import config, data, evaluate, filters, policies, simulate, systems
-from deepksoc.pipeline import compose, steps
+from deepksoc import evaluate, filters, policies, simulate, systems
+from deepksoc.pipeline import compose, method, steps
+from deepksoc.simulate.noise import Noise, sample_noise
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=1000, help="seeds (1000)")
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
+    ap.add_argument("--cli", action="store_true", help="also time python -m deepksoc.evaluate (off)")
+    ap.add_argument("--cache", default=None,
+                    help="kernel cache directory (default: a fresh temporary one, so the "
+                         "package build is timed too)")
     args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="bench_evaluate_"))
+    cache = Path(args.cache) if args.cache else work / "kernels"
     system, ekf = systems.make("paper"), filters.EKF()
-    r = data.generate(system, compose("simulate", ["data=paper"]).data, filter=ekf)
-    model = config.build("model/dmd")(r.eta, r.u)
-    cfg = compose("evaluate")
+    model_path = method.lifted_models("paper", "ekf", work / "models", data="paper", deep_epochs=0,
+                                      cost="paper", data_dir=work / "data", train=[],
+                                      say=lambda *a: None)["dmd"]
+    cfg = compose("evaluate", [f"eval.model={model_path}"])
     e, cost = cfg.eval, steps.build_cost(cfg.cost)
     settings = dict(evaluate.run_settings(e), seed=int(e.seed), filter=ekf, cost=cost)
-    pols = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
-                                        system=system, filter=ekf, cost=cost,
-                                        allow_system_mismatch=False, redesign=False)
-    pols = {"ce_lqr": pols["ce_lqr"], "soc_lqr": policies.soc_lqr(model, cost),
-            "full_information": pols["full_information"]}
-    for fuse in (False, True):  # warm-up (compilation of both kernels)
-        evaluate.evaluate(system, pols, n_seeds=4, horizon=5, fuse=fuse, **settings)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}\n")
-    print("| what | seeds x steps | seconds | seed-steps/s |")
+    named = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
+                                         system=system, filter=ekf, cost=cost,
+                                         allow_system_mismatch=False, redesign=False)
+    pols = {"ce_lqr": named["ce_lqr"], "soc_lqr": policies.load(model_path),
+            "full_information": named["full_information"]}
+    S, T = args.seeds, args.horizon
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {S} seeds x {T} steps\n")
+    print("| what | baseline (s) | this (s) | baseline / this |")
     print("|---|---:|---:|---:|")
+
+    def row(what, base, this):
+        print(f"| {what} | {base:.2f} | {this:.2f} | {base / this:.2f}× |", flush=True)
+
+    seeds = range(int(e.seed), int(e.seed) + S)
+    base = _timed(lambda: _noise_seed_by_seed(system, seeds, T))
+    this = _timed(lambda: simulate.seed_noise(system, seeds, T, truncation=None, x0=e.x0))
+    row("noise draw, per-seed generators (baseline: factorised per seed)", base, this)
+
+    def run(**kw):
+        return evaluate.evaluate(system, pols, n_seeds=S, horizon=T, compile=True, **{**settings, **kw})
+
+    compiled = {}
+    for label, kw in (("called", dict(fuse=False)), ("fused", {}),
+                      ("packaged", dict(kernel_cache=cache))):
+        first = _timed(lambda kw=kw: run(**kw))
+        compiled[label] = (first, _timed(lambda kw=kw: run(**kw)))
+    base = compiled["called"][1]
+    row("evaluate(): policies called in Python (baseline) / fused, torch.compile", base,
+        compiled["fused"][1])
+    row("evaluate(): policies called in Python (baseline) / fused, kernel from its package", base,
+        compiled["packaged"][1])
+    print("\nfirst call, compilation included (s): " + ", ".join(
+        f"{k} {v[0]:.1f}" for k, v in compiled.items())
+          + f" (packaged: {'built' if not args.cache else 'loaded or built'} in {cache})")
+    print(f"target evaluate() <= 1 s: {'met' if compiled['packaged'][1] <= 1 else 'NOT met'}")
+    if args.cli:
+        _cli_rows(model_path, S, T, cache, work)
+
+
+def _timed(fn) -> float:
     start = time.perf_counter()
-    noise = simulate.seed_noise(system, range(args.seeds), args.horizon, truncation=e.truncation,
-                                x0=e.x0)
-    t_noise = time.perf_counter() - start
-    print(f"| noise draw (per-seed generators) | {args.seeds} x {args.horizon} | {t_noise:.2f} | "
-          f"{args.seeds * args.horizon / t_noise:.3g} |")
-    for name, policy in pols.items():
-        for fuse, how in ((False, "policy in Python (baseline)"), (True, "policy fused")):
-            start = time.perf_counter()
-            run = simulate.closed_loop(system, policy, noise, fuse=fuse)
-            evaluate.run_metrics(system, run, cost, policy.objective)
-            dt = time.perf_counter() - start
-            print(f"| closed loop + metrics: {name}, {how} | {args.seeds} x {args.horizon} | "
-                  f"{dt:.2f} | {args.seeds * args.horizon / dt:.3g} |")
-    for fuse, how in ((False, "policies in Python (baseline)"), (True, "policies fused")):
-        start = time.perf_counter()
-        ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon,
-                               fuse=fuse, **settings)
-        t_all = time.perf_counter() - start
-        evaluate.summary_table(ev)
-        print(f"| evaluate(): all three policies, end to end, {how} | {args.seeds} x "
-              f"{args.horizon} | {t_all:.2f} | {3 * args.seeds * args.horizon / t_all:.3g} |")
-    print(f"\ntarget <= 30 s for the three policies: {'met' if t_all <= 30 else 'NOT met'} "
-          f"({t_all:.1f} s)")
+    fn()
+    return time.perf_counter() - start
+
+
+def _noise_seed_by_seed(system, seeds, horizon) -> Noise:
+    """The baseline draw: each seed's noise by sample_noise, its factors computed again."""
+    parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(s)) for s in seeds]
+    return Noise(x0=torch.cat([p.x0 for p in parts]), w=torch.cat([p.w for p in parts], 2),
+                 v=torch.cat([p.v for p in parts], 2), v_standard=system.state_dependent_noise)
+
+
+_STAMP = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3})\]")
+
+
+def _cli_rows(model_path, S, T, cache, work) -> None:
+    print("\n| python -m deepksoc.evaluate | run | start-up (s) | closed loops (s) | writing (s) "
+          "| wall (s) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for label, extra in (("torch.compile", []), ("eval.kernel_cache", [f"eval.kernel_cache={cache}"])):
+        for i in (1, 2):
+            cmd = [sys.executable, "-m", "deepksoc.evaluate", f"eval.model={model_path}",
+                   f"eval.n_seeds={S}", f"eval.horizon={T}", f"out_dir={work / 'cli' / f'{i}-{len(extra)}'}",
+                   "eval.progress=false", *extra]
+            start = time.time()
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+            wall = time.time() - start
+            stamps = [(datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp(), line)
+                      for line in (out.stdout + out.stderr).splitlines()
+                      if (m := _STAMP.match(line))]
+            loops_end = next(t for t, line in stamps if "closed loops done" in line)
+            wrote = next(t for t, line in stamps if " - wrote " in line)
+            loops = float(re.search(r"closed loops done in ([\d.]+) s",
+                                    next(line for _, line in stamps if "closed loops done" in line))[1])
+            print(f"| {label} | {i} | {loops_end - loops - start:.1f} | "
+                  f"{loops:.1f} | {wrote - loops_end:.1f} | {wall:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from deepksoc import checks, filters, pf, simulate
 from deepksoc.costs import Cost
@@ -112,9 +113,10 @@ def evaluate(
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,
                                    progress=progress)
         per_seed = run_metrics(system, run, cost, policy.objective, moments)
+        columns = {k: torch.as_tensor(per_seed[k], dtype=torch.float64).tolist() for k in METRICS}
         for i, s in enumerate(seeds):
             rows.append({"policy": name, "filter": filt.name, "seed": s,
-                         **{k: float(per_seed[k][i]) for k in METRICS}})
+                         **{k: columns[k][i] for k in METRICS}})
         diverged[name] = [seeds[i] for i in (run.diverged >= 0).nonzero().flatten().tolist()]
         k = min(trace_seeds, n_seeds)
         traces[name] = {

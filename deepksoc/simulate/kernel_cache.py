@@ -106,12 +106,15 @@ class PackagedKernel:
         batch = torch.export.Dim("batch", min=MIN_BATCH)
         shapes = tuple(None if i in self.unbatched else {a.dim() - 1: batch}
                        for i, a in enumerate(args))
-        program = torch.export.export(_Step(self.fn), args, dynamic_shapes=(shapes,))
         partial = self.path.with_name(f"{self.path.stem}.{os.getpid()}.partial.pt2")
         try:
-            # a copy: the compiler adds its own keys to the dict it is given
-            torch._inductor.aoti_compile_and_package(program, package_path=str(partial),
-                                                     inductor_configs=dict(self.options))
+            with warnings.catch_warnings():
+                # torch's own pytree deprecation, raised inside export: nothing the user can act on
+                warnings.filterwarnings("ignore", category=FutureWarning, message=".*LeafSpec")
+                program = torch.export.export(_Step(self.fn), args, dynamic_shapes=(shapes,))
+                # a copy: the compiler adds its own keys to the dict it is given
+                torch._inductor.aoti_compile_and_package(program, package_path=str(partial),
+                                                         inductor_configs=dict(self.options))
             os.replace(partial, self.path)
         finally:
             partial.unlink(missing_ok=True)
