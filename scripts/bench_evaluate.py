@@ -10,12 +10,15 @@ apart. ``--cli`` adds ``python -m deepksoc.evaluate`` run twice without and twic
 
 Targets (issue 24): evaluate() <= 1 s; the CLI's second run <= 3 s beyond its start-up.
 
-    python scripts/bench_evaluate.py [--seeds 1000] [--horizon 1000] [--cli] [--cache DIR]
+    python scripts/bench_evaluate.py [--seeds 1000] [--horizon 1000] [--cli] [--profile]
+                                     [--cache DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import re
 import subprocess
 import sys
@@ -36,6 +39,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1000, help="seeds (1000)")
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
     ap.add_argument("--cli", action="store_true", help="also time python -m deepksoc.evaluate (off)")
+    ap.add_argument("--profile", action="store_true",
+                    help="print cProfile's top 30 (cumulative) of the packaged evaluate() (off)")
     ap.add_argument("--cache", default=None,
                     help="kernel cache directory (default: a fresh temporary one, so the "
                          "package build is timed too)")
@@ -84,6 +89,10 @@ def main() -> None:
         f"{k} {v[0]:.1f}" for k, v in compiled.items())
           + f" (packaged: {'built' if not args.cache else 'loaded or built'} in {cache})")
     print(f"target evaluate() <= 1 s: {'met' if compiled['packaged'][1] <= 1 else 'NOT met'}")
+    if args.profile:
+        profile = cProfile.Profile()
+        profile.runcall(run, kernel_cache=cache)
+        pstats.Stats(profile).sort_stats("cumulative").print_stats(30)
     if args.cli:
         _cli_rows(model_path, S, T, cache, work)
 
