@@ -104,19 +104,18 @@ def test_a_readout_of_the_wrong_size_is_refused():
         simulate.closed_loop(system, Odd(), noise)
 
 
-@pytest.mark.parametrize("filter_name,compile", [("ekf", False), ("ukf", False),
-                                                 pytest.param("ekf", True, marks=pytest.mark.slow)])
-def test_policies_run_together_as_each_runs_alone(filter_name, compile):
+@pytest.mark.parametrize("filter_name", ["ekf", "ukf"])
+def test_policies_run_together_as_each_runs_alone(filter_name):
     """closed_loops batches the fused policies (each on its copy of the seeds, a batch size that
-    fills no whole vector block); every record is bit for bit that of the policy run alone, and
-    an unfused policy beside them changes nothing."""
+    fills no whole vector block); every record is bit for bit that of the policy run alone.
+    (Compiled: tests/test_kernel_cache.py, against the packaged kernel.)"""
     system = systems.make("light_dark")
     filt = filters.resolve(filter_name, system)
     named = _policies(system, filt)
     noise = simulate.seed_noise(system, range(13), 25, truncation=None, x0="prior")
     together = simulate.closed_loops(system, {**named, "twin": named["ce_lqr"]}, noise, filter=filt,
-                                     compile=compile)
+                                     compile=False)
     for label, policy in {**named, "twin": named["ce_lqr"]}.items():
-        alone = simulate.closed_loop(system, policy, noise, filter=filt, compile=compile)
+        alone = simulate.closed_loop(system, policy, noise, filter=filt, compile=False)
         _same(together[label], alone, tol=0.0)
     _same(together["twin"], together["ce_lqr"], tol=0.0)

@@ -64,16 +64,19 @@ def test_a_build_that_dies_leaves_no_package_and_no_partial_file(tmp_path, monke
 
 @pytest.mark.slow  # one package built (about a minute)
 def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_it(tmp_path):
+    """The two policies in one packaged batch (11 seeds each: no whole vector block), each bit
+    for bit its torch.compile run alone: the package's arithmetic is the compiled kernel's, and
+    a trajectory's numbers do not depend on its neighbours."""
     system = systems.make("paper")
     cost = paper_cost()
     K = design.ce_gain(system, cost).K
     pols = {"ce_lqr": policies.CELQR(K, cost), "full_information": policies.FullInformationLQR(K, cost)}
     noise = simulate.seed_noise(system, range(11), 20, truncation=None, x0="prior")
     packaged = simulate.closed_loops(system, pols, noise, compile=True, kernel_cache=tmp_path)
-    compiled = simulate.closed_loops(system, pols, noise, compile=True)
-    for name in pols:
+    for name, policy in pols.items():
+        alone = simulate.closed_loop(system, policy, noise, compile=True)
         for record in ("x", "eta", "mean_filt", "u", "y"):
-            assert torch.equal(getattr(packaged[name], record), getattr(compiled[name], record)), record
+            assert torch.equal(getattr(packaged[name], record), getattr(alone, record)), record
     (package,) = tmp_path.glob("measured_policy-paper-ekf-*.pt2")
     stamp = package.stat().st_mtime_ns
     # another system object: nothing of the first in memory; the package on disk serves it
