@@ -276,7 +276,7 @@ def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
     return _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged,
-                     policy_seconds, B)[0]
+                     [policy_seconds], B)[0]
 
 
 def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode, progress,
@@ -301,19 +301,20 @@ def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode,
         x[k + 1], eta[k + 1], mean_filt[k], u_all[k] = stepper.with_policy(
             k, x[k], eta[k], table, column)
     diverged = _first_bad_steps(x, eta, u_all, divergence_bound)
-    runs = _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, None, B, parts=P)
-    for name, run, part in zip(names, runs, range(P), strict=True):
+    seconds = []
+    for part, name in enumerate(names):
         cols = slice(part * stride, part * stride + B)
-        run.policy_seconds[:] = _policy_call_seconds(policies[name], eta[T][:, cols], x[T][:, cols])
+        seconds.append(torch.full((T,), _policy_call_seconds(policies[name], eta[T][:, cols],
+                                                             x[T][:, cols]), dtype=torch.float64))
+    runs = _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, seconds, B)
     return dict(zip(names, runs, strict=True))
 
 
-def _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, policy_seconds, B: int,
-              parts: int = 1) -> list[ClosedLoop]:
-    """The runs' records, NaN from each diverged run's first bad step on, split into ``parts``
-    runs of B trajectories, each the head of its equal share of the batch (the fused policies,
-    each on its padded copy of the seeds)."""
-    T = u_all.shape[0]
+def _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged,
+              policy_seconds: list[Tensor], B: int) -> list[ClosedLoop]:
+    """The runs' records, NaN from each diverged run's first bad step on: one run per entry of
+    ``policy_seconds`` (each policy's (T,) call times), of B trajectories each, the head of its
+    equal share of the batch (the fused policies, each on its padded copy of the seeds)."""
     y, innovation = stepper.measurements(x, u_all)
     for b in (diverged >= 0).nonzero().flatten().tolist():
         s = int(diverged[b])
@@ -324,16 +325,14 @@ def _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged, policy_
         y[b, s - 1 :] = float("nan")
         for part in innovation or ():
             part[b, s - 1 :] = float("nan")
-    stride = x.shape[-1] // parts
+    stride = x.shape[-1] // len(policy_seconds)
     out = []
-    for part in range(parts):
+    for part, seconds in enumerate(policy_seconds):
         b = slice(part * stride, part * stride + B)
         out.append(ClosedLoop(
             x=x.permute(2, 0, 1)[b], eta=eta.permute(2, 0, 1)[b],
             mean_filt=mean_filt.permute(2, 0, 1)[b], u=u_all.permute(2, 0, 1)[b], y=y[b],
-            diverged=diverged[b], filter=filt,
-            policy_seconds=torch.empty(T, dtype=torch.float64) if policy_seconds is None
-            else policy_seconds, system=system,
+            diverged=diverged[b], filter=filt, policy_seconds=seconds, system=system,
             recorded_innovation=None if innovation is None else tuple(t[b] for t in innovation)))
     return out
 
