@@ -31,6 +31,7 @@ from typing import Any, ClassVar, NamedTuple
 from torch import Tensor
 
 from deepksoc import checks, config, ekf, pf, ukf
+from deepksoc.compiling import CompileMode
 from deepksoc.errors import ConfigError, FilterMismatchError
 from deepksoc.systems.base import System
 
@@ -79,9 +80,11 @@ class BeliefFilter(ABC):
             f"search and the MPC need filter=ekf or filter=ukf")
 
     @abstractmethod
-    def start(self, system: System, mean0: Tensor, cov0: Tensor, *, seeds, horizon: int):
+    def start(self, system: System, mean0: Tensor, cov0: Tensor, *, seeds, horizon: int,
+              compile: CompileMode = False):
         """The belief of the prior x_0 ~ N(mean0, cov0) (B, n), (B, n, n); ``seeds`` (B
-        integers) and ``horizon`` size the draws of a filter that samples."""
+        integers) and ``horizon`` size the draws of a filter that samples; ``compile``: whether
+        :meth:`advance` may run a compiled step."""
 
     @abstractmethod
     def moments(self, belief) -> tuple[Tensor, Tensor]:
@@ -99,6 +102,14 @@ class BeliefFilter(ABC):
     def innovation(self, system: System, belief, u: Tensor) -> tuple[Tensor, Tensor]:
         """The predicted measurement's mean ŷ_k (B, p) and covariance S_k (B, p, p)."""
 
+    def advance(self, system: System, belief, u: Tensor, y: Tensor):
+        """A closed loop's step of the belief: (the belief of step k + 1, x_{k|k} (B, n),
+        (ŷ_k, S_k)): :meth:`innovation`, :meth:`update` and :meth:`predict` in turn, or one
+        fused step of the three where a filter has it."""
+        innovation = self.innovation(system, belief, u)
+        belief, filtered = self.update(system, belief, u, y)
+        return self.predict(system, belief, u), filtered, innovation
+
 
 class GaussianFilter(BeliefFilter):
     """A filter whose belief is a Gaussian (mean, covariance), with a certainty-equivalence step.
@@ -112,7 +123,7 @@ class GaussianFilter(BeliefFilter):
     def certainty_equivalent(self) -> GaussianFilter:
         return self
 
-    def start(self, system, mean0, cov0, *, seeds=None, horizon=0) -> Gaussian:
+    def start(self, system, mean0, cov0, *, seeds=None, horizon=0, compile=False) -> Gaussian:
         return Gaussian(mean0, cov0)
 
     def moments(self, belief: Gaussian) -> tuple[Tensor, Tensor]:
@@ -240,10 +251,10 @@ class PF(BeliefFilter):
     def describe(self) -> str:
         return f"PF({self.particles} particles)"
 
-    def start(self, system, mean0, cov0, *, seeds, horizon) -> pf.ParticleFilter:
+    def start(self, system, mean0, cov0, *, seeds, horizon, compile=False) -> pf.ParticleFilter:
         return pf.ParticleFilter(system, particles=self.particles, seeds=seeds, horizon=horizon,
                                  mean0=mean0.to(system.dtype), cov0=cov0.to(system.dtype),
-                                 stream=pf.LOOP_STREAM, key="filter.particles")
+                                 stream=pf.LOOP_STREAM, key="filter.particles", compile=compile)
 
     def moments(self, belief: pf.ParticleFilter):
         return belief.moments()
@@ -257,6 +268,10 @@ class PF(BeliefFilter):
 
     def innovation(self, system, belief: pf.ParticleFilter, u):
         return belief.innovation(u)
+
+    def advance(self, system, belief: pf.ParticleFilter, u, y):
+        filtered, innovation = belief.step(u, y)
+        return belief, filtered, innovation
 
 
 # the paper's filter: the library functions' default

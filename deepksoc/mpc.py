@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, checks, design, info_state, models, systems
+from deepksoc import _linalg, checks, compiling, design, info_state, models, systems
+from deepksoc.compiling import CompileMode
 from deepksoc.costs import Cost, Objective, quadratic, trace_product
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
@@ -56,6 +58,12 @@ class BeliefMPC(Policy):
         random_starts: further starts: the warm start plus Gaussian noise of std
             ``random_scale``, drawn from a generator seeded by ``seed`` at each run's start.
         u_min, u_max: optional input bounds (projected after every optimiser step).
+        compile: the objective and its gradient fused by ``torch.compile`` (True; 'auto': the
+            same, falling back to the eager objective with a warning if compilation fails;
+            False: eager). Compiled, the objective runs on the unrolled backend of
+            :mod:`deepksoc._linalg` (the same numbers to rounding); its kernels are kept in
+            inductor's on-disk cache, so a later process on the machine compiles only the
+            trace (docs/speed.md).
     """
 
     name = "mpc"
@@ -63,7 +71,7 @@ class BeliefMPC(Policy):
     def __init__(self, *, system, filter: BeliefFilter, cost: Cost, horizon: int,
                  iterations: int, optimizer, terminal: Terminal | str, model: str | None,
                  terminal_steps: int, starts, random_starts: int, random_scale: float,
-                 u_min: float | None, u_max: float | None, seed: int):
+                 u_min: float | None, u_max: float | None, seed: int, compile: CompileMode):
         checks.positive_int("policy.mpc.horizon", horizon)
         checks.positive_int("policy.mpc.terminal_steps", terminal_steps)
         checks.count("policy.mpc.iterations", iterations)
@@ -94,6 +102,16 @@ class BeliefMPC(Policy):
         ce = design.ce_gain(system, cost)
         self.K_ce = ce.K
         self._terminal_cost = self._build_terminal(ce, model, int(terminal_steps))
+        self.compile = compiling.check_mode(compile, "policy.mpc.compile")
+        unrollable = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
+        if compile is True and not unrollable:
+            raise ConfigError(
+                f"policy.mpc.compile=true needs state and output dims <= "
+                f"{_linalg.UNROLL_MAX_DIM} (got n={system.state_dim}, p={system.output_dim}); "
+                f"set policy.mpc.compile=false")
+        self._compiled, self.compile_seconds = None, 0.0
+        if compile and unrollable:
+            self._compiled = _CompiledObjective(self)
         self.reset()
 
     def details(self) -> dict:
@@ -106,6 +124,18 @@ class BeliefMPC(Policy):
         self._generator = torch.Generator().manual_seed(self.seed)
 
     # the policy --------------------------------------------------------------------------
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:
+        """Compile the objective's kernels for this run's batch (the first step's plan and the
+        warm-started ones after it have different numbers of starts) before the loop times the
+        policy; the time it took in :attr:`compile_seconds`. Nothing to do eagerly."""
+        if self._compiled is None:
+            return
+        start = time.perf_counter()
+        plan, _ = self.plan(mean, cov)
+        self.plan(mean, cov, plan)
+        self.compile_seconds = time.perf_counter() - start
+        self.reset()
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         B, m = mean.shape[0], self.system.input_dim
@@ -153,21 +183,18 @@ class BeliefMPC(Policy):
 
         def closure():
             opt.zero_grad()
-            j = self.objective_of(means, covs, u)
-            record(j.detach(), u.detach())
-            finite = torch.isfinite(j)
-            loss = torch.where(finite, j, torch.zeros_like(j)).sum()
-            loss.backward()
+            j, grad = self._value_and_gradient(means, covs, u.detach())
+            record(j, u.detach())
             # a plan that made the filter diverge must not poison the others' steps
-            torch.nan_to_num_(u.grad, nan=0.0, posinf=0.0, neginf=0.0)
-            return loss.detach()
+            u.grad = torch.nan_to_num_(grad, nan=0.0, posinf=0.0, neginf=0.0)
+            return torch.where(torch.isfinite(j), j, torch.zeros_like(j)).sum()
 
         for _ in range(self.iterations):
             opt.step(closure)
             with torch.no_grad():
                 u.copy_(self._project(u))
         with torch.no_grad():
-            record(self.objective_of(means, covs, u), u.detach())
+            record(self._value(means, covs, u.detach()), u.detach())
         best_j, pick = best_j.reshape(S, B).min(0)
         plans = best_u.reshape(S, B, H, m)[pick, torch.arange(B)]
         # every start diverged: fall back on the CE-LQR rollout, its cost marking the failure
@@ -178,16 +205,50 @@ class BeliefMPC(Policy):
     # the objective -----------------------------------------------------------------------
 
     def objective_of(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
-        """J (B,) of plans u (B, H, m) from (x̂, Σ) (B, n), (B, n, n), differentiable in u."""
-        ops = _linalg.DENSE
-        Q, R, filt = self.Q, self.R, self.planning_filter
-        col, c = ops.col_from_batch_first(mean), cov
-        total = torch.zeros(mean.shape[0], dtype=mean.dtype)
+        """J (B,) of plans u (B, H, m) from (x̂, Σ) (B, n), (B, n, n), differentiable in u
+        (eager, on the dense backend)."""
+        return self._objective(functools.partial(self._stage, _linalg.DENSE), mean, cov, u)
+
+    def _value_and_gradient(self, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """J (B,) of plans u (B, H, m) and the gradient in u of the sum of the finite J: by
+        the compiled stages where configured, by autograd through :meth:`objective_of`
+        otherwise."""
+        if self._compiled is not None:
+            try:
+                return self._compiled(mean, cov, u)
+            except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+                compiling.fall_back(exc, self.compile, "planning with the eager objective")
+                self._compiled = None
+        with torch.enable_grad():
+            u = u.detach().requires_grad_(True)
+            j = self.objective_of(mean, cov, u)
+            loss = torch.where(torch.isfinite(j), j, torch.zeros_like(j)).sum()
+            (grad,) = torch.autograd.grad(loss, u)
+        return j.detach(), grad
+
+    def _value(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        """:meth:`objective_of` by the compiled stages where configured."""
+        if self._compiled is not None:
+            try:
+                return self._compiled.value(mean, cov, u)
+            except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+                compiling.fall_back(exc, self.compile, "planning with the eager objective")
+                self._compiled = None
+        return self.objective_of(mean, cov, u)
+
+    def _objective(self, stage, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        total = None
         for j in range(u.shape[1]):
-            x = ops.col_to_batch_first(col)
-            total = total + self.cost.belief_state_cost(x, c, Q) + quadratic(u[:, j], R)
-            _, col, c = filt.update_predict_ops(ops, self.system, col, c, u[:, j], None)
-        return total + self._terminal_cost(ops.col_to_batch_first(col), c)
+            cost_j, mean, cov = stage(mean, cov, u[:, j])
+            total = cost_j if total is None else total + cost_j
+        return total + self._terminal_cost(mean, cov)
+
+    def _stage(self, ops, mean: Tensor, cov: Tensor, u: Tensor):
+        """One planned step from (x̂_j, Σ_j) under u_j: (its stage cost (B,), x̂_{j+1}, Σ_{j+1})."""
+        stage = self.cost.belief_state_cost(mean, cov, self.Q) + quadratic(u, self.R)
+        _, col, c = self.planning_filter.update_predict_ops(
+            ops, self.system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, None)
+        return stage, ops.col_to_batch_first(col), ops.to_batch_first(c)
 
     def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
         """u_j = −K x̂_j along the CE dynamics from (x̂, Σ): (B, H, m), no gradient."""
@@ -224,6 +285,85 @@ class BeliefMPC(Policy):
             raise ConfigError("policy.mpc.terminal=lifted needs policy.mpc.model: a lifted model "
                               "file")
         return _lifted_terminal(self, model_path, steps)
+
+
+class _CompiledObjective:
+    """J and its gradient in the plan from kernels fused by ``torch.compile``: a chunk of
+    :data:`_CHUNK` stages of the objective and that chunk's vector-Jacobian product, chained
+    over the horizon in Python (forward, then the reverse sweep; a shorter last chunk has its
+    own pair). Compiling the whole horizon unrolled took minutes; a compiled function called
+    under autograd pays its per-call overhead (≈0.3 ms, most of a small batch's time) forward
+    and backward at every stage. The terminal cost's pull-back runs eagerly (one call)."""
+
+    def __init__(self, mpc: BeliefMPC):
+        compiling.raise_recompile_limit()
+        stage = functools.partial(mpc._stage, _linalg.SCALAR)
+
+        def chunk(mean, cov, u):  # u (B, k, m): k stages, their cost summed
+            total = None
+            for j in range(u.shape[1]):
+                cost_j, mean, cov = stage(mean, cov, u[:, j])
+                total = cost_j if total is None else total + cost_j
+            return total, mean, cov
+
+        def pull_back(mean, cov, u, d_cost, d_mean, d_cov):
+            _, vjp = torch.func.vjp(chunk, mean, cov, u)
+            return vjp((d_cost, d_mean, d_cov))
+
+        options = dict(fullgraph=True, dynamic=False, options=compiling.PARALLEL_OPTIONS)
+        self.chunk, self.pull_back = (torch.compile(f, **options) for f in (chunk, pull_back))
+        self.terminal = mpc._terminal_cost
+
+    def value(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        """J (B,) of plans u (B, H, m)."""
+        B = mean.shape[0]
+        return self._value(*_padded(B, mean, cov, u))[0][:B]
+
+    def __call__(self, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """J (B,) and the gradient in u (B, H, m) of the sum of the finite J."""
+        B = mean.shape[0]
+        mean, cov, u = _padded(B, mean, cov, u)
+        starts: list = []
+        total, last = self._value(mean, cov, u, starts)
+        # each trajectory's J weighted 1, or 0 where it is not finite (and on the padding)
+        weight = torch.isfinite(total).to(total.dtype)
+        weight[B:] = 0.0
+        _, vjp = torch.func.vjp(self.terminal, *last)
+        d_mean, d_cov = (d.detach() for d in vjp(weight))
+        grad = torch.empty_like(u)
+        with torch.no_grad():
+            for i in reversed(range(len(starts))):
+                j = i * _CHUNK
+                d_mean, d_cov, grad[:, j:j + _CHUNK] = self.pull_back(
+                    *starts[i], u[:, j:j + _CHUNK], weight, d_mean, d_cov)
+        return total[:B], grad[:B]
+
+    def _value(self, mean: Tensor, cov: Tensor, u: Tensor, starts: list | None = None):
+        """J of plans u and the final belief; ``starts`` collects each chunk's first belief."""
+        total = None
+        with torch.no_grad():
+            for j in range(0, u.shape[1], _CHUNK):
+                if starts is not None:
+                    starts.append((mean, cov))
+                cost, mean, cov = self.chunk(mean, cov, u[:, j:j + _CHUNK])
+                total = cost if total is None else total + cost
+        return total + self.terminal(mean, cov).detach(), (mean, cov)
+
+
+# stages per compiled call: fewer calls against longer compilation (docs/speed.md)
+_CHUNK = 4
+# the compiled kernels see batches padded to a power of two from this size on: a handful of
+# shapes, each compiled once per machine (inductor's cache), serve every number of
+# trajectories × starts (a dynamic batch dimension compiled slower and ran 35% slower)
+_MIN_PADDED = 16
+
+
+def _padded(B: int, *tensors: Tensor) -> list[Tensor]:
+    """The tensors (batch first) padded to the next power of two >= :data:`_MIN_PADDED` with
+    copies of their first row (finite wherever that trajectory is)."""
+    size = max(_MIN_PADDED, 1 << (B - 1).bit_length())
+    rows = torch.cat([torch.arange(B), torch.zeros(size - B, dtype=torch.long)])
+    return [t[rows] for t in tensors]
 
 
 def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):

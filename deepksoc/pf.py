@@ -5,7 +5,9 @@ predictive posterior p(x_k | y_0 … y_{k−1}), the density whose mean and cova
 and UKF's (x_{k|k−1}, Σ_{k|k−1}) approximate. Per step: the particles' mean and covariance are
 recorded; each particle is weighted by N(y_k; h(X, u_k), Σv(X, u_k)); systematic resampling (one
 uniform per seed and step) draws M equally weighted particles; each is moved by
-f(X, u_k) + w, w ~ N(0, Σw). All seeds × particles step as one batch.
+f(X, u_k) + w, w ~ N(0, Σw). All seeds × particles step as one batch, stored coordinate by
+coordinate (n, B, M) so that every operation runs along the particles; the whole step (weigh,
+normalise, resample, propagate, the new moments) is one function that ``torch.compile`` fuses.
 
 The model is the Gaussian one of :class:`~deepksoc.systems.base.System`; closed loops drawn
 with ``eval.truncation`` have truncated noise the particle filter does not know of (a small
@@ -14,11 +16,16 @@ bias at the usual bounds). With M particles the Monte Carlo error of the mean is
 
 from __future__ import annotations
 
+import functools
+import weakref
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from torch import Tensor
 
-from deepksoc import checks
+from deepksoc import _linalg, checks, compiling
+from deepksoc.compiling import CompileMode
 from deepksoc.errors import ConfigError
 from deepksoc.systems.base import System
 
@@ -30,6 +37,12 @@ STREAM = 0x5EED_0F_9F
 LOOP_STREAM = 0x5EED_1F_9F
 # Process-noise draws are made this many steps at a time per seed (memory ~ B·M·n·8 bytes each).
 _BLOCK_BYTES = 64 * 2**20
+# Under compile='auto' the fused step is compiled from this many particle-steps on: on this
+# build machine's two cores the eager step runs ~10⁷ of them per second, the compiled one 2·10⁷,
+# and compiling it takes ~6 s (docs/speed.md).
+AUTO_COMPILE_MIN_WORK = 2 * 10**8
+
+_STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
@@ -38,12 +51,19 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
     Particle j is kept as many times as the grid (i + offset)/M falls into its slice of the
     cumulative weights: every particle with weight ≥ 1/M survives; the variance is the lowest
     of the common schemes (Douc, Cappé & Moulines 2005).
+
+    Index i is the number of slices ending before grid point i, and slice j ends before the
+    points from c_j = ⌊M·cum_j − offset⌋ + 1 on: a histogram of the c_j, summed, gives every
+    index in two passes over the particles (a search per grid point, ``searchsorted``, was a
+    third of the particle filter's time and does not fuse). The last slice ends at 1, beyond
+    the grid, whatever the rounding of the cumulative sum.
     """
     B, M = weights.shape
-    cum = torch.cumsum(weights, -1)
-    cum[:, -1] = 1.0  # rounding must not leave the last grid point beyond the end
-    grid = (torch.arange(M, dtype=weights.dtype) + offsets[:, None]) / M
-    return torch.searchsorted(cum, grid).clamp_max(M - 1)
+    cum = torch.cumsum(weights, -1)[:, :-1]
+    first_after = (torch.floor(M * cum - offsets[:, None]).long() + 1).clamp(0, M)
+    ends = torch.zeros(B, M + 1, dtype=torch.long).scatter_add_(
+        1, first_after, torch.ones_like(first_after))
+    return torch.cumsum(ends[:, :M], -1)
 
 
 class ParticleFilter:
@@ -56,13 +76,19 @@ class ParticleFilter:
         seeds: B integers: seed s draws from ``numpy.random.default_rng(s ^ stream)`` (numpy's
             ziggurat normals: the particles' noise is most of the particle filter's time, and
             torch's generator is several times slower), so a seed's numbers do not depend on
-            the other seeds.
+            the other seeds; the seeds' blocks of noise are drawn on torch's thread count.
         horizon: the number of steps it will be stepped (its draws come in blocks).
         mean0, cov0: the prior of x_0, (B, n) and (B, n, n).
+        compile: fuse :meth:`step` with ``torch.compile`` (True, False, or 'auto': from
+            :data:`AUTO_COMPILE_MIN_WORK` particle-steps on). The compiled step draws the same
+            numbers and computes the same quantities; it rounds differently (sums in another
+            order), and a resampling index can differ where a grid point falls within rounding
+            of a slice's end.
     """
 
     def __init__(self, system: System, *, particles: int, seeds, horizon: int, mean0: Tensor,
-                 cov0: Tensor, stream: int = STREAM, key: str = "eval.particles"):
+                 cov0: Tensor, stream: int = STREAM, key: str = "eval.particles",
+                 compile: CompileMode = False):
         checks.integer(key, particles, minimum=2)
         self.system, self.M, self.horizon = system, particles, horizon
         seeds = [int(s) for s in seeds]
@@ -70,73 +96,244 @@ class ParticleFilter:
         checks.shape("mean0", mean0, (B, n))
         checks.shape("cov0", cov0, (B, n, n))
         self._gens = [np.random.default_rng(s ^ stream) for s in seeds]
-        self._lw, self._lv = (torch.linalg.cholesky(c)
-                              for c in (system.process_cov, system.measurement_cov))
+        self._noise = _NoiseFactors(system)
         z0 = self._draw((particles, n))
-        self.X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
+        X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
+        self.X = X.permute(2, 0, 1).contiguous()  # (n, B, M)
         self._block = max(1, _BLOCK_BYTES // (B * particles * n * 8))
-        self.k = 0
+        self.k, self._drawn = 0, -1  # the step, and the block of draws held
+        self._moments: tuple[Tensor, Tensor] | None = None
+        compiling.check_mode(compile, "compile")
+        self._compile = compile
+        self._compiled = (compile is True or compile == "auto"
+                          and B * particles * horizon >= AUTO_COMPILE_MIN_WORK)
 
     def _draw(self, shape, uniform=False) -> Tensor:
+        """Each seed's next draws of ``shape``, stacked (B, *shape)."""
         per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in self._gens]
         return torch.from_numpy(np.stack(per_seed)).to(self.system.dtype)
 
+    def _draw_process_noise(self, steps: int) -> Tensor:
+        """Each seed's next ``steps`` × M × n standard normals, laid out (steps, n, B, M): the
+        order the particles are stored in (a step reading them seed-major, (B, M, n), was 1.7×
+        slower). The seeds' generators are filled in parallel (numpy releases the GIL while it
+        draws and copies)."""
+        B, M, n = len(self._gens), self.M, self.system.state_dim
+        out = np.empty((steps, n, B, M))
+
+        def fill(i: int) -> None:
+            out[:, :, i, :] = self._gens[i].standard_normal((steps, M, n)).transpose(0, 2, 1)
+
+        workers = min(torch.get_num_threads(), B)
+        if workers > 1 and out.size >= 1 << 16:
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(fill, range(B)))
+        else:
+            for i in range(B):
+                fill(i)
+        return torch.from_numpy(out).to(self.system.dtype)
+
+    def _step_noise(self) -> tuple[Tensor, Tensor]:
+        """Step k's process-noise draws (n, B, M) and resampling offsets (B,)."""
+        if self._drawn != self.k // self._block:
+            self._drawn = self.k // self._block
+            todo = max(1, min(self._block, self.horizon - self.k))
+            self._w_draws = self._draw_process_noise(todo)
+            self._offsets = self._draw((todo,), uniform=True)
+        t = self.k % self._block
+        return self._w_draws[t], self._offsets[:, t]
+
     def moments(self) -> tuple[Tensor, Tensor]:
         """The particles' mean (B, n) and covariance (B, n, n): those of p(x_k | y_0 … y_{k−1})."""
-        mu = self.X.mean(1)
-        d = self.X - mu[:, None]
-        return mu, d.transpose(-1, -2) @ d / (self.M - 1)
-
-    def _predicted_measurements(self, u: Tensor) -> tuple[Tensor, Tensor]:
-        """u repeated per particle (B·M, m) and h of every particle (B, M, p)."""
-        system, X, M = self.system, self.X, self.M
-        B, _, n = X.shape
-        u_rep = u[:, None].expand(B, M, system.input_dim).reshape(B * M, system.input_dim)
-        return u_rep, system.h(X.reshape(B * M, n), u_rep).reshape(B, M, system.output_dim)
+        if self._moments is None:
+            self._moments = particle_moments(self.X)
+        return self._moments
 
     def innovation(self, u: Tensor) -> tuple[Tensor, Tensor]:
         """The predicted measurement's mean ŷ (B, p) and covariance S (B, p, p) under the
         particles (with the mean Σv), for the innovation metrics."""
-        u_rep, pred = self._predicted_measurements(torch.nan_to_num(u))
-        y_hat = pred.mean(1)
-        dy = pred - y_hat[:, None]
-        return y_hat, dy.transpose(-1, -2) @ dy / (self.M - 1) + _mean_noise_cov(
-            self.system, self.X, u_rep)
+        u_rep = per_particle(torch.nan_to_num(u), self.M)
+        return _innovation(self.system, self.X, u_rep, _predicted(self.system, self.X, u_rep))
 
     def update(self, u: Tensor, y: Tensor) -> Tensor:
         """Weigh by y_k (B, p) under u_k (B, m) and resample systematically; seeds whose u or y
         is not finite are left unweighted. Returns x_{k|k} (B, n), the weighted mean."""
-        X, M = self.X, self.M
-        B, _, n = X.shape
-        if self.k % self._block == 0:
-            todo = max(1, min(self._block, self.horizon - self.k))
-            self._w_draws = self._draw((todo, M, n))
-            self._offsets = self._draw((todo,), uniform=True)
-        ok = torch.isfinite(u).all(-1) & torch.isfinite(y).all(-1)
-        u, y = torch.nan_to_num(u), torch.nan_to_num(y)
-        u_rep, pred = self._predicted_measurements(u)
-        logw = _log_likelihood(self.system, self._lv, X, u_rep, y[:, None] - pred)
-        logw = torch.where(ok[:, None], logw, torch.zeros_like(logw))
-        weights = torch.softmax(logw, -1)
-        mean_filt = (weights[..., None] * X).sum(1)
-        idx = systematic_resample(weights, self._offsets[:, self.k % self._block])
-        self.X = torch.gather(X, 1, idx[..., None].expand(B, M, n))
+        _, offsets = self._step_noise()
+        self.X, mean_filt = _weigh_and_resample(self.system, self._noise, self.X, u, y, offsets)
+        self._moments = None
         return mean_filt
 
     def predict(self, u: Tensor) -> None:
         """Move every particle with u_k (B, m): f(X, u_k) + w, w ~ N(0, Σw)."""
-        system, X, M = self.system, self.X, self.M
-        B, _, n = X.shape
-        u_rep = torch.nan_to_num(u)[:, None].expand(B, M, system.input_dim).reshape(
-            B * M, system.input_dim)
-        self.X = (system.f(X.reshape(B * M, n), u_rep).reshape(B, M, n)
-                  + self._w_draws[:, self.k % self._block] @ self._lw.T)
+        w, _ = self._step_noise()
+        self.X = _propagate(self.system, self._noise, self.X,
+                            per_particle(torch.nan_to_num(u), self.M), w)
+        self._moments = None
         self.k += 1
+
+    def step(self, u: Tensor, y: Tensor, innovation: bool = True):
+        """:meth:`innovation` (if asked), :meth:`update` and :meth:`predict` as one fused step,
+        the new particles' :meth:`moments` computed with them. Returns x_{k|k} (B, n) and
+        (ŷ_k, S_k) (None without ``innovation``); the same draws and results as the three calls
+        (bit for bit when not compiled)."""
+        w, offsets = self._step_noise()
+        args = (self.X, u, y, w, offsets)
+        if self._compiled:
+            try:
+                out = _fused_step(self.system, self._noise, innovation, True)(*args)
+            except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+                compiling.fall_back(exc, self._compile, "stepping the particle filter eagerly")
+                self._compiled = False
+        if not self._compiled:
+            out = _fused_step(self.system, self._noise, innovation, False)(*args)
+        mean_filt, self.X, mean, cov, *innov = out
+        self._moments = mean, cov
+        self.k += 1
+        return mean_filt, (tuple(innov) if innovation else None)
+
+
+class _NoiseFactors:
+    """Σw's and Σv's Cholesky factors as Python numbers (constants of the compiled step; the
+    zeros of a diagonal factor cost nothing)."""
+
+    def __init__(self, system: System):
+        lw, lv = (torch.linalg.cholesky(c) for c in (system.process_cov, system.measurement_cov))
+        self.lw = [[float(v) for v in row] for row in lw]
+        self.lv = [[float(v) for v in row] for row in lv]
+
+
+def per_particle(u: Tensor, M: int) -> Tensor:
+    """u (B, m) repeated for each of M particles: (B·M, m)."""
+    B, m = u.shape
+    return u[:, None].expand(B, M, m).reshape(B * M, m)
+
+
+def particle_moments(X: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean (B, n) and covariance (B, n, n) of particles X (n, B, M)."""
+    n, _, M = X.shape
+    mean = X.mean(-1)
+    d = [X[i] - mean[i, :, None] for i in range(n)]
+    entries = {(i, j): (d[i] * d[j]).sum(-1) / (M - 1) for i in range(n) for j in range(i + 1)}
+    cov = torch.stack([torch.stack([entries[max(i, j), min(i, j)] for j in range(n)], -1)
+                       for i in range(n)], -2)
+    return mean.T, cov
+
+
+def _particle_rows(X: Tensor) -> list[Tensor]:
+    """X (n, B, M) as n coordinates of the B·M particles, what systems' ``f_rows`` take."""
+    return [X[i].reshape(-1) for i in range(X.shape[0])]
+
+
+def _predicted(system: System, X: Tensor, u_rep: Tensor) -> list[Tensor]:
+    """h of every particle, coordinate by coordinate: p tensors (B, M)."""
+    _, B, M = X.shape
+    return [r.reshape(B, M) for r in system.h_rows(_particle_rows(X), u_rep)]
+
+
+def _noise_cov_entries(system: System, X: Tensor, u_rep: Tensor):
+    """Σv(X, u) at every particle as entries [[(B, M)]] (only for state-dependent noise)."""
+    _, B, M = X.shape
+    x = torch.stack(_particle_rows(X), -1)
+    S = system.measurement_cov_at(x, u_rep)
+    p = S.shape[-1]
+    return [[S[:, i, j].reshape(B, M) for j in range(p)] for i in range(p)]
+
+
+def _innovation(system: System, X: Tensor, u_rep: Tensor, pred: list[Tensor]):
+    """(ŷ (B, p), S (B, p, p)) of the particles' predicted measurements, with the mean Σv."""
+    M, p = X.shape[-1], len(pred)
+    y_hat = [r.mean(-1) for r in pred]
+    d = [r - m[:, None] for r, m in zip(pred, y_hat)]
+    spread = torch.stack([torch.stack([(d[i] * d[j]).sum(-1) / (M - 1) for j in range(p)], -1)
+                          for i in range(p)], -2)
+    if system.state_dependent_noise:
+        entries = _noise_cov_entries(system, X, u_rep)
+        noise = torch.stack([torch.stack([e.mean(-1) for e in row], -1) for row in entries], -2)
+    else:
+        noise = system.measurement_cov.expand(X.shape[1], p, p)
+    return torch.stack(y_hat, -1), spread + noise
+
+
+def _log_likelihood(system: System, noise: _NoiseFactors, X: Tensor, u_rep: Tensor,
+                    resid: list[Tensor]) -> Tensor:
+    """log N(resid; 0, Σv) per particle (B, M) up to a constant, resid as p tensors (B, M)."""
+    if system.state_dependent_noise:
+        low = _linalg.SCALAR.cholesky(_noise_cov_entries(system, X, u_rep))
+        log_det = _linalg.ordered_sum(torch.log(low[i, i]) for i in range(len(resid)))
+    else:  # one factor for all; its log-determinant cancels
+        low, log_det = {(i, j): v for i, row in enumerate(noise.lv)
+                        for j, v in enumerate(row) if j <= i}, None
+    z = []
+    for i, r in enumerate(resid):  # forward substitution: z = L⁻¹ resid
+        for k in range(i):
+            if not isinstance(low[i, k], float) or low[i, k] != 0.0:
+                r = r - low[i, k] * z[k]
+        z.append(r / low[i, i])
+    quad = -0.5 * _linalg.ordered_sum(zi * zi for zi in z)
+    return quad if log_det is None else quad - log_det
+
+
+def _weigh_and_resample(system: System, noise: _NoiseFactors, X: Tensor, u: Tensor, y: Tensor,
+                        offsets: Tensor, pred: list[Tensor] | None = None):
+    """The update with y_k: (resampled X (n, B, M), x_{k|k} (B, n)); seeds whose u or y is not
+    finite are left unweighted."""
+    n, _, M = X.shape
+    ok = torch.isfinite(u).all(-1) & torch.isfinite(y).all(-1)
+    u_rep = per_particle(torch.nan_to_num(u), M)
+    if pred is None:
+        pred = _predicted(system, X, u_rep)
+    y = torch.nan_to_num(y)
+    resid = [y[:, i, None] - r for i, r in enumerate(pred)]
+    logw = _log_likelihood(system, noise, X, u_rep, resid)
+    weights = torch.softmax(torch.where(ok[:, None], logw, torch.zeros_like(logw)), -1)
+    mean_filt = torch.stack([(weights * X[i]).sum(-1) for i in range(n)], -1)
+    idx = systematic_resample(weights, offsets)
+    return torch.gather(X, 2, idx.expand(n, *idx.shape)), mean_filt
+
+
+def _propagate(system: System, noise: _NoiseFactors, X: Tensor, u_rep: Tensor, w: Tensor) -> Tensor:
+    """f(X, u) + Lw·w for particles X (n, B, M) and standard normals w (n, B, M)."""
+    n, B, M = X.shape
+    moved = system.f_rows(_particle_rows(X), u_rep)
+    out = []
+    for i in range(n):
+        row = moved[i].reshape(B, M)
+        for k, factor in enumerate(noise.lw[i]):
+            if factor != 0.0:
+                row = row + factor * w[k]
+        out.append(row)
+    return torch.stack(out, 0)
+
+
+def _step(system: System, noise: _NoiseFactors, innovation: bool, X: Tensor, u: Tensor,
+          y: Tensor, w: Tensor, offsets: Tensor):
+    """One whole step: (x_{k|k}, X_{k+1}, its mean, its covariance[, ŷ_k, S_k])."""
+    M = X.shape[-1]
+    u_rep = per_particle(torch.nan_to_num(u), M)
+    pred = _predicted(system, X, u_rep)
+    extra = _innovation(system, X, u_rep, pred) if innovation else ()
+    resampled, mean_filt = _weigh_and_resample(system, noise, X, u, y, offsets, pred)
+    X_next = _propagate(system, noise, resampled, u_rep, w)
+    return (mean_filt, X_next, *particle_moments(X_next), *extra)
+
+
+def _fused_step(system: System, noise: _NoiseFactors, innovation: bool, compiled: bool):
+    """:func:`_step` bound to (system, its noise factors), compiled or eager, kept per system."""
+    per_system = _STEPS.setdefault(system, {})
+    key = (innovation, compiled)
+    if key not in per_system:
+        fn = functools.partial(_step, system, noise, innovation)
+        if compiled:
+            compiling.raise_recompile_limit()
+            fn = torch.compile(fn, fullgraph=True, dynamic=False,
+                               options=compiling.PARALLEL_OPTIONS)
+        per_system[key] = fn
+    return per_system[key]
 
 
 def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
               mean0: Tensor | None = None, cov0: Tensor | None = None,
-              progress: bool = False) -> tuple[Tensor, Tensor]:
+              progress: bool = False, compile: CompileMode = "auto") -> tuple[Tensor, Tensor]:
     """The particle filter's predictive moments along recorded inputs and measurements.
 
     Args:
@@ -145,6 +342,7 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         particles: M per seed.
         seeds: B integers, as for :class:`ParticleFilter`.
         mean0, cov0: the prior of x_0, (B, n) and (B, n, n); the system's by default.
+        compile: the fused step compiled (:class:`ParticleFilter`).
     Returns:
         mean (B, N, n) and cov (B, N, n, n) of p(x_k | y_0 … y_{k−1}), k = 0 … N−1.
     """
@@ -158,7 +356,7 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
     filt = ParticleFilter(
         system, particles=particles, seeds=seeds, horizon=N,
         mean0=system.initial_mean.expand(B, n) if mean0 is None else mean0,
-        cov0=system.initial_cov.expand(B, n, n) if cov0 is None else cov0)
+        cov0=system.initial_cov.expand(B, n, n) if cov0 is None else cov0, compile=compile)
     means = torch.empty(B, N, n, dtype=dtype)
     covs = torch.empty(B, N, n, n, dtype=dtype)
     steps = range(N)
@@ -168,27 +366,5 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         steps = tqdm(steps, desc="particle filter", unit="step", leave=False)
     for k in steps:
         means[:, k], covs[:, k] = filt.moments()
-        filt.update(u[:, k], y[:, k])
-        filt.predict(u[:, k])
+        filt.step(u[:, k], y[:, k], innovation=False)
     return means, covs
-
-
-def _mean_noise_cov(system: System, X: Tensor, u_rep: Tensor) -> Tensor:
-    """Σv averaged over the particles (B, p, p): the constant Σv unless it depends on x."""
-    B, M, n = X.shape
-    if not system.state_dependent_noise:
-        return system.measurement_cov.expand(B, -1, -1)
-    return system.measurement_cov_at(X.reshape(B * M, n), u_rep).reshape(B, M, *(
-        system.measurement_cov.shape)).mean(1)
-
-
-def _log_likelihood(system: System, lv: Tensor, X: Tensor, u_rep: Tensor, resid: Tensor) -> Tensor:
-    """log N(resid; 0, Σv) per particle up to a constant: resid (B, M, p) -> (B, M)."""
-    B, M, p = resid.shape
-    if not system.state_dependent_noise:  # one factor for all; its log-determinant cancels
-        r = torch.linalg.solve_triangular(lv, resid.reshape(-1, p).T, upper=False).T
-        return -0.5 * (r * r).sum(-1).reshape(B, M)
-    low = torch.linalg.cholesky(system.measurement_cov_at(X.reshape(B * M, -1), u_rep))
-    r = torch.linalg.solve_triangular(low, resid.reshape(-1, p, 1), upper=False).squeeze(-1)
-    log_det = torch.log(torch.diagonal(low, dim1=-2, dim2=-1)).sum(-1)
-    return (-0.5 * (r * r).sum(-1) - log_det).reshape(B, M)

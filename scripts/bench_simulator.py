@@ -8,8 +8,10 @@ beside a per-trajectory numpy loop that steps one eKF at a time (the way the
 authors' code and filterpy work), with the ratio (:mod:`deepksoc.pipeline.benchmarks`).
 Compilation is done once per batch size before timing and reported separately. ``--targets``
 times only the target row (B = 10⁵, T = 20, end to end, fresh buffers) for both filters.
+``--pf`` prints the particle filter's table instead: eager (the baseline) and compiled.
 
     python scripts/bench_simulator.py [--quick] [--repeats 3] [--filters ekf ukf] [--targets]
+    python scripts/bench_simulator.py --pf [SEEDS PARTICLES T]   # the particle filter's table
 """
 
 from __future__ import annotations
@@ -32,9 +34,14 @@ def main() -> None:
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
     ap.add_argument("--targets", action="store_true",
                     help="only the CE rollout at B = 1e5, T = 20 (fresh buffers), per filter (off)")
+    ap.add_argument("--pf", nargs="*", type=int, default=None, metavar="SEEDS PARTICLES T",
+                    help="only the particle filter's table, at SEEDS × PARTICLES × T "
+                         "(default 200 2000 100)")
     args = ap.parse_args()
     torch.manual_seed(0)
     system = systems.make("paper")
+    if args.pf is not None:
+        return particle_filter_table(system, *(args.pf or (200, 2000, 100)), args.repeats)
     sizes = benchmarks.QUICK if args.quick else benchmarks.SIZES
     if args.sizes:
         sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
@@ -59,5 +66,20 @@ def main() -> None:
               + f" | {r['compile']:.1f} |", flush=True)
 
 
+def particle_filter_table(system, seeds: int, particles: int, T: int, repeats: int) -> None:
+    r = benchmarks.particle_filter_rates(system, seeds, particles, T, repeats=repeats)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system, "
+          f"{seeds} seeds × {particles} particles × {T} steps; particle-steps/s\n")
+    print("| path | eager (baseline) | compiled | × eager |")
+    print("|---|---:|---:|---:|")
+    for label, key in (("yardstick (pf.bootstrap)", "yardstick"),
+                       ("feeding the policy (filter=pf)", "in_loop")):
+        print(f"| {label} | {r[key + '_eager']:.3g} | {r[key]:.3g} | "
+              f"{r[key] / r[key + '_eager']:.1f}× |")
+    print(f"| the noise draws alone (the bound) | {r['draws']:.3g} | | |")
+    print(f"\ncompilation (both steps, first call): {r['compile']:.1f} s")
+
+
 if __name__ == "__main__":
     main()
+

@@ -28,6 +28,7 @@ from deepksoc import (
     info_state,
     models,
     overrides,
+    pf,
     policies,
     simulate,
     systems,
@@ -631,7 +632,8 @@ CASES: list[Case] = [
 
 
 def _mpc(ws, *overrides):
-    _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.horizon=2", "policy.mpc.iterations=1", *overrides)
+    _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
+              "policy.mpc.compile=false", *overrides)
 
 
 CASES += [
@@ -746,6 +748,14 @@ CASES += [
     Case("evaluate: mpc", "filter=pf (the MPC plans with a Gaussian filter's CE dynamics)", ConfigError,
          r"filter=pf: the particle filter has no certainty-equivalence dynamics.*filter=ekf or filter=ukf",
          lambda ws: _mpc(ws, "filter=pf", "filter.particles=8")),
+    Case("evaluate: mpc", "compile neither true, false nor auto", ConfigError,
+         r"policy.mpc.compile must be True, False or 'auto', got 'maybe'",
+         lambda ws: _mpc(ws, "policy.mpc.compile=maybe")),
+    Case("pf.bootstrap", "compile neither True, False nor 'auto'", ConfigError,
+         r"compile must be True, False or 'auto', got 'yes'",
+         lambda ws: pf.bootstrap(ws.paper, torch.zeros(1, 2, 1, dtype=F64),
+                                 torch.zeros(1, 2, 1, dtype=F64), particles=4, seeds=[0],
+                                 compile="yes")),
     Case("simulate", "filter=pf (datasets are CE rollouts)", ConfigError,
          r"filter=pf: the particle filter has no certainty-equivalence dynamics",
          lambda ws: _simulate(ws, "filter=pf")),

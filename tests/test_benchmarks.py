@@ -34,3 +34,11 @@ def test_the_simulator_benchmark_reports_every_rate_it_names(paper):
                                       eager=False)
     assert only["eager"] is None and only["closed_loop"] is None and only["fused"] > 0
     assert benchmarks.numpy_loop_rate(paper, 10) > 0
+
+
+@pytest.mark.slow  # compiles the particle filter's two steps
+def test_the_particle_filter_benchmark_reports_every_rate_it_names(paper):
+    rates = benchmarks.particle_filter_rates(paper, 2, 8, 3, repeats=1)
+    assert set(rates) == {"compile", "draws", "yardstick_eager", "yardstick", "in_loop_eager",
+                          "in_loop"}
+    assert all(math.isfinite(v) and v > 0 for v in rates.values()), rates

@@ -115,6 +115,7 @@ def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs
     monkeypatch.chdir(comparison_dir)
     args = ["--systems", "light_dark", *TINY, "--weights", "1", "--mpc-seeds", "2",
             "--mpc-steps", "3", "--mpc", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
+            "policy.mpc.compile=false",
             "--out", comparison_dir / "ctl", "--models", comparison_dir / "outputs" / "compare"]
     first = _run("compare_controllers.py", capsys, monkeypatch, *args)
     for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "search_affine", "search_mlp",

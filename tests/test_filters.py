@@ -97,6 +97,39 @@ def test_the_particle_filter_converges_to_the_kalman_filter_as_particles_grow():
     assert errors[3200][0] < errors[200][0] / 2  # ×16 particles: ~×4 smaller
 
 
+@pytest.mark.slow  # a compilation
+def test_the_compiled_particle_filter_step_draws_and_computes_what_the_eager_one_does():
+    """The fused step compiled by torch.compile against the same step eager, on light-dark
+    (Σv depends on the state: the per-particle Cholesky and log-determinant), innovation
+    included: the same draws, the same numbers to rounding (sums in another order); and the
+    eager step is the three stepwise calls, bit for bit."""
+    system = systems.make("light_dark")
+    B, M, T, n = 5, 96, 6, system.state_dim
+    g = torch.Generator().manual_seed(1)
+    u = torch.randn(B, T, system.input_dim, generator=g, dtype=torch.float64)
+    y = 3 * torch.randn(B, T, system.output_dim, generator=g, dtype=torch.float64)
+    y[1, 2] = float("nan")  # a diverged seed's step: left unweighted on both paths
+    prior = dict(mean0=system.initial_mean.expand(B, n), cov0=system.initial_cov.expand(B, n, n))
+    beliefs = [pf.ParticleFilter(system, particles=M, seeds=range(7, 7 + B), horizon=T,
+                                 compile=c, **prior) for c in (True, False, False)]
+    compiled, eager, stepwise = beliefs
+    for k in range(T):
+        fast = compiled.step(u[:, k], y[:, k])
+        slow = eager.step(u[:, k], y[:, k])
+        innovation = stepwise.innovation(u[:, k])
+        filtered = stepwise.update(u[:, k], y[:, k])
+        stepwise.predict(u[:, k])
+        assert torch.equal(slow[0], filtered) and all(map(torch.equal, slow[1], innovation))
+        assert torch.equal(eager.X, stepwise.X)
+        torch.testing.assert_close(fast[0], slow[0], rtol=1e-12, atol=1e-12)
+        for a, b in zip(fast[1], slow[1]):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(compiled.X, eager.X, rtol=1e-12, atol=1e-12)
+        for a, b in zip(compiled.moments(), eager.moments()):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    assert compiled._compiled  # it did not fall back to the eager step
+
+
 def test_the_particle_filter_is_seeded_per_seed_and_refuses_bad_settings(paper):
     g = torch.Generator().manual_seed(0)
     u = torch.randn(3, 10, 1, generator=g, dtype=torch.float64)

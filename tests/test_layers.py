@@ -15,6 +15,7 @@ PACKAGE = ROOT / "deepksoc"
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
                     "deepksoc._atomic", "deepksoc._linalg", "deepksoc.checks", "deepksoc.threads",
+                    "deepksoc.compiling",
                     "deepksoc.library_noise",
                     "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),

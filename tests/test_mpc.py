@@ -10,6 +10,7 @@ import torch
 from conftest import eval_settings, paper_cost
 
 from deepksoc import design, evaluate, filters, simulate, systems
+from deepksoc import mpc as mpc_module
 from deepksoc.mpc import BeliefMPC
 from deepksoc.systems import LinearSystem
 
@@ -20,7 +21,7 @@ def _mpc(system, filt="ekf", uncertainty_weight=1.0, **kw):
     settings = dict(horizon=5, iterations=3, optimizer=functools.partial(torch.optim.Adam, lr=0.05),
                     terminal="ce_lqr", model=None, terminal_steps=50,
                     starts=["warm", "ce_lqr", "zero"], random_starts=0, random_scale=0.1,
-                    u_min=None, u_max=None, seed=0)
+                    u_min=None, u_max=None, seed=0, compile=False)
     settings.update(kw)
     return BeliefMPC(system=system, filter=filters.resolve(filt),
                      cost=COST.replace(uncertainty_weight=uncertainty_weight), **settings)
@@ -111,6 +112,28 @@ def test_input_bounds_hold_and_a_run_is_reproducible():
     assert torch.equal(a.u, b.u)
 
 
+@pytest.mark.slow  # a compilation
+def test_the_compiled_objective_plans_what_the_eager_one_does(monkeypatch):
+    """policy.mpc.compile: J and its gradient from the compiled stages and their pull-backs
+    (H = 3 in chunks of 2: a chunk and a shorter last one, small to compile; a batch padded to
+    its power of two) equal autograd's
+    through the eager objective to rounding, so the closed loops they drive do too; prepare
+    runs (and times) the compiled plans before the loop times the policy."""
+    system = systems.make("light_dark")
+    monkeypatch.setattr(mpc_module, "_CHUNK", 2)
+    eager, fast = (_mpc(system, horizon=3, iterations=4, compile=c) for c in (False, True))
+    mean, cov = _beliefs(system, 5, seed=2)
+    u = 0.3 * torch.randn(5, 3, system.input_dim, generator=torch.Generator().manual_seed(4),
+                          dtype=torch.float64)
+    u[3] = float("nan")  # a plan whose J is not finite: no gradient from it, none to others
+    for a, b in zip(eager._value_and_gradient(mean, cov, u), fast._value_and_gradient(mean, cov, u)):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12, equal_nan=True)
+    noise = simulate.seed_noise(system, [1, 2, 3], 6, truncation=None, x0="prior")
+    slow_run, fast_run = (simulate.closed_loop(system, p, noise, compile=False) for p in (eager, fast))
+    assert fast.compile_seconds > 0 and eager.compile_seconds == 0  # prepare ran (timed) first
+    torch.testing.assert_close(fast_run.u, slow_run.u, rtol=1e-8, atol=1e-10)
+
+
 def test_mpc_plans_with_the_loops_filter_or_is_refused():
     system = systems.make("paper")
     mpc = _mpc(system, "ukf")
@@ -149,8 +172,8 @@ def test_evaluate_runs_the_configured_mpc(tmp_path):
     from deepksoc.pipeline import compose, steps
 
     cfg = compose("evaluate", ["eval.policies=[ce_lqr,mpc]", "policy.mpc.horizon=3",
-                               "policy.mpc.iterations=2", "eval.n_seeds=2", "eval.horizon=4",
-                               "eval.progress=false"])
+                               "policy.mpc.iterations=2", "policy.mpc.compile=false",
+                               "eval.n_seeds=2", "eval.horizon=4", "eval.progress=false"])
     ev, paths = steps.evaluate(cfg, tmp_path)
     with open(paths["results"]) as fh:
         rows = list(csv.DictReader(fh))

@@ -111,7 +111,7 @@ def evaluate(
         moments = None
         if posterior is Posterior.pf:
             moments = pf.bootstrap(system, run.u, run.y, particles=particles, seeds=seeds,
-                                   progress=progress)
+                                   progress=progress, compile=compile)
         per_seed = run_metrics(system, run, cost, policy.objective, moments)
         columns = {k: torch.as_tensor(per_seed[k], dtype=torch.float64).tolist() for k in METRICS}
         for i, s in enumerate(seeds):

@@ -112,6 +112,54 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
     return out
 
 
+def particle_filter_rates(system, seeds: int, particles: int, T: int, *,
+                          repeats: int) -> dict[str, float]:
+    """Particle-steps/s of the particle filter on ``seeds`` × ``particles`` along a closed loop
+    of T steps (a linear policy under the eKF): the yardstick (:func:`deepksoc.pf.bootstrap`)
+    eager and compiled, the filter feeding the policy (``filter=pf``) eager and compiled, and
+    the filter's own noise draws alone (what bounds the rest); compilation apart (seconds)."""
+    from deepksoc import pf
+
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
+
+    def policy(mean, cov):
+        return -(mean @ K.T)
+
+    run = simulate.closed_loop(system, policy, simulate.sample_noise(system, seeds, T, g))
+    ids = range(seeds)
+    work = seeds * particles * T
+
+    def yardstick(compile, steps=T):
+        pf.bootstrap(system, run.u[:, :steps], run.y[:, :steps], particles=particles,
+                     seeds=ids, compile=compile)
+
+    loop_noise = simulate.seed_noise(system, list(ids), T, truncation=None, x0="prior")
+
+    def in_loop(compile, noise=loop_noise):
+        simulate.closed_loop(system, policy, noise, filter=filters.PF(particles=particles),
+                             compile=compile)
+
+    def draws():
+        belief = pf.ParticleFilter(system, particles=particles, seeds=ids, horizon=T,
+                                   mean0=system.initial_mean.expand(seeds, system.state_dim),
+                                   cov0=system.initial_cov.expand(seeds, *system.initial_cov.shape))
+        for k in range(T):
+            belief.k = k
+            belief._step_noise()
+
+    start = time.perf_counter()
+    yardstick(True, 1)
+    in_loop(True, simulate.seed_noise(system, list(ids), 1, truncation=None, x0="prior"))
+    out = {"compile": time.perf_counter() - start}
+    out["draws"] = work / best_of(draws, repeats)
+    out["yardstick_eager"] = work / best_of(lambda: yardstick(False), 1)
+    out["yardstick"] = work / best_of(lambda: yardstick(True), repeats)
+    out["in_loop_eager"] = work / best_of(lambda: in_loop(False), 1)
+    out["in_loop"] = work / best_of(lambda: in_loop(True), repeats)
+    return out
+
+
 # -- threads --------------------------------------------------------------------------------
 
 _NEIGHBOUR = "import numpy as np\na = np.random.rand(1500, 1500)\nwhile True:\n    a @ a\n"

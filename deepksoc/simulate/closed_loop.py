@@ -184,6 +184,8 @@ def closed_loops(system: System, policies: dict, noise: Noise, *,
     for name, policy in policies.items():
         policy.reset()
         readout = policy.readout() if fuse and filt.gaussian else None
+        if readout is None:
+            policy.prepare(mean0, cov0)
         if readout is not None:
             width = info_state.eta_dim(n) + n + 1
             readouts[name] = _checked_gain(readout, width, system.input_dim).to(system.dtype)
@@ -241,7 +243,7 @@ def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress
         noise, mean0, cov0 = _padded(noise, mean0, cov0, parts=1)
         stepper = _KernelStep(system, filt, noise, compile_mode, cache)
     else:
-        stepper = _BeliefStep(system, filt, noise, mean0, cov0)
+        stepper = _BeliefStep(system, filt, noise, mean0, cov0, compile_mode)
     width = noise.w.shape[-1]
     x, eta, mean_filt, u_all = _buffers(system, T, width)
     x[0] = noise.x0.T
@@ -382,11 +384,13 @@ class _BeliefStep:
     """Any filter through the belief-filter protocol: the plant's step, the filter's update
     with y_k and prediction with u_k; its innovation recorded as the loop goes."""
 
-    def __init__(self, system: System, filt, noise: Noise, mean0: Tensor, cov0: Tensor):
+    def __init__(self, system: System, filt, noise: Noise, mean0: Tensor, cov0: Tensor,
+                 compile_mode: CompileMode):
         T, _, B = noise.w.shape
         p = system.output_dim
         self.system, self.filt, self.noise = system, filt, noise
-        self.belief = filt.start(system, mean0, cov0, seeds=noise.seeds or range(B), horizon=T)
+        self.belief = filt.start(system, mean0, cov0, seeds=noise.seeds or range(B), horizon=T,
+                                 compile=compile_mode)
         self.y = torch.empty(T, B, p, dtype=system.dtype)
         self.y_hat = torch.empty_like(self.y)
         self.S = torch.empty(T, B, p, p, dtype=system.dtype)
@@ -402,10 +406,9 @@ class _BeliefStep:
     def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
         system, filt = self.system, self.filt
         u = u_k.T  # the policy's input in the system's dtype, batch first
-        self.y_hat[k], self.S[k] = filt.innovation(system, self.belief, u)
         x_next, self.y[k] = _plant_step(system, x_k.T, u, self.noise, k)
-        self.belief, filtered = filt.update(system, self.belief, u, self.y[k])
-        self.belief = filt.predict(system, self.belief, u)
+        self.belief, filtered, (self.y_hat[k], self.S[k]) = filt.advance(
+            system, self.belief, u, self.y[k])
         return x_next, self._eta(), filtered.T
 
     def measurements(self, x: Tensor, u_all: Tensor):

@@ -10,20 +10,25 @@ from __future__ import annotations
 import functools
 import math
 import mmap
-import warnings
 import weakref
 from pathlib import Path
-from typing import Literal
 
 import torch
 from torch import Tensor
 
 from deepksoc import _linalg
+from deepksoc.compiling import (
+    PARALLEL_OPTIONS,
+    RECOMPILE_LIMIT,  # noqa: F401 - the limit the tests check, beside the kernels it serves
+    CompileMode,
+    check_mode,
+    fall_back,
+    raise_recompile_limit,
+)
 from deepksoc.errors import ConfigError, FilterDivergenceError
 from deepksoc.simulate import kernel_cache, steps
 from deepksoc.systems.base import System
 
-CompileMode = bool | Literal["auto"]
 # Below this many trajectory-steps the eager dense kernel finishes before compilation would...
 AUTO_COMPILE_MIN_WORK = 500_000
 # ... unless the steps are many: eager, every step pays the Python overhead of its small ops
@@ -31,11 +36,6 @@ AUTO_COMPILE_MIN_WORK = 500_000
 AUTO_COMPILE_MIN_STEPS = 5_000
 
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-# The C++ backend decides from the batch size seen at compilation whether a loop is worth
-# threads; kernels are cached across processes and serve every batch size, so one compiled for
-# a small batch would run a large one on one core. Always emit the parallel loop instead and
-# let OpenMP size the team at run time.
-PARALLEL_OPTIONS = {"cpp.dynamic_threads": True}
 # The steps also let the C++ compiler fuse multiply-adds (FMA): they are chains of them; 4%
 # faster, and a fused multiply-add rounds once where the pair rounds twice.
 COMPILE_OPTIONS = {**PARALLEL_OPTIONS, "cpp.enable_floating_point_contract_flag": "fast"}
@@ -44,11 +44,6 @@ _STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step,
 # From this batch size on the compiled CE step stores row by row into the rollout buffer
 # (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
 ROWS_MIN_BATCH = 8192
-# Dynamo caches compilations per code object, and every kernel is one of the two step functions
-# above bound to a (system, filter): a process that compiles for several systems and filters
-# (each with its batch-size specialisations) shares one recompile limit among all of them, and
-# the default (8) then makes a fullgraph kernel fail. Raised, never lowered, when compiling.
-RECOMPILE_LIMIT = 64
 
 
 def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None = None):
@@ -66,7 +61,7 @@ def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None 
                 functools.partial(fn, _linalg.SCALAR, filt, system), path,
                 kernel_cache.PACKAGED[which], COMPILE_OPTIONS)
         elif compiled:
-            _raise_recompile_limit()
+            raise_recompile_limit()
             compiled_step = functools.partial(_compiled, system, filt)
             per_system[key] = (_ce_by_batch(compiled_step(steps.ce_eta_step_into),
                                             compiled_step(steps.ce_eta_step_into_rows))
@@ -74,11 +69,6 @@ def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None 
         else:
             per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
     return per_system[key]
-
-
-def _raise_recompile_limit() -> None:
-    config = torch._dynamo.config
-    config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
 
 
 def _batch_dynamic(compiled_fn):
@@ -133,7 +123,7 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
     and the transposing copy cost as much as a third of the steps."""
     B, T, m = u.shape
     if system not in _STEP_ZERO:
-        _raise_recompile_limit()
+        raise_recompile_limit()
         _STEP_ZERO[system] = torch.compile(
             functools.partial(steps.ce_inputs_into, _linalg.SCALAR, system),
             # no FMA: the screen's Cholesky rounds as the eager check's does, so that a
@@ -148,7 +138,7 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
     try:
         screen = _STEP_ZERO[system](mean0, cov0, u, u_t, *rows)
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
-        _fall_back(exc, compile_mode, "checking the rollout's inputs eagerly")
+        fall_back(exc, compile_mode, "checking the rollout's inputs eagerly")
         return None
     total, asymmetry = screen.tolist()
     return u_t if math.isfinite(total) and asymmetry <= 0 else None
@@ -160,8 +150,7 @@ def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -
     if compile == "auto":
         return unrollable and (batch * steps >= AUTO_COMPILE_MIN_WORK
                                or steps >= AUTO_COMPILE_MIN_STEPS)
-    if compile not in (True, False):
-        raise ConfigError(f"compile must be True, False or 'auto', got {compile!r}")
+    check_mode(compile)
     if compile and not unrollable:
         raise ConfigError(
             f"compile=True needs state and output dims <= {_linalg.UNROLL_MAX_DIM} "
@@ -177,17 +166,9 @@ def run_kernel(system, filt, which, compiled, compile_mode, *args, cache: Path |
     except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
         if not compiled:
             raise
-        _fall_back(exc, compile_mode, "running the eager kernel")
+        fall_back(exc, compile_mode, "running the eager kernel")
         return kernel(system, filt, which, False)(*args), False
 
-
-def _fall_back(exc: Exception, compile_mode: CompileMode, instead: str) -> None:
-    """Re-raise a compilation failure under compile=True; under 'auto', warn and let the
-    caller go on eagerly (``instead`` says how)."""
-    if compile_mode is True:
-        raise exc
-    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); {instead}. Pass "
-                  f"compile=False to silence this.", RuntimeWarning, stacklevel=4)
 
 
 # Rollout buffers from this size on are mapped with transparent huge pages where the OS offers

@@ -84,6 +84,11 @@ class Policy(ABC):
     def reset(self) -> None:  # noqa: B027 - a stateless policy has nothing to reset
         """Forget what an earlier run left behind (a stateless policy has nothing to forget)."""
 
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:  # noqa: B027 - most need nothing
+        """Get ready for a run from the beliefs (B, n), (B, n, n) it starts at, before the loop
+        times anything: compile what the run will call (nothing by default). The run's
+        results must not depend on it."""
+
     def readout(self) -> Readout | None:
         """The policy as u = −K [η; x; 1] where it is one (:class:`Readout`), so the closed loop
         can fuse it into its step; None (the default): the loop calls the policy every step."""

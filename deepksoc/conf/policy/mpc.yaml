@@ -17,3 +17,4 @@ random_scale: 0.1
 u_min: null            # optional input bounds
 u_max: null
 seed: 0                # the random starts' generator, reseeded at each run
+compile: true          # the objective and its gradient fused by torch.compile (about 2 min once per machine and batch shape, kept in inductor's disk cache; a later process traces it again in about 10 s); auto: the same, falling back to eager with a warning; false: eager autograd (docs/speed.md)
