@@ -52,6 +52,14 @@ class Start(str, Enum):
     zero = "zero"
 
 
+class BatchBy(str, Enum):
+    """What a training batch gathers (``datamodule.batch_by``): windows drawn one by one, or
+    whole trajectories, every window of each, their states encoded once."""
+
+    window = "window"
+    trajectory = "trajectory"
+
+
 class PolicyClass(str, Enum):
     """The class the direct policy search searches (``search_policy.policy``)."""
 

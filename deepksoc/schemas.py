@@ -21,7 +21,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from deepksoc.options import Activation, InitialState, PolicyClass, Posterior
+from deepksoc.options import Activation, BatchBy, InitialState, PolicyClass, Posterior
 
 
 def _node(cls):
@@ -150,6 +150,7 @@ class WindowsSchema:
     segment: int | None = MISSING
     stride: int = MISSING
     num_workers: int = MISSING
+    batch_by: BatchBy = MISSING
 
 
 @dataclass

@@ -103,6 +103,28 @@ def test_prediction_loss_is_zero_for_an_exact_model():
     assert float(out["prediction"]) < 1e-20
 
 
+def test_trajectory_batches_give_the_losses_of_their_windows():
+    """datamodule.batch_by=trajectory: the losses of whole trajectories, each state encoded
+    once, equal those of the same windows batched one by one (and their gradients do)."""
+    g = torch.Generator().manual_seed(5)
+    m = _deep(3, 1, latent_dim=4).double()
+    d, H, T, stride = m.eta_dim, 4, 11, 2
+    eta = torch.randn(3, T + 1, d, generator=g, dtype=torch.float64)
+    u = torch.randn(3, T, 1, generator=g, dtype=torch.float64)
+    starts = torch.arange(0, T - H + 1, stride)
+    weights = losses.step_weights(H, 0.9)
+    steps_ = starts[:, None] + torch.arange(H + 1)
+    windows = (eta[:, steps_].reshape(-1, H + 1, d), u[:, steps_[:, :-1]].reshape(-1, H, 1))
+    by_window = losses.rollout_losses(m, *windows, weights)
+    by_trajectory = losses.trajectory_losses(m, eta, u, starts, weights)
+    for k in ("prediction", "latent", "per_step"):
+        torch.testing.assert_close(by_trajectory[k], by_window[k], rtol=1e-12, atol=1e-14)
+    grads = [torch.autograd.grad(out["prediction"] + out["latent"], list(m.parameters()))
+             for out in (by_window, by_trajectory)]
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+
+
 def test_bad_model_settings_are_refused():
     with pytest.raises(ConfigError, match="activation"):
         _deep(3, 1, activation="swish")

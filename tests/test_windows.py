@@ -42,6 +42,33 @@ def test_split_is_by_trajectory_and_seeded(tmp_path, paper):
         assert set(hits) <= set(a.val_traj.tolist())
 
 
+def test_trajectory_batches_hold_every_training_trajectory_once_per_epoch(tmp_path, paper):
+    """datamodule.batch_by=trajectory: whole training trajectories, about batch_size windows a
+    batch, each trajectory once per epoch in the seeded order of that epoch; validation stays
+    by window."""
+    from deepksoc.data.windows import TrajectoryBatch
+
+    path = _dataset(tmp_path, paper)
+    dm = _windows(path, horizon=4, val_fraction=0.3, batch_by="trajectory", batch_size=14,
+                  stride=2)
+    dm.setup("fit")
+    loader = dm.train_dataloader()
+    per_trajectory = len(dm.train_set.index) // dm.train_eta.shape[0]
+    orders = []
+    for epoch in (0, 1, 0):
+        loader.sampler.set_epoch(epoch)
+        batches = list(loader)
+        assert all(isinstance(b, TrajectoryBatch) for b in batches)
+        assert batches[0].eta.shape[0] == round(14 / per_trajectory)
+        assert torch.equal(batches[0].starts, dm.train_set.index[:per_trajectory, 1])
+        seen = torch.cat([b.eta[:, 0] for b in batches])
+        rows = [int((dm.train_eta[:, 0] == r).all(-1).nonzero()) for r in seen]
+        assert sorted(rows) == list(range(dm.train_eta.shape[0]))
+        orders.append(rows)
+    assert orders[0] == orders[2] != orders[1]
+    assert not isinstance(next(iter(dm.val_dataloader())), TrajectoryBatch)
+
+
 def test_batch_gather_equals_item_by_item(tmp_path, paper):
     ds = data.load(_dataset(tmp_path, paper))
     w = Windows(ds.eta, ds.u, horizon=5, stride=2)

@@ -9,12 +9,17 @@ are then split like trajectories.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import lightning as L
 import torch
+from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from deepksoc import checks
 from deepksoc import data as datasets
 from deepksoc.errors import ConfigError
+from deepksoc.options import BatchBy
 
 
 class Windows(Dataset):
@@ -37,6 +42,30 @@ class Windows(Dataset):
             return self.eta[t[:, None], steps], self.u[t[:, None], steps[:, :-1]]
         t, s = (int(v) for v in self.index[i])
         return self.eta[t, s : s + self.H + 1], self.u[t, s : s + self.H]
+
+
+class TrajectoryBatch(NamedTuple):
+    """Whole trajectories eta (K, T+1, d), u (K, T, m) and the starts (W,) of the windows the
+    losses cut from each (``datamodule.batch_by: trajectory``)."""
+
+    eta: Tensor
+    u: Tensor
+    starts: Tensor
+
+
+class Trajectories(Dataset):
+    """The windows of :class:`Windows` grouped by trajectory: indexing with a 1-D tensor of
+    trajectory indices returns a :class:`TrajectoryBatch` of those trajectories, whole."""
+
+    def __init__(self, eta, u, horizon: int, stride: int = 1):
+        self.eta, self.u = eta, u
+        self.starts = torch.arange(0, u.shape[1] - horizon + 1, stride)
+
+    def __len__(self) -> int:
+        return self.eta.shape[0]
+
+    def __getitem__(self, i):
+        return TrajectoryBatch(self.eta[i], self.u[i], self.starts)
 
 
 class BatchIndices(Sampler):
@@ -84,7 +113,8 @@ class WindowDataModule(L.LightningDataModule):
     """
 
     def __init__(self, path: str, horizon: int, *, batch_size: int, val_fraction: float,
-                 seed: int, segment: int | None, stride: int, num_workers: int):
+                 seed: int, segment: int | None, stride: int, num_workers: int,
+                 batch_by: BatchBy | str):
         super().__init__()
         if horizon < 1:
             raise ConfigError(f"model.horizon must be >= 1, got {horizon}")
@@ -96,6 +126,7 @@ class WindowDataModule(L.LightningDataModule):
         self.path, self.horizon, self.batch_size = str(path), int(horizon), int(batch_size)
         self.val_fraction, self.seed, self.segment = val_fraction, int(seed), segment
         self.stride, self.num_workers = int(stride), int(num_workers)
+        self.batch_by = checks.option(BatchBy, "datamodule.batch_by", batch_by)
         self.train_set = self.val_set = None
 
     def setup(self, stage: str | None = None) -> None:
@@ -124,11 +155,17 @@ class WindowDataModule(L.LightningDataModule):
         self.val_set = Windows(self.val_eta, self.val_u, self.horizon, self.stride)
 
     def train_dataloader(self):
+        if self.batch_by is BatchBy.trajectory:
+            # as many whole trajectories as make about batch_size windows
+            per_batch = max(1, round(self.batch_size / len(self.train_set.index)
+                                     * self.train_eta.shape[0]))
+            trajectories = Trajectories(self.train_eta, self.train_u, self.horizon, self.stride)
+            return self._loader(trajectories, per_batch, shuffle=True)
         return self._loader(self.train_set, self.batch_size, shuffle=True)
 
     def val_dataloader(self):
         return self._loader(self.val_set, max(self.batch_size, 1024), shuffle=False)
 
-    def _loader(self, windows: Windows, batch_size: int, shuffle: bool) -> DataLoader:
-        sampler = BatchIndices(len(windows), batch_size, shuffle, seed=self.seed + 1)
-        return DataLoader(windows, sampler=sampler, batch_size=None, num_workers=self.num_workers)
+    def _loader(self, items: Dataset, batch_size: int, shuffle: bool) -> DataLoader:
+        sampler = BatchIndices(len(items), batch_size, shuffle, seed=self.seed + 1)
+        return DataLoader(items, sampler=sampler, batch_size=None, num_workers=self.num_workers)

@@ -9,6 +9,7 @@ from collections.abc import Callable
 import lightning as L
 import torch
 
+from deepksoc.data.windows import TrajectoryBatch
 from deepksoc.models import losses, tb_figures
 from deepksoc.models.deep import DeepKoopman, activation_name
 
@@ -45,8 +46,12 @@ class KoopmanModule(L.LightningModule):
 
     def _losses(self, batch):
         # datasets are float64; a run at trainer.precision=32-true trains in float32
-        eta, u = (t.to(self.dtype) for t in batch)
-        out = losses.rollout_losses(self.model, eta, u, self.weights.to(eta))
+        eta, u = (t.to(self.dtype) for t in batch[:2])
+        if isinstance(batch, TrajectoryBatch):
+            out = losses.trajectory_losses(self.model, eta, u, batch.starts,
+                                           self.weights.to(eta))
+        else:
+            out = losses.rollout_losses(self.model, eta, u, self.weights.to(eta))
         out["stabilisability"] = losses.stabilisability_loss(
             self.model, self.hparams.stab_margin, self.hparams.riccati_iters)
         h = self.hparams
@@ -57,12 +62,12 @@ class KoopmanModule(L.LightningModule):
     def training_step(self, batch, batch_idx):
         out = self._losses(batch)
         for k in TERMS:
-            self.log(f"train/{k}", out[k], on_step=False, on_epoch=True, batch_size=batch[0].shape[0])
+            self.log(f"train/{k}", out[k], on_step=False, on_epoch=True, batch_size=_windows(batch))
         return out["total"]
 
     def validation_step(self, batch, batch_idx):
         out = self._losses(batch)
-        n = batch[0].shape[0]
+        n = _windows(batch)
         for k in TERMS:
             self.log(f"val/{k}", out[k], on_epoch=True, batch_size=n)
         # the checkpoint monitor: unweighted mean multi-step η error over the horizon
@@ -84,3 +89,10 @@ class KoopmanModule(L.LightningModule):
             return opt
         sched = self.scheduler_factory(opt)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+
+def _windows(batch) -> int:
+    """How many windows a batch holds (the weight of its losses in the epoch's mean)."""
+    if isinstance(batch, TrajectoryBatch):
+        return batch.eta.shape[0] * batch.starts.shape[0]
+    return batch[0].shape[0]

@@ -56,6 +56,36 @@ def rollout_losses(model, eta: Tensor, u: Tensor, weights: Tensor) -> dict[str, 
     }
 
 
+def trajectory_losses(model, eta: Tensor, u: Tensor, starts: Tensor,
+                      weights: Tensor) -> dict[str, Tensor]:
+    """:func:`rollout_losses` of every window of H + 1 steps starting at ``starts`` in whole
+    trajectories eta (K, T+1, d), u (K, T, m), each state encoded once: the windows of a
+    trajectory overlap (every state lies in about H / stride of them), and encoding each
+    window's states on their own repeats φ as many times."""
+    H = weights.shape[0]
+    K, W = eta.shape[0], starts.shape[0]
+    steps = starts[:, None] + torch.arange(H + 1, device=starts.device)  # (W, H+1)
+    eta_w = eta[:, steps].reshape(K * W, H + 1, -1)
+    u_w = u[:, steps[:, :-1]].reshape(K * W, H, -1)
+    features = model.features(eta)  # (K, T+1, latent)
+    psi0 = [eta[:, starts], features[:, starts]]
+    if model.constant:
+        psi0.append(torch.ones_like(eta[:, starts, :1]))
+    rolled = prediction.rolled_latent(model, None, u_w, psi0=torch.cat(psi0, -1).reshape(K * W, -1))
+    per_step = prediction.per_step_error(model, eta_w, u_w, model.eta_std, rolled=rolled)
+    d, n_lat = model.eta_dim, model.latent_dim
+    if n_lat:
+        target = features[:, steps[:, 1:]].reshape(K * W, H, n_lat)
+        latent = ((rolled[..., d : d + n_lat] - target) ** 2).mean((0, 2))
+    else:
+        latent = per_step.new_zeros(per_step.shape)
+    return {
+        "prediction": (weights * per_step).sum(),
+        "latent": (weights * latent).sum(),
+        "per_step": per_step.detach(),
+    }
+
+
 def riccati_gain(A: Tensor, B: Tensor, iters: int) -> Tensor:
     """K after ``iters`` value iterations of the DARE with Q = I, R = I (differentiable)."""
     n, m = B.shape

@@ -11,9 +11,10 @@ import torch
 from torch import Tensor
 
 
-def rolled_latent(model, eta0: Tensor, u: Tensor) -> Tensor:
-    """Ψ_1..Ψ_H rolled from Ψ(η_0): eta0 (B, d), u (B, H, m) -> (B, H, N)."""
-    psi = model.encode(eta0)
+def rolled_latent(model, eta0: Tensor, u: Tensor, psi0: Tensor | None = None) -> Tensor:
+    """Ψ_1..Ψ_H rolled from Ψ(η_0): eta0 (B, d), u (B, H, m) -> (B, H, N); ``psi0``: Ψ(η_0)
+    when the caller has encoded it already."""
+    psi = model.encode(eta0) if psi0 is None else psi0
     A_t = model.A.T
     # every step's input term in one product; unbind (not indexing) so that the backward
     # pass stacks the H gradients once instead of scattering each into a zero tensor
