@@ -38,14 +38,23 @@ def step_weights(horizon: int, discount: float, dtype=torch.float64) -> Tensor:
 
 def rollout_losses(model, eta: Tensor, u: Tensor, weights: Tensor) -> dict[str, Tensor]:
     """eta (B, H+1, d), u (B, H, m) -> {'prediction', 'latent', 'per_step' (H,)}."""
-    d, n_lat = model.eta_dim, model.latent_dim
+    n_lat = model.latent_dim
     rolled = prediction.rolled_latent(model, eta[:, 0], u)  # (B, H, N)
     per_step = prediction.per_step_error(model, eta, u, model.eta_std, rolled=rolled)
-    if n_lat:
-        # The target φ(η_k) is not detached: the encoder is trained to be predictable by A, B
-        # (the Koopman consistency), as well as A, B to predict it; the prediction loss on η,
-        # which φ cannot lower by collapsing, keeps the features informative.
-        target = model.features(eta[:, 1:])  # (B, H, latent)
+    # The target φ(η_k) is not detached: the encoder is trained to be predictable by A, B
+    # (the Koopman consistency), as well as A, B to predict it; the prediction loss on η,
+    # which φ cannot lower by collapsing, keeps the features informative.
+    target = model.features(eta[:, 1:]) if n_lat else None  # (B, H, latent)
+    return _weighted(model, rolled, per_step, target, weights)
+
+
+def _weighted(model, rolled: Tensor, per_step: Tensor, target: Tensor | None,
+              weights: Tensor) -> dict[str, Tensor]:
+    """The weighted losses of windows rolled to ``rolled`` (B, H, N) with per-step η errors
+    ``per_step`` (H,), the latent one against ``target`` φ(η_1..η_H) (B, H, latent; None
+    without features)."""
+    d, n_lat = model.eta_dim, model.latent_dim
+    if target is not None:
         latent = ((rolled[..., d : d + n_lat] - target) ** 2).mean((0, 2))
     else:
         latent = per_step.new_zeros(per_step.shape)
@@ -73,17 +82,9 @@ def trajectory_losses(model, eta: Tensor, u: Tensor, starts: Tensor,
         psi0.append(torch.ones_like(eta[:, starts, :1]))
     rolled = prediction.rolled_latent(model, None, u_w, psi0=torch.cat(psi0, -1).reshape(K * W, -1))
     per_step = prediction.per_step_error(model, eta_w, u_w, model.eta_std, rolled=rolled)
-    d, n_lat = model.eta_dim, model.latent_dim
-    if n_lat:
-        target = features[:, steps[:, 1:]].reshape(K * W, H, n_lat)
-        latent = ((rolled[..., d : d + n_lat] - target) ** 2).mean((0, 2))
-    else:
-        latent = per_step.new_zeros(per_step.shape)
-    return {
-        "prediction": (weights * per_step).sum(),
-        "latent": (weights * latent).sum(),
-        "per_step": per_step.detach(),
-    }
+    n_lat = model.latent_dim
+    target = features[:, steps[:, 1:]].reshape(K * W, H, n_lat) if n_lat else None
+    return _weighted(model, rolled, per_step, target, weights)
 
 
 def riccati_gain(A: Tensor, B: Tensor, iters: int) -> Tensor:
