@@ -207,7 +207,8 @@ class BeliefMPC(Policy):
     def objective_of(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
         """J (B,) of plans u (B, H, m) from (x̂, Σ) (B, n), (B, n, n), differentiable in u
         (eager, on the dense backend)."""
-        return self._objective(functools.partial(self._stage, _linalg.DENSE), mean, cov, u)
+        total, mean, cov = self._stages(_linalg.DENSE, mean, cov, u)
+        return total + self._terminal_cost(mean, cov)
 
     def _value_and_gradient(self, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """J (B,) of plans u (B, H, m) and the gradient in u of the sum of the finite J: by
@@ -236,19 +237,17 @@ class BeliefMPC(Policy):
                 self._compiled = None
         return self.objective_of(mean, cov, u)
 
-    def _objective(self, stage, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
-        total = None
+    def _stages(self, ops, mean: Tensor, cov: Tensor, u: Tensor):
+        """The stages of plan u (B, k, m) from (x̂, Σ) on backend ``ops``: (their costs summed
+        from zero (B,), x̂_k (B, n), Σ_k (B, n, n)); a whole plan's without the terminal."""
+        Q, R, filt = self.Q, self.R, self.planning_filter
+        col, c = ops.col_from_batch_first(mean), ops.from_batch_first(cov)
+        total = torch.zeros(mean.shape[0], dtype=mean.dtype)
         for j in range(u.shape[1]):
-            cost_j, mean, cov = stage(mean, cov, u[:, j])
-            total = cost_j if total is None else total + cost_j
-        return total + self._terminal_cost(mean, cov)
-
-    def _stage(self, ops, mean: Tensor, cov: Tensor, u: Tensor):
-        """One planned step from (x̂_j, Σ_j) under u_j: (its stage cost (B,), x̂_{j+1}, Σ_{j+1})."""
-        stage = self.cost.belief_state_cost(mean, cov, self.Q) + quadratic(u, self.R)
-        _, col, c = self.planning_filter.update_predict_ops(
-            ops, self.system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, None)
-        return stage, ops.col_to_batch_first(col), ops.to_batch_first(c)
+            x = ops.col_to_batch_first(col)
+            total = total + self.cost.belief_state_cost(x, ops.to_batch_first(c), Q) + quadratic(u[:, j], R)
+            _, col, c = filt.update_predict_ops(ops, self.system, col, c, u[:, j], None)
+        return total, ops.col_to_batch_first(col), ops.to_batch_first(c)
 
     def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
         """u_j = −K x̂_j along the CE dynamics from (x̂, Σ): (B, H, m), no gradient."""
@@ -297,14 +296,7 @@ class _CompiledObjective:
 
     def __init__(self, mpc: BeliefMPC):
         compiling.raise_recompile_limit()
-        stage = functools.partial(mpc._stage, _linalg.SCALAR)
-
-        def chunk(mean, cov, u):  # u (B, k, m): k stages, their cost summed
-            total = None
-            for j in range(u.shape[1]):
-                cost_j, mean, cov = stage(mean, cov, u[:, j])
-                total = cost_j if total is None else total + cost_j
-            return total, mean, cov
+        chunk = functools.partial(mpc._stages, _linalg.SCALAR)  # u (B, k, m): k stages
 
         def pull_back(mean, cov, u, d_cost, d_mean, d_cov):
             _, vjp = torch.func.vjp(chunk, mean, cov, u)
