@@ -13,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-from deepksoc import config, filters, policies, simulate, threads
+from deepksoc import config, filters, pf, policies, simulate, threads
 
 # (batch, horizon): horizons keep every row at a few million trajectory-steps.
 SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
@@ -118,8 +118,6 @@ def particle_filter_rates(system, seeds: int, particles: int, T: int, *,
     of T steps (a linear policy under the eKF): the yardstick (:func:`deepksoc.pf.bootstrap`)
     eager and compiled, the filter feeding the policy (``filter=pf``) eager and compiled, and
     the filter's own noise draws alone (what bounds the rest); compilation apart (seconds)."""
-    from deepksoc import pf
-
     g = torch.Generator().manual_seed(0)
     K = torch.tensor([[0.1, 0.5, 0.2]], dtype=torch.float64)
 
