@@ -11,6 +11,7 @@ from typing import Literal
 
 import torch
 
+from deepksoc import _linalg
 from deepksoc.errors import ConfigError
 
 CompileMode = bool | Literal["auto"]
@@ -31,6 +32,18 @@ def check_mode(compile, key: str = "compile") -> CompileMode:
     if not (compile is True or compile is False or compile == "auto"):
         raise ConfigError(f"{key} must be True, False or 'auto', got {compile!r}")
     return compile
+
+
+def unrollable(system, compile: CompileMode, key: str = "compile") -> bool:
+    """Whether ``system``'s kernels fit the unrolled backend the compiled steps run on (state
+    and output dims <= :data:`deepksoc._linalg.UNROLL_MAX_DIM`); ``compile=True`` on one that
+    does not is refused by ``key``."""
+    fits = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
+    if compile is True and not fits:
+        raise ConfigError(
+            f"{key}=True needs state and output dims <= {_linalg.UNROLL_MAX_DIM} (got "
+            f"n={system.state_dim}, p={system.output_dim}); use {key}=False")
+    return fits
 
 
 def raise_recompile_limit() -> None:

@@ -103,14 +103,8 @@ class BeliefMPC(Policy):
         self.K_ce = ce.K
         self._terminal_cost = self._build_terminal(ce, model, int(terminal_steps))
         self.compile = compiling.check_mode(compile, "policy.mpc.compile")
-        unrollable = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
-        if compile is True and not unrollable:
-            raise ConfigError(
-                f"policy.mpc.compile=true needs state and output dims <= "
-                f"{_linalg.UNROLL_MAX_DIM} (got n={system.state_dim}, p={system.output_dim}); "
-                f"set policy.mpc.compile=false")
         self._compiled, self.compile_seconds = None, 0.0
-        if compile and unrollable:
+        if compile and compiling.unrollable(system, compile, "policy.mpc.compile"):
             self._compiled = _CompiledObjective(self)
         self.reset()
 
@@ -214,12 +208,9 @@ class BeliefMPC(Policy):
         """J (B,) of plans u (B, H, m) and the gradient in u of the sum of the finite J: by
         the compiled stages where configured, by autograd through :meth:`objective_of`
         otherwise."""
-        if self._compiled is not None:
-            try:
-                return self._compiled(mean, cov, u)
-            except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
-                compiling.fall_back(exc, self.compile, "planning with the eager objective")
-                self._compiled = None
+        out = self._try_compiled(lambda: self._compiled(mean, cov, u))
+        if out is not None:
+            return out
         with torch.enable_grad():
             u = u.detach().requires_grad_(True)
             j = self.objective_of(mean, cov, u)
@@ -229,13 +220,20 @@ class BeliefMPC(Policy):
 
     def _value(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
         """:meth:`objective_of` by the compiled stages where configured."""
-        if self._compiled is not None:
-            try:
-                return self._compiled.value(mean, cov, u)
-            except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
-                compiling.fall_back(exc, self.compile, "planning with the eager objective")
-                self._compiled = None
-        return self.objective_of(mean, cov, u)
+        out = self._try_compiled(lambda: self._compiled.value(mean, cov, u))
+        return self.objective_of(mean, cov, u) if out is None else out
+
+    def _try_compiled(self, call):
+        """``call()`` on the compiled objective, or None without one; a compilation that fails
+        under compile='auto' warns and leaves the eager objective for the rest of the run."""
+        if self._compiled is None:
+            return None
+        try:
+            return call()
+        except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+            compiling.fall_back(exc, self.compile, "planning with the eager objective")
+            self._compiled = None
+            return None
 
     def _stages(self, ops, mean: Tensor, cov: Tensor, u: Tensor):
         """The stages of plan u (B, k, m) from (x̂, Σ) on backend ``ops``: (their costs summed

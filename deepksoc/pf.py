@@ -105,8 +105,8 @@ class ParticleFilter:
         self._moments: tuple[Tensor, Tensor] | None = None
         compiling.check_mode(compile, "compile")
         self._compile = compile
-        self._compiled = (compile is True or compile == "auto"
-                          and B * particles * horizon >= AUTO_COMPILE_MIN_WORK)
+        self._compiled = (compile is True
+                          or (compile == "auto" and B * particles * horizon >= AUTO_COMPILE_MIN_WORK))
 
     def _draw(self, shape, uniform=False) -> Tensor:
         """Each seed's next draws of ``shape``, stacked (B, *shape)."""
@@ -239,15 +239,16 @@ def _noise_cov_entries(system: System, X: Tensor, u_rep: Tensor):
     return [[S[:, i, j].reshape(B, M) for j in range(p)] for i in range(p)]
 
 
-def _innovation(system: System, X: Tensor, u_rep: Tensor, pred: list[Tensor]):
-    """(ŷ (B, p), S (B, p, p)) of the particles' predicted measurements, with the mean Σv."""
+def _innovation(system: System, X: Tensor, u_rep: Tensor, pred: list[Tensor], entries=None):
+    """(ŷ (B, p), S (B, p, p)) of the particles' predicted measurements, with the mean Σv
+    (``entries``: Σv at the particles, where the caller has them)."""
     M, p = X.shape[-1], len(pred)
     y_hat = [r.mean(-1) for r in pred]
     d = [r - m[:, None] for r, m in zip(pred, y_hat)]
     spread = torch.stack([torch.stack([(d[i] * d[j]).sum(-1) / (M - 1) for j in range(p)], -1)
                           for i in range(p)], -2)
     if system.state_dependent_noise:
-        entries = _noise_cov_entries(system, X, u_rep)
+        entries = _noise_cov_entries(system, X, u_rep) if entries is None else entries
         noise = torch.stack([torch.stack([e.mean(-1) for e in row], -1) for row in entries], -2)
     else:
         noise = system.measurement_cov.expand(X.shape[1], p, p)
@@ -255,10 +256,13 @@ def _innovation(system: System, X: Tensor, u_rep: Tensor, pred: list[Tensor]):
 
 
 def _log_likelihood(system: System, noise: _NoiseFactors, X: Tensor, u_rep: Tensor,
-                    resid: list[Tensor]) -> Tensor:
-    """log N(resid; 0, Σv) per particle (B, M) up to a constant, resid as p tensors (B, M)."""
+                    resid: list[Tensor], entries=None) -> Tensor:
+    """log N(resid; 0, Σv) per particle (B, M) up to a constant, resid as p tensors (B, M)
+    (``entries``: Σv at the particles, where the caller has them)."""
     if system.state_dependent_noise:
-        low = _linalg.SCALAR.cholesky(_noise_cov_entries(system, X, u_rep))
+        if entries is None:
+            entries = _noise_cov_entries(system, X, u_rep)
+        low = _linalg.SCALAR.cholesky(entries)
         log_det = _linalg.ordered_sum(torch.log(low[i, i]) for i in range(len(resid)))
     else:  # one factor for all; its log-determinant cancels
         low, log_det = {(i, j): v for i, row in enumerate(noise.lv)
@@ -274,9 +278,10 @@ def _log_likelihood(system: System, noise: _NoiseFactors, X: Tensor, u_rep: Tens
 
 
 def _weigh_and_resample(system: System, noise: _NoiseFactors, X: Tensor, u: Tensor, y: Tensor,
-                        offsets: Tensor, pred: list[Tensor] | None = None):
+                        offsets: Tensor, pred: list[Tensor] | None = None, entries=None):
     """The update with y_k: (resampled X (n, B, M), x_{k|k} (B, n)); seeds whose u or y is not
-    finite are left unweighted."""
+    finite are left unweighted. ``pred``, ``entries``: h and Σv at the particles, where the
+    caller has them."""
     n, _, M = X.shape
     ok = torch.isfinite(u).all(-1) & torch.isfinite(y).all(-1)
     u_rep = per_particle(torch.nan_to_num(u), M)
@@ -284,7 +289,7 @@ def _weigh_and_resample(system: System, noise: _NoiseFactors, X: Tensor, u: Tens
         pred = _predicted(system, X, u_rep)
     y = torch.nan_to_num(y)
     resid = [y[:, i, None] - r for i, r in enumerate(pred)]
-    logw = _log_likelihood(system, noise, X, u_rep, resid)
+    logw = _log_likelihood(system, noise, X, u_rep, resid, entries)
     weights = torch.softmax(torch.where(ok[:, None], logw, torch.zeros_like(logw)), -1)
     mean_filt = torch.stack([(weights * X[i]).sum(-1) for i in range(n)], -1)
     idx = systematic_resample(weights, offsets)
@@ -311,8 +316,10 @@ def _step(system: System, noise: _NoiseFactors, innovation: bool, X: Tensor, u: 
     M = X.shape[-1]
     u_rep = per_particle(torch.nan_to_num(u), M)
     pred = _predicted(system, X, u_rep)
-    extra = _innovation(system, X, u_rep, pred) if innovation else ()
-    resampled, mean_filt = _weigh_and_resample(system, noise, X, u, y, offsets, pred)
+    # Σv at the particles, once for the innovation and the weights
+    entries = _noise_cov_entries(system, X, u_rep) if system.state_dependent_noise else None
+    extra = _innovation(system, X, u_rep, pred, entries) if innovation else ()
+    resampled, mean_filt = _weigh_and_resample(system, noise, X, u, y, offsets, pred, entries)
     X_next = _propagate(system, noise, resampled, u_rep, w)
     return (mean_filt, X_next, *particle_moments(X_next), *extra)
 

@@ -24,8 +24,9 @@ from deepksoc.compiling import (
     check_mode,
     fall_back,
     raise_recompile_limit,
+    unrollable,
 )
-from deepksoc.errors import ConfigError, FilterDivergenceError
+from deepksoc.errors import FilterDivergenceError
 from deepksoc.simulate import kernel_cache, steps
 from deepksoc.systems.base import System
 
@@ -146,16 +147,9 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
 
 def use_compiled(system: System, batch: int, steps: int, compile: CompileMode) -> bool:
     """Whether a rollout of ``batch`` trajectories of ``steps`` steps runs the compiled kernel."""
-    unrollable = max(system.state_dim, system.output_dim) <= _linalg.UNROLL_MAX_DIM
+    fits = unrollable(system, check_mode(compile))
     if compile == "auto":
-        return unrollable and (batch * steps >= AUTO_COMPILE_MIN_WORK
-                               or steps >= AUTO_COMPILE_MIN_STEPS)
-    check_mode(compile)
-    if compile and not unrollable:
-        raise ConfigError(
-            f"compile=True needs state and output dims <= {_linalg.UNROLL_MAX_DIM} "
-            f"(got n={system.state_dim}, p={system.output_dim}); use compile=False"
-        )
+        return fits and (batch * steps >= AUTO_COMPILE_MIN_WORK or steps >= AUTO_COMPILE_MIN_STEPS)
     return bool(compile)
 
 
