@@ -365,6 +365,10 @@ def _lifted_terminal(mpc: BeliefMPC, path: str, steps: int):
                           f"system has {mpc.system.state_dim}")
     systems.check_recorded(models.recorded_system(model), mpc.system,
                            f"policy.mpc.model {path}", allow=False)
+    if model.bilinear:
+        raise ConfigError(f"policy.mpc.model {path}: a bilinear {model.kind} model; the terminal "
+                          f"cost-to-go is that of a fixed gain on a model linear in u (model=dmd, "
+                          f"or deep without model.bilinear)")
     gain = design.lifted_gain(model, mpc.cost, discount=None).K
     Qpsi, Rm = mpc.cost.lifted(model)
     with torch.no_grad():

@@ -70,3 +70,24 @@ class PolicyClass(str, Enum):
 ACTIVATIONS = ("elu", "tanh", "relu", "gelu", "silu")
 Activation = Enum("Activation", {name: name for name in ACTIVATIONS}, type=str)
 Activation.__doc__ = "The deep model's MLP activation (``model.activation``)."
+
+
+class ReadoutKind(str, Enum):
+    """How a lifted model becomes a policy (``design.readout``): the stationary LQR gain, the
+    Riccati equation solved at every step's belief (``sdre``), receding-horizon iterative LQR
+    (``ilqr``), or the time-varying gains of a finite-horizon problem."""
+
+    lqr = "lqr"
+    sdre = "sdre"
+    ilqr = "ilqr"
+    finite_horizon = "finite_horizon"
+
+
+class Fallback(str, Enum):
+    """What an online read-out does on a trajectory whose frozen pair has no stabilising
+    Riccati solution (``design.sdre.fallback``): the frozen-point gain, the trajectory's
+    previous gain, or refuse."""
+
+    frozen = "frozen"
+    previous = "previous"
+    error = "error"

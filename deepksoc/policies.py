@@ -10,13 +10,16 @@ belief, ``reset()`` between runs, a record of what made it, the cost its design 
 * :class:`FullInformationLQR` — LQR on the true state: the floor no output-feedback
   policy can beat (the closed loop hands it the true state).
 * :class:`ZeroInput` — u = 0, a yardstick.
+* :mod:`deepksoc.scheduled` — the read-outs that schedule on the belief (SDRE, iLQR, finite
+  horizon: a lifted model's gain file says which) and ``ce_sdre``, CE re-linearised per step.
 * :class:`deepksoc.mpc.BeliefMPC` — belief-space MPC, the expert baseline, and
   :class:`deepksoc.search.SearchedPolicy`, the policy-search ceiling.
 
 The built-in policies are built from ``conf/policy/<name>.yaml`` by ``_target_``, each given
 the plant, the loop's filter and the cost (:func:`build`); :func:`evaluation_policies` builds
-an evaluation's whole set. :func:`load` turns a saved lifted model and its gain into an SOC-LQR
-policy in one call, and a policy-search checkpoint into its searched policy.
+an evaluation's whole set. :func:`load` turns a saved lifted model and its gain into its
+read-out's policy in one call (SOC-LQR for ``design.readout=lqr``), and a policy-search
+checkpoint into its searched policy.
 """
 
 from __future__ import annotations
@@ -27,14 +30,16 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from deepksoc import checks, config, design, info_state, models, search, systems
+from deepksoc import checks, config, design, info_state, models, scheduled, search, systems
 from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.filters import BeliefFilter
+from deepksoc.options import ReadoutKind
 from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, Readout, as_policy, readout_from
 
 __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SOCLQR",
-           "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "build", "evaluation_policies"]
+           "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "readout_policy", "build",
+           "evaluation_policies"]
 
 
 def _shown(K: Tensor) -> str:
@@ -206,7 +211,7 @@ def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, syst
     return policy
 
 
-def _load_soc_lqr(path: Path, gain) -> SOCLQR:
+def _load_soc_lqr(path: Path, gain) -> Policy:
     if path.suffix == ".npz":
         raise ModelFileError(f"{path}: a dataset, not a model; fit a model to it with "
                              f"python -m deepksoc.fit data_path={path}, then design its gain "
@@ -227,10 +232,30 @@ def _load_soc_lqr(path: Path, gain) -> SOCLQR:
     K = blob["K"]
     checks.finite(f"{gain}: K", K)
     cost = Cost.from_record(blob["cost"]) if blob.get("cost") else None
-    policy = SOCLQR(model, K, cost, discount=blob.get("design", {}).get("discount"),
-                    source=str(path))
+    policy = readout_policy(model, K, cost, blob.get("design", {}), schedule=blob.get("schedule"),
+                            source=str(path), key=f"{gain}: design.readout")
     policy.report = blob.get("report", {})
     return policy
+
+
+def readout_policy(model, K: Tensor, cost: Cost | None, settings: dict, *,
+                   schedule: Tensor | None = None, source: str | None = None,
+                   key: str = "design.readout") -> Policy:
+    """The policy of a lifted model's read-out (``settings``: the design's record,
+    :func:`deepksoc.design.readouts.record`): SOC-LQR with the gain K for ``lqr``, the
+    scheduled policies of :mod:`deepksoc.scheduled` (K their frozen-point fallback) for the
+    others, the time-varying gains ``schedule`` for ``finite_horizon``."""
+    readout = checks.option(ReadoutKind, key, settings.get("readout", "lqr"))
+    discount = settings.get("discount")
+    if readout is ReadoutKind.lqr:
+        return SOCLQR(model, K, cost, discount=discount, source=source)
+    if readout is ReadoutKind.finite_horizon:
+        return scheduled.FiniteHorizon(model, schedule, cost, source=source)
+    if readout is ReadoutKind.sdre:
+        return scheduled.SDRE(model, cost, K_frozen=K, discount=discount, source=source,
+                              **settings["sdre"])
+    return scheduled.ILQR(model, cost, K_frozen=K, discount=discount, source=source,
+                          sdre=settings["sdre"], **settings["ilqr"])
 
 
 def build(node, *, system, filter: BeliefFilter, cost: Cost, name: str = "policy") -> Policy:

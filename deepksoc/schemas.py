@@ -21,7 +21,15 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from deepksoc.options import Activation, BatchBy, InitialState, PolicyClass, Posterior
+from deepksoc.options import (
+    Activation,
+    BatchBy,
+    Fallback,
+    InitialState,
+    PolicyClass,
+    Posterior,
+    ReadoutKind,
+)
 
 
 def _node(cls):
@@ -72,8 +80,40 @@ class FitSchema:
 
 
 @dataclass
+class SDREOptions:
+    fallback: Fallback = MISSING
+    iterations: int = MISSING
+    rtol: float = MISSING
+
+
+@dataclass
+class ILQROptions:
+    horizon: int = MISSING
+    iterations: int = MISSING
+
+
+@dataclass
+class FiniteHorizonOptions:
+    horizon: int = MISSING
+    terminal_Q: Any = MISSING  # null (the cost's Q), a number or a matrix: checked by the cost
+
+
+@dataclass
+class DesignCheckOptions:
+    horizon: int = MISSING
+    beliefs: int = MISSING
+    max_gap: float = MISSING
+
+
+@dataclass
 class DesignOptions:
     discount: float | None = MISSING
+    readout: ReadoutKind = MISSING
+    sdre: SDREOptions = _node(SDREOptions)
+    ilqr: ILQROptions = _node(ILQROptions)
+    finite_horizon: FiniteHorizonOptions = _node(FiniteHorizonOptions)
+    check: DesignCheckOptions = _node(DesignCheckOptions)
+    strict: bool = MISSING
 
 
 @dataclass
@@ -129,6 +169,7 @@ class DeepSchema:
     depth: int = MISSING
     activation: Activation = MISSING
     constant: bool = MISSING
+    bilinear: bool = MISSING
     horizon: int = MISSING
     discount: float = MISSING
     w_prediction: float = MISSING

@@ -31,12 +31,13 @@ class Artefacts:
         return steps.simulate(compose("simulate", [*TINY_DATA, f"out={self.path(name)}",
                                                    *overrides]))[0]
 
-    def _model_with_gain(self, dataset: Path, name: str, system: str = "paper") -> Path:
+    def _model_with_gain(self, dataset: Path, name: str, system: str = "paper", *,
+                         fit: tuple[str, ...] = (), design: tuple[str, ...] = ()) -> Path:
         from deepksoc.pipeline import compose, steps
 
         path, _ = steps.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}",
-                                            f"system={system}"]))
-        steps.design_gain(compose("design", [f"model_path={path}", f"system={system}"]))
+                                            f"system={system}", *fit]))
+        steps.design_gain(compose("design", [f"model_path={path}", f"system={system}", *design]))
         return path
 
     @cached_property
@@ -56,6 +57,12 @@ class Artefacts:
     def dmd(self) -> Path:
         """Ψ = [η; 1] fitted to :attr:`dataset`, its gain (cost=paper) beside it."""
         return self._model_with_gain(self.dataset, "dmd.pt")
+
+    @cached_property
+    def bilinear_sdre(self) -> Path:
+        """A bilinear DMD model fitted to :attr:`dataset`, its SDRE read-out beside it."""
+        return self._model_with_gain(self.dataset, "bilinear.pt", fit=("model=bilinear_dmd",),
+                                     design=("design.readout=sdre",))
 
     @cached_property
     def ukf_dmd(self) -> Path:

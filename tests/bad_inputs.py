@@ -30,6 +30,7 @@ from deepksoc import (
     overrides,
     pf,
     policies,
+    scheduled,
     simulate,
     systems,
     ukf,
@@ -182,6 +183,41 @@ def _lqr(A=None, B=None, Q=None, R=None, **kw):
         r = torch.eye(1, dtype=F64) if R is None else torch.as_tensor(R, dtype=F64)
         design.lqr(a, b, q, r, **kw)
     return call
+
+
+def _ce(ws):
+    return data.load(ws.dataset)
+
+
+def _cost():
+    return costs.Cost(Q="identity", R="identity", uncertainty_weight=1.0, weighting="paper")
+
+
+def _bilinear_dmd(ws) -> Path:
+    """A bilinear DMD model fitted to the paper's tiny dataset."""
+    path = ws.path("bilinear.pt")
+    if not path.is_file():
+        steps.fit(compose("fit", [f"data_path={ws.dataset}", "model=bilinear_dmd", f"out={path}"]))
+    return path
+
+
+def _flipped_dmd(ws) -> Path:
+    """The paper's DMD model with the input's effect on x̂ flipped: its design looks cheap on the
+    model and runs badly on the real CE dynamics."""
+    m = models.load_model(ws.dmd)
+    B = m.B.clone()
+    B[:3] = -B[:3]
+    bad = models.DMDModel(3, 1, observables=[], constant=True, A=m.A.clone(), B=B)
+    return models.save_model(bad, ws.path("flipped.pt"), m.meta)
+
+
+def _finite_horizon_gain(ws, horizon: int) -> Path:
+    """The finite-horizon read-out of the bilinear model, ``horizon`` steps."""
+    gain = ws.path(f"bilinear-fh{horizon}.gain.pt")
+    steps.design_gain(compose("design", [f"model_path={_bilinear_dmd(ws)}", f"out={gain}",
+                                         "design.readout=finite_horizon", "overwrite=true",
+                                         f"design.finite_horizon.horizon={horizon}"]))
+    return gain
 
 
 def _unstabilisable_dmd(ws) -> Path:
@@ -563,6 +599,42 @@ CASES: list[Case] = [
          lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "design.discount=2"]))),
     Case("design", "a key the cost does not take", ConfigError, r"cost: cannot build deepksoc.costs.Cost.*terminal",
          lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "+cost.terminal=1"]))),
+    Case("design", "read-out not lqr, sdre, ilqr or finite_horizon", ConfigError,
+         r"design.readout.*sdr.*(lqr|sdre)",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "design.readout=sdr"]))),
+    Case("design", "SDRE fallback not frozen, previous or error", ConfigError,
+         r"design.sdre.fallback.*nearest",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "design.readout=sdre",
+                                                         "design.sdre.fallback=nearest"]))),
+    Case("design", "a design whose CE rollout departs from its model's prediction, design.strict=true",
+         DesignError, r"its CE rollout costs .*refused \(design.strict=true\)",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={_flipped_dmd(ws)}",
+                                                         "design.strict=true"]))),
+    Case("design", "finite horizon of zero steps", ConfigError,
+         r"design.finite_horizon.horizon must be a positive integer",
+         lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}",
+                                                         "design.readout=finite_horizon",
+                                                         "design.finite_horizon.horizon=0"]))),
+    Case("evaluate", "an SDRE read-out told to refuse a belief with no stabilising solution",
+         UnstabilisableError, r"ce_sdre: trajectory 0 has no stabilising Riccati solution",
+         lambda ws: _evaluate(ws, "system=unknown_gain", "eval.x0=prior", "eval.policies=[ce_sdre]",
+                              "policy.ce_sdre.fallback=error", "system.initial_mean=[0.0,0.0]")),
+    Case("evaluate", "a finite-horizon read-out run longer than its horizon", ConfigError,
+         r"designed for a horizon of 2 steps \(design.finite_horizon.horizon\), asked for step 3",
+         lambda ws: _evaluate(ws, f"+eval.models.fh={_finite_horizon_gain(ws, 2)}",
+                              "eval.policies=[ce_lqr]")),
+    Case("evaluate", "mpc: a bilinear model for the lifted terminal cost", ConfigError,
+         r"policy.mpc.model .*: a bilinear bilinear_dmd model; the terminal cost-to-go",
+         lambda ws: _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.terminal=lifted",
+                              f"policy.mpc.model={_bilinear_dmd(ws)}")),
+    Case("models.fit_bilinear_dmd", "inputs that excite nothing (u identically zero)", ConfigError,
+         r"bilinear DMD: the regressors have rank .*one involves u\[0\]",
+         lambda ws: models.fit_bilinear_dmd(_ce(ws).eta, torch.zeros_like(_ce(ws).u),
+                                            observables=[], constant=True, ridge=0.0, scale=True)),
+    Case("scheduled.SDRE", "a frozen-point gain of the wrong shape", ShapeError,
+         r"K_frozen has shape \(1, 2\), the model needs \(1, 10\)",
+         lambda ws: scheduled.SDRE(models.load_model(_bilinear_dmd(ws)), _cost(),
+                                   K_frozen=torch.zeros(1, 2), discount=None)),
     # fit (DMD entry point) ------------------------------------------------------------
     Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: steps.fit(compose("fit", []))),
     Case("fit", "unknown observable", ConfigError, r"model.observables: unknown \['cube'\]",
@@ -688,7 +760,7 @@ CASES += [
          lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", *OTHER_PLANT,
                                                 f"out={ws.path('other-sys.pt')}"]))),
     Case("fit", "an existing model file fitted with other settings", ConfigError,
-         r"holds a model fitted with .*overwrite=true",
+         r"holds a dmd model fitted with .*overwrite=true",
          lambda ws: steps.fit(compose("fit", [f"data_path={ws.dataset}", "model.ridge=0.5",
                                                 f"out={ws.dmd}"]))),
     Case("train", "dataset of another system (same dimensions)", SystemMismatchError, MISMATCH,

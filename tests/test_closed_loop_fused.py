@@ -119,3 +119,16 @@ def test_policies_run_together_as_each_runs_alone(filter_name):
         alone = simulate.closed_loop(system, policy, noise, filter=filt, compile=False)
         _same(together[label], alone, tol=0.0)
     _same(together["twin"], together["ce_lqr"], tol=0.0)
+
+
+def test_a_fused_run_times_a_checking_policy_even_where_seeds_diverged():
+    """The unknown gain with its gain's sign flipped on some seeds: the fixed SOC-LQR gain
+    diverges there, and timing the policy on the beliefs the run ended with (NaN on those
+    seeds) must not trip the policy's own input check."""
+    system = systems.make("unknown_gain", initial_gain_var=4.0)
+    filt = filters.resolve("ekf", system)
+    policy = _policies(system, filt)["soc_lqr"]
+    noise = simulate.seed_noise(system, range(40), 1500, truncation=None, x0="prior")
+    run = simulate.closed_loop(system, policy, noise, filter=filt, compile=False, fuse=True)
+    assert not bool(torch.isfinite(run.eta[:, -1]).all())  # overflowed on some seeds
+    assert bool((run.policy_seconds > 0).all())

@@ -183,13 +183,15 @@ def test_a_killed_policy_search_resumes_to_the_weights_of_an_uninterrupted_run(
 @pytest.mark.parametrize("extra", [[], ["filter=ukf", "eval.posterior=pf", "eval.particles=30"],
                                    ["eval.policies=[ce_lqr,mpc]", "policy.mpc.horizon=2",
                                     "policy.mpc.iterations=1"],
-                                   ["filter=pf", "filter.particles=30"]],
+                                   ["filter=pf", "filter.particles=30"],
+                                   ["eval.policies=[ce_sdre]", "+eval.models.sdre=BILINEAR_SDRE"]],
                          ids=["eKF", "UKF with the particle filter", "belief MPC",
-                              "particle filter in the loop"])
+                              "particle filter in the loop", "SDRE read-outs"])
 def test_a_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_completes(
         tmp_path, artefacts, extra, point):
     if point == "write:results.csv" and extra:
         pytest.skip("the write is the same for every policy set: one case")
+    extra = [a.replace("BILINEAR_SDRE", str(artefacts.bilinear_sdre)) for a in extra]
     args = [f"+eval.models.soc={artefacts.dmd}", *TINY_EVAL, "eval.n_seeds=6", "eval.horizon=20",
             "eval.allow_filter_mismatch=true", *extra]
     _killed("evaluate", args, point, tmp_path)

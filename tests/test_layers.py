@@ -24,8 +24,9 @@ LAYERS = [
     ("rollouts", ["deepksoc.simulate", "deepksoc.simulate.*"]),
     ("data", ["deepksoc.data", "deepksoc.data.*"]),
     ("models", ["deepksoc.models", "deepksoc.models.*"]),
-    ("design", ["deepksoc.design", "deepksoc.design.lqr"]),
-    ("policies", ["deepksoc.policies", "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*"]),
+    ("design", ["deepksoc.design", "deepksoc.design.*"]),
+    ("policies", ["deepksoc.policies", "deepksoc.scheduled", "deepksoc.design_check",
+                  "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*"]),
     ("evaluation", ["deepksoc.evaluate", "deepksoc.evaluate.*"]),
     ("pipeline", ["deepksoc.pipeline", "deepksoc.pipeline.*"]),
     # the command lines, and the `python -m deepksoc.<step>` modules that only start them

@@ -16,7 +16,13 @@ from deepksoc.pipeline import steps
 def hydra_main(cfg: DictConfig) -> None:
     out, result = steps.design_gain(cfg)
     r = result.report
-    print(f"K_Ψ = {result.K.numpy().round(4).tolist()}")
+    readout = r.get("readout", "lqr")
+    if result.schedule is not None:
+        print(f"{readout}: {result.schedule.shape[0]} gains K_0..K_T-1, max |K| "
+              f"{r['gain_max_abs']:.3g}; wrote {out}")
+        return
+    frozen = " (at the frozen point: the online read-out's fallback)" if readout != "lqr" else ""
+    print(f"{readout}: K_Ψ = {result.K.numpy().round(4).tolist()}{frozen}")
     print(f"checks: Riccati residual {r['riccati_residual']:.2e}, closed-loop spectral radius "
           f"{r['spectral_radius']:.4f} ({r['method']}); wrote {out}")
 

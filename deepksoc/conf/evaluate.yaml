@@ -8,6 +8,7 @@ defaults:
   - cost: paper
   - eval: default
   - policy@policy.ce_lqr: ce_lqr
+  - policy@policy.ce_sdre: ce_sdre
   - policy@policy.full_information: full_information
   - policy@policy.zero: zero
   - policy@policy.mpc: mpc

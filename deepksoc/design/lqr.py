@@ -97,6 +97,11 @@ def lqr(A, B, Q, R, *, constant_index: int | None = None, discount: float | None
     report: dict[str, Any] = {"lifted_dim": A.shape[0], "input_dim": B.shape[1]}
     problem = split_constant(A, B, Q, constant_index, discount)
     report["method"] = problem.method
+    if not problem.keep:
+        raise UnstabilisableError(
+            f"no coordinate is left for the input to move: every one keeps its value whatever "
+            f"the input (rows [e_i, 0] of [A B]: {problem.split}); the input has no authority "
+            f"here", eigenvalue=1.0)
     check_stabilisable(problem.A, problem.B)
     check_detectable(problem.A, problem.Q)
     P, K = solve_riccati(problem.A, problem.B, problem.Q, R)

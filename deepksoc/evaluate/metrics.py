@@ -30,6 +30,9 @@ terminal term /N):
     online_compute             the policy's wall time per step per trajectory, in seconds: the
                                median over steps of its call's time for the whole batch / B
                                (every seed of a run gets the run's value)
+    fallback_steps             the fraction of steps at which a scheduled policy used its
+                               fallback gain (no stabilising Riccati solution at the belief;
+                               :mod:`deepksoc.scheduled`); 0 for a policy that has none
 
 x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's cost's (``cost.Q``,
 ``cost.R``), Q_d, R_d those of the policy's design. A diverged run gets NaN in every metric.
@@ -61,6 +64,7 @@ METRICS = (
     "posterior_error",
     "posterior_trace",
     "online_compute",
+    "fallback_steps",
 )
 
 
@@ -250,6 +254,9 @@ def run_metrics(system, run: simulate.ClosedLoop, cost: Cost, objective: Objecti
         out["posterior_trace"] = torch.diagonal(pc[:, :N], dim1=-2, dim2=-1).sum(-1).mean(1)
     out["online_compute"] = torch.full((B,), float(run.policy_seconds.median()) / B,
                                        dtype=run.x.dtype)
+    counts = run.fallbacks
+    out["fallback_steps"] = (torch.zeros(B, dtype=run.x.dtype) if counts is None
+                             else counts.to(run.x.dtype) / N)
     # time-major (N·B, n): the region's mask comes back as (N, B) coordinates
     region = system.informative(run.x[:, :N].transpose(0, 1).reshape(-1, n))
     if region is None:

@@ -32,6 +32,8 @@ class Evaluation:
     filter: str = ""
     filter_label: str = ""
     divergence_bound: float | None = None
+    # policy -> its design's CE check (deepksoc.design_check), for the policies that have one
+    design_checks: dict[str, dict] = field(default_factory=dict)
 
     def column(self, policy: str, metric: str) -> np.ndarray:
         return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
@@ -125,6 +127,9 @@ def evaluate(
             "trace_cov": sum(run.cov_entries[i, i][:, :k] for i in range(system.state_dim)).T.numpy(),
             "u": run.u[:k].numpy(),
         }
+    design_checks = {name: dict(p.report["ce_check"]) for name, p in policies.items()
+                     if isinstance(getattr(p, "report", None), dict) and "ce_check" in p.report}
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
                       output_dim=system.output_dim, horizon=horizon, filter=filt.name,
-                      filter_label=filt.label, divergence_bound=divergence_bound)
+                      filter_label=filt.label, divergence_bound=divergence_bound,
+                      design_checks=design_checks)

@@ -184,6 +184,18 @@ def diverged_note(ev: Evaluation) -> str:
     return f"diverged: seeds whose run became non-finite{bound}; their metrics are left out."
 
 
+def design_check_table(ev: Evaluation) -> str:
+    """Each lifted policy's design check (:mod:`deepksoc.design_check`): the wide-sense cost its
+    model predicted for it against its certainty-equivalence rollout's."""
+    lines = ["| policy | predicted (lifted model) | CE rollout | gap | allowed | beliefs × steps |",
+             "|---|---:|---:|---:|---:|---|"]
+    for name, c in ev.design_checks.items():
+        flag = " (flagged)" if c.get("flagged") else ""
+        lines.append(f"| {name} | {c['predicted']:.4g} | {c['rollout']:.4g} | {c['gap']:+.3g}{flag} "
+                     f"| ±{c.get('max_gap', float('nan')):g} | {c['beliefs']} × {c['horizon']} |")
+    return "\n".join(lines)
+
+
 def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: float | None = None,
                   title: str = "") -> dict[str, Path]:
     """summary.md and the figures first, results.csv last: its presence marks a finished run."""
@@ -195,6 +207,8 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
             f"[95% bootstrap CI, BCa]\n\n")
     text += summary_table(ev) + "\n\n" + diverged_note(ev)
     text += "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
+    if ev.design_checks:
+        text += "\n## Design checks\n\n" + design_check_table(ev) + "\n"
     atomic_write(paths["summary"], lambda fh: fh.write(text), "w")
     figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
     buf = io.StringIO()
@@ -214,7 +228,8 @@ def save_evaluation(ev: Evaluation, path: str | os.PathLike) -> Path:
     the figures that need them are written beside it)."""
     blob = {"rows": ev.rows, "diverged": ev.diverged, "state_dim": ev.state_dim,
             "output_dim": ev.output_dim, "horizon": ev.horizon, "filter": ev.filter,
-            "filter_label": ev.filter_label, "divergence_bound": ev.divergence_bound}
+            "filter_label": ev.filter_label, "divergence_bound": ev.divergence_bound,
+            "design_checks": ev.design_checks}
     return atomic_write(path, lambda fh: fh.write(json.dumps(blob)), "w")
 
 
@@ -224,7 +239,8 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
     return Evaluation(rows=blob["rows"], diverged=blob["diverged"], state_dim=blob["state_dim"],
                       output_dim=blob["output_dim"], horizon=blob["horizon"],
                       filter=blob["filter"], filter_label=blob.get("filter_label", blob["filter"]),
-                      divergence_bound=blob.get("divergence_bound"))
+                      divergence_bound=blob.get("divergence_bound"),
+                      design_checks=blob.get("design_checks", {}))
 
 
 FIG3_LABELS = (r"filtered $\sum_i x^i_{k|k}$", r"predicted tr $\Sigma_{k|k-1}$")

@@ -1,5 +1,6 @@
-"""Lifted linear models of the information state's dynamics: Ψ⁺ ≈ AΨ + Bu."""
+"""Lifted models of the information state's dynamics: Ψ⁺ ≈ AΨ + Bu, or bilinear AΨ + B(Ψ)u."""
 
+from deepksoc.models.bilinear import BilinearDMDModel, fit_bilinear_dmd
 from deepksoc.models.deep import DeepKoopman
 from deepksoc.models.dmd import OBSERVABLES, DMDModel, fit_dmd
 from deepksoc.models.io import (
@@ -15,7 +16,8 @@ from deepksoc.models.io import (
 )
 from deepksoc.models.lifted import LiftedModel
 
-__all__ = ["LiftedModel", "DMDModel", "DeepKoopman", "fit_dmd", "OBSERVABLES", "MODEL_KINDS",
+__all__ = ["LiftedModel", "DMDModel", "BilinearDMDModel", "DeepKoopman", "fit_dmd",
+           "fit_bilinear_dmd", "OBSERVABLES", "MODEL_KINDS",
            "load_model", "load_deep", "recorded_filter", "recorded_system", "save_model", "save_gain",
            "load_gain",
            "gain_path_for"]

@@ -56,6 +56,10 @@ class DeepKoopman(LiftedModel):
         width, depth, activation: the MLP.
         constant: append the constant feature.
         eta_mean, eta_std: input normalisation (length-d lists); identity when None.
+        bilinear: learn N (m, N, N) beside A and B, Ψ⁺ = AΨ + Σ_j (b_j + N_jΨ) u_j (the constant
+            coordinate neither moved nor moving: 1·u_j is b_j's); its frozen point, where the
+            stationary read-out and the stabilisability loss freeze B(Ψ), is Ψ(η̄) of the data's
+            mean η.
 
     The hyper-parameters have no defaults: ``conf/model/deep.yaml`` is their home.
     """
@@ -64,7 +68,8 @@ class DeepKoopman(LiftedModel):
 
     def __init__(self, state_dim: int, input_dim: int, *, latent_dim: int, width: int,
                  depth: int, activation: str, constant: bool,
-                 eta_mean: list[float] | None = None, eta_std: list[float] | None = None):
+                 eta_mean: list[float] | None = None, eta_std: list[float] | None = None,
+                 bilinear: bool = False):
         super().__init__(state_dim, input_dim)
         if latent_dim < 0:
             raise ConfigError(f"model.latent_dim must be >= 0, got {latent_dim}")
@@ -83,6 +88,8 @@ class DeepKoopman(LiftedModel):
         self.A_z = nn.Parameter(torch.zeros(nz, nz, dtype=torch.float64))
         self.B_z = nn.Parameter(torch.zeros(nz, input_dim, dtype=torch.float64))
         self.drift = nn.Parameter(torch.zeros(nz, dtype=torch.float64)) if constant else None
+        self.N_z = (nn.Parameter(torch.zeros(input_dim, nz, nz, dtype=torch.float64))
+                    if bilinear else None)
         with torch.no_grad():
             self.A_z[d:, d:] = 0.5 * torch.eye(self.latent_dim, dtype=torch.float64)
         self.double()
@@ -105,6 +112,16 @@ class DeepKoopman(LiftedModel):
         return torch.cat([self.B_z, zero], 0)
 
     @property
+    def N(self) -> Tensor | None:
+        if self.N_z is None or not self.constant:
+            return self.N_z
+        return nn.functional.pad(self.N_z, (0, 1, 0, 1))  # the constant's row and column: 0
+
+    @property
+    def frozen_point(self) -> Tensor | None:
+        return None if self.N_z is None else self.encode(self.eta_mean)
+
+    @property
     def constant_index(self) -> int | None:
         return self.eta_dim + self.latent_dim if self.constant else None
 
@@ -125,7 +142,8 @@ class DeepKoopman(LiftedModel):
         return {"state_dim": self.state_dim, "input_dim": self.input_dim,
                 "latent_dim": self.latent_dim, "width": self.width, "depth": self.depth,
                 "activation": self.activation, "constant": self.constant,
-                "eta_mean": self.eta_mean.tolist(), "eta_std": self.eta_std.tolist()}
+                "eta_mean": self.eta_mean.tolist(), "eta_std": self.eta_std.tolist(),
+                "bilinear": self.N_z is not None}
 
     def init_from_dmd(self, dmd) -> None:
         """Copy the η-block of a DMD fit (Ψ = [η; 1]) into A, B and the drift."""

@@ -91,6 +91,49 @@ class DMDModel(LiftedModel):
 ZERO_RMS = 1e-12  # a regressor with an RMS this far below the largest is taken as zero
 
 
+def regressor_names(Np: int, m: int) -> list[str]:
+    """The names of the regressors [Ψ; u], for the messages that refuse a fit."""
+    return [f"Ψ[{i}]" for i in range(Np)] + [f"u[{j}]" for j in range(m)]
+
+
+def least_squares(Z: np.ndarray, Y: np.ndarray, names: list[str], c: int | None, *, ridge: float,
+                  scale: bool, what: str) -> np.ndarray:
+    """The rows of Ψ⁺ ≈ W Z (Z: samples × regressors named ``names``, Y: samples × Nψ), the
+    constant's row ``c`` set to e_c exactly; returns W (Nψ, regressors) in unscaled units.
+
+    Raises ConfigError naming the regressors of a direction the data do not excite (without
+    ridge): the largest entries of the null vector of the scaled regressors."""
+    Np = Y.shape[1]
+    fit_rows = [i for i in range(Np) if i != c]
+    sz = np.sqrt((Z**2).mean(0)) if scale else np.ones(Z.shape[1])
+    # a feature at rounding level (a Cholesky entry the filter keeps at zero, up to 1e-30) is
+    # zero, not a direction to blow up to unit scale: left unscaled, the ridge pins its weight
+    sz[sz <= ZERO_RMS * sz.max()] = 1.0
+    Zs = Z / sz
+    if ridge > 0:
+        G = Zs.T @ Zs + ridge * Zs.shape[0] * np.eye(Zs.shape[1])
+        W = np.linalg.solve(G, Zs.T @ Y[:, fit_rows]).T
+    else:
+        rank = np.linalg.matrix_rank(Zs)
+        if rank < Zs.shape[1]:
+            null = np.linalg.svd(Zs, full_matrices=False)[2][-1]
+            involved = [names[i] for i in np.argsort(-np.abs(null))
+                        if abs(null[i]) > 0.1 * np.abs(null).max()][:4]
+            raise ConfigError(
+                f"{what}: the regressors have rank {rank} < {Zs.shape[1]}: the data do not "
+                f"excite every lifted direction (one involves {', '.join(involved)}: collinear or "
+                f"zero regressors); "
+                f"drop observables, add data or use model.ridge > 0"
+            )
+        W = np.linalg.lstsq(Zs, Y[:, fit_rows], rcond=None)[0].T
+    W = W / sz  # back to unscaled regressors
+    out = np.zeros((Np, Z.shape[1]))
+    out[fit_rows] = W
+    if c is not None:
+        out[c, c] = 1.0  # the constant stays 1 and nothing moves it
+    return out
+
+
 def fit_dmd(
     eta: Tensor,
     u: Tensor,
@@ -114,6 +157,20 @@ def fit_dmd(
         ShapeError / NonFiniteError on bad arrays; ConfigError if the regressors are
         rank deficient without ridge (the data do not excite every direction).
     """
+    eta, u, n, m = checked_transitions(eta, u, ridge)
+    model = DMDModel(n, m, observables=list(observables), constant=constant)
+    X, Y, U = transitions(model, eta, u)
+    Np = X.shape[1]
+    AB = least_squares(np.concatenate([X, U], 1), Y, regressor_names(Np, m),
+                       model.constant_index, ridge=ridge, scale=scale, what="DMD")
+    model._A.copy_(torch.from_numpy(AB[:, :Np]))
+    model._B.copy_(torch.from_numpy(AB[:, Np:]))
+    return model
+
+
+def checked_transitions(eta: Tensor, u: Tensor, ridge: float):
+    """(eta, u) in float64 and the state and input dimensions, every array and ``ridge``
+    checked (ShapeError, NonFiniteError, ConfigError)."""
     checks.shape("eta", eta, (None, None, None))
     N, T1, d = eta.shape
     n = info_state.state_dim_of(d)
@@ -124,40 +181,13 @@ def fit_dmd(
         raise ShapeError("eta: need at least two time steps to fit a transition")
     if not ridge >= 0:
         raise ConfigError(f"model.ridge must be >= 0, got {ridge}")
-    m = u.shape[-1]
-    model = DMDModel(n, m, observables=list(observables), constant=constant)
-    eta = eta.to(torch.float64)
-    u = u.to(torch.float64)
+    return eta.to(torch.float64), u.to(torch.float64), n, u.shape[-1]
+
+
+def transitions(model, eta: Tensor, u: Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every transition's (Ψ_k, Ψ_{k+1}, u_k) as rows: (samples, Nψ), (samples, Nψ), (samples, m)."""
     with torch.no_grad():
         psi = model.encode(eta)  # (N, T+1, Nψ)
     Np = psi.shape[-1]
-    X = psi[:, :-1].reshape(-1, Np).numpy()
-    Y = psi[:, 1:].reshape(-1, Np).numpy()
-    U = u.reshape(-1, m).numpy()
-    Z = np.concatenate([X, U], 1)  # regressors (samples, Nψ + m)
-    c = model.constant_index
-    fit_rows = [i for i in range(Np) if i != c]
-    sz = np.sqrt((Z**2).mean(0)) if scale else np.ones(Z.shape[1])
-    # a feature at rounding level (a Cholesky entry the filter keeps at zero, up to 1e-30) is
-    # zero, not a direction to blow up to unit scale: left unscaled, the ridge pins its weight
-    sz[sz <= ZERO_RMS * sz.max()] = 1.0
-    Zs = Z / sz
-    if ridge > 0:
-        G = Zs.T @ Zs + ridge * Zs.shape[0] * np.eye(Zs.shape[1])
-        W = np.linalg.solve(G, Zs.T @ Y[:, fit_rows]).T
-    else:
-        rank = np.linalg.matrix_rank(Zs)
-        if rank < Zs.shape[1]:
-            raise ConfigError(
-                f"DMD: the regressors [Ψ; u] have rank {rank} < {Zs.shape[1]}: the data do not "
-                f"excite every lifted direction (drop observables, add data or use model.ridge > 0)"
-            )
-        W = np.linalg.lstsq(Zs, Y[:, fit_rows], rcond=None)[0].T
-    W = W / sz  # back to unscaled regressors
-    AB = np.zeros((Np, Np + m))
-    AB[fit_rows] = W
-    if c is not None:
-        AB[c, c] = 1.0  # the constant stays 1 and no input moves it
-    model._A.copy_(torch.from_numpy(AB[:, :Np]))
-    model._B.copy_(torch.from_numpy(AB[:, Np:]))
-    return model
+    return (psi[:, :-1].reshape(-1, Np).numpy(), psi[:, 1:].reshape(-1, Np).numpy(),
+            u.reshape(-1, u.shape[-1]).numpy())

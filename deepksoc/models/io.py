@@ -20,11 +20,12 @@ import torch
 from deepksoc import filters
 from deepksoc._atomic import atomic_write, readable
 from deepksoc.errors import ModelFileError
+from deepksoc.models.bilinear import BilinearDMDModel
 from deepksoc.models.deep import DeepKoopman
 from deepksoc.models.dmd import DMDModel
 
 # kind -> class rebuilt from its primitive hyper-parameters by load_model
-MODEL_KINDS = {"dmd": DMDModel, "deep": DeepKoopman}
+MODEL_KINDS = {"dmd": DMDModel, "bilinear_dmd": BilinearDMDModel, "deep": DeepKoopman}
 MODEL_FORMAT_VERSION = 1
 # 2: the cost and the design's settings recorded apart; version 1 files held both in "design"
 GAIN_FORMAT_VERSION = 2
@@ -138,7 +139,8 @@ def load_checkpoint(path: str | os.PathLike):
              if k.startswith("model.")}
     try:
         model = DeepKoopman(hp["state_dim"], hp["input_dim"],
-                            **{k: hp[k] for k in DEEP_HPARAMS[2:]})
+                            **{k: hp[k] for k in DEEP_HPARAMS[2:]},
+                            bilinear=bool(hp.get("bilinear", False)))  # (older: linear)
         model.load_state_dict(state)
     except (RuntimeError, TypeError, KeyError, ValueError) as exc:
         raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
@@ -166,12 +168,14 @@ def gain_path_for(model_path: str | os.PathLike) -> Path:
 
 
 def save_gain(path, K: torch.Tensor, P: torch.Tensor, report: dict, cost: dict, design: dict,
-              model_path) -> Path:
+              model_path, schedule: torch.Tensor | None = None) -> Path:
     """Write a gain file: K_Ψ, the Riccati solution P, the design's report, the cost record
-    (``Cost.record()``) and the design's settings (``design.discount``), tied to the model file
-    by its sha256."""
+    (``Cost.record()``) and the design's settings (``design.discount``, the read-out's), tied to
+    the model file by its sha256; ``schedule`` the gains (T, m, N) of a finite-horizon read-out."""
+    extra = {} if schedule is None else {"schedule": schedule.detach().cpu().double()}
     return atomic_torch_save(
         {
+            **extra,
             "format": "deepksoc-gain",
             "format_version": GAIN_FORMAT_VERSION,
             "K": K.detach().cpu().double(),

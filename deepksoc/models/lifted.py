@@ -1,9 +1,13 @@
-"""The lifted linear model every design and evaluation step reads (§III-E).
+"""The lifted model every design and evaluation step reads (§III-E).
 
 A lifted model is an encoder Ψ: η -> Ψ(η) ∈ R^N whose first d coordinates are η
 itself (so η = CΨ with C = [I 0]), and matrices A (N, N), B (N, m) with
 
-    Ψ_{k+1} ≈ A Ψ_k + B u_k.
+    Ψ_{k+1} ≈ A Ψ_k + B u_k,
+
+or, for a bilinear model (``N`` not None: (m, N, N)), Ψ_{k+1} ≈ AΨ_k + Σ_j (b_j + N_j Ψ_k) u_j
+= AΨ_k + B(Ψ_k) u_k: the input's effect depends on the lifted state, which is how a lifting holds
+an input that moves the belief (x̂⁺ = x̂ + b̂u on the unknown-gain plant).
 
 DMD (fixed dictionary, closed form) and the deep Koopman encoder both implement
 this interface; the design step, policies and the evaluator never ask which one
@@ -43,6 +47,20 @@ class LiftedModel(nn.Module):
         raise NotImplementedError
 
     @property
+    def N(self) -> Tensor | None:  # (m, N, N) for a bilinear model; None: linear in u
+        return None
+
+    @property
+    def frozen_point(self) -> Tensor | None:
+        """Where a stationary design freezes a bilinear model's B(Ψ) (its data's mean Ψ);
+        None for a linear model, whose B is B everywhere."""
+        return None
+
+    @property
+    def bilinear(self) -> bool:
+        return self.N is not None
+
+    @property
     def lifted_dim(self) -> int:
         return self.A.shape[0]
 
@@ -61,8 +79,19 @@ class LiftedModel(nn.Module):
         return psi[..., : self.eta_dim]
 
     def step(self, psi: Tensor, u: Tensor) -> Tensor:
-        """Ψ_{k+1} = A Ψ_k + B u_k for psi (..., N), u (..., m)."""
-        return psi @ self.A.T + u @ self.B.T
+        """Ψ_{k+1} = A Ψ_k + B(Ψ_k) u_k for psi (..., N), u (..., m)."""
+        out = psi @ self.A.T + u @ self.B.T
+        if self.N is not None:
+            out = out + torch.einsum("...j,jab,...b->...a", u, self.N, psi)
+        return out
+
+    def input_matrix(self, psi: Tensor) -> Tensor:
+        """B(Ψ) = B + Σ_j N_j Ψ e_jᵀ, the input matrix frozen at psi (..., N) -> (..., N, m)
+        (B itself, broadcast, for a linear model)."""
+        B = self.B.expand(*psi.shape[:-1], *self.B.shape)
+        if self.N is None:
+            return B
+        return B + torch.einsum("jab,...b->...aj", self.N, psi)
 
     def predict(self, eta0: Tensor, u: Tensor) -> Tensor:
         """Multi-step prediction of η: eta0 (B, d), u (B, H, m) -> (B, H+1, d).

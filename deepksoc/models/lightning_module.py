@@ -33,7 +33,7 @@ class KoopmanModule(L.LightningModule):
                  w_prediction: float, w_latent: float, w_stab: float, stab_margin: float,
                  riccati_iters: int, eta_mean: list[float] | None = None,
                  eta_std: list[float] | None = None, system: dict | None = None,
-                 filter: dict | None = None,
+                 filter: dict | None = None, bilinear: bool = False,
                  optimizer: Callable | None = None, scheduler: Callable | None = None):
         super().__init__()
         activation = activation_name(activation)  # an Enum from the config: save the plain name
@@ -41,7 +41,7 @@ class KoopmanModule(L.LightningModule):
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.model = DeepKoopman(state_dim, input_dim, latent_dim=latent_dim, width=width,
                                  depth=depth, activation=activation, constant=constant,
-                                 eta_mean=eta_mean, eta_std=eta_std)
+                                 eta_mean=eta_mean, eta_std=eta_std, bilinear=bilinear)
         self.register_buffer("weights", losses.step_weights(horizon, discount), persistent=False)
 
     def _losses(self, batch):

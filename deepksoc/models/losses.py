@@ -101,8 +101,11 @@ def riccati_gain(A: Tensor, B: Tensor, iters: int) -> Tensor:
 
 
 def stabilisability_loss(model, margin: float = 0.01, iters: int = 30) -> Tensor:
-    """relu(ρ(A_z − B_z K) − (1 − δ))² on the non-constant block; see module docstring."""
-    A, B = model.A, model.B
+    """relu(ρ(A_z − B_z K) − (1 − δ))² on the non-constant block; see module docstring. A
+    bilinear model is asked at u = 0 and its frozen point Ψ̄, the pair (A, B(Ψ̄)) its stationary
+    read-out designs on and its scheduled ones meet at the data's centre."""
+    A = model.A
+    B = model.B if model.N is None else model.input_matrix(model.frozen_point)
     c = model.constant_index
     if c is not None:
         keep = [i for i in range(A.shape[0]) if i != c]

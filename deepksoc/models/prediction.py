@@ -1,8 +1,8 @@
 """Multi-step prediction with a lifted model, and its error: one definition for the training
 loss, the model comparison and the prediction floor.
 
-The latent is rolled forward from Ψ(η_0) with A and B only (no re-encoding), which is what the
-LQR design assumes; η is read back through C = [I 0].
+The latent is rolled forward from Ψ(η_0) with A and B (and a bilinear model's N) only (no
+re-encoding), which is what the LQR design assumes; η is read back through C = [I 0].
 """
 
 from __future__ import annotations
@@ -15,6 +15,12 @@ def rolled_latent(model, eta0: Tensor, u: Tensor, psi0: Tensor | None = None) ->
     """Ψ_1..Ψ_H rolled from Ψ(η_0): eta0 (B, d), u (B, H, m) -> (B, H, N); ``psi0``: Ψ(η_0)
     when the caller has encoded it already."""
     psi = model.encode(eta0) if psi0 is None else psi0
+    if model.N is not None:  # bilinear: the input's effect depends on the state it meets
+        rolled = []
+        for u_k in u.unbind(1):
+            psi = model.step(psi, u_k)
+            rolled.append(psi)
+        return torch.stack(rolled, 1)
     A_t = model.A.T
     # every step's input term in one product; unbind (not indexing) so that the backward
     # pass stacks the H gradients once instead of scattering each into a zero tensor

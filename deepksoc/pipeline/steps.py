@@ -16,10 +16,20 @@ import sys
 import time
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig
 
 from deepksoc import data as datasets
-from deepksoc import design, filters, models, policies, systems, threads
+from deepksoc import (
+    design,
+    design_check,
+    filters,
+    info_state,
+    models,
+    policies,
+    systems,
+    threads,
+)
 from deepksoc import evaluate as evaluation
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import compile_kwargs, container, instantiate, plain, require_complete
@@ -84,10 +94,15 @@ def _existing_dataset(path: Path, meta: dict) -> datasets.Dataset | None:
 
 # -- fit -----------------------------------------------------------------------------------
 
-def model_tag(settings: dict) -> str:
-    """What tells DMD models apart, for their file names: ``dmd`` for the paper's plain
-    Ψ = [η; 1], then ``+<observable>`` for each extra one, ``-ridge<r>``, ``-noconst``, ``-unscaled``."""
-    tag = "dmd" + "".join(f"+{o}" for o in settings["observables"])
+# the closed-form fits python -m deepksoc.fit runs (model=<kind>), by their function
+CLOSED_FORM_FITS = {models.fit_dmd: "dmd", models.fit_bilinear_dmd: "bilinear_dmd"}
+
+
+def model_tag(settings: dict, kind: str = "dmd") -> str:
+    """What tells closed-form models apart, for their file names: the kind (``dmd`` for the
+    paper's plain Ψ = [η; 1]), then ``+<observable>`` for each extra one, ``-ridge<r>``,
+    ``-noconst``, ``-unscaled``."""
+    tag = kind + "".join(f"+{o}" for o in settings["observables"])
     if settings["ridge"]:
         tag += f"-ridge{settings['ridge']:g}"
     if not settings["constant"]:
@@ -110,30 +125,33 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     unless ``overwrite``."""
     require_complete(cfg, "deepksoc.fit")
     fit_model = instantiate(cfg.model, "model")
-    if not (isinstance(fit_model, functools.partial) and fit_model.func is models.fit_dmd):
-        raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd), "
-                          f"got {cfg.model._target_}; the deep model is trained by "
-                          f"python -m deepksoc.train")
+    kind = CLOSED_FORM_FITS.get(getattr(fit_model, "func", None))
+    if not isinstance(fit_model, functools.partial) or kind is None:
+        raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd or "
+                          f"model=bilinear_dmd), got {cfg.model._target_}; the deep model is "
+                          f"trained by python -m deepksoc.train")
     ds = datasets.load(cfg.data_path)
     system = systems.of_config_or_file(cfg.system, ds.meta.get("system"),
                                        f"dataset {cfg.data_path}",
                                        allow=bool(cfg.allow_system_mismatch))
     filt = ds.filter  # the model is of the dataset's CE dynamics: it remembers their filter
     settings = {k: v for k, v in container(cfg.model).items() if not k.startswith("_")}
-    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings))
+    out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings, kind))
     meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
             "system": system.params(), "filter": filt.params(), "fit": settings}
+    if kind != "dmd":  # (a linear DMD file records no kind here: its meta stays as it was)
+        meta["fit_kind"] = kind
     if out.exists():
         existing = _existing_model(out)
         if existing is not None and existing.meta == meta:
             log.info("fit: %s already holds this fit (same settings, same dataset); reusing it", out)
             return out, existing
         if not cfg.overwrite:
-            _refuse_other_fit(out, existing, settings, str(cfg.data_path))
+            _refuse_other_fit(out, existing, settings, str(cfg.data_path), kind)
     start = time.perf_counter()
     model = fit_model(ds.eta, ds.u)
     log.info("fitted %s (%s) to %s (%s): %d trajectories x %d steps, lifted dimension %d, %.2f s",
-             model.kind, model_tag(settings), cfg.data_path, filt.describe(), ds.n_traj,
+             model.kind, model_tag(settings, kind), cfg.data_path, filt.describe(), ds.n_traj,
              ds.horizon, model.lifted_dim, time.perf_counter() - start)
     models.save_model(model, out, meta)
     model.meta = meta
@@ -148,40 +166,47 @@ def _existing_model(path: Path):
         return None
 
 
-def _refuse_other_fit(out: Path, existing, settings: dict, dataset: str) -> None:
+def _refuse_other_fit(out: Path, existing, settings: dict, dataset: str, kind: str) -> None:
     """An existing model file fitted with other settings or to other data is not replaced silently."""
     if existing is None:
         raise ConfigError(f"out={out}: exists and is no model file this step wrote; choose "
                           f"another out= or set overwrite=true")
-    before = (existing.meta.get("fit"), existing.meta.get("dataset"))
-    if before != (settings, dataset):
-        raise ConfigError(f"out={out}: holds a model fitted with {before[0]} to {before[1]}; this "
-                          f"fit is {settings} to {dataset}. Choose another out= or set "
-                          f"overwrite=true to replace it")
+    before = (existing.meta.get("fit"), existing.meta.get("dataset"), existing.kind)
+    if before != (settings, dataset, kind):
+        raise ConfigError(f"out={out}: holds a {before[2]} model fitted with {before[0]} to "
+                          f"{before[1]}; this fit is {kind} {settings} to {dataset}. Choose "
+                          f"another out= or set overwrite=true to replace it")
 
 
 # -- design --------------------------------------------------------------------------------
 
 @threads.of_config
-def design_gain(cfg: DictConfig) -> tuple[Path, design.LQRResult]:
-    """Design the LQR gain of ``cfg.model_path`` under ``cfg.cost`` (and ``cfg.design``) and write
-    it beside the model; a gain there designed for the same model file, cost and settings is
-    returned as it is, one designed otherwise is refused unless ``overwrite`` (as fit does)."""
+def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
+    """Design the read-out ``cfg.design.readout`` of ``cfg.model_path`` under ``cfg.cost`` and
+    write it beside the model (its gain file); a gain there designed for the same model file,
+    cost and settings is returned as it is, one designed otherwise is refused unless
+    ``overwrite`` (as fit does)."""
     require_complete(cfg, "deepksoc.design")
     cost = build_cost(cfg.cost)
-    options = container(cfg.design)
+    node = container(cfg.design)
+    options = design.readouts.record(node)
     model = models.load_model(cfg.model_path)
-    systems.of_config_or_file(cfg.system, models.recorded_system(model), f"model {cfg.model_path}",
-                              allow=bool(cfg.allow_system_mismatch))
+    system = systems.of_config_or_file(cfg.system, models.recorded_system(model),
+                                       f"model {cfg.model_path}",
+                                       allow=bool(cfg.allow_system_mismatch))
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
     existing = _existing_gain(out, cfg.model_path)
     same = (existing is not None and existing.get("cost") == cost.record()
             and existing.get("design") == options)
     if same and "P" in existing:  # (a version-1 gain file has no P: designed again)
         log.info("design: %s already holds this design; reusing it", out)
-        return out, design.LQRResult(K=existing["K"], P=existing["P"], report=existing["report"])
+        return out, design.readouts.Design(K=existing["K"], P=existing["P"],
+                                           report=existing["report"],
+                                           schedule=existing.get("schedule"))
     # designed before the file is looked at, so a bad cost or model is named before a collision
-    result = design.lifted_gain(model, cost, discount=options["discount"])
+    result = design.readouts.design(model, cost, options)
+    result.report["ce_check"] = checked_design(model, system, cost, options, result, node,
+                                               str(cfg.model_path))
     # the gain beside a model refitted since is of no use to anyone: replaced, not refused
     stale = existing is None and out == models.gain_path_for(cfg.model_path) and _is_gain(out)
     if out.exists() and not same and not stale and not cfg.overwrite:
@@ -192,12 +217,43 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.LQRResult]:
                           f"{existing.get('design')}; this design is for {cost.record()} with "
                           f"{options}. Choose another out= or set overwrite=true to replace it")
     models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
-                     cfg.model_path)
-    log.info("designed K_Ψ for %s (%s weighting, w = %g): Riccati residual %.1e, closed-loop "
-             "spectral radius %.4f; wrote %s", cfg.model_path, cost.weighting.value,
-             cost.uncertainty_weight, result.report["riccati_residual"],
-             result.report["spectral_radius"], out)
+                     cfg.model_path, schedule=result.schedule)
+    log.info("designed the %s read-out of %s (%s weighting, w = %g); wrote %s",
+             options.get("readout", "lqr"), cfg.model_path, cost.weighting.value,
+             cost.uncertainty_weight, out)
     return out, result
+
+
+def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
+                   what: str) -> dict:
+    """:func:`deepksoc.design_check.ce_gap` of a design, judged by ``design.check`` and
+    ``design.strict``: from beliefs drawn (seeded) from the model's dataset where it is at hand,
+    else from the system's prior."""
+    check = node.get("check") or {}
+    horizon = int(check.get("horizon", 50))
+    if result.schedule is not None:
+        horizon = min(horizon, result.schedule.shape[0])
+    policy = policies.readout_policy(model, result.K, cost, options, schedule=result.schedule)
+    filt = models.recorded_filter(model) or filters.PAPER_FILTER
+    eta0, source = _check_beliefs(model, system, int(check.get("beliefs", 64)))
+    gap = design_check.ce_gap(policy, model, system, filt, cost, eta0, horizon=horizon)
+    gap["beliefs_from"] = source
+    return design_check.judged(gap, max_gap=float(check.get("max_gap", 0.25)),
+                               strict=bool(node.get("strict", False)),
+                               what=f"design of {what} ({options.get('readout', 'lqr')})")
+
+
+def _check_beliefs(model, system, count: int):
+    """(η (b, d), where from): ``count`` beliefs of the model's dataset, else the prior's."""
+    path = model.meta.get("dataset")
+    if path and Path(path).is_file():
+        eta = datasets.load(path).eta
+        g = torch.Generator().manual_seed(0)
+        flat = eta.reshape(-1, eta.shape[-1])
+        pick = torch.randint(0, flat.shape[0], (count,), generator=g)
+        return flat[pick].double(), f"dataset {path}"
+    prior = info_state.encode(system.initial_mean[None], system.initial_cov[None])
+    return prior.double(), "the system's prior"
 
 
 def _is_gain(path: Path) -> bool:

@@ -44,6 +44,8 @@ class ClosedLoop:
     # (ŷ_k, S_k) recorded in the loop where the belief is not its moments (the particle
     # filter's); otherwise computed from η on first use (:attr:`innovation`)
     recorded_innovation: tuple[Tensor, Tensor] | None = field(default=None, repr=False)
+    # (B,) the steps at which the policy fell back (Policy.fallbacks); None: it has no fallback
+    fallbacks: Tensor | None = None
 
     @property
     def mean(self) -> Tensor:
@@ -277,8 +279,11 @@ def _called_run(system, filt, policy, noise, mean0, cov0, compile_mode, progress
             # their records are blanked to NaN below.
             eta[k + 1][:, ~ok] = placeholder
             x[k + 1][:, ~ok] = 0.0
-    return _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged,
-                     [policy_seconds], B)[0]
+    run = _recorded(system, filt, stepper, x, eta, mean_filt, u_all, diverged,
+                    [policy_seconds], B)[0]
+    counts = policy.fallbacks()
+    run.fallbacks = None if counts is None else counts[:B].clone()
+    return run
 
 
 def _fused_runs(system, filt, policies, gains, noise, mean0, cov0, compile_mode, progress,
@@ -454,7 +459,13 @@ def _first_bad_steps(x: Tensor, eta: Tensor, u_all: Tensor, bound: float | None)
 
 def _policy_call_seconds(policy, eta_t: Tensor, x_t: Tensor, repeats: int = 3) -> float:
     """A fused policy's online compute: its own call for the batch (the fastest of
-    ``repeats``), on the beliefs the run ended with."""
+    ``repeats``), on the beliefs the run ended with (a diverged run's parked on the placeholder:
+    the timing must not fail on a policy that checks its input)."""
+    bad = ~(torch.isfinite(eta_t).all(0) & torch.isfinite(x_t).all(0))
+    if bool(bad.any()):
+        eta_t, x_t = eta_t.clone(), x_t.clone()
+        eta_t[:, bad] = _placeholder_eta(x_t.shape[0], eta_t.dtype)
+        x_t[:, bad] = 0.0
     mean, cov = info_state.decode_unchecked(eta_t.T)
     kwargs = {"true_state": x_t.T} if policy.needs_true_state else {}
     best = float("inf")

@@ -89,6 +89,12 @@ class Policy(ABC):
         times anything: compile what the run will call (nothing by default). The run's
         results must not depend on it."""
 
+    def fallbacks(self) -> Tensor | None:
+        """(B,) per trajectory of the current run, the steps at which the policy fell back on
+        a gain it keeps for where its own is not to be trusted (:mod:`deepksoc.scheduled`);
+        None (the default): it has no fallback."""
+        return None
+
     def readout(self) -> Readout | None:
         """The policy as u = −K [η; x; 1] where it is one (:class:`Readout`), so the closed loop
         can fuse it into its step; None (the default): the loop calls the policy every step."""

@@ -6,6 +6,7 @@ width: 64
 depth: 2
 activation: elu        # elu | tanh | relu | gelu | silu
 constant: true
+bilinear: false        # true: learn N beside A and B, Ψ⁺ = AΨ + Σ_j (b_j + N_jΨ) u_j (docs/scheduling.md)
 horizon: 30            # multi-step prediction horizon H (windows of H+1 steps)
 discount: 0.97         # per-step weight γ^k of the prediction/latent losses
 w_prediction: 1.0

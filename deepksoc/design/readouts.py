@@ -1,0 +1,123 @@
+"""What the design step writes for each read-out of a lifted model (``design.readout``).
+
+* ``lqr``: today's stationary gain K_Ψ; for a bilinear model at its frozen point (the data's mean
+  Ψ, :attr:`~deepksoc.models.LiftedModel.frozen_point`), B(Ψ̄) = B + Σ_j N_jΨ̄.
+* ``sdre``, ``ilqr``: the gain of a Riccati equation solved online, at the belief of every step
+  (:mod:`deepksoc.scheduled`); the design writes the frozen-point gain beside their settings, the
+  gain a trajectory falls back on where its frozen pair is not stabilisable
+  (``design.sdre.fallback: frozen``).
+* ``finite_horizon``: the time-varying gains K_0..K_{T−1} of the finite-horizon problem
+  Σ_{k<T} γᵏ(ΨᵀQΨ + uᵀRu) + γᵀ Ψ_TᵀQ_fΨ_T with Q_f the lifted weight of x_TᵀQ_f x_T + w·tr(Q_fΣ_T)
+  (``design.finite_horizon.terminal_Q``), by the Riccati recursion on all of Ψ (a finite horizon
+  needs no stabilisability, and the constant is one more coordinate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks
+from deepksoc.costs import Cost
+from deepksoc.design.lqr import LQRResult, lqr
+from deepksoc.errors import ConfigError, DesignError
+from deepksoc.options import ReadoutKind
+
+
+@dataclass
+class Design:
+    """What a gain file holds: K_Ψ (the stationary or frozen-point gain), its Riccati solution,
+    the report, and the schedule of a finite-horizon read-out (T, m, N)."""
+
+    K: Tensor
+    P: Tensor
+    report: dict[str, Any] = field(default_factory=dict)
+    schedule: Tensor | None = None
+
+
+def input_matrix_at(model, psi: Tensor | None = None) -> Tensor:
+    """B of a linear model; B(Ψ) of a bilinear one at ``psi`` (its frozen point by default)."""
+    with torch.no_grad():
+        if not model.bilinear:
+            return model.B.detach().double()
+        point = model.frozen_point if psi is None else psi
+        return model.input_matrix(point.detach().double()).detach().double()
+
+
+def stationary(model, cost: Cost, *, discount: float | None) -> LQRResult:
+    """The LQR gain of a lifted model under ``cost`` (a bilinear one frozen at its frozen point)."""
+    Qpsi, Rm = cost.lifted(model)
+    with torch.no_grad():
+        A = model.A.detach().double()
+    result = lqr(A, input_matrix_at(model), Qpsi, Rm, constant_index=model.constant_index,
+                 discount=discount)
+    result.report.update(weighting=cost.weighting.value,
+                         uncertainty_weight=cost.uncertainty_weight)
+    if model.bilinear:
+        result.report["frozen_at"] = "the data's mean Ψ"
+    return result
+
+
+def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: float | None,
+                   ) -> Design:
+    """K_0..K_{T−1} (T, m, N) of the finite-horizon problem (module docstring), and P_0."""
+    T = checks.positive_int("design.finite_horizon.horizon", horizon)
+    Qpsi, Rm = cost.lifted(model)
+    terminal = cost.replace(Q=cost.Q if terminal_Q is None else terminal_Q)
+    try:
+        Qf = terminal.lifted(model)[0]
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"design.finite_horizon.terminal_Q: {exc}") from exc
+    g = 1.0 if discount is None else float(discount)
+    with torch.no_grad():
+        A = model.A.detach().double()
+    B = input_matrix_at(model)
+    P, gains = Qf, []
+    for _ in range(T):
+        S = Rm + g * B.T @ P @ B
+        K = torch.linalg.solve(S, g * B.T @ P @ A)
+        P = Qpsi + g * A.T @ P @ (A - B @ K)
+        P = 0.5 * (P + P.T)
+        gains.append(K)
+    schedule = torch.stack(gains[::-1])
+    if not bool(torch.isfinite(schedule).all()):
+        raise DesignError(f"design.finite_horizon: the Riccati recursion over {T} steps left "
+                          f"non-finite gains (the lifted model grows too fast for this horizon)")
+    report = {"readout": ReadoutKind.finite_horizon.value, "horizon": T,
+              "gain_max_abs": float(schedule.abs().max()), "riccati_max_abs": float(P.abs().max()),
+              "weighting": cost.weighting.value, "uncertainty_weight": cost.uncertainty_weight}
+    return Design(K=schedule[0], P=P, report=report, schedule=schedule)
+
+
+def record(options: dict) -> dict:
+    """The settings a read-out's design depends on, as its gain file records them: the LQR
+    read-out's ``{"discount"}`` alone (as every gain file before the read-outs), the others'
+    with their name and their own node (``ilqr`` with ``sdre``'s, its terminal cost)."""
+    readout = checks.option(ReadoutKind, "design.readout", options.get("readout", "lqr"))
+    out = {"discount": options.get("discount")}
+    if readout is ReadoutKind.lqr:
+        return out
+    out["readout"] = readout.value
+    for node in {ReadoutKind.sdre: ("sdre",), ReadoutKind.ilqr: ("sdre", "ilqr"),
+                 ReadoutKind.finite_horizon: ("finite_horizon",)}[readout]:
+        if not isinstance(options.get(node), dict):
+            raise ConfigError(f"design.{node}: missing; the {readout.value} read-out reads it "
+                              f"(conf/design/default.yaml)")
+        out[node] = dict(options[node])
+    return out
+
+
+def design(model, cost: Cost, options: dict) -> Design:
+    """The design of ``options["readout"]`` (``conf/design/default.yaml``) for ``model``."""
+    readout = checks.option(ReadoutKind, "design.readout", options.get("readout", "lqr"))
+    discount = options.get("discount")
+    if readout is ReadoutKind.finite_horizon:
+        fh = options.get("finite_horizon") or {}
+        return finite_horizon(model, cost, horizon=fh.get("horizon"),
+                              terminal_Q=fh.get("terminal_Q"), discount=discount)
+    result = stationary(model, cost, discount=discount)
+    result.report["readout"] = readout.value
+    return Design(K=result.K, P=result.P, report=result.report)

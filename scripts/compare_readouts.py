@@ -1,0 +1,178 @@
+"""The read-outs compared: fixed gains against gains scheduled on the belief (issue 22's numbers).
+
+For each system and filter: CE data (``conf/data/<system>.yaml`` where there is one, else
+``data=many``); a linear DMD model (Ψ = [η; 1], its LQR gain) and a bilinear one
+(``model=bilinear_dmd``) under every read-out (``design.readout=lqr|sdre|ilqr|finite_horizon``,
+the last with the evaluation's horizon); with ``--deep-epochs`` the deep model (its LQR gain) and
+the deep bilinear one (``model.bilinear=true``: lqr, sdre, ilqr); with ``--search-epochs`` the
+policy searches; beside CE-LQR, ``ce_sdre`` and the full-information floor; on ``--seeds`` seeds
+of the system's evaluation (its ``eval`` and, for the unknown gain, ``cost=unknown_gain``:
+Q = diag(1, 0)). Prints, per policy, the mean, median and max realised cost, the fraction of
+seeds diverged, the fraction of steps on the fallback gain and the online compute per step per
+trajectory, and the paired difference against ``--against``; ``--mpc-seeds`` runs the belief MPC
+with the scheduled read-outs on that many seeds, paired against it. Each evaluation is kept
+under ``--out``; a rerun reuses what is done.
+
+    python scripts/compare_readouts.py [--systems unknown_gain paper] [--filters ekf ukf]
+        [--seeds 1000] [--horizon 200] [--out outputs/readouts] [--deep-epochs 5]
+        [--search-epochs 12] [--mpc-seeds 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepksoc import evaluate, filters, policies, systems
+from deepksoc.errors import ConfigError
+from deepksoc.pipeline import compare, compose, steps, training
+
+READOUTS = ("lqr", "sdre", "ilqr", "finite_horizon")
+COSTS = {"unknown_gain": "unknown_gain"}
+BESIDE_MPC = ("ce_sdre", "soc_bilinear_sdre", "soc_bilinear_ilqr")
+
+
+def _designed(found: dict, model: Path, tag: str, readouts, out: Path, cost: str,
+              horizon: int) -> None:
+    for readout in readouts:
+        gain = out / f"{tag}-{readout}.gain.pt"
+        steps.design_gain(compose("design", [
+            f"model_path={model}", f"out={gain}", f"cost={cost}", f"design.readout={readout}",
+            f"design.finite_horizon.horizon={horizon}", "overwrite=true"]))
+        found[f"soc_{tag}_{readout}"] = gain
+
+
+def _fitted(dataset: Path, kind: str, out: Path) -> Path:
+    """Plain least squares; a ridge of 10⁻⁹ only where the data leave a direction unexcited (a
+    Cholesky entry the filter keeps at zero): a ridge would blur the rows the CE dynamics hold
+    exactly (b̂⁺ = b̂), which the read-outs split off as held coordinates."""
+    try:
+        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
+                                         "overwrite=true"]))[0]
+    except ConfigError:
+        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
+                                         "model.ridge=1e-9", "overwrite=true"]))[0]
+
+
+def models_of(name: str, filt: str, out: Path, horizon: int, cost: str, *, deep_epochs: int,
+              search_epochs: int, e) -> dict[str, Path]:
+    """{policy name: gain file or checkpoint} of the linear and bilinear models fitted to
+    ``filt``'s data (and trained, with ``deep_epochs``), and of the policy searches."""
+    data = compare.option("data", name, "many")
+    dataset, _ = steps.simulate(compose("simulate", [f"system={name}", f"data={data}",
+                                                     f"filter={filt}", f"out={out / 'ce.npz'}"]))
+    found = {}
+    for kind, tag in (("dmd", "dmd"), ("bilinear_dmd", "bilinear")):
+        model = _fitted(dataset, kind, out / f"{kind}.pt")
+        _designed(found, model, tag, ("lqr",) if kind == "dmd" else READOUTS, out, cost, horizon)
+    if deep_epochs:
+        for bilinear, tag in ((False, "deep"), (True, "deep_bilinear")):
+            best = training.train(compose("train", [
+                f"system={name}", f"filter={filt}", f"train.data_path={dataset}", f"cost={cost}",
+                f"model.bilinear={str(bilinear).lower()}", f"trainer.max_epochs={deep_epochs}",
+                "trainer.enable_progress_bar=false"]), out / tag, replace=True)["best"]
+            _designed(found, best, tag, ("lqr", "sdre", "ilqr") if bilinear else ("lqr",), out,
+                      cost, horizon)
+    if search_epochs:
+        for kind in ("affine", "mlp"):
+            episode = min(horizon, compare.MAX_EPISODE)
+            found[f"search_{kind}"] = training.search(compose("search", [
+                f"system={name}", f"filter={filt}", f"cost={cost}", f"search_policy={kind}",
+                f"search.x0={e.x0.value}", f"search.episode={episode}",
+                f"search.window={min(compare.WINDOW, episode)}",
+                f"search.burn_in={compare.BURN_IN if horizon > compare.MAX_EPISODE else 0}",
+                f"search.val_horizon={horizon}", f"trainer.max_epochs={search_epochs}",
+                "trainer.enable_progress_bar=false"]), out / f"search_{kind}", replace=True)["best"]
+    return found
+
+
+def row(ev, policy: str, against: str | None) -> str:
+    cost = ev.column(policy, "realised_cost")
+    ok = np.isfinite(cost)
+    fallback = np.nanmean(ev.column(policy, "fallback_steps"))
+    compute = np.nanmedian(ev.column(policy, "online_compute"))
+    paired = "–"
+    if against and policy != against:
+        diff = cost - ev.column(against, "realised_cost")
+        both = np.isfinite(diff)
+        if both.any():
+            lo, hi = np.percentile(_boot_means(diff[both]), [2.5, 97.5])
+            paired = f"{diff[both].mean():+.3g} [{lo:+.3g}, {hi:+.3g}]"
+    return (f"| {policy} | {ok.sum()} | {np.mean(cost[ok]):.4g} | {np.median(cost[ok]):.4g} | "
+            f"{np.max(cost[ok]):.4g} | {1 - ok.mean():.3f} | {fallback:.3f} | {compute:.2e} | "
+            f"{paired} |")
+
+
+def _boot_means(x: np.ndarray, n: int = 2000) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return x[rng.integers(0, len(x), (n, len(x)))].mean(1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--systems", nargs="+", default=["unknown_gain"])
+    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
+    ap.add_argument("--seeds", type=int, default=1000)
+    ap.add_argument("--horizon", type=int, default=None, help="default: the system's eval horizon")
+    ap.add_argument("--against", default="ce_sdre", help="the paired differences' reference")
+    ap.add_argument("--out", type=Path, default=Path("outputs/readouts"))
+    ap.add_argument("--deep-epochs", type=int, default=0,
+                    help="also train deep models (linear and bilinear) for this many epochs")
+    ap.add_argument("--search-epochs", type=int, default=0,
+                    help="also run the policy searches (affine, MLP) for this many epochs")
+    ap.add_argument("--mpc-seeds", type=int, default=0,
+                    help="also run the belief MPC with the scheduled read-outs on this many seeds")
+    args = ap.parse_args()
+    for name in args.systems:
+        cost_name = COSTS.get(name, "paper")
+        cfg = compare.evaluation(name, f"cost={cost_name}")
+        e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
+        horizon = args.horizon or int(e.horizon)
+        settings = {**evaluate.run_settings(e), "cost": cost}
+        for filt_name in args.filters:
+            here = args.out / name / filt_name
+            here.mkdir(parents=True, exist_ok=True)
+            start = time.perf_counter()
+            filt = filters.resolve(filt_name, system)
+            pols = {p: policies.build(cfg.policy[p], system=system, filter=filt, cost=cost, name=p)
+                    for p in ("ce_lqr", "ce_sdre", "full_information")}
+            made = models_of(name, filt_name, here, horizon, cost_name, e=e,
+                             deep_epochs=args.deep_epochs, search_epochs=args.search_epochs)
+            for p, gain in made.items():
+                pols[p] = policies.load(gain)
+            tag = f"{args.seeds}x{horizon}-deep{args.deep_epochs}-search{args.search_epochs}"
+            ev = compare.cached_evaluation(here / f"readouts-{tag}.json",
+                                           lambda: evaluate.evaluate(
+                system, pols, n_seeds=args.seeds, horizon=horizon, seed=int(e.seed),
+                filter=filt, progress=steps.on_terminal(), **settings))
+            print(f"\n{name}, {filt.describe()}, {args.seeds} seeds × {horizon} steps "
+                  f"({time.perf_counter() - start:.0f} s, reused where done); paired: policy − "
+                  f"{args.against}, mean [95% bootstrap interval] over seeds where both finite")
+            print("| policy | finite seeds | mean | median | max | diverged | fallback steps | "
+                  "online compute (s) | paired mean difference |")
+            print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+            against = args.against if args.against in pols else None
+            for p in pols:
+                print(row(ev, p, against))
+            if args.mpc_seeds:
+                beside = {p: pols[p] for p in BESIDE_MPC if p in pols}
+                beside["mpc"] = policies.build(cfg.policy.mpc, system=system, filter=filt,
+                                               cost=cost, name="mpc")
+                mpc_ev = compare.cached_evaluation(
+                    here / f"mpc-{args.mpc_seeds}x{horizon}.json", lambda: evaluate.evaluate(
+                        system, beside, n_seeds=args.mpc_seeds, horizon=horizon,
+                        seed=int(e.seed), filter=filt, progress=steps.on_terminal(), **settings))
+                print(f"\nthe MPC's seeds ({args.mpc_seeds} × {horizon}; conf/policy/mpc.yaml); "
+                      f"paired: policy − mpc")
+                print("| policy | finite seeds | mean | median | max | diverged | fallback steps "
+                      "| online compute (s) | paired mean difference |")
+                print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+                for p in beside:
+                    print(row(mpc_ev, p, "mpc"))
+
+
+if __name__ == "__main__":
+    main()
