@@ -33,6 +33,30 @@ from deepksoc.options import Fallback
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
 
+class _OnLiftedModel(Policy):
+    """What a policy of a lifted model holds: the model, its record (the model's data's filter
+    and system, the file), and Ψ(η) of a batch belief."""
+
+    def _bind(self, model, cost: Cost | None, source: str | None) -> None:
+        self.model, self.cost = model, cost
+        self.objective = None if cost is None else Objective(cost)
+        self.record = PolicyRecord(filter=models.recorded_filter(model),
+                                   system=models.recorded_system(model), source=source)
+        self.report: dict = {}
+
+    @property
+    def state_dim(self) -> int:
+        return self.model.state_dim
+
+    def lifted(self, mean: Tensor, cov: Tensor) -> Tensor:
+        """Ψ(M(x̂, Σ)) (B, N) of a batch belief."""
+        if mean.shape[-1] != self.model.state_dim:
+            raise ShapeError(f"mean has state dimension {mean.shape[-1]}, the model was fitted "
+                             f"for {self.model.state_dim}")
+        with torch.no_grad():
+            return self.model.encode(info_state.encode(mean, cov).double())
+
+
 class _Scheduled(Policy):
     """What the scheduled policies share: the fallback and its count per trajectory."""
 
@@ -87,7 +111,7 @@ def lifted_split(model, psi: Tensor) -> list[int]:
     return ([] if c is None else [c]) + [i for i in held if i != c]
 
 
-class SDRE(_Scheduled):
+class SDRE(_Scheduled, _OnLiftedModel):
     """u = −K(Ψ_k)Ψ_k, K(Ψ) the Riccati gain of (A, B(Ψ)) under the lifted cost (module docstring).
 
     Args:
@@ -102,7 +126,8 @@ class SDRE(_Scheduled):
     def __init__(self, model, cost: Cost, *, K_frozen: Tensor, discount: float | None,
                  fallback="frozen", iterations: int = batched.SDA_ITERATIONS,
                  rtol: float = batched.SDA_RTOL, source: str | None = None):
-        self.model, self.cost, self.discount = model, cost, discount
+        self._bind(model, cost, source)
+        self.discount = discount
         self.fallback = checks.option(Fallback, "design.sdre.fallback", fallback)
         self.iterations = checks.positive_int("design.sdre.iterations", iterations)
         self.rtol = checks.finite_number("design.sdre.rtol", rtol, minimum=0.0)
@@ -111,28 +136,13 @@ class SDRE(_Scheduled):
             raise ShapeError(f"K_frozen has shape {tuple(self.K_frozen.shape)}, the model needs "
                              f"({model.input_dim}, {model.lifted_dim})")
         self.Q, self.R = cost.lifted(model)
-        self.objective = Objective(cost)
-        self.record = PolicyRecord(filter=models.recorded_filter(model),
-                                   system=models.recorded_system(model), source=source)
         self.split = lifted_split(model, torch.zeros(1, model.lifted_dim, dtype=torch.float64))
-        self.report: dict = {}
         self.reset()
-
-    @property
-    def state_dim(self) -> int:
-        return self.model.state_dim
 
     def details(self) -> dict:
         return {"model": self.model.kind, "lifted_dim": self.model.lifted_dim,
                 "w": self.cost.uncertainty_weight, "discount": self.discount,
                 "fallback": self.fallback.value}
-
-    def lifted(self, mean: Tensor, cov: Tensor) -> Tensor:
-        if mean.shape[-1] != self.model.state_dim:
-            raise ShapeError(f"mean has state dimension {mean.shape[-1]}, the model was fitted "
-                             f"for {self.model.state_dim}")
-        with torch.no_grad():
-            return self.model.encode(info_state.encode(mean, cov).double())
 
     def gains_at(self, psi: Tensor, warm: Tensor | None = None) -> batched.Gains:
         """The Riccati solutions of the pairs frozen at each row of psi (b, N); ``warm``: the
@@ -285,7 +295,7 @@ class ILQR(SDRE):
         return best
 
 
-class FiniteHorizon(Policy):
+class FiniteHorizon(_OnLiftedModel):
     """u_k = −K_kΨ_k with the design's schedule K_0..K_{T−1} (T, m, N), k the step of the run
     (counted from :meth:`reset`); a run longer than T is refused at step T."""
 
@@ -293,22 +303,13 @@ class FiniteHorizon(Policy):
 
     def __init__(self, model, schedule: Tensor, cost: Cost | None = None, *,
                  source: str | None = None):
-        self.model = model
         self.schedule = torch.as_tensor(schedule, dtype=torch.float64)
         if self.schedule.dim() != 3 or self.schedule.shape[1:] != (model.input_dim,
                                                                    model.lifted_dim):
             raise ShapeError(f"finite-horizon schedule has shape {tuple(self.schedule.shape)}, "
                              f"the model needs (T, {model.input_dim}, {model.lifted_dim})")
-        self.cost = cost
-        self.objective = None if cost is None else Objective(cost)
-        self.record = PolicyRecord(filter=models.recorded_filter(model),
-                                   system=models.recorded_system(model), source=source)
-        self.report: dict = {}
+        self._bind(model, cost, source)
         self.reset()
-
-    @property
-    def state_dim(self) -> int:
-        return self.model.state_dim
 
     def details(self) -> dict:
         return {"model": self.model.kind, "horizon": self.schedule.shape[0]}
@@ -322,11 +323,7 @@ class FiniteHorizon(Policy):
             raise ConfigError(f"policy {self.name}: designed for a horizon of {T} steps "
                               f"(design.finite_horizon.horizon), asked for step {self._step + 1}; "
                               f"design it for the run's horizon")
-        if mean.shape[-1] != self.model.state_dim:
-            raise ShapeError(f"mean has state dimension {mean.shape[-1]}, the model was fitted "
-                             f"for {self.model.state_dim}")
-        with torch.no_grad():
-            psi = self.model.encode(info_state.encode(mean, cov).double())
+        psi = self.lifted(mean, cov)
         K = self.schedule[self._step]
         self._step += 1
         return -(psi @ K.T)

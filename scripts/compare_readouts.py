@@ -31,7 +31,6 @@ from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compare, compose, steps, training
 
 READOUTS = ("lqr", "sdre", "ilqr", "finite_horizon")
-COSTS = {"unknown_gain": "unknown_gain"}
 BESIDE_MPC = ("ce_sdre", "soc_bilinear_sdre", "soc_bilinear_ilqr")
 
 
@@ -113,22 +112,29 @@ def _boot_means(x: np.ndarray, n: int = 2000) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", nargs="+", default=["unknown_gain"])
-    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"])
-    ap.add_argument("--seeds", type=int, default=1000)
+    ap.add_argument("--systems", nargs="+", default=["unknown_gain"],
+                    help="systems to compare (default: unknown_gain)")
+    ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"],
+                    help="filters to run with (default: ekf ukf)")
+    ap.add_argument("--seeds", type=int, default=1000, help="evaluation seeds (default: 1000)")
     ap.add_argument("--horizon", type=int, default=None, help="default: the system's eval horizon")
-    ap.add_argument("--against", default="ce_sdre", help="the paired differences' reference")
-    ap.add_argument("--out", type=Path, default=Path("outputs/readouts"))
+    ap.add_argument("--against", default="ce_sdre",
+                    help="the paired differences' reference (default: ce_sdre)")
+    ap.add_argument("--out", type=Path, default=Path("outputs/readouts"),
+                    help="where the models and evaluations are kept (default: outputs/readouts)")
     ap.add_argument("--deep-epochs", type=int, default=0,
-                    help="also train deep models (linear and bilinear) for this many epochs")
+                    help="also train deep models (linear and bilinear) for this many epochs "
+                         "(default: 0, none)")
     ap.add_argument("--search-epochs", type=int, default=0,
-                    help="also run the policy searches (affine, MLP) for this many epochs")
+                    help="also run the policy searches (affine, MLP) for this many epochs "
+                         "(default: 0, none)")
     ap.add_argument("--mpc-seeds", type=int, default=0,
-                    help="also run the belief MPC with the scheduled read-outs on this many seeds")
+                    help="also run the belief MPC with the scheduled read-outs on this many "
+                         "seeds (default: 0, none)")
     args = ap.parse_args()
     for name in args.systems:
-        cost_name = COSTS.get(name, "paper")
-        cfg = compare.evaluation(name, f"cost={cost_name}")
+        cost_name = compare.option("cost", name, "paper")
+        cfg = compare.evaluation(name)
         e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
         horizon = args.horizon or int(e.horizon)
         settings = {**evaluate.run_settings(e), "cost": cost}

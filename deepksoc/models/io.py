@@ -145,7 +145,8 @@ def load_checkpoint(path: str | os.PathLike):
     except (RuntimeError, TypeError, KeyError, ValueError) as exc:
         raise ModelFileError(f"{path}: does not rebuild a KoopmanModule: {exc}") from exc
     model.eval()
-    model.meta = {"checkpoint": str(path), "system": hp.get("system"), "filter": hp.get("filter")}
+    model.meta = {"checkpoint": str(path), "system": hp.get("system"), "filter": hp.get("filter"),
+                  "dataset": hp.get("dataset")}
     return model
 
 

@@ -25,7 +25,8 @@ class KoopmanModule(L.LightningModule):
     (``optimizer(params)``, ``scheduler(optimizer)``) needed for training only: they are not
     saved as hyper-parameters, and a module loaded for inference has none. ``system`` is the
     plant's ``System.params()`` and ``filter`` the data's filter (``Filter.params()``), recorded
-    so that every later step can check them.
+    so that every later step can check them; ``dataset`` the data's file (the design check draws
+    its beliefs there).
     """
 
     def __init__(self, state_dim: int, input_dim: int, *, latent_dim: int, width: int, depth: int,
@@ -33,7 +34,7 @@ class KoopmanModule(L.LightningModule):
                  w_prediction: float, w_latent: float, w_stab: float, stab_margin: float,
                  riccati_iters: int, eta_mean: list[float] | None = None,
                  eta_std: list[float] | None = None, system: dict | None = None,
-                 filter: dict | None = None, bilinear: bool = False,
+                 filter: dict | None = None, bilinear: bool = False, dataset: str | None = None,
                  optimizer: Callable | None = None, scheduler: Callable | None = None):
         super().__init__()
         activation = activation_name(activation)  # an Enum from the config: save the plain name

@@ -45,9 +45,10 @@ def option(group: str, system: str, fallback: str) -> str:
 
 
 def evaluation(system: str, *overrides: str):
-    """The evaluate config of ``system`` with its own ``eval`` option where it has one."""
+    """The evaluate config of ``system`` with its own ``eval`` and ``cost`` options where it has
+    them (``cost=unknown_gain``: Q = diag(1, 0))."""
     return compose("evaluate", [f"system={system}", f"eval={option('eval', system, 'default')}",
-                                *overrides])
+                                f"cost={option('cost', system, 'paper')}", *overrides])
 
 
 def lifted(system: str, filt: str, out: Path, *, deep_epochs: int, n_traj: int | None) -> dict:

@@ -225,17 +225,17 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
 
 
 def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
-                   what: str) -> dict:
+                   what: str, dataset: str | None = None) -> dict:
     """:func:`deepksoc.design_check.ce_gap` of a design, judged by ``design.check`` and
-    ``design.strict``: from beliefs drawn (seeded) from the model's dataset where it is at hand,
-    else from the system's prior."""
+    ``design.strict``: from beliefs drawn (seeded) from ``dataset`` or the model's recorded one
+    where it is at hand, else from the system's prior."""
     check = node.get("check") or {}
     horizon = int(check.get("horizon", 50))
     if result.schedule is not None:
         horizon = min(horizon, result.schedule.shape[0])
     policy = policies.readout_policy(model, result.K, cost, options, schedule=result.schedule)
     filt = models.recorded_filter(model) or filters.PAPER_FILTER
-    eta0, source = _check_beliefs(model, system, int(check.get("beliefs", 64)))
+    eta0, source = _check_beliefs(model, system, int(check.get("beliefs", 64)), dataset)
     gap = design_check.ce_gap(policy, model, system, filt, cost, eta0, horizon=horizon)
     gap["beliefs_from"] = source
     return design_check.judged(gap, max_gap=float(check.get("max_gap", 0.25)),
@@ -243,9 +243,9 @@ def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
                                what=f"design of {what} ({options.get('readout', 'lqr')})")
 
 
-def _check_beliefs(model, system, count: int):
-    """(η (b, d), where from): ``count`` beliefs of the model's dataset, else the prior's."""
-    path = model.meta.get("dataset")
+def _check_beliefs(model, system, count: int, dataset: str | None):
+    """(η (b, d), where from): ``count`` beliefs of the dataset, else the prior's."""
+    path = dataset or model.meta.get("dataset")
     if path and Path(path).is_file():
         eta = datasets.load(path).eta
         g = torch.Generator().manual_seed(0)

@@ -323,7 +323,7 @@ def build_module(cfg: DictConfig, system, filt, dm: WindowDataModule) -> Koopman
     module = instantiate(cfg.model, "model", _convert_="all", state_dim=system.state_dim,
                          input_dim=system.input_dim, eta_mean=dm.eta_mean.tolist(),
                          eta_std=dm.eta_std.tolist(), system=system.params(),
-                         filter=filt.params())
+                         filter=filt.params(), dataset=dm.path)
     if not isinstance(module, KoopmanModule):
         raise ConfigError(f"model: python -m deepksoc.train trains a KoopmanModule, "
                           f"{cfg.model._target_} built a {type(module).__name__}")
@@ -368,7 +368,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     filt = filters.resolve(cfg.filter, system).certainty_equivalent()
     filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
     cost = steps.build_cost(cfg.cost)
-    options = container(cfg.design)
+    node = container(cfg.design)
+    options = design.readouts.record(node)
     key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
     finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
                          "train.resume")
@@ -383,13 +384,17 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
         module.float()
 
     def finish(trainer, best: Path, score: float | None) -> dict:
-        result = design.lifted_gain(models.load_model(best), cost, discount=options["discount"])
+        model = models.load_model(best)
+        result = design.readouts.design(model, cost, options)
+        result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
+                                                         node, str(best), dataset=str(path))
         gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,
-                                cost.record(), options, best)
+                                cost.record(), options, best, schedule=result.schedule)
         if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
             score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
         metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
-                   "spectral_radius": result.report["spectral_radius"]}
+                   "spectral_radius": result.report.get("spectral_radius", float("nan")),
+                   "design_gap": result.report["ce_check"]["gap"]}
         return {"metrics": metrics, "gain": gain,
                 "hp_metrics": {"hp/val_multistep": score,
                                "hp/spectral_radius": metrics["spectral_radius"]}}
