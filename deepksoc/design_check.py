@@ -8,7 +8,8 @@ the policy fed the belief Ψ decodes to) and on the filter's own certainty-equiv
 real CE step, innovation zero), and compares their wide-sense costs (1/H)Σ x̂ᵀQx̂ + w·tr(QΣ) + uᵀRu.
 No noise enters either: what differs is the model alone. The design step records the result in the
 gain file (``report["ce_check"]``), the evaluation in its summary; above ``design.check.max_gap``
-the design step warns, and with ``design.strict=true`` it refuses.
+the design step warns, and with ``design.strict=true`` it refuses (a rollout cheaper than the
+prediction is recorded, not flagged).
 """
 
 from __future__ import annotations
@@ -76,8 +77,11 @@ def _on_ce(policy, system, filter, eta0, horizon, stage, n) -> float:
 
 
 def judged(check: dict, *, max_gap: float, strict: bool, what: str) -> dict:
-    """``check`` with ``flagged``; a warning above ``max_gap``, a DesignError with ``strict``."""
-    flagged = not abs(check["gap"]) <= max_gap
+    """``check`` with ``flagged`` where the CE rollout costs more than the prediction by more
+    than ``max_gap`` (relative; a rollout cheaper than predicted is recorded, not flagged: a
+    design that runs better than its model says exploits nothing): a warning, or with
+    ``strict`` a DesignError."""
+    flagged = not check["gap"] <= max_gap
     check = {**check, "flagged": flagged, "max_gap": max_gap}
     if flagged:
         why = ("the design may exploit an error of the model" if math.isfinite(check["predicted"])

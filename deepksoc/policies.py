@@ -219,6 +219,12 @@ def _load_soc_lqr(path: Path, gain) -> Policy:
     if path.name.endswith(".gain.pt") and gain is None:
         gain = path
         path = path.with_name(models.load_gain(gain)["model_file"])
+        if not path.is_file():
+            raise ModelFileError(
+                f"{gain}: designed for the model {path.name}, which is not beside it (a gain "
+                f"written with out= elsewhere); load it with its model: "
+                f"policies.load(<model>, gain={gain}) (eval.models.NAME=<model> reads the gain "
+                f"beside the model only)")
     if not path.is_file():
         raise ModelFileError(f"{path}: no such model file or checkpoint")
     gain = models.gain_path_for(path) if gain is None else Path(gain)

@@ -41,7 +41,7 @@ def _designed(found: dict, model: Path, tag: str, readouts, out: Path, cost: str
         steps.design_gain(compose("design", [
             f"model_path={model}", f"out={gain}", f"cost={cost}", f"design.readout={readout}",
             f"design.finite_horizon.horizon={horizon}", "overwrite=true"]))
-        found[f"soc_{tag}_{readout}"] = gain
+        found[f"soc_{tag}_{readout}"] = (model, gain)
 
 
 def _fitted(dataset: Path, kind: str, out: Path) -> Path:
@@ -57,9 +57,10 @@ def _fitted(dataset: Path, kind: str, out: Path) -> Path:
 
 
 def models_of(name: str, filt: str, out: Path, horizon: int, cost: str, *, deep_epochs: int,
-              search_epochs: int, e) -> dict[str, Path]:
-    """{policy name: gain file or checkpoint} of the linear and bilinear models fitted to
-    ``filt``'s data (and trained, with ``deep_epochs``), and of the policy searches."""
+              search_epochs: int, e) -> dict[str, tuple[Path, Path | None]]:
+    """{policy name: (model file or checkpoint, its gain file)} of the linear and bilinear
+    models fitted to ``filt``'s data (and trained, with ``deep_epochs``), and of the policy
+    searches (their gain None)."""
     data = compare.option("data", name, "many")
     dataset, _ = steps.simulate(compose("simulate", [f"system={name}", f"data={data}",
                                                      f"filter={filt}", f"out={out / 'ce.npz'}"]))
@@ -78,13 +79,14 @@ def models_of(name: str, filt: str, out: Path, horizon: int, cost: str, *, deep_
     if search_epochs:
         for kind in ("affine", "mlp"):
             episode = min(horizon, compare.MAX_EPISODE)
-            found[f"search_{kind}"] = training.search(compose("search", [
+            checkpoint = training.search(compose("search", [
                 f"system={name}", f"filter={filt}", f"cost={cost}", f"search_policy={kind}",
                 f"search.x0={e.x0.value}", f"search.episode={episode}",
                 f"search.window={min(compare.WINDOW, episode)}",
                 f"search.burn_in={compare.BURN_IN if horizon > compare.MAX_EPISODE else 0}",
                 f"search.val_horizon={horizon}", f"trainer.max_epochs={search_epochs}",
                 "trainer.enable_progress_bar=false"]), out / f"search_{kind}", replace=True)["best"]
+            found[f"search_{kind}"] = (checkpoint, None)
     return found
 
 
@@ -147,8 +149,8 @@ def main() -> None:
                     for p in ("ce_lqr", "ce_sdre", "full_information")}
             made = models_of(name, filt_name, here, horizon, cost_name, e=e,
                              deep_epochs=args.deep_epochs, search_epochs=args.search_epochs)
-            for p, gain in made.items():
-                pols[p] = policies.load(gain)
+            for p, (model, gain) in made.items():
+                pols[p] = policies.load(model, gain)
             tag = f"{args.seeds}x{horizon}-deep{args.deep_epochs}-search{args.search_epochs}"
             ev = compare.cached_evaluation(here / f"readouts-{tag}.json",
                                            lambda: evaluate.evaluate(

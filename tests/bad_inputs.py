@@ -201,6 +201,14 @@ def _bilinear_dmd(ws) -> Path:
     return path
 
 
+def _gain_elsewhere(ws) -> Path:
+    """The paper DMD model's gain, designed with out= in another folder."""
+    out = ws.path("elsewhere") / "dmd.gain.pt"
+    out.parent.mkdir(exist_ok=True)
+    steps.design_gain(compose("design", [f"model_path={ws.dmd}", f"out={out}", "overwrite=true"]))
+    return out
+
+
 def _flipped_dmd(ws) -> Path:
     """The paper's DMD model with the input's effect on x̂ flipped: its design looks cheap on the
     model and runs badly on the real CE dynamics."""
@@ -563,6 +571,9 @@ CASES: list[Case] = [
                      models.load_model(ws.path("x.ckpt")))),
     Case("models.load_model", "truncated checkpoint", ModelFileError, r"truncated, corrupted",
          lambda ws: models.load_model(ws.copy(ws.checkpoint, "trunc.ckpt", _truncate(0.5)))),
+    Case("policies.load", "a gain file written away from its model (out=)", ModelFileError,
+         r"designed for the model dmd.pt, which is not beside it.*policies.load\(<model>, gain=",
+         lambda ws: policies.load(_gain_elsewhere(ws))),
     Case("policies.load", "no such model", ModelFileError, r"no such model file",
          lambda ws: policies.load(ws.path("none.pt"))),
     Case("policies.load", "model without a designed gain", ModelFileError, r"run the design step",

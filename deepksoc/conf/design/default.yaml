@@ -14,5 +14,5 @@ finite_horizon:
 check:               # after every design: the policy's CE rollout against the lifted model's prediction (deepksoc/design_check.py)
   horizon: 50        # steps of both rollouts
   beliefs: 64        # drawn (seeded) from the model's dataset; the system's prior where it is not at hand
-  max_gap: 0.25      # |rollout − predicted| / |predicted| above this warns
+  max_gap: 0.25      # (rollout − predicted) / |predicted| above this warns (a cheaper rollout does not)
 strict: false        # true: refuse a design whose gap is above check.max_gap
