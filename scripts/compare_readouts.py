@@ -9,7 +9,8 @@ policy searches; beside CE-LQR, ``ce_sdre`` and the full-information floor; on `
 of the system's evaluation (its ``eval`` and, for the unknown gain, ``cost=unknown_gain``:
 Q = diag(1, 0)). Prints, per policy, the mean, median and max realised cost, the fraction of
 seeds diverged, the fraction of steps on the fallback gain and the online compute per step per
-trajectory, and the paired difference against ``--against``; ``--mpc-seeds`` runs the belief MPC
+trajectory, and the paired difference against ``--against``; then each lifted policy's design
+check (``deepksoc.design_check``, computed afresh); ``--mpc-seeds`` runs the belief MPC
 with the scheduled read-outs on that many seeds, paired against it. Each evaluation is kept
 under ``--out``; a rerun reuses what is done.
 
@@ -22,11 +23,16 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from deepksoc import evaluate, filters, policies, systems
+from deepksoc import evaluate, filters, models, policies, systems
+from deepksoc.config import container
+from deepksoc.costs import Cost
+from deepksoc.design import readouts
+from deepksoc.design_check import DesignGapWarning
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compare, compose, steps, training
 
@@ -90,6 +96,31 @@ def models_of(name: str, filt: str, out: Path, horizon: int, cost: str, *, deep_
     return found
 
 
+def check_rows(made: dict, system, dataset: Path) -> list[str]:
+    """The design check of every lifted policy (:mod:`deepksoc.design_check`), computed afresh
+    from its model and gain file (a gain file designed before the check records none, and the
+    design step reuses a gain of the same design), on beliefs of the CE data."""
+    node = container(compose("design", []).design)
+    out = ["| policy | predicted | CE rollout | stationary gain's CE rollout | gap | flagged |",
+           "|---|---:|---:|---:|---:|---|"]
+    for name, (model_path, gain) in made.items():
+        if gain is None:
+            continue
+        blob = models.load_gain(gain)
+        model = models.load_model(model_path)
+        result = readouts.Design(K=blob["K"], P=blob["P"], report=blob["report"],
+                                 schedule=blob.get("schedule"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DesignGapWarning)
+            c = steps.checked_design(model, system, Cost.from_record(blob["cost"]),
+                                     blob["design"], result, node, str(model_path),
+                                     dataset=str(dataset))
+        base = f"{c['baseline']:.4g}" if "baseline" in c else "–"
+        out.append(f"| {name} | {c['predicted']:.4g} | {c['rollout']:.4g} | {base} | "
+                   f"{c['gap']:+.3g} | {'yes' if c['flagged'] else 'no'} |")
+    return out
+
+
 def row(ev, policy: str, against: str | None) -> str:
     cost = ev.column(policy, "realised_cost")
     ok = np.isfinite(cost)
@@ -140,6 +171,7 @@ def main() -> None:
         e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
         horizon = args.horizon or int(e.horizon)
         settings = {**evaluate.run_settings(e), "cost": cost}
+        node_check = container(compose("design", []).design)["check"]
         for filt_name in args.filters:
             here = args.out / name / filt_name
             here.mkdir(parents=True, exist_ok=True)
@@ -165,6 +197,11 @@ def main() -> None:
             against = args.against if args.against in pols else None
             for p in pols:
                 print(row(ev, p, against))
+            print(f"\ndesign checks ({system.name}, {filt.describe()}: "
+                  f"{node_check['beliefs']} beliefs of the CE data × {node_check['horizon']} "
+                  f"steps; flagged: CE rollout dearer than predicted, or than the stationary "
+                  f"gain's, by more than {node_check['max_gap']})")
+            print("\n".join(check_rows(made, system, here / "ce.npz")))
             if args.mpc_seeds:
                 beside = {p: pols[p] for p in BESIDE_MPC if p in pols}
                 beside["mpc"] = policies.build(cfg.policy.mpc, system=system, filter=filt,

@@ -307,3 +307,13 @@ def test_the_deep_model_learns_its_bilinear_channel_under_the_training_losses():
     assert model.N.shape == (1, 6, 6) and float(model.N[0, -1].abs().max()) == 0.0
     stab = losses.stabilisability_loss(model)
     assert torch.isfinite(stab)
+
+
+def test_an_online_readout_worse_than_the_gain_it_refines_is_flagged_without_a_gap():
+    from deepksoc.design_check import DesignGapWarning, judged
+
+    check = {"predicted": 100.0, "rollout": 90.0, "gap": -0.1, "horizon": 5, "beliefs": 2,
+             "baseline": 20.0}
+    with pytest.warns(DesignGapWarning, match="worse than the stationary gain it refines"):
+        assert judged(check, max_gap=0.25, strict=False, what="x")["flagged"]
+    assert not judged({**check, "baseline": 80.0}, max_gap=0.25, strict=False, what="x")["flagged"]

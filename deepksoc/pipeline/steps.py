@@ -236,7 +236,11 @@ def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
     policy = policies.readout_policy(model, result.K, cost, options, schedule=result.schedule)
     filt = models.recorded_filter(model) or filters.PAPER_FILTER
     eta0, source = _check_beliefs(model, system, int(check.get("beliefs", 64)), dataset)
-    gap = design_check.ce_gap(policy, model, system, filt, cost, eta0, horizon=horizon)
+    online = options.get("readout", "lqr") != "lqr"
+    baseline = policies.SOCLQR(model, result.K, cost) if online and result.schedule is None \
+        else None
+    gap = design_check.ce_gap(policy, model, system, filt, cost, eta0, horizon=horizon,
+                              baseline=baseline)
     gap["beliefs_from"] = source
     return design_check.judged(gap, max_gap=float(check.get("max_gap", 0.25)),
                                strict=bool(node.get("strict", False)),
