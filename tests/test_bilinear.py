@@ -204,6 +204,7 @@ def test_a_finite_horizon_policy_refuses_a_run_longer_than_its_horizon(linear_mo
     policy(mean, cov)
 
 
+@pytest.mark.slow  # the design step four times, its CE check included
 def test_the_design_step_writes_each_readout_and_load_returns_its_policy(tmp_path, artefacts):
     from deepksoc.pipeline import compose, steps
 
@@ -253,6 +254,7 @@ def _corrupted(tmp_path, artefacts):
     return models.save_model(bad, tmp_path / "corrupted.pt", model.meta)
 
 
+@pytest.mark.slow  # two designs with their CE checks
 def test_the_design_check_flags_a_corrupted_model_and_strict_refuses_it(tmp_path, artefacts):
     from deepksoc.design_check import DesignGapWarning
     from deepksoc.errors import DesignError

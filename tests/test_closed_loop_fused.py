@@ -121,6 +121,7 @@ def test_policies_run_together_as_each_runs_alone(filter_name):
     _same(together["twin"], together["ce_lqr"], tol=0.0)
 
 
+@pytest.mark.slow  # 1500 steps, to overflow
 def test_a_fused_run_times_a_checking_policy_even_where_seeds_diverged():
     """The unknown gain with its gain's sign flipped on some seeds: the fixed SOC-LQR gain
     diverges there, and timing the policy on the beliefs the run ended with (NaN on those
