@@ -98,13 +98,13 @@ class _Scheduled(Policy):
         return K
 
 
-def lifted_split(model, psi: Tensor) -> list[int]:
+def lifted_split(model) -> list[int]:
     """The constant coordinate and the held ones of a lifted model: rows of [A, B, N] equal to
     [e_i, 0, 0], whatever the input (b̂ of the unknown gain in CE mode)."""
     c = model.constant_index
     with torch.no_grad():
-        Bpsi = model.input_matrix(psi[:1])
-    held = batched.held(model.A.detach()[None].double(), Bpsi.double(), HELD_ATOL)
+        held = batched.held(model.A.detach()[None].double(), model.B.detach()[None].double(),
+                            HELD_ATOL)
     if model.bilinear:
         moved = model.N.detach().abs().amax(0).amax(-1) > HELD_ATOL  # (N,) rows N moves
         held = [i for i in held if not bool(moved[i])]
@@ -136,7 +136,7 @@ class SDRE(_Scheduled, _OnLiftedModel):
             raise ShapeError(f"K_frozen has shape {tuple(self.K_frozen.shape)}, the model needs "
                              f"({model.input_dim}, {model.lifted_dim})")
         self.Q, self.R = cost.lifted(model)
-        self.split = lifted_split(model, torch.zeros(1, model.lifted_dim, dtype=torch.float64))
+        self.split = lifted_split(model)
         self.reset()
 
     def details(self) -> dict:
@@ -161,8 +161,7 @@ class SDRE(_Scheduled, _OnLiftedModel):
     def _solved(self, psi: Tensor) -> batched.Gains:
         """This step's solutions, warm-started from the last step's where they were trusted."""
         g = self.gains_at(psi, getattr(self, "_warm", None))
-        self._warm = torch.where(g.ok[:, None, None], g.P, torch.nan_to_num(g.P)) if bool(
-            g.ok.all()) else None
+        self._warm = g.P  # (a failed trajectory's start fails Newton–Kleinman: solved afresh)
         return g
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
@@ -228,15 +227,11 @@ class ILQR(SDRE):
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         psi0 = self.lifted(mean, cov)
-        b, N = psi0.shape
+        N = psi0.shape[1]
         with torch.no_grad():
             g = self._solved(psi0)
-            V = batched.relative_value(g, N)
-            if not bool(g.ok.all()):
-                self._trusted(g, self.K_frozen, f"policy {self.name}")  # counted, or refused
-                V = torch.where(g.ok[:, None, None], V, self.V_frozen)
-            elif getattr(self, "_count", None) is None or self._count.shape[0] != b:
-                self._count = torch.zeros(b, dtype=torch.long)
+            self._trusted(g, self.K_frozen, f"policy {self.name}")  # counted, or refused
+            V = torch.where(g.ok[:, None, None], batched.relative_value(g, N), self.V_frozen)
             plan = self._initial_plan(psi0)
             for _ in range(self.passes):
                 plan = self._improved(psi0, plan, V)
@@ -378,7 +373,7 @@ class CESDRE(_Scheduled):
                                      iterations=self.iterations, rtol=self.rtol,
                                      warm=warm if warm is not None and split == self._split
                                      else None)
-        self._warm, self._split = (g.P if bool(g.ok.all()) else None), split
+        self._warm, self._split = g.P, split
         K = self._trusted(g, self.K_frozen, f"policy {self.name}")
         return -(K @ mean[..., None].to(K.dtype))[..., 0]
 
