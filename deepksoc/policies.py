@@ -30,7 +30,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from deepksoc import checks, config, design, info_state, models, scheduled, search, systems
+from deepksoc import checks, config, design, models, scheduled, search, systems
 from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.filters import BeliefFilter
@@ -117,7 +117,7 @@ class ZeroInput(Policy):
         return mean.new_zeros(mean.shape[0], self.input_dim)
 
 
-class SOCLQR(Policy):
+class SOCLQR(scheduled.LiftedPolicy):
     """u = −K_Ψ Ψ(M(x_{k|k-1}, Σ_{k|k-1})) for a lifted model and its gain K_Ψ (m, N).
 
     ``cost``: the cost the gain was designed for (the policy's objective; None when unknown);
@@ -130,22 +130,14 @@ class SOCLQR(Policy):
 
     def __init__(self, model, K: Tensor, cost: Cost | None = None, *,
                  discount: float | None = None, source: str | None = None):
-        self.model = model
         self.K = torch.as_tensor(K, dtype=torch.float64)
         if self.K.shape != (model.input_dim, model.lifted_dim):
             raise ShapeError(
                 f"gain K has shape {tuple(self.K.shape)}, the model needs "
                 f"({model.input_dim}, {model.lifted_dim})"
             )
-        self.cost, self.discount = cost, discount
-        self.objective = None if cost is None else Objective(cost)
-        self.record = PolicyRecord(filter=models.recorded_filter(model),
-                                   system=models.recorded_system(model), source=source)
-        self.report: dict = {}
-
-    @property
-    def state_dim(self) -> int:
-        return self.model.state_dim
+        self._bind(model, cost, source)
+        self.discount = discount
 
     def details(self) -> dict:
         return {"model": self.model.kind, "lifted_dim": self.model.lifted_dim,
@@ -166,15 +158,7 @@ class SOCLQR(Policy):
         return soc_lqr(self.model, cost, discount=self.discount, source=self.record.source)
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
-        if mean.shape[-1] != self.model.state_dim:
-            raise ShapeError(
-                f"mean has state dimension {mean.shape[-1]}, the model was fitted for "
-                f"{self.model.state_dim}"
-            )
-        eta = info_state.encode(mean, cov)
-        with torch.no_grad():
-            psi = self.model.encode(eta.to(self.K.dtype))
-        return -(psi @ self.K.T)
+        return -(self.lifted(mean, cov) @ self.K.T)
 
 
 def soc_lqr(model, cost: Cost, *, discount: float | None = None,

@@ -33,9 +33,10 @@ from deepksoc.options import Fallback
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
 
-class _OnLiftedModel(Policy):
-    """What a policy of a lifted model holds: the model, its record (the model's data's filter
-    and system, the file), and Ψ(η) of a batch belief."""
+class LiftedPolicy(Policy):
+    """What a policy of a lifted model holds (SOC-LQR's and the read-outs here): the model, the
+    cost it was designed for, its record (the model's data's filter and system, the file), and
+    Ψ(η) of a batch belief."""
 
     def _bind(self, model, cost: Cost | None, source: str | None) -> None:
         self.model, self.cost = model, cost
@@ -111,7 +112,7 @@ def lifted_split(model) -> list[int]:
     return ([] if c is None else [c]) + [i for i in held if i != c]
 
 
-class SDRE(_Scheduled, _OnLiftedModel):
+class SDRE(_Scheduled, LiftedPolicy):
     """u = −K(Ψ_k)Ψ_k, K(Ψ) the Riccati gain of (A, B(Ψ)) under the lifted cost (module docstring).
 
     Args:
@@ -290,7 +291,7 @@ class ILQR(SDRE):
         return best
 
 
-class FiniteHorizon(_OnLiftedModel):
+class FiniteHorizon(LiftedPolicy):
     """u_k = −K_kΨ_k with the design's schedule K_0..K_{T−1} (T, m, N), k the step of the run
     (counted from :meth:`reset`); a run longer than T is refused at step T."""
 
