@@ -119,14 +119,14 @@ class SDRE(_Scheduled, LiftedPolicy):
         model: a lifted model (linear: K is the LQR gain at every step; bilinear: scheduled).
         cost: the cost it minimises; discount: γ (None: the affine formulation).
         K_frozen: the frozen-point gain (the design's), the ``frozen`` fallback.
-        fallback, iterations, rtol: ``design.sdre`` (conf/design/default.yaml).
+        fallback, iterations, rtol: ``design.sdre`` (conf/design/default.yaml, their home: no
+            defaults here).
     """
 
     name = "soc_sdre"
 
     def __init__(self, model, cost: Cost, *, K_frozen: Tensor, discount: float | None,
-                 fallback="frozen", iterations: int = batched.SDA_ITERATIONS,
-                 rtol: float = batched.SDA_RTOL, source: str | None = None):
+                 fallback, iterations: int, rtol: float, source: str | None = None):
         self._bind(model, cost, source)
         self.discount = discount
         self.fallback = checks.option(Fallback, "design.sdre.fallback", fallback)
@@ -187,10 +187,10 @@ class ILQR(SDRE):
     STEPS = (1.0, 0.5, 0.25, 0.0)
 
     def __init__(self, model, cost: Cost, *, K_frozen: Tensor, discount: float | None,
-                 horizon: int, iterations: int, sdre: dict | None = None,
+                 horizon: int, iterations: int, sdre: dict,
                  source: str | None = None):
         super().__init__(model, cost, K_frozen=K_frozen, discount=discount,
-                         source=source, **(sdre or {}))
+                         source=source, **sdre)
         self.horizon = checks.positive_int("design.ilqr.horizon", horizon)
         self.passes = checks.positive_int("design.ilqr.iterations", iterations)
         self.gamma = 1.0 if discount is None else float(discount)
@@ -337,8 +337,8 @@ class CESDRE(_Scheduled):
     name = "ce_sdre"
     fallback_key = "policy.ce_sdre.fallback"
 
-    def __init__(self, system, cost: Cost, *, fallback="frozen", discount: float | None = None,
-                 iterations: int = batched.SDA_ITERATIONS, rtol: float = batched.SDA_RTOL):
+    def __init__(self, system, cost: Cost, *, fallback, discount: float | None, iterations: int,
+                 rtol: float):
         self.system, self.cost, self.discount = system, cost, discount
         self.fallback = checks.option(Fallback, "policy.ce_sdre.fallback", fallback)
         self.iterations = checks.positive_int("policy.ce_sdre.iterations", iterations)
@@ -356,10 +356,9 @@ class CESDRE(_Scheduled):
         self.reset()
 
     @classmethod
-    def from_plant(cls, *, system, filter, cost: Cost, fallback="frozen", discount=None,
-                   iterations: int = batched.SDA_ITERATIONS, rtol: float = batched.SDA_RTOL,
-                   ) -> CESDRE:
-        """``conf/policy/ce_sdre.yaml``."""
+    def from_plant(cls, *, system, filter, cost: Cost, fallback, discount, iterations: int,
+                   rtol: float) -> CESDRE:
+        """``conf/policy/ce_sdre.yaml`` (the home of its settings)."""
         return cls(system, cost, fallback=fallback, discount=discount, iterations=iterations,
                    rtol=rtol)
 

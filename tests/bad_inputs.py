@@ -20,6 +20,7 @@ import torch
 from artefacts import TINY_EVAL, TINY_SEARCH, TINY_TRAIN, Artefacts, run_cli
 
 from deepksoc import (
+    config,
     costs,
     data,
     design,
@@ -645,7 +646,8 @@ CASES: list[Case] = [
     Case("scheduled.SDRE", "a frozen-point gain of the wrong shape", ShapeError,
          r"K_frozen has shape \(1, 2\), the model needs \(1, 10\)",
          lambda ws: scheduled.SDRE(models.load_model(_bilinear_dmd(ws)), _cost(),
-                                   K_frozen=torch.zeros(1, 2), discount=None)),
+                                   K_frozen=torch.zeros(1, 2), discount=None,
+                                   **config.container(compose("design", []).design.sdre))),
     # fit (DMD entry point) ------------------------------------------------------------
     Case("fit", "data_path not given", ConfigError, r"not set: data_path", lambda ws: steps.fit(compose("fit", []))),
     Case("fit", "unknown observable", ConfigError, r"model.observables: unknown \['cube'\]",

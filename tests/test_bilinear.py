@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg
 import torch
 
-from deepksoc import design, info_state, models, policies, scheduled, systems
+from deepksoc import config, design, info_state, models, pipeline, policies, scheduled, systems
 from deepksoc.costs import Cost
 from deepksoc.design import batched, readouts
 from deepksoc.errors import ConfigError, UnstabilisableError
@@ -16,6 +16,11 @@ from deepksoc.models import BilinearDMDModel, fit_bilinear_dmd, fit_dmd
 
 SETTINGS = dict(observables=[], constant=True, ridge=0.0, scale=True)
 COST = Cost(Q="identity", R="identity", uncertainty_weight=1.0, weighting="paper")
+# the read-outs' and ce_sdre's settings from their one home, conf/design/default.yaml and
+# conf/policy/ce_sdre.yaml
+SDRE = config.container(pipeline.compose("design", []).design.sdre)
+CE_SDRE = {k: v for k, v in config.container(pipeline.compose("evaluate", []).policy.ce_sdre).items()
+           if not k.startswith("_")}
 
 
 def _rolled(model, K=60, T=15, seed=0):
@@ -108,7 +113,7 @@ def test_newton_kleinman_from_a_nearby_start_is_the_doubling_solution_and_a_bad_
 
 def test_sdre_at_a_frozen_point_is_the_lqr_of_the_frozen_pair():
     model = _bilinear()
-    sdre = scheduled.SDRE(model, COST, K_frozen=torch.zeros(1, 3), discount=None)
+    sdre = scheduled.SDRE(model, COST, K_frozen=torch.zeros(1, 3), discount=None, **SDRE)
     psi = torch.tensor([[0.3, 0.2, 1.0], [-1.0, 0.5, 1.0]], dtype=torch.float64)
     g = sdre.gains_at(psi)
     assert bool(g.ok.all())
@@ -138,8 +143,9 @@ def test_every_readout_of_a_linear_model_gives_the_lqr_input(linear_model):
     mean, cov = _beliefs()
     expected = lqr_policy(mean, cov)
     K = lqr_policy.K
-    sdre = scheduled.SDRE(model, COST, K_frozen=K, discount=None)
-    ilqr = scheduled.ILQR(model, COST, K_frozen=K, discount=None, horizon=8, iterations=2)
+    sdre = scheduled.SDRE(model, COST, K_frozen=K, discount=None, **SDRE)
+    ilqr = scheduled.ILQR(model, COST, K_frozen=K, discount=None, horizon=8, iterations=2,
+                          sdre=SDRE)
     fh = readouts.finite_horizon(model, COST, horizon=400, terminal_Q=None, discount=None)
     finite = scheduled.FiniteHorizon(model, fh.schedule, COST)
     for policy in (sdre, ilqr, finite):
@@ -159,7 +165,8 @@ def test_finite_horizon_gains_converge_to_the_stationary_gain(linear_model):
 def test_ilqr_with_the_discounted_lqr_terminal_reproduces_the_discounted_lqr_input(linear_model):
     model, _ = linear_model
     lqr_d = policies.soc_lqr(model, COST, discount=0.9)
-    ilqr = scheduled.ILQR(model, COST, K_frozen=lqr_d.K, discount=0.9, horizon=5, iterations=1)
+    ilqr = scheduled.ILQR(model, COST, K_frozen=lqr_d.K, discount=0.9, horizon=5, iterations=1,
+                          sdre=SDRE)
     mean, cov = _beliefs()
     torch.testing.assert_close(ilqr(mean, cov), lqr_d(mean, cov), rtol=1e-8, atol=1e-9)
 
@@ -167,7 +174,7 @@ def test_ilqr_with_the_discounted_lqr_terminal_reproduces_the_discounted_lqr_inp
 def test_ce_sdre_on_the_integrator_is_the_scalar_gain_at_the_estimated_gain_by_hand():
     system = systems.make("unknown_gain")
     cost = Cost(Q=[[1.0, 0.0], [0.0, 0.0]], R=0.5, uncertainty_weight=0.0, weighting="paper")
-    policy = scheduled.CESDRE(system, cost)
+    policy = scheduled.CESDRE(system, cost, **CE_SDRE)
     mean = torch.tensor([[1.0, 0.5], [-2.0, 2.0], [0.3, -1.0]], dtype=torch.float64)
     cov = torch.eye(2, dtype=torch.float64).expand(3, 2, 2)
     u = policy(mean, cov)
@@ -184,12 +191,12 @@ def test_an_unstabilisable_frozen_pair_falls_back_and_is_counted_or_refused():
     cost = Cost(Q=[[1.0, 0.0], [0.0, 0.0]], R=1.0, uncertainty_weight=0.0, weighting="paper")
     mean = torch.tensor([[1.0, 0.0], [1.0, 1.0]], dtype=torch.float64)  # b̂ = 0: no authority
     cov = torch.eye(2, dtype=torch.float64).expand(2, 2, 2)
-    policy = scheduled.CESDRE(system, cost, fallback="frozen")
+    policy = scheduled.CESDRE(system, cost, **{**CE_SDRE, "fallback": "frozen"})
     u = policy(mean, cov)
     assert policy.fallbacks().tolist() == [1, 0]
     assert float(u[0, 0]) == pytest.approx(-float(policy.K_frozen[0, 0]))
     with pytest.raises(UnstabilisableError, match="trajectory 0 has no stabilising"):
-        scheduled.CESDRE(system, cost, fallback="error")(mean, cov)
+        scheduled.CESDRE(system, cost, **{**CE_SDRE, "fallback": "error"})(mean, cov)
 
 
 def test_a_finite_horizon_policy_refuses_a_run_longer_than_its_horizon(linear_model):

@@ -229,21 +229,20 @@ def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
     """:func:`deepksoc.design_check.ce_gap` of a design, judged by ``design.check`` and
     ``design.strict``: from beliefs drawn (seeded) from ``dataset`` or the model's recorded one
     where it is at hand, else from the system's prior."""
-    check = node.get("check") or {}
-    horizon = int(check.get("horizon", 50))
+    check = node["check"]  # conf/design/default.yaml: the settings' one home
+    horizon = int(check["horizon"])
     if result.schedule is not None:
         horizon = min(horizon, result.schedule.shape[0])
     policy = policies.readout_policy(model, result.K, cost, options, schedule=result.schedule)
     filt = models.recorded_filter(model) or filters.PAPER_FILTER
-    eta0, source = _check_beliefs(model, system, int(check.get("beliefs", 64)), dataset)
+    eta0, source = _check_beliefs(model, system, int(check["beliefs"]), dataset)
     online = options.get("readout", "lqr") != "lqr"
     baseline = policies.SOCLQR(model, result.K, cost) if online and result.schedule is None \
         else None
     gap = design_check.ce_gap(policy, model, system, filt, cost, eta0, horizon=horizon,
                               baseline=baseline)
     gap["beliefs_from"] = source
-    return design_check.judged(gap, max_gap=float(check.get("max_gap", 0.25)),
-                               strict=bool(node.get("strict", False)),
+    return design_check.judged(gap, max_gap=float(check["max_gap"]), strict=bool(node["strict"]),
                                what=f"design of {what} ({options.get('readout', 'lqr')})")
 
 
