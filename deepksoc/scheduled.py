@@ -61,7 +61,6 @@ class LiftedPolicy(Policy):
 class _Scheduled(Policy):
     """What the scheduled policies share: the fallback and its count per trajectory."""
 
-    fallback: Fallback = Fallback.frozen
     fallback_key = "design.sdre.fallback"
 
     def reset(self) -> None:
@@ -326,8 +325,6 @@ class FiniteHorizon(LiftedPolicy):
 
 
 class CESDRE(_Scheduled):
-    _split: list[int] | None = None
-
     """Certainty equivalence re-linearised at the current estimate (module docstring): at every
     step, A = ∂f/∂x and B = ∂f/∂u at (x̂_k, 0), their LQR gain under the cost's Q and R (the held
     coordinates, rows [e_i, 0] on every trajectory, split off as the design does), u = −K(x̂)x̂.
@@ -365,10 +362,15 @@ class CESDRE(_Scheduled):
     def details(self) -> dict:
         return {"fallback": self.fallback.value, "discount": self.discount}
 
+    def reset(self) -> None:
+        super().reset()  # a run starts cold: its numbers must not depend on the run before
+        self._warm: Tensor | None = None
+        self._split: list[int] | None = None
+
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         A, B = _jacobians(self.system, mean)
         split = batched.held(A, B, HELD_ATOL) if self.discount is None else []
-        warm = getattr(self, "_warm", None)
+        warm = self._warm
         g = batched.stationary_gains(A, B, self.Q, self.R, split=split, discount=self.discount,
                                      iterations=self.iterations, rtol=self.rtol,
                                      warm=warm if warm is not None and split == self._split
