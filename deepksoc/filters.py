@@ -14,6 +14,14 @@ policy search and the belief MPC need, and the one the rollouts' fused kernels c
 particle filter (:class:`PF`) has no such step (its η, the particles' moments, is no function
 of the previous η); :meth:`BeliefFilter.certainty_equivalent` is the one place that refuses it.
 
+Every filter also carries its *decision timing* (``conf/timing/*.yaml``; ``timing=current`` on any
+command line): ``predicted`` (the paper's) gives the policy η_k of (x_{k|k-1}, Σ_{k|k-1}), decided
+before y_k arrives; ``current`` gives it (x_{k|k}, Σ_{k|k}), after the update with y_k (standard
+LQG; Åström–Helmersson). Under ``current`` one step is the time update with u_k, then the update
+with y_{k+1} = h(x_{k+1}, u_k) + v (the measurement taken under the input that was applied; the
+CE step uses y = ŷ), and the prior (mean0, cov0) is the belief the first decision reads. The
+timing changes η's dynamics, so files record it with the filter and are refused on a mismatch.
+
 A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/*.yaml``;
 ``filter=ukf`` on any command line) once, by the entry point (:func:`resolve`), and handed to
 the library functions as an object. Datasets record it in their metadata, models the filter of
@@ -25,12 +33,12 @@ from __future__ import annotations
 
 import warnings
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar, NamedTuple
 
 from torch import Tensor
 
-from deepksoc import checks, config, ekf, pf, ukf
+from deepksoc import _linalg, checks, config, ekf, pf, ukf
 from deepksoc.compiling import CompileMode
 from deepksoc.errors import ConfigError, FilterMismatchError
 from deepksoc.systems.base import System
@@ -43,9 +51,22 @@ class Gaussian(NamedTuple):
     cov: Tensor
 
 
+TIMINGS = ("predicted", "current")
+
+
+def _check_timing(timing) -> str:
+    if timing not in TIMINGS:
+        raise ConfigError(f"timing: unknown decision timing {timing!r}; choose predicted (u_k "
+                          f"from x_(k|k-1), the paper's) or current (u_k from x_(k|k), after y_k)")
+    return timing
+
+
 class BeliefFilter(ABC):
     """The protocol every filter implements. A belief is the filter's own state (for the
-    Gaussian filters a :class:`Gaussian`); batch-first tensors throughout."""
+    Gaussian filters a :class:`Gaussian`); batch-first tensors throughout. ``timing`` (a field
+    of every filter) is the decision timing of the module docstring."""
+
+    timing: str
 
     name: ClassVar[str]
     label: ClassVar[str]
@@ -53,13 +74,23 @@ class BeliefFilter(ABC):
     # whether the belief is its moments: then η determines it and the CE step exists
     gaussian: ClassVar[bool]
 
+    def __post_init__(self):
+        object.__setattr__(self, "timing", _check_timing(self.timing))
+
     def params(self) -> dict[str, Any]:
-        """The settings, as files record them."""
-        return {"name": self.name}
+        """The settings, as files record them (the timing where it is not the paper's, so that
+        files written before there was a choice read the same)."""
+        return {"name": self.name, **self._timing_record()}
+
+    def _timing_record(self) -> dict[str, str]:
+        return {} if self.timing == "predicted" else {"timing": self.timing}
 
     def describe(self) -> str:
         """A label with the settings, for messages and tables (e.g. 'UKF(alpha=1, ...)')."""
-        return self.label
+        return self._with_timing(self.label)
+
+    def _with_timing(self, label: str) -> str:
+        return label if self.timing == "predicted" else f"{label} (current timing)"
 
     @property
     def file_suffix(self) -> str:
@@ -103,9 +134,17 @@ class BeliefFilter(ABC):
         """The predicted measurement's mean ŷ_k (B, p) and covariance S_k (B, p, p)."""
 
     def advance(self, system: System, belief, u: Tensor, y: Tensor):
-        """A closed loop's step of the belief: (the belief of step k + 1, x_{k|k} (B, n),
-        (ŷ_k, S_k)): :meth:`innovation`, :meth:`update` and :meth:`predict` in turn, or one
-        fused step of the three where a filter has it."""
+        """A closed loop's step of the belief the policy read, under input u_k and measurement
+        y: (the belief of the next decision, x_{k|k} (B, n), (ŷ, S) of y).
+
+        predicted: :meth:`innovation`, :meth:`update` with y_k and :meth:`predict` in turn (or
+        one fused step where a filter has it); current: :meth:`predict`, then the innovation
+        and :meth:`update` with y = y_{k+1}, x_{k|k} being the belief's own mean."""
+        if self.timing == "current":
+            filtered = self.moments(belief)[0]
+            belief = self.predict(system, belief, u)
+            innovation = self.innovation(system, belief, u)
+            return self.update(system, belief, u, y)[0], filtered, innovation
         innovation = self.innovation(system, belief, u)
         belief, filtered = self.update(system, belief, u, y)
         return self.predict(system, belief, u), filtered, innovation
@@ -136,14 +175,46 @@ class GaussianFilter(BeliefFilter):
     def predict(self, system, belief: Gaussian, u) -> Gaussian:
         return Gaussian(*self._predict(system, belief.mean, belief.cov, u))
 
-    @abstractmethod
     def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
-        """(x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) on backend ``ops``; y None: the CE step (eq. 9)."""
+        """One step from the belief a decision reads to the next one's, on backend ``ops``
+        (the step every rollout kernel, the search and the MPC run); y None: the CE step
+        (eq. 9). predicted: (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}); current: the time update, then the
+        update with y = y_{k+1}: (x_{k|k} (= mean), x_{k+1|k+1}, Σ_{k+1|k+1})."""
+        if self.timing == "current":
+            mean_pred, cov_pred = self._predict_ops(ops, system, mean, cov, u)
+            return (mean, *self._update_ops(ops, system, mean_pred, cov_pred, u, y))
+        return self._update_predict_ops(ops, system, mean, cov, u, y)
 
     @abstractmethod
+    def _update_predict_ops(self, ops, system: System, mean, cov, u, y):
+        """The predictor-form step (update with y_k, then predict with u_k) on backend ``ops``:
+        (x_{k|k}, x_{k+1|k}, Σ_{k+1|k})."""
+
+    @abstractmethod
+    def _update_ops(self, ops, system: System, mean, cov, u, y):
+        """The measurement update on backend ``ops``: (x_{k|k}, Σ_{k|k})."""
+
+    @abstractmethod
+    def _predict_ops(self, ops, system: System, mean, cov, u):
+        """The time update on backend ``ops``: (x_{k+1|k}, Σ_{k+1|k})."""
+
     def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
              y: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """One checked predictor step: (x_{k+1|k}, Σ_{k+1|k}) (:func:`deepksoc.ekf.step`)."""
+        """One checked step of the timing's belief (:meth:`update_predict_ops`; y None: the CE
+        step): predicted, (x_{k+1|k}, Σ_{k+1|k}) (:func:`deepksoc.ekf.step`); current,
+        (x_{k+1|k+1}, Σ_{k+1|k+1})."""
+        if self.timing == "predicted":
+            return self._checked_step(system, mean, cov, u, y)
+        ekf.check_step_inputs(system, mean, cov, u, y)
+        ops = _linalg.ops_for(system.state_dim, system.output_dim)
+        _, mean_next, cov_next = self.update_predict_ops(
+            ops, system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, y)
+        mean_next, cov_next = ops.col_to_batch_first(mean_next), ops.to_batch_first(cov_next)
+        ekf.raise_if_diverged(mean_next, cov_next, step_index=None, filter_name=self.label)
+        return mean_next, cov_next
+
+    @abstractmethod
+    def _checked_step(self, system, mean, cov, u, y) -> tuple[Tensor, Tensor]: ...
 
     @abstractmethod
     def _update(self, system, mean, cov, u, y) -> tuple[Tensor, Tensor]: ...
@@ -156,18 +227,25 @@ class GaussianFilter(BeliefFilter):
 class EKF(GaussianFilter):
     """The extended Kalman filter of :mod:`deepksoc.ekf` (Jacobians at the estimate)."""
 
+    timing: str = "predicted"
     name: ClassVar[str] = "ekf"
     label: ClassVar[str] = "eKF"
     title: ClassVar[str] = "extended Kalman filter"
 
     @property
     def file_suffix(self) -> str:
-        return ""
+        return "" if self.timing == "predicted" else "_current"
 
-    def update_predict_ops(self, ops, system, mean, cov, u, y):
+    def _update_predict_ops(self, ops, system, mean, cov, u, y):
         return ekf.update_predict_ops(ops, system, mean, cov, u, y)
 
-    def step(self, system, mean, cov, u, y=None):
+    def _update_ops(self, ops, system, mean, cov, u, y):
+        return ekf.update_ops(ops, system, mean, cov, u, y)
+
+    def _predict_ops(self, ops, system, mean, cov, u):
+        return ekf.predict_ops(ops, system, mean, cov, u)
+
+    def _checked_step(self, system, mean, cov, u, y):
         return ekf.step(system, mean, cov, u, y)
 
     def _update(self, system, mean, cov, u, y):
@@ -188,19 +266,27 @@ class UKF(GaussianFilter):
     alpha: float
     beta: float
     kappa: float
+    timing: str = "predicted"
     name: ClassVar[str] = "ukf"
     label: ClassVar[str] = "UKF"
     title: ClassVar[str] = "unscented Kalman filter"
 
     def __post_init__(self):
+        super().__post_init__()
         for key in ("alpha", "beta", "kappa"):
             object.__setattr__(self, key, checks.finite_number(f"filter.{key}", getattr(self, key)))
 
+    @property
+    def file_suffix(self) -> str:
+        return f"_{self.name}" + ("" if self.timing == "predicted" else "_current")
+
     def params(self) -> dict[str, Any]:
-        return {"name": self.name, "alpha": self.alpha, "beta": self.beta, "kappa": self.kappa}
+        return {"name": self.name, "alpha": self.alpha, "beta": self.beta, "kappa": self.kappa,
+                **self._timing_record()}
 
     def describe(self) -> str:
-        return f"UKF(alpha={self.alpha:g}, beta={self.beta:g}, kappa={self.kappa:g})"
+        return self._with_timing(
+            f"UKF(alpha={self.alpha:g}, beta={self.beta:g}, kappa={self.kappa:g})")
 
     def weights(self, n: int) -> ukf.Weights:
         return ukf.weights(n, self.alpha, self.beta, self.kappa)
@@ -213,10 +299,20 @@ class UKF(GaussianFilter):
             raise ConfigError(f"filter (conf/filter/ukf.yaml, system '{system.name}'): "
                               f"{exc}") from None
 
-    def update_predict_ops(self, ops, system, mean, cov, u, y):
+    def _update_predict_ops(self, ops, system, mean, cov, u, y):
         return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
 
-    def step(self, system, mean, cov, u, y=None):
+    # the separate updates run batch first (their unrolled form is the fused step's alone)
+    def _update_ops(self, ops, system, mean, cov, u, y):
+        mean, cov = self._update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov),
+                                 u, y)
+        return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
+
+    def _predict_ops(self, ops, system, mean, cov, u):
+        mean, cov = self._predict(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u)
+        return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
+
+    def _checked_step(self, system, mean, cov, u, y):
         return ukf.step(system, mean, cov, u, y, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
 
     def _update(self, system, mean, cov, u, y):
@@ -237,19 +333,21 @@ class PF(BeliefFilter):
     seed from a stream of its own (:data:`deepksoc.pf.LOOP_STREAM`)."""
 
     particles: int
+    timing: str = "predicted"
     name: ClassVar[str] = "pf"
     label: ClassVar[str] = "PF"
     title: ClassVar[str] = "particle filter"
     gaussian: ClassVar[bool] = False
 
     def __post_init__(self):
+        super().__post_init__()
         checks.integer("filter.particles", self.particles, minimum=2)
 
     def params(self) -> dict[str, Any]:
-        return {"name": self.name, "particles": self.particles}
+        return {"name": self.name, "particles": self.particles, **self._timing_record()}
 
     def describe(self) -> str:
-        return f"PF({self.particles} particles)"
+        return self._with_timing(f"PF({self.particles} particles)")
 
     def start(self, system, mean0, cov0, *, seeds, horizon, compile=False) -> pf.ParticleFilter:
         return pf.ParticleFilter(system, particles=self.particles, seeds=seeds, horizon=horizon,
@@ -270,6 +368,8 @@ class PF(BeliefFilter):
         return belief.innovation(u)
 
     def advance(self, system, belief: pf.ParticleFilter, u, y):
+        if self.timing == "current":
+            return super().advance(system, belief, u, y)
         filtered, innovation = belief.step(u, y)
         return belief, filtered, innovation
 
@@ -340,6 +440,17 @@ def check_recorded(recorded: BeliefFilter | None, current: BeliefFilter, what: s
     """
     if recorded is None or recorded == current:
         return  # None: a model that records no filter (fitted in memory); nothing to check
+    if replace(recorded, timing=current.timing) == current:
+        message = (f"{what} is of decision timing {recorded.timing} (η of x_(k|k"
+                   f"{'-1' if recorded.timing == 'predicted' else ''})), the configured timing "
+                   f"is {current.timing}: its η follows other dynamics. Configure "
+                   f"timing={recorded.timing}")
+        if allow:
+            warnings.warn(f"{message}; going on with timing={current.timing} ({key}=true)",
+                          UserWarning, stacklevel=2)
+            return
+        raise FilterMismatchError(message + (f", or set {key}=true" if key else ""),
+                                  recorded=recorded.params(), configured=current.params())
     message = (f"{what} was made with the {recorded.describe()}, the configured filter is the "
                f"{current.describe()}")
     if allow:

@@ -5,6 +5,7 @@ defaults:
   - evaluate_schema
   - system: null       # null: the system the input file records (a dataset, model or checkpoint); system=<name> to name one
   - filter: ekf
+  - timing: predicted   # predicted | current: the belief a decision reads (conf/timing/)
   - cost: paper
   - eval: default
   - policy@policy.ce_lqr: ce_lqr

@@ -5,6 +5,7 @@ defaults:
   - search_schema
   - system: paper
   - filter: ekf
+  - timing: predicted   # predicted | current: the belief a decision reads (conf/timing/)
   - cost: paper
   - search_policy: affine
   - trainer: cpu

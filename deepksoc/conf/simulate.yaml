@@ -3,6 +3,7 @@ defaults:
   - simulate_schema
   - system: paper
   - filter: ekf
+  - timing: predicted   # predicted | current: the belief a decision reads (conf/timing/)
   - data: paper
   - _self_
 

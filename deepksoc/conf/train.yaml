@@ -4,6 +4,7 @@ defaults:
   - train_schema
   - system: null       # null: the system the input file records (a dataset, model or checkpoint); system=<name> to name one
   - filter: ekf
+  - timing: predicted   # predicted | current: the belief a decision reads (conf/timing/)
   - data: many
   - model: deep
   - datamodule: windows

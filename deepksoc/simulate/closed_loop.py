@@ -18,6 +18,7 @@ from deepksoc.simulate import kernel_cache as packages
 from deepksoc.simulate.kernels import CompileMode, fresh_buffer, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
 from deepksoc.simulate.policy import as_policy
+from deepksoc.simulate.steps import measurement
 from deepksoc.systems.base import System
 
 
@@ -25,11 +26,13 @@ from deepksoc.systems.base import System
 class ClosedLoop:
     """Measured-mode trajectories, batch first.
 
-    x (B, T+1, n) true state; eta (B, T+1, d) from (x_{k|k-1}, Σ_{k|k-1});
+    x (B, T+1, n) true state; eta (B, T+1, d) the belief each decision read, (x_{k|k-1},
+    Σ_{k|k-1}) (under current timing (x_{k|k}, Σ_{k|k}), :mod:`deepksoc.filters`);
     mean_filt (B, T, n) x_{k|k}; u (B, T, m); y (B, T, p) the measurements the filter
-    received; diverged (B,) first step at which the filter or plant became non-finite /
-    non-PD, -1 where it never did; filter the filter that ran; policy_seconds (T,) the wall
-    time of the policy's call at each step, for the whole batch.
+    received (current timing: y of step k is y_{k+1}, taken after u_k); diverged (B,) first
+    step at which the filter or plant became non-finite / non-PD, -1 where it never did;
+    filter the filter that ran; policy_seconds (T,) the wall time of the policy's call at each
+    step, for the whole batch.
     """
 
     x: Tensor
@@ -93,6 +96,8 @@ class ClosedLoop:
                           -1).view(N * B, n, n)
         belief = self.filter.start(self.system, torch.nan_to_num(mean), torch.nan_to_num(cov))
         u = torch.nan_to_num(self.u.transpose(0, 1)).reshape(N * B, m)
+        if self.filter.timing == "current":  # y of step k is y_{k+1}: predicted with u_k first
+            belief = self.filter.predict(self.system, belief, u)
         y_hat, S = self.filter.innovation(self.system, belief, u)
         return y_hat.reshape(N, B, -1), S.reshape(N, B, *S.shape[-2:])
 
@@ -373,11 +378,13 @@ class _KernelStep:
         return out
 
     def measurements(self, x: Tensor, u_all: Tensor):
-        """y_k = h(x_k, u_k) + v_k (B, T, p) as the kernel formed them, recomputed for all steps
-        at once rather than carried out of the fused step; the innovation is η's."""
+        """y_k = h(x_k, u_k) + v_k (B, T, p) as the kernel formed them (current timing: the
+        measurement of step k at x_{k+1}), recomputed for all steps at once rather than carried
+        out of the fused step; the innovation is η's."""
         system, noise = self.system, self.noise
         T, n, B = x.shape[0] - 1, x.shape[1], x.shape[2]
-        xs = x[:T].permute(0, 2, 1).reshape(T * B, n)
+        measured = x[1:] if self.filt.timing == "current" else x[:T]
+        xs = measured.permute(0, 2, 1).reshape(T * B, n)
         us = u_all.permute(0, 2, 1).reshape(T * B, -1)
         vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
         if noise.v_standard:
@@ -411,7 +418,7 @@ class _BeliefStep:
     def __call__(self, k: int, x_k: Tensor, eta_k: Tensor, u_k: Tensor):
         system, filt = self.system, self.filt
         u = u_k.T  # the policy's input in the system's dtype, batch first
-        x_next, self.y[k] = _plant_step(system, x_k.T, u, self.noise, k)
+        x_next, self.y[k] = _plant_step(system, x_k.T, u, self.noise, k, filt.timing)
         self.belief, filtered, (self.y_hat[k], self.S[k]) = filt.advance(
             system, self.belief, u, self.y[k])
         return x_next, self._eta(), filtered.T
@@ -420,13 +427,12 @@ class _BeliefStep:
         return self.y.permute(1, 0, 2), (self.y_hat.permute(1, 0, 2), self.S.permute(1, 0, 2, 3))
 
 
-def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int):
-    """x_k (B, n), u_k (B, m) -> (x_{k+1} (n, B), y_k (B, p)) with step k of ``noise``: the
-    plant the fused kernels step, for a filter outside them."""
-    v = noise.v[k].T
-    if noise.v_standard:
-        v = scale_measurement_noise(system, x, u, v)
-    return (system.f(x, u) + noise.w[k].T).T, system.h(x, u) + v
+def _plant_step(system: System, x: Tensor, u: Tensor, noise: Noise, k: int, timing: str):
+    """x_k (B, n), u_k (B, m) -> (x_{k+1} (n, B), the measurement (B, p)) with step k of
+    ``noise``: the plant the fused kernels step, for a filter outside them. The measurement is
+    y_k, or under current timing y_{k+1} = h(x_{k+1}, u_k) + v_k."""
+    x_next = system.f(x, u) + noise.w[k].T
+    return x_next.T, measurement(system, x_next if timing == "current" else x, u, noise.v[k].T)
 
 
 def _checked_gain(readout, width: int, m: int) -> Tensor:

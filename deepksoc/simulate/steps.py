@@ -109,28 +109,36 @@ def ce_eta_step_into_rows(ops, filt, system: System, eta_t: Tensor, u_t: Tensor,
 def measured_eta_step(
     ops, filt, system: System, x_t: Tensor, eta_t: Tensor, u_t: Tensor, w_t: Tensor, v_t: Tensor
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Closed-loop step: plant and filter ``filt`` on the real measurement.
+    """Closed-loop step: plant and filter ``filt`` on the real measurement (y_k = h(x_k, u_k) +
+    v_k; under current timing y_{k+1} = h(x_{k+1}, u_k) + v_k, :mod:`deepksoc.filters`).
 
-    x_k (n, B) true state, η_k (d, B) from (x_{k|k-1}, Σ_{k|k-1}), u_k (m, B),
+    x_k (n, B) true state, η_k (d, B) the belief the policy read, u_k (m, B),
     w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)). For a system
     with state-dependent Σv, v_k holds standard normal draws, scaled here at the true state.
     """
     u = u_t.T
-    if system.state_dependent_noise:
-        x = x_t.T
-        y = system.h(x, u) + noise.scale_measurement_noise(system, x, u, v_t.T)
-        x_next = system.f(x, u).T + w_t
-    elif ops is _linalg.SCALAR:  # coordinate by coordinate: no (B, n) temporaries (System.f_rows)
+    if ops is _linalg.SCALAR and not system.state_dependent_noise:
+        # coordinate by coordinate: no (B, n) temporaries (System.f_rows)
         x_rows = list(x_t)
-        y = torch.stack([h + v for h, v in zip(system.h_rows(x_rows, u), v_t)], 0).T
         x_next = torch.stack([f + w for f, w in zip(system.f_rows(x_rows, u), w_t)], 0)
+        measured = list(x_next) if filt.timing == "current" else x_rows
+        y = torch.stack([h + v for h, v in zip(system.h_rows(measured, u), v_t)], 0).T
     else:
         x = x_t.T
-        y = system.h(x, u) + v_t.T
         x_next = system.f(x, u).T + w_t
+        # current timing: y_{k+1} at x_{k+1} under u_k, the next decision's measurement
+        y = measurement(system, x_next.T if filt.timing == "current" else x, u, v_t.T)
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
     mean_filt, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u, y)
     return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T
+
+
+def measurement(system: System, x: Tensor, u: Tensor, v: Tensor) -> Tensor:
+    """y = h(x, u) + v (B, p) from v (B, p): the draw itself, or standard normal draws scaled at
+    x for a system with state-dependent Σv."""
+    if system.state_dependent_noise:
+        v = noise.scale_measurement_noise(system, x, u, v)
+    return system.h(x, u) + v
 
 
 def measured_policy_step(ops, filt, system: System, x_t: Tensor, eta_t: Tensor, table: Tensor,
