@@ -12,7 +12,7 @@ Control*): the belief is (ŷ, b̂) with the variance P of b, and σ² is the var
   +1 (either probes; the law leaves it open).
 
 They read the current estimate (timing=current, the problem's own); each refuses a system
-that is not of this form, by name (:func:`_check_applies`).
+that is not of this form, by name (:func:`unknown_gain_sigma`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from deepksoc.simulate.policy import Policy
 from deepksoc.systems.unknown_gain import UnknownGainSystem
 
 
-def _check_applies(system, name: str) -> float:
+def unknown_gain_sigma(system, name: str) -> float:
     """σ of e; ConfigError naming the policy where ``system`` is not the unknown-gain integrator."""
     if not isinstance(system, UnknownGainSystem):
         raise ConfigError(f"policy.{name}: the unknown-gain integrator's law (y+ = y + b u + e, "
@@ -39,7 +39,7 @@ def _check_applies(system, name: str) -> float:
 
 class _UnknownGainLaw(Policy):
     def __init__(self, system, cost: Cost):
-        self.sigma = _check_applies(system, self.name)
+        self.sigma = unknown_gain_sigma(system, self.name)
         self.objective = Objective(cost.replace(uncertainty_weight=0.0))
 
     @staticmethod

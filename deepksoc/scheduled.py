@@ -337,9 +337,10 @@ class CESDRE(_Scheduled):
     def __init__(self, system, cost: Cost, *, fallback, discount: float | None, iterations: int,
                  rtol: float):
         self.system, self.cost, self.discount = system, cost, discount
-        self.fallback = checks.option(Fallback, "policy.ce_sdre.fallback", fallback)
-        self.iterations = checks.positive_int("policy.ce_sdre.iterations", iterations)
-        self.rtol = checks.finite_number("policy.ce_sdre.rtol", rtol, minimum=0.0)
+        key = f"policy.{self.name}"
+        self.fallback = checks.option(Fallback, f"{key}.fallback", fallback)
+        self.iterations = checks.positive_int(f"{key}.iterations", iterations)
+        self.rtol = checks.finite_number(f"{key}.rtol", rtol, minimum=0.0)
         self.Q, self.R = cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
         self.K_frozen = None
         if self.fallback is Fallback.frozen:
@@ -347,7 +348,7 @@ class CESDRE(_Scheduled):
             try:
                 self.K_frozen = lqr(A0[0], B0[0], self.Q, self.R).K
             except DesignError as exc:
-                raise type(exc)(f"policy.ce_sdre.fallback=frozen: the fallback, CE-LQR at the "
+                raise type(exc)(f"{key}.fallback=frozen: the fallback, CE-LQR at the "
                                 f"prior mean, cannot be designed: {exc}") from exc
         self.objective = Objective(cost.replace(uncertainty_weight=0.0))
         self.reset()
@@ -378,6 +379,23 @@ class CESDRE(_Scheduled):
         self._warm, self._split = g.P, split
         K = self._trusted(g, self.K_frozen, f"policy {self.name}")
         return -(K @ mean[..., None].to(K.dtype))[..., 0]
+
+
+class FullInformationSDRE(CESDRE):
+    """The full-information floor of a plant whose best gain depends on its state: the CE-SDRE
+    gain at the true state, u = −K(x_k)x_k (on the unknown-gain integrators, the law that knows
+    b: u = −b y/(b² + R)); ``closed_loop`` passes it ``true_state``."""
+
+    name = "full_information"
+    fallback_key = "policy.full_information.fallback"
+    needs_true_state = True
+
+    def __init__(self, system, cost: Cost, **settings):
+        super().__init__(system, cost, **settings)
+        self.objective = Objective(cost, on_true_state=True)
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        return super().__call__(true_state, cov)
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:
