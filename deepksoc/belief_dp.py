@@ -182,7 +182,7 @@ class AstromHelmerssonDP(Policy):
             nxt = V[-1]
             # refined here too: where b is well known (β large) the best ν = −η/β is far finer
             # than any grid a whole range of β can share
-            _, best = minimise(lambda nu: self.q_value(nxt, eta, beta, nu), self.inputs,
+            _, best = minimise(lambda nu, nxt=nxt: self.q_value(nxt, eta, beta, nu), self.inputs,
                                len(eta), iterations=self.refine)
             V.append(best.reshape(shape))
         return torch.stack(V)
