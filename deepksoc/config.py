@@ -87,6 +87,31 @@ def group_options(group: str) -> list[str]:
     return sorted({p.stem for d in config_dirs() for p in (d / group).glob("*.yaml")})
 
 
+def load_option(group: str, name: str) -> DictConfig:
+    """The node of ``conf/<group>/<name>.yaml`` as Hydra composes it alone: a ``defaults`` list
+    of other options of the same group (and ``_self_``) merged in its order, so that an option
+    that extends another (conf/system/astrom_helmersson_b05.yaml) builds outside a composition
+    too."""
+    path = config_file(f"{group}/{name}.yaml")
+    if path is None:
+        raise ConfigError(f"{group}: no option {name!r} (options: "
+                          f"{', '.join(group_options(group))})")
+    cfg = OmegaConf.load(path)
+    defaults = cfg.pop("defaults", None)
+    if not defaults:
+        return cfg
+    merged = OmegaConf.create({})
+    for entry in list(defaults) + ([] if "_self_" in defaults else ["_self_"]):
+        if entry == "_self_":
+            merged = OmegaConf.merge(merged, cfg)
+        elif isinstance(entry, str):
+            merged = OmegaConf.merge(merged, load_option(group, entry))
+        else:
+            raise ConfigError(f"{group}/{name}.yaml: defaults entry {entry!r}: only options of "
+                              f"the same group (and _self_) compose outside Hydra")
+    return merged
+
+
 def build(option: str, **kwargs: Any) -> Any:
     """The object of one config file, e.g. ``build("model/dmd")`` (a partial of ``fit_dmd``),
     ``build("data/paper.input")`` (a node inside one): a Python caller gets the configured

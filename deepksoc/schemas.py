@@ -277,7 +277,35 @@ class DemoSchema:
     demo: DemoOptions = _node(DemoOptions)
 
 
-SCHEMAS = {"simulate_schema": SimulateSchema, "fit_schema": FitSchema,
+@dataclass
+class BenchmarkOptions:
+    name: str = MISSING
+    description: str = MISSING
+    system: str = MISSING    # conf/system option
+    eval: str = MISSING      # conf/eval option
+    cost: str = MISSING      # conf/cost option
+    data: str = MISSING      # conf/data option of the method's CE data
+    timing: str = MISSING    # conf/timing option
+    filters: list[str] = MISSING
+    n_seeds: int = MISSING
+    mpc_seeds: int = MISSING
+    val_seeds: int = MISSING
+    weights: list[float] = MISSING
+    deep_epochs: int = MISSING
+    search_epochs: int = MISSING
+    floor: float | None = MISSING
+    controllers: list[str] = MISSING
+    policies: dict[str, str] = MISSING  # controller name -> conf/policy option
+
+
+@dataclass
+class BenchmarkSchema:
+    benchmark: BenchmarkOptions = _node(BenchmarkOptions)
+    out_dir: str | None = MISSING
+    threads: int | None = MISSING
+
+
+SCHEMAS = {"simulate_schema": SimulateSchema, "benchmark_schema": BenchmarkSchema, "fit_schema": FitSchema,
            "design_schema": DesignSchema, "evaluate_schema": EvaluateSchema,
            "train_schema": TrainSchema, "demo_schema": DemoSchema, "search_schema": SearchSchema}
 

@@ -33,67 +33,9 @@ from deepksoc.config import container
 from deepksoc.costs import Cost
 from deepksoc.design import readouts
 from deepksoc.design_check import DesignGapWarning
-from deepksoc.errors import ConfigError
-from deepksoc.pipeline import compare, compose, steps, training
+from deepksoc.pipeline import compare, compose, steps
 
-READOUTS = ("lqr", "sdre", "ilqr", "finite_horizon")
 BESIDE_MPC = ("ce_sdre", "soc_bilinear_sdre", "soc_bilinear_ilqr")
-
-
-def _designed(found: dict, model: Path, tag: str, readouts, out: Path, cost: str,
-              horizon: int) -> None:
-    for readout in readouts:
-        gain = out / f"{tag}-{readout}.gain.pt"
-        steps.design_gain(compose("design", [
-            f"model_path={model}", f"out={gain}", f"cost={cost}", f"design.readout={readout}",
-            f"design.finite_horizon.horizon={horizon}", "overwrite=true"]))
-        found[f"soc_{tag}_{readout}"] = (model, gain)
-
-
-def _fitted(dataset: Path, kind: str, out: Path) -> Path:
-    """Plain least squares; a ridge of 10⁻⁹ only where the data leave a direction unexcited (a
-    Cholesky entry the filter keeps at zero): a ridge would blur the rows the CE dynamics hold
-    exactly (b̂⁺ = b̂), which the read-outs split off as held coordinates."""
-    try:
-        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
-                                         "overwrite=true"]))[0]
-    except ConfigError:
-        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
-                                         "model.ridge=1e-9", "overwrite=true"]))[0]
-
-
-def models_of(name: str, filt: str, out: Path, horizon: int, cost: str, *, deep_epochs: int,
-              search_epochs: int, e) -> dict[str, tuple[Path, Path | None]]:
-    """{policy name: (model file or checkpoint, its gain file)} of the linear and bilinear
-    models fitted to ``filt``'s data (and trained, with ``deep_epochs``), and of the policy
-    searches (their gain None)."""
-    data = compare.option("data", name, "many")
-    dataset, _ = steps.simulate(compose("simulate", [f"system={name}", f"data={data}",
-                                                     f"filter={filt}", f"out={out / 'ce.npz'}"]))
-    found = {}
-    for kind, tag in (("dmd", "dmd"), ("bilinear_dmd", "bilinear")):
-        model = _fitted(dataset, kind, out / f"{kind}.pt")
-        _designed(found, model, tag, ("lqr",) if kind == "dmd" else READOUTS, out, cost, horizon)
-    if deep_epochs:
-        for bilinear, tag in ((False, "deep"), (True, "deep_bilinear")):
-            best = training.train(compose("train", [
-                f"system={name}", f"filter={filt}", f"train.data_path={dataset}", f"cost={cost}",
-                f"model.bilinear={str(bilinear).lower()}", f"trainer.max_epochs={deep_epochs}",
-                "trainer.enable_progress_bar=false"]), out / tag, replace=True)["best"]
-            _designed(found, best, tag, ("lqr", "sdre", "ilqr") if bilinear else ("lqr",), out,
-                      cost, horizon)
-    if search_epochs:
-        for kind in ("affine", "mlp"):
-            episode = min(horizon, compare.MAX_EPISODE)
-            checkpoint = training.search(compose("search", [
-                f"system={name}", f"filter={filt}", f"cost={cost}", f"search_policy={kind}",
-                f"search.x0={e.x0.value}", f"search.episode={episode}",
-                f"search.window={min(compare.WINDOW, episode)}",
-                f"search.burn_in={compare.BURN_IN if horizon > compare.MAX_EPISODE else 0}",
-                f"search.val_horizon={horizon}", f"trainer.max_epochs={search_epochs}",
-                "trainer.enable_progress_bar=false"]), out / f"search_{kind}", replace=True)["best"]
-            found[f"search_{kind}"] = (checkpoint, None)
-    return found
 
 
 def check_rows(made: dict, system, dataset: Path) -> list[str]:
@@ -179,8 +121,9 @@ def main() -> None:
             filt = filters.resolve(filt_name, system)
             pols = {p: policies.build(cfg.policy[p], system=system, filter=filt, cost=cost, name=p)
                     for p in ("ce_lqr", "ce_sdre", "full_information")}
-            made = models_of(name, filt_name, here, horizon, cost_name, e=e,
-                             deep_epochs=args.deep_epochs, search_epochs=args.search_epochs)
+            made = compare.readout_models(name, filt_name, here, horizon, cost_name, e=e,
+                                          deep_epochs=args.deep_epochs,
+                                          search_epochs=args.search_epochs)
             for p, (model, gain) in made.items():
                 pols[p] = policies.load(model, gain)
             tag = f"{args.seeds}x{horizon}-deep{args.deep_epochs}-search{args.search_epochs}"

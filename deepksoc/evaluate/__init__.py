@@ -14,6 +14,7 @@ from deepksoc.evaluate.monte_carlo import Evaluation, evaluate, run_settings
 from deepksoc.evaluate.report import (
     COLUMNS,
     EVALUATION_FILE,
+    bootstrap_mean,
     bootstrap_median,
     chi2_band,
     comparison_table,
@@ -33,7 +34,7 @@ from deepksoc.evaluate.report import (
 from deepksoc.evaluate.tuning import tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
-           "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_median", "chi2_band",
+           "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_mean", "bootstrap_median", "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "console_table", "write_results", "save_evaluation",
            "load_evaluation", "tune_weight", "tuned_soc_lqr", "figures", "figure3", "figure4"]

@@ -35,22 +35,32 @@ def bootstrap_median(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> t
     BCa needs a spread-out sample: for a constant sample the interval is the point itself, and
     where BCa's acceleration cannot be computed (ties everywhere) the percentile interval is used.
     """
+    return _bootstrap(values, np.median, n_boot, seed)
+
+
+def bootstrap_mean(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean and its 95% bootstrap interval, as :func:`bootstrap_median` (BCa: the heavy-tailed
+    costs of the dual-control problems make the plain percentile interval too narrow)."""
+    return _bootstrap(values, np.mean, n_boot, seed)
+
+
+def _bootstrap(values, statistic, n_boot: int, seed: int) -> tuple[float, float, float]:
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float("nan"), float("nan"), float("nan")
-    med = float(np.median(v))
+    point = float(statistic(v))
     if v.size == 1 or np.ptp(v) == 0:
-        return med, med, med
+        return point, point, point
     for method in ("BCa", "percentile"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # BCa warns (and returns NaN) on degenerate samples
-            ci = _stats().bootstrap((v,), np.median, n_resamples=n_boot, method=method,
+            ci = _stats().bootstrap((v,), statistic, n_resamples=n_boot, method=method,
                                        confidence_level=CONFIDENCE,
                                        random_state=np.random.default_rng(seed)).confidence_interval
         if np.isfinite(ci.low) and np.isfinite(ci.high):
-            return med, float(ci.low), float(ci.high)
-    return med, float("nan"), float("nan")
+            return point, float(ci.low), float(ci.high)
+    return point, float("nan"), float("nan")
 
 
 def paired(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -> dict[str, float]:

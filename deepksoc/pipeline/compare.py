@@ -14,6 +14,7 @@ import logging
 from pathlib import Path
 
 from deepksoc import config, evaluate, policies, systems
+from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compose, method, steps, training
 
 log = logging.getLogger("deepksoc.pipeline")
@@ -95,6 +96,71 @@ def controllers(name: str, filt, cfg, out: Path, *, deep_epochs: int, n_traj: in
             searched(name, filt.name, kind, e, out, search_epochs), system=system)
     pols["full_information"] = yardsticks["full_information"]
     return pols
+
+
+READOUTS = ("lqr", "sdre", "ilqr", "finite_horizon")
+
+
+def _designed(found: dict, model: Path, tag: str, readouts, out: Path, cost: str,
+              horizon: int) -> None:
+    for readout in readouts:
+        gain = out / f"{tag}-{readout}.gain.pt"
+        steps.design_gain(compose("design", [
+            f"model_path={model}", f"out={gain}", f"cost={cost}", f"design.readout={readout}",
+            f"design.finite_horizon.horizon={horizon}", "overwrite=true"]))
+        found[f"soc_{tag}_{readout}"] = (model, gain)
+
+
+def _fitted(dataset: Path, kind: str, out: Path) -> Path:
+    """Plain least squares; a ridge of 10⁻⁹ only where the data leave a direction unexcited (a
+    Cholesky entry the filter keeps at zero): a ridge would blur the rows the CE dynamics hold
+    exactly (b̂⁺ = b̂), which the read-outs split off as held coordinates."""
+    try:
+        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
+                                         "overwrite=true"]))[0]
+    except ConfigError:
+        return steps.fit(compose("fit", [f"data_path={dataset}", f"model={kind}", f"out={out}",
+                                         "model.ridge=1e-9", "overwrite=true"]))[0]
+
+
+def readout_models(name: str, filt: str, out: Path, horizon: int, cost: str, *, e,
+                   deep_epochs: int, search_epochs: int, data: str | None = None,
+                   extra: tuple[str, ...] = ()) -> dict[str, tuple[Path, Path | None]]:
+    """{policy name: (model file or checkpoint, its gain file)} of the linear DMD (its LQR
+    gain) and the bilinear DMD (every read-out) of ``filt``'s CE data (``data``: default the
+    system's own data option, else ``many``), with ``deep_epochs`` the deep models (linear: LQR;
+    bilinear: lqr, sdre, ilqr), with ``search_epochs`` the policy searches (their gain None);
+    ``extra`` overrides (e.g. ``timing=current``) go to the simulate, train and search steps.
+    Every step is the pipeline's cached one: a rerun reuses what is done."""
+    data = data or option("data", name, "many")
+    dataset, _ = steps.simulate(compose("simulate", [f"system={name}", f"data={data}",
+                                                     f"filter={filt}", f"out={out / 'ce.npz'}",
+                                                     *extra]))
+    found = {}
+    for kind, tag in (("dmd", "dmd"), ("bilinear_dmd", "bilinear")):
+        model = _fitted(dataset, kind, out / f"{kind}.pt")
+        _designed(found, model, tag, ("lqr",) if kind == "dmd" else READOUTS, out, cost, horizon)
+    if deep_epochs:
+        for bilinear, tag in ((False, "deep"), (True, "deep_bilinear")):
+            best = training.train(compose("train", [
+                f"system={name}", f"filter={filt}", f"train.data_path={dataset}", f"cost={cost}",
+                f"model.bilinear={str(bilinear).lower()}", f"trainer.max_epochs={deep_epochs}",
+                "trainer.enable_progress_bar=false", *extra]), out / tag, replace=True)["best"]
+            _designed(found, best, tag, ("lqr", "sdre", "ilqr") if bilinear else ("lqr",), out,
+                      cost, horizon)
+    if search_epochs:
+        for kind in SEARCHES:
+            episode = min(horizon, MAX_EPISODE)
+            checkpoint = training.search(compose("search", [
+                f"system={name}", f"filter={filt}", f"cost={cost}", f"search_policy={kind}",
+                f"search.x0={e.x0.value}", f"search.episode={episode}",
+                f"search.window={min(WINDOW, episode)}",
+                f"search.burn_in={BURN_IN if horizon > MAX_EPISODE else 0}",
+                f"search.val_horizon={horizon}", f"trainer.max_epochs={search_epochs}",
+                "trainer.enable_progress_bar=false", *extra]), out / f"search_{kind}",
+                replace=True)["best"]
+            found[f"search_{kind}"] = (checkpoint, None)
+    return found
 
 
 def cached_evaluation(path: Path, run) -> evaluate.Evaluation:

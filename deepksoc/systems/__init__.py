@@ -12,16 +12,18 @@ import torch
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc.config import config_file, group_options, instantiate
+from deepksoc.config import config_file, group_options, instantiate, load_option
 from deepksoc.errors import ConfigError, UnknownNameError
 from deepksoc.systems.base import System
 from deepksoc.systems.light_dark import LightDarkSystem
 from deepksoc.systems.linear import LinearSystem
 from deepksoc.systems.paper import PaperSystem
 from deepksoc.systems.recorded import check as check_recorded
+from deepksoc.systems.sensors import ScalarSensorSystem, UnknownPoleSystem
 from deepksoc.systems.unknown_gain import UnknownGainSystem
 
 __all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
+           "ScalarSensorSystem", "UnknownPoleSystem",
            "make", "from_node", "from_record", "of_config_or_file", "available", "check_recorded",
            "DEFAULT"]
 
@@ -45,7 +47,7 @@ def make(name: str, **overrides: Any) -> System:
             f"unknown system '{name}'; registered systems: {', '.join(available())} "
             f"(add one with a class and conf/system/{name}.yaml)"
         )
-    cfg = OmegaConf.load(path)
+    cfg = load_option("system", name)
     unknown = sorted(set(overrides) - set(cfg.keys()))
     if unknown:
         valid = ", ".join(k for k in cfg.keys() if k != "_target_")

@@ -1,0 +1,260 @@
+"""The benchmarks a dual-control researcher runs (docs/benchmarks.md): one problem (a
+``conf/benchmark/<name>.yaml``: its system, evaluation, cost, decision timing and the controllers
+that apply to it), every controller on the same seeds with each Gaussian filter, one table.
+
+A controller is either a policy config of the problem (``benchmark.policies``: ``ce_lqr`` →
+``conf/policy/ce_lqr.yaml`` or, on the unknown-gain integrators, ``ce_gain``; ``dp``, ``mpc``,
+``full_information``, the literature's laws) or one of the method's (:data:`METHOD`: SOC-LQR of
+the DMD and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out;
+the policy searches), made by the pipeline's cached steps under the problem's folder. A
+controller that is neither is refused by name. Each (filter, controller) evaluation is saved
+on its own as it finishes (``<out>/<filter>/<controller>-<seeds>x<steps>.json``), so a killed
+run picks up at the next controller; the summary is rewritten from them at the end:
+
+* ``summary.csv``: :data:`COLUMNS`, one row per controller and filter; ``mean_realised`` and
+  its 95% BCa interval over the seeds that did not diverge, ``diverged`` the fraction that did,
+  ``recovered`` = (CE − controller)/(CE − full information) on mean realised cost, CE being
+  ``ce_lqr`` and both means taken over the controller's own seeds (the MPC runs on the first
+  ``mpc_seeds`` of them), ``online_compute`` the median seconds per step per trajectory;
+* ``summary.md``: the table, with the excess over the problem's floor where it has one;
+* ``recovered.png``: the bars of ``recovered``, and ``outputs/benchmark/recovered.png`` of every
+  problem with a summary (:func:`figure`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from deepksoc import _faults, checks, evaluate, filters, policies, systems
+from deepksoc._atomic import atomic_write
+from deepksoc.errors import ConfigError
+from deepksoc.pipeline import compare, compose, steps
+
+log = logging.getLogger("deepksoc.benchmark")
+
+COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised", "ci_low",
+           "ci_high", "diverged", "recovered", "online_compute")
+READOUTS = compare.READOUTS
+METHOD = ("soc_lqr_dmd", "soc_lqr_deep", *(f"soc_bilinear_{r}" for r in READOUTS),
+          "search_affine", "search_mlp")
+CE, FLOOR = "ce_lqr", "full_information"
+ROOT = Path("outputs/benchmark")
+
+
+def recovered(ce: float, controller: float, full_information: float) -> float:
+    """(CE − controller)/(CE − full information): 0 at certainty equivalence, 1 at the
+    full-information floor; NaN where CE is already at the floor (nothing to recover)."""
+    gap = ce - full_information
+    if not math.isfinite(gap) or gap <= 0 or not math.isfinite(controller):
+        return float("nan")
+    return (ce - controller) / gap
+
+
+def chosen_controllers(spec) -> list[str]:
+    """The controllers of ``benchmark.controllers`` (all of the problem's when empty), each
+    checked to apply to the problem; CE and full information always run (``recovered``)."""
+    applies = [*spec.policies, *(m for m in METHOD if m not in spec.policies)]
+    asked = list(spec.controllers) or applies
+    for name in asked:
+        if name not in applies:
+            raise ConfigError(f"benchmark.controllers: {name!r} does not apply to the problem "
+                              f"'{spec.name}'; its controllers: {', '.join(applies)}")
+    for needed in (CE, FLOOR):
+        if needed not in spec.policies:
+            raise ConfigError(f"benchmark.policies: the problem '{spec.name}' names no {needed!r} "
+                              f"policy (recovered needs {CE} and {FLOOR})")
+    return [*(n for n in (CE, FLOOR) if n not in asked), *asked]
+
+
+class _Problem:
+    """The composed evaluate config of a problem, its system, cost and filters."""
+
+    def __init__(self, spec):
+        self.spec = spec
+        self.overrides = [f"system={spec.system}", f"eval={spec.eval}", f"cost={spec.cost}",
+                          f"timing={spec.timing}"]
+        self.cfg = compose("evaluate", self.overrides)
+        self.system = systems.from_node(self.cfg.system)
+        self.cost = steps.build_cost(self.cfg.cost)
+        self.e = self.cfg.eval
+        self.horizon = int(self.e.horizon)
+
+    def filter(self, name: str) -> filters.BeliefFilter:
+        return dataclasses.replace(filters.resolve(name, self.system), timing=self.spec.timing)
+
+
+def _method_policies(problem: _Problem, filt, names: list[str], out: Path) -> dict:
+    """The method's controllers among ``names``, for ``filt``: their models made (or reused)
+    under ``out``, SOC-LQR's w tuned on validation seeds."""
+    spec, e = problem.spec, problem.e
+    made = compare.readout_models(
+        spec.system, filt.name, out, problem.horizon, spec.cost, e=e, data=spec.data,
+        deep_epochs=spec.deep_epochs if "soc_lqr_deep" in names else 0,
+        search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0,
+        extra=(f"timing={spec.timing}",))
+    pols = {}
+    linear = {kind: policies.load(made[f"soc_{kind}_lqr"][0], system=problem.system).model
+              for kind in ("dmd", "deep") if f"soc_lqr_{kind}" in names}
+    if linear:
+        pols.update(evaluate.tuned_soc_lqr(
+            problem.system, filt, linear, problem.cost, evaluate.run_settings(e),
+            n_seeds=spec.val_seeds, horizon=problem.horizon, grid=list(spec.weights), chosen={}))
+    for name in names:
+        if name.startswith(("soc_bilinear_", "search_")):
+            pols[name] = policies.load(*made[name])
+    return pols
+
+
+def run(spec, out: Path | None = None) -> list[dict]:
+    """Every chosen controller of the problem ``spec`` (a ``benchmark`` node) with each of its
+    filters, evaluated (or reused), then the summary written; returns its rows."""
+    out = Path(out or ROOT / spec.name)
+    problem = _Problem(spec)
+    names = chosen_controllers(spec)
+    sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
+             "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
+    settings = {**evaluate.run_settings(problem.e), "cost": problem.cost}
+    evaluations = {}
+    for filt_name in spec.filters:
+        filt = problem.filter(filt_name)
+        method: dict | None = None
+        for name in names:
+            n_seeds = sizes["mpc_seeds" if name == "mpc" else "n_seeds"]
+
+            def evaluated(name=name, n_seeds=n_seeds, filt=filt):
+                nonlocal method
+                if name in spec.policies:
+                    policy = policies.build(_policy_node(spec, name), system=problem.system,
+                                            filter=filt, cost=problem.cost, name=name)
+                else:
+                    if method is None:  # the method's models, made once per filter
+                        method = _method_policies(
+                            problem, filt, [n for n in names if n not in spec.policies],
+                            out / filt.name)
+                    policy = method[name]
+                log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
+                         filt.describe(), n_seeds)
+                return evaluate.evaluate(problem.system, {name: policy}, n_seeds=n_seeds,
+                                         horizon=problem.horizon, seed=int(problem.e.seed),
+                                         filter=filt, progress=steps.on_terminal(), **settings)
+
+            path = out / filt.name / f"{name}-{n_seeds}x{problem.horizon}.json"
+            evaluations[filt.name, name] = compare.cached_evaluation(path, evaluated)
+            _faults.checkpoint(f"benchmark.{filt.name}.{name}")
+    rows = summary_rows(evaluations)
+    write(spec, rows, out)
+    return rows
+
+
+def _policy_node(spec, name: str):
+    """The node of the problem's policy option for controller ``name`` (conf/policy/<option>.yaml,
+    composed in the problem's evaluate config: ``${eval.horizon}`` is its horizon)."""
+    cfg = compose("evaluate", [f"system={spec.system}", f"eval={spec.eval}", f"cost={spec.cost}",
+                               f"timing={spec.timing}",
+                               f"+policy@policy.benchmark_{name}={spec.policies[name]}"])
+    return cfg.policy[f"benchmark_{name}"]
+
+
+def summary_rows(evaluations: dict) -> list[dict]:
+    """One row of :data:`COLUMNS` per (filter, controller) evaluation."""
+    rows = []
+    for (filt, name), ev in evaluations.items():
+        cost = ev.column(name, "realised_cost")
+        n = len(cost)
+        ce = evaluations[filt, CE].column(CE, "realised_cost")[:n]
+        floor = evaluations[filt, FLOOR].column(FLOOR, "realised_cost")[:n]
+        mean, low, high = evaluate.bootstrap_mean(cost)
+        finite = cost[np.isfinite(cost)]
+        rows.append({
+            "controller": name, "filter": filt, "n_seeds": n, "mean_realised": mean,
+            "median_realised": float(np.median(finite)) if finite.size else float("nan"),
+            "ci_low": low, "ci_high": high, "diverged": float(1 - finite.size / n),
+            "recovered": recovered(float(np.nanmean(ce)), mean, float(np.nanmean(floor))),
+            "online_compute": float(np.nanmedian(ev.column(name, "online_compute")))})
+    return rows
+
+
+def markdown(spec, rows: list[dict]) -> str:
+    """The summary as a markdown table (with the excess over the problem's floor, if any)."""
+    floor = spec.floor
+    head = list(COLUMNS) + (["excess over floor"] if floor is not None else [])
+    out = [f"**{spec.name}** ({spec.description}; {spec.timing} timing)", "",
+           "| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
+    for r in rows:
+        cells = [r["controller"], r["filter"], str(r["n_seeds"])]
+        cells += [f"{r[k]:.4g}" for k in ("mean_realised", "median_realised", "ci_low",
+                                           "ci_high")]
+        cells += [f"{r['diverged']:.3f}", f"{r['recovered']:.3f}", f"{r['online_compute']:.2e}"]
+        if floor is not None:
+            cells.append(f"{r['mean_realised'] - floor:.4g}")
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def write(spec, rows: list[dict], out: Path) -> dict[str, Path]:
+    """summary.csv, summary.md and recovered.png of one problem (each written atomically),
+    then the figure of every problem under ``out``'s parent."""
+    out.mkdir(parents=True, exist_ok=True)
+
+    def table(fh):
+        w = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+
+    paths = {"csv": out / "summary.csv", "markdown": out / "summary.md",
+             "plot": out / "recovered.png"}
+    atomic_write(paths["csv"], table, "w")
+    atomic_write(paths["markdown"], lambda fh: fh.write(markdown(spec, rows) + "\n"), "w")
+    figure({spec.name: rows}, paths["plot"])
+    paths["figure"] = figure(read_summaries(out.parent), out.parent / "recovered.png")
+    return paths
+
+
+def read_summaries(root: Path) -> dict[str, list[dict]]:
+    """{problem: rows} of every ``<root>/<problem>/summary.csv``."""
+    found = {}
+    for path in sorted(Path(root).glob("*/summary.csv")):
+        with open(path, newline="") as fh:
+            found[path.parent.name] = [
+                {k: (v if k in ("controller", "filter") else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(fh)]
+    return found
+
+
+def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
+    """Per problem, ``recovered`` of every controller as a bar group (one bar per filter): CE
+    at 0, full information at 1 (both drawn as lines), the DP ceiling where there is one."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(1, len(summaries))
+    fig, axes = plt.subplots(n, 1, figsize=(10, 2.6 * n), squeeze=False)
+    for ax, (problem, rows) in zip(axes[:, 0], summaries.items(), strict=False):
+        names = list(dict.fromkeys(r["controller"] for r in rows if r["controller"] != CE))
+        filts = list(dict.fromkeys(r["filter"] for r in rows))
+        width = 0.8 / max(1, len(filts))
+        for j, f in enumerate(filts):
+            by = {r["controller"]: r["recovered"] for r in rows if r["filter"] == f}
+            values = [np.clip(by.get(c, np.nan), -1.5, 1.5) for c in names]
+            ax.bar(np.arange(len(names)) + j * width, values, width, label=f)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.axhline(1, color="k", lw=0.8, ls="--")
+        ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=30, ha="right",
+                      fontsize=8)
+        ax.set_ylim(-1.6, 1.6)
+        ax.set_ylabel("recovered")
+        ax.set_title(problem, fontsize=9)
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    path = Path(path)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110), "wb")
+    plt.close(fig)
+    return path

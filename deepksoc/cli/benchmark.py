@@ -1,0 +1,31 @@
+"""``python -m deepksoc.benchmark``: one problem's controllers side by side
+(:func:`deepksoc.benchmark.run`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from deepksoc import benchmark, threads
+from deepksoc.cli import _entry as entry
+from deepksoc.config import config_dir
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="benchmark")
+@entry.task("deepksoc.benchmark")
+@threads.of_config
+def hydra_main(cfg: DictConfig) -> float:
+    spec = cfg.benchmark
+    out = Path(cfg.out_dir or benchmark.ROOT / spec.name)
+    rows = benchmark.run(spec, out)
+    print(benchmark.markdown(spec, rows))
+    print(f"\nsummary: {out / 'summary.csv'}\nfigure: {out.parent / 'recovered.png'}")
+    # for sweepers: the best mean realised cost of a controller that is not the floor
+    return min(r["mean_realised"] for r in rows if r["controller"] != benchmark.FLOOR)
+
+
+def main() -> None:
+    """The command line (``python -m deepksoc.benchmark``, ``deepksoc-benchmark``)."""
+    entry.run(hydra_main, "benchmark")

@@ -1,0 +1,27 @@
+# python -m deepksoc.benchmark benchmark=<problem> [benchmark.controllers=[ce_lqr,dual_ah,dp]] [benchmark.n_seeds=1000]
+# python -m deepksoc.benchmark -m benchmark=astrom_helmersson_b00,astrom_helmersson_b05,...   (joblib launcher: hydra/launcher=local_parallel)
+# Every problem is a conf/benchmark/<name>.yaml; the settings below are every problem's unless it sets its own.
+defaults:
+  - benchmark_schema
+  - _self_
+  - benchmark: astrom_helmersson_b05
+benchmark:
+  filters: [ekf, ukf]       # both Gaussian filters (conf/filter/)
+  n_seeds: 1000
+  mpc_seeds: 100            # the MPC on the first 100 of them
+  val_seeds: 50             # validation seeds of SOC-LQR's w tuning (others than the evaluation's)
+  weights: [0.25, 0.5, 1.0, 2.0, 4.0]   # the uncertainty weights w tried
+  deep_epochs: 5
+  search_epochs: 12
+  floor: null               # a known floor of the realised cost (reported as the excess over it)
+  controllers: []           # a subset to run; empty: every controller that applies
+  policies: {}              # controller name -> conf/policy option, the problem's own
+out_dir: null               # default: outputs/benchmark/<benchmark.name>
+threads: 1                  # torch's intra-op threads (null: one per core)
+hydra:
+  run:
+    dir: outputs/benchmark/.runs/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/benchmark/.multirun/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,17 @@
+# Åström–Helmersson (1986): y+ = y + b u + e, b ~ N(0.0, 1), loss (1/50) Σ y_k², u_k after y_k.
+name: astrom_helmersson_b00
+description: Åström–Helmersson, b0 = 0.0, P0 = 1, 50 steps
+system: astrom_helmersson_b00
+eval: astrom_helmersson
+cost: astrom_helmersson
+data: astrom_helmersson
+timing: current
+floor: 1.0                # b known: the loss is 1 per step
+policies:
+  ce_lqr: ce_gain         # the literature's CE law, −ŷ/b̂ with |u| ≤ 10
+  # no ce_sdre: its frozen fallback, CE-LQR at b0 = 0, does not exist (no input authority)
+  cautious: cautious
+  dual_ah: dual_ah
+  mpc: mpc
+  dp: dp_ah
+  full_information: full_information_sdre   # knows b

@@ -1,0 +1,17 @@
+# Åström–Helmersson (1986): y+ = y + b u + e, b ~ N(1.0, 1), loss (1/50) Σ y_k², u_k after y_k.
+name: astrom_helmersson_b10
+description: Åström–Helmersson, b0 = 1.0, P0 = 1, 50 steps
+system: astrom_helmersson_b10
+eval: astrom_helmersson
+cost: astrom_helmersson
+data: astrom_helmersson
+timing: current
+floor: 1.0                # b known: the loss is 1 per step
+policies:
+  ce_lqr: ce_gain         # the literature's CE law, −ŷ/b̂ with |u| ≤ 10
+  ce_sdre: ce_sdre        # CE re-linearised at b̂: −b̂ŷ/(b̂² + R), unbounded
+  cautious: cautious
+  dual_ah: dual_ah
+  mpc: mpc
+  dp: dp_ah
+  full_information: full_information_sdre   # knows b

@@ -1,0 +1,14 @@
+# The cubic sensor of the paper's authors' code (conf/system/cubic_sensor.yaml), 200 steps, current timing.
+name: cubic_sensor
+description: the cubic sensor, 200 steps
+system: cubic_sensor
+eval: sensors
+cost: paper
+data: many
+timing: current
+policies:
+  ce_lqr: ce_lqr
+  ce_sdre: ce_sdre
+  mpc: mpc
+  dp: dp_scalar           # discounted (0.98) value iteration over (x̂, Σ)
+  full_information: full_information

@@ -1,0 +1,14 @@
+# The two slope_sensor of the paper's authors' code (conf/system/two_slope_sensor.yaml), 200 steps, current timing.
+name: two_slope_sensor
+description: the two slope_sensor, 200 steps
+system: two_slope_sensor
+eval: sensors
+cost: paper
+data: many
+timing: current
+policies:
+  ce_lqr: ce_lqr
+  ce_sdre: ce_sdre
+  mpc: mpc
+  dp: dp_scalar           # discounted (0.98) value iteration over (x̂, Σ)
+  full_information: full_information

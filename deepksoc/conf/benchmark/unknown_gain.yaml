@@ -1,0 +1,14 @@
+# Today's drifting-gain integrator (docs/scheduling.md), Q = diag(1, 0), 200 steps, predictor timing.
+name: unknown_gain
+description: the drifting-gain integrator, Q = diag(1, 0), 200 steps
+system: unknown_gain
+eval: unknown_gain
+cost: unknown_gain
+data: unknown_gain
+timing: predicted
+policies:
+  ce_lqr: ce_lqr          # the fixed CE-LQR gain at the prior mean b = 1
+  ce_sdre: ce_sdre
+  cautious: cautious
+  mpc: mpc
+  full_information: full_information_sdre   # knows b
