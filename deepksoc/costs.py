@@ -73,6 +73,9 @@ class Cost:
             Q symmetric positive semi-definite, R positive definite.
         uncertainty_weight: w ≥ 0 on tr(QΣ) (1: the paper's wide-sense cost).
         weighting: :class:`~deepksoc.options.Weighting` (or its name).
+        terminal_Q: the weight of the final state x_N (as Q is given), or None: Q. A finite
+            horizon's problem (light-dark as Platt et al. pose it) weighs arriving home, and the
+            finite-horizon read-out's terminal cost is then x̂ᵀQ_N x̂ + w·tr(Q_N Σ).
     Raises:
         ConfigError, ShapeError, CovarianceError naming ``cost.<key>``.
     """
@@ -81,6 +84,7 @@ class Cost:
     R: Any
     uncertainty_weight: float
     weighting: Weighting
+    terminal_Q: Any = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -89,6 +93,9 @@ class Cost:
              checks.finite_number("cost.uncertainty_weight", self.uncertainty_weight, minimum=0.0))
         set_(self, "Q", _checked_spec("cost.Q", self.Q, definite=False))
         set_(self, "R", _checked_spec("cost.R", self.R, definite=True))
+        if self.terminal_Q is not None:
+            set_(self, "terminal_Q", _checked_spec("cost.terminal_Q", self.terminal_Q,
+                                                   definite=False))
 
     # -- building and recording ----------------------------------------------------------------
     def replace(self, **changes) -> Cost:
@@ -97,17 +104,27 @@ class Cost:
 
     def record(self) -> dict[str, Any]:
         """Plain, JSON-able values (files record the cost a gain was designed for)."""
-        return {"Q": self.Q, "R": self.R, "uncertainty_weight": self.uncertainty_weight,
-                "weighting": self.weighting.value}
+        out = {"Q": self.Q, "R": self.R, "uncertainty_weight": self.uncertainty_weight,
+               "weighting": self.weighting.value}
+        if self.terminal_Q is not None:  # only then: older records stay equal to current ones
+            out["terminal_Q"] = self.terminal_Q
+        return out
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> Cost:
-        return cls(**{k: record[k] for k in ("Q", "R", "uncertainty_weight", "weighting")})
+        return cls(**{k: record[k] for k in ("Q", "R", "uncertainty_weight", "weighting")},
+                   terminal_Q=record.get("terminal_Q"))
 
     # -- the weights on a system's dimensions --------------------------------------------------
     def state_weight(self, n: int) -> Tensor:
         """Q (n, n)."""
         return weight_matrix("cost.Q", self.Q, n)
+
+    def terminal_weight(self, n: int) -> Tensor:
+        """Q_N (n, n): ``terminal_Q``, or Q where there is none."""
+        if self.terminal_Q is None:
+            return self.state_weight(n)
+        return weight_matrix("cost.terminal_Q", self.terminal_Q, n)
 
     def input_weight(self, m: int) -> Tensor:
         """R (m, m), positive definite."""
@@ -131,12 +148,12 @@ class Cost:
 
     def realised(self, x: Tensor, u: Tensor) -> Tensor:
         """The realised cost of trajectories (eq. 3, averaged over the N steps with the terminal
-        state): (1/N)[x_NᵀQx_N + Σ_{k<N} x_kᵀQx_k + u_kᵀRu_k] for the true states x (B, N+1, n)
-        and inputs u (B, N, m) -> (B,)."""
-        N = u.shape[1]
-        state = quadratic(x, self.state_weight(x.shape[-1]))
+        state): (1/N)[x_NᵀQ_N x_N + Σ_{k<N} x_kᵀQx_k + u_kᵀRu_k] for the true states x
+        (B, N+1, n) and inputs u (B, N, m) -> (B,)."""
+        N, n = u.shape[1], x.shape[-1]
+        state = quadratic(x[:, :N], self.state_weight(n))
         control = quadratic(u, self.input_weight(u.shape[-1]))
-        return (state[:, :N].sum(1) + control.sum(1) + state[:, N]) / N
+        return (state.sum(1) + control.sum(1) + quadratic(x[:, N], self.terminal_weight(n))) / N
 
     def belief_state_cost(self, mean: Tensor, cov: Tensor, Q: Tensor | None = None) -> Tensor:
         """The state part of the stage cost on a belief: x̂ᵀQx̂ + w·tr(QΣ) (paper) or w·tr Σ

@@ -100,6 +100,57 @@ class FullInformationLQR(Policy):
         return -(true_state @ self.K.T)
 
 
+class FiniteHorizonLQR(Policy):
+    """Certainty equivalence over a finite horizon T: u_k = −K_k x̂_k with the time-varying LQR
+    gains of the plant's (A, B) (exact for a linear f, else at the prior mean, as
+    :func:`deepksoc.design.ce_gain`), the cost's Q and R and its terminal weight Q_N
+    (``cost.terminal_Q``); ``on_true_state``: the same gains on x_k (the full-information floor
+    of a finite-horizon problem). k counts from :meth:`reset`; a run longer than T is refused."""
+
+    def __init__(self, system, cost: Cost, *, horizon: int, on_true_state: bool):
+        self.name = "full_information" if on_true_state else "ce_lqr"
+        self.needs_true_state = on_true_state
+        T = checks.positive_int(f"policy.{self.name}.horizon", horizon)
+        n, m = system.state_dim, system.input_dim
+        x0, u0 = system.initial_mean[None], torch.zeros(1, m, dtype=system.dtype)
+        A, B = system.jac_f(x0, u0)[0].double(), system.jac_f_u(x0, u0)[0].double()
+        Q, R, P = cost.state_weight(n), cost.input_weight(m), cost.terminal_weight(n)
+        gains = []
+        for _ in range(T):
+            K = torch.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+            P = Q + A.T @ P @ (A - B @ K)
+            P = 0.5 * (P + P.T)
+            gains.append(K)
+        self.schedule = torch.stack(gains[::-1])  # (T, m, n)
+        self.objective = Objective(cost.replace(uncertainty_weight=0.0), on_true_state)
+        self.reset()
+
+    @classmethod
+    def from_plant(cls, *, system, filter: BeliefFilter, cost: Cost, horizon: int,
+                   on_true_state: bool) -> FiniteHorizonLQR:
+        """``conf/policy/ce_lqr_finite_horizon.yaml``, ``full_information_finite_horizon.yaml``."""
+        return cls(system, cost, horizon=horizon, on_true_state=on_true_state)
+
+    def details(self) -> dict:
+        return {"horizon": self.schedule.shape[0]}
+
+    def reset(self) -> None:
+        self._step = 0
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        T = self.schedule.shape[0]
+        if self._step >= T:
+            raise ConfigError(f"policy {self.name}: designed for a horizon of {T} steps "
+                              f"(policy.{self.name}.horizon), asked for step {self._step + 1}")
+        x = true_state if self.needs_true_state else mean
+        if x is None:
+            raise ShapeError(f"policy {self.name} needs the true state (run it through "
+                             f"closed_loop)")
+        K = self.schedule[self._step]
+        self._step += 1
+        return -(x.to(K.dtype) @ K.T)
+
+
 class ZeroInput(Policy):
     """u = 0 (no design: no objective)."""
 

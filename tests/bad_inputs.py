@@ -20,6 +20,7 @@ import torch
 from artefacts import TINY_EVAL, TINY_SEARCH, TINY_TRAIN, Artefacts, run_cli
 
 from deepksoc import (
+    benchmark,
     config,
     costs,
     data,
@@ -318,6 +319,18 @@ def _train(ws, *overrides):
     cfg = compose("train", [f"train.data_path={ws.dataset}", "trainer=debug", *TINY_TRAIN,
                             *overrides])
     training.train(cfg, ws.path("train"), replace=True)
+
+
+def _current_timing_dmd(ws) -> Path:
+    """A DMD model of the unknown gain's CE data under timing=current."""
+    path = ws.path("current.pt")
+    if not path.exists():
+        dataset, _ = steps.simulate(compose("simulate", [
+            "system=unknown_gain", "data=unknown_gain", "data.n_traj=40", "data.horizon=20",
+            "timing=current", f"out={ws.path('current.npz')}"]))
+        steps.fit(compose("fit", [f"data_path={dataset}", f"out={path}"]))
+        steps.design_gain(compose("design", [f"model_path={path}", "cost=unknown_gain"]))
+    return path
 
 
 def _evaluate(ws, *overrides):
@@ -961,6 +974,53 @@ CASES += [
          lambda ws: _without_plugin(("hydra/launcher", "local_parallel"),
                                     lambda: ws.cli("train", "-m", "hydra/launcher=local_parallel"))),
     # demo (entry point) -------------------------------------------------------------
+    Case("evaluate", "timing not predicted or current", ConfigError,
+         r"timing=now: no option 'now' in the config group 'timing' \(options: current, predicted\)",
+         lambda ws: _evaluate(ws, "timing=now")),
+    Case("evaluate", "a filter's timing set to neither", ConfigError,
+         r"timing: unknown decision timing 'now'",
+         lambda ws: _evaluate(ws, "filter.timing=now")),
+    Case("evaluate", "a model of current-timing data run with timing=predicted",
+         FilterMismatchError, r"is of decision timing current .* Configure timing=current",
+         lambda ws: _evaluate(ws, f"eval.model={_current_timing_dmd(ws)}",
+                              "eval.policies=[ce_lqr]")),
+    Case("benchmark", "an unknown problem", ConfigError,
+         r"(?s)benchmark=nope.*astrom_helmersson_b05",
+         lambda ws: compose("benchmark", ["benchmark=nope"])),
+    Case("benchmark", "a controller that does not apply to the problem", ConfigError,
+         r"benchmark.controllers: 'dual_ah' does not apply to the problem 'paper'",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=paper", "benchmark.controllers=[dual_ah]"]).benchmark, ws.path("b"))),
+    Case("benchmark", "seeds not a positive integer", ConfigError,
+         r"benchmark.n_seeds must be a positive integer",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "benchmark.n_seeds=0"]).benchmark, ws.path("b"))),
+    Case("evaluate", "dual_ah on a system it does not apply to", ConfigError,
+         r"policy.dual_ah: the unknown-gain integrator's law .* does not apply to system 'paper'",
+         lambda ws: _evaluate(ws, "+policy@policy.dual_ah=dual_ah", "eval.policies=[dual_ah]")),
+    Case("evaluate", "a DP grid too coarse to mean anything", ConfigError,
+         r"policy.dp.eta_nodes: 8 grid nodes are too coarse",
+         lambda ws: _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson",
+                              "+policy@policy.dp=dp_ah", "policy.dp.eta_nodes=8",
+                              "eval.policies=[dp]")),
+    Case("evaluate", "the belief DP of (x̂, Σ) on a system of two states", ConfigError,
+         r"policy.dp: the belief DP over \(x̂, Σ\) needs one state and one input; system "
+         r"'unknown_gain' has 2 states",
+         lambda ws: _evaluate(ws, "system=unknown_gain", "+policy@policy.dp=dp_scalar",
+                              "eval.policies=[dp]")),
+    Case("evaluate", "the belief DP with a discount of 1", ConfigError,
+         r"policy.dp.discount: must be < 1",
+         lambda ws: _evaluate(ws, "system=cubic_sensor", "+policy@policy.dp=dp_scalar",
+                              "policy.dp.discount=1.0", "eval.policies=[dp]")),
+    Case("evaluate", "the DP run past the horizon it was computed for", ConfigError,
+         r"policy dp: computed for a horizon of 5 steps \(policy.dp.horizon\), asked for step 6",
+         lambda ws: _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson",
+                              "timing=current", "+policy@policy.dp=dp_ah", "policy.dp.horizon=5",
+                              "policy.dp.eta_nodes=16", "policy.dp.beta_nodes=16",
+                              "eval.horizon=6", "eval.policies=[dp]")),
+    Case("systems.make", "a sensor that is neither cubic nor two-slope", ConfigError,
+         r"system 'cubic_sensor': sensor must be one of cubic, two_slope, got 'square'",
+         lambda ws: systems.make("cubic_sensor", sensor="square")),
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of paper, reference",
          lambda ws: demo_cli.run(compose("demo", ["demo.cost=papr"]))),

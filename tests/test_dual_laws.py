@@ -155,3 +155,33 @@ def test_the_belief_dp_of_a_scalar_lqg_problem_is_the_riccati_value_and_gain(tim
     V = dp.grid.interpolate(dp.value, m, var.log()) - dp.grid.interpolate(
         dp.value, torch.zeros(4, dtype=torch.float64), var.log())
     np.testing.assert_allclose((V / m ** 2).numpy(), P, rtol=0.01)
+
+
+def test_a_terminal_weight_weighs_the_final_state_in_the_cost_the_metrics_and_the_designs():
+    from deepksoc import evaluate, policies
+
+    plant = LinearSystem(A=[[1.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.1]],
+                         measurement_cov=[[1.0]], initial_mean=[1.0], initial_cov=[[1.0]])
+    cost = Cost(weighting="paper", Q=[[0.5]], R=[[2.0]], uncertainty_weight=1.0,
+                terminal_Q=[[10.0]])
+    assert cost.record()["terminal_Q"] == [[10.0]] and Cost.from_record(cost.record()) == cost
+    assert "terminal_Q" not in cost.replace(terminal_Q=None).record()  # older records unchanged
+    x = torch.tensor([[[1.0], [2.0], [3.0]]], dtype=torch.float64)
+    u = torch.tensor([[[1.0], [-1.0]]], dtype=torch.float64)
+    assert float(cost.realised(x, u)[0]) == pytest.approx((0.5 * (1 + 4) + 2 * 2 + 10 * 9) / 2)
+    # the time-varying gains: the backward Riccati recursion from Q_N, by hand
+    fh = policies.FiniteHorizonLQR(plant, cost, horizon=3, on_true_state=False)
+    P, gains = 10.0, []
+    for _ in range(3):
+        K = P / (2.0 + P)
+        P = 0.5 + P * (1 - K)
+        gains.append(K)
+    np.testing.assert_allclose(fh.schedule[:, 0, 0].numpy(), gains[::-1], rtol=1e-12)
+    # the metrics' realised cost is the cost's, terminal weight included
+    noise = simulate.seed_noise(plant, range(4), 3, truncation=None, x0="prior")
+    run = simulate.closed_loop(plant, fh, noise, compile=False)
+    metrics = evaluate.metrics.run_metrics(plant, run, cost, fh.objective)
+    torch.testing.assert_close(metrics["realised_cost"], cost.realised(run.x, run.u))
+    with pytest.raises(ConfigError, match="policy ce_lqr: designed for a horizon of 3 steps"):
+        simulate.closed_loop(plant, fh, simulate.seed_noise(plant, range(2), 4, truncation=None,
+                                                           x0="prior"), compile=False)

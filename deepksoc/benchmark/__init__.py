@@ -25,13 +25,15 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import json
 import logging
 import math
 from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, checks, evaluate, filters, policies, systems
+from deepksoc import _faults, checks, config, evaluate, filters, policies, systems
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compare, compose, steps
@@ -144,12 +146,31 @@ def run(spec, out: Path | None = None) -> list[dict]:
                                          horizon=problem.horizon, seed=int(problem.e.seed),
                                          filter=filt, progress=steps.on_terminal(), **settings)
 
-            path = out / filt.name / f"{name}-{n_seeds}x{problem.horizon}.json"
+            path = out / filt.name / (f"{name}-{n_seeds}x{problem.horizon}-"
+                                      f"{_identity(problem, name, filt, n_seeds)}.json")
             evaluations[filt.name, name] = compare.cached_evaluation(path, evaluated)
             _faults.checkpoint(f"benchmark.{filt.name}.{name}")
     rows = summary_rows(evaluations)
     write(spec, rows, out)
     return rows
+
+
+def _identity(problem: _Problem, name: str, filt, n_seeds: int) -> str:
+    """A digest of everything an evaluation depends on (the controller's config, or for the
+    method's the data, training and design settings; the system, filter, cost, eval settings
+    and seeds): a saved evaluation is reused only by a run that would repeat it."""
+    spec = problem.spec
+    if name in spec.policies:
+        made = config.container(_policy_node(spec, name))
+    else:
+        made = {"data": spec.data, "deep_epochs": spec.deep_epochs,
+                "search_epochs": spec.search_epochs, "val_seeds": spec.val_seeds,
+                "weights": list(spec.weights), "design": config.container(
+                    compose("design", []).design)}
+    identity = {"controller": name, "made": made, "eval": config.container(problem.e),
+                "cost": config.container(problem.cfg.cost), "system": problem.system.params(),
+                "filter": filt.params(), "n_seeds": n_seeds}
+    return hashlib.sha1(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
 def _policy_node(spec, name: str):

@@ -66,7 +66,9 @@ def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: flo
     """K_0..K_{T−1} (T, m, N) of the finite-horizon problem (module docstring), and P_0."""
     T = checks.positive_int("design.finite_horizon.horizon", horizon)
     Qpsi, Rm = cost.lifted(model)
-    terminal = cost.replace(Q=cost.Q if terminal_Q is None else terminal_Q)
+    # the design's own terminal weight, else the cost's (its Q where it has none)
+    own = cost.terminal_Q if cost.terminal_Q is not None else cost.Q
+    terminal = cost.replace(Q=own if terminal_Q is None else terminal_Q, terminal_Q=None)
     try:
         Qf = terminal.lifted(model)[0]
     except (ValueError, TypeError) as exc:

@@ -233,9 +233,16 @@ def run_metrics(system, run: simulate.ClosedLoop, cost: Cost, objective: Objecti
     control = _quadratic(u, R)
     err = ordered_sum((mean[i][:N] - x[i][:N]) ** 2 for i in range(n))
     objective_value, objective_w = design_objective(run, objective)
+    if cost.terminal_Q is not None:  # x_N weighed by its own Q_N
+        QN = cost.terminal_weight(n)
+        state_N = _quadratic([r[N:] for r in x], QN)[0]
+        est_N = (_quadratic([r[N:] for r in mean], QN) + _trace_product(
+            QN, {k: v[N:] for k, v in cov.items()}))[0]
+    else:
+        state_N, est_N = state[N], est[N]
     out = {
-        "realised_cost": _time_average(state[:N] + control, state[N]),
-        "wide_sense_cost": _time_average(est[:N] + control, est[N]),
+        "realised_cost": _time_average(state[:N] + control, state_N),
+        "wide_sense_cost": _time_average(est[:N] + control, est_N),
         "design_objective": objective_value,
         "design_weight": objective_w,
         "reference_cost": _time_average(tr_q[:N] + control),

@@ -12,6 +12,7 @@ policies:
   # no ce_sdre: its frozen fallback, CE-LQR at b0 = 0, does not exist (no input authority)
   cautious: cautious
   dual_ah: dual_ah
-  mpc: mpc
+  # no mpc: its CE-LQR start plan and fallback need the CE-LQR gain at the prior mean, and at
+  # b0 = 0 there is none (no input authority)
   dp: dp_ah
   full_information: full_information_sdre   # knows b

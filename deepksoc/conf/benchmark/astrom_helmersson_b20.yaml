@@ -12,6 +12,6 @@ policies:
   ce_sdre: ce_sdre        # CE re-linearised at b̂: −b̂ŷ/(b̂² + R), unbounded
   cautious: cautious
   dual_ah: dual_ah
-  mpc: mpc
+  mpc: mpc_no_terminal   # as at b0 = 0 (no CE-LQR terminal there), for the four alike
   dp: dp_ah
   full_information: full_information_sdre   # knows b

@@ -6,3 +6,4 @@ weighting: paper
 Q: identity          # state weight (n x n), a number s (s·I), or a matrix
 R: identity          # input weight (m x m), likewise
 uncertainty_weight: 1.0   # w on the tr(QΣ) block: 1 is the paper's cost
+terminal_Q: null     # weight of the final state x_N (as Q); null: Q. A finite-horizon problem's terminal cost (conf/cost/light_dark_terminal.yaml)

@@ -10,7 +10,7 @@ ilqr:
   iterations: 2      # linearise-and-solve passes per step, from the previous plan shifted
 finite_horizon:
   horizon: 50        # T: the problem's horizon (a run longer than T is refused)
-  terminal_Q: null   # Q_f of x_TᵀQ_f x_T + w·tr(Q_f Σ_T); null: the cost's Q
+  terminal_Q: null   # Q_f of x_TᵀQ_f x_T + w·tr(Q_f Σ_T); null: the cost's terminal_Q (its Q where it has none)
 check:               # after every design: the policy's CE rollout against the lifted model's prediction (deepksoc/design_check.py)
   horizon: 50        # steps of both rollouts
   beliefs: 64        # drawn (seeded) from the model's dataset; the system's prior where it is not at hand

@@ -1,0 +1,112 @@
+"""The benchmark entry point: `recovered` and the summary on hand-made evaluations, the problems'
+refusals by name, a reference-controller run end to end, and a killed run resumed."""
+
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from deepksoc import benchmark
+from deepksoc.errors import ConfigError
+from deepksoc.evaluate import Evaluation
+from deepksoc.pipeline import compose
+
+
+def test_recovered_is_zero_at_ce_one_at_full_information_and_undefined_without_a_gap():
+    assert benchmark.recovered(2.0, 2.0, 1.0) == 0.0
+    assert benchmark.recovered(2.0, 1.0, 1.0) == 1.0
+    assert benchmark.recovered(3.0, 2.5, 1.0) == 0.25
+    assert benchmark.recovered(2.0, 3.0, 1.0) == -1.0  # worse than CE
+    assert math.isnan(benchmark.recovered(1.0, 0.5, 1.0))  # CE at the floor: nothing to recover
+    assert math.isnan(benchmark.recovered(2.0, float("nan"), 1.0))
+
+
+def _ev(policy, costs, compute=1e-6):
+    rows = [{"policy": policy, "filter": "ekf", "seed": 10_000 + i, "realised_cost": c,
+             "online_compute": compute} for i, c in enumerate(costs)]
+    return Evaluation(rows=rows, diverged={policy: []})
+
+
+def test_the_summary_of_a_hand_made_table():
+    """Means over the seeds that did not diverge; recovered on the controller's own seeds (the
+    MPC's are the first of the others')."""
+    evaluations = {("ekf", "ce_lqr"): _ev("ce_lqr", [3.0, 5.0, 4.0, 4.0]),
+                   ("ekf", "full_information"): _ev("full_information", [1.0, 1.0, 2.0, 2.0]),
+                   ("ekf", "dual"): _ev("dual", [2.0, np.nan, 3.0, 3.0], compute=2e-6),
+                   ("ekf", "mpc"): _ev("mpc", [2.0, 2.0])}
+    rows = {r["controller"]: r for r in benchmark.summary_rows(evaluations)}
+    assert set(rows["dual"]) == set(benchmark.COLUMNS)
+    d = rows["dual"]
+    assert (d["n_seeds"], d["mean_realised"], d["median_realised"]) == (4, pytest.approx(8 / 3), 3.0)
+    assert d["diverged"] == 0.25 and d["online_compute"] == 2e-6
+    assert d["ci_low"] <= d["mean_realised"] <= d["ci_high"]
+    assert d["recovered"] == pytest.approx((4.0 - 8 / 3) / (4.0 - 1.5))
+    # the MPC's two seeds: CE 4.0 and full information 1.0 on them
+    assert rows["mpc"]["recovered"] == pytest.approx((4.0 - 2.0) / (4.0 - 1.0))
+    assert rows["ce_lqr"]["recovered"] == 0.0 and rows["full_information"]["recovered"] == 1.0
+
+
+def _spec(name, *overrides):
+    return compose("benchmark", [f"benchmark={name}", *overrides]).benchmark
+
+
+def test_a_controller_that_does_not_apply_to_a_problem_is_refused_by_name():
+    with pytest.raises(ConfigError, match="'dual_ah' does not apply to the problem 'paper'"):
+        benchmark.chosen_controllers(_spec("paper", "benchmark.controllers=[dual_ah]"))
+    with pytest.raises(ConfigError, match="'dp' does not apply to the problem 'unknown_gain'"):
+        benchmark.chosen_controllers(_spec("unknown_gain", "benchmark.controllers=[dp]"))
+    with pytest.raises(ConfigError, match="names no 'full_information' policy"):
+        benchmark.chosen_controllers(_spec("paper", "~benchmark.policies.full_information"))
+    # CE and full information run first, whatever the subset: recovered needs them
+    assert benchmark.chosen_controllers(_spec("astrom_helmersson_b05",
+                                              "benchmark.controllers=[dp]")) == [
+        "ce_lqr", "full_information", "dp"]
+
+
+def test_an_unknown_benchmark_is_refused_with_the_problems_there_are():
+    with pytest.raises(ConfigError, match="nope") as info:
+        compose("benchmark", ["benchmark=nope"])
+    assert "astrom_helmersson_b05" in str(info.value)
+
+
+def _bench(tmp_path, *extra, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "deepksoc.benchmark", "benchmark=astrom_helmersson_b05",
+         "benchmark.controllers=[cautious,dual_ah]", "benchmark.n_seeds=20",
+         "benchmark.filters=[ekf]", f"out_dir={tmp_path / 'ah'}", f"hydra.run.dir={tmp_path}",
+         *extra], capture_output=True, text=True, timeout=300,
+        env={**os.environ, **(env or {}), "OMP_NUM_THREADS": str(torch.get_num_threads())})
+
+
+def _summary(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.slow  # three processes
+def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary(tmp_path):
+    killed = _bench(tmp_path / "a", env={"DEEPKSOC_KILL_AT": "benchmark.ekf.full_information"})
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    done = sorted(p.name.rsplit("-", 1)[0] for p in (tmp_path / "a" / "ah" / "ekf").glob("*.json"))
+    assert done == ["ce_lqr-20x50", "full_information-20x50"]
+    assert not (tmp_path / "a" / "ah" / "summary.csv").exists()
+    resumed = _bench(tmp_path / "a")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert (resumed.stdout + resumed.stderr).count("reusing the evaluation") == 2
+    clean = _bench(tmp_path / "b")
+    assert clean.returncode == 0, clean.stderr[-2000:]
+    a, b = (_summary(tmp_path / x / "ah" / "summary.csv") for x in "ab")
+    timed = "online_compute"  # a timing: the only column that may differ
+    assert [{k: v for k, v in r.items() if k != timed} for r in a] == [
+        {k: v for k, v in r.items() if k != timed} for r in b]
+    assert [r["controller"] for r in a] == ["ce_lqr", "full_information", "cautious",
+                                                       "dual_ah"]
+    assert list(a[0]) == list(benchmark.COLUMNS)
+    assert (tmp_path / "a" / "ah" / "recovered.png").stat().st_size > 0
+    assert "| dual_ah | ekf | 20 |" in (tmp_path / "a" / "ah" / "summary.md").read_text()
