@@ -32,7 +32,7 @@ from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
 from deepksoc.data.windows import WindowDataModule
-from deepksoc.errors import ConfigError, ModelFileError
+from deepksoc.errors import ConfigError, ModelFileError, UnstabilisableError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.models.lightning_module import KoopmanModule
 from deepksoc.pipeline import cache, steps
@@ -450,7 +450,13 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
         return finished
     L.seed_everything(int(s.seed), workers=True)
-    K0 = design.ce_gain(system, cost).K
+    try:
+        K0 = design.ce_gain(system, cost).K
+    except UnstabilisableError as exc:
+        # a prior with no input authority (Åström–Helmersson with b0 = 0): u = 0 is the start
+        SEARCH_LOG.warning("search: no CE-LQR gain at the prior mean (%s); the search starts "
+                           "from u = 0", exc)
+        K0 = torch.zeros(system.input_dim, system.state_dim, dtype=torch.float64)
     eta_mean, eta_std = start_statistics(
         system, filt, K0, seed=int(s.seed), horizon=int(s.val_horizon), x0=s.x0,
         truncation=s.truncation)
@@ -467,7 +473,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
     start_cost = None
     if resume is None:
         start_cost = module.validation_cost()
-        SEARCH_LOG.info("start policy (CE-LQR gain): validation realised cost %.4g", start_cost)
+        SEARCH_LOG.info("start policy: validation realised cost %.4g", start_cost)
 
     def check_resume(path: Path) -> None:
         hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
