@@ -36,7 +36,7 @@ from deepksoc.costs import Cost, Objective
 from deepksoc.dual_laws import unknown_gain_sigma
 from deepksoc.errors import ConfigError
 from deepksoc.filters import GaussianFilter
-from deepksoc.simulate.policy import Policy
+from deepksoc.simulate.policy import Policy, StepCounted
 from deepksoc.systems.base import System
 
 log = logging.getLogger("deepksoc.belief_dp")
@@ -127,12 +127,27 @@ def _check_grid(prefix: str, *, nodes: dict[str, int], quadrature: int, inputs: 
                           f"least {MIN_INPUTS})")
 
 
-class AstromHelmerssonDP(Policy):
+class _BeliefDP(Policy):
+    """What the belief DPs share: the input grid and its refinement, the quadrature nodes."""
+
+    name = "dp"
+
+    def _search_settings(self, key: str, cost: Cost, *, input_max: float, inputs: int,
+                         quadrature: int, refine: int) -> None:
+        checks.finite_number(f"{key}.input_max", input_max, minimum=0.0)
+        self.inputs = torch.linspace(-input_max, input_max, inputs, dtype=torch.float64)
+        self.eps, self.weights = gauss_hermite(quadrature)
+        self.refine = checks.integer(f"{key}.refine", refine, minimum=0)
+        self.objective = Objective(cost.replace(uncertainty_weight=0.0))
+        self.resolution = {"inputs": f"{inputs} on [−{input_max:g}, {input_max:g}]",
+                           "quadrature": quadrature}
+
+
+class AstromHelmerssonDP(StepCounted, _BeliefDP):
     """The optimal controller of the unknown-gain integrator over ``horizon`` steps, up to the
     grid (module docstring); step k of a run (counted from :meth:`reset`) acts with the value of
     horizon − k − 1 steps to go. A run longer than ``horizon`` is refused at the step past it."""
 
-    name = "dp"
 
     def __init__(self, system: System, cost: Cost, *, horizon: int, eta_max: float,
                  beta_max: float, eta_nodes: int, beta_nodes: int, input_max: float, inputs: int,
@@ -142,17 +157,13 @@ class AstromHelmerssonDP(Policy):
         self.horizon = checks.positive_int(f"{key}.horizon", horizon)
         _check_grid(key, nodes={"eta_nodes": eta_nodes, "beta_nodes": beta_nodes},
                     quadrature=quadrature, inputs=inputs)
-        for k, v in (("eta_max", eta_max), ("beta_max", beta_max), ("input_max", input_max)):
+        for k, v in (("eta_max", eta_max), ("beta_max", beta_max)):
             checks.finite_number(f"{key}.{k}", v, minimum=0.0)
         self.grid = Grid2D(stretched(eta_max, eta_nodes), stretched(beta_max, beta_nodes))
-        self.inputs = torch.linspace(-input_max, input_max, inputs, dtype=torch.float64)
-        self.eps, self.weights = gauss_hermite(quadrature)
-        self.refine = checks.integer(f"{key}.refine", refine, minimum=0)
-        self.objective = Objective(cost.replace(uncertainty_weight=0.0))
+        self._search_settings(key, cost, input_max=input_max, inputs=inputs,
+                              quadrature=quadrature, refine=refine)
         self.resolution = {"eta": f"{eta_nodes} nodes on [0, {eta_max:g}]",
-                           "beta": f"{beta_nodes} nodes on [0, {beta_max:g}]",
-                           "inputs": f"{inputs} on [−{input_max:g}, {input_max:g}]",
-                           "quadrature": quadrature}
+                           "beta": f"{beta_nodes} nodes on [0, {beta_max:g}]", **self.resolution}
         self.values = self._backward()
         self.reset()
 
@@ -193,15 +204,9 @@ class AstromHelmerssonDP(Policy):
                                                                          dtype=torch.float64)
         return float(self.grid.interpolate(self.values[-1], *t)[0]) / self.horizon
 
-    def reset(self) -> None:
-        self._step = 0
-
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
-        if self._step >= self.horizon:
-            raise ConfigError(f"policy {self.name}: computed for a horizon of {self.horizon} "
-                              f"steps (policy.dp.horizon), asked for step {self._step + 1}")
-        V = self.values[self.horizon - self._step - 1]
-        self._step += 1
+        k = self._take_step(self.horizon, "policy.dp.horizon", made="computed")
+        V = self.values[self.horizon - k - 1]
         root = cov[:, 1, 1].clamp_min(1e-300).sqrt()
         eta, beta = mean[:, 0] / self.sigma, mean[:, 1] / root
         nu, _ = minimise(lambda n: self.q_value(V, eta, beta, n), self.inputs, len(eta),
@@ -209,11 +214,10 @@ class AstromHelmerssonDP(Policy):
         return (nu * self.sigma / root)[:, None]
 
 
-class ScalarBeliefDP(Policy):
+class ScalarBeliefDP(_BeliefDP):
     """The discounted optimal controller of a one-state system over the belief (x̂, Σ), with
     ``filter``'s own transition (module docstring); the same at every step."""
 
-    name = "dp"
 
     def __init__(self, system: System, filter: GaussianFilter, cost: Cost, *, discount: float,
                  mean_max: float, var_min: float, var_max: float, mean_nodes: int,
@@ -243,14 +247,11 @@ class ScalarBeliefDP(Policy):
         self.grid = Grid2D(torch.cat([-half.flip(0), half[1:]]),
                            torch.linspace(math.log(var_min), math.log(var_max), var_nodes,
                                           dtype=torch.float64))
-        self.inputs = torch.linspace(-input_max, input_max, inputs, dtype=torch.float64)
-        self.eps, self.weights = gauss_hermite(quadrature)
-        self.refine = checks.integer(f"{key}.refine", refine, minimum=0)
-        self.objective = Objective(cost.replace(uncertainty_weight=0.0))
+        self._search_settings(key, cost, input_max=input_max, inputs=inputs,
+                              quadrature=quadrature, refine=refine)
         self.resolution = {"mean": f"{len(self.grid.a)} nodes on [−{mean_max:g}, {mean_max:g}]",
                            "variance": f"{var_nodes} log-spaced on [{var_min:g}, {var_max:g}]",
-                           "inputs": f"{inputs} on [−{input_max:g}, {input_max:g}]",
-                           "quadrature": quadrature, "discount": self.discount}
+                           **self.resolution, "discount": self.discount}
         self.value, self.iterations = self._iterate(
             checks.finite_number(f"{key}.tol", tol, minimum=0.0),
             checks.positive_int(f"{key}.max_iterations", max_iterations))

@@ -35,7 +35,15 @@ from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.filters import BeliefFilter
 from deepksoc.options import ReadoutKind
-from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, Readout, as_policy, readout_from
+from deepksoc.simulate.policy import (
+    FunctionPolicy,
+    Policy,
+    PolicyRecord,
+    Readout,
+    StepCounted,
+    as_policy,
+    readout_from,
+)
 
 __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SOCLQR",
            "FullInformationLQR", "ZeroInput", "soc_lqr", "load", "readout_policy", "build",
@@ -100,7 +108,7 @@ class FullInformationLQR(Policy):
         return -(true_state @ self.K.T)
 
 
-class FiniteHorizonLQR(Policy):
+class FiniteHorizonLQR(StepCounted):
     """Certainty equivalence over a finite horizon T: u_k = −K_k x̂_k with the time-varying LQR
     gains of the plant's (A, B) (exact for a linear f, else at the prior mean, as
     :func:`deepksoc.design.ce_gain`), the cost's Q and R and its terminal weight Q_N
@@ -134,20 +142,12 @@ class FiniteHorizonLQR(Policy):
     def details(self) -> dict:
         return {"horizon": self.schedule.shape[0]}
 
-    def reset(self) -> None:
-        self._step = 0
-
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
-        T = self.schedule.shape[0]
-        if self._step >= T:
-            raise ConfigError(f"policy {self.name}: designed for a horizon of {T} steps "
-                              f"(policy.{self.name}.horizon), asked for step {self._step + 1}")
         x = true_state if self.needs_true_state else mean
         if x is None:
             raise ShapeError(f"policy {self.name} needs the true state (run it through "
                              f"closed_loop)")
-        K = self.schedule[self._step]
-        self._step += 1
+        K = self.schedule[self._take_step(self.schedule.shape[0], f"policy.{self.name}.horizon")]
         return -(x.to(K.dtype) @ K.T)
 
 

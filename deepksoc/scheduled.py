@@ -28,9 +28,9 @@ from deepksoc import checks, info_state, models
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.design import batched, lqr
 from deepksoc.design.lqr import HELD_ATOL
-from deepksoc.errors import ConfigError, DesignError, ShapeError, UnstabilisableError
+from deepksoc.errors import DesignError, ShapeError, UnstabilisableError
 from deepksoc.options import Fallback
-from deepksoc.simulate.policy import Policy, PolicyRecord
+from deepksoc.simulate.policy import Policy, PolicyRecord, StepCounted
 
 
 class LiftedPolicy(Policy):
@@ -290,7 +290,7 @@ class ILQR(SDRE):
         return best
 
 
-class FiniteHorizon(LiftedPolicy):
+class FiniteHorizon(StepCounted, LiftedPolicy):
     """u_k = −K_kΨ_k with the design's schedule K_0..K_{T−1} (T, m, N), k the step of the run
     (counted from :meth:`reset`); a run longer than T is refused at step T."""
 
@@ -309,19 +309,10 @@ class FiniteHorizon(LiftedPolicy):
     def details(self) -> dict:
         return {"model": self.model.kind, "horizon": self.schedule.shape[0]}
 
-    def reset(self) -> None:
-        self._step = 0
-
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
-        T = self.schedule.shape[0]
-        if self._step >= T:
-            raise ConfigError(f"policy {self.name}: designed for a horizon of {T} steps "
-                              f"(design.finite_horizon.horizon), asked for step {self._step + 1}; "
-                              f"design it for the run's horizon")
-        psi = self.lifted(mean, cov)
-        K = self.schedule[self._step]
-        self._step += 1
-        return -(psi @ K.T)
+        k = self._take_step(self.schedule.shape[0], "design.finite_horizon.horizon",
+                            hint="; design it for the run's horizon")
+        return -(self.lifted(mean, cov) @ self.schedule[k].T)
 
 
 class CESDRE(_Scheduled):

@@ -26,8 +26,11 @@ def _node(option: str, **changes) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--nodes", type=int, nargs="+", default=[31, 61, 121])
-    ap.add_argument("--problems", nargs="+", default=["ah", "cubic_sensor", "two_slope_sensor"])
+    ap.add_argument("--nodes", type=int, nargs="+", default=[31, 61, 121],
+                    help="grid nodes per axis, coarse to fine (default: 31 61 121)")
+    ap.add_argument("--problems", nargs="+", default=["ah", "cubic_sensor", "two_slope_sensor"],
+                    help="ah (Åström–Helmersson) and one-state systems (default: ah cubic_sensor "
+                         "two_slope_sensor)")
     args = ap.parse_args()
     for problem in args.problems:
         if problem == "ah":

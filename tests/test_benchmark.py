@@ -110,3 +110,16 @@ def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary
     assert list(a[0]) == list(benchmark.COLUMNS)
     assert (tmp_path / "a" / "ah" / "recovered.png").stat().st_size > 0
     assert "| dual_ah | ekf | 20 |" in (tmp_path / "a" / "ah" / "summary.md").read_text()
+
+
+@pytest.mark.slow  # CE data, two fits, five designs, a tuning
+def test_the_methods_controllers_are_made_by_the_pipeline_and_evaluated_beside_ce(tmp_path):
+    spec = _spec("astrom_helmersson_b05", "benchmark.controllers=[soc_lqr_dmd,soc_bilinear_sdre]",
+                 "benchmark.n_seeds=10", "benchmark.filters=[ekf]", "benchmark.val_seeds=4",
+                 "benchmark.weights=[1.0]")
+    rows = benchmark.run(spec, tmp_path / "ah")
+    assert [r["controller"] for r in rows] == ["ce_lqr", "full_information", "soc_lqr_dmd",
+                                               "soc_bilinear_sdre"]
+    assert all(r["n_seeds"] == 10 and np.isfinite(r["mean_realised"]) for r in rows)
+    made = {p.name for p in (tmp_path / "ah" / "ekf").iterdir()}
+    assert {"ce.npz", "dmd.pt", "bilinear_dmd.pt", "bilinear-sdre.gain.pt"} <= made

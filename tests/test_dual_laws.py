@@ -79,6 +79,7 @@ def _ah_dp(horizon, nodes=21, **kw):
     return belief_dp.AstromHelmerssonDP(_ah(), AH_COST, **{**settings, **kw})
 
 
+@pytest.mark.slow  # a backward recursion (make test-fast's minute is spent)
 def test_the_dp_backup_is_exact_one_step_from_the_end_and_its_transition_is_the_filters():
     dp = _ah_dp(2)
     eta, beta = dp.grid.points
@@ -157,6 +158,7 @@ def test_the_belief_dp_of_a_scalar_lqg_problem_is_the_riccati_value_and_gain(tim
     np.testing.assert_allclose((V / m ** 2).numpy(), P, rtol=0.01)
 
 
+@pytest.mark.slow  # a closed loop and its metrics (make test-fast's minute is spent)
 def test_a_terminal_weight_weighs_the_final_state_in_the_cost_the_metrics_and_the_designs():
     from deepksoc import evaluate, policies
 

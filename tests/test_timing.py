@@ -155,6 +155,7 @@ def _fused_and_called(system, filt, compile):
             for fuse in (True, False)]
 
 
+@pytest.mark.slow  # builds the fused kernels (make test-fast's minute is spent)
 @pytest.mark.parametrize("filt", GAUSSIAN, ids=["ekf", "ukf"])
 def test_the_fused_loop_of_current_timing_runs_as_the_loop_that_calls_the_policy(filt):
     from deepksoc import systems

@@ -46,6 +46,7 @@ READOUTS = compare.READOUTS
 METHOD = ("soc_lqr_dmd", "soc_lqr_deep", *(f"soc_bilinear_{r}" for r in READOUTS),
           "search_affine", "search_mlp")
 CE, FLOOR = "ce_lqr", "full_information"
+CLIP = 1.5  # the figure's bars stop at ±CLIP (the value written at the end)
 ROOT = Path("outputs/benchmark")
 
 
@@ -101,7 +102,7 @@ def _method_policies(problem: _Problem, filt, names: list[str], out: Path) -> di
         search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0,
         extra=(f"timing={spec.timing}",))
     pols = {}
-    linear = {kind: policies.load(made[f"soc_{kind}_lqr"][0], system=problem.system).model
+    linear = {kind: policies.load(*made[f"soc_{kind}_lqr"], system=problem.system).model
               for kind in ("dmd", "deep") if f"soc_lqr_{kind}" in names}
     if linear:
         pols.update(evaluate.tuned_soc_lqr(
@@ -250,7 +251,8 @@ def read_summaries(root: Path) -> dict[str, list[dict]]:
 
 def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
     """Per problem, ``recovered`` of every controller as a bar group (one bar per filter): CE
-    at 0, full information at 1 (both drawn as lines), the DP ceiling where there is one."""
+    at 0, full information at 1 (both drawn as lines), the DP ceiling (hatched) where there is
+    one. Bars beyond ±:data:`CLIP` stop at it, the value written at their end."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,13 +266,21 @@ def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
         width = 0.8 / max(1, len(filts))
         for j, f in enumerate(filts):
             by = {r["controller"]: r["recovered"] for r in rows if r["filter"] == f}
-            values = [np.clip(by.get(c, np.nan), -1.5, 1.5) for c in names]
-            ax.bar(np.arange(len(names)) + j * width, values, width, label=f)
+            raw = np.array([by.get(c, np.nan) for c in names], dtype=float)
+            at = np.arange(len(names)) + j * width
+            bars = ax.bar(at, np.clip(raw, -CLIP, CLIP), width, label=f)
+            for bar, c, v in zip(bars, names, raw, strict=True):
+                if c == "dp":
+                    bar.set_hatch("//")
+                if np.isfinite(v) and abs(v) > CLIP:
+                    ax.text(bar.get_x() + bar.get_width() / 2, np.sign(v) * CLIP * 0.97,
+                            f"{v:.2g}", rotation=90, fontsize=6, ha="center",
+                            va="bottom" if v < 0 else "top")
         ax.axhline(0, color="k", lw=0.8)
         ax.axhline(1, color="k", lw=0.8, ls="--")
         ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=30, ha="right",
                       fontsize=8)
-        ax.set_ylim(-1.6, 1.6)
+        ax.set_ylim(-CLIP - 0.1, CLIP + 0.1)
         ax.set_ylabel("recovered")
         ax.set_title(problem, fontsize=9)
         ax.legend(fontsize=7, loc="lower left")

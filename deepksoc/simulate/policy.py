@@ -114,6 +114,23 @@ class Policy(ABC):
         return f"{type(self).__name__}({self.name}{', ' + made if made else ''})"
 
 
+class StepCounted(Policy):
+    """A policy that acts by the step of its run, counted from :meth:`reset` (a finite
+    horizon's gains, a backward recursion's values), over at most a horizon."""
+
+    def reset(self) -> None:
+        self._step = 0
+
+    def _take_step(self, horizon: int, setting: str, *, made: str = "designed",
+                   hint: str = "") -> int:
+        """This call's step k (then counted); ConfigError naming ``setting`` past ``horizon``."""
+        if self._step >= horizon:
+            raise ConfigError(f"policy {self.name}: {made} for a horizon of {horizon} steps "
+                              f"({setting}), asked for step {self._step + 1}{hint}")
+        self._step += 1
+        return self._step - 1
+
+
 class FunctionPolicy(Policy):
     """A function ``(mean, cov) -> u`` as a policy: no record, no objective, nothing to reset."""
 
