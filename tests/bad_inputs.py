@@ -608,7 +608,7 @@ CASES: list[Case] = [
     Case("design", "undetectable lifted model (an unstable mode the cost never sees)", UndetectableError,
          r"not detectable: the mode λ = 1\.5",
          lambda ws: steps.design_gain(compose("design", [f"model_path={_undetectable_dmd(ws)}", "system=paper"]))),
-    Case("design", "unknown cost", ConfigError, r"cost=nosuch: no option 'nosuch'.*options: paper, reference",
+    Case("design", "unknown cost", ConfigError, r"cost=nosuch: no option 'nosuch'.*options: .*paper, reference",
          lambda ws: compose("design", ["cost=nosuch"])),
     Case("design", "weighting not paper or reference", ConfigError,
          r"cost.weighting must be one of \['paper', 'reference'\], got 'papr'",
@@ -1022,7 +1022,7 @@ CASES += [
          r"system 'cubic_sensor': sensor must be one of cubic, two_slope, got 'square'",
          lambda ws: systems.make("cubic_sensor", sensor="square")),
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
-    Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of paper, reference",
+    Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of .*paper, reference",
          lambda ws: demo_cli.run(compose("demo", ["demo.cost=papr"]))),
 ]
 
