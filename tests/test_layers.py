@@ -26,9 +26,11 @@ LAYERS = [
     ("models", ["deepksoc.models", "deepksoc.models.*"]),
     ("design", ["deepksoc.design", "deepksoc.design.*"]),
     ("policies", ["deepksoc.policies", "deepksoc.scheduled", "deepksoc.design_check",
-                  "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*"]),
+                  "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*", "deepksoc.dual_laws",
+                  "deepksoc.belief_dp"]),
     ("evaluation", ["deepksoc.evaluate", "deepksoc.evaluate.*"]),
     ("pipeline", ["deepksoc.pipeline", "deepksoc.pipeline.*"]),
+    ("benchmarks", ["deepksoc.benchmark"]),
     # the command lines, and the `python -m deepksoc.<step>` modules that only start them
     ("cli", ["deepksoc.cli", "deepksoc.cli.*", "deepksoc.*.__main__", "deepksoc.demo",
              "deepksoc.fit", "deepksoc.train"]),
