@@ -1,6 +1,6 @@
-# The two slope_sensor of the paper's authors' code (conf/system/two_slope_sensor.yaml), 200 steps, current timing.
+# The two-slope sensor of the paper's authors' code (conf/system/two_slope_sensor.yaml), 200 steps, current timing.
 name: two_slope_sensor
-description: the two slope_sensor, 200 steps
+description: the two-slope sensor, 200 steps
 system: two_slope_sensor
 eval: sensors
 cost: paper
