@@ -47,8 +47,9 @@ def test_no_library_module_imports_the_command_line():
                       and not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]
             assert not others, f"{path}: an entry module holds more than its __main__ guard"
     assert not offenders, offenders
-    assert sorted(entries) == ["benchmark/__main__.py", "demo.py", "design/__main__.py", "evaluate/__main__.py", "fit.py",
-                               "search/__main__.py", "simulate/__main__.py", "train.py"]
+    assert sorted(entries) == ["benchmark/__main__.py", "demo.py", "design/__main__.py",
+                               "evaluate/__main__.py", "fit.py", "search/__main__.py",
+                               "simulate/__main__.py", "train.py"]
 
 
 def test_console_scripts_name_the_command_line_functions():

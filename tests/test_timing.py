@@ -56,7 +56,8 @@ def test_a_current_timing_step_is_the_current_estimate_kalman_filter(filt):
     for k in range(T):
         m, c = f.step(sys, m, c, us[:, k], ys[:, k])
     for b in range(B):
-        xs, Ps = kalman_current(_arrays(sys), mean[b], cov[b], us[b].numpy(), ys[b].numpy())
+        xs, Ps = kalman_current(_arrays(sys), mean[b].numpy(), cov[b].numpy(), us[b].numpy(),
+                                ys[b].numpy())
         np.testing.assert_allclose(m[b].numpy(), xs[-1], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(c[b].numpy(), Ps[-1], rtol=1e-9, atol=1e-9)
 
