@@ -87,9 +87,20 @@ class _Problem:
         self.cost = steps.build_cost(self.cfg.cost)
         self.e = self.cfg.eval
         self.horizon = int(self.e.horizon)
+        self._nodes: dict = {}
 
     def filter(self, name: str) -> filters.BeliefFilter:
         return dataclasses.replace(filters.resolve(name, self.system), timing=self.spec.timing)
+
+    def policy_node(self, name: str):
+        """The node of the problem's policy option for controller ``name`` (conf/policy/<option>
+        .yaml, composed in the problem's evaluate config: ``${eval.horizon}`` is its horizon),
+        composed once."""
+        if name not in self._nodes:
+            cfg = compose("evaluate", [*self.overrides,
+                                       f"+policy@policy.benchmark_{name}={self.spec.policies[name]}"])
+            self._nodes[name] = cfg.policy[f"benchmark_{name}"]
+        return self._nodes[name]
 
 
 def _method_policies(problem: _Problem, filt, names: list[str], out: Path) -> dict:
@@ -133,7 +144,7 @@ def run(spec, out: Path | None = None) -> list[dict]:
             def evaluated(name=name, n_seeds=n_seeds, filt=filt):
                 nonlocal method
                 if name in spec.policies:
-                    policy = policies.build(_policy_node(spec, name), system=problem.system,
+                    policy = policies.build(problem.policy_node(name), system=problem.system,
                                             filter=filt, cost=problem.cost, name=name)
                 else:
                     if method is None:  # the method's models, made once per filter
@@ -162,7 +173,7 @@ def _identity(problem: _Problem, name: str, filt, n_seeds: int) -> str:
     and seeds): a saved evaluation is reused only by a run that would repeat it."""
     spec = problem.spec
     if name in spec.policies:
-        made = config.container(_policy_node(spec, name))
+        made = config.container(problem.policy_node(name))
     else:
         made = {"data": spec.data, "deep_epochs": spec.deep_epochs,
                 "search_epochs": spec.search_epochs, "val_seeds": spec.val_seeds,
@@ -172,15 +183,6 @@ def _identity(problem: _Problem, name: str, filt, n_seeds: int) -> str:
                 "cost": config.container(problem.cfg.cost), "system": problem.system.params(),
                 "filter": filt.params(), "n_seeds": n_seeds}
     return hashlib.sha1(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:10]
-
-
-def _policy_node(spec, name: str):
-    """The node of the problem's policy option for controller ``name`` (conf/policy/<option>.yaml,
-    composed in the problem's evaluate config: ``${eval.horizon}`` is its horizon)."""
-    cfg = compose("evaluate", [f"system={spec.system}", f"eval={spec.eval}", f"cost={spec.cost}",
-                               f"timing={spec.timing}",
-                               f"+policy@policy.benchmark_{name}={spec.policies[name]}"])
-    return cfg.policy[f"benchmark_{name}"]
 
 
 def summary_rows(evaluations: dict) -> list[dict]:
