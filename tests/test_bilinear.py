@@ -326,3 +326,20 @@ def test_an_online_readout_worse_than_the_gain_it_refines_is_flagged_without_a_g
     with pytest.warns(DesignGapWarning, match="worse than the stationary gain it refines"):
         assert judged(check, max_gap=0.25, strict=False, what="x")["flagged"]
     assert not judged({**check, "baseline": 80.0}, max_gap=0.25, strict=False, what="x")["flagged"]
+
+
+def test_a_singular_doubling_step_is_not_converged_rather_than_a_crash():
+    """I + GH singular at the first step (G = BR⁻¹Bᵀ = 1, H = Q = −1: a Q no design passes,
+    the quickest way to a singular step): that element is reported not converged, the others
+    solved."""
+    from deepksoc.design import batched
+
+    A = torch.tensor([[[0.5]], [[0.5]]], dtype=torch.float64)
+    B = torch.ones(2, 1, 1, dtype=torch.float64)
+    Q = torch.tensor([[[-1.0]], [[1.0]]], dtype=torch.float64)
+    R = torch.eye(1, dtype=torch.float64)
+    P, converged = batched.sda(A, B, Q, R, iterations=60, rtol=1e-12)
+    assert converged.tolist() == [False, True]
+    # the solved one is the scalar DARE's root: P = 1 + 0.25P − 0.25P²/(1 + P)
+    p = float(P[1, 0, 0])
+    assert p == pytest.approx(1 + 0.25 * p - 0.25 * p * p / (1 + p), rel=1e-10)

@@ -62,23 +62,27 @@ def sda(A: Tensor, B: Tensor, Q: Tensor, R: Tensor, *, iterations: int = SDA_ITE
     Ak = A.clone()
     change = torch.full((b,), float("inf"), dtype=A.dtype, device=A.device)
     active = torch.ones(b, dtype=torch.bool, device=A.device)
+    # a singular I + GH ends that element's doubling: not converged (its caller falls back)
+    broken = torch.zeros(b, dtype=torch.bool, device=A.device)
     for _ in range(iterations):
         idx = active.nonzero().flatten()
         if idx.numel() == 0:
             break
         a, g, h = Ak[idx], G[idx], H[idx]
         W = eye + g @ h
-        W_inv_a = torch.linalg.solve(W, a)
+        W_inv_a, info_a = torch.linalg.solve_ex(W, a)
+        W_inv_g, info_g = torch.linalg.solve_ex(W, g)
+        broken[idx] |= (info_a != 0) | (info_g != 0)
         h_new = h + a.mT @ h @ W_inv_a
         h_new = 0.5 * (h_new + h_new.mT)
-        G[idx] = g + a @ torch.linalg.solve(W, g) @ a.mT
+        G[idx] = g + a @ W_inv_g @ a.mT
         Ak[idx] = a @ W_inv_a
         H[idx] = h_new
         scale = torch.linalg.matrix_norm(h_new).clamp_min(1.0)
         step = torch.linalg.matrix_norm(h_new - h) / scale
         change[idx] = torch.nan_to_num(step, nan=float("inf"))
-        active = change > rtol
-    converged = (change <= rtol) & torch.isfinite(H).flatten(1).all(1)
+        active = (change > rtol) & ~broken
+    converged = (change <= rtol) & ~broken & torch.isfinite(H).flatten(1).all(1)
     return H, converged
 
 
