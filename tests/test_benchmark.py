@@ -52,6 +52,21 @@ def test_the_summary_of_a_hand_made_table():
     assert rows["ce_lqr"]["recovered"] == 0.0 and rows["full_information"]["recovered"] == 1.0
 
 
+def test_a_controller_whose_every_seed_diverged_reads_as_such_not_as_numbers():
+    evaluations = {("ekf", "ce_lqr"): _ev("ce_lqr", [3.0, 5.0]),
+                   ("ekf", "full_information"): _ev("full_information", [1.0, 1.0]),
+                   ("ekf", "lost"): _ev("lost", [np.nan, np.nan], compute=np.nan)}
+    rows = benchmark.summary_rows(evaluations)
+    lost = next(r for r in rows if r["controller"] == "lost")
+    assert lost["diverged"] == 1.0
+    assert all(math.isnan(lost[k]) for k in ("mean_realised", "median_realised", "recovered"))
+    table = benchmark.markdown(_spec("paper").copy(), rows).splitlines()
+    assert next(line for line in table if line.startswith("| lost |")) == (
+        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – |")
+    assert table[-1] == "–: every seed diverged (no cost to average)."
+    assert "nan" not in "\n".join(table)
+
+
 def _spec(name, *overrides):
     return compose("benchmark", [f"benchmark={name}", *overrides]).benchmark
 

@@ -197,11 +197,17 @@ def summary_rows(evaluations: dict) -> list[dict]:
         finite = cost[np.isfinite(cost)]
         rows.append({
             "controller": name, "filter": filt, "n_seeds": n, "mean_realised": mean,
-            "median_realised": float(np.median(finite)) if finite.size else float("nan"),
-            "ci_low": low, "ci_high": high, "diverged": float(1 - finite.size / n),
+            "median_realised": _finite_median(cost), "ci_low": low, "ci_high": high,
+            "diverged": float(1 - finite.size / n),
             "recovered": recovered(float(np.nanmean(ce)), mean, float(np.nanmean(floor))),
-            "online_compute": float(np.nanmedian(ev.column(name, "online_compute")))})
+            "online_compute": _finite_median(ev.column(name, "online_compute"))})
     return rows
+
+
+def _finite_median(values: np.ndarray) -> float:
+    """The median over the finite entries; NaN where there are none (every seed diverged)."""
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else float("nan")
 
 
 def markdown(spec, rows: list[dict]) -> str:
@@ -212,13 +218,20 @@ def markdown(spec, rows: list[dict]) -> str:
            "| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
     for r in rows:
         cells = [r["controller"], r["filter"], str(r["n_seeds"])]
-        cells += [f"{r[k]:.4g}" for k in ("mean_realised", "median_realised", "ci_low",
-                                           "ci_high")]
-        cells += [f"{r['diverged']:.3f}", f"{r['recovered']:.3f}", f"{r['online_compute']:.2e}"]
+        cells += [_cell(r[k], ".4g") for k in ("mean_realised", "median_realised", "ci_low",
+                                                "ci_high")]
+        cells += [f"{r['diverged']:.3f}", _cell(r["recovered"], ".3f"),
+                  _cell(r["online_compute"], ".2e")]
         if floor is not None:
-            cells.append(f"{r['mean_realised'] - floor:.4g}")
+            cells.append(_cell(r["mean_realised"] - floor, ".4g"))
         out.append("| " + " | ".join(cells) + " |")
+    if any(r["diverged"] == 1.0 for r in rows):
+        out += ["", "–: every seed diverged (no cost to average)."]
     return "\n".join(out)
+
+
+def _cell(value: float, spec: str) -> str:
+    return format(value, spec) if math.isfinite(value) else "–"
 
 
 def write(spec, rows: list[dict], out: Path) -> dict[str, Path]:
