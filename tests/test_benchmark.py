@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -60,7 +61,8 @@ def test_a_controller_whose_every_seed_diverged_reads_as_such_not_as_numbers():
     lost = next(r for r in rows if r["controller"] == "lost")
     assert lost["diverged"] == 1.0
     assert all(math.isnan(lost[k]) for k in ("mean_realised", "median_realised", "recovered"))
-    table = benchmark.markdown(_spec("paper").copy(), rows).splitlines()
+    spec = SimpleNamespace(name="p", description="a problem", timing="predicted", floor=None)
+    table = benchmark.markdown(spec, rows).splitlines()
     assert next(line for line in table if line.startswith("| lost |")) == (
         "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – |")
     assert table[-1] == "–: every seed diverged (no cost to average)."
