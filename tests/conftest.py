@@ -41,6 +41,37 @@ def cost():
     return paper_cost()
 
 
+# Two code paths of the same arithmetic (the fused step and the called policy, compiled and
+# eager, a trajectory alone and in a batch) round differently on another CPU: MKL and torch's
+# vector loops pick kernels (vector width, fused multiply-adds, summation order) by CPU. Such
+# paths are compared at this tolerance; bit for bit only where the same code runs twice.
+EPS = torch.finfo(torch.float64).eps
+
+
+def rounding_tolerance(steps: int, width: int, per_step: int = 8) -> float:
+    """The relative gap two orderings of the same arithmetic may open over ``steps`` steps of a
+    loop whose every step forms ``per_step`` sums of ``width`` terms: each sum is exact to
+    width·ε relative (Higham, Accuracy and Stability, §3.1), and a loop that does not amplify
+    errors accumulates them step by step. (The fused and called loops of the paper's plant
+    differ by 7.1e-15 on an Intel Xeon over 30 steps, bit for bit on an AMD EPYC; the bound
+    for their 13-wide gain is 6.9e-13.)"""
+    return per_step * steps * width * EPS
+
+
+def assert_same_to_rounding(a, b, tol: float, what: str = ""):
+    """Records (B, T, ...) ``a`` equal ``b`` to ``tol`` relative to each step's largest finite
+    |b| (at least 1), NaN where NaN: an entry that passes through zero is compared on the scale
+    of the numbers it was computed from."""
+    dims = [d for d in range(b.dim()) if d != 1]
+    scale = torch.nan_to_num(b.abs(), nan=0.0, posinf=0.0).amax(dim=dims, keepdim=True).clamp(min=1.0)
+    close = ((a - b).abs() <= tol * scale) | (a == b) | (a.isnan() & b.isnan())
+    if not bool(close.all()):
+        where = (~close).nonzero()[0].tolist()
+        raise AssertionError(f"{what}: {int((~close).sum())} of {close.numel()} entries differ beyond "
+                             f"{tol:.3g} of their step's scale; first at {where}: {float(a[tuple(where)])!r} "
+                             f"against {float(b[tuple(where)])!r}")
+
+
 def paper_cost(**changes):
     from deepksoc import config
 

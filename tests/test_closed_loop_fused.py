@@ -4,7 +4,7 @@ filters; divergence found the same way; a policy that is not affine keeps the ol
 
 import pytest
 import torch
-from conftest import ce_inputs, fit_dmd, paper_cost
+from conftest import assert_same_to_rounding, ce_inputs, fit_dmd, paper_cost, rounding_tolerance
 
 from deepksoc import design, filters, policies, simulate, systems
 from deepksoc.errors import ShapeError
@@ -31,26 +31,30 @@ def _both(system, policy, filt, compile, steps=30, **kw):
                                  **kw) for fuse in (True, False)]
 
 
-def _same(fused, called, tol):
-    """Every record equal to ``tol`` relative (and absolute, near zero); 0: bit for bit."""
+def _same(fused, called, tol=None):
+    """The same runs: divergence at the same steps, every record equal to ``tol`` (None: the
+    rounding tolerance of a loop of the run's length over its gain's width; 0: bit for bit,
+    for the same code run twice)."""
     assert fused.diverged.tolist() == called.diverged.tolist()
+    if tol is None:
+        tol = rounding_tolerance(steps=fused.u.shape[1], width=fused.eta.shape[-1] + fused.x.shape[-1] + 1)
     for name in RECORDS:
-        torch.testing.assert_close(getattr(fused, name), getattr(called, name), rtol=tol, atol=tol,
-                                   equal_nan=True, msg=lambda m, name=name: f"{name}: {m}")
+        assert_same_to_rounding(getattr(fused, name), getattr(called, name), tol, name)
 
 
 @pytest.mark.parametrize("name", SYSTEMS)
 @pytest.mark.parametrize("filter_name", ["ekf", "ukf"])
 def test_the_fused_loop_runs_as_the_loop_that_calls_the_policy(name, filter_name):
-    """Eager kernels: CE-LQR and the full-information floor bit for bit; SOC-LQR to 1e-12, as
-    the called policy re-encodes η from (x, Σ) (L of L Lᵀ, rounded) where the fused one reads
-    the filter's own η."""
+    """Eager kernels, to rounding: u = −K[η; x; 1] is an elementwise chain in the fused step
+    and a BLAS product in the called policy (the two agree bit for bit for CE-LQR on some CPUs,
+    not on others), and the called SOC-LQR re-encodes η from (x, Σ) (L of L Lᵀ, rounded) where
+    the fused one reads the filter's own η."""
     system = systems.make(name)
     filt = filters.resolve(filter_name, system)
     for label, policy in _policies(system, filt).items():
         assert policy.readout() is not None, label
         fused, called = _both(system, policy, filt, compile=False)
-        _same(fused, called, tol=0.0 if label != "soc_lqr" else 1e-12)
+        _same(fused, called)
         assert bool((fused.policy_seconds > 0).all())
 
 
@@ -59,11 +63,11 @@ def test_the_fused_loop_runs_as_the_loop_that_calls_the_policy(name, filter_name
                                               ("unknown_gain", "ukf")])
 def test_the_fused_compiled_loop_runs_as_the_compiled_loop_that_calls_the_policy(name, filter_name):
     """Compiled, the fused step's u = −K[η; x; 1] is one fused multiply-add chain where the
-    called policy's is a BLAS product: equal to 1e-12."""
+    called policy's is a BLAS product: equal to rounding."""
     system = systems.make(name)
     filt = filters.resolve(filter_name, system)
     for policy in _policies(system, filt).values():
-        _same(*_both(system, policy, filt, compile=True), tol=1e-12)
+        _same(*_both(system, policy, filt, compile=True))
 
 
 @pytest.mark.parametrize("bound", [None, 1e6])
@@ -76,7 +80,7 @@ def test_divergence_is_found_as_in_the_loop_that_checks_every_step(bound):
         policy = policies.CELQR(torch.tensor([[0.1]], dtype=torch.float64), paper_cost())
         fused, called = _both(system, policy, filters.EKF(), compile=False, steps=steps,
                               divergence_bound=bound)
-        _same(fused, called, tol=0.0)
+        _same(fused, called)
         assert bool((fused.diverged >= 0).all()) == (A > 2 or bound is not None)
 
 
@@ -107,8 +111,10 @@ def test_a_readout_of_the_wrong_size_is_refused():
 @pytest.mark.parametrize("filter_name", ["ekf", "ukf"])
 def test_policies_run_together_as_each_runs_alone(filter_name):
     """closed_loops batches the fused policies (each on its copy of the seeds, a batch size that
-    fills no whole vector block); every record is bit for bit that of the policy run alone.
-    (Compiled: tests/test_kernel_cache.py, against the packaged kernel.)"""
+    fills no whole vector block); every record is that of the policy run alone, to rounding: the
+    copies are padded to whole blocks of 8 doubles, which keeps a trajectory's offset (and its
+    bits) on CPUs whose vector loops work in such blocks, and not on others. (Compiled:
+    tests/test_kernel_cache.py, against the packaged kernel.)"""
     system = systems.make("light_dark")
     filt = filters.resolve(filter_name, system)
     named = _policies(system, filt)
@@ -117,8 +123,8 @@ def test_policies_run_together_as_each_runs_alone(filter_name):
                                      compile=False)
     for label, policy in {**named, "twin": named["ce_lqr"]}.items():
         alone = simulate.closed_loop(system, policy, noise, filter=filt, compile=False)
-        _same(together[label], alone, tol=0.0)
-    _same(together["twin"], together["ce_lqr"], tol=0.0)
+        _same(together[label], alone)
+    _same(together["twin"], together["ce_lqr"])
 
 
 @pytest.mark.slow  # 1500 steps, to overflow

@@ -1,10 +1,10 @@
 """Closed-loop kernels kept on disk as AOTInductor packages: the same runs as torch.compile's
-kernel bit for bit, loaded (not rebuilt) by a later user, named by everything that shapes the
+kernel (to rounding: another batch), loaded (not rebuilt) by a later user, named by everything that shapes the
 kernel, rebuilt where damaged, never left half-written."""
 
 import pytest
 import torch
-from conftest import paper_cost
+from conftest import assert_same_to_rounding, paper_cost, rounding_tolerance
 
 from deepksoc import design, filters, policies, simulate, systems
 from deepksoc.simulate import kernel_cache
@@ -64,9 +64,10 @@ def test_a_build_that_dies_leaves_no_package_and_no_partial_file(tmp_path, monke
 
 @pytest.mark.slow  # one package built (about a minute)
 def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_it(tmp_path):
-    """The two policies in one packaged batch (11 seeds each: no whole vector block), each bit
-    for bit its torch.compile run alone: the package's arithmetic is the compiled kernel's, and
-    a trajectory's numbers do not depend on its neighbours."""
+    """The two policies in one packaged batch (11 seeds each: no whole vector block), each its
+    torch.compile run alone to rounding (bit for bit on CPUs whose vector blocks the padding
+    fits): the package's arithmetic is the compiled kernel's, and a trajectory's numbers do not
+    depend on its neighbours; the package loaded again runs bit for bit as before."""
     system = systems.make("paper")
     cost = paper_cost()
     K = design.ce_gain(system, cost).K
@@ -75,8 +76,9 @@ def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_
     packaged = simulate.closed_loops(system, pols, noise, compile=True, kernel_cache=tmp_path)
     for name, policy in pols.items():
         alone = simulate.closed_loop(system, policy, noise, compile=True)
+        tol = rounding_tolerance(steps=alone.u.shape[1], width=alone.eta.shape[-1] + alone.x.shape[-1] + 1)
         for record in ("x", "eta", "mean_filt", "u", "y"):
-            assert torch.equal(getattr(packaged[name], record), getattr(alone, record)), record
+            assert_same_to_rounding(getattr(packaged[name], record), getattr(alone, record), tol, record)
     (package,) = tmp_path.glob("measured_policy-paper-ekf-*.pt2")
     stamp = package.stat().st_mtime_ns
     # another system object: nothing of the first in memory; the package on disk serves it

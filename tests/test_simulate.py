@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import random_linear
+from conftest import assert_same_to_rounding, random_linear, rounding_tolerance
 from kalman_reference import kalman_predictor
 
 from deepksoc import filters, simulate, systems
@@ -239,7 +239,8 @@ def test_more_compiled_kernels_than_dynamos_recompile_limit():
 
 def test_huge_page_buffer_holds_a_rollout_and_is_released(paper):
     """Above HUGE_PAGE_MIN_BYTES the output lives in its own mapping: the rollout in it equals
-    the one in ordinary memory, and dropping the result unmaps it (no growth over many)."""
+    the one in ordinary memory (two half batches: to rounding, as threads and vector blocks may
+    split them otherwise), and dropping the result unmaps it (no growth over many)."""
     import gc
     import os
 
@@ -256,7 +257,7 @@ def test_huge_page_buffer_holds_a_rollout_and_is_released(paper):
     half = slice(0, B // 2), slice(B // 2, B)
     small = torch.cat([simulate.rollout(paper, mean0[s], cov0[s], u[s], compile=False).eta
                        for s in half])
-    assert torch.equal(big.eta, small)
+    assert_same_to_rounding(big.eta, small, rounding_tolerance(steps=T, width=paper.state_dim), "eta")
     del big
     gc.collect()
     before = resident_bytes()

@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from conftest import random_linear
+from conftest import assert_same_to_rounding, random_linear, rounding_tolerance
 
 from deepksoc import filters, simulate
 from deepksoc.errors import ConfigError, FilterMismatchError
@@ -162,8 +162,9 @@ def test_the_fused_loop_of_current_timing_runs_as_the_loop_that_calls_the_policy
     from deepksoc import systems
 
     fused, called = _fused_and_called(systems.make("unknown_gain"), _current(filt), False)
+    tol = rounding_tolerance(steps=fused.u.shape[1], width=fused.eta.shape[-1] + fused.x.shape[-1] + 1)
     for name in ("x", "eta", "mean_filt", "u", "y"):
-        torch.testing.assert_close(getattr(fused, name), getattr(called, name), rtol=0, atol=0)
+        assert_same_to_rounding(getattr(fused, name), getattr(called, name), tol, name)
 
 
 @pytest.mark.slow  # compiles the scalar kernels of current timing
