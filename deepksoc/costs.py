@@ -10,7 +10,8 @@ A :class:`Cost` is validated once, when it is built; the design (its lifted weig
 metrics (the realised cost's Q and R), the belief MPC (its stage cost), the policy search and
 the tuning of w all take it, and a design at another w is ``cost.replace(uncertainty_weight=w)``.
 An :class:`Objective` is what a policy's design minimised: a cost, on the filter's belief or on
-the true state.
+the true state. :func:`build` makes a Cost from its config (a ``conf/cost/<name>.yaml`` name or
+a composed ``cost`` node).
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from deepksoc import checks, info_state
-from deepksoc.errors import ShapeError
+from deepksoc import checks, config, info_state
+from deepksoc.errors import ConfigError, ShapeError
 from deepksoc.options import Weighting
 
 
@@ -172,3 +173,16 @@ class Objective(NamedTuple):
 
     cost: Cost
     on_true_state: bool = False
+
+
+def build(spec) -> Cost:
+    """The :class:`Cost` of ``spec``: a name (``conf/cost/<name>.yaml``), a composed ``cost``
+    node (``_target_``), or a Cost as it is."""
+    if isinstance(spec, Cost):
+        return spec
+    node = config.load_option("cost", spec) if isinstance(spec, str) else spec
+    cost = config.instantiate(node, "cost", _convert_="all")
+    if not isinstance(cost, Cost):
+        raise ConfigError(f"cost: _target_ must build a deepksoc.costs.Cost, got "
+                          f"{type(cost).__name__}")
+    return cost

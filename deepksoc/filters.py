@@ -23,8 +23,8 @@ CE step uses y = ŷ), and the prior (mean0, cov0) is the belief the first decisi
 timing changes η's dynamics, so files record it with the filter and are refused on a mismatch.
 
 A filter is a small frozen value, built from the ``filter`` config group (``conf/filter/*.yaml``;
-``filter=ukf`` on any command line) once, by the entry point (:func:`resolve`), and handed to
-the library functions as an object. Datasets record it in their metadata, models the filter of
+``filter=ukf`` on any command line) once, by the entry point, and handed to
+the library functions as an object (:func:`build`). Datasets record it in their metadata, models the filter of
 their data, and a step that reads a file refuses another filter than the configured one
 (:func:`check_recorded`), as it does for the system.
 """
@@ -380,7 +380,7 @@ PAPER_FILTER = EKF()
 RECORDED = {"ekf": EKF, "ukf": UKF}
 
 
-def resolve(spec, system: System | None = None) -> BeliefFilter:
+def build(spec, system: System | None = None) -> BeliefFilter:
     """The filter of a config: a name ('ekf', 'ukf', 'pf': its config file's settings), a
     config node with ``_target_``, or a filter object; with ``system``, checked against it.
     The entry points call it once and pass the object on."""
@@ -411,7 +411,7 @@ def require(value, key: str = "filter") -> BeliefFilter:
     resolved it once), and a name is refused with the call that builds the object."""
     if not isinstance(value, BeliefFilter):
         raise ConfigError(f"{key}: expected a deepksoc filter object, got {value!r}; build one "
-                          f"with deepksoc.filters.resolve({value!r}) (or EKF(), UKF(...), PF(...))")
+                          f"with deepksoc.filters.build({value!r}) (or EKF(), UKF(...), PF(...))")
     return value
 
 

@@ -36,13 +36,12 @@ from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.filters import BeliefFilter
 from deepksoc.options import ReadoutKind
 from deepksoc.simulate.policy import (
+    AffineGain,
     FunctionPolicy,
     Policy,
     PolicyRecord,
-    Readout,
     StepCounted,
     as_policy,
-    readout_from,
 )
 
 __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "CELQR", "SOCLQR",
@@ -74,8 +73,8 @@ class CELQR(Policy):
     def details(self) -> dict:
         return {"K": _shown(self.K)}
 
-    def readout(self) -> Readout:
-        return readout_from(eta=self.K, n=self.K.shape[1])  # x_{k|k-1}: η's first n entries
+    def affine_gain(self) -> AffineGain:
+        return AffineGain.of(eta=self.K, n=self.K.shape[1])  # x_{k|k-1}: η's first n entries
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return -(mean @ self.K.T)
@@ -99,8 +98,8 @@ class FullInformationLQR(Policy):
     def details(self) -> dict:
         return {"K": _shown(self.K)}
 
-    def readout(self) -> Readout:
-        return readout_from(state=self.K, n=self.K.shape[1])
+    def affine_gain(self) -> AffineGain:
+        return AffineGain.of(state=self.K, n=self.K.shape[1])
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         if true_state is None:
@@ -195,14 +194,14 @@ class SOCLQR(scheduled.LiftedPolicy):
                 "w": None if self.cost is None else self.cost.uncertainty_weight,
                 "discount": self.discount}
 
-    def readout(self) -> Readout | None:
+    def affine_gain(self) -> AffineGain | None:
         """Ψ = [η; 1] (a DMD model without observables, the paper's): affine, fused; any other
         dictionary (observables, a deep encoder) is stepped in Python."""
         m = self.model
         if not isinstance(m, models.DMDModel) or m.observables or not m.constant:
             return None
         d = m.eta_dim
-        return readout_from(eta=self.K[:, :d], constant=self.K[:, d], n=m.state_dim)
+        return AffineGain.of(eta=self.K[:, :d], constant=self.K[:, d], n=m.state_dim)
 
     def redesigned(self, cost: Cost) -> SOCLQR:
         """The policy of the same model with its gain designed anew for ``cost``."""

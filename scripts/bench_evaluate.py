@@ -29,8 +29,8 @@ from pathlib import Path
 
 import torch
 
-from deepksoc import evaluate, filters, policies, simulate, systems
-from deepksoc.pipeline import compose, method, steps
+from deepksoc import costs, evaluation, filters, policies, simulate, systems
+from deepksoc.pipeline import compose, method
 from deepksoc.simulate.noise import Noise, sample_noise
 
 
@@ -47,13 +47,13 @@ def main() -> None:
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_evaluate_"))
     cache = Path(args.cache) if args.cache else work / "kernels"
-    system, ekf = systems.make("paper"), filters.EKF()
+    system, ekf = systems.build("paper"), filters.EKF()
     model_path = method.lifted_models("paper", "ekf", work / "models", data="paper", deep_epochs=0,
                                       cost="paper", data_dir=work / "data", train=[],
                                       say=lambda *a: None)["dmd"]
     cfg = compose("evaluate", [f"eval.model={model_path}"])
-    e, cost = cfg.eval, steps.build_cost(cfg.cost)
-    settings = dict(evaluate.run_settings(e), seed=int(e.seed), filter=ekf, cost=cost)
+    e, cost = cfg.eval, costs.build(cfg.cost)
+    settings = dict(evaluation.run_settings(e), seed=int(e.seed), filter=ekf, cost=cost)
     named = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
                                          system=system, filter=ekf, cost=cost,
                                          allow_system_mismatch=False, redesign=False)
@@ -73,7 +73,7 @@ def main() -> None:
     row("noise draw, per-seed generators (baseline: factorised per seed)", base, this)
 
     def run(**kw):
-        return evaluate.evaluate(system, pols, n_seeds=S, horizon=T, compile=True, **{**settings, **kw})
+        return evaluation.evaluate(system, pols, n_seeds=S, horizon=T, compile=True, **{**settings, **kw})
 
     compiled = {}
     for label, kw in (("called", dict(fuse=False)), ("fused", {}),

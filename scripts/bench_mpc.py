@@ -19,14 +19,14 @@ import time
 import numpy as np
 import torch
 
-from deepksoc import evaluate, filters, policies, systems
-from deepksoc.pipeline import compare, steps
+from deepksoc import costs, evaluation, filters, policies, systems
+from deepksoc.pipeline import compare
 
 
 def build(compile: bool):
-    cfg = compare.evaluation("paper", f"policy.mpc.compile={str(compile).lower()}")
-    system, cost = systems.from_node(cfg.system), steps.build_cost(cfg.cost)
-    filt = filters.resolve(cfg.filter, system)
+    cfg = compare.evaluate_config("paper", f"policy.mpc.compile={str(compile).lower()}")
+    system, cost = systems.build(cfg.system), costs.build(cfg.cost)
+    filt = filters.build(cfg.filter, system)
     mpc = policies.build(cfg.policy.mpc, system=system, filter=filt, cost=cost, name="mpc")
     return cfg, system, filt, cost, mpc
 
@@ -52,9 +52,9 @@ def main() -> None:
     cfg, system, filt, cost, fast = build(True)
     _, _, _, _, eager = build(False)
     e = cfg.eval
-    settings = dict(evaluate.run_settings(e), cost=cost, filter=filt, progress=False)
+    settings = dict(evaluation.run_settings(e), cost=cost, filter=filt, progress=False)
     start = time.perf_counter()
-    ev = evaluate.evaluate(system, {"mpc_eager": eager, "mpc_compiled": fast}, n_seeds=args.seeds,
+    ev = evaluation.evaluate(system, {"mpc_eager": eager, "mpc_compiled": fast}, n_seeds=args.seeds,
                            horizon=args.horizon, seed=int(e.seed), **settings)
     wall = time.perf_counter() - start
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, paper system, eKF, "
@@ -68,7 +68,7 @@ def main() -> None:
         cost_mean = float(np.nanmean(ev.column(name, "realised_cost")))
         print(f"| {name} | {1e3 * compute[name]:.3g} | {cost_mean:.4g} |")
     print(f"\n× less online compute: {compute['mpc_eager'] / compute['mpc_compiled']:.1f}")
-    print(evaluate.report.paired_text(ev, "mpc_compiled", "mpc_eager"))
+    print(evaluation.report.paired_text(ev, "mpc_compiled", "mpc_eager"))
     d = ev.column("mpc_compiled", "realised_cost") - ev.column("mpc_eager", "realised_cost")
     print(f"largest |difference| of a seed's realised cost: {np.nanmax(np.abs(d)):.3g}")
     print(f"compilation (prepare, this process): {fast.compile_seconds:.1f} s; the evaluation "

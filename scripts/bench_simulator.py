@@ -5,7 +5,7 @@ Prints, per filter, trajectory-steps per second of
   * measured-mode closed loop (plant + noise + filter on real y + a linear policy, called in
     Python between fused steps, and the same policy inside the fused step),
 beside a per-trajectory numpy loop that steps one eKF at a time (the way the
-authors' code and filterpy work), with the ratio (:mod:`deepksoc.pipeline.benchmarks`).
+authors' code and filterpy work), with the ratio (:mod:`deepksoc.pipeline.throughput`).
 Compilation is done once per batch size before timing and reported separately. ``--targets``
 times only the target row (B = 10⁵, T = 20, end to end, fresh buffers) for both filters.
 ``--pf`` prints the particle filter's table instead: eager (the baseline) and compiled.
@@ -21,7 +21,7 @@ import argparse
 import torch
 
 from deepksoc import systems
-from deepksoc.pipeline import benchmarks
+from deepksoc.pipeline import throughput
 
 
 def main() -> None:
@@ -39,15 +39,15 @@ def main() -> None:
                          "(default 200 2000 100)")
     args = ap.parse_args()
     torch.manual_seed(0)
-    system = systems.make("paper")
+    system = systems.build("paper")
     if args.pf is not None:
         return particle_filter_table(system, *(args.pf or (200, 2000, 100)), args.repeats)
-    sizes = benchmarks.QUICK if args.quick else benchmarks.SIZES
+    sizes = throughput.QUICK if args.quick else throughput.SIZES
     if args.sizes:
         sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]
     if args.targets:
         sizes = [(100_000, 20)]
-    ref = benchmarks.numpy_loop_rate(system, 5000)
+    ref = throughput.numpy_loop_rate(system, 5000)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system")
     print(f"per-trajectory numpy loop: {ref:.3g} trajectory-steps/s\n")
     print("| filter | batch | T | CE fused | × numpy loop | CE fused, reused buffer (out=) "
@@ -55,7 +55,7 @@ def main() -> None:
           "| closed loop, policy fused | + noise draw | compile (s) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for filt, (B, T) in ((f, size) for f in args.filters for size in sizes):
-        r = benchmarks.simulator_rates(system, filt, B, T, repeats=args.repeats,
+        r = throughput.simulator_rates(system, filt, B, T, repeats=args.repeats,
                                        targets_only=args.targets,
                                        eager=not (args.no_eager or (B * T > 2_000_000 and B == 1)))
         cells = [f"{r[k]:.3g}" if r[k] is not None else "–"
@@ -67,7 +67,7 @@ def main() -> None:
 
 
 def particle_filter_table(system, seeds: int, particles: int, T: int, repeats: int) -> None:
-    r = benchmarks.particle_filter_rates(system, seeds, particles, T, repeats=repeats)
+    r = throughput.particle_filter_rates(system, seeds, particles, T, repeats=repeats)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, float64, paper system, "
           f"{seeds} seeds × {particles} particles × {T} steps; particle-steps/s\n")
     print("| path | eager (baseline) | compiled | × eager |")

@@ -17,13 +17,13 @@ from pathlib import Path
 
 import torch
 
-from deepksoc import evaluate, filters, policies, simulate, systems
-from deepksoc.pipeline import benchmarks, compose, steps, training
+from deepksoc import costs, evaluation, filters, policies, simulate, systems
+from deepksoc.pipeline import compose, steps, throughput, training
 
 
 def workloads(tmp: Path) -> dict:
     """{(step, size): work(count) -> seconds or None}, each the step as the pipeline runs it."""
-    system, ekf = systems.make("paper"), filters.EKF()
+    system, ekf = systems.build("paper"), filters.EKF()
     path, _ = steps.simulate(compose("simulate", ["data=many", "data.n_traj=200",
                                                   f"out={tmp / 'many200.npz'}"]))
     runs = iter(range(10**6))
@@ -54,15 +54,15 @@ def workloads(tmp: Path) -> dict:
         return work
 
     cfg = compose("evaluate")
-    cost = steps.build_cost(cfg.cost)
+    cost = costs.build(cfg.cost)
     pols = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
                                         system=system, filter=ekf, cost=cost,
                                         allow_system_mismatch=False, redesign=False)
 
     def closed_loop(seeds, steps):
         def work(count):
-            evaluate.evaluate(system, pols, n_seeds=seeds, horizon=steps, seed=0, filter=ekf,
-                              cost=cost, **evaluate.run_settings(cfg.eval))
+            evaluation.evaluate(system, pols, n_seeds=seeds, horizon=steps, seed=0, filter=ekf,
+                              cost=cost, **evaluation.run_settings(cfg.eval))
 
         return work
 
@@ -96,8 +96,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = workloads(Path(tmp))
         for beside in (False,) if args.alone_only else (False, True):
-            with benchmarks.neighbour() if beside else contextlib.nullcontext():
-                results = {k: benchmarks.seconds_on_threads(w, args.counts, repeats=args.repeats)
+            with throughput.neighbour() if beside else contextlib.nullcontext():
+                results = {k: throughput.seconds_on_threads(w, args.counts, repeats=args.repeats)
                            for k, w in work.items()}
             print(f"\n## {'beside another 2-thread job' if beside else 'alone'}\n")
             print(table(results, args.counts), flush=True)

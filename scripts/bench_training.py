@@ -31,8 +31,8 @@ def step_time(variant: str, steps: int) -> tuple[float, float, int]:
     L.seed_everything(0)
     dm = config.instantiate(cfg.datamodule, "datamodule", path=str(training.dataset_path(cfg)))
     dm.setup("fit")
-    system = systems.make("paper")
-    module = training.build_module(cfg, system, filters.resolve("ekf", system), dm).float()
+    system = systems.build("paper")
+    module = training.build_module(cfg, system, filters.build("ekf", system), dm).float()
     if variant == "phi":
         module.model.phi = torch.compile(module.model.phi)
     if variant == "loss":

@@ -19,7 +19,7 @@ import argparse
 import time
 from pathlib import Path
 
-from deepksoc import evaluate, filters, policies, systems
+from deepksoc import costs, evaluation, filters, policies, systems
 from deepksoc.pipeline import compare, steps
 
 SYSTEMS = ("paper", "light_dark", "unknown_gain")
@@ -30,25 +30,25 @@ BESIDE_MPC = ("ce_lqr", "soc_lqr_dmd")  # run beside the MPC on its seeds, for t
 
 def run_system(name: str, args) -> dict:
     """{filter: (full evaluation, MPC evaluation)} for system ``name``."""
-    cfg = compare.evaluation(name, *args.mpc)
-    e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
-    settings = {**evaluate.run_settings(e), "posterior": "pf", "cost": cost}
+    cfg = compare.evaluate_config(name, *args.mpc)
+    e, system, cost = cfg.eval, systems.build(cfg.system), costs.build(cfg.cost)
+    settings = {**evaluation.run_settings(e), "posterior": "pf", "cost": cost}
     if args.particles is not None:
         settings["particles"] = args.particles
     out = {}
     for filt_name in args.filters:
-        filt, here = filters.resolve(filt_name, system), args.out / name / filt_name
+        filt, here = filters.build(filt_name, system), args.out / name / filt_name
         start = time.perf_counter()
         models = (args.models or args.out / "models") / name / filt_name
         pols = compare.controllers(name, filt, cfg, models,
                                    deep_epochs=args.deep_epochs, n_traj=args.n_traj,
                                    val_seeds=args.val_seeds, weights=args.weights,
                                    search_epochs=args.search_epochs, chosen={})
-        full = compare.cached_evaluation(here / "controllers.json", lambda: evaluate.evaluate(
+        full = compare.cached_evaluation(here / "controllers.json", lambda: evaluation.evaluate(
             system, pols, n_seeds=args.seeds, horizon=int(e.horizon), seed=int(e.seed),
             filter=filt, **settings))
         mpc = policies.build(cfg.policy.mpc, system=system, filter=filt, cost=cost, name="mpc")
-        mpc_run = compare.cached_evaluation(here / "mpc.json", lambda: evaluate.evaluate(
+        mpc_run = compare.cached_evaluation(here / "mpc.json", lambda: evaluation.evaluate(
             system, {**{k: pols[k] for k in BESIDE_MPC}, "mpc": mpc}, n_seeds=args.mpc_seeds,
             horizon=min(args.mpc_steps, int(e.horizon)), seed=int(e.seed), filter=filt,
             progress=steps.on_terminal(), **settings))
@@ -81,7 +81,7 @@ def main() -> None:
     args = ap.parse_args()
     args.plot = args.plot or args.out / "controllers.png"
     results = {name: run_system(name, args) for name in args.systems}
-    cfg = compare.evaluation(args.systems[0], *args.mpc)
+    cfg = compare.evaluate_config(args.systems[0], *args.mpc)
     rows = []  # (system, evaluation, policy, label, from the MPC's run)
     for name, per in results.items():
         for full, mpc in per.values():
@@ -92,11 +92,11 @@ def main() -> None:
     print(f"\n## Controllers compared (MPC: horizon {node.horizon}, {node.iterations} iterations, "
           f"terminal {node.terminal}, w {cfg.cost.uncertainty_weight}); median [95% BCa "
           f"interval]; online compute in seconds per step per trajectory\n")
-    print(evaluate.report.controllers_table([r[:4] for r in rows], COLUMNS))
+    print(evaluation.report.controllers_table([r[:4] for r in rows], COLUMNS))
     print("\n## Paired per seed on the MPC's seeds (common random numbers)\n")
-    print(evaluate.report.against_table([(name, mpc) for name, per in results.items()
+    print(evaluation.report.against_table([(name, mpc) for name, per in results.items()
                                          for _, mpc in per.values()], "mpc", BESIDE_MPC))
-    evaluate.report.cost_against_compute(rows, args.plot)
+    evaluation.report.cost_against_compute(rows, args.plot)
     print(f"\nplot: {args.plot}")
 
 

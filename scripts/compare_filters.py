@@ -19,13 +19,13 @@ import json
 import time
 from pathlib import Path
 
+from deepksoc import costs, evaluation, filters, policies, systems
 from deepksoc import data as datasets
-from deepksoc import evaluate, filters, policies, systems
 from deepksoc.models.prediction import error_rows, error_table
-from deepksoc.pipeline import compose, steps
+from deepksoc.pipeline import compose
 
-WEIGHTS = evaluate.tuning.WEIGHTS
-VALIDATION_SEED = evaluate.tuning.VALIDATION_SEED
+WEIGHTS = evaluation.tuning.WEIGHTS
+VALIDATION_SEED = evaluation.tuning.VALIDATION_SEED
 
 
 def lifted_models(system, filt, demo_dir: Path) -> dict:
@@ -55,38 +55,38 @@ def main() -> None:
                     help="where make demo wrote its models (outputs/demo)")
     args = ap.parse_args()
     cfg = compose("evaluate", ["system=paper"])  # the demo's models
-    e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
-    settings = {**evaluate.run_settings(e), "posterior": "pf"}
+    e, system, cost = cfg.eval, systems.build(cfg.system), costs.build(cfg.cost)
+    settings = {**evaluation.run_settings(e), "posterior": "pf"}
     if args.particles is not None:
         settings["particles"] = args.particles
     evaluations, chosen = {}, {}
     for name in args.filters:
-        filt = filters.resolve(name, system)
+        filt = filters.build(name, system)
         yardsticks = policies.evaluation_policies(
             cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
             allow_system_mismatch=False, redesign=False)
         models = {kind: p.model for kind, p in lifted_models(system, filt, args.demo_dir).items()}
-        pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluate.tuned_soc_lqr(
-            system, filt, models, cost, evaluate.run_settings(e), n_seeds=args.val_seeds,
+        pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluation.tuned_soc_lqr(
+            system, filt, models, cost, evaluation.run_settings(e), n_seeds=args.val_seeds,
             horizon=args.horizon, grid=args.weights, chosen=chosen)}
         pols["full_information"] = yardsticks["full_information"]
         start = time.perf_counter()
-        evaluations[name] = evaluate.evaluate(system, pols, n_seeds=args.seeds,
+        evaluations[name] = evaluation.evaluate(system, pols, n_seeds=args.seeds,
                                               horizon=args.horizon, seed=int(e.seed),
                                               filter=filt, cost=cost, **settings)
         print(f"{filt.describe()}: evaluated in {time.perf_counter() - start:.0f} s",
               flush=True)
     print(f"\n## Uncertainty weight w, tuned on validation seeds {VALIDATION_SEED}.. "
           f"({args.val_seeds} seeds x {args.horizon} steps): median realised cost\n")
-    print(evaluate.tuning.weight_table(chosen, args.weights))
+    print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
           f"particle filter with {settings['particles']} particles; median [95% BCa interval]\n")
-    print(evaluate.comparison_table(evaluations))
+    print(evaluation.comparison_table(evaluations))
     print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
           "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")
     rows = {}
     for name in args.filters:
-        filt = filters.resolve(name, system)
+        filt = filters.build(name, system)
         lifted = lifted_models(system, filt, args.demo_dir)
         dmd, deep = lifted["dmd"].model, lifted["deep"].model
         held = datasets.regenerate(datasets.load(dmd.meta["dataset"]).meta, system, n_traj=500,

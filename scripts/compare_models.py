@@ -11,7 +11,7 @@
 * Closed loop (``conf/eval/default.yaml``): CE-LQR, SOC-LQR (DMD), SOC-LQR (deep), full
   information; medians with 95% BCa intervals and the paired per-seed difference deep − DMD.
 * --tune: each model's uncertainty weight w chosen from ``--weights`` by median realised cost on
-  validation seeds 20000.. (``deepksoc.evaluate.tune_weight``), then both evaluated again.
+  validation seeds 20000.. (``deepksoc.evaluation.tune_weight``), then both evaluated again.
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ import argparse
 
 import torch
 
-from deepksoc import config, evaluate, models, policies, simulate, systems
+from deepksoc import config, costs, evaluation, models, policies, simulate, systems
 from deepksoc import data as datasets
 from deepksoc.models.prediction import error_rows, error_table
-from deepksoc.pipeline import compose, steps
+from deepksoc.pipeline import compose
 
 METRICS = ["realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
            "frac_observable"]
@@ -40,11 +40,11 @@ def main() -> None:
     ap.add_argument("--prediction-only", action="store_true",
                     help="stop after the prediction tables, a quick screen of a run (off)")
     ap.add_argument("--val-seeds", type=int, default=50, help="validation seeds of --tune (50)")
-    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluate.tuning.WEIGHTS),
+    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluation.tuning.WEIGHTS),
                     help="the grid of w --tune tries (0.25 0.5 1 2 4)")
     args = ap.parse_args()
     ds = datasets.load(args.data)
-    system = systems.make(ds.meta["system"]["name"])
+    system = systems.build(ds.meta["system"]["name"])
     systems.check_recorded(ds.meta["system"], system, f"dataset {args.data}", allow=False)
     dmd, deep = config.build("model/dmd")(ds.eta, ds.u), models.load_deep(args.ckpt)
     std = deep.eta_std
@@ -59,7 +59,7 @@ def main() -> None:
     if args.prediction_only:
         return
     cfg = compose("evaluate", [f"system={system.name}"])
-    cost, e = steps.build_cost(cfg.cost), cfg.eval
+    cost, e = costs.build(cfg.cost), cfg.eval
     soc_dmd = policies.soc_lqr(dmd, cost)
     visited = simulate.ClosedLoopStates(policy=soc_dmd, first=100, every=100, starts=3,
                                         allow_system_mismatch=False)(
@@ -75,24 +75,24 @@ def main() -> None:
                                         system=system, filter=ds.filter, cost=cost,
                                         allow_system_mismatch=False, redesign=False)
     run = dict(n_seeds=args.seeds, horizon=args.horizon, seed=int(e.seed), filter=ds.filter,
-               cost=cost, **evaluate.run_settings(e))
+               cost=cost, **evaluation.run_settings(e))
     w0 = cost.uncertainty_weight
     print(f"\n## Closed loop, cost=paper (w = {w0:g}), {args.seeds} seeds x {args.horizon} steps\n")
-    ev = evaluate.evaluate(system, {**base, "soc_lqr_dmd": soc_dmd,
+    ev = evaluation.evaluate(system, {**base, "soc_lqr_dmd": soc_dmd,
                                     "soc_lqr_deep": policies.soc_lqr(deep, cost)}, **run)
-    print(evaluate.summary_table(ev, METRICS) + "\n\n"
-          + evaluate.paired_text(ev, "soc_lqr_deep", "soc_lqr_dmd"))
+    print(evaluation.summary_table(ev, METRICS) + "\n\n"
+          + evaluation.paired_text(ev, "soc_lqr_deep", "soc_lqr_dmd"))
     if not args.tune:
         return
     print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds): median realised cost\n")
     chosen = {}
-    tuned = evaluate.tuned_soc_lqr(system, ds.filter, {"dmd_tuned": dmd, "deep_tuned": deep}, cost,
-                                   evaluate.run_settings(e), n_seeds=args.val_seeds,
+    tuned = evaluation.tuned_soc_lqr(system, ds.filter, {"dmd_tuned": dmd, "deep_tuned": deep}, cost,
+                                   evaluation.run_settings(e), n_seeds=args.val_seeds,
                                    horizon=args.horizon, grid=args.weights, chosen=chosen)
-    print(evaluate.tuning.weight_table(chosen, args.weights) + "\n")
-    ev = evaluate.evaluate(system, {**base, **tuned}, **run)
-    print(evaluate.summary_table(ev, METRICS) + "\n\n"
-          + evaluate.paired_text(ev, "soc_lqr_deep_tuned", "soc_lqr_dmd_tuned"))
+    print(evaluation.tuning.weight_table(chosen, args.weights) + "\n")
+    ev = evaluation.evaluate(system, {**base, **tuned}, **run)
+    print(evaluation.summary_table(ev, METRICS) + "\n\n"
+          + evaluation.paired_text(ev, "soc_lqr_deep_tuned", "soc_lqr_dmd_tuned"))
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import evaluate, filters, models, policies, systems
+from deepksoc import costs, evaluation, filters, models, policies, systems
 from deepksoc.config import container
 from deepksoc.costs import Cost
 from deepksoc.design import readouts
@@ -109,16 +109,16 @@ def main() -> None:
     args = ap.parse_args()
     for name in args.systems:
         cost_name = compare.option("cost", name, "paper")
-        cfg = compare.evaluation(name)
-        e, system, cost = cfg.eval, systems.from_node(cfg.system), steps.build_cost(cfg.cost)
+        cfg = compare.evaluate_config(name)
+        e, system, cost = cfg.eval, systems.build(cfg.system), costs.build(cfg.cost)
         horizon = args.horizon or int(e.horizon)
-        settings = {**evaluate.run_settings(e), "cost": cost}
+        settings = {**evaluation.run_settings(e), "cost": cost}
         node_check = container(compose("design", []).design)["check"]
         for filt_name in args.filters:
             here = args.out / name / filt_name
             here.mkdir(parents=True, exist_ok=True)
             start = time.perf_counter()
-            filt = filters.resolve(filt_name, system)
+            filt = filters.build(filt_name, system)
             pols = {p: policies.build(cfg.policy[p], system=system, filter=filt, cost=cost, name=p)
                     for p in ("ce_lqr", "ce_sdre", "full_information")}
             made = compare.readout_models(name, filt_name, here, horizon, cost_name, e=e,
@@ -128,7 +128,7 @@ def main() -> None:
                 pols[p] = policies.load(model, gain)
             tag = f"{args.seeds}x{horizon}-deep{args.deep_epochs}-search{args.search_epochs}"
             ev = compare.cached_evaluation(here / f"readouts-{tag}.json",
-                                           lambda: evaluate.evaluate(
+                                           lambda: evaluation.evaluate(
                 system, pols, n_seeds=args.seeds, horizon=horizon, seed=int(e.seed),
                 filter=filt, progress=steps.on_terminal(), **settings))
             print(f"\n{name}, {filt.describe()}, {args.seeds} seeds × {horizon} steps "
@@ -150,7 +150,7 @@ def main() -> None:
                 beside["mpc"] = policies.build(cfg.policy.mpc, system=system, filter=filt,
                                                cost=cost, name="mpc")
                 mpc_ev = compare.cached_evaluation(
-                    here / f"mpc-{args.mpc_seeds}x{horizon}.json", lambda: evaluate.evaluate(
+                    here / f"mpc-{args.mpc_seeds}x{horizon}.json", lambda: evaluation.evaluate(
                         system, beside, n_seeds=args.mpc_seeds, horizon=horizon,
                         seed=int(e.seed), filter=filt, progress=steps.on_terminal(), **settings))
                 print(f"\nthe MPC's seeds ({args.mpc_seeds} × {horizon}; conf/policy/mpc.yaml); "

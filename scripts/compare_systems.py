@@ -18,8 +18,8 @@ import argparse
 import time
 from pathlib import Path
 
-from deepksoc import evaluate, filters, systems
-from deepksoc.pipeline import compare, steps
+from deepksoc import costs, evaluation, filters, systems
+from deepksoc.pipeline import compare
 
 
 def main() -> None:
@@ -34,14 +34,14 @@ def main() -> None:
                     help="where its models, searches and evaluations go (outputs/compare/<system>)")
     compare.arguments(ap)
     args = ap.parse_args()
-    cfg = compare.evaluation(args.system)
-    e, system = cfg.eval, systems.from_node(cfg.system)
-    settings = {**evaluate.run_settings(e), "posterior": "pf"}
+    cfg = compare.evaluate_config(args.system)
+    e, system = cfg.eval, systems.build(cfg.system)
+    settings = {**evaluation.run_settings(e), "posterior": "pf"}
     if args.particles is not None:
         settings["particles"] = args.particles
     evaluations, chosen = {}, {}
     for name in args.filters:
-        filt = filters.resolve(name, system)
+        filt = filters.build(name, system)
         out = (args.out or Path("outputs/compare") / args.system) / name
         start = time.perf_counter()
         pols = compare.controllers(args.system, filt, cfg, out, deep_epochs=args.deep_epochs,
@@ -49,32 +49,32 @@ def main() -> None:
                                    weights=args.weights, search_epochs=args.search_epochs,
                                    chosen=chosen)
         made = time.perf_counter() - start
-        ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=int(e.horizon),
-                               seed=int(e.seed), filter=filt, cost=steps.build_cost(cfg.cost),
+        ev = evaluation.evaluate(system, pols, n_seeds=args.seeds, horizon=int(e.horizon),
+                               seed=int(e.seed), filter=filt, cost=costs.build(cfg.cost),
                                **settings)
-        evaluate.write_results(ev, out, title=f"{args.system}, {filt.describe()}")
+        evaluation.write_results(ev, out, title=f"{args.system}, {filt.describe()}")
         evaluations[name] = ev
         print(f"{filt.describe()}: models and searches {made:.0f} s (reused where done), "
               f"evaluated in {time.perf_counter() - start - made:.0f} s", flush=True)
 
-    ceiling = lambda ev: evaluate.report.ceiling_of(  # noqa: E731
+    ceiling = lambda ev: evaluation.report.ceiling_of(  # noqa: E731
         ev, [f"search_{k}" for k in compare.SEARCHES])
     print(f"\n## {args.system}: uncertainty weight w, tuned on validation seeds "
-          f"{evaluate.tuning.VALIDATION_SEED}.. ({args.val_seeds} seeds x {e.horizon} steps): "
+          f"{evaluation.tuning.VALIDATION_SEED}.. ({args.val_seeds} seeds x {e.horizon} steps): "
           f"median realised cost\n")
-    print(evaluate.tuning.weight_table(chosen, args.weights))
+    print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## {args.system}: {args.seeds} seeds x {e.horizon} steps (seeds {e.seed}.., true x0 "
           f"{e.x0.value}), particle filter with {settings['particles']} particles; median "
           f"[95% BCa interval]\n")
-    print(evaluate.comparison_table(evaluations))
+    print(evaluation.comparison_table(evaluations))
     print("\n## The tail of the realised cost (what a median hides: the search minimises the mean)\n")
-    print(evaluate.report.tail_table(evaluations))
+    print(evaluation.report.tail_table(evaluations))
     print("\n## Paired per seed (common random numbers), realised cost\n")
-    print(evaluate.report.paired_table(evaluations, lambda ev: [("soc_lqr_deep", "soc_lqr_dmd")] + [
+    print(evaluation.report.paired_table(evaluations, lambda ev: [("soc_lqr_deep", "soc_lqr_dmd")] + [
         (p, ceiling(ev)) for p in ev.policies if p not in (ceiling(ev), "full_information")]))
     print("\n## Distance to the ceiling: realised cost over the ceiling's (the search policy with the "
           "lower mean, the search's objective), of the medians and of the means\n")
-    print(evaluate.report.ratio_table(evaluations, ceiling, "ceiling"))
+    print(evaluation.report.ratio_table(evaluations, ceiling, "ceiling"))
 
 
 if __name__ == "__main__":

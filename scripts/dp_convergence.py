@@ -13,8 +13,8 @@ import time
 
 import torch
 
-from deepksoc import belief_dp, config, filters, systems
-from deepksoc.pipeline import compose, steps
+from deepksoc import belief_dp, config, costs, filters, systems
+from deepksoc.pipeline import compose
 
 
 def _node(option: str, **changes) -> dict:
@@ -34,8 +34,8 @@ def main() -> None:
     args = ap.parse_args()
     for problem in args.problems:
         if problem == "ah":
-            system = systems.make("astrom_helmersson")
-            cost = steps.build_cost(compose("evaluate", ["cost=astrom_helmersson"]).cost)
+            system = systems.build("astrom_helmersson")
+            cost = costs.build(compose("evaluate", ["cost=astrom_helmersson"]).cost)
             print("\nÅström–Helmersson, 50 steps: V_50(0, b0)/50 (conf/policy/dp_ah.yaml but the grid)")
             print("| grid | b0 = 0 | b0 = 0.5 | b0 = 1 | b0 = 2 | seconds |")
             print("|---|---:|---:|---:|---:|---:|")
@@ -47,8 +47,8 @@ def main() -> None:
                 print(f"| {n} × {n} | " + " | ".join(f"{v:.4f}" for v in values)
                       + f" | {time.perf_counter() - start:.0f} |")
             continue
-        system = systems.make(problem)
-        cost = steps.build_cost(compose("evaluate", ["cost=paper"]).cost)
+        system = systems.build(problem)
+        cost = costs.build(compose("evaluate", ["cost=paper"]).cost)
         print(f"\n{problem}: discounted value at (x̂, Σ) = (0, 1), current timing "
               f"(conf/policy/dp_scalar.yaml but the grid)")
         print("| grid (mean × variance) | value | iterations | seconds |")

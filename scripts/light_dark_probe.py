@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import torch
 
-from deepksoc import design, evaluate, filters, policies, systems
-from deepksoc.pipeline import compose, steps
+from deepksoc import costs, design, evaluation, filters, policies, systems
+from deepksoc.pipeline import compose
 
 THRESHOLDS = (0.5, 1.0, 2.0, 4.0)
 
@@ -33,19 +33,19 @@ def probing(system, K, threshold: float):
 
 def main() -> None:
     overrides = {k: float(v) for k, v in (a.split("=", 1) for a in sys.argv[1:])}
-    system = systems.make("light_dark", **overrides)
+    system = systems.build("light_dark", **overrides)
     cfg = compose("evaluate", ["system=light_dark", "eval=light_dark"])
-    e, cost = cfg.eval, steps.build_cost(cfg.cost)
+    e, cost = cfg.eval, costs.build(cfg.cost)
     K = design.ce_gain(system, cost).K
     pols = {"ce_lqr": policies.CELQR(K, cost),
             **{f"probe (tr Σ > {t:g})": probing(system, K, t) for t in THRESHOLDS}}
-    ev = evaluate.evaluate(system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon),
+    ev = evaluation.evaluate(system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon),
                            seed=int(e.seed), filter=filters.EKF(), cost=cost,
-                           **{**evaluate.run_settings(e), "posterior": "none"})
+                           **{**evaluation.run_settings(e), "posterior": "none"})
     print(f"light_dark {overrides or ''}: {e.n_seeds} seeds x {e.horizon} steps, eKF\n")
     print("| policy | realised cost, median [95%] | mean | frac_observable (mean) |\n|---|---|---:|---:|")
     for p in pols:
-        med, lo, hi = evaluate.bootstrap_median(ev.column(p, "realised_cost"))
+        med, lo, hi = evaluation.bootstrap_median(ev.column(p, "realised_cost"))
         print(f"| {p} | {med:.3g} [{lo:.3g}, {hi:.3g}] | {np.nanmean(ev.column(p, 'realised_cost')):.3g} "
               f"| {np.nanmean(ev.column(p, 'frac_observable')):.3f} |")
 

@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--ridge", type=float, default=1e-6, help="the floor's ridge (1e-6)")
     args = ap.parse_args()
     ds = datasets.load(args.data)
-    system = systems.make(ds.meta["system"]["name"])
+    system = systems.build(ds.meta["system"]["name"])
     systems.check_recorded(ds.meta["system"], system, f"dataset {args.data}", allow=False)
     dmd = config.build("model/dmd")(ds.eta, ds.u)
     deeps = [models.load_deep(c) for c in args.ckpt]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import config, evaluate, filters, policies, systems
+from deepksoc import config, costs, evaluation, filters, policies, systems
 from deepksoc.errors import DesignError
 from deepksoc.pipeline import compose, steps
 
@@ -34,15 +34,15 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
     ap.add_argument("--eval-seed", type=int, default=None, help="first evaluation seed (eval.seed)")
     args = ap.parse_args()
-    system = systems.make("paper")
+    system = systems.build("paper")
     cfg = compose("evaluate")
-    e, cost = cfg.eval, steps.build_cost(cfg.cost)
+    e, cost = cfg.eval, costs.build(cfg.cost)
     yardsticks = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
                                               system=system, filter=filters.EKF(), cost=cost,
                                               allow_system_mismatch=False, redesign=False)
     ce, full = yardsticks["ce_lqr"], yardsticks["full_information"]
     seed = int(e.seed) if args.eval_seed is None else args.eval_seed
-    costs = {w: config.build(f"cost/{w}") for w in ("reference", "paper")}
+    weighted = {w: costs.build(w) for w in ("reference", "paper")}
     per_draw: dict[str, list[dict]] = {}
     working = {"reference": 0, "paper": 0}
     tmp = Path(tempfile.mkdtemp(prefix="deepksoc-repro-"))
@@ -55,13 +55,13 @@ def main() -> None:
                                                     f"out={tmp / f'd{d}.npz'}"]))
         model = config.build("model/dmd")(ds.eta, ds.u)
         pols = {"ce_lqr": ce, "full_information": full}
-        for weighting, cost in costs.items():
+        for weighting, cost in weighted.items():
             try:
                 pols[f"soc_lqr_{weighting}"] = policies.soc_lqr(model, cost)
             except DesignError as exc:
                 print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
-        ev = evaluate.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
-                               filter=ds.filter, cost=cost, **evaluate.run_settings(e))
+        ev = evaluation.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
+                               filter=ds.filter, cost=cost, **evaluation.run_settings(e))
         for name in pols:
             row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
             row["diverged"] = len(ev.diverged[name])

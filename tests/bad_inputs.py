@@ -76,8 +76,8 @@ class Workspace(Artefacts):
 
     def __init__(self, root: Path):
         super().__init__(root)
-        self.paper = systems.make("paper")
-        self.linear = systems.make("linear")
+        self.paper = systems.build("paper")
+        self.linear = systems.build("linear")
 
     @cached_property
     def checkpoint(self) -> Path:
@@ -127,7 +127,7 @@ def _module(state_dim, *overrides):
     """A KoopmanModule of conf/model/deep.yaml (overrides: 'model.KEY=VALUE')."""
     from deepksoc.config import instantiate
 
-    system = systems.make("paper" if state_dim == 3 else "linear")
+    system = systems.build("paper" if state_dim == 3 else "linear")
     return instantiate(compose("train", list(overrides)).model, "model", _convert_="all",
                        state_dim=state_dim, input_dim=1, system=system.params())
 
@@ -171,7 +171,7 @@ def _asym(cov):
 
 def _diverging_step(ws):
     # a valid filter whose prediction overflows: x+ = A x with |x| ~ 1e300
-    system = systems.make("linear", A=[[1e10, 0.0], [0.0, 0.5]])
+    system = systems.build("linear", A=[[1e10, 0.0], [0.0, 0.5]])
     mean = torch.tensor([[1.0, 0.0], [1e300, 0.0]], dtype=F64)
     cov = torch.eye(2, dtype=F64).repeat(2, 1, 1)
     ekf.step(system, mean, cov, torch.zeros(2, 1, dtype=F64))
@@ -264,8 +264,8 @@ class _BadReadout(simulate.Policy):
     def __call__(self, mean, cov, true_state=None):
         return mean[:, :1]
 
-    def readout(self):
-        return simulate.Readout(torch.zeros(1, 5, dtype=F64))
+    def affine_gain(self):
+        return simulate.AffineGain(torch.zeros(1, 5, dtype=F64))
 
 
 def _checkpoint_of_run(ws, max_epochs: int) -> Path:
@@ -510,12 +510,12 @@ CASES: list[Case] = [
     Case("design.lqr", "constant index out of range", ShapeError, r"constant_index 5", _lqr(constant_index=5)),
     # systems ------------------------------------------------------------------------
     Case("systems.make", "unknown system name", UnknownNameError, r"unknown system 'nosuch'.*registered",
-         lambda ws: systems.make("nosuch")),
+         lambda ws: systems.build("nosuch")),
     Case("systems.make", "mistyped parameter", ConfigError, r"unknown key\(s\) \['procss_var'\]",
-         lambda ws: systems.make("paper", procss_var=0.1)),
+         lambda ws: systems.build("paper", procss_var=0.1)),
     Case("systems.make", "negative noise variance", CovarianceError, r"process",
-         lambda ws: systems.make("paper", process_var=-0.1)),
-    Case("systems.make", "A of the wrong shape", ConfigError, r"A: expected shape \(3, 3\), got \(1, 1\)", lambda ws: systems.make("paper", A=[[1.0]])),
+         lambda ws: systems.build("paper", process_var=-0.1)),
+    Case("systems.make", "A of the wrong shape", ConfigError, r"A: expected shape \(3, 3\), got \(1, 1\)", lambda ws: systems.build("paper", A=[[1.0]])),
     # simulate (library) ---------------------------------------------------------------
     Case("simulate.rollout", "u of the wrong shape", ShapeError, r"u",
          lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 5, dtype=F64))),
@@ -803,7 +803,7 @@ CASES += [
          lambda ws: _simulate(ws, "data=closed_loop", f"data.recipe.policy.path={ws.dmd}", *OTHER_PLANT,
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
-         lambda ws: policies.load(ws.dmd, system=systems.make("paper", process_var=0.1))),
+         lambda ws: policies.load(ws.dmd, system=systems.build("paper", process_var=0.1))),
     # ukf.step ------------------------------------------------------------------------
     Case("ukf.step", "alpha not positive", ConfigError, r"ukf: alpha must be > 0", _ukf(alpha=0.0)),
     Case("ukf.step", "kappa leaving no sigma points (n + λ <= 0)", ConfigError, r"n \+ λ", _ukf(kappa=-3.0)),
@@ -865,7 +865,7 @@ CASES += [
          lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 3, 1, dtype=F64),
                                     filter=filters.PF(particles=8))),
     Case("simulate.rollout", "a filter given by its name", ConfigError,
-         r"filter: expected a deepksoc filter object, got 'ukf'.*filters.resolve\('ukf'\)",
+         r"filter: expected a deepksoc filter object, got 'ukf'.*filters.build\('ukf'\)",
          lambda ws: simulate.rollout(ws.paper, *_batch()[:2], torch.zeros(2, 3, 1, dtype=F64), filter="ukf")),
     Case("simulate.closed_loop", "a policy that is neither a Policy nor a function", ConfigError,
          r"policy: expected a deepksoc Policy or a function \(mean, cov\) -> u, got int",
@@ -893,14 +893,14 @@ CASES += [
          lambda ws: _search(ws, "filter=pf")),
     # dual-control systems and state-dependent noise (issue 13) -----------------------------
     Case("systems.make", "light-dark: measurement-noise floor zero", ConfigError,
-         r"system 'light_dark': floor must be > 0", lambda ws: systems.make("light_dark", floor=0.0)),
+         r"system 'light_dark': floor must be > 0", lambda ws: systems.build("light_dark", floor=0.0)),
     Case("systems.make", "light-dark: negative slope", ConfigError,
-         r"system 'light_dark': slope must be a finite number >= 0", lambda ws: systems.make("light_dark", slope=-1.0)),
+         r"system 'light_dark': slope must be a finite number >= 0", lambda ws: systems.build("light_dark", slope=-1.0)),
     Case("systems.make", "unknown gain: zero gain drift (Σw not positive definite)", CovarianceError,
-         r"system 'unknown_gain': process_cov", lambda ws: systems.make("unknown_gain", gain_drift_var=0.0)),
+         r"system 'unknown_gain': process_cov", lambda ws: systems.build("unknown_gain", gain_drift_var=0.0)),
     Case("simulate.closed_loop", "noise drawn for a constant-Σv system, run on a state-dependent one",
          ConfigError, r"constant measurement noise, 'light_dark' has state-dependent Σv",
-         lambda ws: simulate.closed_loop(systems.make("light_dark"), lambda m, c: torch.zeros(1, 2, dtype=F64),
+         lambda ws: simulate.closed_loop(systems.build("light_dark"), lambda m, c: torch.zeros(1, 2, dtype=F64),
                                          simulate.seed_noise(ws.linear, [0], 2, truncation=None, x0="zero"))),
     Case("evaluate", "unknown gain started at the origin (b = 0: no input authority)", ConfigError,
          r"x0=zero: the input of system 'unknown_gain' has no effect at the origin.*eval.x0=prior",
@@ -964,10 +964,10 @@ CASES += [
     Case("config", "a folder of added configs that restates a shipped one", ConfigError,
          r"DEEPKSOC_CONFIG_DIR=.*system/paper.yaml: shipped with deepksoc too.*rename yours",
          lambda ws: _with_config_dir(ws, {"system/paper.yaml": "name: mine\n"},
-                                     lambda: systems.make("paper"))),
+                                     lambda: systems.build("paper"))),
     Case("config", "a folder with some entry points' configs but not all", ConfigError,
          r"DEEPKSOC_CONFIG_DIR=.* holds some entry points' configs \(fit\) but not .*full copy",
-         lambda ws: _with_config_dir(ws, {"fit.yaml": "{}\n"}, lambda: systems.make("paper"))),
+         lambda ws: _with_config_dir(ws, {"fit.yaml": "{}\n"}, lambda: systems.build("paper"))),
     Case("python -m deepksoc.train", "a parallel sweep without its Hydra plugin installed", CLIExit,
          r"hydra/launcher=local_parallel needs the Hydra plugin hydra-joblib-launcher.*"
          r"pip install 'deepksoc\[sweep\]'",
@@ -1020,7 +1020,7 @@ CASES += [
                               "eval.horizon=6", "eval.policies=[dp]")),
     Case("systems.make", "a sensor that is neither cubic nor two-slope", ConfigError,
          r"system 'cubic_sensor': sensor must be one of cubic, two_slope, got 'square'",
-         lambda ws: systems.make("cubic_sensor", sensor="square")),
+         lambda ws: systems.build("cubic_sensor", sensor="square")),
     Case("demo", "mistyped key", ConfigError, r"n_seed\b", lambda ws: compose("demo", ["demo.n_seed=3"])),
     Case("demo", "cost not one of conf/cost", ConfigError, r"demo.cost: no cost 'papr'; choose one of .*paper, reference",
          lambda ws: demo_cli.run(compose("demo", ["demo.cost=papr"]))),

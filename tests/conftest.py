@@ -25,14 +25,14 @@ torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else min(2, os.
 def paper():
     from deepksoc import systems
 
-    return systems.make("paper")
+    return systems.build("paper")
 
 
 @pytest.fixture(scope="session")
 def linear():
     from deepksoc import systems
 
-    return systems.make("linear")
+    return systems.build("linear")
 
 
 @pytest.fixture(scope="session")
@@ -118,7 +118,7 @@ def filt(name: str):
     """The filter of conf/filter/<name>.yaml."""
     from deepksoc import filters
 
-    return filters.resolve(name)
+    return filters.build(name)
 
 
 def eval_settings(**changes):

@@ -15,7 +15,7 @@ import torch
 
 from deepksoc import benchmark
 from deepksoc.errors import ConfigError
-from deepksoc.evaluate import Evaluation
+from deepksoc.evaluation import Evaluation
 from deepksoc.pipeline import compose
 
 

@@ -172,7 +172,7 @@ def test_ilqr_with_the_discounted_lqr_terminal_reproduces_the_discounted_lqr_inp
 
 
 def test_ce_sdre_on_the_integrator_is_the_scalar_gain_at_the_estimated_gain_by_hand():
-    system = systems.make("unknown_gain")
+    system = systems.build("unknown_gain")
     cost = Cost(Q=[[1.0, 0.0], [0.0, 0.0]], R=0.5, uncertainty_weight=0.0, weighting="paper")
     policy = scheduled.CESDRE(system, cost, **CE_SDRE)
     mean = torch.tensor([[1.0, 0.5], [-2.0, 2.0], [0.3, -1.0]], dtype=torch.float64)
@@ -187,7 +187,7 @@ def test_ce_sdre_on_the_integrator_is_the_scalar_gain_at_the_estimated_gain_by_h
 
 
 def test_an_unstabilisable_frozen_pair_falls_back_and_is_counted_or_refused():
-    system = systems.make("unknown_gain")
+    system = systems.build("unknown_gain")
     cost = Cost(Q=[[1.0, 0.0], [0.0, 0.0]], R=1.0, uncertainty_weight=0.0, weighting="paper")
     mean = torch.tensor([[1.0, 0.0], [1.0, 1.0]], dtype=torch.float64)  # b̂ = 0: no authority
     cov = torch.eye(2, dtype=torch.float64).expand(2, 2, 2)
@@ -239,7 +239,7 @@ def test_the_mpc_refuses_a_bilinear_model_for_its_linear_terminal_cost(tmp_path,
                                         f"out={tmp_path / 'b.pt'}"]))
     cfg = compose("evaluate", [f"policy.mpc.model={path}", "policy.mpc.terminal=lifted"])
     with pytest.raises(ConfigError, match="a bilinear bilinear_dmd model"):
-        policies.build(cfg.policy.mpc, system=systems.make("paper"), filter=EKF(), cost=COST,
+        policies.build(cfg.policy.mpc, system=systems.build("paper"), filter=EKF(), cost=COST,
                        name="mpc")
 
 
@@ -300,7 +300,7 @@ def test_the_deep_model_learns_its_bilinear_channel_under_the_training_losses():
     from deepksoc import filters, simulate
     from deepksoc.models import DeepKoopman, losses
 
-    system = systems.make("unknown_gain")
+    system = systems.build("unknown_gain")
     mean0, cov0, u = ce_inputs(system, 32, 6)
     ce = simulate.rollout(system, mean0, cov0, u, filter=filters.EKF().certainty_equivalent())
     model = DeepKoopman(2, 1, latent_dim=0, width=4, depth=1, activation="elu", constant=True,

@@ -8,7 +8,7 @@ from conftest import assert_same_to_rounding, ce_inputs, fit_dmd, paper_cost, ro
 
 from deepksoc import design, filters, policies, simulate, systems
 from deepksoc.errors import ShapeError
-from deepksoc.simulate import Readout
+from deepksoc.simulate import AffineGain
 from deepksoc.systems import LinearSystem
 
 SYSTEMS = ["paper", "linear", "light_dark", "unknown_gain"]
@@ -49,10 +49,10 @@ def test_the_fused_loop_runs_as_the_loop_that_calls_the_policy(name, filter_name
     and a BLAS product in the called policy (the two agree bit for bit for CE-LQR on some CPUs,
     not on others), and the called SOC-LQR re-encodes η from (x, Σ) (L of L Lᵀ, rounded) where
     the fused one reads the filter's own η."""
-    system = systems.make(name)
-    filt = filters.resolve(filter_name, system)
+    system = systems.build(name)
+    filt = filters.build(filter_name, system)
     for label, policy in _policies(system, filt).items():
-        assert policy.readout() is not None, label
+        assert policy.affine_gain() is not None, label
         fused, called = _both(system, policy, filt, compile=False)
         _same(fused, called)
         assert bool((fused.policy_seconds > 0).all())
@@ -64,8 +64,8 @@ def test_the_fused_loop_runs_as_the_loop_that_calls_the_policy(name, filter_name
 def test_the_fused_compiled_loop_runs_as_the_compiled_loop_that_calls_the_policy(name, filter_name):
     """Compiled, the fused step's u = −K[η; x; 1] is one fused multiply-add chain where the
     called policy's is a BLAS product: equal to rounding."""
-    system = systems.make(name)
-    filt = filters.resolve(filter_name, system)
+    system = systems.build(name)
+    filt = filters.build(filter_name, system)
     for policy in _policies(system, filt).values():
         _same(*_both(system, policy, filt, compile=True))
 
@@ -85,11 +85,11 @@ def test_divergence_is_found_as_in_the_loop_that_checks_every_step(bound):
 
 
 def test_a_policy_that_is_not_affine_keeps_the_loop_that_calls_it():
-    system = systems.make("paper")
+    system = systems.build("paper")
     mean0, cov0, u = ce_inputs(system, 20, 30)
     ce = simulate.rollout(system, mean0, cov0, u)
     with_elu = policies.soc_lqr(fit_dmd(ce.eta, u, observables=["elu"], ridge=1e-6), paper_cost())
-    assert with_elu.readout() is None
+    assert with_elu.affine_gain() is None
     fused, called = _both(system, with_elu, filters.EKF(), compile=False)
     _same(fused, called, tol=0.0)
 
@@ -99,10 +99,10 @@ def test_a_readout_of_the_wrong_size_is_refused():
         def __call__(self, mean, cov, true_state=None):
             return mean[:, :1]
 
-        def readout(self):
-            return Readout(torch.zeros(1, 5, dtype=torch.float64))
+        def affine_gain(self):
+            return AffineGain(torch.zeros(1, 5, dtype=torch.float64))
 
-    system = systems.make("paper")
+    system = systems.build("paper")
     noise = simulate.seed_noise(system, range(2), 3, truncation=None, x0="zero")
     with pytest.raises(ShapeError, match=r"readout: K has shape \(1, 5\), expected \(1, 13\)"):
         simulate.closed_loop(system, Odd(), noise)
@@ -115,8 +115,8 @@ def test_policies_run_together_as_each_runs_alone(filter_name):
     copies are padded to whole blocks of 8 doubles, which keeps a trajectory's offset (and its
     bits) on CPUs whose vector loops work in such blocks, and not on others. (Compiled:
     tests/test_kernel_cache.py, against the packaged kernel.)"""
-    system = systems.make("light_dark")
-    filt = filters.resolve(filter_name, system)
+    system = systems.build("light_dark")
+    filt = filters.build(filter_name, system)
     named = _policies(system, filt)
     noise = simulate.seed_noise(system, range(13), 25, truncation=None, x0="prior")
     together = simulate.closed_loops(system, {**named, "twin": named["ce_lqr"]}, noise, filter=filt,
@@ -132,8 +132,8 @@ def test_a_fused_run_times_a_checking_policy_even_where_seeds_diverged():
     """The unknown gain with its gain's sign flipped on some seeds: the fixed SOC-LQR gain
     diverges there, and timing the policy on the beliefs the run ended with (NaN on those
     seeds) must not trip the policy's own input check."""
-    system = systems.make("unknown_gain", initial_gain_var=4.0)
-    filt = filters.resolve("ekf", system)
+    system = systems.build("unknown_gain", initial_gain_var=4.0)
+    filt = filters.build("ekf", system)
     policy = _policies(system, filt)["soc_lqr"]
     noise = simulate.seed_noise(system, range(40), 1500, truncation=None, x0="prior")
     run = simulate.closed_loop(system, policy, noise, filter=filt, compile=False, fuse=True)

@@ -56,7 +56,7 @@ def test_prediction_tables_agree_with_an_independent_computation(trained, capsys
                  "--fit-traj", 400, "--heldout", 60)
     # the held-out set: the same recipe as the dataset's, drawn here from its own settings
     ds = datasets.load(data)
-    system = systems.make("paper")
+    system = systems.build("paper")
     d = ds.meta["data"]
     assert d["name"] == "many" and d["seed"] == 0
     g = torch.Generator().manual_seed(1)

@@ -135,7 +135,7 @@ def test_a_write_killed_before_its_rename_leaves_nothing_loadable(tmp_path):
     """Killed (deterministically: the kill point between the fsynced temporary copy and the
     rename) while an old version is in place: the old one stays, the copy is refused by name."""
     target = tmp_path / "big.npz"
-    old = _dataset(systems.make("paper"))
+    old = _dataset(systems.build("paper"))
     data.save(target, old.eta, old.u, {"seed": 1})
     proc = subprocess.run([sys.executable, "-c", _WRITER, str(target)], capture_output=True,
                           text=True, timeout=120,

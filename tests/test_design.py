@@ -200,7 +200,7 @@ def test_a_held_mode_that_moves_is_still_refused():
 
 
 def test_unknown_gain_ce_gain_is_the_scalar_lqr_gain_at_the_prior_gain():
-    system = systems.make("unknown_gain", initial_mean=[0.0, 2.0])
+    system = systems.build("unknown_gain", initial_mean=[0.0, 2.0])
     b = 2.0
     p = scipy.linalg.solve_discrete_are(np.eye(1), np.array([[b]]), np.eye(1), np.eye(1))[0, 0]
     k = b * p / (1.0 + b * b * p)

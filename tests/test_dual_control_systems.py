@@ -16,7 +16,7 @@ NEW = ["light_dark", "unknown_gain"]
 
 @pytest.mark.parametrize("name", NEW)
 def test_analytic_jacobians_and_coordinate_forms_equal_autodiff_and_f(name):
-    sys = systems.make(name)
+    sys = systems.build(name)
     g = torch.Generator().manual_seed(0)
     x = 2.0 * torch.randn(32, sys.state_dim, generator=g, dtype=torch.float64)
     u = torch.randn(32, sys.input_dim, generator=g, dtype=torch.float64)
@@ -31,34 +31,34 @@ def test_analytic_jacobians_and_coordinate_forms_equal_autodiff_and_f(name):
 @pytest.mark.parametrize("name", NEW)
 @pytest.mark.parametrize("filter", ["ekf", "ukf"])
 def test_ce_rollout_and_closed_loop_run_with_each_filter(name, filter):
-    sys = systems.make(name)
+    sys = systems.build(name)
     B, T = 6, 40
     g = torch.Generator().manual_seed(1)
     u = 0.3 * torch.randn(B, T, sys.input_dim, generator=g, dtype=torch.float64)
     mean0 = sys.initial_mean.expand(B, -1)
     cov0 = sys.initial_cov.expand(B, -1, -1)
-    ce = simulate.rollout(sys, mean0, cov0, u, filter=filters.resolve(filter), compile=False)
+    ce = simulate.rollout(sys, mean0, cov0, u, filter=filters.build(filter), compile=False)
     assert torch.isfinite(ce.eta).all()
     # CE mode: the mean follows f alone
     torch.testing.assert_close(ce.eta[:, 1, : sys.state_dim], sys.f(mean0, u[:, 0]))
     policy = policies.CELQR(design.ce_gain(sys, paper_cost()).K, paper_cost())
     noise = seed_noise(sys, range(B), T, truncation=None, x0="prior")
-    run = simulate.closed_loop(sys, policy, noise, filter=filters.resolve(filter), compile=False)
+    run = simulate.closed_loop(sys, policy, noise, filter=filters.build(filter), compile=False)
     assert (run.diverged < 0).all() and torch.isfinite(run.eta).all()
 
 
 def test_light_dark_measurements_are_sharp_only_near_the_light():
-    sys = systems.make("light_dark")
+    sys = systems.build("light_dark")
     x = torch.tensor([[5.0, 0.0], [0.0, 0.0], [4.0, 3.0]], dtype=torch.float64)
     torch.testing.assert_close(sys.measurement_var(x), torch.tensor([0.01, 12.51, 0.51],
                                                                       dtype=torch.float64))
     assert sys.informative(x).tolist() == [True, False, True]
     with pytest.raises(ConfigError, match="floor must be > 0"):
-        systems.make("light_dark", floor=0.0)
+        systems.build("light_dark", floor=0.0)
 
 
 def test_light_dark_ce_covariance_shrinks_faster_at_the_light():
-    sys = systems.make("light_dark")
+    sys = systems.build("light_dark")
     cov0 = torch.eye(2, dtype=torch.float64).expand(2, 2, 2)
     mean0 = torch.tensor([[5.0, 0.0], [0.0, 0.0]], dtype=torch.float64)
     out = simulate.rollout(sys, mean0, cov0, torch.zeros(2, 5, 2, dtype=torch.float64), compile=False)
@@ -71,7 +71,7 @@ def test_the_unknown_gain_filters_are_the_exact_kalman_filter_for_known_inputs(s
     """Once u is fixed, x⁺ = x + b·u is linear in (x, b): a time-varying Kalman filter with
     A_k = [[1, u_k], [0, 1]], C = [1, 0], written out by hand, is what the eKF computes, and the
     UKF too (its transforms are exact for maps linear in the state)."""
-    sys = systems.make("unknown_gain")
+    sys = systems.build("unknown_gain")
     g = torch.Generator().manual_seed(2)
     T = 30
     us = torch.randn(T, 1, generator=g, dtype=torch.float64)
@@ -93,7 +93,7 @@ def test_the_unknown_gain_filters_are_the_exact_kalman_filter_for_known_inputs(s
 
 def test_the_unknown_gain_input_enters_the_covariance_dynamics():
     # Proposition 2 does not hold: the same η under different u has different Σ⁺
-    sys = systems.make("unknown_gain")
+    sys = systems.build("unknown_gain")
     mean, cov = sys.initial_mean.expand(2, 2), sys.initial_cov.expand(2, 2, 2)
     u = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
     _, cov_next = ekf.step(sys, mean, cov, u)

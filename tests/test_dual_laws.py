@@ -18,7 +18,7 @@ AH_COST = Cost(weighting="paper", Q=[[1.0, 0.0], [0.0, 0.0]], R=[[1e-6]], uncert
 
 
 def _ah(b0=0.5):
-    return systems.make("astrom_helmersson", initial_mean=[0.0, b0])
+    return systems.build("astrom_helmersson", initial_mean=[0.0, b0])
 
 
 def _belief(y, b, P):
@@ -68,7 +68,7 @@ def test_the_reference_laws_against_a_step_by_hand():
 
 def test_a_law_refuses_a_system_it_does_not_apply_to():
     with pytest.raises(ConfigError, match="policy.dual_ah: .*does not apply to system 'paper'"):
-        dual_laws.AstromHelmerssonDual(systems.make("paper"), AH_COST)
+        dual_laws.AstromHelmerssonDual(systems.build("paper"), AH_COST)
     with pytest.raises(ConfigError, match="policy.ce_gain.limit: must be > 0"):
         dual_laws.CertaintyEquivalentGain(_ah(), AH_COST, limit=0.0)
 

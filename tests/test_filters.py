@@ -7,27 +7,27 @@ import torch
 from conftest import eval_settings, paper_cost
 from kalman_reference import kalman_predictor
 
-from deepksoc import design, evaluate, filters, pf, policies, simulate, systems
+from deepksoc import design, evaluation, filters, pf, policies, simulate, systems
 from deepksoc.errors import ConfigError, FilterMismatchError
 
 COST = paper_cost()
 EVAL = eval_settings()
-EKF, UKF = filters.resolve("ekf"), filters.resolve("ukf")
+EKF, UKF = filters.build("ekf"), filters.build("ukf")
 
 
 def test_filters_are_built_from_their_config_and_round_trip_through_their_record():
-    ukf = filters.resolve("ukf")
+    ukf = filters.build("ukf")
     assert isinstance(ukf, filters.UKF) and (ukf.alpha, ukf.beta, ukf.kappa) == (1.0, 2.0, 0.0)
-    assert isinstance(filters.resolve("ekf"), filters.EKF)
+    assert isinstance(filters.build("ekf"), filters.EKF)
     other = filters.UKF(alpha=0.5, beta=2.0, kappa=1.0)
-    for f in (filters.resolve("ekf"), ukf, other):
+    for f in (filters.build("ekf"), ukf, other):
         assert filters.from_record(f.params()) == f
     assert filters.from_record(None) == filters.EKF()  # files from before the records: eKF data
     assert ukf != other and hash(ukf) != hash(other)  # kernels are cached per filter value
     with pytest.raises(ConfigError, match="unknown filter 'kf'"):
-        filters.resolve("kf")
+        filters.build("kf")
     # the particle filter: built from its config; asked for a CE step, refused by name
-    pf_ = filters.resolve("pf")
+    pf_ = filters.build("pf")
     assert pf_ == filters.PF(particles=2000) and not pf_.gaussian
     with pytest.raises(ConfigError, match="filter=pf: the particle filter has no certainty-"):
         pf_.certainty_equivalent()
@@ -41,7 +41,7 @@ def test_filters_are_built_from_their_config_and_round_trip_through_their_record
 
 
 def test_a_mismatch_names_both_filters_and_the_way_out():
-    ekf_, ukf_ = filters.resolve("ekf"), filters.resolve("ukf")
+    ekf_, ukf_ = filters.build("ekf"), filters.build("ukf")
     filters.check_recorded(ukf_, ukf_, "x")
     filters.check_recorded(None, ukf_, "x")  # nothing recorded: nothing to check
     with pytest.raises(FilterMismatchError, match=r"model m.pt was made with the UKF\(alpha=1, "
@@ -86,7 +86,7 @@ def test_the_particle_filter_converges_to_the_kalman_filter_as_particles_grow():
     filter's mean and covariance approach it with an error that shrinks like 1/√M."""
     # the configured linear plant: its measurements are no sharper than the prediction, so the
     # bootstrap proposal keeps most particles alive (a sharp likelihood would need far more)
-    sys = systems.make("linear")
+    sys = systems.build("linear")
     g = torch.Generator().manual_seed(3)
     noise = simulate.sample_noise(sys, 6, 25, g)
     K = 0.1 * torch.randn(1, 2, generator=g, dtype=torch.float64)
@@ -103,7 +103,7 @@ def test_the_compiled_particle_filter_step_draws_and_computes_what_the_eager_one
     (Σv depends on the state: the per-particle Cholesky and log-determinant), innovation
     included: the same draws, the same numbers to rounding (sums in another order); and the
     eager step is the three stepwise calls, bit for bit."""
-    system = systems.make("light_dark")
+    system = systems.build("light_dark")
     B, M, T, n = 5, 96, 6, system.state_dim
     g = torch.Generator().manual_seed(1)
     u = torch.randn(B, T, system.input_dim, generator=g, dtype=torch.float64)
@@ -149,13 +149,13 @@ def test_evaluate_runs_every_policy_with_its_filter_and_refuses_a_model_of_anoth
     soc.record = policies.PolicyRecord(filter=UKF)  # as an SOC-LQR policy of a UKF model records it
     run = dict(n_seeds=2, horizon=30, seed=0, x0="zero")
     with pytest.raises(FilterMismatchError, match="policy 'soc'.*UKF.*eKF.*eval.allow_filter_mismatch"):
-        evaluate.evaluate(paper, {"soc": soc}, **run, **EVAL)
-    ev = evaluate.evaluate(paper, {"soc": soc, "ce": policies.CELQR(K, COST)}, **run,
+        evaluation.evaluate(paper, {"soc": soc}, **run, **EVAL)
+    ev = evaluation.evaluate(paper, {"soc": soc, "ce": policies.CELQR(K, COST)}, **run,
                            **{**EVAL, "filter": UKF, "posterior": "pf"})
     assert {r["filter"] for r in ev.rows} == {"ukf"} and (ev.filter, ev.filter_label) == ("ukf", "UKF")
     assert all(np.isfinite(r["posterior_error"]) and r["posterior_trace"] > 0 for r in ev.rows)
     with pytest.warns(UserWarning, match="going on with the eKF"):
-        evaluate.evaluate(paper, {"soc": soc}, **run, **{**EVAL, "allow_filter_mismatch": True})
+        evaluation.evaluate(paper, {"soc": soc}, **run, **{**EVAL, "allow_filter_mismatch": True})
 
 
 def test_the_ukf_and_ekf_closed_loops_differ_only_in_the_filter(paper):
@@ -193,8 +193,8 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
         torch.testing.assert_close(run.innovation[0][:, k], y_hat, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[1][:, k], S, rtol=0, atol=0)
     torch.testing.assert_close(run.mean[:, T], again.moments()[0], rtol=0, atol=0)
-    rerun = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.resolve("pf"))
-    assert run.filter.particles == M and rerun.filter == filters.resolve("pf")
+    rerun = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.build("pf"))
+    assert run.filter.particles == M and rerun.filter == filters.build("pf")
     twice = simulate.closed_loop(paper, lambda m, c: -(m @ K.T), noise, filter=filters.PF(particles=M))
     assert torch.equal(run.eta, twice.eta) and torch.equal(run.u, twice.u)
 
@@ -204,13 +204,13 @@ def test_evaluate_with_the_particle_filter_reports_its_consistency(paper):
     particles' innovation moments, by hand here), and a yardstick beside it that is a run of
     its own (another stream)."""
     pol = {"ce_lqr": policies.CELQR(design.ce_gain(paper, COST).K, COST)}
-    ev = evaluate.evaluate(paper, pol, n_seeds=3, horizon=15, seed=7, x0="prior",
-                           **{**EVAL, "filter": filters.resolve("pf"), "posterior": "pf",
+    ev = evaluation.evaluate(paper, pol, n_seeds=3, horizon=15, seed=7, x0="prior",
+                           **{**EVAL, "filter": filters.build("pf"), "posterior": "pf",
                               "particles": 40})
     rows = ev.rows
     assert {r["filter"] for r in rows} == {"pf"} and len(rows) == 3
     noise = simulate.seed_noise(paper, [7, 8, 9], 15, truncation=None, x0="prior")
-    run = simulate.closed_loop(paper, pol["ce_lqr"], noise, filter=filters.resolve("pf"))
+    run = simulate.closed_loop(paper, pol["ce_lqr"], noise, filter=filters.build("pf"))
     y_hat, S = run.innovation
     r = run.y - y_hat
     nis = (r[..., 0] ** 2 / S[..., 0, 0]).mean(1)
@@ -249,9 +249,9 @@ def test_the_fused_kernel_and_the_protocol_step_the_same_closed_loop(paper, fast
 
 def test_library_functions_take_filter_objects_and_refuse_names(paper):
     noise = simulate.seed_noise(paper, [0], 3, truncation=None, x0="zero")
-    with pytest.raises(ConfigError, match=r"expected a deepksoc filter object, got 'ukf'.*resolve\('ukf'\)"):
+    with pytest.raises(ConfigError, match=r"expected a deepksoc filter object, got 'ukf'.*build\('ukf'\)"):
         simulate.closed_loop(paper, lambda m, c: -m[:, :1], noise, filter="ukf")
     with pytest.raises(ConfigError, match="unknown filter 'kf'; choose one of ekf, pf, ukf"):
-        filters.resolve("kf")
+        filters.build("kf")
     with pytest.raises(ConfigError, match="must build a deepksoc.filters.BeliefFilter"):
-        filters.resolve({"_target_": "builtins.dict"})
+        filters.build({"_target_": "builtins.dict"})

@@ -19,7 +19,7 @@ def _linear(a: float):
 def test_a_package_is_named_by_what_shapes_its_kernel(tmp_path):
     """Another constant of the plant, another filter or another kernel: another package; the
     same system built twice: the same one."""
-    ekf, ukf = filters.EKF(), filters.resolve("ukf", _linear(0.5))
+    ekf, ukf = filters.EKF(), filters.build("ukf", _linear(0.5))
     name = kernel_cache.package_path(tmp_path, _linear(0.5), ekf, "measured", COMPILE_OPTIONS)
     assert name == kernel_cache.package_path(tmp_path, _linear(0.5), ekf, "measured", COMPILE_OPTIONS)
     others = {kernel_cache.package_path(tmp_path, _linear(0.6), ekf, "measured", COMPILE_OPTIONS),
@@ -68,7 +68,7 @@ def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_
     torch.compile run alone to rounding (bit for bit on CPUs whose vector blocks the padding
     fits): the package's arithmetic is the compiled kernel's, and a trajectory's numbers do not
     depend on its neighbours; the package loaded again runs bit for bit as before."""
-    system = systems.make("paper")
+    system = systems.build("paper")
     cost = paper_cost()
     K = design.ce_gain(system, cost).K
     pols = {"ce_lqr": policies.CELQR(K, cost), "full_information": policies.FullInformationLQR(K, cost)}
@@ -82,7 +82,7 @@ def test_a_packaged_closed_loop_runs_as_the_compiled_one_and_a_later_user_loads_
     (package,) = tmp_path.glob("measured_policy-paper-ekf-*.pt2")
     stamp = package.stat().st_mtime_ns
     # another system object: nothing of the first in memory; the package on disk serves it
-    again = simulate.closed_loops(systems.make("paper"), pols, noise, compile=True,
+    again = simulate.closed_loops(systems.build("paper"), pols, noise, compile=True,
                                   kernel_cache=tmp_path)
     assert package.stat().st_mtime_ns == stamp and list(tmp_path.iterdir()) == [package]
     assert torch.equal(again["ce_lqr"].eta, packaged["ce_lqr"].eta)

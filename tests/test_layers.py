@@ -28,11 +28,11 @@ LAYERS = [
     ("policies", ["deepksoc.policies", "deepksoc.scheduled", "deepksoc.design_check",
                   "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*", "deepksoc.dual_laws",
                   "deepksoc.belief_dp"]),
-    ("evaluation", ["deepksoc.evaluate", "deepksoc.evaluate.*"]),
+    ("evaluation", ["deepksoc.evaluation", "deepksoc.evaluation.*"]),
     ("pipeline", ["deepksoc.pipeline", "deepksoc.pipeline.*"]),
     ("benchmarks", ["deepksoc.benchmark"]),
     # the command lines, and the `python -m deepksoc.<step>` modules that only start them
-    ("cli", ["deepksoc.cli", "deepksoc.cli.*", "deepksoc.*.__main__", "deepksoc.demo",
+    ("cli", ["deepksoc.cli", "deepksoc.cli.*", "deepksoc.*.__main__", "deepksoc.demo", "deepksoc.evaluate",
              "deepksoc.fit", "deepksoc.train"]),
 ]
 # leaves: they import nothing of deepksoc at all

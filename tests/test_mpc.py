@@ -9,7 +9,7 @@ import pytest
 import torch
 from conftest import eval_settings, paper_cost
 
-from deepksoc import design, evaluate, filters, simulate, systems
+from deepksoc import design, evaluation, filters, simulate, systems
 from deepksoc import mpc as mpc_module
 from deepksoc.mpc import BeliefMPC
 from deepksoc.systems import LinearSystem
@@ -23,7 +23,7 @@ def _mpc(system, filt="ekf", uncertainty_weight=1.0, **kw):
                     starts=["warm", "ce_lqr", "zero"], random_starts=0, random_scale=0.1,
                     u_min=None, u_max=None, seed=0, compile=False)
     settings.update(kw)
-    return BeliefMPC(system=system, filter=filters.resolve(filt),
+    return BeliefMPC(system=system, filter=filters.build(filt),
                      cost=COST.replace(uncertainty_weight=uncertainty_weight), **settings)
 
 
@@ -44,7 +44,7 @@ LBFGS = functools.partial(torch.optim.LBFGS, lr=1.0, max_iter=60, tolerance_grad
 def test_plan_is_never_worse_than_its_warm_start(filt, system_name):
     """On its own objective, per trajectory, whatever the warm start (here a random one, far
     from any optimum, with a large step size that makes Adam overshoot)."""
-    system = systems.make(system_name)
+    system = systems.build(system_name)
     mpc = _mpc(system, filt, starts=["warm"], optimizer=functools.partial(torch.optim.Adam, lr=2.0))
     mean, cov = _beliefs(system, 6)
     warm = torch.randn(6, 5, system.input_dim, generator=torch.Generator().manual_seed(1),
@@ -89,11 +89,11 @@ def test_lqr_terminal_makes_a_short_horizon_exact():
 def test_objective_follows_the_filters_certainty_equivalence_dynamics(filt):
     """J of a plan = the stage costs along simulate.rollout (the same filter in CE mode) plus
     the terminal x̂ᵀPx̂ + w·tr(PΣ)."""
-    system = systems.make("paper")
+    system = systems.build("paper")
     mpc = _mpc(system, filt, uncertainty_weight=0.7)
     mean, cov = _beliefs(system, 3)
     u = 0.3 * torch.randn(3, 5, 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    r = simulate.rollout(system, mean, cov, u, filter=filters.resolve(filt), compile=False)
+    r = simulate.rollout(system, mean, cov, u, filter=filters.build(filt), compile=False)
     x, S = r.mean, r.cov
     tr = torch.diagonal(S, dim1=-2, dim2=-1).sum(-1)
     stage = (x[:, :5] ** 2).sum(-1) + 0.7 * tr[:, :5] + (u ** 2).sum(-1)
@@ -103,7 +103,7 @@ def test_objective_follows_the_filters_certainty_equivalence_dynamics(filt):
 
 
 def test_input_bounds_hold_and_a_run_is_reproducible():
-    system = systems.make("paper")
+    system = systems.build("paper")
     mpc = _mpc(system, u_min=-0.2, u_max=0.2, random_starts=2)
     noise = simulate.seed_noise(system, [1, 2, 3], 8, truncation=None, x0="zero")
     a = simulate.closed_loop(system, mpc, noise, compile=False)
@@ -119,7 +119,7 @@ def test_the_compiled_objective_plans_what_the_eager_one_does(monkeypatch):
     its power of two) equal autograd's
     through the eager objective to rounding, so the closed loops they drive do too; prepare
     runs (and times) the compiled plans before the loop times the policy."""
-    system = systems.make("light_dark")
+    system = systems.build("light_dark")
     monkeypatch.setattr(mpc_module, "_CHUNK", 2)
     eager, fast = (_mpc(system, horizon=3, iterations=4, compile=c) for c in (False, True))
     mean, cov = _beliefs(system, 5, seed=2)
@@ -135,13 +135,13 @@ def test_the_compiled_objective_plans_what_the_eager_one_does(monkeypatch):
 
 
 def test_mpc_plans_with_the_loops_filter_or_is_refused():
-    system = systems.make("paper")
+    system = systems.build("paper")
     mpc = _mpc(system, "ukf")
-    assert mpc.planning_filter == mpc.record.filter == filters.resolve("ukf", system)
+    assert mpc.planning_filter == mpc.record.filter == filters.build("ukf", system)
     from deepksoc.errors import ConfigError, FilterMismatchError
 
     with pytest.raises(FilterMismatchError, match="ukf"):
-        evaluate.evaluate(system, {"mpc": mpc}, n_seeds=1, horizon=2, seed=0, x0="zero",
+        evaluation.evaluate(system, {"mpc": mpc}, n_seeds=1, horizon=2, seed=0, x0="zero",
                           **eval_settings())
     with pytest.raises(ConfigError, match="filter=pf: the particle filter has no certainty"):
         _mpc(system, "pf")
@@ -159,8 +159,8 @@ class _Sleeper:
 
 
 def test_online_compute_is_the_policys_time_per_step_per_trajectory():
-    system = systems.make("paper")
-    ev = evaluate.evaluate(system, {"sleeper": _Sleeper(0.02), "instant": _Sleeper(0.0)},
+    system = systems.build("paper")
+    ev = evaluation.evaluate(system, {"sleeper": _Sleeper(0.02), "instant": _Sleeper(0.0)},
                            n_seeds=4, horizon=5, seed=0, x0="zero", compile=False,
                            **eval_settings())
     slow, fast = ev.column("sleeper", "online_compute"), ev.column("instant", "online_compute")
@@ -192,7 +192,7 @@ def test_lifted_terminal_of_one_step_is_the_wide_sense_stage_cost(tmp_path, arte
     𝒬 = blkdiag(Q**, 0)), K the model's gain for the same w."""
     from deepksoc import models
 
-    system = systems.make("paper")
+    system = systems.build("paper")
     path = artefacts.dmd
     model = models.load_model(path)
     K = design.lifted_gain(model, COST.replace(uncertainty_weight=0.7), discount=None).K

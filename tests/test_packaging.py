@@ -48,7 +48,7 @@ def test_no_library_module_imports_the_command_line():
             assert not others, f"{path}: an entry module holds more than its __main__ guard"
     assert not offenders, offenders
     assert sorted(entries) == ["benchmark/__main__.py", "demo.py", "design/__main__.py",
-                               "evaluate/__main__.py", "fit.py", "search/__main__.py",
+                               "evaluate.py", "fit.py", "search/__main__.py",
                                "simulate/__main__.py", "train.py"]
 
 

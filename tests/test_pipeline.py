@@ -11,7 +11,7 @@ import pytest
 import torch
 from artefacts import TINY_DATA, TINY_EVAL, TINY_TRAIN
 
-from deepksoc import data, evaluate, filters, models, policies, systems
+from deepksoc import data, evaluation, filters, models, policies, systems
 from deepksoc.cli import demo
 from deepksoc.errors import ConfigError, DatasetError, ModelFileError, SystemMismatchError
 from deepksoc.pipeline import compose, method, steps, training
@@ -97,7 +97,7 @@ def test_fit_design_evaluate(tmp_path, model_path, cost):
     ev, paths = steps.evaluate(cfg, tmp_path / "eval")
     assert ev.policies == ["ce_lqr", "full_information", "zero", "soc_lqr"]
     with open(paths["results"]) as fh:
-        assert tuple(next(csv.reader(fh))) == evaluate.COLUMNS
+        assert tuple(next(csv.reader(fh))) == evaluation.COLUMNS
 
 
 def test_design_with_uncertainty_weight_and_discount(model_path):
@@ -208,8 +208,8 @@ def test_every_consumer_refuses_a_file_of_another_system(tmp_path, model_path):
         with pytest.warns(UserWarning, match="(?s)process_cov.*going on"):
             call("allow_system_mismatch=true")
     with pytest.raises(SystemMismatchError, match="process_cov"):
-        policies.load(model_path, system=systems.make("paper", process_var=0.1))
-    policies.load(model_path, system=systems.make("paper"))  # its own system: accepted
+        policies.load(model_path, system=systems.build("paper", process_var=0.1))
+    policies.load(model_path, system=systems.build("paper"))  # its own system: accepted
 
 
 # -- train ---------------------------------------------------------------------------------
@@ -265,7 +265,7 @@ def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_pat
     # each filter's models were made from the CE data of that filter
     ukf_models = list((tmp_path / "data" / "models").glob("*_ukf.pt"))
     assert len(ukf_models) == 1
-    assert models.recorded_filter(models.load_model(ukf_models[0])) == filters.resolve("ukf")
+    assert models.recorded_filter(models.load_model(ukf_models[0])) == filters.build("ukf")
     made = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")
             if p.suffix in (".npz", ".pt", ".ckpt", ".csv")}
     again = demo.run(compose("demo", args))

@@ -59,7 +59,7 @@ def test_closed_loop_states_start_where_the_closed_loop_is_and_follow_the_ce_fil
     quiet = simulate.GaussianInput(std=0.0, mean=0.0)
     r = recipe(paper, n_traj=6, horizon=5, input_signal=quiet,
                generator=torch.Generator().manual_seed(0),
-               **{**SIGNALS, "filter": filters.resolve(filt)})
+               **{**SIGNALS, "filter": filters.build(filt)})
     assert r.eta.shape == (6, 6, 9) and r.u.shape == (6, 5, 1)
     # the starts are the η of the closed loops the same generator draws
     g = torch.Generator().manual_seed(0)
@@ -68,12 +68,12 @@ def test_closed_loop_states_start_where_the_closed_loop_is_and_follow_the_ce_fil
     noise = simulate.sample_noise(paper, 3, 8, g, x0_mean=torch.zeros(3), x0_cov=torch.zeros(3, 3))
     noise.x0 = x0
     run = simulate.closed_loop(paper, policy, noise, mean0=paper.initial_mean.expand(3, 3), cov0=cov0,
-                               filter=filters.resolve(filt))
+                               filter=filters.build(filt))
     torch.testing.assert_close(r.eta[:3, 0], run.eta[:, 4])
     torch.testing.assert_close(r.eta[3:, 0], run.eta[:, 7])
     # ... and what follows is the CE filter under the policy's own inputs
     mean, cov = info_state.decode(r.eta[:, 0])
-    again = simulate.rollout(paper, mean, cov, r.u, filter=filters.resolve(filt), compile=False)
+    again = simulate.rollout(paper, mean, cov, r.u, filter=filters.build(filt), compile=False)
     torch.testing.assert_close(r.eta, again.eta)
     torch.testing.assert_close(r.u, policy(*info_state.decode(r.eta[:, :-1])))
 

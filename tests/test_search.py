@@ -9,7 +9,7 @@ import pytest
 import torch
 from conftest import eval_settings, paper_cost
 
-from deepksoc import evaluate, filters, info_state, policies, search, simulate, systems
+from deepksoc import evaluation, filters, info_state, policies, search, simulate, systems
 from deepksoc.errors import ConfigError, FilterMismatchError, ModelFileError
 from deepksoc.pipeline import compose, training
 
@@ -63,12 +63,12 @@ def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, 
 @pytest.mark.slow
 def test_the_evaluator_runs_a_searched_policy_and_refuses_it_with_another_filter(affine_run, paper):
     loaded = policies.load(affine_run["best"])
-    ev = evaluate.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000,
+    ev = evaluation.evaluate(paper, {"search": loaded}, n_seeds=4, horizon=50, seed=10_000,
                            x0="zero", **eval_settings())
     assert all(r["realised_cost"] == r["design_objective"] for r in ev.rows)  # it minimises that
     with pytest.raises(FilterMismatchError, match="eKF"):
-        evaluate.evaluate(paper, {"search": loaded}, n_seeds=2, horizon=10, seed=0, x0="zero",
-                          **eval_settings(filter=filters.resolve("ukf")))
+        evaluation.evaluate(paper, {"search": loaded}, n_seeds=2, horizon=10, seed=0, x0="zero",
+                          **eval_settings(filter=filters.build("ukf")))
 
 
 @pytest.mark.slow
@@ -110,7 +110,7 @@ def test_the_search_runs_on_the_dual_control_systems(tmp_path, name):
     out = _search(tmp_path, f"system={name}", "search.x0=prior", "trainer.max_epochs=1",
                   "search.steps_per_epoch=2")
     assert out["best"].is_file()
-    assert policies.load(out["best"], system=systems.make(name)).state_dim == 2
+    assert policies.load(out["best"], system=systems.build(name)).state_dim == 2
 
 
 def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
@@ -127,7 +127,7 @@ def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
     cap = 12.0
     cost = search.validation_cost(paper, HalfBroken(), seeds=range(8), horizon=20, x0="zero",
                                   truncation=None, cost=paper_cost(), cap=cap)
-    ev = evaluate.evaluate(paper, {"ok": lambda m, c: -m[:, 1:2]}, n_seeds=8, horizon=20, seed=0,
+    ev = evaluation.evaluate(paper, {"ok": lambda m, c: -m[:, 1:2]}, n_seeds=8, horizon=20, seed=0,
                            x0="zero", **eval_settings())
     others = np.minimum(ev.column("ok", "realised_cost")[4:], cap)  # the rows run independently
     assert cost == pytest.approx((4 * cap + others.sum()) / 8, rel=1e-12)

@@ -28,9 +28,9 @@ def test_batched_rollout_equals_single_trajectory_steps(paper, compile, filt):
     """The fused (compile=True: the unrolled kernel) and eager rollouts of either filter are its
     checked step, one trajectory at a time."""
     mean0, cov0, u = _ce_inputs(paper, 6, 15)
-    batched = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=compile)
+    batched = simulate.rollout(paper, mean0, cov0, u, filter=filters.build(filt), compile=compile)
     assert batched.eta.shape == (6, 16, 9)
-    step = filters.resolve(filt).step
+    step = filters.build(filt).step
     for b in range(6):
         mean, cov = mean0[b : b + 1], cov0[b : b + 1]
         for k in range(15):
@@ -93,9 +93,9 @@ def test_closed_loop_filter_is_the_kalman_filter_on_a_linear_plant(n, p, compile
     g = torch.Generator().manual_seed(1)
     noise = simulate.sample_noise(sys, 4, 30, g)
     K = 0.1 * torch.randn(1, n, generator=g, dtype=torch.float64)
-    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filters.resolve(filt),
+    run = simulate.closed_loop(sys, lambda m, c: -(m @ K.T), noise, filter=filters.build(filt),
                                compile=compile)
-    assert run.diverged.tolist() == [-1] * 4 and run.filter == filters.resolve(filt)
+    assert run.diverged.tolist() == [-1] * 4 and run.filter == filters.build(filt)
     n = lambda t: t.numpy()  # noqa: E731
     for b in range(4):
         ys = [n(sys.C @ run.x[b, k] + noise.v[k, :, b]) for k in range(30)]
@@ -232,7 +232,7 @@ def test_more_compiled_kernels_than_dynamos_recompile_limit():
             eye = torch.eye(n, dtype=torch.float64).expand(4, n, n)
             out = simulate.rollout(sys, torch.zeros(4, n, dtype=torch.float64), eye,
                                    torch.zeros(4, 2, 1, dtype=torch.float64), compile=True,
-                                   filter=filters.resolve("ekf"))
+                                   filter=filters.build("ekf"))
             assert torch.isfinite(out.eta).all()
         assert torch._dynamo.config.recompile_limit >= kernels.RECOMPILE_LIMIT
 
@@ -277,10 +277,10 @@ def test_row_wise_compiled_step_equals_the_stacked_one(paper, filt, monkeypatch)
     from deepksoc.simulate import kernels
 
     mean0, cov0, u = _ce_inputs(paper, 7, 12)
-    stacked = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=True).eta
+    stacked = simulate.rollout(paper, mean0, cov0, u, filter=filters.build(filt), compile=True).eta
     monkeypatch.setattr(kernels, "ROWS_MIN_BATCH", 1)
-    rows = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=True).eta
-    eager = simulate.rollout(paper, mean0, cov0, u, filter=filters.resolve(filt), compile=False).eta
+    rows = simulate.rollout(paper, mean0, cov0, u, filter=filters.build(filt), compile=True).eta
+    eager = simulate.rollout(paper, mean0, cov0, u, filter=filters.build(filt), compile=False).eta
     # η₀ too comes from a compiled pass on the row-wise path (step zero): equal up to rounding
     torch.testing.assert_close(rows, stacked, rtol=1e-13, atol=1e-14)
     torch.testing.assert_close(rows, eager, rtol=1e-11, atol=1e-12)
@@ -347,7 +347,7 @@ def test_seed_noise_is_each_seeds_own_draw(name, truncation):
     """seed_noise factorises the law once and draws seed by seed: trajectory b is bit for bit
     sample_noise of one trajectory from generator manual_seed(seeds[b]) (truncation's redraws
     included), whatever the order of the seeds."""
-    system = systems.make(name)
+    system = systems.build(name)
     seeds = [7, 3, 11]
     noise = simulate.seed_noise(system, seeds, 40, truncation=truncation, x0="prior")
     for b, s in enumerate(seeds):

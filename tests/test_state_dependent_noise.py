@@ -19,7 +19,7 @@ class ConstantThroughTheStatePath(systems.LinearSystem):
 
 
 def _pair():
-    plain = systems.make("linear")
+    plain = systems.build("linear")
     cfg = {k: getattr(plain, k) for k in ("A", "B", "C", "process_cov", "measurement_cov",
                                           "initial_mean", "initial_cov")}
     return plain, ConstantThroughTheStatePath(**cfg)
@@ -28,7 +28,7 @@ def _pair():
 def test_the_flag_follows_the_override():
     plain, state_path = _pair()
     assert not plain.state_dependent_noise and state_path.state_dependent_noise
-    assert systems.make("light_dark").state_dependent_noise
+    assert systems.build("light_dark").state_dependent_noise
     assert "state_dependent_noise" not in plain.params()  # older records stay comparable
 
 
@@ -39,7 +39,7 @@ def test_a_constant_sigma_v_gives_identical_results_through_both_paths(filter, c
     compiled constant path is the eager one to rounding: tests/test_simulate.py)."""
     plain, state_path = _pair()
     K = torch.tensor([[0.2, 0.4]], dtype=torch.float64)
-    filt = filters.resolve(filter)
+    filt = filters.build(filter)
     runs = []
     for sys, mode in ((plain, False), (state_path, compile)):
         noise = seed_noise(sys, range(5), 30, truncation=None, x0="prior")
@@ -58,7 +58,7 @@ def test_a_constant_sigma_v_gives_identical_results_through_both_paths(filter, c
 
 
 def test_each_filter_reads_sigma_v_where_its_docstring_says():
-    sys = systems.make("light_dark")
+    sys = systems.build("light_dark")
     g = torch.Generator().manual_seed(0)
     mean = torch.randn(4, 2, generator=g, dtype=torch.float64) + 2.0
     cov = torch.diag_embed(torch.rand(4, 2, generator=g, dtype=torch.float64) + 0.5)
@@ -75,7 +75,7 @@ def test_each_filter_reads_sigma_v_where_its_docstring_says():
 
 def test_the_plant_draws_its_noise_at_the_true_state():
     # far in the dark the measurements scatter with the variance Σv(x) of the true state
-    sys = systems.make("light_dark", process_var=1e-8)
+    sys = systems.build("light_dark", process_var=1e-8)
     noise = seed_noise(sys, range(400), 3, truncation=None, x0="zero")
     def zero(mean, cov):
         return torch.zeros(mean.shape[0], 2, dtype=mean.dtype)
@@ -90,4 +90,4 @@ def test_noise_drawn_for_another_kind_of_system_is_refused():
                                     process_cov=torch.eye(2), measurement_cov=torch.eye(2))
     noise = seed_noise(constant, range(2), 3, truncation=None, x0="zero")
     with pytest.raises(ConfigError, match="constant measurement noise, 'light_dark' has state-dependent"):
-        simulate.closed_loop(systems.make("light_dark"), lambda m, c: torch.zeros(2, 2), noise)
+        simulate.closed_loop(systems.build("light_dark"), lambda m, c: torch.zeros(2, 2), noise)

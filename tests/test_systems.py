@@ -27,7 +27,7 @@ def test_paper_system_matches_section_iv(paper):
 
 @pytest.mark.parametrize("name", ["paper", "linear"])
 def test_analytic_jacobians_equal_autograd(name):
-    sys = systems.make(name)
+    sys = systems.build(name)
     g = torch.Generator().manual_seed(0)
     x = 2.0 * torch.randn(64, sys.state_dim, generator=g, dtype=torch.float64) + 1.0
     u = torch.randn(64, sys.input_dim, generator=g, dtype=torch.float64)
@@ -41,7 +41,7 @@ def test_coordinate_forms_equal_f_and_h():
     from custom_system import DampedPendulum
 
     g = torch.Generator().manual_seed(1)
-    for sys in (systems.make("paper"), systems.make("linear"), DampedPendulum()):
+    for sys in (systems.build("paper"), systems.build("linear"), DampedPendulum()):
         x = 2.0 * torch.randn(16, sys.state_dim, generator=g, dtype=torch.float64) + 1.0
         u = torch.randn(16, sys.input_dim, generator=g, dtype=torch.float64)
         rows = list(x.unbind(-1))
@@ -64,19 +64,19 @@ def test_default_jacobians_come_from_autodiff():
 
 
 def test_make_with_overrides():
-    sys = systems.make("paper", process_var=0.1, measurement_var=0.5)
+    sys = systems.build("paper", process_var=0.1, measurement_var=0.5)
     torch.testing.assert_close(sys.process_cov, 0.1 * torch.eye(3, dtype=torch.float64))
     assert float(sys.measurement_cov) == 0.5
 
 
 def test_unknown_system_name_lists_the_registered_ones():
     with pytest.raises(UnknownNameError, match="unknown system 'papr'.*linear, paper"):
-        systems.make("papr")
+        systems.build("papr")
 
 
 def test_unknown_override_key_is_named():
     with pytest.raises(ConfigError, match="procss_var"):
-        systems.make("paper", procss_var=0.1)
+        systems.build("paper", procss_var=0.1)
 
 
 @pytest.mark.parametrize(
@@ -90,7 +90,7 @@ def test_unknown_override_key_is_named():
 )
 def test_bad_paper_config_values_are_refused(overrides, needle):
     with pytest.raises((CovarianceError, ConfigError, ValueError), match=needle):
-        systems.make("paper", **overrides)
+        systems.build("paper", **overrides)
 
 
 @pytest.mark.parametrize(
@@ -104,7 +104,7 @@ def test_bad_paper_config_values_are_refused(overrides, needle):
 )
 def test_bad_linear_config_values_are_refused(overrides, needle):
     with pytest.raises((CovarianceError, ConfigError), match=needle):
-        systems.make("linear", **overrides)
+        systems.build("linear", **overrides)
 
 
 def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
@@ -116,7 +116,7 @@ def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
     )
     monkeypatch.setenv("DEEPKSOC_CONFIG_DIR", str(conf))
     assert "pendulum" in systems.available()
-    sys = systems.make("pendulum", damping=0.2)
+    sys = systems.build("pendulum", damping=0.2)
     assert sys.damping == 0.2
     mean, cov = ekf.step(sys, sys.initial_mean[None], sys.initial_cov[None],
                          torch.zeros(1, 1, dtype=torch.float64),
@@ -126,12 +126,12 @@ def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
 
 def test_target_that_is_not_a_system_is_refused():
     with pytest.raises(ConfigError, match="not a deepksoc System"):
-        systems.from_node({"_target_": "collections.OrderedDict"})
+        systems.build({"_target_": "collections.OrderedDict"})
 
 
 def test_missing_target_is_refused():
     with pytest.raises(ConfigError, match="_target_"):
-        systems.from_node({"name": "x"})
+        systems.build({"name": "x"})
 
 
 # -- a user system's identity and an added config folder (issue 25) -------------------------
@@ -152,22 +152,22 @@ def pendulum_folder(tmp_path, monkeypatch):
 def test_a_systems_identity_holds_every_constructor_argument(pendulum_folder):
     """dt and damping are the pendulum's own parameters, which System's fields do not hold:
     built with others, the same name and the same covariances are another system."""
-    fitted = systems.make("pendulum")
+    fitted = systems.build("pendulum")
     assert fitted.params()["arguments"] == {"name": "pendulum", "dt": 0.1, "damping": 0.2,
                                             "process_var": 0.01, "measurement_var": 0.05}
-    other = systems.make("pendulum", dt=0.05, damping=2.0)
+    other = systems.build("pendulum", dt=0.05, damping=2.0)
     with pytest.raises(SystemMismatchError) as info:
         systems.check_recorded(fitted.params(), other, "dataset d.npz", allow=False)
     assert info.value.fields == ["arguments.damping", "arguments.dt"]
     assert ("\n  arguments.damping: 0.2 there, 2.0 here\n  arguments.dt: 0.1 there, 0.05 here"
             in str(info.value))
-    systems.check_recorded(fitted.params(), systems.make("pendulum"), "dataset d.npz", allow=False)
+    systems.check_recorded(fitted.params(), systems.build("pendulum"), "dataset d.npz", allow=False)
 
 
 def test_a_mismatch_lists_at_most_the_first_few_fields_one_per_line():
-    record = systems.make("linear").params()
+    record = systems.build("linear").params()
     with pytest.raises(SystemMismatchError) as info:
-        systems.check_recorded(record, systems.make("paper"), "dataset d.npz", allow=False)
+        systems.check_recorded(record, systems.build("paper"), "dataset d.npz", allow=False)
     lines = str(info.value).splitlines()
     assert len(info.value.fields) > recorded.SHOWN
     assert sum(line.startswith("  ") for line in lines) == recorded.SHOWN + 1  # and "… N more"
@@ -175,7 +175,7 @@ def test_a_mismatch_lists_at_most_the_first_few_fields_one_per_line():
 
 
 def test_a_file_rebuilds_the_system_it_records(pendulum_folder):
-    made = systems.make("pendulum", damping=0.7)
+    made = systems.build("pendulum", damping=0.7)
     again = systems.from_record(made.params(), "dataset d.npz")
     assert type(again).__name__ == "DampedPendulum" and again.damping == 0.7
     assert again.params() == made.params()

@@ -161,7 +161,7 @@ def _fused_and_called(system, filt, compile):
 def test_the_fused_loop_of_current_timing_runs_as_the_loop_that_calls_the_policy(filt):
     from deepksoc import systems
 
-    fused, called = _fused_and_called(systems.make("unknown_gain"), _current(filt), False)
+    fused, called = _fused_and_called(systems.build("unknown_gain"), _current(filt), False)
     tol = rounding_tolerance(steps=fused.u.shape[1], width=fused.eta.shape[-1] + fused.x.shape[-1] + 1)
     for name in ("x", "eta", "mean_filt", "u", "y"):
         assert_same_to_rounding(getattr(fused, name), getattr(called, name), tol, name)
@@ -171,7 +171,7 @@ def test_the_fused_loop_of_current_timing_runs_as_the_loop_that_calls_the_policy
 def test_the_compiled_kernels_of_current_timing_run_as_the_eager_ones():
     from deepksoc import systems
 
-    system = systems.make("unknown_gain")
+    system = systems.build("unknown_gain")
     f = _current(filters.EKF())
     compiled, _ = _fused_and_called(system, f, True)
     eager, _ = _fused_and_called(system, f, False)

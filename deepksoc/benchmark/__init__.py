@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, checks, config, evaluate, filters, policies, systems
+from deepksoc import _faults, checks, config, costs, evaluation, filters, policies, systems
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compare, compose, steps
@@ -83,14 +83,14 @@ class _Problem:
         self.overrides = [f"system={spec.system}", f"eval={spec.eval}", f"cost={spec.cost}",
                           f"timing={spec.timing}"]
         self.cfg = compose("evaluate", self.overrides)
-        self.system = systems.from_node(self.cfg.system)
-        self.cost = steps.build_cost(self.cfg.cost)
+        self.system = systems.build(self.cfg.system)
+        self.cost = costs.build(self.cfg.cost)
         self.e = self.cfg.eval
         self.horizon = int(self.e.horizon)
         self._nodes: dict = {}
 
     def filter(self, name: str) -> filters.BeliefFilter:
-        return dataclasses.replace(filters.resolve(name, self.system), timing=self.spec.timing)
+        return dataclasses.replace(filters.build(name, self.system), timing=self.spec.timing)
 
     def policy_node(self, name: str):
         """The node of the problem's policy option for controller ``name`` (conf/policy/<option>
@@ -116,8 +116,8 @@ def _method_policies(problem: _Problem, filt, names: list[str], out: Path) -> di
     linear = {kind: policies.load(*made[f"soc_{kind}_lqr"], system=problem.system).model
               for kind in ("dmd", "deep") if f"soc_lqr_{kind}" in names}
     if linear:
-        pols.update(evaluate.tuned_soc_lqr(
-            problem.system, filt, linear, problem.cost, evaluate.run_settings(e),
+        pols.update(evaluation.tuned_soc_lqr(
+            problem.system, filt, linear, problem.cost, evaluation.run_settings(e),
             n_seeds=spec.val_seeds, horizon=problem.horizon, grid=list(spec.weights), chosen={}))
     for name in names:
         if name.startswith(("soc_bilinear_", "search_")):
@@ -133,7 +133,7 @@ def run(spec, out: Path | None = None) -> list[dict]:
     names = chosen_controllers(spec)
     sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
              "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
-    settings = {**evaluate.run_settings(problem.e), "cost": problem.cost}
+    settings = {**evaluation.run_settings(problem.e), "cost": problem.cost}
     evaluations = {}
     for filt_name in spec.filters:
         filt = problem.filter(filt_name)
@@ -154,7 +154,7 @@ def run(spec, out: Path | None = None) -> list[dict]:
                     policy = method[name]
                 log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
                          filt.describe(), n_seeds)
-                return evaluate.evaluate(problem.system, {name: policy}, n_seeds=n_seeds,
+                return evaluation.evaluate(problem.system, {name: policy}, n_seeds=n_seeds,
                                          horizon=problem.horizon, seed=int(problem.e.seed),
                                          filter=filt, progress=steps.on_terminal(), **settings)
 
@@ -193,7 +193,7 @@ def summary_rows(evaluations: dict) -> list[dict]:
         n = len(cost)
         ce = evaluations[filt, CE].column(CE, "realised_cost")[:n]
         floor = evaluations[filt, FLOOR].column(FLOOR, "realised_cost")[:n]
-        mean, low, high = evaluate.bootstrap_mean(cost)
+        mean, low, high = evaluation.bootstrap_mean(cost)
         finite = cost[np.isfinite(cost)]
         rows.append({
             "controller": name, "filter": filt, "n_seeds": n, "mean_realised": mean,

@@ -19,7 +19,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from deepksoc import evaluate
+from deepksoc import evaluation
 from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
 from deepksoc.config import config_dir, group_options
@@ -41,8 +41,8 @@ def run(cfg: DictConfig) -> dict:
     for filt in o.filters:
         evaluations[filt], paths[filt] = run_filter(o, filt, Path(o.out_dir) / filt)
     print(f"\n== the table: {o.n_seeds} seeds x {o.horizon} steps, median [95% BCa interval]\n")
-    print(evaluate.labelled_table(evaluations, lambda ev: evaluate.summary_table(ev, TABLE)))
-    print("\n" + evaluate.labelled_table(evaluations, evaluate.consistency_table))
+    print(evaluation.labelled_table(evaluations, lambda ev: evaluation.summary_table(ev, TABLE)))
+    print("\n" + evaluation.labelled_table(evaluations, evaluation.consistency_table))
     print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor. "
           "Each SOC-LQR model was fitted on CE data of the filter of its row.")
     for filt, p in paths.items():

@@ -6,7 +6,7 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from deepksoc import evaluate
+from deepksoc import evaluation
 from deepksoc.cli import _entry as entry
 from deepksoc.config import config_dir
 from deepksoc.pipeline import steps
@@ -16,12 +16,12 @@ from deepksoc.pipeline import steps
 @entry.task("deepksoc.evaluate")
 def hydra_main(cfg: DictConfig) -> float:
     ev, paths = steps.evaluate(cfg, cfg.out_dir or entry.run_dir())
-    print(evaluate.console_table(ev))
+    print(evaluation.console_table(ev))
     print(f"(median [95% CI] over seeds; every metric: {paths['summary']})")
-    print("\n" + evaluate.consistency_table(ev))
+    print("\n" + evaluation.consistency_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
     # for sweepers: the median realised cost of the last policy listed
-    return float(evaluate.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])
+    return float(evaluation.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])
 
 
 def main() -> None:

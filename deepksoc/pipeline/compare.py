@@ -4,7 +4,7 @@ comparison picks up where it stopped (scripts/compare_systems.py, compare_contro
 
 * CE-LQR and full information, from the plant;
 * SOC-LQR with the DMD and the deep model of that filter's CE data (:mod:`.method`), each
-  with its uncertainty weight w tuned on validation seeds (:func:`deepksoc.evaluate.tune_weight`);
+  with its uncertainty weight w tuned on validation seeds (:func:`deepksoc.evaluation.tune_weight`);
 * the direct policy search, affine and MLP (the ceiling), on the system's closed loop.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from deepksoc import config, evaluate, policies, systems
+from deepksoc import config, costs, evaluation, policies, systems
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compose, method, steps, training
 
@@ -32,7 +32,7 @@ TRAINING_DATA = {"paper": "many"}
 def arguments(ap) -> None:
     """The command-line options of the models, tunings and searches (the comparison scripts')."""
     ap.add_argument("--val-seeds", type=int, default=50, help="validation seeds of the w tuning (50)")
-    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluate.tuning.WEIGHTS),
+    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluation.tuning.WEIGHTS),
                     help="the uncertainty weights w tried (0.25 0.5 1 2 4)")
     ap.add_argument("--deep-epochs", type=int, default=10, help="epochs of the deep model (10)")
     ap.add_argument("--search-epochs", type=int, default=20, help="epochs of each search (20)")
@@ -45,7 +45,7 @@ def option(group: str, system: str, fallback: str) -> str:
     return system if config.config_file(f"{group}/{system}.yaml") is not None else fallback
 
 
-def evaluation(system: str, *overrides: str):
+def evaluate_config(system: str, *overrides: str):
     """The evaluate config of ``system`` with its own ``eval`` and ``cost`` options where it has
     them (``cost=unknown_gain``: Q = diag(1, 0))."""
     return compose("evaluate", [f"system={system}", f"eval={option('eval', system, 'default')}",
@@ -81,15 +81,15 @@ def controllers(name: str, filt, cfg, out: Path, *, deep_epochs: int, n_traj: in
     """CE-LQR, SOC-LQR (DMD, deep: w tuned), policy search (affine, MLP) and full information
     for the filter ``filt`` on system ``name`` under the evaluate config ``cfg``, every model
     and search made once under ``out``; each tuning goes into ``chosen[(filter label, kind)]``."""
-    system = systems.from_node(cfg.system)
-    cost, e = steps.build_cost(cfg.cost), cfg.eval
+    system = systems.build(cfg.system)
+    cost, e = costs.build(cfg.cost), cfg.eval
     files = lifted(name, filt.name, out, deep_epochs=deep_epochs, n_traj=n_traj)
     yardsticks = policies.evaluation_policies(
         cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
         allow_system_mismatch=False, redesign=False)
     models = {kind: policies.load(files[kind], system=system).model for kind in ("dmd", "deep")}
-    pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluate.tuned_soc_lqr(
-        system, filt, models, cost, evaluate.run_settings(e), n_seeds=val_seeds,
+    pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluation.tuned_soc_lqr(
+        system, filt, models, cost, evaluation.run_settings(e), n_seeds=val_seeds,
         horizon=int(e.horizon), grid=weights, chosen=chosen)}
     for kind in SEARCHES:
         pols[f"search_{kind}"] = policies.load(
@@ -163,11 +163,11 @@ def readout_models(name: str, filt: str, out: Path, horizon: int, cost: str, *, 
     return found
 
 
-def cached_evaluation(path: Path, run) -> evaluate.Evaluation:
+def cached_evaluation(path: Path, run) -> evaluation.Evaluation:
     """The evaluation saved at ``path``, or ``run()``'s, saved there (atomically)."""
     if Path(path).is_file():
         log.info("reusing the evaluation in %s", path)
-        return evaluate.load_evaluation(path)
+        return evaluation.load_evaluation(path)
     ev = run()
-    evaluate.save_evaluation(ev, path)
+    evaluation.save_evaluation(ev, path)
     return ev

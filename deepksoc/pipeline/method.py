@@ -35,11 +35,11 @@ def lifted_models(system: str, filter: str, run_dir: Path, *, data: str, deep_ep
         {"data": dataset, "dmd": model file (gain beside it), "deep": best.ckpt (gain beside
         it) or None}.
     """
-    label = filters.resolve(filter).describe()
+    label = filters.build(filter).describe()
     sim = compose("simulate", [f"system={system}", f"data={data}", f"filter={filter}", *simulate])
     if data_dir is not None:
         sim.out = str(Path(data_dir) / datasets.default_path(
-            sim.system.name, sim.data, filters.resolve(sim.filter)).name)
+            sim.system.name, sim.data, filters.build(sim.filter)).name)
     say(f"==== {label}\n== 1/4 CE-mode training data (Fig. 1): python -m deepksoc.simulate "
         f"system={system} data={data} filter={filter}")
     data_path, ds = steps.simulate(sim)

@@ -19,10 +19,11 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from deepksoc import data as datasets
 from deepksoc import (
+    costs,
     design,
     design_check,
+    evaluation,
     filters,
     info_state,
     models,
@@ -30,7 +31,7 @@ from deepksoc import (
     systems,
     threads,
 )
-from deepksoc import evaluate as evaluation
+from deepksoc import data as datasets
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import compile_kwargs, container, instantiate, plain, require_complete
 from deepksoc.costs import Cost
@@ -41,15 +42,6 @@ from deepksoc.pipeline import cache
 log = logging.getLogger("deepksoc.pipeline")
 
 
-def build_cost(node) -> Cost:
-    """The :class:`~deepksoc.costs.Cost` of a config's ``cost`` node (``conf/cost/*.yaml``)."""
-    cost = instantiate(node, "cost", _convert_="all")
-    if not isinstance(cost, Cost):
-        raise ConfigError(f"cost: _target_ must build a deepksoc.costs.Cost, got "
-                          f"{type(cost).__name__}")
-    return cost
-
-
 # -- simulate ------------------------------------------------------------------------------
 
 @threads.of_config
@@ -58,8 +50,8 @@ def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     metadata records the system, the filter and the whole data config (recipe, signals, seed).
     A dataset at the target that records all of them already is returned as it is."""
     require_complete(cfg, "deepksoc.simulate")
-    system = systems.from_node(cfg.system)
-    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
+    system = systems.build(cfg.system)
+    filt = filters.build(cfg.filter, system).certainty_equivalent()
     d = cfg.data
     out = Path(cfg.out or datasets.default_path(system.name, d, filt))
     meta = {"system": system.params(), "filter": filt.params(), "data": container(d),
@@ -187,7 +179,7 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
     cost and settings is returned as it is, one designed otherwise is refused unless
     ``overwrite`` (as fit does)."""
     require_complete(cfg, "deepksoc.design")
-    cost = build_cost(cfg.cost)
+    cost = costs.build(cfg.cost)
     node = container(cfg.design)
     options = design.readouts.record(node)
     model = models.load_model(cfg.model_path)
@@ -298,8 +290,8 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     if e.model:
         model_paths = {"soc_lqr": e.model, **model_paths}
     system = _evaluated_system(cfg.system, model_paths)
-    filt = filters.resolve(cfg.filter, system)
-    cost = build_cost(cfg.cost)
+    filt = filters.build(cfg.filter, system)
+    cost = costs.build(cfg.cost)
     # checked here so that a bad weight is named by its key before any policy is built
     cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
     pols = policies.evaluation_policies(
@@ -340,13 +332,13 @@ def _evaluated_system(node, model_paths: dict):
     """The configured system; where none is chosen, the one the first model file records (each
     model is then checked against it as it loads), or :data:`deepksoc.systems.DEFAULT`."""
     if node is not None:
-        return systems.from_node(node)
+        return systems.build(node)
     for name, path in model_paths.items():
         record = policies.load(path).record.system
         system = systems.from_record(record, f"eval.models.{name}: {path}")
         log.info("evaluate: system %s, as %s records", system.name, path)
         return system
-    return systems.from_node(systems.default_node())
+    return systems.build(systems.default_node())
 
 
 def _files_key(paths) -> str:

@@ -27,7 +27,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar, 
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import design, filters, info_state, library_noise, models, systems, threads
+from deepksoc import costs, design, filters, info_state, library_noise, models, systems, threads
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
@@ -365,9 +365,9 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
         raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
                           f"'{system.name}' needs {d}")
     # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
-    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
+    filt = filters.build(cfg.filter, system).certainty_equivalent()
     filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
-    cost = steps.build_cost(cfg.cost)
+    cost = costs.build(cfg.cost)
     node = container(cfg.design)
     options = design.readouts.record(node)
     key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
@@ -439,9 +439,9 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         raise ModelFileError(f"search.resume: {s.resume} is not a policy-search checkpoint")
     resume, run_dir = _resume_plan(s.resume, Path(run_dir), "search.resume",
                                    cfg.trainer.max_epochs, SEARCH_LOG)
-    system = systems.from_node(cfg.system)
-    filt = filters.resolve(cfg.filter, system).certainty_equivalent()
-    cost = steps.build_cost(cfg.cost)
+    system = systems.build(cfg.system)
+    filt = filters.build(cfg.filter, system).certainty_equivalent()
+    cost = costs.build(cfg.cost)
     cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
     key = cache.config_key(cfg, IGNORES)
     finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,

@@ -19,7 +19,7 @@ from deepksoc.simulate.ce import Rollout, rollout, rollout_policy, sample_ce_inp
 from deepksoc.simulate.closed_loop import ClosedLoop, closed_loop, closed_loops
 from deepksoc.simulate.kernels import AUTO_COMPILE_MIN_WORK, CompileMode
 from deepksoc.simulate.noise import Noise, sample_noise, seed_noise
-from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, Readout, as_policy
+from deepksoc.simulate.policy import AffineGain, FunctionPolicy, Policy, PolicyRecord, as_policy
 from deepksoc.simulate.recipes import ClosedLoopStates, RandomInputs
 from deepksoc.simulate.signals import (
     DiagUniformCov,
@@ -33,7 +33,7 @@ from deepksoc.simulate.signals import (
 __all__ = [
     "rollout", "rollout_policy", "closed_loop", "closed_loops", "sample_noise", "seed_noise",
     "sample_ce_inputs", "kernel_cache",
-    "Rollout", "ClosedLoop", "Noise", "Policy", "PolicyRecord", "Readout", "FunctionPolicy", "as_policy",
+    "Rollout", "ClosedLoop", "Noise", "Policy", "PolicyRecord", "AffineGain", "FunctionPolicy", "as_policy",
     "CompileMode", "AUTO_COMPILE_MIN_WORK", "RandomInputs", "ClosedLoopStates", "ScaledInput",
     "GaussianInput", "UniformInput", "GaussianMean", "DiagUniformCov", "ScaledPriorCov",
 ]

@@ -18,7 +18,7 @@ from deepksoc.simulate import kernel_cache as packages
 from deepksoc.simulate.kernels import CompileMode, fresh_buffer, run_kernel, use_compiled
 from deepksoc.simulate.noise import Noise, scale_measurement_noise
 from deepksoc.simulate.policy import as_policy
-from deepksoc.simulate.steps import measurement
+from deepksoc.simulate.transitions import measurement
 from deepksoc.systems.base import System
 
 
@@ -134,7 +134,7 @@ def closed_loop(
             counts as diverged from that step on, like one that became non-finite (a run that
             grows without bound is no result; None: only non-finite ones).
         fuse: with a Gaussian filter, compute a policy that is affine in a feature of the
-            belief (its :meth:`~deepksoc.simulate.policy.Policy.readout`) inside the fused step,
+            belief (its :meth:`~deepksoc.simulate.policy.Policy.affine_gain`) inside the fused step,
             so the loop does not return to Python between the policy and the filter; its
             ``policy_seconds`` are then those of the policy's own call, timed on the run's
             final beliefs. False: call the policy every step (the same results to rounding:
@@ -190,7 +190,7 @@ def closed_loops(system: System, policies: dict, noise: Noise, *,
     readouts = {}
     for name, policy in policies.items():
         policy.reset()
-        readout = policy.readout() if fuse and filt.gaussian else None
+        readout = policy.affine_gain() if fuse and filt.gaussian else None
         if readout is None:
             policy.prepare(mean0, cov0)
         if readout is not None:

@@ -27,7 +27,7 @@ from deepksoc.compiling import (
     unrollable,
 )
 from deepksoc.errors import FilterDivergenceError
-from deepksoc.simulate import kernel_cache, steps
+from deepksoc.simulate import kernel_cache, transitions
 from deepksoc.systems.base import System
 
 # Below this many trajectory-steps the eager dense kernel finishes before compilation would...
@@ -40,8 +40,8 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # The steps also let the C++ compiler fuse multiply-adds (FMA): they are chains of them; 4%
 # faster, and a fused multiply-add rounds once where the pair rounds twice.
 COMPILE_OPTIONS = {**PARALLEL_OPTIONS, "cpp.enable_floating_point_contract_flag": "fast"}
-_STEPS = {"ce": steps.ce_eta_step_into, "measured": steps.measured_eta_step,
-          "measured_policy": steps.measured_policy_step}
+_STEPS = {"ce": transitions.ce_eta_step_into, "measured": transitions.measured_eta_step,
+          "measured_policy": transitions.measured_policy_step}
 # From this batch size on the compiled CE step stores row by row into the rollout buffer
 # (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
 ROWS_MIN_BATCH = 8192
@@ -64,8 +64,8 @@ def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None 
         elif compiled:
             raise_recompile_limit()
             compiled_step = functools.partial(_compiled, system, filt)
-            per_system[key] = (_ce_by_batch(compiled_step(steps.ce_eta_step_into),
-                                            compiled_step(steps.ce_eta_step_into_rows))
+            per_system[key] = (_ce_by_batch(compiled_step(transitions.ce_eta_step_into),
+                                            compiled_step(transitions.ce_eta_step_into_rows))
                                if which == "ce" else compiled_step(fn))
         else:
             per_system[key] = functools.partial(fn, _linalg.DENSE, filt, system)
@@ -118,7 +118,7 @@ _STEP_ZERO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0: Tensor,
                  u: Tensor, eta0_out: Tensor) -> Tensor | None:
     """η₀ into ``eta0_out`` (d, B) and u (B, T, m) time-major (T, m, B), by one compiled pass
-    that also screens the inputs (:func:`steps.ce_inputs_into`); None where the screen finds
+    that also screens the inputs (:func:`transitions.ce_inputs_into`); None where the screen finds
     something wrong (or, under 'auto', compilation fails), and the caller's eager checks name
     it. For compiled rollouts of ROWS_MIN_BATCH trajectories and more, where the eager checks
     and the transposing copy cost as much as a third of the steps."""
@@ -126,7 +126,7 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
     if system not in _STEP_ZERO:
         raise_recompile_limit()
         _STEP_ZERO[system] = torch.compile(
-            functools.partial(steps.ce_inputs_into, _linalg.SCALAR, system),
+            functools.partial(transitions.ce_inputs_into, _linalg.SCALAR, system),
             # no FMA: the screen's Cholesky rounds as the eager check's does, so that a
             # singular Σ₀ the check refuses cannot pass as barely positive definite
             dynamic=None, fullgraph=True, options=PARALLEL_OPTIONS)

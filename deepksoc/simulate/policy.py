@@ -8,7 +8,7 @@ it names the cost its design minimised (``objective``, the evaluator's ``design_
 and the full-information floor says ``needs_true_state``, so that the closed loop hands it the
 true state x_k in the same call (``true_state=``), and no other policy ever sees it.
 
-A policy that is affine in [η; x; 1] says so (:meth:`Policy.readout`: its gain on that vector),
+A policy that is affine in [η; x; 1] says so (:meth:`Policy.affine_gain`: its gain on that vector),
 and the closed loop then computes it inside its fused step instead of calling it.
 
 The concrete policies live in :mod:`deepksoc.policies`; a plain function ``(mean, cov) -> u``
@@ -43,7 +43,7 @@ class PolicyRecord:
 
 
 @dataclass(frozen=True)
-class Readout:
+class AffineGain:
     """u = −K [η_k; x_k; 1] for a policy affine in the belief η = [x_{k|k-1}, vech L], the true
     state and a constant: CE-LQR (K on x_{k|k-1}), the full-information floor (K on x_k), SOC-LQR
     on a DMD model with Ψ = [η; 1] (its K_Ψ). The closed loop computes it inside its fused step;
@@ -52,21 +52,21 @@ class Readout:
 
     K: Tensor
 
-
-def readout_from(*, eta: Tensor | None = None, state: Tensor | None = None,
-                 constant: Tensor | None = None, n: int) -> Readout:
-    """The :class:`Readout` whose K has the blocks given, zero elsewhere: on η's leading entries
-    (m, ≤ d; (m, n) is a gain on x_{k|k-1}), on x (m, n), on the constant (m,)."""
-    d = info_state.eta_dim(n)
-    m = next(t for t in (eta, state, constant) if t is not None).shape[0]
-    K = torch.zeros(m, d + n + 1, dtype=torch.float64)
-    if eta is not None:
-        K[:, :eta.shape[1]] = eta
-    if state is not None:
-        K[:, d:d + n] = state
-    if constant is not None:
-        K[:, -1] = constant
-    return Readout(K)
+    @classmethod
+    def of(cls, *, eta: Tensor | None = None, state: Tensor | None = None,
+           constant: Tensor | None = None, n: int) -> AffineGain:
+        """The gain with the blocks given, zero elsewhere: on η's leading entries (m, ≤ d;
+        (m, n) is a gain on x_{k|k-1}), on x (m, n), on the constant (m,)."""
+        d = info_state.eta_dim(n)
+        m = next(t for t in (eta, state, constant) if t is not None).shape[0]
+        K = torch.zeros(m, d + n + 1, dtype=torch.float64)
+        if eta is not None:
+            K[:, :eta.shape[1]] = eta
+        if state is not None:
+            K[:, d:d + n] = state
+        if constant is not None:
+            K[:, -1] = constant
+        return cls(K)
 
 
 class Policy(ABC):
@@ -95,8 +95,8 @@ class Policy(ABC):
         None (the default): it has no fallback."""
         return None
 
-    def readout(self) -> Readout | None:
-        """The policy as u = −K [η; x; 1] where it is one (:class:`Readout`), so the closed loop
+    def affine_gain(self) -> AffineGain | None:
+        """The policy as u = −K [η; x; 1] where it is one (:class:`AffineGain`), so the closed loop
         can fuse it into its step; None (the default): the loop calls the policy every step."""
         return None
 

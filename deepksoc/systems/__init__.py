@@ -1,7 +1,7 @@
 """Plants, chosen by name from ``conf/system/<name>.yaml``.
 
 Adding a system is writing a :class:`System` subclass and a YAML file whose
-``_target_`` names it; :func:`make` and every Hydra entry point find it there.
+``_target_`` names it; :func:`build` and every Hydra entry point find it there.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from deepksoc.systems.unknown_gain import UnknownGainSystem
 
 __all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
            "ScalarSensorSystem", "UnknownPoleSystem",
-           "make", "from_node", "from_record", "of_config_or_file", "available", "check_recorded",
+           "build", "from_record", "of_config_or_file", "available", "check_recorded",
            "DEFAULT"]
 
 # the system of a step that neither its config nor any file it reads names
@@ -36,11 +36,19 @@ def available() -> list[str]:
     return group_options("system")
 
 
-def make(name: str, **overrides: Any) -> System:
-    """Build the system ``name`` from ``conf/system/<name>.yaml``, with keyword overrides.
+def build(spec: str | DictConfig | dict | System | None, **overrides: Any) -> System:
+    """The system of ``spec``: a name (``conf/system/<name>.yaml``, with keyword overrides of
+    its keys), a composed ``system`` config node (with ``_target_``), or a System as it is.
 
-    Example: ``make("paper", process_var=0.1)``.
+    Example: ``build("paper", process_var=0.1)``.
     """
+    if isinstance(spec, System):
+        return spec
+    if not isinstance(spec, str):
+        if overrides:
+            raise ConfigError("system: keyword overrides go with a system's name, not a node")
+        return _from_node(spec)
+    name = spec
     path = config_file(f"system/{name}.yaml")
     if path is None:
         raise UnknownNameError(
@@ -53,10 +61,10 @@ def make(name: str, **overrides: Any) -> System:
         valid = ", ".join(k for k in cfg.keys() if k != "_target_")
         raise ConfigError(f"system '{name}': unknown key(s) {unknown}; valid keys: {valid}")
     cfg = OmegaConf.merge(cfg, OmegaConf.create(overrides))
-    return from_node(cfg)
+    return _from_node(cfg)
 
 
-def from_node(cfg: DictConfig | dict | None) -> System:
+def _from_node(cfg: DictConfig | dict | None) -> System:
     """Build a system from a composed ``system`` config group (with ``_target_``)."""
     if cfg is None:
         raise ConfigError(f"system: none chosen; give system=<name> (one of "
@@ -77,7 +85,7 @@ def from_record(record: dict | None, what: str) -> System:
         raise ConfigError(f"system: not given, and {what} records none; give system=<name>")
     arguments = record.get("arguments")
     if arguments is None:
-        system = make(record["name"])
+        system = build(record["name"])
     else:
         unbuildable = {k: v for k, v in arguments.items()
                        if isinstance(v, str) and v.startswith("<") and v.endswith(">")}
@@ -101,7 +109,7 @@ def of_config_or_file(node, record: dict | None, what: str, *, allow: bool) -> S
     or, where the config names none (``system`` left null), the one the file records."""
     if node is None:
         return from_record(record, what)
-    system = from_node(node)
+    system = build(node)
     check_recorded(record, system, what, allow=allow)
     return system
 

@@ -20,7 +20,7 @@ class PaperSystem(System):
     """§IV's Hammerstein–Wiener plant, with analytic Jacobians.
 
     The settings have no defaults: ``conf/system/paper.yaml`` holds the paper's values
-    (``systems.make("paper", process_var=0.1)`` builds it with an override).
+    (``systems.build("paper", process_var=0.1)`` builds it with an override).
 
     Args:
         A, B: the linear dynamics.

@@ -7,7 +7,7 @@ import scipy.linalg
 import torch
 from conftest import eval_settings, fit_dmd, paper_cost
 
-from deepksoc import design, evaluate, models, policies, simulate
+from deepksoc import design, evaluation, models, policies, simulate
 from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.systems import LinearSystem
@@ -34,7 +34,7 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
     # u = −K x̂ with x = x̂ + e: average cost = tr(PW) + E[eᵀKᵀSKe] = tr(PW) + tr(KᵀSKΣ)
     theory = np.trace(P @ W) + np.trace(K.T @ S @ K @ Sigma)
     floor = np.trace(P @ W)
-    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(res.K, COST),
+    ev = evaluation.evaluate(sys, {"ce": policies.CELQR(res.K, COST),
                                  "full": policies.FullInformationLQR(res.K, COST)},
                            n_seeds=100, horizon=1000, seed=0, x0="prior", **EVAL)
     for name, target in (("ce", theory), ("full", floor)):
@@ -47,7 +47,7 @@ def test_ce_lqr_cost_agrees_with_lqg_theory():
 
 def test_common_random_numbers_identical_policies_identical_rows(paper):
     K = design.ce_gain(paper, COST).K
-    ev = evaluate.evaluate(paper, {"a": policies.CELQR(K, COST), "b": policies.CELQR(K.clone(), COST)},
+    ev = evaluation.evaluate(paper, {"a": policies.CELQR(K, COST), "b": policies.CELQR(K.clone(), COST)},
                            n_seeds=6, horizon=50, seed=3, x0="prior",
                            **{**EVAL, "posterior": "pf"})  # the particle filter's draws too
     rows_a = [_seeded(r, "policy") for r in ev.rows if r["policy"] == "a"]
@@ -64,8 +64,8 @@ def _seeded(row, *drop):
 def test_a_seed_does_not_depend_on_how_many_seeds_run(paper):
     K = design.ce_gain(paper, COST).K
     run = dict(horizon=40, seed=7, x0="prior", **{**EVAL, "posterior": "pf"})
-    few = evaluate.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=2, **run)
-    many = evaluate.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=5, **run)
+    few = evaluation.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=2, **run)
+    many = evaluation.evaluate(paper, {"ce": policies.CELQR(K, COST)}, n_seeds=5, **run)
     assert [_seeded(r) for r in few.rows] == [_seeded(r) for r in many.rows[:2]]
 
 
@@ -94,7 +94,7 @@ def test_metrics_match_their_definitions_with_coupled_weights():
         "reference": Objective(cost.replace(uncertainty_weight=0.7, weighting="reference")),
         "true state": Objective(cost.replace(uncertainty_weight=0.0), on_true_state=True),
     }
-    m = {name: evaluate.run_metrics(sys, run, cost, obj) for name, obj in objectives.items()}
+    m = {name: evaluation.run_metrics(sys, run, cost, obj) for name, obj in objectives.items()}
     est = [q(mean[k], Q) + tr(Q @ cov[k]) for k in range(N + 1)]
     realised = (sum(q(x[k], Q) + q(u[k], R) for k in range(N)) + q(x[N], Q)) / N
     wide = (sum(est[k] + q(u[k], R) for k in range(N)) + est[N]) / N
@@ -117,18 +117,18 @@ def test_metrics_match_their_definitions_with_coupled_weights():
         (sum(ref_obj[k] + q(u[k], R) for k in range(N)) + ref_obj[N]) / N, rel=1e-12)
     assert float(m["true state"]["design_objective"][1]) == pytest.approx(realised, rel=1e-12)
     assert float(m["paper"]["design_weight"][1]) == 2.5
-    assert np.isnan(float(evaluate.run_metrics(sys, run, cost, None)["design_objective"][1]))
+    assert np.isnan(float(evaluation.run_metrics(sys, run, cost, None)["design_objective"][1]))
 
 
 def test_diverged_seeds_are_reported_not_folded_into_medians():
     # x⁺ = 10³⁰ x overflows within a dozen steps
     sys = LinearSystem(A=[[1e30]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
-    ev = evaluate.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=30, seed=0,
+    ev = evaluation.evaluate(sys, {"zero": policies.ZeroInput(1)}, n_seeds=3, horizon=30, seed=0,
                            x0="prior", **EVAL)
     assert ev.diverged["zero"] == [0, 1, 2]
     assert np.isnan(ev.column("zero", "realised_cost")).all()
-    table = evaluate.summary_table(ev)
+    table = evaluation.summary_table(ev)
     assert "3/3" in table and "–" in table
 
 
@@ -136,30 +136,30 @@ def test_a_run_that_grows_without_bound_is_counted_diverged_and_the_bound_report
     """x⁺ = 1.5 x with no feedback stays finite (NaN never comes): the bound is what counts it."""
     sys = LinearSystem(A=[[1.5]], B=[[1.0]], C=[[1.0]], process_cov=[[0.01]],
                        measurement_cov=[[0.01]])
-    run = functools.partial(evaluate.evaluate, sys, {"zero": policies.ZeroInput(1)}, n_seeds=3,
+    run = functools.partial(evaluation.evaluate, sys, {"zero": policies.ZeroInput(1)}, n_seeds=3,
                             horizon=200, seed=0, x0="prior")
     free = run(**EVAL)
     assert free.diverged["zero"] == []
     ev = run(**eval_settings(divergence_bound=1e6))
     assert ev.diverged["zero"] == [0, 1, 2] and ev.divergence_bound == 1e6
-    paths = evaluate.write_results(ev, tmp_path)
+    paths = evaluation.write_results(ev, tmp_path)
     assert "passed ±1e+06 (eval.divergence_bound)" in paths["summary"].read_text()
     # the console's table fits 120 columns even with costs of 10⁷⁰ and their intervals
-    console = evaluate.console_table(free)
+    console = evaluation.console_table(free)
     assert max(map(len, console.splitlines())) <= 120 and "realised_cost" in console
-    assert len(evaluate.summary_table(free).splitlines()[0]) > 120  # the full one does not
-    saved = evaluate.save_evaluation(ev, tmp_path / "evaluation.json")
-    assert evaluate.load_evaluation(saved).divergence_bound == 1e6
+    assert len(evaluation.summary_table(free).splitlines()[0]) > 120  # the full one does not
+    saved = evaluation.save_evaluation(ev, tmp_path / "evaluation.json")
+    assert evaluation.load_evaluation(saved).divergence_bound == 1e6
 
 
 def test_results_files(tmp_path, paper):
     K = design.ce_gain(paper, COST).K
-    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST), "zero": policies.ZeroInput(1)},
+    ev = evaluation.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST), "zero": policies.ZeroInput(1)},
                            n_seeds=4, horizon=30, seed=0, x0="prior", **EVAL)
-    paths = evaluate.write_results(ev, tmp_path, threshold=3.0)
+    paths = evaluation.write_results(ev, tmp_path, threshold=3.0)
     with open(paths["results"]) as fh:
         rows = list(csv.DictReader(fh))
-    assert tuple(rows[0].keys()) == evaluate.COLUMNS
+    assert tuple(rows[0].keys()) == evaluation.COLUMNS
     assert len(rows) == 8 and {r["policy"] for r in rows} == {"ce_lqr", "zero"}
     assert paths["fig3"].stat().st_size > 1000 and paths["fig4"].stat().st_size > 1000
     assert "ce_lqr" in paths["summary"].read_text()
@@ -168,29 +168,29 @@ def test_results_files(tmp_path, paper):
 
 def test_bootstrap_interval_contains_the_median():
     v = np.random.default_rng(0).standard_normal(101)
-    med, lo, hi = evaluate.bootstrap_median(v)
+    med, lo, hi = evaluation.bootstrap_median(v)
     assert lo <= med <= hi and med == pytest.approx(np.median(v))
-    assert np.isnan(evaluate.bootstrap_median(np.array([np.nan]))[0])
+    assert np.isnan(evaluation.bootstrap_median(np.array([np.nan]))[0])
 
 
 def test_bad_evaluation_settings_are_refused(paper):
     with pytest.raises(ConfigError, match="n_seeds"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=0, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=0, horizon=5, seed=0,
                           x0="prior", **EVAL)
     with pytest.raises(ConfigError, match="x0"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="random", **EVAL)
     with pytest.raises(ConfigError, match="truncation"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="prior", **{**EVAL, "truncation": -1.0})
     with pytest.raises(ConfigError, match="eval.posterior"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="prior", **{**EVAL, "posterior": "kalman"})
     with pytest.raises(ConfigError, match="eval.particles"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="prior", **{**EVAL, "posterior": "pf", "particles": 0})
     with pytest.raises(ConfigError, match="filter: expected a deepksoc filter object, got 'ekf'"):
-        evaluate.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
+        evaluation.evaluate(paper, {"z": policies.ZeroInput(1)}, n_seeds=1, horizon=5, seed=0,
                           x0="prior", **{**EVAL, "filter": "ekf"})
 
 
@@ -249,15 +249,15 @@ def test_policy_refuses_a_state_of_the_wrong_size(tmp_path, paper):
 def test_figures_say_what_they_plot(paper):
     """Read the labels back from the figures and check them against the data plotted."""
     K = design.ce_gain(paper, COST).K
-    ev = evaluate.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST)}, n_seeds=1, horizon=15, seed=0,
+    ev = evaluation.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST)}, n_seeds=1, horizon=15, seed=0,
                            x0="prior", **EVAL)
     tr = ev.traces["ce_lqr"]
-    top, bottom = evaluate.figure3(ev, threshold=3.0).axes
+    top, bottom = evaluation.figure3(ev, threshold=3.0).axes
     assert "x^i_{k|k}" in top.get_ylabel() and "filtered" in top.get_ylabel()
     np.testing.assert_allclose(top.lines[0].get_ydata(), tr["mean_filt"][0].sum(-1))
     assert "Sigma_{k|k-1}" in bottom.get_ylabel()
     np.testing.assert_allclose(bottom.lines[0].get_ydata(), tr["trace_cov"][0])
-    (ax,) = evaluate.figure4(ev).axes
+    (ax,) = evaluation.figure4(ev).axes
     true, estimate = ax.get_legend().get_texts()
     assert "x^i_k" in true.get_text() and "x^i_{k|k-1}" in estimate.get_text()
     np.testing.assert_allclose(ax.lines[0].get_ydata(), tr["x"][0].sum(-1))
@@ -271,7 +271,7 @@ def test_consistency_metrics_match_their_definitions():
     K = design.ce_gain(sys, COST).K
     noise = simulate.seed_noise(sys, [4], 25, truncation=None, x0="prior")
     run = simulate.closed_loop(sys, policies.CELQR(K, COST), noise)
-    m = evaluate.run_metrics(sys, run, COST)
+    m = evaluation.run_metrics(sys, run, COST)
     x, mean, cov = run.x[0], run.mean[0], run.cov[0]
     C, V = sys.C, sys.measurement_cov
     nees = nis = err = tr = 0.0
@@ -294,19 +294,19 @@ def test_the_exact_kalman_filter_is_consistent():
     """On a linear plant the eKF is the Kalman filter: E[NEES] = n, E[NIS] = p, error ≈ trace."""
     sys = LinearSystem(A=[[0.9, 0.2], [0.0, 0.7]], B=[[1.0], [0.5]], C=[[1.0, 0.3]],
                        process_cov=[[0.1, 0.02], [0.02, 0.1]], measurement_cov=[[0.2]])
-    ev = evaluate.evaluate(sys, {"ce": policies.CELQR(design.ce_gain(sys, COST).K, COST)}, n_seeds=300,
+    ev = evaluation.evaluate(sys, {"ce": policies.CELQR(design.ce_gain(sys, COST).K, COST)}, n_seeds=300,
                            horizon=200, seed=0, x0="prior", **EVAL)
     for metric, expected in (("nees", 2.0), ("nis", 1.0), ("error_to_trace", 1.0)):
         v = ev.column("ce", metric)
         assert abs(v.mean() - expected) < 5 * v.std(ddof=1) / np.sqrt(v.size) + 0.01, metric
-    lo, hi = evaluate.chi2_band(2, 300 * 200)
+    lo, hi = evaluation.chi2_band(2, 300 * 200)
     assert lo < 2 < hi and hi - lo < 0.05
 
 
 def test_chi2_band_is_the_distribution_of_a_mean():
     """Means of K independent χ²(d) draws fall in the band 95% of the time."""
     rng = np.random.default_rng(0)
-    lo, hi = evaluate.chi2_band(3, 50)
+    lo, hi = evaluation.chi2_band(3, 50)
     means = rng.chisquare(3, size=(4000, 50)).mean(1)
     assert 0.93 < np.mean((means >= lo) & (means <= hi)) < 0.97
 
@@ -316,22 +316,22 @@ def test_tuned_soc_lqr_designs_each_model_at_the_weight_its_validation_seeds_cho
     grid = (0.5, 2.0)
     settings = {"x0": "prior", **{k: v for k, v in EVAL.items() if k not in ("cost", "filter")}}
     chosen = {}
-    pols = evaluate.tuned_soc_lqr(paper, EVAL["filter"], {"dmd": model}, COST, settings,
+    pols = evaluation.tuned_soc_lqr(paper, EVAL["filter"], {"dmd": model}, COST, settings,
                                   n_seeds=3, horizon=20, grid=grid, chosen=chosen)
     w, medians = chosen[("eKF", "dmd")]
     assert set(medians) == set(grid) and medians[w] == min(medians.values())
-    assert (w, medians) == evaluate.tune_weight(paper, EVAL["filter"], model, COST, settings,
+    assert (w, medians) == evaluation.tune_weight(paper, EVAL["filter"], model, COST, settings,
                                                 n_seeds=3, horizon=20, grid=grid)
     assert list(pols) == ["soc_lqr_dmd"] and pols["soc_lqr_dmd"].cost.uncertainty_weight == w
     torch.testing.assert_close(
         pols["soc_lqr_dmd"].K,
         policies.soc_lqr(model, COST.replace(uncertainty_weight=w)).K, rtol=0, atol=0)
-    assert "| eKF | dmd |" in evaluate.tuning.weight_table(chosen, grid)
+    assert "| eKF | dmd |" in evaluation.tuning.weight_table(chosen, grid)
 
 
 @pytest.mark.parametrize("q", [1, 2, 3, 4, 5])
 def test_the_mahalanobis_norm_agrees_with_lapacks_and_marks_what_is_not_positive_definite(q):
-    from deepksoc.evaluate import metrics
+    from deepksoc.evaluation import metrics
 
     g = torch.Generator().manual_seed(q)
     A = torch.randn(200, q, q, generator=g, dtype=torch.float64)

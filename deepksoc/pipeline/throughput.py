@@ -71,7 +71,7 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
     closed loop (fused filter and plant, the policy called in Python; the policy fused too;
     each also with its noise drawn) at B trajectories × T steps, compilation done once before
     timing and reported apart (seconds, ``compile``)."""
-    filt = filters.resolve(filter_name, system)
+    filt = filters.build(filter_name, system)
     g = torch.Generator().manual_seed(0)
     mean0, cov0, u = simulate.sample_ce_inputs(
         system, B, T, input_signal=simulate.GaussianInput(std=0.2, mean=0.0),

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from deepksoc import simulate
-from deepksoc.pipeline import benchmarks
+from deepksoc.pipeline import throughput
 
 
 def test_the_numpy_baseline_computes_the_simulators_information_states(paper):
@@ -17,7 +17,7 @@ def test_the_numpy_baseline_computes_the_simulators_information_states(paper):
     a = rng.standard_normal((3, 3))
     P0 = a @ a.T + np.eye(3)
     us = 0.5 * rng.standard_normal(40)
-    reference = benchmarks.numpy_loop(paper, x0, P0, us)
+    reference = throughput.numpy_loop(paper, x0, P0, us)
     out = simulate.rollout(paper, torch.from_numpy(x0)[None], torch.from_numpy(P0)[None],
                            torch.from_numpy(us)[None, :, None], compile=False)
     np.testing.assert_allclose(out.eta[0].numpy(), reference, rtol=1e-10, atol=1e-12)
@@ -25,20 +25,20 @@ def test_the_numpy_baseline_computes_the_simulators_information_states(paper):
 
 @pytest.mark.slow  # compiles the fused kernels
 def test_the_simulator_benchmark_reports_every_rate_it_names(paper):
-    rates = benchmarks.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=False,
+    rates = throughput.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=False,
                                        eager=True)
     assert set(rates) == {"compile", "fused", "reused", "eager", "closed_loop",
                           "closed_loop_noise", "closed_loop_fused", "closed_loop_fused_noise"}
     assert all(math.isfinite(v) and v > 0 for v in rates.values()), rates
-    only = benchmarks.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=True,
+    only = throughput.simulator_rates(paper, "ekf", 2, 3, repeats=1, targets_only=True,
                                       eager=False)
     assert only["eager"] is None and only["closed_loop"] is None and only["fused"] > 0
-    assert benchmarks.numpy_loop_rate(paper, 10) > 0
+    assert throughput.numpy_loop_rate(paper, 10) > 0
 
 
 @pytest.mark.slow  # compiles the particle filter's two steps
 def test_the_particle_filter_benchmark_reports_every_rate_it_names(paper):
-    rates = benchmarks.particle_filter_rates(paper, 2, 8, 3, repeats=1)
+    rates = throughput.particle_filter_rates(paper, 2, 8, 3, repeats=1)
     assert set(rates) == {"compile", "draws", "yardstick_eager", "yardstick", "in_loop_eager",
                           "in_loop"}
     assert all(math.isfinite(v) and v > 0 for v in rates.values()), rates

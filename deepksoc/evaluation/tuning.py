@@ -7,7 +7,7 @@ import numpy as np
 
 from deepksoc import policies
 from deepksoc.costs import Cost
-from deepksoc.evaluate.monte_carlo import evaluate
+from deepksoc.evaluation.monte_carlo import evaluate
 
 WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
 VALIDATION_SEED = 20000
@@ -19,7 +19,7 @@ def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int
     """The w of ``grid`` whose SOC-LQR policy (``model``'s gain designed for
     ``cost.replace(uncertainty_weight=w)``) has the lowest median realised cost over ``n_seeds``
     validation seeds from ``seed``, under the evaluation's run ``settings``
-    (:func:`~deepksoc.evaluate.run_settings`; the posterior yardstick left out). Returns
+    (:func:`~deepksoc.evaluation.run_settings`; the posterior yardstick left out). Returns
     (w, {w: median})."""
     pols = {f"w={w:g}": policies.soc_lqr(model, cost.replace(uncertainty_weight=w),
                                          discount=discount) for w in grid}

@@ -12,7 +12,7 @@ import torch
 from deepksoc import checks, filters, pf, simulate
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
-from deepksoc.evaluate.metrics import METRICS, run_metrics
+from deepksoc.evaluation.metrics import METRICS, run_metrics
 from deepksoc.options import InitialState, Posterior
 
 

@@ -9,9 +9,9 @@ evaluations saved and read back; :mod:`.tuning` chooses the design's uncertainty
 ``python -m deepksoc.evaluate`` (Hydra, :mod:`deepksoc.cli.evaluate`) writes them into its run folder.
 """
 
-from deepksoc.evaluate.metrics import METRICS, design_objective, run_metrics
-from deepksoc.evaluate.monte_carlo import Evaluation, evaluate, run_settings
-from deepksoc.evaluate.report import (
+from deepksoc.evaluation.metrics import METRICS, design_objective, run_metrics
+from deepksoc.evaluation.monte_carlo import Evaluation, evaluate, run_settings
+from deepksoc.evaluation.report import (
     COLUMNS,
     EVALUATION_FILE,
     bootstrap_mean,
@@ -31,7 +31,7 @@ from deepksoc.evaluate.report import (
     summary_table,
     write_results,
 )
-from deepksoc.evaluate.tuning import tune_weight, tuned_soc_lqr
+from deepksoc.evaluation.tuning import tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
            "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_mean", "bootstrap_median", "chi2_band",

@@ -1,4 +1,4 @@
-"""Reporting an :class:`~deepksoc.evaluate.monte_carlo.Evaluation`: medians with bootstrap
+"""Reporting an :class:`~deepksoc.evaluation.monte_carlo.Evaluation`: medians with bootstrap
 intervals, paired per-seed comparisons, the summary, results.csv and the figures."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from deepksoc._atomic import atomic_write
-from deepksoc.evaluate.metrics import METRICS
-from deepksoc.evaluate.monte_carlo import Evaluation
+from deepksoc.evaluation.metrics import METRICS
+from deepksoc.evaluation.monte_carlo import Evaluation
 
 COLUMNS = ("policy", "filter", "seed") + METRICS
 CONFIDENCE = 0.95
