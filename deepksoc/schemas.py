@@ -80,7 +80,13 @@ class FitSchema:
 
 
 @dataclass
+class LQROptions:
+    _target_: str = MISSING  # the read-out's class (deepksoc.policies.lifted.LiftedPolicy)
+
+
+@dataclass
 class SDREOptions:
+    _target_: str = MISSING
     fallback: Fallback = MISSING
     iterations: int = MISSING
     rtol: float = MISSING
@@ -88,12 +94,14 @@ class SDREOptions:
 
 @dataclass
 class ILQROptions:
+    _target_: str = MISSING
     horizon: int = MISSING
     iterations: int = MISSING
 
 
 @dataclass
 class FiniteHorizonOptions:
+    _target_: str = MISSING
     horizon: int = MISSING
     terminal_Q: Any = MISSING  # null (the cost's Q), a number or a matrix: checked by the cost
 
@@ -109,6 +117,7 @@ class DesignCheckOptions:
 class DesignOptions:
     discount: float | None = MISSING
     readout: ReadoutKind = MISSING
+    lqr: LQROptions = _node(LQROptions)
     sdre: SDREOptions = _node(SDREOptions)
     ilqr: ILQROptions = _node(ILQROptions)
     finite_horizon: FiniteHorizonOptions = _node(FiniteHorizonOptions)

@@ -13,8 +13,9 @@ import time
 
 import torch
 
-from deepksoc import belief_dp, config, costs, filters, systems
+from deepksoc import config, costs, filters, systems
 from deepksoc.pipeline import compose
+from deepksoc.policies import belief_dp
 
 
 def _node(option: str, **changes) -> dict:

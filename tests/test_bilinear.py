@@ -7,18 +7,20 @@ import pytest
 import scipy.linalg
 import torch
 
-from deepksoc import config, design, info_state, models, pipeline, policies, scheduled, systems
+from deepksoc import config, design, info_state, models, pipeline, policies, systems
 from deepksoc.costs import Cost
 from deepksoc.design import batched, readouts
 from deepksoc.errors import ConfigError, UnstabilisableError
 from deepksoc.filters import EKF
 from deepksoc.models import BilinearDMDModel, fit_bilinear_dmd, fit_dmd
+from deepksoc.policies import scheduled
 
 SETTINGS = dict(observables=[], constant=True, ridge=0.0, scale=True)
 COST = Cost(Q="identity", R="identity", uncertainty_weight=1.0, weighting="paper")
 # the read-outs' and ce_sdre's settings from their one home, conf/design/default.yaml and
 # conf/policy/ce_sdre.yaml
-SDRE = config.container(pipeline.compose("design", []).design.sdre)
+SDRE = {k: v for k, v in config.container(pipeline.compose("design", []).design.sdre).items()
+        if not k.startswith("_")}
 CE_SDRE = {k: v for k, v in config.container(pipeline.compose("evaluate", []).policy.ce_sdre).items()
            if not k.startswith("_")}
 
@@ -147,7 +149,7 @@ def test_every_readout_of_a_linear_model_gives_the_lqr_input(linear_model):
     ilqr = scheduled.ILQR(model, COST, K_frozen=K, discount=None, horizon=8, iterations=2,
                           sdre=SDRE)
     fh = readouts.finite_horizon(model, COST, horizon=400, terminal_Q=None, discount=None)
-    finite = scheduled.FiniteHorizon(model, fh.schedule, COST)
+    finite = policies.FiniteHorizon(model, fh.schedule, COST)
     for policy in (sdre, ilqr, finite):
         policy.reset()
         torch.testing.assert_close(policy(mean, cov), expected, rtol=1e-8, atol=1e-9,
@@ -202,7 +204,7 @@ def test_an_unstabilisable_frozen_pair_falls_back_and_is_counted_or_refused():
 def test_a_finite_horizon_policy_refuses_a_run_longer_than_its_horizon(linear_model):
     model, _ = linear_model
     fh = readouts.finite_horizon(model, COST, horizon=2, terminal_Q=None, discount=None)
-    policy = scheduled.FiniteHorizon(model, fh.schedule, COST)
+    policy = policies.FiniteHorizon(model, fh.schedule, COST)
     mean, cov = _beliefs()
     policy(mean, cov), policy(mean, cov)
     with pytest.raises(ConfigError, match="horizon of 2 steps"):
@@ -218,7 +220,7 @@ def test_the_design_step_writes_each_readout_and_load_returns_its_policy(tmp_pat
     path, _ = steps.fit(compose("fit", [f"data_path={artefacts.dataset}", "model=bilinear_dmd",
                                         f"out={tmp_path / 'b.pt'}"]))
     expected = {"lqr": policies.SOCLQR, "sdre": scheduled.SDRE, "ilqr": scheduled.ILQR,
-                "finite_horizon": scheduled.FiniteHorizon}
+                "finite_horizon": policies.FiniteHorizon}
     for readout, cls in expected.items():
         gain = tmp_path / f"b-{readout}.gain.pt"
         steps.design_gain(compose("design", [f"model_path={path}", f"out={gain}",

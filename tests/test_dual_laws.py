@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from deepksoc import belief_dp, dual_laws, filters, simulate, systems
+from deepksoc import filters, simulate, systems
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
+from deepksoc.policies import belief_dp, dual_laws
 from deepksoc.systems import LinearSystem
 
 CURRENT = filters.EKF(timing="current")
@@ -160,7 +161,7 @@ def test_the_belief_dp_of_a_scalar_lqg_problem_is_the_riccati_value_and_gain(tim
 
 @pytest.mark.slow  # a closed loop and its metrics (make test-fast's minute is spent)
 def test_a_terminal_weight_weighs_the_final_state_in_the_cost_the_metrics_and_the_designs():
-    from deepksoc import evaluate, policies
+    from deepksoc import evaluation, policies
 
     plant = LinearSystem(A=[[1.0]], B=[[1.0]], C=[[1.0]], process_cov=[[0.1]],
                          measurement_cov=[[1.0]], initial_mean=[1.0], initial_cov=[[1.0]])
@@ -182,7 +183,7 @@ def test_a_terminal_weight_weighs_the_final_state_in_the_cost_the_metrics_and_th
     # the metrics' realised cost is the cost's, terminal weight included
     noise = simulate.seed_noise(plant, range(4), 3, truncation=None, x0="prior")
     run = simulate.closed_loop(plant, fh, noise, compile=False)
-    metrics = evaluate.metrics.run_metrics(plant, run, cost, fh.objective)
+    metrics = evaluation.metrics.run_metrics(plant, run, cost, fh.objective)
     torch.testing.assert_close(metrics["realised_cost"], cost.realised(run.x, run.u))
     with pytest.raises(ConfigError, match="policy ce_lqr: designed for a horizon of 3 steps"):
         simulate.closed_loop(plant, fh, simulate.seed_noise(plant, range(2), 4, truncation=None,

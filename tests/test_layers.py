@@ -25,15 +25,14 @@ LAYERS = [
     ("data", ["deepksoc.data", "deepksoc.data.*"]),
     ("models", ["deepksoc.models", "deepksoc.models.*"]),
     ("design", ["deepksoc.design", "deepksoc.design.*"]),
-    ("policies", ["deepksoc.policies", "deepksoc.scheduled", "deepksoc.design_check",
-                  "deepksoc.mpc", "deepksoc.search", "deepksoc.search.*", "deepksoc.dual_laws",
-                  "deepksoc.belief_dp"]),
+    ("policies", ["deepksoc.policies", "deepksoc.policies.*", "deepksoc.design_check"]),
+    ("search", ["deepksoc.search", "deepksoc.search.*"]),
     ("evaluation", ["deepksoc.evaluation", "deepksoc.evaluation.*"]),
     ("pipeline", ["deepksoc.pipeline", "deepksoc.pipeline.*"]),
     ("benchmarks", ["deepksoc.benchmark"]),
     # the command lines, and the `python -m deepksoc.<step>` modules that only start them
-    ("cli", ["deepksoc.cli", "deepksoc.cli.*", "deepksoc.*.__main__", "deepksoc.demo", "deepksoc.evaluate",
-             "deepksoc.fit", "deepksoc.train"]),
+    ("cli", ["deepksoc.cli", "deepksoc.cli.*", "deepksoc.*.__main__", "deepksoc.demo",
+             "deepksoc.evaluate", "deepksoc.fit", "deepksoc.train"]),
 ]
 # leaves: they import nothing of deepksoc at all
 LEAVES = ("deepksoc.errors", "deepksoc.options", "deepksoc._faults", "deepksoc.library_noise")

@@ -10,8 +10,8 @@ import torch
 from conftest import eval_settings, paper_cost
 
 from deepksoc import design, evaluation, filters, simulate, systems
-from deepksoc import mpc as mpc_module
-from deepksoc.mpc import BeliefMPC
+from deepksoc.policies import mpc as mpc_module
+from deepksoc.policies.mpc import BeliefMPC
 from deepksoc.systems import LinearSystem
 
 COST = paper_cost()

@@ -12,6 +12,7 @@ from conftest import eval_settings, paper_cost
 from deepksoc import evaluation, filters, info_state, policies, search, simulate, systems
 from deepksoc.errors import ConfigError, FilterMismatchError, ModelFileError
 from deepksoc.pipeline import compose, training
+from deepksoc.policies import searched
 
 SHORT = ["search.n_seeds=64", "search.window=20", "search.burn_in=10", "search.episode=100",
          "search.steps_per_epoch=4", "search.val_seeds=32", "search.val_horizon=200",
@@ -40,7 +41,7 @@ def test_the_search_lowers_the_realised_cost_of_its_start_policy(affine_run):
 @pytest.mark.slow
 def test_a_checkpoint_loads_as_a_policy_that_gives_identical_inputs(affine_run, paper):
     loaded = policies.load(affine_run["best"], system=paper)
-    assert isinstance(loaded, search.SearchedPolicy)
+    assert isinstance(loaded, searched.SearchedPolicy)
     assert loaded.record.filter == filters.EKF() and loaded.state_dim == 3
     assert loaded.record.source == str(affine_run["best"]) and loaded.objective.on_true_state
     blob = torch.load(affine_run["best"], weights_only=True)

@@ -1,9 +1,11 @@
-"""What the design step writes for each read-out of a lifted model (``design.readout``).
+"""What the design step writes for each read-out of a lifted model (``design.readout``), and the
+arithmetic of the designs; each read-out is a policy class named by ``_target_`` in its node of
+``conf/design/default.yaml``, which calls these (:mod:`deepksoc.policies.lifted`).
 
 * ``lqr``: today's stationary gain K_Ψ; for a bilinear model at its frozen point (the data's mean
   Ψ, :attr:`~deepksoc.models.LiftedModel.frozen_point`), B(Ψ̄) = B + Σ_j N_jΨ̄.
 * ``sdre``, ``ilqr``: the gain of a Riccati equation solved online, at the belief of every step
-  (:mod:`deepksoc.scheduled`); the design writes the frozen-point gain beside their settings, the
+  (:mod:`deepksoc.policies.scheduled`); the design writes the frozen-point gain beside their settings, the
   gain a trajectory falls back on where its frozen pair is not stabilisable
   (``design.sdre.fallback: frozen``).
 * ``finite_horizon``: the time-varying gains K_0..K_{T−1} of the finite-horizon problem
@@ -95,31 +97,16 @@ def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: flo
 
 
 def record(options: dict) -> dict:
-    """The settings a read-out's design depends on, as its gain file records them: the LQR
-    read-out's ``{"discount"}`` alone (as every gain file before the read-outs), the others'
-    with their name and their own node (``ilqr`` with ``sdre``'s, its terminal cost)."""
+    """The settings a read-out's design depends on, as its gain file records them: the discount,
+    the read-out's name and its own node (``_target_``, the class, included; ``ilqr`` with
+    ``sdre``'s, its terminal cost)."""
     readout = checks.option(ReadoutKind, "design.readout", options.get("readout", "lqr"))
-    out = {"discount": options.get("discount")}
-    if readout is ReadoutKind.lqr:
-        return out
-    out["readout"] = readout.value
-    for node in {ReadoutKind.sdre: ("sdre",), ReadoutKind.ilqr: ("sdre", "ilqr"),
+    out = {"discount": options.get("discount"), "readout": readout.value}
+    for node in {ReadoutKind.lqr: ("lqr",), ReadoutKind.sdre: ("sdre",),
+                 ReadoutKind.ilqr: ("sdre", "ilqr"),
                  ReadoutKind.finite_horizon: ("finite_horizon",)}[readout]:
         if not isinstance(options.get(node), dict):
             raise ConfigError(f"design.{node}: missing; the {readout.value} read-out reads it "
                               f"(conf/design/default.yaml)")
         out[node] = dict(options[node])
     return out
-
-
-def design(model, cost: Cost, options: dict) -> Design:
-    """The design of ``options["readout"]`` (``conf/design/default.yaml``) for ``model``."""
-    readout = checks.option(ReadoutKind, "design.readout", options.get("readout", "lqr"))
-    discount = options.get("discount")
-    if readout is ReadoutKind.finite_horizon:
-        fh = options.get("finite_horizon") or {}
-        return finite_horizon(model, cost, horizon=fh.get("horizon"),
-                              terminal_Q=fh.get("terminal_Q"), discount=discount)
-    result = stationary(model, cost, discount=discount)
-    result.report["readout"] = readout.value
-    return Design(K=result.K, P=result.P, report=result.report)

@@ -32,7 +32,7 @@ terminal term /N):
                                (every seed of a run gets the run's value)
     fallback_steps             the fraction of steps at which a scheduled policy used its
                                fallback gain (no stabilising Riccati solution at the belief;
-                               :mod:`deepksoc.scheduled`); 0 for a policy that has none
+                               :mod:`deepksoc.policies.scheduled`); 0 for a policy that has none
 
 x̂ = x_{k|k-1} and Σ = Σ_{k|k-1} are the filter's; Q, R the evaluation's cost's (``cost.Q``,
 ``cost.R``), Q_d, R_d those of the policy's design. A diverged run gets NaN in every metric.

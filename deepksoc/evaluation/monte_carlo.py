@@ -128,7 +128,7 @@ def evaluate(
             "u": run.u[:k].numpy(),
         }
     design_checks = {name: dict(p.report["ce_check"]) for name, p in policies.items()
-                     if isinstance(getattr(p, "report", None), dict) and "ce_check" in p.report}
+                     if "ce_check" in p.report}
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
                       output_dim=system.output_dim, horizon=horizon, filter=filt.name,
                       filter_label=filt.label, divergence_bound=divergence_bound,

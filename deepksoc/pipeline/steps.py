@@ -196,7 +196,7 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
                                            report=existing["report"],
                                            schedule=existing.get("schedule"))
     # designed before the file is looked at, so a bad cost or model is named before a collision
-    result = design.readouts.design(model, cost, options)
+    result = policies.readouts.design(model, cost, options)
     result.report["ce_check"] = checked_design(model, system, cost, options, result, node,
                                                str(cfg.model_path))
     # the gain beside a model refitted since is of no use to anyone: replaced, not refused
@@ -225,7 +225,7 @@ def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
     horizon = int(check["horizon"])
     if result.schedule is not None:
         horizon = min(horizon, result.schedule.shape[0])
-    policy = policies.readout_policy(model, result.K, cost, options, schedule=result.schedule)
+    policy = policies.readouts.policy(model, result, cost, options)
     filt = models.recorded_filter(model) or filters.PAPER_FILTER
     eta0, source = _check_beliefs(model, system, int(check["beliefs"]), dataset)
     online = options.get("readout", "lqr") != "lqr"

@@ -27,7 +27,17 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar, 
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
-from deepksoc import costs, design, filters, info_state, library_noise, models, systems, threads
+from deepksoc import (
+    costs,
+    design,
+    filters,
+    info_state,
+    library_noise,
+    models,
+    policies,
+    systems,
+    threads,
+)
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
@@ -36,7 +46,7 @@ from deepksoc.errors import ConfigError, ModelFileError, UnstabilisableError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.models.lightning_module import KoopmanModule
 from deepksoc.pipeline import cache, steps
-from deepksoc.search import is_search_checkpoint
+from deepksoc.policies.searched import is_search_checkpoint
 from deepksoc.search.loop import start_statistics
 from deepksoc.search.module import RESUME_KEYS, PolicySearchModule
 
@@ -385,7 +395,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
 
     def finish(trainer, best: Path, score: float | None) -> dict:
         model = models.load_model(best)
-        result = design.readouts.design(model, cost, options)
+        result = policies.readouts.design(model, cost, options)
         result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
                                                          node, str(best), dataset=str(path))
         gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,

@@ -18,8 +18,8 @@ from torch.utils.data import DataLoader
 from deepksoc import checks, filters
 from deepksoc.costs import Cost
 from deepksoc.options import InitialState
+from deepksoc.policies.searched import KIND, BeliefPolicy, SearchedPolicy, policy_class
 from deepksoc.search import loop
-from deepksoc.search.policy import KIND, BeliefPolicy, SearchedPolicy, policy_class
 from deepksoc.simulate.policy import PolicyRecord
 
 # hyper-parameters a resumed run must share with its checkpoint
@@ -32,7 +32,7 @@ class PolicySearchModule(L.LightningModule):
 
     Hyper-parameters are primitives without defaults (``conf/search_policy/*.yaml`` and the
     ``search`` node of ``conf/search.yaml`` are their home), saved in the checkpoint so that
-    :func:`deepksoc.search.load_policy` rebuilds the policy with ``weights_only``. ``plant`` is
+    :func:`deepksoc.policies.searched.load_policy` rebuilds the policy with ``weights_only``. ``plant`` is
     the :class:`~deepksoc.systems.base.System` to train on (not saved: ``system`` records its
     ``params()``, ``filter`` the filter's, ``cost`` the cost's ``record()``).
     """

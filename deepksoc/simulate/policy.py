@@ -4,7 +4,8 @@ A :class:`Policy` maps a batch belief (x_{k|k-1} (B, n), Σ_{k|k-1} (B, n, n)) t
 u (B, m). It may carry state across steps (a receding-horizon plan), which :meth:`Policy.reset`
 forgets at the start of every run; it records what made it (:class:`PolicyRecord`: the filter
 and system it was made for, the file it came from), which the evaluator checks against the run's;
-it names the cost its design minimised (``objective``, the evaluator's ``design_objective``);
+it names the cost its design minimised (``objective``, the evaluator's ``design_objective``) and
+what its design reported (``report``, the evaluator's design check);
 and the full-information floor says ``needs_true_state``, so that the closed loop hands it the
 true state x_k in the same call (``true_state=``), and no other policy ever sees it.
 
@@ -18,8 +19,9 @@ runs as a policy too (:func:`as_policy`).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import torch
@@ -76,6 +78,9 @@ class Policy(ABC):
     needs_true_state: ClassVar[bool] = False
     record: PolicyRecord = PolicyRecord()
     objective: Objective | None = None
+    # what its design found (a read-out's design report, its CE check ``ce_check``): empty for a
+    # policy that was not designed from a model
+    report: Mapping[str, Any] = MappingProxyType({})
 
     @abstractmethod
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
@@ -91,7 +96,7 @@ class Policy(ABC):
 
     def fallbacks(self) -> Tensor | None:
         """(B,) per trajectory of the current run, the steps at which the policy fell back on
-        a gain it keeps for where its own is not to be trusted (:mod:`deepksoc.scheduled`);
+        a gain it keeps for where its own is not to be trusted (:mod:`deepksoc.policies.scheduled`);
         None (the default): it has no fallback."""
         return None
 
@@ -112,23 +117,6 @@ class Policy(ABC):
             ("system", (self.record.system or {}).get("name")),
             ("source", self.record.source)) if v)
         return f"{type(self).__name__}({self.name}{', ' + made if made else ''})"
-
-
-class StepCounted(Policy):
-    """A policy that acts by the step of its run, counted from :meth:`reset` (a finite
-    horizon's gains, a backward recursion's values), over at most a horizon."""
-
-    def reset(self) -> None:
-        self._step = 0
-
-    def _take_step(self, horizon: int, setting: str, *, made: str = "designed",
-                   hint: str = "") -> int:
-        """This call's step k (then counted); ConfigError naming ``setting`` past ``horizon``."""
-        if self._step >= horizon:
-            raise ConfigError(f"policy {self.name}: {made} for a horizon of {horizon} steps "
-                              f"({setting}), asked for step {self._step + 1}{hint}")
-        self._step += 1
-        return self._step - 1
 
 
 class FunctionPolicy(Policy):

@@ -1,3 +1,3 @@
 # Cautious control on the unknown-gain integrator, u = −b̂ŷ/(b̂² + P): the one-step optimum
-# (deepksoc/dual_laws.py).
-_target_: deepksoc.dual_laws.Cautious.from_plant
+# (deepksoc/policies/dual_laws.py).
+_target_: deepksoc.policies.dual_laws.Cautious.from_plant

@@ -1,7 +1,7 @@
 # The optimal ceiling of the unknown-gain integrator (Åström–Helmersson) up to the grid: backward
-# recursion in η = ŷ/σ, β = b̂/√P over the evaluation's horizon (deepksoc/belief_dp.py).
+# recursion in η = ŷ/σ, β = b̂/√P over the evaluation's horizon (deepksoc/policies/belief_dp.py).
 # Resolution measured in docs/benchmarks.md: 61 × 61 moves the value per step by < 0.01 from 31 × 31.
-_target_: deepksoc.belief_dp.AstromHelmerssonDP.from_plant
+_target_: deepksoc.policies.belief_dp.AstromHelmerssonDP.from_plant
 horizon: ${eval.horizon}
 eta_max: 20.0        # |η⁺| beyond it is clamped (the value is read at the edge)
 beta_max: 30.0       # β = 30: b known to 3%; beyond, the value no longer changes

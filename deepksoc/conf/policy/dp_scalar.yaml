@@ -1,6 +1,6 @@
 # The discounted optimal ceiling of a one-state system over its belief (x̂, Σ), with the filter's
-# own transition (deepksoc/belief_dp.py); discount 0.98: an effective horizon of 50 steps.
-_target_: deepksoc.belief_dp.ScalarBeliefDP.from_plant
+# own transition (deepksoc/policies/belief_dp.py); discount 0.98: an effective horizon of 50 steps.
+_target_: deepksoc.policies.belief_dp.ScalarBeliefDP.from_plant
 discount: 0.98
 mean_max: 15.0
 var_min: 1.0e-3

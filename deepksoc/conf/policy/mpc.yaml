@@ -1,7 +1,7 @@
-# Belief-space MPC (deepksoc.mpc.BeliefMPC) on the wide-sense cost along the running filter's
+# Belief-space MPC (deepksoc.policies.mpc.BeliefMPC) on the wide-sense cost along the running filter's
 # certainty-equivalence dynamics: python -m deepksoc.evaluate eval.policies=[ce_lqr,mpc] policy.mpc.horizon=20
 # (the system, the filter and the cost (Q, R, w) come from the evaluation)
-_target_: deepksoc.mpc.BeliefMPC
+_target_: deepksoc.policies.mpc.BeliefMPC
 horizon: 20            # H, planned steps
 iterations: 20         # optimiser steps per closed-loop step (fixed budget)
 optimizer:             # any torch.optim class, given the plan as its one parameter

@@ -33,13 +33,14 @@ from torch import Tensor
 
 from deepksoc import checks
 from deepksoc.costs import Cost, Objective
-from deepksoc.dual_laws import unknown_gain_sigma
 from deepksoc.errors import ConfigError
 from deepksoc.filters import GaussianFilter
-from deepksoc.simulate.policy import Policy, StepCounted
+from deepksoc.policies.common import StepCounted
+from deepksoc.policies.dual_laws import unknown_gain_sigma
+from deepksoc.simulate.policy import Policy
 from deepksoc.systems.base import System
 
-log = logging.getLogger("deepksoc.belief_dp")
+log = logging.getLogger("deepksoc.policies.belief_dp")
 
 MIN_NODES, MIN_QUADRATURE, MIN_INPUTS = 16, 5, 11
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0

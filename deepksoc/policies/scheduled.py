@@ -9,7 +9,6 @@ each step instead, all trajectories of a batch at once (:mod:`deepksoc.design.ba
 * :class:`ILQR` (``ilqr``): receding-horizon iterative LQR over H steps on the lifted model, the
   bilinear model linearised along its own predicted trajectory, warm-started from the previous
   plan shifted, with the SDRE solution at Ψ_k as terminal cost.
-* :class:`FiniteHorizon` (``finite_horizon``): the design's time-varying gains, u_k = −K_kΨ_k.
 * :class:`CESDRE` (``conf/policy/ce_sdre.yaml``): certainty equivalence re-linearised at the
   current estimate, the plant's Jacobians at (x̂_k, u = 0) and their Riccati equation; on the
   unknown gain, certainty-equivalence adaptive control, u = −k(b̂)x̂.
@@ -21,41 +20,20 @@ closed loop is not stable) falls back as ``fallback`` says (:class:`~deepksoc.op
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 from torch import Tensor
 
-from deepksoc import checks, info_state, models
+from deepksoc import checks
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.design import batched, lqr
 from deepksoc.design.lqr import HELD_ATOL
+from deepksoc.design.readouts import Design
 from deepksoc.errors import DesignError, ShapeError, UnstabilisableError
 from deepksoc.options import Fallback
-from deepksoc.simulate.policy import Policy, PolicyRecord, StepCounted
-
-
-class LiftedPolicy(Policy):
-    """What a policy of a lifted model holds (SOC-LQR's and the read-outs here): the model, the
-    cost it was designed for, its record (the model's data's filter and system, the file), and
-    Ψ(η) of a batch belief."""
-
-    def _bind(self, model, cost: Cost | None, source: str | None) -> None:
-        self.model, self.cost = model, cost
-        self.objective = None if cost is None else Objective(cost)
-        self.record = PolicyRecord(filter=models.recorded_filter(model),
-                                   system=models.recorded_system(model), source=source)
-        self.report: dict = {}
-
-    @property
-    def state_dim(self) -> int:
-        return self.model.state_dim
-
-    def lifted(self, mean: Tensor, cov: Tensor) -> Tensor:
-        """Ψ(M(x̂, Σ)) (B, N) of a batch belief."""
-        if mean.shape[-1] != self.model.state_dim:
-            raise ShapeError(f"mean has state dimension {mean.shape[-1]}, the model was fitted "
-                             f"for {self.model.state_dim}")
-        with torch.no_grad():
-            return self.model.encode(info_state.encode(mean, cov).double())
+from deepksoc.policies.lifted import LiftedPolicy
+from deepksoc.simulate.policy import Policy
 
 
 class _Scheduled(Policy):
@@ -125,8 +103,9 @@ class SDRE(_Scheduled, LiftedPolicy):
     name = "soc_sdre"
 
     def __init__(self, model, cost: Cost, *, K_frozen: Tensor, discount: float | None,
-                 fallback, iterations: int, rtol: float, source: str | None = None):
-        self._bind(model, cost, source)
+                 fallback, iterations: int, rtol: float, source: str | None = None,
+                 report: Mapping | None = None):
+        self._bind(model, cost, source, report)
         self.discount = discount
         self.fallback = checks.option(Fallback, "design.sdre.fallback", fallback)
         self.iterations = checks.positive_int("design.sdre.iterations", iterations)
@@ -138,6 +117,13 @@ class SDRE(_Scheduled, LiftedPolicy):
         self.Q, self.R = cost.lifted(model)
         self.split = lifted_split(model)
         self.reset()
+
+    @classmethod
+    def from_design(cls, model, design: Design, cost: Cost, settings: Mapping, *,
+                    source: str | None = None) -> SDRE:
+        """``settings["sdre"]`` (``design.sdre``) and the design's frozen-point gain."""
+        return cls(model, cost, K_frozen=design.K, discount=settings.get("discount"),
+                   source=source, report=design.report, **_node(settings, "sdre"))
 
     def details(self) -> dict:
         return {"model": self.model.kind, "lifted_dim": self.model.lifted_dim,
@@ -187,9 +173,9 @@ class ILQR(SDRE):
 
     def __init__(self, model, cost: Cost, *, K_frozen: Tensor, discount: float | None,
                  horizon: int, iterations: int, sdre: dict,
-                 source: str | None = None):
+                 source: str | None = None, report: Mapping | None = None):
         super().__init__(model, cost, K_frozen=K_frozen, discount=discount,
-                         source=source, **sdre)
+                         source=source, report=report, **sdre)
         self.horizon = checks.positive_int("design.ilqr.horizon", horizon)
         self.passes = checks.positive_int("design.ilqr.iterations", iterations)
         self.gamma = 1.0 if discount is None else float(discount)
@@ -204,6 +190,14 @@ class ILQR(SDRE):
             raise DesignError("design.readout=ilqr: the frozen point has no stabilising Riccati "
                               "solution for the terminal cost")
         self.V_frozen = batched.relative_value(g, model.lifted_dim)[0]
+
+    @classmethod
+    def from_design(cls, model, design: Design, cost: Cost, settings: Mapping, *,
+                    source: str | None = None) -> ILQR:
+        """``settings["ilqr"]`` (``design.ilqr``), its terminal cost's ``settings["sdre"]``."""
+        return cls(model, cost, K_frozen=design.K, discount=settings.get("discount"),
+                   source=source, report=design.report, sdre=_node(settings, "sdre"),
+                   **_node(settings, "ilqr"))
 
     def details(self) -> dict:
         return {**super().details(), "horizon": self.horizon, "iterations": self.passes}
@@ -290,31 +284,6 @@ class ILQR(SDRE):
         return best
 
 
-class FiniteHorizon(StepCounted, LiftedPolicy):
-    """u_k = −K_kΨ_k with the design's schedule K_0..K_{T−1} (T, m, N), k the step of the run
-    (counted from :meth:`reset`); a run longer than T is refused at step T."""
-
-    name = "soc_finite_horizon"
-
-    def __init__(self, model, schedule: Tensor, cost: Cost | None = None, *,
-                 source: str | None = None):
-        self.schedule = torch.as_tensor(schedule, dtype=torch.float64)
-        if self.schedule.dim() != 3 or self.schedule.shape[1:] != (model.input_dim,
-                                                                   model.lifted_dim):
-            raise ShapeError(f"finite-horizon schedule has shape {tuple(self.schedule.shape)}, "
-                             f"the model needs (T, {model.input_dim}, {model.lifted_dim})")
-        self._bind(model, cost, source)
-        self.reset()
-
-    def details(self) -> dict:
-        return {"model": self.model.kind, "horizon": self.schedule.shape[0]}
-
-    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
-        k = self._take_step(self.schedule.shape[0], "design.finite_horizon.horizon",
-                            hint="; design it for the run's horizon")
-        return -(self.lifted(mean, cov) @ self.schedule[k].T)
-
-
 class CESDRE(_Scheduled):
     """Certainty equivalence re-linearised at the current estimate (module docstring): at every
     step, A = ∂f/∂x and B = ∂f/∂u at (x̂_k, 0), their LQR gain under the cost's Q and R (the held
@@ -387,6 +356,11 @@ class FullInformationSDRE(CESDRE):
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         return super().__call__(true_state, cov)
+
+
+def _node(settings: Mapping, name: str) -> dict:
+    """A read-out's own node of the design's record, without the ``_target_`` that chose it."""
+    return {k: v for k, v in settings[name].items() if k != "_target_"}
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:

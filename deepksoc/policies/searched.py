@@ -1,4 +1,5 @@
-"""Belief-feedback policies of the direct policy search: u = π(η), η = [x_{k|k-1}, vech(chol Σ)].
+"""Belief-feedback policies of the direct policy search: u = π(η), η = [x_{k|k-1}, vech(chol Σ)],
+trained by :mod:`deepksoc.search` and read back from its checkpoints here (:func:`load_policy`).
 
 * ``affine``: u = −(G η + g), G (m, d), g (m,): the class SOC-LQR's read-out belongs to when
   Ψ = [η, 1] (a DMD model's gain is such a G, g), so its best member is SOC-LQR's ceiling.
@@ -10,14 +11,18 @@ from CE-LQR and every step of it is measured against that start.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import torch
 from torch import Tensor, nn
 
-from deepksoc import checks, info_state
+from deepksoc import checks, filters, info_state
 from deepksoc.costs import Cost, Objective
-from deepksoc.errors import ConfigError
+from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.models.deep import INIT_DTYPE
-from deepksoc.options import PolicyClass
+from deepksoc.models.io import safe_torch_load
+from deepksoc.options import PolicyClass, Weighting
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
 # what a policy-search checkpoint's hyper-parameters say it is (a deep model's say nothing)
@@ -103,3 +108,44 @@ class SearchedPolicy(Policy):
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         with torch.no_grad():
             return self.net(info_state.encode(mean, cov).to(torch.float64))
+
+
+def _checkpoint(path: Path) -> dict:
+    blob = safe_torch_load(path, "checkpoint")
+    if not isinstance(blob, dict) or "state_dict" not in blob:
+        raise ModelFileError(f"{path}: not a Lightning checkpoint (no state_dict)")
+    return blob
+
+
+def is_search_checkpoint(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a checkpoint of ``python -m deepksoc.search`` (not of a deep model)."""
+    path = Path(path)
+    if path.suffix != ".ckpt" or not path.is_file():
+        return False
+    return _checkpoint(path).get("hyper_parameters", {}).get("kind") == KIND
+
+
+def load_policy(path: str | os.PathLike) -> SearchedPolicy:
+    """The searched policy of a checkpoint (``weights_only``), ready for the evaluator."""
+    path = Path(path)
+    blob = _checkpoint(path)
+    hp = blob.get("hyper_parameters", {})
+    if hp.get("kind") != KIND:
+        raise ModelFileError(f"{path}: not a policy-search checkpoint")
+    net = BeliefPolicy(hp["state_dim"], hp["input_dim"], policy=hp["policy"], width=hp["width"],
+                       depth=hp["depth"], gain0=[[0.0] * hp["state_dim"]] * hp["input_dim"],
+                       eta_mean=hp.get("eta_mean"), eta_std=hp.get("eta_std"))
+    state = {k.removeprefix("policy."): v for k, v in blob["state_dict"].items()
+             if k.startswith("policy.")}
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: parameters do not fit a {hp['policy']} policy: {exc}") from exc
+    record = hp.get("filter")
+    # checkpoints written before the cost was one record held its Q and R alone
+    cost = (Cost.from_record(hp["cost"]) if "cost" in hp
+            else Cost(Q=hp.get("Q"), R=hp.get("R"), uncertainty_weight=0.0,
+                      weighting=Weighting.paper))
+    return SearchedPolicy(net, cost=cost, record=PolicyRecord(
+        filter=None if record is None else filters.from_record(record), system=hp.get("system"),
+        source=str(path)))
