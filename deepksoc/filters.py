@@ -36,11 +36,12 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, replace
 from typing import Any, ClassVar, NamedTuple
 
+import torch
 from torch import Tensor
 
 from deepksoc import _linalg, checks, config, ekf, pf, ukf
 from deepksoc.compiling import CompileMode
-from deepksoc.errors import ConfigError, FilterMismatchError
+from deepksoc.errors import ConfigError, FilterDivergenceError, FilterMismatchError
 from deepksoc.systems.base import System
 
 
@@ -150,12 +151,26 @@ class BeliefFilter(ABC):
         return self.predict(system, belief, u), filtered, innovation
 
 
+class Transition(NamedTuple):
+    """One step of a Gaussian belief, batch first: x_{k|k} (B, n), the mean after the step's
+    measurement update, and the belief the next decision reads (B, n), (B, n, n): predicted
+    timing (x_{k+1|k}, Σ_{k+1|k}); current timing (x_{k+1|k+1}, Σ_{k+1|k+1})."""
+
+    mean_filt: Tensor
+    mean: Tensor
+    cov: Tensor
+
+
 class GaussianFilter(BeliefFilter):
     """A filter whose belief is a Gaussian (mean, covariance), with a certainty-equivalence step.
 
-    Subclasses provide :meth:`update_predict_ops` (the step on a backend of
-    :mod:`deepksoc._linalg`, which the compiled kernels and the differentiable loops run),
-    the batch-first ``_update``/``_predict``/``innovation`` and the checked :meth:`step`."""
+    Its one step is :meth:`transition` (batch first, unchecked, differentiable: the belief MPC,
+    the policy search and the design check run it; y None is the CE step, eq. 9), :meth:`step`
+    the same step checked, and :meth:`transition_ops` the same step in a backend's own layout
+    (:mod:`deepksoc._linalg`), which the compiled rollout kernels keep from step to step. A
+    filter gives its measurement and time updates on a backend (``_update_ops``,
+    ``_predict_ops``; both as one fused ``_update_predict_ops`` where it has one) and its
+    predicted measurement's moments (:meth:`innovation`)."""
 
     gaussian: ClassVar[bool] = True
 
@@ -169,26 +184,69 @@ class GaussianFilter(BeliefFilter):
         return belief.mean, belief.cov
 
     def update(self, system, belief: Gaussian, u, y):
-        mean, cov = self._update(system, belief.mean, belief.cov, u, y)
+        mean, cov = self._batch_first(self._update_ops, system, belief.mean, belief.cov, u, y)
         return Gaussian(mean, cov), mean
 
     def predict(self, system, belief: Gaussian, u) -> Gaussian:
-        return Gaussian(*self._predict(system, belief.mean, belief.cov, u))
+        return Gaussian(*self._batch_first(self._predict_ops, system, belief.mean, belief.cov, u))
 
-    def update_predict_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
-        """One step from the belief a decision reads to the next one's, on backend ``ops``
-        (the step every rollout kernel, the search and the MPC run); y None: the CE step
-        (eq. 9). predicted: (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}); current: the time update, then the
-        update with y = y_{k+1}: (x_{k|k} (= mean), x_{k+1|k+1}, Σ_{k+1|k+1})."""
+    def transition(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
+                   y: Tensor | None = None, *, ops=None) -> Transition:
+        """One step from the belief a decision reads to the next one's (module docstring):
+        mean (B, n), cov (B, n, n), u (B, m), y (B, p) or None (the CE step); unchecked.
+        ``ops``: the backend (default: the filter's own for this system's sizes)."""
+        ops = ops or self._backend(system)
+        out = self.transition_ops(ops, system, ops.col_from_batch_first(mean),
+                                  ops.from_batch_first(cov), u, y)
+        return Transition(ops.col_to_batch_first(out[0]), ops.col_to_batch_first(out[1]),
+                          ops.to_batch_first(out[2]))
+
+    def transition_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+        """:meth:`transition` in backend ``ops``'s layout: ``mean`` a column and ``cov`` a matrix
+        in the backend's form, u and y batch first; returns (x_{k|k}, mean, cov) in that form.
+        predicted: the update with y_k, then the prediction with u_k; current: the time update,
+        then the update with y = y_{k+1} (x_{k|k} being the belief's own mean)."""
         if self.timing == "current":
             mean_pred, cov_pred = self._predict_ops(ops, system, mean, cov, u)
             return (mean, *self._update_ops(ops, system, mean_pred, cov_pred, u, y))
         return self._update_predict_ops(ops, system, mean, cov, u, y)
 
-    @abstractmethod
+    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
+             y: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """One checked :meth:`transition` for a batch of filters.
+
+        Args:
+            mean, cov: the belief the decision read, (B, n) and (B, n, n) symmetric positive
+                definite: (x_{k|k-1}, Σ_{k|k-1}); under current timing (x_{k|k}, Σ_{k|k}).
+            u: u_k (B, m); y: the measurement (B, p), or None for the certainty-equivalence step.
+        Returns:
+            the next belief (B, n), (B, n, n).
+        Raises:
+            ShapeError, NonFiniteError, CovarianceError on bad input; FilterDivergenceError
+            naming the trajectories whose next covariance is not positive definite or whose
+            mean is not finite.
+        """
+        check_step_inputs(system, mean, cov, u, y)
+        out = self.transition(system, mean, cov, u, y)
+        raise_if_diverged(out.mean, out.cov, step_index=None, filter_name=self.label)
+        return out.mean, out.cov
+
+    def _backend(self, system: System):
+        """The backend of :meth:`transition`, :meth:`update` and :meth:`predict`."""
+        return _linalg.ops_for(system.state_dim, system.output_dim)
+
+    def _batch_first(self, fn, system: System, mean: Tensor, cov: Tensor, *args):
+        """``fn`` (an ``*_ops`` update) on batch-first tensors (B, n), (B, n, n)."""
+        ops = self._backend(system)
+        mean, cov = fn(ops, system, ops.col_from_batch_first(mean), ops.from_batch_first(cov),
+                       *args)
+        return ops.col_to_batch_first(mean), ops.to_batch_first(cov)
+
     def _update_predict_ops(self, ops, system: System, mean, cov, u, y):
         """The predictor-form step (update with y_k, then predict with u_k) on backend ``ops``:
         (x_{k|k}, x_{k+1|k}, Σ_{k+1|k})."""
+        mean_filt, cov_filt = self._update_ops(ops, system, mean, cov, u, y)
+        return (mean_filt, *self._predict_ops(ops, system, mean_filt, cov_filt, u))
 
     @abstractmethod
     def _update_ops(self, ops, system: System, mean, cov, u, y):
@@ -197,30 +255,6 @@ class GaussianFilter(BeliefFilter):
     @abstractmethod
     def _predict_ops(self, ops, system: System, mean, cov, u):
         """The time update on backend ``ops``: (x_{k+1|k}, Σ_{k+1|k})."""
-
-    def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
-             y: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """One checked step of the timing's belief (:meth:`update_predict_ops`; y None: the CE
-        step): predicted, (x_{k+1|k}, Σ_{k+1|k}) (:func:`deepksoc.ekf.step`); current,
-        (x_{k+1|k+1}, Σ_{k+1|k+1})."""
-        if self.timing == "predicted":
-            return self._checked_step(system, mean, cov, u, y)
-        ekf.check_step_inputs(system, mean, cov, u, y)
-        ops = _linalg.ops_for(system.state_dim, system.output_dim)
-        _, mean_next, cov_next = self.update_predict_ops(
-            ops, system, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, y)
-        mean_next, cov_next = ops.col_to_batch_first(mean_next), ops.to_batch_first(cov_next)
-        ekf.raise_if_diverged(mean_next, cov_next, step_index=None, filter_name=self.label)
-        return mean_next, cov_next
-
-    @abstractmethod
-    def _checked_step(self, system, mean, cov, u, y) -> tuple[Tensor, Tensor]: ...
-
-    @abstractmethod
-    def _update(self, system, mean, cov, u, y) -> tuple[Tensor, Tensor]: ...
-
-    @abstractmethod
-    def _predict(self, system, mean, cov, u) -> tuple[Tensor, Tensor]: ...
 
 
 @dataclass(frozen=True)
@@ -236,23 +270,11 @@ class EKF(GaussianFilter):
     def file_suffix(self) -> str:
         return "" if self.timing == "predicted" else "_current"
 
-    def _update_predict_ops(self, ops, system, mean, cov, u, y):
-        return ekf.update_predict_ops(ops, system, mean, cov, u, y)
-
     def _update_ops(self, ops, system, mean, cov, u, y):
         return ekf.update_ops(ops, system, mean, cov, u, y)
 
     def _predict_ops(self, ops, system, mean, cov, u):
         return ekf.predict_ops(ops, system, mean, cov, u)
-
-    def _checked_step(self, system, mean, cov, u, y):
-        return ekf.step(system, mean, cov, u, y)
-
-    def _update(self, system, mean, cov, u, y):
-        return ekf.update(system, mean, cov, u, y)
-
-    def _predict(self, system, mean, cov, u):
-        return ekf.predict(system, mean, cov, u)
 
     def innovation(self, system, belief: Gaussian, u):
         return ekf.innovation(system, belief.mean, belief.cov, u)
@@ -299,30 +321,57 @@ class UKF(GaussianFilter):
             raise ConfigError(f"filter (conf/filter/ukf.yaml, system '{system.name}'): "
                               f"{exc}") from None
 
+    def _backend(self, system: System):
+        # batch first: the unrolled form is the fused kernels' alone (ukf.update_predict_ops)
+        return _linalg.DENSE
+
     def _update_predict_ops(self, ops, system, mean, cov, u, y):
         return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
 
     # the separate updates run batch first (their unrolled form is the fused step's alone)
     def _update_ops(self, ops, system, mean, cov, u, y):
-        mean, cov = self._update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov),
-                                 u, y)
+        mean, cov = ukf.update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u,
+                               y, self.weights(system.state_dim))
         return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
 
     def _predict_ops(self, ops, system, mean, cov, u):
-        mean, cov = self._predict(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u)
+        mean, cov = ukf.predict(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u,
+                                self.weights(system.state_dim))
         return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
-
-    def _checked_step(self, system, mean, cov, u, y):
-        return ukf.step(system, mean, cov, u, y, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
-
-    def _update(self, system, mean, cov, u, y):
-        return ukf.update(system, mean, cov, u, y, self.weights(system.state_dim))
-
-    def _predict(self, system, mean, cov, u):
-        return ukf.predict(system, mean, cov, u, self.weights(system.state_dim))
 
     def innovation(self, system, belief: Gaussian, u):
         return ukf.innovation(system, belief.mean, belief.cov, u, self.weights(system.state_dim))
+
+
+def check_step_inputs(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None) -> None:
+    """The checks a filter's step applies to its inputs (shapes, finiteness, Σ SPD)."""
+    n, m, p = system.state_dim, system.input_dim, system.output_dim
+    checks.shape("mean", mean, (None, n))
+    B = mean.shape[0]
+    checks.shape("cov", cov, (B, n, n))
+    checks.shape("u", u, (B, m))
+    checks.finite("mean", mean)
+    checks.finite("u", u)
+    checks.spd_batch("cov", cov)
+    if y is not None:
+        checks.shape("y", y, (B, p))
+        checks.finite("y", y)
+
+
+def raise_if_diverged(mean: Tensor, cov: Tensor, step_index: int | None, filter_name: str = "eKF") -> None:
+    """FilterDivergenceError if any trajectory's mean is non-finite or Σ not positive definite."""
+    _, info = torch.linalg.cholesky_ex(cov)
+    bad = (info != 0) | ~torch.isfinite(mean).all(-1) | ~torch.isfinite(cov).all((-1, -2))
+    if bool(bad.any()):
+        idx = bad.nonzero().flatten().tolist()
+        at = "" if step_index is None else f" at step {step_index}"
+        raise FilterDivergenceError(
+            f"{filter_name} diverged{at}: the predicted covariance lost positive definiteness (or the "
+            f"mean became non-finite) in {len(idx)} of {bad.numel()} trajectories: "
+            f"trajectories {idx[:10]}{' ...' if len(idx) > 10 else ''}",
+            trajectories=idx,
+            steps=[step_index] * len(idx) if step_index is not None else [],
+        )
 
 
 @dataclass(frozen=True)
@@ -358,11 +407,10 @@ class PF(BeliefFilter):
         return belief.moments()
 
     def update(self, system, belief: pf.ParticleFilter, u, y):
-        return belief, belief.update(u, y)
+        return belief.update(u, y)
 
     def predict(self, system, belief: pf.ParticleFilter, u) -> pf.ParticleFilter:
-        belief.predict(u)
-        return belief
+        return belief.predict(u)
 
     def innovation(self, system, belief: pf.ParticleFilter, u):
         return belief.innovation(u)
@@ -370,8 +418,7 @@ class PF(BeliefFilter):
     def advance(self, system, belief: pf.ParticleFilter, u, y):
         if self.timing == "current":
             return super().advance(system, belief, u, y)
-        filtered, innovation = belief.step(u, y)
-        return belief, filtered, innovation
+        return belief.step(u, y)
 
 
 # the paper's filter: the library functions' default

@@ -16,6 +16,7 @@ bias at the usual bounds). With M particles the Monte Carlo error of the mean is
 
 from __future__ import annotations
 
+import copy
 import functools
 import weakref
 from concurrent.futures import ThreadPoolExecutor
@@ -66,10 +67,65 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
     return torch.cumsum(ends[:, :M], -1)
 
 
+class _Draws:
+    """The seeds' draw streams a run's beliefs share: step k's process noise (n, B, M) and
+    resampling offsets (B,), drawn a block of steps at a time, so that every belief of step k
+    reads the same numbers whichever object holds it."""
+
+    def __init__(self, gens: list, M: int, n: int, horizon: int, dtype):
+        self.gens, self.M, self.n, self.horizon, self.dtype = gens, M, n, horizon, dtype
+        self.block = max(1, _BLOCK_BYTES // (len(gens) * M * n * 8))
+        self.drawn = -1  # the block held
+
+    def draw(self, shape, uniform=False) -> Tensor:
+        """Each seed's next draws of ``shape``, stacked (B, *shape)."""
+        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in self.gens]
+        return torch.from_numpy(np.stack(per_seed)).to(self.dtype)
+
+    def _process_noise(self, steps: int) -> Tensor:
+        """Each seed's next ``steps`` × M × n standard normals, laid out (steps, n, B, M): the
+        order the particles are stored in (a step reading them seed-major, (B, M, n), was 1.7×
+        slower). The seeds' generators are filled in parallel (numpy releases the GIL while it
+        draws and copies)."""
+        B, M, n = len(self.gens), self.M, self.n
+        out = np.empty((steps, n, B, M))
+
+        def fill(i: int) -> None:
+            out[:, :, i, :] = self.gens[i].standard_normal((steps, M, n)).transpose(0, 2, 1)
+
+        workers = min(torch.get_num_threads(), B)
+        if workers > 1 and out.size >= 1 << 16:
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(fill, range(B)))
+        else:
+            for i in range(B):
+                fill(i)
+        return torch.from_numpy(out).to(self.dtype)
+
+    def at(self, k: int) -> tuple[Tensor, Tensor]:
+        """Step k's draws; the block that holds k is drawn when k reaches it (the streams go
+        forward only: a belief of a block already left is refused)."""
+        block = k // self.block
+        if block != self.drawn:
+            if block != self.drawn + 1:
+                raise ConfigError(f"particle filter: step {k} of a run whose draws are at block "
+                                  f"{self.drawn} (a belief stepped again after its run moved on); "
+                                  f"start a new belief (PF.start) for another run")
+            self.drawn = block
+            todo = max(1, min(self.block, self.horizon - k))
+            self.w, self.offsets = self._process_noise(todo), self.draw((todo,), uniform=True)
+        t = k % self.block
+        return self.w[t], self.offsets[:, t]
+
+
 class ParticleFilter:
     """The bootstrap filter of the module docstring, stepped one measurement at a time: the
     belief that :class:`deepksoc.filters.PF` carries through a closed loop (``filter=pf``) and
     that the yardstick (:func:`bootstrap`) runs beside the policy's filter.
+
+    A belief is a value: :meth:`update`, :meth:`predict` and :meth:`step` return the next one
+    and leave this one as it was. The beliefs of one run share their seeds' draw streams: the
+    belief of step k always reads step k's draws.
 
     Args:
         particles: M per seed (an integer >= 2; ``key`` names the setting in errors).
@@ -95,53 +151,24 @@ class ParticleFilter:
         B, n = len(seeds), system.state_dim
         checks.shape("mean0", mean0, (B, n))
         checks.shape("cov0", cov0, (B, n, n))
-        self._gens = [np.random.default_rng(s ^ stream) for s in seeds]
+        self._draws = _Draws([np.random.default_rng(s ^ stream) for s in seeds], particles, n,
+                             horizon, system.dtype)
         self._noise = _NoiseFactors(system)
-        z0 = self._draw((particles, n))
+        z0 = self._draws.draw((particles, n))
         X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
         self.X = X.permute(2, 0, 1).contiguous()  # (n, B, M)
-        self._block = max(1, _BLOCK_BYTES // (B * particles * n * 8))
-        self.k, self._drawn = 0, -1  # the step, and the block of draws held
+        self.k = 0
         self._moments: tuple[Tensor, Tensor] | None = None
         compiling.check_mode(compile, "compile")
         self._compile = compile
         self._compiled = (compile is True
                           or (compile == "auto" and B * particles * horizon >= AUTO_COMPILE_MIN_WORK))
 
-    def _draw(self, shape, uniform=False) -> Tensor:
-        """Each seed's next draws of ``shape``, stacked (B, *shape)."""
-        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in self._gens]
-        return torch.from_numpy(np.stack(per_seed)).to(self.system.dtype)
-
-    def _draw_process_noise(self, steps: int) -> Tensor:
-        """Each seed's next ``steps`` × M × n standard normals, laid out (steps, n, B, M): the
-        order the particles are stored in (a step reading them seed-major, (B, M, n), was 1.7×
-        slower). The seeds' generators are filled in parallel (numpy releases the GIL while it
-        draws and copies)."""
-        B, M, n = len(self._gens), self.M, self.system.state_dim
-        out = np.empty((steps, n, B, M))
-
-        def fill(i: int) -> None:
-            out[:, :, i, :] = self._gens[i].standard_normal((steps, M, n)).transpose(0, 2, 1)
-
-        workers = min(torch.get_num_threads(), B)
-        if workers > 1 and out.size >= 1 << 16:
-            with ThreadPoolExecutor(workers) as pool:
-                list(pool.map(fill, range(B)))
-        else:
-            for i in range(B):
-                fill(i)
-        return torch.from_numpy(out).to(self.system.dtype)
-
-    def _step_noise(self) -> tuple[Tensor, Tensor]:
-        """Step k's process-noise draws (n, B, M) and resampling offsets (B,)."""
-        if self._drawn != self.k // self._block:
-            self._drawn = self.k // self._block
-            todo = max(1, min(self._block, self.horizon - self.k))
-            self._w_draws = self._draw_process_noise(todo)
-            self._offsets = self._draw((todo,), uniform=True)
-        t = self.k % self._block
-        return self._w_draws[t], self._offsets[:, t]
+    def _next(self, X: Tensor, k: int, moments=None) -> ParticleFilter:
+        """The belief of particles X at step k (this one's settings and draw streams)."""
+        out = copy.copy(self)
+        out.X, out.k, out._moments = X, k, moments
+        return out
 
     def moments(self) -> tuple[Tensor, Tensor]:
         """The particles' mean (B, n) and covariance (B, n, n): those of p(x_k | y_0 … y_{k−1})."""
@@ -155,28 +182,27 @@ class ParticleFilter:
         u_rep = per_particle(torch.nan_to_num(u), self.M)
         return _innovation(self.system, self.X, u_rep, _predicted(self.system, self.X, u_rep))
 
-    def update(self, u: Tensor, y: Tensor) -> Tensor:
+    def update(self, u: Tensor, y: Tensor) -> tuple[ParticleFilter, Tensor]:
         """Weigh by y_k (B, p) under u_k (B, m) and resample systematically; seeds whose u or y
-        is not finite are left unweighted. Returns x_{k|k} (B, n), the weighted mean."""
-        _, offsets = self._step_noise()
-        self.X, mean_filt = _weigh_and_resample(self.system, self._noise, self.X, u, y, offsets)
-        self._moments = None
-        return mean_filt
+        is not finite are left unweighted. Returns the belief after the update (still of step
+        k: its prediction reads step k's noise) and x_{k|k} (B, n), the weighted mean."""
+        _, offsets = self._draws.at(self.k)
+        X, mean_filt = _weigh_and_resample(self.system, self._noise, self.X, u, y, offsets)
+        return self._next(X, self.k), mean_filt
 
-    def predict(self, u: Tensor) -> None:
-        """Move every particle with u_k (B, m): f(X, u_k) + w, w ~ N(0, Σw)."""
-        w, _ = self._step_noise()
-        self.X = _propagate(self.system, self._noise, self.X,
-                            per_particle(torch.nan_to_num(u), self.M), w)
-        self._moments = None
-        self.k += 1
+    def predict(self, u: Tensor) -> ParticleFilter:
+        """The belief of step k + 1: every particle moved with u_k (B, m), f(X, u_k) + w,
+        w ~ N(0, Σw)."""
+        w, _ = self._draws.at(self.k)
+        return self._next(_propagate(self.system, self._noise, self.X,
+                                     per_particle(torch.nan_to_num(u), self.M), w), self.k + 1)
 
     def step(self, u: Tensor, y: Tensor, innovation: bool = True):
         """:meth:`innovation` (if asked), :meth:`update` and :meth:`predict` as one fused step,
-        the new particles' :meth:`moments` computed with them. Returns x_{k|k} (B, n) and
-        (ŷ_k, S_k) (None without ``innovation``); the same draws and results as the three calls
-        (bit for bit when not compiled)."""
-        w, offsets = self._step_noise()
+        the new particles' :meth:`moments` computed with them. Returns the belief of step k + 1,
+        x_{k|k} (B, n) and (ŷ_k, S_k) (None without ``innovation``); the same draws and results
+        as the three calls (bit for bit when not compiled)."""
+        w, offsets = self._draws.at(self.k)
         args = (self.X, u, y, w, offsets)
         if self._compiled:
             try:
@@ -186,10 +212,9 @@ class ParticleFilter:
                 self._compiled = False
         if not self._compiled:
             out = _fused_step(self.system, self._noise, innovation, False)(*args)
-        mean_filt, self.X, mean, cov, *innov = out
-        self._moments = mean, cov
-        self.k += 1
-        return mean_filt, (tuple(innov) if innovation else None)
+        mean_filt, X, mean, cov, *innov = out
+        return self._next(X, self.k + 1, (mean, cov)), mean_filt, \
+            (tuple(innov) if innovation else None)
 
 
 class _NoiseFactors:
@@ -373,5 +398,5 @@ def bootstrap(system: System, u: Tensor, y: Tensor, *, particles: int, seeds,
         steps = tqdm(steps, desc="particle filter", unit="step", leave=False)
     for k in steps:
         means[:, k], covs[:, k] = filt.moments()
-        filt.step(u[:, k], y[:, k], innovation=False)
+        filt = filt.step(u[:, k], y[:, k], innovation=False)[0]
     return means, covs

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, checks, ekf
+from deepksoc import _linalg, checks
 from deepksoc._linalg import symmetrise
 from deepksoc.errors import ConfigError
 from deepksoc.systems.base import System
@@ -134,21 +134,14 @@ def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,
     return mean_next, symmetrise(_weighted_outer(w.wc, dx, dx) + system.process_cov.to(mean_filt))
 
 
-def update_predict(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
-                   w: Weights) -> ekf.StepOutput:
-    """One unchecked UKF step on batch-first tensors: :func:`update`, then :func:`predict`."""
-    mean_filt, cov_filt = update(system, mean, cov, u, y, w)
-    return ekf.StepOutput(mean_filt, *predict(system, mean_filt, cov_filt, u, w))
-
-
 def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
     """One unchecked UKF step on backend ``ops`` (see :mod:`deepksoc._linalg`), the form the
     rollout kernels call: ``mean`` a column and ``cov`` a matrix in the backend's form, u (B, m)
     and y (B, p) batch first. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) in the backend's form."""
     if ops is not _linalg.SCALAR:
-        out = update_predict(system, ops.col_to_batch_first(mean), cov, u, y, w)
-        return ops.col_from_batch_first(out.mean_filt), ops.col_from_batch_first(out.mean_next), \
-            out.cov_next
+        mean_filt, cov_filt = update(system, ops.col_to_batch_first(mean), cov, u, y, w)
+        mean_next, cov_next = predict(system, mean_filt, cov_filt, u, w)
+        return ops.col_from_batch_first(mean_filt), ops.col_from_batch_first(mean_next), cov_next
     return _scalar_update_predict(system, mean, cov, u, y, w)
 
 
@@ -240,15 +233,3 @@ def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights)
     points = sigma_points(mean, cov, w.spread)
     y_hat, dy = _moments(_through(system.h, points, u), w)
     return y_hat, _weighted_outer(w.wc, dy, dy) + _noise_cov(system, points, u, w)
-
-
-def step(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None = None, *,
-         alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> tuple[Tensor, Tensor]:
-    """One checked UKF step for a batch of filters: the arguments, result and errors of
-    :func:`deepksoc.ekf.step`, plus the sigma-point parameters ``alpha``, ``beta``, ``kappa``
-    (module docstring), refused by name with ConfigError where they give no valid set."""
-    ekf.check_step_inputs(system, mean, cov, u, y)
-    w = weights(system.state_dim, alpha, beta, kappa)
-    out = update_predict(system, mean, cov, u, y, w)
-    ekf.raise_if_diverged(out.mean_next, out.cov_next, step_index=None, filter_name="UKF")
-    return out.mean_next, out.cov_next

@@ -25,7 +25,6 @@ from deepksoc import (
     costs,
     data,
     design,
-    ekf,
     filters,
     info_state,
     models,
@@ -34,7 +33,6 @@ from deepksoc import (
     policies,
     simulate,
     systems,
-    ukf,
 )
 from deepksoc.cli import demo as demo_cli
 from deepksoc.errors import (
@@ -53,6 +51,9 @@ from deepksoc.errors import (
     UnstabilisableError,
 )
 from deepksoc.pipeline import compose, steps, training
+
+EKF = filters.build("ekf")
+UKF = filters.build("ukf")  # conf/filter/ukf.yaml
 
 F64 = torch.float64
 
@@ -144,7 +145,7 @@ def _step(**change):
         args = {"mean": mean, "cov": cov, "u": u, "y": None}
         for k, f in change.items():
             args[k] = f(args[k])
-        ekf.step(ws.paper, args["mean"], args["cov"], args["u"], args["y"])
+        EKF.step(ws.paper, args["mean"], args["cov"], args["u"], args["y"])
     return call
 
 
@@ -173,7 +174,7 @@ def _diverging_step(ws):
     system = systems.build("linear", A=[[1e10, 0.0], [0.0, 0.5]])
     mean = torch.tensor([[1.0, 0.0], [1e300, 0.0]], dtype=F64)
     cov = torch.eye(2, dtype=F64).repeat(2, 1, 1)
-    ekf.step(system, mean, cov, torch.zeros(2, 1, dtype=F64))
+    EKF.step(system, mean, cov, torch.zeros(2, 1, dtype=F64))
 
 
 def _lqr(A=None, B=None, Q=None, R=None, **kw):
@@ -446,26 +447,26 @@ def _linear_checkpoint(ws) -> Path:
 
 
 CASES: list[Case] = [
-    # ekf.step -----------------------------------------------------------------------
-    Case("ekf.step", "mean with an extra dimension", ShapeError, r"mean: expected shape \(\*, 3\)",
+    # EKF.step -----------------------------------------------------------------------
+    Case("EKF.step", "mean with an extra dimension", ShapeError, r"mean: expected shape \(\*, 3\)",
          _step(mean=lambda m: m[..., None])),
-    Case("ekf.step", "cov of another batch size", ShapeError, r"cov: expected shape \(2, 3, 3\)",
+    Case("EKF.step", "cov of another batch size", ShapeError, r"cov: expected shape \(2, 3, 3\)",
          _step(cov=lambda c: c[:1])),
-    Case("ekf.step", "u of the wrong input dimension", ShapeError, r"u: expected shape \(2, 1\)",
+    Case("EKF.step", "u of the wrong input dimension", ShapeError, r"u: expected shape \(2, 1\)",
          _step(u=lambda u: torch.zeros(2, 2, dtype=F64))),
-    Case("ekf.step", "y of the wrong output dimension", ShapeError, r"y: expected shape \(2, 1\)",
+    Case("EKF.step", "y of the wrong output dimension", ShapeError, r"y: expected shape \(2, 1\)",
          _step(y=lambda y: torch.zeros(2, 3, dtype=F64))),
-    Case("ekf.step", "NaN in the mean", NonFiniteError, r"mean: contains NaN or inf at index \(1, 2\)",
+    Case("EKF.step", "NaN in the mean", NonFiniteError, r"mean: contains NaN or inf at index \(1, 2\)",
          _step(mean=_set((1, 2), float("nan")))),
-    Case("ekf.step", "inf in u", NonFiniteError, r"u: contains NaN or inf", _step(u=_set((0, 0), float("inf")))),
-    Case("ekf.step", "NaN in y", NonFiniteError, r"y: contains NaN or inf",
+    Case("EKF.step", "inf in u", NonFiniteError, r"u: contains NaN or inf", _step(u=_set((0, 0), float("inf")))),
+    Case("EKF.step", "NaN in y", NonFiniteError, r"y: contains NaN or inf",
          _step(y=lambda y: torch.full((2, 1), float("nan"), dtype=F64))),
-    Case("ekf.step", "NaN in cov", NonFiniteError, r"cov: contains NaN or inf",
+    Case("EKF.step", "NaN in cov", NonFiniteError, r"cov: contains NaN or inf",
          _step(cov=_set((0, 1, 1), float("nan")))),
-    Case("ekf.step", "non-symmetric cov", CovarianceError, r"cov\[0\].*symmetric", _step(cov=_asym)),
-    Case("ekf.step", "cov not positive definite (one trajectory)", CovarianceError,
+    Case("EKF.step", "non-symmetric cov", CovarianceError, r"cov\[0\].*symmetric", _step(cov=_asym)),
+    Case("EKF.step", "cov not positive definite (one trajectory)", CovarianceError,
          r"cov\[1\].*positive definite", _step(cov=_not_pd)),
-    Case("ekf.step", "prediction overflows (diverging filter)", FilterDivergenceError,
+    Case("EKF.step", "prediction overflows (diverging filter)", FilterDivergenceError,
          r"1 of 2 trajectories: trajectories \[1\]", _diverging_step),
     # info_state ---------------------------------------------------------------------
     Case("info_state.encode", "mean and cov of different batch shapes", ShapeError, r"do not match",
@@ -772,7 +773,7 @@ CASES += [
 def _ukf(**params):
     def call(ws):
         mean, cov, u = _batch()
-        ukf.step(ws.paper, mean, cov, u, **params)
+        filters.UKF(**{"alpha": 1.0, "beta": 2.0, "kappa": 0.0, **params}).step(ws.paper, mean, cov, u)
     return call
 
 
@@ -803,14 +804,14 @@ CASES += [
                               "data.n_traj=2", "data.recipe.starts=2")),
     Case("policies.load", "model of another system", SystemMismatchError, r"process_cov",
          lambda ws: policies.load(ws.dmd, system=systems.build("paper", process_var=0.1))),
-    # ukf.step ------------------------------------------------------------------------
-    Case("ukf.step", "alpha not positive", ConfigError, r"ukf: alpha must be > 0", _ukf(alpha=0.0)),
-    Case("ukf.step", "kappa leaving no sigma points (n + λ <= 0)", ConfigError, r"n \+ λ", _ukf(kappa=-3.0)),
-    Case("ukf.step", "negative centre covariance weight", ConfigError, r"Wc_0 = .* < 0.*raise beta",
+    # UKF.step ------------------------------------------------------------------------
+    Case("UKF.step", "alpha not positive", ConfigError, r"ukf: alpha must be > 0", _ukf(alpha=0.0)),
+    Case("UKF.step", "kappa leaving no sigma points (n + λ <= 0)", ConfigError, r"n \+ λ", _ukf(kappa=-3.0)),
+    Case("UKF.step", "negative centre covariance weight", ConfigError, r"Wc_0 = .* < 0.*raise beta",
          _ukf(alpha=0.1, beta=0.0)),
-    Case("ukf.step", "cov not positive definite (one trajectory)", CovarianceError,
+    Case("UKF.step", "cov not positive definite (one trajectory)", CovarianceError,
          r"cov\[1\].*positive definite",
-         lambda ws: ukf.step(ws.paper, _batch()[0], _not_pd(_batch()[1]), _batch()[2])),
+         lambda ws: UKF.step(ws.paper, _batch()[0], _not_pd(_batch()[1]), _batch()[2])),
     # filters (issue 12) ----------------------------------------------------------------
     Case("simulate", "unknown filter", ConfigError, r"filter=kf: no option 'kf'.*ekf, pf, ukf.*did you mean filter=ukf",
          lambda ws: _simulate(ws, "filter=kf")),

@@ -6,10 +6,12 @@ import pytest
 import torch
 from conftest import paper_cost
 
-from deepksoc import design, ekf, filters, policies, simulate, systems, ukf
+from deepksoc import design, filters, policies, simulate, systems
 from deepksoc.errors import ConfigError
 from deepksoc.simulate.noise import seed_noise
 from deepksoc.systems.base import System, _batched_jacobian
+
+EKF = filters.build("ekf")
 
 NEW = ["light_dark", "unknown_gain"]
 
@@ -66,7 +68,7 @@ def test_light_dark_ce_covariance_shrinks_faster_at_the_light():
     assert trace[0] < 0.05 < 0.5 < trace[1]
 
 
-@pytest.mark.parametrize("step", [ekf.step, ukf.step], ids=["eKF", "UKF"])
+@pytest.mark.parametrize("step", [filters.build("ekf").step, filters.build("ukf").step], ids=["eKF", "UKF"])
 def test_the_unknown_gain_filters_are_the_exact_kalman_filter_for_known_inputs(step):
     """Once u is fixed, x⁺ = x + b·u is linear in (x, b): a time-varying Kalman filter with
     A_k = [[1, u_k], [0, 1]], C = [1, 0], written out by hand, is what the eKF computes, and the
@@ -96,5 +98,5 @@ def test_the_unknown_gain_input_enters_the_covariance_dynamics():
     sys = systems.build("unknown_gain")
     mean, cov = sys.initial_mean.expand(2, 2), sys.initial_cov.expand(2, 2, 2)
     u = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
-    _, cov_next = ekf.step(sys, mean, cov, u)
+    _, cov_next = EKF.step(sys, mean, cov, u)
     assert float((cov_next[0] - cov_next[1]).abs().max()) > 0.1

@@ -7,9 +7,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from kalman_reference import assert_final_step_is_kalman, kalman_predictor, random_filter_problem
 
-from deepksoc import _linalg, ekf
+from deepksoc import _linalg, filters
 from deepksoc.errors import CovarianceError, FilterDivergenceError, NonFiniteError, ShapeError
 from deepksoc.systems import LinearSystem
+
+EKF = filters.build("ekf")
 
 
 def _np(t):
@@ -27,7 +29,7 @@ def test_ekf_equals_kalman_filter_on_linear_system(seed):
     ys = torch.randn(B, T, 2, generator=g, dtype=torch.float64)
     means, covs = [mean], [cov]
     for k in range(T):
-        mean, cov = ekf.step(sys, mean, cov, us[:, k], ys[:, k])
+        mean, cov = EKF.step(sys, mean, cov, us[:, k], ys[:, k])
         means.append(mean)
         covs.append(cov)
     for b in range(B):
@@ -47,7 +49,7 @@ def test_ekf_equals_kalman_filter_on_random_stable_and_unstable_systems(seed, n,
     problem = random_filter_problem(sys, seed, T)  # random SPD Σ0
     mean, cov, us, ys = problem
     for k in range(T):
-        mean, cov = ekf.step(sys, mean, cov, us[:, k], ys[:, k])
+        mean, cov = EKF.step(sys, mean, cov, us[:, k], ys[:, k])
     assert_final_step_is_kalman(sys, problem, mean, cov, rtol=1e-8)
 
 
@@ -58,7 +60,7 @@ def test_covariance_converges_to_filtering_riccati_solution():
     mean = torch.zeros(1, 3, dtype=torch.float64)
     cov = torch.eye(3, dtype=torch.float64)[None] * 5.0
     for _ in range(400):
-        mean, cov = ekf.step(sys, mean, cov, torch.zeros(1, 1, dtype=torch.float64))
+        mean, cov = EKF.step(sys, mean, cov, torch.zeros(1, 1, dtype=torch.float64))
     np.testing.assert_allclose(_np(cov[0]), P, rtol=1e-9, atol=1e-10)
 
 
@@ -72,7 +74,7 @@ def test_scalar_and_dense_backends_agree(paper):
     y = torch.randn(B, 1, generator=g, dtype=torch.float64)
     outs = []
     for ops in (_linalg.SCALAR, _linalg.DENSE):
-        mf, mn, cn = ekf.update_predict_ops(
+        mf, mn, cn = EKF.transition_ops(
             ops, paper, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, y)
         outs.append((ops.col_to_batch_first(mf), ops.col_to_batch_first(mn), ops.to_batch_first(cn)))
     for a, b in zip(*outs):
@@ -88,7 +90,7 @@ def test_scalar_backend_solves_multi_output_systems():
     y = torch.randn(5, 3, generator=g, dtype=torch.float64)
     res = []
     for ops in (_linalg.SCALAR, _linalg.DENSE):
-        _, mn, cn = ekf.update_predict_ops(
+        _, mn, cn = EKF.transition_ops(
             ops, sys, ops.col_from_batch_first(mean), ops.from_batch_first(cov), u, y)
         res.append((ops.col_to_batch_first(mn), ops.to_batch_first(cn)))
     torch.testing.assert_close(res[0][0], res[1][0], rtol=1e-12, atol=1e-12)
@@ -99,7 +101,7 @@ def test_step_outputs_are_symmetric_and_positive_definite(paper):
     mean = torch.tensor([[5.0, 1.0, 0.0], [-4.0, 0.0, 1.0]], dtype=torch.float64)
     cov = torch.eye(3, dtype=torch.float64).repeat(2, 1, 1)
     for _ in range(50):
-        mean, cov = ekf.step(paper, mean, cov, torch.zeros(2, 1, dtype=torch.float64))
+        mean, cov = EKF.step(paper, mean, cov, torch.zeros(2, 1, dtype=torch.float64))
         assert torch.equal(cov, cov.transpose(-1, -2))
         assert bool((torch.linalg.eigvalsh(cov) > 0).all())
 
@@ -122,12 +124,12 @@ def test_step_refuses_bad_input(paper, field, value, error, needle):
     args[field] = value
     args = {k: v.double() for k, v in args.items()}
     with pytest.raises(error, match=needle.replace("[", r"\[").replace("]", r"\]")):
-        ekf.step(paper, args["mean"], args["cov"], args["u"])
+        EKF.step(paper, args["mean"], args["cov"], args["u"])
 
 
 def test_step_refuses_nan_measurement(paper):
     with pytest.raises(NonFiniteError, match="y"):
-        ekf.step(paper, torch.zeros(1, 3, dtype=torch.float64),
+        EKF.step(paper, torch.zeros(1, 3, dtype=torch.float64),
                  torch.eye(3, dtype=torch.float64)[None], torch.zeros(1, 1, dtype=torch.float64),
                  torch.tensor([[float("nan")]], dtype=torch.float64))
 
@@ -138,5 +140,5 @@ def test_divergence_names_the_trajectory():
     mean = torch.zeros(3, 1, dtype=torch.float64)
     cov = torch.tensor([[[1e-300]], [[1e200]], [[1e-300]]], dtype=torch.float64)
     with pytest.raises(FilterDivergenceError, match=r"\[1\]") as info:
-        ekf.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
+        EKF.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
     assert info.value.trajectories == [1]

@@ -114,11 +114,13 @@ def test_the_compiled_particle_filter_step_draws_and_computes_what_the_eager_one
                                  compile=c, **prior) for c in (True, False, False)]
     compiled, eager, stepwise = beliefs
     for k in range(T):
-        fast = compiled.step(u[:, k], y[:, k])
-        slow = eager.step(u[:, k], y[:, k])
+        compiled, *fast = compiled.step(u[:, k], y[:, k])
+        before = eager
+        eager, *slow = eager.step(u[:, k], y[:, k])
+        assert before.k == k and eager.k == k + 1  # a belief is a value: stepping leaves it as it was
         innovation = stepwise.innovation(u[:, k])
-        filtered = stepwise.update(u[:, k], y[:, k])
-        stepwise.predict(u[:, k])
+        updated, filtered = stepwise.update(u[:, k], y[:, k])
+        stepwise = updated.predict(u[:, k])
         assert torch.equal(slow[0], filtered) and all(map(torch.equal, slow[1], innovation))
         assert torch.equal(eager.X, stepwise.X)
         torch.testing.assert_close(fast[0], slow[0], rtol=1e-12, atol=1e-12)
@@ -187,8 +189,8 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
         torch.testing.assert_close(run.mean[:, k], mean, rtol=0, atol=0)
         torch.testing.assert_close(run.cov[:, k], cov, rtol=1e-12, atol=1e-14)  # via Cholesky
         y_hat, S = again.innovation(run.u[:, k])
-        mean_filt = again.update(run.u[:, k], run.y[:, k])
-        again.predict(run.u[:, k])
+        updated, mean_filt = again.update(run.u[:, k], run.y[:, k])
+        again = updated.predict(run.u[:, k])
         torch.testing.assert_close(run.mean_filt[:, k], mean_filt, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[0][:, k], y_hat, rtol=0, atol=0)
         torch.testing.assert_close(run.innovation[1][:, k], S, rtol=0, atol=0)

@@ -5,8 +5,10 @@ import pytest
 import torch
 from conftest import ce_inputs
 
-from deepksoc import data, ekf, filters, info_state, policies, simulate
+from deepksoc import data, filters, info_state, policies, simulate
 from deepksoc.errors import ConfigError, DatasetError, FilterDivergenceError, ShapeError
+
+EKF = filters.build("ekf")
 
 
 class _Linear:
@@ -28,7 +30,7 @@ def test_rollout_policy_equals_the_checked_ekf_stepped_by_hand(paper):
     for k in range(7):
         u = policy(mean, cov) + explore[:, k]
         torch.testing.assert_close(r.u[:, k], u, rtol=1e-12, atol=1e-12)
-        mean, cov = ekf.step(paper, mean, cov, u)
+        mean, cov = EKF.step(paper, mean, cov, u)
         torch.testing.assert_close(r.eta[:, k + 1], info_state.encode(mean, cov), rtol=1e-10,
                                    atol=1e-12)
 

@@ -3,11 +3,13 @@ import shutil
 import pytest
 import torch
 
-from deepksoc import config, ekf, models, systems
+from deepksoc import config, filters, models, systems
 from deepksoc.errors import ConfigError, CovarianceError, SystemMismatchError, UnknownNameError
 from deepksoc.pipeline import compose, steps
 from deepksoc.systems import recorded
 from deepksoc.systems.base import _batched_jacobian
+
+EKF = filters.build("ekf")
 
 
 def test_paper_system_matches_section_iv(paper):
@@ -118,7 +120,7 @@ def test_a_new_system_is_a_class_and_a_yaml_file(tmp_path, monkeypatch):
     assert "pendulum" in systems.available()
     sys = systems.build("pendulum", damping=0.2)
     assert sys.damping == 0.2
-    mean, cov = ekf.step(sys, sys.initial_mean[None], sys.initial_cov[None],
+    mean, cov = EKF.step(sys, sys.initial_mean[None], sys.initial_cov[None],
                          torch.zeros(1, 1, dtype=torch.float64),
                          torch.tensor([[0.4]], dtype=torch.float64))
     assert mean.shape == (1, 2) and cov.shape == (1, 2, 2)

@@ -4,13 +4,15 @@ definition and Monte Carlo, the certainty-equivalence step, and its refusals."""
 import pytest
 import torch
 from conftest import random_linear
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from kalman_reference import assert_final_step_is_kalman, random_filter_problem
 
-from deepksoc import ukf
+from deepksoc import filters, ukf
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
 from deepksoc.systems import LinearSystem, System
+
+UKF = filters.build("ukf")  # conf/filter/ukf.yaml
 
 PARAMS = st.sampled_from([(1.0, 2.0, 0.0), (0.5, 2.0, 1.0), (1e-1, 2.0, 3.0), (2.0, 0.0, 0.0)])
 
@@ -32,16 +34,18 @@ def _np(t):
        radius=st.floats(0.3, 1.5), T=st.integers(1, 15), params=PARAMS)
 def test_ukf_equals_kalman_filter_on_random_linear_systems(seed, n, m, p, radius, T, params):
     alpha, beta, kappa = params
-    if alpha**2 * (n + kappa) <= 0:
-        return
     sys = random_linear(seed % 100_000, n=n, m=m, p=p, radius=radius)
+    filt = filters.UKF(alpha=alpha, beta=beta, kappa=kappa)
+    try:
+        filt.check(sys)
+        valid = True
+    except ConfigError:  # no sigma points or a negative centre weight for this n (tested below)
+        valid = False
+    assume(valid)
     problem = random_filter_problem(sys, seed, T)
     mean, cov, us, ys = problem
-    try:
-        for k in range(T):
-            mean, cov = ukf.step(sys, mean, cov, us[:, k], ys[:, k], alpha=alpha, beta=beta, kappa=kappa)
-    except ConfigError:  # a negative centre weight for this n: refused by name, tested below
-        return
+    for k in range(T):
+        mean, cov = filt.step(sys, mean, cov, us[:, k], ys[:, k])
     assert_final_step_is_kalman(sys, problem, mean, cov, rtol=1e-7)
 
 
@@ -119,19 +123,19 @@ def test_the_ce_step_takes_y_as_the_predicted_measurement():
     cov = torch.eye(2, dtype=torch.float64).repeat(4, 1, 1) * 0.3
     u = torch.randn(4, 1, generator=g, dtype=torch.float64)
     w = ukf.weights(2, 1.0, 2.0, 0.0)
-    ce = ukf.update_predict(sys, mean, cov, u, None, w)
+    ce = UKF.transition(sys, mean, cov, u, None)
     assert torch.equal(ce.mean_filt, mean)  # the mean stays on its prediction
     y_hat = torch.einsum("p,bpq->bq", _wm(w), sys.h(ukf.sigma_points(mean, cov, w.spread).reshape(-1, 2),
                                                  u.repeat_interleave(5, 0)).reshape(4, 5, 1))
-    measured = ukf.update_predict(sys, mean, cov, u, y_hat, w)
-    torch.testing.assert_close(ce.mean_next, measured.mean_next, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(ce.cov_next, measured.cov_next, rtol=1e-12, atol=1e-12)
+    measured = UKF.transition(sys, mean, cov, u, y_hat)
+    torch.testing.assert_close(ce.mean, measured.mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(ce.cov, measured.cov, rtol=1e-12, atol=1e-12)
     # and the covariance did update: below the prediction from Σ_{k|k-1} without a measurement
     pts = ukf.sigma_points(mean, cov, w.spread)
     fx = sys.f(pts.reshape(-1, 2), u.repeat_interleave(5, 0)).reshape(4, 5, 2)
     d = fx - torch.einsum("p,bpq->bq", torch.tensor(w.wm, dtype=torch.float64), fx)[:, None]
     no_update = torch.einsum("p,bpi,bpj->bij", _wc(w), d, d) + sys.process_cov
-    assert bool((torch.diagonal(no_update - ce.cov_next, dim1=-2, dim2=-1).sum(-1) > 1e-3).all())
+    assert bool((torch.diagonal(no_update - ce.cov, dim1=-2, dim2=-1).sum(-1) > 1e-3).all())
 
 
 @pytest.mark.parametrize("params,needle", [
@@ -144,19 +148,19 @@ def test_bad_parameters_are_refused_by_name(paper, params, needle):
     alpha, beta, kappa = params
     mean, cov = torch.zeros(1, 3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)[None]
     with pytest.raises(ConfigError, match=needle):
-        ukf.step(paper, mean, cov, torch.zeros(1, 1, dtype=torch.float64), alpha=alpha, beta=beta,
-                 kappa=kappa)
+        filters.UKF(alpha=alpha, beta=beta, kappa=kappa).step(
+            paper, mean, cov, torch.zeros(1, 1, dtype=torch.float64))
 
 
 def test_bad_inputs_are_refused_as_by_the_ekf(paper):
     mean, cov, u = torch.zeros(2, 3), torch.eye(3).repeat(2, 1, 1), torch.zeros(2, 1)
     mean, cov, u = mean.double(), cov.double(), u.double()
     with pytest.raises(ShapeError, match="cov"):
-        ukf.step(paper, mean, cov[:1], u)
+        UKF.step(paper, mean, cov[:1], u)
     bad = cov.clone()
     bad[1] = -bad[1]
     with pytest.raises(CovarianceError, match=r"cov\[1\]"):
-        ukf.step(paper, mean, bad, u)
+        UKF.step(paper, mean, bad, u)
 
 
 def test_divergence_names_the_trajectory():
@@ -164,5 +168,5 @@ def test_divergence_names_the_trajectory():
     mean = torch.zeros(3, 1, dtype=torch.float64)
     cov = torch.tensor([[[1e-300]], [[1e200]], [[1e-300]]], dtype=torch.float64)
     with pytest.raises(FilterDivergenceError, match=r"UKF diverged.*\[1\]") as info:
-        ukf.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
+        UKF.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
     assert info.value.trajectories == [1]

@@ -143,8 +143,7 @@ def particle_filter_rates(system, seeds: int, particles: int, T: int, *,
                                    mean0=system.initial_mean.expand(seeds, system.state_dim),
                                    cov0=system.initial_cov.expand(seeds, *system.initial_cov.shape))
         for k in range(T):
-            belief.k = k
-            belief._step_noise()
+            belief._draws.at(k)
 
     start = time.perf_counter()
     yardstick(True, 1)

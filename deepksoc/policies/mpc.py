@@ -239,25 +239,21 @@ class BeliefMPC(Policy):
         """The stages of plan u (B, k, m) from (x̂, Σ) on backend ``ops``: (their costs summed
         from zero (B,), x̂_k (B, n), Σ_k (B, n, n)); a whole plan's without the terminal."""
         Q, R, filt = self.Q, self.R, self.planning_filter
-        col, c = ops.col_from_batch_first(mean), ops.from_batch_first(cov)
         total = torch.zeros(mean.shape[0], dtype=mean.dtype)
         for j in range(u.shape[1]):
-            x = ops.col_to_batch_first(col)
-            total = total + self.cost.belief_state_cost(x, ops.to_batch_first(c), Q) + quadratic(u[:, j], R)
-            _, col, c = filt.update_predict_ops(ops, self.system, col, c, u[:, j], None)
-        return total, ops.col_to_batch_first(col), ops.to_batch_first(c)
+            total = total + self.cost.belief_state_cost(mean, cov, Q) + quadratic(u[:, j], R)
+            _, mean, cov = filt.transition(self.system, mean, cov, u[:, j], ops=ops)
+        return total, mean, cov
 
     def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
         """u_j = −K x̂_j along the CE dynamics from (x̂, Σ): (B, H, m), no gradient."""
-        ops = _linalg.DENSE
-        col, c = ops.col_from_batch_first(mean), cov
         out = []
         with torch.no_grad():
             for _ in range(self.horizon):
-                u = self._project(-(ops.col_to_batch_first(col) @ self.K_ce.T))
+                u = self._project(-(mean @ self.K_ce.T))
                 out.append(u)
-                _, col, c = self.planning_filter.update_predict_ops(ops, self.system, col, c, u,
-                                                                    None)
+                _, mean, cov = self.planning_filter.transition(self.system, mean, cov, u,
+                                                               ops=_linalg.DENSE)
         return torch.stack(out, 1)
 
     def _project(self, u: Tensor) -> Tensor:

@@ -59,12 +59,9 @@ def step(system: System, filt, policy, state: LoopState, w: Tensor, v: Tensor, Q
     if system.state_dependent_noise:
         v = scale_measurement_noise(system, x, u, v)
     y = system.h(x, u) + v
-    ops = _linalg.DENSE
-    _, mean_next, cov_next = filt.update_predict_ops(ops, system, ops.col_from_batch_first(state.mean),
-                                                     state.cov, u, y)
+    _, mean_next, cov_next = filt.transition(system, state.mean, state.cov, u, y, ops=_linalg.DENSE)
     cost = quadratic(x, Q) + quadratic(u, R)
-    nxt = LoopState(system.f(x, u) + w, ops.col_to_batch_first(mean_next), cov_next,
-                    state.steps + 1)
+    nxt = LoopState(system.f(x, u) + w, mean_next, cov_next, state.steps + 1)
     return nxt, cost
 
 

@@ -77,7 +77,7 @@ def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor
     """Certainty-equivalence step of η under filter ``filt`` (eq. 9):
     η_k (d, B), u_k (m, B) -> η_{k+1} (d, B)."""
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
-    _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
+    _, mean_next, cov_next = filt.transition_ops(ops, system, mean, cov, u_t.T, None)
     return _state_to_eta(ops, mean_next, cov_next)
 
 
@@ -96,7 +96,7 @@ def ce_eta_step_into_rows(ops, filt, system: System, eta_t: Tensor, u_t: Tensor,
     dataset buffer; a stacked η₊ copied into ``out_t`` costs a temporary written and read back
     (inductor realises a stack of more than eight rows as its own buffer)."""
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
-    _, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u_t.T, None)
+    _, mean_next, cov_next = filt.transition_ops(ops, system, mean, cov, u_t.T, None)
     rows = _eta_rows(ops, mean_next, cov_next)
     for dst, row in zip(out_rows, rows, strict=True):
         dst.copy_(row)
@@ -129,7 +129,7 @@ def measured_eta_step(
         # current timing: y_{k+1} at x_{k+1} under u_k, the next decision's measurement
         y = measurement(system, x_next.T if filt.timing == "current" else x, u, v_t.T)
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
-    mean_filt, mean_next, cov_next = filt.update_predict_ops(ops, system, mean, cov, u, y)
+    mean_filt, mean_next, cov_next = filt.transition_ops(ops, system, mean, cov, u, y)
     return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T
 
 
