@@ -17,8 +17,9 @@ from deepksoc.errors import ConfigError, DeepKSOCError
 
 _ENV = "DEEPKSOC_CONFIG_DIR"
 PACKAGED = Path(__file__).resolve().parent / "conf"
-# the entry points' primary configs: a folder holding all of them is a full copy of conf/
-ENTRY_CONFIGS = ("simulate", "fit", "design", "train", "evaluate", "search", "demo")
+# the entry points' primary configs (the top-level files of conf/): a folder holding all of them
+# is a full copy of conf/
+ENTRY_CONFIGS = tuple(sorted(p.stem for p in PACKAGED.glob("*.yaml")))
 
 
 def _user_dir() -> tuple[Path | None, bool]:

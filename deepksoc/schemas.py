@@ -61,7 +61,6 @@ class SimulateSchema:
 @dataclass
 class DMDSchema:
     _target_: str = MISSING
-    _partial_: bool = MISSING
     observables: list[str] = MISSING
     constant: bool = MISSING
     ridge: float = MISSING
@@ -77,6 +76,12 @@ class FitSchema:
     overwrite: bool = MISSING
     allow_system_mismatch: bool = MISSING
     threads: int | None = MISSING
+
+
+@dataclass
+class RiccatiOptions:
+    iterations: int = MISSING
+    rtol: float = MISSING
 
 
 @dataclass
@@ -129,6 +134,7 @@ class DesignOptions:
 class DesignSchema:
     system: Any = None
     cost: Any = MISSING  # conf/cost/*.yaml, built by _target_ (deepksoc.costs.Cost)
+    riccati: RiccatiOptions = _node(RiccatiOptions)
     design: DesignOptions = _node(DesignOptions)
     model_path: str = MISSING
     out: str | None = MISSING
@@ -151,7 +157,7 @@ class EvalSchema:
     progress: bool | None = MISSING
     allow_filter_mismatch: bool = MISSING
     posterior: Posterior = MISSING
-    particles: int = MISSING
+    particles: int | None = MISSING
     divergence_bound: float | None = MISSING
     kernel_cache: str | None = MISSING
 
@@ -161,6 +167,7 @@ class EvaluateSchema:
     system: Any = None
     filter: Any = MISSING
     cost: Any = MISSING
+    riccati: RiccatiOptions = _node(RiccatiOptions)
     eval: EvalSchema = _node(EvalSchema)
     policy: Any = MISSING  # {name: conf/policy/<name>.yaml node}, built by _target_
     out_dir: str | None = MISSING
@@ -222,6 +229,7 @@ class TrainSchema:
     logger: Any = MISSING
     callbacks: Any = MISSING
     cost: Any = MISSING
+    riccati: RiccatiOptions = _node(RiccatiOptions)
     design: DesignOptions = _node(DesignOptions)
     train: TrainOptions = _node(TrainOptions)
     allow_system_mismatch: bool = MISSING
@@ -272,6 +280,8 @@ class SearchSchema:
 
 @dataclass
 class DemoOptions:
+    system: str = MISSING  # conf/system option
+    data: str = MISSING    # conf/data option of the CE data
     n_seeds: int = MISSING
     horizon: int = MISSING
     out_dir: str = MISSING
@@ -279,6 +289,8 @@ class DemoOptions:
     cost: str = MISSING
     deep_epochs: int = MISSING
     filters: list[str] = MISSING
+    simulate: Any = MISSING  # settings of the simulate step's config (nested keys)
+    train: Any = MISSING  # settings of the train step's config (nested keys)
 
 
 @dataclass

@@ -12,34 +12,14 @@ Target (issue 24): >= 5x less online compute at the same realised cost (paired).
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import time
 
 import numpy as np
 import torch
 
-from deepksoc import costs, evaluation, filters, policies, systems
-from deepksoc.pipeline import compare
-
-
-def build(compile: bool):
-    cfg = compare.evaluate_config("paper", f"policy.mpc.compile={str(compile).lower()}")
-    system, cost = systems.build(cfg.system), costs.build(cfg.cost)
-    filt = filters.build(cfg.filter, system)
-    mpc = policies.build(cfg.policy.mpc, system=system, filter=filt, cost=cost, name="mpc")
-    return cfg, system, filt, cost, mpc
-
-
-def second_process(seeds: int) -> float:
-    """Seconds a fresh process takes to prepare the compiled MPC for ``seeds`` trajectories."""
-    code = ("import sys, time; sys.argv = ['x']; from bench_mpc import *; "
-            f"cfg, system, filt, cost, mpc = build(True); B = {seeds}; "
-            "mpc.prepare(system.initial_mean.expand(B, -1), system.initial_cov.expand(B, -1, -1)); "
-            "print(mpc.compile_seconds)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         cwd=sys.path[0])
-    return float(out.stdout.strip().splitlines()[-1])
+from deepksoc import evaluation
+from deepksoc.pipeline import throughput
+from deepksoc.pipeline.problem import Problem
 
 
 def main() -> None:
@@ -49,13 +29,11 @@ def main() -> None:
     ap.add_argument("--no-second", action="store_true",
                     help="skip the second process's preparation (off)")
     args = ap.parse_args()
-    cfg, system, filt, cost, fast = build(True)
-    _, _, _, _, eager = build(False)
-    e = cfg.eval
-    settings = dict(evaluation.run_settings(e), cost=cost, filter=filt, progress=False)
+    problem = Problem.of("paper")
+    fast, eager = (problem.policy("mpc", settings={"compile": c}) for c in (True, False))
     start = time.perf_counter()
-    ev = evaluation.evaluate(system, {"mpc_eager": eager, "mpc_compiled": fast}, n_seeds=args.seeds,
-                           horizon=args.horizon, seed=int(e.seed), **settings)
+    ev = problem.evaluate({"mpc_eager": eager, "mpc_compiled": fast}, n_seeds=args.seeds,
+                          horizon=args.horizon)
     wall = time.perf_counter() - start
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, paper system, eKF, "
           f"{args.seeds} seeds × {args.horizon} steps, conf/policy/mpc.yaml (horizon "
@@ -74,7 +52,8 @@ def main() -> None:
     print(f"compilation (prepare, this process): {fast.compile_seconds:.1f} s; the evaluation "
           f"in all {wall:.0f} s")
     if not args.no_second:
-        print(f"a second process's prepare (cache on disk): {second_process(args.seeds):.1f} s")
+        seconds = throughput.second_process(f"mpc_prepare_seconds({args.seeds})")
+        print(f"a second process's prepare (cache on disk): {seconds:.1f} s")
 
 
 if __name__ == "__main__":

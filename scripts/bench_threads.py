@@ -17,28 +17,28 @@ from pathlib import Path
 
 import torch
 
-from deepksoc import costs, evaluation, filters, policies, simulate, systems
-from deepksoc.pipeline import compose, steps, throughput, training
+from deepksoc import filters, simulate
+from deepksoc.pipeline import throughput, training
+from deepksoc.pipeline.problem import Problem
 
 
 def workloads(tmp: Path) -> dict:
     """{(step, size): work(count) -> seconds or None}, each the step as the pipeline runs it."""
-    system, ekf = systems.build("paper"), filters.EKF()
-    path, _ = steps.simulate(compose("simulate", ["data=many", "data.n_traj=200",
-                                                  f"out={tmp / 'many200.npz'}"]))
+    problem = Problem.of("paper", data="many")
+    system, ekf = problem.system, filters.EKF()
+    path = problem.dataset(tmp / "many200.npz", {"data.n_traj": 200})
     runs = iter(range(10**6))
 
     def fresh() -> Path:
         return tmp / f"run{next(runs)}"
 
     def train(count):
-        cfg = compose("train", [f"train.data_path={path}", "trainer.max_epochs=2",
-                                "trainer.enable_progress_bar=false", f"threads={count}"])
-        return training.train(cfg, fresh())["metrics"]["train_seconds"] / 2
+        return problem.train(path, fresh(), {"trainer.max_epochs": 2, "threads": count}
+                             )["metrics"]["train_seconds"] / 2
 
     def search(count):
-        cfg = compose("search", ["trainer.max_epochs=1", "trainer.enable_progress_bar=false",
-                                 f"threads={count}"])
+        cfg = problem.config("search", {"trainer.max_epochs": 1, "threads": count,
+                                        "trainer.enable_progress_bar": False})
         return training.search(cfg, fresh())["seconds"]
 
     def rollout(B, T):
@@ -53,16 +53,11 @@ def workloads(tmp: Path) -> dict:
 
         return work
 
-    cfg = compose("evaluate")
-    cost = costs.build(cfg.cost)
-    pols = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
-                                        system=system, filter=ekf, cost=cost,
-                                        allow_system_mismatch=False, redesign=False)
+    pols = {p: problem.policy(p) for p in ("ce_lqr", "full_information")}
 
     def closed_loop(seeds, steps):
         def work(count):
-            evaluation.evaluate(system, pols, n_seeds=seeds, horizon=steps, seed=0, filter=ekf,
-                              cost=cost, **evaluation.run_settings(cfg.eval))
+            problem.evaluate(pols, n_seeds=seeds, horizon=steps, seed=0)
 
         return work
 

@@ -19,8 +19,11 @@ import argparse
 import time
 from pathlib import Path
 
-from deepksoc import costs, evaluation, filters, policies, systems
+from _common import tuning_arguments
+
+from deepksoc import config, evaluation, systems
 from deepksoc.pipeline import compare, steps
+from deepksoc.pipeline.problem import cached_evaluation, evaluation_key
 
 SYSTEMS = ("paper", "light_dark", "unknown_gain")
 COLUMNS = ("realised_cost", "wide_sense_cost", "estimation_error", "posterior_error",
@@ -30,30 +33,31 @@ BESIDE_MPC = ("ce_lqr", "soc_lqr_dmd")  # run beside the MPC on its seeds, for t
 
 def run_system(name: str, args) -> dict:
     """{filter: (full evaluation, MPC evaluation)} for system ``name``."""
-    cfg = compare.evaluate_config(name, *args.mpc)
-    e, system, cost = cfg.eval, systems.build(cfg.system), costs.build(cfg.cost)
-    settings = {**evaluation.run_settings(e), "posterior": "pf", "cost": cost}
-    if args.particles is not None:
-        settings["particles"] = args.particles
     out = {}
+    changes = {"posterior": "pf"} | ({} if args.particles is None else {"particles": args.particles})
     for filt_name in args.filters:
-        filt, here = filters.build(filt_name, system), args.out / name / filt_name
+        problem, here = compare.problem_for(name, filter=filt_name), args.out / name / filt_name
         start = time.perf_counter()
         models = (args.models or args.out / "models") / name / filt_name
-        pols = compare.controllers(name, filt, cfg, models,
-                                   deep_epochs=args.deep_epochs, n_traj=args.n_traj,
-                                   val_seeds=args.val_seeds, weights=args.weights,
-                                   search_epochs=args.search_epochs, chosen={})
-        full = compare.cached_evaluation(here / "controllers.json", lambda: evaluation.evaluate(
-            system, pols, n_seeds=args.seeds, horizon=int(e.horizon), seed=int(e.seed),
-            filter=filt, **settings))
-        mpc = policies.build(cfg.policy.mpc, system=system, filter=filt, cost=cost, name="mpc")
-        mpc_run = compare.cached_evaluation(here / "mpc.json", lambda: evaluation.evaluate(
-            system, {**{k: pols[k] for k in BESIDE_MPC}, "mpc": mpc}, n_seeds=args.mpc_seeds,
-            horizon=min(args.mpc_steps, int(e.horizon)), seed=int(e.seed), filter=filt,
-            progress=steps.on_terminal(), **settings))
-        print(f"{name}, {filt.describe()}: {time.perf_counter() - start:.0f} s (reused where done)",
-              flush=True)
+        pols, files = compare.controllers(problem, models, deep_epochs=args.deep_epochs,
+                                          n_traj=args.n_traj, val_seeds=args.val_seeds,
+                                          weights=args.weights, search_epochs=args.search_epochs,
+                                          chosen={})
+        made = {"controllers": list(pols), "tuning": [args.val_seeds, args.weights], **changes}
+        full = cached_evaluation(here / "controllers.json", evaluation_key(
+            problem, "controllers", made, n_seeds=args.seeds, horizon=problem.horizon,
+            files=files), lambda: problem.evaluate(pols, n_seeds=args.seeds, **changes))
+        mpc_settings = dict(s.split("=", 1) for s in args.mpc)
+        beside = {**{k: pols[k] for k in BESIDE_MPC},
+                  "mpc": problem.policy("mpc", settings=mpc_settings)}
+        horizon = min(args.mpc_steps, problem.horizon)
+        mpc_run = cached_evaluation(here / "mpc.json", evaluation_key(
+            problem, "mpc", {**made, "mpc": config.container(problem.policy_node(
+                "mpc", mpc_settings))}, n_seeds=args.mpc_seeds, horizon=horizon, files=files),
+            lambda: problem.evaluate(beside, n_seeds=args.mpc_seeds, horizon=horizon,
+                                     progress=steps.on_terminal(), **changes))
+        print(f"{name}, {problem.filter.describe()}: {time.perf_counter() - start:.0f} s "
+              f"(reused where done)", flush=True)
         out[filt_name] = (full, mpc_run)
     return out
 
@@ -68,29 +72,29 @@ def main() -> None:
     ap.add_argument("--mpc-steps", type=int, default=200,
                     help="MPC closed-loop steps, at most the system's evaluation horizon (200)")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="overrides of the evaluate config, e.g. policy.mpc.horizon=10 (none)")
+                    help="settings of the MPC's node (conf/policy/mpc.yaml), e.g. horizon=10 (none)")
     ap.add_argument("--particles", type=int, default=None,
-                    help="particles of the posterior yardstick (default: eval.particles)")
+                    help="the posterior yardstick's particles (eval.particles, else conf/filter/pf.yaml's)")
     ap.add_argument("--out", type=Path, default=Path("outputs/controllers"),
                     help="where the evaluations are kept (outputs/controllers)")
     ap.add_argument("--models", type=Path, default=None,
                     help="where the models and searches are made or reused (<--out>/models)")
     ap.add_argument("--plot", type=Path, default=None,
                     help="the plot of cost against compute (<--out>/controllers.png)")
-    compare.arguments(ap)
+    tuning_arguments(ap)
     args = ap.parse_args()
     args.plot = args.plot or args.out / "controllers.png"
     results = {name: run_system(name, args) for name in args.systems}
-    cfg = compare.evaluate_config(args.systems[0], *args.mpc)
+    first = compare.problem_for(args.systems[0])
     rows = []  # (system, evaluation, policy, label, from the MPC's run)
     for name, per in results.items():
         for full, mpc in per.values():
             rows += [(name, full, p, p, False) for p in full.policies]
             rows += [(name, mpc, p, f"{p} (MPC's seeds)", True) for p in BESIDE_MPC]
             rows.append((name, mpc, "mpc", "mpc", True))
-    node = cfg.policy.mpc
+    node = first.policy_node("mpc", dict(s.split("=", 1) for s in args.mpc))
     print(f"\n## Controllers compared (MPC: horizon {node.horizon}, {node.iterations} iterations, "
-          f"terminal {node.terminal}, w {cfg.cost.uncertainty_weight}); median [95% BCa "
+          f"terminal {node.terminal}, w {first.cost.uncertainty_weight}); median [95% BCa "
           f"interval]; online compute in seconds per step per trajectory\n")
     print(evaluation.report.controllers_table([r[:4] for r in rows], COLUMNS))
     print("\n## Paired per seed on the MPC's seeds (common random numbers)\n")

@@ -19,13 +19,12 @@ import json
 import time
 from pathlib import Path
 
-from deepksoc import costs, evaluation, filters, policies, systems
-from deepksoc import data as datasets
-from deepksoc.models.prediction import error_rows, error_table
-from deepksoc.pipeline import compose
+from _common import tuning_arguments
 
-WEIGHTS = evaluation.tuning.WEIGHTS
-VALIDATION_SEED = evaluation.tuning.VALIDATION_SEED
+from deepksoc import data as datasets
+from deepksoc import evaluation, policies
+from deepksoc.models.prediction import error_rows, error_table
+from deepksoc.pipeline.problem import Problem
 
 
 def lifted_models(system, filt, demo_dir: Path) -> dict:
@@ -46,47 +45,40 @@ def main() -> None:
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
     ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
-    ap.add_argument("--val-seeds", type=int, default=50, help="validation seeds of the w tuning (50)")
-    ap.add_argument("--weights", type=float, nargs="+", default=list(WEIGHTS),
-                    help="the uncertainty weights w tried (0.25 0.5 1 2 4)")
     ap.add_argument("--particles", type=int, default=None,
-                    help="particles of the posterior yardstick (default: eval.particles)")
+                    help="the posterior yardstick's particles (eval.particles, else conf/filter/pf.yaml's)")
     ap.add_argument("--demo-dir", type=Path, default=Path("outputs/demo"),
                     help="where make demo wrote its models (outputs/demo)")
+    tuning_arguments(ap)
     args = ap.parse_args()
-    cfg = compose("evaluate", ["system=paper"])  # the demo's models
-    e, system, cost = cfg.eval, systems.build(cfg.system), costs.build(cfg.cost)
-    settings = {**evaluation.run_settings(e), "posterior": "pf"}
-    if args.particles is not None:
-        settings["particles"] = args.particles
+    changes = {"posterior": "pf"} | ({} if args.particles is None else {"particles": args.particles})
     evaluations, chosen = {}, {}
     for name in args.filters:
-        filt = filters.build(name, system)
-        yardsticks = policies.evaluation_policies(
-            cfg.policy, ["ce_lqr", "full_information"], {}, system=system, filter=filt, cost=cost,
-            allow_system_mismatch=False, redesign=False)
+        problem = Problem.of("paper", filter=name)  # the demo's models' problem
+        system, filt, e = problem.system, problem.filter, problem.eval
         models = {kind: p.model for kind, p in lifted_models(system, filt, args.demo_dir).items()}
-        pols = {"ce_lqr": yardsticks["ce_lqr"], **evaluation.tuned_soc_lqr(
-            system, filt, models, cost, evaluation.run_settings(e), n_seeds=args.val_seeds,
-            horizon=args.horizon, grid=args.weights, chosen=chosen)}
-        pols["full_information"] = yardsticks["full_information"]
+        pols = {"ce_lqr": problem.policy("ce_lqr"),
+                **problem.tuned_soc_lqr(models, n_seeds=args.val_seeds, grid=args.weights,
+                                        chosen=chosen, horizon=args.horizon),
+                "full_information": problem.policy("full_information")}
         start = time.perf_counter()
-        evaluations[name] = evaluation.evaluate(system, pols, n_seeds=args.seeds,
-                                              horizon=args.horizon, seed=int(e.seed),
-                                              filter=filt, cost=cost, **settings)
+        evaluations[name] = problem.evaluate(pols, n_seeds=args.seeds, horizon=args.horizon,
+                                             **changes)
         print(f"{filt.describe()}: evaluated in {time.perf_counter() - start:.0f} s",
               flush=True)
-    print(f"\n## Uncertainty weight w, tuned on validation seeds {VALIDATION_SEED}.. "
+    print(f"\n## Uncertainty weight w, tuned on validation seeds {evaluation.tuning.VALIDATION_SEED}.. "
           f"({args.val_seeds} seeds x {args.horizon} steps): median realised cost\n")
     print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
-          f"particle filter with {settings['particles']} particles; median [95% BCa interval]\n")
+          f"particle filter with {args.particles or evaluation.posterior_particles(e)} "
+          f"particles; median [95% BCa "
+          f"interval]\n")
     print(evaluation.comparison_table(evaluations))
     print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
           "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")
     rows = {}
     for name in args.filters:
-        filt = filters.build(name, system)
+        filt = Problem.of("paper", filter=name).filter
         lifted = lifted_models(system, filt, args.demo_dir)
         dmd, deep = lifted["dmd"].model, lifted["deep"].model
         held = datasets.regenerate(datasets.load(dmd.meta["dataset"]).meta, system, n_traj=500,

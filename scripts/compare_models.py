@@ -19,11 +19,12 @@ from __future__ import annotations
 import argparse
 
 import torch
+from _common import tuning_arguments
 
-from deepksoc import config, costs, evaluation, models, policies, simulate, systems
+from deepksoc import config, evaluation, models, policies, simulate, systems
 from deepksoc import data as datasets
 from deepksoc.models.prediction import error_rows, error_table
-from deepksoc.pipeline import compose
+from deepksoc.pipeline.problem import Problem
 
 METRICS = ["realised_cost", "wide_sense_cost", "design_objective", "estimation_error",
            "frac_observable"]
@@ -39,9 +40,7 @@ def main() -> None:
     ap.add_argument("--tune", action="store_true", help="tune w for each model (off)")
     ap.add_argument("--prediction-only", action="store_true",
                     help="stop after the prediction tables, a quick screen of a run (off)")
-    ap.add_argument("--val-seeds", type=int, default=50, help="validation seeds of --tune (50)")
-    ap.add_argument("--weights", type=float, nargs="+", default=list(evaluation.tuning.WEIGHTS),
-                    help="the grid of w --tune tries (0.25 0.5 1 2 4)")
+    tuning_arguments(ap, models=False)
     args = ap.parse_args()
     ds = datasets.load(args.data)
     system = systems.build(ds.meta["system"]["name"])
@@ -58,8 +57,9 @@ def main() -> None:
     print(error_table(rows, key="inputs"))
     if args.prediction_only:
         return
-    cfg = compose("evaluate", [f"system={system.name}"])
-    cost, e = costs.build(cfg.cost), cfg.eval
+    problem = Problem.of(system.name, filter=ds.filter.name, timing=ds.filter.timing,
+                         cost="paper", eval="default")
+    cost = problem.cost
     soc_dmd = policies.soc_lqr(dmd, cost)
     visited = simulate.ClosedLoopStates(policy=soc_dmd, first=100, every=100, starts=3,
                                         allow_system_mismatch=False)(
@@ -71,26 +71,22 @@ def main() -> None:
     print("(η at steps 100, 200, 300 of 100 SOC-LQR (DMD) closed loops from x0 = 0, continued in")
     print("CE mode under the same policy: deepksoc.simulate.ClosedLoopStates, seed 30)\n")
     print(error_table({"visited": error_rows(dmd, deep, visited.eta, visited.u, std)}, key="states"))
-    base = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
-                                        system=system, filter=ds.filter, cost=cost,
-                                        allow_system_mismatch=False, redesign=False)
-    run = dict(n_seeds=args.seeds, horizon=args.horizon, seed=int(e.seed), filter=ds.filter,
-               cost=cost, **evaluation.run_settings(e))
+    base = {p: problem.policy(p) for p in ("ce_lqr", "full_information")}
+    run = dict(n_seeds=args.seeds, horizon=args.horizon)
     w0 = cost.uncertainty_weight
     print(f"\n## Closed loop, cost=paper (w = {w0:g}), {args.seeds} seeds x {args.horizon} steps\n")
-    ev = evaluation.evaluate(system, {**base, "soc_lqr_dmd": soc_dmd,
-                                    "soc_lqr_deep": policies.soc_lqr(deep, cost)}, **run)
+    ev = problem.evaluate({**base, "soc_lqr_dmd": soc_dmd,
+                           "soc_lqr_deep": policies.soc_lqr(deep, cost)}, **run)
     print(evaluation.summary_table(ev, METRICS) + "\n\n"
           + evaluation.paired_text(ev, "soc_lqr_deep", "soc_lqr_dmd"))
     if not args.tune:
         return
     print(f"\n## Tuning w on validation seeds 20000.. ({args.val_seeds} seeds): median realised cost\n")
     chosen = {}
-    tuned = evaluation.tuned_soc_lqr(system, ds.filter, {"dmd_tuned": dmd, "deep_tuned": deep}, cost,
-                                   evaluation.run_settings(e), n_seeds=args.val_seeds,
-                                   horizon=args.horizon, grid=args.weights, chosen=chosen)
+    tuned = problem.tuned_soc_lqr({"dmd_tuned": dmd, "deep_tuned": deep}, n_seeds=args.val_seeds,
+                                  grid=args.weights, chosen=chosen, horizon=args.horizon)
     print(evaluation.tuning.weight_table(chosen, args.weights) + "\n")
-    ev = evaluation.evaluate(system, {**base, **tuned}, **run)
+    ev = problem.evaluate({**base, **tuned}, **run)
     print(evaluation.summary_table(ev, METRICS) + "\n\n"
           + evaluation.paired_text(ev, "soc_lqr_deep_tuned", "soc_lqr_dmd_tuned"))
 

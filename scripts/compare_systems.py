@@ -18,7 +18,9 @@ import argparse
 import time
 from pathlib import Path
 
-from deepksoc import costs, evaluation, filters, systems
+from _common import tuning_arguments
+
+from deepksoc import evaluation, systems
 from deepksoc.pipeline import compare
 
 
@@ -29,29 +31,24 @@ def main() -> None:
     ap.add_argument("--filters", nargs="+", default=["ekf", "ukf"], help="filters (ekf ukf)")
     ap.add_argument("--seeds", type=int, default=200, help="evaluation seeds (200)")
     ap.add_argument("--particles", type=int, default=None,
-                    help="particles of the posterior yardstick (default: eval.particles)")
+                    help="the posterior yardstick's particles (eval.particles, else conf/filter/pf.yaml's)")
     ap.add_argument("--out", type=Path, default=None,
                     help="where its models, searches and evaluations go (outputs/compare/<system>)")
-    compare.arguments(ap)
+    tuning_arguments(ap)
     args = ap.parse_args()
-    cfg = compare.evaluate_config(args.system)
-    e, system = cfg.eval, systems.build(cfg.system)
-    settings = {**evaluation.run_settings(e), "posterior": "pf"}
-    if args.particles is not None:
-        settings["particles"] = args.particles
+    settings = {"posterior": "pf"} | ({} if args.particles is None else {"particles": args.particles})
     evaluations, chosen = {}, {}
     for name in args.filters:
-        filt = filters.build(name, system)
+        problem = compare.problem_for(args.system, filter=name)
+        e, filt = problem.eval, problem.filter
         out = (args.out or Path("outputs/compare") / args.system) / name
         start = time.perf_counter()
-        pols = compare.controllers(args.system, filt, cfg, out, deep_epochs=args.deep_epochs,
-                                   n_traj=args.n_traj, val_seeds=args.val_seeds,
-                                   weights=args.weights, search_epochs=args.search_epochs,
-                                   chosen=chosen)
+        pols, _ = compare.controllers(problem, out, deep_epochs=args.deep_epochs,
+                                      n_traj=args.n_traj, val_seeds=args.val_seeds,
+                                      weights=args.weights, search_epochs=args.search_epochs,
+                                      chosen=chosen)
         made = time.perf_counter() - start
-        ev = evaluation.evaluate(system, pols, n_seeds=args.seeds, horizon=int(e.horizon),
-                               seed=int(e.seed), filter=filt, cost=costs.build(cfg.cost),
-                               **settings)
+        ev = problem.evaluate(pols, n_seeds=args.seeds, **settings)
         evaluation.write_results(ev, out, title=f"{args.system}, {filt.describe()}")
         evaluations[name] = ev
         print(f"{filt.describe()}: models and searches {made:.0f} s (reused where done), "
@@ -64,7 +61,8 @@ def main() -> None:
           f"median realised cost\n")
     print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## {args.system}: {args.seeds} seeds x {e.horizon} steps (seeds {e.seed}.., true x0 "
-          f"{e.x0.value}), particle filter with {settings['particles']} particles; median "
+          f"{e.x0.value}), particle filter with "
+          f"{args.particles or evaluation.posterior_particles(e)} particles; median "
           f"[95% BCa interval]\n")
     print(evaluation.comparison_table(evaluations))
     print("\n## The tail of the realised cost (what a median hides: the search minimises the mean)\n")

@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import config, costs, evaluation, filters, policies, systems
+from deepksoc import config, costs, policies
+from deepksoc import data as datasets
 from deepksoc.errors import DesignError
-from deepksoc.pipeline import compose, steps
+from deepksoc.pipeline.problem import Problem
 
 METRICS = ["realised_cost", "reference_cost", "estimation_error_per_entry", "frac_observable"]
 
@@ -34,14 +35,9 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=1000, help="closed-loop steps (1000)")
     ap.add_argument("--eval-seed", type=int, default=None, help="first evaluation seed (eval.seed)")
     args = ap.parse_args()
-    system = systems.build("paper")
-    cfg = compose("evaluate")
-    e, cost = cfg.eval, costs.build(cfg.cost)
-    yardsticks = policies.evaluation_policies(cfg.policy, ["ce_lqr", "full_information"], {},
-                                              system=system, filter=filters.EKF(), cost=cost,
-                                              allow_system_mismatch=False, redesign=False)
-    ce, full = yardsticks["ce_lqr"], yardsticks["full_information"]
-    seed = int(e.seed) if args.eval_seed is None else args.eval_seed
+    problem = Problem.of("paper")  # the authors' data (data=paper), the paper's cost and eval
+    ce, full = problem.policy("ce_lqr"), problem.policy("full_information")
+    seed = int(problem.eval.seed) if args.eval_seed is None else args.eval_seed
     weighted = {w: costs.build(w) for w in ("reference", "paper")}
     per_draw: dict[str, list[dict]] = {}
     working = {"reference": 0, "paper": 0}
@@ -51,8 +47,7 @@ def main() -> None:
     print("| draw | policy | " + " | ".join(METRICS) + " | diverged |")
     print("|---" * (len(METRICS) + 3) + "|")
     for d in range(args.draws):
-        _, ds = steps.simulate(compose("simulate", ["data=paper", f"data.seed={d}",
-                                                    f"out={tmp / f'd{d}.npz'}"]))
+        ds = datasets.load(problem.dataset(tmp / f"d{d}.npz", {"data.seed": d}))
         model = config.build("model/dmd")(ds.eta, ds.u)
         pols = {"ce_lqr": ce, "full_information": full}
         for weighting, cost in weighted.items():
@@ -60,8 +55,7 @@ def main() -> None:
                 pols[f"soc_lqr_{weighting}"] = policies.soc_lqr(model, cost)
             except DesignError as exc:
                 print(f"| {d} | soc_lqr_{weighting} | design refused: {exc} |")
-        ev = evaluation.evaluate(system, pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed,
-                               filter=ds.filter, cost=cost, **evaluation.run_settings(e))
+        ev = problem.evaluate(pols, n_seeds=args.seeds, horizon=args.horizon, seed=seed)
         for name in pols:
             row = {m: float(np.nanmedian(ev.column(name, m))) for m in METRICS}
             row["diverged"] = len(ev.diverged[name])

@@ -6,18 +6,28 @@ catalogue's workspace builds on it)."""
 from functools import cached_property
 from pathlib import Path
 
-# tiny sizes every end-to-end test shares
-TINY_DATA = ["data=many", "data.n_traj=20", "data.horizon=12", "compile=false"]
-TINY_TRAIN = ["model.horizon=3", "model.latent_dim=2", "model.width=4", "datamodule.batch_size=32",
-              "trainer.enable_progress_bar=false"]
-TINY_SEARCH = ["search.n_seeds=8", "search.window=3", "search.burn_in=0", "search.episode=6",
-               "search.steps_per_epoch=1", "search.val_seeds=2", "search.val_horizon=5",
-               "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
-TINY_EVAL = ["eval.n_seeds=2", "eval.horizon=5", "eval.progress=false", "compile=false"]
+# tiny sizes every end-to-end test shares: settings of each step ({dotted key: value}), which
+# the artefacts hand to the problem's steps, and the same as command-line overrides for the tests
+# that compose a step's config as its command line would
+DATA = {"data.n_traj": 20, "data.horizon": 12, "compile": False}
+TRAIN = {"model.horizon": 3, "model.latent_dim": 2, "model.width": 4, "datamodule.batch_size": 32,
+         "trainer.enable_progress_bar": False}
+SEARCH = {"search.n_seeds": 8, "search.window": 3, "search.burn_in": 0, "search.episode": 6,
+          "search.steps_per_epoch": 1, "search.val_seeds": 2, "search.val_horizon": 5,
+          "trainer.max_epochs": 1, "trainer.enable_progress_bar": False}
+EVAL = {"eval.n_seeds": 2, "eval.horizon": 5, "eval.progress": False, "compile": False}
+
+
+def overrides(settings: dict) -> list[str]:
+    """``settings`` as command-line overrides."""
+    return [f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in settings.items()]
+
+
+TINY_DATA, TINY_TRAIN, TINY_SEARCH, TINY_EVAL = map(overrides, (DATA, TRAIN, SEARCH, EVAL))
 
 
 class Artefacts:
-    """Files the tests read, made by the pipeline's own steps on first use, once per session."""
+    """Files the tests read, made by a problem's own steps on first use, once per session."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
@@ -25,19 +35,21 @@ class Artefacts:
     def path(self, name: str) -> Path:
         return self.root / name
 
-    def _dataset(self, name: str, *overrides: str) -> Path:
-        from deepksoc.pipeline import compose, steps
+    @staticmethod
+    def problem(system: str = "paper", filter: str = "ekf"):
+        """The tests' problem: the system's options, the CE data of ``data=many``."""
+        from deepksoc.pipeline.problem import Problem
 
-        return steps.simulate(compose("simulate", [*TINY_DATA, f"out={self.path(name)}",
-                                                   *overrides]))[0]
+        return Problem.of(system, filter=filter, data="many")
+
+    def _dataset(self, name: str, system: str = "paper", filter: str = "ekf") -> Path:
+        return self.problem(system, filter).dataset(self.path(name), DATA)
 
     def _model_with_gain(self, dataset: Path, name: str, system: str = "paper", *,
-                         fit: tuple[str, ...] = (), design: tuple[str, ...] = ()) -> Path:
-        from deepksoc.pipeline import compose, steps
-
-        path, _ = steps.fit(compose("fit", [f"data_path={dataset}", f"out={self.path(name)}",
-                                            f"system={system}", *fit]))
-        steps.design_gain(compose("design", [f"model_path={path}", f"system={system}", *design]))
+                         model: str = "dmd", design: dict | None = None) -> Path:
+        problem = self.problem(system)
+        path = problem.fit(dataset, model=model, out=self.path(name))
+        problem.design(path, readout=(design or {}).pop("design.readout", "lqr"), settings=design)
         return path
 
     @cached_property
@@ -47,11 +59,11 @@ class Artefacts:
 
     @cached_property
     def ukf_dataset(self) -> Path:
-        return self._dataset("paper-ukf.npz", "filter=ukf")
+        return self._dataset("paper-ukf.npz", filter="ukf")
 
     @cached_property
     def linear_dataset(self) -> Path:
-        return self._dataset("linear.npz", "system=linear")
+        return self._dataset("linear.npz", system="linear")
 
     @cached_property
     def dmd(self) -> Path:
@@ -61,8 +73,8 @@ class Artefacts:
     @cached_property
     def bilinear_sdre(self) -> Path:
         """A bilinear DMD model fitted to :attr:`dataset`, its SDRE read-out beside it."""
-        return self._model_with_gain(self.dataset, "bilinear.pt", fit=("model=bilinear_dmd",),
-                                     design=("design.readout=sdre",))
+        return self._model_with_gain(self.dataset, "bilinear.pt", model="bilinear_dmd",
+                                     design={"design.readout": "sdre"})
 
     @cached_property
     def ukf_dmd(self) -> Path:
@@ -76,17 +88,16 @@ class Artefacts:
     def deep(self) -> dict:
         """One epoch of deep training on :attr:`dataset`: the train step's result (best,
         gain, last, tb_dir, ...)."""
-        from deepksoc.pipeline import compose, training
-
-        return training.train(compose("train", [f"train.data_path={self.dataset}", *TINY_TRAIN,
-                                                "trainer.max_epochs=1"]), self.path("deep"))
+        return self.problem().train(self.dataset, self.path("deep"),
+                                    {**TRAIN, "trainer.max_epochs": 1}, replace=False)
 
     @cached_property
     def searched(self) -> Path:
         """best.ckpt of a tiny policy search with the eKF."""
-        from deepksoc.pipeline import compose, training
+        from deepksoc.pipeline import training
 
-        return training.search(compose("search", TINY_SEARCH), self.path("searched"))["best"]
+        return training.search(self.problem().config("search", SEARCH),
+                               self.path("searched"))["best"]
 
 
 def run_cli(step: str, *overrides: str, run_dir: Path, env: dict | None = None):

@@ -110,8 +110,8 @@ def _summary(path):
 def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary(tmp_path):
     killed = _bench(tmp_path / "a", env={"DEEPKSOC_KILL_AT": "benchmark.ekf.full_information"})
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
-    done = sorted(p.name.rsplit("-", 1)[0] for p in (tmp_path / "a" / "ah" / "ekf").glob("*.json"))
-    assert done == ["ce_lqr-20x50", "full_information-20x50"]
+    done = sorted(p.name for p in (tmp_path / "a" / "ah" / "ekf").glob("*.json"))
+    assert done == ["ce_lqr.json", "full_information.json"]
     assert not (tmp_path / "a" / "ah" / "summary.csv").exists()
     resumed = _bench(tmp_path / "a")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
@@ -139,4 +139,4 @@ def test_the_methods_controllers_are_made_by_the_pipeline_and_evaluated_beside_c
                                                "soc_bilinear_sdre"]
     assert all(r["n_seeds"] == 10 and np.isfinite(r["mean_realised"]) for r in rows)
     made = {p.name for p in (tmp_path / "ah" / "ekf").iterdir()}
-    assert {"ce.npz", "dmd.pt", "bilinear_dmd.pt", "bilinear-sdre.gain.pt"} <= made
+    assert {"ce.npz", "dmd.pt", "bilinear_dmd.pt", "soc_bilinear_sdre.gain.pt"} <= made

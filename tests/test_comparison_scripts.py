@@ -23,7 +23,10 @@ def trained(artefacts):
 
 
 def _run(script, capsys, monkeypatch, *args):
+    """``python scripts/<script> ARGS`` in this process (Python puts a script's folder first on
+    its path: its sibling scripts/_common.py is found)."""
     monkeypatch.setattr(sys, "argv", [str(SCRIPTS / script), *map(str, args)])
+    monkeypatch.syspath_prepend(str(SCRIPTS))
     capsys.readouterr()
     runpy.run_path(str(SCRIPTS / script), run_name="__main__")
     return capsys.readouterr().out

@@ -14,7 +14,7 @@ from artefacts import TINY_DATA, TINY_EVAL, TINY_TRAIN
 from deepksoc import data, evaluation, filters, models, policies, systems
 from deepksoc.cli import demo
 from deepksoc.errors import ConfigError, DatasetError, ModelFileError, SystemMismatchError
-from deepksoc.pipeline import compose, method, steps, training
+from deepksoc.pipeline import compose, steps, training
 
 OTHER = ("system=paper", "system.process_var=0.1")  # the paper's plant with another Σw
 
@@ -242,16 +242,11 @@ def test_a_finished_training_run_is_reused_and_a_run_of_another_config_refused(t
 # -- the demo ------------------------------------------------------------------------------
 
 @pytest.mark.slow
-def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_path, capsys,
-                                                                           monkeypatch):
-    # the demo's data=paper trajectory, 600 steps instead of 10,000: an override of the
-    # simulate config the demo composes
-    def shorter(name, overrides=()):
-        return compose(name, [*overrides, *(["data.horizon=600"] if name == "simulate" else [])])
-
-    monkeypatch.setattr(method, "compose", shorter)
+def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_path, capsys):
+    # the demo's data=paper trajectory, 600 steps instead of 10,000 (a setting of its simulate step)
     args = [f"demo.data_dir={tmp_path / 'data'}", f"demo.out_dir={tmp_path / 'out'}",
-            "demo.n_seeds=2", "demo.horizon=20", "demo.deep_epochs=1"]
+            "demo.n_seeds=2", "demo.horizon=20", "demo.deep_epochs=1",
+            "demo.simulate={data: {horizon: 600}}"]
     out = demo.run(compose("demo", args))
     text = capsys.readouterr().out
     for filt in ("eKF", "UKF"):

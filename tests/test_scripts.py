@@ -1,4 +1,4 @@
-"""Every option of every script (and of the comparison scripts' shared arguments) has help text
+"""Every option of every script (and of the comparison scripts' shared ones, scripts/_common.py) has help text
 that says its default, so ``python scripts/<name>.py --help`` is the script's manual."""
 
 import ast
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = sorted((ROOT / "scripts").glob("*.py")) + [ROOT / "deepksoc" / "pipeline" / "compare.py"]
+FILES = sorted((ROOT / "scripts").glob("*.py"))
 
 
 def _options(path: Path):

@@ -7,9 +7,12 @@ A controller is either a policy config of the problem (``benchmark.policies``: `
 ``full_information``, the literature's laws) or one of the method's (:data:`METHOD`: SOC-LQR of
 the DMD and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out;
 the policy searches), made by the pipeline's cached steps under the problem's folder. A
-controller that is neither is refused by name. Each (filter, controller) evaluation is saved
-on its own as it finishes (``<out>/<filter>/<controller>-<seeds>x<steps>.json``), so a killed
-run picks up at the next controller; the summary is rewritten from them at the end:
+controller that is neither is refused by name. The problem is a
+:class:`~deepksoc.pipeline.problem.Problem` per filter, built once from the file. Each (filter,
+controller) evaluation is saved on its own as it finishes (``<out>/<filter>/<controller>.json``,
+with the key of everything it depends on: :mod:`deepksoc.pipeline.cache`), so a killed run picks
+up at the next controller and a run with other settings recomputes; the summary is rewritten
+from them at the end:
 
 * ``summary.csv``: :data:`COLUMNS`, one row per controller and filter; ``mean_realised`` and
   its 95% BCa interval over the seeds that did not diverge, ``diverged`` the fraction that did,
@@ -24,19 +27,17 @@ run picks up at the next controller; the summary is rewritten from them at the e
 from __future__ import annotations
 
 import csv
-import dataclasses
-import hashlib
-import json
 import logging
 import math
 from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, checks, config, costs, evaluation, filters, policies, systems
+from deepksoc import _faults, checks, evaluation, policies
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
-from deepksoc.pipeline import compare, compose, steps
+from deepksoc.pipeline import compare, steps
+from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 
 log = logging.getLogger("deepksoc.benchmark")
 
@@ -75,114 +76,71 @@ def chosen_controllers(spec) -> list[str]:
     return [*(n for n in (CE, FLOOR) if n not in asked), *asked]
 
 
-class _Problem:
-    """The composed evaluate config of a problem, its system, cost and filters."""
-
-    def __init__(self, spec):
-        self.spec = spec
-        self.overrides = [f"system={spec.system}", f"eval={spec.eval}", f"cost={spec.cost}",
-                          f"timing={spec.timing}"]
-        self.cfg = compose("evaluate", self.overrides)
-        self.system = systems.build(self.cfg.system)
-        self.cost = costs.build(self.cfg.cost)
-        self.e = self.cfg.eval
-        self.horizon = int(self.e.horizon)
-        self._nodes: dict = {}
-
-    def filter(self, name: str) -> filters.BeliefFilter:
-        return dataclasses.replace(filters.build(name, self.system), timing=self.spec.timing)
-
-    def policy_node(self, name: str):
-        """The node of the problem's policy option for controller ``name`` (conf/policy/<option>
-        .yaml, composed in the problem's evaluate config: ``${eval.horizon}`` is its horizon),
-        composed once."""
-        if name not in self._nodes:
-            cfg = compose("evaluate", [*self.overrides,
-                                       f"+policy@policy.benchmark_{name}={self.spec.policies[name]}"])
-            self._nodes[name] = cfg.policy[f"benchmark_{name}"]
-        return self._nodes[name]
-
-
-def _method_policies(problem: _Problem, filt, names: list[str], out: Path) -> dict:
-    """The method's controllers among ``names``, for ``filt``: their models made (or reused)
-    under ``out``, SOC-LQR's w tuned on validation seeds."""
-    spec, e = problem.spec, problem.e
+def _method_controllers(problem: Problem, spec, names: list[str], out: Path) -> dict:
+    """{name: (how to build it, what made it, the files it reads)} of the method's controllers
+    among ``names``: their models made (or reused) under ``out``; SOC-LQR's w tuned on
+    validation seeds when it is built."""
     made = compare.readout_models(
-        spec.system, filt.name, out, problem.horizon, spec.cost, e=e, data=spec.data,
-        deep_epochs=spec.deep_epochs if "soc_lqr_deep" in names else 0,
-        search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0,
-        extra=(f"timing={spec.timing}",))
-    pols = {}
-    linear = {kind: policies.load(*made[f"soc_{kind}_lqr"], system=problem.system).model
-              for kind in ("dmd", "deep") if f"soc_lqr_{kind}" in names}
-    if linear:
-        pols.update(evaluation.tuned_soc_lqr(
-            problem.system, filt, linear, problem.cost, evaluation.run_settings(e),
-            n_seeds=spec.val_seeds, horizon=problem.horizon, grid=list(spec.weights), chosen={}))
+        problem, out, deep_epochs=spec.deep_epochs if "soc_lqr_deep" in names else 0,
+        search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0)
+    tuning = {"val_seeds": int(spec.val_seeds), "weights": list(spec.weights)}
+    found = {}
     for name in names:
-        if name.startswith(("soc_bilinear_", "search_")):
-            pols[name] = policies.load(*made[name])
-    return pols
+        if name in ("soc_lqr_dmd", "soc_lqr_deep"):
+            model, gain = made[name]
+
+            def tuned(name=name, model=model, gain=gain):
+                lifted = policies.load(model, gain, system=problem.system).model
+                return problem.tuned_soc_lqr({name.removeprefix("soc_lqr_"): lifted},
+                                             n_seeds=tuning["val_seeds"],
+                                             grid=tuning["weights"], chosen={})[name]
+
+            found[name] = (tuned, tuning, (model, gain))
+        else:
+            model, gain = made[name]
+            found[name] = (lambda m=model, g=gain: policies.load(m, g), {}, (model, gain))
+    return found
 
 
 def run(spec, out: Path | None = None) -> list[dict]:
     """Every chosen controller of the problem ``spec`` (a ``benchmark`` node) with each of its
-    filters, evaluated (or reused), then the summary written; returns its rows."""
+    filters, evaluated (or reused: :mod:`deepksoc.pipeline.cache`), then the summary written;
+    returns its rows."""
     out = Path(out or ROOT / spec.name)
-    problem = _Problem(spec)
     names = chosen_controllers(spec)
     sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
              "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
-    settings = {**evaluation.run_settings(problem.e), "cost": problem.cost}
     evaluations = {}
     for filt_name in spec.filters:
-        filt = problem.filter(filt_name)
+        problem = Problem.from_spec(spec, filter=filt_name)
         method: dict | None = None
         for name in names:
             n_seeds = sizes["mpc_seeds" if name == "mpc" else "n_seeds"]
+            if name in spec.policies:
+                option = spec.policies[name]
+                build, made, files = (lambda p=problem, o=option, n=name: p.policy(o, n),
+                                      problem.policy_node(option), ())
+            else:
+                if method is None:  # the method's models, made once per filter
+                    method = _method_controllers(
+                        problem, spec, [n for n in names if n not in spec.policies],
+                        out / filt_name)
+                build, made, files = method[name]
 
-            def evaluated(name=name, n_seeds=n_seeds, filt=filt):
-                nonlocal method
-                if name in spec.policies:
-                    policy = policies.build(problem.policy_node(name), system=problem.system,
-                                            filter=filt, cost=problem.cost, name=name)
-                else:
-                    if method is None:  # the method's models, made once per filter
-                        method = _method_policies(
-                            problem, filt, [n for n in names if n not in spec.policies],
-                            out / filt.name)
-                    policy = method[name]
+            def evaluated(problem=problem, build=build, name=name, n_seeds=n_seeds):
                 log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
-                         filt.describe(), n_seeds)
-                return evaluation.evaluate(problem.system, {name: policy}, n_seeds=n_seeds,
-                                         horizon=problem.horizon, seed=int(problem.e.seed),
-                                         filter=filt, progress=steps.on_terminal(), **settings)
+                         problem.filter.describe(), n_seeds)
+                return problem.evaluate({name: build()}, n_seeds=n_seeds,
+                                        progress=steps.on_terminal())
 
-            path = out / filt.name / (f"{name}-{n_seeds}x{problem.horizon}-"
-                                      f"{_identity(problem, name, filt, n_seeds)}.json")
-            evaluations[filt.name, name] = compare.cached_evaluation(path, evaluated)
-            _faults.checkpoint(f"benchmark.{filt.name}.{name}")
+            key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
+                                 files=files)
+            evaluations[filt_name, name] = cached_evaluation(
+                out / filt_name / f"{name}.json", key, evaluated)
+            _faults.checkpoint(f"benchmark.{filt_name}.{name}")
     rows = summary_rows(evaluations)
     write(spec, rows, out)
     return rows
-
-
-def _identity(problem: _Problem, name: str, filt, n_seeds: int) -> str:
-    """A digest of everything an evaluation depends on (the controller's config, or for the
-    method's the data, training and design settings; the system, filter, cost, eval settings
-    and seeds): a saved evaluation is reused only by a run that would repeat it."""
-    spec = problem.spec
-    if name in spec.policies:
-        made = config.container(problem.policy_node(name))
-    else:
-        made = {"data": spec.data, "deep_epochs": spec.deep_epochs,
-                "search_epochs": spec.search_epochs, "val_seeds": spec.val_seeds,
-                "weights": list(spec.weights), "design": config.container(
-                    compose("design", []).design)}
-    identity = {"controller": name, "made": made, "eval": config.container(problem.e),
-                "cost": config.container(problem.cfg.cost), "system": problem.system.params(),
-                "filter": filt.params(), "n_seeds": n_seeds}
-    return hashlib.sha1(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
 def summary_rows(evaluations: dict) -> list[dict]:

@@ -17,14 +17,15 @@ import json
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from deepksoc import evaluation
 from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir, group_options
+from deepksoc.config import config_dir, container, group_options
 from deepksoc.errors import ConfigError
-from deepksoc.pipeline import compose, method, steps
+from deepksoc.pipeline import method, steps
+from deepksoc.pipeline.problem import Problem
 
 TABLE = ["realised_cost", "wide_sense_cost", "design_objective", "reference_cost",
          "estimation_error_per_entry", "frac_observable"]
@@ -52,22 +53,33 @@ def run(cfg: DictConfig) -> dict:
 
 def run_filter(o, filt: str, out_dir: Path):
     """The pipeline with one filter: its CE data, DMD, design, deep model, closed loop."""
-    made = method.lifted_models("paper", filt, out_dir, data="paper", deep_epochs=o.deep_epochs,
-                                cost=o.cost, data_dir=Path(o.data_dir),
-                                train=["datamodule.segment=100"], say=print)
+    problem = Problem.of(o.system, filter=filt, data=o.data, cost=o.cost)
+    made = method.lifted_models(problem, out_dir, deep_epochs=o.deep_epochs,
+                                data_dir=Path(o.data_dir), simulate=_flat(o.simulate),
+                                train=_flat(o.train), say=print)
     evaluated = {"soc_lqr_dmd": str(made["dmd"])}
     if made["deep"] is not None:
         evaluated["soc_lqr_deep"] = str(made["deep"])
     print(f"== 4/4 closed loop: {o.n_seeds} seeds x {o.horizon} steps, real plant "
           f"+ real filter: python -m deepksoc.evaluate filter={filt}")
-    ev, paths = steps.evaluate(compose("evaluate", [
-        *(f"+eval.models.{k}={v}" for k, v in evaluated.items()), f"filter={filt}",
-        f"cost={o.cost}", f"eval.n_seeds={o.n_seeds}", f"eval.horizon={o.horizon}",
-        "eval.progress=false"]), out_dir, replace=True)
+    ev, paths = steps.evaluate(problem.config("evaluate", {
+        "eval.models": evaluated, "eval.n_seeds": o.n_seeds, "eval.horizon": o.horizon,
+        "eval.progress": False}), out_dir, replace=True)
     # which model files this run evaluated: what scripts/compare_filters.py reads
     paths["models"] = atomic_write(out_dir / "models.json",
                                    lambda fh: fh.write(json.dumps(evaluated, indent=1)), "w")
     return ev, paths  # its table is printed once, with the other filters', by run()
+
+
+def _flat(node, prefix: str = "") -> dict:
+    """A nested settings node as {dotted key: value} (how the demo's step settings are said)."""
+    out = {}
+    for key, value in (container(node) if OmegaConf.is_config(node) else node or {}).items():
+        if isinstance(value, dict) and value:
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="demo")

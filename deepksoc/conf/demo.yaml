@@ -4,6 +4,8 @@ defaults:
   - demo_schema
   - _self_
 demo:
+  system: paper        # the paper's §IV plant (conf/system/paper.yaml)
+  data: paper          # the authors' training data: one 10,000-step CE trajectory (conf/data/paper.yaml)
   n_seeds: 200         # closed-loop evaluation seeds
   horizon: 1000        # closed-loop steps per seed
   out_dir: outputs/demo
@@ -11,6 +13,10 @@ demo:
   cost: paper          # the cost of every step: paper | reference (conf/cost/<name>.yaml)
   deep_epochs: 20      # 0 skips the deep Koopman model
   filters: [ekf, ukf]  # the whole pipeline once per filter (conf/filter/*.yaml)
+  simulate: null       # settings of the CE data's simulate step (keys of conf/simulate.yaml, e.g. {data: {horizon: 600}})
+  train:               # settings of the deep model's training (keys of conf/train.yaml)
+    datamodule:
+      segment: 100     # the authors' one 10,000-step trajectory cut into 100-step pieces: train/validation trajectories
 hydra:
   run:
     dir: ${demo.out_dir}

@@ -3,6 +3,7 @@ defaults:
   - design_schema
   - system: null       # null: the system the input file records (a dataset, model or checkpoint); system=<name> to name one
   - cost: paper
+  - riccati: default   # the Riccati solve of the scheduled gains (conf/riccati/)
   - design: default
   - _self_
 model_path: ???

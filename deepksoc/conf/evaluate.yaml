@@ -7,6 +7,7 @@ defaults:
   - filter: ekf
   - timing: predicted   # predicted | current: the belief a decision reads (conf/timing/)
   - cost: paper
+  - riccati: default   # the Riccati solve of the scheduled gains (conf/riccati/)
   - eval: default
   - policy@policy.ce_lqr: ce_lqr
   - policy@policy.ce_sdre: ce_sdre

@@ -12,6 +12,7 @@ defaults:
   - logger: tensorboard
   - callbacks: default
   - cost: paper
+  - riccati: default   # the Riccati solve of the scheduled gains (conf/riccati/)
   - design: default
   - _self_
   - optional experiment: null

@@ -10,7 +10,7 @@ evaluations saved and read back; :mod:`.tuning` chooses the design's uncertainty
 """
 
 from deepksoc.evaluation.metrics import METRICS, design_objective, run_metrics
-from deepksoc.evaluation.monte_carlo import Evaluation, evaluate, run_settings
+from deepksoc.evaluation.monte_carlo import Evaluation, evaluate, posterior_particles, run_settings
 from deepksoc.evaluation.report import (
     COLUMNS,
     EVALUATION_FILE,
@@ -33,7 +33,7 @@ from deepksoc.evaluation.report import (
 )
 from deepksoc.evaluation.tuning import tune_weight, tuned_soc_lqr
 
-__all__ = ["evaluate", "Evaluation", "run_settings", "run_metrics", "design_objective",
+__all__ = ["evaluate", "Evaluation", "run_settings", "posterior_particles", "run_metrics", "design_objective",
            "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_mean", "bootstrap_median", "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "console_table", "write_results", "save_evaluation",

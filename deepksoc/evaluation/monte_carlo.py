@@ -34,6 +34,8 @@ class Evaluation:
     divergence_bound: float | None = None
     # policy -> its design's CE check (deepksoc.design_check), for the policies that have one
     design_checks: dict[str, dict] = field(default_factory=dict)
+    # what a saved evaluation records of how it was made (its cache key: deepksoc.pipeline.cache)
+    meta: dict = field(default_factory=dict)
 
     def column(self, policy: str, metric: str) -> np.ndarray:
         return np.array([r[metric] for r in self.rows if r["policy"] == policy], dtype=float)
@@ -48,8 +50,14 @@ def run_settings(e) -> dict:
     the sizes, the seed, the filter and the cost, which are groups of their own)."""
     return dict(truncation=e.truncation, x0=e.x0,
                 allow_filter_mismatch=bool(e.allow_filter_mismatch), posterior=e.posterior,
-                particles=int(e.particles), divergence_bound=e.divergence_bound,
+                particles=posterior_particles(e), divergence_bound=e.divergence_bound,
                 kernel_cache=e.kernel_cache)
+
+
+def posterior_particles(e) -> int:
+    """The posterior yardstick's particles per seed: ``eval.particles``, or where it is null the
+    particle filter's own (``conf/filter/pf.yaml``, their one home)."""
+    return e.particles if e.particles is not None else filters.build("pf").particles
 
 
 def evaluate(

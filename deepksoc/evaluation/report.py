@@ -79,6 +79,42 @@ def paired_text(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -
             f"[{p['low']:+.3g}, {p['high']:+.3g}]; {a} lower on {p['fraction_lower']:.0%} of the seeds")
 
 
+def paired_mean(ev: Evaluation, a: str, b: str, metric: str = "realised_cost",
+                n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """Per-seed difference a − b of ``metric`` over the seeds where both are finite: its mean
+    and 95% percentile bootstrap interval (the resampled means' 2.5 and 97.5 percentiles:
+    heavy-tailed differences of diverging controllers have no BCa interval worth the cost)."""
+    d = ev.column(a, metric) - ev.column(b, metric)
+    d = d[np.isfinite(d)]
+    if not d.size:
+        return float("nan"), float("nan"), float("nan")
+    means = d[np.random.default_rng(seed).integers(0, d.size, (n_boot, d.size))].mean(1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(d.mean()), float(lo), float(hi)
+
+
+def tail_and_paired_table(ev: Evaluation, policies, against: str | None) -> str:
+    """Per policy: the seeds whose realised cost is finite, its mean, median and max over them,
+    the fraction diverged, the mean fraction of steps on a fallback gain, the median online
+    compute, and the :func:`paired_mean` difference against ``against``."""
+    lines = ["| policy | finite seeds | mean | median | max | diverged | fallback steps | "
+             "online compute (s) | paired mean difference |", "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for policy in policies:
+        cost = ev.column(policy, "realised_cost")
+        ok = np.isfinite(cost)
+        paired_cell = "–"
+        if against and policy != against:
+            mean, lo, hi = paired_mean(ev, policy, against)
+            if np.isfinite(mean):
+                paired_cell = f"{mean:+.3g} [{lo:+.3g}, {hi:+.3g}]"
+        lines.append(
+            f"| {policy} | {ok.sum()} | {np.mean(cost[ok]):.4g} | {np.median(cost[ok]):.4g} | "
+            f"{np.max(cost[ok]):.4g} | {1 - ok.mean():.3f} | "
+            f"{np.nanmean(ev.column(policy, 'fallback_steps')):.3f} | "
+            f"{np.nanmedian(ev.column(policy, 'online_compute')):.2e} | {paired_cell} |")
+    return "\n".join(lines)
+
+
 def chi2_band(dof_per_term: int, terms: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """The two-sided band of the mean of ``terms`` independent χ²(dof) values: K·mean ~ χ²(K·dof)
     (Bar-Shalom, Li & Kirubarajan, §5.4)."""
@@ -239,7 +275,7 @@ def save_evaluation(ev: Evaluation, path: str | os.PathLike) -> Path:
     blob = {"rows": ev.rows, "diverged": ev.diverged, "state_dim": ev.state_dim,
             "output_dim": ev.output_dim, "horizon": ev.horizon, "filter": ev.filter,
             "filter_label": ev.filter_label, "divergence_bound": ev.divergence_bound,
-            "design_checks": ev.design_checks}
+            "design_checks": ev.design_checks, "meta": ev.meta}
     return atomic_write(path, lambda fh: fh.write(json.dumps(blob)), "w")
 
 
@@ -250,7 +286,7 @@ def load_evaluation(path: str | os.PathLike) -> Evaluation:
                       output_dim=blob["output_dim"], horizon=blob["horizon"],
                       filter=blob["filter"], filter_label=blob.get("filter_label", blob["filter"]),
                       divergence_bound=blob.get("divergence_bound"),
-                      design_checks=blob.get("design_checks", {}))
+                      design_checks=blob.get("design_checks", {}), meta=blob.get("meta", {}))
 
 
 FIG3_LABELS = (r"filtered $\sum_i x^i_{k|k}$", r"predicted tr $\Sigma_{k|k-1}$")

@@ -9,12 +9,13 @@ from deepksoc import policies
 from deepksoc.costs import Cost
 from deepksoc.evaluation.monte_carlo import evaluate
 
-WEIGHTS = (0.25, 0.5, 1.0, 2.0, 4.0)
+# the validation seeds' first, apart from every evaluation's (the grid of w and the number of
+# seeds are the caller's: conf/benchmark.yaml's weights and val_seeds)
 VALIDATION_SEED = 20000
 
 
 def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int, horizon: int,
-                discount: float | None = None, grid=WEIGHTS,
+                grid, discount: float | None = None,
                 seed: int = VALIDATION_SEED) -> tuple[float, dict[float, float]]:
     """The w of ``grid`` whose SOC-LQR policy (``model``'s gain designed for
     ``cost.replace(uncertainty_weight=w)``) has the lowest median realised cost over ``n_seeds``
@@ -30,7 +31,7 @@ def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int
 
 
 def tuned_soc_lqr(system, filt, models: dict, cost: Cost, settings: dict, *, n_seeds: int,
-                  horizon: int, grid=WEIGHTS, chosen: dict) -> dict:
+                  horizon: int, grid, chosen: dict) -> dict:
     """SOC-LQR of each lifted model in ``models`` ({kind: model}) at its own w by
     :func:`tune_weight`, as {"soc_lqr_<kind>": policy}; each tuning goes into
     ``chosen[(filt.label, kind)]`` for :func:`weight_table`."""

@@ -19,6 +19,7 @@ from torch import Tensor
 
 from deepksoc.errors import ShapeError
 from deepksoc.models.dmd import (
+    DMDFit,
     DMDModel,
     checked_transitions,
     least_squares,
@@ -81,3 +82,12 @@ def fit_bilinear_dmd(eta: Tensor, u: Tensor, *, observables: Sequence[str], cons
     model._N.copy_(torch.from_numpy(N))
     model._psi_mean.copy_(torch.from_numpy(X.mean(0)))
     return model
+
+
+class BilinearDMDFit(DMDFit):
+    """``conf/model/bilinear_dmd.yaml``'s fit: :func:`fit_bilinear_dmd` with these settings."""
+
+    kind = "bilinear_dmd"
+
+    def __call__(self, eta: Tensor, u: Tensor) -> BilinearDMDModel:
+        return fit_bilinear_dmd(eta, u, **self.settings())

@@ -15,6 +15,8 @@ row of [A B] is set to [e_const, 0] exactly instead of being fitted.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -89,6 +91,11 @@ class DMDModel(LiftedModel):
 
 
 ZERO_RMS = 1e-12  # a regressor with an RMS this far below the largest is taken as zero
+# The ridge that makes the least squares well posed where the data leave a direction of η
+# unexcited (light-dark's Σ stays diagonal: a Cholesky entry is identically zero), small enough
+# to leave every excited row as plain least squares fits it: the deep model's DMD start and the
+# comparisons' fits use it.
+WELL_POSED_RIDGE = 1e-9
 
 
 def regressor_names(Np: int, m: int) -> list[str]:
@@ -191,3 +198,24 @@ def transitions(model, eta: Tensor, u: Tensor) -> tuple[np.ndarray, np.ndarray, 
     Np = psi.shape[-1]
     return (psi[:, :-1].reshape(-1, Np).numpy(), psi[:, 1:].reshape(-1, Np).numpy(),
             u.reshape(-1, u.shape[-1]).numpy())
+
+
+@dataclass(frozen=True)
+class DMDFit:
+    """A closed-form fit of a lifted model, as ``conf/model/dmd.yaml`` configures it (the fit
+    step's models; the deep model is trained instead): ``DMDFit(...)(eta, u)`` is
+    :func:`fit_dmd` with these settings."""
+
+    observables: Sequence[str]
+    constant: bool
+    ridge: float
+    scale: bool
+    kind: ClassVar[str] = "dmd"  # what its files and the fit step call it
+
+    def settings(self) -> dict:
+        """The settings, as a model file records them."""
+        return {"observables": list(self.observables), "constant": self.constant,
+                "ridge": self.ridge, "scale": self.scale}
+
+    def __call__(self, eta: Tensor, u: Tensor) -> DMDModel:
+        return fit_dmd(eta, u, **self.settings())

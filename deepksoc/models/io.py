@@ -169,11 +169,14 @@ def gain_path_for(model_path: str | os.PathLike) -> Path:
 
 
 def save_gain(path, K: torch.Tensor, P: torch.Tensor, report: dict, cost: dict, design: dict,
-              model_path, schedule: torch.Tensor | None = None) -> Path:
+              model_path, schedule: torch.Tensor | None = None, key: str | None = None) -> Path:
     """Write a gain file: K_Ψ, the Riccati solution P, the design's report, the cost record
     (``Cost.record()``) and the design's settings (``design.discount``, the read-out's), tied to
-    the model file by its sha256; ``schedule`` the gains (T, m, N) of a finite-horizon read-out."""
+    the model file by its sha256; ``schedule`` the gains (T, m, N) of a finite-horizon read-out;
+    ``key`` the design's cache key (:mod:`deepksoc.pipeline.cache`)."""
     extra = {} if schedule is None else {"schedule": schedule.detach().cpu().double()}
+    if key is not None:
+        extra["cache_key"] = key
     return atomic_torch_save(
         {
             **extra,

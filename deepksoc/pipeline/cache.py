@@ -1,43 +1,111 @@
-"""What makes a step's output reusable: the config that made it, as a key.
+"""The one cache every step and the benchmark use: a result is reused only by a run that would
+compute it again from the same things.
 
-A step that writes into a folder (training, search, evaluation) marks it finished, last and
-atomically, with ``step.json``: the step's name, the key of its config and what it returned.
-A later call with the same key returns that record instead of redoing the work; a folder that
-holds another configuration's finished run is refused, or cleared where the caller owns it.
+A result's **key** (:func:`key`) is the sha256 of everything it depends on: the step, its
+settings (the resolved config, less :data:`HOW_NOT_WHAT` and what a step names as how-not-what),
+the contents of the files it reads (:func:`digest`), and the versions of the code that computes
+it (:data:`VERSIONS`). It is stored with the result, written last and atomically:
+
+* in the file's own metadata, for a result that is one file (a dataset, a model, a gain, a
+  saved evaluation): :func:`recorded` reads it back;
+* in ``step.json``, for a step that writes a folder (training, the policy search, an
+  evaluation's folder): :func:`finished` and :func:`mark`.
+
+A stored key that differs is a result of something else: recomputed (a file), or refused where
+the caller does not own the folder (or cleared where it does). A file that records no key was
+written by a deepksoc that did not keep one, and is recomputed too.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
 from omegaconf import DictConfig, OmegaConf
 
+from deepksoc import __version__
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 
 MARKER = "step.json"
 # settings no step's result depends on beyond rounding, left out of every key
 HOW_NOT_WHAT = ("threads", "overwrite")
+# What a result depends on besides its settings and inputs: the code that computed it. NUMERICS
+# counts the changes to deepksoc that change results (a new draw of the noise, another
+# arithmetic); a change that moves any number bumps it, and every result made before is
+# recomputed rather than reused.
+NUMERICS = 1
+VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "torch": torch.__version__,
+            "numpy": np.__version__}
+KEY = "cache_key"  # the entry of a file's metadata that holds its key
 
 
-def config_key(cfg: DictConfig, ignore=()) -> str:
-    """sha256 of the resolved config (Hydra's own node, :data:`HOW_NOT_WHAT` and the dotted
-    keys ``ignore`` left out: settings that change how a run looks, not what it computes)."""
-    plain = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    plain.pop("hydra", None)
-    for dotted in (*HOW_NOT_WHAT, *ignore):
+def plain(settings) -> Any:
+    """Settings as JSON-able plain data (a config node resolved, Enums as their names)."""
+    if isinstance(settings, DictConfig) or OmegaConf.is_config(settings):
+        return OmegaConf.to_container(settings, resolve=True, enum_to_str=True)
+    return settings
+
+
+def _without(settings: dict, dotted_keys: Iterable[str]) -> dict:
+    for dotted in dotted_keys:
         *path, last = dotted.split(".")
-        node = plain
+        node = settings
         for part in path:
             node = node.get(part, {}) if isinstance(node, dict) else {}
         if isinstance(node, dict):
             node.pop(last, None)
-    return hashlib.sha256(json.dumps(plain, sort_keys=True, default=str).encode()).hexdigest()
+    return settings
 
+
+_DIGESTS: dict[tuple, str] = {}
+
+
+def digest(path: str | os.PathLike) -> str:
+    """sha256 of a file's content (``-`` for a path with no file), remembered per (path,
+    size, modification time) for the process."""
+    path = Path(path)
+    if not path.is_file():
+        return "-"
+    stat = path.stat()
+    memo = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if memo not in _DIGESTS:
+        h = hashlib.sha256()
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        _DIGESTS[memo] = h.hexdigest()
+    return _DIGESTS[memo]
+
+
+def key(step: str, settings, *, inputs: Mapping[str, Any] | None = None,
+        ignore: Iterable[str] = ()) -> str:
+    """The key of ``step``'s result: sha256 of the step, its ``settings`` (a config node or
+    plain data; Hydra's own node, :data:`HOW_NOT_WHAT` and the dotted keys ``ignore`` left out),
+    its ``inputs`` ({name: a file's :func:`digest`, or a content checksum the input records})
+    and :data:`VERSIONS`."""
+    settings = json.loads(json.dumps(plain(settings), default=str))  # a copy, JSON's types
+    if isinstance(settings, dict):
+        settings.pop("hydra", None)
+        settings = _without(settings, (*HOW_NOT_WHAT, *ignore))
+    body = {"step": step, "settings": settings, "inputs": dict(inputs or {}),
+            "versions": VERSIONS}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def recorded(meta: Mapping | None) -> str | None:
+    """The key a file's metadata records (None: none, a file of an older deepksoc)."""
+    return None if not meta else meta.get(KEY)
+
+
+# -- folders --------------------------------------------------------------------------------
 
 def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=()) -> dict | None:
     """The record of ``step`` finished in ``folder`` with config ``key``, or None when there is

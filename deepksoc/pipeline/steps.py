@@ -1,22 +1,21 @@
 """The steps that need no Lightning: simulate, fit, design, evaluate.
 
-Each takes its entry point's composed config (:func:`deepksoc.pipeline.compose`, or Hydra's),
-resolves the system, the filter and the cost once, and hands the objects to the library. Each
-reuses an output that the same inputs and config made before: a dataset whose metadata records
-the same system, filter and data config; a model fitted with the same settings to the same
-dataset (sha256); a gain designed for the same model file, cost and settings; an evaluation
-folder marked finished with the same config and the same model files.
+Each takes its entry point's composed config (:func:`deepksoc.pipeline.compose`, Hydra's, or a
+:class:`~deepksoc.pipeline.problem.Problem`'s), builds the system, the filter and the cost once,
+and hands the objects to the library. Each reuses what the same inputs, settings and code made
+before (:mod:`.cache`: the key recorded in a dataset's, a model's or a gain's metadata, or in
+an evaluation folder's ``step.json``).
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import sys
 import time
 from pathlib import Path
 
 import torch
+from hydra.utils import get_class
 from omegaconf import DictConfig
 
 from deepksoc import (
@@ -36,7 +35,6 @@ from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import compile_kwargs, container, instantiate, plain, require_complete
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError, DatasetError, ModelFileError
-from deepksoc.models.io import file_sha256
 from deepksoc.pipeline import cache
 
 log = logging.getLogger("deepksoc.pipeline")
@@ -56,10 +54,11 @@ def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     out = Path(cfg.out or datasets.default_path(system.name, d, filt))
     meta = {"system": system.params(), "filter": filt.params(), "data": container(d),
             "seed": int(d.seed), "mode": "certainty-equivalence"}
-    done = _existing_dataset(out, meta)
+    meta[cache.KEY] = cache.key("simulate", meta)
+    done = _existing_dataset(out, meta[cache.KEY])
     if done is not None:
-        log.info("simulate: %s already holds this dataset (system, filter and data config "
-                 "recorded); reusing it", out)
+        log.info("simulate: %s already holds this dataset (its recorded key: the same system, "
+                 "filter, data config and code); reusing it", out)
         return out, done
     log.info("simulate: system %s, %s, data=%s (recipe %s), %d trajectories x %d steps, seed %d",
              system.name, filt.describe(), d.name, d.recipe._target_.rsplit(".", 1)[-1],
@@ -74,21 +73,17 @@ def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     return path, datasets.load(path)
 
 
-def _existing_dataset(path: Path, meta: dict) -> datasets.Dataset | None:
+def _existing_dataset(path: Path, key: str) -> datasets.Dataset | None:
     if not path.is_file():
         return None
     try:
         ds = datasets.load(path)
     except DatasetError:
         return None  # broken or foreign: written anew
-    return ds if all(ds.meta.get(k) == v for k, v in meta.items()) else None
+    return ds if cache.recorded(ds.meta) == key else None
 
 
 # -- fit -----------------------------------------------------------------------------------
-
-# the closed-form fits python -m deepksoc.fit runs (model=<kind>), by their function
-CLOSED_FORM_FITS = {models.fit_dmd: "dmd", models.fit_bilinear_dmd: "bilinear_dmd"}
-
 
 def model_tag(settings: dict, kind: str = "dmd") -> str:
     """What tells closed-form models apart, for their file names: the kind (``dmd`` for the
@@ -116,12 +111,12 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     file at the target is reused when it records the same; one fitted otherwise is refused
     unless ``overwrite``."""
     require_complete(cfg, "deepksoc.fit")
-    fit_model = instantiate(cfg.model, "model")
-    kind = CLOSED_FORM_FITS.get(getattr(fit_model, "func", None))
-    if not isinstance(fit_model, functools.partial) or kind is None:
+    if not _is_closed_form(cfg.model._target_):
         raise ConfigError(f"model: python -m deepksoc.fit fits closed-form models (model=dmd or "
                           f"model=bilinear_dmd), got {cfg.model._target_}; the deep model is "
                           f"trained by python -m deepksoc.train")
+    fit_model = instantiate(cfg.model, "model", _convert_="all")
+    kind = fit_model.kind
     ds = datasets.load(cfg.data_path)
     system = systems.of_config_or_file(cfg.system, ds.meta.get("system"),
                                        f"dataset {cfg.data_path}",
@@ -133,10 +128,14 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
             "system": system.params(), "filter": filt.params(), "fit": settings}
     if kind != "dmd":  # (a linear DMD file records no kind here: its meta stays as it was)
         meta["fit_kind"] = kind
+    meta[cache.KEY] = cache.key("fit", {"fit": settings, "kind": kind, "system": system.params(),
+                                        "filter": filt.params()},
+                                inputs={"dataset": ds.meta.get("sha256", {})})
     if out.exists():
         existing = _existing_model(out)
-        if existing is not None and existing.meta == meta:
-            log.info("fit: %s already holds this fit (same settings, same dataset); reusing it", out)
+        if existing is not None and cache.recorded(existing.meta) == meta[cache.KEY]:
+            log.info("fit: %s already holds this fit (same settings, same dataset, same code); "
+                     "reusing it", out)
             return out, existing
         if not cfg.overwrite:
             _refuse_other_fit(out, existing, settings, str(cfg.data_path), kind)
@@ -149,6 +148,15 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     model.meta = meta
     log.info("wrote %s", out)
     return out, model
+
+
+def _is_closed_form(target: str) -> bool:
+    """Whether ``model._target_`` names a closed-form fit (:class:`deepksoc.models.DMDFit`)."""
+    try:
+        cls = get_class(target)
+    except Exception:  # noqa: BLE001 - an import that fails: no class, refused below by name
+        return False
+    return isinstance(cls, type) and issubclass(cls, models.DMDFit)
 
 
 def _existing_model(path: Path):
@@ -187,10 +195,12 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
                                        f"model {cfg.model_path}",
                                        allow=bool(cfg.allow_system_mismatch))
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
+    key = cache.key("design", {"cost": cost.record(), "design": options,
+                               "system": system.params()},
+                    inputs={"model": cache.digest(cfg.model_path)})
     existing = _existing_gain(out, cfg.model_path)
-    same = (existing is not None and existing.get("cost") == cost.record()
-            and existing.get("design") == options)
-    if same and "P" in existing:  # (a version-1 gain file has no P: designed again)
+    same = existing is not None and cache.recorded(existing) == key
+    if same:
         log.info("design: %s already holds this design; reusing it", out)
         return out, design.readouts.Design(K=existing["K"], P=existing["P"],
                                            report=existing["report"],
@@ -199,9 +209,12 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
     result = policies.readouts.design(model, cost, options)
     result.report["ce_check"] = checked_design(model, system, cost, options, result, node,
                                                str(cfg.model_path))
-    # the gain beside a model refitted since is of no use to anyone: replaced, not refused
+    # the gain beside a model refitted since is of no use to anyone: replaced, not refused; so
+    # is one of the same design made by other code (another deepksoc or torch)
     stale = existing is None and out == models.gain_path_for(cfg.model_path) and _is_gain(out)
-    if out.exists() and not same and not stale and not cfg.overwrite:
+    older = existing is not None and (existing.get("cost"), existing.get("design")) == (
+        cost.record(), options)
+    if out.exists() and not stale and not older and not cfg.overwrite:
         if existing is None:
             raise ConfigError(f"out={out}: exists and is no gain of {cfg.model_path}; choose "
                               f"another out= or set overwrite=true")
@@ -209,7 +222,7 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
                           f"{existing.get('design')}; this design is for {cost.record()} with "
                           f"{options}. Choose another out= or set overwrite=true to replace it")
     models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
-                     cfg.model_path, schedule=result.schedule)
+                     cfg.model_path, schedule=result.schedule, key=key)
     log.info("designed the %s read-out of %s (%s weighting, w = %g); wrote %s",
              options.get("readout", "lqr"), cfg.model_path, cost.weighting.value,
              cost.uncertainty_weight, out)
@@ -298,7 +311,8 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
         cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
         allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
     unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
-    key = cache.config_key(cfg, EVALUATE_IGNORES + unused) + _files_key(model_paths.values())
+    key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
+                    inputs=_files(model_paths))
     paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
              "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
     if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
@@ -341,13 +355,10 @@ def _evaluated_system(node, model_paths: dict):
     return systems.build(systems.default_node())
 
 
-def _files_key(paths) -> str:
+def _files(model_paths: dict) -> dict[str, str]:
     """The model files an evaluation reads (and their gains), by content."""
-    parts = []
-    for path in paths:
-        for p in (Path(path), models.gain_path_for(path)):
-            parts.append(file_sha256(p) if p.is_file() else "-")
-    return "".join(parts)
+    return {f"{kind}:{name}": cache.digest(p) for name, path in model_paths.items()
+            for kind, p in (("model", path), ("gain", models.gain_path_for(path)))}
 
 
 def on_terminal() -> bool:

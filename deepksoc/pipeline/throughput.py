@@ -6,14 +6,18 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import subprocess
 import sys
 import time
+from datetime import datetime
 
 import numpy as np
 import torch
 
 from deepksoc import config, filters, pf, policies, simulate, threads
+from deepksoc.pipeline.problem import Problem
+from deepksoc.simulate.noise import Noise, sample_noise
 
 # (batch, horizon): horizons keep every row at a few million trajectory-steps.
 SIZES = [(1, 2000), (100, 1000), (10_000, 200), (100_000, 100), (1_000_000, 20)]
@@ -192,3 +196,51 @@ def seconds_on_threads(work, counts, *, repeats: int = 1) -> dict[int, float]:
                 best = min(best, time.perf_counter() - start if seconds is None else seconds)
         out[count] = best
     return out
+
+
+# -- the evaluation's -----------------------------------------------------------------------
+
+def noise_seed_by_seed(system, seeds, horizon: int) -> Noise:
+    """The evaluation's noise drawn as it was before issue 24 (the baseline of its row in
+    docs/speed.md): each seed's by sample_noise, its factors computed again."""
+    parts = [sample_noise(system, 1, horizon, torch.Generator().manual_seed(s)) for s in seeds]
+    return Noise(x0=torch.cat([p.x0 for p in parts]), w=torch.cat([p.w for p in parts], 2),
+                 v=torch.cat([p.v for p in parts], 2), v_standard=system.state_dependent_noise)
+
+
+_STAMP = re.compile(r"^\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3})\]")
+
+
+def cli_phases(cmd: list[str]) -> dict[str, float]:
+    """``cmd`` (a ``python -m deepksoc.evaluate`` command) run once, its seconds split by its log:
+    start-up (until the closed loops start), closed loops, writing (until "wrote"), wall."""
+    start = time.time()
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    wall = time.time() - start
+    stamps = [(datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp(), line)
+              for line in (out.stdout + out.stderr).splitlines() if (m := _STAMP.match(line))]
+    loops_end, line = next((t, line) for t, line in stamps if "closed loops done" in line)
+    wrote = next(t for t, line in stamps if " - wrote " in line)
+    loops = float(re.search(r"closed loops done in ([\d.]+) s", line)[1])
+    return {"start-up": loops_end - loops - start, "closed loops": loops,
+            "writing": wrote - loops_end, "wall": wall}
+
+
+# -- the belief MPC's -----------------------------------------------------------------------
+
+def mpc_prepare_seconds(seeds: int, settings: dict | None = None) -> float:
+    """Seconds the paper problem's compiled MPC (``conf/policy/mpc.yaml``, ``settings`` set in
+    its node) takes to prepare for ``seeds`` trajectories: in a fresh process, the compilation
+    a later run pays (inductor's disk cache holds the kernels, the trace is paid again)."""
+    problem = Problem.of("paper")
+    mpc = problem.policy("mpc", settings={"compile": True, **(settings or {})})
+    system = problem.system
+    mpc.prepare(system.initial_mean.expand(seeds, -1), system.initial_cov.expand(seeds, -1, -1))
+    return mpc.compile_seconds
+
+
+def second_process(call: str) -> float:
+    """The float a fresh Python process prints for ``call`` (an expression of this module)."""
+    out = subprocess.run([sys.executable, "-c", "from deepksoc.pipeline import throughput; "
+                          f"print(throughput.{call})"], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])

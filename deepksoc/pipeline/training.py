@@ -13,7 +13,6 @@ resumes from its last.ckpt.
 
 from __future__ import annotations
 
-import json
 import logging
 import shutil
 import time
@@ -341,7 +340,7 @@ def build_module(cfg: DictConfig, system, filt, dm: WindowDataModule) -> Koopman
         # the plain Ψ = [η; 1] fit whatever model/dmd.yaml says (init_from_dmd copies that
         # block); a tiny ridge keeps it well posed on any set of windows
         dmd = models.fit_dmd(dm.train_eta, dm.train_u, observables=[], constant=True,
-                             ridge=1e-9, scale=True)
+                             ridge=models.WELL_POSED_RIDGE, scale=True)
         module.model.init_from_dmd(dmd)
     return module
 
@@ -380,7 +379,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     cost = costs.build(cfg.cost)
     node = container(cfg.design)
     options = design.readouts.record(node)
-    key = cache.config_key(cfg, IGNORES) + json.dumps(dm.meta.get("sha256"), sort_keys=True)
+    key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
     finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
                          "train.resume")
     if finished is not None:
@@ -453,7 +452,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
     filt = filters.build(cfg.filter, system).certainty_equivalent()
     cost = costs.build(cfg.cost)
     cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
-    key = cache.config_key(cfg, IGNORES)
+    key = cache.key("search", cfg, ignore=IGNORES)
     finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,
                          "search.resume")
     if finished is not None:

@@ -6,8 +6,8 @@ lqr:                 # the stationary gain K_Ψ (a bilinear model's at its froze
 sdre:                # the Riccati equation solved at every step for (A, B(Ψ_k)) (also ilqr's terminal cost)
   _target_: deepksoc.policies.scheduled.SDRE
   fallback: frozen   # where (A, B(Ψ_k)) has no stabilising solution: frozen | previous | error
-  iterations: 60     # structured-doubling iterations at most
-  rtol: 1.0e-12      # their relative change at convergence
+  iterations: ${riccati.iterations}   # the Riccati solve's (conf/riccati/default.yaml)
+  rtol: ${riccati.rtol}
 ilqr:
   _target_: deepksoc.policies.scheduled.ILQR
   horizon: 10        # H steps planned on the lifted model

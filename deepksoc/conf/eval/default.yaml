@@ -10,6 +10,6 @@ redesign: false      # true: redesign every SOC-LQR policy for this run's cost (
 progress: null       # progress bars; null: on a terminal only
 allow_filter_mismatch: false   # run models made with another filter than `filter` (warns)
 posterior: none      # pf: a bootstrap particle filter on the same measurements (posterior_error, posterior_trace)
-particles: 2000      # particles per seed of eval.posterior=pf
+particles: null      # particles per seed of eval.posterior=pf; null: the particle filter's own (conf/filter/pf.yaml)
 divergence_bound: 1.0e6   # a seed whose true state or estimate passes ±this counts as diverged (as a non-finite one); null: only non-finite
 kernel_cache: null     # a directory: compiled closed-loop kernels kept there as packages, built once (about a minute each), loaded by later runs in milliseconds (docs/speed.md); null: compiled per process

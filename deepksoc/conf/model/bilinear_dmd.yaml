@@ -3,4 +3,4 @@
 defaults:
   - dmd
   - _self_
-_target_: deepksoc.models.fit_bilinear_dmd
+_target_: deepksoc.models.BilinearDMDFit

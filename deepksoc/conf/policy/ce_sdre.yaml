@@ -4,5 +4,5 @@
 _target_: deepksoc.policies.scheduled.CESDRE.from_plant
 fallback: frozen     # no stabilising solution at x̂_k: frozen (CE-LQR at the prior mean) | previous | error
 discount: null       # null: the held coordinates split off (the affine formulation); γ: discounted
-iterations: 60       # structured-doubling iterations at most
-rtol: 1.0e-12
+iterations: ${riccati.iterations}   # the Riccati solve's (conf/riccati/default.yaml)
+rtol: ${riccati.rtol}
