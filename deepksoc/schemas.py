@@ -282,8 +282,8 @@ class SearchSchema:
 class DemoOptions:
     system: str = MISSING  # conf/system option
     data: str = MISSING    # conf/data option of the CE data
-    n_seeds: int = MISSING
-    horizon: int = MISSING
+    n_seeds: int | None = MISSING
+    horizon: int | None = MISSING
     out_dir: str = MISSING
     data_dir: str = MISSING
     cost: str = MISSING

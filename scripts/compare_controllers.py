@@ -19,6 +19,7 @@ import argparse
 import time
 from pathlib import Path
 
+import yaml
 from _common import tuning_arguments
 
 from deepksoc import config, evaluation, systems
@@ -29,6 +30,12 @@ SYSTEMS = ("paper", "light_dark", "unknown_gain")
 COLUMNS = ("realised_cost", "wide_sense_cost", "estimation_error", "posterior_error",
            "frac_observable", "online_compute")
 BESIDE_MPC = ("ce_lqr", "soc_lqr_dmd")  # run beside the MPC on its seeds, for the paired table
+
+
+def _mpc_settings(texts) -> dict:
+    """``--mpc policy.mpc.KEY=VALUE ...`` as {KEY: VALUE} (the values read as YAML)."""
+    return {k.removeprefix("policy.mpc."): yaml.safe_load(v)
+            for k, v in (t.split("=", 1) for t in texts)}
 
 
 def run_system(name: str, args) -> dict:
@@ -47,7 +54,7 @@ def run_system(name: str, args) -> dict:
         full = cached_evaluation(here / "controllers.json", evaluation_key(
             problem, "controllers", made, n_seeds=args.seeds, horizon=problem.horizon,
             files=files), lambda: problem.evaluate(pols, n_seeds=args.seeds, **changes))
-        mpc_settings = dict(s.split("=", 1) for s in args.mpc)
+        mpc_settings = _mpc_settings(args.mpc)
         beside = {**{k: pols[k] for k in BESIDE_MPC},
                   "mpc": problem.policy("mpc", settings=mpc_settings)}
         horizon = min(args.mpc_steps, problem.horizon)
@@ -72,7 +79,7 @@ def main() -> None:
     ap.add_argument("--mpc-steps", type=int, default=200,
                     help="MPC closed-loop steps, at most the system's evaluation horizon (200)")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="settings of the MPC's node (conf/policy/mpc.yaml), e.g. horizon=10 (none)")
+                    help="the MPC's settings (conf/policy/mpc.yaml), e.g. policy.mpc.horizon=10 (none)")
     ap.add_argument("--particles", type=int, default=None,
                     help="the posterior yardstick's particles (eval.particles, else conf/filter/pf.yaml's)")
     ap.add_argument("--out", type=Path, default=Path("outputs/controllers"),
@@ -92,7 +99,7 @@ def main() -> None:
             rows += [(name, full, p, p, False) for p in full.policies]
             rows += [(name, mpc, p, f"{p} (MPC's seeds)", True) for p in BESIDE_MPC]
             rows.append((name, mpc, "mpc", "mpc", True))
-    node = first.policy_node("mpc", dict(s.split("=", 1) for s in args.mpc))
+    node = first.policy_node("mpc", _mpc_settings(args.mpc))
     print(f"\n## Controllers compared (MPC: horizon {node.horizon}, {node.iterations} iterations, "
           f"terminal {node.terminal}, w {first.cost.uncertainty_weight}); median [95% BCa "
           f"interval]; online compute in seconds per step per trajectory\n")

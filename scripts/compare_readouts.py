@@ -1,6 +1,6 @@
 """The read-outs compared: fixed gains against gains scheduled on the belief (issue 22's numbers).
 
-For each system and filter (its problem: :func:`deepksoc.pipeline.compare.problem_for`): the CE
+For each system and filter (its problem of the system's own options, ``Problem.of``): the CE
 data of its data recipe; a linear DMD model (Ψ = [η; 1], its LQR gain) and a bilinear one under
 every read-out (``design.readout=lqr|sdre|ilqr|finite_horizon``, the last with the evaluation's
 horizon); with ``--deep-epochs`` the deep models (linear: LQR; bilinear: lqr, sdre, ilqr); with
@@ -24,7 +24,7 @@ from pathlib import Path
 
 from deepksoc import config, evaluation, models, policies
 from deepksoc.pipeline import compare, steps
-from deepksoc.pipeline.problem import cached_evaluation, evaluation_key
+from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 
 BESIDE_MPC = ("ce_sdre", "soc_bilinear_sdre", "soc_bilinear_ilqr")
 
@@ -57,7 +57,7 @@ def main() -> None:
     args = ap.parse_args()
     for name in args.systems:
         for filt_name in args.filters:
-            problem, here = compare.problem_for(name, filt_name), args.out / name / filt_name
+            problem, here = Problem.of(name, filter=filt_name), args.out / name / filt_name
             horizon, start = args.horizon or problem.horizon, time.perf_counter()
             builtin = ("ce_lqr", "ce_sdre", "full_information")
             pols = {p: problem.policy(p) for p in builtin}

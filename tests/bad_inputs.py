@@ -1,7 +1,7 @@
 """The catalogue of bad inputs: every way each entry point's input can be wrong, the typed
 error it must raise, and a pattern its message must match (the bad thing named).
 
-``tests/test_bad_inputs.py`` runs every case; ``scripts/error_catalogue.py`` runs them too
+``tests/test_bad_inputs.py`` runs every case; ``tests/error_catalogue.py`` runs them too
 and writes ``docs/errors.md`` (one row per case, with the message actually raised), which
 a test keeps in step with this list.
 """

@@ -37,7 +37,7 @@ def test_the_catalogue_in_docs_lists_exactly_these_cases():
             if re.match(r"\| \d+ \|", line)]
     documented = [tuple(c.strip().strip("`") for c in row[1:4]) for row in rows]
     expected = [(c.entry, c.wrong, c.error.__name__) for c in CASES]
-    assert documented == expected, "docs/errors.md is stale: run python scripts/error_catalogue.py"
+    assert documented == expected, "docs/errors.md is stale: run python tests/error_catalogue.py"
     assert f"{len(CASES)} cases" in DOC.read_text()
 
 

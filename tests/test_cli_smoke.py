@@ -22,20 +22,25 @@ def _run(step, *args, run_dir):
     return done.stdout
 
 
+SIMULATE = ("data=many", "data.n_traj=20", "data.horizon=12")
+
+
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("smoke")
 
 
-def test_simulate(workdir):
-    out = _run("simulate", "data=many", "data.n_traj=20", "data.horizon=12",
-               f"out={workdir / 'd.npz'}", run_dir=workdir / "simulate")
-    assert "wrote" in out and data.load(workdir / "d.npz").n_traj == 20
+@pytest.fixture(scope="module")
+def simulated(workdir):
+    """What python -m deepksoc.simulate printed, writing the dataset the other steps read."""
+    return _run("simulate", *SIMULATE, f"out={workdir / 'd.npz'}", run_dir=workdir / "simulate")
 
 
-def test_fit_design_evaluate(workdir):
-    if not (workdir / "d.npz").is_file():
-        test_simulate(workdir)
+def test_simulate(workdir, simulated):
+    assert "wrote" in simulated and data.load(workdir / "d.npz").n_traj == 20
+
+
+def test_fit_design_evaluate(workdir, simulated):
     out = _run("fit", f"data_path={workdir / 'd.npz'}", run_dir=workdir / "fit")
     model = workdir / "models" / "dmd-d.pt"
     assert f"wrote {model}" in out
@@ -45,9 +50,7 @@ def test_fit_design_evaluate(workdir):
     assert "| soc_lqr |" in out and (workdir / "evaluate" / "results.csv").is_file()
 
 
-def test_train(workdir):
-    if not (workdir / "d.npz").is_file():
-        test_simulate(workdir)
+def test_train(workdir, simulated):
     out = _run("train", f"train.data_path={workdir / 'd.npz'}", "trainer=debug", *TINY_TRAIN,
                run_dir=workdir / "train")
     assert "best checkpoint" in out and list((workdir / "train" / "checkpoints").glob("*.gain.pt"))

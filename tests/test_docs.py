@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from deepksoc import pipeline
+from deepksoc.pipeline import problem
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -27,8 +28,9 @@ def test_the_pages_have_python_blocks():
 @pytest.mark.parametrize("page,index,code", BLOCKS, ids=[f"{p.name}:{i}" for p, i, _ in BLOCKS])
 def test_a_python_block_runs_as_written(page, index, code, tmp_path, monkeypatch, artefacts):
     compose = pipeline.compose
-    monkeypatch.setattr(pipeline, "compose",
-                        lambda name, overrides=(): compose(name, [*overrides, *SMALL.get(name, [])]))
+    small = lambda name, overrides=(), **kw: compose(name, [*overrides, *SMALL.get(name, [])], **kw)  # noqa: E731
+    monkeypatch.setattr(pipeline, "compose", small)
+    monkeypatch.setattr(problem, "compose", small)  # the problem composes its steps' configs
     monkeypatch.chdir(tmp_path)
     # what a block assumes exists: a policy-search run, a belief to act on
     run = tmp_path / "outputs" / "search" / "RUN" / "checkpoints"

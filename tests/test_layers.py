@@ -4,6 +4,7 @@ written inside a function to dodge a cycle is caught as the cycle it is."""
 
 import ast
 import fnmatch
+import re
 from pathlib import Path
 
 import pytest
@@ -59,8 +60,10 @@ def _resolve(name: str) -> str | None:
 
 
 def _imports(module: str) -> set[str]:
-    """Every deepksoc module ``module`` imports, at module level or in a function; a package a
-    module belongs to is not counted (importing a sibling runs no ancestor's code again)."""
+    """Every deepksoc module ``module`` imports, at module level or in a function. A package a
+    module belongs to counts where a name of the package itself is imported (``from
+    deepksoc.pipeline import compose`` in a module of it), not where it is only the way to a
+    sibling (importing a sibling runs no ancestor's code again)."""
     path = MODULES[module]
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = set()
@@ -85,6 +88,8 @@ def _imports(module: str) -> set[str]:
                 parent = ".".join(chain[:i])
                 if parent != module and not (module + ".").startswith(parent + "."):
                     found.add(parent)
+            if target != module and (module + ".").startswith(target + ".") and target != "deepksoc":
+                found.add(target)  # a name defined in the module's own package
     return found
 
 
@@ -152,7 +157,37 @@ def test_leaves_import_nothing_of_the_package(module):
 
 def test_the_readme_lists_the_layers_in_this_order():
     text = (ROOT / "README.md").read_text()
-    order = text[text.index("Layers, lowest first"):].split("\n\n")[0]
+    order = " ".join(text[text.index("Layers, lowest first"):].split("\n\n")[0].split())
     positions = [order.find(name) for name, _ in LAYERS]
     assert -1 not in positions and positions == sorted(positions), \
         "README's layer order differs from tests/test_layers.py"
+
+
+def _short(pattern: str) -> str:
+    return pattern.removeprefix("deepksoc.").removesuffix(".*") or "deepksoc"
+
+
+def test_the_readme_names_each_layers_modules():
+    """The README's "Layers, lowest first" sentence lists each layer with its modules in
+    parentheses, as this file's LAYERS place them (the map is checked against the package)."""
+    text = (ROOT / "README.md").read_text()
+    sentence = " ".join(text[text.index("Layers, lowest first"):].split("\n\n")[0].split())
+    for name, patterns in LAYERS:
+        expected = sorted({_short(p) for p in patterns if not p.endswith("__main__")})
+        start = sentence.index(f"{name} (") + len(name) + 2
+        listed = sorted(m.strip() for m in sentence[start:sentence.index(")", start)].split(","))
+        assert listed == expected, f"README's {name} layer lists {listed}, its modules are {expected}"
+
+
+def test_the_readme_layout_names_every_module():
+    """Every module of the package is named in the README's layout block (by its file), and
+    every file the block names exists."""
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## Layout"):]
+    block = block[block.index("```") + 3:]
+    block = block[:block.index("```")]
+    block = block[:block.index("\nscripts/")]  # the package's part
+    named = set(re.findall(r"[A-Za-z_]\w*\.py", block))
+    files = {p.name for p in PACKAGE.rglob("*.py") if p.name not in ("__init__.py", "__main__.py")}
+    assert not files - named, f"modules missing from the README's layout: {sorted(files - named)}"
+    assert not named - files, f"the README's layout names files that do not exist: {sorted(named - files)}"

@@ -41,7 +41,9 @@ def run(cfg: DictConfig) -> dict:
     evaluations, paths = {}, {}
     for filt in o.filters:
         evaluations[filt], paths[filt] = run_filter(o, filt, Path(o.out_dir) / filt)
-    print(f"\n== the table: {o.n_seeds} seeds x {o.horizon} steps, median [95% BCa interval]\n")
+    ev = next(iter(evaluations.values()))
+    print(f"\n== the table: {len(ev.column(ev.policies[0], 'realised_cost'))} seeds x "
+          f"{ev.horizon} steps, median [95% BCa interval]\n")
     print(evaluation.labelled_table(evaluations, lambda ev: evaluation.summary_table(ev, TABLE)))
     print("\n" + evaluation.labelled_table(evaluations, evaluation.consistency_table))
     print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor. "
@@ -60,10 +62,11 @@ def run_filter(o, filt: str, out_dir: Path):
     evaluated = {"soc_lqr_dmd": str(made["dmd"])}
     if made["deep"] is not None:
         evaluated["soc_lqr_deep"] = str(made["deep"])
-    print(f"== 4/4 closed loop: {o.n_seeds} seeds x {o.horizon} steps, real plant "
+    n_seeds, horizon = o.n_seeds or problem.eval.n_seeds, o.horizon or problem.horizon
+    print(f"== 4/4 closed loop: {n_seeds} seeds x {horizon} steps, real plant "
           f"+ real filter: python -m deepksoc.evaluate filter={filt}")
     ev, paths = steps.evaluate(problem.config("evaluate", {
-        "eval.models": evaluated, "eval.n_seeds": o.n_seeds, "eval.horizon": o.horizon,
+        "eval.models": evaluated, "eval.n_seeds": n_seeds, "eval.horizon": horizon,
         "eval.progress": False}), out_dir, replace=True)
     # which model files this run evaluated: what scripts/compare_filters.py reads
     paths["models"] = atomic_write(out_dir / "models.json",

@@ -6,8 +6,8 @@ defaults:
 demo:
   system: paper        # the paper's §IV plant (conf/system/paper.yaml)
   data: paper          # the authors' training data: one 10,000-step CE trajectory (conf/data/paper.yaml)
-  n_seeds: 200         # closed-loop evaluation seeds
-  horizon: 1000        # closed-loop steps per seed
+  n_seeds: null        # closed-loop evaluation seeds; null: the evaluation's (conf/eval/default.yaml: 200)
+  horizon: null        # closed-loop steps per seed; null: the evaluation's (1000)
   out_dir: outputs/demo
   data_dir: data
   cost: paper          # the cost of every step: paper | reference (conf/cost/<name>.yaml)

@@ -1,5 +1,5 @@
 # @package _global_
-# The deep model of docs/deep-vs-dmd.md: the paper's plant, many short CE trajectories,
+# The deep model of docs/deep-koopman.md ("How it compares with DMD"): the paper's plant, many short CE trajectories,
 # H = 40 with equal step weights, 32 learned observables from a 4 × 64 MLP, 70 epochs in
 # float32 (about 8 minutes on a 2-core CPU; the design reads it in float64).
 defaults:

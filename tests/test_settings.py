@@ -1,0 +1,92 @@
+"""Every setting has one home. In the YAML tree: a key written with the same value in two files
+is a setting restated (one should inherit it, interpolate it or leave it to the other), unless
+the key is one each component sets for itself (:data:`OWN`, with the reason). In the library: a
+step's config is composed from override strings in one place only, the problem
+(deepksoc/pipeline/problem.py), and the command lines."""
+
+import ast
+from collections import defaultdict
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "deepksoc" / "conf"
+
+# keys whose equal values in several files are several components' own settings that happen
+# to agree, not one setting written twice
+OWN = {
+    # a problem's file (conf/benchmark/*) chooses its options and controllers
+    **dict.fromkeys(("system", "eval", "cost", "data", "timing", "floor", "ce_lqr", "ce_sdre",
+                     "cautious", "dual_ah", "dp", "mpc", "full_information", "filters"),
+                    "a problem's (or the demo's) choice of a group option"),
+    # every entry point's own run settings
+    **dict.fromkeys(("threads", "overwrite", "allow_system_mismatch", "out", "out_dir",
+                     "compile", "resume"), "an entry point's own run setting"),
+    # a plant's, a data recipe's, an evaluation's, a cost's own parameters
+    **dict.fromkeys(("initial_mean", "initial_var", "initial_x_var", "process_var",
+                     "measurement_var", "pole", "kink", "slope_high", "slope_low"),
+                    "a plant's parameter"),
+    **dict.fromkeys(("seed", "mean", "std", "low", "high", "n_traj", "horizon", "n_seeds", "x0",
+                     "truncation"), "a recipe's or an evaluation's size, seed or signal"),
+    **dict.fromkeys(("Q", "R", "uncertainty_weight", "terminal_Q"), "a cost's weight"),
+    # models, trainers, callbacks, searched policies: each class's own hyper-parameters
+    **dict.fromkeys(("constant", "width", "depth", "lr", "devices", "strategy", "dirpath",
+                     "filename", "mode", "save_last", "model"),
+                    "a component's own hyper-parameter"),
+    # choices of a controller that two controllers make alike (each documents its own)
+    **dict.fromkeys(("fallback", "discount", "quadrature"), "a controller's own choice"),
+}
+STRUCTURE = ("_target_", "_partial_", "name", "description")
+
+
+def _leaves(node, path=()):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key in ("defaults", "hydra"):
+                continue
+            yield from _leaves(value, (*path, str(key)))
+    else:
+        yield path, node
+
+
+def _restated(conf: Path) -> set[str]:
+    """Every (key, value) written in more than one YAML file under ``conf`` (keys of :data:`OWN`
+    and :data:`STRUCTURE` aside, interpolations read from their home)."""
+    written = defaultdict(set)
+    for path in sorted(conf.rglob("*.yaml")):
+        for keys, value in _leaves(yaml.safe_load(path.read_text()) or {}):
+            if not keys or keys[-1] in STRUCTURE:
+                continue
+            if isinstance(value, str) and value.startswith("${"):
+                continue
+            written[keys[-1], repr(value)].add(str(path.relative_to(conf)))
+    return {f"{key}: {value} in {sorted(files)}" for (key, value), files in written.items()
+            if len(files) > 1 and key not in OWN}
+
+
+def test_no_value_is_written_twice_in_the_yaml_tree():
+    twice = _restated(CONF)
+    assert not twice, "settings with more than one home:\n" + "\n".join(sorted(twice))
+
+
+def test_the_check_finds_a_value_written_twice(tmp_path):
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "default.yaml").write_text("particles: 2000\nseed: 0\n")
+    (tmp_path / "pf.yaml").write_text("particles: 2000\nseed: 0\n")
+    assert _restated(tmp_path) == {"particles: 2000 in ['eval/default.yaml', 'pf.yaml']"}
+
+
+def test_only_the_problem_composes_a_steps_config_in_the_library():
+    allowed = {"deepksoc/pipeline/problem.py", "deepksoc/pipeline/__init__.py"}
+    found = []
+    for path in sorted((ROOT / "deepksoc").rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in allowed or rel.startswith("deepksoc/cli/"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            called = getattr(node, "func", None)
+            if isinstance(node, ast.Call) and "compose" in (getattr(called, "id", None),
+                                                            getattr(called, "attr", None)):
+                found.append(f"{rel}:{node.lineno}")
+    assert not found, f"configs composed from override strings outside the problem: {found}"
