@@ -161,6 +161,17 @@ class Transition(NamedTuple):
     cov: Tensor
 
 
+class BeliefTransition(NamedTuple):
+    """The stochastic transition of a Gaussian belief (:meth:`GaussianFilter.belief_transition`):
+    the next belief is (``mean`` + ``gain``·ε, ``cov``), ε ~ N(0, I_p) the normalised innovation
+    of the measurement the step takes. mean (B, n) is the certainty-equivalence step's, cov
+    (B, n, n) the next covariance, gain G (B, n, p)."""
+
+    mean: Tensor
+    cov: Tensor
+    gain: Tensor
+
+
 class GaussianFilter(BeliefFilter):
     """A filter whose belief is a Gaussian (mean, covariance), with a certainty-equivalence step.
 
@@ -230,6 +241,39 @@ class GaussianFilter(BeliefFilter):
         out = self.transition(system, mean, cov, u, y)
         raise_if_diverged(out.mean, out.cov, step_index=None, filter_name=self.label)
         return out.mean, out.cov
+
+    def belief_transition(self, system: System, mean: Tensor, cov: Tensor,
+                          u: Tensor) -> BeliefTransition:
+        """The belief's stochastic transition under input u: next η = the CE step's + G(η, u)ε.
+
+        The measurement of the step is y = ŷ + L_S ε under the filter's own predictive
+        distribution N(ŷ, S) (S = L_S L_Sᵀ; under current timing the prediction's), ε ~ N(0, I_p).
+        The next mean is the measured step's, linearised in y at y = ŷ: the CE mean plus
+        G = (∂ mean⁺/∂y) L_S ε; exact wherever the mean after the step is affine in y (a
+        linear plant; the current timing's update, as on Åström–Helmersson's integrator, where
+        var b̂⁺ = P − P⁺). The covariance part is the CE step's, independent of y for the
+        eKF's and the UKF's updates (under predicted timing it is so to the linearisation's
+        order where f is nonlinear). What a probe buys lives in G: certainty-equivalence
+        rollouts (eq. 9) drop it.
+
+        Args:
+            mean, cov, u: the belief a decision reads (B, n), (B, n, n) and the input (B, m).
+        Returns:
+            :class:`BeliefTransition` (mean (B, n), cov (B, n, n), gain (B, n, p)).
+        """
+        belief = Gaussian(mean.detach(), cov.detach())
+        u = u.detach()
+        ahead = self.predict(system, belief, u) if self.timing == "current" else belief
+        y_hat, S = self.innovation(system, ahead, u)
+        low = torch.linalg.cholesky(S)
+        with torch.enable_grad():
+            y = y_hat.detach().clone().requires_grad_(True)
+            out = self.transition(system, belief.mean, belief.cov, u, y, ops=_linalg.DENSE)
+            n = out.mean.shape[-1]
+            rows = [torch.autograd.grad(out.mean[:, i].sum(), y, retain_graph=i < n - 1)[0]
+                    for i in range(n)]
+        jac = torch.stack(rows, 1)  # (B, n, p): each trajectory's own, the batch independent
+        return BeliefTransition(out.mean.detach(), out.cov.detach(), jac @ low)
 
     def _backend(self, system: System):
         """The backend of :meth:`transition`, :meth:`update` and :meth:`predict`."""

@@ -1,10 +1,12 @@
 """deepksoc.filters and deepksoc.pf: the filter values and their records, the particle filter
 against the exact Kalman filter, systematic resampling, and the filter checks of the pipeline."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
-from conftest import eval_settings, paper_cost
+from conftest import eval_settings, paper_cost, random_linear
 from kalman_reference import kalman_predictor
 
 from deepksoc import design, evaluation, filters, pf, policies, simulate, systems
@@ -257,3 +259,76 @@ def test_library_functions_take_filter_objects_and_refuse_names(paper):
         filters.build("kf")
     with pytest.raises(ConfigError, match="must build a deepksoc.filters.BeliefFilter"):
         filters.build({"_target_": "builtins.dict"})
+
+
+# -- the belief's stochastic transition --------------------------------------------------------
+
+def _beliefs(system, B, seed):
+    g = torch.Generator().manual_seed(seed)
+    n, m = system.state_dim, system.input_dim
+    mean = system.initial_mean + torch.randn(B, n, generator=g, dtype=torch.float64)
+    low = 0.3 * torch.randn(B, n, n, generator=g, dtype=torch.float64)
+    cov = system.initial_cov + low @ low.mT
+    return mean, cov, 2 * torch.randn(B, m, generator=g, dtype=torch.float64)
+
+
+def _measured(filt, system, mean, cov, u, eps):
+    """The filter's measured step with y = ŷ + L_S ε (its own predictive distribution)."""
+    belief = filters.Gaussian(mean, cov)
+    ahead = filt.predict(system, belief, u) if filt.timing == "current" else belief
+    y_hat, S = filt.innovation(system, ahead, u)
+    y = y_hat + (torch.linalg.cholesky(S) @ eps[..., None])[..., 0]
+    return filt.transition(system, mean, cov, u, y)
+
+
+LINEAR_GAUSSIAN = [(f, timing) for f in ("ekf", "ukf") for timing in ("predicted", "current")]
+
+
+@pytest.mark.parametrize("name,timing", LINEAR_GAUSSIAN)
+def test_the_next_mean_is_the_ce_mean_plus_the_gain_times_the_innovation(name, timing):
+    """Where the step's mean is affine in y (a linear plant, either timing; Åström–Helmersson's
+    integrator under current timing) the stochastic transition is exact: the measured step with
+    y = ŷ + L_S ε lands at mean + Gε for any ε, and the covariance is the CE step's."""
+    for system, timings in ((random_linear(3, n=3, m=1, p=2), (timing,)),
+                            (systems.build("astrom_helmersson_b05"), ("current",))):
+        if timing not in timings:
+            continue
+        filt = dataclasses.replace(filters.build(name, system), timing=timing)
+        mean, cov, u = _beliefs(system, 5, 0)
+        t = filt.belief_transition(system, mean, cov, u)
+        ce = filt.transition(system, mean, cov, u)
+        torch.testing.assert_close(t.mean, ce.mean)
+        torch.testing.assert_close(t.cov, ce.cov)
+        for eps in torch.eye(system.output_dim, dtype=torch.float64) * 1.7:
+            out = _measured(filt, system, mean, cov, u, eps.expand(5, -1))
+            torch.testing.assert_close(out.mean, t.mean + (t.gain @ eps[:, None])[..., 0],
+                                       rtol=1e-9, atol=1e-9)
+            torch.testing.assert_close(out.cov, t.cov, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("timing", ["predicted", "current"])
+def test_monte_carlo_over_the_predictive_measurement_reproduces_the_transitions_moments(timing):
+    """y drawn from N(ŷ, S), the filter's own predictive distribution: the next means' sample
+    mean and covariance are the CE mean and G Gᵀ (to the Monte Carlo error), on
+    Åström–Helmersson's integrator, where var b̂⁺ = P − P⁺ exactly."""
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build("ekf", system), timing=timing)
+    M = 20000
+    mean, cov, u = (t[:1].expand(M, *t.shape[1:]) for t in _beliefs(system, 1, 4))
+    g = torch.Generator().manual_seed(1)
+    out = _measured(filt, system, mean, cov, u, torch.randn(M, 1, generator=g, dtype=torch.float64))
+    t = filt.belief_transition(system, mean[:1], cov[:1], u[:1])
+    spread = (t.gain @ t.gain.mT)[0]
+    torch.testing.assert_close(out.mean.mean(0), t.mean[0],
+                               atol=5 * float(spread.diagonal().max().sqrt()) / M**0.5, rtol=0)
+    torch.testing.assert_close(torch.cov(out.mean.T), spread, rtol=0.05, atol=1e-9)
+    if timing == "current":
+        P, P_next = cov[0, 1, 1], t.cov[0, 1, 1]
+        torch.testing.assert_close(spread[1, 1], P - P_next - system.process_cov[1, 1],
+                                   rtol=1e-9, atol=1e-12)
+
+
+def test_the_particle_filter_has_no_belief_transition_and_says_so_where_it_refuses_its_ce_step():
+    with pytest.raises(ConfigError, match="filter=pf: the particle filter has no "
+                                          "certainty-equivalence dynamics"):
+        filters.PF(particles=10).certainty_equivalent().belief_transition(None, None, None, None)
