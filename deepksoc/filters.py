@@ -184,6 +184,9 @@ class GaussianFilter(BeliefFilter):
     predicted measurement's moments (:meth:`innovation`)."""
 
     gaussian: ClassVar[bool] = True
+    # the measurement update's gain and covariance come from the prior belief alone (the eKF's
+    # and the UKF's): its mean is affine in y, its covariance independent of y
+    update_affine_in_y: ClassVar[bool] = True
 
     def certainty_equivalent(self) -> GaussianFilter:
         return self

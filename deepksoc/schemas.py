@@ -317,6 +317,7 @@ class BenchmarkOptions:
     floor: float | None = MISSING
     controllers: list[str] = MISSING
     policies: dict[str, str] = MISSING  # controller name -> conf/policy option
+    tuned: dict[str, dict[str, list[float]]] = MISSING  # controller -> {its setting: values}
 
 
 @dataclass

@@ -337,6 +337,48 @@ def _evaluate(ws, *overrides):
     steps.evaluate(compose("evaluate", [*TINY_EVAL, *overrides]), ws.path("eval"), replace=True)
 
 
+def _lookahead(ws, *overrides):
+    _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
+              "cost=astrom_helmersson", "+policy@policy.lookahead=lookahead",
+              "eval.policies=[lookahead]", *overrides)
+
+
+def _belief_ilqg(ws, *overrides):
+    _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
+              "cost=astrom_helmersson", "+policy@policy.belief_ilqg=belief_ilqg",
+              "eval.policies=[belief_ilqg]", "policy.belief_ilqg.horizon=2", *overrides)
+
+
+def _adp(ws, *overrides):
+    _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
+              "cost=astrom_helmersson", "+policy@policy.adp=adp", "policy.adp.horizon=3",
+              "policy.adp.explore.runs=4", "policy.adp.rounds=1", "eval.policies=[adp]",
+              *overrides)
+
+
+def _a_torch_file(ws) -> Path:
+    path = ws.path("not_a_value.pt")
+    if not path.exists():
+        torch.save({"format": "something else"}, path)
+    return path
+
+
+def _fitted_value(ws) -> Path:
+    """A small fitted value of Åström–Helmersson (b0 = 0.5), 3 steps."""
+    path = ws.path("value.pt")
+    if not path.exists():
+        from deepksoc.policies import adp
+        system = systems.build("astrom_helmersson_b05")
+        policy = adp.ADP.from_plant(
+            system=system, filter=filters.build("ekf", system), cost=costs.build("astrom_helmersson"),
+            features="monomials", feature_maps={"monomials": adp.Monomials(2)},
+            explore={"scales": [1.0], "runs": 4, "seed": 0}, rounds=1, spread=0, ridge=1e-6,
+            iterations=1, lookahead=dict(depth=1, nodes=3, input_max=6.0, inputs=5,
+                                         inner_inputs=3, refine=0, discount=1.0), horizon=3)
+        adp.save(policy, path)
+    return path
+
+
 def _a_file(ws, name: str) -> Path:
     path = ws.path(name)
     path.write_text("")
@@ -998,6 +1040,90 @@ CASES += [
     Case("evaluate", "dual_ah on a system it does not apply to", ConfigError,
          r"policy.dual_ah: the unknown-gain integrator's law .* does not apply to system 'paper'",
          lambda ws: _evaluate(ws, "+policy@policy.dual_ah=dual_ah", "eval.policies=[dual_ah]")),
+    # the controllers that take the expectation over the next measurement (conf/policy/
+    # lookahead.yaml, adp*.yaml, dual_mpc*.yaml) -----------------------------------------------
+    Case("evaluate: lookahead", "a tree deeper than two steps", ConfigError,
+         r"policy.lookahead.depth: 1 or 2 steps of branching, got 3",
+         lambda ws: _lookahead(ws, "policy.lookahead.depth=3")),
+    Case("evaluate: lookahead", "a discount outside (0, 1]", ConfigError,
+         r"policy.lookahead.discount: in \(0, 1\], got 1.5",
+         lambda ws: _lookahead(ws, "policy.lookahead.discount=1.5")),
+    Case("evaluate: lookahead", "input units neither natural nor absolute", ConfigError,
+         r"policy.lookahead.input_units: natural or absolute, got 'metres'",
+         lambda ws: _lookahead(ws, "policy.lookahead.input_units=metres")),
+    Case("evaluate: lookahead", "a candidate grid of fewer than 3 inputs", ConfigError,
+         r"policy.lookahead.inputs must be an integer >= 3",
+         lambda ws: _lookahead(ws, "policy.lookahead.inputs=1")),
+    Case("evaluate: lookahead", "with the particle filter (no exact branch update)", ConfigError,
+         r"filter=pf: the particle filter has no certainty-equivalence dynamics",
+         lambda ws: _lookahead(ws, "filter=pf")),
+    Case("evaluate: lookahead", "a tail value that is not a BeliefValue", ConfigError,
+         r"policy.lookahead.value: expected a deepksoc.policies.lookahead.BeliefValue, got NoneType",
+         lambda ws: _lookahead(ws, "policy.lookahead.value=null")),
+    Case("evaluate: lookahead", "the lifted value of a model of another system",
+         SystemMismatchError, r"lookahead value: model .*dmd.* system",
+         lambda ws: _lookahead(ws, "policy.lookahead.value._target_=deepksoc.policies.lookahead.LiftedValue",
+                               f"+policy.lookahead.value.model={ws.dmd}")),
+    Case("evaluate: adp", "a feature map that is not among feature_maps", ConfigError,
+         r"policy.adp.features: 'cubic' is none of policy.adp.feature_maps \(monomials\)",
+         lambda ws: _adp(ws, "policy.adp.features=cubic")),
+    Case("evaluate: adp", "no exploration scale", ConfigError,
+         r"policy.adp.explore.scales: at least one input scale",
+         lambda ws: _adp(ws, "policy.adp.explore.scales=[]")),
+    Case("evaluate: adp", "a negative exploration scale", ConfigError,
+         r"policy.adp.explore.scales must be a finite number > 0, got -1.0",
+         lambda ws: _adp(ws, "policy.adp.explore.scales=[-1.0]")),
+    Case("evaluate: adp", "an exploration centre that is neither zero nor greedy", ConfigError,
+         r"policy.adp.explore.around: 'cautious' is none of zero, greedy",
+         lambda ws: _adp(ws, "policy.adp.explore.around=cautious")),
+    Case("evaluate: adp", "a grid coordinate spaced neither sinh nor linear", ConfigError,
+         r"policy.adp.features.coordinates\[0\].spacing: sinh \(densest at 0\) or linear, got 'log'",
+         lambda ws: _adp(ws, "policy.adp.features=grid",
+                         "+policy.adp.feature_maps.grid._target_=deepksoc.policies.adp.BeliefGrid",
+                         "+policy.adp.feature_maps.grid.coordinates=[{mean: 0, top: 1, nodes: 5, spacing: log}]")),
+    Case("evaluate: adp", "a grid coordinate of neither a mean nor a standard deviation",
+         ConfigError, r"policy.adp.features.coordinates\[0\]: a coordinate is \{mean: i\}",
+         lambda ws: _adp(ws, "policy.adp.features=grid",
+                         "+policy.adp.feature_maps.grid._target_=deepksoc.policies.adp.BeliefGrid",
+                         "+policy.adp.feature_maps.grid.coordinates=[{spread: 0, top: 1, nodes: 5}]")),
+    Case("evaluate: adp", "a value file that is not one", ModelFileError,
+         r"not a deepksoc fitted value file|temporary file|could not read",
+         lambda ws: _adp(ws, f"policy.adp.value_file={_a_torch_file(ws)}")),
+    Case("evaluate: adp", "a value file fitted for another system", SystemMismatchError,
+         r"fitted value .*value.pt",
+         lambda ws: _adp(ws, f"policy.adp.value_file={_fitted_value(ws)}", "system=unknown_gain",
+                         "cost=unknown_gain")),
+    Case("evaluate: belief_ilqg", "a plan of zero steps", ConfigError,
+         r"policy.belief_ilqg.horizon must be a positive integer, got 0",
+         lambda ws: _belief_ilqg(ws, "policy.belief_ilqg.horizon=0")),
+    Case("evaluate: belief_ilqg", "no line-search step", ConfigError,
+         r"policy.belief_ilqg.steps: at least one line-search step size",
+         lambda ws: _belief_ilqg(ws, "policy.belief_ilqg.steps=[]")),
+    Case("evaluate: belief_ilqg", "second_order neither true nor false", ConfigError,
+         r"policy.belief_ilqg.second_order: true or false, got 'yes'",
+         lambda ws: _belief_ilqg(ws, "policy.belief_ilqg.second_order='yes'")),
+    Case("evaluate: belief_ilqg", "with the particle filter (no belief dynamics)", ConfigError,
+         r"filter=pf: the particle filter has no certainty-equivalence dynamics",
+         lambda ws: _belief_ilqg(ws, "filter=pf")),
+    Case("evaluate: dual_mpc", "a negative probing weight", ConfigError,
+         r"policy.mpc.probing must be a finite number >= 0, got -1.0",
+         lambda ws: _mpc(ws, "+policy.mpc.probing=-1.0")),
+    Case("benchmark", "a tuned controller of the method's (tuned by its own settings)", ConfigError,
+         r"benchmark.tuned: 'soc_lqr_dmd' is not tuned by benchmark.tuned",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "+benchmark.tuned.soc_lqr_dmd.w=[1.0]"]).benchmark,
+             ws.path("b"))),
+    Case("evaluate", "the known-parameter floor on a system that is no integrator", ConfigError,
+         r"policy.full_information: the unknown-gain integrator's law .* does not apply to "
+         r"system 'paper'",
+         lambda ws: _evaluate(ws, "+policy@policy.known=full_information_known_parameters",
+                              "eval.policies=[known]")),
+    Case("evaluate", "Åström–Helmersson's dual law with the pole unknown too", ConfigError,
+         r"policy.dual_ah: the unknown-gain integrator's law .* does not apply to system "
+         r"'astrom_helmersson_ab'",
+         lambda ws: _evaluate(ws, "system=astrom_helmersson_ab", "cost=astrom_helmersson_ab",
+                              "timing=current", "+policy@policy.dual_ah=dual_ah",
+                              "eval.policies=[dual_ah]")),
     Case("evaluate", "a DP grid too coarse to mean anything", ConfigError,
          r"policy.dp.eta_nodes: 8 grid nodes are too coarse",
          lambda ws: _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson",

@@ -201,3 +201,35 @@ def test_a_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_comp
     ev, paths = steps.evaluate(compose("evaluate", args), tmp_path)
     n = len(ev.policies) * 6
     assert len(paths["results"].read_text().splitlines()) == n + 1 and _parts(tmp_path) == left
+
+
+# -- the fitted value of adp ---------------------------------------------------------------
+
+ADP_FIT = {"horizon": 4, "explore.runs": 6, "explore.scales": [1.0], "rounds": 2, "spread": 1,
+           "lookahead.inputs": 7, "lookahead.nodes": 3, "lookahead.refine": 2}
+_FIT_SCRIPT = ("import sys, json; from deepksoc.pipeline.problem import Problem; "
+               "Problem.named('astrom_helmersson_b05').fit_value('adp', sys.argv[1], "
+               "json.loads(sys.argv[2]))")
+
+
+@pytest.mark.parametrize("point", ["adp.row2", "write:value.pt"], ids=["mid-fit", "while writing"])
+def test_a_killed_value_fit_resumes_at_its_next_row_to_the_uninterrupted_fit(tmp_path, point):
+    """Killed after its third row of the first round (kept as made) or as it writes the value
+    file, a rerun into the same folder resumes from the kept rows and ends at the fit of a run
+    never interrupted; the kept rows are removed once the value is written."""
+    import json
+
+    from deepksoc.pipeline.problem import Problem
+    problem = Problem.named("astrom_helmersson_b05")
+    reference = torch.load(problem.fit_value("adp", tmp_path / "ref", ADP_FIT), weights_only=True)
+    run = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(run), json.dumps(ADP_FIT)],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "DEEPKSOC_KILL_AT": point,
+                               "OMP_NUM_THREADS": str(torch.get_num_threads())})
+    assert done.returncode == -signal.SIGKILL, (point, done.returncode, done.stderr[-2000:])
+    assert not (run / "value.pt").exists() and list(run.glob("fit-*.pt"))
+    out = problem.fit_value("adp", run, ADP_FIT)
+    again = torch.load(out, weights_only=True)
+    torch.testing.assert_close(again["theta"], reference["theta"], rtol=0, atol=0)
+    assert not list(run.glob("fit-*.pt")) and not _parts(run)

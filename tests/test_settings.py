@@ -18,14 +18,15 @@ CONF = ROOT / "deepksoc" / "conf"
 OWN = {
     # a problem's file (conf/benchmark/*) chooses its options and controllers
     **dict.fromkeys(("system", "eval", "cost", "data", "timing", "floor", "ce_lqr", "ce_sdre",
-                     "cautious", "dual_ah", "dp", "mpc", "full_information", "filters"),
+                     "cautious", "dual_ah", "dp", "mpc", "full_information", "filters",
+                     "adp", "adp_grid", "belief_ilqg", "dual_mpc"),
                     "a problem's (or the demo's) choice of a group option"),
     # every entry point's own run settings
     **dict.fromkeys(("threads", "overwrite", "allow_system_mismatch", "out", "out_dir",
                      "compile", "resume"), "an entry point's own run setting"),
     # a plant's, a data recipe's, an evaluation's, a cost's own parameters
     **dict.fromkeys(("initial_mean", "initial_var", "initial_x_var", "process_var",
-                     "measurement_var", "pole", "kink", "slope_high", "slope_low"),
+                     "measurement_var", "pole", "kink", "slope_high", "slope_low", "gain_drift_var"),
                     "a plant's parameter"),
     **dict.fromkeys(("seed", "mean", "std", "low", "high", "n_traj", "horizon", "n_seeds", "x0",
                      "truncation"), "a recipe's or an evaluation's size, seed or signal"),
@@ -35,7 +36,9 @@ OWN = {
                      "filename", "mode", "save_last", "model"),
                     "a component's own hyper-parameter"),
     # choices of a controller that two controllers make alike (each documents its own)
-    **dict.fromkeys(("fallback", "discount", "quadrature"), "a controller's own choice"),
+    **dict.fromkeys(("fallback", "discount", "quadrature", "terminal", "nodes", "inputs",
+                     "inner_inputs", "input_max", "input_units", "refine"),
+                    "a controller's own choice"),
 }
 STRUCTURE = ("_target_", "_partial_", "name", "description")
 

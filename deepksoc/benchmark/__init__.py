@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, checks, evaluation, policies
+from deepksoc import _faults, checks, config, evaluation, policies
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import compare, steps
@@ -45,8 +45,9 @@ COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised"
            "ci_high", "diverged", "recovered", "online_compute")
 READOUTS = compare.READOUTS
 METHOD = ("soc_lqr_dmd", "soc_lqr_deep", *(f"soc_bilinear_{r}" for r in READOUTS),
-          "search_affine", "search_mlp")
+          "search_affine", "search_mlp", "lookahead_lifted")
 CE, FLOOR = "ce_lqr", "full_information"
+PLANNERS = ("mpc", "dual_mpc", "belief_ilqg")  # online planners: on the first mpc_seeds seeds
 CLIP = 1.5  # the figure's bars stop at ±CLIP (the value written at the end)
 ROOT = Path("outputs/benchmark")
 
@@ -69,6 +70,12 @@ def chosen_controllers(spec) -> list[str]:
         if name not in applies:
             raise ConfigError(f"benchmark.controllers: {name!r} does not apply to the problem "
                               f"'{spec.name}'; its controllers: {', '.join(applies)}")
+    for name in spec.tuned:  # a problem without one of them has nothing to tune
+        if name in METHOD or name in (CE, FLOOR):
+            raise ConfigError(f"benchmark.tuned: {name!r} is not tuned by benchmark.tuned (the "
+                              f"method's controllers are tuned by their own settings, "
+                              f"{CE} and {FLOOR} are references); it tunes the problems' "
+                              f"policies (benchmark.policies)")
     for needed in (CE, FLOOR):
         if needed not in spec.policies:
             raise ConfigError(f"benchmark.policies: the problem '{spec.name}' names no {needed!r} "
@@ -96,10 +103,33 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path) -> 
                                              grid=tuning["weights"], chosen={})[name]
 
             found[name] = (tuned, tuning, (model, gain))
+        elif name == "lookahead_lifted":  # the scenario tree on the DMD's SOC design's value
+            model, gain = made["soc_lqr_dmd"]
+            value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
+                     "gain": str(gain)}
+            found[name] = (lambda v=value, n=name: problem.policy("lookahead", n, {"value": v}),
+                           config.container(problem.policy_node("lookahead", {"value": value})),
+                           (model, gain))
         else:
             model, gain = made[name]
             found[name] = (lambda m=model, g=gain: policies.load(m, g), {}, (model, gain))
     return found
+
+
+def _policy_controller(problem: Problem, spec, name: str, folder: Path) -> tuple:
+    """(how to build it, what made it, the files it reads) of the problem's own controller
+    ``name``: its policy built; an ``adp`` node fitted once in ``folder/<name>`` and loaded;
+    one of ``benchmark.tuned`` with its setting tuned on the validation seeds."""
+    option = spec.policies[name]
+    made = config.container(problem.policy_node(option))
+    if name in spec.tuned:
+        grid = config.container(spec.tuned[name])
+        seeds = int(spec.val_seeds)
+        return (lambda: problem.tuned_policy(option, grid, n_seeds=seeds, name=name),
+                {"node": made, "tuned": grid, "val_seeds": seeds}, ())
+    if problem.fits(option):
+        return lambda: problem.fitted_policy(option, folder / name, name), made, ()
+    return lambda: problem.policy(option, name), made, ()
 
 
 def run(spec, out: Path | None = None) -> list[dict]:
@@ -115,11 +145,9 @@ def run(spec, out: Path | None = None) -> list[dict]:
         problem = Problem.from_spec(spec, filter=filt_name)
         method: dict | None = None
         for name in names:
-            n_seeds = sizes["mpc_seeds" if name == "mpc" else "n_seeds"]
+            n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
             if name in spec.policies:
-                option = spec.policies[name]
-                build, made, files = (lambda p=problem, o=option, n=name: p.policy(o, n),
-                                      problem.policy_node(option), ())
+                build, made, files = _policy_controller(problem, spec, name, out / filt_name)
             else:
                 if method is None:  # the method's models, made once per filter
                     method = _method_controllers(

@@ -16,6 +16,8 @@ benchmark:
   floor: null               # a known floor of the realised cost (reported as the excess over it)
   controllers: []           # a subset to run; empty: every controller that applies
   policies: {}              # controller name -> conf/policy option, the problem's own
+  tuned:                    # controller name -> {one setting of its policy: the values tried on the validation seeds}, where the problem has it
+    dual_mpc: {probing: [0.3, 1.0, 3.0, 10.0]}   # ρ of the information gain
 out_dir: null               # default: outputs/benchmark/<benchmark.name>
 threads: 1                  # torch's intra-op threads (null: one per core)
 hydra:

@@ -293,6 +293,24 @@ def assemble_gain(A, B, Q, R, problem: Problem, K, c, report: dict) -> np.ndarra
     return K_full
 
 
+def value_matrix(A, B, Q, R, P, *, constant_index: int | None = None,
+                 discount: float | None = None) -> Tensor:
+    """M (N, N) with Ψᵀ M Ψ the value the design's Riccati solution P assigns to Ψ: P itself
+    for the whole (discounted) problem; after the affine split, the relative value of the
+    deviation from the cheapest equilibrium of the split coordinates e, (z − Z e)ᵀ P (z − Z e)."""
+    A, B, Q, R = validated(A, B, Q, R, discount)
+    problem = split_constant(A, B, Q, constant_index, discount)
+    P = np.asarray(P, dtype=np.float64)
+    N = A.shape[0]
+    T = np.zeros((len(problem.keep), N))
+    T[:, problem.keep] = np.eye(len(problem.keep))
+    if problem.drift is not None:
+        Z, _ = cheapest_equilibrium(problem.A, problem.B, problem.drift, problem.Q,
+                                    problem.q_c, R)
+        T[:, problem.split] = -Z
+    return torch.from_numpy(T.T @ P @ T)
+
+
 def cheapest_equilibrium(Az, Bz, drift, Qz, q_c, R):
     """argmin z̄ᵀQz̄ + 2qᵀz̄ + ūᵀRū s.t. (I − A) z̄ − B ū = a, via the KKT system; a, q may be
     matrices (one column per split coordinate), giving one (z̄, ū) column each."""

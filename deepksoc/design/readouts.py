@@ -25,6 +25,7 @@ from torch import Tensor
 from deepksoc import checks
 from deepksoc.costs import Cost
 from deepksoc.design.lqr import LQRResult, lqr
+from deepksoc.design.lqr import value_matrix as lqr_value
 from deepksoc.errors import ConfigError, DesignError
 from deepksoc.options import ReadoutKind
 
@@ -61,6 +62,17 @@ def stationary(model, cost: Cost, *, discount: float | None) -> LQRResult:
     if model.bilinear:
         result.report["frozen_at"] = "the data's mean Ψ"
     return result
+
+
+def value_matrix(model, cost: Cost, *, discount: float | None) -> Tensor:
+    """M (N, N): Ψᵀ M Ψ is the cost-to-go the stationary design of ``model`` under ``cost``
+    assigns (:func:`deepksoc.design.lqr.value_matrix`; a bilinear model frozen at its point)."""
+    result = stationary(model, cost, discount=discount)
+    Qpsi, Rm = cost.lifted(model)
+    with torch.no_grad():
+        A = model.A.detach().double()
+    return lqr_value(A, input_matrix_at(model), Qpsi, Rm, result.P,
+                     constant_index=model.constant_index, discount=discount)
 
 
 def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: float | None,

@@ -31,10 +31,10 @@ from deepksoc.evaluation.report import (
     summary_table,
     write_results,
 )
-from deepksoc.evaluation.tuning import tune_weight, tuned_soc_lqr
+from deepksoc.evaluation.tuning import tune, tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "posterior_particles", "run_metrics", "design_objective",
            "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_mean", "bootstrap_median", "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "console_table", "write_results", "save_evaluation",
-           "load_evaluation", "tune_weight", "tuned_soc_lqr", "figures", "figure3", "figure4"]
+           "load_evaluation", "tune", "tune_weight", "tuned_soc_lqr", "figures", "figure3", "figure4"]

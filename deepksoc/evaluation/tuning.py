@@ -14,6 +14,24 @@ from deepksoc.evaluation.monte_carlo import evaluate
 VALIDATION_SEED = 20000
 
 
+def tune(system, filt, make, cost: Cost, settings: dict, *, grid, n_seeds: int, horizon: int,
+         statistic=np.nanmedian, diverged: float = np.nan,
+         seed: int = VALIDATION_SEED) -> tuple[float, dict[float, float]]:
+    """The value of ``grid`` whose policy ``make(value)`` has the lowest ``statistic`` of the
+    realised cost over ``n_seeds`` validation seeds from ``seed`` (a diverged seed counted as
+    ``diverged``: NaN leaves it out of a nan-statistic, inf makes it the worst), under the
+    evaluation's run ``settings`` (the posterior yardstick left out). Returns (value, {value:
+    statistic})."""
+    pols = {f"tuned={v:g}": make(v) for v in grid}
+    ev = evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=seed, filter=filt,
+                  cost=cost, **{**settings, "posterior": "none"})
+    scores = {}
+    for v in grid:
+        realised = ev.column(f"tuned={v:g}", "realised_cost")
+        scores[v] = float(statistic(np.where(np.isfinite(realised), realised, diverged)))
+    return min(scores, key=scores.get), scores
+
+
 def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int, horizon: int,
                 grid, discount: float | None = None,
                 seed: int = VALIDATION_SEED) -> tuple[float, dict[float, float]]:
@@ -22,12 +40,9 @@ def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int
     validation seeds from ``seed``, under the evaluation's run ``settings``
     (:func:`~deepksoc.evaluation.run_settings`; the posterior yardstick left out). Returns
     (w, {w: median})."""
-    pols = {f"w={w:g}": policies.soc_lqr(model, cost.replace(uncertainty_weight=w),
-                                         discount=discount) for w in grid}
-    ev = evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=seed, filter=filt,
-                  cost=cost, **{**settings, "posterior": "none"})
-    medians = {w: float(np.nanmedian(ev.column(f"w={w:g}", "realised_cost"))) for w in grid}
-    return min(medians, key=medians.get), medians
+    return tune(system, filt, lambda w: policies.soc_lqr(
+        model, cost.replace(uncertainty_weight=w), discount=discount), cost, settings,
+                grid=grid, n_seeds=n_seeds, horizon=horizon, seed=seed)
 
 
 def tuned_soc_lqr(system, filt, models: dict, cost: Cost, settings: dict, *, n_seeds: int,

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -30,6 +31,7 @@ from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
 from deepksoc.pipeline import cache, compose, steps, training
+from deepksoc.policies import adp
 from deepksoc.systems.base import System
 
 log = logging.getLogger("deepksoc.pipeline")
@@ -174,6 +176,62 @@ class Problem:
         name = name or option
         return policies.build(self.policy_node(option, settings), system=self.system,
                               filter=self.filter, cost=self.cost, name=name)
+
+    def fit_value(self, option: str, run_dir: Path, settings: Mapping | None = None) -> Path:
+        """The fitted value file of ``conf/policy/<option>.yaml`` (an ``adp`` node) for this
+        problem, made in ``run_dir`` (``value.pt``; :func:`deepksoc.policies.load` reads it):
+        reused where its key (the node, the problem) is recorded finished there, and resumable
+        (the fit keeps its rows in ``run_dir`` as it goes: a fit killed there resumes at its
+        next row)."""
+        run_dir = Path(run_dir)
+        node = self.policy_node(option, settings)
+        key = cache.key("fit_value", {"node": config.container(node), **self.record()})
+        out = run_dir / "value.pt"
+        done = cache.finished(run_dir, "fit_value", key, replace=True,
+                              outputs=["value.pt", *(p.name for p in run_dir.glob("fit*.pt"))])
+        if done is not None and out.is_file():
+            log.info("fit_value: %s holds this fit; reusing it", run_dir)
+            return out
+        run_dir.mkdir(parents=True, exist_ok=True)
+        partial = run_dir / f"fit-{key[:16]}.pt"  # a killed fit of this key resumes from it
+        policy = self.policy(option, settings={**(settings or {}), "checkpoint": str(partial)})
+        adp.save(policy, out)
+        cache.mark(run_dir, "fit_value", key, {"value": str(out)})
+        # the kept rows, and the copy a killed write of the value left, are done with
+        for stale in [*run_dir.glob("fit-*.pt"), *run_dir.glob(".value.pt.*.part")]:
+            stale.unlink()
+        log.info("fit_value: wrote %s", out)
+        return out
+
+    def fitted_policy(self, option: str, run_dir: Path, name: str | None = None):
+        """The controller of an ``adp`` node (:meth:`fit_value`, its file loaded), ``name``d."""
+        policy = policies.load(self.fit_value(option, run_dir), system=self.system)
+        policy.name = name or option
+        return policy
+
+    def fits(self, option: str) -> bool:
+        """Whether ``conf/policy/<option>.yaml`` is fitted (an ``adp`` node: :meth:`fit_value`)."""
+        return adp.is_adp_node(self.policy_node(option))
+
+    def tuned_policy(self, option: str, grid: Mapping[str, list], *, n_seeds: int,
+                     name: str | None = None):
+        """The controller of ``conf/policy/<option>.yaml`` with the one setting of ``grid``
+        ({key: values}, e.g. ``{"probing": [0.1, 1, 10]}``) whose mean realised cost over
+        ``n_seeds`` validation seeds is least (a diverged seed counted as the worst:
+        :func:`deepksoc.evaluation.tune`)."""
+        if len(grid) != 1:
+            raise ConfigError(f"benchmark.tuned: one setting of {option} is tuned at a time, got "
+                              f"{list(grid)}")
+        (key, values), = grid.items()
+        if not values:
+            raise ConfigError(f"benchmark.tuned.{name or option}.{key}: no value to try")
+        best, scores = evaluation.tune(
+            self.system, self.filter, lambda v: self.policy(option, name, {key: v}), self.cost,
+            evaluation.run_settings(self.eval), grid=list(values), n_seeds=n_seeds,
+            horizon=self.horizon, statistic=np.mean, diverged=np.inf)
+        log.info("%s: %s = %g on %d validation seeds (mean realised cost %s)", name or option,
+                 key, best, n_seeds, ", ".join(f"{v:g}: {c:.4g}" for v, c in scores.items()))
+        return self.policy(option, name, {key: best})
 
     def policy_node(self, option: str, settings: Mapping | None = None) -> DictConfig:
         """The node of ``conf/policy/<option>.yaml`` composed in this problem, ``settings`` set

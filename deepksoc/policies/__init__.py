@@ -32,7 +32,7 @@ from deepksoc.costs import Cost
 from deepksoc.design.readouts import Design
 from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.filters import BeliefFilter
-from deepksoc.policies import readouts, searched
+from deepksoc.policies import adp, readouts, searched
 from deepksoc.policies.common import StepCounted
 from deepksoc.policies.lifted import SOCLQR, FiniteHorizon, LiftedPolicy, soc_lqr
 from deepksoc.policies.lqr import CELQR, FiniteHorizonLQR, FullInformationLQR, ZeroInput
@@ -45,18 +45,23 @@ __all__ = ["Policy", "PolicyRecord", "FunctionPolicy", "as_policy", "StepCounted
 
 def load(path: str | os.PathLike, gain: str | os.PathLike | None = None, *, system=None,
          allow_system_mismatch: bool = False) -> Policy:
-    """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it; or the
-    searched policy of a ``python -m deepksoc.search`` checkpoint.
+    """SOC-LQR policy from a model file (or checkpoint) and the gain written beside it; the
+    searched policy of a ``python -m deepksoc.search`` checkpoint; or the ``adp`` policy of a
+    fitted value file (:func:`deepksoc.policies.adp.save`).
 
     Args:
-        path: the model file; a gain file (``*.gain.pt``), whose model is found beside it; or
-            a policy-search checkpoint (no gain).
+        path: the model file; a gain file (``*.gain.pt``), whose model is found beside it; a
+            policy-search checkpoint or a fitted value file (no gain).
         gain: the gain file; ``<model stem>.gain.pt`` by default.
         system: if given, the policy must record this system (``SystemMismatchError`` naming
             the differing fields otherwise, a warning with ``allow_system_mismatch``).
     """
     path = Path(path)
-    if searched.is_search_checkpoint(path):
+    if adp.is_fitted_value(path):
+        if gain is not None:
+            raise ModelFileError(f"{path}: a fitted value file has no gain; drop gain=")
+        policy = adp.load(path, system=system)
+    elif searched.is_search_checkpoint(path):
         if gain is not None:
             raise ModelFileError(f"{path}: a policy-search checkpoint has no gain; drop gain=")
         policy = searched.load_policy(path)

@@ -154,7 +154,7 @@ class AstromHelmerssonDP(StepCounted, _BeliefDP):
                  beta_max: float, eta_nodes: int, beta_nodes: int, input_max: float, inputs: int,
                  quadrature: int, refine: int):
         key = "policy.dp"
-        self.sigma = unknown_gain_sigma(system, self.name)
+        self.sigma = unknown_gain_sigma(system, self.name, pole=False)
         self.horizon = checks.positive_int(f"{key}.horizon", horizon)
         _check_grid(key, nodes={"eta_nodes": eta_nodes, "beta_nodes": beta_nodes},
                     quadrature=quadrature, inputs=inputs)

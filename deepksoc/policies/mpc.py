@@ -11,6 +11,12 @@ information), by torch autograd through the filter's dense step, every closed-lo
 and every initialisation optimised together as one batch. It applies the first input of the
 best plan and keeps the plan, shifted by one step, as the next step's warm start.
 
+With ``probing`` ρ > 0 it is ``dual_mpc``, the field's current practice of dual MPC: each stage
+also pays −ρ·½ log det(Σ_pred Σ⁺⁻¹), the information its measurement brings (by the matrix
+determinant lemma ½[log det S − log det Σv], S the innovation covariance), so a plan that probes
+is credited for what it teaches the filter; ρ is a weight to tune (too small idles at b̂ = 0, too
+large over-probes), on validation seeds (:func:`deepksoc.evaluation.tuning.tune`).
+
 The terminal V is the certainty-equivalence LQR's cost-to-go x̂ᵀPx̂ + w·tr(PΣ) (P the plant's
 Riccati solution for Q, R at the prior mean; ``terminal: ce_lqr``), the lifted model's
 (``terminal: lifted``: Ψ(η)ᵀ P_M Ψ(η), the cost of its LQR gain over ``terminal_steps`` steps
@@ -35,7 +41,7 @@ from deepksoc import _linalg, checks, compiling, design, info_state, models, sys
 from deepksoc.compiling import CompileMode
 from deepksoc.costs import Cost, Objective, quadratic, trace_product
 from deepksoc.errors import ConfigError
-from deepksoc.filters import BeliefFilter
+from deepksoc.filters import BeliefFilter, Gaussian
 from deepksoc.options import Start, Terminal
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
@@ -64,6 +70,8 @@ class BeliefMPC(Policy):
             :mod:`deepksoc._linalg` (the same numbers to rounding); its kernels are kept in
             inductor's on-disk cache, so a later process on the machine compiles only the
             trace (docs/speed.md).
+        probing: ρ on each stage's information gain (module docstring); 0, the MPC, unless
+            ``conf/policy/dual_mpc.yaml`` sets it.
     """
 
     name = "mpc"
@@ -71,7 +79,8 @@ class BeliefMPC(Policy):
     def __init__(self, *, system, filter: BeliefFilter, cost: Cost, horizon: int,
                  iterations: int, optimizer, terminal: Terminal | str, model: str | None,
                  terminal_steps: int, starts, random_starts: int, random_scale: float,
-                 u_min: float | None, u_max: float | None, seed: int, compile: CompileMode):
+                 u_min: float | None, u_max: float | None, seed: int, compile: CompileMode,
+                 probing: float = 0.0):
         checks.positive_int("policy.mpc.horizon", horizon)
         checks.positive_int("policy.mpc.terminal_steps", terminal_steps)
         checks.count("policy.mpc.iterations", iterations)
@@ -83,6 +92,7 @@ class BeliefMPC(Policy):
             raise ConfigError(f"policy.mpc.u_min must be below policy.mpc.u_max, got {u_min} "
                               f"and {u_max}")
         self.system = system
+        self.probing = checks.finite_number(f"policy.{self.name}.probing", probing, minimum=0.0)
         self.planning_filter = filter.certainty_equivalent()
         self.record = PolicyRecord(filter=filter)
         self.cost = cost
@@ -110,7 +120,8 @@ class BeliefMPC(Policy):
 
     def details(self) -> dict:
         return {"horizon": self.horizon, "iterations": self.iterations, "w": self.w,
-                "terminal": self.terminal.value, "starts": "+".join(s.value for s in self.starts)}
+                "terminal": self.terminal.value, "starts": "+".join(s.value for s in self.starts),
+                **({"probing": self.probing} if self.probing else {})}
 
     def reset(self) -> None:
         """Forget the warm start and restart the random starts' generator (a new run)."""
@@ -242,8 +253,20 @@ class BeliefMPC(Policy):
         total = torch.zeros(mean.shape[0], dtype=mean.dtype)
         for j in range(u.shape[1]):
             total = total + self.cost.belief_state_cost(mean, cov, Q) + quadratic(u[:, j], R)
+            if self.probing:
+                total = total - self.probing * self.information_gain(mean, cov, u[:, j])
             _, mean, cov = filt.transition(self.system, mean, cov, u[:, j], ops=ops)
         return total, mean, cov
+
+    def information_gain(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        """½ log det(Σ_pred Σ⁺⁻¹) of the measurement the step takes under input u (B,): by the
+        matrix determinant lemma ½[log det S − log det Σv], S its innovation covariance (under
+        current timing after the prediction with u)."""
+        filt, belief = self.planning_filter, Gaussian(mean, cov)
+        ahead = filt.predict(self.system, belief, u) if filt.timing == "current" else belief
+        _, S = filt.innovation(self.system, ahead, u)
+        noise = self.system.measurement_cov_at(ahead.mean, u)
+        return 0.5 * (torch.logdet(S) - torch.logdet(noise))
 
     def ce_lqr_plan(self, mean: Tensor, cov: Tensor) -> Tensor:
         """u_j = −K x̂_j along the CE dynamics from (x̂, Σ): (B, H, m), no gradient."""

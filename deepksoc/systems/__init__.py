@@ -20,9 +20,10 @@ from deepksoc.systems.linear import LinearSystem
 from deepksoc.systems.paper import PaperSystem
 from deepksoc.systems.recorded import check as check_recorded
 from deepksoc.systems.sensors import ScalarSensorSystem, UnknownPoleSystem
-from deepksoc.systems.unknown_gain import UnknownGainSystem
+from deepksoc.systems.unknown_gain import UnknownGainSystem, UnknownPoleGainSystem
 
 __all__ = ["System", "PaperSystem", "LinearSystem", "LightDarkSystem", "UnknownGainSystem",
+           "UnknownPoleGainSystem",
            "ScalarSensorSystem", "UnknownPoleSystem",
            "build", "from_record", "of_config_or_file", "available", "check_recorded",
            "DEFAULT"]

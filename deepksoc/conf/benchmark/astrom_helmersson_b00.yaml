@@ -16,3 +16,6 @@ policies:
   # b0 = 0 there is none (no input authority)
   dp: dp_ah
   full_information: full_information_sdre   # knows b
+  adp_grid: adp_grid        # fitted value iteration on the (|ŷ|, |b̂|/√P) grid: the DP's special case
+  adp: adp                  # the same on quadratic monomials of η: nothing specific of the integrator
+  belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)

@@ -15,3 +15,7 @@ policies:
   mpc: mpc_no_terminal   # as at b0 = 0 (no CE-LQR terminal there), for the four alike
   dp: dp_ah
   full_information: full_information_sdre   # knows b
+  adp_grid: adp_grid        # fitted value iteration on the (|ŷ|, |b̂|/√P) grid: the DP's special case
+  adp: adp                  # the same on quadratic monomials of η: nothing specific of the integrator
+  belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
+  dual_mpc: dual_mpc_no_terminal   # the MPC plus ρ × the information gain

@@ -1,0 +1,663 @@
+"""Approximate dynamic programming in belief space: a fitted value, and the lookahead on it.
+
+Fitted value iteration (``adp``): the value of a belief is a linear combination of features,
+V_s(b) = θ_sᵀ φ(b), one θ per steps to go s of a finite horizon (a discounted stationary
+problem iterates one θ to a fixed point). Each θ_s is fitted by ridge least squares to backed-up
+targets at beliefs visited by closed-loop runs of a base policy,
+
+    y(b) = min_u [ ℓ(b, u) + Σ_j w_j V_{s−1}(b⁺_j(u)) ],
+
+through the same scenario branches the lookahead uses (the exact filter update at the
+Gauss–Hermite nodes of the innovation: :func:`deepksoc.policies.lookahead.branches`), V_0 the
+terminal cost's expectation. The policy is the one-step lookahead on the fitted value
+(:class:`~deepksoc.policies.lookahead.Lookahead` with a :class:`FittedValue` tail). The grid DP
+is its special case: with the hat basis of a grid over the belief's coordinates
+(:class:`BeliefGrid`), the fit interpolates the DP's backups.
+
+A fitted value is only to be believed where it was fitted: each feature's inputs are clamped to
+the range the fit saw (a cubic fitted on a bounded set is unbounded below outside it, and a
+lookahead would walk there), and the candidate inputs are those the configuration gives.
+
+Feature maps (:class:`FeatureMap`), each built by ``_target_`` from ``conf/policy/adp.yaml``:
+
+* :class:`Monomials` — every monomial of η = [x̂, vech L] up to a degree (η standardised by the
+  fit's data): nothing specific of any system;
+* :class:`LiftedQuadratic` — the quadratic forms ψ_iψ_j of a lifted model's Ψ(η);
+* :class:`BeliefGrid` — a tensor-product hat basis over chosen belief coordinates (a mean
+  entry, a standard deviation, or a mean over a standard deviation: the normalised β = b̂/√P of
+  Åström–Helmersson's law), optionally folded by |·| where the value is even.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import math
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks, config, filters, info_state, models, simulate, systems
+from deepksoc._atomic import atomic_write
+from deepksoc._faults import checkpoint as kill_point
+from deepksoc.costs import Cost, quadratic
+from deepksoc.errors import ConfigError, ModelFileError
+from deepksoc.models.io import safe_torch_load
+from deepksoc.policies.lookahead import BeliefValue, Lookahead
+from deepksoc.simulate.policy import Policy, PolicyRecord
+
+log = logging.getLogger("deepksoc.policies.adp")
+
+FORMAT = "deepksoc-fitted-value"
+DIVERGED = 1.0e6  # a visited run whose state or estimate passes it is dropped (the evaluation's bound)
+
+
+class FeatureMap(ABC):
+    """φ(mean (..., n), cov (..., n, n)) -> (..., F). ``prepare`` sees the fit's beliefs first
+    (standardisation, ranges); ``state``/``load_state`` carry what it learnt into a file."""
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:  # noqa: B027 - most learn nothing
+        """Learn what the map needs of the fit's beliefs (nothing by default)."""
+
+    @abstractmethod
+    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+        ...
+
+    def state(self) -> dict:
+        return {}
+
+    def load_state(self, state: dict) -> None:  # noqa: B027 - most have none
+        """Take back what :meth:`state` gave."""
+
+    def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
+        """φ(b)·θ (...,)."""
+        return self(mean, cov) @ theta
+
+    def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
+        """How far a belief lies outside the fit's data, squared and scaled (0 inside)."""
+        return mean.new_zeros(mean.shape[:-1])
+
+    def penalty(self) -> Tensor | None:
+        """The quadratic penalty on θ of the ridge (None: θ's squared size, features scaled)."""
+        return None
+
+    def record(self) -> dict:
+        """The node that builds this map again (``_target_`` and its arguments)."""
+        return {"_target_": f"{type(self).__module__}.{type(self).__qualname__}",
+                **self.arguments}
+
+    def spread(self, mean: Tensor, cov: Tensor, generator: torch.Generator
+               ) -> tuple[Tensor, Tensor]:
+        """Beliefs like the fit's (B, n), (B, n, n) moved across the range its features cover,
+        where the fit's targets are also taken (a fitted value must not be left to its
+        extrapolation where a lookahead can reach): the means moved by the data's spread."""
+        std = mean.std(0, keepdim=True).clamp_min(1e-6)
+        return mean + std * torch.randn(mean.shape, generator=generator, dtype=mean.dtype), cov
+
+
+def _eta(mean: Tensor, cov: Tensor) -> Tensor:
+    n = mean.shape[-1]
+    lead = mean.shape[:-1]
+    return info_state.encode_unchecked(mean.reshape(-1, n), cov.reshape(-1, n, n)).reshape(
+        *lead, info_state.eta_dim(n))
+
+
+class Monomials(FeatureMap):
+    """Every monomial of the standardised η up to ``degree`` (1 included), each input clamped to
+    the fit's range: nothing specific of any system."""
+
+    def __init__(self, degree: int):
+        self.degree = checks.integer("policy.adp.features.degree", degree, minimum=1)
+        self.arguments = {"degree": self.degree}
+        self.center = self.scale = self.low = self.high = None
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:
+        eta = _eta(mean, cov).reshape(-1, info_state.eta_dim(mean.shape[-1]))
+        self.center, self.scale = eta.mean(0), eta.std(0).clamp_min(1e-9)
+        z = (eta - self.center) / self.scale
+        self.low, self.high = z.min(0).values, z.max(0).values
+
+    def _powers(self, d: int) -> list[tuple[int, ...]]:
+        return [p for k in range(self.degree + 1)
+                for p in itertools.combinations_with_replacement(range(d), k)]
+
+    def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
+        z = (_eta(mean, cov) - self.center) / self.scale
+        width = (self.high - self.low).clamp_min(1e-9)
+        d = ((self.low - z).clamp_min(0) + (z - self.high).clamp_min(0)) / width
+        return (d * d).sum(-1)
+
+    def _columns(self, mean: Tensor, cov: Tensor):
+        """The monomials in :meth:`_powers`' order, degree by degree: each of degree k the
+        product of one of degree k − 1 and a coordinate (only two degrees held at a time)."""
+        z = ((_eta(mean, cov) - self.center) / self.scale).clamp(self.low, self.high)
+        previous = {(): torch.ones(z.shape[:-1], dtype=z.dtype)}
+        yield previous[()]
+        for _ in range(self.degree):
+            current = {}
+            for p, col in previous.items():
+                for i in range(p[-1] if p else 0, z.shape[-1]):
+                    current[(*p, i)] = col * z[..., i]
+            yield from current.values()
+            previous = current
+
+    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+        return torch.stack(list(self._columns(mean, cov)), -1)
+
+    def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
+        """φ(b)·θ without the feature matrix (a lookahead's branches are many)."""
+        total = None
+        for col, t in zip(self._columns(mean, cov), theta, strict=True):
+            total = col * t if total is None else total + col * t
+        return total
+
+    def state(self) -> dict:
+        return {k: getattr(self, k) for k in ("center", "scale", "low", "high")}
+
+    def load_state(self, state: dict) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+
+
+class LiftedQuadratic(FeatureMap):
+    """ψ_iψ_j (i ≤ j) of a lifted model's Ψ(η) (``model``: its file; a constant coordinate
+    makes the linear terms and 1 among them), each clamped to the fit's range."""
+
+    def __init__(self, model: str):
+        self.path = str(model)
+        self.arguments = {"model": self.path}
+        self.model = models.load_model(model)
+        self.low = self.high = None
+
+    def _raw(self, mean: Tensor, cov: Tensor) -> Tensor:
+        eta = _eta(mean, cov)
+        with torch.no_grad():
+            psi = self.model.encode(eta.reshape(-1, eta.shape[-1]).double())
+        i, j = torch.triu_indices(psi.shape[-1], psi.shape[-1])
+        return (psi[:, i] * psi[:, j]).reshape(*eta.shape[:-1], -1)
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:
+        raw = self._raw(mean, cov).reshape(-1, self._raw(mean[:1], cov[:1]).shape[-1])
+        self.low, self.high = raw.min(0).values, raw.max(0).values
+
+    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+        return self._raw(mean, cov).clamp(self.low, self.high)
+
+    def state(self) -> dict:
+        return {"low": self.low, "high": self.high}
+
+    def load_state(self, state: dict) -> None:
+        self.low, self.high = state["low"], state["high"]
+
+
+class BeliefGrid(FeatureMap):
+    """The hat basis of a tensor grid over belief coordinates (bilinear interpolation in two,
+    multilinear in general): ``coordinates``, each ``{mean: i}`` (x̂_i), ``{std: i}`` (√Σ_ii) or
+    ``{mean: i, over_std: j}`` (x̂_i/√Σ_jj; with ``scale`` a divisor), with ``top`` (the grid's
+    end), ``nodes``, ``spacing`` (``sinh``: densest at 0, symmetric about it where bottom < 0;
+    ``linear``: even from bottom to top), ``fold`` (|·|: the value is even in it) and
+    ``bottom`` (default −top, 0 where folded). Coordinates beyond the grid are clamped."""
+
+    def __init__(self, coordinates: list[dict]):
+        self.arguments = {"coordinates": [dict(c) for c in coordinates]}
+        self.coords = []
+        for i, c in enumerate(coordinates):
+            key = f"policy.adp.features.coordinates[{i}]"
+            c = dict(c)
+            fold = bool(c.pop("fold", False))
+            top = checks.finite_number(f"{key}.top", c.pop("top"), minimum=0.0, strict=True)
+            nodes = checks.integer(f"{key}.nodes", c.pop("nodes"), minimum=2)
+            bottom = float(c.pop("bottom", 0.0 if fold else -top))
+            spacing = c.pop("spacing", "sinh")
+            if spacing not in ("sinh", "linear"):
+                raise ConfigError(f"{key}.spacing: sinh (densest at 0) or linear, got {spacing!r}")
+            if bottom >= top:
+                raise ConfigError(f"{key}: bottom {bottom:g} is not below top {top:g}")
+            what = {k: c.pop(k) for k in ("mean", "std", "over_std", "scale") if k in c}
+            if c or not ({"mean"} <= set(what) or {"std"} <= set(what)):
+                raise ConfigError(f"{key}: a coordinate is {{mean: i}}, {{std: i}} or {{mean: i, "
+                                  f"over_std: j}} (with top, nodes, fold, bottom, scale), got "
+                                  f"{coordinates[i]!r}")
+            t = torch.linspace(0.0, 1.0, nodes, dtype=torch.float64)
+            if spacing == "linear":
+                axis = bottom + (top - bottom) * t
+            elif bottom < 0:  # symmetric: dense at 0 on both sides
+                half = torch.sinh(3.0 * torch.linspace(0, 1, (nodes + 1) // 2, dtype=torch.float64))
+                half = top * half / math.sinh(3.0)
+                axis = torch.cat([-half.flip(0), half[1:] if nodes % 2 else half])
+            else:
+                axis = bottom + (top - bottom) * torch.sinh(3.0 * t) / math.sinh(3.0)
+            self.coords.append((what, fold, axis))
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:
+        """The fit's range of each coordinate: a value is believed inside it only."""
+        self.ranges = []
+        for what, fold, _ in self.coords:
+            q = self._coordinate(what, mean.reshape(-1, mean.shape[-1]),
+                                 cov.reshape(-1, *cov.shape[-2:]))
+            q = q.abs() if fold else q
+            self.ranges.append((float(q.min()), float(q.max())))
+
+    def state(self) -> dict:
+        return {"ranges": torch.tensor(self.ranges, dtype=torch.float64)}
+
+    def load_state(self, state: dict) -> None:
+        self.ranges = [tuple(r) for r in state["ranges"].tolist()]
+
+    def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
+        """Σ over coordinates of (the distance beyond the fit's range / its width)² (...)."""
+        total = None
+        for (what, fold, _), (lo, hi) in zip(self.coords, self.ranges, strict=True):
+            q = self._coordinate(what, mean, cov)
+            q = q.abs() if fold else q
+            width = max(hi - lo, 1e-9)
+            d = ((lo - q).clamp_min(0) + (q - hi).clamp_min(0)) / width
+            total = d * d if total is None else total + d * d
+        return total
+
+    def spread(self, mean: Tensor, cov: Tensor, generator: torch.Generator
+               ) -> tuple[Tensor, Tensor]:
+        """The beliefs with every grid coordinate drawn uniformly over the fit's range (the other
+        entries as they are): the grid's cells all see data, as the DP's nodes do."""
+        mean, cov = mean.clone(), cov.clone()
+        for (what, fold, _), (lo, hi) in zip(self.coords, self.ranges, strict=True):
+            q = lo + (hi - lo) * torch.rand(len(mean), generator=generator, dtype=mean.dtype)
+            if fold:
+                q = q * torch.where(torch.rand(len(mean), generator=generator) < 0.5, -1.0, 1.0)
+            q = q * float(what.get("scale", 1.0))
+            if "std" in what:
+                j = what["std"]
+                factor = q.abs() / cov[:, j, j].clamp_min(1e-300).sqrt()
+                cov[:, j, :] *= factor[:, None]
+                cov[:, :, j] *= factor[:, None]
+            elif "over_std" in what:
+                mean[:, what["mean"]] = q * cov[:, what["over_std"], what["over_std"]].sqrt()
+            else:
+                mean[:, what["mean"]] = q
+        return mean, cov
+
+    def penalty(self) -> Tensor:
+        """The smoothness the fit asks of θ: squared second differences along every axis of the
+        grid (a cell the data do not reach takes its neighbours' trend, not 0)."""
+        sizes = [len(axis) for _, _, axis in self.coords]
+        F = math.prod(sizes)
+        blocks = []
+        for a, size in enumerate(sizes):
+            if size < 3:
+                continue
+            D = torch.zeros(size - 2, size, dtype=torch.float64)
+            for r in range(size - 2):
+                D[r, r:r + 3] = torch.tensor([1.0, -2.0, 1.0], dtype=torch.float64)
+            ops = [torch.eye(s, dtype=torch.float64) for s in sizes]
+            ops[a] = D
+            full = ops[0]
+            for op in ops[1:]:
+                full = torch.kron(full, op)
+            blocks.append(full)
+        D = torch.cat(blocks) if blocks else torch.zeros(0, F, dtype=torch.float64)
+        return D.T @ D
+
+    def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
+        """φ(b)·θ by the corners' weights alone (the hat basis is 2^D-sparse)."""
+        index, weight = None, None
+        for what, fold, axis in self.coords:
+            q = self._coordinate(what, mean, cov)
+            q = (q.abs() if fold else q).clamp(axis[0], axis[-1])
+            i = (torch.searchsorted(axis, q.contiguous()) - 1).clamp(0, len(axis) - 2)
+            s = (q - axis[i]) / (axis[i + 1] - axis[i])
+            corner_i = torch.stack([i, i + 1], -1)  # (..., 2)
+            corner_w = torch.stack([1 - s, s], -1)
+            if index is None:
+                index, weight = corner_i, corner_w
+            else:
+                index = (index[..., :, None] * len(axis) + corner_i[..., None, :]).flatten(-2)
+                weight = (weight[..., :, None] * corner_w[..., None, :]).flatten(-2)
+        return (theta[index] * weight).sum(-1)
+
+    def _coordinate(self, what: dict, mean: Tensor, cov: Tensor) -> Tensor:
+        scale = float(what.get("scale", 1.0))
+        if "std" in what:
+            j = what["std"]
+            return cov[..., j, j].clamp_min(0.0).sqrt() / scale
+        value = mean[..., what["mean"]]
+        if "over_std" in what:
+            j = what["over_std"]
+            value = value / cov[..., j, j].clamp_min(1e-300).sqrt()
+        return value / scale
+
+    def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
+        out = None
+        for what, fold, axis in self.coords:
+            q = self._coordinate(what, mean, cov)
+            q = q.abs() if fold else q
+            q = q.clamp(axis[0], axis[-1])
+            i = (torch.searchsorted(axis, q.contiguous()) - 1).clamp(0, len(axis) - 2)
+            s = (q - axis[i]) / (axis[i + 1] - axis[i])
+            hat = torch.zeros(*q.shape, len(axis), dtype=torch.float64)
+            hat.scatter_(-1, i[..., None], (1 - s)[..., None])
+            hat.scatter_add_(-1, (i + 1)[..., None], s[..., None])
+            out = hat if out is None else (out[..., :, None] * hat[..., None, :]).flatten(-2)
+        return out
+
+
+class FittedValue(BeliefValue):
+    """V_s(b) = θ_sᵀ φ(b) (module docstring): ``theta`` (S + 1, F) for s = 0 … S steps to go
+    (row 0 the terminal cost's fit, unused: the lookahead values its last step exactly), or
+    (1, F) for a stationary value."""
+
+    def __init__(self, features: FeatureMap, theta: Tensor, *, stationary: bool,
+                 spread: Tensor | None = None, source: str | None = None):
+        self.features, self.theta, self.stationary = features, theta.double(), stationary
+        # per row, the spread of the fitted targets: the scale of the penalty beyond the data
+        self.spread = torch.ones(len(self.theta), dtype=torch.float64) if spread is None \
+            else spread.double()
+        self.source = source
+
+    def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        row = 0 if self.stationary or steps is None else min(int(steps), self.theta.shape[0] - 1)
+        return row_value(self.features, self.theta[row], float(self.spread[row]), mean, cov)
+
+    def describe(self) -> str:
+        return f"fitted value ({type(self.features).__name__}, {self.theta.shape[1]} features)"
+
+
+def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Tensor, Tensor]],
+        *, nodes: int, input_max: float, inputs: int, refine: int, ridge: float,
+        discount: float, horizon: int | None, iterations: int, spread: int = 1,
+        input_units: str = "natural", checkpoint: Path | None = None) -> FittedValue:
+    """θ of every steps to go by fitted value iteration (module docstring).
+
+    Args:
+        beliefs: the visited beliefs, one (mean (B_k, n), cov (B_k, n, n)) per step k of the
+            base policy's runs (a stationary problem pools them).
+        nodes, input_max, inputs, refine: the backups' quadrature and input search (the
+            lookahead's); ridge: the least squares' Tikhonov weight (features standardised).
+        discount: γ; horizon: the finite horizon (None: stationary, ``iterations`` sweeps).
+        spread: how many beliefs moved across the features' range (:meth:`FeatureMap.spread`)
+            are added per visited one.
+        checkpoint: a file the fitted rows are kept in as they are made (atomically), read back
+            by a fit of the same settings that was killed: it resumes at the next row.
+    """
+    lookahead = Lookahead(system=system, filter=filter, cost=cost, value=_Zero(), depth=1,
+                          nodes=nodes, input_max=input_max, inputs=inputs, inner_inputs=3,
+                          refine=refine, discount=discount, horizon=None,
+                          input_units=input_units)
+    mean_all = torch.cat([m for m, _ in beliefs])
+    cov_all = torch.cat([c for _, c in beliefs])
+    features.prepare(mean_all, cov_all)
+    stationary = horizon is None
+    steps = iterations if stationary else horizon
+    n = system.state_dim
+    Qn = cost.terminal_weight(n)
+    penalty = features.penalty()
+    rows: list[Tensor] = []
+    spreads: list[float] = []
+    if checkpoint is not None and checkpoint.is_file():
+        blob = torch.load(checkpoint, weights_only=True)
+        rows, spreads = list(blob["rows"]), blob["spreads"].tolist()
+        features.load_state(blob["features"])
+        log.info("adp: resuming at row %d of %d from %s", len(rows), steps, checkpoint)
+    if not rows:  # V_0: the terminal cost's expectation (a stationary iteration starts at 0)
+        target = (quadratic(mean_all, Qn) + (Qn * cov_all).sum((-1, -2))) if not stationary \
+            else torch.zeros(len(mean_all), dtype=torch.float64)
+        rows.append(_solve(features(mean_all, cov_all), target, ridge, penalty))
+        spreads.append(max(float(target.std()) if len(target) > 1 else 0.0, 1.0))
+    while len(rows) <= steps:
+        s = len(rows)
+        value = FittedValue(features, torch.stack(rows), stationary=False,
+                            spread=torch.tensor(spreads))
+        lookahead.value = _Row(value, s - 1, stationary)
+        if stationary:
+            m, c = mean_all, cov_all
+        else:  # the beliefs of step horizon − s: where s steps are left
+            m, c = beliefs[max(0, min(len(beliefs) - 1, horizon - s))]
+        g = torch.Generator().manual_seed(s)
+        moved = [features.spread(m, c, g) for _ in range(spread)]
+        m, c = torch.cat([m, *(a for a, _ in moved)]), torch.cat([c, *(b for _, b in moved)])
+        with torch.no_grad():
+            _, target = lookahead._minimum(m, c, lookahead.grid, None, 1, refine=refine)
+        ok = torch.isfinite(target)
+        rows.append(_solve(features(m[ok], c[ok]), target[ok], ridge, penalty))
+        spreads.append(max(float(target[ok].std()), 1.0))
+        if checkpoint is not None:
+            atomic_write(checkpoint, lambda fh: torch.save(
+                {"rows": rows, "spreads": torch.tensor(spreads), "features": features.state()},
+                fh))
+        kill_point(f"adp.row{s}")
+        log.info("adp: fitted row %d of %d (%d beliefs, target mean %.4g)", s, steps,
+                 int(ok.sum()), float(target[ok].mean()))
+    keep = slice(-1, None) if stationary else slice(None)
+    return FittedValue(features, torch.stack(rows[keep]), stationary=stationary,
+                       spread=torch.tensor(spreads[keep]))
+
+
+class _Zero(BeliefValue):
+    def __call__(self, mean, cov, steps):
+        return mean.new_zeros(mean.shape[:-1])
+
+
+class _Row(BeliefValue):
+    """A fitted value's row s as a stationary tail (the backups' next value)."""
+
+    def __init__(self, value: FittedValue, row: int, stationary: bool):
+        self.value, self.row, self.stationary = value, row, stationary
+
+    def __call__(self, mean, cov, steps):
+        return row_value(self.value.features, self.value.theta[self.row],
+                         float(self.value.spread[self.row]), mean, cov)
+
+
+def row_value(features: FeatureMap, theta: Tensor, spread: float, mean: Tensor,
+              cov: Tensor) -> Tensor:
+    """θᵀφ(b) plus, beyond the fit's data, ``spread`` × the squared scaled distance: a fitted
+    value is bounded below, and a lookahead is kept where the value was fitted."""
+    value = features.dot(mean, cov, theta).clamp_min(0.0)  # a cost-to-go of costs ≥ 0
+    return value + spread * features.outside(mean, cov)
+
+
+def _solve(phi: Tensor, target: Tensor, ridge: float, penalty: Tensor | None) -> Tensor:
+    """argmin_θ ‖Φθ − y‖² + ridge·N·θᵀDθ: D the features' own penalty (a grid's smoothness),
+    else their mean squares (so ridge is scale-free)."""
+    if penalty is None:
+        penalty = torch.diag(phi.pow(2).mean(0).clamp_min(1e-24))
+    A = phi.T @ phi + ridge * len(phi) * penalty + 1e-12 * torch.eye(phi.shape[1], dtype=phi.dtype)
+    return torch.linalg.solve(A, phi.T @ target)
+
+
+def visited(system, filter, policy, *, runs: int, horizon: int, seed: int
+            ) -> list[tuple[Tensor, Tensor]]:
+    """The beliefs ``policy``'s closed loops visit, per step k = 0 … horizon ((B_k, n),
+    (B_k, n, n)), on ``runs`` seeds from ``seed`` (the prior's draws; the runs that diverge
+    dropped)."""
+    noise = simulate.seed_noise(system, range(seed, seed + runs), horizon, truncation=None,
+                                x0="prior")
+    run = simulate.closed_loop(system, policy, noise, filter=filter, compile=False,
+                               divergence_bound=DIVERGED)
+    ok = run.diverged < 0
+    mean, cov = info_state.decode(torch.nan_to_num(run.eta[ok]))
+    return [(mean[:, k], cov[:, k]) for k in range(horizon + 1)]
+
+
+class Explorer(Policy):
+    """Random inputs in each input's natural unit at the belief (the lookahead's), of standard
+    deviation ``scale`` units: beliefs a fit of the value must see, reached by inputs of every
+    size (a probe's among them). ``around``: ``zero`` (the inputs alone) or ``greedy`` (added
+    to the one-step lookahead on the stage cost's expectation: on an unstable plant random
+    inputs alone visit beliefs no controller reaches, |ŷ| ~ 10¹⁴ on the unknown pole)."""
+
+    name = "explore"
+    AROUND = ("zero", "greedy")
+
+    def __init__(self, lookahead: Lookahead, scale: float, seed: int, around: str = "zero"):
+        self.lookahead, self.scale, self.seed = lookahead, float(scale), int(seed)
+        if around not in self.AROUND:
+            raise ConfigError(f"policy.adp.explore.around: {around!r} is none of "
+                              f"{', '.join(self.AROUND)}")
+        self.around = around
+        self.reset()
+
+    def reset(self) -> None:
+        self._generator = torch.Generator().manual_seed(self.seed)
+
+    def __call__(self, mean, cov, true_state=None):
+        mean, cov = mean.double(), cov.double()
+        unit = self.lookahead.input_scale(mean, cov)
+        noise = self.scale * unit * torch.randn(unit.shape, generator=self._generator,
+                                                dtype=unit.dtype)
+        if self.around == "zero":
+            return noise
+        with _tail(self.lookahead, _StageValue(self.lookahead.cost, mean.shape[-1])):
+            return self.lookahead(mean, cov) + noise
+
+
+class _StageValue(BeliefValue):
+    """E[xᵀQx] = x̂ᵀQx̂ + tr(QΣ): the myopic tail the greedy explorer plans on."""
+
+    def __init__(self, cost: Cost, n: int):
+        self.Q = cost.state_weight(n)
+
+    def __call__(self, mean, cov, steps):
+        return quadratic(mean, self.Q) + (self.Q * cov).sum((-1, -2))
+
+
+@contextlib.contextmanager
+def _tail(lookahead: Lookahead, value: BeliefValue):
+    """``lookahead`` with ``value`` as its tail (and no horizon) for the block."""
+    kept = lookahead.value, lookahead.horizon
+    lookahead.value, lookahead.horizon = value, None
+    try:
+        yield lookahead
+    finally:
+        lookahead.value, lookahead.horizon = kept
+
+
+def _pooled(per_run: list[list[tuple[Tensor, Tensor]]]) -> list[tuple[Tensor, Tensor]]:
+    steps = len(per_run[0])
+    return [(torch.cat([r[k][0] for r in per_run]), torch.cat([r[k][1] for r in per_run]))
+            for k in range(steps)]
+
+
+class ADP(Lookahead):
+    """The one-step lookahead on a fitted value (module docstring), ``adp``.
+
+    Args (``conf/policy/adp.yaml`` is their home; the evaluation passes the system, its filter
+    and the cost): features: the name of the :class:`FeatureMap` among ``feature_maps``;
+    explore: {scales, runs, seed, steps} of the random-input closed loops (:class:`Explorer`)
+    whose beliefs the first fit sees; rounds: fits in all (each after the first adds the
+    beliefs the previous fit's policy visits: approximate policy iteration); spread, ridge,
+    iterations: the fit's (:func:`fit`); lookahead: the :class:`Lookahead`'s settings (depth,
+    nodes, inputs, refine, ...), the backups' too; horizon: the finite horizon (None: a
+    discounted stationary problem); value_file: a saved fit to load instead of fitting.
+    """
+
+    name = "adp"
+
+    @classmethod
+    def from_plant(cls, *, system, filter, cost: Cost, features: str, feature_maps: dict,
+                   explore: dict,
+                   rounds: int, spread: int, ridge: float, iterations: int, lookahead: dict,
+                   horizon: int | None, value_file: str | None = None,
+                   checkpoint: str | None = None) -> ADP:
+        """``conf/policy/adp.yaml``: fitted here (or loaded from ``value_file``); with
+        ``checkpoint`` (a file name) each fitted row is kept as it is made, and a fit killed
+        there resumes at its next row."""
+        if value_file is not None:
+            return load(value_file, system=system)
+        key = "policy.adp"
+        if features not in feature_maps:
+            raise ConfigError(f"{key}.features: {features!r} is none of {key}.feature_maps "
+                              f"({', '.join(feature_maps)})")
+        features = feature_maps[features]
+        if not isinstance(features, FeatureMap):
+            raise ConfigError(f"{key}.feature_maps: expected deepksoc.policies.adp.FeatureMap "
+                              f"nodes, got {type(features).__name__}")
+        rounds = checks.positive_int(f"{key}.rounds", rounds)
+        checks.integer(f"{key}.spread", spread, minimum=0)
+        checks.finite_number(f"{key}.ridge", ridge, minimum=0.0)
+        runs = checks.positive_int(f"{key}.explore.runs", explore["runs"])
+        scales = [checks.finite_number(f"{key}.explore.scales", s, minimum=0.0, strict=True)
+                  for s in explore["scales"]]
+        if not scales:
+            raise ConfigError(f"{key}.explore.scales: at least one input scale")
+        policy = cls(system=system, filter=filter, cost=cost, value=_Zero(), horizon=horizon,
+                     **lookahead)
+        steps = policy.horizon or int(explore.get("steps", 100))
+        seed = int(explore["seed"])
+        around = str(explore.get("around", "zero"))
+        per_run = [visited(system, policy.filter, Explorer(policy, s, seed + i, around), runs=runs,
+                           horizon=steps, seed=seed + 1000 * (i + 1))
+                   for i, s in enumerate(scales)]
+        settings = dict(nodes=lookahead["nodes"], input_max=lookahead["input_max"],
+                        inputs=lookahead["inputs"], refine=lookahead["refine"], ridge=ridge,
+                        discount=lookahead["discount"], horizon=policy.horizon,
+                        iterations=iterations, spread=spread,
+                        input_units=lookahead.get("input_units", "natural"))
+        for r in range(rounds):
+            where = None if checkpoint is None else Path(checkpoint).with_suffix(f".round{r}.pt")
+            policy.value = fit(system, policy.filter, cost, features, _pooled(per_run),
+                               checkpoint=where, **settings)
+            log.info("adp: round %d of %d fitted (%d beliefs)", r + 1, rounds,
+                     sum(len(m) for m, _ in _pooled(per_run)))
+            if r + 1 < rounds:
+                per_run.append(visited(system, policy.filter, policy, runs=runs, horizon=steps,
+                                       seed=seed + 100_000 * (r + 1)))
+        policy.settings = {"lookahead": dict(lookahead), "horizon": policy.horizon}
+        return policy
+
+    def details(self) -> dict:
+        return {**super().details(), "features": type(self.value.features).__name__}
+
+
+def is_adp_node(node) -> bool:
+    """Whether a policy node builds :class:`ADP` (a fit: the benchmark fits it once, in its
+    folder, and loads the file)."""
+    target = node.get("_target_") if hasattr(node, "get") else None
+    return target == f"{ADP.__module__}.{ADP.__qualname__}.from_plant"
+
+
+def save(policy: ADP, path: str | Path) -> Path:
+    """A fitted value file (θ per steps to go, the feature map's node and what it learnt, the
+    lookahead's settings): :func:`deepksoc.policies.load` reads it back as the :class:`ADP`."""
+    v = policy.value
+    blob = {"format": FORMAT, "theta": v.theta, "spread": v.spread, "stationary": v.stationary,
+            "features": v.features.record(), "features_state": v.features.state(),
+            "policy": policy.settings, "system": policy.system.params(),
+            "filter": policy.filter.params(), "cost": policy.cost.record()}
+    return atomic_write(path, lambda fh: torch.save(blob, fh))
+
+
+def is_fitted_value(path) -> bool:
+    path = Path(path)
+    if path.suffix != ".pt" or not path.is_file():
+        return False
+    try:
+        blob = torch.load(path, weights_only=True)
+    except Exception:  # noqa: BLE001 - not ours: any failure to read says so
+        return False
+    return isinstance(blob, dict) and blob.get("format") == FORMAT
+
+
+def load(path: str | Path, *, system=None) -> ADP:
+    """The :class:`ADP` of a fitted value file, with the system (``system`` if given, checked
+    against the record; else the recorded one), the filter and the cost it was fitted for."""
+    blob = safe_torch_load(path, "fitted value")
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise ModelFileError(f"{path}: not a deepksoc fitted value file")
+    what = f"fitted value {path}"
+    if system is None:
+        system = systems.from_record(blob["system"], what)
+    else:
+        systems.check_recorded(blob["system"], system, what, allow=False)
+    features = config.instantiate(blob["features"], "policy.adp.features")
+    features.load_state(blob["features_state"])
+    value = FittedValue(features, blob["theta"], stationary=blob["stationary"],
+                        spread=blob["spread"], source=str(path))
+    filt = filters.from_record(blob["filter"])
+    policy = ADP(system=system, filter=filt, cost=Cost.from_record(blob["cost"]), value=value,
+                 horizon=blob["policy"]["horizon"], **blob["policy"]["lookahead"])
+    policy.settings = blob["policy"]
+    policy.record = PolicyRecord(filter=filt, system=blob["system"], source=str(path))
+    return policy

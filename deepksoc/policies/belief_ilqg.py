@@ -1,0 +1,330 @@
+"""Belief-space iLQG with the measurement's spread in the backward pass (``belief_ilqg``).
+
+The belief η = [x̂, vech L] moves as η⁺ = g(η, u) + G(η, u)ε, ε ~ N(0, I_p)
+(:meth:`deepksoc.filters.GaussianFilter.belief_transition`): g the certainty-equivalence step,
+G the spread of the next mean the step's measurement brings. iLQG (Todorov & Li 2005, the
+belief-space form of van den Berg, Patil & Alterovitz, IJRR 2012) plans over ``horizon`` steps
+on a local quadratic model of the value, whose expectation over ε adds to the Q-function
+
+    ½ Σ_i G_iᵀ V_ηη G_i,    G_i the i-th column of G(η, u),
+
+with its first and second derivatives in (η, u) — the term bsp-ilqg drops, and the one a probe
+is valued by: where V is concave in the mean (a gain better known is worth more), the spread
+pays. The stage cost ηᵀMη + uᵀRu is exact (the cost is quadratic in η); g and G are
+differentiated by central differences (the filter's own step, batched over every
+perturbation at once).
+
+Receding horizon: each step plans from the current belief, from the previous plan shifted
+(the warm start) and from ``probes`` (the first input ± c natural units of the lookahead,
+:meth:`deepksoc.policies.lookahead.Lookahead.input_scale`: at b̂ = 0 on Åström–Helmersson, u = 0
+is a stationary point of the plan by symmetry, and a start off it is how iLQG finds the probe),
+keeps per trajectory the plan of least expected cost (the CE rollout's plus the spread terms),
+and applies its first input.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state
+from deepksoc.costs import Cost, Objective, quadratic
+from deepksoc.errors import ConfigError
+from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
+from deepksoc.policies.common import StepCounted
+from deepksoc.policies.lookahead import Lookahead, NoValue
+from deepksoc.simulate.policy import PolicyRecord
+from deepksoc.systems.base import System
+
+SECOND_STEP = 1e-4  # ≈ ε^¼ of float64
+
+
+class BeliefILQG(StepCounted):
+    """Receding-horizon belief iLQG (module docstring).
+
+    Args (``conf/policy/belief_ilqg.yaml`` is the home of their values):
+        system, filter, cost: the plant, the loop's (Gaussian) filter, the stage cost.
+        horizon: H, the planned steps.
+        iterations: iLQG iterations per start and step.
+        probes: the extra starts' first inputs, natural units (each tried with both signs).
+        regularisation: μ added to Q_uu until it is positive definite (relative to its scale).
+        steps: the line search's step sizes α, largest first.
+        run_horizon: the run's length (None: stationary; the plan's last stage is then valued
+            by nothing beyond the stage cost).
+        second_order: add the dynamics' own curvature V_x·g_zz to the Q-function (DDP): on
+            Åström–Helmersson the value of learning b enters only through the bilinear b̂·u of
+            the mean's step, whose second derivative iLQG's Gauss–Newton model drops.
+        difference: the central differences' step, relative to each coordinate's scale.
+    """
+
+    name = "belief_ilqg"
+
+    def __init__(self, *, system: System, filter: BeliefFilter, cost: Cost, horizon: int,
+                 iterations: int, probes: list[float], regularisation: float, steps: list[float],
+                 run_horizon: int | None, second_order: bool, difference: float = 1e-5):
+        key = f"policy.{self.name}"
+        self.filter: GaussianFilter = filter.certainty_equivalent()
+        self.system, self.cost = system, cost
+        self.H = checks.positive_int(f"{key}.horizon", horizon)
+        self.iterations = checks.integer(f"{key}.iterations", iterations, minimum=1)
+        self.probes = [checks.finite_number(f"{key}.probes", c, minimum=0.0, strict=True)
+                       for c in probes]
+        self.mu = checks.finite_number(f"{key}.regularisation", regularisation, minimum=0.0)
+        self.alphas = [checks.finite_number(f"{key}.steps", a, minimum=0.0, strict=True)
+                       for a in steps]
+        if not self.alphas:
+            raise ConfigError(f"{key}.steps: at least one line-search step size")
+        self.run_horizon = (None if run_horizon is None
+                            else checks.positive_int(f"{key}.run_horizon", run_horizon))
+        self.h = checks.finite_number(f"{key}.difference", difference, minimum=0.0, strict=True)
+        if not isinstance(second_order, bool):
+            raise ConfigError(f"{key}.second_order: true or false, got {second_order!r}")
+        self.second_order = second_order
+        n, m = system.state_dim, system.input_dim
+        self.n, self.m, self.d = n, m, info_state.eta_dim(n)
+        self.M = self._quadratic_form(lambda mean, cov: cost.belief_state_cost(mean, cov))
+        Qn = cost.terminal_weight(n)
+        self.M_end = self._quadratic_form(
+            lambda mean, cov: quadratic(mean, Qn) + (Qn * cov).sum((-1, -2)))
+        self.R = cost.input_weight(m)
+        self.units = Lookahead(system=system, filter=filter, cost=cost,
+                               value=NoValue(), depth=1, nodes=1, input_max=1.0, inputs=3,
+                               inner_inputs=3, refine=0, discount=1.0, horizon=None)
+        self.objective = Objective(cost)
+        self.record = PolicyRecord(filter=filter)
+        self.reset()
+
+    @classmethod
+    def from_plant(cls, *, system, filter, cost: Cost, **settings) -> BeliefILQG:
+        """``conf/policy/belief_ilqg.yaml``."""
+        return cls(system=system, filter=filter, cost=cost, **settings)
+
+    def details(self) -> dict:
+        return {"horizon": self.H, "iterations": self.iterations,
+                "starts": 1 + 2 * len(self.probes)}
+
+    def reset(self) -> None:
+        super().reset()
+        self._plan: Tensor | None = None
+
+    # -- the model: stage cost, belief dynamics and their derivatives ---------------------------
+
+    def _quadratic_form(self, q) -> Tensor:
+        """M (d, d) with q(decode η) = ηᵀMη (exact: the state cost is quadratic in η)."""
+        d = self.d
+        eye = torch.eye(d, dtype=torch.float64)
+        pairs = torch.stack([eye[i] + eye[j] for i in range(d) for j in range(d)])
+        value = lambda eta: q(*info_state.decode_unchecked(eta))  # noqa: E731
+        single = value(eye)
+        both = value(pairs).reshape(d, d)
+        return 0.5 * (both - single[:, None] - single[None, :])
+
+    def dynamics(self, eta: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """(g(η, u) (B, d), G(η, u) (B, d, p)): the CE step and the spread of the next η per unit
+        of the normalised innovation (the covariance part does not move with ε)."""
+        mean, cov = info_state.decode_unchecked(eta)
+        filt, system = self.filter, self.system
+        belief = Gaussian(mean, cov)
+        current = filt.timing == "current"
+        ahead = filt.predict(system, belief, u) if current else belief
+        y_hat, S = filt.innovation(system, ahead, u)
+        low, info = torch.linalg.cholesky_ex(S)
+        low = torch.where((info != 0)[:, None, None], torch.full_like(low, float("nan")), low)
+        B, p = y_hat.shape
+        step = 1.0 if current and filt.update_affine_in_y else 1e-3  # exact, or a tangent
+        ys = torch.cat([y_hat[:, None], y_hat[:, None] + step * low.mT], 1).reshape(B * (1 + p), p)
+        rep = lambda t: t.repeat_interleave(1 + p, 0)  # noqa: E731
+        if current:
+            upd, _ = filt.update(system, Gaussian(rep(ahead.mean), rep(ahead.cov)), rep(u), ys)
+            nxt_mean, nxt_cov = upd.mean, upd.cov
+        else:
+            out = filt.transition(system, rep(mean), rep(cov), rep(u), ys)
+            nxt_mean, nxt_cov = out.mean, out.cov
+        nxt_mean = nxt_mean.reshape(B, 1 + p, self.n)
+        g = info_state.encode_unchecked(nxt_mean[:, 0], nxt_cov.reshape(B, 1 + p, self.n, self.n)[:, 0])
+        G = torch.zeros(B, self.d, p, dtype=eta.dtype)
+        G[:, :self.n] = ((nxt_mean[:, 1:] - nxt_mean[:, :1]) / step).mT
+        return g, G
+
+    def _linearised(self, eta: Tensor, u: Tensor, Vx: Tensor | None = None):
+        """g, G and their Jacobians in η and u by central differences, every perturbation in one
+        batch: g (B, d), g_η (B, d, d), g_u (B, d, m), G (B, d, p), G_η (B, d, p, d),
+        G_u (B, d, p, m); with ``Vx`` (B, d), also the Hessian (B, d + m, d + m) of V_xᵀg in
+        (η, u) (DDP's second-order term: :attr:`second_order`)."""
+        B, d, m = eta.shape[0], self.d, self.m
+        z = torch.cat([eta, u], 1)
+        scale = self.h * z.abs().clamp_min(1e-3)  # (B, d + m)
+        k = d + m
+        eye = torch.eye(k, dtype=z.dtype)
+        shifts = torch.cat([eye, -eye])[None] * torch.cat([scale, scale], 1)[:, :, None]
+        points = [z[:, None], z[:, None] + shifts]
+        pairs = [(i, j) for i in range(k) for j in range(i + 1, k)] if Vx is not None else []
+        if Vx is not None:  # z ± s_i e_i and z ± s_i e_i ± s_j e_j: the second differences'
+            # points, a step of ε^¼ (rounding and truncation balanced for a second difference)
+            wide = SECOND_STEP * z.abs().clamp_min(1.0)
+            points.append(z[:, None] + torch.cat([eye, -eye])[None] * torch.cat([wide, wide], 1)[:, :, None])
+            signs = torch.tensor([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=z.dtype)
+            mixed = torch.zeros(B, 4 * len(pairs), k, dtype=z.dtype)
+            for q, (i, j) in enumerate(pairs):
+                mixed[:, 4 * q:4 * q + 4, i] = signs[:, 0] * wide[:, i:i + 1]
+                mixed[:, 4 * q:4 * q + 4, j] = signs[:, 1] * wide[:, j:j + 1]
+            points.append(z[:, None] + mixed)
+        zs = torch.cat(points, 1)
+        count = zs.shape[1]
+        g, G = self.dynamics(zs.reshape(B * count, k)[:, :d], zs.reshape(B * count, k)[:, d:])
+        g, G = g.reshape(B, count, d), G.reshape(B, count, d, -1)
+        two_h = (2 * scale)[:, None, :]
+        dg = (g[:, 1:1 + k] - g[:, 1 + k:1 + 2 * k]).mT / two_h  # (B, d, k)
+        dG = (G[:, 1:1 + k] - G[:, 1 + k:1 + 2 * k]).permute(0, 2, 3, 1) / two_h[:, None]
+        out = (g[:, 0], dg[..., :d], dg[..., d:], G[:, 0], dG[..., :d], dG[..., d:])
+        if Vx is None:
+            return out
+        phi = (g * Vx[:, None]).sum(-1)  # V_xᵀ g at every point (B, count)
+        H = torch.zeros(B, k, k, dtype=z.dtype)
+        at = 1 + 2 * k
+        H[:, range(k), range(k)] = (phi[:, at:at + k] - 2 * phi[:, :1]
+                                    + phi[:, at + k:at + 2 * k]) / wide ** 2
+        at += 2 * k
+        for q, (i, j) in enumerate(pairs):
+            f = phi[:, at + 4 * q:at + 4 * q + 4]
+            H[:, i, j] = H[:, j, i] = (f[:, 0] - f[:, 1] - f[:, 2] + f[:, 3]) / (
+                4 * wide[:, i] * wide[:, j])
+        return (*out, H)
+
+    # -- one plan -------------------------------------------------------------------------------
+
+    def _rollout(self, eta0: Tensor, plan: Tensor, gains=None, ref=None, alpha: float = 1.0,
+                 terminal: Tensor | None = None):
+        """The CE rollout of ``plan`` (B, T, m) from η0 (B, d), with the feedback ``gains``
+        (k (B, T, m), K (B, T, m, d)) about the reference ``ref`` (B, T + 1, d) if given:
+        (η (B, T + 1, d), u (B, T, m), the stage cost (B,))."""
+        etas, us = [eta0], []
+        total = torch.zeros(eta0.shape[0], dtype=eta0.dtype)
+        eta = eta0
+        for j in range(plan.shape[1]):
+            u = plan[:, j]
+            if gains is not None:
+                k, K = gains
+                u = u + alpha * k[:, j] + (K[:, j] @ (eta - ref[:, j])[..., None])[..., 0]
+            total = total + quadratic(eta, self.M) + quadratic(u, self.R)
+            eta, _ = self.dynamics(eta, u)
+            etas.append(eta)
+            us.append(u)
+        if terminal is not None:
+            total = total + quadratic(eta, terminal)
+        return torch.stack(etas, 1), torch.stack(us, 1), total
+
+    def _backward(self, etas: Tensor, us: Tensor, terminal: Tensor):
+        """The iLQG backward pass with the spread terms: the feedforward k (B, T, m), feedback
+        K (B, T, m, d), and the spread's expected cost ½ Σ_j tr(G_jᵀ V_ηη G_j) (B,)."""
+        B, T, m = us.shape
+        Vx = 2.0 * (etas[:, -1] @ terminal)
+        Vxx = (2.0 * terminal).expand(B, self.d, self.d)
+        ks, Ks = [None] * T, [None] * T
+        spread = torch.zeros(B, dtype=etas.dtype)
+        R2 = 2.0 * self.R
+        for j in reversed(range(T)):
+            eta, u = etas[:, j], us[:, j]
+            if self.second_order:
+                _, gx, gu, G, Gx, Gu, H = self._linearised(eta, u, Vx)
+            else:
+                _, gx, gu, G, Gx, Gu = self._linearised(eta, u)
+            Qx = 2.0 * (eta @ self.M) + (gx.mT @ Vx[..., None])[..., 0]
+            Qu = 2.0 * (u @ self.R) + (gu.mT @ Vx[..., None])[..., 0]
+            Qxx = 2.0 * self.M + gx.mT @ Vxx @ gx
+            Quu = R2 + gu.mT @ Vxx @ gu
+            Qux = gu.mT @ Vxx @ gx
+            VG = Vxx @ G  # (B, d, p)
+            spread = spread + 0.5 * (G * VG).sum((-1, -2))
+            # the spread's derivatives: Σ_i G_iᵀ V (∂G_i); its curvature Σ_i (∂G_i)ᵀ V (∂G_i)
+            Qx = Qx + torch.einsum("bdp,bdpk->bk", VG, Gx)
+            Qu = Qu + torch.einsum("bdp,bdpk->bk", VG, Gu)
+            Qxx = Qxx + torch.einsum("bdpi,bde,bepj->bij", Gx, Vxx, Gx)
+            Quu = Quu + torch.einsum("bdpi,bde,bepj->bij", Gu, Vxx, Gu)
+            Qux = Qux + torch.einsum("bdpi,bde,bepj->bij", Gu, Vxx, Gx)
+            if self.second_order:  # DDP: V_x · (the dynamics' curvature)
+                d = self.d
+                Qxx, Quu, Qux = Qxx + H[:, :d, :d], Quu + H[:, d:, d:], Qux + H[:, d:, :d]
+            Quu = 0.5 * (Quu + Quu.mT)
+            Quu_reg = _positive_definite(Quu, self.mu)
+            k = -torch.linalg.solve(Quu_reg, Qu[..., None])[..., 0]
+            K = -torch.linalg.solve(Quu_reg, Qux)
+            ks[j], Ks[j] = k, K
+            Vx = Qx + (K.mT @ (Quu @ k[..., None] + Qu[..., None]))[..., 0] \
+                + (Qux.mT @ k[..., None])[..., 0]
+            Vxx = Qxx + K.mT @ Quu @ K + K.mT @ Qux + Qux.mT @ K
+            Vxx = 0.5 * (Vxx + Vxx.mT)
+        return torch.stack(ks, 1), torch.stack(Ks, 1), spread
+
+    def plan(self, eta0: Tensor, start: Tensor, steps_left: int | None) -> tuple[Tensor, Tensor]:
+        """iLQG from the plan ``start`` (B, T, m): (the plan, its expected cost (B,))."""
+        T = start.shape[1]
+        terminal = self.M_end if steps_left is not None and steps_left + 1 <= T else \
+            torch.zeros_like(self.M)
+        plan = start
+        etas, us, total = self._rollout(eta0, plan, terminal=terminal)
+        k, K, spread = self._backward(etas, us, terminal)
+        best = total + spread
+        for _ in range(self.iterations):
+            improved = torch.zeros_like(best, dtype=torch.bool)
+            new_plan = plan
+            for alpha in self.alphas:
+                e2, u2, t2 = self._rollout(eta0, plan, (k, K), etas, alpha, terminal)
+                k2, K2, s2 = self._backward(e2, u2, terminal)
+                score = torch.where(torch.isfinite(t2 + s2), t2 + s2, torch.full_like(t2, math.inf))
+                take = (score < best) & ~improved
+                new_plan = torch.where(take[:, None, None], u2, new_plan)
+                k = torch.where(take[:, None, None], k2, k)
+                K = torch.where(take[:, None, None, None], K2, K)
+                etas = torch.where(take[:, None, None], e2, etas)
+                best = torch.where(take, score, best)
+                improved |= take
+            plan = new_plan
+            if not improved.any():
+                break
+        return plan, best
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        mean, cov = mean.to(torch.float64), cov.to(torch.float64)
+        steps_left = None
+        if self.run_horizon is not None:
+            k = self._take_step(self.run_horizon, f"policy.{self.name}.run_horizon")
+            steps_left = self.run_horizon - k - 1
+        T = self.H if steps_left is None else max(1, min(self.H, steps_left + 1))
+        B = mean.shape[0]
+        eta0 = info_state.encode_unchecked(mean, cov)
+        with torch.no_grad():
+            warm = torch.zeros(B, T, self.m, dtype=torch.float64)
+            if self._plan is not None and self._plan.shape[0] == B:
+                shifted = self._plan[:, 1:1 + T]
+                warm[:, :shifted.shape[1]] = shifted
+            starts = [warm]
+            unit = self.units.input_scale(mean, cov)  # (B, m)
+            for c in self.probes:
+                for sign in (1.0, -1.0):
+                    s = warm.clone()
+                    s[:, 0] = sign * c * unit
+                    starts.append(s)
+            best_plan, best_cost = None, None
+            for s in starts:
+                plan, cost = self.plan(eta0, s, steps_left)
+                if best_plan is None:
+                    best_plan, best_cost = plan, cost
+                else:
+                    better = cost < best_cost
+                    best_plan = torch.where(better[:, None, None], plan, best_plan)
+                    best_cost = torch.where(better, cost, best_cost)
+            self._plan = best_plan
+        return best_plan[:, 0]
+
+
+def _positive_definite(A: Tensor, mu: float) -> Tensor:
+    """A + λI with λ ≥ μ·scale the least that makes every A of the batch positive definite (its
+    smallest eigenvalue lifted to μ·scale)."""
+    m = A.shape[-1]
+    eig = torch.linalg.eigvalsh(A)
+    scale = eig.abs().max(-1).values.clamp_min(1e-12)
+    lift = (mu * scale - eig[..., 0]).clamp_min(0.0)
+    return A + lift[..., None, None] * torch.eye(m, dtype=A.dtype)

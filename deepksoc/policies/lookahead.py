@@ -1,0 +1,328 @@
+"""Controllers that take the expectation over the next measurement: a scenario-tree lookahead.
+
+Every planner that rolls the belief forward with the innovation set to zero (eq. 9) sees no value
+in a probe: at b̂ = 0 on Åström–Helmersson's integrator the CE mean never moves. The value of
+information lives in the spread of the next belief, which the filter's stochastic transition
+holds (:meth:`deepksoc.filters.GaussianFilter.belief_transition`). :class:`Lookahead` branches
+over it: at each step, for every candidate input u, the measurement of the step is drawn at the
+K^p nodes of a Gauss–Hermite rule of the filter's own predictive distribution N(ŷ, S), the exact
+filter update runs on every branch, and the branches' beliefs are valued
+
+    Q(b, u) = ℓ(b, u) + γ Σ_j w_j V(b⁺_j(u)),    ℓ(b, u) = x̂ᵀQx̂ + tr(QΣ) + uᵀRu,
+
+where V is a tail value (:class:`BeliefValue`: the lifted LQR's quadratic value Ψᵀ P Ψ of a
+model and its gain file, a fitted value per time-to-go, or none), or, at depth 2, the same
+minimisation one step further on every branch. The input is the minimiser over a grid of
+candidates (tensor grid over the inputs, denser near 0, ± probes included) refined by
+golden-section search around the grid's best: the search does not stop at u = 0, the
+stationary point that symmetry makes of b̂ = 0.
+
+The candidates are in the belief's own units of each input (``input_units: natural``): input j
+scaled by √(tr QΣw / E_b[J_jᵀ Q J_j]), J_j = ∂f/∂u_j averaged over the belief's sigma points,
+the input whose expected effect on the next state weighs as one step of process noise. Where
+the effect of u is uncertain this is Åström–Helmersson's ν = u√P (at b̂ = 0), where it is known
+the CE law's scale; a grid fixed in u would bound the input where the gain is nearly zero, and
+a bound on a dual controller's input has a price (the 1986 law bounded at |u| ≤ 10 loses
+0.55 per step at b₀ = 0).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from deepksoc import checks, info_state, models, systems
+from deepksoc.costs import Cost, Objective, quadratic
+from deepksoc.design import readouts
+from deepksoc.errors import ConfigError
+from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
+from deepksoc.policies.common import StepCounted
+from deepksoc.simulate.policy import PolicyRecord
+from deepksoc.systems.base import System
+
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def gauss_hermite(nodes: int, dim: int = 1) -> tuple[Tensor, Tensor]:
+    """The tensor-product rule of E f(ε), ε ~ N(0, I_dim): nodes (nodes^dim, dim) and weights
+    (nodes^dim,) summing to 1, exact for polynomials of degree up to 2·nodes − 1 per coordinate."""
+    x, w = np.polynomial.hermite_e.hermegauss(nodes)
+    x, w = torch.from_numpy(x), torch.from_numpy(w / w.sum())
+    grid = torch.stack([torch.stack(p) for p in itertools.product(x, repeat=dim)])
+    weights = torch.stack([torch.stack(p).prod() for p in itertools.product(w, repeat=dim)])
+    return grid.reshape(-1, dim), weights
+
+
+def branches(filt: GaussianFilter, system: System, mean: Tensor, cov: Tensor, u: Tensor,
+             nodes: Tensor) -> tuple[Tensor, Tensor]:
+    """The beliefs after input u from (mean, cov), one per node ε_j of the normalised innovation:
+    the filter's exact measured step with y_j = ŷ + L_S ε_j (its own predictive distribution;
+    under current timing the prediction's). mean (B, n), cov (B, n, n), u (B, m), nodes (K, p)
+    -> mean⁺ (B, K, n), cov⁺ (B, K, n, n).
+
+    Under current timing the step is the prediction, then the measurement update, whose gain
+    and covariance the eKF and the UKF take from the prediction alone: the next mean is affine
+    in y and the covariance does not depend on it. There the prediction runs once and the
+    update p + 1 times (at ŷ and along each column of L_S), and the K branches are that affine
+    map at the nodes: the same beliefs, to rounding, at a fraction of the cost of K updates."""
+    B, K = mean.shape[0], nodes.shape[0]
+    n = mean.shape[1]
+    belief = Gaussian(mean, cov)
+    current = filt.timing == "current"
+    ahead = filt.predict(system, belief, u) if current else belief
+    y_hat, S = filt.innovation(system, ahead, u)
+    if S.shape[-1] == 1:  # one measurement: its standard deviation (NaN where S ≤ 0)
+        low = torch.where(S > 0, S.clamp_min(0.0).sqrt(), torch.full_like(S, float("nan")))
+    else:
+        low, info = torch.linalg.cholesky_ex(S)
+        low = torch.where((info != 0)[:, None, None], torch.full_like(low, float("nan")), low)
+    if current and filt.update_affine_in_y:
+        p = y_hat.shape[1]
+        probes = torch.cat([y_hat[:, None], y_hat[:, None] + low.mT], 1)  # (B, 1 + p, p)
+        rep = lambda t: t.repeat_interleave(1 + p, 0)  # noqa: E731
+        upd, _ = filt.update(system, Gaussian(rep(ahead.mean), rep(ahead.cov)), rep(u),
+                             probes.reshape(B * (1 + p), p))
+        at = upd.mean.reshape(B, 1 + p, n)
+        gain = (at[:, 1:] - at[:, :1]).mT  # (B, n, p): the next mean per unit of ε
+        nxt = at[:, 0, None] + torch.einsum("bnp,kp->bkn", gain, nodes.to(gain))
+        cov_next = upd.cov.reshape(B, 1 + p, n, n)[:, 0]
+        return nxt, cov_next[:, None].expand(B, K, n, n)
+    y = y_hat[:, None] + torch.einsum("bpq,kq->bkp", low, nodes.to(low))
+    rep = lambda t: t.repeat_interleave(K, 0)  # noqa: E731
+    out = filt.transition(system, rep(mean), rep(cov), rep(u), y.reshape(B * K, -1))
+    return out.mean.reshape(B, K, n), out.cov.reshape(B, K, n, n)
+
+
+class BeliefValue(ABC):
+    """A value of beliefs (a tail of the lookahead): V(mean (..., n), cov (..., n, n), steps to
+    go) -> (...); ``steps``: None for a stationary value."""
+
+    @abstractmethod
+    def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        ...
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+    def check(self, system: System) -> None:  # noqa: B027 - most values are of any system
+        """Raise where the value was made for another system than ``system`` (the policy's)."""
+
+
+class NoValue(BeliefValue):
+    """V = 0: the lookahead's own tree is the whole horizon it sees."""
+
+    def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        return mean.new_zeros(mean.shape[:-1])
+
+    def describe(self) -> str:
+        return "none"
+
+
+class LiftedValue(BeliefValue):
+    """The lifted LQR's quadratic value V(b) = Ψ(η)ᵀ M Ψ(η): the SOC design's own Riccati
+    solution on the lifted model of ``model`` under the cost and discount its gain file ``gain``
+    (by default beside it) records (:func:`deepksoc.design.readouts.value_matrix`: after the
+    affine split, the relative value of the deviation from the cheapest equilibrium), the
+    cost-to-go that design believes in; checked against the policy's system (:meth:`check`)."""
+
+    def __init__(self, model: str, gain: str | None = None):
+        self.model = models.load_model(model)
+        blob = models.load_gain(models.gain_path_for(model) if gain is None else gain,
+                                model_path=model)
+        if not blob.get("cost"):
+            raise ConfigError(f"lookahead value: the gain of {model} records no cost; design it "
+                              f"again (python -m deepksoc.design model_path={model})")
+        self.P = readouts.value_matrix(self.model, Cost.from_record(blob["cost"]),
+                                       discount=blob.get("design", {}).get("discount"))
+        self.source = str(model)
+
+    def check(self, system: System) -> None:
+        systems.check_recorded(models.recorded_system(self.model), system,
+                               f"lookahead value: model {self.source}", allow=False)
+
+    def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        lead = mean.shape[:-1]
+        n = mean.shape[-1]
+        eta = info_state.encode_unchecked(mean.reshape(-1, n), cov.reshape(-1, n, n))
+        with torch.no_grad():
+            psi = self.model.encode(eta.double())
+        return quadratic(psi, self.P).reshape(lead)
+
+    def describe(self) -> str:
+        return f"lifted LQR value of {self.source}"
+
+
+class Lookahead(StepCounted):
+    """u_k = argmin_u Q(b_k, u) over a scenario tree of ``depth`` steps (module docstring).
+
+    Args (``conf/policy/lookahead.yaml`` is the home of their values):
+        system, filter, cost: the plant, the loop's filter (a Gaussian one: its exact update
+            on every branch) and the cost of the stages.
+        value: the tail :class:`BeliefValue`.
+        depth: 1 or 2 steps of branching.
+        nodes: Gauss–Hermite nodes per measurement coordinate (K^p branches a step).
+        input_max: the candidates span [−input_max, input_max] per input, ``inputs`` of them
+            (odd: 0 is one), denser near 0; ``inner_inputs`` at the second step of depth 2.
+        input_units: ``natural`` (the belief's own units: module docstring) or ``absolute``.
+        refine: golden-section steps around the grid's best (0: none); ``inner_refine`` at the
+            second step of depth 2.
+        discount: γ of the tail (1: undiscounted).
+        horizon: the run's length for a value per time-to-go (None: a stationary value).
+    """
+
+    name = "lookahead"
+
+    def __init__(self, *, system: System, filter: BeliefFilter, cost: Cost, value: BeliefValue,
+                 depth: int, nodes: int, input_max: float, inputs: int, inner_inputs: int,
+                 refine: int, discount: float, horizon: int | None,
+                 input_units: str = "natural", inner_refine: int = 0):
+        key = f"policy.{self.name}"
+        self.filter = filter.certainty_equivalent()
+        self.system, self.cost = system, cost
+        if not isinstance(value, BeliefValue):
+            raise ConfigError(f"{key}.value: expected a deepksoc.policies.lookahead.BeliefValue, "
+                              f"got {type(value).__name__}")
+        value.check(system)
+        self.value = value
+        self.depth = checks.integer(f"{key}.depth", depth, minimum=1)
+        if self.depth > 2:
+            raise ConfigError(f"{key}.depth: 1 or 2 steps of branching, got {depth} (a tree of "
+                              f"(inputs × nodes)^depth branches a step)")
+        checks.integer(f"{key}.nodes", nodes, minimum=1)
+        self.eps, self.weights = gauss_hermite(nodes, system.output_dim)
+        checks.finite_number(f"{key}.input_max", input_max, minimum=0.0, strict=True)
+        self.grid = _candidates(input_max, checks.integer(f"{key}.inputs", inputs, minimum=3),
+                                system.input_dim)
+        self.inner = _candidates(input_max, checks.integer(f"{key}.inner_inputs", inner_inputs,
+                                                           minimum=3), system.input_dim)
+        self.refine = checks.integer(f"{key}.refine", refine, minimum=0)
+        self.inner_refine = checks.integer(f"{key}.inner_refine", inner_refine, minimum=0)
+        self.discount = checks.finite_number(f"{key}.discount", discount, minimum=0.0)
+        if not 0 < self.discount <= 1:
+            raise ConfigError(f"{key}.discount: in (0, 1], got {discount}")
+        self.horizon = None if horizon is None else checks.positive_int(f"{key}.horizon", horizon)
+        self.Q = cost.state_weight(system.state_dim)
+        self.R = cost.input_weight(system.input_dim)
+        if input_units not in ("natural", "absolute"):
+            raise ConfigError(f"{key}.input_units: natural or absolute, got {input_units!r}")
+        self.natural = input_units == "natural"
+        self.noise_weight = float((self.Q * system.process_cov).sum()) or 1.0
+        self.objective = Objective(cost)
+        self.record = PolicyRecord(filter=filter)
+        self.reset()
+
+    def input_scale(self, mean: Tensor, cov: Tensor) -> Tensor:
+        """Each input's natural unit at each belief (B, m) (module docstring): 1 where
+        ``input_units`` is absolute."""
+        B, n, m = mean.shape[0], mean.shape[1], self.system.input_dim
+        if not self.natural:
+            return mean.new_ones(B, m)
+        low, info = torch.linalg.cholesky_ex(cov)
+        low = torch.where((info != 0)[:, None, None], torch.zeros_like(low), low)
+        points = torch.cat([mean[:, None] + math.sqrt(n) * low.mT, mean[:, None] - math.sqrt(n) * low.mT], 1)
+        u0 = mean.new_zeros(B * 2 * n, m)
+        J = self.system.jac_f_u(points.reshape(-1, n), u0).reshape(B, 2 * n, n, m)
+        effect = torch.einsum("bpim,ij,bpjm->bm", J, self.Q, J) / (2 * n)
+        return torch.sqrt(self.noise_weight / effect.clamp_min(1e-12 * self.noise_weight))
+
+    @classmethod
+    def from_plant(cls, *, system, filter, cost: Cost, **settings) -> Lookahead:
+        """``conf/policy/lookahead.yaml``."""
+        return cls(system=system, filter=filter, cost=cost, **settings)
+
+    def details(self) -> dict:
+        return {"depth": self.depth, "branches": len(self.weights), "value": self.value.describe(),
+                "inputs": self.grid.shape[0]}
+
+    def _stage(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
+        return self.cost.belief_state_cost(mean, cov, self.Q) + quadratic(u, self.R)
+
+    def _tail(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        """E over the branches' beliefs (B, K, n), (B, K, n, n) of V -> (B,)."""
+        return self.discount * (self.value(mean, cov, steps) @ self.weights.to(mean))
+
+    def q_values(self, mean: Tensor, cov: Tensor, u: Tensor, steps: int | None,
+                 depth: int) -> Tensor:
+        """Q(b, u) for beliefs (B, n), (B, n, n) and inputs u (B, m) over ``depth`` steps of
+        branching, ``steps`` to go after this one (None: stationary) -> (B,)."""
+        nxt_mean, nxt_cov = branches(self.filter, self.system, mean, cov, u, self.eps)
+        B, K, n = nxt_mean.shape
+        later = None if steps is None else steps - 1
+        if steps == 0:  # the next belief is the last: its expected terminal cost
+            Qn = self.cost.terminal_weight(n)
+            ahead = (quadratic(nxt_mean, Qn) + (Qn * nxt_cov).sum((-1, -2))) @ self.weights.to(mean)
+        elif depth == 1:
+            ahead = self._tail(nxt_mean, nxt_cov, steps)
+        else:
+            flat_m, flat_c = nxt_mean.reshape(B * K, n), nxt_cov.reshape(B * K, n, n)
+            best = self._minimum(flat_m, flat_c, self.inner, later, depth - 1,
+                                 refine=self.inner_refine)[1]
+            ahead = self.discount * (best.reshape(B, K) @ self.weights.to(best))
+        return self._stage(mean, cov, u) + ahead
+
+    def _minimum(self, mean: Tensor, cov: Tensor, grid: Tensor, steps: int | None, depth: int,
+                 *, refine: int) -> tuple[Tensor, Tensor]:
+        """(the best input (B, m), its Q (B,)) over the candidates ``grid`` (G, m), then ``refine``
+        golden-section steps per input coordinate around the best."""
+        B, G, m = mean.shape[0], grid.shape[0], grid.shape[1]
+        rep = lambda t: t.repeat_interleave(G, 0)  # noqa: E731
+        scale = self.input_scale(mean, cov)  # (B, m)
+        u = (grid.to(mean)[None] * scale[:, None]).reshape(B * G, m)
+        q = self.q_values(rep(mean), rep(cov), u, steps, depth).reshape(B, G)
+        q = torch.where(torch.isfinite(q), q, torch.full_like(q, float("inf")))
+        best_q, k = q.min(1)
+        best = grid.to(mean)[k] * scale
+        for j in range(m if refine else 0):
+            step = _spacing(grid[:, j].unique(), best[:, j] / scale[:, j]) * scale[:, j]
+            lo, hi = best[:, j] - step, best[:, j] + step
+
+            def at(v, j=j, best=best):
+                w = best.clone()
+                w[:, j] = v
+                value = self.q_values(mean, cov, w, steps, depth)
+                return torch.where(torch.isfinite(value), value, torch.full_like(value, float("inf")))
+
+            for _ in range(refine):
+                c, d = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+                left = at(c) < at(d)
+                lo, hi = torch.where(left, lo, c), torch.where(left, d, hi)
+            mid = best.clone()
+            mid[:, j] = 0.5 * (lo + hi)
+            q_mid = self.q_values(mean, cov, mid, steps, depth)
+            better = q_mid < best_q
+            best = torch.where(better[:, None], mid, best)
+            best_q = torch.where(better, q_mid, best_q)
+        return best, best_q
+
+    def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
+        mean, cov = mean.to(torch.float64), cov.to(torch.float64)
+        steps = None
+        if self.horizon is not None:
+            k = self._take_step(self.horizon, f"policy.{self.name}.horizon")
+            steps = self.horizon - k - 1
+        with torch.no_grad():
+            u, _ = self._minimum(mean, cov, self.grid, steps, self.depth, refine=self.refine)
+        return u
+
+
+def _candidates(top: float, count: int, m: int) -> Tensor:
+    """``count`` values per input on [−top, top], denser near 0 (0 among them for an odd count),
+    their tensor grid over m inputs (count^m, m)."""
+    half = torch.sinh(3.0 * torch.linspace(0.0, 1.0, (count + 1) // 2, dtype=torch.float64))
+    half = top * half / math.sinh(3.0)
+    axis = torch.cat([-half.flip(0), half[1:]]) if count % 2 else torch.cat([-half.flip(0), half])
+    return torch.cartesian_prod(*([axis] * m)).reshape(-1, m)
+
+
+def _spacing(axis: Tensor, at: Tensor) -> Tensor:
+    """The larger of the two grid gaps next to each value of ``at`` on the sorted ``axis``."""
+    i = torch.searchsorted(axis, at.contiguous()).clamp(1, len(axis) - 1)
+    gaps = axis[1:] - axis[:-1]
+    left = gaps[(i - 1).clamp(0, len(gaps) - 1)]
+    right = gaps[i.clamp(0, len(gaps) - 1)]
+    return torch.maximum(left, right)

@@ -1,0 +1,235 @@
+"""The controllers that take the expectation over the next measurement (deepksoc/policies/
+lookahead.py, adp.py): the quadrature, the branches' moments, and the oracles — on a
+linear-Gaussian LQG problem both reduce to the LQR gain (certainty equivalence is optimal
+there, so no probing), and the fitted value is saved and loaded like a gain."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from deepksoc import costs, filters, policies, systems
+from deepksoc.policies import adp
+from deepksoc.policies.lookahead import BeliefValue, Lookahead, branches, gauss_hermite
+
+N = 8  # the LQG oracle's horizon
+
+
+@pytest.mark.parametrize("nodes", [1, 3, 5, 9])
+def test_the_gauss_hermite_rule_integrates_the_normal_moments_it_should(nodes):
+    """Exact for E ε^k, k ≤ 2·nodes − 1 (odd ones 0), per coordinate of the tensor rule."""
+    eps, w = gauss_hermite(nodes, 2)
+    assert eps.shape == (nodes * nodes, 2) and math.isclose(float(w.sum()), 1.0, rel_tol=1e-14)
+    for k in range(2 * nodes):
+        moment = 0.0 if k % 2 else float(np.prod(np.arange(k - 1, 0, -2)))  # (k − 1)!!
+        for j in (0, 1):  # rounding: relative to the sum of the terms' sizes
+            size = float(eps[:, j].abs() ** k @ w)
+            assert float(eps[:, j] ** k @ w) == pytest.approx(moment, rel=1e-12, abs=1e-13 * size)
+    if nodes > 1:  # the product rule: the coordinates independent
+        assert float((eps[:, 0] ** 2 * eps[:, 1] ** 2) @ w) == pytest.approx(1.0, rel=1e-12)
+
+
+def _linear():
+    system = systems.build("linear")
+    return system, filters.build("ekf", system), costs.build("paper")
+
+
+def _riccati(system, cost, horizon):
+    """P_s (s = 0 … horizon) of the backward recursion from the terminal weight, and the gains
+    K_s = (R + BᵀP_sB)⁻¹BᵀP_sA of the step with s steps to go after it."""
+    A, B = system.A.double(), system.B.double()
+    Q, R = cost.state_weight(2), cost.input_weight(1)
+    P = [cost.terminal_weight(2)]
+    for _ in range(horizon):
+        Pn = P[-1]
+        K = torch.linalg.solve(R + B.T @ Pn @ B, B.T @ Pn @ A)
+        P.append(Q + A.T @ Pn @ (A - B @ K))
+    K = [torch.linalg.solve(R + B.T @ p @ B, B.T @ p @ A) for p in P]
+    return P, K
+
+
+class _LQRValue(BeliefValue):
+    """The LQG value's u-dependent part, x̂ᵀP_s x̂ + tr(P_sΣ)."""
+
+    def __init__(self, P):
+        self.P = P
+
+    def __call__(self, mean, cov, steps):
+        P = self.P[min(steps, len(self.P) - 1)]
+        return torch.einsum("...i,ij,...j->...", mean, P, mean) + (P * cov).sum((-1, -2))
+
+
+def _beliefs(system, count, seed):
+    g = torch.Generator().manual_seed(seed)
+    mean = 2.0 * torch.randn(count, 2, generator=g, dtype=torch.float64)
+    L = torch.tril(0.5 * torch.randn(count, 2, 2, generator=g, dtype=torch.float64))
+    cov = L @ L.mT + 0.1 * torch.eye(2, dtype=torch.float64)
+    return mean, cov
+
+
+def test_branches_average_to_the_ce_step_and_spread_as_the_belief_transition():
+    system, filt, _ = _linear()
+    mean, cov = _beliefs(system, 4, 0)
+    u = torch.tensor([[0.3], [-1.0], [0.0], [2.0]], dtype=torch.float64)
+    eps, w = gauss_hermite(5, 1)
+    m, c = branches(filt, system, mean, cov, u, eps)
+    t = filt.belief_transition(system, mean, cov, u)
+    torch.testing.assert_close((w[None, :, None] * m).sum(1), t.mean, rtol=1e-12, atol=1e-12)
+    dev = m - t.mean[:, None]
+    torch.testing.assert_close(torch.einsum("k,bki,bkj->bij", w, dev, dev), t.gain @ t.gain.mT,
+                               rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(c, t.cov[:, None].expand_as(c), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_the_branches_affine_shortcut_is_the_filters_update_at_every_node(name, monkeypatch):
+    """Current timing: the update p + 1 times and its affine map at the nodes = the measured
+    step at each of the K nodes (to rounding), on the unknown-gain integrator."""
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build(name, system), timing="current")
+    g = torch.Generator().manual_seed(3)
+    mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(0.1 + torch.rand(6, 2, generator=g, dtype=torch.float64))
+    u = torch.randn(6, 1, generator=g, dtype=torch.float64)
+    eps, _ = gauss_hermite(7, 1)
+    fast = branches(filt, system, mean, cov, u, eps)
+    monkeypatch.setattr(type(filt), "update_affine_in_y", False)
+    slow = branches(filt, system, mean, cov, u, eps)
+    for a, b in zip(fast, slow, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_the_lookahead_on_the_lqg_value_is_the_lqr_gain(depth):
+    """Linear-Gaussian, quadratic cost, the exact value as the tail: the lookahead's input is
+    −K_s x̂ at every belief (the input search's tolerance), and it does not probe."""
+    system, filt, cost = _linear()
+    P, K = _riccati(system, cost, N)
+    policy = Lookahead(system=system, filter=filt, cost=cost, value=_LQRValue(P), depth=depth,
+                       nodes=3, input_max=12.0, inputs=41, inner_inputs=21 if depth == 2 else 3,
+                       refine=40, inner_refine=40, discount=1.0, horizon=N)
+    mean, cov = _beliefs(system, 16 if depth == 1 else 4, 1)
+    for k in range(3 if depth == 1 else 1):  # N − k − 1 steps to go after step k
+        u = policy(mean, cov)
+        expected = -(mean @ K[N - k - 1].T)
+        scale = float(policy.input_scale(mean, cov)[0, 0])
+        # golden section's bracket after 40 steps: 0.618^40 ≈ 4e-9 of the grid's spacing
+        torch.testing.assert_close(u, expected, rtol=0, atol=1e-6 * scale)
+
+
+def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path):
+    """Fitted value iteration with the quadratic monomials of η (the LQG value is exactly one
+    of them) on beliefs of random-input runs: the one-step lookahead on the fit is −K_s x̂ on the
+    beliefs its own closed loop visits; saved and loaded by policies.load, the same inputs."""
+    system, filt, cost = _linear()
+    _, K = _riccati(system, cost, N)
+    lookahead = dict(depth=1, nodes=3, input_max=12.0, inputs=41, inner_inputs=3, refine=30,
+                     discount=1.0)
+    policy = adp.ADP.from_plant(
+        system=system, filter=filt, cost=cost, features="monomials",
+        feature_maps={"monomials": adp.Monomials(2)},
+        explore={"scales": [1.0, 3.0], "runs": 200, "seed": 7}, rounds=1, spread=1,
+        ridge=1e-10, iterations=1, lookahead=lookahead, horizon=N)
+    beliefs = adp.visited(system, policy.filter, policy, runs=50, horizon=N, seed=99)
+    mean, cov = beliefs[2]
+    policy.reset()
+    for _ in range(2):  # step 2 of the run: N − 3 steps to go after it
+        policy(mean, cov)
+    u = policy(mean, cov)
+    expected = -(mean @ K[N - 3].T)
+    assert float((u - expected).abs().max()) < 0.02 * float(expected.abs().max()) + 1e-3
+    path = adp.save(policy, tmp_path / "value.pt")
+    loaded = policies.load(path, system=system)
+    assert isinstance(loaded, adp.ADP)
+    loaded.reset()
+    for _ in range(2):
+        loaded(mean, cov)
+    torch.testing.assert_close(loaded(mean, cov), u, rtol=0, atol=0)
+
+
+class _PricedUncertainty(BeliefValue):
+    """V(b) = E y² + κ·P: the next step's loss and a price κ on what is left unknown of b."""
+
+    def __init__(self, kappa):
+        self.kappa = kappa
+
+    def __call__(self, mean, cov, steps):
+        return mean[..., 0] ** 2 + cov[..., 0, 0] + self.kappa * cov[..., 1, 1]
+
+
+@pytest.mark.parametrize("kappa", [0.5, 4.0, 9.0])
+def test_the_lookahead_probes_exactly_as_much_as_the_value_of_information_pays(kappa):
+    """Åström–Helmersson at b̂ = 0, P = 1 (u = 0 a stationary point by symmetry, where a CE
+    rollout stops): with the tail E y⁺² + κP⁺ = u² + 1 + κ/(1 + u²), the best input is
+    |u| = √(√(κ/(1+R)) − 1) where κ > 1 + R, else 0 — found by the search, either sign."""
+    system = systems.build("astrom_helmersson_b00")
+    filt = dataclasses.replace(filters.build("ekf", system), timing="current")
+    cost = costs.build("astrom_helmersson")
+    policy = Lookahead(system=system, filter=filt, cost=cost, value=_PricedUncertainty(kappa),
+                       depth=1, nodes=9, input_max=12.0, inputs=41, inner_inputs=3, refine=40,
+                       discount=1.0, horizon=None)
+    u = float(policy(system.initial_mean[None].double(), system.initial_cov[None].double()))
+    R = float(cost.input_weight(1))
+    expected = math.sqrt(max(math.sqrt(kappa / (1 + R)) - 1, 0.0))
+    # the prior's y_0 and Σv of 1e-6 move the optimum by about as much
+    assert abs(abs(u) - expected) < 1e-4 * max(expected, 1.0)
+
+
+def test_the_fitted_value_file_records_what_it_was_fitted_for(tmp_path):
+    system, filt, cost = _linear()
+    policy = adp.ADP.from_plant(
+        system=system, filter=filt, cost=cost, features="monomials",
+        feature_maps={"monomials": adp.Monomials(2)},
+        explore={"scales": [1.0], "runs": 20, "seed": 7}, rounds=1, spread=0, ridge=1e-8,
+        iterations=1, lookahead=dict(depth=1, nodes=3, input_max=6.0, inputs=11,
+                                     inner_inputs=3, refine=0, discount=1.0), horizon=3)
+    path = adp.save(policy, tmp_path / "value.pt")
+    assert adp.is_fitted_value(path) and not adp.is_fitted_value(tmp_path / "absent.pt")
+    blob = torch.load(path, weights_only=True)
+    assert blob["system"] == system.params() and blob["cost"] == cost.record()
+    assert np.asarray(blob["theta"]).shape[0] == 4  # rows s = 0 … horizon
+
+
+@pytest.mark.parametrize("second_order", [False, True])
+def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order):
+    """Linear-Gaussian, quadratic cost, the plan reaching the run's end: iLQG's first input is
+    −K x̂ of the Riccati recursion from the terminal weight (G does not depend on the input
+    there, so the spread terms change nothing of the gain)."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    system, filt, cost = _linear()
+    _, K = _riccati(system, cost, N)
+    policy = BeliefILQG(system=system, filter=filt, cost=cost, horizon=N, iterations=2,
+                        probes=[1.0], regularisation=1e-9, steps=[1.0], run_horizon=N,
+                        second_order=second_order)
+    mean, cov = _beliefs(system, 8, 2)
+    u = policy(mean, cov)
+    torch.testing.assert_close(u, -(mean @ K[N - 1].T), rtol=1e-6, atol=1e-8)
+
+
+def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_go():
+    """The unknown pole and gain (a up to ≈ 2 a priori): random inputs alone let ŷ grow past
+    any controller's reach; added to the one-step lookahead on the stage cost, the visited
+    beliefs stay within a few σ (the noise's) of the origin, and fewer runs diverge."""
+    system = systems.build("astrom_helmersson_ab")
+    filt = dataclasses.replace(filters.build("ekf", system), timing="current")
+    cost = costs.build("astrom_helmersson_ab")
+    look = Lookahead(system=system, filter=filt, cost=cost, value=adp._Zero(), depth=1, nodes=5,
+                     input_max=12.0, inputs=21, inner_inputs=3, refine=4, discount=1.0,
+                     horizon=None)
+    kept, tail = {}, {}
+    for around in ("zero", "greedy"):
+        beliefs = adp.visited(system, filt, adp.Explorer(look, 1.0, 3, around), runs=40,
+                              horizon=50, seed=11)
+        y = beliefs[-1][0][:, 0].abs()
+        kept[around], tail[around] = len(y), float(y.quantile(0.9))
+    # the runs past the divergence bound are dropped; of the rest, the tail
+    assert kept["greedy"] > kept["zero"] and tail["greedy"] < 10.0 < tail["zero"]
+
+
+def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():
+    grid = adp.BeliefGrid([{"mean": 1, "bottom": 0.25, "top": 1.75, "nodes": 7,
+                            "spacing": "linear"}])
+    _, _, axis = grid.coords[0]
+    torch.testing.assert_close(axis, torch.linspace(0.25, 1.75, 7, dtype=torch.float64))
