@@ -51,6 +51,8 @@ def main(argv=None) -> None:
                     help="conf/policy options, one panel each (dp_ah dual_ah cautious adp_grid adp)")
     ap.add_argument("--P", type=float, default=1.0, help="the gain's variance of the beliefs shown (1.0)")
     ap.add_argument("--points", type=int, default=41, help="grid points per axis (41)")
+    ap.add_argument("--clip", type=float, default=3.0,
+                    help="the colour scale's end, |ν| (3.0: CE's −η/β passes any scale near β = 0)")
     ap.add_argument("--runs", type=Path, default=Path("outputs/dual_control_map"),
                     help="where the fitted values are fitted once and reused (outputs/dual_control_map)")
     ap.add_argument("--out", type=Path, default=Path("outputs/dual_control_map/map.png"),
@@ -69,7 +71,7 @@ def main(argv=None) -> None:
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, len(maps), figsize=(3.2 * len(maps), 3.0), sharey=True,
                              squeeze=False)
-    top = max(float(np.nanmax(abs(m))) for m in maps.values()) or 1.0
+    top = a.clip
     for ax, (c, m) in zip(axes[0], maps.items(), strict=True):
         im = ax.pcolormesh(eta, beta, np.clip(m, -top, top), cmap="RdBu_r", vmin=-top, vmax=top,
                            shading="auto")
@@ -77,7 +79,7 @@ def main(argv=None) -> None:
         ax.set_xlabel("η = ŷ/σ")
     axes[0, 0].set_ylabel("β = b̂/√P")
     fig.colorbar(im, ax=axes[0].tolist(), label="ν = u√P")
-    fig.suptitle(f"{problem.description}: the first input at P = {a.P:g}", fontsize=9)
+    fig.suptitle(f"{problem.description}: the first input at P = {a.P:g}", fontsize=9, y=1.06)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(a.out, dpi=110, bbox_inches="tight")
     print(f"wrote {a.out}")

@@ -207,7 +207,8 @@ def test_a_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_comp
 
 ADP_FIT = {"horizon": 4, "explore.runs": 6, "explore.scales": [1.0], "rounds": 2, "spread": 1,
            "lookahead.inputs": 7, "lookahead.nodes": 3, "lookahead.refine": 2}
-_FIT_SCRIPT = ("import sys, json; from deepksoc.pipeline.problem import Problem; "
+_FIT_SCRIPT = ("import sys, json, logging; logging.basicConfig(level=logging.INFO); "
+               "from deepksoc.pipeline.problem import Problem; "
                "Problem.named('astrom_helmersson_b05').fit_value('adp', sys.argv[1], "
                "json.loads(sys.argv[2]))")
 
@@ -219,17 +220,27 @@ def test_a_killed_value_fit_resumes_at_its_next_row_to_the_uninterrupted_fit(tmp
     never interrupted; the kept rows are removed once the value is written."""
     import json
 
-    from deepksoc.pipeline.problem import Problem
-    problem = Problem.named("astrom_helmersson_b05")
-    reference = torch.load(problem.fit_value("adp", tmp_path / "ref", ADP_FIT), weights_only=True)
+    # every fit in a fresh process of one environment: the claim is the resumption's, and a
+    # worker that has run hundreds of tests once fitted 1e-5 apart from a fresh process
+    # (the fit's argmin over inputs amplifies rounding), which no resumption explains
+    def fit(folder, kill=None):
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        env.pop("DEEPKSOC_KILL_AT", None)
+        if kill:
+            env["DEEPKSOC_KILL_AT"] = kill
+        return subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(folder),
+                               json.dumps(ADP_FIT)], capture_output=True, text=True,
+                              timeout=300, env=env)
+
+    assert fit(tmp_path / "ref").returncode == 0
+    reference = torch.load(tmp_path / "ref" / "value.pt", weights_only=True)
     run = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(run), json.dumps(ADP_FIT)],
-                          capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "DEEPKSOC_KILL_AT": point,
-                               "OMP_NUM_THREADS": str(torch.get_num_threads())})
+    done = fit(run, point)
     assert done.returncode == -signal.SIGKILL, (point, done.returncode, done.stderr[-2000:])
     assert not (run / "value.pt").exists() and list(run.glob("fit-*.pt"))
-    out = problem.fit_value("adp", run, ADP_FIT)
-    again = torch.load(out, weights_only=True)
-    torch.testing.assert_close(again["theta"], reference["theta"], rtol=0, atol=0)
+    again = fit(run)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "resuming at row" in again.stderr
+    torch.testing.assert_close(torch.load(run / "value.pt", weights_only=True)["theta"],
+                               reference["theta"], rtol=0, atol=0)
     assert not list(run.glob("fit-*.pt")) and not _parts(run)

@@ -4,10 +4,14 @@ that apply to it), every controller on the same seeds with each Gaussian filter,
 
 A controller is either a policy config of the problem (``benchmark.policies``: ``ce_lqr`` →
 ``conf/policy/ce_lqr.yaml`` or, on the unknown-gain integrators, ``ce_gain``; ``dp``, ``mpc``,
-``full_information``, the literature's laws) or one of the method's (:data:`METHOD`: SOC-LQR of
-the DMD and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out;
-the policy searches), made by the pipeline's cached steps under the problem's folder. A
-controller that is neither is refused by name. The problem is a
+``full_information``, the literature's laws, the value-of-information controllers ``adp``,
+``adp_grid``, ``belief_ilqg``, ``dual_mpc`` of docs/dual-control.md; a fitted value is fitted
+once into ``<out>/<filter>/<controller>/`` and loaded, a setting of ``benchmark.tuned`` chosen
+on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the DMD and the deep
+model, w tuned on validation seeds; the bilinear DMD under each read-out; the policy searches;
+the lookahead on the DMD's SOC design's Riccati value), made by the pipeline's cached steps
+under the problem's folder. The online planners (:data:`PLANNERS`) run on the first
+``mpc_seeds`` seeds. A controller that is neither is refused by name. The problem is a
 :class:`~deepksoc.pipeline.problem.Problem` per filter, built once from the file. Each (filter,
 controller) evaluation is saved on its own as it finishes (``<out>/<filter>/<controller>.json``,
 with the key of everything it depends on: :mod:`deepksoc.pipeline.cache`), so a killed run picks
@@ -17,8 +21,8 @@ from them at the end:
 * ``summary.csv``: :data:`COLUMNS`, one row per controller and filter; ``mean_realised`` and
   its 95% BCa interval over the seeds that did not diverge, ``diverged`` the fraction that did,
   ``recovered`` = (CE − controller)/(CE − full information) on mean realised cost, CE being
-  ``ce_lqr`` and both means taken over the controller's own seeds (the MPC runs on the first
-  ``mpc_seeds`` of them), ``online_compute`` the median seconds per step per trajectory;
+  ``ce_lqr`` and both means taken over the controller's own seeds (the planners run on the
+  first ``mpc_seeds`` of them), ``online_compute`` the median seconds per step per trajectory;
 * ``summary.md``: the table, with the excess over the problem's floor where it has one;
 * ``recovered.png``: the bars of ``recovered``, and ``outputs/benchmark/recovered.png`` of every
   problem with a summary (:func:`figure`).

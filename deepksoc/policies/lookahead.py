@@ -46,6 +46,7 @@ from deepksoc.simulate.policy import PolicyRecord
 from deepksoc.systems.base import System
 
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+BRANCHES = 2**18  # branches a call values at once (bounds its memory: Lookahead.__call__)
 
 
 def gauss_hermite(nodes: int, dim: int = 1) -> tuple[Tensor, Tensor]:
@@ -305,8 +306,16 @@ class Lookahead(StepCounted):
         if self.horizon is not None:
             k = self._take_step(self.horizon, f"policy.{self.name}.horizon")
             steps = self.horizon - k - 1
+        # beliefs a chunk: the branches of one (beliefs × candidates × nodes, and × the inner
+        # step's at depth 2) kept to about BRANCHES at once (light-dark's two measurements at 9
+        # nodes and 41 inputs: 3.3 million branches, 22 GB, for 1000 beliefs at once)
+        per_belief = self.grid.shape[0] * len(self.weights)
+        if self.depth == 2:
+            per_belief *= self.inner.shape[0] * len(self.weights)
+        chunk = max(1, BRANCHES // per_belief)
         with torch.no_grad():
-            u, _ = self._minimum(mean, cov, self.grid, steps, self.depth, refine=self.refine)
+            u = torch.cat([self._minimum(m, c, self.grid, steps, self.depth, refine=self.refine)[0]
+                           for m, c in zip(mean.split(chunk), cov.split(chunk), strict=True)])
         return u
 
 

@@ -1,5 +1,5 @@
 # Åström–Helmersson's integrator with the pole unknown too: y+ = a y + b u + e, (a, b) ~
-# N((1, 0.0), I), loss (1/50) Σ y_k², u_k after y_k; past the grid DP's reach (no dp row).
+# N((1, 0.0), diag(0.25, 1)), loss (1/50) Σ y_k², u_k after y_k; past the grid DP's reach (no dp row).
 name: astrom_helmersson_ab_b00
 description: unknown pole and gain, a0 = 1, b0 = 0.0, P_aa = 0.25, P_bb = 1, 50 steps
 system: astrom_helmersson_ab
@@ -7,12 +7,16 @@ eval: astrom_helmersson
 cost: astrom_helmersson_ab
 data: astrom_helmersson_ab
 timing: current
+# the method's lifted models have no input authority at b0 = 0: the DMD of the CE data is not
+# stabilisable (PBH: the mode 2.66 unreachable), so no SOC design, no lookahead on its value and
+# no policy search (which starts from that design)
+controllers: [ce_lqr, cautious, adp_grid, belief_ilqg, full_information]
 floor: 1.0                # a and b known: the loss is 1 per step
 policies:
   ce_lqr: ce_gain         # u = −âŷ/b̂, |u| ≤ 10
   cautious: cautious      # u = −(âb̂ + P_ab)ŷ/(b̂² + P_bb)
-  mpc: mpc_no_terminal
+  # no mpc, no dual_mpc: their CE-LQR start plan needs the CE-LQR gain at the prior mean, and
+  # at b0 = 0 there is none (as on astrom_helmersson_b00)
   full_information: full_information_known_parameters   # knows a and b
   adp_grid: adp_grid_ab     # fitted value iteration on a (|ŷ|, |b̂|/√P_bb, â) grid
   belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
-  dual_mpc: dual_mpc_no_terminal   # the MPC plus ρ × the information gain

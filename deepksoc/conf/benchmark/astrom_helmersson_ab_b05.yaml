@@ -1,5 +1,5 @@
 # Åström–Helmersson's integrator with the pole unknown too: y+ = a y + b u + e, (a, b) ~
-# N((1, 0.5), I), loss (1/50) Σ y_k², u_k after y_k; past the grid DP's reach (no dp row).
+# N((1, 0.5), diag(0.25, 1)), loss (1/50) Σ y_k², u_k after y_k; past the grid DP's reach (no dp row).
 name: astrom_helmersson_ab_b05
 description: unknown pole and gain, a0 = 1, b0 = 0.5, P_aa = 0.25, P_bb = 1, 50 steps
 system: astrom_helmersson_ab_b05

@@ -9,7 +9,8 @@ cost: light_dark_terminal
 data: many
 timing: predicted
 controllers: [ce_lqr, soc_lqr_dmd, soc_lqr_deep, soc_bilinear_lqr, soc_bilinear_sdre,
-              soc_bilinear_finite_horizon, search_affine, search_mlp, full_information]
+              soc_bilinear_finite_horizon, search_affine, search_mlp, lookahead_lifted,
+              full_information]
 policies:
   ce_lqr: ce_lqr_finite_horizon          # the time-varying CE-LQR gains with the terminal weight
   full_information: full_information_finite_horizon

@@ -1,7 +1,8 @@
 # Dual MPC (the field's current practice, Kouw et al.; Heirung et al.): the belief MPC plus a
 # probing weight ρ on the information each stage's measurement brings (deepksoc/policies/mpc.py);
-# ρ tuned on validation seeds where a benchmark runs it (benchmark.probing).
+# ρ tuned on validation seeds where a benchmark runs it (benchmark.tuned).
 defaults:
   - mpc
   - _self_
 probing: 1.0
+compile: false   # ρ is a constant of the compiled graph: each ρ tried compiled anew, ~5 min a time here (eager: seconds)
