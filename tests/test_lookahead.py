@@ -12,7 +12,7 @@ import torch
 
 from deepksoc import costs, filters, policies, systems
 from deepksoc.policies import adp
-from deepksoc.policies.lookahead import BeliefValue, Lookahead, branches, gauss_hermite
+from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue, branches, gauss_hermite
 
 N = 8  # the LQG oracle's horizon
 
@@ -215,7 +215,7 @@ def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_
     system = systems.build("astrom_helmersson_ab")
     filt = dataclasses.replace(filters.build("ekf", system), timing="current")
     cost = costs.build("astrom_helmersson_ab")
-    look = Lookahead(system=system, filter=filt, cost=cost, value=adp._Zero(), depth=1, nodes=5,
+    look = Lookahead(system=system, filter=filt, cost=cost, value=NoValue(), depth=1, nodes=5,
                      input_max=12.0, inputs=21, inner_inputs=3, refine=4, discount=1.0,
                      horizon=None)
     kept, tail = {}, {}

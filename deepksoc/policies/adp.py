@@ -46,7 +46,7 @@ from deepksoc._faults import checkpoint as kill_point
 from deepksoc.costs import Cost, quadratic
 from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.models.io import safe_torch_load
-from deepksoc.policies.lookahead import BeliefValue, Lookahead
+from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
 log = logging.getLogger("deepksoc.policies.adp")
@@ -381,7 +381,7 @@ def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Te
         checkpoint: a file the fitted rows are kept in as they are made (atomically), read back
             by a fit of the same settings that was killed: it resumes at the next row.
     """
-    lookahead = Lookahead(system=system, filter=filter, cost=cost, value=_Zero(), depth=1,
+    lookahead = Lookahead(system=system, filter=filter, cost=cost, value=NoValue(), depth=1,
                           nodes=nodes, input_max=input_max, inputs=inputs, inner_inputs=3,
                           refine=refine, discount=discount, horizon=None,
                           input_units=input_units)
@@ -432,11 +432,6 @@ def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Te
     keep = slice(-1, None) if stationary else slice(None)
     return FittedValue(features, torch.stack(rows[keep]), stationary=stationary,
                        spread=torch.tensor(spreads[keep]))
-
-
-class _Zero(BeliefValue):
-    def __call__(self, mean, cov, steps):
-        return mean.new_zeros(mean.shape[:-1])
 
 
 class _Row(BeliefValue):
@@ -582,7 +577,7 @@ class ADP(Lookahead):
                   for s in explore["scales"]]
         if not scales:
             raise ConfigError(f"{key}.explore.scales: at least one input scale")
-        policy = cls(system=system, filter=filter, cost=cost, value=_Zero(), horizon=horizon,
+        policy = cls(system=system, filter=filter, cost=cost, value=NoValue(), horizon=horizon,
                      **lookahead)
         steps = policy.horizon or int(explore.get("steps", 100))
         seed = int(explore["seed"])
