@@ -4,6 +4,7 @@ not yet renamed) and in the middle of its work (after the closed loops, as an ep
 Every file a killed run leaves is complete or absent, and a rerun into the same place finishes
 with the result of a run never interrupted: bit for bit, a resumed training run included."""
 
+import json
 import os
 import shutil
 import signal
@@ -182,7 +183,7 @@ def test_a_killed_policy_search_resumes_to_the_weights_of_an_uninterrupted_run(
                          ids=["while writing", "mid-work"])
 @pytest.mark.parametrize("extra", [[], ["filter=ukf", "eval.posterior=pf", "eval.particles=30"],
                                    ["eval.policies=[ce_lqr,mpc]", "policy.mpc.horizon=2",
-                                    "policy.mpc.iterations=1"],
+                                    "policy.mpc.iterations=1", "policy.mpc.compile=false"],
                                    ["filter=pf", "filter.particles=30"],
                                    ["eval.policies=[ce_sdre]", "+eval.models.sdre=BILINEAR_SDRE"]],
                          ids=["eKF", "UKF with the particle filter", "belief MPC",
@@ -213,34 +214,41 @@ _FIT_SCRIPT = ("import sys, json, logging; logging.basicConfig(level=logging.INF
                "json.loads(sys.argv[2]))")
 
 
+def _fit_value(folder, kill=None):
+    """The fit in a fresh process of one environment: the claim is the resumption's, and a
+    worker that has run hundreds of tests once fitted 1e-5 apart from a fresh process (the
+    fit's argmin over inputs amplifies rounding), which no resumption explains."""
+    import json
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env.pop("DEEPKSOC_KILL_AT", None)
+    if kill:
+        env["DEEPKSOC_KILL_AT"] = kill
+    return subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(folder), json.dumps(ADP_FIT)],
+                          capture_output=True, text=True, timeout=300, env=env)
+
+
+@pytest.fixture(scope="module")
+def fitted_value_reference(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("value-ref")
+    done = _fit_value(folder)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return torch.load(folder / "value.pt", weights_only=True)
+
+
 @pytest.mark.parametrize("point", ["adp.row2", "write:value.pt"], ids=["mid-fit", "while writing"])
-def test_a_killed_value_fit_resumes_at_its_next_row_to_the_uninterrupted_fit(tmp_path, point):
+def test_a_killed_value_fit_resumes_at_its_next_row_to_the_uninterrupted_fit(
+        tmp_path, fitted_value_reference, point):
     """Killed after its third row of the first round (kept as made) or as it writes the value
     file, a rerun into the same folder resumes from the kept rows and ends at the fit of a run
     never interrupted; the kept rows are removed once the value is written."""
-    import json
-
-    # every fit in a fresh process of one environment: the claim is the resumption's, and a
-    # worker that has run hundreds of tests once fitted 1e-5 apart from a fresh process
-    # (the fit's argmin over inputs amplifies rounding), which no resumption explains
-    def fit(folder, kill=None):
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        env.pop("DEEPKSOC_KILL_AT", None)
-        if kill:
-            env["DEEPKSOC_KILL_AT"] = kill
-        return subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(folder),
-                               json.dumps(ADP_FIT)], capture_output=True, text=True,
-                              timeout=300, env=env)
-
-    assert fit(tmp_path / "ref").returncode == 0
-    reference = torch.load(tmp_path / "ref" / "value.pt", weights_only=True)
     run = tmp_path / "run"
-    done = fit(run, point)
+    done = _fit_value(run, point)
     assert done.returncode == -signal.SIGKILL, (point, done.returncode, done.stderr[-2000:])
     assert not (run / "value.pt").exists() and list(run.glob("fit-*.pt"))
-    again = fit(run)
+    again = _fit_value(run)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "resuming at row" in again.stderr
     torch.testing.assert_close(torch.load(run / "value.pt", weights_only=True)["theta"],
-                               reference["theta"], rtol=0, atol=0)
+                               fitted_value_reference["theta"], rtol=0, atol=0)
     assert not list(run.glob("fit-*.pt")) and not _parts(run)
