@@ -7,6 +7,8 @@ argument and, for batched inputs, the first offending batch index.
 from __future__ import annotations
 
 import math
+import os
+import sys
 from collections.abc import Sequence
 from enum import Enum
 
@@ -158,3 +160,13 @@ def finite_number(key: str, value, *, minimum: float | None = None, strict: bool
         bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
         raise ConfigError(f"{key} must be a finite number{bound}, got {value!r}")
     return float(value)
+
+
+def outside_stacklevel() -> int:
+    """The ``stacklevel`` of ``warnings.warn`` (called by the function calling this) at which the
+    warning is attributed to the first caller outside deepksoc: the user's line, not ours."""
+    package = os.path.dirname(os.path.abspath(__file__))
+    frame, level = sys._getframe(2), 2
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(package):
+        frame, level = frame.f_back, level + 1
+    return level

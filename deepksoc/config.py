@@ -146,7 +146,20 @@ def instantiate(cfg: DictConfig | dict, what: str, **kwargs: Any) -> Any:
         cause = exc.__cause__
         if isinstance(cause, DeepKSOCError):
             raise cause from None
+        if isinstance(cause, ImportError) and "Error loading" in str(cause):
+            missing = getattr(cause.__cause__, "name", None) or cfg._target_
+            raise ConfigError(f"{what}: cannot build {cfg._target_}: "
+                              f"{not_importable(cfg._target_, missing)}") from exc
         raise ConfigError(f"{what}: cannot build {cfg._target_}: {cause or exc}") from exc
+
+
+def not_importable(target: str, module: str) -> str:
+    """What to say of a ``_target_`` whose module cannot be imported."""
+    return (f"the module {module!r} cannot be imported: {target}'s module must be importable "
+            f"by the Python that runs this command: install its package (pip install -e <its "
+            f"folder>) or put its folder on PYTHONPATH; `python -m` puts the current folder "
+            f"on the path, a console script (deepksoc-<step>) does not "
+            f"(docs/adding-a-system.md)")
 
 
 def plain(value: Any) -> Any:

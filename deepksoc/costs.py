@@ -17,6 +17,7 @@ a composed ``cost`` node).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from typing import Any, NamedTuple
 
 import torch
@@ -33,6 +34,7 @@ def weight_matrix(name: str, value, size: int, definite: bool = False) -> Tensor
     ``name`` (the config key, e.g. ``cost.Q``) in the message."""
     if value is None or (isinstance(value, str) and value == "identity"):
         return torch.eye(size, dtype=torch.float64)
+    _refuse_word(name, value)
     t = checks.as_tensor(name, value, torch.float64)
     if t.dim() == 0:
         t = t * torch.eye(size, dtype=torch.float64)
@@ -42,11 +44,21 @@ def weight_matrix(name: str, value, size: int, definite: bool = False) -> Tensor
     return t
 
 
+def _refuse_word(name: str, value) -> None:
+    """A word other than ``identity`` where a weight goes: say what a weight may be."""
+    if isinstance(value, str):
+        close = difflib.get_close_matches(value, ["identity"], n=1, cutoff=0.6)
+        hint = f"; did you mean {name}={close[0]}?" if close else ""
+        raise ConfigError(f"{name}: {value!r} is not a weight: give identity (I), a number s "
+                          f"(s·I) or a square matrix ([[1, 0], [0, 2]]){hint}")
+
+
 def _checked_spec(name: str, value, definite: bool):
     """A weight as configured (None, 'identity', a number or a square matrix), checked for all
     that does not depend on the system's dimensions; returned as plain Python."""
     if value is None or (isinstance(value, str) and value == "identity"):
         return "identity"
+    _refuse_word(name, value)
     t = checks.as_tensor(name, value, torch.float64)
     if t.dim() not in (0, 2) or (t.dim() == 2 and t.shape[0] != t.shape[1]):
         raise ShapeError(f"{name}: expected a number or a square matrix, got shape {tuple(t.shape)}")

@@ -23,7 +23,7 @@ import warnings
 import torch
 from torch import Tensor
 
-from deepksoc import info_state, simulate
+from deepksoc import checks, info_state, simulate
 from deepksoc.costs import Cost, quadratic
 from deepksoc.errors import DesignError, FilterDivergenceError
 
@@ -111,5 +111,5 @@ def judged(check: dict, *, max_gap: float, strict: bool, what: str) -> dict:
                    f"{check['beliefs']} beliefs × {check['horizon']} steps): {why}")
         if strict:
             raise DesignError(message + "; refused (design.strict=true)")
-        warnings.warn(message, DesignGapWarning, stacklevel=2)
+        warnings.warn(message, DesignGapWarning, stacklevel=checks.outside_stacklevel())
     return check

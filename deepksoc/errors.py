@@ -101,3 +101,12 @@ class FilterMismatchError(ConfigError):
         super().__init__(message)
         self.recorded = recorded
         self.configured = configured
+
+
+class SystemDefinitionError(DeepKSOCError, TypeError):
+    """A system's own methods (f, h, their Jacobians, Σv(x, u)) return something of the wrong
+    shape, dtype or type, or non-finite values, on the probe batch a built system is tried on."""
+
+
+class FolderInUseError(DeepKSOCError, RuntimeError):
+    """Another run is writing into the same folder or file (its lock is held: docs/errors.md)."""

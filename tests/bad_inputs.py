@@ -42,9 +42,11 @@ from deepksoc.errors import (
     DesignError,
     FilterDivergenceError,
     FilterMismatchError,
+    FolderInUseError,
     ModelFileError,
     NonFiniteError,
     ShapeError,
+    SystemDefinitionError,
     SystemMismatchError,
     UndetectableError,
     UnknownNameError,
@@ -337,6 +339,37 @@ def _evaluate(ws, *overrides):
     steps.evaluate(compose("evaluate", [*TINY_EVAL, *overrides]), ws.path("eval"), replace=True)
 
 
+def _plant_whose(method: str, returns: Callable):
+    """A two-state plant (tests/custom_system.py's pendulum) whose ``method`` returns
+    ``returns(x, u, what the method returns)`` instead, built."""
+    from custom_system import DampedPendulum
+
+    class Wrong(DampedPendulum):
+        pass
+
+    right = getattr(DampedPendulum, method)
+    setattr(Wrong, method, lambda self, x, u: returns(x, u, right(self, x, u)))
+    return systems.build(Wrong())
+
+
+def _evaluate_into_a_folder_in_use(ws):
+    """The evaluation's folder held by another live process (its lock: deepksoc._lock)."""
+    import subprocess
+    import sys
+
+    folder = ws.path("busy")
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from deepksoc import "
+                               "_lock; held = _lock.held(sys.argv[1], 'evaluate'); "
+                               "held.__enter__(); print(flush=True); time.sleep(600)",
+                               str(folder)], stdout=subprocess.PIPE, text=True)
+    try:
+        holder.stdout.readline()
+        steps.evaluate(compose("evaluate", TINY_EVAL), folder)
+    finally:
+        holder.kill()
+        holder.wait()
+
+
 def _lookahead(ws, *overrides):
     _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
               "cost=astrom_helmersson", "+policy@policy.lookahead=lookahead",
@@ -557,6 +590,36 @@ CASES: list[Case] = [
          lambda ws: systems.build("paper", procss_var=0.1)),
     Case("systems.make", "negative noise variance", CovarianceError, r"process",
          lambda ws: systems.build("paper", process_var=-0.1)),
+    Case("systems.build", "a user's f returning one coordinate of two", SystemDefinitionError,
+         r"f\(x, u\) on a batch of 3 .* returned shape \(3, 1\), expected \(3, 2\)",
+         lambda ws: _plant_whose("f", lambda x, u, y: y[:, :1])),
+    Case("systems.build", "a user's h returning float32", SystemDefinitionError,
+         r"h\(x, u\) .* returned torch.float32, expected torch.float64",
+         lambda ws: _plant_whose("h", lambda x, u, y: y.float())),
+    Case("systems.build", "a user's f returning NaN", SystemDefinitionError,
+         r"f\(x, u\) .* returned NaN or inf",
+         lambda ws: _plant_whose("f", lambda x, u, y: y * float("nan"))),
+    Case("systems.build", "a user's analytic jac_f of the wrong shape", SystemDefinitionError,
+         r"jac_f\(x, u\) .* returned shape \(3, 2\), expected \(3, 2, 2\)",
+         lambda ws: _plant_whose("jac_f", lambda x, u, J: J[:, 0])),
+    Case("systems.build", "a user's f returning a numpy array", SystemDefinitionError,
+         r"f\(x, u\) .* returned a ndarray, expected a torch.Tensor of shape \(3, 2\)",
+         lambda ws: _plant_whose("f", lambda x, u, y: y.numpy())),
+    Case("simulate", "a mistyped system parameter (with a did-you-mean)", ConfigError,
+         r"system.procss_var is not a setting of system/paper.yaml .*did you mean "
+         r"system.process_var\?",
+         lambda ws: compose("simulate", ["system=paper", "system.procss_var=1"])),
+    Case("simulate", "a setting given a word where it takes an integer", ConfigError,
+         r"data.n_traj=abc: data.n_traj takes an integer, got 'abc'",
+         lambda ws: compose("simulate", ["data.n_traj=abc"])),
+    Case("train", "a mistyped trainer argument", ConfigError,
+         r"trainer.max_epoch is not a setting of trainer/cpu.yaml .*did you mean "
+         r"trainer.max_epochs\?", lambda ws: compose("train", ["trainer.max_epoch=3"])),
+    Case("simulate", "a system whose class cannot be imported", ConfigError,
+         r"the module 'nosuchpkg' cannot be imported: .* PYTHONPATH; `python -m` puts the "
+         r"current folder on the path, a console script \(deepksoc-<step>\) does not",
+         lambda ws: systems.build(compose("simulate", [
+             "system=paper", "system._target_=nosuchpkg.Plant"]).system)),
     Case("systems.make", "A of the wrong shape", ConfigError, r"A: expected shape \(3, 3\), got \(1, 1\)", lambda ws: systems.build("paper", A=[[1.0]])),
     # simulate (library) ---------------------------------------------------------------
     Case("simulate.rollout", "u of the wrong shape", ShapeError, r"u",
@@ -664,7 +727,7 @@ CASES: list[Case] = [
                                                          "cost.uncertainty_weight=-1"]))),
     Case("design", "discount outside (0, 1]", ConfigError, r"discount must be in \(0, 1\]",
          lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "design.discount=2"]))),
-    Case("design", "a key the cost does not take", ConfigError, r"cost: cannot build deepksoc.costs.Cost.*terminal",
+    Case("design", "a key the cost does not take", ConfigError, r"cost.terminal is not a setting of cost/paper.yaml",
          lambda ws: steps.design_gain(compose("design", [f"model_path={ws.dmd}", "+cost.terminal=1"]))),
     Case("design", "read-out not lqr, sdre, ilqr or finite_horizon", ConfigError,
          r"design.readout.*sdr.*(lqr|sdre)",
@@ -748,6 +811,9 @@ CASES: list[Case] = [
     # evaluate (entry point) -----------------------------------------------------------
     Case("evaluate", "unknown policy", ConfigError, r"eval.policies: unknown policy 'greedy'",
          lambda ws: _evaluate(ws, "eval.policies=[greedy]")),
+    Case("evaluate", "an out_dir another run is writing into", FolderInUseError,
+         r"the folder \S*/busy is being written by another run \(pid \d+ on ",
+         _evaluate_into_a_folder_in_use),
     Case("evaluate", "zero seeds", ConfigError, r"n_seeds", lambda ws: _evaluate(ws, "eval.n_seeds=0")),
     Case("evaluate", "zero horizon", ConfigError, r"horizon", lambda ws: _evaluate(ws, "eval.horizon=0")),
     Case("evaluate", "unknown initial-state rule", ConfigError, r"(?s)'random'.*eval.x0",
@@ -807,7 +873,7 @@ CASES += [
     Case("evaluate: mpc", "negative uncertainty weight (the cost's)", ConfigError, r"cost.uncertainty_weight",
          lambda ws: _mpc(ws, "cost.uncertainty_weight=-1")),
     Case("evaluate: mpc", "mistyped key", ConfigError, r"horizn", lambda ws: _mpc(ws, "policy.mpc.horizn=3")),
-    Case("evaluate: mpc", "an added key the MPC does not take", ConfigError, r"policy.mpc: .*horizn",
+    Case("evaluate: mpc", "an added key the MPC does not take", ConfigError, r"policy.mpc.horizn is not a setting.*did you mean policy.mpc.horizon\?",
          lambda ws: _mpc(ws, "+policy.mpc.horizn=3")),
 ]
 

@@ -64,9 +64,56 @@ def test_a_controller_whose_every_seed_diverged_reads_as_such_not_as_numbers():
     spec = SimpleNamespace(name="p", description="a problem", timing="predicted", floor=None)
     table = benchmark.markdown(spec, rows).splitlines()
     assert next(line for line in table if line.startswith("| lost |")) == (
-        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – |")
+        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – | – |")
     assert table[-1] == "–: every seed diverged (no cost to average)."
     assert "nan" not in "\n".join(table)
+
+
+def test_recovered_is_paired_over_the_controllers_own_seeds_whatever_the_counts(caplog):
+    """A controller that ran the first two seeds, one that ran two seeds in the middle and one
+    that ran more seeds than CE: CE's and full information's means are over the same seeds as
+    the controller's; seeds CE did not run are left out of all three, and that is said."""
+    def ev(policy, seeds, costs):
+        rows = [{"policy": policy, "filter": "ekf", "seed": s, "realised_cost": c,
+                 "online_compute": 1e-6} for s, c in zip(seeds, costs, strict=True)]
+        return Evaluation(rows=rows, diverged={policy: []})
+
+    evaluations = {("ekf", "ce_lqr"): ev("ce_lqr", [0, 1, 2, 3], [3.0, 5.0, 4.0, 6.0]),
+                   ("ekf", "full_information"): ev("full_information", [0, 1, 2, 3],
+                                                   [1.0, 1.0, 2.0, 2.0]),
+                   ("ekf", "first"): ev("first", [0, 1], [2.0, 2.0]),
+                   ("ekf", "middle"): ev("middle", [1, 2], [2.0, 2.0]),
+                   ("ekf", "more"): ev("more", [0, 1, 2, 3, 4, 5], [2.0] * 4 + [99.0, 99.0])}
+    rows = {r["controller"]: r for r in benchmark.summary_rows(evaluations)}
+    assert rows["first"]["recovered"] == pytest.approx((4.0 - 2.0) / (4.0 - 1.0))
+    assert rows["middle"]["recovered"] == pytest.approx((4.5 - 2.0) / (4.5 - 1.5))
+    assert rows["more"]["recovered"] == pytest.approx((4.5 - 2.0) / (4.5 - 1.5))
+    assert rows["more"]["n_seeds"] == 6  # its own mean is over every seed it ran
+    assert "more (ekf) ran 2 seeds that ce_lqr or full_information did not" in caplog.text
+
+
+def test_a_subset_run_keeps_the_rows_it_did_not_touch_and_planners_never_outnumber_the_seeds(
+        tmp_path, monkeypatch):
+    """Two runs of one subset each into one problem folder: the table holds both subsets (the
+    second run's rows replace only its own, CE's and full information's); a planner asked for
+    more seeds than the others runs on the others' (``cautious`` made a planner here)."""
+    monkeypatch.setattr(benchmark, "PLANNERS", ("cautious",))
+    common = ["benchmark.n_seeds=6", "benchmark.mpc_seeds=50", "benchmark.filters=[ekf]",
+              "benchmark.tuned={}"]
+    out = tmp_path / "ah"
+    first = benchmark.run(_spec("astrom_helmersson_b05", "benchmark.controllers=[cautious]",
+                                *common), out)
+    second = benchmark.run(_spec("astrom_helmersson_b05", "benchmark.controllers=[dual_ah]",
+                                 *common), out)
+    table = benchmark.read_rows(out / "summary.csv")
+    assert [r["controller"] for r in table] == ["ce_lqr", "full_information", "dual_ah",
+                                                "cautious"]
+    assert table == second  # the run returns the problem's table
+    assert table[3] == next(r for r in first if r["controller"] == "cautious")
+    assert {r["n_seeds"] for r in table} == {6}
+    assert all(len(r["settings"]) == benchmark.SETTINGS_DIGITS for r in table)
+    md = (out / "summary.md").read_text()
+    assert "| cautious | ekf | 6 |" in md and "| dual_ah | ekf | 6 |" in md
 
 
 def _spec(name, *overrides):

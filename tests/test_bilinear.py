@@ -325,8 +325,9 @@ def test_an_online_readout_worse_than_the_gain_it_refines_is_flagged_without_a_g
 
     check = {"predicted": 100.0, "rollout": 90.0, "gap": -0.1, "horizon": 5, "beliefs": 2,
              "baseline": 20.0}
-    with pytest.warns(DesignGapWarning, match="worse than the stationary gain it refines"):
+    with pytest.warns(DesignGapWarning, match="worse than the stationary gain it refines") as got:
         assert judged(check, max_gap=0.25, strict=False, what="x")["flagged"]
+    assert got[0].filename == __file__  # the caller's line, not deepksoc's
     assert not judged({**check, "baseline": 80.0}, max_gap=0.25, strict=False, what="x")["flagged"]
 
 

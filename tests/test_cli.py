@@ -4,11 +4,16 @@ configuration prints one block and exits with status 2, without a traceback unle
 unexpected exception keeps its traceback and exits with 1; a run piped into a file shows no
 progress bars and logs what it did. tests/test_cli_smoke.py starts each in a fresh process."""
 
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from artefacts import TINY_EVAL, TINY_TRAIN, run_cli
+
+from deepksoc.pipeline import compose
 
 # the paper plant's keys that the test's broken pendulum does not take, removed from its node
 NOT_PENDULUM = ("A", "B", "initial_mean", "initial_var", "threshold")
@@ -27,7 +32,10 @@ def test_a_typed_error_is_one_block_with_status_2(tmp_path):
     ("simulate", "data.n_trj=3", "n_trj"),
     ("simulate", "data.n_traj=abc", "data.n_traj"),
     ("simulate", "system=nosuch", "no option 'nosuch' in the config group 'system'"),
-    ("simulate", "system.procss_var=1", "procss_var"),
+    ("simulate", "system.procss_var=1", "did you mean system.process_var?"),
+    ("evaluate", "eval.n_seeds=abc", "eval.n_seeds takes an integer, got 'abc'"),
+    ("benchmark", "benchmark.n_seeds=many", "benchmark.n_seeds takes an integer, got 'many'"),
+    ("train", "trainer.max_epoch=3", "did you mean trainer.max_epochs?"),
     ("fit", "model.ridg=1", "ridg"),
     ("design", "design.discount=abc", "design.discount"),
     ("design", "cost=nosuch", "no option 'nosuch' in the config group 'cost'"),
@@ -41,6 +49,49 @@ def test_a_refused_configuration_exits_with_status_2_naming_the_key(tmp_path, st
     code, _, err = run_cli(step, override, *required, run_dir=tmp_path,
                            env={"HYDRA_FULL_ERROR": ""})
     assert code == 2 and "Traceback" not in err and needle in err, err
+
+
+@pytest.mark.slow  # two fresh processes
+def test_a_console_script_names_itself_and_says_how_a_users_package_is_found(tmp_path):
+    """From the folder holding a user's package, ``deepksoc-simulate`` cannot import it (a
+    console script does not put the current folder on the path): one block naming the command
+    that was run and the fix, exit 2; a config folder that does not exist, the same."""
+    package = tmp_path / "mypkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    shutil.copy(Path(__file__).with_name("custom_system.py"), package / "plants.py")
+    (tmp_path / "conf" / "system").mkdir(parents=True)
+    (tmp_path / "conf" / "system" / "pendulum.yaml").write_text(
+        "_target_: mypkg.plants.DampedPendulum\nname: pendulum\n")
+    script = Path(sys.executable).with_name("deepksoc-simulate")
+    env = {**os.environ, "DEEPKSOC_CONFIG_DIR": str(tmp_path / "conf"), "HYDRA_FULL_ERROR": ""}
+    env.pop("PYTHONPATH", None)
+    done = subprocess.run([str(script), "system=pendulum", f"hydra.run.dir={tmp_path / 'run'}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    assert done.stderr.startswith("deepksoc-simulate: ConfigError: system: cannot build "
+                                  "mypkg.plants.DampedPendulum: the module 'mypkg' cannot be "
+                                  "imported")
+    assert "put its folder on PYTHONPATH" in done.stderr
+    env["DEEPKSOC_CONFIG_DIR"] = str(tmp_path / "nowhere")
+    done = subprocess.run([str(script)], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    assert done.stderr.strip() == (f"deepksoc-simulate: ConfigError: DEEPKSOC_CONFIG_DIR="
+                                   f"{tmp_path / 'nowhere'}: no such folder")
+
+
+def test_a_refused_run_leaves_no_folder_of_its_own_and_sweeps_share_the_steps_root(tmp_path):
+    """A typed error inside the step: no run folder holding only Hydra's record and a log. Every
+    step's sweeps go under its own outputs/<step>/ (tensorboard --logdir outputs/train sees
+    runs and sweeps)."""
+    code, _, err = run_cli("evaluate", "eval.n_seeds=0", run_dir=tmp_path / "run")
+    assert code == 2 and "eval.n_seeds must be a positive integer" in err
+    assert not (tmp_path / "run").exists()
+    for step in ("simulate", "fit", "design", "evaluate", "train", "search"):
+        hydra = compose(step, with_hydra=True).hydra
+        assert hydra.run.dir.startswith(f"outputs/{step}/"), step
+        assert hydra.sweep.dir.startswith(f"outputs/{step}/multirun/"), step
 
 
 def test_a_required_value_left_unset_is_named(tmp_path):

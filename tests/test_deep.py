@@ -180,8 +180,12 @@ def test_tensorboard_has_every_tag(trained):
     # the eigenvalue image's scalar: one per epoch, the last that of the last checkpoint's A
     radii = acc.Scalars("val/spectral_radius_A")
     assert len(radii) == 3
-    A = models.load_model(out["last"]).A
+    # the learned part's: the constant's eigenvalue 1 left out (it would read 1 at every epoch)
+    model = models.load_model(out["last"])
+    learned = [i for i in range(model.A.shape[0]) if i != model.constant_index]
+    A = model.A[learned][:, learned]
     assert radii[-1].value == pytest.approx(float(torch.linalg.eigvals(A).abs().max()), rel=1e-6)
+    assert radii[-1].value < 1.0 and len({r.value for r in radii}) > 1  # it moves as A learns
 
 
 @pytest.mark.slow

@@ -15,8 +15,8 @@ PACKAGE = ROOT / "deepksoc"
 # The layers, lowest first: a module may import its own layer and the layers below it.
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
-                    "deepksoc._atomic", "deepksoc._linalg", "deepksoc.checks", "deepksoc.threads",
-                    "deepksoc.compiling",
+                    "deepksoc._atomic", "deepksoc._lock", "deepksoc._linalg", "deepksoc.checks",
+                    "deepksoc.threads", "deepksoc.compiling",
                     "deepksoc.library_noise",
                     "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),

@@ -5,10 +5,15 @@ step's config is composed from override strings in one place only, the problem
 (deepksoc/pipeline/problem.py), and the command lines."""
 
 import ast
+import re
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
 import yaml
+
+from deepksoc import overrides, schemas
+from deepksoc.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "deepksoc" / "conf"
@@ -93,3 +98,34 @@ def test_only_the_problem_composes_a_steps_config_in_the_library():
                                                             getattr(called, "attr", None)):
                 found.append(f"{rel}:{node.lineno}")
     assert not found, f"configs composed from override strings outside the problem: {found}"
+
+
+def _typed_leaves(schema, prefix=()):
+    """(dotted key, type) of every int, float and bool setting of a schema, nested nodes too."""
+    import dataclasses
+    import typing
+
+    from deepksoc.overrides import _concrete
+
+    for field in dataclasses.fields(schema):
+        hint = _concrete(typing.get_type_hints(schema)[field.name])
+        key = (*prefix, field.name)
+        if dataclasses.is_dataclass(hint):
+            yield from _typed_leaves(hint, key)
+        elif hint in (int, float, bool):
+            yield ".".join(key), hint
+
+
+@pytest.mark.parametrize("entry", sorted(n.removesuffix("_schema") for n in schemas.SCHEMAS))
+def test_every_typed_setting_refuses_a_value_of_another_type_by_name(entry):
+    """Every integer, number and switch of every entry point's schema, given a word (and a
+    switch given a number): one ConfigError naming the key and what it takes, before Hydra
+    composes (not Hydra's grammar block)."""
+    leaves = list(_typed_leaves(schemas.SCHEMAS[f"{entry}_schema"]))
+    assert leaves
+    for key, hint in leaves:
+        for wrong in ("many", *(["2.5"] if hint is int else []), *(["7"] if hint is bool else [])):
+            with pytest.raises(ConfigError, match=rf"^{re.escape(key)}={wrong}: {re.escape(key)} "
+                                                  rf"takes (an integer|a number|true or false), "
+                                                  rf"got "):
+                overrides.check(entry, [f"{key}={wrong}"])

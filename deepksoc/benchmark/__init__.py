@@ -16,16 +16,19 @@ under the problem's folder. The online planners (:data:`PLANNERS`) run on the fi
 controller) evaluation is saved on its own as it finishes (``<out>/<filter>/<controller>.json``,
 with the key of everything it depends on: :mod:`deepksoc.pipeline.cache`), so a killed run picks
 up at the next controller and a run with other settings recomputes; the summary is rewritten
-from them at the end:
+from them at the end, merged into the problem's earlier table (a run of a subset of the
+controllers replaces their rows and keeps the others'):
 
 * ``summary.csv``: :data:`COLUMNS`, one row per controller and filter; ``mean_realised`` and
   its 95% BCa interval over the seeds that did not diverge, ``diverged`` the fraction that did,
   ``recovered`` = (CE − controller)/(CE − full information) on mean realised cost, CE being
-  ``ce_lqr`` and both means taken over the controller's own seeds (the planners run on the
-  first ``mpc_seeds`` of them), ``online_compute`` the median seconds per step per trajectory;
-* ``summary.md``: the table, with the excess over the problem's floor where it has one;
-* ``recovered.png``: the bars of ``recovered``, and ``outputs/benchmark/recovered.png`` of every
-  problem with a summary (:func:`figure`).
+  ``ce_lqr`` and the three means taken over the controller's own seeds (the planners run on
+  the first ``mpc_seeds`` of them, at most ``n_seeds``), ``online_compute`` the median seconds
+  per step per trajectory, ``settings`` the digest of what made the row;
+* ``summary.md``: the table at 3 significant digits, with the excess over the problem's floor
+  where it has one;
+* ``recovered.png``: the heat map of ``recovered`` (:func:`figure`), and
+  ``outputs/benchmark/recovered.png`` of every problem with a summary.
 """
 
 from __future__ import annotations
@@ -37,22 +40,23 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, checks, config, evaluation, policies
+from deepksoc import _faults, _lock, checks, config, evaluation, policies
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
-from deepksoc.pipeline import compare, steps
+from deepksoc.pipeline import cache, compare, steps
 from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 
 log = logging.getLogger("deepksoc.benchmark")
 
 COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised", "ci_low",
-           "ci_high", "diverged", "recovered", "online_compute")
+           "ci_high", "diverged", "recovered", "online_compute", "settings")
 READOUTS = compare.READOUTS
 METHOD = ("soc_lqr_dmd", "soc_lqr_deep", *(f"soc_bilinear_{r}" for r in READOUTS),
           "search_affine", "search_mlp", "lookahead_lifted")
 CE, FLOOR = "ce_lqr", "full_information"
 PLANNERS = ("mpc", "dual_mpc", "belief_ilqg")  # online planners: on the first mpc_seeds seeds
-CLIP = 1.5  # the figure's bars stop at ±CLIP (the value written at the end)
+TEXT = ("controller", "filter", "settings")  # the columns that are not numbers
+SETTINGS_DIGITS = 12  # of the evaluation's key (pipeline.cache): the row's settings, in short
 ROOT = Path("outputs/benchmark")
 
 
@@ -141,57 +145,99 @@ def run(spec, out: Path | None = None) -> list[dict]:
     filters, evaluated (or reused: :mod:`deepksoc.pipeline.cache`), then the summary written;
     returns its rows."""
     out = Path(out or ROOT / spec.name)
-    names = chosen_controllers(spec)
-    sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
-             "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
-    evaluations = {}
-    for filt_name in spec.filters:
-        problem = Problem.from_spec(spec, filter=filt_name)
-        method: dict | None = None
-        for name in names:
-            n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
-            if name in spec.policies:
-                build, made, files = _policy_controller(problem, spec, name, out / filt_name)
-            else:
-                if method is None:  # the method's models, made once per filter
-                    method = _method_controllers(
-                        problem, spec, [n for n in names if n not in spec.policies],
-                        out / filt_name)
-                build, made, files = method[name]
+    with _lock.held(out, "benchmark"):
+        names = chosen_controllers(spec)
+        sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
+                 "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
+        if sizes["mpc_seeds"] > sizes["n_seeds"]:  # the planners' seeds are the first of the others'
+            log.info("benchmark.mpc_seeds=%d is more than benchmark.n_seeds=%d: the planners run on "
+                     "the %d seeds", sizes["mpc_seeds"], sizes["n_seeds"], sizes["n_seeds"])
+            sizes["mpc_seeds"] = sizes["n_seeds"]
+        evaluations = {}
+        for filt_name in spec.filters:
+            problem = Problem.from_spec(spec, filter=filt_name)
+            method: dict | None = None
+            for name in names:
+                n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
+                if name in spec.policies:
+                    build, made, files = _policy_controller(problem, spec, name, out / filt_name)
+                else:
+                    if method is None:  # the method's models, made once per filter
+                        method = _method_controllers(
+                            problem, spec, [n for n in names if n not in spec.policies],
+                            out / filt_name)
+                    build, made, files = method[name]
 
-            def evaluated(problem=problem, build=build, name=name, n_seeds=n_seeds):
-                log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
-                         problem.filter.describe(), n_seeds)
-                return problem.evaluate({name: build()}, n_seeds=n_seeds,
-                                        progress=steps.on_terminal())
+                def evaluated(problem=problem, build=build, name=name, n_seeds=n_seeds):
+                    log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
+                             problem.filter.describe(), n_seeds)
+                    return problem.evaluate({name: build()}, n_seeds=n_seeds,
+                                            progress=steps.on_terminal())
 
-            key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
-                                 files=files)
-            evaluations[filt_name, name] = cached_evaluation(
-                out / filt_name / f"{name}.json", key, evaluated)
-            _faults.checkpoint(f"benchmark.{filt_name}.{name}")
-    rows = summary_rows(evaluations)
-    write(spec, rows, out)
-    return rows
+                key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
+                                     files=files)
+                evaluations[filt_name, name] = cached_evaluation(
+                    out / filt_name / f"{name}.json", key, evaluated)
+                _faults.checkpoint(f"benchmark.{filt_name}.{name}")
+        rows = merged(read_rows(out / "summary.csv"), summary_rows(evaluations), names)
+        write(spec, rows, out)
+        return rows
 
 
 def summary_rows(evaluations: dict) -> list[dict]:
-    """One row of :data:`COLUMNS` per (filter, controller) evaluation."""
+    """One row of :data:`COLUMNS` per (filter, controller) evaluation. ``recovered`` is paired:
+    CE's and full information's means are taken over the controller's own seeds (by seed)."""
     rows = []
     for (filt, name), ev in evaluations.items():
         cost = ev.column(name, "realised_cost")
         n = len(cost)
-        ce = evaluations[filt, CE].column(CE, "realised_cost")[:n]
-        floor = evaluations[filt, FLOOR].column(FLOOR, "realised_cost")[:n]
         mean, low, high = evaluation.bootstrap_mean(cost)
         finite = cost[np.isfinite(cost)]
         rows.append({
             "controller": name, "filter": filt, "n_seeds": n, "mean_realised": mean,
             "median_realised": _finite_median(cost), "ci_low": low, "ci_high": high,
             "diverged": float(1 - finite.size / n),
-            "recovered": recovered(float(np.nanmean(ce)), mean, float(np.nanmean(floor))),
-            "online_compute": _finite_median(ev.column(name, "online_compute"))})
+            "recovered": _paired_recovered(evaluations, filt, name),
+            "online_compute": _finite_median(ev.column(name, "online_compute")),
+            "settings": (cache.recorded(ev.meta) or "")[:SETTINGS_DIGITS]})
     return rows
+
+
+def _paired_recovered(evaluations: dict, filt: str, name: str) -> float:
+    """``recovered`` of ``name`` with the three means over the seeds it ran (a planner's are the
+    first of the others'); seeds CE or full information did not run are left out, said."""
+    def by_seed(controller):
+        ev = evaluations[filt, controller]
+        return dict(zip(ev.column(controller, "seed").astype(int),
+                        ev.column(controller, "realised_cost"), strict=True))
+
+    own, ce, floor = by_seed(name), by_seed(CE), by_seed(FLOOR)
+    seeds = [s for s in own if s in ce and s in floor]
+    if len(seeds) < len(own):
+        log.warning("benchmark: %s (%s) ran %d seeds that %s or %s did not; its recovered is "
+                    "over the %d they share", name, filt, len(own) - len(seeds), CE, FLOOR,
+                    len(seeds))
+    if not seeds:
+        return float("nan")
+    mean = {c: _finite_mean(np.array([d[s] for s in seeds])) for c, d in
+            (("own", own), ("ce", ce), ("floor", floor))}
+    return recovered(mean["ce"], mean["own"], mean["floor"])
+
+
+def _finite_mean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.mean(finite)) if finite.size else float("nan")
+
+
+def merged(kept: list[dict], made: list[dict], names: list[str]) -> list[dict]:
+    """The problem's table after a run: the rows it made, and the rows of an earlier run
+    (``kept``) for every (controller, filter) it did not touch, each with its ``settings``
+    digest; ordered by filter, then the problem's controllers, then the earlier rows'."""
+    fresh = {(r["controller"], r["filter"]) for r in made}
+    rows = [*made, *(r for r in kept if (r["controller"], r["filter"]) not in fresh)]
+    filters = list(dict.fromkeys(r["filter"] for r in rows))
+    order = list(dict.fromkeys([*names, *(r["controller"] for r in rows)]))
+    return sorted(rows, key=lambda r: (filters.index(r["filter"]), order.index(r["controller"])))
 
 
 def _finite_median(values: np.ndarray) -> float:
@@ -201,20 +247,23 @@ def _finite_median(values: np.ndarray) -> float:
 
 
 def markdown(spec, rows: list[dict]) -> str:
-    """The summary as a markdown table (with the excess over the problem's floor, if any)."""
+    """The summary as a markdown table, numbers at 3 significant digits (with the excess over
+    the problem's floor, if any)."""
     floor = spec.floor
     head = list(COLUMNS) + (["excess over floor"] if floor is not None else [])
     out = [f"**{spec.name}** ({spec.description}; {spec.timing} timing)", "",
            "| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
     for r in rows:
         cells = [r["controller"], r["filter"], str(r["n_seeds"])]
-        cells += [_cell(r[k], ".4g") for k in ("mean_realised", "median_realised", "ci_low",
+        cells += [_cell(r[k], ".3g") for k in ("mean_realised", "median_realised", "ci_low",
                                                 "ci_high")]
-        cells += [f"{r['diverged']:.3f}", _cell(r["recovered"], ".3f"),
-                  _cell(r["online_compute"], ".2e")]
+        cells += [f"{r['diverged']:.3f}", _cell(r["recovered"], ".3g"),
+                  _cell(r["online_compute"], ".2e"), r["settings"] or "–"]
         if floor is not None:
-            cells.append(_cell(r["mean_realised"] - floor, ".4g"))
+            cells.append(_cell(r["mean_realised"] - floor, ".3g"))
         out.append("| " + " | ".join(cells) + " |")
+    out += ["", "settings: the digest of what made the row's evaluation (its policy's settings, "
+            "the problem, the seed count, the files it read)."]
     if any(r["diverged"] == 1.0 for r in rows):
         out += ["", "–: every seed diverged (no cost to average)."]
     return "\n".join(out)
@@ -243,54 +292,74 @@ def write(spec, rows: list[dict], out: Path) -> dict[str, Path]:
     return paths
 
 
+def read_rows(path: Path) -> list[dict]:
+    """The rows of one ``summary.csv`` (none where there is no file); a file of an older
+    deepksoc, without the ``settings`` column, reads with an empty digest."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with open(path, newline="") as fh:
+        return [{k: v if k in TEXT else int(v) if k == "n_seeds" else float(v)
+                 for k, v in {"settings": "", **r}.items()} for r in csv.DictReader(fh)]
+
+
 def read_summaries(root: Path) -> dict[str, list[dict]]:
     """{problem: rows} of every ``<root>/<problem>/summary.csv``."""
-    found = {}
-    for path in sorted(Path(root).glob("*/summary.csv")):
-        with open(path, newline="") as fh:
-            found[path.parent.name] = [
-                {k: (v if k in ("controller", "filter") else float(v)) for k, v in r.items()}
-                for r in csv.DictReader(fh)]
-    return found
+    return {path.parent.name: read_rows(path) for path in sorted(Path(root).glob("*/summary.csv"))}
 
 
 def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
-    """Per problem, ``recovered`` of every controller as a bar group (one bar per filter): CE
-    at 0, full information at 1 (both drawn as lines), the DP ceiling (hatched) where there is
-    one. Bars beyond ±:data:`CLIP` stop at it, the value written at their end."""
+    """One heat map of every problem and filter (rows) × controller (columns): the colour is
+    ``recovered`` clipped to [−1, 1] (CE 0, full information 1, both left out as columns), the
+    cell reads it at 3 significant digits over the row's seed count; a cell whose controller
+    diverged on some seeds is framed and says on how many; a blank cell was not run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = max(1, len(summaries))
-    fig, axes = plt.subplots(n, 1, figsize=(10, 2.6 * n), squeeze=False)
-    for ax, (problem, rows) in zip(axes[:, 0], summaries.items(), strict=False):
-        names = list(dict.fromkeys(r["controller"] for r in rows if r["controller"] != CE))
-        filts = list(dict.fromkeys(r["filter"] for r in rows))
-        width = 0.8 / max(1, len(filts))
-        for j, f in enumerate(filts):
-            by = {r["controller"]: r["recovered"] for r in rows if r["filter"] == f}
-            raw = np.array([by.get(c, np.nan) for c in names], dtype=float)
-            at = np.arange(len(names)) + j * width
-            bars = ax.bar(at, np.clip(raw, -CLIP, CLIP), width, label=f)
-            for bar, c, v in zip(bars, names, raw, strict=True):
-                if c == "dp":
-                    bar.set_hatch("//")
-                if np.isfinite(v) and abs(v) > CLIP:
-                    ax.text(bar.get_x() + bar.get_width() / 2, np.sign(v) * CLIP * 0.97,
-                            f"{v:.2g}", rotation=90, fontsize=6, ha="center",
-                            va="bottom" if v < 0 else "top")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.axhline(1, color="k", lw=0.8, ls="--")
-        ax.set_xticks(np.arange(len(names)) + 0.4 - width / 2, names, rotation=30, ha="right",
-                      fontsize=8)
-        ax.set_ylim(-CLIP - 0.1, CLIP + 0.1)
-        ax.set_ylabel("recovered")
-        ax.set_title(problem, fontsize=9)
-        ax.legend(fontsize=7, loc="lower left")
+    lines = [(p, f) for p, rows in summaries.items()
+             for f in dict.fromkeys(r["filter"] for r in rows)]
+    names = list(dict.fromkeys(r["controller"] for rows in summaries.values() for r in rows
+                               if r["controller"] not in (CE, FLOOR)))
+    cells = {(p, r["filter"], r["controller"]): r for p, rows in summaries.items() for r in rows}
+    value = np.full((len(lines), len(names)), np.nan)
+    for i, (p, f) in enumerate(lines):
+        for j, c in enumerate(names):
+            if (p, f, c) in cells:
+                value[i, j] = cells[p, f, c]["recovered"]
+    fig, ax = plt.subplots(figsize=(2.0 + 0.95 * max(1, len(names)),
+                                    1.6 + 0.42 * max(1, len(lines))))
+    image = ax.imshow(np.clip(value, -1, 1), cmap="RdBu", vmin=-1, vmax=1, aspect="auto")
+    ax.set_facecolor("0.92")  # not run
+    for i, (p, f) in enumerate(lines):
+        for j, c in enumerate(names):
+            row = cells.get((p, f, c))
+            if row is None:
+                continue
+            v = row["recovered"]
+            text = f"{_short(v)}\n{int(row['n_seeds'])} seeds"
+            if row["diverged"] > 0:
+                text += f"\n✕ {row['diverged']:.0%}"
+                ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="k", lw=1.5))
+            dark = math.isfinite(v) and abs(v) > 0.6
+            ax.text(j, i, text, ha="center", va="center", fontsize=6,
+                    color="w" if dark else "k")
+    ax.set_xticks(range(len(names)), names, rotation=35, ha="right", fontsize=7)
+    ax.set_yticks(range(len(lines)), [f"{p} · {f}" for p, f in lines], fontsize=7)
+    ax.set_title("recovered = (CE − controller)/(CE − full information), paired over each "
+                 "cell's seeds\n0: certainty equivalence, 1: full information; ✕ and a frame: "
+                 "diverged on that share of seeds; blank: not run; –: undefined", fontsize=7)
+    fig.colorbar(image, ax=ax, fraction=0.03, pad=0.01, label="recovered (clipped to ±1)")
     fig.tight_layout()
     path = Path(path)
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110), "wb")
     plt.close(fig)
     return path
+
+
+def _short(value: float) -> str:
+    """A cell's number at 3 significant digits, never wider than a cell (−7.1e+08)."""
+    if not math.isfinite(value):
+        return "–"
+    return f"{value:.3g}" if abs(value) < 1e3 else f"{value:.2g}"

@@ -12,18 +12,22 @@ from __future__ import annotations
 
 import functools
 import inspect
+import logging
 import os
 import re
+import shutil
 import sys
+import warnings
 from pathlib import Path
 
 from omegaconf import OmegaConf, open_dict
 
-from deepksoc import config, library_noise, overrides, schemas
+from deepksoc import _lock, config, library_noise, overrides, schemas
 from deepksoc.errors import DeepKSOCError
 from deepksoc.pipeline import compose
 
 USAGE_ERROR = 2
+INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a job Ctrl-C ended
 _task_started = False
 
 
@@ -31,8 +35,30 @@ def verbose() -> bool:
     return any(os.environ.get(k, "") not in ("", "0") for k in ("HYDRA_FULL_ERROR", "DEEPKSOC_VERBOSE"))
 
 
-def task(command: str):
-    """Decorate a Hydra task function (under ``@hydra.main``): typed errors end the run cleanly."""
+def invoked(module: str) -> str:
+    """The command as it was run: the console script's name (``deepksoc-evaluate``) where it
+    was one, else ``python -m <module>``."""
+    script = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    return script if script.startswith("deepksoc-") else f"python -m {module}"
+
+
+def config_path(module: str) -> str:
+    """The config folder for a command's ``@hydra.main`` (:func:`deepksoc.config.config_dir`);
+    a ``$DEEPKSOC_CONFIG_DIR`` that cannot be used ends the command with one block and exit 2
+    as it is imported, not with a traceback."""
+    try:
+        return str(config.config_dir())
+    except DeepKSOCError as exc:
+        if verbose():
+            raise
+        print(f"{invoked(module)}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        raise SystemExit(USAGE_ERROR) from None
+
+
+def task(command: str, *, interrupted: str):
+    """Decorate a Hydra task function (under ``@hydra.main``): typed errors end the run cleanly,
+    and so does Ctrl-C: one line saying what was kept and how to go on (``interrupted``, with
+    ``{run_dir}`` the run's folder), exit status 130."""
 
     def decorate(fn):
         @functools.wraps(fn)
@@ -41,17 +67,52 @@ def task(command: str):
             _task_started = True
             library_noise.quiet()
             try:
-                return fn(cfg)
+                with warnings.catch_warnings():  # the command's warnings, one line each
+                    warnings.showwarning = _one_line
+                    return fn(cfg)
             except DeepKSOCError as exc:
                 if verbose():
                     raise
-                print(f"python -m {command}: {type(exc).__name__}: {exc}\n"
+                print(f"{invoked(command)}: {type(exc).__name__}: {exc}\n"
                       f"(set HYDRA_FULL_ERROR=1 for the traceback)", file=sys.stderr)
+                _drop_refused_run_folder()
                 sys.exit(USAGE_ERROR)
+            except KeyboardInterrupt:
+                if verbose():
+                    raise
+                print(f"\n{invoked(command)}: interrupted; "
+                      f"{interrupted.format(run_dir=run_dir(), out_dir=cfg.get('out_dir'))}",
+                      file=sys.stderr)
+                sys.exit(INTERRUPTED)
 
         return wrapper
 
     return decorate
+
+
+def _one_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning on the command line: its kind and message (no source line of ours)."""
+    print(f"{category.__name__}: {message}", file=file or sys.stderr)
+
+
+def _drop_refused_run_folder() -> None:
+    """A refused run leaves no folder of its own holding only Hydra's record and its log (a
+    sweep's job keeps its folder: the sweep's summary names it)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    hydra = HydraConfig.get()
+    if hydra.mode != RunMode.RUN:
+        return
+    folder = Path(hydra.runtime.output_dir)
+    record = {hydra.output_subdir, f"{hydra.job.name}.log"} if hydra.output_subdir else {
+        f"{hydra.job.name}.log"}
+    if folder.is_dir() and {p.name for p in folder.iterdir()} <= record:
+        for handler in list(logging.getLogger().handlers):  # its log file's, closed first
+            if Path(getattr(handler, "baseFilename", "/")).parent == folder:
+                handler.close()
+                logging.getLogger().removeHandler(handler)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def run_dir() -> Path:
@@ -77,11 +138,15 @@ def run(hydra_main, config_name: str) -> None:
     try:
         overrides.check(config_name, [a for a in argv if "=" in a and not a.startswith("-")],
                         _config_dir_flags(argv))
+        for arg in argv:  # refused before Hydra writes its record of this run into that folder
+            if arg.startswith("hydra.run.dir="):
+                _lock.refuse_if_held(arg.partition("=")[2], config_name)
         sys.argv = [sys.argv[0], *overrides.with_searchpath(argv)]
     except DeepKSOCError as exc:
         if verbose():
             raise
-        print(f"python -m deepksoc.{config_name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"{invoked('deepksoc.' + config_name)}: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
         raise SystemExit(USAGE_ERROR) from None
     try:
         hydra_main()
@@ -99,7 +164,8 @@ def print_help(config_name: str, doc: str, overrides) -> None:
     try:
         cfg = compose(config_name, overrides, with_hydra=True)
     except DeepKSOCError as exc:
-        print(f"python -m deepksoc.{config_name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(f"{invoked('deepksoc.' + config_name)}: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
         raise SystemExit(USAGE_ERROR) from None
     choices = {k: v for k, v in cfg.hydra.runtime.choices.items() if not k.startswith("hydra")}
     lines = [f"python -m deepksoc.{config_name} [KEY=VALUE ...] [GROUP=OPTION ...] "

@@ -10,11 +10,15 @@ from omegaconf import DictConfig
 
 from deepksoc import benchmark, threads
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
+
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("the evaluation of every controller it finished is kept in the problem's folder: "
+             "the same command resumes at the next controller")
 
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="benchmark")
-@entry.task("deepksoc.benchmark")
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.benchmark"),
+            config_name="benchmark")
+@entry.task("deepksoc.benchmark", interrupted=ON_CTRL_C)
 @threads.of_config
 def hydra_main(cfg: DictConfig) -> float:
     spec = cfg.benchmark

@@ -22,13 +22,13 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import evaluation
 from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir, container, group_options
+from deepksoc.config import container, group_options
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import method, steps
 from deepksoc.pipeline.problem import Problem
 
 TABLE = ["realised_cost", "wide_sense_cost", "design_objective", "reference_cost",
-         "estimation_error_per_entry", "frac_observable"]
+             "estimation_error_per_entry", "frac_observable"]
 
 
 def run(cfg: DictConfig) -> dict:
@@ -85,8 +85,13 @@ def _flat(node, prefix: str = "") -> dict:
     return out
 
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="demo")
-@entry.task("deepksoc.demo")
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("every step it finished is kept: the same command reuses them and goes on")
+
+
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.demo"),
+            config_name="demo")
+@entry.task("deepksoc.demo", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> None:
     run(cfg)
 

@@ -7,12 +7,16 @@ import hydra
 from omegaconf import DictConfig
 
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
 from deepksoc.pipeline import steps
 
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("no gain was written (a gain file is written whole or not at all); the same "
+             "command starts again")
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="design")
-@entry.task("deepksoc.design")
+
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.design"),
+            config_name="design")
+@entry.task("deepksoc.design", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> None:
     out, result = steps.design_gain(cfg)
     r = result.report

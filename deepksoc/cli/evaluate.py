@@ -8,12 +8,16 @@ from omegaconf import DictConfig
 
 from deepksoc import evaluation
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
 from deepksoc.pipeline import steps
 
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("no results were written (results.csv is written last, whole); the same command "
+             "starts again")
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="evaluate")
-@entry.task("deepksoc.evaluate")
+
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.evaluate"),
+            config_name="evaluate")
+@entry.task("deepksoc.evaluate", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> float:
     ev, paths = steps.evaluate(cfg, cfg.out_dir or entry.run_dir())
     print(evaluation.console_table(ev))

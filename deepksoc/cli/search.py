@@ -16,12 +16,16 @@ import torch
 from omegaconf import DictConfig
 
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
 from deepksoc.pipeline import training
 
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("the checkpoints of the epochs it finished are kept in {run_dir}/checkpoints: the"
+             " same command with hydra.run.dir={run_dir} resumes from its last.ckpt")
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="search")
-@entry.task("deepksoc.search")
+
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.search"),
+            config_name="search")
+@entry.task("deepksoc.search", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> float:
     torch.set_default_dtype(torch.float64)
     out = training.search(cfg, entry.run_dir())

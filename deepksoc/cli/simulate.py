@@ -10,12 +10,16 @@ import hydra
 from omegaconf import DictConfig
 
 from deepksoc.cli import _entry as entry
-from deepksoc.config import config_dir
 from deepksoc.pipeline import steps
 
+# what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
+ON_CTRL_C = ("nothing was written (a dataset is written whole or not at all); the same command"
+             " starts again")
 
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="simulate")
-@entry.task("deepksoc.simulate")
+
+@hydra.main(version_base="1.3", config_path=entry.config_path("deepksoc.simulate"),
+            config_name="simulate")
+@entry.task("deepksoc.simulate", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> None:
     path, ds = steps.simulate(cfg)
     print(ds.summary())

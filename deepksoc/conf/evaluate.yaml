@@ -26,5 +26,8 @@ hydra:
       _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:   # every -m run of this step under its own root
+    dir: outputs/evaluate/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -44,8 +44,8 @@ hydra:
       _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/search/${now:%Y-%m-%d_%H-%M-%S}
-  sweep:
-    dir: multirun/search/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:   # every -m run of this step under its own root: tensorboard --logdir outputs/search sees both
+    dir: outputs/search/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -17,5 +17,8 @@ hydra:
       _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/simulate/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:   # every -m run of this step under its own root
+    dir: outputs/simulate/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
   job:
     chdir: false

@@ -33,8 +33,8 @@ hydra:
       _target_: deepksoc.pipeline.sweeps.SweepSummary
   run:
     dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
-  sweep:
-    dir: multirun/train/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:   # every -m run of this step under its own root: tensorboard --logdir outputs/train sees both
+    dir: outputs/train/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
     chdir: false

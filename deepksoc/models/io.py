@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -54,12 +55,22 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> Path:
 
 def safe_torch_load(path: str | os.PathLike, what: str) -> Any:
     path = readable(path, what, ModelFileError)
+    if not zipfile.is_zipfile(path):
+        with open(path, "rb") as fh:
+            start = fh.read(24)
+        if start.startswith(b"PK"):
+            raise ModelFileError(f"{path}: cannot be read as a {what} file: a torch archive "
+                                 f"(a zip file) without its end: it may be truncated, "
+                                 f"corrupted, or still being copied")
+        raise ModelFileError(f"{path}: cannot be read as a {what} file: it is no torch archive "
+                             f"(torch.save writes a zip file; this one starts {start!r})")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for bad archives
+        first = str(exc).strip().split("\n")[0].split(". ")[0]  # torch's advice follows it
         raise ModelFileError(
-            f"{path}: cannot be read as a {what} file ({type(exc).__name__}: {str(exc)[:300]}); "
-            f"it may be truncated, corrupted, or contain code (only tensors and plain values load)"
+            f"{path}: cannot be read as a {what} file ({type(exc).__name__}: {first}); it may "
+            f"be truncated, corrupted, or contain code (only tensors and plain values load)"
         ) from exc
 
 

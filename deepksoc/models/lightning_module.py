@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 import lightning as L
 import torch
+from torch import Tensor
 
 from deepksoc.data.windows import TrajectoryBatch
 from deepksoc.models import losses, tb_figures
@@ -75,9 +76,11 @@ class KoopmanModule(L.LightningModule):
         self.log("val/multistep", out["per_step"].mean(), on_epoch=True, prog_bar=True, batch_size=n)
 
     def on_validation_epoch_end(self):
-        # beside the eigenvalue figure, a scalar to follow across epochs and runs
+        # beside the eigenvalue figure, a scalar to follow across epochs and runs: the radius
+        # of the learned part (the constant's eigenvalue is 1 by construction, which would hide
+        # it: A is block triangular, eig A = eig(A without the constant) ∪ {1})
         with torch.no_grad():
-            radius = torch.linalg.eigvals(self.model.A.detach()).abs().max()
+            radius = learned_spectral_radius(self.model)
         self.log("val/spectral_radius_A", radius, batch_size=1)
         tb_figures.log_epoch_figures(self)
 
@@ -90,6 +93,16 @@ class KoopmanModule(L.LightningModule):
             return opt
         sched = self.scheduler_factory(opt)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+
+def learned_spectral_radius(model) -> Tensor:
+    """max |eig| of the lifted A without its constant coordinate (where it has one)."""
+    A = model.A.detach()
+    c = model.constant_index
+    if c is not None:
+        keep = [i for i in range(A.shape[0]) if i != c]
+        A = A[keep][:, keep]
+    return torch.linalg.eigvals(A).abs().max()
 
 
 def _windows(batch) -> int:

@@ -26,7 +26,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from deepksoc import config, costs, evaluation, filters, models, policies, systems
+from deepksoc import _lock, config, costs, evaluation, filters, models, policies, systems
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
@@ -184,24 +184,25 @@ class Problem:
         (the fit keeps its rows in ``run_dir`` as it goes: a fit killed there resumes at its
         next row)."""
         run_dir = Path(run_dir)
-        node = self.policy_node(option, settings)
-        key = cache.key("fit_value", {"node": config.container(node), **self.record()})
-        out = run_dir / "value.pt"
-        done = cache.finished(run_dir, "fit_value", key, replace=True,
-                              outputs=["value.pt", *(p.name for p in run_dir.glob("fit*.pt"))])
-        if done is not None and out.is_file():
-            log.info("fit_value: %s holds this fit; reusing it", run_dir)
+        with _lock.held(run_dir, "fit_value"):
+            node = self.policy_node(option, settings)
+            key = cache.key("fit_value", {"node": config.container(node), **self.record()})
+            out = run_dir / "value.pt"
+            done = cache.finished(run_dir, "fit_value", key, replace=True,
+                                  outputs=["value.pt", *(p.name for p in run_dir.glob("fit*.pt"))])
+            if done is not None and out.is_file():
+                log.info("fit_value: %s holds this fit; reusing it", run_dir)
+                return out
+            run_dir.mkdir(parents=True, exist_ok=True)
+            partial = run_dir / f"fit-{key[:16]}.pt"  # a killed fit of this key resumes from it
+            policy = self.policy(option, settings={**(settings or {}), "checkpoint": str(partial)})
+            adp.save(policy, out)
+            cache.mark(run_dir, "fit_value", key, {"value": str(out)})
+            # the kept rows, and the copy a killed write of the value left, are done with
+            for stale in [*run_dir.glob("fit-*.pt"), *run_dir.glob(".value.pt.*.part")]:
+                stale.unlink()
+            log.info("fit_value: wrote %s", out)
             return out
-        run_dir.mkdir(parents=True, exist_ok=True)
-        partial = run_dir / f"fit-{key[:16]}.pt"  # a killed fit of this key resumes from it
-        policy = self.policy(option, settings={**(settings or {}), "checkpoint": str(partial)})
-        adp.save(policy, out)
-        cache.mark(run_dir, "fit_value", key, {"value": str(out)})
-        # the kept rows, and the copy a killed write of the value left, are done with
-        for stale in [*run_dir.glob("fit-*.pt"), *run_dir.glob(".value.pt.*.part")]:
-            stale.unlink()
-        log.info("fit_value: wrote %s", out)
-        return out
 
     def fitted_policy(self, option: str, run_dir: Path, name: str | None = None):
         """The controller of an ``adp`` node (:meth:`fit_value`, its file loaded), ``name``d."""

@@ -19,6 +19,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig
 
 from deepksoc import (
+    _lock,
     costs,
     design,
     design_check,
@@ -52,25 +53,26 @@ def simulate(cfg: DictConfig) -> tuple[Path, datasets.Dataset]:
     filt = filters.build(cfg.filter, system).certainty_equivalent()
     d = cfg.data
     out = Path(cfg.out or datasets.default_path(system.name, d, filt))
-    meta = {"system": system.params(), "filter": filt.params(), "data": container(d),
-            "seed": int(d.seed), "mode": "certainty-equivalence"}
-    meta[cache.KEY] = cache.key("simulate", meta)
-    done = _existing_dataset(out, meta[cache.KEY])
-    if done is not None:
-        log.info("simulate: %s already holds this dataset (its recorded key: the same system, "
-                 "filter, data config and code); reusing it", out)
-        return out, done
-    log.info("simulate: system %s, %s, data=%s (recipe %s), %d trajectories x %d steps, seed %d",
-             system.name, filt.describe(), d.name, d.recipe._target_.rsplit(".", 1)[-1],
-             d.n_traj, d.horizon, d.seed)
-    start = time.perf_counter()
-    result = datasets.generate(system, d, filter=filt, **compile_kwargs(cfg))
-    elapsed = time.perf_counter() - start
-    log.info("CE rollouts done in %.2f s", elapsed)
-    kill_point("simulate.rollouts")
-    path = datasets.save(out, result.eta, result.u, {**meta, "rollout_seconds": round(elapsed, 3)})
-    log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
-    return path, datasets.load(path)
+    with _lock.held(out, "simulate", folder=False):
+        meta = {"system": system.params(), "filter": filt.params(), "data": container(d),
+                "seed": int(d.seed), "mode": "certainty-equivalence"}
+        meta[cache.KEY] = cache.key("simulate", meta)
+        done = _existing_dataset(out, meta[cache.KEY])
+        if done is not None:
+            log.info("simulate: %s already holds this dataset (its recorded key: the same system, "
+                     "filter, data config and code); reusing it", out)
+            return out, done
+        log.info("simulate: system %s, %s, data=%s (recipe %s), %d trajectories x %d steps, seed %d",
+                 system.name, filt.describe(), d.name, d.recipe._target_.rsplit(".", 1)[-1],
+                 d.n_traj, d.horizon, d.seed)
+        start = time.perf_counter()
+        result = datasets.generate(system, d, filter=filt, **compile_kwargs(cfg))
+        elapsed = time.perf_counter() - start
+        log.info("CE rollouts done in %.2f s", elapsed)
+        kill_point("simulate.rollouts")
+        path = datasets.save(out, result.eta, result.u, {**meta, "rollout_seconds": round(elapsed, 3)})
+        log.info("wrote %s (%.1f MB)", path, path.stat().st_size / 1e6)
+        return path, datasets.load(path)
 
 
 def _existing_dataset(path: Path, key: str) -> datasets.Dataset | None:
@@ -124,30 +126,31 @@ def fit(cfg: DictConfig) -> tuple[Path, models.LiftedModel]:
     filt = ds.filter  # the model is of the dataset's CE dynamics: it remembers their filter
     settings = {k: v for k, v in container(cfg.model).items() if not k.startswith("_")}
     out = Path(cfg.out) if cfg.out else default_model_path(cfg.data_path, model_tag(settings, kind))
-    meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
-            "system": system.params(), "filter": filt.params(), "fit": settings}
-    if kind != "dmd":  # (a linear DMD file records no kind here: its meta stays as it was)
-        meta["fit_kind"] = kind
-    meta[cache.KEY] = cache.key("fit", {"fit": settings, "kind": kind, "system": system.params(),
-                                        "filter": filt.params()},
-                                inputs={"dataset": ds.meta.get("sha256", {})})
-    if out.exists():
-        existing = _existing_model(out)
-        if existing is not None and cache.recorded(existing.meta) == meta[cache.KEY]:
-            log.info("fit: %s already holds this fit (same settings, same dataset, same code); "
-                     "reusing it", out)
-            return out, existing
-        if not cfg.overwrite:
-            _refuse_other_fit(out, existing, settings, str(cfg.data_path), kind)
-    start = time.perf_counter()
-    model = fit_model(ds.eta, ds.u)
-    log.info("fitted %s (%s) to %s (%s): %d trajectories x %d steps, lifted dimension %d, %.2f s",
-             model.kind, model_tag(settings, kind), cfg.data_path, filt.describe(), ds.n_traj,
-             ds.horizon, model.lifted_dim, time.perf_counter() - start)
-    models.save_model(model, out, meta)
-    model.meta = meta
-    log.info("wrote %s", out)
-    return out, model
+    with _lock.held(out, "fit", folder=False):
+        meta = {"dataset": str(cfg.data_path), "dataset_sha256": ds.meta.get("sha256", {}),
+                "system": system.params(), "filter": filt.params(), "fit": settings}
+        if kind != "dmd":  # (a linear DMD file records no kind here: its meta stays as it was)
+            meta["fit_kind"] = kind
+        meta[cache.KEY] = cache.key("fit", {"fit": settings, "kind": kind, "system": system.params(),
+                                            "filter": filt.params()},
+                                    inputs={"dataset": ds.meta.get("sha256", {})})
+        if out.exists():
+            existing = _existing_model(out)
+            if existing is not None and cache.recorded(existing.meta) == meta[cache.KEY]:
+                log.info("fit: %s already holds this fit (same settings, same dataset, same code); "
+                         "reusing it", out)
+                return out, existing
+            if not cfg.overwrite:
+                _refuse_other_fit(out, existing, settings, str(cfg.data_path), kind)
+        start = time.perf_counter()
+        model = fit_model(ds.eta, ds.u)
+        log.info("fitted %s (%s) to %s (%s): %d trajectories x %d steps, lifted dimension %d, %.2f s",
+                 model.kind, model_tag(settings, kind), cfg.data_path, filt.describe(), ds.n_traj,
+                 ds.horizon, model.lifted_dim, time.perf_counter() - start)
+        models.save_model(model, out, meta)
+        model.meta = meta
+        log.info("wrote %s", out)
+        return out, model
 
 
 def _is_closed_form(target: str) -> bool:
@@ -195,38 +198,39 @@ def design_gain(cfg: DictConfig) -> tuple[Path, design.readouts.Design]:
                                        f"model {cfg.model_path}",
                                        allow=bool(cfg.allow_system_mismatch))
     out = Path(cfg.out) if cfg.out else models.gain_path_for(cfg.model_path)
-    key = cache.key("design", {"cost": cost.record(), "design": options,
-                               "system": system.params()},
-                    inputs={"model": cache.digest(cfg.model_path)})
-    existing = _existing_gain(out, cfg.model_path)
-    same = existing is not None and cache.recorded(existing) == key
-    if same:
-        log.info("design: %s already holds this design; reusing it", out)
-        return out, design.readouts.Design(K=existing["K"], P=existing["P"],
-                                           report=existing["report"],
-                                           schedule=existing.get("schedule"))
-    # designed before the file is looked at, so a bad cost or model is named before a collision
-    result = policies.readouts.design(model, cost, options)
-    result.report["ce_check"] = checked_design(model, system, cost, options, result, node,
-                                               str(cfg.model_path))
-    # the gain beside a model refitted since is of no use to anyone: replaced, not refused; so
-    # is one of the same design made by other code (another deepksoc or torch)
-    stale = existing is None and out == models.gain_path_for(cfg.model_path) and _is_gain(out)
-    older = existing is not None and (existing.get("cost"), existing.get("design")) == (
-        cost.record(), options)
-    if out.exists() and not stale and not older and not cfg.overwrite:
-        if existing is None:
-            raise ConfigError(f"out={out}: exists and is no gain of {cfg.model_path}; choose "
-                              f"another out= or set overwrite=true")
-        raise ConfigError(f"out={out}: holds a gain designed for {existing.get('cost')} with "
-                          f"{existing.get('design')}; this design is for {cost.record()} with "
-                          f"{options}. Choose another out= or set overwrite=true to replace it")
-    models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
-                     cfg.model_path, schedule=result.schedule, key=key)
-    log.info("designed the %s read-out of %s (%s weighting, w = %g); wrote %s",
-             options.get("readout", "lqr"), cfg.model_path, cost.weighting.value,
-             cost.uncertainty_weight, out)
-    return out, result
+    with _lock.held(out, "design", folder=False):
+        key = cache.key("design", {"cost": cost.record(), "design": options,
+                                   "system": system.params()},
+                        inputs={"model": cache.digest(cfg.model_path)})
+        existing = _existing_gain(out, cfg.model_path)
+        same = existing is not None and cache.recorded(existing) == key
+        if same:
+            log.info("design: %s already holds this design; reusing it", out)
+            return out, design.readouts.Design(K=existing["K"], P=existing["P"],
+                                               report=existing["report"],
+                                               schedule=existing.get("schedule"))
+        # designed before the file is looked at, so a bad cost or model is named before a collision
+        result = policies.readouts.design(model, cost, options)
+        result.report["ce_check"] = checked_design(model, system, cost, options, result, node,
+                                                   str(cfg.model_path))
+        # the gain beside a model refitted since is of no use to anyone: replaced, not refused; so
+        # is one of the same design made by other code (another deepksoc or torch)
+        stale = existing is None and out == models.gain_path_for(cfg.model_path) and _is_gain(out)
+        older = existing is not None and (existing.get("cost"), existing.get("design")) == (
+            cost.record(), options)
+        if out.exists() and not stale and not older and not cfg.overwrite:
+            if existing is None:
+                raise ConfigError(f"out={out}: exists and is no gain of {cfg.model_path}; choose "
+                                  f"another out= or set overwrite=true")
+            raise ConfigError(f"out={out}: holds a gain designed for {existing.get('cost')} with "
+                              f"{existing.get('design')}; this design is for {cost.record()} with "
+                              f"{options}. Choose another out= or set overwrite=true to replace it")
+        models.save_gain(out, result.K, result.P, result.report, cost.record(), options,
+                         cfg.model_path, schedule=result.schedule, key=key)
+        log.info("designed the %s read-out of %s (%s weighting, w = %g); wrote %s",
+                 options.get("readout", "lqr"), cfg.model_path, cost.weighting.value,
+                 cost.uncertainty_weight, out)
+        return out, result
 
 
 def checked_design(model, system, cost: Cost, options: dict, result, node: dict,
@@ -298,48 +302,49 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
     if not str(out) or str(out) == ".":
         raise ConfigError("evaluate: no out_dir: give out_dir=... (the command line uses its "
                           "Hydra run folder)")
-    e = cfg.eval
-    model_paths = dict(plain(e.models))
-    if e.model:
-        model_paths = {"soc_lqr": e.model, **model_paths}
-    system = _evaluated_system(cfg.system, model_paths)
-    filt = filters.build(cfg.filter, system)
-    cost = costs.build(cfg.cost)
-    # checked here so that a bad weight is named by its key before any policy is built
-    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
-    pols = policies.evaluation_policies(
-        cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
-        allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
-    unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
-    key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
-                    inputs=_files(model_paths))
-    paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
-             "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
-    if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
-                      outputs=[p.name for p in paths.values()]):
-        log.info("evaluate: %s holds this evaluation already; reusing it", out)
-        return evaluation.load_evaluation(paths["evaluation"]), paths
-    # results.csv marks a finished run: an older one must not vouch for this run if it dies
-    paths["results"].unlink(missing_ok=True)
-    log.info("evaluate: system %s, %s, policies %s, seeds %d..%d x %d steps, true x0 %s, "
-             "posterior %s", system.name, filt.describe(), ", ".join(pols), e.seed,
-             e.seed + e.n_seeds - 1, e.horizon, e.x0.value, e.posterior.value)
-    start = time.perf_counter()
-    progress = on_terminal() if e.progress is None else bool(e.progress)
-    ev = evaluation.evaluate(
-        system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
-        filter=filt, cost=cost, progress=progress, **evaluation.run_settings(e),
-        **compile_kwargs(cfg))
-    log.info("closed loops done in %.1f s; diverged: %s", time.perf_counter() - start,
-             {k: len(v) for k, v in ev.diverged.items()})
-    kill_point("evaluate.loops")
-    evaluation.write_results(ev, out, threshold=getattr(system, "threshold", None),
-                             title=f"{system.name}, {filt.describe()}: {e.n_seeds} seeds x "
-                                   f"{e.horizon} steps")
-    evaluation.save_evaluation(ev, paths["evaluation"])
-    cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
-    log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
-    return ev, paths
+    with _lock.held(out, "evaluate"):
+        e = cfg.eval
+        model_paths = dict(plain(e.models))
+        if e.model:
+            model_paths = {"soc_lqr": e.model, **model_paths}
+        system = _evaluated_system(cfg.system, model_paths)
+        filt = filters.build(cfg.filter, system)
+        cost = costs.build(cfg.cost)
+        # checked here so that a bad weight is named by its key before any policy is built
+        cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)
+        pols = policies.evaluation_policies(
+            cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
+            allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
+        unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
+        key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
+                        inputs=_files(model_paths))
+        paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
+                 "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
+        if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
+                          outputs=[p.name for p in paths.values()]):
+            log.info("evaluate: %s holds this evaluation already; reusing it", out)
+            return evaluation.load_evaluation(paths["evaluation"]), paths
+        # results.csv marks a finished run: an older one must not vouch for this run if it dies
+        paths["results"].unlink(missing_ok=True)
+        log.info("evaluate: system %s, %s, policies %s, seeds %d..%d x %d steps, true x0 %s, "
+                 "posterior %s", system.name, filt.describe(), ", ".join(pols), e.seed,
+                 e.seed + e.n_seeds - 1, e.horizon, e.x0.value, e.posterior.value)
+        start = time.perf_counter()
+        progress = on_terminal() if e.progress is None else bool(e.progress)
+        ev = evaluation.evaluate(
+            system, pols, n_seeds=int(e.n_seeds), horizon=int(e.horizon), seed=int(e.seed),
+            filter=filt, cost=cost, progress=progress, **evaluation.run_settings(e),
+            **compile_kwargs(cfg))
+        log.info("closed loops done in %.1f s; diverged: %s", time.perf_counter() - start,
+                 {k: len(v) for k, v in ev.diverged.items()})
+        kill_point("evaluate.loops")
+        evaluation.write_results(ev, out, threshold=getattr(system, "threshold", None),
+                                 title=f"{system.name}, {filt.describe()}: {e.n_seeds} seeds x "
+                                       f"{e.horizon} steps")
+        evaluation.save_evaluation(ev, paths["evaluation"])
+        cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
+        log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
+        return ev, paths
 
 
 def _evaluated_system(node, model_paths: dict):

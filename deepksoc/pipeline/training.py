@@ -27,6 +27,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
 
 from deepksoc import (
+    _lock,
     costs,
     design,
     filters,
@@ -188,7 +189,12 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
     if resume is not None:
         check_resume(resume)
         log.info("%s: resuming from %s", step, resume)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=resume)
+    except SystemExit:
+        if trainer.interrupted:  # Lightning ends a Ctrl-C with exit(1): the caller says more
+            raise KeyboardInterrupt from None
+        raise
     return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir)}
 
 
@@ -363,70 +369,71 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     precision = check_precision(cfg)
     resume, run_dir = _resume_plan(cfg.train.resume, Path(run_dir), "train.resume",
                                    cfg.trainer.max_epochs, TRAIN_LOG)
-    L.seed_everything(int(cfg.train.seed), workers=True)
-    path = dataset_path(cfg)
-    dm = instantiate(cfg.datamodule, "datamodule", path=str(path))
-    dm.setup("fit")
-    system = systems.of_config_or_file(cfg.system, dm.meta.get("system"), f"dataset {path}",
-                                       allow=bool(cfg.allow_system_mismatch))
-    d = info_state.eta_dim(system.state_dim)
-    if dm.train_eta.shape[-1] != d:
-        raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
-                          f"'{system.name}' needs {d}")
-    # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
-    filt = filters.build(cfg.filter, system).certainty_equivalent()
-    filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
-    cost = costs.build(cfg.cost)
-    node = container(cfg.design)
-    options = design.readouts.record(node)
-    key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
-    finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
-                         "train.resume")
-    if finished is not None:
-        TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
-        return finished
-    module = build_module(cfg, system, filt, dm)
-    if precision not in DOUBLE_PRECISION:
-        # Lightning itself converts the module for 64-true; 32-true and the mixed settings
-        # expect float32 parameters. The saved model is read back in float64 for the design
-        # either way.
-        module.float()
+    with _lock.held(run_dir, "train"):
+        L.seed_everything(int(cfg.train.seed), workers=True)
+        path = dataset_path(cfg)
+        dm = instantiate(cfg.datamodule, "datamodule", path=str(path))
+        dm.setup("fit")
+        system = systems.of_config_or_file(cfg.system, dm.meta.get("system"), f"dataset {path}",
+                                           allow=bool(cfg.allow_system_mismatch))
+        d = info_state.eta_dim(system.state_dim)
+        if dm.train_eta.shape[-1] != d:
+            raise ConfigError(f"dataset {path} has η of dimension {dm.train_eta.shape[-1]}, system "
+                              f"'{system.name}' needs {d}")
+        # the model learns the CE dynamics of its data's filter; a filter= that differs is a mistake
+        filt = filters.build(cfg.filter, system).certainty_equivalent()
+        filters.check_recorded(filters.from_record(dm.meta.get("filter")), filt, f"dataset {path}")
+        cost = costs.build(cfg.cost)
+        node = container(cfg.design)
+        options = design.readouts.record(node)
+        key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
+        finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
+                             "train.resume")
+        if finished is not None:
+            TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
+            return finished
+        module = build_module(cfg, system, filt, dm)
+        if precision not in DOUBLE_PRECISION:
+            # Lightning itself converts the module for 64-true; 32-true and the mixed settings
+            # expect float32 parameters. The saved model is read back in float64 for the design
+            # either way.
+            module.float()
 
-    def finish(trainer, best: Path, score: float | None) -> dict:
-        model = models.load_model(best)
-        result = policies.readouts.design(model, cost, options)
-        result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
-                                                         node, str(best), dataset=str(path))
-        gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,
-                                cost.record(), options, best, schedule=result.schedule)
-        if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
-            score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
-        metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
-                   "spectral_radius": result.report.get("spectral_radius", float("nan")),
-                   "design_gap": result.report["ce_check"]["gap"]}
-        return {"metrics": metrics, "gain": gain,
-                "hp_metrics": {"hp/val_multistep": score,
-                               "hp/spectral_radius": metrics["spectral_radius"]}}
+        def finish(trainer, best: Path, score: float | None) -> dict:
+            model = models.load_model(best)
+            result = policies.readouts.design(model, cost, options)
+            result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
+                                                             node, str(best), dataset=str(path))
+            gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,
+                                    cost.record(), options, best, schedule=result.schedule)
+            if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
+                score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
+            metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
+                       "spectral_radius": result.report.get("spectral_radius", float("nan")),
+                       "design_gap": result.report["ce_check"]["gap"]}
+            return {"metrics": metrics, "gain": gain,
+                    "hp_metrics": {"hp/val_multistep": score,
+                                   "hp/spectral_radius": metrics["spectral_radius"]}}
 
-    def check_resume(resume: Path) -> None:
-        _check_hparams(resume, module.hparams, TRAIN_RESUME_KEYS, "train.resume")
+        def check_resume(resume: Path) -> None:
+            _check_hparams(resume, module.hparams, TRAIN_RESUME_KEYS, "train.resume")
 
-    TRAIN_LOG.info("training %s (%d parameters) on %s: %d train / %d validation trajectories, "
-                   "%d epochs, precision %s, %d thread(s); run folder %s",
-                   cfg.model._target_.rsplit(".", 1)[-1], _parameter_count(module), path,
-                   len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
-                   torch.get_num_threads(), run_dir)
-    hparams = run_hparams(cfg, ("filter", "data", "model", "datamodule", "trainer", "train",
-                                "cost", "design"), "train", system)
-    out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
-                        resume=resume, check_resume=check_resume,
-                        finish=finish, hparams=hparams, datamodule=dm)
-    out["dataset"] = path
-    TRAIN_LOG.info("trained %s epoch(s) in %.1f s; best checkpoint %s (val/multistep %.4g), "
-                   "gain %s", out["metrics"]["epochs"], out["metrics"]["train_seconds"],
-                   out["best"], out["metrics"]["val_multistep"], out["gain"])
-    cache.mark(run_dir, "train", key, out)
-    return out
+        TRAIN_LOG.info("training %s (%d parameters) on %s: %d train / %d validation trajectories, "
+                       "%d epochs, precision %s, %d thread(s); run folder %s",
+                       cfg.model._target_.rsplit(".", 1)[-1], _parameter_count(module), path,
+                       len(dm.train_traj), len(dm.val_traj), cfg.trainer.max_epochs, precision,
+                       torch.get_num_threads(), run_dir)
+        hparams = run_hparams(cfg, ("filter", "data", "model", "datamodule", "trainer", "train",
+                                    "cost", "design"), "train", system)
+        out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
+                            resume=resume, check_resume=check_resume,
+                            finish=finish, hparams=hparams, datamodule=dm)
+        out["dataset"] = path
+        TRAIN_LOG.info("trained %s epoch(s) in %.1f s; best checkpoint %s (val/multistep %.4g), "
+                       "gain %s", out["metrics"]["epochs"], out["metrics"]["train_seconds"],
+                       out["best"], out["metrics"]["val_multistep"], out["gain"])
+        cache.mark(run_dir, "train", key, out)
+        return out
 
 
 # -- search: the direct policy search --------------------------------------------------------
@@ -448,64 +455,65 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         raise ModelFileError(f"search.resume: {s.resume} is not a policy-search checkpoint")
     resume, run_dir = _resume_plan(s.resume, Path(run_dir), "search.resume",
                                    cfg.trainer.max_epochs, SEARCH_LOG)
-    system = systems.build(cfg.system)
-    filt = filters.build(cfg.filter, system).certainty_equivalent()
-    cost = costs.build(cfg.cost)
-    cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
-    key = cache.key("search", cfg, ignore=IGNORES)
-    finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,
-                         "search.resume")
-    if finished is not None:
-        SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
-        return finished
-    L.seed_everything(int(s.seed), workers=True)
-    try:
-        K0 = design.ce_gain(system, cost).K
-    except UnstabilisableError as exc:
-        # a prior with no input authority (Åström–Helmersson with b0 = 0): u = 0 is the start
-        SEARCH_LOG.warning("search: no CE-LQR gain at the prior mean (%s); the search starts "
-                           "from u = 0", exc)
-        K0 = torch.zeros(system.input_dim, system.state_dim, dtype=torch.float64)
-    eta_mean, eta_std = start_statistics(
-        system, filt, K0, seed=int(s.seed), horizon=int(s.val_horizon), x0=s.x0,
-        truncation=s.truncation)
-    settings = {k: v for k, v in container(s).items() if k in SEARCH_SETTINGS}
-    module = instantiate(cfg.search_policy, "search_policy", _convert_="all",
-                         state_dim=system.state_dim, input_dim=system.input_dim,
-                         gain0=K0.tolist(), eta_mean=eta_mean, eta_std=eta_std,
-                         system=system.params(), filter=filt.params(), plant=system,
-                         cost=cost.record(), **settings)
-    if not isinstance(module, PolicySearchModule):
-        raise ConfigError(f"search_policy: python -m deepksoc.search trains a "
-                          f"PolicySearchModule, {cfg.search_policy._target_} built a "
-                          f"{type(module).__name__}")
-    start_cost = None
-    if resume is None:
-        start_cost = module.validation_cost()
-        SEARCH_LOG.info("start policy: validation realised cost %.4g", start_cost)
+    with _lock.held(run_dir, "search"):
+        system = systems.build(cfg.system)
+        filt = filters.build(cfg.filter, system).certainty_equivalent()
+        cost = costs.build(cfg.cost)
+        cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
+        key = cache.key("search", cfg, ignore=IGNORES)
+        finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,
+                             "search.resume")
+        if finished is not None:
+            SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
+            return finished
+        L.seed_everything(int(s.seed), workers=True)
+        try:
+            K0 = design.ce_gain(system, cost).K
+        except UnstabilisableError as exc:
+            # a prior with no input authority (Åström–Helmersson with b0 = 0): u = 0 is the start
+            SEARCH_LOG.warning("search: no CE-LQR gain at the prior mean (%s); the search starts "
+                               "from u = 0", exc)
+            K0 = torch.zeros(system.input_dim, system.state_dim, dtype=torch.float64)
+        eta_mean, eta_std = start_statistics(
+            system, filt, K0, seed=int(s.seed), horizon=int(s.val_horizon), x0=s.x0,
+            truncation=s.truncation)
+        settings = {k: v for k, v in container(s).items() if k in SEARCH_SETTINGS}
+        module = instantiate(cfg.search_policy, "search_policy", _convert_="all",
+                             state_dim=system.state_dim, input_dim=system.input_dim,
+                             gain0=K0.tolist(), eta_mean=eta_mean, eta_std=eta_std,
+                             system=system.params(), filter=filt.params(), plant=system,
+                             cost=cost.record(), **settings)
+        if not isinstance(module, PolicySearchModule):
+            raise ConfigError(f"search_policy: python -m deepksoc.search trains a "
+                              f"PolicySearchModule, {cfg.search_policy._target_} built a "
+                              f"{type(module).__name__}")
+        start_cost = None
+        if resume is None:
+            start_cost = module.validation_cost()
+            SEARCH_LOG.info("start policy: validation realised cost %.4g", start_cost)
 
-    def check_resume(path: Path) -> None:
-        hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
-        filters.check_recorded(filters.from_record(hp.get("filter")), filt,
-                               f"search.resume: {path}")
+        def check_resume(path: Path) -> None:
+            hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
+            filters.check_recorded(filters.from_record(hp.get("filter")), filt,
+                                   f"search.resume: {path}")
 
-    def finish(trainer, best: Path, score: float | None) -> dict:
-        best_cost = float("nan") if score is None else score
-        return {"metrics": {"best_cost": best_cost}, "best_cost": best_cost,
-                "start_cost": start_cost, "hp_metrics": {"hp/val_realised_cost": best_cost}}
+        def finish(trainer, best: Path, score: float | None) -> dict:
+            best_cost = float("nan") if score is None else score
+            return {"metrics": {"best_cost": best_cost}, "best_cost": best_cost,
+                    "start_cost": start_cost, "hp_metrics": {"hp/val_realised_cost": best_cost}}
 
-    SEARCH_LOG.info("policy search: %s policy, system %s, %s, %d loops x %d-step windows, %d "
-                    "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
-                    filt.describe(), s.n_seeds, s.window, cfg.trainer.max_epochs,
-                    s.steps_per_epoch, run_dir)
-    hparams = run_hparams(cfg, ("filter", "search_policy", "trainer", "cost"), "search", system)
-    hparams.update(_flat({"search": settings}))
-    out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
-                        resume=resume, check_resume=check_resume, finish=finish,
-                        hparams=hparams)
-    out["seconds"] = out["metrics"]["train_seconds"]
-    SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %s); %.1f s",
-                    out["best"], out["best_cost"],
-                    "n/a" if start_cost is None else f"{start_cost:.4g}", out["seconds"])
-    cache.mark(run_dir, "search", key, out)
-    return out
+        SEARCH_LOG.info("policy search: %s policy, system %s, %s, %d loops x %d-step windows, %d "
+                        "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
+                        filt.describe(), s.n_seeds, s.window, cfg.trainer.max_epochs,
+                        s.steps_per_epoch, run_dir)
+        hparams = run_hparams(cfg, ("filter", "search_policy", "trainer", "cost"), "search", system)
+        hparams.update(_flat({"search": settings}))
+        out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
+                            resume=resume, check_resume=check_resume, finish=finish,
+                            hparams=hparams)
+        out["seconds"] = out["metrics"]["train_seconds"]
+        SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %s); %.1f s",
+                        out["best"], out["best_cost"],
+                        "n/a" if start_cost is None else f"{start_cost:.4g}", out["seconds"])
+        cache.mark(run_dir, "search", key, out)
+        return out

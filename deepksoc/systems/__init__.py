@@ -6,6 +6,7 @@ Adding a system is writing a :class:`System` subclass and a YAML file whose
 
 from __future__ import annotations
 
+import difflib
 from typing import Any
 
 import torch
@@ -44,7 +45,7 @@ def build(spec: str | DictConfig | dict | System | None, **overrides: Any) -> Sy
     Example: ``build("paper", process_var=0.1)``.
     """
     if isinstance(spec, System):
-        return spec
+        return _checked(spec)
     if not isinstance(spec, str):
         if overrides:
             raise ConfigError("system: keyword overrides go with a system's name, not a node")
@@ -59,8 +60,11 @@ def build(spec: str | DictConfig | dict | System | None, **overrides: Any) -> Sy
     cfg = load_option("system", name)
     unknown = sorted(set(overrides) - set(cfg.keys()))
     if unknown:
-        valid = ", ".join(k for k in cfg.keys() if k != "_target_")
-        raise ConfigError(f"system '{name}': unknown key(s) {unknown}; valid keys: {valid}")
+        valid = [str(k) for k in cfg.keys() if k != "_target_"]
+        close = difflib.get_close_matches(unknown[0], valid, n=1, cutoff=0.6)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        raise ConfigError(f"system '{name}': unknown key(s) {unknown}; valid keys: "
+                          f"{', '.join(valid)}{hint}")
     cfg = OmegaConf.merge(cfg, OmegaConf.create(overrides))
     return _from_node(cfg)
 
@@ -75,6 +79,15 @@ def _from_node(cfg: DictConfig | dict | None) -> System:
         raise ConfigError(
             f"system config _target_ built a {type(system).__name__}, not a deepksoc System"
         )
+    return _checked(system)
+
+
+def _checked(system: System) -> System:
+    """``system`` once its methods passed :meth:`System.check_definition` (tried once per
+    object: a system is built once and used for a whole run)."""
+    if not system.__dict__.get("_definition_checked"):
+        system.check_definition()
+        system._definition_checked = True
     return system
 
 

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import checks
-from deepksoc.errors import ConfigError
+from deepksoc.errors import ConfigError, SystemDefinitionError
 
 
 class System:
@@ -128,6 +128,41 @@ class System:
     def informative(self, x: Tensor) -> Tensor | None:
         """Boolean (B,) mask of states in the region the system calls well observed, or None."""
         return None
+
+    def check_definition(self) -> None:
+        """Try the system's own methods once on a probe batch (the prior's mean and its mean ±
+        the prior's standard deviations, u = 0): ``f`` (B, n), ``h`` (B, p), ``jac_f`` (B, n, n),
+        ``jac_h`` (B, p, n), ``jac_f_u`` (B, n, m) and ``measurement_cov_at`` (B, p, p), each a
+        tensor of the system's dtype with finite values; :class:`SystemDefinitionError` naming
+        the method, what it returned and what is expected. An exception a method raises itself
+        is the method's own bug and propagates as it is, with its traceback."""
+        n, m, p = self.state_dim, self.input_dim, self.output_dim
+        spread = self.initial_cov.diagonal().sqrt()
+        x = torch.stack([self.initial_mean, self.initial_mean + spread,
+                         self.initial_mean - spread])
+        u = torch.zeros(x.shape[0], m, dtype=self.dtype)
+        b = x.shape[0]
+        for method, shape in (("f", (b, n)), ("h", (b, p)), ("jac_f", (b, n, n)),
+                              ("jac_h", (b, p, n)), ("jac_f_u", (b, n, m)),
+                              ("measurement_cov_at", (b, p, p))):
+            out = getattr(self, method)(x.clone(), u.clone())
+            where = (f"system '{self.name}' ({type(self).__qualname__}): {method}(x, u) on a "
+                     f"batch of {b} (x {tuple(x.shape)}, u {tuple(u.shape)})")
+            if not isinstance(out, Tensor):
+                raise SystemDefinitionError(f"{where} returned a {type(out).__name__}, expected a "
+                                            f"torch.Tensor of shape {shape}")
+            if tuple(out.shape) != shape:
+                raise SystemDefinitionError(
+                    f"{where} returned shape {tuple(out.shape)}, expected {shape} (n = {n} "
+                    f"states, m = {m} inputs, p = {p} outputs: state_dim, input_dim and "
+                    f"output_dim of its constructor)")
+            if out.dtype != self.dtype:
+                raise SystemDefinitionError(
+                    f"{where} returned {out.dtype}, expected {self.dtype} (the dtype of x: "
+                    f"build constants with dtype=x.dtype, or from x itself)")
+            if not torch.isfinite(out).all():
+                raise SystemDefinitionError(f"{where} returned NaN or inf at the prior's mean "
+                                            f"or one standard deviation from it")
 
     def params(self) -> dict[str, Any]:
         """JSON-able description written into dataset metadata."""
