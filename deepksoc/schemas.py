@@ -216,6 +216,7 @@ class TrainOptions:
     seed: int = MISSING
     init_from_dmd: bool = MISSING
     resume: str | None = MISSING
+    objective: str = MISSING
 
 
 @dataclass

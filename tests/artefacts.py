@@ -11,7 +11,8 @@ from pathlib import Path
 # that compose a step's config as its command line would
 DATA = {"data.n_traj": 20, "data.horizon": 12, "compile": False}
 TRAIN = {"model.horizon": 3, "model.latent_dim": 2, "model.width": 4, "datamodule.batch_size": 32,
-         "trainer.enable_progress_bar": False}
+         "trainer.enable_progress_bar": False, "callbacks.closed_loop.n_seeds": 2,
+         "callbacks.closed_loop.horizon": 20}
 SEARCH = {"search.n_seeds": 8, "search.window": 3, "search.burn_in": 0, "search.episode": 6,
           "search.steps_per_epoch": 1, "search.val_seeds": 2, "search.val_horizon": 5,
           "trainer.max_epochs": 1, "trainer.enable_progress_bar": False}

@@ -775,6 +775,28 @@ CASES: list[Case] = [
     Case("fit", "dataset missing", DatasetError, r"no such dataset file",
          lambda ws: steps.fit(compose("fit", [f"data_path={ws.path('none.npz')}"]))),
     # train (entry point) --------------------------------------------------------------
+    Case("train", "an objective that is no metric of the run", ConfigError,
+         r"train.objective=val_loss: one of val_multistep, val_realised_cost",
+         lambda ws: _train(ws, "train.objective=val_loss")),
+    Case("train", "the closed-loop objective with the closed-loop validation off", ConfigError,
+         r"train.objective=val_realised_cost: no closed_loop callback runs",
+         lambda ws: _train(ws, "train.objective=val_realised_cost",
+                           "callbacks.closed_loop.every_n_epochs=0")),
+    Case("train", "closed-loop validation on no seeds", ConfigError,
+         r"callbacks.closed_loop.n_seeds must be a positive integer, got 0",
+         lambda ws: _train(ws, "callbacks.closed_loop.n_seeds=0")),
+    Case("train", "closed-loop validation from neither zero nor the prior", ConfigError,
+         r"callbacks.closed_loop.x0 must be one of \['zero', 'prior'\], got 'origin'",
+         lambda ws: _train(ws, "callbacks.closed_loop.x0=origin")),
+    Case("search", "the closed-loop validation of a deep model added to a policy search",
+         ConfigError, r"callbacks.closed_loop: the closed-loop validation judges the controller "
+         r"of a deep Koopman model; only python -m deepksoc.train gives it",
+         lambda ws: training.search(compose("search", [*TINY_SEARCH, "+callbacks.closed_loop={"
+                                                      "_target_: deepksoc.pipeline.validation."
+                                                      "ClosedLoopValidation, every_n_epochs: 1, "
+                                                      "n_seeds: 2, seed: 0, horizon: 5, x0: zero, "
+                                                      "divergence_bound: null, diverged_cost: 1e4}"]),
+                                    ws.path("search-cl"), replace=True)),
     Case("train", "DMD model group given to the trainer", ConfigError, r"(?s)model/dmd.*not in 'DeepSchema'",
          lambda ws: _train(ws, "model=dmd")),
     Case("train", "horizon longer than the trajectories", ConfigError, r"model.horizon=50 exceeds",

@@ -38,7 +38,7 @@ OWN = {
     **dict.fromkeys(("Q", "R", "uncertainty_weight", "terminal_Q"), "a cost's weight"),
     # models, trainers, callbacks, searched policies: each class's own hyper-parameters
     **dict.fromkeys(("constant", "width", "depth", "lr", "devices", "strategy", "dirpath",
-                     "filename", "mode", "save_last", "model"),
+                     "filename", "mode", "save_last", "model", "monitor"),
                     "a component's own hyper-parameter"),
     # choices of a controller that two controllers make alike (each documents its own)
     **dict.fromkeys(("fallback", "discount", "quadrature", "terminal", "nodes", "inputs",

@@ -27,10 +27,11 @@ ON_CTRL_C = ("the checkpoints of the epochs it finished are kept in {run_dir}/ch
 @entry.task("deepksoc.train", interrupted=ON_CTRL_C)
 def hydra_main(cfg: DictConfig) -> float:
     torch.set_default_dtype(torch.float64)
+    objective = training.objective(cfg)
     out = training.train(cfg, entry.run_dir())
     print(f"best checkpoint {out['best']} (val/multistep {out['metrics']['val_multistep']:.4g}); "
           f"gain {out['gain']}; {out['metrics']['train_seconds']} s")
-    return out["metrics"]["val_multistep"]  # the value an Optuna sweeper minimises
+    return out["metrics"][objective]  # the value an Optuna sweeper minimises
 
 
 def main() -> None:

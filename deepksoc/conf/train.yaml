@@ -22,6 +22,7 @@ train:
   seed: 0              # weights, the train/validation split and the batch order
   init_from_dmd: true  # start the η-block of A, B from the closed-form DMD fit of the training windows
   resume: null         # a last.ckpt to continue from
+  objective: val_multistep   # what the command returns to a sweeper (Optuna minimises it): val_multistep or val_realised_cost (the best checkpoint's controller on the closed-loop validation's seeds)
 
 overwrite: false     # replace a run folder that holds another configuration's run (else refused)
 threads: 1           # torch's intra-op threads for this step; null: one per core (measured: docs/speed.md)

@@ -46,6 +46,7 @@ from deepksoc.errors import ConfigError, ModelFileError, UnstabilisableError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.models.lightning_module import KoopmanModule
 from deepksoc.pipeline import cache, steps
+from deepksoc.pipeline.validation import ClosedLoopValidation
 from deepksoc.policies.searched import is_search_checkpoint
 from deepksoc.search.loop import start_statistics
 from deepksoc.search.module import RESUME_KEYS, PolicySearchModule
@@ -57,7 +58,9 @@ HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed set
 PRECISIONS = ("64-true", "64", "32-true", "32", "16-mixed", "bf16-mixed", "16", "bf16",
               *HALF_PRECISION)
 # settings that change how a run looks, not what it computes
-IGNORES = ("train.resume", "search.resume", "trainer.enable_progress_bar")
+IGNORES = ("train.resume", "search.resume", "trainer.enable_progress_bar", "train.objective")
+# what a training run may return to a sweeper (train.objective): metrics of its best checkpoint
+OBJECTIVES = ("val_multistep", "val_realised_cost")
 OUTPUTS = ("checkpoints", "tb")
 RUN_KEY = "deepksoc_run"  # the checkpoint entry of the run's own settings
 
@@ -124,6 +127,19 @@ class _Finish(Callback):
         self.checkpoint, self.ckpt_dir, self.finish, self.hparams = (checkpoint, ckpt_dir,
                                                                       finish, hparams)
         self.result: dict = {}
+        # each validated epoch's val/* metrics: those of the best checkpoint whatever it monitors
+        self.history: dict[int, dict[str, float]] = {}
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        if not trainer.sanity_checking:
+            self.history[trainer.current_epoch] = {
+                k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+
+    def state_dict(self) -> dict:  # kept in the checkpoints: a resumed run knows its past
+        return {"history": {str(k): v for k, v in self.history.items()}}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.history = {int(k): v for k, v in state_dict.get("history", {}).items()}
 
     def on_train_start(self, trainer, pl_module) -> None:
         self.start = time.perf_counter()
@@ -139,7 +155,9 @@ class _Finish(Callback):
             trainer.save_checkpoint(self.ckpt_dir / "last.ckpt")
         best = Path(self.checkpoint.best_model_path or self.ckpt_dir / "last.ckpt")
         score = self.checkpoint.best_model_score
-        result = self.finish(trainer, best, None if score is None else float(score))
+        epoch = safe_torch_load(best, "checkpoint").get("epoch") if best.is_file() else None
+        result = self.finish(trainer, best, None if score is None else float(score),
+                             at_best=self.history.get(epoch, {}))
         result["metrics"]["train_seconds"] = round(seconds, 1)
         if trainer.logger is not None:
             trainer.logger.log_hyperparams(self.hparams, result.pop("hp_metrics"),
@@ -149,7 +167,7 @@ class _Finish(Callback):
 
 def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: logging.Logger,
                   resume: Path | None, check_resume: Callable, finish: Callable, hparams: dict,
-                  datamodule=None, extra_callbacks=()) -> dict:
+                  datamodule=None, extra_callbacks=(), context: dict | None = None) -> dict:
     """Fit ``module`` with the trainer, logger and callbacks of ``cfg``; returns ``finish``'s
     result (its ``metrics`` with the training time) with ``best``, ``last`` and ``tb_dir``.
 
@@ -159,6 +177,8 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
             run cannot continue), or None.
         finish: ``finish(trainer, best_checkpoint, best_score) -> {"metrics": {...},
             "hp_metrics": {...}, ...}``, run before the logger closes.
+        context: what a callback with a ``bind`` method is given (the closed-loop validation's
+            system, filter, cost and design: :mod:`deepksoc.pipeline.validation`).
     """
     ckpt_dir = run_dir / "checkpoints"
     if resume is None:
@@ -169,6 +189,8 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         if node.get("_target_", "").endswith("ModelCheckpoint") and node.get("dirpath") is None:
             extra["dirpath"] = str(ckpt_dir)
         callbacks[name] = instantiate(node, f"callbacks.{name}", **extra)
+        if context is not None and hasattr(callbacks[name], "bind"):
+            callbacks[name].bind(**context)
     checkpoint = next((c for c in callbacks.values() if isinstance(c, ModelCheckpoint)), None)
     if checkpoint is None:
         raise ConfigError(f"callbacks: no ModelCheckpoint configured; the {step} would keep no "
@@ -310,6 +332,20 @@ def _flat(groups: dict) -> dict:
 TRAIN_LOG = logging.getLogger("deepksoc.train")
 
 
+def objective(cfg: DictConfig) -> str:
+    """``train.objective``, checked: a metric the run records (the closed-loop one only where
+    the ``closed_loop`` callback runs)."""
+    name = cfg.train.objective
+    if name not in OBJECTIVES:
+        raise ConfigError(f"train.objective={name}: one of {', '.join(OBJECTIVES)}")
+    if name == "val_realised_cost" and not any(
+            str(node.get("_target_", "")).endswith("ClosedLoopValidation")
+            and node.get("every_n_epochs", 0) for node in (cfg.callbacks or {}).values()):
+        raise ConfigError("train.objective=val_realised_cost: no closed_loop callback runs "
+                          "(callbacks.closed_loop, every_n_epochs >= 1)")
+    return name
+
+
 def dataset_path(cfg: DictConfig) -> Path:
     """``train.data_path`` if given, else the configured dataset, generated once and reused."""
     if cfg.train.data_path:
@@ -367,6 +403,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     require_complete(cfg, "deepksoc.train")
     library_noise.quiet()
     precision = check_precision(cfg)
+    objective(cfg)
     resume, run_dir = _resume_plan(cfg.train.resume, Path(run_dir), "train.resume",
                                    cfg.trainer.max_epochs, TRAIN_LOG)
     with _lock.held(run_dir, "train"):
@@ -399,7 +436,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
             # either way.
             module.float()
 
-        def finish(trainer, best: Path, score: float | None) -> dict:
+        def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
             model = models.load_model(best)
             result = policies.readouts.design(model, cost, options)
             result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
@@ -408,9 +445,17 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                                     cost.record(), options, best, schedule=result.schedule)
             if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
                 score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
+            elif trainer.checkpoint_callback.monitor != "val/multistep":  # the best one's own
+                score = at_best.get("val/multistep", float("nan"))
             metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
                        "spectral_radius": result.report.get("spectral_radius", float("nan")),
                        "design_gap": result.report["ce_check"]["gap"]}
+            closed_loop = next((c for c in trainer.callbacks
+                                if isinstance(c, ClosedLoopValidation)), None)
+            if closed_loop is not None:  # the best checkpoint's controller, on the same seeds
+                judged = closed_loop.measure(model)
+                metrics.update(val_realised_cost=judged["realised_cost"],
+                               val_diverged=judged["diverged"])
             return {"metrics": metrics, "gain": gain,
                     "hp_metrics": {"hp/val_multistep": score,
                                    "hp/spectral_radius": metrics["spectral_radius"]}}
@@ -427,7 +472,10 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                                     "cost", "design"), "train", system)
         out = run_lightning(cfg, module, run_dir=run_dir, step="train", log=TRAIN_LOG,
                             resume=resume, check_resume=check_resume,
-                            finish=finish, hparams=hparams, datamodule=dm)
+                            finish=finish, hparams=hparams, datamodule=dm,
+                            context={"system": system, "filter": filters.build(cfg.filter, system),
+                                     "cost": cost, "options": options, "node": node,
+                                     "dataset": str(path)})
         out["dataset"] = path
         TRAIN_LOG.info("trained %s epoch(s) in %.1f s; best checkpoint %s (val/multistep %.4g), "
                        "gain %s", out["metrics"]["epochs"], out["metrics"]["train_seconds"],
@@ -497,7 +545,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
             filters.check_recorded(filters.from_record(hp.get("filter")), filt,
                                    f"search.resume: {path}")
 
-        def finish(trainer, best: Path, score: float | None) -> dict:
+        def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
             best_cost = float("nan") if score is None else score
             return {"metrics": {"best_cost": best_cost}, "best_cost": best_cost,
                     "start_cost": start_cost, "hp_metrics": {"hp/val_realised_cost": best_cost}}

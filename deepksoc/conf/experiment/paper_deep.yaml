@@ -18,3 +18,8 @@ datamodule:
 trainer:
   max_epochs: 70
   precision: 32-true
+callbacks:             # the checkpoint of the best controller on the closed-loop validation, not of the least prediction error (docs/deep-koopman.md: 20.0 against 24.0 mean realised cost on the 200 evaluation seeds)
+  model_checkpoint:
+    monitor: val/realised_cost
+train:
+  objective: val_realised_cost   # what a sweep of this experiment minimises
