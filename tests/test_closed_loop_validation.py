@@ -113,3 +113,4 @@ def test_the_documented_command_composes_a_checkpoint_and_early_stopping_on_it()
     chosen = compose("train", ["experiment=paper_deep"])
     assert chosen.callbacks.model_checkpoint.monitor == "val/realised_cost"
     assert chosen.train.objective == "val_realised_cost"
+    assert chosen.callbacks.early_stopping.monitor == "val/realised_cost"

@@ -21,5 +21,10 @@ trainer:
 callbacks:             # the checkpoint of the best controller on the closed-loop validation, not of the least prediction error (docs/deep-koopman.md: 20.0 against 24.0 mean realised cost on the 200 evaluation seeds)
   model_checkpoint:
     monitor: val/realised_cost
+  early_stopping:      # the run ends 10 validated epochs after its best controller (70 at most)
+    _target_: lightning.pytorch.callbacks.EarlyStopping
+    monitor: val/realised_cost
+    mode: min
+    patience: 10
 train:
   objective: val_realised_cost   # what a sweep of this experiment minimises
