@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
+from deepksoc import checks
+from deepksoc.errors import ConfigError
 from deepksoc.options import (
     Activation,
     BatchBy,
@@ -326,6 +328,66 @@ class BenchmarkSchema:
     benchmark: BenchmarkOptions = _node(BenchmarkOptions)
     out_dir: str | None = MISSING
     threads: int | None = MISSING
+
+
+# The range of every number the schemas hold, by its key in the composed config: checked on the
+# composed config of every step (:func:`check_ranges`, called by deepksoc.pipeline.compose and
+# the command lines), so a value out of it is refused naming its key before anything runs, be it
+# an override or a YAML file's. null, where the schema allows it, has the meaning its YAML
+# comment gives. Rules: COUNT counts from 1, COUNT0 from 0 (a seed, a number of workers, epochs
+# where 0 skips the step), POSITIVE and NONNEGATIVE are finite reals, FRACTION lies in (0, 1),
+# DISCOUNT in (0, 1].
+COUNT, COUNT0, POSITIVE, NONNEGATIVE, FRACTION, DISCOUNT = (
+    "count", "count0", "positive", "nonnegative", "fraction", "discount")
+RANGES = {
+    **dict.fromkeys(("data.n_traj", "data.horizon", "datamodule.batch_size", "datamodule.horizon",
+                     "datamodule.segment", "datamodule.stride", "demo.n_seeds", "demo.horizon",
+                     "design.check.beliefs", "design.check.horizon",
+                     "design.finite_horizon.horizon", "design.ilqr.horizon",
+                     "design.ilqr.iterations", "design.sdre.iterations", "eval.horizon",
+                     "eval.n_seeds", "eval.particles", "model.horizon", "model.riccati_iters",
+                     "model.width", "model.depth", "riccati.iterations", "search.episode",
+                     "search.n_seeds", "search.steps_per_epoch", "search.val_horizon",
+                     "search.val_seeds", "search.window", "benchmark.n_seeds",
+                     "benchmark.mpc_seeds", "benchmark.val_seeds", "threads"), COUNT),
+    **dict.fromkeys(("data.seed", "datamodule.seed", "datamodule.num_workers", "eval.seed",
+                     "search.seed", "search.val_seed", "train.seed", "search.burn_in",
+                     "model.latent_dim", "search_policy.depth", "search_policy.width",
+                     "demo.deep_epochs",
+                     "benchmark.deep_epochs", "benchmark.search_epochs"), COUNT0),
+    **dict.fromkeys(("design.sdre.rtol", "riccati.rtol", "eval.divergence_bound",
+                     "eval.truncation", "search.truncation", "search.cost_cap",
+                     "search_policy.lr"), POSITIVE),
+    **dict.fromkeys(("design.check.max_gap", "model.ridge", "model.stab_margin",
+                     "model.w_latent", "model.w_prediction", "model.w_stab", "benchmark.floor"),
+                    NONNEGATIVE),
+    "datamodule.val_fraction": FRACTION,
+    **dict.fromkeys(("design.discount", "model.discount"), DISCOUNT),
+}
+
+
+def check_ranges(cfg) -> None:
+    """Refuse a number of ``cfg`` (a composed config) outside its :data:`RANGES` rule, naming
+    its key (:class:`~deepksoc.errors.ConfigError`); keys the config lacks, unset (``???``) or
+    null are left to their step."""
+    for key, rule in RANGES.items():
+        parent, _, leaf = key.rpartition(".")
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        if node is None or not OmegaConf.is_dict(node) or leaf not in node.keys() \
+                or OmegaConf.is_missing(node, leaf):
+            continue
+        value = node[leaf]
+        if value is None:
+            continue
+        if rule in (COUNT, COUNT0):
+            (checks.positive_int if rule == COUNT else checks.count)(key, value)
+        elif rule in (POSITIVE, NONNEGATIVE):
+            checks.finite_number(key, value, minimum=0, strict=rule == POSITIVE)
+        else:
+            ok = checks.finite_number(key, value, minimum=0, strict=True)
+            if not (ok < 1 if rule == FRACTION else ok <= 1):
+                raise ConfigError(f"{key} must be in (0, {'1)' if rule == FRACTION else '1]'}, "
+                                  f"got {value!r}")
 
 
 SCHEMAS = {"simulate_schema": SimulateSchema, "benchmark_schema": BenchmarkSchema, "fit_schema": FitSchema,

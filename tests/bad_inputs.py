@@ -1040,7 +1040,7 @@ CASES += [
          lambda ws: _search(ws, "search.window=0")),
     Case("search", "validation cost cap not positive", ConfigError, r"search.cost_cap must be a finite number > 0",
          lambda ws: _search(ws, "search.cost_cap=0")),
-    Case("search", "negative burn-in", ConfigError, r"search.burn_in must be an integer >= 0",
+    Case("search", "negative burn-in", ConfigError, r"search.burn_in must be a non-negative integer, got -1",
          lambda ws: _search(ws, "search.burn_in=-1")),
     Case("search", "policy class not affine or mlp", ConfigError, r"(?s)'tree'.*search_policy.policy",
          lambda ws: _search(ws, "search_policy.policy=tree")),

@@ -129,3 +129,56 @@ def test_every_typed_setting_refuses_a_value_of_another_type_by_name(entry):
                                                   rf"takes (an integer|a number|true or false), "
                                                   rf"got "):
                 overrides.check(entry, [f"{key}={wrong}"])
+
+
+# what each rule of schemas.RANGES accepts of the walk's values
+ACCEPTS = {schemas.COUNT: set(), schemas.COUNT0: {0}, schemas.POSITIVE: set(),
+           schemas.NONNEGATIVE: {0}, schemas.FRACTION: set(), schemas.DISCOUNT: set()}
+
+
+@pytest.mark.parametrize("entry", sorted(n.removesuffix("_schema") for n in schemas.SCHEMAS))
+def test_every_number_has_a_range_and_refuses_negative_zero_and_nan_outside_it_by_name(entry):
+    """Every integer and real setting of every entry point's schema has its rule in
+    schemas.RANGES; set to −1, 0 and (a real) NaN in the composed config, it is refused by
+    name exactly where the rule says the value means nothing (0 is a count of workers, a seed,
+    epochs that skip a step, a zero weight); null's meaning is the YAML comment's."""
+    import math
+
+    from omegaconf import OmegaConf
+
+    from deepksoc.pipeline import compose
+
+    cfg = compose(entry)
+    for key, hint in _typed_leaves(schemas.SCHEMAS[f"{entry}_schema"]):
+        if hint is bool:
+            continue
+        assert key in schemas.RANGES, f"{key}: no range in deepksoc.schemas.RANGES"
+        rule = schemas.RANGES[key]
+        for value in (-1, 0, *([math.nan] if hint is float else [])):
+            changed = OmegaConf.to_container(cfg, resolve=False)
+            parent, _, leaf = key.rpartition(".")
+            node = changed
+            for part in parent.split(".") if parent else []:
+                node = node[part]
+            node[leaf] = value
+            if value in ACCEPTS[rule]:
+                schemas.check_ranges(OmegaConf.create(changed))
+                continue
+            # a setting read by another through an interpolation (datamodule.horizon is
+            # ${model.horizon}) may be named by that one: the same value, out of range
+            readers = [".".join(path) for path, raw in _leaves(OmegaConf.to_container(
+                cfg, resolve=False)) if raw == "${" + key + "}"]
+            names = "|".join(re.escape(k) for k in [key, *readers])
+            with pytest.raises(ConfigError, match=rf"^({names}) must "):
+                schemas.check_ranges(OmegaConf.create(changed))
+
+
+def test_a_number_out_of_range_is_refused_at_composition_and_on_the_command_line(tmp_path):
+    from artefacts import run_cli
+
+    from deepksoc.pipeline import compose
+
+    with pytest.raises(ConfigError, match=r"datamodule.batch_size must be a positive integer"):
+        compose("train", ["datamodule.batch_size=-1"])
+    code, _, err = run_cli("train", "model.w_stab=-0.5", run_dir=tmp_path / "run")
+    assert code == 2 and "model.w_stab must be a finite number >= 0, got -0.5" in err

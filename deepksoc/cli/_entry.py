@@ -67,6 +67,7 @@ def task(command: str, *, interrupted: str):
             _task_started = True
             library_noise.quiet()
             try:
+                schemas.check_ranges(cfg)
                 with warnings.catch_warnings():  # the command's warnings, one line each
                     warnings.showwarning = _one_line
                     return fn(cfg)

@@ -47,8 +47,8 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(config.config_dir()), version_base="1.3"):
-            return _compose(config_name=config_name, overrides=with_searchpath(overrides),
-                            return_hydra_config=with_hydra)
+            composed = _compose(config_name=config_name, overrides=with_searchpath(overrides),
+                                return_hydra_config=with_hydra)
     except (HydraException, OmegaConfBaseException) as exc:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         detail = str(exc) if cause is exc else f"{exc} ({cause})"
@@ -56,3 +56,5 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
     finally:
         if outer is not None:
             GlobalHydra.instance().initialize(outer)
+    schemas.check_ranges(composed)
+    return composed
