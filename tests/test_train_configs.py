@@ -1,6 +1,7 @@
 """Every config in conf/ composes, and the training entry runs with it at tiny sizes."""
 
 import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -193,7 +194,17 @@ def test_parallel_sweep_with_the_joblib_launcher(tmp_path, tiny_data):
 
 @pytest.mark.slow
 def test_optuna_sweep_runs_trials(tmp_path, tiny_data):
+    """On the closed-loop objective: what each trial returns is its best checkpoint's
+    val_realised_cost, reported beside its prediction loss."""
     proc = _run(["-m", "hydra/sweeper=optuna_search", "hydra.sweeper.n_trials=2", *TINY,
-                 f"train.data_path={tiny_data}", "trainer=debug"], tmp_path)
+                 f"train.data_path={tiny_data}", "trainer=debug",
+                 "train.objective=val_realised_cost", "callbacks.closed_loop.n_seeds=2",
+                 "callbacks.closed_loop.horizon=20"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "multi" / "optimization_results.yaml").is_file()
+    with open(tmp_path / "multi" / "sweep_summary.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2
+    for r in rows:
+        assert float(r["value"]) == float(r["metric.val_realised_cost"])
+        assert math.isfinite(float(r["metric.val_multistep"]))
