@@ -85,9 +85,15 @@ def test_a_refused_run_leaves_no_folder_of_its_own_and_sweeps_share_the_steps_ro
     """A typed error inside the step: no run folder holding only Hydra's record and a log. Every
     step's sweeps go under its own outputs/<step>/ (tensorboard --logdir outputs/train sees
     runs and sweeps)."""
-    code, _, err = run_cli("evaluate", "eval.n_seeds=0", run_dir=tmp_path / "run")
-    assert code == 2 and "eval.n_seeds must be a positive integer" in err
+    code, _, err = run_cli("evaluate", "eval.policies=[nosuch]", run_dir=tmp_path / "run")
+    assert code == 2 and "eval.policies: unknown policy 'nosuch'" in err
     assert not (tmp_path / "run").exists()
+    # a folder that held an earlier run (its log) is that run's: kept, its log with it
+    earlier = tmp_path / "earlier"
+    (earlier / ".hydra").mkdir(parents=True)
+    (earlier / "evaluate.log").write_text("an earlier run\n")
+    code, _, _ = run_cli("evaluate", "eval.policies=[nosuch]", run_dir=earlier)
+    assert code == 2 and (earlier / "evaluate.log").read_text().startswith("an earlier run")
     for step in ("simulate", "fit", "design", "evaluate", "train", "search"):
         hydra = compose(step, with_hydra=True).hydra
         assert hydra.run.dir.startswith(f"outputs/{step}/"), step

@@ -66,6 +66,7 @@ def task(command: str, *, interrupted: str):
             global _task_started
             _task_started = True
             library_noise.quiet()
+            made = _new_run_folder()
             try:
                 schemas.check_ranges(cfg)
                 with warnings.catch_warnings():  # the command's warnings, one line each
@@ -76,7 +77,7 @@ def task(command: str, *, interrupted: str):
                     raise
                 print(f"{invoked(command)}: {type(exc).__name__}: {exc}\n"
                       f"(set HYDRA_FULL_ERROR=1 for the traceback)", file=sys.stderr)
-                _drop_refused_run_folder()
+                _drop_refused_run_folder(made)
                 sys.exit(USAGE_ERROR)
             except KeyboardInterrupt:
                 if verbose():
@@ -96,19 +97,27 @@ def _one_line(message, category, filename, lineno, file=None, line=None) -> None
     print(f"{category.__name__}: {message}", file=file or sys.stderr)
 
 
-def _drop_refused_run_folder() -> None:
-    """A refused run leaves no folder of its own holding only Hydra's record and its log (a
-    sweep's job keeps its folder: the sweep's summary names it)."""
+def _new_run_folder() -> Path | None:
+    """The run's folder if this run made it: in a single run (a sweep's job keeps its folder,
+    which the sweep's summary names), holding only Hydra's record and an empty log (a folder
+    that held an earlier run has that run's log)."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
     hydra = HydraConfig.get()
     if hydra.mode != RunMode.RUN:
-        return
+        return None
     folder = Path(hydra.runtime.output_dir)
-    record = {hydra.output_subdir, f"{hydra.job.name}.log"} if hydra.output_subdir else {
-        f"{hydra.job.name}.log"}
-    if folder.is_dir() and {p.name for p in folder.iterdir()} <= record:
+    log_file = folder / f"{hydra.job.name}.log"
+    record = {hydra.output_subdir, log_file.name} if hydra.output_subdir else {log_file.name}
+    if not folder.is_dir() or not {p.name for p in folder.iterdir()} <= record:
+        return None
+    return folder if not log_file.is_file() or log_file.stat().st_size == 0 else None
+
+
+def _drop_refused_run_folder(folder: Path | None) -> None:
+    """A refused run leaves no folder of its own holding only Hydra's record and its log."""
+    if folder is not None and folder.is_dir():
         for handler in list(logging.getLogger().handlers):  # its log file's, closed first
             if Path(getattr(handler, "baseFilename", "/")).parent == folder:
                 handler.close()
