@@ -47,7 +47,7 @@ def held(target: str | os.PathLike, step: str, *, folder: bool = True) -> Iterat
             _held[path] -= 1
         return
     path.parent.mkdir(parents=True, exist_ok=True)
-    fh = _acquire(path, target, step)
+    fh = _acquire(path, target, step, "folder" if folder else "file")
     _held[path] = 1
     try:
         yield path
@@ -82,7 +82,7 @@ def _in_use(step: str, target, what: str, record: str) -> FolderInUseError:
         f"even by kill -9, releases it by itself")
 
 
-def _acquire(path: Path, target, step: str):
+def _acquire(path: Path, target, step: str, what: str):
     while True:
         fh = open(path, "a+")
         try:
@@ -91,8 +91,7 @@ def _acquire(path: Path, target, step: str):
             fh.seek(0)
             record = fh.read()
             fh.close()
-            raise _in_use(step, target, "folder" if path.name == ".deepksoc.lock" else "file",
-                          record) from None
+            raise _in_use(step, target, what, record) from None
         try:
             same = os.fstat(fh.fileno()).st_ino == os.stat(path).st_ino
         except FileNotFoundError:
