@@ -316,6 +316,7 @@ class BenchmarkOptions:
     val_seeds: int = MISSING
     weights: list[float] = MISSING
     deep_epochs: int = MISSING
+    deep_callbacks: str = MISSING
     search_epochs: int = MISSING
     floor: float | None = MISSING
     controllers: list[str] = MISSING

@@ -52,7 +52,7 @@ from deepksoc.errors import (
     UnknownNameError,
     UnstabilisableError,
 )
-from deepksoc.pipeline import compose, steps, training
+from deepksoc.pipeline import compare, compose, steps, training
 
 EKF = filters.build("ekf")
 UKF = filters.build("ukf")  # conf/filter/ukf.yaml
@@ -1201,6 +1201,15 @@ CASES += [
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=astrom_helmersson_b05", "+benchmark.tuned.soc_lqr_dmd.w=[1.0]"]).benchmark,
              ws.path("b"))),
+    Case("benchmark", "deep models trained with callbacks that are no option", ConfigError,
+         r"benchmark.deep_callbacks: no callbacks option 'early'; choose from .*closed_loop_best",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "benchmark.deep_callbacks=early"]).benchmark,
+             ws.path("b"))),
+    Case("benchmark", "the method's models made of a model that is no option", ConfigError,
+         r"readout models: unknown \['edmd3'\]; choose from \['dmd', 'bilinear_dmd', 'edmd'",
+         lambda ws: compare.readout_models(ws.problem(), ws.path("r"), deep_epochs=0,
+                                           search_epochs=0, kinds=["edmd3"])),
     Case("evaluate", "the known-parameter floor on a system that is no integrator", ConfigError,
          r"policy.full_information: the unknown-gain integrator's law .* does not apply to "
          r"system 'paper'",

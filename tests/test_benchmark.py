@@ -187,3 +187,96 @@ def test_the_methods_controllers_are_made_by_the_pipeline_and_evaluated_beside_c
     assert all(r["n_seeds"] == 10 and np.isfinite(r["mean_realised"]) for r in rows)
     made = {p.name for p in (tmp_path / "ah" / "ekf").iterdir()}
     assert {"ce.npz", "dmd.pt", "bilinear_dmd.pt", "soc_bilinear_sdre.gain.pt"} <= made
+
+
+def test_a_failed_design_is_a_row_that_says_why_and_outlives_a_later_subset_run(tmp_path):
+    """A controller whose design failed is no controller: its row has no seeds and no numbers,
+    its note gives the reason in summary.md and the figure, and a later run of other controllers
+    keeps it (summary.csv round trip)."""
+    spec = SimpleNamespace(name="p", description="a problem", timing="current", floor=None)
+    evaluations = {("ekf", "ce_lqr"): _ev("ce_lqr", [3.0, 5.0]),
+                   ("ekf", "full_information"): _ev("full_information", [1.0, 1.0])}
+    reason = "UnstabilisableError: (A, B) is not stabilisable: the mode λ = 1.97"
+    rows = benchmark.merged([], [*benchmark.summary_rows(evaluations),
+                                 *benchmark.failed_rows({("ekf", "soc_lqr_edmd"): reason})],
+                            ["ce_lqr", "full_information", "soc_lqr_edmd"])
+    benchmark.write(spec, rows, tmp_path)
+    failed = next(r for r in benchmark.read_rows(tmp_path / "summary.csv")
+                  if r["controller"] == "soc_lqr_edmd")
+    assert failed["n_seeds"] == 0 and failed["note"] == f"design failed: {reason}"
+    assert all(math.isnan(failed[k]) for k in ("mean_realised", "diverged", "recovered"))
+    text = (tmp_path / "summary.md").read_text()
+    assert f"* soc_lqr_edmd (ekf): design failed: {reason}" in text and "nan" not in text
+    again = benchmark.merged(benchmark.read_rows(tmp_path / "summary.csv"),
+                             benchmark.summary_rows(evaluations), ["ce_lqr", "full_information"])
+    assert [r["controller"] for r in again] == ["ce_lqr", "full_information", "soc_lqr_edmd"]
+
+
+def test_the_deep_models_training_is_tabled_beside_the_summary_and_kept_across_runs(tmp_path):
+    """Each deep model's epochs, best epoch, minutes and the monitored metric it reached: in
+    training.csv and summary.md; a run that trained one model keeps the other's row."""
+    spec = SimpleNamespace(name="p", description="a problem", timing="current", floor=None,
+                           deep_callbacks="closed_loop_best", deep_epochs=70)
+    metrics = {"epochs": 19, "best_epoch": 9, "train_seconds": 151.5, "val_multistep": 0.0894,
+               "val_realised_cost": 18.2, "val_diverged": 0.0, "monitor": "val/realised_cost"}
+    first = benchmark.training_rows({"ekf": {"deep": metrics, "deep_bilinear": metrics}})
+    benchmark.write(spec, [], tmp_path, first)
+    kept = benchmark.read_training(tmp_path / "training.csv")
+    assert kept == first
+    assert kept[0]["minutes"] == pytest.approx(151.5 / 60)
+    text = (tmp_path / "summary.md").read_text()
+    assert "| deep | ekf | 19 | 9 | 2.52 | val/realised_cost | 18.2 | 0.00 | 0.0894 |" in text
+    assert "benchmark.deep_callbacks=closed_loop_best" in text
+    retrained = benchmark.training_rows({"ekf": {"deep": {**metrics, "epochs": 12}}})
+    both = benchmark.merged_training(kept, retrained)
+    assert [(r["model"], r["epochs"]) for r in both] == [("deep", 12), ("deep_bilinear", 19)]
+
+
+def test_the_deep_models_validation_runs_the_problems_closed_loop():
+    """A problem's deep model is judged during training on the problem's own closed loop (its
+    horizon, initial state and divergence bound), unless the settings say otherwise."""
+    from deepksoc.pipeline.problem import Problem
+
+    pole = Problem.named("unknown_pole")
+    cfg = pole.train_config("ce.npz", groups={"callbacks": "closed_loop_best"})
+    loop = cfg.callbacks.closed_loop
+    assert (loop.horizon, loop.x0, loop.divergence_bound) == (200, "prior", 1e6)
+    assert cfg.callbacks.early_stopping.monitor == "val/realised_cost"
+    assert pole.train_config("ce.npz", {"callbacks.closed_loop.horizon": 7}
+                             ).callbacks.closed_loop.horizon == 7
+    assert Problem.named("paper").train_config("ce.npz").callbacks.closed_loop.horizon == 1000
+
+
+@pytest.mark.slow  # tiny CE data, a deep model trained to its early stop
+def test_the_deep_and_edmd_rows_are_made_the_deep_one_trained_to_its_stop(tmp_path):
+    """readout_models on the paper's plant at tiny sizes: the deep model trained with the
+    closed-loop callbacks stops on them and reports its epochs, best epoch and monitor; the eDMD
+    fits the polynomial dictionary; only the named read-outs are designed."""
+    from artefacts import DATA, TRAIN
+
+    from deepksoc.pipeline import compare
+    from deepksoc.pipeline.problem import Problem
+
+    problem = Problem.of("paper", data="many")
+    trained = {}
+    made = compare.readout_models(
+        problem, tmp_path, deep_epochs=30, search_epochs=0, kinds=["edmd", "deep"],
+        names=["soc_lqr_edmd", "soc_lqr_deep"], deep_callbacks="closed_loop_best",
+        trained=trained, simulate=DATA,
+        train={**TRAIN, "callbacks.early_stopping.patience": 1})
+    assert set(made) == {"soc_lqr_edmd", "soc_lqr_deep"}
+    deep = trained["deep"]
+    assert deep["monitor"] == "val/realised_cost"
+    assert 1 <= deep["best_epoch"] <= deep["epochs"] < 30  # stopped by the callback, not the cap
+    assert deep["epochs"] <= deep["best_epoch"] + 1  # patience 1
+    assert math.isfinite(deep["val_realised_cost"]) and deep["train_seconds"] > 0
+    from deepksoc import models
+    edmd = models.load_model(made["soc_lqr_edmd"][0])
+    assert edmd.observables == ["poly2"]
+    # a rerun trains nothing: the cached training and its record, the same checkpoint
+    again = {}
+    compare.readout_models(
+        problem, tmp_path, deep_epochs=30, search_epochs=0, kinds=["deep"],
+        names=["soc_lqr_deep"], deep_callbacks="closed_loop_best", trained=again,
+        simulate=DATA, train={**TRAIN, "callbacks.early_stopping.patience": 1})
+    assert again["deep"] == deep

@@ -94,21 +94,22 @@ def test_a_failed_design_and_a_diverged_loop_read_as_diverged_and_dear_not_nan(a
     assert failed == {"realised_cost": 456.0, "diverged": 1.0, "design_gap": math.inf}
 
 
-def test_the_documented_command_composes_a_checkpoint_and_early_stopping_on_it():
-    """docs/deep-koopman.md's command: the checkpoint monitors val/realised_cost, the early
-    stopping callback builds and monitors it too."""
+def test_the_documented_commands_compose_a_checkpoint_and_early_stopping_on_it():
+    """docs/deep-koopman.md's commands: with callbacks=closed_loop_best or by hand, the
+    checkpoint monitors val/realised_cost and the early stopping callback builds on it too."""
     from lightning.pytorch.callbacks import EarlyStopping
 
     from deepksoc.config import instantiate
 
-    cfg = compose("train", [
-        "experiment=paper_deep", "callbacks.model_checkpoint.monitor=val/realised_cost",
-        "+callbacks.early_stopping={_target_: lightning.pytorch.callbacks.EarlyStopping, "
-        "monitor: val/realised_cost, patience: 10, mode: min}"])
-    assert cfg.callbacks.model_checkpoint.monitor == "val/realised_cost"
-    stop = instantiate(cfg.callbacks.early_stopping, "callbacks.early_stopping")
-    assert isinstance(stop, EarlyStopping) and stop.monitor == "val/realised_cost"
-    assert cfg.callbacks.closed_loop.every_n_epochs >= 1
+    for overrides in (["callbacks=closed_loop_best", "trainer.max_epochs=70"],
+                      ["callbacks.model_checkpoint.monitor=val/realised_cost",
+                       "+callbacks.early_stopping={_target_: lightning.pytorch.callbacks."
+                       "EarlyStopping, monitor: val/realised_cost, patience: 5, mode: min}"]):
+        cfg = compose("train", overrides)
+        assert cfg.callbacks.model_checkpoint.monitor == "val/realised_cost"
+        stop = instantiate(cfg.callbacks.early_stopping, "callbacks.early_stopping")
+        assert isinstance(stop, EarlyStopping) and stop.monitor == "val/realised_cost"
+        assert cfg.callbacks.closed_loop.every_n_epochs >= 1
     # and the experiment's own choice (the measurement in docs/deep-koopman.md)
     chosen = compose("train", ["experiment=paper_deep"])
     assert chosen.callbacks.model_checkpoint.monitor == "val/realised_cost"

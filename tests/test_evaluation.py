@@ -1,6 +1,8 @@
 import csv
 import functools
 
+import math
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -327,6 +329,28 @@ def test_tuned_soc_lqr_designs_each_model_at_the_weight_its_validation_seeds_cho
         pols["soc_lqr_dmd"].K,
         policies.soc_lqr(model, COST.replace(uncertainty_weight=w)).K, rtol=0, atol=0)
     assert "| eKF | dmd |" in evaluation.tuning.weight_table(chosen, grid)
+
+
+def test_a_tuned_value_whose_design_fails_is_left_out_and_all_failing_is_raised(paper):
+    """tune: a value whose policy cannot be designed scores +inf (never chosen); where every
+    value fails the design's own error is raised, not a tuning of nothing."""
+    from deepksoc.errors import UnstabilisableError
+
+    settings = {"x0": "prior", **{k: v for k, v in EVAL.items() if k not in ("cost", "filter")}}
+    ce = policies.build({"_target_": "deepksoc.policies.CELQR.from_plant"}, system=paper,
+                        filter=EVAL["filter"], cost=COST)
+
+    def make(v):
+        if v > 1:
+            raise UnstabilisableError(f"no design at {v}")
+        return ce
+
+    value, scores = evaluation.tuning.tune(paper, EVAL["filter"], make, COST, settings,
+                                           grid=[0.5, 2.0], n_seeds=2, horizon=5)
+    assert value == 0.5 and scores[2.0] == math.inf and math.isfinite(scores[0.5])
+    with pytest.raises(UnstabilisableError, match="no design at 4"):
+        evaluation.tuning.tune(paper, EVAL["filter"], make, COST, settings, grid=[3.0, 4.0],
+                               n_seeds=2, horizon=5)
 
 
 @pytest.mark.parametrize("q", [1, 2, 3, 4, 5])

@@ -49,13 +49,17 @@ from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 log = logging.getLogger("deepksoc.benchmark")
 
 COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised", "ci_low",
-           "ci_high", "diverged", "recovered", "online_compute", "settings")
+           "ci_high", "diverged", "recovered", "online_compute", "settings", "note")
+# the deep models' training, one row per (model, filter): training.csv and summary.md
+TRAINING_COLUMNS = ("model", "filter", "epochs", "best_epoch", "minutes", "monitor",
+                    "val_realised_cost", "val_diverged", "val_multistep")
 READOUTS = compare.READOUTS
-METHOD = ("soc_lqr_dmd", "soc_lqr_deep", *(f"soc_bilinear_{r}" for r in READOUTS),
-          "search_affine", "search_mlp", "lookahead_lifted")
+METHOD = ("soc_lqr_dmd", "soc_lqr_edmd", "soc_lqr_deep",
+          *(f"soc_bilinear_{r}" for r in READOUTS), "soc_edmd_bilinear_sdre",
+          "soc_deep_bilinear_sdre", "search_affine", "search_mlp", "lookahead_lifted")
 CE, FLOOR = "ce_lqr", "full_information"
 PLANNERS = ("mpc", "dual_mpc", "belief_ilqg")  # online planners: on the first mpc_seeds seeds
-TEXT = ("controller", "filter", "settings")  # the columns that are not numbers
+TEXT = ("controller", "filter", "settings", "note", "model", "monitor")  # not numbers
 SETTINGS_DIGITS = 12  # of the evaluation's key (pipeline.cache): the row's settings, in short
 ROOT = Path("outputs/benchmark")
 
@@ -84,6 +88,9 @@ def chosen_controllers(spec) -> list[str]:
                               f"method's controllers are tuned by their own settings, "
                               f"{CE} and {FLOOR} are references); it tunes the problems' "
                               f"policies (benchmark.policies)")
+    if config.config_file(f"callbacks/{spec.deep_callbacks}.yaml") is None:
+        raise ConfigError(f"benchmark.deep_callbacks: no callbacks option {spec.deep_callbacks!r}; "
+                          f"choose from {', '.join(config.group_options('callbacks'))}")
     for needed in (CE, FLOOR):
         if needed not in spec.policies:
             raise ConfigError(f"benchmark.policies: the problem '{spec.name}' names no {needed!r} "
@@ -91,17 +98,25 @@ def chosen_controllers(spec) -> list[str]:
     return [*(n for n in (CE, FLOOR) if n not in asked), *asked]
 
 
-def _method_controllers(problem: Problem, spec, names: list[str], out: Path) -> dict:
+def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
+                        trained: dict) -> dict:
     """{name: (how to build it, what made it, the files it reads)} of the method's controllers
-    among ``names``: their models made (or reused) under ``out``; SOC-LQR's w tuned on
-    validation seeds when it is built."""
+    among ``names`` (a :class:`~deepksoc.pipeline.compare.DesignFailed` where the design
+    failed): their models made (or reused) under ``out``, each deep model trained until its
+    monitored metric stops improving (``benchmark.deep_callbacks``, ``benchmark.deep_epochs``
+    at most; its metrics into ``trained``); SOC-LQR's w tuned on validation seeds when it is
+    built."""
+    needed = [*names, *(["soc_lqr_dmd"] if "lookahead_lifted" in names else [])]
     made = compare.readout_models(
-        problem, out, deep_epochs=spec.deep_epochs if "soc_lqr_deep" in names else 0,
+        problem, out, deep_epochs=spec.deep_epochs, kinds=compare.models_of(needed),
+        names=needed, deep_callbacks=spec.deep_callbacks, trained=trained,
         search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0)
     tuning = {"val_seeds": int(spec.val_seeds), "weights": list(spec.weights)}
     found = {}
     for name in names:
-        if name in ("soc_lqr_dmd", "soc_lqr_deep"):
+        if isinstance(made.get(name), compare.DesignFailed):
+            found[name] = made[name]
+        elif name.startswith("soc_lqr_"):
             model, gain = made[name]
 
             def tuned(name=name, model=model, gain=gain):
@@ -112,6 +127,9 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path) -> 
 
             found[name] = (tuned, tuning, (model, gain))
         elif name == "lookahead_lifted":  # the scenario tree on the DMD's SOC design's value
+            if isinstance(made["soc_lqr_dmd"], compare.DesignFailed):
+                found[name] = made["soc_lqr_dmd"]
+                continue
             model, gain = made["soc_lqr_dmd"]
             value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
                      "gain": str(gain)}
@@ -153,7 +171,7 @@ def run(spec, out: Path | None = None) -> list[dict]:
             log.info("benchmark.mpc_seeds=%d is more than benchmark.n_seeds=%d: the planners run on "
                      "the %d seeds", sizes["mpc_seeds"], sizes["n_seeds"], sizes["n_seeds"])
             sizes["mpc_seeds"] = sizes["n_seeds"]
-        evaluations = {}
+        evaluations, failed, trained = {}, {}, {}
         for filt_name in spec.filters:
             problem = Problem.from_spec(spec, filter=filt_name)
             method: dict | None = None
@@ -163,9 +181,13 @@ def run(spec, out: Path | None = None) -> list[dict]:
                     build, made, files = _policy_controller(problem, spec, name, out / filt_name)
                 else:
                     if method is None:  # the method's models, made once per filter
+                        trained[filt_name] = {}
                         method = _method_controllers(
                             problem, spec, [n for n in names if n not in spec.policies],
-                            out / filt_name)
+                            out / filt_name, trained[filt_name])
+                    if isinstance(method[name], compare.DesignFailed):
+                        failed[filt_name, name] = method[name].reason
+                        continue
                     build, made, files = method[name]
 
                 def evaluated(problem=problem, build=build, name=name, n_seeds=n_seeds):
@@ -179,8 +201,10 @@ def run(spec, out: Path | None = None) -> list[dict]:
                 evaluations[filt_name, name] = cached_evaluation(
                     out / filt_name / f"{name}.json", key, evaluated)
                 _faults.checkpoint(f"benchmark.{filt_name}.{name}")
-        rows = merged(read_rows(out / "summary.csv"), summary_rows(evaluations), names)
-        write(spec, rows, out)
+        rows = merged(read_rows(out / "summary.csv"),
+                      [*summary_rows(evaluations), *failed_rows(failed)], names)
+        write(spec, rows, out, merged_training(read_training(out / "training.csv"),
+                                               training_rows(trained)))
         return rows
 
 
@@ -199,8 +223,36 @@ def summary_rows(evaluations: dict) -> list[dict]:
             "diverged": float(1 - finite.size / n),
             "recovered": _paired_recovered(evaluations, filt, name),
             "online_compute": _finite_median(ev.column(name, "online_compute")),
-            "settings": (cache.recorded(ev.meta) or "")[:SETTINGS_DIGITS]})
+            "settings": (cache.recorded(ev.meta) or "")[:SETTINGS_DIGITS], "note": ""})
     return rows
+
+
+def failed_rows(failed: dict) -> list[dict]:
+    """A row per (filter, controller) whose design failed: no seed run, the reason its note."""
+    nan = float("nan")
+    return [{"controller": name, "filter": filt, "n_seeds": 0,
+             **dict.fromkeys(("mean_realised", "median_realised", "ci_low", "ci_high",
+                              "diverged", "recovered", "online_compute"), nan),
+             "settings": "", "note": f"design failed: {reason}"}
+            for (filt, name), reason in failed.items()]
+
+
+def training_rows(trained: dict) -> list[dict]:
+    """A row of :data:`TRAINING_COLUMNS` per deep model trained (or reused) in this run
+    (``trained``: {filter: {model tag: its training's metrics}})."""
+    nan = float("nan")
+    return [{"model": tag, "filter": filt, "epochs": int(m["epochs"]),
+             "best_epoch": m.get("best_epoch", nan), "minutes": m["train_seconds"] / 60,
+             "monitor": m["monitor"], "val_realised_cost": m.get("val_realised_cost", nan),
+             "val_diverged": m.get("val_diverged", nan), "val_multistep": m["val_multistep"]}
+            for filt, models in trained.items() for tag, m in models.items()]
+
+
+def merged_training(kept: list[dict], made: list[dict]) -> list[dict]:
+    """The training table after a run: its rows, and an earlier run's for the (model, filter)
+    it did not train."""
+    fresh = {(r["model"], r["filter"]) for r in made}
+    return [*made, *(r for r in kept if (r["model"], r["filter"]) not in fresh)]
 
 
 def _paired_recovered(evaluations: dict, filt: str, name: str) -> float:
@@ -246,18 +298,19 @@ def _finite_median(values: np.ndarray) -> float:
     return float(np.median(finite)) if finite.size else float("nan")
 
 
-def markdown(spec, rows: list[dict]) -> str:
+def markdown(spec, rows: list[dict], training: list[dict] = ()) -> str:
     """The summary as a markdown table, numbers at 3 significant digits (with the excess over
-    the problem's floor, if any)."""
+    the problem's floor, if any), each row's note below it, then the deep models' training."""
     floor = spec.floor
-    head = list(COLUMNS) + (["excess over floor"] if floor is not None else [])
+    head = [c for c in COLUMNS if c != "note"] + (["excess over floor"] if floor is not None
+                                                  else [])
     out = [f"**{spec.name}** ({spec.description}; {spec.timing} timing)", "",
            "| " + " | ".join(head) + " |", "|---|---|" + "---:|" * (len(head) - 2)]
     for r in rows:
         cells = [r["controller"], r["filter"], str(r["n_seeds"])]
         cells += [_cell(r[k], ".3g") for k in ("mean_realised", "median_realised", "ci_low",
                                                 "ci_high")]
-        cells += [f"{r['diverged']:.3f}", _cell(r["recovered"], ".3g"),
+        cells += [_cell(r["diverged"], ".3f"), _cell(r["recovered"], ".3g"),
                   _cell(r["online_compute"], ".2e"), r["settings"] or "–"]
         if floor is not None:
             cells.append(_cell(r["mean_realised"] - floor, ".3g"))
@@ -266,6 +319,21 @@ def markdown(spec, rows: list[dict]) -> str:
             "the problem, the seed count, the files it read)."]
     if any(r["diverged"] == 1.0 for r in rows):
         out += ["", "–: every seed diverged (no cost to average)."]
+    notes = [f"* {r['controller']} ({r['filter']}): {r['note']}" for r in rows if r["note"]]
+    if notes:
+        out += ["", *notes]
+    if training:
+        out += ["", "The deep models' training (until the monitored metric stopped improving: "
+                f"benchmark.deep_callbacks={spec.deep_callbacks}, at most "
+                f"benchmark.deep_epochs={spec.deep_epochs} epochs; the metrics are the chosen "
+                "checkpoint's):", "",
+                "| model | filter | epochs | best epoch | minutes | monitor | val_realised_cost "
+                "| val_diverged | val_multistep |", "|---|---|---:|---:|---:|---|---:|---:|---:|"]
+        for t in training:
+            out.append(f"| {t['model']} | {t['filter']} | {int(t['epochs'])} | "
+                       f"{_cell(t['best_epoch'], '.0f')} | {t['minutes']:.2f} | {t['monitor']} | "
+                       f"{_cell(t['val_realised_cost'], '.4g')} | "
+                       f"{_cell(t['val_diverged'], '.2f')} | {_cell(t['val_multistep'], '.4g')} |")
     return "\n".join(out)
 
 
@@ -273,20 +341,27 @@ def _cell(value: float, spec: str) -> str:
     return format(value, spec) if math.isfinite(value) else "–"
 
 
-def write(spec, rows: list[dict], out: Path) -> dict[str, Path]:
-    """summary.csv, summary.md and recovered.png of one problem (each written atomically),
-    then the figure of every problem under ``out``'s parent."""
+def write(spec, rows: list[dict], out: Path, training: list[dict] = ()) -> dict[str, Path]:
+    """summary.csv, training.csv (where deep models were trained), summary.md and
+    recovered.png of one problem (each written atomically), then the figure of every problem
+    under ``out``'s parent."""
     out.mkdir(parents=True, exist_ok=True)
 
-    def table(fh):
-        w = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
+    def table(columns, table_rows):
+        def to(fh):
+            w = csv.DictWriter(fh, fieldnames=columns, lineterminator="\n")
+            w.writeheader()
+            w.writerows(table_rows)
+        return to
 
     paths = {"csv": out / "summary.csv", "markdown": out / "summary.md",
              "plot": out / "recovered.png"}
-    atomic_write(paths["csv"], table, "w")
-    atomic_write(paths["markdown"], lambda fh: fh.write(markdown(spec, rows) + "\n"), "w")
+    atomic_write(paths["csv"], table(COLUMNS, rows), "w")
+    if training:
+        paths["training"] = out / "training.csv"
+        atomic_write(paths["training"], table(TRAINING_COLUMNS, training), "w")
+    atomic_write(paths["markdown"],
+                 lambda fh: fh.write(markdown(spec, rows, training) + "\n"), "w")
     figure({spec.name: rows}, paths["plot"])
     paths["figure"] = figure(read_summaries(out.parent), out.parent / "recovered.png")
     return paths
@@ -294,13 +369,22 @@ def write(spec, rows: list[dict], out: Path) -> dict[str, Path]:
 
 def read_rows(path: Path) -> list[dict]:
     """The rows of one ``summary.csv`` (none where there is no file); a file of an older
-    deepksoc, without the ``settings`` column, reads with an empty digest."""
+    deepksoc, without the ``settings`` or ``note`` column, reads with them empty."""
+    return _read(path, {"settings": "", "note": ""}, ("n_seeds",))
+
+
+def read_training(path: Path) -> list[dict]:
+    """The rows of one ``training.csv`` (none where there is no file)."""
+    return _read(path, {}, ("epochs",))
+
+
+def _read(path: Path, defaults: dict, counts) -> list[dict]:
     path = Path(path)
     if not path.is_file():
         return []
     with open(path, newline="") as fh:
-        return [{k: v if k in TEXT else int(v) if k == "n_seeds" else float(v)
-                 for k, v in {"settings": "", **r}.items()} for r in csv.DictReader(fh)]
+        return [{k: v if k in TEXT else int(v) if k in counts else float(v)
+                 for k, v in {**defaults, **r}.items()} for r in csv.DictReader(fh)]
 
 
 def read_summaries(root: Path) -> dict[str, list[dict]]:
@@ -338,7 +422,8 @@ def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
             if row is None:
                 continue
             v = row["recovered"]
-            text = f"{_short(v)}\n{int(row['n_seeds'])} seeds"
+            text = (f"{_short(v)}\n{int(row['n_seeds'])} seeds" if row["n_seeds"]
+                    else "design\nfailed")
             if row["diverged"] > 0:
                 text += f"\n✕ {row['diverged']:.0%}"
                 ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, ec="k", lw=1.5))

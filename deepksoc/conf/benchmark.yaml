@@ -11,7 +11,8 @@ benchmark:
   mpc_seeds: 100            # the MPC on the first 100 of them
   val_seeds: 50             # validation seeds of SOC-LQR's w tuning (others than the evaluation's)
   weights: [0.25, 0.5, 1.0, 2.0, 4.0]   # the uncertainty weights w tried
-  deep_epochs: 5
+  deep_epochs: 70           # at most: each deep model ends when its monitored metric stops improving (deep_callbacks)
+  deep_callbacks: closed_loop_best   # conf/callbacks/: the checkpoint and early stopping on the closed-loop validation
   search_epochs: 12
   floor: null               # a known floor of the realised cost (reported as the excess over it)
   controllers: []           # a subset to run; empty: every controller that applies

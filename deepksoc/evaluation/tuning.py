@@ -3,11 +3,17 @@ on validation seeds (apart from the evaluation seeds): the one tuner every compa
 
 from __future__ import annotations
 
+import logging
+import math
+
 import numpy as np
 
 from deepksoc import policies
 from deepksoc.costs import Cost
+from deepksoc.errors import DesignError
 from deepksoc.evaluation.monte_carlo import evaluate
+
+log = logging.getLogger("deepksoc.evaluation")
 
 # the validation seeds' first, apart from every evaluation's (the grid of w and the number of
 # seeds are the caller's: conf/benchmark.yaml's weights and val_seeds)
@@ -21,12 +27,24 @@ def tune(system, filt, make, cost: Cost, settings: dict, *, grid, n_seeds: int, 
     realised cost over ``n_seeds`` validation seeds from ``seed`` (a diverged seed counted as
     ``diverged``: NaN leaves it out of a nan-statistic, inf makes it the worst), under the
     evaluation's run ``settings`` (the posterior yardstick left out). Returns (value, {value:
-    statistic})."""
-    pols = {f"tuned={v:g}": make(v) for v in grid}
+    statistic}: +inf where ``make`` fails with a :class:`~deepksoc.errors.DesignError`; every
+    value failing raises the last one)."""
+    pols, failed = {}, {}
+    for v in grid:
+        try:
+            pols[f"tuned={v:g}"] = make(v)
+        except DesignError as exc:
+            log.info("tuning: the design at %g failed (%s); left out", v, exc)
+            failed[v] = exc
+    if len(failed) == len(grid):
+        raise failed[grid[-1]]
     ev = evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=seed, filter=filt,
                   cost=cost, **{**settings, "posterior": "none"})
     scores = {}
     for v in grid:
+        if v in failed:
+            scores[v] = math.inf
+            continue
         realised = ev.column(f"tuned={v:g}", "realised_cost")
         scores[v] = float(statistic(np.where(np.isfinite(realised), realised, diverged)))
     return min(scores, key=scores.get), scores

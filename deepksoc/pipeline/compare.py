@@ -6,21 +6,23 @@ from here:
 * :func:`lifted` — the DMD model and the deep model of the problem's CE data;
 * :func:`controllers` — CE-LQR, SOC-LQR of both (the uncertainty weight w tuned on validation
   seeds), the policy searches (affine, MLP) and full information;
-* :func:`readout_models` — the linear and the bilinear DMD (and deep) models under every
-  read-out, and the policy searches, as files.
+* :func:`readout_models` — the linear and the bilinear DMD and eDMD (and deep) models under
+  every read-out, and the policy searches, as files.
 
 One name per controller: ``soc_lqr_<model>`` for the LQR read-out of a model linear in u
-(``dmd``, ``deep``), ``soc_<model>_<readout>`` for the read-outs of a bilinear one
-(``bilinear``, ``deep_bilinear``), ``search_<class>`` for a searched policy.
+(``dmd``, ``edmd``, ``deep``), ``soc_<model>_<readout>`` for the read-outs of a bilinear one
+(``bilinear``, ``edmd_bilinear``, ``deep_bilinear``), ``search_<class>`` for a searched policy.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from deepksoc import config, models, policies
-from deepksoc.errors import ConfigError
+from deepksoc.errors import ConfigError, DesignError
 from deepksoc.pipeline.method import lifted_models
 from deepksoc.pipeline.problem import Problem
 
@@ -69,6 +71,39 @@ def controllers(problem: Problem, out: Path, *, deep_epochs: int, n_traj: int | 
     return pols, [files["dmd"], files["deep"], *searched.values()]
 
 
+# the closed-form models of the read-out comparisons: {tag: (conf/model option, {read-out:
+# controller name})}; the eDMD's fixed polynomial dictionary is the baseline a deep encoder must
+# beat where [η; 1] is not enough
+CLOSED_FORM = {
+    "dmd": ("dmd", {"lqr": "soc_lqr_dmd"}),
+    "bilinear_dmd": ("bilinear_dmd", {r: f"soc_bilinear_{r}" for r in READOUTS}),
+    "edmd": ("edmd", {"lqr": "soc_lqr_edmd"}),
+    "bilinear_edmd": ("bilinear_edmd", {"sdre": "soc_edmd_bilinear_sdre"}),
+}
+# the deep models: {tag: (model.bilinear, the read-out its training validates, {read-out: name})}
+DEEP = {
+    "deep": (False, "lqr", {"lqr": "soc_lqr_deep"}),
+    "deep_bilinear": (True, "sdre", {r: f"soc_deep_bilinear_{r}" for r in DEEP_BILINEAR_READOUTS}),
+}
+MODELS = ("dmd", "bilinear_dmd", "deep", "deep_bilinear")  # what readout_models makes by default
+
+
+@dataclass(frozen=True)
+class DesignFailed:
+    """A read-out whose design failed on its model (e.g. a lifted mode the input cannot reach):
+    a controller that does not exist, reported as such rather than run."""
+
+    model: Path
+    reason: str
+
+
+def models_of(names) -> list[str]:
+    """The model tags (:data:`CLOSED_FORM`, :data:`DEEP`) whose controllers include one of
+    ``names``."""
+    return [tag for tag, (*_, named) in {**CLOSED_FORM, **DEEP}.items()
+            if any(n in named.values() for n in names)]
+
+
 def _fitted(problem: Problem, dataset: Path, kind: str, out: Path) -> Path:
     """Plain least squares; the well-posing ridge only where the data leave a direction
     unexcited (a Cholesky entry the filter keeps at zero): a ridge would blur the rows the CE
@@ -82,33 +117,56 @@ def _fitted(problem: Problem, dataset: Path, kind: str, out: Path) -> Path:
 
 def _designed(problem: Problem, found: dict, model: Path, names: dict, out: Path) -> None:
     """Each read-out of ``names`` ({read-out: controller name}) of ``model``, its gain file
-    ``out/<name>.gain.pt``, the finite horizon the evaluation's."""
+    ``out/<name>.gain.pt``, the finite horizon the evaluation's; a design that fails is kept
+    as :class:`DesignFailed`."""
     for readout, name in names.items():
-        gain = problem.design(model, readout=readout, out=out / f"{name}.gain.pt", settings={
-            "design.finite_horizon.horizon": problem.horizon, "overwrite": True})
+        try:
+            gain = problem.design(model, readout=readout, out=out / f"{name}.gain.pt", settings={
+                "design.finite_horizon.horizon": problem.horizon, "overwrite": True})
+        except DesignError as exc:
+            log.warning("%s: the %s design of %s failed (%s: %s); the controller is reported "
+                        "as failed", name, readout, model, type(exc).__name__, exc)
+            found[name] = DesignFailed(model, f"{type(exc).__name__}: {exc}")
+            continue
         found[name] = (model, gain)
 
 
-def readout_models(problem: Problem, out: Path, *, deep_epochs: int, search_epochs: int
-                   ) -> dict[str, tuple[Path, Path | None]]:
-    """{controller name: (model file or checkpoint, its gain file)} of the linear DMD (its LQR
-    gain) and the bilinear DMD (every read-out) of the problem's CE data; with ``deep_epochs``
-    the deep models (linear: LQR; bilinear: lqr, sdre, ilqr); with ``search_epochs`` the policy
-    searches (their gain None). Every step is the problem's cached one: a rerun reuses what is
+def _among(named: dict, names: Collection[str] | None) -> dict:
+    return named if names is None else {r: n for r, n in named.items() if n in names}
+
+
+def readout_models(problem: Problem, out: Path, *, deep_epochs: int, search_epochs: int,
+                   kinds: Sequence[str] = MODELS, names: Collection[str] | None = None,
+                   deep_callbacks: str = "default", trained: dict | None = None,
+                   simulate: Mapping | None = None, train: Mapping | None = None) -> dict:
+    """{controller name: (model file or checkpoint, its gain file)} of the problem's CE data:
+    each model of ``kinds`` (:data:`CLOSED_FORM` fitted, under each of its read-outs; with
+    ``deep_epochs`` the :data:`DEEP` ones trained for at most that many epochs with the
+    callbacks option ``deep_callbacks``, their training's metrics into ``trained[tag]``; with
+    ``names``, only the read-outs of those controllers designed; ``simulate``, ``train``: more
+    settings of those steps), and
+    with ``search_epochs`` the policy searches (their gain None). A failed design is a
+    :class:`DesignFailed`. Every step is the problem's cached one: a rerun reuses what is
     done."""
-    dataset = problem.dataset(out / "ce.npz")
+    unknown = [m for m in kinds if m not in CLOSED_FORM and m not in DEEP]
+    if unknown:
+        raise ConfigError(f"readout models: unknown {unknown}; choose from "
+                          f"{[*CLOSED_FORM, *DEEP]}")
+    dataset = problem.dataset(out / "ce.npz", simulate)
     found: dict = {}
-    _designed(problem, found, _fitted(problem, dataset, "dmd", out / "dmd.pt"),
-              {"lqr": "soc_lqr_dmd"}, out)
-    _designed(problem, found, _fitted(problem, dataset, "bilinear_dmd", out / "bilinear_dmd.pt"),
-              {r: f"soc_bilinear_{r}" for r in READOUTS}, out)
-    if deep_epochs:
-        for bilinear, tag in ((False, "deep"), (True, "deep_bilinear")):
-            best = problem.train(dataset, out / tag, {"model.bilinear": bilinear,
-                                                      "trainer.max_epochs": deep_epochs})["best"]
-            names = ({r: f"soc_deep_bilinear_{r}" for r in DEEP_BILINEAR_READOUTS} if bilinear
-                     else {"lqr": "soc_lqr_deep"})
-            _designed(problem, found, best, names, out)
+    for tag in kinds:
+        if tag in CLOSED_FORM:
+            option, named = CLOSED_FORM[tag]
+            _designed(problem, found, _fitted(problem, dataset, option, out / f"{tag}.pt"),
+                      _among(named, names), out)
+        elif deep_epochs:
+            bilinear, validated, named = DEEP[tag]
+            result = problem.train(dataset, out / tag, {
+                "model.bilinear": bilinear, "trainer.max_epochs": deep_epochs,
+                "design.readout": validated, **(train or {})}, groups={"callbacks": deep_callbacks})
+            if trained is not None:
+                trained[tag] = {**result["metrics"], "monitor": result.get("monitor", "")}
+            _designed(problem, found, result["best"], _among(named, names), out)
     if search_epochs:
         for kind in SEARCHES:
             found[f"search_{kind}"] = (problem.search(

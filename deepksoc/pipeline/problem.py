@@ -150,12 +150,26 @@ class Problem:
             "model_path": model, "out": out, "design.readout": readout, **(settings or {})}))[0]
 
     def train(self, dataset: Path, run_dir: Path, settings: Mapping | None = None, *,
-              replace: bool = True) -> dict:
-        """The deep Koopman model trained on ``dataset`` in ``run_dir`` (train): its result
-        (best checkpoint, gain, metrics)."""
-        return training.train(self.config("train", {
-            "train.data_path": dataset, "trainer.enable_progress_bar": False,
-            **(settings or {})}), run_dir, replace=replace)
+              replace: bool = True, groups: Mapping[str, str] | None = None) -> dict:
+        """The deep Koopman model trained on ``dataset`` in ``run_dir`` (train, its config
+        :meth:`train_config`): its result (best checkpoint, gain, metrics, the checkpoint's
+        monitor)."""
+        return training.train(self.train_config(dataset, settings, groups=groups), run_dir,
+                              replace=replace)
+
+    def train_config(self, dataset: Path, settings: Mapping | None = None, *,
+                     groups: Mapping[str, str] | None = None) -> DictConfig:
+        """The train step's config of ``dataset`` (``groups``: other group options, e.g.
+        ``{"callbacks": "closed_loop_best"}``): where the callbacks have the closed-loop
+        validation, it runs this problem's evaluation's horizon, initial state and divergence
+        bound unless ``settings`` say otherwise."""
+        own = {"train.data_path": dataset, "trainer.enable_progress_bar": False}
+        if "closed_loop" in (self.config("train", groups=groups).callbacks or {}):
+            key = "callbacks.closed_loop."
+            own.update({key + "horizon": self.horizon, key + "x0": self.eval.x0})
+            if self.eval.divergence_bound is not None:
+                own[key + "divergence_bound"] = self.eval.divergence_bound
+        return self.config("train", {**own, **(settings or {})}, groups=groups)
 
     def search(self, kind: str, run_dir: Path, settings: Mapping | None = None) -> Path:
         """best.ckpt of the ``kind`` policy search (search): on episodes at most as long as the

@@ -159,6 +159,8 @@ class _Finish(Callback):
         result = self.finish(trainer, best, None if score is None else float(score),
                              at_best=self.history.get(epoch, {}))
         result["metrics"]["train_seconds"] = round(seconds, 1)
+        if epoch is not None:  # the chosen checkpoint's epoch, counted from 1 as the log counts
+            result["metrics"]["best_epoch"] = int(epoch) + 1
         if trainer.logger is not None:
             trainer.logger.log_hyperparams(self.hparams, result.pop("hp_metrics"),
                                            step=trainer.global_step)
@@ -217,7 +219,8 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         if trainer.interrupted:  # Lightning ends a Ctrl-C with exit(1): the caller says more
             raise KeyboardInterrupt from None
         raise
-    return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir)}
+    return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir),
+            "monitor": checkpoint.monitor}
 
 
 def _parameter_count(module) -> int:
