@@ -1206,6 +1206,12 @@ CASES += [
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=astrom_helmersson_b05", "benchmark.deep_callbacks=early"]).benchmark,
              ws.path("b"))),
+    Case("benchmark", "a deep model's controller with no epochs to train it", ConfigError,
+         r"benchmark.controllers: 'soc_lqr_deep' is a deep model's, and benchmark.deep_epochs=0 "
+         r"trains none",
+         lambda ws: benchmark.chosen_controllers(compose("benchmark", [
+             "benchmark=paper", "benchmark.deep_epochs=0",
+             "benchmark.controllers=[soc_lqr_deep]"]).benchmark)),
     Case("benchmark", "the method's models made of a model that is no option", ConfigError,
          r"readout models: unknown \['edmd3'\]; choose from \['dmd', 'bilinear_dmd', 'edmd'",
          lambda ws: compare.readout_models(ws.problem(), ws.path("r"), deep_epochs=0,

@@ -127,6 +127,9 @@ def test_a_controller_that_does_not_apply_to_a_problem_is_refused_by_name():
         benchmark.chosen_controllers(_spec("unknown_gain", "benchmark.controllers=[dp]"))
     with pytest.raises(ConfigError, match="names no 'full_information' policy"):
         benchmark.chosen_controllers(_spec("paper", "~benchmark.policies.full_information"))
+    # without deep epochs every controller but the deep models' applies
+    every = benchmark.chosen_controllers(_spec("paper", "benchmark.deep_epochs=0"))
+    assert "soc_lqr_dmd" in every and not {"soc_lqr_deep", "soc_deep_bilinear_sdre"} & set(every)
     # CE and full information run first, whatever the subset: recovered needs them
     assert benchmark.chosen_controllers(_spec("astrom_helmersson_b05",
                                               "benchmark.controllers=[dp]")) == [
@@ -280,3 +283,14 @@ def test_the_deep_and_edmd_rows_are_made_the_deep_one_trained_to_its_stop(tmp_pa
         names=["soc_lqr_deep"], deep_callbacks="closed_loop_best", trained=again,
         simulate=DATA, train={**TRAIN, "callbacks.early_stopping.patience": 1})
     assert again["deep"] == deep
+
+
+def test_the_documented_rerun_of_the_deep_and_edmd_rows_composes_on_every_problem():
+    """docs/benchmarks.md "The deep and eDMD rows at their best": its controllers apply to every
+    problem the method's rows apply to."""
+    rows = ("[soc_lqr_dmd,soc_lqr_edmd,soc_lqr_deep,soc_bilinear_sdre,soc_edmd_bilinear_sdre,"
+            "soc_deep_bilinear_sdre]")
+    for name in ("paper", "cubic_sensor", "astrom_helmersson_b05", "unknown_pole",
+                 "unknown_gain", "light_dark_terminal", "two_slope_sensor"):
+        chosen = benchmark.chosen_controllers(_spec(name, f"benchmark.controllers={rows}"))
+        assert chosen[2:] == rows.strip("[]").split(","), name

@@ -7,10 +7,13 @@ A controller is either a policy config of the problem (``benchmark.policies``: `
 ``full_information``, the literature's laws, the value-of-information controllers ``adp``,
 ``adp_grid``, ``belief_ilqg``, ``dual_mpc`` of docs/dual-control.md; a fitted value is fitted
 once into ``<out>/<filter>/<controller>/`` and loaded, a setting of ``benchmark.tuned`` chosen
-on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the DMD and the deep
-model, w tuned on validation seeds; the bilinear DMD under each read-out; the policy searches;
-the lookahead on the DMD's SOC design's Riccati value), made by the pipeline's cached steps
-under the problem's folder. The online planners (:data:`PLANNERS`) run on the first
+on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the DMD, the eDMD
+and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out, the
+bilinear eDMD's and deep model's SDRE; the policy searches; the lookahead on the DMD's SOC
+design's Riccati value), made by the pipeline's cached steps under the problem's folder, each
+deep model trained until its monitored metric stops improving (``benchmark.deep_callbacks``,
+``benchmark.deep_epochs`` at most; ``training.csv``); a read-out whose design fails is a row
+that says so. The online planners (:data:`PLANNERS`) run on the first
 ``mpc_seeds`` seeds. A controller that is neither is refused by name. The problem is a
 :class:`~deepksoc.pipeline.problem.Problem` per filter, built once from the file. Each (filter,
 controller) evaluation is saved on its own as it finishes (``<out>/<filter>/<controller>.json``,
@@ -24,9 +27,11 @@ controllers replaces their rows and keeps the others'):
   ``recovered`` = (CE − controller)/(CE − full information) on mean realised cost, CE being
   ``ce_lqr`` and the three means taken over the controller's own seeds (the planners run on
   the first ``mpc_seeds`` of them, at most ``n_seeds``), ``online_compute`` the median seconds
-  per step per trajectory, ``settings`` the digest of what made the row;
+  per step per trajectory, ``settings`` the digest of what made the row, ``note`` why a
+  row has no seeds (a failed design);
+* ``training.csv``: :data:`TRAINING_COLUMNS`, one row per deep model and filter;
 * ``summary.md``: the table at 3 significant digits, with the excess over the problem's floor
-  where it has one;
+  where it has one, the notes, and the deep models' training;
 * ``recovered.png``: the heat map of ``recovered`` (:func:`figure`), and
   ``outputs/benchmark/recovered.png`` of every problem with a summary.
 """
@@ -75,10 +80,18 @@ def recovered(ce: float, controller: float, full_information: float) -> float:
 
 def chosen_controllers(spec) -> list[str]:
     """The controllers of ``benchmark.controllers`` (all of the problem's when empty), each
-    checked to apply to the problem; CE and full information always run (``recovered``)."""
+    checked to apply to the problem; CE and full information always run (``recovered``).
+    With ``benchmark.deep_epochs=0`` no deep model is trained, and its controllers are none."""
     applies = [*spec.policies, *(m for m in METHOD if m not in spec.policies)]
+    deep = {n for tag in compare.DEEP for n in compare.DEEP[tag][2].values()}
+    if not spec.deep_epochs:
+        applies = [n for n in applies if n not in deep]
     asked = list(spec.controllers) or applies
     for name in asked:
+        if name in deep and not spec.deep_epochs:
+            raise ConfigError(f"benchmark.controllers: {name!r} is a deep model's, and "
+                              f"benchmark.deep_epochs=0 trains none; give it epochs or leave "
+                              f"{name} out")
         if name not in applies:
             raise ConfigError(f"benchmark.controllers: {name!r} does not apply to the problem "
                               f"'{spec.name}'; its controllers: {', '.join(applies)}")
