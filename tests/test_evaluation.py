@@ -1,6 +1,5 @@
 import csv
 import functools
-
 import math
 
 import numpy as np
