@@ -186,3 +186,16 @@ def compile_kwargs(cfg: DictConfig) -> dict[str, Any]:
 def container(cfg: DictConfig) -> dict[str, Any]:
     """A config node as plain, JSON-able Python (Enums as their names), for files' metadata."""
     return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def dotted(node, prefix: str = "") -> dict[str, Any]:
+    """A nested settings node (a config node or a dict) as {dotted key: value}: how a step's
+    settings are handed to :meth:`~deepksoc.pipeline.problem.Problem.config` (the demo's
+    ``demo.train``, a problem's ``benchmark.train``)."""
+    out = {}
+    for key, value in (container(node) if OmegaConf.is_config(node) else node or {}).items():
+        if isinstance(value, dict) and value:
+            out.update(dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out

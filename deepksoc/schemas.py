@@ -317,6 +317,7 @@ class BenchmarkOptions:
     weights: list[float] = MISSING
     deep_epochs: int = MISSING
     deep_callbacks: str = MISSING
+    train: Any = MISSING  # settings of every deep model's training (nested keys of conf/train.yaml)
     search_epochs: int = MISSING
     floor: float | None = MISSING
     controllers: list[str] = MISSING

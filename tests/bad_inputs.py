@@ -1212,6 +1212,11 @@ CASES += [
          lambda ws: benchmark.chosen_controllers(compose("benchmark", [
              "benchmark=paper", "benchmark.deep_epochs=0",
              "benchmark.controllers=[soc_lqr_deep]"]).benchmark)),
+    Case("benchmark", "a deep model's training setting the train step does not have",
+         ConfigError, r"train: modle.latent_dim: Key 'modle' not in 'TrainSchema'",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=paper", "benchmark.controllers=[soc_lqr_deep]",
+             "+benchmark.train.modle.latent_dim=4"]).benchmark, ws.path("b"))),
     Case("benchmark", "the method's models made of a model that is no option", ConfigError,
          r"readout models: unknown \['edmd3'\]; choose from \['dmd', 'bilinear_dmd', 'edmd'",
          lambda ws: compare.readout_models(ws.problem(), ws.path("r"), deep_epochs=0,

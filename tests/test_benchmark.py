@@ -248,6 +248,15 @@ def test_the_deep_models_validation_runs_the_problems_closed_loop():
     assert pole.train_config("ce.npz", {"callbacks.closed_loop.horizon": 7}
                              ).callbacks.closed_loop.horizon == 7
     assert Problem.named("paper").train_config("ce.npz").callbacks.closed_loop.horizon == 1000
+    # a problem's own training settings (benchmark.train, nested) reach the step's config
+    from deepksoc import config
+
+    spec = _spec("unknown_gain")
+    settings = config.dotted(spec.train)
+    assert settings == {"callbacks.closed_loop.n_seeds": 200}
+    assert Problem.from_spec(spec).train_config("ce.npz", settings).callbacks.closed_loop.n_seeds == 200
+    assert config.dotted({"a": {"b": 1, "c": {"d": [2]}}, "e": {}}) == {"a.b": 1, "a.c.d": [2],
+                                                                        "e": {}}
 
 
 @pytest.mark.slow  # tiny CE data, a deep model trained to its early stop

@@ -17,12 +17,12 @@ import json
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from deepksoc import evaluation
 from deepksoc._atomic import atomic_write
 from deepksoc.cli import _entry as entry
-from deepksoc.config import container, group_options
+from deepksoc.config import dotted, group_options
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import method, steps
 from deepksoc.pipeline.problem import Problem
@@ -57,8 +57,8 @@ def run_filter(o, filt: str, out_dir: Path):
     """The pipeline with one filter: its CE data, DMD, design, deep model, closed loop."""
     problem = Problem.of(o.system, filter=filt, data=o.data, cost=o.cost)
     made = method.lifted_models(problem, out_dir, deep_epochs=o.deep_epochs,
-                                data_dir=Path(o.data_dir), simulate=_flat(o.simulate),
-                                train=_flat(o.train), say=print)
+                                data_dir=Path(o.data_dir), simulate=dotted(o.simulate),
+                                train=dotted(o.train), say=print)
     evaluated = {"soc_lqr_dmd": str(made["dmd"])}
     if made["deep"] is not None:
         evaluated["soc_lqr_deep"] = str(made["deep"])
@@ -72,17 +72,6 @@ def run_filter(o, filt: str, out_dir: Path):
     paths["models"] = atomic_write(out_dir / "models.json",
                                    lambda fh: fh.write(json.dumps(evaluated, indent=1)), "w")
     return ev, paths  # its table is printed once, with the other filters', by run()
-
-
-def _flat(node, prefix: str = "") -> dict:
-    """A nested settings node as {dotted key: value} (how the demo's step settings are said)."""
-    out = {}
-    for key, value in (container(node) if OmegaConf.is_config(node) else node or {}).items():
-        if isinstance(value, dict) and value:
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 # what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)

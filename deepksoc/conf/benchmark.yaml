@@ -13,6 +13,7 @@ benchmark:
   weights: [0.25, 0.5, 1.0, 2.0, 4.0]   # the uncertainty weights w tried
   deep_epochs: 70           # at most: each deep model ends when its monitored metric stops improving (deep_callbacks)
   deep_callbacks: closed_loop_best   # conf/callbacks/: the checkpoint and early stopping on the closed-loop validation
+  train: {}                 # settings of every deep model's training (nested keys of conf/train.yaml), the problem's own
   search_epochs: 12
   floor: null               # a known floor of the realised cost (reported as the excess over it)
   controllers: []           # a subset to run; empty: every controller that applies

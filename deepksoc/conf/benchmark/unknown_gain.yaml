@@ -12,3 +12,7 @@ policies:
   cautious: cautious
   mpc: mpc
   full_information: full_information_sdre   # knows b
+train:                    # its deep models' closed-loop validation on 200 seeds: with 20 the eKF's deep bilinear SDRE was chosen with a one-in-170 failure (mean 5.34 against 0.784 on the 1000 evaluation seeds, docs/benchmarks.md)
+  callbacks:
+    closed_loop:
+      n_seeds: 200
