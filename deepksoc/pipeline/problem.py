@@ -163,13 +163,21 @@ class Problem:
         ``{"callbacks": "closed_loop_best"}``): where the callbacks have the closed-loop
         validation, it runs this problem's evaluation's horizon, initial state and divergence
         bound unless ``settings`` say otherwise."""
-        own = {"train.data_path": dataset, "trainer.enable_progress_bar": False}
-        if "closed_loop" in (self.config("train", groups=groups).callbacks or {}):
-            key = "callbacks.closed_loop."
-            own.update({key + "horizon": self.horizon, key + "x0": self.eval.x0})
-            if self.eval.divergence_bound is not None:
-                own[key + "divergence_bound"] = self.eval.divergence_bound
-        return self.config("train", {**own, **(settings or {})}, groups=groups)
+        settings = dict(settings or {})
+        cfg = self.config("train", {"train.data_path": dataset,
+                                    "trainer.enable_progress_bar": False, **settings},
+                          groups=groups)
+        loop = (cfg.callbacks or {}).get("closed_loop")
+        if loop is not None:
+            own = {"horizon": self.horizon, "x0": self.eval.x0,
+                   "divergence_bound": self.eval.divergence_bound}
+            for name, value in own.items():
+                key = f"callbacks.closed_loop.{name}"
+                # a setting of the key, or of a node above it, is the caller's word
+                if value is not None and not any(key == k or key.startswith(k + ".")
+                                                 for k in settings):
+                    loop[name] = value
+        return cfg
 
     def search(self, kind: str, run_dir: Path, settings: Mapping | None = None) -> Path:
         """best.ckpt of the ``kind`` policy search (search): on episodes at most as long as the
