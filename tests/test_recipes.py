@@ -5,7 +5,7 @@ import pytest
 import torch
 from conftest import ce_inputs
 
-from deepksoc import data, filters, info_state, policies, simulate
+from deepksoc import data, filters, info_state, policies, simulate, systems
 from deepksoc.errors import ConfigError, DatasetError, FilterDivergenceError, ShapeError
 
 EKF = filters.build("ekf")
@@ -141,3 +141,14 @@ def test_the_closed_loop_data_config_writes_a_dataset(tmp_path, paper, artefacts
     assert 0.05 < float(gap.std()) < 1.0
     held = data.regenerate(cl.meta, paper, n_traj=6, horizon=4)
     assert held.eta.shape == (6, 5, 9) and not torch.equal(held.eta, cl.eta)
+
+
+def test_an_initial_mean_spreads_each_coordinate_by_its_own_std():
+    system = systems.build("unknown_pole")
+    draw = simulate.GaussianMean(std=[0.5, 0.1], mean=[0.0, 0.95])
+    x = draw.sample(system, 20000, torch.Generator().manual_seed(0))
+    # sample std of 20000 draws: within 2.5% of the true one with overwhelming probability
+    assert x.std(0).tolist() == pytest.approx([0.5, 0.1], rel=0.025)
+    assert x.mean(0).tolist() == pytest.approx([0.0, 0.95], abs=0.02)
+    one = simulate.GaussianMean(std=0.5, mean=[0.0, 0.95]).sample(system, 20000, torch.Generator().manual_seed(0))
+    assert one.std(0).tolist() == pytest.approx([0.5, 0.5], rel=0.025)

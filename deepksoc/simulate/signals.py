@@ -9,6 +9,8 @@ generator)`` -> (N, n) or (N, n, n).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor
 
@@ -44,17 +46,25 @@ class UniformInput:
 
 
 class GaussianMean:
-    """Initial means x0 ~ N(mean, std² I); ``mean`` a scalar or a length-n list."""
+    """Initial means x0 ~ N(mean, diag(std²)); ``mean`` and ``std`` each a scalar or a
+    length-n list (a spread per coordinate: the unknown pole's estimate x̂2 narrower than x̂1)."""
 
-    def __init__(self, *, std: float, mean: float | list[float]):
-        if not std >= 0:
-            raise ConfigError(f"initial_mean.std must be >= 0, got {std}")
-        self.std, self.mean = float(std), mean
+    def __init__(self, *, std: float | list[float], mean: float | list[float]):
+        spread = list(std) if isinstance(std, Sequence) and not isinstance(std, str) else [std]
+        if not spread or not all(isinstance(s, (int, float)) and s >= 0 for s in spread):
+            raise ConfigError(f"initial_mean.std must be >= 0 (a number or one per state "
+                              f"coordinate), got {std}")
+        self.std, self.mean = [float(s) for s in spread] if len(spread) > 1 else float(spread[0]), mean
 
     def sample(self, system: System, n_traj: int, generator) -> Tensor:
         center = checks.as_tensor("initial_mean.mean", self.mean, system.dtype)
+        std = checks.as_tensor("initial_mean.std", self.std, system.dtype)
+        for name, value in (("mean", center), ("std", std)):
+            if value.dim() > 1 or value.numel() not in (1, system.state_dim):
+                raise ConfigError(f"initial_mean.{name} has {value.numel()} entries; give one "
+                                  f"number or one per state coordinate ({system.state_dim})")
         z = torch.randn(n_traj, system.state_dim, generator=generator, dtype=system.dtype)
-        return center + self.std * z
+        return center + std * z
 
 
 class DiagUniformCov:
