@@ -247,6 +247,7 @@ class PolicySearchSchema:
     width: int = MISSING
     depth: int = MISSING
     lr: float = MISSING
+    features: Any = None  # the MLP's feature map node (_target_); null: η (the affine class has none)
 
 
 @dataclass
@@ -263,6 +264,7 @@ class SearchOptions:
     x0: InitialState = MISSING
     truncation: float | None = MISSING
     cost_cap: float = MISSING
+    base: str | None = MISSING
     resume: str | None = MISSING
 
 
@@ -319,6 +321,7 @@ class BenchmarkOptions:
     deep_callbacks: str = MISSING
     train: Any = MISSING  # settings of every deep model's training (nested keys of conf/train.yaml)
     search_epochs: int = MISSING
+    search: Any = MISSING  # settings of both policy searches (nested keys of conf/search.yaml)
     floor: float | None = MISSING
     controllers: list[str] = MISSING
     policies: dict[str, str] = MISSING  # controller name -> conf/policy option

@@ -115,3 +115,25 @@ def test_the_documented_commands_compose_a_checkpoint_and_early_stopping_on_it()
     assert chosen.callbacks.model_checkpoint.monitor == "val/realised_cost"
     assert chosen.train.objective == "val_realised_cost"
     assert chosen.callbacks.early_stopping.monitor == "val/realised_cost"
+
+
+@pytest.mark.slow  # a training run and its cached rerun
+def test_a_training_whose_design_fails_is_kept_with_no_gain_and_reused(artefacts, tmp_path,
+                                                                       monkeypatch):
+    """The training is done when its best checkpoint's design fails: the run is finished and
+    cached, its metrics say why, no gain file is written; a rerun reuses it (the benchmark then
+    reports the controller as failed)."""
+    from deepksoc.errors import UnstabilisableError
+
+    def refuse(*args, **kwargs):
+        raise UnstabilisableError("(A, B) is not stabilisable (injected)")
+
+    monkeypatch.setattr("deepksoc.policies.readouts.design", refuse)
+    out = _train(artefacts, tmp_path, "trainer.max_epochs=1")
+    assert out["gain"] is None and not models.gain_path_for(out["best"]).exists()
+    assert out["metrics"]["design_failed"].startswith("UnstabilisableError: (A, B) is not")
+    assert out["metrics"]["val_realised_cost"] == 1e4 and out["metrics"]["val_diverged"] == 1.0
+    again = _train(artefacts, tmp_path, "trainer.max_epochs=1")
+    assert again["gain"] is None and again["best"] == out["best"]
+    assert again["metrics"]["design_failed"] == out["metrics"]["design_failed"]
+    assert again["metrics"]["train_seconds"] == out["metrics"]["train_seconds"]  # not retrained

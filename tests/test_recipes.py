@@ -150,5 +150,6 @@ def test_an_initial_mean_spreads_each_coordinate_by_its_own_std():
     # sample std of 20000 draws: within 2.5% of the true one with overwhelming probability
     assert x.std(0).tolist() == pytest.approx([0.5, 0.1], rel=0.025)
     assert x.mean(0).tolist() == pytest.approx([0.0, 0.95], abs=0.02)
-    one = simulate.GaussianMean(std=0.5, mean=[0.0, 0.95]).sample(system, 20000, torch.Generator().manual_seed(0))
+    one = simulate.GaussianMean(std=0.5, mean=[0.0, 0.95]).sample(
+        system, 20000, torch.Generator().manual_seed(0))
     assert one.std(0).tolist() == pytest.approx([0.5, 0.5], rel=0.025)

@@ -132,3 +132,47 @@ def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
                            x0="zero", **eval_settings())
     others = np.minimum(ev.column("ok", "realised_cost")[4:], cap)  # the rows run independently
     assert cost == pytest.approx((4 * cap + others.sum()) / 8, rel=1e-12)
+
+
+@pytest.mark.slow  # a search run
+def test_a_search_on_a_base_policy_starts_at_it_and_keeps_it_unless_clearly_beaten(tmp_path, paper):
+    """search.base=ce_lqr: the policy is CE-LQR plus terms that start at zero; a search that
+    cannot move (a learning rate of 1e-12) is no evidence against its start, so best.ckpt is
+    the start (epoch 0, its validation cost the start's), and it loads back, base rebuilt, to
+    the inputs of CE-LQR itself."""
+    out = _search(tmp_path, "search.base=ce_lqr", "search_policy=mlp", "search_policy.lr=1e-12",
+                  "trainer.max_epochs=1")
+    assert out["metrics"]["best_epoch"] == 0 and out["best_cost"] == out["start_cost"]
+    loaded = policies.load(out["best"], system=paper)
+    assert isinstance(loaded.net.base, policies.CELQR)
+    ce = policies.CELQR.from_plant(system=paper, filter=filters.EKF(), cost=paper_cost())
+    g = torch.Generator().manual_seed(1)
+    mean = torch.randn(16, 3, generator=g, dtype=torch.float64)
+    M = torch.randn(16, 3, 3, generator=g, dtype=torch.float64)
+    cov = M @ M.transpose(1, 2) + 0.1 * torch.eye(3, dtype=torch.float64)
+    torch.testing.assert_close(loaded(mean, cov), ce(mean, cov), rtol=0, atol=1e-12)
+
+
+def test_clearly_better_asks_for_more_than_a_lower_mean():
+    g = torch.Generator().manual_seed(0)
+    start = 1.0 + torch.rand(400, generator=g, dtype=torch.float64)
+    noise = 0.1 * torch.randn(400, generator=g, dtype=torch.float64)
+    assert not search.loop.clearly_better(start, start)             # the same policy
+    assert search.loop.clearly_better(start - 0.05, start)          # lower on every seed
+    assert not search.loop.clearly_better(start + noise - noise.mean() - 1e-4, start)  # by noise
+    assert search.loop.clearly_better(start + noise - 0.05, start)  # 0.05 ≫ 2 × 0.1/√400
+
+
+def test_ratio_features_are_the_estimate_in_units_of_its_uncertainty():
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(8, 3, generator=g, dtype=torch.float64)
+    M = torch.randn(8, 3, 3, generator=g, dtype=torch.float64)
+    cov = M @ M.transpose(1, 2) + 0.1 * torch.eye(3, dtype=torch.float64)
+    eta = info_state.encode(mean, cov)
+    features = searched.RatioFeatures(coordinates=[2, 0])
+    phi = features(eta)
+    sigma = torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
+    assert features.dim(3) == phi.shape[-1] == info_state.eta_dim(3) + 4
+    torch.testing.assert_close(phi[:, :9], eta)
+    torch.testing.assert_close(phi[:, 9:11], mean[:, [2, 0]] / sigma[:, [2, 0]])
+    torch.testing.assert_close(phi[:, 11:], sigma[:, [2, 0]].log())

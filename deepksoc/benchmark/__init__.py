@@ -117,16 +117,22 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
     among ``names`` (a :class:`~deepksoc.pipeline.compare.DesignFailed` where the design
     failed): their models made (or reused) under ``out``, each deep model trained until its
     monitored metric stops improving (``benchmark.deep_callbacks``, ``benchmark.deep_epochs``
-    at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``);
-    SOC-LQR's w tuned on validation seeds when it is built."""
+    at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``), the
+    searches with its ``benchmark.search`` settings; SOC-LQR's w tuned on validation seeds when
+    it is built."""
     needed = [*names, *(["soc_lqr_dmd"] if "lookahead_lifted" in names else [])]
     kinds, train = compare.models_of(needed), config.dotted(spec.train)
-    if any(k in compare.DEEP for k in kinds):  # a setting the step lacks, refused before any data
+    search = config.dotted(spec.search)
+    searches = any(n.startswith("search_") for n in names)
+    # a setting the step lacks, refused before any data
+    if any(k in compare.DEEP for k in kinds):
         problem.train_config(out / "ce.npz", train, groups={"callbacks": spec.deep_callbacks})
+    if searches:
+        problem.config("search", search)
     made = compare.readout_models(
         problem, out, deep_epochs=spec.deep_epochs, kinds=kinds,
         names=needed, deep_callbacks=spec.deep_callbacks, trained=trained, train=train,
-        search_epochs=spec.search_epochs if any(n.startswith("search_") for n in names) else 0)
+        search_epochs=spec.search_epochs if searches else 0, search=search)
     tuning = {"val_seeds": int(spec.val_seeds), "weights": list(spec.weights)}
     found = {}
     for name in names:

@@ -29,8 +29,10 @@ def hydra_main(cfg: DictConfig) -> float:
     torch.set_default_dtype(torch.float64)
     objective = training.objective(cfg)
     out = training.train(cfg, entry.run_dir())
+    failed = out["metrics"].get("design_failed")
+    gain = f"gain {out['gain']}" if failed is None else f"no gain: its design failed ({failed})"
     print(f"best checkpoint {out['best']} (val/multistep {out['metrics']['val_multistep']:.4g}); "
-          f"gain {out['gain']}; {out['metrics']['train_seconds']} s")
+          f"{gain}; {out['metrics']['train_seconds']} s")
     return out["metrics"][objective]  # the value an Optuna sweeper minimises
 
 

@@ -15,6 +15,10 @@ benchmark:
   deep_callbacks: closed_loop_best   # conf/callbacks/: the checkpoint and early stopping on the closed-loop validation
   train: {}                 # settings of every deep model's training (nested keys of conf/train.yaml), the problem's own
   search_epochs: 12
+  search:                   # settings of both policy searches (nested keys of conf/search.yaml)
+    search:
+      base: ${benchmark.policies.ce_lqr}   # each starts at the problem's CE controller, kept unless clearly beaten on validation
+      val_seeds: 500
   floor: null               # a known floor of the realised cost (reported as the excess over it)
   controllers: []           # a subset to run; empty: every controller that applies
   policies: {}              # controller name -> conf/policy option, the problem's own

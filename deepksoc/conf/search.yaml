@@ -26,6 +26,7 @@ search:
   x0: zero               # true initial state, as eval.x0: zero or prior
   truncation: null       # Mahalanobis bound of the noise (the realised cost weighs by the cost node)
   cost_cap: 10000.0      # validation: a seed's realised cost counts at most this (a diverged seed: this)
+  base: null             # a conf/policy option the policy adds its terms to and starts at (ce_gain: Åström–Helmersson's CE law); null: it starts at the CE-LQR gain
   resume: null           # a last.ckpt to continue from
 
 trainer:

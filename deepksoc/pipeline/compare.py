@@ -138,13 +138,14 @@ def _among(named: dict, names: Collection[str] | None) -> dict:
 def readout_models(problem: Problem, out: Path, *, deep_epochs: int, search_epochs: int,
                    kinds: Sequence[str] = MODELS, names: Collection[str] | None = None,
                    deep_callbacks: str = "default", trained: dict | None = None,
-                   simulate: Mapping | None = None, train: Mapping | None = None) -> dict:
+                   simulate: Mapping | None = None, train: Mapping | None = None,
+                   search: Mapping | None = None) -> dict:
     """{controller name: (model file or checkpoint, its gain file)} of the problem's CE data:
     each model of ``kinds`` (:data:`CLOSED_FORM` fitted, under each of its read-outs; with
     ``deep_epochs`` the :data:`DEEP` ones trained for at most that many epochs with the
     callbacks option ``deep_callbacks``, their training's metrics into ``trained[tag]``; with
-    ``names``, only the read-outs of those controllers designed; ``simulate``, ``train``: more
-    settings of those steps), and
+    ``names``, only the read-outs of those controllers designed; ``simulate``, ``train``,
+    ``search``: more settings of those steps), and
     with ``search_epochs`` the policy searches (their gain None). A failed design is a
     :class:`DesignFailed`. Every step is the problem's cached one: a rerun reuses what is
     done."""
@@ -170,5 +171,6 @@ def readout_models(problem: Problem, out: Path, *, deep_epochs: int, search_epoc
     if search_epochs:
         for kind in SEARCHES:
             found[f"search_{kind}"] = (problem.search(
-                kind, out / f"search_{kind}", {"trainer.max_epochs": search_epochs}), None)
+                kind, out / f"search_{kind}", {"trainer.max_epochs": search_epochs,
+                                               **(search or {})}), None)
     return found

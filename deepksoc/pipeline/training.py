@@ -14,6 +14,7 @@ resumes from its last.ckpt.
 from __future__ import annotations
 
 import logging
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -25,9 +26,11 @@ from hydra.core.hydra_config import HydraConfig
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint, ProgressBar, TQDMProgressBar
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from deepksoc import (
     _lock,
+    config,
     costs,
     design,
     filters,
@@ -42,13 +45,13 @@ from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.config import container, instantiate, require_complete
 from deepksoc.data.windows import WindowDataModule
-from deepksoc.errors import ConfigError, ModelFileError, UnstabilisableError
+from deepksoc.errors import ConfigError, DesignError, ModelFileError, UnstabilisableError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.models.lightning_module import KoopmanModule
 from deepksoc.pipeline import cache, steps
 from deepksoc.pipeline.validation import ClosedLoopValidation
-from deepksoc.policies.searched import is_search_checkpoint
-from deepksoc.search.loop import start_statistics
+from deepksoc.policies.searched import base_policy, feature_map, is_search_checkpoint, load_policy
+from deepksoc.search.loop import clearly_better, start_statistics
 from deepksoc.search.module import RESUME_KEYS, PolicySearchModule
 
 DOUBLE_PRECISION = ("64-true", "64")  # Lightning's spellings of float64
@@ -160,7 +163,7 @@ class _Finish(Callback):
                              at_best=self.history.get(epoch, {}))
         result["metrics"]["train_seconds"] = round(seconds, 1)
         if epoch is not None:  # the chosen checkpoint's epoch, counted from 1 as the log counts
-            result["metrics"]["best_epoch"] = int(epoch) + 1
+            result["metrics"].setdefault("best_epoch", int(epoch) + 1)
         if trainer.logger is not None:
             trainer.logger.log_hyperparams(self.hparams, result.pop("hp_metrics"),
                                            step=trainer.global_step)
@@ -221,6 +224,37 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         raise
     return {**done.result, "last": ckpt_dir / "last.ckpt", "tb_dir": Path(logger.log_dir),
             "monitor": checkpoint.monitor}
+
+
+def _search_base(option: str | None, system, filt, cost) -> tuple[dict, object] | None:
+    """``search.base``: its ``conf/policy`` node (resolved: a hyper-parameter of the checkpoint)
+    and the policy built of it for the plant; None without one."""
+    if option is None:
+        return None
+    if config.config_file(f"policy/{option}.yaml") is None:
+        raise ConfigError(f"search.base: no policy option {option!r} (conf/policy/: "
+                          f"{', '.join(config.group_options('policy'))})")
+    try:
+        node = container(config.load_option("policy", option))
+    except OmegaConfBaseException as exc:
+        raise ConfigError(f"search.base: the policy option {option!r} reads settings of another "
+                          f"step ({str(exc).splitlines()[0]}); a search's base is a policy "
+                          f"of the belief alone (e.g. ce_lqr, ce_gain, cautious)") from exc
+    return node, base_policy(node, system=system, filter=filt, cost=cost)
+
+
+def _save_weights(trainer, module, state: dict, path: Path) -> None:
+    """``module`` with the weights ``state`` written as the checkpoint ``path`` (whole or not
+    at all); the module keeps its own weights."""
+    own = {k: v.clone() for k, v in module.state_dict().items()}
+    module.load_state_dict(state)
+    part = path.with_name(path.name + ".part")
+    try:
+        trainer.save_checkpoint(part)
+        part.replace(path)
+    finally:
+        module.load_state_dict(own)
+        part.unlink(missing_ok=True)
 
 
 def _parameter_count(module) -> int:
@@ -297,8 +331,8 @@ def _finished(run_dir: Path, step: str, key: str, replace: bool,
                           f"(hydra.run.dir=...)") from exc
     if record is None:
         return None
-    return {k: (Path(v) if k in ("best", "last", "gain", "tb_dir", "dataset") else v)
-            for k, v in record.items()}
+    paths = ("best", "last", "gain", "tb_dir", "dataset")
+    return {k: (Path(v) if k in paths and v is not None else v) for k, v in record.items()}
 
 
 def run_hparams(cfg: DictConfig, groups, step: str, system) -> dict:
@@ -441,18 +475,30 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
 
         def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
             model = models.load_model(best)
-            result = policies.readouts.design(model, cost, options)
-            result.report["ce_check"] = steps.checked_design(model, system, cost, options, result,
-                                                             node, str(best), dataset=str(path))
-            gain = models.save_gain(models.gain_path_for(best), result.K, result.P, result.report,
-                                    cost.record(), options, best, schedule=result.schedule)
+            gain, failed, report = None, None, {}
+            try:
+                result = policies.readouts.design(model, cost, options)
+            except DesignError as exc:
+                # the training is done and kept (a benchmark reports the controller as failed;
+                # a sweep scores it as diverged); only the gain file is missing
+                failed = f"{type(exc).__name__}: {exc}"
+                TRAIN_LOG.warning("train: the %s design of the best checkpoint %s failed (%s); "
+                                  "no gain file written", options.get("readout"), best, failed)
+            else:
+                report = result.report
+                report["ce_check"] = steps.checked_design(model, system, cost, options, result,
+                                                          node, str(best), dataset=str(path))
+                gain = models.save_gain(models.gain_path_for(best), result.K, result.P, report,
+                                        cost.record(), options, best, schedule=result.schedule)
             if score is None:  # no monitored checkpoint (fast_dev_run): the last validation value
                 score = float(trainer.callback_metrics.get("val/multistep", float("nan")))
             elif trainer.checkpoint_callback.monitor != "val/multistep":  # the best one's own
                 score = at_best.get("val/multistep", float("nan"))
             metrics = {"val_multistep": score, "epochs": trainer.current_epoch,
-                       "spectral_radius": result.report.get("spectral_radius", float("nan")),
-                       "design_gap": result.report["ce_check"]["gap"]}
+                       "spectral_radius": report.get("spectral_radius", float("nan")),
+                       "design_gap": report["ce_check"]["gap"] if report else math.inf}
+            if failed is not None:
+                metrics["design_failed"] = failed
             closed_loop = next((c for c in trainer.callbacks
                                 if isinstance(c, ClosedLoopValidation)), None)
             if closed_loop is not None:  # the best checkpoint's controller, on the same seeds
@@ -518,30 +564,42 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
             SEARCH_LOG.info("search: %s holds this run, finished; reusing it", run_dir)
             return finished
         L.seed_everything(int(s.seed), workers=True)
-        try:
-            K0 = design.ce_gain(system, cost).K
-        except UnstabilisableError as exc:
-            # a prior with no input authority (Åström–Helmersson with b0 = 0): u = 0 is the start
-            SEARCH_LOG.warning("search: no CE-LQR gain at the prior mean (%s); the search starts "
-                               "from u = 0", exc)
-            K0 = torch.zeros(system.input_dim, system.state_dim, dtype=torch.float64)
+        base = _search_base(s.base, system, filt, cost)
+        K0 = torch.zeros(system.input_dim, system.state_dim, dtype=torch.float64)
+        if base is None:
+            try:
+                K0 = design.ce_gain(system, cost).K
+            except UnstabilisableError as exc:
+                # a prior with no input authority (Åström–Helmersson with b0 = 0): u = 0 is the start
+                SEARCH_LOG.warning("search: no CE-LQR gain at the prior mean (%s); the search "
+                                   "starts from u = 0", exc)
+        features = cfg.search_policy.get("features")
+        features = None if features is None else container(features)
+        start = base[1] if base is not None else (lambda m, c: -(m @ K0.T))
+        phi = feature_map(features)
+        phi.dim(system.state_dim)  # its coordinates the plant's, by key
         eta_mean, eta_std = start_statistics(
-            system, filt, K0, seed=int(s.seed), horizon=int(s.val_horizon), x0=s.x0,
-            truncation=s.truncation)
+            system, filt, start, phi, seed=int(s.seed),
+            horizon=int(s.val_horizon), x0=s.x0, truncation=s.truncation)
         settings = {k: v for k, v in container(s).items() if k in SEARCH_SETTINGS}
+        # not recursive: the feature map's and the base's nodes are hyper-parameters (plain
+        # data in the checkpoint), built by the module
         module = instantiate(cfg.search_policy, "search_policy", _convert_="all",
-                             state_dim=system.state_dim, input_dim=system.input_dim,
-                             gain0=K0.tolist(), eta_mean=eta_mean, eta_std=eta_std,
-                             system=system.params(), filter=filt.params(), plant=system,
-                             cost=cost.record(), **settings)
+                             _recursive_=False, state_dim=system.state_dim,
+                             input_dim=system.input_dim, gain0=K0.tolist(), eta_mean=eta_mean,
+                             eta_std=eta_std, system=system.params(), filter=filt.params(),
+                             plant=system, cost=cost.record(), features=features,
+                             base=None if base is None else base[0], **settings)
         if not isinstance(module, PolicySearchModule):
             raise ConfigError(f"search_policy: python -m deepksoc.search trains a "
                               f"PolicySearchModule, {cfg.search_policy._target_} built a "
                               f"{type(module).__name__}")
-        start_cost = None
-        if resume is None:
-            start_cost = module.validation_cost()
-            SEARCH_LOG.info("start policy: validation realised cost %.4g", start_cost)
+        # the start is a candidate: a search that finds nothing better on the validation seeds
+        # returns it (never worse there than the policy it started from)
+        start_state = {k: v.clone() for k, v in module.state_dict().items()}
+        start_costs = module.validation_costs()
+        start_cost = float(start_costs.mean())
+        SEARCH_LOG.info("start policy: validation realised cost %.4g", start_cost)
 
         def check_resume(path: Path) -> None:
             hp = _check_hparams(path, module.hparams, RESUME_KEYS, "search.resume")
@@ -549,9 +607,18 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
                                    f"search.resume: {path}")
 
         def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
-            best_cost = float("nan") if score is None else score
-            return {"metrics": {"best_cost": best_cost}, "best_cost": best_cost,
-                    "start_cost": start_cost, "hp_metrics": {"hp/val_realised_cost": best_cost}}
+            metrics = {}
+            if score is None or not clearly_better(
+                    module.validation_costs(load_policy(best)), start_costs):
+                SEARCH_LOG.info("search: no searched policy beats the start (validation realised "
+                                "cost %.4g; the best %s) by two paired standard errors on the "
+                                "validation seeds: best.ckpt is the start", start_cost,
+                                "none validated" if score is None else f"{score:.4g}")
+                _save_weights(trainer, module, start_state, best)
+                score, metrics = start_cost, {"best_epoch": 0}
+            return {"metrics": {"best_cost": score, "start_cost": start_cost, **metrics},
+                    "best_cost": score, "start_cost": start_cost,
+                    "hp_metrics": {"hp/val_realised_cost": score}}
 
         SEARCH_LOG.info("policy search: %s policy, system %s, %s, %d loops x %d-step windows, %d "
                         "epochs x %d steps; run folder %s", module.hparams.policy, system.name,
@@ -563,8 +630,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
                             resume=resume, check_resume=check_resume, finish=finish,
                             hparams=hparams)
         out["seconds"] = out["metrics"]["train_seconds"]
-        SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %s); %.1f s",
-                        out["best"], out["best_cost"],
-                        "n/a" if start_cost is None else f"{start_cost:.4g}", out["seconds"])
+        SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %.4g); %.1f s",
+                        out["best"], out["best_cost"], start_cost, out["seconds"])
         cache.mark(run_dir, "search", key, out)
         return out

@@ -27,13 +27,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from deepksoc import checks, config, models, systems
+from deepksoc import checks, models, systems
 from deepksoc.costs import Cost
 from deepksoc.design.readouts import Design
 from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.filters import BeliefFilter
 from deepksoc.policies import adp, readouts, searched
-from deepksoc.policies.common import StepCounted
+from deepksoc.policies.common import StepCounted, build
 from deepksoc.policies.lifted import SOCLQR, FiniteHorizon, LiftedPolicy, soc_lqr
 from deepksoc.policies.lqr import CELQR, FiniteHorizonLQR, FullInformationLQR, ZeroInput
 from deepksoc.simulate.policy import FunctionPolicy, Policy, PolicyRecord, as_policy
@@ -105,19 +105,6 @@ def _load_soc_lqr(path: Path, gain) -> Policy:
                            key=f"{gain}: design.readout")
 
 
-def build(node, *, system, filter: BeliefFilter, cost: Cost, name: str = "policy") -> Policy:
-    """The policy of a ``conf/policy/<name>.yaml`` node (``_target_``), for ``system``, the
-    loop's ``filter`` and ``cost``; ConfigError naming ``policy.<name>`` if it builds no Policy."""
-    # partial: Hydra would turn the filter and the cost (dataclasses) passed to it into configs
-    make = config.instantiate(node, f"policy.{name}", _partial_=True, _convert_="all")
-    try:
-        policy = make(system=system, filter=filter, cost=cost)
-    except TypeError as exc:  # a key added to the node that the class does not take
-        raise ConfigError(f"policy.{name}: cannot build {node['_target_']}: {exc}") from exc
-    if not isinstance(policy, Policy):
-        raise ConfigError(f"policy.{name}: {node['_target_']} built a {type(policy).__name__}, "
-                          f"not a deepksoc Policy")
-    return policy
 
 
 def evaluation_policies(nodes, names, model_paths: dict, *, system, filter: BeliefFilter,

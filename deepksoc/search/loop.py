@@ -84,19 +84,38 @@ def broken(state: LoopState) -> Tensor:
              & torch.isfinite(state.cov).all((-1, -2)))
 
 
-def validation_cost(plant: System, policy, *, seeds, horizon: int, x0, truncation, cost: Cost,
-                    cap: float) -> float:
-    """Mean realised cost of ``policy`` on the validation ``seeds`` (the evaluator's closed
-    loop and realised cost, common random numbers across validations), each seed's cost capped
-    at ``cap`` and a diverged seed counted at the cap: where a policy blows up on some seeds (a
-    CE gain on an unknown gain of the wrong sign), the uncapped mean is infinite for every
-    policy and ranks none; capped, it ranks by how rarely and how badly they blow up."""
+def validation_costs(plant: System, policy, *, seeds, horizon: int, x0, truncation, cost: Cost,
+                     cap: float) -> Tensor:
+    """Each validation seed's realised cost of ``policy`` (the evaluator's closed loop and
+    realised cost, common random numbers across validations), capped at ``cap``, a diverged
+    seed counted at the cap: where a policy blows up on some seeds (a CE gain on an unknown gain
+    of the wrong sign), the uncapped mean is infinite for every policy and ranks none; capped,
+    it ranks by how rarely and how badly they blow up."""
     noise = simulate.seed_noise(plant, seeds, horizon, truncation=truncation, x0=x0,
                                 key="search.x0")
     run = simulate.closed_loop(plant, policy, noise, filter=policy.record.filter, compile=False)
     realised = cost.realised(run.x, run.u)
     realised = torch.where(run.diverged >= 0, torch.full_like(realised, float("nan")), realised)
-    return float(torch.nan_to_num(realised, nan=cap, posinf=cap).clamp(max=cap).mean())
+    return torch.nan_to_num(realised, nan=cap, posinf=cap).clamp(max=cap)
+
+
+def validation_cost(plant: System, policy, **kwargs) -> float:
+    """The mean of :func:`validation_costs`."""
+    return float(validation_costs(plant, policy, **kwargs).mean())
+
+
+def clearly_better(candidate: Tensor, start: Tensor, *, z: float = 2.0,
+                   relative: float = 1e-3) -> bool:
+    """Whether per-seed costs ``candidate`` beat ``start`` on the same seeds by more than ``z``
+    paired standard errors and by more than ``relative`` of the start's mean: what a searched
+    policy must show to replace the policy it started from. A mean lower by noise alone is no
+    evidence (measured on Åström–Helmersson: a search 0.06% lower on 64 validation seeds was 13%
+    dearer on the evaluation's 1000), nor is a difference too small to matter."""
+    diff = (candidate - start).double()
+    mean = diff.mean()
+    if not mean < -relative * start.double().mean().abs():
+        return False
+    return diff.numel() < 2 or bool(mean + z * diff.std() / diff.numel() ** 0.5 < 0)
 
 
 # the MLP's input statistics come from the start policy on seeds apart from training and validation
@@ -104,15 +123,16 @@ STATISTICS_SEED = 900_000
 STATISTICS_STEPS = 300
 
 
-def start_statistics(system: System, filt, K0: Tensor, *, seed: int, horizon: int, x0,
+def start_statistics(system: System, filt, start, features, *, seed: int, horizon: int, x0,
                      truncation) -> tuple[list[float], list[float]]:
-    """Mean and standard deviation of η under the start policy u = −K0 x̂ (the CE-LQR gain) on
-    64 seeds from ``STATISTICS_SEED + seed``, over min(300, ``horizon``) steps: the MLP policy's
+    """Mean and standard deviation of the features φ(η) (``features``) under the ``start``
+    policy (a callable of the belief: the CE-LQR gain's u = −K0 x̂, or the search's base) on 64
+    seeds from ``STATISTICS_SEED + seed``, over min(300, ``horizon``) steps: the MLP policy's
     input normalisation."""
     seeds = range(STATISTICS_SEED + seed, STATISTICS_SEED + seed + 64)
     noise = simulate.seed_noise(system, seeds, min(STATISTICS_STEPS, horizon),
                                 truncation=truncation, x0=x0, key="search.x0")
-    run = simulate.closed_loop(system, lambda m, c: -(m @ K0.T), noise, filter=filt,
-                               compile=False)
+    run = simulate.closed_loop(system, start, noise, filter=filt, compile=False)
     eta = run.eta[(run.diverged < 0)].reshape(-1, info_state.eta_dim(system.state_dim))
-    return eta.mean(0).tolist(), eta.std(0).tolist()
+    phi = features(eta)
+    return phi.mean(0).tolist(), phi.std(0).tolist()

@@ -15,16 +15,23 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader
 
-from deepksoc import checks, filters
+from deepksoc import checks, filters, systems
 from deepksoc.costs import Cost
 from deepksoc.options import InitialState
-from deepksoc.policies.searched import KIND, BeliefPolicy, SearchedPolicy, policy_class
+from deepksoc.policies.searched import (
+    KIND,
+    BeliefPolicy,
+    SearchedPolicy,
+    base_policy,
+    feature_map,
+    policy_class,
+)
 from deepksoc.search import loop
 from deepksoc.simulate.policy import PolicyRecord
 
 # hyper-parameters a resumed run must share with its checkpoint
 RESUME_KEYS = ("state_dim", "input_dim", "policy", "width", "depth", "n_seeds", "window",
-               "burn_in", "episode", "seed")
+               "burn_in", "episode", "seed", "features", "base")
 
 
 class PolicySearchModule(L.LightningModule):
@@ -34,7 +41,10 @@ class PolicySearchModule(L.LightningModule):
     ``search`` node of ``conf/search.yaml`` are their home), saved in the checkpoint so that
     :func:`deepksoc.policies.searched.load_policy` rebuilds the policy with ``weights_only``. ``plant`` is
     the :class:`~deepksoc.systems.base.System` to train on (not saved: ``system`` records its
-    ``params()``, ``filter`` the filter's, ``cost`` the cost's ``record()``).
+    ``params()``, ``filter`` the filter's, ``cost`` the cost's ``record()``). ``features``: the
+    MLP's feature map node (``_target_``; None: η); ``base``: the composed ``conf/policy`` node
+    of the policy the search adds its terms to (None: the CE-LQR gain is the affine term's
+    start).
     """
 
     def __init__(self, state_dim: int, input_dim: int, *, policy: str, width: int, depth: int,
@@ -42,7 +52,8 @@ class PolicySearchModule(L.LightningModule):
                  steps_per_epoch: int, val_seeds: int, val_horizon: int, val_seed: int,
                  seed: int, x0: str, truncation: float | None, cost: dict, cost_cap: float, gain0,
                  eta_mean=None, eta_std=None, system: dict | None = None,
-                 filter: dict | None = None, kind: str = KIND, plant=None):
+                 filter: dict | None = None, kind: str = KIND, features: dict | None = None,
+                 base: dict | None = None, plant=None):
         super().__init__()
         for key, value in (("n_seeds", n_seeds), ("window", window), ("episode", episode),
                            ("steps_per_epoch", steps_per_epoch), ("val_seeds", val_seeds),
@@ -56,8 +67,14 @@ class PolicySearchModule(L.LightningModule):
         Cost.from_record(cost)  # refused here, by key, rather than at the first step
         self.save_hyperparameters(ignore=["plant"])
         self.plant = plant
+        start = None
+        if base is not None:
+            on = plant if plant is not None else systems.from_record(system, "search hparams")
+            start = base_policy(base, system=on, filter=filters.from_record(filter),
+                                cost=Cost.from_record(cost))
         self.policy = BeliefPolicy(state_dim, input_dim, policy=policy, width=width, depth=depth,
-                                   gain0=gain0, eta_mean=eta_mean, eta_std=eta_std)
+                                   gain0=gain0, eta_mean=eta_mean, eta_std=eta_std,
+                                   features=feature_map(features), base=start)
         self.loop_state: loop.LoopState | None = None
 
     # -- the pieces of a step ----------------------------------------------------------------
@@ -124,13 +141,18 @@ class PolicySearchModule(L.LightningModule):
                  batch_size=int((~bad).sum()))
         return loss
 
+    def validation_costs(self, policy=None):
+        """Each validation seed's capped realised cost of ``policy`` (default: the current
+        searched policy)."""
+        h = self.hparams
+        return loop.validation_costs(self._plant(), policy or self.searched_policy(),
+                                     seeds=range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds)),
+                                     horizon=int(h.val_horizon), x0=h.x0, truncation=h.truncation,
+                                     cost=self._cost(), cap=float(h.cost_cap))
+
     def validation_cost(self) -> float:
         """The searched policy's capped mean realised cost on the validation seeds."""
-        h = self.hparams
-        return loop.validation_cost(self._plant(), self.searched_policy(),
-                                    seeds=range(int(h.val_seed), int(h.val_seed) + int(h.val_seeds)),
-                                    horizon=int(h.val_horizon), x0=h.x0, truncation=h.truncation,
-                                    cost=self._cost(), cap=float(h.cost_cap))
+        return float(self.validation_costs().mean())
 
     def validation_step(self, batch, batch_idx):
         self.log("val/realised_cost", self.validation_cost(), prog_bar=True, batch_size=1)

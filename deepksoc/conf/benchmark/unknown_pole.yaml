@@ -11,3 +11,6 @@ policies:
   # no ce_sdre: the Jacobian at x̂ is no factorisation of f here (A(x)x = 2x1x2 ≠ x1x2)
   mpc: mpc
   full_information: full_information   # the true x1 under the same gain
+train:                    # its deep models' windows: the CE data are 15 steps long (conf/data/unknown_pole.yaml)
+  model:
+    horizon: 15
