@@ -103,6 +103,14 @@ def test_resuming_from_a_run_of_other_settings_is_refused(tmp_path, affine_run):
     shutil.copy(affine_run["last"], killed / "last.ckpt")
     with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
         _search(tmp_path, "search.window=30", f"search.resume={killed / 'last.ckpt'}")
+    # left in its own folder, found without search.resume: refused by the command line, which
+    # does not replace; replaced by the library's steps (a changed setting is a new run)
+    with pytest.raises(ModelFileError, match="window: checkpoint 20 vs this run 30"):
+        training.search(compose("search", [*SHORT, "search.window=30"]), killed.parent)
+    fresh = training.search(compose("search", [*SHORT, "search.window=30"]), killed.parent,
+                            replace=True)
+    hp = torch.load(fresh["best"], weights_only=True)["hyper_parameters"]
+    assert hp["window"] == 30 and fresh["metrics"]["best_cost"] == fresh["best_cost"]
 
 
 @pytest.mark.slow

@@ -172,7 +172,8 @@ class _Finish(Callback):
 
 def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: logging.Logger,
                   resume: Path | None, check_resume: Callable, finish: Callable, hparams: dict,
-                  datamodule=None, extra_callbacks=(), context: dict | None = None) -> dict:
+                  datamodule=None, extra_callbacks=(), context: dict | None = None,
+                  discard_stale: bool = False) -> dict:
     """Fit ``module`` with the trainer, logger and callbacks of ``cfg``; returns ``finish``'s
     result (its ``metrics`` with the training time) with ``best``, ``last`` and ``tb_dir``.
 
@@ -184,7 +185,16 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
             "hp_metrics": {...}, ...}``, run before the logger closes.
         context: what a callback with a ``bind`` method is given (the closed-loop validation's
             system, filter, cost and design: :mod:`deepksoc.pipeline.validation`).
+        discard_stale: a ``resume`` this run cannot continue (a killed run of other settings
+            left in the folder) is replaced by a fresh run instead of refused (``replace``).
     """
+    if resume is not None and discard_stale:
+        try:
+            check_resume(resume)
+        except (ConfigError, ModelFileError) as exc:
+            log.info("%s: %s holds a killed run of other settings (%s); it is replaced",
+                     step, run_dir, str(exc).split(" (", 1)[-1].split(");", 1)[0])
+            resume = None
     ckpt_dir = run_dir / "checkpoints"
     if resume is None:
         _clear_leftovers(run_dir, log)
@@ -274,7 +284,7 @@ def _clear_leftovers(run_dir: Path, log: logging.Logger) -> None:
 
 
 def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
-                 log: logging.Logger) -> tuple[Path | None, Path]:
+                 log: logging.Logger, replace: bool = False) -> tuple[Path | None, Path]:
     """(checkpoint to continue from, run folder): the configured checkpoint, continued in the
     run folder that holds it (``<run>/checkpoints/``: its best checkpoint, score and event
     files carry on), else this folder's own last.ckpt, left there by a run that was killed.
@@ -282,7 +292,8 @@ def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
     A folder marked finished is not resumed from. A resume continues the run it comes from,
     whose learning-rate schedule was set for its ``trainer.max_epochs``: a resume with another
     value is refused (restored, the schedule would run out and train the new epochs at
-    learning rate 0)."""
+    learning rate 0) — unless the folder's own killed run is to be ``replace``d (the library's
+    steps: a changed setting is a new run)."""
     if explicit:
         resume = Path(explicit)
         if not resume.is_file():
@@ -296,6 +307,10 @@ def _resume_plan(explicit, run_dir: Path, key: str, max_epochs,
         resume = last if last.is_file() and not (run_dir / cache.MARKER).is_file() else None
     if resume is not None:
         recorded = safe_torch_load(resume, "checkpoint").get(RUN_KEY, {}).get("max_epochs")
+        if recorded is not None and recorded != max_epochs and replace and not explicit:
+            log.info("%s: %s holds a killed run of trainer.max_epochs=%s; it is replaced",
+                     key, run_dir, recorded)
+            return None, run_dir
         if recorded is not None and recorded != max_epochs:
             raise ConfigError(
                 f"{key}: {resume} continues a run of trainer.max_epochs={recorded}, and this one "
@@ -442,7 +457,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
     precision = check_precision(cfg)
     objective(cfg)
     resume, run_dir = _resume_plan(cfg.train.resume, Path(run_dir), "train.resume",
-                                   cfg.trainer.max_epochs, TRAIN_LOG)
+                                   cfg.trainer.max_epochs, TRAIN_LOG, replace=replace)
     with _lock.held(run_dir, "train"):
         L.seed_everything(int(cfg.train.seed), workers=True)
         path = dataset_path(cfg)
@@ -524,7 +539,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
                             finish=finish, hparams=hparams, datamodule=dm,
                             context={"system": system, "filter": filters.build(cfg.filter, system),
                                      "cost": cost, "options": options, "node": node,
-                                     "dataset": str(path)})
+                                     "dataset": str(path)},
+                            discard_stale=replace and not cfg.train.resume)
         out["dataset"] = path
         TRAIN_LOG.info("trained %s epoch(s) in %.1f s; best checkpoint %s (val/multistep %.4g), "
                        "gain %s", out["metrics"]["epochs"], out["metrics"]["train_seconds"],
@@ -551,7 +567,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
     if s.resume and Path(s.resume).is_file() and not is_search_checkpoint(Path(s.resume)):
         raise ModelFileError(f"search.resume: {s.resume} is not a policy-search checkpoint")
     resume, run_dir = _resume_plan(s.resume, Path(run_dir), "search.resume",
-                                   cfg.trainer.max_epochs, SEARCH_LOG)
+                                   cfg.trainer.max_epochs, SEARCH_LOG, replace=replace)
     with _lock.held(run_dir, "search"):
         system = systems.build(cfg.system)
         filt = filters.build(cfg.filter, system).certainty_equivalent()
@@ -628,7 +644,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         hparams.update(_flat({"search": settings}))
         out = run_lightning(cfg, module, run_dir=run_dir, step="search", log=SEARCH_LOG,
                             resume=resume, check_resume=check_resume, finish=finish,
-                            hparams=hparams)
+                            hparams=hparams, discard_stale=replace and not s.resume)
         out["seconds"] = out["metrics"]["train_seconds"]
         SEARCH_LOG.info("best checkpoint %s: validation realised cost %.4g (start %.4g); %.1f s",
                         out["best"], out["best_cost"], start_cost, out["seconds"])
