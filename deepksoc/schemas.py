@@ -264,7 +264,7 @@ class SearchOptions:
     x0: InitialState = MISSING
     truncation: float | None = MISSING
     cost_cap: float = MISSING
-    base: str | None = MISSING
+    base: Any = MISSING  # a conf/policy option's name, a policy node, or null
     resume: str | None = MISSING
 
 

@@ -184,3 +184,22 @@ def test_ratio_features_are_the_estimate_in_units_of_its_uncertainty():
     torch.testing.assert_close(phi[:, :9], eta)
     torch.testing.assert_close(phi[:, 9:11], mean[:, [2, 0]] / sigma[:, [2, 0]])
     torch.testing.assert_close(phi[:, 11:], sigma[:, [2, 0]].log())
+
+
+@pytest.mark.slow  # a search run and two short evaluations
+def test_a_base_that_counts_its_steps_counts_the_search_episode(tmp_path):
+    """Light-dark's CE controller is the finite horizon's time-varying gains: as a search's base
+    (its node as the benchmark's problem composes it) it is restarted with every episode, so a
+    search kept at its start realises exactly what the finite-horizon CE controller does."""
+    from deepksoc import config
+    from deepksoc.pipeline.problem import Problem
+
+    light = Problem.named("light_dark_terminal")
+    node = config.container(light.policy_node("ce_lqr_finite_horizon"))
+    best = light.search("affine", tmp_path, {
+        "search.base": node, "search_policy.lr": 1e-12, "trainer.max_epochs": 1,
+        "search.n_seeds": 32, "search.steps_per_epoch": 2, "search.val_seeds": 16})
+    loaded = policies.load(best, system=light.system)
+    ev = light.evaluate({"searched": loaded, "ce": light.policy("ce_lqr_finite_horizon")}, n_seeds=6)
+    np.testing.assert_allclose(ev.column("searched", "realised_cost"),
+                               ev.column("ce", "realised_cost"), rtol=1e-12)

@@ -123,6 +123,8 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
     needed = [*names, *(["soc_lqr_dmd"] if "lookahead_lifted" in names else [])]
     kinds, train = compare.models_of(needed), config.dotted(spec.train)
     search = config.dotted(spec.search)
+    if isinstance(search.get("search.base"), str):  # its node as this problem composes it
+        search["search.base"] = config.container(problem.policy_node(search["search.base"]))
     searches = any(n.startswith("search_") for n in names)
     # a setting the step lacks, refused before any data
     if any(k in compare.DEEP for k in kinds):

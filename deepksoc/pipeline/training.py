@@ -236,11 +236,16 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
             "monitor": checkpoint.monitor}
 
 
-def _search_base(option: str | None, system, filt, cost) -> tuple[dict, object] | None:
+def _search_base(option, system, filt, cost) -> tuple[dict, object] | None:
     """``search.base``: its ``conf/policy`` node (resolved: a hyper-parameter of the checkpoint)
-    and the policy built of it for the plant; None without one."""
+    and the policy built of it for the plant; None without one. ``option``: a ``conf/policy``
+    option's name, or a node composed where its settings resolve (the benchmark's problem:
+    ``Problem.policy_node``)."""
     if option is None:
         return None
+    if OmegaConf.is_config(option):
+        node = container(option)
+        return node, base_policy(node, system=system, filter=filt, cost=cost)
     if config.config_file(f"policy/{option}.yaml") is None:
         raise ConfigError(f"search.base: no policy option {option!r} (conf/policy/: "
                           f"{', '.join(config.group_options('policy'))})")

@@ -19,6 +19,14 @@ class StepCounted(Policy):
     def reset(self) -> None:
         self._step = 0
 
+    def counted(self) -> int:
+        """The steps taken since :meth:`reset`."""
+        return self._step
+
+    def resume_at(self, step: int) -> None:
+        """Go on from ``step`` (a caller that ran other loops in between: the policy search)."""
+        self._step = int(step)
+
     def _take_step(self, horizon: int, setting: str, *, made: str = "designed",
                    hint: str = "") -> int:
         """This call's step k (then counted); ConfigError naming ``setting`` past ``horizon``."""

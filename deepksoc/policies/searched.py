@@ -28,7 +28,7 @@ from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.models.deep import INIT_DTYPE
 from deepksoc.models.io import safe_torch_load
 from deepksoc.options import PolicyClass, Weighting
-from deepksoc.policies.common import StepCounted, build
+from deepksoc.policies.common import build
 from deepksoc.simulate.policy import Policy, PolicyRecord
 
 # what a policy-search checkpoint's hyper-parameters say it is (a deep model's say nothing)
@@ -89,12 +89,13 @@ def feature_map(node):
 
 def base_policy(node, *, system, filter, cost: Cost) -> Policy:
     """The ``search.base`` policy of a composed ``conf/policy`` node, for the plant: a policy of
-    the belief alone (no true state, no step count: it is called inside the search's loop)."""
+    the belief (not of the true state); one that counts its steps (a finite horizon's gains)
+    counts the search's episode, restarted with it."""
     policy = build(node, system=system, filter=filter, cost=cost, name="search.base")
-    if policy.needs_true_state or isinstance(policy, StepCounted):
-        raise ConfigError(f"search.base: {node.get('_target_')} reads the true state or counts "
-                          f"its steps; the search's base must be a policy of the belief alone "
-                          f"(e.g. ce_lqr, ce_gain, cautious)")
+    if policy.needs_true_state:
+        raise ConfigError(f"search.base: {node.get('_target_')} reads the true state; the "
+                          f"search's base must be a policy of the belief (e.g. ce_lqr, "
+                          f"ce_gain, cautious)")
     return policy
 
 
@@ -180,6 +181,10 @@ class SearchedPolicy(Policy):
         return {"policy": self.net.kind, "features": type(self.net.features).__name__,
                 "base": None if self.net.base is None else self.net.base.name,
                 "parameters": sum(p.numel() for p in self.net.parameters())}
+
+    def reset(self) -> None:
+        if self.net.base is not None:
+            self.net.base.reset()
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         with torch.no_grad():

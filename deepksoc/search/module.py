@@ -18,6 +18,7 @@ from torch.utils.data import DataLoader
 from deepksoc import checks, filters, systems
 from deepksoc.costs import Cost
 from deepksoc.options import InitialState
+from deepksoc.policies.common import StepCounted
 from deepksoc.policies.searched import (
     KIND,
     BeliefPolicy,
@@ -97,9 +98,16 @@ class PolicySearchModule(L.LightningModule):
     def _generator(self, salt: int) -> torch.Generator:
         return torch.Generator().manual_seed(int(self.hparams.seed) * 1_000_003 + salt)
 
-    def _restart(self, generator) -> loop.LoopState:
+    def _restart(self, generator, *, whole: bool = True) -> loop.LoopState:
+        """Fresh loops from the prior (burnt in); ``whole``: the batch's episode restarts (a
+        base that counts its steps starts again), else only some loops are replaced and the
+        batch's step count is kept."""
         h = self.hparams
         plant = self._plant()
+        base = self.policy.base
+        counted = base.counted() if isinstance(base, StepCounted) else None
+        if base is not None:
+            base.reset()
         state = loop.reset(plant, h.n_seeds, generator, x0=h.x0, truncation=h.truncation)
         if h.burn_in:
             Q, R = self._weights()
@@ -107,6 +115,8 @@ class PolicySearchModule(L.LightningModule):
                 state, _ = loop.run(plant, self._filter(), self.policy, state, h.burn_in,
                                     generator, Q, R, truncation=h.truncation)
             state.steps = 0
+        if not whole and counted is not None:
+            base.resume_at(counted)
         return state
 
     # -- Lightning ---------------------------------------------------------------------------
@@ -130,7 +140,7 @@ class PolicySearchModule(L.LightningModule):
         bad = loop.broken(state) | ~torch.isfinite(per_loop)
         self.loop_state = state.detached()
         if bool(bad.any()):  # a loop that blew up leaves the loss and restarts
-            fresh = self._restart(self._generator(2 * self.global_step + 2))
+            fresh = self._restart(self._generator(2 * self.global_step + 2), whole=False)
             for name in ("x", "mean", "cov"):
                 getattr(self.loop_state, name)[bad] = getattr(fresh, name)[bad]
         self.log("train/broken_loops", bad.sum().to(per_loop.dtype), on_step=True, on_epoch=False)

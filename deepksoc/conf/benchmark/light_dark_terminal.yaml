@@ -14,6 +14,3 @@ controllers: [ce_lqr, soc_lqr_dmd, soc_lqr_deep, soc_bilinear_lqr, soc_bilinear_
 policies:
   ce_lqr: ce_lqr_finite_horizon          # the time-varying CE-LQR gains with the terminal weight
   full_information: full_information_finite_horizon
-search:                   # its CE controller counts its steps (no base for a search): the searches start at the stationary CE-LQR gain
-  search:
-    base: null
