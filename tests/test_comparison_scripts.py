@@ -132,3 +132,20 @@ def test_compare_controllers_tables_every_controller_and_a_rerun_reuses_its_runs
     assert {p: p.stat().st_mtime_ns for p in (comparison_dir / "ctl").rglob("*.json")} == runs
     table = lambda out: out[out.index("## Controllers compared"):]  # noqa: E731
     assert table(second) == table(first)
+
+
+def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, capsys, monkeypatch):
+    """Two rows saved as a benchmark saves them (one file each): b costs a + 1 on every seed but
+    one, where a is dearer by 3 — the mean difference is known, and so is the share lower."""
+    from deepksoc import evaluation
+    from deepksoc.evaluation.monte_carlo import Evaluation
+
+    folder = tmp_path / "ekf"
+    a = [1.0 + 0.1 * k for k in range(10)]
+    b = [x + 1.0 for x in a[:-1]] + [a[-1] - 3.0]
+    for name, costs in (("a", a), ("b", b)):
+        rows = [{"policy": name, "seed": k, "realised_cost": c} for k, c in enumerate(costs)]
+        evaluation.save_evaluation(Evaluation(rows=rows, diverged={name: []}), folder / f"{name}.json")
+    out = _run("paired_rows.py", capsys, monkeypatch, tmp_path, "a:b")
+    line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | a − b |"))
+    assert f"{(9 * -1.0 + 3.0) / 10:+.4g} [" in line and line.rstrip().endswith("| 10 | 90.0% |")

@@ -1,0 +1,52 @@
+"""Paired differences between two rows of a benchmark run: per filter, each pair a:b's per-seed
+difference of the realised cost (the same seeds and noise), its mean with a 95% percentile
+bootstrap interval (deepksoc.evaluation.report.paired_mean) and the share of seeds where a is
+lower — what a "beats" in docs/benchmarks.md rests on.
+
+    python scripts/paired_rows.py outputs/benchmark/unknown_pole soc_lqr_deep:ce_lqr soc_lqr_deep:soc_lqr_dmd
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from deepksoc import evaluation
+from deepksoc.evaluation.monte_carlo import Evaluation
+
+
+def pair(folder: Path, a: str, b: str) -> Evaluation:
+    """The rows of controllers ``a`` and ``b`` saved in ``folder`` (a filter's subfolder of a
+    benchmark's out_dir), as one evaluation."""
+    rows, diverged = [], {}
+    for name in (a, b):
+        ev = evaluation.load_evaluation(folder / f"{name}.json")
+        rows += [r for r in ev.rows if r["policy"] == name]
+        diverged[name] = ev.diverged.get(name, [])
+    return Evaluation(rows=rows, diverged=diverged)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out_dir", type=Path, help="a benchmark's out_dir (its <filter>/ subfolders)")
+    ap.add_argument("pairs", nargs="+", help="a:b, the controllers' names as in summary.csv")
+    args = ap.parse_args()
+    print("| filter | a − b | mean [95%] | seeds | a lower on |")
+    print("|---|---|---:|---:|---:|")
+    for folder in sorted(p for p in args.out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for text in args.pairs:
+            a, b = text.split(":")
+            if not ((folder / f"{a}.json").is_file() and (folder / f"{b}.json").is_file()):
+                continue
+            ev = pair(folder, a, b)
+            mean, lo, hi = evaluation.report.paired_mean(ev, a, b)
+            d = ev.column(a, "realised_cost") - ev.column(b, "realised_cost")
+            d = d[np.isfinite(d)]
+            print(f"| {folder.name} | {a} − {b} | {mean:+.4g} [{lo:+.4g}, {hi:+.4g}] | {d.size} | "
+                  f"{np.mean(d < 0):.1%} |")
+
+
+if __name__ == "__main__":
+    main()
