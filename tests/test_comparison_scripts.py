@@ -149,3 +149,26 @@ def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, 
     out = _run("paired_rows.py", capsys, monkeypatch, tmp_path, "a:b")
     line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | a − b |"))
     assert f"{(9 * -1.0 + 3.0) / 10:+.4g} [" in line and line.rstrip().endswith("| 10 | 90.0% |")
+
+
+def _exits(script, capsys, monkeypatch, *args) -> tuple[int, str]:
+    """A script that ends with sys.exit(main()): its exit status and what it printed."""
+    with pytest.raises(SystemExit) as done:
+        _run(script, capsys, monkeypatch, *args)
+    return done.value.code, capsys.readouterr().out
+
+
+@pytest.mark.slow  # two tiny trainings, each evaluated
+def test_the_cuda_check_runs_its_logic_on_the_cpu_and_passes(tmp_path, capsys, monkeypatch):
+    status, out = _exits("check_cuda.py", capsys, monkeypatch, "--device", "cpu", "--epochs", "1",
+                         "--n-traj", "32", "--out", tmp_path)
+    rows = [ln for ln in out.splitlines() if ln.startswith("| cpu |")]
+    assert status == 0 and "check_cuda: passed" in out
+    assert len(rows) == 2 and rows[0].split("|")[4:] == rows[1].split("|")[4:]  # same numbers
+
+
+def test_the_cuda_check_on_a_cuda_device(tmp_path, capsys, monkeypatch):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device: scripts/check_cuda.py runs where the device tool lends a GPU")
+    status, out = _exits("check_cuda.py", capsys, monkeypatch, "--out", tmp_path)
+    assert status == 0 and "check_cuda: passed" in out, out

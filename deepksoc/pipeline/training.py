@@ -192,8 +192,8 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         try:
             check_resume(resume)
         except (ConfigError, ModelFileError) as exc:
-            log.info("%s: %s holds a killed run of other settings (%s); it is replaced",
-                     step, run_dir, str(exc).split(" (", 1)[-1].split(");", 1)[0])
+            log.info("%s: %s holds a killed run this one cannot continue (%s); it is replaced",
+                     step, run_dir, exc)
             resume = None
     ckpt_dir = run_dir / "checkpoints"
     if resume is None:

@@ -87,7 +87,8 @@ class ClosedLoopValidation(Callback):
         if trainer.sanity_checking or self.every == 0:
             return
         if self.last is None or trainer.current_epoch % self.every == 0:
-            model = copy.deepcopy(pl_module.model).double().eval()  # the design is in float64
+            # the design is in float64, the closed loop on the CPU (wherever the training runs)
+            model = copy.deepcopy(pl_module.model).cpu().double().eval()
             model.meta = {"system": pl_module.hparams.system,
                           "filter": pl_module.hparams.filter, "dataset": self.context["dataset"]}
             self.last = self.measure(model)

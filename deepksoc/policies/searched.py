@@ -52,7 +52,8 @@ class EtaFeatures:
 class RatioFeatures:
     """φ(η) = [η, x̂ᵢ/σᵢ, log σᵢ for i in ``coordinates``], σᵢ² = Σᵢᵢ: the estimate in units of
     its own uncertainty (β = b̂/√P, what the dual laws are functions of), which an MLP on η
-    would have to learn as a ratio of two of its inputs."""
+    would have to learn as a ratio of two of its inputs. For coordinates the filter never knows
+    exactly (σᵢ > 0: a parameter, not a measured output of current timing)."""
 
     def __init__(self, *, coordinates: list[int]):
         coords = list(coordinates)
