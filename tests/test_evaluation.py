@@ -368,3 +368,17 @@ def test_the_mahalanobis_norm_agrees_with_lapacks_and_marks_what_is_not_positive
     ok[[7, 9]] = False
     torch.testing.assert_close(got[ok], want[ok], rtol=1e-10, atol=0)
     assert bool(torch.isnan(got[~ok]).all())
+
+
+def test_a_tie_of_infinite_means_goes_to_fewer_divergences_then_to_the_common_seeds():
+    nan = float("nan")
+    costs = {0.3: np.array([1.0, nan, nan, 2.0]), 1.0: np.array([1.0, nan, 3.0, 2.0]),
+             3.0: np.array([0.5, nan, 4.0, 1.5])}
+    best, scores = evaluation.tuning.best_value(costs, statistic=np.mean, diverged=np.inf)
+    assert all(s == math.inf for s in scores.values())
+    # 1.0 and 3.0 diverge on one seed each (0.3 on two); on the seeds all three finish (0, 3)
+    # 3.0 is the cheaper: (0.5 + 1.5)/2 against (1 + 2)/2
+    assert best == 3.0
+    # finite means are compared as they are
+    assert evaluation.tuning.best_value({1: np.array([1.0, 2.0]), 2: np.array([0.5, 2.0])},
+                                        statistic=np.mean)[0] == 2

@@ -40,14 +40,26 @@ def tune(system, filt, make, cost: Cost, settings: dict, *, grid, n_seeds: int, 
         raise failed[grid[-1]]
     ev = evaluate(system, pols, n_seeds=n_seeds, horizon=horizon, seed=seed, filter=filt,
                   cost=cost, **{**settings, "posterior": "none"})
-    scores = {}
-    for v in grid:
-        if v in failed:
-            scores[v] = math.inf
-            continue
-        realised = ev.column(f"tuned={v:g}", "realised_cost")
-        scores[v] = float(statistic(np.where(np.isfinite(realised), realised, diverged)))
-    return min(scores, key=scores.get), scores
+    columns = {v: ev.column(f"tuned={v:g}", "realised_cost") for v in grid if v not in failed}
+    best, scores = best_value(columns, statistic=statistic, diverged=diverged)
+    return best, {**scores, **dict.fromkeys(failed, math.inf)}
+
+
+def best_value(columns: dict, *, statistic=np.nanmedian, diverged: float = np.nan):
+    """The value whose per-seed realised costs ``columns[value]`` (the same seeds for every
+    value; NaN where a seed diverged) have the lowest ``statistic`` (a diverged seed counted as
+    ``diverged``), and {value: statistic}. Ties — every value's mean infinite where each diverges
+    on some seed — go to the fewer diverged seeds, then to the lower mean over the seeds where
+    every value is finite (the first value of a grid is no choice)."""
+    scores = {v: float(statistic(np.where(np.isfinite(c), c, diverged))) for v, c in columns.items()}
+    finite = np.all([np.isfinite(c) for c in columns.values()], axis=0)
+
+    def rank(v):
+        c = columns[v]
+        common = float(c[finite].mean()) if finite.any() else math.inf
+        return scores[v], float(np.mean(~np.isfinite(c))), common
+
+    return min(columns, key=rank), scores
 
 
 def tune_weight(system, filt, model, cost: Cost, settings: dict, *, n_seeds: int, horizon: int,
