@@ -19,13 +19,13 @@ from deepksoc.evaluation.monte_carlo import Evaluation
 
 def pair(folder: Path, a: str, b: str) -> Evaluation:
     """The rows of controllers ``a`` and ``b`` saved in ``folder`` (a filter's subfolder of a
-    benchmark's out_dir), as one evaluation."""
-    rows, diverged = [], {}
-    for name in (a, b):
-        ev = evaluation.load_evaluation(folder / f"{name}.json")
-        rows += [r for r in ev.rows if r["policy"] == name]
-        diverged[name] = ev.diverged.get(name, [])
-    return Evaluation(rows=rows, diverged=diverged)
+    benchmark's out_dir) on the seeds both ran (the planners run on the first of the
+    evaluation's seeds), in the same seed order, as one evaluation."""
+    rows = {name: {r["seed"]: r for r in evaluation.load_evaluation(folder / f"{name}.json").rows
+                   if r["policy"] == name} for name in (a, b)}
+    seeds = sorted(rows[a].keys() & rows[b].keys())
+    return Evaluation(rows=[rows[name][k] for name in (a, b) for k in seeds],
+                      diverged={name: [] for name in (a, b)})
 
 
 def main() -> None:
