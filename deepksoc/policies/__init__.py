@@ -105,8 +105,6 @@ def _load_soc_lqr(path: Path, gain) -> Policy:
                            key=f"{gain}: design.readout")
 
 
-
-
 def evaluation_policies(nodes, names, model_paths: dict, *, system, filter: BeliefFilter,
                         cost: Cost, allow_system_mismatch: bool, redesign: bool) -> dict:
     """An evaluation's policies, in order: each name of ``names`` built from its node of

@@ -54,7 +54,8 @@ class GaussianMean:
         if not spread or not all(isinstance(s, (int, float)) and s >= 0 for s in spread):
             raise ConfigError(f"initial_mean.std must be >= 0 (a number or one per state "
                               f"coordinate), got {std}")
-        self.std, self.mean = [float(s) for s in spread] if len(spread) > 1 else float(spread[0]), mean
+        self.std = float(spread[0]) if len(spread) == 1 else [float(s) for s in spread]
+        self.mean = mean
 
     def sample(self, system: System, n_traj: int, generator) -> Tensor:
         center = checks.as_tensor("initial_mean.mean", self.mean, system.dtype)
