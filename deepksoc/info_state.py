@@ -62,8 +62,21 @@ def encode(mean: Tensor, cov: Tensor) -> Tensor:
 
 
 def encode_unchecked(mean: Tensor, cov: Tensor) -> Tensor:
-    """:func:`encode` without its checks: NaN factor entries where Σ is not positive definite."""
-    return torch.cat([mean, _linalg.cholesky_vech(_linalg.symmetrise(cov))], dim=-1)
+    """:func:`encode` without its checks: NaN factor entries where Σ is not positive definite.
+
+    A ``cov`` broadcast along leading dimensions (an ``expand``: stride 0, as a lookahead's
+    branches share their covariance) is factored once per distinct matrix, not per copy."""
+    lead = mean.shape[:-1]
+    factor = _linalg.cholesky_vech(_linalg.symmetrise(_distinct(cov)))
+    return torch.cat([mean, factor.expand(*lead, factor.shape[-1])], dim=-1)
+
+
+def _distinct(cov: Tensor) -> Tensor:
+    """``cov`` (..., n, n) with each leading dimension it is broadcast along (stride 0) cut to
+    size 1: the distinct matrices, broadcastable back."""
+    keep = tuple(slice(0, 1) if size > 1 and stride == 0 else slice(None)
+                 for size, stride in zip(cov.shape[:-2], cov.stride()[:-2], strict=True))
+    return cov[keep]
 
 
 def decode(eta: Tensor) -> tuple[Tensor, Tensor]:

@@ -172,3 +172,15 @@ def test_the_cuda_check_on_a_cuda_device(tmp_path, capsys, monkeypatch):
         pytest.skip("no CUDA device: scripts/check_cuda.py runs where the device tool lends a GPU")
     status, out = _exits("check_cuda.py", capsys, monkeypatch, "--out", tmp_path)
     assert status == 0 and "check_cuda: passed" in out, out
+
+
+@pytest.mark.slow  # a small adp fit, a DMD fit and three controllers timed
+def test_the_online_compute_table_times_each_controller_against_its_target(capsys, monkeypatch):
+    before = torch.get_num_threads()
+    out = _run("bench_online.py", capsys, monkeypatch, "--batch", 6, "--repeats", 1)
+    assert torch.get_num_threads() == before  # the benchmark's thread count was the calls' only
+    for name, target in [("adp", "1e-04"), ("lookahead_lifted", "1e-04"), ("belief_ilqg", "1e-03")]:
+        line = next(ln for ln in out.splitlines() if ln.startswith(f"| {name} |"))
+        per_trajectory = float(line.split("|")[3])
+        assert per_trajectory > 0 and f"≤ {target}:" in line
+    assert "6 beliefs batched" in out

@@ -60,6 +60,17 @@ def test_cost_weight_structure_for_the_paper():
     torch.testing.assert_close(Qss, torch.eye(9, dtype=torch.float64))
 
 
+def test_a_covariance_shared_by_broadcast_encodes_as_its_copies():
+    """A lookahead's branches share their covariance (an ``expand``): each distinct matrix is
+    factored once, and η is that of the materialised copies."""
+    mean = torch.randn(4, 6, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    cov = _spd(2, 3, (4, 1))
+    shared = info_state.encode_unchecked(mean, cov.expand(4, 6, 3, 3))
+    copied = info_state.encode(mean, cov.expand(4, 6, 3, 3).contiguous())
+    torch.testing.assert_close(shared, copied, rtol=1e-14, atol=0.0)
+    assert shared.shape == (4, 6, 9)
+
+
 def test_encode_names_the_non_spd_matrix():
     cov = torch.eye(3, dtype=torch.float64).repeat(5, 1, 1)
     cov[3, 2, 2] = -1.0

@@ -208,6 +208,47 @@ def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order):
     torch.testing.assert_close(u, -(mean @ K[N - 1].T), rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("degree", [1, 2, 3, 4])
+def test_monomials_value_is_the_feature_matrix_times_theta(degree):
+    """The value without the feature matrix (the top degree as one matrix product) is φ(b)·θ,
+    inside the fit's range and clamped beyond it, on branches that share a covariance."""
+    system, _, _ = _linear()
+    mean, cov = _beliefs(system, 40, 3)
+    features = adp.Monomials(degree)
+    features.prepare(mean, cov)
+    theta = torch.randn(features(mean[:1], cov[:1]).shape[-1],
+                        generator=torch.Generator().manual_seed(degree), dtype=torch.float64)
+    wide = 3.0 * mean[:5, None].expand(5, 7, 2) * torch.linspace(0, 1, 7, dtype=torch.float64)[:, None]
+    shared = cov[:5, None].expand(5, 7, 2, 2)
+    value, outside = features.dot_and_outside(wide, shared, theta)
+    torch.testing.assert_close(value, features(wide, shared) @ theta, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(outside, features.outside(wide, shared))
+    assert bool((outside > 0).any()) and bool((outside == 0).any())
+
+
+def test_belief_ilqg_plans_each_trajectory_as_if_it_were_alone():
+    """The plan runs its later iterations on the trajectories still improving only: a
+    trajectory's input does not depend on the batch it is planned in."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build("ekf", system), timing="current")
+    cost = costs.build("astrom_helmersson")
+    policy = BeliefILQG(system=system, filter=filt, cost=cost, horizon=4, iterations=3,
+                        probes=[1.0], regularisation=1e-6, steps=[1.0, 0.3], run_horizon=None,
+                        second_order=False)
+    g = torch.Generator().manual_seed(5)  # beliefs whose line searches end at different steps
+    mean = torch.randn(8, 2, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(torch.rand(8, 2, generator=g, dtype=torch.float64) + 0.1)
+    def first_input(mean, cov):
+        policy.reset()  # no warm start from another call's plan
+        return policy(mean, cov)
+
+    batch = first_input(mean, cov)
+    alone = torch.cat([first_input(mean[i:i + 1], cov[i:i + 1]) for i in range(8)])
+    torch.testing.assert_close(batch, alone, rtol=1e-9, atol=1e-9)
+    assert float(batch.abs().max()) > 0.1
+
+
 def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_go():
     """The unknown pole and gain (a up to ≈ 2 a priori): random inputs alone let ŷ grow past
     any controller's reach; added to the one-step lookahead on the stage cost, the visited

@@ -80,6 +80,10 @@ class FeatureMap(ABC):
         """How far a belief lies outside the fit's data, squared and scaled (0 inside)."""
         return mean.new_zeros(mean.shape[:-1])
 
+    def dot_and_outside(self, mean: Tensor, cov: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
+        """(:meth:`dot`, :meth:`outside`) at once: a map whose two share work overrides it."""
+        return self.dot(mean, cov, theta), self.outside(mean, cov)
+
     def penalty(self) -> Tensor | None:
         """The quadratic penalty on θ of the ridge (None: θ's squared size, features scaled)."""
         return None
@@ -99,10 +103,7 @@ class FeatureMap(ABC):
 
 
 def _eta(mean: Tensor, cov: Tensor) -> Tensor:
-    n = mean.shape[-1]
-    lead = mean.shape[:-1]
-    return info_state.encode_unchecked(mean.reshape(-1, n), cov.reshape(-1, n, n)).reshape(
-        *lead, info_state.eta_dim(n))
+    return info_state.encode_unchecked(mean, cov)  # not reshaped: a shared cov stays shared
 
 
 class Monomials(FeatureMap):
@@ -113,6 +114,7 @@ class Monomials(FeatureMap):
         self.degree = checks.integer("policy.adp.features.degree", degree, minimum=1)
         self.arguments = {"degree": self.degree}
         self.center = self.scale = self.low = self.high = None
+        self._tops: dict[int, tuple[Tensor, Tensor]] = {}
 
     def prepare(self, mean: Tensor, cov: Tensor) -> None:
         eta = _eta(mean, cov).reshape(-1, info_state.eta_dim(mean.shape[-1]))
@@ -124,35 +126,70 @@ class Monomials(FeatureMap):
         return [p for k in range(self.degree + 1)
                 for p in itertools.combinations_with_replacement(range(d), k)]
 
-    def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
-        z = (_eta(mean, cov) - self.center) / self.scale
+    def _standardised(self, mean: Tensor, cov: Tensor) -> Tensor:
+        return (_eta(mean, cov) - self.center) / self.scale
+
+    def _outside(self, z: Tensor) -> Tensor:
         width = (self.high - self.low).clamp_min(1e-9)
         d = ((self.low - z).clamp_min(0) + (z - self.high).clamp_min(0)) / width
         return (d * d).sum(-1)
 
-    def _columns(self, mean: Tensor, cov: Tensor):
-        """The monomials in :meth:`_powers`' order, degree by degree: each of degree k the
-        product of one of degree k − 1 and a coordinate (only two degrees held at a time)."""
-        z = ((_eta(mean, cov) - self.center) / self.scale).clamp(self.low, self.high)
+    def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
+        return self._outside(self._standardised(mean, cov))
+
+    def _columns(self, z: Tensor, degree: int):
+        """The monomials of the clamped z up to ``degree`` in :meth:`_powers`' order, degree
+        by degree, as {powers: column} per degree: each of degree k the product of one of
+        degree k − 1 and a coordinate (only two degrees held at a time)."""
         previous = {(): torch.ones(z.shape[:-1], dtype=z.dtype)}
-        yield previous[()]
-        for _ in range(self.degree):
+        yield previous
+        for _ in range(degree):
             current = {}
             for p, col in previous.items():
                 for i in range(p[-1] if p else 0, z.shape[-1]):
                     current[(*p, i)] = col * z[..., i]
-            yield from current.values()
+            yield current
             previous = current
 
     def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
-        return torch.stack(list(self._columns(mean, cov)), -1)
+        z = self._standardised(mean, cov).clamp(self.low, self.high)
+        return torch.stack([c for cols in self._columns(z, self.degree) for c in cols.values()], -1)
+
+    def _top_degree(self, d: int) -> tuple[Tensor, Tensor]:
+        """(j, p's column) of each top-degree monomial (p, j) in :meth:`_powers`' order."""
+        if d in self._tops:
+            return self._tops[d]
+        below = [p for p in self._powers(d) if len(p) == self.degree - 1]
+        pairs = [(j, c) for c, p in enumerate(below) for j in range(p[-1] if p else 0, d)]
+        self._tops[d] = torch.tensor([j for j, _ in pairs]), torch.tensor([c for _, c in pairs])
+        return self._tops[d]
+
+    def _dot(self, z: Tensor, theta: Tensor) -> Tensor:
+        """φ(z)·θ without the feature matrix (a lookahead's branches are many): the monomials
+        below the top degree one by one, the top degree's as Σ_p φ_p(z)·(z W)_p, W holding
+        θ_(p, j) (a product of the degree below's p and coordinate j) — for degree 2 the
+        quadratic form, one matrix product for d(d + 1)/2 monomials."""
+        z = z.clamp(self.low, self.high)
+        total, at = None, 0
+        below = None
+        for k, cols in enumerate(self._columns(z, self.degree - 1)):
+            for col in cols.values():
+                total = col * theta[at] if total is None else total + col * theta[at]
+                at += 1
+            if k == self.degree - 1:
+                below = cols
+        rows, cols = self._top_degree(z.shape[-1])
+        W = theta.new_zeros(z.shape[-1], len(below))
+        W[rows, cols] = theta[at:]
+        top = z @ W  # (..., F_below): Σ_j θ_(p, j) z_j per monomial p of the degree below
+        return total + (torch.stack(list(below.values()), -1) * top).sum(-1)
 
     def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
-        """φ(b)·θ without the feature matrix (a lookahead's branches are many)."""
-        total = None
-        for col, t in zip(self._columns(mean, cov), theta, strict=True):
-            total = col * t if total is None else total + col * t
-        return total
+        return self._dot(self._standardised(mean, cov), theta)
+
+    def dot_and_outside(self, mean: Tensor, cov: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
+        z = self._standardised(mean, cov)
+        return self._dot(z, theta), self._outside(z)
 
     def state(self) -> dict:
         return {k: getattr(self, k) for k in ("center", "scale", "low", "high")}
@@ -449,8 +486,8 @@ def row_value(features: FeatureMap, theta: Tensor, spread: float, mean: Tensor,
               cov: Tensor) -> Tensor:
     """θᵀφ(b) plus, beyond the fit's data, ``spread`` × the squared scaled distance: a fitted
     value is bounded below, and a lookahead is kept where the value was fitted."""
-    value = features.dot(mean, cov, theta).clamp_min(0.0)  # a cost-to-go of costs ≥ 0
-    return value + spread * features.outside(mean, cov)
+    value, outside = features.dot_and_outside(mean, cov, theta)
+    return value.clamp_min(0.0) + spread * outside  # a cost-to-go of costs ≥ 0
 
 
 def _solve(phi: Tensor, target: Tensor, ridge: float, penalty: Tensor | None) -> Tensor:

@@ -34,7 +34,7 @@ from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
 from deepksoc.policies.common import StepCounted
-from deepksoc.policies.lookahead import Lookahead, NoValue
+from deepksoc.policies.lookahead import Lookahead, NoValue, innovation_factor
 from deepksoc.simulate.policy import PolicyRecord
 from deepksoc.systems.base import System
 
@@ -130,8 +130,7 @@ class BeliefILQG(StepCounted):
         current = filt.timing == "current"
         ahead = filt.predict(system, belief, u) if current else belief
         y_hat, S = filt.innovation(system, ahead, u)
-        low, info = torch.linalg.cholesky_ex(S)
-        low = torch.where((info != 0)[:, None, None], torch.full_like(low, float("nan")), low)
+        low = innovation_factor(S)
         B, p = y_hat.shape
         step = 1.0 if current and filt.update_affine_in_y else 1e-3  # exact, or a tangent
         ys = torch.cat([y_hat[:, None], y_hat[:, None] + step * low.mT], 1).reshape(B * (1 + p), p)
@@ -259,30 +258,38 @@ class BeliefILQG(StepCounted):
         return torch.stack(ks, 1), torch.stack(Ks, 1), spread
 
     def plan(self, eta0: Tensor, start: Tensor, steps_left: int | None) -> tuple[Tensor, Tensor]:
-        """iLQG from the plan ``start`` (B, T, m): (the plan, its expected cost (B,))."""
+        """iLQG from the plan ``start`` (B, T, m): (the plan, its expected cost (B,)).
+
+        Each line search and iteration runs on the trajectories still improving only: one
+        whose plan a step size improved tries no smaller one, and one no step size improved has
+        the same plan, gains and rollouts at the next iteration (it would fail again), so it is
+        done — the same plans as running every trajectory to the end, at a fraction of the
+        filter steps."""
         T = start.shape[1]
         terminal = self.M_end if steps_left is not None and steps_left + 1 <= T else \
             torch.zeros_like(self.M)
-        plan = start
+        plan = start.clone()
         etas, us, total = self._rollout(eta0, plan, terminal=terminal)
         k, K, spread = self._backward(etas, us, terminal)
         best = total + spread
+        active = torch.arange(eta0.shape[0])
         for _ in range(self.iterations):
-            improved = torch.zeros_like(best, dtype=torch.bool)
-            new_plan = plan
+            improved = torch.zeros(len(active), dtype=torch.bool)
             for alpha in self.alphas:
-                e2, u2, t2 = self._rollout(eta0, plan, (k, K), etas, alpha, terminal)
+                left = active[~improved]
+                if len(left) == 0:
+                    break
+                e2, u2, t2 = self._rollout(eta0[left], plan[left], (k[left], K[left]), etas[left],
+                                           alpha, terminal)
                 k2, K2, s2 = self._backward(e2, u2, terminal)
                 score = torch.where(torch.isfinite(t2 + s2), t2 + s2, torch.full_like(t2, math.inf))
-                take = (score < best) & ~improved
-                new_plan = torch.where(take[:, None, None], u2, new_plan)
-                k = torch.where(take[:, None, None], k2, k)
-                K = torch.where(take[:, None, None, None], K2, K)
-                etas = torch.where(take[:, None, None], e2, etas)
-                best = torch.where(take, score, best)
-                improved |= take
-            plan = new_plan
-            if not improved.any():
+                take = score < best[left]
+                who = left[take]
+                plan[who], k[who], K[who], etas[who] = u2[take], k2[take], K2[take], e2[take]
+                best[who] = score[take]
+                improved[(~improved).nonzero()[take, 0]] = True
+            active = active[improved]
+            if len(active) == 0:
                 break
         return plan, best
 

@@ -77,11 +77,7 @@ def branches(filt: GaussianFilter, system: System, mean: Tensor, cov: Tensor, u:
     current = filt.timing == "current"
     ahead = filt.predict(system, belief, u) if current else belief
     y_hat, S = filt.innovation(system, ahead, u)
-    if S.shape[-1] == 1:  # one measurement: its standard deviation (NaN where S ≤ 0)
-        low = torch.where(S > 0, S.clamp_min(0.0).sqrt(), torch.full_like(S, float("nan")))
-    else:
-        low, info = torch.linalg.cholesky_ex(S)
-        low = torch.where((info != 0)[:, None, None], torch.full_like(low, float("nan")), low)
+    low = innovation_factor(S)
     if current and filt.update_affine_in_y:
         p = y_hat.shape[1]
         probes = torch.cat([y_hat[:, None], y_hat[:, None] + low.mT], 1)  # (B, 1 + p, p)
@@ -97,6 +93,15 @@ def branches(filt: GaussianFilter, system: System, mean: Tensor, cov: Tensor, u:
     rep = lambda t: t.repeat_interleave(K, 0)  # noqa: E731
     out = filt.transition(system, rep(mean), rep(cov), rep(u), y.reshape(B * K, -1))
     return out.mean.reshape(B, K, n), out.cov.reshape(B, K, n, n)
+
+
+def innovation_factor(S: Tensor) -> Tensor:
+    """The lower Cholesky factor of the innovation covariances S (B, p, p), NaN where one is
+    not positive definite; one measurement's is its standard deviation (no factorisation)."""
+    if S.shape[-1] == 1:
+        return torch.where(S > 0, S.clamp_min(0.0).sqrt(), torch.full_like(S, float("nan")))
+    low, info = torch.linalg.cholesky_ex(S)
+    return torch.where((info != 0)[:, None, None], torch.full_like(low, float("nan")), low)
 
 
 class BeliefValue(ABC):
@@ -148,10 +153,9 @@ class LiftedValue(BeliefValue):
 
     def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
         lead = mean.shape[:-1]
-        n = mean.shape[-1]
-        eta = info_state.encode_unchecked(mean.reshape(-1, n), cov.reshape(-1, n, n))
+        eta = info_state.encode_unchecked(mean, cov)  # a cov the branches share: factored once
         with torch.no_grad():
-            psi = self.model.encode(eta.double())
+            psi = self.model.encode(eta.reshape(-1, eta.shape[-1]).double())
         return quadratic(psi, self.P).reshape(lead)
 
     def describe(self) -> str:
@@ -278,19 +282,22 @@ class Lookahead(StepCounted):
         q = torch.where(torch.isfinite(q), q, torch.full_like(q, float("inf")))
         best_q, k = q.min(1)
         best = grid.to(mean)[k] * scale
+        pair_mean, pair_cov = torch.cat([mean, mean]), torch.cat([cov, cov])  # c and d: one batch
         for j in range(m if refine else 0):
             step = _spacing(grid[:, j].unique(), best[:, j] / scale[:, j]) * scale[:, j]
             lo, hi = best[:, j] - step, best[:, j] + step
 
-            def at(v, j=j, best=best):
-                w = best.clone()
-                w[:, j] = v
-                value = self.q_values(mean, cov, w, steps, depth)
-                return torch.where(torch.isfinite(value), value, torch.full_like(value, float("inf")))
+            def at(c, d, j=j, best=best):
+                w = torch.cat([best, best])
+                w[:, j] = torch.cat([c, d])
+                value = self.q_values(pair_mean, pair_cov, w, steps, depth)
+                value = torch.where(torch.isfinite(value), value, torch.full_like(value, float("inf")))
+                return value[:len(c)], value[len(c):]
 
             for _ in range(refine):
                 c, d = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
-                left = at(c) < at(d)
+                q_c, q_d = at(c, d)
+                left = q_c < q_d
                 lo, hi = torch.where(left, lo, c), torch.where(left, d, hi)
             mid = best.clone()
             mid[:, j] = 0.5 * (lo + hi)
