@@ -162,6 +162,7 @@ class EvalSchema:
     particles: int | None = MISSING
     divergence_bound: float | None = MISSING
     kernel_cache: str | None = MISSING
+    figures: bool = MISSING
 
 
 @dataclass
@@ -294,6 +295,7 @@ class DemoOptions:
     cost: str = MISSING
     deep_epochs: int = MISSING
     filters: list[str] = MISSING
+    figures: bool = MISSING  # eval.figures of each filter's evaluation
     simulate: Any = MISSING  # settings of the simulate step's config (nested keys)
     train: Any = MISSING  # settings of the train step's config (nested keys)
 

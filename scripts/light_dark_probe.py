@@ -45,7 +45,7 @@ def main() -> None:
     print(f"light_dark {overrides or ''}: {e.n_seeds} seeds x {e.horizon} steps, eKF\n")
     print("| policy | realised cost, median [95%] | mean | frac_observable (mean) |\n|---|---|---:|---:|")
     for p in pols:
-        med, lo, hi = evaluation.bootstrap_median(ev.column(p, "realised_cost"))
+        med, lo, hi = evaluation.median_interval(ev.column(p, "realised_cost"))
         print(f"| {p} | {med:.3g} [{lo:.3g}, {hi:.3g}] | {np.nanmean(ev.column(p, 'realised_cost')):.3g} "
               f"| {np.nanmean(ev.column(p, 'frac_observable')):.3f} |")
 

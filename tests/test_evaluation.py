@@ -157,7 +157,9 @@ def test_results_files(tmp_path, paper):
     K = design.ce_gain(paper, COST).K
     ev = evaluation.evaluate(paper, {"ce_lqr": policies.CELQR(K, COST), "zero": policies.ZeroInput(1)},
                            n_seeds=4, horizon=30, seed=0, x0="prior", **EVAL)
-    paths = evaluation.write_results(ev, tmp_path, threshold=3.0)
+    assert set(evaluation.write_results(ev, tmp_path / "plain")) == {"summary", "results"}
+    assert not list((tmp_path / "plain").glob("*.png"))  # figures only when asked
+    paths = evaluation.write_results(ev, tmp_path, threshold=3.0, figures=True)
     with open(paths["results"]) as fh:
         rows = list(csv.DictReader(fh))
     assert tuple(rows[0].keys()) == evaluation.COLUMNS
@@ -165,13 +167,6 @@ def test_results_files(tmp_path, paper):
     assert paths["fig3"].stat().st_size > 1000 and paths["fig4"].stat().st_size > 1000
     assert "ce_lqr" in paths["summary"].read_text()
     assert not list(tmp_path.glob(".*part"))
-
-
-def test_bootstrap_interval_contains_the_median():
-    v = np.random.default_rng(0).standard_normal(101)
-    med, lo, hi = evaluation.bootstrap_median(v)
-    assert lo <= med <= hi and med == pytest.approx(np.median(v))
-    assert np.isnan(evaluation.bootstrap_median(np.array([np.nan]))[0])
 
 
 def test_bad_evaluation_settings_are_refused(paper):

@@ -239,7 +239,7 @@ def summary_rows(evaluations: dict) -> list[dict]:
     for (filt, name), ev in evaluations.items():
         cost = ev.column(name, "realised_cost")
         n = len(cost)
-        mean, low, high = evaluation.bootstrap_mean(cost)
+        mean, low, high = evaluation.bca_mean(cost)
         finite = cost[np.isfinite(cost)]
         rows.append({
             "controller": name, "filter": filt, "n_seeds": n, "mean_realised": mean,

@@ -67,7 +67,7 @@ def run_filter(o, filt: str, out_dir: Path):
           f"+ real filter: python -m deepksoc.evaluate filter={filt}")
     ev, paths = steps.evaluate(problem.config("evaluate", {
         "eval.models": evaluated, "eval.n_seeds": n_seeds, "eval.horizon": horizon,
-        "eval.progress": False}), out_dir, replace=True)
+        "eval.progress": False, "eval.figures": bool(o.figures)}), out_dir, replace=True)
     # which model files this run evaluated: what scripts/compare_filters.py reads
     paths["models"] = atomic_write(out_dir / "models.json",
                                    lambda fh: fh.write(json.dumps(evaluated, indent=1)), "w")

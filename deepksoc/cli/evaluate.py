@@ -25,7 +25,7 @@ def hydra_main(cfg: DictConfig) -> float:
     print("\n" + evaluation.consistency_table(ev))
     print("\n" + "\n".join(f"{k}: {v}" for k, v in paths.items()))
     # for sweepers: the median realised cost of the last policy listed
-    return float(evaluation.bootstrap_median(ev.column(ev.policies[-1], "realised_cost"))[0])
+    return float(evaluation.median_interval(ev.column(ev.policies[-1], "realised_cost"))[0])
 
 
 def main() -> None:

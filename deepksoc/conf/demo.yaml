@@ -13,6 +13,7 @@ demo:
   cost: paper          # the cost of every step: paper | reference (conf/cost/<name>.yaml)
   deep_epochs: 20      # 0 skips the deep Koopman model
   filters: [ekf, ukf]  # the whole pipeline once per filter (conf/filter/*.yaml)
+  figures: true        # fig3.png and fig4.png of each filter's evaluation (the paper's Fig. 3 and 4)
   simulate: null       # settings of the CE data's simulate step (keys of conf/simulate.yaml, e.g. {data: {horizon: 600}})
   train:               # settings of the deep model's training (keys of conf/train.yaml)
     datamodule:

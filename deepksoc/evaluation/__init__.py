@@ -2,31 +2,32 @@
 
 :func:`evaluate` (:mod:`.monte_carlo`) runs every policy on the same seeds with the same noise;
 :mod:`.metrics` defines the per-seed metrics (realised cost on the true state, the wide-sense
-cost, the design's own objective, estimation error, ...); :mod:`.report` gives medians with BCa
-bootstrap intervals, paired per-seed comparisons, results.csv, summary.md, Fig. 3/4, and the
+cost, the design's own objective, estimation error, ...); :mod:`.intervals` the 95% intervals
+(order statistics for a median, BCa for a mean); :mod:`.report` gives the medians with them,
+paired per-seed comparisons, results.csv, summary.md, Fig. 3/4 (when asked), and the
 evaluations saved and read back; :mod:`.tuning` chooses the design's uncertainty weight.
 
 ``python -m deepksoc.evaluate`` (Hydra, :mod:`deepksoc.cli.evaluate`) writes them into its run folder.
 """
 
+from deepksoc.evaluation.intervals import bca_mean, median_interval, percentile_mean
 from deepksoc.evaluation.metrics import METRICS, design_objective, run_metrics
 from deepksoc.evaluation.monte_carlo import Evaluation, evaluate, posterior_particles, run_settings
 from deepksoc.evaluation.report import (
     COLUMNS,
     EVALUATION_FILE,
-    bootstrap_mean,
-    bootstrap_median,
     chi2_band,
     comparison_table,
     consistency_table,
     console_table,
+    draw_figures,
     figure3,
     figure4,
-    figures,
     labelled_table,
     load_evaluation,
     paired,
     paired_text,
+    result_figures,
     save_evaluation,
     summary_table,
     write_results,
@@ -34,7 +35,9 @@ from deepksoc.evaluation.report import (
 from deepksoc.evaluation.tuning import tune, tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "posterior_particles", "run_metrics", "design_objective",
-           "METRICS", "COLUMNS", "EVALUATION_FILE", "bootstrap_mean", "bootstrap_median", "chi2_band",
+           "METRICS", "COLUMNS", "EVALUATION_FILE", "bca_mean", "median_interval", "percentile_mean",
+           "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "console_table", "write_results", "save_evaluation",
-           "load_evaluation", "tune", "tune_weight", "tuned_soc_lqr", "figures", "figure3", "figure4"]
+           "load_evaluation", "tune", "tune_weight", "tuned_soc_lqr", "draw_figures",
+           "result_figures", "figure3", "figure4"]

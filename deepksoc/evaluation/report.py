@@ -1,5 +1,6 @@
-"""Reporting an :class:`~deepksoc.evaluation.monte_carlo.Evaluation`: medians with bootstrap
-intervals, paired per-seed comparisons, the summary, results.csv and the figures."""
+"""Reporting an :class:`~deepksoc.evaluation.monte_carlo.Evaluation`: medians with their
+intervals (:mod:`deepksoc.evaluation.intervals`), paired per-seed comparisons, the summary,
+results.csv and the figures."""
 
 from __future__ import annotations
 
@@ -7,67 +8,23 @@ import csv
 import io
 import json
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from deepksoc._atomic import atomic_write
+from deepksoc.evaluation.intervals import CONFIDENCE, median_interval, percentile_mean
 from deepksoc.evaluation.metrics import METRICS
 from deepksoc.evaluation.monte_carlo import Evaluation
 
 COLUMNS = ("policy", "filter", "seed") + METRICS
-CONFIDENCE = 0.95
-
-
-def _stats():
-    """scipy.stats, imported on first use: it is a quarter of every command's start-up
-    (``python -m deepksoc.fit --help`` included) and only the reports need it."""
-    import scipy.stats
-
-    return scipy.stats
-
-
-def bootstrap_median(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """Median and its 95% bootstrap interval (``scipy.stats.bootstrap``, BCa), ignoring NaN
-    (diverged) entries.
-
-    BCa needs a spread-out sample: for a constant sample the interval is the point itself, and
-    where BCa's acceleration cannot be computed (ties everywhere) the percentile interval is used.
-    """
-    return _bootstrap(values, np.median, n_boot, seed)
-
-
-def bootstrap_mean(values: np.ndarray, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
-    """Mean and its 95% bootstrap interval, as :func:`bootstrap_median` (BCa: the heavy-tailed
-    costs of the dual-control problems make the plain percentile interval too narrow)."""
-    return _bootstrap(values, np.mean, n_boot, seed)
-
-
-def _bootstrap(values, statistic, n_boot: int, seed: int) -> tuple[float, float, float]:
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    point = float(statistic(v))
-    if v.size == 1 or np.ptp(v) == 0:
-        return point, point, point
-    for method in ("BCa", "percentile"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # BCa warns (and returns NaN) on degenerate samples
-            ci = _stats().bootstrap((v,), statistic, n_resamples=n_boot, method=method,
-                                       confidence_level=CONFIDENCE,
-                                       random_state=np.random.default_rng(seed)).confidence_interval
-        if np.isfinite(ci.low) and np.isfinite(ci.high):
-            return point, float(ci.low), float(ci.high)
-    return point, float("nan"), float("nan")
 
 
 def paired(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -> dict[str, float]:
     """Per-seed difference a − b of ``metric`` (common random numbers: the same noise per seed):
     its median with a 95% interval, and the fraction of seeds on which a is lower."""
     d = ev.column(a, metric) - ev.column(b, metric)
-    med, lo, hi = bootstrap_median(d)
+    med, lo, hi = median_interval(d)
     ok = d[np.isfinite(d)]
     return {"median": med, "low": lo, "high": hi,
             "fraction_lower": float(np.mean(ok < 0)) if ok.size else float("nan")}
@@ -82,15 +39,9 @@ def paired_text(ev: Evaluation, a: str, b: str, metric: str = "realised_cost") -
 def paired_mean(ev: Evaluation, a: str, b: str, metric: str = "realised_cost",
                 n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
     """Per-seed difference a − b of ``metric`` over the seeds where both are finite: its mean
-    and 95% percentile bootstrap interval (the resampled means' 2.5 and 97.5 percentiles:
+    and 95% percentile bootstrap interval (:func:`~deepksoc.evaluation.intervals.percentile_mean`:
     heavy-tailed differences of diverging controllers have no BCa interval worth the cost)."""
-    d = ev.column(a, metric) - ev.column(b, metric)
-    d = d[np.isfinite(d)]
-    if not d.size:
-        return float("nan"), float("nan"), float("nan")
-    means = d[np.random.default_rng(seed).integers(0, d.size, (n_boot, d.size))].mean(1)
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(d.mean()), float(lo), float(hi)
+    return percentile_mean(ev.column(a, metric) - ev.column(b, metric), n_boot, seed)
 
 
 def tail_and_paired_table(ev: Evaluation, policies, against: str | None) -> str:
@@ -118,7 +69,11 @@ def tail_and_paired_table(ev: Evaluation, policies, against: str | None) -> str:
 def chi2_band(dof_per_term: int, terms: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """The two-sided band of the mean of ``terms`` independent χ²(dof) values: K·mean ~ χ²(K·dof)
     (Bar-Shalom, Li & Kirubarajan, §5.4)."""
-    lo, hi = _stats().chi2.ppf([(1 - confidence) / 2, (1 + confidence) / 2], terms * dof_per_term)
+    # χ²(k).ppf(q) = 2·P⁻¹(k/2, q): scipy.special's, not scipy.stats' (whose import is seconds)
+    from scipy.special import gammaincinv
+
+    k = terms * dof_per_term
+    lo, hi = (2.0 * gammaincinv(k / 2.0, q) for q in ((1 - confidence) / 2, (1 + confidence) / 2))
     return float(lo / terms), float(hi / terms)
 
 
@@ -159,7 +114,7 @@ def comparison_table(evaluations: dict, columns=COMPARISON_COLUMNS) -> str:
         for p in ev.policies:
             cells = []
             for m in columns:
-                med, lo, hi = bootstrap_median(ev.column(p, m))
+                med, lo, hi = median_interval(ev.column(p, m))
                 if not np.isfinite(med):
                     cells.append("–")  # no seed has it (no informative region, all diverged)
                     continue
@@ -210,7 +165,7 @@ def summary_table(ev: Evaluation, metrics=METRICS) -> str:
     for p in ev.policies:
         cells = []
         for m in metrics:
-            med, lo, hi = bootstrap_median(ev.column(p, m))
+            med, lo, hi = median_interval(ev.column(p, m))
             if not np.isfinite(med):
                 cells.append("–")
             elif lo == hi == med:
@@ -243,20 +198,22 @@ def design_check_table(ev: Evaluation) -> str:
 
 
 def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: float | None = None,
-                  title: str = "") -> dict[str, Path]:
-    """summary.md and the figures first, results.csv last: its presence marks a finished run."""
+                  title: str = "", figures: bool = False) -> dict[str, Path]:
+    """summary.md and, with ``figures``, fig3.png and fig4.png first, results.csv last: its
+    presence marks a finished run."""
     out = Path(out_dir)
-    paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
+    paths = {"summary": out / "summary.md", **result_figures(out, figures),
              "results": out / "results.csv"}
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
     text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median "
-            f"[95% bootstrap CI, BCa]\n\n")
+            f"[95% order-statistic interval]\n\n")
     text += summary_table(ev) + "\n\n" + diverged_note(ev)
     text += "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
     if ev.design_checks:
         text += "\n## Design checks\n\n" + design_check_table(ev) + "\n"
     atomic_write(paths["summary"], lambda fh: fh.write(text), "w")
-    figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
+    if figures:
+        draw_figures(ev, paths["fig3"], paths["fig4"], threshold=threshold)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=COLUMNS)
     writer.writeheader()
@@ -337,7 +294,12 @@ def figure4(ev: Evaluation):
     return fig
 
 
-def figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = None) -> None:
+def result_figures(out: Path, figures: bool) -> dict[str, Path]:
+    """{"fig3": …, "fig4": …} in ``out`` where ``figures`` are drawn, else nothing."""
+    return {"fig3": out / "fig3.png", "fig4": out / "fig4.png"} if figures else {}
+
+
+def draw_figures(ev: Evaluation, fig3: Path, fig4: Path, threshold: float | None = None) -> None:
     """Write :func:`figure3` and :func:`figure4` (atomically)."""
     import matplotlib.pyplot as plt
 
@@ -406,7 +368,7 @@ def ratio_table(evaluations: dict, reference_of, label: str = "reference") -> st
 
 
 def _cell(ev: Evaluation, policy: str, metric: str) -> str:
-    med, lo, hi = bootstrap_median(ev.column(policy, metric))
+    med, lo, hi = median_interval(ev.column(policy, metric))
     if not np.isfinite(med):
         return "–"
     if metric == "online_compute":
@@ -473,8 +435,8 @@ def cost_against_compute(points, path: Path) -> Path:
         colours = {}
         for ev, policy, label, hollow in points:
             colour = colours.setdefault(policy.split(" ")[0], f"C{len(colours)}")
-            cost = bootstrap_median(ev.column(policy, "realised_cost"))[0]
-            compute = bootstrap_median(ev.column(policy, "online_compute"))[0]
+            cost = median_interval(ev.column(policy, "realised_cost"))[0]
+            compute = median_interval(ev.column(policy, "online_compute"))[0]
             if not (np.isfinite(cost) and np.isfinite(compute)):
                 continue
             ax.scatter(compute, cost, marker=markers.get(ev.filter, "^"),

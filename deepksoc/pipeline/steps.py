@@ -294,9 +294,10 @@ EVALUATE_IGNORES = ("eval.progress", "out_dir")
 @threads.of_config
 def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: bool = False):
     """Closed-loop Monte Carlo of the configured policies; results.csv, summary.md, the figures
-    and evaluation.json into ``out_dir`` (``cfg.out_dir`` if not given). A folder marked
-    finished by the same config and the same model files returns its evaluation; one of
-    another config is refused, or cleared with ``replace``. Returns (Evaluation, paths)."""
+    (with ``eval.figures``) and evaluation.json into ``out_dir`` (``cfg.out_dir`` if not
+    given). A folder marked finished by the same config and the same model files returns its
+    evaluation; one of another config is refused, or cleared with ``replace``. Returns
+    (Evaluation, paths)."""
     require_complete(cfg, "deepksoc.evaluate")
     out = Path(out_dir or cfg.get("out_dir") or "")
     if not str(out) or str(out) == ".":
@@ -318,7 +319,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
         unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
         key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
                         inputs=_files(model_paths))
-        paths = {"summary": out / "summary.md", "fig3": out / "fig3.png", "fig4": out / "fig4.png",
+        paths = {"summary": out / "summary.md", **evaluation.result_figures(out, bool(e.figures)),
                  "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
         if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
                           outputs=[p.name for p in paths.values()]):
@@ -340,7 +341,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
         kill_point("evaluate.loops")
         evaluation.write_results(ev, out, threshold=getattr(system, "threshold", None),
                                  title=f"{system.name}, {filt.describe()}: {e.n_seeds} seeds x "
-                                       f"{e.horizon} steps")
+                                       f"{e.horizon} steps", figures=bool(e.figures))
         evaluation.save_evaluation(ev, paths["evaluation"])
         cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
         log.info("wrote %s", ", ".join(str(p) for p in paths.values()))

@@ -13,3 +13,4 @@ posterior: none      # pf: a bootstrap particle filter on the same measurements 
 particles: null      # particles per seed of eval.posterior=pf; null: the particle filter's own (conf/filter/pf.yaml)
 divergence_bound: 1.0e6   # a seed whose true state or estimate passes ±this counts as diverged (as a non-finite one); null: only non-finite
 kernel_cache: null     # a directory: compiled closed-loop kernels kept there as packages, built once (about a minute each), loaded by later runs in milliseconds (docs/speed.md); null: compiled per process
+figures: false         # true: also fig3.png and fig4.png (the paper's Fig. 3 and 4, first seed; matplotlib, about a second)
