@@ -2,6 +2,7 @@
 refusals by name, a reference-controller run end to end, and a killed run resumed."""
 
 import csv
+import json
 import math
 import os
 import signal
@@ -64,7 +65,7 @@ def test_a_controller_whose_every_seed_diverged_reads_as_such_not_as_numbers():
     spec = SimpleNamespace(name="p", description="a problem", timing="predicted", floor=None)
     table = benchmark.markdown(spec, rows).splitlines()
     assert next(line for line in table if line.startswith("| lost |")) == (
-        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – | – |")
+        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – | – | – |")
     assert table[-1] == "–: every seed diverged (no cost to average)."
     assert "nan" not in "\n".join(table)
 
@@ -169,9 +170,12 @@ def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary
     clean = _bench(tmp_path / "b")
     assert clean.returncode == 0, clean.stderr[-2000:]
     a, b = (_summary(tmp_path / x / "ah" / "summary.csv") for x in "ab")
-    timed = "online_compute"  # a timing: the only column that may differ
-    assert [{k: v for k, v in r.items() if k != timed} for r in a] == [
-        {k: v for k, v in r.items() if k != timed} for r in b]
+    timed = ("online_compute", "seconds")  # timings: the only columns that may differ
+    assert [{k: v for k, v in r.items() if k not in timed} for r in a] == [
+        {k: v for k, v in r.items() if k not in timed} for r in b]
+    first = json.loads((tmp_path / "a" / "ah" / "ekf" / "ce_lqr.json").read_text())["meta"]
+    assert float(a[0]["seconds"]) == pytest.approx(first["seconds"])  # reused: its first run's
+    assert all(float(r["seconds"]) > 0 for r in a + b)
     assert [r["controller"] for r in a] == ["ce_lqr", "full_information", "cautious",
                                                        "dual_ah"]
     assert list(a[0]) == list(benchmark.COLUMNS)

@@ -27,8 +27,11 @@ controllers replaces their rows and keeps the others'):
   ``recovered`` = (CE − controller)/(CE − full information) on mean realised cost, CE being
   ``ce_lqr`` and the three means taken over the controller's own seeds (the planners run on
   the first ``mpc_seeds`` of them, at most ``n_seeds``), ``online_compute`` the median seconds
-  per step per trajectory, ``settings`` the digest of what made the row, ``note`` why a
-  row has no seeds (a failed design);
+  per step per trajectory, ``seconds`` the wall time of the controller's build (its tuning or
+  fit, where it has one; the method's models, made once per filter, apart: ``training.csv``)
+  and evaluation when it was computed (a reused evaluation keeps its first run's),
+  ``settings`` the digest of what made the row, ``note`` why a row has no seeds (a failed
+  design);
 * ``training.csv``: :data:`TRAINING_COLUMNS`, one row per deep model and filter;
 * ``summary.md``: the table at 3 significant digits, with the excess over the problem's floor
   where it has one, the notes, and the deep models' training;
@@ -54,7 +57,7 @@ from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 log = logging.getLogger("deepksoc.benchmark")
 
 COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised", "ci_low",
-           "ci_high", "diverged", "recovered", "online_compute", "settings", "note")
+           "ci_high", "diverged", "recovered", "online_compute", "seconds", "settings", "note")
 # the deep models' training, one row per (model, filter): training.csv and summary.md
 TRAINING_COLUMNS = ("model", "filter", "epochs", "best_epoch", "minutes", "monitor",
                     "val_realised_cost", "val_diverged", "val_multistep")
@@ -247,6 +250,7 @@ def summary_rows(evaluations: dict) -> list[dict]:
             "diverged": float(1 - finite.size / n),
             "recovered": _paired_recovered(evaluations, filt, name),
             "online_compute": _finite_median(ev.column(name, "online_compute")),
+            "seconds": float(ev.meta.get("seconds", float("nan"))),
             "settings": (cache.recorded(ev.meta) or "")[:SETTINGS_DIGITS], "note": ""})
     return rows
 
@@ -256,7 +260,7 @@ def failed_rows(failed: dict) -> list[dict]:
     nan = float("nan")
     return [{"controller": name, "filter": filt, "n_seeds": 0,
              **dict.fromkeys(("mean_realised", "median_realised", "ci_low", "ci_high",
-                              "diverged", "recovered", "online_compute"), nan),
+                              "diverged", "recovered", "online_compute", "seconds"), nan),
              "settings": "", "note": f"design failed: {reason}"}
             for (filt, name), reason in failed.items()]
 
@@ -335,7 +339,8 @@ def markdown(spec, rows: list[dict], training: list[dict] = ()) -> str:
         cells += [_cell(r[k], ".3g") for k in ("mean_realised", "median_realised", "ci_low",
                                                 "ci_high")]
         cells += [_cell(r["diverged"], ".3f"), _cell(r["recovered"], ".3g"),
-                  _cell(r["online_compute"], ".2e"), r["settings"] or "–"]
+                  _cell(r["online_compute"], ".2e"), _cell(r["seconds"], ".3g"),
+                  r["settings"] or "–"]
         if floor is not None:
             cells.append(_cell(r["mean_realised"] - floor, ".3g"))
         out.append("| " + " | ".join(cells) + " |")
@@ -393,8 +398,9 @@ def write(spec, rows: list[dict], out: Path, training: list[dict] = ()) -> dict[
 
 def read_rows(path: Path) -> list[dict]:
     """The rows of one ``summary.csv`` (none where there is no file); a file of an older
-    deepksoc, without the ``settings`` or ``note`` column, reads with them empty."""
-    return _read(path, {"settings": "", "note": ""}, ("n_seeds",))
+    deepksoc, without the ``settings``, ``note`` or ``seconds`` column, reads with them empty
+    (NaN seconds)."""
+    return _read(path, {"settings": "", "note": "", "seconds": float("nan")}, ("n_seeds",))
 
 
 def read_training(path: Path) -> list[dict]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -304,15 +305,18 @@ def _choices(options: Mapping[str, str], step: str) -> list[str]:
 def cached_evaluation(path: Path, key: str, run: Callable[[], evaluation.Evaluation]
                       ) -> evaluation.Evaluation:
     """The evaluation saved at ``path`` if it records ``key`` (:mod:`.cache`), else ``run()``'s,
-    saved there with its key (atomically)."""
+    saved there with its key and the seconds ``run()`` took (``meta["seconds"]``: what the
+    benchmark's schedule and docs/speed.md read), atomically."""
     path = Path(path)
     if path.is_file():
         saved = evaluation.load_evaluation(path)
         if cache.recorded(saved.meta) == key:
             log.info("reusing the evaluation in %s", path)
             return saved
+    start = time.perf_counter()
     ev = run()
-    ev = dataclasses.replace(ev, meta={**ev.meta, cache.KEY: key})
+    ev = dataclasses.replace(ev, meta={**ev.meta, cache.KEY: key,
+                                       "seconds": time.perf_counter() - start})
     evaluation.save_evaluation(ev, path)
     return ev
 
