@@ -33,9 +33,11 @@ from torch import Tensor
 from deepksoc.systems.base import System
 
 
-def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None,
+               innovation: bool = False):
     """The measurement update on backend ``ops`` (see :mod:`deepksoc._linalg`), unchecked:
-    (x_{k|k-1}, Σ_{k|k-1}) and y_k -> (x_{k|k}, Σ_{k|k}), linearised at x_{k|k-1}.
+    (x_{k|k-1}, Σ_{k|k-1}) and y_k -> (x_{k|k}, Σ_{k|k}), linearised at x_{k|k-1}; with
+    ``innovation`` also the predicted measurement ŷ (a column) and S, in the backend's form.
 
     ``mean`` is a column matrix and ``cov`` a matrix in the backend's form; u (B, m) and y
     (B, p) are batch-first tensors (y None: the certainty-equivalence update, x_{k|k} =
@@ -52,10 +54,12 @@ def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
     # (I − ΩH)Σ as Σ − Ω(HΣ): HΣ is at hand, and the rounding is that of forming I − ΩH
     cov_filt = ops.add(ops.symmetric_product(ops.sub(cov, ops.mm(gain, HS)), G),
                        ops.sandwich(gain, R))
-    if y is None:
+    if y is None and not innovation:
         return mean, cov_filt
-    innovation = ops.sub(ops.col_from_batch_first(y), ops.apply_h(system, mean, u))
-    return ops.add(mean, ops.mm(gain, innovation)), cov_filt
+    y_hat = ops.apply_h(system, mean, u)
+    mean_filt = mean if y is None else ops.add(mean, ops.mm(gain, ops.sub(
+        ops.col_from_batch_first(y), y_hat)))
+    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
 
 
 def predict_ops(ops, system: System, mean_filt, cov_filt, u: Tensor):

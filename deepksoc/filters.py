@@ -215,15 +215,18 @@ class GaussianFilter(BeliefFilter):
         return Transition(ops.col_to_batch_first(out[0]), ops.col_to_batch_first(out[1]),
                           ops.to_batch_first(out[2]))
 
-    def transition_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None):
+    def transition_ops(self, ops, system: System, mean, cov, u: Tensor, y: Tensor | None,
+                       innovation: bool = False):
         """:meth:`transition` in backend ``ops``'s layout: ``mean`` a column and ``cov`` a matrix
-        in the backend's form, u and y batch first; returns (x_{k|k}, mean, cov) in that form.
-        predicted: the update with y_k, then the prediction with u_k; current: the time update,
-        then the update with y = y_{k+1} (x_{k|k} being the belief's own mean)."""
+        in the backend's form, u and y batch first; returns (x_{k|k}, mean, cov) in that form,
+        with ``innovation`` also the update's predicted measurement ŷ (a column) and its
+        innovation covariance S (what the metrics' NIS reads). predicted: the update with y_k,
+        then the prediction with u_k; current: the time update, then the update with
+        y = y_{k+1} (x_{k|k} being the belief's own mean)."""
         if self.timing == "current":
             mean_pred, cov_pred = self._predict_ops(ops, system, mean, cov, u)
-            return (mean, *self._update_ops(ops, system, mean_pred, cov_pred, u, y))
-        return self._update_predict_ops(ops, system, mean, cov, u, y)
+            return (mean, *self._update_ops(ops, system, mean_pred, cov_pred, u, y, innovation))
+        return self._update_predict_ops(ops, system, mean, cov, u, y, innovation)
 
     def step(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
              y: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -289,15 +292,16 @@ class GaussianFilter(BeliefFilter):
                        *args)
         return ops.col_to_batch_first(mean), ops.to_batch_first(cov)
 
-    def _update_predict_ops(self, ops, system: System, mean, cov, u, y):
+    def _update_predict_ops(self, ops, system: System, mean, cov, u, y, innovation=False):
         """The predictor-form step (update with y_k, then predict with u_k) on backend ``ops``:
-        (x_{k|k}, x_{k+1|k}, Σ_{k+1|k})."""
-        mean_filt, cov_filt = self._update_ops(ops, system, mean, cov, u, y)
-        return (mean_filt, *self._predict_ops(ops, system, mean_filt, cov_filt, u))
+        (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}[, ŷ, S])."""
+        mean_filt, cov_filt, *rest = self._update_ops(ops, system, mean, cov, u, y, innovation)
+        return (mean_filt, *self._predict_ops(ops, system, mean_filt, cov_filt, u), *rest)
 
     @abstractmethod
-    def _update_ops(self, ops, system: System, mean, cov, u, y):
-        """The measurement update on backend ``ops``: (x_{k|k}, Σ_{k|k})."""
+    def _update_ops(self, ops, system: System, mean, cov, u, y, innovation=False):
+        """The measurement update on backend ``ops``: (x_{k|k}, Σ_{k|k}), with ``innovation``
+        also (ŷ, S)."""
 
     @abstractmethod
     def _predict_ops(self, ops, system: System, mean, cov, u):
@@ -317,8 +321,8 @@ class EKF(GaussianFilter):
     def file_suffix(self) -> str:
         return "" if self.timing == "predicted" else "_current"
 
-    def _update_ops(self, ops, system, mean, cov, u, y):
-        return ekf.update_ops(ops, system, mean, cov, u, y)
+    def _update_ops(self, ops, system, mean, cov, u, y, innovation=False):
+        return ekf.update_ops(ops, system, mean, cov, u, y, innovation)
 
     def _predict_ops(self, ops, system, mean, cov, u):
         return ekf.predict_ops(ops, system, mean, cov, u)
@@ -372,14 +376,18 @@ class UKF(GaussianFilter):
         # batch first: the unrolled form is the fused kernels' alone (ukf.update_predict_ops)
         return _linalg.DENSE
 
-    def _update_predict_ops(self, ops, system, mean, cov, u, y):
-        return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim))
+    def _update_predict_ops(self, ops, system, mean, cov, u, y, innovation=False):
+        return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim),
+                                      innovation)
 
     # the separate updates run batch first (their unrolled form is the fused step's alone)
-    def _update_ops(self, ops, system, mean, cov, u, y):
-        mean, cov = ukf.update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u,
-                               y, self.weights(system.state_dim))
-        return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
+    def _update_ops(self, ops, system, mean, cov, u, y, innovation=False):
+        out = ukf.update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u, y,
+                         self.weights(system.state_dim), innovation)
+        mean, cov = ops.col_from_batch_first(out[0]), ops.from_batch_first(out[1])
+        if not innovation:
+            return mean, cov
+        return mean, cov, ops.col_from_batch_first(out[2]), ops.from_batch_first(out[3])
 
     def _predict_ops(self, ops, system, mean, cov, u):
         mean, cov = ukf.predict(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u,

@@ -109,9 +109,10 @@ def _noise_cov(system: System, points: Tensor, u: Tensor, w: Weights) -> Tensor:
 
 
 def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None,
-           w: Weights) -> tuple[Tensor, Tensor]:
-    """The UKF's measurement update on batch-first tensors, unchecked: (x_{k|k}, Σ_{k|k})
-    (module docstring; y None: the certainty-equivalence update, x_{k|k} = x_{k|k-1})."""
+           w: Weights, innovation: bool = False) -> tuple[Tensor, ...]:
+    """The UKF's measurement update on batch-first tensors, unchecked: (x_{k|k}, Σ_{k|k}), with
+    ``innovation`` also (ŷ (B, p), S (B, p, p)) (module docstring; y None: the
+    certainty-equivalence update, x_{k|k} = x_{k|k-1})."""
     points = sigma_points(mean, cov, w.spread)
     y_pts = _through(system.h, points, u)
     y_hat, dy = _moments(y_pts, w)
@@ -122,7 +123,8 @@ def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | Non
     gain = torch.cholesky_solve(C.transpose(-1, -2), low).transpose(-1, -2)  # C S⁻¹ (B, n, p)
     gain = torch.where((info != 0)[:, None, None], torch.full_like(gain, float("nan")), gain)
     mean_filt = mean if y is None else mean + torch.einsum("bij,bj->bi", gain, y - y_hat)
-    return mean_filt, symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
+    cov_filt = symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
+    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
 
 
 def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,
@@ -134,15 +136,19 @@ def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,
     return mean_next, symmetrise(_weighted_outer(w.wc, dx, dx) + system.process_cov.to(mean_filt))
 
 
-def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
+def update_predict_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights,
+                       innovation: bool = False):
     """One unchecked UKF step on backend ``ops`` (see :mod:`deepksoc._linalg`), the form the
     rollout kernels call: ``mean`` a column and ``cov`` a matrix in the backend's form, u (B, m)
-    and y (B, p) batch first. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) in the backend's form."""
+    and y (B, p) batch first. Returns (x_{k|k}, x_{k+1|k}, Σ_{k+1|k}) in the backend's form,
+    with ``innovation`` also the update's ŷ (a column) and S."""
     if ops is not _linalg.SCALAR:
-        mean_filt, cov_filt = update(system, ops.col_to_batch_first(mean), cov, u, y, w)
+        mean_filt, cov_filt, *rest = update(system, ops.col_to_batch_first(mean), cov, u, y, w,
+                                            innovation)
         mean_next, cov_next = predict(system, mean_filt, cov_filt, u, w)
-        return ops.col_from_batch_first(mean_filt), ops.col_from_batch_first(mean_next), cov_next
-    return _scalar_update_predict(system, mean, cov, u, y, w)
+        out = ops.col_from_batch_first(mean_filt), ops.col_from_batch_first(mean_next), cov_next
+        return (*out, ops.col_from_batch_first(rest[0]), rest[1]) if innovation else out
+    return _scalar_update_predict(system, mean, cov, u, y, w, innovation)
 
 
 # -- the unrolled form: every sigma point a list of (B,) tensors, so that under torch.compile
@@ -187,7 +193,8 @@ def _scalar_cross(a: list, b: list[list[Tensor]], wc: list[float]) -> list[list[
             for r in range(rows)]
 
 
-def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights):
+def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights,
+                           innovation: bool = False):
     ops = _linalg.SCALAR
     wm, wc = w.wm, w.wc
     W = system.process_cov.to(u)
@@ -224,7 +231,8 @@ def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | Non
     dxn = [[v[j] - mean_next[j] for j in range(n)] for v in x_pts]
     P = _scalar_cross(dxn, dxn, wc)
     cov_next = ops.symmetrise([[P[i][j] + W[i, j] for j in range(n)] for i in range(n)])
-    return mean_filt, _linalg.Column([[r] for r in mean_next]), cov_next
+    out = mean_filt, _linalg.Column([[r] for r in mean_next]), cov_next
+    return (*out, _linalg.Column([[r] for r in y_hat]), S) if innovation else out
 
 
 def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights) -> tuple[Tensor, Tensor]:

@@ -2,6 +2,8 @@
 the same runs as the loop that calls the policy every step, on every system and both Gaussian
 filters; divergence found the same way; a policy that is not affine keeps the old path."""
 
+import dataclasses
+
 import pytest
 import torch
 from conftest import assert_same_to_rounding, ce_inputs, fit_dmd, paper_cost, rounding_tolerance
@@ -68,6 +70,27 @@ def test_the_fused_compiled_loop_runs_as_the_compiled_loop_that_calls_the_policy
     filt = filters.build(filter_name, system)
     for policy in _policies(system, filt).values():
         _same(*_both(system, policy, filt, compile=True))
+
+
+@pytest.mark.parametrize("name", ["paper", "light_dark", "unknown_gain"])
+@pytest.mark.parametrize("filter_name", ["ekf", "ukf"])
+@pytest.mark.parametrize("timing", ["predicted", "current"])
+def test_the_kernels_innovation_is_the_filters_from_the_beliefs_it_read(name, filter_name,
+                                                                          timing):
+    """ŷ_k and S_k as the fused step forms them (what the metrics' NIS reads) are the filter's
+    own innovation recomputed from the recorded beliefs (and under current timing after the
+    prediction with u_k), to rounding."""
+    system = systems.build(name)
+    filt = dataclasses.replace(filters.build(filter_name, system), timing=timing)
+    policy = _policies(system, filt)["ce_lqr"]
+    noise = simulate.seed_noise(system, range(5), 20, truncation=None, x0="prior")
+    for fuse in (True, False):
+        run = simulate.closed_loop(system, policy, noise, filter=filt, compile=False, fuse=fuse)
+        assert run.recorded_innovation is not None
+        recomputed = dataclasses.replace(run, recorded_innovation=None).innovation
+        for got, want, label in zip(run.innovation, recomputed, ("y_hat", "S"), strict=True):
+            assert got.shape == want.shape
+            assert_same_to_rounding(got, want, rounding_tolerance(steps=20, width=8), label)
 
 
 @pytest.mark.parametrize("bound", [None, 1e6])

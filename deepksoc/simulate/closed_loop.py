@@ -359,6 +359,9 @@ class _KernelStep:
         self.system, self.filt, self.noise, self.compile_mode = system, filt, noise, compile_mode
         self.compiled = use_compiled(system, B, T, compile_mode)
         self.cache = cache
+        p = system.output_dim  # the update's ŷ and S of every step, as the kernel made them
+        self.y_hat = torch.empty(T, p, B, dtype=system.dtype)
+        self.S = torch.empty(T, p, p, B, dtype=system.dtype)
 
     def first_eta(self, mean0: Tensor, cov0: Tensor) -> Tensor:
         return info_state.encode(mean0, cov0).T
@@ -367,6 +370,7 @@ class _KernelStep:
         out, self.compiled = run_kernel(self.system, self.filt, "measured", self.compiled,
                                         self.compile_mode, x_k, eta_k, u_k, self.noise.w[k],
                                         self.noise.v[k], cache=self.cache)
+        *out, self.y_hat[k], self.S[k] = out
         return out
 
     def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, table: Tensor, column: Tensor):
@@ -375,12 +379,13 @@ class _KernelStep:
         out, self.compiled = run_kernel(self.system, self.filt, "measured_policy", self.compiled,
                                         self.compile_mode, x_k, eta_k, table, column,
                                         self.noise.w[k], self.noise.v[k], cache=self.cache)
-        return out
+        x_next, eta_next, mean_filt, self.y_hat[k], self.S[k], u = out
+        return x_next, eta_next, mean_filt, u
 
     def measurements(self, x: Tensor, u_all: Tensor):
         """y_k = h(x_k, u_k) + v_k (B, T, p) as the kernel formed them (current timing: the
         measurement of step k at x_{k+1}), recomputed for all steps at once rather than carried
-        out of the fused step; the innovation is η's."""
+        out of the fused step, and the kernel's ŷ_k (B, T, p) and S_k (B, T, p, p)."""
         system, noise = self.system, self.noise
         T, n, B = x.shape[0] - 1, x.shape[1], x.shape[2]
         measured = x[1:] if self.filt.timing == "current" else x[:T]
@@ -389,7 +394,8 @@ class _KernelStep:
         vs = noise.v.permute(0, 2, 1).reshape(T * B, -1)
         if noise.v_standard:
             vs = scale_measurement_noise(system, torch.nan_to_num(xs), torch.nan_to_num(us), vs)
-        return (system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2), None
+        return ((system.h(xs, us) + vs).reshape(T, B, -1).permute(1, 0, 2),
+                (self.y_hat.permute(2, 0, 1), self.S.permute(3, 0, 1, 2)))
 
 
 class _BeliefStep:

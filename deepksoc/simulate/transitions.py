@@ -108,13 +108,16 @@ def ce_eta_step_into_rows(ops, filt, system: System, eta_t: Tensor, u_t: Tensor,
 
 def measured_eta_step(
     ops, filt, system: System, x_t: Tensor, eta_t: Tensor, u_t: Tensor, w_t: Tensor, v_t: Tensor
-) -> tuple[Tensor, Tensor, Tensor]:
+) -> tuple[Tensor, ...]:
     """Closed-loop step: plant and filter ``filt`` on the real measurement (y_k = h(x_k, u_k) +
     v_k; under current timing y_{k+1} = h(x_{k+1}, u_k) + v_k, :mod:`deepksoc.filters`).
 
     x_k (n, B) true state, η_k (d, B) the belief the policy read, u_k (m, B),
-    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B)). For a system
-    with state-dependent Σv, v_k holds standard normal draws, scaled here at the true state.
+    w_k (n, B), v_k (p, B) -> (x_{k+1} (n, B), η_{k+1} (d, B), x_{k|k} (n, B), ŷ (p, B),
+    S (p, p, B)): ŷ and S the update's predicted measurement and innovation covariance, kept
+    for the metrics' NIS (recomputing them from η after the loop cost a third of an
+    evaluation). For a system with state-dependent Σv, v_k holds standard normal draws,
+    scaled here at the true state.
     """
     u = u_t.T
     if ops is _linalg.SCALAR and not system.state_dependent_noise:
@@ -129,8 +132,10 @@ def measured_eta_step(
         # current timing: y_{k+1} at x_{k+1} under u_k, the next decision's measurement
         y = measurement(system, x_next.T if filt.timing == "current" else x, u, v_t.T)
     mean, cov = _eta_to_state(ops, eta_t, system.state_dim)
-    mean_filt, mean_next, cov_next = filt.transition_ops(ops, system, mean, cov, u, y)
-    return x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T
+    mean_filt, mean_next, cov_next, y_hat, S = filt.transition_ops(ops, system, mean, cov, u, y,
+                                                                   innovation=True)
+    return (x_next, _state_to_eta(ops, mean_next, cov_next), ops.col_to_batch_first(mean_filt).T,
+            ops.to_batch_last(y_hat)[:, 0], ops.to_batch_last(S))
 
 
 def measurement(system: System, x: Tensor, u: Tensor, v: Tensor) -> Tensor:
@@ -145,7 +150,7 @@ def measured_policy_step(ops, filt, system: System, x_t: Tensor, eta_t: Tensor, 
                          column: Tensor, w_t: Tensor, v_t: Tensor) -> tuple[Tensor, ...]:
     """:func:`measured_eta_step` with the policy inside: u_k = −K_b [η_k; x_k; 1] for trajectory
     b, K_b = ``table[..., column[b]]`` (m, d + n + 1) (several affine policies in one batch).
-    Returns (x_{k+1}, η_{k+1}, x_{k|k}, u_k (m, B))."""
+    Returns (x_{k+1}, η_{k+1}, x_{k|k}, ŷ, S, u_k (m, B))."""
     K = table[..., column]  # (m, d + n + 1, B)
     d = eta_t.shape[0]
     u_t = -((K[:, :d] * eta_t[None]).sum(1) + (K[:, d:-1] * x_t[None]).sum(1) + K[:, -1])
