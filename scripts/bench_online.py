@@ -4,7 +4,8 @@ the run (its first ``--batch`` seeds), beside the CE controller and one filter s
 batch timed in the same run (the ratios are what another machine reproduces).
 
 The controllers are made here as the benchmark makes them, ``adp`` smaller: the DMD fitted on
-the problem's CE data (the lookahead values by its SOC design's Riccati value), ``adp`` fitted
+the problem's CE data (the comparisons' fit, with the well-posing ridge; the lookahead values
+by its SOC design's Riccati value), ``adp`` fitted
 on 20 exploring runs a scale, one round (its online cost is the lookahead's on the same
 features whatever the fit).
 
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deepksoc import policies, threads
+from deepksoc import models, policies, threads
 from deepksoc.filters import Gaussian
 from deepksoc.pipeline import compose, method
 from deepksoc.pipeline.problem import Problem
@@ -42,7 +43,9 @@ def controller(problem: Problem, name: str, work: Path):
         return policies.load(value, system=problem.system)
     if name == "lookahead_lifted":  # the benchmark's: the lookahead on the DMD's SOC value
         model = method.lifted_models(problem, work / "models", deep_epochs=0,
-                                     data_dir=work / "data", say=lambda *a: None)["dmd"]
+                                     data_dir=work / "data", dmd_out=work / "dmd.pt",
+                                     fit={"model.ridge": models.WELL_POSED_RIDGE},
+                                     say=lambda *a: None)["dmd"]
         value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model)}
         return problem.policy("lookahead", name, {"value": value})
     return problem.policy(name)
