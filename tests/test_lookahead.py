@@ -84,16 +84,22 @@ def test_branches_average_to_the_ce_step_and_spread_as_the_belief_transition():
 
 
 @pytest.mark.parametrize("name", ["ekf", "ukf"])
-def test_the_branches_affine_shortcut_is_the_filters_update_at_every_node(name, monkeypatch):
-    """Current timing: the update p + 1 times and its affine map at the nodes = the measured
-    step at each of the K nodes (to rounding), on the unknown-gain integrator."""
-    system = systems.build("astrom_helmersson_b05")
-    filt = dataclasses.replace(filters.build(name, system), timing="current")
+@pytest.mark.parametrize("plant,timing", [("astrom_helmersson_b05", "current"),
+                                          ("astrom_helmersson_b05", "predicted"),
+                                          ("light_dark", "predicted")])
+def test_the_branches_affine_shortcut_is_the_filters_update_at_every_node(name, plant, timing,
+                                                                          monkeypatch):
+    """The update p + 1 times and its affine map at the nodes (then, under predicted timing,
+    the prediction of every branch) = the measured step at each of the K nodes, to rounding:
+    the unknown-gain integrator (one measurement) and light-dark (two, Σv depending on x)."""
+    system = systems.build(plant)
+    filt = dataclasses.replace(filters.build(name, system), timing=timing)
+    n, p = system.state_dim, system.output_dim
     g = torch.Generator().manual_seed(3)
-    mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
-    cov = torch.diag_embed(0.1 + torch.rand(6, 2, generator=g, dtype=torch.float64))
-    u = torch.randn(6, 1, generator=g, dtype=torch.float64)
-    eps, _ = gauss_hermite(7, 1)
+    mean = torch.randn(6, n, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(0.1 + torch.rand(6, n, generator=g, dtype=torch.float64))
+    u = torch.randn(6, system.input_dim, generator=g, dtype=torch.float64)
+    eps, _ = gauss_hermite(5 if p > 1 else 7, p)
     fast = branches(filt, system, mean, cov, u, eps)
     monkeypatch.setattr(type(filt), "update_affine_in_y", False)
     slow = branches(filt, system, mean, cov, u, eps)
