@@ -328,6 +328,7 @@ class BenchmarkOptions:
     controllers: list[str] = MISSING
     policies: dict[str, str] = MISSING  # controller name -> conf/policy option
     tuned: dict[str, dict[str, list[float]]] = MISSING  # controller -> {its setting: values}
+    lookahead: str = MISSING  # conf/policy option lookahead_lifted is built from
 
 
 @dataclass

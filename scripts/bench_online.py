@@ -36,8 +36,9 @@ from deepksoc.policies.adp import visited
 TARGETS = {"adp": 1e-4, "lookahead_lifted": 1e-4, "belief_ilqg": 1e-3}
 
 
-def controller(problem: Problem, name: str, work: Path):
-    """The controller ``name`` made for ``problem`` in ``work``."""
+def controller(problem: Problem, spec, name: str, work: Path):
+    """The controller ``name`` made for ``problem`` (of the benchmark node ``spec``) in
+    ``work``."""
     if name == "adp":
         value = problem.fit_value("adp", work / "adp", {"explore.runs": 20, "rounds": 1})
         return policies.load(value, system=problem.system)
@@ -47,7 +48,7 @@ def controller(problem: Problem, name: str, work: Path):
                                      fit={"model.ridge": models.WELL_POSED_RIDGE},
                                      say=lambda *a: None)["dmd"]
         value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model)}
-        return problem.policy("lookahead", name, {"value": value})
+        return problem.policy(spec.lookahead, name, {"value": value})  # the benchmark's option
     return problem.policy(name)
 
 
@@ -101,7 +102,7 @@ def measure(spec, args) -> tuple[dict, int, int]:
         lambda: problem.filter.predict(problem.system, Gaussian(mean, cov), u), args.repeats)}
     with tempfile.TemporaryDirectory(prefix="bench_online_") as work:
         for name in ["ce_lqr", *args.controllers]:
-            policy = ce if name == "ce_lqr" else controller(problem, name, Path(work))
+            policy = ce if name == "ce_lqr" else controller(problem, spec, name, Path(work))
             rows[name] = seconds(lambda p=policy: p(mean, cov), args.repeats,
                                  getattr(policy, "reset", None))
     return rows, len(mean), steps

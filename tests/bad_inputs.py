@@ -1227,6 +1227,11 @@ CASES += [
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=astrom_helmersson_b05", "benchmark.deep_callbacks=early"]).benchmark,
              ws.path("b"))),
+    Case("benchmark", "a lookahead option that is none", ConfigError,
+         r"benchmark.lookahead: no policy option 'lookahead_fine' .*choose from .*lookahead_coarse",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "benchmark.lookahead=lookahead_fine"]).benchmark,
+             ws.path("b"))),
     Case("benchmark", "a deep model's controller with no epochs to train it", ConfigError,
          r"benchmark.controllers: 'soc_lqr_deep' is a deep model's, and benchmark.deep_epochs=0 "
          r"trains none",

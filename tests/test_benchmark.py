@@ -307,3 +307,14 @@ def test_the_documented_rerun_of_the_deep_and_edmd_rows_composes_on_every_proble
                  "unknown_gain", "light_dark_terminal", "two_slope_sensor"):
         chosen = benchmark.chosen_controllers(_spec(name, f"benchmark.controllers={rows}"))
         assert chosen[2:] == rows.strip("[]").split(","), name
+
+
+@pytest.mark.parametrize("name,candidates", [("light_dark_terminal", 11 ** 2), ("paper", 41)])
+def test_the_lifted_lookahead_is_built_from_the_problems_lookahead_option(name, candidates):
+    """light-dark's two inputs: conf/policy/lookahead_coarse.yaml's 11 candidates per input (a
+    tensor grid of 41² = 1681 candidates × 81 branches each took 80 s a step for 1000 beliefs)."""
+    from deepksoc.pipeline.problem import Problem
+    spec = _spec(name)
+    look = Problem.from_spec(spec).policy(spec.lookahead, "lookahead_lifted", {
+        "value": {"_target_": "deepksoc.policies.lookahead.NoValue"}})
+    assert look.grid.shape == (candidates, look.system.input_dim)

@@ -104,6 +104,10 @@ def chosen_controllers(spec) -> list[str]:
                               f"method's controllers are tuned by their own settings, "
                               f"{CE} and {FLOOR} are references); it tunes the problems' "
                               f"policies (benchmark.policies)")
+    if "lookahead_lifted" in asked and config.config_file(f"policy/{spec.lookahead}.yaml") is None:
+        raise ConfigError(f"benchmark.lookahead: no policy option {spec.lookahead!r} (the "
+                          f"lookahead lookahead_lifted is built from); choose from "
+                          f"{', '.join(o for o in config.group_options('policy') if 'lookahead' in o)}")
     if config.config_file(f"callbacks/{spec.deep_callbacks}.yaml") is None:
         raise ConfigError(f"benchmark.deep_callbacks: no callbacks option {spec.deep_callbacks!r}; "
                           f"choose from {', '.join(config.group_options('callbacks'))}")
@@ -160,8 +164,8 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             model, gain = made["soc_lqr_dmd"]
             value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
                      "gain": str(gain)}
-            found[name] = (lambda v=value, n=name: problem.policy("lookahead", n, {"value": v}),
-                           config.container(problem.policy_node("lookahead", {"value": value})),
+            found[name] = (lambda v=value, n=name: problem.policy(spec.lookahead, n, {"value": v}),
+                           config.container(problem.policy_node(spec.lookahead, {"value": value})),
                            (model, gain))
         else:
             model, gain = made[name]

@@ -14,3 +14,4 @@ controllers: [ce_lqr, soc_lqr_dmd, soc_lqr_deep, soc_bilinear_lqr, soc_bilinear_
 policies:
   ce_lqr: ce_lqr_finite_horizon          # the time-varying CE-LQR gains with the terminal weight
   full_information: full_information_finite_horizon
+lookahead: lookahead_coarse   # two inputs: 11² candidates, not 41² (1681 × 81 branches a belief: 80 s a step for 1000 beliefs)
