@@ -370,8 +370,8 @@ class _KernelStep:
         out, self.compiled = run_kernel(self.system, self.filt, "measured", self.compiled,
                                         self.compile_mode, x_k, eta_k, u_k, self.noise.w[k],
                                         self.noise.v[k], cache=self.cache)
-        *out, self.y_hat[k], self.S[k] = out
-        return out
+        x_next, eta_next, mean_filt, self.y_hat[k], self.S[k] = out
+        return x_next, eta_next, mean_filt
 
     def with_policy(self, k: int, x_k: Tensor, eta_k: Tensor, table: Tensor, column: Tensor):
         """The step with affine policies inside, trajectory b's gain ``table[..., column[b]]``
