@@ -171,13 +171,10 @@ class Monomials(FeatureMap):
         quadratic form, one matrix product for d(d + 1)/2 monomials."""
         z = z.clamp(self.low, self.high)
         total, at = None, 0
-        below = None
-        for k, cols in enumerate(self._columns(z, self.degree - 1)):
-            for col in cols.values():
+        for below in self._columns(z, self.degree - 1):  # the last: the degree below the top
+            for col in below.values():
                 total = col * theta[at] if total is None else total + col * theta[at]
                 at += 1
-            if k == self.degree - 1:
-                below = cols
         rows, cols = self._top_degree(z.shape[-1])
         W = theta.new_zeros(z.shape[-1], len(below))
         W[rows, cols] = theta[at:]
