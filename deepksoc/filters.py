@@ -434,7 +434,7 @@ class PF(BeliefFilter):
     """The bootstrap particle filter of :mod:`deepksoc.pf` as the policy's filter, closed loops
     only: η_k is the mean and covariance of its ``particles`` per seed (its home:
     ``conf/filter/pf.yaml``); its belief is a :class:`deepksoc.pf.ParticleFilter`, drawn per
-    seed from a stream of its own (:data:`deepksoc.pf.LOOP_STREAM`)."""
+    seed from streams of its own (:data:`deepksoc.pf.LOOP_STREAMS`)."""
 
     particles: int
     timing: str = "predicted"
@@ -456,7 +456,7 @@ class PF(BeliefFilter):
     def start(self, system, mean0, cov0, *, seeds, horizon, compile=False) -> pf.ParticleFilter:
         return pf.ParticleFilter(system, particles=self.particles, seeds=seeds, horizon=horizon,
                                  mean0=mean0.to(system.dtype), cov0=cov0.to(system.dtype),
-                                 stream=pf.LOOP_STREAM, key="filter.particles", compile=compile)
+                                 streams=pf.LOOP_STREAMS, key="filter.particles", compile=compile)
 
     def moments(self, belief: pf.ParticleFilter):
         return belief.moments()

@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import functools
 import weakref
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -28,14 +27,15 @@ from torch import Tensor
 from deepksoc import _linalg, checks, compiling
 from deepksoc.compiling import CompileMode
 from deepksoc.errors import ConfigError
+from deepksoc.streams import SeedStreams, Stream, check_seeds
 from deepksoc.systems.base import System
 
-# The particle filter's draws are a stream of their own: seeding it like the plant noise
-# (``manual_seed(seed)``) would reuse the very numbers the closed loop drew.
-STREAM = 0x5EED_0F_9F
-# ... and the particle filter that feeds a closed loop's policy (filter=pf) a third, so that the
+# The particle filter's draws are streams of their own (process noise, resampling offsets):
+# the plant's streams would be the very numbers the closed loop drew.
+STREAMS = (Stream.PF_PROCESS, Stream.PF_RESAMPLE)
+# ... and the particle filter that feeds a closed loop's policy (filter=pf) two more, so that the
 # yardstick beside it is an independent run.
-LOOP_STREAM = 0x5EED_1F_9F
+LOOP_STREAMS = (Stream.PF_LOOP_PROCESS, Stream.PF_LOOP_RESAMPLE)
 # Process-noise draws are made this many steps at a time per seed (memory ~ B·M·n·8 bytes each).
 _BLOCK_BYTES = 64 * 2**20
 # Under compile='auto' the fused step is compiled from this many particle-steps on: on this
@@ -70,36 +70,31 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
 class _Draws:
     """The seeds' draw streams a run's beliefs share: step k's process noise (n, B, M) and
     resampling offsets (B,), drawn a block of steps at a time, so that every belief of step k
-    reads the same numbers whichever object holds it."""
+    reads the same numbers whichever object holds it. Each seed's process noise (the initial
+    particles' draws first) and offsets are two streams read in step order: a step's numbers
+    do not depend on the block size, hence not on how many seeds run beside it."""
 
-    def __init__(self, gens: list, M: int, n: int, horizon: int, dtype):
-        self.gens, self.M, self.n, self.horizon, self.dtype = gens, M, n, horizon, dtype
-        self.block = max(1, _BLOCK_BYTES // (len(gens) * M * n * 8))
+    def __init__(self, seeds, streams: tuple[Stream, Stream], M: int, n: int, horizon: int,
+                 dtype):
+        self.process, self.offsets_stream = (SeedStreams(seeds, s) for s in streams)
+        self.M, self.n, self.horizon, self.dtype = M, n, horizon, dtype
+        self.block = max(1, _BLOCK_BYTES // (max(1, len(self.process)) * M * n * 8))
         self.drawn = -1  # the block held
 
-    def draw(self, shape, uniform=False) -> Tensor:
-        """Each seed's next draws of ``shape``, stacked (B, *shape)."""
-        per_seed = [g.random(shape) if uniform else g.standard_normal(shape) for g in self.gens]
-        return torch.from_numpy(np.stack(per_seed)).to(self.dtype)
+    def initial(self) -> Tensor:
+        """The initial particles' standard draws (B, M, n)."""
+        return torch.from_numpy(self.process.normals((self.M, self.n))).to(self.dtype)
 
     def _process_noise(self, steps: int) -> Tensor:
         """Each seed's next ``steps`` × M × n standard normals, laid out (steps, n, B, M): the
         order the particles are stored in (a step reading them seed-major, (B, M, n), was 1.7×
-        slower). The seeds' generators are filled in parallel (numpy releases the GIL while it
-        draws and copies)."""
-        B, M, n = len(self.gens), self.M, self.n
-        out = np.empty((steps, n, B, M))
+        slower)."""
+        out = np.empty((steps, self.n, len(self.process), self.M))
 
-        def fill(i: int) -> None:
-            out[:, :, i, :] = self.gens[i].standard_normal((steps, M, n)).transpose(0, 2, 1)
+        def place(i: int, drawn: np.ndarray) -> None:
+            out[:, :, i, :] = drawn.transpose(0, 2, 1)
 
-        workers = min(torch.get_num_threads(), B)
-        if workers > 1 and out.size >= 1 << 16:
-            with ThreadPoolExecutor(workers) as pool:
-                list(pool.map(fill, range(B)))
-        else:
-            for i in range(B):
-                fill(i)
+        self.process.normals((steps, self.M, self.n), place)
         return torch.from_numpy(out).to(self.dtype)
 
     def at(self, k: int) -> tuple[Tensor, Tensor]:
@@ -113,7 +108,8 @@ class _Draws:
                                   f"start a new belief (PF.start) for another run")
             self.drawn = block
             todo = max(1, min(self.block, self.horizon - k))
-            self.w, self.offsets = self._process_noise(todo), self.draw((todo,), uniform=True)
+            self.w = self._process_noise(todo)
+            self.offsets = torch.from_numpy(self.offsets_stream.uniforms((todo,))).to(self.dtype)
         t = k % self.block
         return self.w[t], self.offsets[:, t]
 
@@ -129,10 +125,12 @@ class ParticleFilter:
 
     Args:
         particles: M per seed (an integer >= 2; ``key`` names the setting in errors).
-        seeds: B integers: seed s draws from ``numpy.random.default_rng(s ^ stream)`` (numpy's
-            ziggurat normals: the particles' noise is most of the particle filter's time, and
-            torch's generator is several times slower), so a seed's numbers do not depend on
-            the other seeds; the seeds' blocks of noise are drawn on torch's thread count.
+        seeds: B integers in [0, 2⁶⁴): seed s draws from its own two streams of ``streams``
+            (:mod:`deepksoc.streams`: numpy's Philox and ziggurat normals, filled in parallel
+            on torch's thread count; the particles' noise is most of the particle filter's
+            time), so a seed's numbers depend on neither the other seeds nor the horizon.
+        streams: the (process noise, resampling) streams: :data:`STREAMS` for the yardstick,
+            :data:`LOOP_STREAMS` for the filter that feeds a policy.
         horizon: the number of steps it will be stepped (its draws come in blocks).
         mean0, cov0: the prior of x_0, (B, n) and (B, n, n).
         compile: fuse :meth:`step` with ``torch.compile`` (True, False, or 'auto': from
@@ -143,18 +141,18 @@ class ParticleFilter:
     """
 
     def __init__(self, system: System, *, particles: int, seeds, horizon: int, mean0: Tensor,
-                 cov0: Tensor, stream: int = STREAM, key: str = "eval.particles",
+                 cov0: Tensor, streams: tuple[Stream, Stream] = STREAMS,
+                 key: str = "eval.particles",
                  compile: CompileMode = False):
         checks.integer(key, particles, minimum=2)
         self.system, self.M, self.horizon = system, particles, horizon
-        seeds = [int(s) for s in seeds]
+        seeds = check_seeds(seeds)
         B, n = len(seeds), system.state_dim
         checks.shape("mean0", mean0, (B, n))
         checks.shape("cov0", cov0, (B, n, n))
-        self._draws = _Draws([np.random.default_rng(s ^ stream) for s in seeds], particles, n,
-                             horizon, system.dtype)
+        self._draws = _Draws(seeds, streams, particles, n, horizon, system.dtype)
         self._noise = _NoiseFactors(system)
-        z0 = self._draws.draw((particles, n))
+        z0 = self._draws.initial()
         X = mean0[:, None] + z0 @ torch.linalg.cholesky(cov0).transpose(-1, -2)  # (B, M, n)
         self.X = X.permute(2, 0, 1).contiguous()  # (n, B, M)
         self.k = 0

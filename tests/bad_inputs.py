@@ -842,6 +842,8 @@ CASES: list[Case] = [
          r"the folder \S*/busy is being written by another run \(pid \d+ on ",
          _evaluate_into_a_folder_in_use),
     Case("evaluate", "zero seeds", ConfigError, r"n_seeds", lambda ws: _evaluate(ws, "eval.n_seeds=0")),
+    Case("evaluate", "a negative first seed (a noise stream's key)", ConfigError,
+         r"eval.seed must be a non-negative integer, got -1", lambda ws: _evaluate(ws, "eval.seed=-1")),
     Case("evaluate", "zero horizon", ConfigError, r"horizon", lambda ws: _evaluate(ws, "eval.horizon=0")),
     Case("evaluate", "unknown initial-state rule", ConfigError, r"(?s)'random'.*eval.x0",
          lambda ws: _evaluate(ws, "eval.x0=random")),

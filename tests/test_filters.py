@@ -185,7 +185,7 @@ def test_a_closed_loop_with_the_particle_filter_feeds_the_policy_its_particles_m
     B, n = len(seeds), paper.state_dim
     again = pf.ParticleFilter(paper, particles=M, seeds=seeds, horizon=T,
                               mean0=paper.initial_mean.expand(B, n),
-                              cov0=paper.initial_cov.expand(B, n, n), stream=pf.LOOP_STREAM)
+                              cov0=paper.initial_cov.expand(B, n, n), streams=pf.LOOP_STREAMS)
     for k in range(T):
         mean, cov = again.moments()
         torch.testing.assert_close(run.mean[:, k], mean, rtol=0, atol=0)

@@ -16,7 +16,7 @@ PACKAGE = ROOT / "deepksoc"
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
                     "deepksoc._atomic", "deepksoc._lock", "deepksoc._linalg", "deepksoc.checks",
-                    "deepksoc.threads", "deepksoc.compiling",
+                    "deepksoc.threads", "deepksoc.compiling", "deepksoc.streams",
                     "deepksoc.library_noise",
                     "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),

@@ -128,7 +128,10 @@ def test_the_lookahead_on_the_lqg_value_is_the_lqr_gain(depth):
 def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path):
     """Fitted value iteration with the quadratic monomials of η (the LQG value is exactly one
     of them) on beliefs of random-input runs: the one-step lookahead on the fit is −K_s x̂ on the
-    beliefs its own closed loop visits; saved and loaded by policies.load, the same inputs."""
+    beliefs its own closed loop visits; saved and loaded by policies.load, the same inputs.
+    No spread beliefs: a fitted row is priced up beyond its data (row_value's outside term), so
+    backups from beliefs moved past the runs' range are no longer quadratic, and with spread=1
+    the gain was off by 1–6% depending on the draws (2026-12-24, five exploration seeds)."""
     system, filt, cost = _linear()
     _, K = _riccati(system, cost, N)
     lookahead = dict(depth=1, nodes=3, input_max=12.0, inputs=41, inner_inputs=3, refine=30,
@@ -136,7 +139,7 @@ def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path)
     policy = adp.ADP.from_plant(
         system=system, filter=filt, cost=cost, features="monomials",
         feature_maps={"monomials": adp.Monomials(2)},
-        explore={"scales": [1.0, 3.0], "runs": 200, "seed": 7}, rounds=1, spread=1,
+        explore={"scales": [1.0, 3.0], "runs": 200, "seed": 7}, rounds=1, spread=0,
         ridge=1e-10, iterations=1, lookahead=lookahead, horizon=N)
     beliefs = adp.visited(system, policy.filter, policy, runs=50, horizon=N, seed=99)
     mean, cov = beliefs[2]

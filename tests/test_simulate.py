@@ -4,7 +4,7 @@ import torch
 from conftest import assert_same_to_rounding, random_linear, rounding_tolerance
 from kalman_reference import kalman_predictor
 
-from deepksoc import filters, simulate, systems
+from deepksoc import filters, simulate
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
 from deepksoc.systems import LinearSystem
 
@@ -341,19 +341,3 @@ def test_large_batch_path_screens_and_refuses_as_the_eager_checks(paper, monkeyp
     assert bool(torch.isfinite(huge.eta).all())
 
 
-@pytest.mark.parametrize("name", ["paper", "light_dark", "unknown_gain"])
-@pytest.mark.parametrize("truncation", [None, 2.0])
-def test_seed_noise_is_each_seeds_own_draw(name, truncation):
-    """seed_noise factorises the law once and draws seed by seed: trajectory b is bit for bit
-    sample_noise of one trajectory from generator manual_seed(seeds[b]) (truncation's redraws
-    included), whatever the order of the seeds."""
-    system = systems.build(name)
-    seeds = [7, 3, 11]
-    noise = simulate.seed_noise(system, seeds, 40, truncation=truncation, x0="prior")
-    for b, s in enumerate(seeds):
-        alone = simulate.sample_noise(system, 1, 40, torch.Generator().manual_seed(s),
-                                      truncation=truncation)
-        assert torch.equal(noise.x0[b], alone.x0[0])
-        assert torch.equal(noise.w[..., b], alone.w[..., 0])
-        assert torch.equal(noise.v[..., b], alone.v[..., 0])
-    assert noise.seeds == tuple(seeds)

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from deepksoc import checks, filters, pf, simulate
+from deepksoc import checks, filters, pf, simulate, streams
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.evaluation.metrics import METRICS, run_metrics
@@ -96,6 +96,7 @@ def evaluate(
     """
     checks.positive_int("eval.n_seeds", n_seeds)
     checks.positive_int("eval.horizon", horizon)
+    checks.count("eval.seed", seed)  # the first seed: a stream's key (deepksoc.streams)
     if not policies:
         raise ConfigError("eval: no policies to evaluate")
     filt = filters.require(filter)
@@ -140,4 +141,4 @@ def evaluate(
     return Evaluation(rows=rows, diverged=diverged, traces=traces, state_dim=system.state_dim,
                       output_dim=system.output_dim, horizon=horizon, filter=filt.name,
                       filter_label=filt.label, divergence_bound=divergence_bound,
-                      design_checks=design_checks)
+                      design_checks=design_checks, meta={streams.META_KEY: streams.DRAWS})

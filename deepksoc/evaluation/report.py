@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deepksoc import streams
 from deepksoc._atomic import atomic_write
 from deepksoc.evaluation.intervals import CONFIDENCE, median_interval, percentile_mean
 from deepksoc.evaluation.metrics import METRICS
@@ -205,8 +206,9 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
     paths = {"summary": out / "summary.md", **result_figures(out, figures),
              "results": out / "results.csv"}
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
-    text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds; median "
-            f"[95% order-statistic interval]\n\n")
+    text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds (noise draws "
+            f"{streams.draws_of(ev.meta)}: deepksoc.streams); median [95% order-statistic "
+            f"interval]\n\n")
     text += summary_table(ev) + "\n\n" + diverged_note(ev)
     text += "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
     if ev.design_checks:

@@ -33,17 +33,18 @@ from omegaconf import DictConfig, OmegaConf
 from deepksoc import __version__
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
+from deepksoc.streams import DRAWS
 
 MARKER = "step.json"
 # settings no step's result depends on beyond rounding, left out of every key
 HOW_NOT_WHAT = ("threads", "overwrite")
 # What a result depends on besides its settings and inputs: the code that computed it. NUMERICS
-# counts the changes to deepksoc that change results (a new draw of the noise, another
-# arithmetic); a change that moves any number bumps it, and every result made before is
-# recomputed rather than reused.
+# counts the changes to deepksoc that change results (another arithmetic) and DRAWS the
+# closed loops' noise (:mod:`deepksoc.streams`); a change that moves any number bumps one, and
+# every result made before is recomputed rather than reused.
 NUMERICS = 1
-VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "torch": torch.__version__,
-            "numpy": np.__version__}
+VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "draws": DRAWS,
+            "torch": torch.__version__, "numpy": np.__version__}
 KEY = "cache_key"  # the entry of a file's metadata that holds its key
 
 

@@ -73,7 +73,8 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
                     targets_only: bool, eager: bool) -> dict[str, float | None]:
     """Trajectory-steps/s of the CE rollout (fused, into a reused buffer, eager) and of the
     closed loop (fused filter and plant, the policy called in Python; the policy fused too;
-    each also with its noise drawn) at B trajectories × T steps, compilation done once before
+    each also with its noise drawn as the evaluation draws it, seed by seed) at B trajectories ×
+    T steps, compilation done once before
     timing and reported apart (seconds, ``compile``)."""
     filt = filters.build(filter_name, system)
     g = torch.Generator().manual_seed(0)
@@ -107,12 +108,15 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
     noise = simulate.sample_noise(system, B, T, g)
     out["closed_loop"] = B * T / best_of(lambda: simulate.closed_loop(system, policy, noise, **run),
                                          repeats)
+    def seeds_noise():  # the evaluation's: each seed's own stream
+        return simulate.seed_noise(system, range(B), T, truncation=None, x0="prior")
+
     out["closed_loop_noise"] = B * T / best_of(lambda: simulate.closed_loop(
-        system, policy, simulate.sample_noise(system, B, T, g), **run), 1)
+        system, policy, seeds_noise(), **run), 1)
     out["closed_loop_fused"] = B * T / best_of(
         lambda: simulate.closed_loop(system, fused, noise, **run), repeats)
     out["closed_loop_fused_noise"] = B * T / best_of(lambda: simulate.closed_loop(
-        system, fused, simulate.sample_noise(system, B, T, g), **run), 1)
+        system, fused, seeds_noise(), **run), 1)
     return out
 
 

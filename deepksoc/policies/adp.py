@@ -40,7 +40,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from deepksoc import checks, config, filters, info_state, models, simulate, systems
+from deepksoc import checks, config, filters, info_state, models, simulate, streams, systems
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.costs import Cost, quadratic
@@ -654,7 +654,8 @@ def save(policy: ADP, path: str | Path) -> Path:
     blob = {"format": FORMAT, "theta": v.theta, "spread": v.spread, "stationary": v.stationary,
             "features": v.features.record(), "features_state": v.features.state(),
             "policy": policy.settings, "system": policy.system.params(),
-            "filter": policy.filter.params(), "cost": policy.cost.record()}
+            "filter": policy.filter.params(), "cost": policy.cost.record(),
+            streams.META_KEY: streams.DRAWS}  # the visited beliefs' closed loops' noise
     return atomic_write(path, lambda fh: torch.save(blob, fh))
 
 

@@ -1,8 +1,10 @@
 """The randomness of a closed-loop run, drawn once so that every policy sees the same (common
 random numbers).
 
-Seed s draws its true x0 and all of its noise from its own generator, so a seed's numbers do
-not depend on how many seeds run beside it.
+An evaluation's seed s draws its true x0 and all of its noise from its own streams
+(:func:`seed_noise`, :mod:`deepksoc.streams`), so a seed's numbers do not depend on how many
+seeds run beside it; a dataset's or a training batch's noise comes from the one
+``torch.Generator`` of its recipe (:func:`sample_noise`).
 """
 
 from __future__ import annotations
@@ -12,9 +14,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from deepksoc import checks
+from deepksoc import checks, streams
 from deepksoc.errors import ConfigError
 from deepksoc.options import InitialState
+from deepksoc.streams import Stream
 from deepksoc.systems.base import System
 
 
@@ -129,18 +132,22 @@ def zero_start(system: System) -> dict:
 
 def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
                x0: InitialState | str, key: str = "eval.x0") -> Noise:
-    """The noise of each seed from its own generator (``manual_seed(seed)``), stacked on the
-    batch; ``x0`` (its setting ``key``) says where the true state starts."""
+    """The noise of each seed from its own counter-based stream (:mod:`deepksoc.streams`,
+    draws version :data:`~deepksoc.streams.DRAWS`), stacked on the batch: the true x0's
+    standard draws, then (w_k, v_k) step by step (one stream: a seed's call, not its numbers,
+    is most of the cost at 10⁵ seeds), so that a seed's step k depends on neither the other
+    seeds, the horizon nor the thread count. ``x0`` (its setting ``key``) says where the true
+    state starts."""
     x0 = checks.option(InitialState, key, x0)
     kwargs = zero_start(system) if x0 is InitialState.zero else {}
     law = _NoiseLaw(system, truncation, kwargs.get("x0_mean"), kwargs.get("x0_cov"))
-    seeds = tuple(int(s) for s in seeds)
-    n, p, B, dtype = system.state_dim, system.output_dim, len(seeds), system.dtype
-    x0 = torch.empty(B, n, dtype=dtype)
-    w = torch.empty(B, horizon, n, dtype=dtype)  # seed-major while drawing: contiguous writes
-    v = torch.empty(B, horizon, p, dtype=dtype)
-    for b, s in enumerate(seeds):
-        x0[b], w_b, v_b = law.draw(1, horizon, torch.Generator().manual_seed(s))
-        w[b], v[b] = w_b[:, 0], v_b[:, 0]
-    return Noise(x0=x0, w=w.permute(1, 2, 0).contiguous(), v=v.permute(1, 2, 0).contiguous(),
-                 v_standard=law.standard, seeds=seeds)
+    seeds = streams.check_seeds(seeds)
+    n, p, dtype = system.state_dim, system.output_dim, system.dtype
+    # row 0: x0's n draws (its last p unused); row k + 1: step k's (w_k, v_k)
+    z = torch.from_numpy(streams.normals(seeds, Stream.PLANT, horizon + 1, (n, p),
+                                         truncation=law.truncation)).to(dtype)
+    x0 = law.mean + z[:, 0, :n] @ law.x0_factor.T
+    steps = z[:, 1:].permute(1, 2, 0)  # (T, n + p, B): the kernel's layout, as a view
+    w = torch.matmul(law.lw, steps[:, :n])
+    v = steps[:, n:].contiguous() if law.standard else torch.matmul(law.lv, steps[:, n:])
+    return Noise(x0=x0, w=w, v=v, v_standard=law.standard, seeds=seeds)
