@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from deepksoc import benchmark
+from deepksoc import benchmark, streams
 from deepksoc.errors import ConfigError
 from deepksoc.evaluation import Evaluation
 from deepksoc.pipeline import compose
@@ -65,7 +65,7 @@ def test_a_controller_whose_every_seed_diverged_reads_as_such_not_as_numbers():
     spec = SimpleNamespace(name="p", description="a problem", timing="predicted", floor=None)
     table = benchmark.markdown(spec, rows).splitlines()
     assert next(line for line in table if line.startswith("| lost |")) == (
-        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – | – | – |")
+        "| lost | ekf | 2 | – | – | – | – | 1.000 | – | – | – | 1 | – |")
     assert table[-1] == "–: every seed diverged (no cost to average)."
     assert "nan" not in "\n".join(table)
 
@@ -113,8 +113,28 @@ def test_a_subset_run_keeps_the_rows_it_did_not_touch_and_planners_never_outnumb
     assert table[3] == next(r for r in first if r["controller"] == "cautious")
     assert {r["n_seeds"] for r in table} == {6}
     assert all(len(r["settings"]) == benchmark.SETTINGS_DIGITS for r in table)
+    assert {r["draws"] for r in table} == {streams.DRAWS}  # the evaluations' own record
     md = (out / "summary.md").read_text()
     assert "| cautious | ekf | 6 |" in md and "| dual_ah | ekf | 6 |" in md
+
+
+def test_a_row_says_which_noise_draws_its_seeds_used_and_an_older_table_reads_as_draws_1(
+        tmp_path):
+    """The draws column comes from the evaluation's record (none recorded: draws 1, what every
+    evaluation before the record was made with); a summary.csv written without the column (an
+    older deepksoc) reads as draws 1."""
+    now = _ev("ce_lqr", [3.0, 5.0])
+    now.meta[streams.META_KEY] = streams.DRAWS
+    rows = benchmark.summary_rows({("ekf", "ce_lqr"): now,
+                                   ("ekf", "full_information"): _ev("full_information", [1.0, 1.0])})
+    assert [r["draws"] for r in rows] == [streams.DRAWS, 1]
+    older = [c for c in benchmark.COLUMNS if c not in ("seconds", "draws")]
+    with open(tmp_path / "summary.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=older)
+        writer.writeheader()
+        writer.writerows({k: r[k] for k in older} for r in rows)
+    back = benchmark.read_rows(tmp_path / "summary.csv")
+    assert [r["draws"] for r in back] == [1, 1] and all(math.isnan(r["seconds"]) for r in back)
 
 
 def _spec(name, *overrides):
@@ -318,3 +338,39 @@ def test_the_lifted_lookahead_is_built_from_the_problems_lookahead_option(name, 
     look = Problem.from_spec(spec).policy(spec.lookahead, "lookahead_lifted", {
         "value": {"_target_": "deepksoc.policies.lookahead.NoValue"}})
     assert look.grid.shape == (candidates, look.system.input_dim)
+
+
+def test_a_sweep_over_problems_starts_the_slowest_first_by_their_recorded_times(tmp_path):
+    """A problem's time is its rows' seconds and its deep models' training; one never timed
+    (no table, or a table of an older deepksoc without seconds) starts first."""
+    def table(name, seconds, training_minutes=()):
+        rows = [{**dict.fromkeys(benchmark.COLUMNS, 1), "controller": f"c{i}", "filter": "ekf",
+                 "settings": "", "note": "", "seconds": s} for i, s in enumerate(seconds)]
+        folder = tmp_path / name
+        folder.mkdir()
+        with open(folder / "summary.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=benchmark.COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+        if training_minutes:
+            with open(folder / "training.csv", "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=benchmark.TRAINING_COLUMNS)
+                writer.writeheader()
+                writer.writerows({**dict.fromkeys(benchmark.TRAINING_COLUMNS, 0), "model": "deep",
+                                  "filter": "ekf", "monitor": "m", "minutes": m}
+                                 for m in training_minutes)
+
+    table("quick", [10.0, 20.0], [1.0])
+    table("slow", [500.0])
+    table("untimed", [float("nan")])
+    assert benchmark.recorded_seconds(tmp_path / "quick") == pytest.approx(90.0)
+    assert benchmark.slowest_first(["quick", "slow", "untimed", "new"], tmp_path) == [
+        ("untimed", None), ("new", None), ("slow", 500.0), ("quick", pytest.approx(90.0))]
+    argv, said = benchmark.sweep_slowest_first(
+        ["-m", "hydra/launcher=local_parallel", "benchmark=quick,slow,new"], tmp_path)
+    assert argv == ["-m", "hydra/launcher=local_parallel", "benchmark=new,slow,quick"]
+    assert said.endswith("new (not timed), slow (8 min), quick (2 min)")
+    for unchanged in (["benchmark=quick,slow"], ["-m", "benchmark=quick"],
+                      ["-m", "benchmark=quick,slow", "out_dir=here"],
+                      ["-m", "benchmark=glob(quick*)"]):
+        assert benchmark.sweep_slowest_first(unchanged, tmp_path) == (unchanged, "")

@@ -29,9 +29,10 @@ controllers replaces their rows and keeps the others'):
   the first ``mpc_seeds`` of them, at most ``n_seeds``), ``online_compute`` the median seconds
   per step per trajectory, ``seconds`` the wall time of the controller's build (its tuning or
   fit, where it has one; the method's models, made once per filter, apart: ``training.csv``)
-  and evaluation when it was computed (a reused evaluation keeps its first run's),
-  ``settings`` the digest of what made the row, ``note`` why a row has no seeds (a failed
-  design);
+  and evaluation when it was computed (a reused evaluation keeps its first run's), ``draws``
+  the version of the noise its seeds drew (:data:`deepksoc.streams.DRAWS`; a row kept from a
+  table that has no such column used draws 1), ``settings`` the digest of what made the row,
+  ``note`` why a row has no seeds (a failed design);
 * ``training.csv``: :data:`TRAINING_COLUMNS`, one row per deep model and filter;
 * ``summary.md``: the table at 3 significant digits, with the excess over the problem's floor
   where it has one, the notes, and the deep models' training;
@@ -48,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepksoc import _faults, _lock, checks, config, evaluation, policies
+from deepksoc import _faults, _lock, checks, config, evaluation, policies, streams
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache, compare, steps
@@ -57,7 +58,8 @@ from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 log = logging.getLogger("deepksoc.benchmark")
 
 COLUMNS = ("controller", "filter", "n_seeds", "mean_realised", "median_realised", "ci_low",
-           "ci_high", "diverged", "recovered", "online_compute", "seconds", "settings", "note")
+           "ci_high", "diverged", "recovered", "online_compute", "seconds", "draws", "settings",
+           "note")
 # the deep models' training, one row per (model, filter): training.csv and summary.md
 TRAINING_COLUMNS = ("model", "filter", "epochs", "best_epoch", "minutes", "monitor",
                     "val_realised_cost", "val_diverged", "val_multistep")
@@ -255,6 +257,7 @@ def summary_rows(evaluations: dict) -> list[dict]:
             "recovered": _paired_recovered(evaluations, filt, name),
             "online_compute": _finite_median(ev.column(name, "online_compute")),
             "seconds": float(ev.meta.get("seconds", float("nan"))),
+            "draws": streams.draws_of(ev.meta),
             "settings": (cache.recorded(ev.meta) or "")[:SETTINGS_DIGITS], "note": ""})
     return rows
 
@@ -265,7 +268,7 @@ def failed_rows(failed: dict) -> list[dict]:
     return [{"controller": name, "filter": filt, "n_seeds": 0,
              **dict.fromkeys(("mean_realised", "median_realised", "ci_low", "ci_high",
                               "diverged", "recovered", "online_compute", "seconds"), nan),
-             "settings": "", "note": f"design failed: {reason}"}
+             "draws": streams.DRAWS, "settings": "", "note": f"design failed: {reason}"}
             for (filt, name), reason in failed.items()]
 
 
@@ -344,11 +347,12 @@ def markdown(spec, rows: list[dict], training: list[dict] = ()) -> str:
                                                 "ci_high")]
         cells += [_cell(r["diverged"], ".3f"), _cell(r["recovered"], ".3g"),
                   _cell(r["online_compute"], ".2e"), _cell(r["seconds"], ".3g"),
-                  r["settings"] or "–"]
+                  str(r["draws"]), r["settings"] or "–"]
         if floor is not None:
             cells.append(_cell(r["mean_realised"] - floor, ".3g"))
         out.append("| " + " | ".join(cells) + " |")
-    out += ["", "settings: the digest of what made the row's evaluation (its policy's settings, "
+    out += ["", "draws: the version of the noise the row's seeds drew (deepksoc.streams); "
+            "settings: the digest of what made the row's evaluation (its policy's settings, "
             "the problem, the seed count, the files it read)."]
     if any(r["diverged"] == 1.0 for r in rows):
         out += ["", "–: every seed diverged (no cost to average)."]
@@ -402,9 +406,10 @@ def write(spec, rows: list[dict], out: Path, training: list[dict] = ()) -> dict[
 
 def read_rows(path: Path) -> list[dict]:
     """The rows of one ``summary.csv`` (none where there is no file); a file of an older
-    deepksoc, without the ``settings``, ``note`` or ``seconds`` column, reads with them empty
-    (NaN seconds)."""
-    return _read(path, {"settings": "", "note": "", "seconds": float("nan")}, ("n_seeds",))
+    deepksoc, without the ``settings``, ``note``, ``seconds`` or ``draws`` column, reads with
+    them empty (NaN seconds) and draws 1, the noise such files were made with."""
+    return _read(path, {"settings": "", "note": "", "seconds": float("nan"), "draws": 1},
+                 ("n_seeds", "draws"))
 
 
 def read_training(path: Path) -> list[dict]:
@@ -419,6 +424,47 @@ def _read(path: Path, defaults: dict, counts) -> list[dict]:
     with open(path, newline="") as fh:
         return [{k: v if k in TEXT else int(v) if k in counts else float(v)
                  for k, v in {**defaults, **r}.items()} for r in csv.DictReader(fh)]
+
+
+def recorded_seconds(folder: Path) -> float | None:
+    """What a problem's table took to compute from nothing, by its files in ``folder``: its
+    rows' ``seconds`` (each controller's build and evaluation; a reused row keeps its first
+    run's) and its deep models' training; None where no row recorded a time."""
+    seconds = [r["seconds"] for r in read_rows(Path(folder) / "summary.csv")
+               if math.isfinite(r["seconds"])]
+    if not seconds:
+        return None
+    return sum(seconds) + 60 * sum(t["minutes"] for t in read_training(Path(folder) / "training.csv"))
+
+
+def slowest_first(names, root: Path = ROOT) -> list[tuple[str, float | None]]:
+    """The problems in the order a parallel sweep should start them, each with its recorded
+    seconds: those never timed first (as given: their time is unknown), then the slowest
+    first. Longest-first keeps a long problem from starting last while the other workers
+    idle (Graham's LPT bound: within 4/3 of the best makespan)."""
+    timed = [(name, recorded_seconds(Path(root) / name)) for name in names]
+    return ([t for t in timed if t[1] is None]
+            + sorted((t for t in timed if t[1] is not None), key=lambda t: -t[1]))
+
+
+def sweep_slowest_first(argv: list[str], root: Path = ROOT) -> tuple[list[str], str]:
+    """A multirun's command line with its ``benchmark=a,b,…`` sweep reordered by
+    :func:`slowest_first`, and a line saying the order (empty where nothing was reordered: no
+    ``-m``, a single problem, an ``out_dir`` of the user's, or a sweep that is not a plain
+    list)."""
+    if not {"-m", "--multirun"} & set(argv) or any(a.startswith("out_dir=") for a in argv):
+        return argv, ""
+    at = [i for i, a in enumerate(argv) if a.startswith("benchmark=")]
+    if len(at) != 1:
+        return argv, ""
+    values = argv[at[0]].partition("=")[2]
+    if any(c in values for c in "()[]{}*") or "," not in values:
+        return argv, ""
+    order = slowest_first(values.split(","), root)
+    said = ", ".join(f"{n} ({'not timed' if t is None else f'{t / 60:.0f} min'})" for n, t in order)
+    out = list(argv)
+    out[at[0]] = "benchmark=" + ",".join(n for n, _ in order)
+    return out, f"the problems started slowest first, by their last recorded times: {said}"
 
 
 def read_summaries(root: Path) -> dict[str, list[dict]]:

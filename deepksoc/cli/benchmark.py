@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import hydra
@@ -31,5 +32,9 @@ def hydra_main(cfg: DictConfig) -> float:
 
 
 def main() -> None:
-    """The command line (``python -m deepksoc.benchmark``, ``deepksoc-benchmark``)."""
+    """The command line (``python -m deepksoc.benchmark``, ``deepksoc-benchmark``); a sweep over
+    problems starts the slowest first (:func:`deepksoc.benchmark.sweep_slowest_first`)."""
+    sys.argv[1:], order = benchmark.sweep_slowest_first(sys.argv[1:])
+    if order:
+        print(f"deepksoc.benchmark: {order}", file=sys.stderr)
     entry.run(hydra_main, "benchmark")
