@@ -209,9 +209,12 @@ def test_a_killed_evaluation_leaves_no_complete_looking_results_and_a_rerun_comp
 
 def _paused(step: str, args: list[str], point: str) -> subprocess.Popen:
     """``python -m deepksoc.<step> ARGS`` stopped (SIGSTOP) at ``point``, mid-work."""
+    # Ctrl-C's default disposition in the step, whatever the suite inherited: a suite started
+    # in the background of a non-interactive shell ignores SIGINT, and so would its children
     run = subprocess.Popen([sys.executable, "-m", f"deepksoc.{step}", *args],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           env={**os.environ, "DEEPKSOC_PAUSE_AT": point})
+                           env={**os.environ, "DEEPKSOC_PAUSE_AT": point},
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 240
     while Path(f"/proc/{run.pid}/stat").read_text().rpartition(")")[2].split()[0] != "T":
         assert run.poll() is None, run.communicate()[1][-2000:]
