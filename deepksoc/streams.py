@@ -6,7 +6,8 @@ are independent by construction and need no state passed between them. A stream'
 in step order, step t's after step t − 1's, so step t's draws are the same whatever the
 horizon, the seeds beside it in the batch, or the threads that fill it; the seeds' streams are
 filled in parallel (numpy releases the GIL while it draws). The normals are numpy's ziggurat:
-integer work and table look-ups, the same numbers on every CPU.
+integer work and table look-ups (libm's exp and log only in its rare tail), none of the torch
+or MKL kernels that are picked by the CPU.
 
 :data:`DRAWS` is the version of the draws every closed loop is run on; files that depend on
 them record it (``noise_draws``), and one that records none was made with draws 1.
