@@ -8,7 +8,7 @@ import scipy.linalg
 import torch
 from conftest import eval_settings, fit_dmd, paper_cost
 
-from deepksoc import design, evaluation, models, policies, simulate
+from deepksoc import design, evaluation, models, policies, simulate, streams
 from deepksoc.costs import Cost, Objective
 from deepksoc.errors import ConfigError, ModelFileError, ShapeError
 from deepksoc.systems import LinearSystem
@@ -167,6 +167,10 @@ def test_results_files(tmp_path, paper):
     assert paths["fig3"].stat().st_size > 1000 and paths["fig4"].stat().st_size > 1000
     assert "ce_lqr" in paths["summary"].read_text()
     assert not list(tmp_path.glob(".*part"))
+    # the draws the seeds used, recorded where the numbers are: read back from the saved file
+    assert f"4 seeds (noise draws {streams.DRAWS}: " in paths["summary"].read_text()
+    saved = evaluation.load_evaluation(evaluation.save_evaluation(ev, tmp_path / "ev.json"))
+    assert streams.draws_of(saved.meta) == streams.DRAWS
 
 
 def test_bad_evaluation_settings_are_refused(paper):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from deepksoc import costs, filters, policies, systems
+from deepksoc import costs, filters, policies, streams, systems
 from deepksoc.policies import adp
 from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue, branches, gauss_hermite
 
@@ -150,6 +150,8 @@ def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path)
     expected = -(mean @ K[N - 3].T)
     assert float((u - expected).abs().max()) < 0.02 * float(expected.abs().max()) + 1e-3
     path = adp.save(policy, tmp_path / "value.pt")
+    # fitted on closed loops' beliefs: the file says which draws their noise came from
+    assert torch.load(path, weights_only=True)[streams.META_KEY] == streams.DRAWS
     loaded = policies.load(path, system=system)
     assert isinstance(loaded, adp.ADP)
     loaded.reset()

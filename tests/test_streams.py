@@ -10,6 +10,7 @@ from scipy import stats
 
 from deepksoc import pf, simulate, streams, systems, threads
 from deepksoc.errors import ConfigError
+from deepksoc.pipeline import cache
 from deepksoc.streams import Stream
 
 
@@ -138,3 +139,10 @@ def test_a_seed_that_is_no_key_is_refused_by_position(seeds):
 
 def test_a_file_without_a_draws_record_was_made_with_draws_1():
     assert streams.draws_of({}) == 1 and streams.draws_of({streams.META_KEY: 2}) == 2
+
+
+def test_every_cache_key_changes_with_the_draws(monkeypatch):
+    """A result of other draws is recomputed, never reused: the version is in every key."""
+    before = cache.key("evaluation", {"n_seeds": 3})
+    monkeypatch.setitem(cache.VERSIONS, "draws", streams.DRAWS + 1)
+    assert cache.key("evaluation", {"n_seeds": 3}) != before
