@@ -129,9 +129,10 @@ def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path)
     """Fitted value iteration with the quadratic monomials of η (the LQG value is exactly one
     of them) on beliefs of random-input runs: the one-step lookahead on the fit is −K_s x̂ on the
     beliefs its own closed loop visits; saved and loaded by policies.load, the same inputs.
-    No spread beliefs: a fitted row is priced up beyond its data (row_value's outside term), so
-    backups from beliefs moved past the runs' range are no longer quadratic, and with spread=1
-    the gain was off by 1–6% depending on the draws (2026-12-24, five exploration seeds)."""
+    No spread beliefs: beyond its data a fitted row's monomials are clamped to the data's range
+    and the row priced up (row_value's outside term), so backups from beliefs moved past the
+    runs' range are no longer quadratic; with spread=1 the gain was off by 1–6% depending on the
+    draws (2026-12-24, five exploration seeds; in-sample residuals of rows ≥ 1 up to 24%)."""
     system, filt, cost = _linear()
     _, K = _riccati(system, cost, N)
     lookahead = dict(depth=1, nodes=3, input_max=12.0, inputs=41, inner_inputs=3, refine=30,
