@@ -125,6 +125,23 @@ def test_the_lookahead_on_the_lqg_value_is_the_lqr_gain(depth):
         torch.testing.assert_close(u, expected, rtol=0, atol=1e-6 * scale)
 
 
+def test_an_input_beyond_the_candidates_range_is_found_by_widening_it():
+    """The candidates' range is a search's, not a bound: with a grid 24 times narrower than the
+    LQG inputs need (input_max 0.5 natural units), the lookahead still returns −K_s x̂ — and
+    without the widening it would stop at the grid's edge."""
+    system, filt, cost = _linear()
+    P, K = _riccati(system, cost, N)
+    policy = Lookahead(system=system, filter=filt, cost=cost, value=_LQRValue(P), depth=1,
+                       nodes=3, input_max=0.5, inputs=11, inner_inputs=3, refine=40,
+                       inner_refine=0, discount=1.0, horizon=N)
+    mean, cov = _beliefs(system, 16, 1)
+    mean = 20 * mean  # far from where the natural unit was taken
+    scale = float(policy.input_scale(mean, cov)[0, 0])
+    expected = -(mean @ K[N - 1].T)
+    assert float(expected.abs().max()) > 10 * 0.5 * scale  # beyond the grid, by far
+    torch.testing.assert_close(policy(mean, cov), expected, rtol=0, atol=1e-6 * float(expected.abs().max()))
+
+
 def test_adp_on_the_lqg_problem_fits_the_value_that_gives_the_lqr_gain(tmp_path):
     """Fitted value iteration with the quadratic monomials of η (the LQG value is exactly one
     of them) on beliefs of random-input runs: the one-step lookahead on the fit is −K_s x̂ on the

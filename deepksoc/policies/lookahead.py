@@ -47,6 +47,7 @@ from deepksoc.systems.base import System
 
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 BRANCHES = 2**18  # branches a call values at once (bounds its memory: Lookahead.__call__)
+WIDEN = 10  # doublings of the candidates' range where the best lies on its edge (×1024 at most)
 
 
 def gauss_hermite(nodes: int, dim: int = 1) -> tuple[Tensor, Tensor]:
@@ -289,6 +290,7 @@ class Lookahead(StepCounted):
         q = torch.where(torch.isfinite(q), q, torch.full_like(q, float("inf")))
         best_q, k = q.min(1)
         best = grid.to(mean)[k] * scale
+        best, best_q, scale = self._widened(mean, cov, grid, steps, depth, best, best_q, k, scale)
         pair_mean, pair_cov = torch.cat([mean, mean]), torch.cat([cov, cov])  # c and d: one batch
         for j in range(m if refine else 0):
             step = _spacing(grid[:, j].unique(), best[:, j] / scale[:, j]) * scale[:, j]
@@ -313,6 +315,35 @@ class Lookahead(StepCounted):
             best = torch.where(better[:, None], mid, best)
             best_q = torch.where(better, q_mid, best_q)
         return best, best_q
+
+    def _widened(self, mean, cov, grid, steps, depth, best, best_q, k, scale):
+        """Where the grid's best candidate lies on its edge, the grid searched again at twice the
+        range (up to :data:`WIDEN` times, while that improves and the best stays on the edge):
+        the candidates' range is a search's, not a bound on the input — a state far from where
+        the natural unit was taken (the unknown pole's runaway seeds) needs inputs beyond it.
+        Returns the best inputs, their Q and each belief's scale of the grid it came from."""
+        g = grid.to(mean)
+        G, m = g.shape
+        top = g.abs().max(0).values
+        on_edge = (g[k].abs() >= top).any(-1)
+        best, best_q, scale = best.clone(), best_q.clone(), scale.clone()
+        for _ in range(WIDEN):
+            rows = on_edge.nonzero().flatten()
+            if rows.numel() == 0:
+                break
+            wide = 2 * scale[rows]
+            u = (g[None] * wide[:, None]).reshape(-1, m)
+            q = self.q_values(mean[rows].repeat_interleave(G, 0), cov[rows].repeat_interleave(G, 0),
+                              u, steps, depth).reshape(len(rows), G)
+            q = torch.where(torch.isfinite(q), q, torch.full_like(q, float("inf")))
+            q_best, k_wide = q.min(1)
+            better = q_best < best_q[rows]
+            taken = rows[better]
+            scale[taken], best_q[taken] = wide[better], q_best[better]
+            best[taken] = g[k_wide[better]] * wide[better]
+            on_edge = torch.zeros_like(on_edge)
+            on_edge[taken] = (g[k_wide[better]].abs() >= top).any(-1)
+        return best, best_q, scale
 
     def __call__(self, mean: Tensor, cov: Tensor, true_state: Tensor | None = None) -> Tensor:
         mean, cov = mean.to(torch.float64), cov.to(torch.float64)
