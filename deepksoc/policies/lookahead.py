@@ -321,12 +321,12 @@ class Lookahead(StepCounted):
         range (up to :data:`WIDEN` times, while that improves and the best stays on the edge):
         the candidates' range is a search's, not a bound on the input — a state far from where
         the natural unit was taken (the unknown pole's runaway seeds) needs inputs beyond it.
-        Returns the best inputs, their Q and each belief's scale of the grid it came from."""
+        The best inputs, their Q and each belief's grid scale, updated in place (the caller's
+        own tensors) and returned."""
         g = grid.to(mean)
         G, m = g.shape
         top = g.abs().max(0).values
         on_edge = (g[k].abs() >= top).any(-1)
-        best, best_q, scale = best.clone(), best_q.clone(), scale.clone()
         for _ in range(WIDEN):
             rows = on_edge.nonzero().flatten()
             if rows.numel() == 0:

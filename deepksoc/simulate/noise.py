@@ -141,13 +141,14 @@ def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
     x0 = checks.option(InitialState, key, x0)
     kwargs = zero_start(system) if x0 is InitialState.zero else {}
     law = _NoiseLaw(system, truncation, kwargs.get("x0_mean"), kwargs.get("x0_cov"))
-    seeds = streams.check_seeds(seeds)
+    seeds = tuple(seeds)
     n, p, dtype = system.state_dim, system.output_dim, system.dtype
-    # row 0: x0's n draws (its last p unused); row k + 1: step k's (w_k, v_k)
+    # row 0: x0's n draws (its last p unused); row k + 1: step k's (w_k, v_k); the seeds
+    # checked there
     z = torch.from_numpy(streams.normals(seeds, Stream.PLANT, horizon + 1, (n, p),
                                          truncation=law.truncation)).to(dtype)
     x0 = law.mean + z[:, 0, :n] @ law.x0_factor.T
     steps = z[:, 1:].permute(1, 2, 0)  # (T, n + p, B): the kernel's layout, as a view
     w = torch.matmul(law.lw, steps[:, :n])
     v = steps[:, n:].contiguous() if law.standard else torch.matmul(law.lv, steps[:, n:])
-    return Noise(x0=x0, w=w, v=v, v_standard=law.standard, seeds=seeds)
+    return Noise(x0=x0, w=w, v=v, v_standard=law.standard, seeds=tuple(map(int, seeds)))
