@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from deepksoc import costs, filters, policies, streams, systems
+from deepksoc.errors import NonFiniteError
 from deepksoc.policies import adp
 from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue, branches, gauss_hermite
 
@@ -303,3 +304,34 @@ def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():
                             "spacing": "linear"}])
     _, _, axis = grid.coords[0]
     torch.testing.assert_close(axis, torch.linspace(0.25, 1.75, 7, dtype=torch.float64))
+
+
+class _Valued(adp.Monomials):
+    """Monomials whose value is ``value`` wherever it is asked: every backup of row 1 is it."""
+
+    def __init__(self, value):
+        super().__init__(2)
+        self.value = value
+
+    def dot_and_outside(self, mean, cov, theta):
+        value, outside = super().dot_and_outside(mean, cov, theta)
+        return torch.full_like(value, self.value), outside
+
+
+def _small_fit(features, spread):
+    system, filt, cost = _linear()
+    return adp.ADP.from_plant(
+        system=system, filter=filt, cost=cost, features="f", feature_maps={"f": features},
+        explore={"scales": [1.0], "runs": 20, "seed": 7}, rounds=1, spread=spread, ridge=1e-8,
+        iterations=1, lookahead=dict(depth=1, nodes=3, input_max=6.0, inputs=11,
+                                     inner_inputs=3, refine=0, discount=1.0), horizon=6)
+
+
+@pytest.mark.parametrize("value, message", [
+    (float("nan"), r"policy.adp: no backup of row 1 of 6 is finite \(20 beliefs\)"),
+    (1e308, r"policy.adp: row 1 of 6's θ is not finite \(features _Valued, 20 finite targets\)")])
+def test_a_fit_that_diverges_stops_at_the_row_and_says_so(value, message):
+    """A fit that diverged stops there, naming the row, not a value file of NaN rows (whose
+    lookahead would take the first candidate everywhere)."""
+    with pytest.raises(NonFiniteError, match=message):
+        _small_fit(_Valued(value), spread=0)

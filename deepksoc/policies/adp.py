@@ -44,7 +44,7 @@ from deepksoc import checks, config, filters, info_state, models, simulate, stre
 from deepksoc._atomic import atomic_write
 from deepksoc._faults import checkpoint as kill_point
 from deepksoc.costs import Cost, quadratic
-from deepksoc.errors import ConfigError, ModelFileError
+from deepksoc.errors import ConfigError, ModelFileError, NonFiniteError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue
 from deepksoc.simulate.policy import Policy, PolicyRecord
@@ -454,8 +454,17 @@ def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Te
         with torch.no_grad():
             _, target = lookahead._minimum(m, c, lookahead.grid, None, 1, refine=refine)
         ok = torch.isfinite(target)
-        rows.append(_solve(features(m[ok], c[ok]), target[ok], ridge, penalty))
-        spreads.append(max(float(target[ok].std()), 1.0))
+        if not bool(ok.any()):
+            raise NonFiniteError(
+                f"policy.adp: no backup of row {s} of {steps} is finite ({len(target)} beliefs): "
+                f"the fitted value diverged (the rows' target spreads so far: "
+                f"{', '.join(f'{v:.3g}' for v in spreads[-5:])}); see docs/dual-control.md")
+        theta = _solve(features(m[ok], c[ok]), target[ok], ridge, penalty)
+        if not bool(torch.isfinite(theta).all()):
+            raise NonFiniteError(f"policy.adp: row {s} of {steps}'s θ is not finite (features "
+                                 f"{type(features).__name__}, {int(ok.sum())} finite targets)")
+        rows.append(theta)
+        spreads.append(max(float(target[ok].std()) if int(ok.sum()) > 1 else 0.0, 1.0))
         if checkpoint is not None:
             atomic_write(checkpoint, lambda fh: torch.save(
                 {"rows": rows, "spreads": torch.tensor(spreads), "features": features.state()},
