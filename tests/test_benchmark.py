@@ -157,6 +157,14 @@ def test_a_controller_that_does_not_apply_to_a_problem_is_refused_by_name():
         "ce_lqr", "full_information", "dp"]
 
 
+def test_a_problem_may_run_fewer_filters_than_every_problems_default():
+    """The unknown pole and gain run the eKF alone (their yaml says why: the UKF's CE data lose
+    positive definiteness); the others both Gaussian filters."""
+    assert list(_spec("astrom_helmersson_ab_b05").filters) == ["ekf"]
+    assert list(_spec("astrom_helmersson_ab_b00").filters) == ["ekf"]
+    assert list(_spec("astrom_helmersson_b05").filters) == ["ekf", "ukf"]
+
+
 def test_an_unknown_benchmark_is_refused_with_the_problems_there_are():
     with pytest.raises(ConfigError, match="nope") as info:
         compose("benchmark", ["benchmark=nope"])

@@ -7,6 +7,10 @@ eval: astrom_helmersson
 cost: astrom_helmersson_ab
 data: astrom_helmersson_ab
 timing: current
+# The eKF only: the UKF's CE data (random inputs, â up to 2.7) lose positive definiteness on 83 of
+# 2000 runs by step 28, where |ŷ| reaches 10¹² and Σ_yy ≈ P_aa·ŷ² stands against Σv = 1e-6 — a
+# range beyond float64 for the UKF's Σ − K S Kᵀ (the eKF's Joseph form keeps it). docs/benchmarks.md.
+filters: [ekf]
 # the method's lifted models have no input authority at b0 = 0: the DMD of the CE data is not
 # stabilisable (PBH: the mode 2.66 unreachable), so no SOC design, no lookahead on its value and
 # no policy search (which starts from that design)
