@@ -329,6 +329,7 @@ class BenchmarkOptions:
     policies: dict[str, str] = MISSING  # controller name -> conf/policy option
     tuned: dict[str, dict[str, list[float]]] = MISSING  # controller -> {its setting: values}
     lookahead: str = MISSING  # conf/policy option lookahead_lifted is built from
+    lookahead_design: str = MISSING  # the SOC design whose lifted value is lookahead_lifted's tail
 
 
 @dataclass

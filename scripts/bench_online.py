@@ -42,7 +42,9 @@ def controller(problem: Problem, spec, name: str, work: Path):
     if name == "adp":
         value = problem.fit_value("adp", work / "adp", {"explore.runs": 20, "rounds": 1})
         return policies.load(value, system=problem.system)
-    if name == "lookahead_lifted":  # the benchmark's: the lookahead on the DMD's SOC value
+    # the lookahead on the DMD's SOC value (light-dark's benchmark row takes its finite-horizon
+    # bilinear design's value, benchmark.lookahead_design: per branch the same quadratic form of Ψ)
+    if name == "lookahead_lifted":
         model = method.lifted_models(problem, work / "models", deep_epochs=0,
                                      data_dir=work / "data", dmd_out=work / "dmd.pt",
                                      fit={"model.ridge": models.WELL_POSED_RIDGE},

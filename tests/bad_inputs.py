@@ -232,6 +232,21 @@ def _finite_horizon_gain(ws, horizon: int) -> Path:
     return gain
 
 
+def _finite_horizon_tail(ws, horizon: int, scaled: bool = False) -> list[str]:
+    """The overrides of a lookahead (paper's plant) on the bilinear model's finite-horizon
+    value of ``horizon`` steps (``scaled``: its file's gains doubled, the rest kept)."""
+    gain = _finite_horizon_gain(ws, horizon)
+    if scaled:
+        blob = models.load_gain(gain, model_path=_bilinear_dmd(ws))
+        gain = models.save_gain(ws.path(f"bilinear-fh{horizon}-scaled.gain.pt"), blob["K"],
+                                blob["P"], blob["report"], blob["cost"], blob["design"],
+                                _bilinear_dmd(ws), schedule=2.0 * blob["schedule"])
+    return ["+policy@policy.lookahead=lookahead", "eval.policies=[lookahead]",
+            "policy.lookahead.value._target_=deepksoc.policies.lookahead.LiftedValue",
+            f"+policy.lookahead.value.model={_bilinear_dmd(ws)}",
+            f"+policy.lookahead.value.gain={gain}"]
+
+
 def _unstabilisable_dmd(ws) -> Path:
     """A DMD model file whose lifted A has a mode at 1.5 that B cannot reach."""
     m = models.load_model(ws.dmd)
@@ -1175,6 +1190,18 @@ CASES += [
          SystemMismatchError, r"lookahead value: model .*dmd.* system",
          lambda ws: _lookahead(ws, "policy.lookahead.value._target_=deepksoc.policies.lookahead.LiftedValue",
                                f"+policy.lookahead.value.model={ws.dmd}")),
+    Case("evaluate: lookahead", "a finite-horizon lifted value shorter than the run",
+         ConfigError, r"lookahead value: .*bilinear.pt was designed for a horizon of 2 steps "
+         r"\(design.finite_horizon.horizon\), asked for 4 steps to go",
+         lambda ws: _evaluate(ws, *_finite_horizon_tail(ws, 2))),
+    Case("evaluate: lookahead", "a finite-horizon lifted value in a lookahead with no horizon",
+         ConfigError, r"lookahead value: the finite-horizon design of .*bilinear.pt values s steps "
+         r"to go; give the lookahead its horizon \(policy.lookahead.horizon\)",
+         lambda ws: _evaluate(ws, *_finite_horizon_tail(ws, 5), "policy.lookahead.horizon=null")),
+    Case("evaluate: lookahead", "a finite-horizon gain file whose gains are not its design",
+         ModelFileError, r"lookahead value: the gains of .*bilinear-fh5-scaled.gain.pt are not the "
+         r"finite-horizon design of .*bilinear.pt under the cost they record",
+         lambda ws: _evaluate(ws, *_finite_horizon_tail(ws, 5, scaled=True))),
     Case("evaluate: adp", "a feature map that is not among feature_maps", ConfigError,
          r"policy.adp.features: 'cubic' is none of policy.adp.feature_maps \(monomials\)",
          lambda ws: _adp(ws, "policy.adp.features=cubic")),
@@ -1233,6 +1260,11 @@ CASES += [
          r"benchmark.lookahead: no policy option 'lookahead_fine' .*choose from .*lookahead_coarse",
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=astrom_helmersson_b05", "benchmark.lookahead=lookahead_fine"]).benchmark,
+             ws.path("b"))),
+    Case("benchmark", "a lookahead tail that is no SOC design", ConfigError,
+         r"benchmark.lookahead_design: 'search_mlp' is no SOC design .*choose from soc_lqr_dmd, ",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "benchmark.lookahead_design=search_mlp"]).benchmark,
              ws.path("b"))),
     Case("benchmark", "a deep model's controller with no epochs to train it", ConfigError,
          r"benchmark.controllers: 'soc_lqr_deep' is a deep model's, and benchmark.deep_epochs=0 "

@@ -346,3 +346,37 @@ def test_a_singular_doubling_step_is_not_converged_rather_than_a_crash():
     # the solved one is the scalar DARE's root: P = 1 + 0.25P − 0.25P²/(1 + P)
     p = float(P[1, 0, 0])
     assert p == pytest.approx(1 + 0.25 * p - 0.25 * p * p / (1 + p), rel=1e-10)
+
+
+def test_the_lookaheads_finite_horizon_tail_is_the_designs_bellman_value(tmp_path, artefacts):
+    """LiftedValue of a finite-horizon gain file: P_0 the terminal weight's, each P_{s+1} the
+    Riccati step from P_s (residual), and the design's gain at step k the minimiser of
+    uᵀRu + (AΨ + Bu)ᵀ P_{T−k−1} (AΨ + Bu) — its value indexed by steps to go, as the lookahead
+    asks (an off-by-one fails both); a run longer than the design is refused."""
+    from deepksoc.pipeline import compose, steps
+    from deepksoc.policies.lookahead import LiftedValue
+
+    path, _ = steps.fit(compose("fit", [f"data_path={artefacts.dataset}", "model=bilinear_dmd",
+                                        f"out={tmp_path / 'b.pt'}"]))
+    gain = tmp_path / "b-fh.gain.pt"
+    steps.design_gain(compose("design", [f"model_path={path}", f"out={gain}",
+                                         "design.readout=finite_horizon",
+                                         "design.finite_horizon.horizon=6", "design.check.horizon=5",
+                                         "design.check.beliefs=4"]))
+    value, blob = LiftedValue(str(path), str(gain)), models.load_gain(gain, model_path=path)
+    model, cost = value.model, Cost.from_record(blob["cost"])
+    Qpsi, R = cost.lifted(model)
+    Qf = cost.replace(Q=cost.terminal_Q if cost.terminal_Q is not None else cost.Q,
+                      terminal_Q=None).lifted(model)[0]
+    A, B = model.A.detach().double(), readouts.input_matrix_at(model)
+    schedule, T = blob["schedule"].double(), 6
+    torch.testing.assert_close(value.matrix(0), Qf)
+    for s in range(T):
+        P = value.matrix(s)
+        step = Qpsi + A.T @ P @ A - A.T @ P @ B @ torch.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        torch.testing.assert_close(value.matrix(s + 1), step, rtol=1e-9, atol=1e-9 * float(step.abs().max()))
+        k = T - 1 - s  # the step of the run whose next belief has s steps to go
+        best = torch.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        torch.testing.assert_close(best, schedule[k], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ConfigError, match="designed for a horizon of 6 steps"):
+        value.matrix(T + 1)

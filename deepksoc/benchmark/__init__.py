@@ -9,9 +9,9 @@ A controller is either a policy config of the problem (``benchmark.policies``: `
 once into ``<out>/<filter>/<controller>/`` and loaded, a setting of ``benchmark.tuned`` chosen
 on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the DMD, the eDMD
 and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out, the
-bilinear eDMD's and deep model's SDRE; the policy searches; the lookahead on the DMD's SOC
-design's Riccati value), made by the pipeline's cached steps under the problem's folder, each
-deep model trained until its monitored metric stops improving (``benchmark.deep_callbacks``,
+bilinear eDMD's and deep model's SDRE; the policy searches; the lookahead on an SOC design's
+lifted value, ``benchmark.lookahead_design``'s: the DMD's by default), made by the pipeline's
+cached steps under the problem's folder, each deep model trained until its monitored metric stops improving (``benchmark.deep_callbacks``,
 ``benchmark.deep_epochs`` at most; ``training.csv``); a read-out whose design fails is a row
 that says so. The online planners (:data:`PLANNERS`) run on the first
 ``mpc_seeds`` seeds. A controller that is neither is refused by name. The problem is a
@@ -110,6 +110,11 @@ def chosen_controllers(spec) -> list[str]:
         raise ConfigError(f"benchmark.lookahead: no policy option {spec.lookahead!r} (the "
                           f"lookahead lookahead_lifted is built from); choose from "
                           f"{', '.join(o for o in config.group_options('policy') if 'lookahead' in o)}")
+    designs = [m for m in METHOD if m.startswith("soc_")]
+    if "lookahead_lifted" in asked and spec.lookahead_design not in designs:
+        raise ConfigError(f"benchmark.lookahead_design: {spec.lookahead_design!r} is no SOC "
+                          f"design (the tail of lookahead_lifted is one's lifted value); choose "
+                          f"from {', '.join(designs)}")
     if config.config_file(f"callbacks/{spec.deep_callbacks}.yaml") is None:
         raise ConfigError(f"benchmark.deep_callbacks: no callbacks option {spec.deep_callbacks!r}; "
                           f"choose from {', '.join(config.group_options('callbacks'))}")
@@ -129,7 +134,7 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
     at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``), the
     searches with its ``benchmark.search`` settings; SOC-LQR's w tuned on validation seeds when
     it is built."""
-    needed = [*names, *(["soc_lqr_dmd"] if "lookahead_lifted" in names else [])]
+    needed = [*names, *([spec.lookahead_design] if "lookahead_lifted" in names else [])]
     kinds, train = compare.models_of(needed), config.dotted(spec.train)
     search = config.dotted(spec.search)
     if isinstance(search.get("search.base"), str):  # its node as this problem composes it
@@ -159,11 +164,12 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
                                              grid=tuning["weights"], chosen={})[name]
 
             found[name] = (tuned, tuning, (model, gain))
-        elif name == "lookahead_lifted":  # the scenario tree on the DMD's SOC design's value
-            if isinstance(made["soc_lqr_dmd"], compare.DesignFailed):
-                found[name] = made["soc_lqr_dmd"]
+        elif name == "lookahead_lifted":  # the scenario tree on an SOC design's lifted value
+            design = made[spec.lookahead_design]
+            if isinstance(design, compare.DesignFailed):
+                found[name] = design
                 continue
-            model, gain = made["soc_lqr_dmd"]
+            model, gain = design
             value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
                      "gain": str(gain)}
             found[name] = (lambda v=value, n=name: problem.policy(spec.lookahead, n, {"value": v}),

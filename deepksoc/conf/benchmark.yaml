@@ -25,6 +25,7 @@ benchmark:
   tuned:                    # controller name -> {one setting of its policy: the values tried on the validation seeds}, where the problem has it
     dual_mpc: {probing: [0.3, 1.0, 3.0, 10.0]}   # ρ of the information gain
   lookahead: lookahead      # the conf/policy option lookahead_lifted is built from (its candidates, nodes, depth)
+  lookahead_design: soc_lqr_dmd   # the SOC design whose lifted value is lookahead_lifted's tail (a finite-horizon one's: its value per steps to go)
 out_dir: null               # default: outputs/benchmark/<benchmark.name>
 threads: 1                  # torch's intra-op threads (null: one per core)
 hydra:

@@ -33,12 +33,15 @@ from deepksoc.options import ReadoutKind
 @dataclass
 class Design:
     """What a gain file holds: K_Ψ (the stationary or frozen-point gain), its Riccati solution,
-    the report, and the schedule of a finite-horizon read-out (T, m, N)."""
+    the report, and the schedule of a finite-horizon read-out (T, m, N); with the last, its
+    values (T + 1, N, N): Ψᵀ P_s Ψ the cost-to-go with s steps to go (not saved: made again
+    from the model and the cost by :func:`finite_horizon`)."""
 
     K: Tensor
     P: Tensor
     report: dict[str, Any] = field(default_factory=dict)
     schedule: Tensor | None = None
+    values: Tensor | None = None
 
 
 def input_matrix_at(model, psi: Tensor | None = None) -> Tensor:
@@ -77,7 +80,8 @@ def value_matrix(model, cost: Cost, *, discount: float | None) -> Tensor:
 
 def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: float | None,
                    ) -> Design:
-    """K_0..K_{T−1} (T, m, N) of the finite-horizon problem (module docstring), and P_0."""
+    """K_0..K_{T−1} (T, m, N) of the finite-horizon problem (module docstring), P_0, and the
+    values P_s of s = 0 … T steps to go (P_0 the terminal weight's, P_T the first step's)."""
     T = checks.positive_int("design.finite_horizon.horizon", horizon)
     Qpsi, Rm = cost.lifted(model)
     # the design's own terminal weight, else the cost's (its Q where it has none)
@@ -91,13 +95,14 @@ def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: flo
     with torch.no_grad():
         A = model.A.detach().double()
     B = input_matrix_at(model)
-    P, gains = Qf, []
+    P, gains, values = Qf, [], [Qf]
     for _ in range(T):
         S = Rm + g * B.T @ P @ B
         K = torch.linalg.solve(S, g * B.T @ P @ A)
         P = Qpsi + g * A.T @ P @ (A - B @ K)
         P = 0.5 * (P + P.T)
         gains.append(K)
+        values.append(P)
     schedule = torch.stack(gains[::-1])
     if not bool(torch.isfinite(schedule).all()):
         raise DesignError(f"design.finite_horizon: the Riccati recursion over {T} steps left "
@@ -105,7 +110,8 @@ def finite_horizon(model, cost: Cost, *, horizon: int, terminal_Q, discount: flo
     report = {"readout": ReadoutKind.finite_horizon.value, "horizon": T,
               "gain_max_abs": float(schedule.abs().max()), "riccati_max_abs": float(P.abs().max()),
               "weighting": cost.weighting.value, "uncertainty_weight": cost.uncertainty_weight}
-    return Design(K=schedule[0], P=P, report=report, schedule=schedule)
+    return Design(K=schedule[0], P=P, report=report, schedule=schedule,
+                  values=torch.stack(values))
 
 
 def record(options: dict) -> dict:

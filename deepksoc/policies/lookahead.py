@@ -39,7 +39,7 @@ from torch import Tensor
 from deepksoc import checks, info_state, models, systems
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.design import readouts
-from deepksoc.errors import ConfigError
+from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
 from deepksoc.policies.common import StepCounted
 from deepksoc.simulate.policy import PolicyRecord
@@ -140,34 +140,68 @@ class NoValue(BeliefValue):
 class LiftedValue(BeliefValue):
     """The lifted LQR's quadratic value V(b) = Ψ(η)ᵀ M Ψ(η): the SOC design's own Riccati
     solution on the lifted model of ``model`` under the cost and discount its gain file ``gain``
-    (by default beside it) records (:func:`deepksoc.design.readouts.value_matrix`: after the
-    affine split, the relative value of the deviation from the cheapest equilibrium), the
-    cost-to-go that design believes in; checked against the policy's system (:meth:`check`)."""
+    (by default beside it) records, the cost-to-go that design believes in; checked against the
+    policy's system (:meth:`check`). A stationary design's M is
+    :func:`deepksoc.design.readouts.value_matrix` (after the affine split, the relative value of
+    the deviation from the cheapest equilibrium); a finite-horizon design's is its recursion's
+    P_s with s steps to go (:func:`deepksoc.design.readouts.finite_horizon`, made again from the
+    model and the cost, and held to the file's gains), so the tail of a problem with a terminal
+    cost is the design's own time-varying value."""
 
     def __init__(self, model: str, gain: str | None = None):
         self.model = models.load_model(model)
-        blob = models.load_gain(models.gain_path_for(model) if gain is None else gain,
-                                model_path=model)
+        gain = models.gain_path_for(model) if gain is None else gain
+        blob = models.load_gain(gain, model_path=model)
         if not blob.get("cost"):
             raise ConfigError(f"lookahead value: the gain of {model} records no cost; design it "
                               f"again (python -m deepksoc.design model_path={model})")
-        self.P = readouts.value_matrix(self.model, Cost.from_record(blob["cost"]),
-                                       discount=blob.get("design", {}).get("discount"))
+        cost, design = Cost.from_record(blob["cost"]), blob.get("design", {})
         self.source = str(model)
+        self.P = self.values = None
+        if design.get("readout") == "finite_horizon":
+            fh = design.get("finite_horizon") or {}
+            made = readouts.finite_horizon(self.model, cost, horizon=fh.get("horizon"),
+                                           terminal_Q=fh.get("terminal_Q"),
+                                           discount=design.get("discount"))
+            saved = torch.as_tensor(blob["schedule"], dtype=torch.float64)
+            if made.schedule.shape != saved.shape or not torch.allclose(
+                    made.schedule, saved, rtol=1e-6, atol=1e-9 * float(saved.abs().max())):
+                raise ModelFileError(f"lookahead value: the gains of {gain} are not the finite-"
+                                     f"horizon design of {model} under the cost they record")
+            self.values = made.values
+        else:
+            self.P = readouts.value_matrix(self.model, cost, discount=design.get("discount"))
 
     def check(self, system: System) -> None:
         systems.check_recorded(models.recorded_system(self.model), system,
                                f"lookahead value: model {self.source}", allow=False)
 
+    def matrix(self, steps: int | None) -> Tensor:
+        """M of the value with ``steps`` to go (None: a stationary lookahead's)."""
+        if self.values is None:
+            return self.P
+        T = len(self.values) - 1
+        if steps is None:
+            raise ConfigError(f"lookahead value: the finite-horizon design of {self.source} "
+                              f"values s steps to go; give the lookahead its horizon "
+                              f"(policy.lookahead.horizon)")
+        if steps > T:
+            raise ConfigError(f"lookahead value: {self.source} was designed for a horizon of "
+                              f"{T} steps (design.finite_horizon.horizon), asked for {steps} "
+                              f"steps to go")
+        return self.values[steps]
+
     def __call__(self, mean: Tensor, cov: Tensor, steps: int | None) -> Tensor:
+        P = self.matrix(steps)
         lead = mean.shape[:-1]
         eta = info_state.encode_unchecked(mean, cov)  # a cov the branches share: factored once
         with torch.no_grad():
             psi = self.model.encode(eta.reshape(-1, eta.shape[-1]).double())
-        return quadratic(psi, self.P).reshape(lead)
+        return quadratic(psi, P).reshape(lead)
 
     def describe(self) -> str:
-        return f"lifted LQR value of {self.source}"
+        kind = "lifted LQR value" if self.values is None else "lifted finite-horizon value"
+        return f"{kind} of {self.source}"
 
 
 class Lookahead(StepCounted):

@@ -15,3 +15,4 @@ policies:
   ce_lqr: ce_lqr_finite_horizon          # the time-varying CE-LQR gains with the terminal weight
   full_information: full_information_finite_horizon
 lookahead: lookahead_coarse   # two inputs: 11² candidates, not 41² (1681 × 81 branches a belief: 80 s a step for 1000 beliefs)
+lookahead_design: soc_bilinear_finite_horizon   # the terminal cost's problem: the tail its finite-horizon design's value (the stationary DMD's: 6.77, docs/benchmarks.md)
