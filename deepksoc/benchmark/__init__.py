@@ -11,16 +11,17 @@ on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the 
 and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out, the
 bilinear eDMD's and deep model's SDRE; the policy searches; the lookahead on an SOC design's
 lifted value, ``benchmark.lookahead_design``'s: the DMD's by default), made by the pipeline's
-cached steps under the problem's folder, each deep model trained until its monitored metric stops improving (``benchmark.deep_callbacks``,
-``benchmark.deep_epochs`` at most; ``training.csv``); a read-out whose design fails is a row
-that says so. The online planners (:data:`PLANNERS`) run on the first
-``mpc_seeds`` seeds. A controller that is neither is refused by name. The problem is a
-:class:`~deepksoc.pipeline.problem.Problem` per filter, built once from the file. Each (filter,
-controller) evaluation is saved on its own as it finishes (``<out>/<filter>/<controller>.json``,
-with the key of everything it depends on: :mod:`deepksoc.pipeline.cache`), so a killed run picks
-up at the next controller and a run with other settings recomputes; the summary is rewritten
-from them at the end, merged into the problem's earlier table (a run of a subset of the
-controllers replaces their rows and keeps the others'):
+cached steps under the problem's folder, each deep model trained until its monitored metric
+stops improving (``benchmark.deep_callbacks``, ``benchmark.deep_epochs`` at most;
+``training.csv``); a read-out whose design fails is a row that says so. The online planners
+(:data:`PLANNERS`) run on the first ``mpc_seeds`` seeds. A controller that is neither is
+refused by name. The problem is a :class:`~deepksoc.pipeline.problem.Problem` per filter, built
+once from the file. Each (filter, controller) evaluation is saved on its own as it finishes
+(``<out>/<filter>/<controller>.json``, with the key of everything it depends on:
+:mod:`deepksoc.pipeline.cache`), so a killed run picks up at the next controller and a run with
+other settings recomputes; the summary is rewritten from them at the end, merged into the
+problem's earlier table (a run of a subset of the controllers replaces their rows and keeps the
+others'):
 
 * ``summary.csv``: :data:`COLUMNS`, one row per controller and filter; ``mean_realised`` and
   its 95% BCa interval over the seeds that did not diverge, ``diverged`` the fraction that did,
