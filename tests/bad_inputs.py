@@ -1202,6 +1202,11 @@ CASES += [
          ModelFileError, r"lookahead value: the gains of .*bilinear-fh5-scaled.gain.pt are not the "
          r"finite-horizon design of .*bilinear.pt under the cost they record",
          lambda ws: _evaluate(ws, *_finite_horizon_tail(ws, 5, scaled=True))),
+    Case("evaluate: lookahead", "an uncertainty weight for a finite-horizon lifted value",
+         ConfigError, r"lookahead value: uncertainty_weight designs a stationary value again; the "
+         r"finite-horizon value of .*bilinear.pt is its file's design \(w = 1\)",
+         lambda ws: _evaluate(ws, *_finite_horizon_tail(ws, 5),
+                              "+policy.lookahead.value.uncertainty_weight=2.0")),
     Case("evaluate: adp", "a feature map that is not among feature_maps", ConfigError,
          r"policy.adp.features: 'cubic' is none of policy.adp.feature_maps \(monomials\)",
          lambda ws: _adp(ws, "policy.adp.features=cubic")),

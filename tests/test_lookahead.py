@@ -335,3 +335,18 @@ def test_a_fit_that_diverges_stops_at_the_row_and_says_so(value, message):
     lookahead would take the first candidate everywhere)."""
     with pytest.raises(NonFiniteError, match=message):
         _small_fit(_Valued(value), spread=0)
+
+
+def test_a_lifted_value_at_another_weight_is_the_design_at_that_weight(artefacts, tmp_path):
+    """LiftedValue(model, gain, uncertainty_weight=w) is the value of the gain designed at w (the
+    benchmark's lookahead takes its SOC-LQR row's tuned w so), and not the file's own."""
+    from deepksoc.pipeline import compose, steps
+    from deepksoc.policies.lookahead import LiftedValue
+
+    at_4 = tmp_path / "dmd-w4.gain.pt"
+    steps.design_gain(compose("design", [f"model_path={artefacts.dmd}", f"out={at_4}",
+                                         "cost.uncertainty_weight=4.0", "design.check.horizon=5",
+                                         "design.check.beliefs=4"]))
+    moved = LiftedValue(str(artefacts.dmd), uncertainty_weight=4.0).P
+    torch.testing.assert_close(moved, LiftedValue(str(artefacts.dmd), str(at_4)).P)
+    assert not torch.allclose(moved, LiftedValue(str(artefacts.dmd)).P)

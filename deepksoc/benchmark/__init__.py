@@ -173,9 +173,26 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             model, gain = design
             value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
                      "gain": str(gain)}
-            found[name] = (lambda v=value, n=name: problem.policy(spec.lookahead, n, {"value": v}),
-                           config.container(problem.policy_node(spec.lookahead, {"value": value})),
-                           (model, gain))
+            node = config.container(problem.policy_node(spec.lookahead, {"value": value}))
+            if spec.lookahead_design.startswith("soc_lqr_"):  # its row's w: tuned on validation
+
+                def tuned_lookahead(value=value, model=model, gain=gain, n=name):
+                    lifted = policies.load(model, gain, system=problem.system).model
+                    kind, chosen = spec.lookahead_design.removeprefix("soc_lqr_"), {}
+                    problem.tuned_soc_lqr({kind: lifted}, n_seeds=tuning["val_seeds"],
+                                          grid=tuning["weights"], chosen=chosen)
+                    (w, _), = chosen.values()
+                    log.info("%s: the value of %s at w = %g (its row's, tuned on validation)", n,
+                             spec.lookahead_design, w)
+                    return problem.policy(spec.lookahead, n,
+                                          {"value": {**value, "uncertainty_weight": w}})
+
+                found[name] = (tuned_lookahead, {"lookahead": node, "tuning": tuning},
+                               (model, gain))
+            else:
+                found[name] = (lambda v=value, n=name: problem.policy(spec.lookahead, n,
+                                                                      {"value": v}),
+                               node, (model, gain))
         else:
             model, gain = made[name]
             found[name] = (lambda m=model, g=gain: policies.load(m, g), {}, (model, gain))

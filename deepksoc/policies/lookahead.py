@@ -146,9 +146,11 @@ class LiftedValue(BeliefValue):
     the deviation from the cheapest equilibrium); a finite-horizon design's is its recursion's
     P_s with s steps to go (:func:`deepksoc.design.readouts.finite_horizon`, made again from the
     model and the cost, and held to the file's gains), so the tail of a problem with a terminal
-    cost is the design's own time-varying value."""
+    cost is the design's own time-varying value. ``uncertainty_weight``: a stationary design's
+    value at that w instead of the file's (the w the benchmark tuned for that design's row)."""
 
-    def __init__(self, model: str, gain: str | None = None):
+    def __init__(self, model: str, gain: str | None = None,
+                 uncertainty_weight: float | None = None):
         self.model = models.load_model(model)
         gain = models.gain_path_for(model) if gain is None else gain
         blob = models.load_gain(gain, model_path=model)
@@ -158,7 +160,15 @@ class LiftedValue(BeliefValue):
         cost, design = Cost.from_record(blob["cost"]), blob.get("design", {})
         self.source = str(model)
         self.P = self.values = None
-        if design.get("readout") == "finite_horizon":
+        finite = design.get("readout") == "finite_horizon"
+        if uncertainty_weight is not None:  # the stationary design again at another w
+            if finite:
+                raise ConfigError(f"lookahead value: uncertainty_weight designs a stationary "
+                                  f"value again; the finite-horizon value of {model} is its "
+                                  f"file's design (w = {cost.uncertainty_weight:g})")
+            cost = cost.replace(uncertainty_weight=checks.finite_number(
+                "lookahead value: uncertainty_weight", uncertainty_weight, minimum=0.0))
+        if finite:
             fh = design.get("finite_horizon") or {}
             made = readouts.finite_horizon(self.model, cost, horizon=fh.get("horizon"),
                                            terminal_Q=fh.get("terminal_Q"),
