@@ -126,6 +126,18 @@ def chosen_controllers(spec) -> list[str]:
     return [*(n for n in (CE, FLOOR) if n not in asked), *asked]
 
 
+def _tuned_soc_lqr(problem: Problem, name: str, model: Path, gain: Path, tuning: dict):
+    """(SOC-LQR ``name`` of ``model`` at its w of ``tuning["weights"]``, that w): the w best on
+    ``tuning["val_seeds"]`` validation seeds (:meth:`Problem.tuned_soc_lqr`)."""
+    lifted = policies.load(model, gain, system=problem.system).model
+    chosen = {}
+    policy = problem.tuned_soc_lqr({name.removeprefix("soc_lqr_"): lifted},
+                                   n_seeds=tuning["val_seeds"], grid=tuning["weights"],
+                                   chosen=chosen)[name]
+    (w, _), = chosen.values()
+    return policy, w
+
+
 def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
                         trained: dict) -> dict:
     """{name: (how to build it, what made it, the files it reads)} of the method's controllers
@@ -157,14 +169,9 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             found[name] = made[name]
         elif name.startswith("soc_lqr_"):
             model, gain = made[name]
-
-            def tuned(name=name, model=model, gain=gain):
-                lifted = policies.load(model, gain, system=problem.system).model
-                return problem.tuned_soc_lqr({name.removeprefix("soc_lqr_"): lifted},
-                                             n_seeds=tuning["val_seeds"],
-                                             grid=tuning["weights"], chosen={})[name]
-
-            found[name] = (tuned, tuning, (model, gain))
+            found[name] = (lambda n=name, m=model, g=gain: _tuned_soc_lqr(problem, n, m, g,
+                                                                          tuning)[0],
+                           tuning, (model, gain))
         elif name == "lookahead_lifted":  # the scenario tree on an SOC design's lifted value
             design = made[spec.lookahead_design]
             if isinstance(design, compare.DesignFailed):
@@ -177,11 +184,7 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             if spec.lookahead_design.startswith("soc_lqr_"):  # its row's w: tuned on validation
 
                 def tuned_lookahead(value=value, model=model, gain=gain, n=name):
-                    lifted = policies.load(model, gain, system=problem.system).model
-                    kind, chosen = spec.lookahead_design.removeprefix("soc_lqr_"), {}
-                    problem.tuned_soc_lqr({kind: lifted}, n_seeds=tuning["val_seeds"],
-                                          grid=tuning["weights"], chosen=chosen)
-                    (w, _), = chosen.values()
+                    _, w = _tuned_soc_lqr(problem, spec.lookahead_design, model, gain, tuning)
                     log.info("%s: the value of %s at w = %g (its row's, tuned on validation)", n,
                              spec.lookahead_design, w)
                     return problem.policy(spec.lookahead, n,
