@@ -42,6 +42,7 @@ from deepksoc.design import readouts
 from deepksoc.errors import ConfigError, ModelFileError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
 from deepksoc.policies.common import StepCounted
+from deepksoc.policies.lifted import FiniteHorizon
 from deepksoc.simulate.policy import PolicyRecord
 from deepksoc.systems.base import System
 
@@ -144,8 +145,8 @@ class LiftedValue(BeliefValue):
     policy's system (:meth:`check`). A stationary design's M is
     :func:`deepksoc.design.readouts.value_matrix` (after the affine split, the relative value of
     the deviation from the cheapest equilibrium); a finite-horizon design's is its recursion's
-    P_s with s steps to go (:func:`deepksoc.design.readouts.finite_horizon`, made again from the
-    model and the cost, and held to the file's gains), so the tail of a problem with a terminal
+    P_s with s steps to go (:meth:`~deepksoc.policies.lifted.FiniteHorizon.design`, made again
+    from the model and the cost, and held to the file's gains), so the tail of a problem with a terminal
     cost is the design's own time-varying value. ``uncertainty_weight``: a stationary design's
     value at that w instead of the file's (the w the benchmark tuned for that design's row)."""
 
@@ -169,10 +170,7 @@ class LiftedValue(BeliefValue):
             cost = cost.replace(uncertainty_weight=checks.finite_number(
                 "lookahead value: uncertainty_weight", uncertainty_weight, minimum=0.0))
         if finite:
-            fh = design.get("finite_horizon") or {}
-            made = readouts.finite_horizon(self.model, cost, horizon=fh.get("horizon"),
-                                           terminal_Q=fh.get("terminal_Q"),
-                                           discount=design.get("discount"))
+            made = FiniteHorizon.design(self.model, cost, design)  # the file's settings
             saved = torch.as_tensor(blob["schedule"], dtype=torch.float64)
             if made.schedule.shape != saved.shape or not torch.allclose(
                     made.schedule, saved, rtol=1e-6, atol=1e-9 * float(saved.abs().max())):
