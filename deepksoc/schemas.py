@@ -405,7 +405,9 @@ SCHEMAS = {"simulate_schema": SimulateSchema, "benchmark_schema": BenchmarkSchem
 
 
 def register() -> None:
-    """Store every schema in Hydra's config store (idempotent)."""
+    """Store every schema in Hydra's config store (idempotent: a schema stored already is not
+    converted again, which every composition would otherwise pay)."""
     cs = ConfigStore.instance()
     for name, node in SCHEMAS.items():
-        cs.store(name=name, node=node)
+        if f"{name}.yaml" not in cs.repo:
+            cs.store(name=name, node=node)
