@@ -299,6 +299,31 @@ def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_
     assert kept["greedy"] > kept["zero"] and tail["greedy"] < 10.0 < tail["zero"]
 
 
+@pytest.mark.parametrize("coordinates", [
+    [{"mean": 0, "top": 3.0, "nodes": 6}],
+    [{"mean": 0, "top": 3.0, "nodes": 7, "fold": True}, {"mean": 1, "over_std": 1, "top": 4.0,
+                                                          "nodes": 5}],
+    [{"mean": 0, "top": 2.0, "nodes": 4}, {"std": 1, "top": 2.0, "nodes": 3, "spacing": "linear"},
+     {"mean": 1, "top": 1.0, "nodes": 5, "fold": True}]])
+def test_the_grids_normal_equations_and_value_are_its_feature_matrixs(coordinates):
+    """The hat basis summed corner by corner (ΦᵀΦ, Φᵀy and φ(b)·θ, never the B × F matrix)
+    is the dense feature matrix's, beliefs beyond the grid (clamped) among them."""
+    system, _, _ = _linear()
+    mean, cov = _beliefs(system, 60, 3)
+    mean = 2.5 * mean  # some past the grid's ends
+    grid = adp.BeliefGrid(coordinates)
+    grid.prepare(mean, cov)
+    g = torch.Generator().manual_seed(len(coordinates))
+    phi = grid(mean, cov)
+    target = torch.randn(len(mean), generator=g, dtype=torch.float64)
+    theta = torch.randn(phi.shape[-1], generator=g, dtype=torch.float64)
+    gram, moment = grid.normal_equations(mean, cov, target)
+    torch.testing.assert_close(gram, phi.T @ phi, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(moment, phi.T @ target, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(grid.dot(mean, cov, theta), phi @ theta, rtol=1e-12, atol=1e-12)
+    assert bool((phi.sum(-1) - 1).abs().max() < 1e-12)  # a partition of unity: no belief lost
+
+
 def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():
     grid = adp.BeliefGrid([{"mean": 1, "bottom": 0.25, "top": 1.75, "nodes": 7,
                             "spacing": "linear"}])

@@ -88,6 +88,12 @@ class FeatureMap(ABC):
         """The quadratic penalty on θ of the ridge (None: θ's squared size, features scaled)."""
         return None
 
+    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """(ΦᵀΦ (F, F), Φᵀy (F,)) of the beliefs (B, n), (B, n, n) and their targets y (B,): a
+        sparse map overrides it (the dense product costs B·F²)."""
+        phi = self(mean, cov)
+        return phi.T @ phi, phi.T @ target
+
     def record(self) -> dict:
         """The node that builds this map again (``_target_`` and its arguments)."""
         return {"_target_": f"{type(self).__module__}.{type(self).__qualname__}",
@@ -336,6 +342,23 @@ class BeliefGrid(FeatureMap):
 
     def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
         """φ(b)·θ by the corners' weights alone (the hat basis is 2^D-sparse)."""
+        index, weight = self._corners(mean, cov)
+        return (theta[index] * weight).sum(-1)
+
+    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+        """ΦᵀΦ and Φᵀy summed corner by corner: B·4^D products, not B·F²."""
+        index, weight = self._corners(mean, cov)
+        F = math.prod(len(axis) for _, _, axis in self.coords)
+        pairs = (index[:, :, None] * F + index[:, None, :]).flatten()
+        gram = torch.zeros(F * F, dtype=torch.float64).index_add_(
+            0, pairs, (weight[:, :, None] * weight[:, None, :]).flatten()).view(F, F)
+        moment = torch.zeros(F, dtype=torch.float64).index_add_(
+            0, index.flatten(), (weight * target[:, None]).flatten())
+        return gram, moment
+
+    def _corners(self, mean: Tensor, cov: Tensor) -> tuple[Tensor, Tensor]:
+        """The flat indices (..., 2^D) of the grid cell's corners each belief lies in, and their
+        hat weights (..., 2^D)."""
         index, weight = None, None
         for what, fold, axis in self.coords:
             q = self._coordinate(what, mean, cov)
@@ -349,7 +372,7 @@ class BeliefGrid(FeatureMap):
             else:
                 index = (index[..., :, None] * len(axis) + corner_i[..., None, :]).flatten(-2)
                 weight = (weight[..., :, None] * corner_w[..., None, :]).flatten(-2)
-        return (theta[index] * weight).sum(-1)
+        return index, weight
 
     def _coordinate(self, what: dict, mean: Tensor, cov: Tensor) -> Tensor:
         scale = float(what.get("scale", 1.0))
@@ -437,7 +460,7 @@ def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Te
     if not rows:  # V_0: the terminal cost's expectation (a stationary iteration starts at 0)
         target = (quadratic(mean_all, Qn) + (Qn * cov_all).sum((-1, -2))) if not stationary \
             else torch.zeros(len(mean_all), dtype=torch.float64)
-        rows.append(_solve(features(mean_all, cov_all), target, ridge, penalty))
+        rows.append(_solve(features, mean_all, cov_all, target, ridge, penalty))
         spreads.append(max(float(target.std()) if len(target) > 1 else 0.0, 1.0))
     while len(rows) <= steps:
         s = len(rows)
@@ -459,7 +482,7 @@ def fit(system, filter, cost: Cost, features: FeatureMap, beliefs: list[tuple[Te
                 f"policy.adp: no backup of row {s} of {steps} is finite ({len(target)} beliefs): "
                 f"the fitted value diverged (the rows' target spreads so far: "
                 f"{', '.join(f'{v:.3g}' for v in spreads[-5:])}); see docs/dual-control.md")
-        theta = _solve(features(m[ok], c[ok]), target[ok], ridge, penalty)
+        theta = _solve(features, m[ok], c[ok], target[ok], ridge, penalty)
         if not bool(torch.isfinite(theta).all()):
             raise NonFiniteError(f"policy.adp: row {s} of {steps}'s θ is not finite (features "
                                  f"{type(features).__name__}, {int(ok.sum())} finite targets)")
@@ -496,13 +519,16 @@ def row_value(features: FeatureMap, theta: Tensor, spread: float, mean: Tensor,
     return value.clamp_min(0.0) + spread * outside  # a cost-to-go of costs ≥ 0
 
 
-def _solve(phi: Tensor, target: Tensor, ridge: float, penalty: Tensor | None) -> Tensor:
-    """argmin_θ ‖Φθ − y‖² + ridge·N·θᵀDθ: D the features' own penalty (a grid's smoothness),
-    else their mean squares (so ridge is scale-free)."""
+def _solve(features: FeatureMap, mean: Tensor, cov: Tensor, target: Tensor, ridge: float,
+           penalty: Tensor | None) -> Tensor:
+    """argmin_θ ‖Φθ − y‖² + ridge·N·θᵀDθ (Φ the features of the beliefs): D the features' own
+    penalty (a grid's smoothness), else their mean squares (so ridge is scale-free)."""
+    gram, moment = features.normal_equations(mean, cov, target)
+    n = len(target)
     if penalty is None:
-        penalty = torch.diag(phi.pow(2).mean(0).clamp_min(1e-24))
-    A = phi.T @ phi + ridge * len(phi) * penalty + 1e-12 * torch.eye(phi.shape[1], dtype=phi.dtype)
-    return torch.linalg.solve(A, phi.T @ target)
+        penalty = torch.diag((gram.diagonal() / n).clamp_min(1e-24))
+    A = gram + ridge * n * penalty + 1e-12 * torch.eye(len(gram), dtype=gram.dtype)
+    return torch.linalg.solve(A, moment)
 
 
 def visited(system, filter, policy, *, runs: int, horizon: int, seed: int
