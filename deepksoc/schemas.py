@@ -327,7 +327,8 @@ class BenchmarkOptions:
     floor: float | None = MISSING
     controllers: list[str] = MISSING
     policies: dict[str, str] = MISSING  # controller name -> conf/policy option
-    tuned: dict[str, dict[str, list[float]]] = MISSING  # controller -> {its setting: values}
+    # controller -> {its setting: values}; numbers, an integer setting's integers (the nodes)
+    tuned: dict[str, dict[str, list[Any]]] = MISSING
     lookahead: str = MISSING  # conf/policy option lookahead_lifted is built from
     lookahead_design: str = MISSING  # the SOC design whose lifted value is lookahead_lifted's tail
 

@@ -1256,6 +1256,11 @@ CASES += [
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=astrom_helmersson_b05", "+benchmark.tuned.soc_lqr_dmd.w=[1.0]"]).benchmark,
              ws.path("b"))),
+    Case("benchmark", "a tuned setting's values that are not numbers", ConfigError,
+         r"benchmark.tuned.lookahead_lifted.nodes: the values tried are numbers, got 'nine'",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=two_slope_sensor", "benchmark.tuned.lookahead_lifted.nodes=[1,nine]"]).benchmark,
+             ws.path("b"))),
     Case("benchmark", "deep models trained with callbacks that are no option", ConfigError,
          r"benchmark.deep_callbacks: no callbacks option 'early'; choose from .*closed_loop_best",
          lambda ws: benchmark.run(compose("benchmark", [

@@ -384,25 +384,30 @@ def test_a_sweep_over_problems_starts_the_slowest_first_by_their_recorded_times(
         assert benchmark.sweep_slowest_first(unchanged, tmp_path) == (unchanged, "")
 
 
-@pytest.mark.slow  # CE data, a fit, a design, a tuning, three lookaheads
+@pytest.mark.slow  # CE data, a fit, a design, two tunings, four lookaheads
 def test_the_lifted_lookahead_reads_its_designs_value_at_the_rows_tuned_weight(tmp_path):
     """lookahead_lifted on soc_lqr_dmd's value takes the w that row is tuned to (here the grid's
-    one, 100), not its gain file's (1): its seeds realise what a lookahead built at w = 100 by
-    hand does, and not what one at the file's w does."""
+    one, 100), not its gain file's (1), and its ``benchmark.tuned`` setting (here the nodes'
+    one value, 1: the branch at the predicted measurement): its seeds realise what a lookahead
+    built so by hand does, and not what one at the file's w or at the option's own nodes (9,
+    the expectation) does."""
     from deepksoc.pipeline.problem import Problem
 
     spec = _spec("cubic_sensor", "benchmark.controllers=[lookahead_lifted]",
                  "benchmark.n_seeds=6", "benchmark.filters=[ekf]", "benchmark.val_seeds=3",
-                 "benchmark.weights=[100.0]")
+                 "benchmark.weights=[100.0]", "benchmark.tuned.lookahead_lifted.nodes=[1]")
     benchmark.run(spec, tmp_path / "cubic")
     ran = evaluation.load_evaluation(tmp_path / "cubic" / "ekf" / "lookahead_lifted.json")
     problem = Problem.from_spec(spec)
     value = {"_target_": "deepksoc.policies.lookahead.LiftedValue",
              "model": str(tmp_path / "cubic" / "ekf" / "dmd.pt"),
              "gain": str(tmp_path / "cubic" / "ekf" / "soc_lqr_dmd.gain.pt")}
+    at_w = {**value, "uncertainty_weight": 100.0}
     by_hand = problem.evaluate({
-        "at_w": problem.policy(spec.lookahead, "at_w", {"value": {**value, "uncertainty_weight": 100.0}}),
-        "at_file": problem.policy(spec.lookahead, "at_file", {"value": value})}, n_seeds=6)
+        "at_w": problem.policy(spec.lookahead, "at_w", {"value": at_w, "nodes": 1}),
+        "at_file": problem.policy(spec.lookahead, "at_file", {"value": value, "nodes": 1}),
+        "at_9": problem.policy(spec.lookahead, "at_9", {"value": at_w})}, n_seeds=6)
     realised = ran.column("lookahead_lifted", "realised_cost")
     np.testing.assert_allclose(realised, by_hand.column("at_w", "realised_cost"), rtol=1e-9)
-    assert not np.allclose(realised, by_hand.column("at_file", "realised_cost"), rtol=1e-6)
+    for other in ("at_file", "at_9"):
+        assert not np.allclose(realised, by_hand.column(other, "realised_cost"), rtol=1e-6)

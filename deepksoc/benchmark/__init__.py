@@ -10,7 +10,8 @@ once into ``<out>/<filter>/<controller>/`` and loaded, a setting of ``benchmark.
 on the validation seeds) or one of the method's (:data:`METHOD`: SOC-LQR of the DMD, the eDMD
 and the deep model, w tuned on validation seeds; the bilinear DMD under each read-out, the
 bilinear eDMD's and deep model's SDRE; the policy searches; the lookahead on an SOC design's
-lifted value, ``benchmark.lookahead_design``'s: the DMD's by default), made by the pipeline's
+lifted value, ``benchmark.lookahead_design``'s: the DMD's by default, its ``benchmark.tuned``
+setting chosen on the validation seeds), made by the pipeline's
 cached steps under the problem's folder, each deep model trained until its monitored metric
 stops improving (``benchmark.deep_callbacks``, ``benchmark.deep_epochs`` at most;
 ``training.csv``); a read-out whose design fails is a row that says so. The online planners
@@ -54,7 +55,7 @@ from deepksoc import _faults, _lock, checks, config, evaluation, policies, strea
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache, compare, steps
-from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
+from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key, tuning_values
 
 log = logging.getLogger("deepksoc.benchmark")
 
@@ -70,6 +71,7 @@ METHOD = ("soc_lqr_dmd", "soc_lqr_edmd", "soc_lqr_deep",
           "soc_deep_bilinear_sdre", "search_affine", "search_mlp", "lookahead_lifted")
 CE, FLOOR = "ce_lqr", "full_information"
 PLANNERS = ("mpc", "dual_mpc", "belief_ilqg")  # online planners: on the first mpc_seeds seeds
+LOOKAHEAD = "lookahead_lifted"  # the method's controller benchmark.tuned may tune
 TEXT = ("controller", "filter", "settings", "note", "model", "monitor")  # not numbers
 SETTINGS_DIGITS = 12  # of the evaluation's key (pipeline.cache): the row's settings, in short
 ROOT = Path("outputs/benchmark")
@@ -102,17 +104,19 @@ def chosen_controllers(spec) -> list[str]:
             raise ConfigError(f"benchmark.controllers: {name!r} does not apply to the problem "
                               f"'{spec.name}'; its controllers: {', '.join(applies)}")
     for name in spec.tuned:  # a problem without one of them has nothing to tune
-        if name in METHOD or name in (CE, FLOOR):
+        if (name in METHOD and name != LOOKAHEAD) or name in (CE, FLOOR):
             raise ConfigError(f"benchmark.tuned: {name!r} is not tuned by benchmark.tuned (the "
                               f"method's controllers are tuned by their own settings, "
                               f"{CE} and {FLOOR} are references); it tunes the problems' "
-                              f"policies (benchmark.policies)")
-    if "lookahead_lifted" in asked and config.config_file(f"policy/{spec.lookahead}.yaml") is None:
+                              f"policies (benchmark.policies) and {LOOKAHEAD}'s lookahead")
+        for key, values in spec.tuned[name].items():  # refused before any evaluation
+            tuning_values(f"benchmark.tuned.{name}.{key}", values)
+    if LOOKAHEAD in asked and config.config_file(f"policy/{spec.lookahead}.yaml") is None:
         raise ConfigError(f"benchmark.lookahead: no policy option {spec.lookahead!r} (the "
                           f"lookahead lookahead_lifted is built from); choose from "
                           f"{', '.join(o for o in config.group_options('policy') if 'lookahead' in o)}")
     designs = [m for m in METHOD if m.startswith("soc_")]
-    if "lookahead_lifted" in asked and spec.lookahead_design not in designs:
+    if LOOKAHEAD in asked and spec.lookahead_design not in designs:
         raise ConfigError(f"benchmark.lookahead_design: {spec.lookahead_design!r} is no SOC "
                           f"design (the tail of lookahead_lifted is one's lifted value); choose "
                           f"from {', '.join(designs)}")
@@ -147,7 +151,7 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
     at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``), the
     searches with its ``benchmark.search`` settings; SOC-LQR's w tuned on validation seeds when
     it is built."""
-    needed = [*names, *([spec.lookahead_design] if "lookahead_lifted" in names else [])]
+    needed = [*names, *([spec.lookahead_design] if LOOKAHEAD in names else [])]
     kinds, train = compare.models_of(needed), config.dotted(spec.train)
     search = config.dotted(spec.search)
     if isinstance(search.get("search.base"), str):  # its node as this problem composes it
@@ -172,34 +176,47 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             found[name] = (lambda n=name, m=model, g=gain: _tuned_soc_lqr(problem, n, m, g,
                                                                           tuning)[0],
                            tuning, (model, gain))
-        elif name == "lookahead_lifted":  # the scenario tree on an SOC design's lifted value
+        elif name == LOOKAHEAD:  # the scenario tree on an SOC design's lifted value
             design = made[spec.lookahead_design]
             if isinstance(design, compare.DesignFailed):
                 found[name] = design
                 continue
-            model, gain = design
-            value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
-                     "gain": str(gain)}
-            node = config.container(problem.policy_node(spec.lookahead, {"value": value}))
-            if spec.lookahead_design.startswith("soc_lqr_"):  # its row's w: tuned on validation
-
-                def tuned_lookahead(value=value, model=model, gain=gain, n=name):
-                    _, w = _tuned_soc_lqr(problem, spec.lookahead_design, model, gain, tuning)
-                    log.info("%s: the value of %s at w = %g (its row's, tuned on validation)", n,
-                             spec.lookahead_design, w)
-                    return problem.policy(spec.lookahead, n,
-                                          {"value": {**value, "uncertainty_weight": w}})
-
-                found[name] = (tuned_lookahead, {"lookahead": node, "tuning": tuning},
-                               (model, gain))
-            else:
-                found[name] = (lambda v=value, n=name: problem.policy(spec.lookahead, n,
-                                                                      {"value": v}),
-                               node, (model, gain))
+            found[name] = _lookahead_controller(problem, spec, *design, tuning)
         else:
             model, gain = made[name]
             found[name] = (lambda m=model, g=gain: policies.load(m, g), {}, (model, gain))
     return found
+
+
+def _lookahead_controller(problem: Problem, spec, model: Path, gain: Path, tuning: dict) -> tuple:
+    """(how to build it, what made it, the files it reads) of :data:`LOOKAHEAD`: the
+    ``benchmark.lookahead`` option on the lifted value of ``benchmark.lookahead_design``'s
+    model and gain, at that row's tuned w where it is an SOC-LQR row, with the setting of
+    ``benchmark.tuned.lookahead_lifted`` (where the problem has it) chosen on the validation
+    seeds: the quadrature's nodes, 1 being the branch at the predicted measurement alone (a
+    lifted quadratic value prices the spread of the next mean as a cost: docs/dual-control.md)."""
+    value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
+             "gain": str(gain)}
+    node = config.container(problem.policy_node(spec.lookahead, {"value": value}))
+    grid = config.container(spec.tuned[LOOKAHEAD]) if LOOKAHEAD in spec.tuned else None
+    seeds = int(spec.val_seeds)
+    weighted = spec.lookahead_design.startswith("soc_lqr_")  # its row's w: tuned on validation
+
+    def build():
+        tail = value
+        if weighted:
+            _, w = _tuned_soc_lqr(problem, spec.lookahead_design, model, gain, tuning)
+            log.info("%s: the value of %s at w = %g (its row's, tuned on validation)", LOOKAHEAD,
+                     spec.lookahead_design, w)
+            tail = {**value, "uncertainty_weight": w}
+        if grid is None:
+            return problem.policy(spec.lookahead, LOOKAHEAD, {"value": tail})
+        return problem.tuned_policy(spec.lookahead, grid, n_seeds=seeds, name=LOOKAHEAD,
+                                    settings={"value": tail})
+
+    made = {"lookahead": node, **({"tuning": tuning} if weighted else {}),
+            **({"tuned": grid, "val_seeds": seeds} if grid is not None else {})}
+    return build, (made if weighted or grid is not None else node), (model, gain)
 
 
 def _policy_controller(problem: Problem, spec, name: str, folder: Path) -> tuple:

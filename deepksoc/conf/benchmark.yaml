@@ -24,6 +24,7 @@ benchmark:
   policies: {}              # controller name -> conf/policy option, the problem's own
   tuned:                    # controller name -> {one setting of its policy: the values tried on the validation seeds}, where the problem has it
     dual_mpc: {probing: [0.3, 1.0, 3.0, 10.0]}   # ρ of the information gain
+    lookahead_lifted: {nodes: [1, 9]}   # the branch at the predicted measurement alone, or the expectation over it (docs/dual-control.md)
   lookahead: lookahead      # the conf/policy option lookahead_lifted is built from (its candidates, nodes, depth)
   lookahead_design: soc_lqr_dmd   # the SOC design whose lifted value is lookahead_lifted's tail (a finite-horizon one's: its value per steps to go)
 out_dir: null               # default: outputs/benchmark/<benchmark.name>

@@ -238,24 +238,24 @@ class Problem:
         return adp.is_adp_node(self.policy_node(option))
 
     def tuned_policy(self, option: str, grid: Mapping[str, list], *, n_seeds: int,
-                     name: str | None = None):
-        """The controller of ``conf/policy/<option>.yaml`` with the one setting of ``grid``
-        ({key: values}, e.g. ``{"probing": [0.1, 1, 10]}``) whose mean realised cost over
-        ``n_seeds`` validation seeds is least (a diverged seed counted as the worst:
-        :func:`deepksoc.evaluation.tune`)."""
+                     name: str | None = None, settings: Mapping | None = None):
+        """The controller of ``conf/policy/<option>.yaml`` (``settings`` set in it, as in
+        :meth:`policy`) with the one setting of ``grid`` ({key: values}, e.g. ``{"probing": [0.1,
+        1, 10]}``) whose mean realised cost over ``n_seeds`` validation seeds is least (a
+        diverged seed counted as the worst: :func:`deepksoc.evaluation.tune`)."""
         if len(grid) != 1:
             raise ConfigError(f"benchmark.tuned: one setting of {option} is tuned at a time, got "
                               f"{list(grid)}")
         (key, values), = grid.items()
-        if not values:
-            raise ConfigError(f"benchmark.tuned.{name or option}.{key}: no value to try")
+        values = tuning_values(f"benchmark.tuned.{name or option}.{key}", values)
+        settings = dict(settings or {})
         best, scores = evaluation.tune(
-            self.system, self.filter, lambda v: self.policy(option, name, {key: v}), self.cost,
-            evaluation.run_settings(self.eval), grid=list(values), n_seeds=n_seeds,
+            self.system, self.filter, lambda v: self.policy(option, name, {**settings, key: v}),
+            self.cost, evaluation.run_settings(self.eval), grid=list(values), n_seeds=n_seeds,
             horizon=self.horizon, statistic=np.mean, diverged=np.inf)
         log.info("%s: %s = %g on %d validation seeds (mean realised cost %s)", name or option,
                  key, best, n_seeds, ", ".join(f"{v:g}: {c:.4g}" for v, c in scores.items()))
-        return self.policy(option, name, {key: best})
+        return self.policy(option, name, {**settings, key: best})
 
     def policy_node(self, option: str, settings: Mapping | None = None) -> DictConfig:
         """The node of ``conf/policy/<option>.yaml`` composed in this problem, ``settings`` set
@@ -336,3 +336,14 @@ def evaluation_key(problem: Problem, controller: str, made, *, n_seeds: int, hor
             inputs[f"file{i}:gain"] = cache.digest(gain)
     return cache.key("evaluation", {"controller": controller, "made": made, **problem.record(),
                                     "n_seeds": n_seeds, "horizon": horizon}, inputs=inputs)
+
+
+def tuning_values(key: str, values) -> list:
+    """The values a tuning tries (``key`` names them in the error): at least one, each a number."""
+    values = list(values)
+    if not values:
+        raise ConfigError(f"{key}: no value to try")
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(f"{key}: the values tried are numbers, got {v!r}")
+    return values
