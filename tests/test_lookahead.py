@@ -307,7 +307,8 @@ def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_
      {"mean": 1, "top": 1.0, "nodes": 5, "fold": True}]])
 def test_the_grids_normal_equations_and_value_are_its_feature_matrixs(coordinates):
     """The hat basis summed corner by corner (ΦᵀΦ, Φᵀy and φ(b)·θ, never the B × F matrix)
-    is the dense feature matrix's, beliefs beyond the grid (clamped) among them."""
+    is the dense feature matrix's, beliefs beyond the grid (clamped) among them; the fit's
+    sparse least squares is the dense one's (its penalty, the second differences, too)."""
     system, _, _ = _linear()
     mean, cov = _beliefs(system, 60, 3)
     mean = 2.5 * mean  # some past the grid's ends
@@ -318,10 +319,21 @@ def test_the_grids_normal_equations_and_value_are_its_feature_matrixs(coordinate
     target = torch.randn(len(mean), generator=g, dtype=torch.float64)
     theta = torch.randn(phi.shape[-1], generator=g, dtype=torch.float64)
     gram, moment = grid.normal_equations(mean, cov, target)
-    torch.testing.assert_close(gram, phi.T @ phi, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(torch.from_numpy(gram.toarray()), phi.T @ phi, rtol=1e-12,
+                               atol=1e-12)
     torch.testing.assert_close(moment, phi.T @ target, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(grid.dot(mean, cov, theta), phi @ theta, rtol=1e-12, atol=1e-12)
     assert bool((phi.sum(-1) - 1).abs().max() < 1e-12)  # a partition of unity: no belief lost
+    penalty = torch.from_numpy(grid.penalty().toarray())
+    sizes = [len(axis) for _, _, axis in grid.coords]
+    line = torch.linspace(0, 1, sizes[0], dtype=torch.float64)  # affine along the first axis
+    affine = line.repeat_interleave(math.prod(sizes[1:]))
+    assert float(affine @ penalty @ affine) < 1e-20 and bool((penalty.diagonal() > 0).all())
+    dense = torch.linalg.solve(phi.T @ phi + 1e-2 * len(phi) * penalty
+                               + 1e-12 * torch.eye(len(penalty), dtype=torch.float64),
+                               phi.T @ target)
+    torch.testing.assert_close(adp._solve(grid, mean, cov, target, 1e-2, grid.penalty()), dense,
+                               rtol=1e-8, atol=1e-10)
 
 
 def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():

@@ -37,7 +37,10 @@ import math
 from abc import ABC, abstractmethod
 from pathlib import Path
 
+import numpy as np
 import torch
+from scipy import sparse
+from scipy.sparse import linalg as sparse_linalg
 from torch import Tensor
 
 from deepksoc import checks, config, filters, info_state, models, simulate, streams, systems
@@ -84,13 +87,14 @@ class FeatureMap(ABC):
         """(:meth:`dot`, :meth:`outside`) at once: a map whose two share work overrides it."""
         return self.dot(mean, cov, theta), self.outside(mean, cov)
 
-    def penalty(self) -> Tensor | None:
-        """The quadratic penalty on θ of the ridge (None: θ's squared size, features scaled)."""
+    def penalty(self):
+        """The quadratic penalty on θ of the ridge, a tensor or a scipy sparse matrix (None: θ's
+        squared size, features scaled)."""
         return None
 
-    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor) -> tuple:
         """(ΦᵀΦ (F, F), Φᵀy (F,)) of the beliefs (B, n), (B, n, n) and their targets y (B,): a
-        sparse map overrides it (the dense product costs B·F²)."""
+        sparse map overrides it (the dense product costs B·F²), its ΦᵀΦ a scipy sparse matrix."""
         phi = self(mean, cov)
         return phi.T @ phi, phi.T @ target
 
@@ -319,39 +323,40 @@ class BeliefGrid(FeatureMap):
                 mean[:, what["mean"]] = q
         return mean, cov
 
-    def penalty(self) -> Tensor:
+    def penalty(self) -> sparse.csr_matrix:
         """The smoothness the fit asks of θ: squared second differences along every axis of the
-        grid (a cell the data do not reach takes its neighbours' trend, not 0)."""
+        grid (a cell the data do not reach takes its neighbours' trend, not 0); sparse."""
         sizes = [len(axis) for _, _, axis in self.coords]
-        F = math.prod(sizes)
         blocks = []
         for a, size in enumerate(sizes):
             if size < 3:
                 continue
-            D = torch.zeros(size - 2, size, dtype=torch.float64)
-            for r in range(size - 2):
-                D[r, r:r + 3] = torch.tensor([1.0, -2.0, 1.0], dtype=torch.float64)
-            ops = [torch.eye(s, dtype=torch.float64) for s in sizes]
+            D = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(size - 2, size))
+            ops = [sparse.identity(s) for s in sizes]
             ops[a] = D
             full = ops[0]
             for op in ops[1:]:
-                full = torch.kron(full, op)
+                full = sparse.kron(full, op)
             blocks.append(full)
-        D = torch.cat(blocks) if blocks else torch.zeros(0, F, dtype=torch.float64)
-        return D.T @ D
+        D = sparse.vstack(blocks) if blocks else sparse.csr_matrix((0, math.prod(sizes)))
+        return (D.T @ D).tocsr()
 
     def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
         """φ(b)·θ by the corners' weights alone (the hat basis is 2^D-sparse)."""
         index, weight = self._corners(mean, cov)
         return (theta[index] * weight).sum(-1)
 
-    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
-        """ΦᵀΦ and Φᵀy summed corner by corner: B·4^D products, not B·F²."""
+    def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor
+                         ) -> tuple[sparse.csr_matrix, Tensor]:
+        """ΦᵀΦ (sparse: a node meets only its cell neighbours) and Φᵀy, summed corner by
+        corner: B·4^D products, not B·F²."""
         index, weight = self._corners(mean, cov)
         F = math.prod(len(axis) for _, _, axis in self.coords)
-        pairs = (index[:, :, None] * F + index[:, None, :]).flatten()
-        gram = torch.zeros(F * F, dtype=torch.float64).index_add_(
-            0, pairs, (weight[:, :, None] * weight[:, None, :]).flatten()).view(F, F)
+        K = index.shape[-1]
+        rows = index[:, :, None].expand(-1, K, K).flatten().numpy()
+        cols = index[:, None, :].expand(-1, K, K).flatten().numpy()
+        gram = sparse.coo_matrix(((weight[:, :, None] * weight[:, None, :]).flatten().numpy(),
+                                  (rows, cols)), shape=(F, F)).tocsr()  # duplicates summed
         moment = torch.zeros(F, dtype=torch.float64).index_add_(
             0, index.flatten(), (weight * target[:, None]).flatten())
         return gram, moment
@@ -520,13 +525,20 @@ def row_value(features: FeatureMap, theta: Tensor, spread: float, mean: Tensor,
 
 
 def _solve(features: FeatureMap, mean: Tensor, cov: Tensor, target: Tensor, ridge: float,
-           penalty: Tensor | None) -> Tensor:
+           penalty) -> Tensor:
     """argmin_θ ‖Φθ − y‖² + ridge·N·θᵀDθ (Φ the features of the beliefs): D the features' own
     penalty (a grid's smoothness), else their mean squares (so ridge is scale-free)."""
     gram, moment = features.normal_equations(mean, cov, target)
     n = len(target)
+    if sparse.issparse(gram):  # a grid's: a sparse factorisation, not F³
+        D = sparse.diags(np.clip(gram.diagonal() / n, 1e-24, None)) if penalty is None \
+            else sparse.csr_matrix(penalty.numpy() if isinstance(penalty, Tensor) else penalty)
+        A = (gram + ridge * n * D + 1e-12 * sparse.identity(gram.shape[0])).tocsc()
+        return torch.from_numpy(np.asarray(sparse_linalg.spsolve(A, moment.numpy()), dtype=np.float64))
     if penalty is None:
         penalty = torch.diag((gram.diagonal() / n).clamp_min(1e-24))
+    elif sparse.issparse(penalty):
+        penalty = torch.from_numpy(penalty.toarray())
     A = gram + ridge * n * penalty + 1e-12 * torch.eye(len(gram), dtype=gram.dtype)
     return torch.linalg.solve(A, moment)
 
