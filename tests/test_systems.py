@@ -183,6 +183,24 @@ def test_a_file_rebuilds_the_system_it_records(pendulum_folder):
     assert again.params() == made.params()
 
 
+def test_a_composition_is_served_again_only_while_its_files_are_unchanged(pendulum_folder):
+    """compose keeps what it composed: the same config and overrides give an equal config that
+    is not the same object (a caller's change stays its own); an edited file, an added one or
+    another override is composed afresh."""
+    overrides = ["system=pendulum"]
+    first = compose("simulate", overrides)
+    again = compose("simulate", overrides)
+    assert again == first and again is not first
+    again.system.damping = 9.0
+    assert compose("simulate", overrides).system.damping == 0.2
+    path = pendulum_folder / "system" / "pendulum.yaml"
+    path.write_text(PENDULUM_YAML.replace("damping: 0.2", "damping: 0.3"))
+    assert compose("simulate", overrides).system.damping == 0.3
+    (pendulum_folder / "system" / "pendulum2.yaml").write_text(PENDULUM_YAML)
+    assert compose("simulate", ["system=pendulum2"]).system.damping == 0.2
+    assert compose("simulate", [*overrides, "system.damping=0.5"]).system.damping == 0.5
+
+
 def test_an_added_config_folder_is_seen_by_hydra_and_by_python(pendulum_folder, tmp_path):
     """Only system/pendulum.yaml in DEEPKSOC_CONFIG_DIR: deepksoc's own configs stay found."""
     assert "pendulum" in systems.available() and "paper" in systems.available()

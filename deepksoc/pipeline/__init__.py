@@ -15,6 +15,11 @@ folder resumes from its last checkpoint (:mod:`.cache`).
 
 from __future__ import annotations
 
+import copy
+import hashlib
+import os
+from collections import OrderedDict
+
 from omegaconf import DictConfig
 
 from deepksoc import config, schemas
@@ -23,6 +28,12 @@ from deepksoc.overrides import check as check_overrides
 from deepksoc.overrides import with_searchpath
 
 __all__ = ["compose"]
+
+# compositions made in this process, by (config, overrides, the config files' digest): a
+# benchmark composes the same step's config many times (each controller's, each cache key's),
+# and Hydra takes 0.1 s a composition reading two dozen files
+_COMPOSED: OrderedDict[tuple, DictConfig] = OrderedDict()
+_KEPT = 256
 
 
 def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> DictConfig:
@@ -41,6 +52,12 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
     schemas.register()
     overrides = list(overrides)
     check_overrides(config_name, overrides)
+    # a search path of the caller's own names files no fingerprint covers: composed afresh
+    key = None if with_hydra or any(o.startswith("hydra.searchpath") for o in overrides) \
+        else (config_name, tuple(overrides), _fingerprint())
+    if key in _COMPOSED:
+        _COMPOSED.move_to_end(key)
+        return copy.deepcopy(_COMPOSED[key])
     # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
     # Hydra is initialised already: set it aside for this composition, then put it back
     outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
@@ -57,4 +74,23 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
         if outer is not None:
             GlobalHydra.instance().initialize(outer)
     schemas.check_ranges(composed)
+    if key is not None:
+        _COMPOSED[key] = copy.deepcopy(composed)
+        while len(_COMPOSED) > _KEPT:
+            _COMPOSED.popitem(last=False)
     return composed
+
+
+def _fingerprint() -> str:
+    """The digest of every config file's path and text (an edited, added or removed file makes
+    a composition afresh; a time stamp can miss an edit within its resolution)."""
+    digest = hashlib.blake2b(digest_size=16)
+    for folder in config.config_dirs():
+        for root, dirs, files in os.walk(folder):
+            dirs.sort()
+            for name in sorted(f for f in files if f.endswith(".yaml")):
+                path = os.path.join(root, name)
+                digest.update(path.encode() + b"\0")
+                with open(path, "rb") as fh:
+                    digest.update(fh.read() + b"\0")
+    return digest.hexdigest()
