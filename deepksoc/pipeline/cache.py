@@ -41,8 +41,9 @@ HOW_NOT_WHAT = ("threads", "overwrite")
 # What a result depends on besides its settings and inputs: the code that computed it. NUMERICS
 # counts the changes to deepksoc that change results (another arithmetic) and DRAWS the
 # closed loops' noise (:mod:`deepksoc.streams`); a change that moves any number bumps one, and
-# every result made before is recomputed rather than reused.
-NUMERICS = 1
+# every result made before is recomputed rather than reused. 2: adp's grid least squares solved
+# sparse (its fits' θ move by rounding, and an input the lookahead chooses on them with it).
+NUMERICS = 2
 VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "draws": DRAWS,
             "torch": torch.__version__, "numpy": np.__version__}
 KEY = "cache_key"  # the entry of a file's metadata that holds its key
