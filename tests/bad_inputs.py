@@ -1261,6 +1261,11 @@ CASES += [
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=two_slope_sensor", "benchmark.tuned.lookahead_lifted.nodes=[1,nine]"]).benchmark,
              ws.path("b"))),
+    Case("benchmark", "a tuned grid of two settings", ConfigError,
+         r"benchmark.tuned.dual_mpc: one setting is tuned at a time, got \['probing', 'horizon'\]",
+         lambda ws: benchmark.run(compose("benchmark", [
+             "benchmark=astrom_helmersson_b05", "+benchmark.tuned.dual_mpc.horizon=[5]"]).benchmark,
+             ws.path("b"))),
     Case("benchmark", "deep models trained with callbacks that are no option", ConfigError,
          r"benchmark.deep_callbacks: no callbacks option 'early'; choose from .*closed_loop_best",
          lambda ws: benchmark.run(compose("benchmark", [

@@ -55,7 +55,7 @@ from deepksoc import _faults, _lock, checks, config, evaluation, policies, strea
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache, compare, steps
-from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key, tuning_values
+from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key, tuning_grid
 
 log = logging.getLogger("deepksoc.benchmark")
 
@@ -109,8 +109,7 @@ def chosen_controllers(spec) -> list[str]:
                               f"method's controllers are tuned by their own settings, "
                               f"{CE} and {FLOOR} are references); it tunes the problems' "
                               f"policies (benchmark.policies) and {LOOKAHEAD}'s lookahead")
-        for key, values in spec.tuned[name].items():  # refused before any evaluation
-            tuning_values(f"benchmark.tuned.{name}.{key}", values)
+        tuning_grid(name, spec.tuned[name])  # refused before any evaluation
     if LOOKAHEAD in asked and config.config_file(f"policy/{spec.lookahead}.yaml") is None:
         raise ConfigError(f"benchmark.lookahead: no policy option {spec.lookahead!r} (the "
                           f"lookahead lookahead_lifted is built from); choose from "
@@ -194,7 +193,7 @@ def _lookahead_controller(problem: Problem, spec, model: Path, gain: Path, tunin
     model and gain, at that row's tuned w where it is an SOC-LQR row, with the setting of
     ``benchmark.tuned.lookahead_lifted`` (where the problem has it) chosen on the validation
     seeds: the quadrature's nodes, 1 being the branch at the predicted measurement alone (a
-    lifted quadratic value prices the spread of the next mean as a cost: docs/dual-control.md)."""
+    lifted quadratic value prices the spread of the next mean as a cost: docs/benchmarks.md)."""
     value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model),
              "gain": str(gain)}
     node = config.container(problem.policy_node(spec.lookahead, {"value": value}))

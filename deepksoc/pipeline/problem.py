@@ -243,11 +243,7 @@ class Problem:
         :meth:`policy`) with the one setting of ``grid`` ({key: values}, e.g. ``{"probing": [0.1,
         1, 10]}``) whose mean realised cost over ``n_seeds`` validation seeds is least (a
         diverged seed counted as the worst: :func:`deepksoc.evaluation.tune`)."""
-        if len(grid) != 1:
-            raise ConfigError(f"benchmark.tuned: one setting of {option} is tuned at a time, got "
-                              f"{list(grid)}")
-        (key, values), = grid.items()
-        values = tuning_values(f"benchmark.tuned.{name or option}.{key}", values)
+        key, values = tuning_grid(name or option, grid)
         settings = dict(settings or {})
         best, scores = evaluation.tune(
             self.system, self.filter, lambda v: self.policy(option, name, {**settings, key: v}),
@@ -338,12 +334,18 @@ def evaluation_key(problem: Problem, controller: str, made, *, n_seeds: int, hor
                                     "n_seeds": n_seeds, "horizon": horizon}, inputs=inputs)
 
 
-def tuning_values(key: str, values) -> list:
-    """The values a tuning tries (``key`` names them in the error): at least one, each a number."""
+def tuning_grid(name: str, grid: Mapping) -> tuple[str, list]:
+    """(the setting, its values) of controller ``name``'s ``benchmark.tuned`` grid: one setting,
+    at least one value, each a number."""
+    if len(grid) != 1:
+        raise ConfigError(f"benchmark.tuned.{name}: one setting is tuned at a time, got "
+                          f"{list(grid)}")
+    (key, values), = grid.items()
     values = list(values)
     if not values:
-        raise ConfigError(f"{key}: no value to try")
+        raise ConfigError(f"benchmark.tuned.{name}.{key}: no value to try")
     for v in values:
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(f"{key}: the values tried are numbers, got {v!r}")
-    return values
+            raise ConfigError(f"benchmark.tuned.{name}.{key}: the values tried are numbers, got "
+                              f"{v!r}")
+    return key, values
