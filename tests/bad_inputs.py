@@ -884,6 +884,11 @@ CASES: list[Case] = [
 ]
 
 
+def _benchmark(ws, *overrides):
+    """benchmark.run of the benchmark config composed with ``overrides``, into the workspace."""
+    return benchmark.run(compose("benchmark", list(overrides)).benchmark, ws.path("b"))
+
+
 def _mpc(ws, *overrides):
     _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
               "policy.mpc.compile=false", *overrides)
@@ -1253,34 +1258,22 @@ CASES += [
          lambda ws: _mpc(ws, "+policy.mpc.probing=-1.0")),
     Case("benchmark", "a tuned controller of the method's (tuned by its own settings)", ConfigError,
          r"benchmark.tuned: 'soc_lqr_dmd' is not tuned by benchmark.tuned",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=astrom_helmersson_b05", "+benchmark.tuned.soc_lqr_dmd.w=[1.0]"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=astrom_helmersson_b05", "+benchmark.tuned.soc_lqr_dmd.w=[1.0]")),
     Case("benchmark", "a tuned setting's values that are not numbers", ConfigError,
          r"benchmark.tuned.lookahead_lifted.nodes: the values tried are numbers, got 'nine'",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=two_slope_sensor", "benchmark.tuned.lookahead_lifted.nodes=[1,nine]"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=two_slope_sensor", "benchmark.tuned.lookahead_lifted.nodes=[1,nine]")),
     Case("benchmark", "a tuned grid of two settings", ConfigError,
          r"benchmark.tuned.dual_mpc: one setting is tuned at a time, got \['probing', 'horizon'\]",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=astrom_helmersson_b05", "+benchmark.tuned.dual_mpc.horizon=[5]"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=astrom_helmersson_b05", "+benchmark.tuned.dual_mpc.horizon=[5]")),
     Case("benchmark", "deep models trained with callbacks that are no option", ConfigError,
          r"benchmark.deep_callbacks: no callbacks option 'early'; choose from .*closed_loop_best",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=astrom_helmersson_b05", "benchmark.deep_callbacks=early"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=astrom_helmersson_b05", "benchmark.deep_callbacks=early")),
     Case("benchmark", "a lookahead option that is none", ConfigError,
          r"benchmark.lookahead: no policy option 'lookahead_fine' .*choose from .*lookahead_coarse",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=astrom_helmersson_b05", "benchmark.lookahead=lookahead_fine"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=astrom_helmersson_b05", "benchmark.lookahead=lookahead_fine")),
     Case("benchmark", "a lookahead tail that is no SOC design", ConfigError,
          r"benchmark.lookahead_design: 'search_mlp' is no SOC design .*choose from soc_lqr_dmd, ",
-         lambda ws: benchmark.run(compose("benchmark", [
-             "benchmark=astrom_helmersson_b05", "benchmark.lookahead_design=search_mlp"]).benchmark,
-             ws.path("b"))),
+         lambda ws: _benchmark(ws, "benchmark=astrom_helmersson_b05", "benchmark.lookahead_design=search_mlp")),
     Case("benchmark", "a deep model's controller with no epochs to train it", ConfigError,
          r"benchmark.controllers: 'soc_lqr_deep' is a deep model's, and benchmark.deep_epochs=0 "
          r"trains none",
