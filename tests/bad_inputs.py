@@ -397,9 +397,9 @@ def _belief_ilqg(ws, *overrides):
               "eval.policies=[belief_ilqg]", "policy.belief_ilqg.horizon=2", *overrides)
 
 
-def _adp(ws, *overrides):
+def _adp(ws, *overrides, option="adp"):
     _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
-              "cost=astrom_helmersson", "+policy@policy.adp=adp", "policy.adp.horizon=3",
+              "cost=astrom_helmersson", f"+policy@policy.adp={option}", "policy.adp.horizon=3",
               "policy.adp.explore.runs=4", "policy.adp.rounds=1", "eval.policies=[adp]",
               *overrides)
 
@@ -1234,6 +1234,19 @@ CASES += [
          lambda ws: _adp(ws, "policy.adp.features=grid",
                          "+policy.adp.feature_maps.grid._target_=deepksoc.policies.adp.BeliefGrid",
                          "+policy.adp.feature_maps.grid.coordinates=[{spread: 0, top: 1, nodes: 5}]")),
+    Case("evaluate: adp", "a standardised grid spaced neither by quantile nor sinh", ConfigError,
+         r"policy.adp.features.spacing: 'log' is none of quantile, sinh",
+         lambda ws: _adp(ws, "policy.adp.feature_maps.standardised.spacing=log",
+                         option="adp_standardised")),
+    Case("evaluate: adp", "a standardised grid of more nodes than its max_features", ConfigError,
+         r"policy.adp.features: the grid has \d+ nodes \(x̂_0/√Σ_00 \d+, x̂_1/√Σ_11 \d+\), more "
+         r"than max_features = 100",
+         lambda ws: _adp(ws, "policy.adp.feature_maps.standardised.max_features=100",
+                         option="adp_standardised")),
+    Case("evaluate: adp", "a standardised grid's stds that is not true or false", ConfigError,
+         r"policy.adp.features.stds: true or false, got 'some'",
+         lambda ws: _adp(ws, "policy.adp.feature_maps.standardised.stds=some",
+                         option="adp_standardised")),
     Case("evaluate: adp", "a value file that is not one", ModelFileError,
          r"not a deepksoc fitted value file|temporary file|could not read",
          lambda ws: _adp(ws, f"policy.adp.value_file={_a_torch_file(ws)}")),

@@ -328,11 +328,11 @@ ADP_FIT = {"horizon": 4, "explore.runs": 6, "explore.scales": [1.0], "rounds": 2
            "lookahead.inputs": 7, "lookahead.nodes": 3, "lookahead.refine": 2}
 _FIT_SCRIPT = ("import sys, json, logging; logging.basicConfig(level=logging.INFO); "
                "from deepksoc.pipeline.problem import Problem; "
-               "Problem.named('astrom_helmersson_b05').fit_value('adp', sys.argv[1], "
+               "Problem.named('astrom_helmersson_b05').fit_value(sys.argv[3], sys.argv[1], "
                "json.loads(sys.argv[2]))")
 
 
-def _fit_value(folder, kill=None):
+def _fit_value(folder, kill=None, option="adp"):
     """The fit in a fresh process of one environment: the claim is the resumption's, and a
     worker that has run hundreds of tests once fitted 1e-5 apart from a fresh process (the
     fit's argmin over inputs amplifies rounding), which no resumption explains."""
@@ -341,31 +341,41 @@ def _fit_value(folder, kill=None):
     env.pop("DEEPKSOC_KILL_AT", None)
     if kill:
         env["DEEPKSOC_KILL_AT"] = kill
-    return subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(folder), json.dumps(ADP_FIT)],
-                          capture_output=True, text=True, timeout=300, env=env)
+    return subprocess.run([sys.executable, "-c", _FIT_SCRIPT, str(folder), json.dumps(ADP_FIT),
+                           option], capture_output=True, text=True, timeout=300, env=env)
 
 
 @pytest.fixture(scope="module")
 def fitted_value_reference(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("value-ref")
-    done = _fit_value(folder)
-    assert done.returncode == 0, done.stderr[-2000:]
-    return torch.load(folder / "value.pt", weights_only=True)
+    """The uninterrupted fit of a policy option, made once per module."""
+    made = {}
+
+    def reference(option):
+        if option not in made:
+            folder = tmp_path_factory.mktemp(f"value-ref-{option}")
+            done = _fit_value(folder, option=option)
+            assert done.returncode == 0, done.stderr[-2000:]
+            made[option] = torch.load(folder / "value.pt", weights_only=True)
+        return made[option]
+    return reference
 
 
-@pytest.mark.parametrize("point", ["adp.row2", "write:value.pt"], ids=["mid-fit", "while writing"])
+@pytest.mark.parametrize("point, option", [("adp.row2", "adp"), ("write:value.pt", "adp"),
+                                           ("adp.row2", "adp_standardised")],
+                         ids=["mid-fit", "while writing", "mid-fit, the standardised grid"])
 def test_a_killed_value_fit_resumes_at_its_next_row_to_the_uninterrupted_fit(
-        tmp_path, fitted_value_reference, point):
+        tmp_path, fitted_value_reference, point, option):
     """Killed after its third row of the first round (kept as made) or as it writes the value
-    file, a rerun into the same folder resumes from the kept rows and ends at the fit of a run
-    never interrupted; the kept rows are removed once the value is written."""
+    file, a rerun into the same folder resumes from the kept rows (and a feature map's axes
+    learnt from the beliefs) and ends at the fit of a run never interrupted; the kept rows are
+    removed once the value is written."""
     run = tmp_path / "run"
-    done = _fit_value(run, point)
+    done = _fit_value(run, point, option)
     assert done.returncode == -signal.SIGKILL, (point, done.returncode, done.stderr[-2000:])
     assert not (run / "value.pt").exists() and list(run.glob("fit-*.pt"))
-    again = _fit_value(run)
+    again = _fit_value(run, option=option)
     assert again.returncode == 0, again.stderr[-2000:]
     assert "resuming at row" in again.stderr
     torch.testing.assert_close(torch.load(run / "value.pt", weights_only=True)["theta"],
-                               fitted_value_reference["theta"], rtol=0, atol=0)
+                               fitted_value_reference(option)["theta"], rtol=0, atol=0)
     assert not list(run.glob("fit-*.pt")) and not _parts(run)

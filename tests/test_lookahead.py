@@ -4,6 +4,7 @@ linear-Gaussian LQG problem both reduce to the LQR gain (certainty equivalence i
 there, so no probing), and the fitted value is saved and loaded like a gain."""
 
 import dataclasses
+import io
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 import torch
 
 from deepksoc import costs, filters, policies, streams, systems
-from deepksoc.errors import NonFiniteError
+from deepksoc.errors import ConfigError, NonFiniteError
 from deepksoc.policies import adp
 from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue, branches, gauss_hermite
 
@@ -341,6 +342,90 @@ def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():
                             "spacing": "linear"}])
     _, _, axis = grid.coords[0]
     torch.testing.assert_close(axis, torch.linspace(0.25, 1.75, 7, dtype=torch.float64))
+
+
+
+def _varied_beliefs(count, seed, stds=(1.0, 1.0)):
+    """Beliefs whose i-th standard deviation spans stds[i] times its least (correlated)."""
+    g = torch.Generator().manual_seed(seed)
+    mean = 2.0 * torch.randn(count, 2, generator=g, dtype=torch.float64)
+    s = torch.stack([1.0 + (r - 1.0) * torch.rand(count, generator=g, dtype=torch.float64)
+                     for r in stds], -1)
+    corr = torch.tensor([[1.0, 0.3], [0.3, 1.0]], dtype=torch.float64)
+    return mean, s[:, :, None] * corr * s[:, None, :]
+
+
+
+def test_a_grids_spread_beliefs_lie_inside_the_fits_ranges():
+    """BeliefGrid.spread draws every grid coordinate over the fit's range, a mean over a standard
+    deviation that the same draw rescales among them (the standard deviation first)."""
+    mean, cov = _varied_beliefs(300, 7, stds=(1.0, 4.0))
+    grid = adp.BeliefGrid([{"mean": 1, "over_std": 1, "top": 5.0, "nodes": 5},
+                           {"std": 1, "top": 4.0, "nodes": 3, "spacing": "linear"}])
+    grid.prepare(mean, cov)
+    m, c = grid.spread(mean, cov, torch.Generator().manual_seed(0))
+    for (what, _, _), (lo, hi) in zip(grid.coords, grid.ranges, strict=True):
+        q = grid._coordinate(what, m, c)
+        assert lo - 1e-9 <= float(q.min()) and float(q.max()) <= hi + 1e-9, (what, lo, hi)
+
+def _prepared(grid, mean, cov):
+    grid.prepare(mean, cov)
+    return grid
+
+
+def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
+    """StandardisedGrid's axes are each x̂_i/√Σ_ii's quantiles over the fit's beliefs, from its
+    least to its largest, and (with ``stds``) a standard deviation's only where it varies by more
+    than ``vary``;
+    a change of a coordinate's unit (x_i → c·x_i) changes no feature; inside the data an affine
+    function of the grid's coordinates is reproduced exactly (the hat basis's linear precision);
+    and what it learnt, saved and loaded as a value file's state, gives the same features."""
+    mean, cov = _varied_beliefs(400, 5, stds=(1.5, 4.0))
+    assert len(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords) == 2  # no stds
+    grid = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0)
+    grid.prepare(mean, cov)
+    z = mean / torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
+    assert [w for w, _, _ in grid.coords] == [{"mean": 0, "over_std": 0},
+                                              {"mean": 1, "over_std": 1}, {"std": 1}]
+    for i in range(2):
+        axis = grid.coords[i][2]
+        assert len(axis) == 9 and float(axis[0]) == float(z[:, i].min()) \
+            and float(axis[-1]) == float(z[:, i].max())
+        assert abs(float((z[:, i] <= axis[4]).double().mean()) - 0.5) < 0.01  # the median
+    s1 = cov[:, 1, 1].sqrt()
+    torch.testing.assert_close(grid.coords[2][2], torch.linspace(float(s1.min()), float(s1.max()),
+                                                                 4, dtype=torch.float64))
+    c = torch.tensor([1e3, 1e-2], dtype=torch.float64)  # other units
+    other = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0)
+    other.prepare(mean * c, c[:, None] * cov * c)
+    axes = [a for _, _, a in grid.coords]
+    torch.testing.assert_close(other(mean * c, c[:, None] * cov * c), grid(mean, cov),
+                               rtol=0, atol=1e-9)
+    nodes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    affine = torch.tensor([0.7, -1.3, 2.0], dtype=torch.float64)
+    theta = nodes @ affine + 0.4
+    exact = z @ affine[:2] + s1 * affine[2] + 0.4
+    torch.testing.assert_close(grid.dot(mean, cov, theta), exact, rtol=1e-10, atol=1e-10)
+    buffer = io.BytesIO()
+    torch.save(grid.state(), buffer)
+    loaded = adp.StandardisedGrid(**grid.arguments)
+    loaded.load_state(torch.load(io.BytesIO(buffer.getvalue()), weights_only=True))
+    torch.testing.assert_close(loaded(mean, cov), grid(mean, cov), rtol=0, atol=0)
+
+
+def test_a_standardised_grid_refuses_what_it_cannot_grid():
+    mean, cov = _varied_beliefs(200, 6)
+    known = cov.clone()
+    known[3, 1, :] = known[3, :, 1] = 0.0
+    with pytest.raises(ConfigError, match=r"belief coordinate 1's variance is 0 in 1 of the fit's 200"):
+        adp.StandardisedGrid().prepare(mean, known)
+    with pytest.raises(ConfigError, match=r"the grid has 6561 nodes \(x̂_0/√Σ_00 81, x̂_1/√Σ_11 81\), "
+                                          r"more than max_features = 1000"):
+        adp.StandardisedGrid(max_features=1000).prepare(mean, cov)
+    with pytest.raises(ConfigError, match=r"no mean over its standard deviation moves"):
+        adp.StandardisedGrid().prepare(mean[:1].expand(5, 2), cov[:1].expand(5, 2, 2))
+    with pytest.raises(ConfigError, match=r"policy.adp.features.spacing: 'log' is none of quantile, sinh"):
+        adp.StandardisedGrid(spacing="log")
 
 
 class _Valued(adp.Monomials):

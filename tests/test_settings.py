@@ -24,7 +24,7 @@ OWN = {
     # a problem's file (conf/benchmark/*) chooses its options and controllers
     **dict.fromkeys(("system", "eval", "cost", "data", "timing", "floor", "ce_lqr", "ce_sdre",
                      "cautious", "dual_ah", "dp", "mpc", "full_information", "filters",
-                     "adp", "adp_grid", "belief_ilqg", "dual_mpc"),
+                     "adp", "adp_grid", "adp_standardised", "belief_ilqg", "dual_mpc"),
                     "a problem's (or the demo's) choice of a group option"),
     # every entry point's own run settings
     **dict.fromkeys(("threads", "overwrite", "allow_system_mismatch", "out", "out_dir",

@@ -307,7 +307,9 @@ class BeliefGrid(FeatureMap):
         """The beliefs with every grid coordinate drawn uniformly over the fit's range (the other
         entries as they are): the grid's cells all see data, as the DP's nodes do."""
         mean, cov = mean.clone(), cov.clone()
-        for (what, fold, _), (lo, hi) in zip(self.coords, self.ranges, strict=True):
+        pairs = list(zip(self.coords, self.ranges, strict=True))
+        # the standard deviations first: a mean over one, set after it, keeps its draw
+        for (what, fold, _), (lo, hi) in sorted(pairs, key=lambda p: "std" not in p[0][0]):
             q = lo + (hi - lo) * torch.rand(len(mean), generator=generator, dtype=mean.dtype)
             if fold:
                 q = q * torch.where(torch.rand(len(mean), generator=generator) < 0.5, -1.0, 1.0)
@@ -403,6 +405,106 @@ class BeliefGrid(FeatureMap):
             hat.scatter_add_(-1, (i + 1)[..., None], s[..., None])
             out = hat if out is None else (out[..., :, None] * hat[..., None, :]).flatten(-2)
         return out
+
+
+
+class StandardisedGrid(BeliefGrid):
+    """The hat basis of a grid over every mean in units of its own standard deviation,
+    z_i = x̂_i/√Σ_ii (i = 0 … n − 1): nothing specific of any system (Åström–Helmersson's
+    β = b̂/√P is one of the z_i, found, not told; no symmetry is assumed). What it does assume:
+    the value depends on the belief through the z_i (Σ's own size enters through the exact
+    one-step update only) — a scale invariance, exact on Åström–Helmersson, not on a cost of
+    tr(QΣ). With ``stds``, each √Σ_ii that the fit's beliefs vary by more than a factor
+    ``vary`` gets an axis too (``std_nodes``, even from its least to its largest): a grid a
+    dimension larger, each cell seeing fewer beliefs. The axes are the fit's beliefs':
+    ``spacing`` ``quantile`` puts an axis's ``nodes`` at its coordinate's quantiles (resolution
+    where the beliefs are), ``sinh`` spreads them from the data's ends, densest at 0. A
+    coordinate the beliefs never move is left out; a grid of more than ``max_features`` nodes
+    is refused."""
+
+    SPACINGS = ("quantile", "sinh")
+
+    def __init__(self, nodes: int = 81, stds: bool = False, std_nodes: int = 5,
+                 vary: float = 2.0, spacing: str = "quantile", max_features: int = 200_000):
+        key = "policy.adp.features"
+        self.nodes = checks.integer(f"{key}.nodes", nodes, minimum=2)
+        if not isinstance(stds, bool):
+            raise ConfigError(f"{key}.stds: true or false, got {stds!r}")
+        self.stds = stds
+        self.std_nodes = checks.integer(f"{key}.std_nodes", std_nodes, minimum=2)
+        self.vary = checks.finite_number(f"{key}.vary", vary, minimum=1.0)
+        if spacing not in self.SPACINGS:
+            raise ConfigError(f"{key}.spacing: {spacing!r} is none of {', '.join(self.SPACINGS)}")
+        self.spacing = spacing
+        self.max_features = checks.positive_int(f"{key}.max_features", max_features)
+        self.arguments = {"nodes": self.nodes, "stds": stds, "std_nodes": self.std_nodes, "vary": self.vary,
+                          "spacing": spacing, "max_features": self.max_features}
+        self.coords, self.ranges = [], []
+
+    def _axis(self, z: Tensor) -> Tensor | None:
+        lo, hi = float(z.min()), float(z.max())
+        if not hi > lo:
+            return None
+        if self.spacing == "quantile":
+            at = torch.linspace(0, len(z) - 1, self.nodes, dtype=torch.float64).round().long()
+            return torch.unique(z.sort().values[at])  # atoms of the data (a known start) merge
+        top = max(-lo, hi)
+        t = torch.linspace(0.0, 1.0, self.nodes, dtype=torch.float64)
+        if lo < 0 < hi:
+            half = top * torch.sinh(3.0 * torch.linspace(0, 1, (self.nodes + 1) // 2,
+                                                          dtype=torch.float64)) / math.sinh(3.0)
+            return torch.cat([-half.flip(0), half[1:] if self.nodes % 2 else half])
+        return lo + (hi - lo) * torch.sinh(3.0 * t) / math.sinh(3.0) if lo >= 0 \
+            else hi - (hi - lo) * torch.sinh(3.0 * t.flip(0)) / math.sinh(3.0)
+
+    def prepare(self, mean: Tensor, cov: Tensor) -> None:
+        """The axes of the fit's beliefs (every round's fit sees its own)."""
+        key = "policy.adp.features"
+        n = mean.shape[-1]
+        mean, cov = mean.reshape(-1, n), cov.reshape(-1, n, n)
+        var = torch.diagonal(cov, dim1=-2, dim2=-1)
+        for i in range(n):
+            zero = int((var[:, i] <= 0).sum())
+            if zero:
+                raise ConfigError(
+                    f"{key}: belief coordinate {i}'s variance is 0 in {zero} of the fit's "
+                    f"{len(var)} beliefs, so x̂_{i}/√Σ_{i}{i} is undefined: for a coordinate known "
+                    f"exactly use deepksoc.policies.adp.BeliefGrid with a {{mean: {i}}} axis")
+        self.coords = []
+        for i in range(n):
+            axis = self._axis(mean[:, i] / var[:, i].sqrt())
+            if axis is not None and len(axis) >= 2:
+                self.coords.append(({"mean": i, "over_std": i}, False, axis))
+        for i in range(n):
+            std = var[:, i].sqrt()
+            lo, hi = float(std.min()), float(std.max())
+            if self.stds and hi > self.vary * lo:
+                self.coords.append(({"std": i}, False, torch.linspace(
+                    lo, hi, self.std_nodes, dtype=torch.float64)))
+        if not self.coords:
+            raise ConfigError(f"{key}: no mean over its standard deviation moves over the fit's "
+                              f"{len(mean)} beliefs: there is nothing to grid")
+        sizes = [len(axis) for _, _, axis in self.coords]
+        if math.prod(sizes) > self.max_features:
+            names = ", ".join(f"{_describe(w)} {len(a)}" for w, _, a in self.coords)
+            raise ConfigError(f"{key}: the grid has {math.prod(sizes)} nodes ({names}), more "
+                              f"than max_features = {self.max_features}: fewer nodes, no stds, "
+                              f"or a BeliefGrid over the coordinates that matter")
+        super().prepare(mean, cov)
+
+    def state(self) -> dict:
+        return {"what": [dict(w) for w, _, _ in self.coords],
+                "axes": [axis for _, _, axis in self.coords], **super().state()}
+
+    def load_state(self, state: dict) -> None:
+        self.coords = [(dict(w), False, axis) for w, axis in zip(state["what"], state["axes"],
+                                                                  strict=True)]
+        super().load_state(state)
+
+
+def _describe(what: dict) -> str:
+    return f"√Σ_{what['std']}{what['std']}" if "std" in what \
+        else f"x̂_{what['mean']}/√Σ_{what['over_std']}{what['over_std']}"
 
 
 class FittedValue(BeliefValue):

@@ -17,5 +17,6 @@ policies:
   full_information: full_information_sdre   # knows b
   adp_grid: adp_grid        # fitted value iteration on the (|ŷ|, |b̂|/√P) grid: the DP's special case
   adp: adp                  # the same on quadratic monomials of η: nothing specific of the integrator
+  adp_standardised: adp_standardised   # the same on a grid over every x̂_i/√Σ_ii, its axes the data's: nothing specific either
   belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
   dual_mpc: dual_mpc_no_terminal   # the MPC plus ρ × the information gain

@@ -1,0 +1,16 @@
+# adp on the hat basis of a grid over every mean in units of its own standard deviation, x̂_i/√Σ_ii
+# (deepksoc.policies.adp.StandardisedGrid): nothing specific of any system — the axes are found in
+# the fit's beliefs, no symmetry is assumed; it assumes the value depends on the belief through them.
+defaults:
+  - adp
+  - _self_
+features: standardised
+feature_maps:
+  standardised:
+    _target_: deepksoc.policies.adp.StandardisedGrid
+    nodes: 81             # per mean's axis
+    stds: false           # true: each varying standard deviation an axis too (a dimension more per one)
+    std_nodes: 5          # per varying standard deviation's axis (even from its least to its largest)
+    vary: 2.0             # a standard deviation gets an axis where the beliefs' largest is this × their least
+    spacing: quantile     # quantile: nodes at the coordinate's quantiles | sinh: densest at 0
+    max_features: 200000  # a larger grid is refused (its fit's sparse solve and memory)
