@@ -374,17 +374,22 @@ def _prepared(grid, mean, cov):
 
 
 def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
-    """StandardisedGrid's axes are each x̂_i/√Σ_ii's quantiles over the fit's beliefs, from its
-    least to its largest, and (with ``stds``) a standard deviation's only where it varies by more
+    """StandardisedGrid's axes span each x̂_i/√Σ_ii over the fit's beliefs: symmetric about 0 and
+    densest there (sinh), or at its quantiles from its least to its largest, and (with ``stds``) a standard deviation's only where it varies by more
     than ``vary``;
     a change of a coordinate's unit (x_i → c·x_i) changes no feature; inside the data an affine
     function of the grid's coordinates is reproduced exactly (the hat basis's linear precision);
     and what it learnt, saved and loaded as a value file's state, gives the same features."""
     mean, cov = _varied_beliefs(400, 5, stds=(1.5, 4.0))
     assert len(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords) == 2  # no stds
-    grid = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0)
-    grid.prepare(mean, cov)
     z = mean / torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
+    for i, (_, _, axis) in enumerate(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords):
+        top = float(z[:, i].abs().max())  # sinh: symmetric about 0, densest there
+        assert float(axis[0]) == -top and float(axis[-1]) == top and float(axis[4]) == 0.0
+        gaps = axis[4:].diff()
+        assert bool((gaps[1:] > gaps[:-1]).all())
+    grid = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0, spacing="quantile")
+    grid.prepare(mean, cov)
     assert [w for w, _, _ in grid.coords] == [{"mean": 0, "over_std": 0},
                                               {"mean": 1, "over_std": 1}, {"std": 1}]
     for i in range(2):
@@ -396,7 +401,7 @@ def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
     torch.testing.assert_close(grid.coords[2][2], torch.linspace(float(s1.min()), float(s1.max()),
                                                                  4, dtype=torch.float64))
     c = torch.tensor([1e3, 1e-2], dtype=torch.float64)  # other units
-    other = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0)
+    other = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0, spacing="quantile")
     other.prepare(mean * c, c[:, None] * cov * c)
     axes = [a for _, _, a in grid.coords]
     torch.testing.assert_close(other(mean * c, c[:, None] * cov * c), grid(mean, cov),

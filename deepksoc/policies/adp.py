@@ -417,15 +417,17 @@ class StandardisedGrid(BeliefGrid):
     tr(QΣ). With ``stds``, each √Σ_ii that the fit's beliefs vary by more than a factor
     ``vary`` gets an axis too (``std_nodes``, even from its least to its largest): a grid a
     dimension larger, each cell seeing fewer beliefs. The axes are the fit's beliefs':
-    ``spacing`` ``quantile`` puts an axis's ``nodes`` at its coordinate's quantiles (resolution
-    where the beliefs are), ``sinh`` spreads them from the data's ends, densest at 0. A
+    ``spacing`` ``sinh`` spreads an axis's ``nodes`` from the data's ends, densest at 0 (the
+    regulated point; symmetric where the data straddle it), ``quantile`` puts them at the
+    coordinate's quantiles (resolution where the beliefs are: measured worse on
+    Åström–Helmersson at b₀ = 2, docs/dual-control.md). A
     coordinate the beliefs never move is left out; a grid of more than ``max_features`` nodes
     is refused."""
 
     SPACINGS = ("quantile", "sinh")
 
     def __init__(self, nodes: int = 81, stds: bool = False, std_nodes: int = 5,
-                 vary: float = 2.0, spacing: str = "quantile", max_features: int = 200_000):
+                 vary: float = 2.0, spacing: str = "sinh", max_features: int = 200_000):
         key = "policy.adp.features"
         self.nodes = checks.integer(f"{key}.nodes", nodes, minimum=2)
         if not isinstance(stds, bool):

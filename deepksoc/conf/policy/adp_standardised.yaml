@@ -12,5 +12,5 @@ feature_maps:
     stds: false           # true: each varying standard deviation an axis too (a dimension more per one)
     std_nodes: 5          # per varying standard deviation's axis (even from its least to its largest)
     vary: 2.0             # a standard deviation gets an axis where the beliefs' largest is this × their least
-    spacing: quantile     # quantile: nodes at the coordinate's quantiles | sinh: densest at 0
+    spacing: sinh         # sinh: densest at 0 (the regulated point), from the data's ends | quantile: at the coordinate's quantiles
     max_features: 200000  # a larger grid is refused (its fit's sparse solve and memory)
