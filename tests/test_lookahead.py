@@ -375,11 +375,11 @@ def _prepared(grid, mean, cov):
 
 def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
     """StandardisedGrid's axes span each x̂_i/√Σ_ii over the fit's beliefs: symmetric about 0 and
-    densest there (sinh), or at its quantiles from its least to its largest, and (with ``stds``) a standard deviation's only where it varies by more
-    than ``vary``;
-    a change of a coordinate's unit (x_i → c·x_i) changes no feature; inside the data an affine
-    function of the grid's coordinates is reproduced exactly (the hat basis's linear precision);
-    and what it learnt, saved and loaded as a value file's state, gives the same features."""
+    densest there (sinh), or at its quantiles from its least to its largest; with ``stds`` a
+    standard deviation gets one only where it varies by more than ``vary``; a change of a
+    coordinate's unit (x_i → c·x_i) changes no feature; inside the data an affine function of
+    the grid's coordinates is reproduced exactly (the hat basis's linear precision); and what it
+    learnt, saved and loaded as a value file's state, gives the same features."""
     mean, cov = _varied_beliefs(400, 5, stds=(1.5, 4.0))
     assert len(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords) == 2  # no stds
     z = mean / torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
