@@ -382,6 +382,12 @@ def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
     learnt, saved and loaded as a value file's state, gives the same features."""
     mean, cov = _varied_beliefs(400, 5, stds=(1.5, 4.0))
     assert len(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords) == 2  # no stds
+    still = mean.clone()
+    still[:, 0] = 0.5 * torch.diagonal(cov, dim1=-2, dim2=-1)[:, 0].sqrt()  # z_0 never moves
+    assert [w for w, _, _ in _prepared(adp.StandardisedGrid(nodes=9), still, cov).coords] == [
+        {"mean": 1, "over_std": 1}]
+    negative = _prepared(adp.StandardisedGrid(nodes=9), -mean.abs() - 0.1, cov).coords[0][2]
+    assert float(negative[-1]) < 0 and bool((negative.diff()[1:] < negative.diff()[:-1]).all())
     z = mean / torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
     for i, (_, _, axis) in enumerate(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords):
         top = float(z[:, i].abs().max())  # sinh: symmetric about 0, densest there

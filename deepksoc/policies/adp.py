@@ -265,15 +265,8 @@ class BeliefGrid(FeatureMap):
                 raise ConfigError(f"{key}: a coordinate is {{mean: i}}, {{std: i}} or {{mean: i, "
                                   f"over_std: j}} (with top, nodes, fold, bottom, scale), got "
                                   f"{coordinates[i]!r}")
-            t = torch.linspace(0.0, 1.0, nodes, dtype=torch.float64)
-            if spacing == "linear":
-                axis = bottom + (top - bottom) * t
-            elif bottom < 0:  # symmetric: dense at 0 on both sides
-                half = torch.sinh(3.0 * torch.linspace(0, 1, (nodes + 1) // 2, dtype=torch.float64))
-                half = top * half / math.sinh(3.0)
-                axis = torch.cat([-half.flip(0), half[1:] if nodes % 2 else half])
-            else:
-                axis = bottom + (top - bottom) * torch.sinh(3.0 * t) / math.sinh(3.0)
+            axis = bottom + (top - bottom) * torch.linspace(0.0, 1.0, nodes, dtype=torch.float64) \
+                if spacing == "linear" else _sinh_axis(bottom, top, nodes)
             self.coords.append((what, fold, axis))
 
     def prepare(self, mean: Tensor, cov: Tensor) -> None:
@@ -450,14 +443,12 @@ class StandardisedGrid(BeliefGrid):
         if self.spacing == "quantile":
             at = torch.linspace(0, len(z) - 1, self.nodes, dtype=torch.float64).round().long()
             return torch.unique(z.sort().values[at])  # atoms of the data (a known start) merge
-        top = max(-lo, hi)
-        t = torch.linspace(0.0, 1.0, self.nodes, dtype=torch.float64)
-        if lo < 0 < hi:
-            half = top * torch.sinh(3.0 * torch.linspace(0, 1, (self.nodes + 1) // 2,
-                                                          dtype=torch.float64)) / math.sinh(3.0)
-            return torch.cat([-half.flip(0), half[1:] if self.nodes % 2 else half])
-        return lo + (hi - lo) * torch.sinh(3.0 * t) / math.sinh(3.0) if lo >= 0 \
-            else hi - (hi - lo) * torch.sinh(3.0 * t.flip(0)) / math.sinh(3.0)
+        if hi <= 0:  # densest at its upper end, 0
+            return -_sinh_axis(-hi, -lo, self.nodes).flip(0)
+        if lo < 0:  # straddling 0: symmetric about it
+            top = max(-lo, hi)
+            return _sinh_axis(-top, top, self.nodes)
+        return _sinh_axis(lo, hi, self.nodes)
 
     def prepare(self, mean: Tensor, cov: Tensor) -> None:
         """The axes of the fit's beliefs (every round's fit sees its own)."""
@@ -502,6 +493,17 @@ class StandardisedGrid(BeliefGrid):
         self.coords = [(dict(w), False, axis) for w, axis in zip(state["what"], state["axes"],
                                                                   strict=True)]
         super().load_state(state)
+
+
+def _sinh_axis(bottom: float, top: float, nodes: int) -> Tensor:
+    """``nodes`` points densest at 0: symmetric about it, ±top, where bottom < 0; else from
+    bottom up to top, densest at bottom."""
+    if bottom < 0:
+        half = torch.sinh(3.0 * torch.linspace(0, 1, (nodes + 1) // 2, dtype=torch.float64))
+        half = top * half / math.sinh(3.0)
+        return torch.cat([-half.flip(0), half[1:] if nodes % 2 else half])
+    t = torch.linspace(0.0, 1.0, nodes, dtype=torch.float64)
+    return bottom + (top - bottom) * torch.sinh(3.0 * t) / math.sinh(3.0)
 
 
 def _describe(what: dict) -> str:
