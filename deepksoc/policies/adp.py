@@ -400,7 +400,6 @@ class BeliefGrid(FeatureMap):
         return out
 
 
-
 class StandardisedGrid(BeliefGrid):
     """The hat basis of a grid over every mean in units of its own standard deviation,
     z_i = x̂_i/√Σ_ii (i = 0 … n − 1): nothing specific of any system (Åström–Helmersson's
@@ -410,10 +409,10 @@ class StandardisedGrid(BeliefGrid):
     tr(QΣ). With ``stds``, each √Σ_ii that the fit's beliefs vary by more than a factor
     ``vary`` gets an axis too (``std_nodes``, even from its least to its largest): a grid a
     dimension larger, each cell seeing fewer beliefs. The axes are the fit's beliefs':
-    ``spacing`` ``sinh`` spreads an axis's ``nodes`` from the data's ends, densest at 0 (the
-    regulated point; symmetric where the data straddle it), ``quantile`` puts them at the
-    coordinate's quantiles (resolution where the beliefs are: measured worse on
-    Åström–Helmersson at b₀ = 2, docs/dual-control.md). A
+    ``spacing`` ``sinh`` spreads an axis's ``nodes`` between the data's ends, densest at 0 (the
+    regulated point; symmetric about it where the data straddle it, else densest at the end
+    nearest it), ``quantile`` puts them at the coordinate's quantiles (resolution where the
+    beliefs are: measured worse on Åström–Helmersson at b₀ = 2, docs/dual-control.md). A
     coordinate the beliefs never move is left out; a grid of more than ``max_features`` nodes
     is refused."""
 
