@@ -368,6 +368,12 @@ def test_a_grids_spread_beliefs_lie_inside_the_fits_ranges():
         q = grid._coordinate(what, m, c)
         assert lo - 1e-9 <= float(q.min()) and float(q.max()) <= hi + 1e-9, (what, lo, hi)
 
+def _standardised(**changes):
+    """A StandardisedGrid of a test's own settings (small where the test says)."""
+    return adp.StandardisedGrid(**{"nodes": 81, "stds": False, "std_nodes": 5, "vary": 2.0,
+                                   "spacing": "sinh", "max_features": 200_000, **changes})
+
+
 def _prepared(grid, mean, cov):
     grid.prepare(mean, cov)
     return grid
@@ -381,20 +387,20 @@ def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
     the grid's coordinates is reproduced exactly (the hat basis's linear precision); and what it
     learnt, saved and loaded as a value file's state, gives the same features."""
     mean, cov = _varied_beliefs(400, 5, stds=(1.5, 4.0))
-    assert len(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords) == 2  # no stds
+    assert len(_prepared(_standardised(nodes=9), mean, cov).coords) == 2  # no stds
     still = mean.clone()
     still[:, 0] = 0.5 * torch.diagonal(cov, dim1=-2, dim2=-1)[:, 0].sqrt()  # z_0 never moves
-    assert [w for w, _, _ in _prepared(adp.StandardisedGrid(nodes=9), still, cov).coords] == [
+    assert [w for w, _, _ in _prepared(_standardised(nodes=9), still, cov).coords] == [
         {"mean": 1, "over_std": 1}]
-    negative = _prepared(adp.StandardisedGrid(nodes=9), -mean.abs() - 0.1, cov).coords[0][2]
+    negative = _prepared(_standardised(nodes=9), -mean.abs() - 0.1, cov).coords[0][2]
     assert float(negative[-1]) < 0 and bool((negative.diff()[1:] < negative.diff()[:-1]).all())
     z = mean / torch.diagonal(cov, dim1=-2, dim2=-1).sqrt()
-    for i, (_, _, axis) in enumerate(_prepared(adp.StandardisedGrid(nodes=9), mean, cov).coords):
+    for i, (_, _, axis) in enumerate(_prepared(_standardised(nodes=9), mean, cov).coords):
         top = float(z[:, i].abs().max())  # sinh: symmetric about 0, densest there
         assert float(axis[0]) == -top and float(axis[-1]) == top and float(axis[4]) == 0.0
         gaps = axis[4:].diff()
         assert bool((gaps[1:] > gaps[:-1]).all())
-    grid = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0, spacing="quantile")
+    grid = _standardised(nodes=9, stds=True, std_nodes=4, spacing="quantile")
     grid.prepare(mean, cov)
     assert [w for w, _, _ in grid.coords] == [{"mean": 0, "over_std": 0},
                                               {"mean": 1, "over_std": 1}, {"std": 1}]
@@ -407,7 +413,7 @@ def test_a_standardised_grid_is_found_in_the_beliefs_and_blind_to_their_units():
     torch.testing.assert_close(grid.coords[2][2], torch.linspace(float(s1.min()), float(s1.max()),
                                                                  4, dtype=torch.float64))
     c = torch.tensor([1e3, 1e-2], dtype=torch.float64)  # other units
-    other = adp.StandardisedGrid(nodes=9, stds=True, std_nodes=4, vary=2.0, spacing="quantile")
+    other = _standardised(nodes=9, stds=True, std_nodes=4, spacing="quantile")
     other.prepare(mean * c, c[:, None] * cov * c)
     axes = [a for _, _, a in grid.coords]
     torch.testing.assert_close(other(mean * c, c[:, None] * cov * c), grid(mean, cov),
@@ -429,14 +435,14 @@ def test_a_standardised_grid_refuses_what_it_cannot_grid():
     known = cov.clone()
     known[3, 1, :] = known[3, :, 1] = 0.0
     with pytest.raises(ConfigError, match=r"belief coordinate 1's variance is 0 in 1 of the fit's 200"):
-        adp.StandardisedGrid().prepare(mean, known)
+        _standardised().prepare(mean, known)
     with pytest.raises(ConfigError, match=r"the grid has 6561 nodes \(x̂_0/√Σ_00 81, x̂_1/√Σ_11 81\), "
                                           r"more than max_features = 1000"):
-        adp.StandardisedGrid(max_features=1000).prepare(mean, cov)
+        _standardised(max_features=1000).prepare(mean, cov)
     with pytest.raises(ConfigError, match=r"no mean over its standard deviation moves"):
-        adp.StandardisedGrid().prepare(mean[:1].expand(5, 2), cov[:1].expand(5, 2, 2))
+        _standardised().prepare(mean[:1].expand(5, 2), cov[:1].expand(5, 2, 2))
     with pytest.raises(ConfigError, match=r"policy.adp.features.spacing: 'log' is none of quantile, sinh"):
-        adp.StandardisedGrid(spacing="log")
+        _standardised(spacing="log")
 
 
 class _Valued(adp.Monomials):

@@ -418,8 +418,8 @@ class StandardisedGrid(BeliefGrid):
 
     SPACINGS = ("quantile", "sinh")
 
-    def __init__(self, nodes: int = 81, stds: bool = False, std_nodes: int = 5,
-                 vary: float = 2.0, spacing: str = "sinh", max_features: int = 200_000):
+    def __init__(self, *, nodes: int, stds: bool, std_nodes: int, vary: float, spacing: str,
+                 max_features: int):  # their home: conf/policy/adp_standardised.yaml
         key = "policy.adp.features"
         self.nodes = checks.integer(f"{key}.nodes", nodes, minimum=2)
         if not isinstance(stds, bool):
