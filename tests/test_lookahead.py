@@ -439,6 +439,11 @@ def test_a_standardised_grid_refuses_what_it_cannot_grid():
     with pytest.raises(ConfigError, match=r"the grid has 6561 nodes \(x̂_0/√Σ_00 81, x̂_1/√Σ_11 81\), "
                                           r"more than max_features = 1000"):
         _standardised(max_features=1000).prepare(mean, cov)
+    lost = mean.clone()
+    lost[7, 1] = float("nan")  # its axis must not silently go (a NaN's min and max are NaN)
+    with pytest.raises(NonFiniteError, match=r"belief 7 of the fit's 200 has a non-finite mean "
+                                             r"or variance in coordinate 1"):
+        _standardised().prepare(lost, cov)
     with pytest.raises(ConfigError, match=r"no mean over its standard deviation moves"):
         _standardised().prepare(mean[:1].expand(5, 2), cov[:1].expand(5, 2, 2))
     with pytest.raises(ConfigError, match=r"policy.adp.features.spacing: 'log' is none of quantile, sinh"):

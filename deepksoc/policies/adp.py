@@ -455,6 +455,12 @@ class StandardisedGrid(BeliefGrid):
         n = mean.shape[-1]
         mean, cov = mean.reshape(-1, n), cov.reshape(-1, n, n)
         var = torch.diagonal(cov, dim1=-2, dim2=-1)
+        bad = ~(torch.isfinite(mean) & torch.isfinite(var))
+        if bool(bad.any()):  # a NaN's min and max would silently drop its axis
+            b, i = (int(k) for k in bad.nonzero()[0])
+            raise NonFiniteError(f"{key}: belief {b} of the fit's {len(mean)} has a non-finite "
+                                 f"mean or variance in coordinate {i} ({int(bad.sum())} such "
+                                 f"entries): the grid's axes cannot be taken from it")
         for i in range(n):
             zero = int((var[:, i] <= 0).sum())
             if zero:
