@@ -9,10 +9,11 @@ cost: light_dark_terminal
 data: many
 timing: predicted
 controllers: [ce_lqr, soc_lqr_dmd, soc_lqr_deep, soc_bilinear_lqr, soc_bilinear_sdre,
-              soc_bilinear_finite_horizon, search_affine, search_mlp, lookahead_lifted,
+              soc_bilinear_finite_horizon, search_affine, search_mlp, lookahead_lifted, belief_ilqg,
               full_information]
 policies:
   ce_lqr: ce_lqr_finite_horizon          # the time-varying CE-LQR gains with the terminal weight
   full_information: full_information_finite_horizon
+  belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
 lookahead: lookahead_coarse   # two inputs: 11² candidates, not 41² (1681 × 81 branches a belief: 80 s a step for 1000 beliefs)
 lookahead_design: soc_bilinear_finite_horizon   # the terminal cost's problem: the tail its finite-horizon design's value (the stationary DMD's: 6.77, docs/benchmarks.md)

@@ -10,5 +10,6 @@ policies:
   ce_lqr: ce_lqr
   ce_sdre: ce_sdre
   mpc: mpc
+  belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
   dp: dp_scalar           # discounted (0.98) value iteration over (x̂, Σ)
   full_information: full_information
