@@ -141,7 +141,7 @@ def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, 
     from deepksoc.evaluation.monte_carlo import Evaluation
 
     folder = tmp_path / "ekf"
-    a = [1.0 + 0.1 * k for k in range(10)]
+    a = [1.0 + k for k in range(10)]  # whole numbers: the differences are exact (ties are ties)
     b = [x + 1.0 for x in a[:-1]] + [a[-1] - 3.0]
     for name, costs in (("a", a), ("b", b)):
         rows = [{"policy": name, "seed": k, "realised_cost": c} for k, c in enumerate(costs)]
@@ -149,6 +149,13 @@ def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, 
     out = _run("paired_rows.py", capsys, monkeypatch, tmp_path, "a:b")
     line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | a − b |"))
     assert f"{(9 * -1.0 + 3.0) / 10:+.4g} [" in line and line.rstrip().endswith("| 10 | 90.0% |")
+    # b − a is +1 on nine seeds and −3 on the last: the two largest are seeds 0 and 1 (ties in
+    # seed order), 2 of the summed 6; a − b sums below 0, so it has no gap to share
+    out = _run("paired_rows.py", capsys, monkeypatch, tmp_path, "--worst", "2", "b:a", "a:b")
+    line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | b − a |"))
+    assert line.rstrip().endswith("| 0: +1, 1: +1 | 33% |")
+    line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | a − b |"))
+    assert line.rstrip().endswith("| 9: +3, 0: -1 | – |")
 
 
 def _exits(script, capsys, monkeypatch, *args) -> tuple[int, str]:
