@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("out_dir", type=Path, help="a benchmark's out_dir (its <filter>/ subfolders)")
     ap.add_argument("pairs", nargs="+", help="a:b, the controllers' names as in summary.csv")
     ap.add_argument("--worst", type=int, default=0, metavar="K",
-                    help="also the K seeds of the largest a − b and their share of its sum")
+                    help="also the K seeds of the largest a − b and their share of its sum (default 0: none)")
     args = ap.parse_args()
     if args.worst < 0:
         ap.error(f"--worst: a number of seeds, 0 or more, got {args.worst}")
