@@ -338,6 +338,7 @@ class BenchmarkSchema:
     benchmark: BenchmarkOptions = _node(BenchmarkOptions)
     out_dir: str | None = MISSING
     threads: int | None = MISSING
+    compose_cache: str | None = MISSING  # a folder the step configs' compositions are kept in across runs
 
 
 # The range of every number the schemas hold, by its key in the composed config: checked on the

@@ -889,6 +889,25 @@ def _benchmark(ws, *overrides):
     return benchmark.run(compose("benchmark", list(overrides)).benchmark, ws.path("b"))
 
 
+def _kept_in(folder):
+    """A composition with compositions kept in ``folder`` (the benchmark's compose_cache), the
+    setting put back after it."""
+    from deepksoc import pipeline
+
+    pipeline.keep_compositions(folder)
+    try:
+        pipeline._COMPOSED.clear()  # composed afresh, not served from this process's memory
+        compose("benchmark", ["benchmark=astrom_helmersson_b05"])
+    finally:
+        pipeline.keep_compositions(None)
+
+
+def _not_a_folder(ws):
+    path = ws.path("a_file")
+    path.write_text("not a folder")
+    return path
+
+
 def _mpc(ws, *overrides):
     _evaluate(ws, "eval.policies=[mpc]", "policy.mpc.horizon=2", "policy.mpc.iterations=1",
               "policy.mpc.compile=false", *overrides)
@@ -1164,6 +1183,9 @@ CASES += [
          r"benchmark.controllers: 'dual_ah' does not apply to the problem 'paper'",
          lambda ws: benchmark.run(compose("benchmark", [
              "benchmark=paper", "benchmark.controllers=[dual_ah]"]).benchmark, ws.path("b"))),
+    Case("benchmark", "a compose_cache that is a file, not a folder", ConfigError,
+         r"compose_cache: cannot keep compositions in .*a_file .*compose_cache=null",
+         lambda ws: _kept_in(_not_a_folder(ws))),
     Case("benchmark", "seeds not a positive integer", ConfigError,
          r"benchmark.n_seeds must be a positive integer",
          lambda ws: benchmark.run(compose("benchmark", [

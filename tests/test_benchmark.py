@@ -197,6 +197,7 @@ def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary
     assert (resumed.stdout + resumed.stderr).count("reusing the evaluation") == 2
     clean = _bench(tmp_path / "b")
     assert clean.returncode == 0, clean.stderr[-2000:]
+    assert list((tmp_path / "b" / ".compose").glob("evaluate-*.pkl"))  # beside the problem's folder
     a, b = (_summary(tmp_path / x / "ah" / "summary.csv") for x in "ab")
     timed = ("online_compute", "seconds")  # timings: the only columns that may differ
     assert [{k: v for k, v in r.items() if k not in timed} for r in a] == [

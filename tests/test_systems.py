@@ -201,6 +201,43 @@ def test_a_composition_is_served_again_only_while_its_files_are_unchanged(pendul
     assert compose("simulate", [*overrides, "system.damping=0.5"]).system.damping == 0.5
 
 
+def test_a_composition_kept_on_disk_serves_another_process_until_its_files_change(
+        pendulum_folder, tmp_path, monkeypatch):
+    """keep_compositions: a composition is kept as a file that a later process (here: the
+    process's own memory emptied, Hydra made to fail) reads back equal; an edited config file
+    composes afresh beside it; a damaged file is composed again and replaced."""
+    from deepksoc import pipeline
+
+    monkeypatch.setattr(pipeline, "_DISK", None)  # set back after the test
+    monkeypatch.setattr(pipeline, "_COMPOSED", type(pipeline._COMPOSED)())
+    pipeline.keep_compositions(tmp_path / "kept")
+    overrides = ["system=pendulum"]
+    first = compose("simulate", overrides)
+    kept = list((tmp_path / "kept").glob("simulate-*.pkl"))
+    assert len(kept) == 1
+
+    def no_hydra(*args, **kwargs):
+        raise AssertionError("composed by Hydra, not read back")
+
+    pipeline._COMPOSED.clear()
+    with monkeypatch.context() as m:
+        m.setattr("hydra.compose", no_hydra)
+        again = compose("simulate", overrides)
+    assert again == first and again.system.damping == 0.2
+    path = pendulum_folder / "system" / "pendulum.yaml"
+    path.write_text(PENDULUM_YAML.replace("damping: 0.2", "damping: 0.3"))
+    assert compose("simulate", overrides).system.damping == 0.3
+    assert len(list((tmp_path / "kept").glob("simulate-*.pkl"))) == 2
+    newest = max((tmp_path / "kept").glob("simulate-*.pkl"), key=lambda p: p.stat().st_mtime_ns)
+    newest.write_bytes(b"not a pickle")
+    pipeline._COMPOSED.clear()
+    assert compose("simulate", overrides).system.damping == 0.3
+    pipeline._COMPOSED.clear()
+    with monkeypatch.context() as m:
+        m.setattr("hydra.compose", no_hydra)
+        assert compose("simulate", overrides).system.damping == 0.3  # the file replaced
+
+
 def test_an_added_config_folder_is_seen_by_hydra_and_by_python(pendulum_folder, tmp_path):
     """Only system/pendulum.yaml in DEEPKSOC_CONFIG_DIR: deepksoc's own configs stay found."""
     assert "pendulum" in systems.available() and "paper" in systems.available()

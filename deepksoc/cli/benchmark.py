@@ -9,7 +9,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from deepksoc import benchmark, threads
+from deepksoc import benchmark, pipeline, threads
 from deepksoc.cli import _entry as entry
 
 # what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
@@ -24,6 +24,7 @@ ON_CTRL_C = ("the evaluation of every controller it finished is kept in the prob
 def hydra_main(cfg: DictConfig) -> float:
     spec = cfg.benchmark
     out = Path(cfg.out_dir or benchmark.ROOT / spec.name)
+    pipeline.keep_compositions(None if cfg.compose_cache is None else out.parent / cfg.compose_cache)
     rows = benchmark.run(spec, out)
     print(benchmark.markdown(spec, rows))
     print(f"\nsummary: {out / 'summary.csv'}\nfigure: {out.parent / 'recovered.png'}")

@@ -18,22 +18,64 @@ from __future__ import annotations
 import copy
 import hashlib
 import os
+import pickle
 from collections import OrderedDict
+from pathlib import Path
 
 from omegaconf import DictConfig
 
 from deepksoc import config, schemas
+from deepksoc import overrides as _overrides
+from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.overrides import check as check_overrides
 from deepksoc.overrides import with_searchpath
 
-__all__ = ["compose"]
+__all__ = ["compose", "keep_compositions"]
 
 # compositions made in this process, by (config, overrides, the config files' digest): a
 # benchmark composes the same step's config many times (each controller's, each cache key's),
 # and Hydra takes 0.1 s a composition reading two dozen files
 _COMPOSED: OrderedDict[tuple, DictConfig] = OrderedDict()
 _KEPT = 256
+# ... and across processes in this folder where one is set (keep_compositions): a rerun of the
+# whole benchmark with everything else cached composes about 40 configs a problem
+_DISK: Path | None = None
+
+
+def keep_compositions(folder: str | os.PathLike | None) -> None:
+    """Keep compositions in ``folder`` across processes (None: in this process only): a file per
+    composition, named by the digest of its config name, its overrides, every config file's
+    text, the code that makes and checks it (the schemas, the overrides' checks) and Hydra's and
+    OmegaConf's versions —
+    an edit to any of them composes afresh; a file that does not read back is composed again
+    and replaced."""
+    global _DISK
+    _DISK = None if folder is None else Path(folder)
+
+
+def _kept_path(key: tuple) -> Path | None:
+    if _DISK is None or key is None:
+        return None
+    import hydra
+    import omegaconf
+
+    digest = hashlib.blake2b(repr(key).encode(), digest_size=16)
+    digest.update(f"{hydra.__version__}/{omegaconf.__version__}".encode())
+    for module in (schemas, config, _overrides):
+        digest.update(Path(module.__file__).read_bytes())
+    return _DISK / f"{key[0]}-{digest.hexdigest()}.pkl"
+
+
+def _read_kept(path: Path | None) -> DictConfig | None:
+    if path is None or not path.is_file():
+        return None
+    try:
+        with open(path, "rb") as fh:
+            kept = pickle.load(fh)  # noqa: S301 - a file this package wrote in the user's folder
+    except Exception:  # unreadable (another version's pickle, a damaged file): composed again
+        return None
+    return kept if isinstance(kept, DictConfig) else None
 
 
 def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> DictConfig:
@@ -58,6 +100,11 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
     if key in _COMPOSED:
         _COMPOSED.move_to_end(key)
         return copy.deepcopy(_COMPOSED[key])
+    kept_at = _kept_path(key)
+    kept = _read_kept(kept_at)
+    if kept is not None:
+        _remember(key, kept)
+        return kept
     # inside a running @hydra.main app (python -m deepksoc.demo composes the other steps' configs)
     # Hydra is initialised already: set it aside for this composition, then put it back
     outer = GlobalHydra.instance().hydra if GlobalHydra.instance().is_initialized() else None
@@ -75,10 +122,20 @@ def compose(config_name: str, overrides=(), *, with_hydra: bool = False) -> Dict
             GlobalHydra.instance().initialize(outer)
     schemas.check_ranges(composed)
     if key is not None:
-        _COMPOSED[key] = copy.deepcopy(composed)
-        while len(_COMPOSED) > _KEPT:
-            _COMPOSED.popitem(last=False)
+        _remember(key, composed)
+    if kept_at is not None:
+        try:
+            atomic_write(kept_at, lambda fh: pickle.dump(composed, fh, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError as exc:
+            raise ConfigError(f"compose_cache: cannot keep compositions in {_DISK} ({exc}); give "
+                              f"a folder that can be written, or compose_cache=null") from exc
     return composed
+
+
+def _remember(key: tuple, composed: DictConfig) -> None:
+    _COMPOSED[key] = copy.deepcopy(composed)
+    while len(_COMPOSED) > _KEPT:
+        _COMPOSED.popitem(last=False)
 
 
 def _fingerprint() -> str:
