@@ -16,6 +16,7 @@ folder resumes from its last checkpoint (:mod:`.cache`).
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import os
 import pickle
@@ -47,9 +48,8 @@ def keep_compositions(folder: str | os.PathLike | None) -> None:
     """Keep compositions in ``folder`` across processes (None: in this process only): a file per
     composition, named by the digest of its config name, its overrides, every config file's
     text, the code that makes and checks it (the schemas, the overrides' checks) and Hydra's and
-    OmegaConf's versions —
-    an edit to any of them composes afresh; a file that does not read back is composed again
-    and replaced."""
+    OmegaConf's versions — an edit to any of them composes afresh; a file that does not read
+    back is composed again and replaced."""
     global _DISK
     _DISK = None if folder is None else Path(folder)
 
@@ -57,14 +57,22 @@ def keep_compositions(folder: str | os.PathLike | None) -> None:
 def _kept_path(key: tuple) -> Path | None:
     if _DISK is None or key is None:
         return None
+    digest = hashlib.blake2b(repr(key).encode(), digest_size=16)
+    digest.update(_code_digest().encode())
+    return _DISK / f"{key[0]}-{digest.hexdigest()}.pkl"
+
+
+@functools.cache
+def _code_digest() -> str:
+    """What makes a composition besides its files: the schemas, the overrides' checks, Hydra's
+    and OmegaConf's versions (read once per process)."""
     import hydra
     import omegaconf
 
-    digest = hashlib.blake2b(repr(key).encode(), digest_size=16)
-    digest.update(f"{hydra.__version__}/{omegaconf.__version__}".encode())
+    digest = hashlib.blake2b(f"{hydra.__version__}/{omegaconf.__version__}".encode(), digest_size=16)
     for module in (schemas, config, _overrides):
         digest.update(Path(module.__file__).read_bytes())
-    return _DISK / f"{key[0]}-{digest.hexdigest()}.pkl"
+    return digest.hexdigest()
 
 
 def _read_kept(path: Path | None) -> DictConfig | None:
