@@ -158,6 +158,32 @@ def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, 
     assert line.rstrip().endswith("| 9: +3, 0: -1 | – |")
 
 
+def test_best_rows_compares_each_sides_lowest_mean_by_its_interval(tmp_path, capsys, monkeypatch):
+    """Two filters of one table: with the eKF the new row's interval lies above the existing
+    one's (worse), with the UKF the intervals overlap (no); the DP, lower than both, is on
+    neither side, and a row with no seeds is no one's best."""
+    import csv
+
+    def row(name, filt, mean, low, high, seeds="100", diverged="0.0"):
+        return {"controller": name, "filter": filt, "n_seeds": seeds, "mean_realised": mean,
+                "ci_low": low, "ci_high": high, "diverged": diverged}
+
+    rows = [row("ce_lqr", "ekf", 2.0, 1.9, 2.1), row("search_mlp", "ekf", 1.5, 1.4, 1.6),
+            row("belief_ilqg", "ekf", 1.8, 1.7, 1.9, diverged="0.02"), row("dp", "ekf", 1.0, 0.9, 1.1),
+            row("lookahead_lifted", "ekf", "", "", "", seeds="0"),
+            row("ce_lqr", "ukf", 2.0, 1.9, 2.1), row("belief_ilqg", "ukf", 2.05, 1.95, 2.2)]
+    (tmp_path / "p").mkdir()
+    with open(tmp_path / "p" / "summary.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    out = _run("best_rows.py", capsys, monkeypatch, tmp_path, "p")
+    assert ("| p | ekf | `search_mlp` 1.5 [1.4, 1.6] (100) | `belief_ilqg` 1.8 [1.7, 1.9] (100) | "
+            "worse | belief_ilqg 2.0% |") in out
+    assert ("| p | ukf | `ce_lqr` 2 [1.9, 2.1] (100) | `belief_ilqg` 2.05 [1.95, 2.2] (100) | "
+            "no | none |") in out
+
+
 def _exits(script, capsys, monkeypatch, *args) -> tuple[int, str]:
     """A script that ends with sys.exit(main()): its exit status and what it printed."""
     with pytest.raises(SystemExit) as done:
