@@ -268,6 +268,23 @@ def test_the_deep_models_training_is_tabled_beside_the_summary_and_kept_across_r
     assert [(r["model"], r["epochs"]) for r in both] == [("deep", 12), ("deep_bilinear", 19)]
 
 
+def test_the_figure_is_drawn_again_only_when_its_rows_change(tmp_path):
+    """figure(): a second call with the same rows keeps the file (not drawn again); other rows,
+    or a figure whose digest beside it is gone, are drawn afresh."""
+    rows = {"p": [{"controller": "cautious", "filter": "ekf", "recovered": 0.5, "n_seeds": 10,
+                   "diverged": 0.0}]}
+    path = benchmark.figure(rows, tmp_path / "recovered.png")
+    first = path.stat().st_mtime_ns
+    os.utime(path, ns=(first - 10**9, first - 10**9))  # older than any redraw could be
+    aged = path.stat().st_mtime_ns
+    assert benchmark.figure(rows, path).stat().st_mtime_ns == aged
+    other = {"p": [{**rows["p"][0], "recovered": 0.25}]}
+    assert benchmark.figure(other, path).stat().st_mtime_ns > aged
+    os.utime(path, ns=(first - 10**9, first - 10**9))
+    (tmp_path / ".recovered.png.drawn").unlink()
+    assert benchmark.figure(other, path).stat().st_mtime_ns > aged
+
+
 def test_the_deep_models_validation_runs_the_problems_closed_loop():
     """A problem's deep model is judged during training on the problem's own closed loop (its
     horizon, initial state and divergence bound), unless the settings say otherwise."""

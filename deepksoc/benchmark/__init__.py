@@ -45,6 +45,8 @@ others'):
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import logging
 import math
 from pathlib import Path
@@ -519,7 +521,16 @@ def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
     """One heat map of every problem and filter (rows) × controller (columns): the colour is
     ``recovered`` clipped to [−1, 1] (CE 0, full information 1, both left out as columns), the
     cell reads it at 3 significant digits over the row's seed count; a cell whose controller
-    diverged on some seeds is framed and says on how many; a blank cell was not run."""
+    diverged on some seeds is framed and says on how many; a blank cell was not run.
+
+    Drawn only where the rows differ from those the figure at ``path`` was drawn from (their
+    digest kept beside it, ``.<name>.drawn``, written after the figure): a rerun with every
+    evaluation reused, or the next job of a sweep over other problems, draws nothing new."""
+    path = Path(path)
+    drawn = hashlib.sha256(json.dumps(summaries, sort_keys=True, default=str).encode()).hexdigest()
+    stamp = path.with_name(f".{path.name}.drawn")
+    if path.is_file() and stamp.is_file() and stamp.read_text() == drawn:
+        return path
     import matplotlib
 
     matplotlib.use("Agg")
@@ -560,9 +571,9 @@ def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
                  "diverged on that share of seeds; blank: not run; –: undefined", fontsize=7)
     fig.colorbar(image, ax=ax, fraction=0.03, pad=0.01, label="recovered (clipped to ±1)")
     fig.tight_layout()
-    path = Path(path)
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110), "wb")
     plt.close(fig)
+    atomic_write(stamp, lambda fh: fh.write(drawn), "w")
     return path
 
 
