@@ -55,6 +55,9 @@ def main() -> None:
         if not path.is_file():
             raise SystemExit(f"best_rows: {path}: no such table (run the benchmark of {problem!r} first)")
         rows = _rows(path)
+        if not any(r["controller"] in new for r in rows):
+            raise SystemExit(f"best_rows: {path} has no row of the new controllers ({args.new}): "
+                             f"a name mistyped in --new, or none of them run on {problem!r}")
         for filt in dict.fromkeys(r["filter"] for r in rows):
             mine = [r for r in rows if r["filter"] == filt and r["controller"] not in apart]
             old = [r for r in mine if r["controller"] not in new]

@@ -39,15 +39,22 @@ def main() -> None:
     args = ap.parse_args()
     if args.worst < 0:
         ap.error(f"--worst: a number of seeds, 0 or more, got {args.worst}")
+    for text in args.pairs:
+        if text.count(":") != 1 or "" in text.split(":"):
+            ap.error(f"pairs: each a:b (two controllers' names), got {text!r}")
+    if not args.out_dir.is_dir():
+        ap.error(f"out_dir: {args.out_dir} is no folder (a benchmark's out_dir)")
     extra = (f" the {args.worst} largest a − b (seed: difference) | their share of the sum |"
              if args.worst else "")
     print("| filter | a − b | mean [95%] | seeds | a lower on |" + extra)
     print("|---|---|---:|---:|---:|" + ("---|---:|" if args.worst else ""))
+    found = set()
     for folder in sorted(p for p in args.out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
         for text in args.pairs:
             a, b = text.split(":")
             if not ((folder / f"{a}.json").is_file() and (folder / f"{b}.json").is_file()):
                 continue
+            found.add(text)
             ev = pair(folder, a, b)
             mean, lo, hi = evaluation.report.paired_mean(ev, a, b)
             d = ev.column(a, "realised_cost") - ev.column(b, "realised_cost")
@@ -61,6 +68,10 @@ def main() -> None:
                 share = f"{d[top].sum() / d.sum():.0%}" if d.sum() > 0 else "–"  # no gap to share
                 line += f" {listed} | {share} |"
             print(line)
+    missing = [text for text in args.pairs if text not in found]
+    if missing:
+        raise SystemExit(f"paired_rows: no filter folder of {args.out_dir} holds both rows of "
+                         f"{', '.join(missing)} (a name as in summary.csv, a:b)")
 
 
 if __name__ == "__main__":

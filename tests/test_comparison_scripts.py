@@ -156,6 +156,8 @@ def test_paired_rows_prints_the_per_seed_difference_of_two_saved_rows(tmp_path, 
     assert line.rstrip().endswith("| 0: +1, 1: +1 | 33% |")
     line = next(ln for ln in out.splitlines() if ln.startswith("| ekf | a − b |"))
     assert line.rstrip().endswith("| 9: +3, 0: -1 | – |")
+    with pytest.raises(SystemExit, match=r"holds both rows of a:c"):  # a row no folder has
+        _run("paired_rows.py", capsys, monkeypatch, tmp_path, "a:b", "a:c")
 
 
 def test_best_rows_compares_each_sides_lowest_mean_by_its_interval(tmp_path, capsys, monkeypatch):
@@ -182,6 +184,8 @@ def test_best_rows_compares_each_sides_lowest_mean_by_its_interval(tmp_path, cap
             "worse | belief_ilqg 2.0% |") in out
     assert ("| p | ukf | `ce_lqr` 2 [1.9, 2.1] (100) | `belief_ilqg` 2.05 [1.95, 2.2] (100) | "
             "no | none |") in out
+    with pytest.raises(SystemExit, match=r"no row of the new controllers \(belief_ilgq\)"):
+        _run("best_rows.py", capsys, monkeypatch, tmp_path, "p", "--new", "belief_ilgq")
 
 
 def _exits(script, capsys, monkeypatch, *args) -> tuple[int, str]:
