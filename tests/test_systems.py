@@ -224,6 +224,9 @@ def test_a_composition_kept_on_disk_serves_another_process_until_its_files_chang
         m.setattr("hydra.compose", no_hydra)
         again = compose("simulate", overrides)
     assert again == first and again.system.damping == 0.2
+    from omegaconf import OmegaConf  # read back as composed: typed by its schema, struct
+
+    assert OmegaConf.get_type(again) is OmegaConf.get_type(first) and OmegaConf.is_struct(again)
     path = pendulum_folder / "system" / "pendulum.yaml"
     path.write_text(PENDULUM_YAML.replace("damping: 0.2", "damping: 0.3"))
     assert compose("simulate", overrides).system.damping == 0.3
