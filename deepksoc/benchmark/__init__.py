@@ -45,8 +45,6 @@ others'):
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 import logging
 import math
 from pathlib import Path
@@ -527,7 +525,7 @@ def figure(summaries: dict[str, list[dict]], path: Path) -> Path:
     digest kept beside it, ``.<name>.drawn``, written after the figure): a rerun with every
     evaluation reused, or the next job of a sweep over other problems, draws nothing new."""
     path = Path(path)
-    drawn = hashlib.sha256(json.dumps(summaries, sort_keys=True, default=str).encode()).hexdigest()
+    drawn = cache.key("figure", summaries)  # the rows and the code that draws them
     stamp = path.with_name(f".{path.name}.drawn")
     if path.is_file() and stamp.is_file() and stamp.read_text() == drawn:
         return path
