@@ -10,6 +10,7 @@ from artefacts import DATA, EVAL
 
 from deepksoc import data as datasets
 from deepksoc import models
+from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache
 from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key
 
@@ -104,3 +105,33 @@ def test_a_saved_evaluation_is_reused_only_for_its_key(problem, tmp_path, artefa
     cached_evaluation(where, key(3, [model]), lambda: run(3))
     assert runs == [2, 3, 3, 3]
     assert np.isfinite(more.column("ce_lqr", "realised_cost")).all()
+
+
+def test_a_folders_own_files_are_recorded_relative_to_it_and_found_where_it_was_moved(tmp_path):
+    folder, elsewhere = tmp_path / "run", tmp_path / "data.npz"
+    folder.mkdir()
+    cache.mark(folder, "step", "k", {
+        "best": folder / "checkpoints" / "best.ckpt", "data": elsewhere, "monitor": "val/x"})
+    record = json.loads((folder / cache.MARKER).read_text())
+    assert record["result"]["best"] == "checkpoints/best.ckpt" and record["inside"] == ["best"]
+    folder.rename(tmp_path / "moved")
+    found = cache.finished(tmp_path / "moved", "step", "k", replace=False)
+    assert found == {"best": str(tmp_path / "moved" / "checkpoints" / "best.ckpt"),
+                     "data": str(elsewhere), "monitor": "val/x"}  # outside it: as it was
+
+
+@pytest.mark.parametrize("recorded", ["k", "old"])
+def test_an_older_marker_of_the_result_is_rewritten_relative_under_its_key(tmp_path, recorded):
+    """A marker of an older deepksoc (absolute paths, no "inside"), of this key or of a key
+    the caller names as the same result's older one: read as finished and rewritten, so that
+    the folder moves after it."""
+    best = tmp_path / "checkpoints" / "best.ckpt"
+    (tmp_path / cache.MARKER).write_text(json.dumps(
+        {"step": "train", "key": recorded, "result": {"best": str(best), "epochs": 3}}))
+    assert cache.finished(tmp_path, "train", "k", replace=False, older=["old"]) == {
+        "best": str(best), "epochs": 3}
+    record = json.loads((tmp_path / cache.MARKER).read_text())
+    assert record == {"step": "train", "key": "k", "result": {"best": "checkpoints/best.ckpt",
+                                                                "epochs": 3}, "inside": ["best"]}
+    with pytest.raises(ConfigError, match="another configuration"):
+        cache.finished(tmp_path, "train", "other", replace=False, older=["old"])

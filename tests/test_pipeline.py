@@ -239,6 +239,27 @@ def test_a_finished_training_run_is_reused_and_a_run_of_another_config_refused(t
     assert training.train(other, tmp_path, replace=True)["metrics"]["epochs"] == 2
 
 
+@pytest.mark.slow  # a training
+def test_a_training_folder_copied_with_its_dataset_is_reused_where_it_now_lies(tmp_path,
+                                                                              artefacts):
+    """The dataset is keyed by its content, the run's files are recorded relative to its
+    folder: a benchmark's folder copied elsewhere trains nothing again, and names its copy's
+    checkpoint, not the original's."""
+    (tmp_path / "a").mkdir()
+    shutil.copy(artefacts.dataset, tmp_path / "a" / "ce.npz")
+
+    def train(where):
+        return training.train(compose("train", [f"train.data_path={tmp_path / where / 'ce.npz'}",
+                                                *TINY_TRAIN, "trainer.max_epochs=1"]),
+                              tmp_path / where / "deep")
+    first = train("a")
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    shutil.rmtree(tmp_path / "a")
+    again = train("b")
+    assert again["best"] == tmp_path / "b" / "deep" / "checkpoints" / "best.ckpt"
+    assert again["best"].is_file() and again["metrics"] == first["metrics"]
+
+
 # -- the demo ------------------------------------------------------------------------------
 
 @pytest.mark.slow

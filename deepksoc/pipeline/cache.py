@@ -109,16 +109,26 @@ def recorded(meta: Mapping | None) -> str | None:
 
 # -- folders --------------------------------------------------------------------------------
 
-def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=()) -> dict | None:
+def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=(),
+             older: Iterable[str] = ()) -> dict | None:
     """The record of ``step`` finished in ``folder`` with config ``key``, or None when there is
     none. A finished run of another config is refused (ConfigError), or, with ``replace``, its
-    marker and ``outputs`` (names in ``folder``) removed so that the step starts afresh."""
+    marker and ``outputs`` (names in ``folder``) removed so that the step starts afresh.
+    ``older``: keys an older deepksoc gave the same result; a marker of one is rewritten under
+    ``key``."""
     marker = Path(folder) / MARKER
     if not marker.is_file():
         return None
     record = json.loads(marker.read_text())
+    if record.get("step") == step and (record.get("key") in older or (
+            record.get("key") == key and "inside" not in record)):
+        # an older marker, rewritten: under ``key``, its absolute paths into the folder (the
+        # only paths an older marker holds) made relative by mark
+        mark(folder, step, key, {k: (Path(v) if isinstance(v, str) and os.path.isabs(v) else v)
+                                 for k, v in record["result"].items()})
+        record = json.loads(marker.read_text())
     if record.get("step") == step and record.get("key") == key:
-        return record["result"]
+        return _located(folder, record)
     if not replace:
         raise ConfigError(f"{folder}: holds a finished {record.get('step')} run of another "
                           f"configuration; choose another folder (hydra.run.dir=... / out_dir=...), "
@@ -133,6 +143,37 @@ def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=()) ->
 
 
 def mark(folder: Path, step: str, key: str, result: dict[str, Any]) -> None:
-    """Record ``step`` finished in ``folder`` (JSON-able ``result``), atomically and last."""
-    text = json.dumps({"step": step, "key": key, "result": result}, indent=1, default=str)
+    """Record ``step`` finished in ``folder`` (JSON-able ``result``), atomically and last; its
+    paths (``os.PathLike`` values) inside ``folder`` relative to it (:func:`finished` joins
+    them to the folder it reads)."""
+    result, inside = dict(result), []
+    for name, value in result.items():
+        if isinstance(value, os.PathLike):
+            relative = _relative(Path(value), Path(folder))
+            if relative is not None:
+                result[name] = relative
+                inside.append(name)
+    text = json.dumps({"step": step, "key": key, "result": result, "inside": inside}, indent=1,
+                      default=str)
     atomic_write(Path(folder) / MARKER, lambda fh: fh.write(text), "w")
+
+
+def result(folder: Path) -> dict:
+    """The result ``folder``'s marker records, whatever its key ({} where none)."""
+    marker = Path(folder) / MARKER
+    return _located(folder, json.loads(marker.read_text())) if marker.is_file() else {}
+
+
+def _located(folder: Path, record: dict) -> dict:
+    # the folder's own files are recorded relative to it: a moved or copied folder's result
+    # names its files where they now are
+    return {k: (str(Path(folder) / v) if k in record.get("inside", ()) else v)
+            for k, v in record.get("result", {}).items()}
+
+
+def _relative(path: Path, folder: Path) -> str | None:
+    """``path`` relative to ``folder`` (POSIX form), or None where it lies outside it."""
+    try:
+        return path.resolve().relative_to(folder.resolve()).as_posix()
+    except ValueError:
+        return None

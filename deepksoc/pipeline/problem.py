@@ -220,7 +220,7 @@ class Problem:
             partial = run_dir / f"fit-{key[:16]}.pt"  # a killed fit of this key resumes from it
             policy = self.policy(option, settings={**(settings or {}), "checkpoint": str(partial)})
             adp.save(policy, out)
-            cache.mark(run_dir, "fit_value", key, {"value": str(out)})
+            cache.mark(run_dir, "fit_value", key, {"value": out})
             # the kept rows, and the copy a killed write of the value left, are done with
             for stale in [*run_dir.glob("fit-*.pt"), *run_dir.glob(".value.pt.*.part")]:
                 stale.unlink()

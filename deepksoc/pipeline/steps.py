@@ -343,7 +343,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
                                  title=f"{system.name}, {filt.describe()}: {e.n_seeds} seeds x "
                                        f"{e.horizon} steps", figures=bool(e.figures))
         evaluation.save_evaluation(ev, paths["evaluation"])
-        cache.mark(out, "evaluate", key, {k: str(v) for k, v in paths.items()})
+        cache.mark(out, "evaluate", key, paths)
         log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
         return ev, paths
 

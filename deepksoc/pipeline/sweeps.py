@@ -60,8 +60,7 @@ def write_summary(sweep: Path) -> Path | None:
     rows = []
     for job_file in sorted(Path(sweep).glob(f"*/{JOB_FILE}")):
         record = json.loads(job_file.read_text())
-        step = job_file.parent / cache.MARKER
-        result = json.loads(step.read_text()).get("result", {}) if step.is_file() else {}
+        result = cache.result(job_file.parent)
         metrics = result.get("metrics", {}) if isinstance(result.get("metrics"), dict) else {}
         rows.append({"job": record["job"], "overrides": " ".join(record["overrides"]),
                      "status": record["status"], "value": record["value"],

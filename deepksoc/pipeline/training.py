@@ -339,9 +339,9 @@ def _check_hparams(path: Path, hparams: dict, keys, what: str) -> dict:
 
 
 def _finished(run_dir: Path, step: str, key: str, replace: bool,
-              resume: Path | None = None, resume_key: str = "") -> dict | None:
+              resume: Path | None = None, resume_key: str = "", older=()) -> dict | None:
     try:
-        record = cache.finished(run_dir, step, key, replace=replace, outputs=OUTPUTS)
+        record = cache.finished(run_dir, step, key, replace=replace, outputs=OUTPUTS, older=older)
     except ConfigError as exc:
         if resume is None or (run_dir / "checkpoints") != resume.parent:
             raise
@@ -480,9 +480,14 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
         cost = costs.build(cfg.cost)
         node = container(cfg.design)
         options = design.readouts.record(node)
-        key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
+        # the dataset by its content, not its path: a moved or copied folder trains nothing again
+        key = cache.key("train", cfg, ignore=(*IGNORES, "train.data_path"),
+                        inputs={"dataset": dm.meta.get("sha256") or cache.digest(path)})
+        # a marker written before the dataset was keyed by content alone (2026-12-24) keyed its
+        # path too: a run of the same path is the same run
+        path_key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
         finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
-                             "train.resume")
+                             "train.resume", older=[path_key])
         if finished is not None:
             TRAIN_LOG.info("train: %s holds this run, finished; reusing it", run_dir)
             return finished
