@@ -223,20 +223,43 @@ def test_the_fitted_value_file_records_what_it_was_fitted_for(tmp_path):
     assert np.asarray(blob["theta"]).shape[0] == 4  # rows s = 0 … horizon
 
 
-@pytest.mark.parametrize("second_order", [False, True])
-def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order):
+@pytest.mark.parametrize("second_order, regularisation", [(False, 1e-9), (True, 1e-9),
+                                                           (True, 1.0)])  # belief_ilqg_ddp's
+def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order, regularisation):
     """Linear-Gaussian, quadratic cost, the plan reaching the run's end: iLQG's first input is
     −K x̂ of the Riccati recursion from the terminal weight (G does not depend on the input
-    there, so the spread terms change nothing of the gain)."""
+    there, so the spread terms change nothing of the gain; Q_uu is positive there, so no
+    regularisation moves the step)."""
     from deepksoc.policies.belief_ilqg import BeliefILQG
     system, filt, cost = _linear()
     _, K = _riccati(system, cost, N)
     policy = BeliefILQG(system=system, filter=filt, cost=cost, horizon=N, iterations=2,
-                        probes=[1.0], regularisation=1e-9, steps=[1.0], run_horizon=N,
+                        probes=[1.0], regularisation=regularisation, steps=[1.0], run_horizon=N,
                         second_order=second_order)
     mean, cov = _beliefs(system, 8, 2)
     u = policy(mean, cov)
     torch.testing.assert_close(u, -(mean @ K[N - 1].T), rtol=1e-6, atol=1e-8)
+
+
+def test_the_regularisation_lifts_the_smallest_eigenvalue_to_its_share_of_the_largest():
+    """Q_uu + λI, λ the least that puts every eigenvalue at μ·max|eig| or above: a positive
+    definite Q_uu well scaled is kept as it is; at μ = 1 one input's negative curvature is
+    flipped (|Q_uu|, belief_ilqg_ddp's step)."""
+    from deepksoc.policies.belief_ilqg import _positive_definite
+    scalars = torch.tensor([[[2.0]], [[-3.0]], [[0.0]]], dtype=torch.float64)
+    torch.testing.assert_close(_positive_definite(scalars, 1.0)[:, 0, 0],
+                               torch.tensor([2.0, 3.0, 1e-12], dtype=torch.float64))
+    torch.testing.assert_close(_positive_definite(scalars, 1e-6)[:2, 0, 0],
+                               torch.tensor([2.0, 3e-6], dtype=torch.float64))
+    g = torch.Generator().manual_seed(3)
+    A = torch.randn(20, 3, 3, generator=g, dtype=torch.float64)
+    A = A + A.mT
+    for mu in (1e-6, 0.1, 1.0):
+        eig, lifted = torch.linalg.eigvalsh(A), torch.linalg.eigvalsh(_positive_definite(A, mu))
+        scale = eig.abs().max(-1).values
+        assert bool((lifted[:, 0] >= (mu - 1e-12) * scale).all())  # to eigvalsh's rounding
+        kept = eig[:, 0] >= mu * scale  # already there: unchanged
+        torch.testing.assert_close(lifted[kept], eig[kept])
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4])
