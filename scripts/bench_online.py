@@ -3,7 +3,8 @@ trajectory with ``--batch`` beliefs batched, the beliefs a CE closed loop visits
 the run (its first ``--batch`` seeds), beside the CE controller and one filter step of the same
 batch timed in the same run (the ratios are what another machine reproduces).
 
-The controllers are made here as the benchmark makes them, ``adp`` smaller: the DMD fitted on
+The controllers are made here as the benchmark makes them, each from the problem's own option
+(``benchmark.policies``: the unknown gain's ``belief_ilqg`` is DDP), ``adp`` smaller: the DMD fitted on
 the problem's CE data (the comparisons' fit, with the well-posing ridge; the lookahead values
 by its SOC design's Riccati value), ``adp`` fitted
 on 20 exploring runs a scale, one round (its online cost is the lookahead's on the same
@@ -40,7 +41,7 @@ def controller(problem: Problem, spec, name: str, work: Path):
     """The controller ``name`` made for ``problem`` (of the benchmark node ``spec``) in
     ``work``."""
     if name == "adp":
-        value = problem.fit_value("adp", work / "adp", {"explore.runs": 20, "rounds": 1})
+        value = problem.fit_value(option(spec, "adp"), work / "adp", {"explore.runs": 20, "rounds": 1})
         return policies.load(value, system=problem.system)
     # the lookahead on the DMD's SOC value (light-dark's benchmark row takes its finite-horizon
     # bilinear design's value, benchmark.lookahead_design: per branch the same quadratic form of Ψ)
@@ -51,7 +52,14 @@ def controller(problem: Problem, spec, name: str, work: Path):
                                      say=lambda *a: None)["dmd"]
         value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model)}
         return problem.policy(spec.lookahead, name, {"value": value})  # the benchmark's option
-    return problem.policy(name)
+    return problem.policy(option(spec, name), name)
+
+
+def option(spec, name: str) -> str:
+    """The conf/policy option the benchmark builds the controller ``name`` from: the problem's
+    own (``benchmark.policies``: the unknown gain's ``belief_ilqg`` is ``belief_ilqg_ddp``),
+    else the option of that name."""
+    return str(spec.policies.get(name, name))
 
 
 def seconds(call, repeats: int, reset=None) -> float:
@@ -80,8 +88,11 @@ def main() -> None:
     composed = compose("benchmark", [f"benchmark={args.problem}"])
     with threads.using(composed.threads):  # the benchmark's intra-op threads
         rows, B, steps = measure(composed.benchmark, args)
+    built = ", ".join(f"{n} = {option(composed.benchmark, n)}" for n in args.controllers
+                      if option(composed.benchmark, n) != n)
     print(f"torch {torch.__version__}, threads {composed.threads}, {args.problem} "
-          f"({args.filter}), {B} beliefs batched (a CE loop's at step {steps})\n")
+          f"({args.filter}), {B} beliefs batched (a CE loop's at step {steps})"
+          f"{'; ' + built if built else ''}\n")
     print("| what | s per call | s per step per trajectory | / one filter prediction | target |")
     print("|---|---:|---:|---:|---|")
     base = rows["one filter prediction"]

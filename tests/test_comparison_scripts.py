@@ -221,3 +221,16 @@ def test_the_online_compute_table_times_each_controller_against_its_target(capsy
         per_trajectory = float(line.split("|")[3])
         assert per_trajectory > 0 and f"≤ {target}:" in line
     assert "6 beliefs batched" in out
+
+
+def test_the_online_compute_times_the_option_the_benchmark_builds_for_the_problem():
+    from deepksoc.pipeline import compose
+    from deepksoc.pipeline.problem import Problem
+
+    bench_online = runpy.run_path(str(SCRIPTS / "bench_online.py"))
+    spec = compose("benchmark", ["benchmark=unknown_gain"]).benchmark
+    built = bench_online["controller"](Problem.from_spec(spec, filter="ekf"), spec,
+                                       "belief_ilqg", Path("unused"))
+    # the unknown gain's row is conf/policy/belief_ilqg_ddp.yaml, not belief_ilqg.yaml's default
+    assert built.second_order
+    assert bench_online["option"](spec, "adp") == "adp"  # a controller the problem does not map

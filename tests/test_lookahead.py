@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from deepksoc import costs, filters, policies, streams, systems
+from deepksoc import costs, filters, info_state, policies, streams, systems
 from deepksoc.errors import ConfigError, NonFiniteError
 from deepksoc.policies import adp
 from deepksoc.policies.lookahead import BeliefValue, Lookahead, NoValue, branches, gauss_hermite
@@ -260,6 +260,32 @@ def test_the_regularisation_lifts_the_smallest_eigenvalue_to_its_share_of_the_la
         assert bool((lifted[:, 0] >= (mu - 1e-12) * scale).all())  # to eigvalsh's rounding
         kept = eig[:, 0] >= mu * scale  # already there: unchanged
         torch.testing.assert_close(lifted[kept], eig[kept])
+
+
+@pytest.mark.parametrize("timing", ["current", "predicted"])
+def test_the_ddp_curvature_is_the_hessian_of_the_value_gradient_times_the_step(timing):
+    """DDP's second-order term, the Hessian of V_xᵀg(η, u) by second differences, against
+    autograd's Hessian of the same CE step, on Åström–Helmersson's bilinear b̂·u (both
+    timings: the update before or after the step)."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build("ekf", system), timing=timing)
+    policy = BeliefILQG(system=system, filter=filt, cost=costs.build("astrom_helmersson"),
+                        horizon=2, iterations=1, probes=[], regularisation=1.0, steps=[1.0],
+                        run_horizon=None, second_order=True)
+    g = torch.Generator().manual_seed(11)
+    mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(torch.rand(6, 2, generator=g, dtype=torch.float64) + 0.2)
+    eta = info_state.encode_unchecked(mean, cov)
+    u = torch.randn(6, 1, generator=g, dtype=torch.float64)
+    Vx = torch.randn(eta.shape, generator=g, dtype=torch.float64)
+    H = policy._linearised(eta, u, Vx)[-1]
+    d = policy.d
+    for b in range(6):
+        phi = lambda z, b=b: (policy._ce_step(z[None, :d], z[None, d:])[0] * Vx[b]).sum()  # noqa: E731
+        exact = torch.autograd.functional.hessian(phi, torch.cat([eta[b], u[b]]))
+        assert exact[d:, :d].abs().max() > 0.1  # the bilinear term is there to be found
+        torch.testing.assert_close(H[b], exact, rtol=1e-5, atol=1e-5 * exact.abs().max())
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4])

@@ -147,30 +147,24 @@ class BeliefILQG(StepCounted):
         G[:, :self.n] = ((nxt_mean[:, 1:] - nxt_mean[:, :1]) / step).mT
         return g, G
 
+    def _ce_step(self, eta: Tensor, u: Tensor) -> Tensor:
+        """g(η, u) (B, d) alone: the CE step, without the measurement branches G needs."""
+        mean, cov = info_state.decode_unchecked(eta)
+        out = self.filter.transition(self.system, mean, cov, u, None)
+        return info_state.encode_unchecked(out.mean, out.cov)
+
     def _linearised(self, eta: Tensor, u: Tensor, Vx: Tensor | None = None):
         """g, G and their Jacobians in η and u by central differences, every perturbation in one
         batch: g (B, d), g_η (B, d, d), g_u (B, d, m), G (B, d, p), G_η (B, d, p, d),
-        G_u (B, d, p, m); with ``Vx`` (B, d), also the Hessian (B, d + m, d + m) of V_xᵀg in
+        G_u (B, d, p, m); with ``Vx`` (B, d), also the Hessian (B, d + m, d + m) of φ = V_xᵀg in
         (η, u) (DDP's second-order term: :attr:`second_order`)."""
         B, d, m = eta.shape[0], self.d, self.m
         z = torch.cat([eta, u], 1)
         scale = self.h * z.abs().clamp_min(1e-3)  # (B, d + m)
         k = d + m
         eye = torch.eye(k, dtype=z.dtype)
-        shifts = torch.cat([eye, -eye])[None] * torch.cat([scale, scale], 1)[:, :, None]
-        points = [z[:, None], z[:, None] + shifts]
-        pairs = [(i, j) for i in range(k) for j in range(i + 1, k)] if Vx is not None else []
-        if Vx is not None:  # z ± s_i e_i and z ± s_i e_i ± s_j e_j: the second differences'
-            # points, a step of ε^¼ (rounding and truncation balanced for a second difference)
-            wide = SECOND_STEP * z.abs().clamp_min(1.0)
-            points.append(z[:, None] + torch.cat([eye, -eye])[None] * torch.cat([wide, wide], 1)[:, :, None])
-            signs = torch.tensor([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=z.dtype)
-            mixed = torch.zeros(B, 4 * len(pairs), k, dtype=z.dtype)
-            for q, (i, j) in enumerate(pairs):
-                mixed[:, 4 * q:4 * q + 4, i] = signs[:, 0] * wide[:, i:i + 1]
-                mixed[:, 4 * q:4 * q + 4, j] = signs[:, 1] * wide[:, j:j + 1]
-            points.append(z[:, None] + mixed)
-        zs = torch.cat(points, 1)
+        both = torch.cat([eye, -eye])[None]  # (1, 2k, k): +e_i, then −e_i
+        zs = torch.cat([z[:, None], z[:, None] + both * torch.cat([scale, scale], 1)[:, :, None]], 1)
         count = zs.shape[1]
         g, G = self.dynamics(zs.reshape(B * count, k)[:, :d], zs.reshape(B * count, k)[:, d:])
         g, G = g.reshape(B, count, d), G.reshape(B, count, d, -1)
@@ -180,17 +174,32 @@ class BeliefILQG(StepCounted):
         out = (g[:, 0], dg[..., :d], dg[..., d:], G[:, 0], dG[..., :d], dG[..., d:])
         if Vx is None:
             return out
-        phi = (g * Vx[:, None]).sum(-1)  # V_xᵀ g at every point (B, count)
+        return (*out, self._curvature(z, g[:, 0], Vx))
+
+    def _curvature(self, z: Tensor, g0: Tensor, Vx: Tensor) -> Tensor:
+        """The Hessian (B, k, k) of φ = V_xᵀg(z) by second differences of step w = ε^¼·max(|z|, 1)
+        (rounding and truncation balanced), of the CE step alone (φ does not read G): z ± w_i e_i
+        for H_ii, and z ± (w_i e_i + w_j e_j) for H_ij, whose sum less the axes' sums is
+        2 w_i w_j H_ij + O(w⁴) — two points a pair, as accurate as the four of the textbook
+        rule."""
+        B, k = z.shape
+        d = self.d
+        w = SECOND_STEP * z.abs().clamp_min(1.0)
+        eye = torch.eye(k, dtype=z.dtype)
+        i, j = torch.triu_indices(k, k, 1)
+        pair = eye[i] + eye[j]  # (pairs, k)
+        shifts = torch.cat([eye, -eye, pair, -pair])[None] * w[:, None, :]  # (B, 2k + 2 pairs, k)
+        zs = (z[:, None] + shifts).reshape(-1, k)
+        phi = (self._ce_step(zs[:, :d], zs[:, d:]).reshape(B, shifts.shape[1], d)
+               * Vx[:, None]).sum(-1)
+        phi0 = (g0 * Vx).sum(-1)[:, None]
+        axis = phi[:, :k] + phi[:, k:2 * k] - 2 * phi0  # w_i² H_ii + O(w⁴)
+        n_pairs = len(i)
+        paired = phi[:, 2 * k:2 * k + n_pairs] + phi[:, 2 * k + n_pairs:] - 2 * phi0
         H = torch.zeros(B, k, k, dtype=z.dtype)
-        at = 1 + 2 * k
-        H[:, range(k), range(k)] = (phi[:, at:at + k] - 2 * phi[:, :1]
-                                    + phi[:, at + k:at + 2 * k]) / wide ** 2
-        at += 2 * k
-        for q, (i, j) in enumerate(pairs):
-            f = phi[:, at + 4 * q:at + 4 * q + 4]
-            H[:, i, j] = H[:, j, i] = (f[:, 0] - f[:, 1] - f[:, 2] + f[:, 3]) / (
-                4 * wide[:, i] * wide[:, j])
-        return (*out, H)
+        H[:, range(k), range(k)] = axis / w ** 2
+        H[:, i, j] = H[:, j, i] = (paired - axis[:, i] - axis[:, j]) / (2 * w[:, i] * w[:, j])
+        return H
 
     # -- one plan -------------------------------------------------------------------------------
 
