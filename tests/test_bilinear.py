@@ -96,9 +96,10 @@ def test_the_batched_riccati_solution_is_scipys_and_has_no_residual():
 
 def test_newton_kleinman_from_a_nearby_start_is_the_doubling_solution_and_a_bad_start_falls_back():
     g = torch.Generator().manual_seed(4)
-    A = 0.6 * torch.randn(16, 4, 4, generator=g, dtype=torch.float64)
-    B = torch.randn(16, 4, 2, generator=g, dtype=torch.float64)
-    Q, R = torch.eye(4, dtype=torch.float64), torch.eye(2, dtype=torch.float64)
+    n = batched.NEWTON_MAX_DIM  # the largest pair solve() warm-starts
+    A = 1.2 / n ** 0.5 * torch.randn(16, n, n, generator=g, dtype=torch.float64)
+    B = torch.randn(16, n, 2, generator=g, dtype=torch.float64)
+    Q, R = torch.eye(n, dtype=torch.float64), torch.eye(2, dtype=torch.float64)
     P, _ = batched.sda(A, B, Q, R)
     moved = B * 1.02  # the next step's belief: a nearby pair
     reference, _ = batched.sda(A, moved, Q, R)

@@ -234,3 +234,18 @@ def test_the_online_compute_times_the_option_the_benchmark_builds_for_the_proble
     # the unknown gain's row is conf/policy/belief_ilqg_ddp.yaml, not belief_ilqg.yaml's default
     assert built.second_order
     assert bench_online["option"](spec, "adp") == "adp"  # a controller the problem does not map
+
+
+def test_the_riccati_table_times_both_solves_on_the_same_pairs_and_names_the_path_taken(
+        capsys, monkeypatch):
+    from deepksoc.design import batched
+
+    out = _run("bench_riccati.py", capsys, monkeypatch, "--dims", 2, 4, "--batch", 6,
+               "--repeats", 1)
+    for n in (2, 4):
+        line = next(ln for ln in out.splitlines() if ln.startswith(f"| {n} |"))
+        cold, warm, ratio = (float(v) for v in line.split("|")[2:5])
+        assert cold > 0 and warm > 0 and ratio > 0
+        path = "Newton–Kleinman" if n <= batched.NEWTON_MAX_DIM else "doubling"
+        assert f"| {path} |" in line
+        assert float(line.split("|")[6]) < 1e-9  # both the same solution

@@ -1,7 +1,8 @@
 """Riccati equations for a batch of frozen models, in torch: the read-outs that schedule on the
-belief solve one per trajectory per step. From the second step on, each trajectory starts from
-its previous step's solution (:func:`newton_kleinman`: two or three Newton steps where the
-belief moved a little); the first step, and any trajectory the warm start fails, by doubling.
+belief solve one per trajectory per step. From the second step on, each trajectory of a small
+pair starts from its previous step's solution (:func:`newton_kleinman`: two or three Newton
+steps where the belief moved a little); the first step, larger pairs (:data:`NEWTON_MAX_DIM`)
+and any trajectory the warm start fails, by doubling.
 
 :func:`sda` is the structured doubling algorithm (Chu, Fan & Lin, 2005) for the discrete
 algebraic Riccati equation X = AᵀX(I + GX)⁻¹A + H, G = BR⁻¹Bᵀ, H = Q: each iteration doubles
@@ -25,8 +26,10 @@ SDA_ITERATIONS = 60
 SDA_RTOL = 1e-12
 NEWTON_STEPS = 8
 # Newton–Kleinman's Lyapunov step is an n²-dimensional solve: beyond this many coordinates the
-# doubling algorithm, whose cost grows as n³, is cheaper than a warm start
-NEWTON_MAX_DIM = 12
+# doubling algorithm from nothing, whose cost grows as n³, is cheaper than the warm start
+# (`scripts/bench_riccati.py`, 1000 pairs, one thread: warm / doubling 0.41 at n = 2, 0.54 at
+# 3, 2.5 at 4, 6.5 at 8, 22 at 12)
+NEWTON_MAX_DIM = 3
 # A trajectory's solution is trusted only below this closed-loop spectral radius.
 MAX_RADIUS = 1.0 - 1e-9
 KKT_RTOL = 1e-8
