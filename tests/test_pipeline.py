@@ -164,6 +164,36 @@ def test_an_evaluation_folder_is_reused_for_its_config_and_refused_for_another(t
         steps.evaluate(cfg, tmp_path / "e")
 
 
+def test_an_evaluation_of_the_same_model_files_moved_elsewhere_is_reused_and_an_older_marker_too(
+        tmp_path, model_path):
+    """The model is keyed by its content: a copy at another path (a moved results folder) is the
+    same evaluation; a marker keyed by the path as well (deepksoc before 2026-12-24) is read as
+    this key's where the path is the same."""
+    from deepksoc.pipeline import cache
+
+    moved = tmp_path / "elsewhere" / model_path.name
+    moved.parent.mkdir()
+    for p in (model_path, models.gain_path_for(model_path)):
+        shutil.copy2(p, moved.parent / p.name)
+    cfg = compose("evaluate", [f"eval.model={model_path}", *TINY_EVAL])
+    ev, paths = steps.evaluate(cfg, tmp_path / "e")
+    stamp = paths["results"].stat().st_mtime_ns
+    again, _ = steps.evaluate(compose("evaluate", [f"eval.model={moved}", *TINY_EVAL]),
+                              tmp_path / "e")
+    assert _same(again.rows, ev.rows) and paths["results"].stat().st_mtime_ns == stamp
+    # the older marker: the same record under the key that held eval.model's path
+    marker = tmp_path / "e" / cache.MARKER
+    record = json.loads(marker.read_text())
+    unused = tuple(f"policy.{n}" for n in cfg.policy if n not in cfg.eval.policies)
+    old = cache.key("evaluate", cfg, ignore=steps.EVALUATE_IGNORES + unused,
+                    inputs=steps._files({"soc_lqr": cfg.eval.model}))
+    assert old != record["key"]
+    marker.write_text(json.dumps({**record, "key": old}))
+    kept, _ = steps.evaluate(cfg, tmp_path / "e")
+    assert _same(kept.rows, ev.rows) and paths["results"].stat().st_mtime_ns == stamp
+    assert json.loads(marker.read_text())["key"] == record["key"]
+
+
 def test_fit_names_models_by_their_settings_reuses_a_fit_and_never_overwrites_another(tmp_path,
                                                                                      model_path):
     data_path = tmp_path / "d.npz"

@@ -43,7 +43,10 @@ HOW_NOT_WHAT = ("threads", "overwrite")
 # closed loops' noise (:mod:`deepksoc.streams`); a change that moves any number bumps one, and
 # every result made before is recomputed rather than reused. 2: adp's grid least squares solved
 # sparse (its fits' θ move by rounding, and an input the lookahead chooses on them with it).
-NUMERICS = 2
+# 3: belief iLQG's DDP curvature at two points a pair (its closed loops move by ~10⁻⁵), and the
+# scheduled read-outs' Riccati warm start only where at most 3 coordinates are solved (their
+# gains move by rounding).
+NUMERICS = 3
 VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "draws": DRAWS,
             "torch": torch.__version__, "numpy": np.__version__}
 KEY = "cache_key"  # the entry of a file's metadata that holds its key

@@ -289,6 +289,7 @@ def _existing_gain(path: Path, model_path) -> dict | None:
 
 # settings that change how an evaluation reports, not what it computes
 EVALUATE_IGNORES = ("eval.progress", "out_dir")
+MODEL_PATHS = ("eval.model", "eval.models")  # keyed by the files' digests (``_files``) instead
 
 
 @threads.of_config
@@ -317,12 +318,17 @@ def evaluate(cfg: DictConfig, out_dir: str | Path | None = None, *, replace: boo
             cfg.policy, list(e.policies), model_paths, system=system, filter=filt, cost=cost,
             allow_system_mismatch=bool(cfg.allow_system_mismatch), redesign=bool(e.redesign))
         unused = tuple(f"policy.{name}" for name in cfg.policy if name not in e.policies)
-        key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
+        # the model files by their content, not their paths: the same models moved or copied
+        # elsewhere are the same evaluation
+        key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused + MODEL_PATHS,
                         inputs=_files(model_paths))
+        # a marker written before that (2026-12-24) keyed the paths too: the same paths, the same run
+        path_key = cache.key("evaluate", cfg, ignore=EVALUATE_IGNORES + unused,
+                             inputs=_files(model_paths))
         paths = {"summary": out / "summary.md", **evaluation.result_figures(out, bool(e.figures)),
                  "results": out / "results.csv", "evaluation": out / evaluation.EVALUATION_FILE}
         if cache.finished(out, "evaluate", key, replace=replace or bool(cfg.overwrite),
-                          outputs=[p.name for p in paths.values()]):
+                          outputs=[p.name for p in paths.values()], older=[path_key]):
             log.info("evaluate: %s holds this evaluation already; reusing it", out)
             return evaluation.load_evaluation(paths["evaluation"]), paths
         # results.csv marks a finished run: an older one must not vouch for this run if it dies
