@@ -72,10 +72,12 @@ def sda(A: Tensor, B: Tensor, Q: Tensor, R: Tensor, *, iterations: int = SDA_ITE
         if idx.numel() == 0:
             break
         a, g, h = Ak[idx], G[idx], H[idx]
-        W = eye + g @ h
-        W_inv_a, info_a = torch.linalg.solve_ex(W, a)
-        W_inv_g, info_g = torch.linalg.solve_ex(W, g)
-        broken[idx] |= (info_a != 0) | (info_g != 0)
+        # one LU of W for both right-hand sides (two solves factored it twice: 28% of their
+        # time at n = 54, the eDMD's 55 coordinates on the paper's plant)
+        lu, pivots, info = torch.linalg.lu_factor_ex(eye + g @ h)
+        W_inv_a = torch.linalg.lu_solve(lu, pivots, a)
+        W_inv_g = torch.linalg.lu_solve(lu, pivots, g)
+        broken[idx] |= info != 0
         h_new = h + a.mT @ h @ W_inv_a
         h_new = 0.5 * (h_new + h_new.mT)
         G[idx] = g + a @ W_inv_g @ a.mT
