@@ -31,7 +31,7 @@ from deepksoc import _lock, config, costs, evaluation, filters, models, policies
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
-from deepksoc.pipeline import cache, compose, steps, training
+from deepksoc.pipeline import cache, compose, steps
 from deepksoc.policies import adp
 from deepksoc.systems.base import System
 
@@ -155,6 +155,8 @@ class Problem:
         """The deep Koopman model trained on ``dataset`` in ``run_dir`` (train, its config
         :meth:`train_config`): its result (best checkpoint, gain, metrics, the checkpoint's
         monitor)."""
+        from deepksoc.pipeline import training  # Lightning's import (2 s) only where it trains
+
         return training.train(self.train_config(dataset, settings, groups=groups), run_dir,
                               replace=replace)
 
@@ -183,6 +185,8 @@ class Problem:
     def search(self, kind: str, run_dir: Path, settings: Mapping | None = None) -> Path:
         """best.ckpt of the ``kind`` policy search (search): on episodes at most as long as the
         evaluation's horizon, validated over that horizon from the evaluation's x0."""
+        from deepksoc.pipeline import training  # Lightning's import only where it trains
+
         base = self.config("search", groups={"search_policy": kind}).search
         episode = min(self.horizon, int(base.episode))
         return training.search(self.config("search", {
