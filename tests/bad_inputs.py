@@ -20,6 +20,7 @@ import torch
 from artefacts import TINY_EVAL, TINY_SEARCH, TINY_TRAIN, Artefacts, run_cli
 
 from deepksoc import (
+    _linalg,
     benchmark,
     config,
     costs,
@@ -395,6 +396,17 @@ def _belief_ilqg(ws, *overrides):
     _evaluate(ws, "system=astrom_helmersson_b05", "eval=astrom_helmersson", "timing=current",
               "cost=astrom_helmersson", "+policy@policy.belief_ilqg=belief_ilqg",
               "eval.policies=[belief_ilqg]", "policy.belief_ilqg.horizon=2", *overrides)
+
+
+def _belief_ilqg_of_seven_states():
+    """belief_ilqg compiled on a seven-state plant (beyond the unrolled kernels)."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    n = _linalg.UNROLL_MAX_DIM + 1
+    system = systems.LinearSystem(A=0.9 * torch.eye(n), B=torch.ones(n, 1), C=torch.eye(1, n),
+                                  process_cov=torch.eye(n), measurement_cov=torch.eye(1))
+    BeliefILQG(system=system, filter=filters.build("ekf", system), cost=costs.build("paper"),
+               horizon=2, iterations=1, probes=[], regularisation=1e-6, steps=[1.0],
+               run_horizon=None, second_order=False, compile=True)
 
 
 def _adp(ws, *overrides, option="adp"):
@@ -1285,6 +1297,13 @@ CASES += [
     Case("evaluate: belief_ilqg", "second_order neither true nor false", ConfigError,
          r"policy.belief_ilqg.second_order: true or false, got 'yes'",
          lambda ws: _belief_ilqg(ws, "policy.belief_ilqg.second_order='yes'")),
+    Case("evaluate: belief_ilqg", "compile neither true, false nor auto", ConfigError,
+         r"policy.belief_ilqg.compile must be True, False or 'auto', got 'maybe'",
+         lambda ws: _belief_ilqg(ws, "policy.belief_ilqg.compile=maybe")),
+    Case("belief_ilqg", "compile=True on a plant beyond the unrolled kernels", ConfigError,
+         r"policy.belief_ilqg.compile=True needs state and output dims <= 6 \(got n=7, p=1\); "
+         r"use policy.belief_ilqg.compile=False",
+         lambda ws: _belief_ilqg_of_seven_states()),
     Case("evaluate: belief_ilqg", "with the particle filter (no belief dynamics)", ConfigError,
          r"filter=pf: the particle filter has no certainty-equivalence dynamics",
          lambda ws: _belief_ilqg(ws, "filter=pf")),

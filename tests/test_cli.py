@@ -164,8 +164,9 @@ def test_the_light_commands_import_neither_lightning_nor_the_compiler():
     Lightning (3 s of import) and inductor load only where a step needs them — the benchmark's
     too, whose cached rerun of a problem reads its rows and trains nothing."""
     code = ("import sys, deepksoc.cli.fit, deepksoc.cli.design, deepksoc.cli.simulate, "
-            "deepksoc.cli.evaluate, deepksoc.cli.benchmark, deepksoc.benchmark; heavy = [m for m in ('lightning', 'torch._inductor', "
-            "'scipy.stats', 'matplotlib.pyplot') if m in sys.modules]; print(heavy)")
+            "deepksoc.cli.evaluate, deepksoc.cli.benchmark, deepksoc.benchmark; "
+            "heavy = [m for m in ('lightning', 'torch._inductor', 'scipy.stats', "
+            "'matplotlib.pyplot') if m in sys.modules]; print(heavy)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "[]"

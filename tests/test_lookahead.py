@@ -33,8 +33,12 @@ def test_the_gauss_hermite_rule_integrates_the_normal_moments_it_should(nodes):
         assert float((eps[:, 0] ** 2 * eps[:, 1] ** 2) @ w) == pytest.approx(1.0, rel=1e-12)
 
 
-def _linear():
+def _linear(inputs: int = 1):
     system = systems.build("linear")
+    if inputs == 2:  # the same plant, a second input on both states
+        system = systems.LinearSystem(A=system.A, B=[[1.0, 0.0], [0.3, 1.0]], C=system.C,
+                                      process_cov=system.process_cov,
+                                      measurement_cov=system.measurement_cov)
     return system, filters.build("ekf", system), costs.build("paper")
 
 
@@ -42,7 +46,7 @@ def _riccati(system, cost, horizon):
     """P_s (s = 0 … horizon) of the backward recursion from the terminal weight, and the gains
     K_s = (R + BᵀP_sB)⁻¹BᵀP_sA of the step with s steps to go after it."""
     A, B = system.A.double(), system.B.double()
-    Q, R = cost.state_weight(2), cost.input_weight(1)
+    Q, R = cost.state_weight(2), cost.input_weight(system.input_dim)
     P = [cost.terminal_weight(2)]
     for _ in range(horizon):
         Pn = P[-1]
@@ -223,19 +227,22 @@ def test_the_fitted_value_file_records_what_it_was_fitted_for(tmp_path):
     assert np.asarray(blob["theta"]).shape[0] == 4  # rows s = 0 … horizon
 
 
-@pytest.mark.parametrize("second_order, regularisation", [(False, 1e-9), (True, 1e-9),
-                                                           (True, 1.0)])  # belief_ilqg_ddp's
-def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order, regularisation):
+@pytest.mark.parametrize("second_order, regularisation, compile, inputs", [
+    (False, 1e-9, False, 1), (True, 1e-9, False, 1), (True, 1.0, False, 1),  # belief_ilqg_ddp's
+    (False, 1e-9, False, 2), (True, 1e-9, False, 2),  # Q_uu a matrix
+    pytest.param(True, 1.0, True, 1, marks=pytest.mark.slow)])  # the fused steps (compiles)
+def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order, regularisation, compile,
+                                                        inputs):
     """Linear-Gaussian, quadratic cost, the plan reaching the run's end: iLQG's first input is
     −K x̂ of the Riccati recursion from the terminal weight (G does not depend on the input
     there, so the spread terms change nothing of the gain; Q_uu is positive there, so no
     regularisation moves the step)."""
     from deepksoc.policies.belief_ilqg import BeliefILQG
-    system, filt, cost = _linear()
+    system, filt, cost = _linear(inputs)
     _, K = _riccati(system, cost, N)
     policy = BeliefILQG(system=system, filter=filt, cost=cost, horizon=N, iterations=2,
                         probes=[1.0], regularisation=regularisation, steps=[1.0], run_horizon=N,
-                        second_order=second_order)
+                        second_order=second_order, compile=compile)
     mean, cov = _beliefs(system, 8, 2)
     u = policy(mean, cov)
     torch.testing.assert_close(u, -(mean @ K[N - 1].T), rtol=1e-6, atol=1e-8)
@@ -272,20 +279,20 @@ def test_the_ddp_curvature_is_the_hessian_of_the_value_gradient_times_the_step(t
     filt = dataclasses.replace(filters.build("ekf", system), timing=timing)
     policy = BeliefILQG(system=system, filter=filt, cost=costs.build("astrom_helmersson"),
                         horizon=2, iterations=1, probes=[], regularisation=1.0, steps=[1.0],
-                        run_horizon=None, second_order=True)
+                        run_horizon=None, second_order=True, compile=False)
     g = torch.Generator().manual_seed(11)
     mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
     cov = torch.diag_embed(torch.rand(6, 2, generator=g, dtype=torch.float64) + 0.2)
     eta = info_state.encode_unchecked(mean, cov)
     u = torch.randn(6, 1, generator=g, dtype=torch.float64)
     Vx = torch.randn(eta.shape, generator=g, dtype=torch.float64)
-    H = policy._linearised(eta, u, Vx)[-1]
+    H = policy._linearised(torch.cat([eta, u], 1).T, Vx.T)[-1]  # batch last (k, k, B)
     d = policy.d
     for b in range(6):
         phi = lambda z, b=b: (policy._ce_step(z[None, :d], z[None, d:])[0] * Vx[b]).sum()  # noqa: E731
         exact = torch.autograd.functional.hessian(phi, torch.cat([eta[b], u[b]]))
         assert exact[d:, :d].abs().max() > 0.1  # the bilinear term is there to be found
-        torch.testing.assert_close(H[b], exact, rtol=1e-5, atol=1e-5 * exact.abs().max())
+        torch.testing.assert_close(H[..., b], exact, rtol=1e-5, atol=1e-5 * exact.abs().max())
 
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4])
@@ -306,6 +313,110 @@ def test_monomials_value_is_the_feature_matrix_times_theta(degree):
     assert bool((outside > 0).any()) and bool((outside == 0).any())
 
 
+@pytest.mark.slow  # compiles two kernels per case
+@pytest.mark.parametrize("problem, filter_name, timing", [
+    ("astrom_helmersson_b05", "ekf", "current"), ("unknown_gain", "ukf", "predicted")])
+def test_the_fused_belief_steps_are_the_eager_ones_to_rounding(problem, filter_name, timing):
+    """belief_ilqg's compiled model (g, G by transitions.spread_eta_step; DDP's CE steps)
+    against the eager one it replaces, under both timings (G exact, and G a tangent): the
+    same numbers to rounding, on beliefs many standard deviations apart."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    system = systems.build(problem)
+    filt = dataclasses.replace(filters.build(filter_name, system), timing=timing)
+    policy = BeliefILQG(system=system, filter=filt, cost=costs.build("paper"), horizon=2,
+                        iterations=1, probes=[], regularisation=1.0, steps=[1.0],
+                        run_horizon=None, second_order=True, compile=True)
+    n = system.state_dim
+    g = torch.Generator().manual_seed(2)
+    mean = 3.0 * torch.randn(300, n, generator=g, dtype=torch.float64)
+    factor = torch.randn(300, n, n, generator=g, dtype=torch.float64)
+    cov = factor @ factor.mT + 0.1 * torch.eye(n, dtype=torch.float64)
+    eta = info_state.encode_unchecked(mean, cov)
+    u = torch.randn(300, system.input_dim, generator=g, dtype=torch.float64)
+    Vx = torch.randn(eta.shape, generator=g, dtype=torch.float64)
+    def model():
+        return ((*policy.dynamics(eta, u), policy._ce_step(eta, u)),
+                policy._linearised(torch.cat([eta, u], 1).T, Vx.T))
+
+    eager, eager_derivatives = model()
+    policy._fused = True
+    fused, fused_derivatives = model()
+    for a, b in zip(fused, eager, strict=True):
+        assert a.shape == b.shape
+        torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9 * float(b.abs().max()))
+    assert float(eager[1].abs().max()) > 0.1  # the spread is there to be compared
+    # the Jacobians and DDP's Hessian, differences of the same points: rounding over the step
+    for a, b in zip(fused_derivatives, eager_derivatives, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.abs().max()))
+
+
+def _textbook_backward(policy, etas, us, terminal):
+    """The belief-iLQG backward pass as the equations read (batch first, one einsum a term),
+    on the policy's own derivatives: the oracle of its batch-last algebra."""
+    from deepksoc.policies.belief_ilqg import _positive_definite
+    B, T, m = us.shape
+    d = policy.d
+    Vx, Vxx = 2.0 * (etas[:, -1] @ terminal), (2.0 * terminal).expand(B, d, d)
+    ks, Ks, spread = [None] * T, [None] * T, torch.zeros(B, dtype=etas.dtype)
+    for j in reversed(range(T)):
+        eta, u = etas[:, j], us[:, j]
+        _, dg, G, dG, *H = policy._linearised(torch.cat([eta, u], 1).T,
+                                              Vx.T if policy.second_order else None)
+        dg, G, dG = dg.permute(2, 0, 1), G.permute(2, 0, 1), dG.permute(3, 0, 1, 2)
+        gx, gu, Gx, Gu = dg[..., :d], dg[..., d:], dG[..., :d], dG[..., d:]
+        VG = Vxx @ G
+        spread = spread + 0.5 * torch.einsum("bdp,bdp->b", G, VG)
+        Qx = 2.0 * eta @ policy.M + torch.einsum("bdi,bd->bi", gx, Vx) \
+            + torch.einsum("bdp,bdpi->bi", VG, Gx)
+        Qu = 2.0 * u @ policy.R + torch.einsum("bdi,bd->bi", gu, Vx) \
+            + torch.einsum("bdp,bdpi->bi", VG, Gu)
+        def curvature(a, b, ga, gb, V=Vxx):
+            return torch.einsum("bdi,bde,bej->bij", ga, V, gb) \
+                + torch.einsum("bdpi,bde,bepj->bij", a, V, b)
+        Qxx = 2.0 * policy.M + curvature(Gx, Gx, gx, gx)
+        Quu = 2.0 * policy.R + curvature(Gu, Gu, gu, gu)
+        Qux = curvature(Gu, Gx, gu, gx)
+        if policy.second_order:
+            Hb = H[0].permute(2, 0, 1)
+            Qxx, Quu, Qux = Qxx + Hb[:, :d, :d], Quu + Hb[:, d:, d:], Qux + Hb[:, d:, :d]
+        Quu = 0.5 * (Quu + Quu.mT)
+        lifted = _positive_definite(Quu, policy.mu)
+        k = -torch.linalg.solve(lifted, Qu[..., None])[..., 0]
+        K = -torch.linalg.solve(lifted, Qux)
+        ks[j], Ks[j] = k, K
+        Vx = Qx + torch.einsum("bui,buv,bv->bi", K, Quu, k) + torch.einsum("bui,bu->bi", K, Qu) \
+            + torch.einsum("bui,bu->bi", Qux, k)
+        Vxx = Qxx + K.mT @ Quu @ K + K.mT @ Qux + Qux.mT @ K
+        Vxx = 0.5 * (Vxx + Vxx.mT)
+    return torch.stack(ks, 1), torch.stack(Ks, 1), spread
+
+
+@pytest.mark.parametrize("second_order, regularisation, horizon", [(False, 1e-6, 3), (True, 1.0, 1)])
+def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisation, horizon):
+    """belief_ilqg's batch-last backward pass (the products of its small matrices as sums of
+    rows) against the recursion written out term by term, on Åström–Helmersson's beliefs,
+    where G moves with the input and Q_ux is no symmetric product. DDP's on one stage: its
+    Hessian of V_xᵀg is a second difference, whose rounding (of a V_x that differs in its last
+    bit) the flipped Q_uu of later stages amplifies."""
+    from deepksoc.policies.belief_ilqg import BeliefILQG
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build("ekf", system), timing="current")
+    policy = BeliefILQG(system=system, filter=filt, cost=costs.build("astrom_helmersson"),
+                        horizon=horizon, iterations=1, probes=[], regularisation=regularisation,
+                        steps=[1.0], run_horizon=None, second_order=second_order, compile=False)
+    g = torch.Generator().manual_seed(4)
+    mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(torch.rand(6, 2, generator=g, dtype=torch.float64) + 0.2)
+    plan = torch.randn(6, horizon, 1, generator=g, dtype=torch.float64)
+    terminal = policy.M_end
+    etas, us, _ = policy._rollout(info_state.encode_unchecked(mean, cov), plan, terminal=terminal)
+    ours, textbook = policy._backward(etas, us, terminal), _textbook_backward(policy, etas, us,
+                                                                              terminal)
+    for a, b in zip(ours, textbook, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert float(ours[1].abs().max()) > 0.1 and float(ours[2].abs().max()) > 0.01
+
+
 def test_belief_ilqg_plans_each_trajectory_as_if_it_were_alone():
     """The plan runs its later iterations on the trajectories still improving only: a
     trajectory's input does not depend on the batch it is planned in."""
@@ -315,7 +426,7 @@ def test_belief_ilqg_plans_each_trajectory_as_if_it_were_alone():
     cost = costs.build("astrom_helmersson")
     policy = BeliefILQG(system=system, filter=filt, cost=cost, horizon=4, iterations=3,
                         probes=[1.0], regularisation=1e-6, steps=[1.0, 0.3], run_horizon=None,
-                        second_order=False)
+                        second_order=False, compile=False)
     g = torch.Generator().manual_seed(5)  # beliefs whose line searches end at different steps
     mean = torch.randn(8, 2, generator=g, dtype=torch.float64)
     cov = torch.diag_embed(torch.rand(8, 2, generator=g, dtype=torch.float64) + 0.1)

@@ -30,15 +30,22 @@ import torch
 from torch import Tensor
 
 from deepksoc import checks, info_state
+from deepksoc.compiling import CompileMode, check_mode, unrollable
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
 from deepksoc.policies.common import StepCounted
 from deepksoc.policies.lookahead import Lookahead, NoValue, innovation_factor
+from deepksoc.simulate import kernels
 from deepksoc.simulate.policy import PolicyRecord
 from deepksoc.systems.base import System
 
 SECOND_STEP = 1e-4  # ≈ ε^¼ of float64
+# Under compile='auto' a call of this many beliefs or more runs the fused steps: a call plans
+# some 1700 filter steps a belief (13 perturbations × 10 stages × ~13 passes on the unknown
+# gain), so a compilation (seconds, kept on disk) pays back within a benchmark row, while the
+# handfuls of beliefs of a test stay eager.
+AUTO_COMPILE_MIN_BATCH = 64
 
 
 class BeliefILQG(StepCounted):
@@ -57,13 +64,18 @@ class BeliefILQG(StepCounted):
             Åström–Helmersson the value of learning b enters only through the bilinear b̂·u of
             the mean's step, whose second derivative iLQG's Gauss–Newton model drops.
         difference: the central differences' step, relative to each coordinate's scale.
+        compile: the model's filter steps (g and G, and DDP's CE steps) fused by torch.compile
+            (:func:`deepksoc.simulate.transitions.spread_eta_step`: the same arithmetic to
+            rounding, 4-5x faster), never (False), or 'auto': where the system unrolls and a
+            call has at least AUTO_COMPILE_MIN_BATCH beliefs.
     """
 
     name = "belief_ilqg"
 
     def __init__(self, *, system: System, filter: BeliefFilter, cost: Cost, horizon: int,
                  iterations: int, probes: list[float], regularisation: float, steps: list[float],
-                 run_horizon: int | None, second_order: bool, difference: float = 1e-5):
+                 run_horizon: int | None, second_order: bool, compile: CompileMode,
+                 difference: float = 1e-5):
         key = f"policy.{self.name}"
         self.filter: GaussianFilter = filter.certainty_equivalent()
         self.system, self.cost = system, cost
@@ -82,6 +94,9 @@ class BeliefILQG(StepCounted):
         if not isinstance(second_order, bool):
             raise ConfigError(f"{key}.second_order: true or false, got {second_order!r}")
         self.second_order = second_order
+        self.compile = check_mode(compile, f"{key}.compile")
+        self._unrolls = unrollable(system, self.compile, f"{key}.compile")
+        self._fused = False  # this call's choice (:meth:`__call__`)
         n, m = system.state_dim, system.input_dim
         self.n, self.m, self.d = n, m, info_state.eta_dim(n)
         self.M = self._quadratic_form(lambda mean, cov: cost.belief_state_cost(mean, cov))
@@ -89,6 +104,7 @@ class BeliefILQG(StepCounted):
         self.M_end = self._quadratic_form(
             lambda mean, cov: quadratic(mean, Qn) + (Qn * cov).sum((-1, -2)))
         self.R = cost.input_weight(m)
+        self._stage = torch.block_diag(2.0 * self.M, 2.0 * self.R)  # the stage cost's Hessian in z
         self.units = Lookahead(system=system, filter=filter, cost=cost,
                                value=NoValue(), depth=1, nodes=1, input_max=1.0, inputs=3,
                                inner_inputs=3, refine=0, discount=1.0, horizon=None)
@@ -124,6 +140,9 @@ class BeliefILQG(StepCounted):
     def dynamics(self, eta: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """(g(η, u) (B, d), G(η, u) (B, d, p)): the CE step and the spread of the next η per unit
         of the normalised innovation (the covariance part does not move with ε)."""
+        if self._fused:
+            g_t, G_t = self._fused_model(eta.T.contiguous(), u.T.contiguous())
+            return g_t.T, G_t.permute(2, 0, 1)
         mean, cov = info_state.decode_unchecked(eta)
         filt, system = self.filter, self.system
         belief = Gaussian(mean, cov)
@@ -147,58 +166,98 @@ class BeliefILQG(StepCounted):
         G[:, :self.n] = ((nxt_mean[:, 1:] - nxt_mean[:, :1]) / step).mT
         return g, G
 
+    def _model_t(self, eta_t: Tensor, u_t: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`dynamics` batch last: η (d, N), u (m, N) -> g (d, N), G (d, p, N)."""
+        if self._fused:
+            return self._fused_model(eta_t, u_t)
+        g, G = self.dynamics(eta_t.T, u_t.T)
+        return g.T, G.permute(1, 2, 0)
+
+    def _fused_model(self, eta_t: Tensor, u_t: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`_model_t` by the compiled step (:func:`transitions.spread_eta_step`)."""
+        n, d = self.n, self.d
+        out = self._kernel("spread", eta_t, u_t)  # (d + n·p, N)
+        N, p = out.shape[1], (out.shape[0] - d) // n
+        G_t = out.new_zeros(d, p, N)
+        G_t[:n] = out[d:].reshape(p, n, N).transpose(0, 1)
+        return out[:d], G_t
+
+    def _kernel(self, which: str, *args):
+        """The compiled ``which`` step (:mod:`deepksoc.simulate.kernels`); under 'auto' a
+        compilation that fails warns, and this call and the later ones run eagerly."""
+        out, fused = kernels.run_kernel(self.system, self.filter, which, True, self.compile,
+                                        *args)
+        if not fused:
+            self._unrolls = False
+        return out
+
     def _ce_step(self, eta: Tensor, u: Tensor) -> Tensor:
         """g(η, u) (B, d) alone: the CE step, without the measurement branches G needs."""
+        if self._fused:
+            return self._ce_t(eta.T.contiguous(), u.T.contiguous()).T
         mean, cov = info_state.decode_unchecked(eta)
         out = self.filter.transition(self.system, mean, cov, u, None)
         return info_state.encode_unchecked(out.mean, out.cov)
 
-    def _linearised(self, eta: Tensor, u: Tensor, Vx: Tensor | None = None):
-        """g, G and their Jacobians in η and u by central differences, every perturbation in one
-        batch: g (B, d), g_η (B, d, d), g_u (B, d, m), G (B, d, p), G_η (B, d, p, d),
-        G_u (B, d, p, m); with ``Vx`` (B, d), also the Hessian (B, d + m, d + m) of φ = V_xᵀg in
-        (η, u) (DDP's second-order term: :attr:`second_order`)."""
-        B, d, m = eta.shape[0], self.d, self.m
-        z = torch.cat([eta, u], 1)
-        scale = self.h * z.abs().clamp_min(1e-3)  # (B, d + m)
-        k = d + m
-        eye = torch.eye(k, dtype=z.dtype)
-        both = torch.cat([eye, -eye])[None]  # (1, 2k, k): +e_i, then −e_i
-        zs = torch.cat([z[:, None], z[:, None] + both * torch.cat([scale, scale], 1)[:, :, None]], 1)
-        count = zs.shape[1]
-        g, G = self.dynamics(zs.reshape(B * count, k)[:, :d], zs.reshape(B * count, k)[:, d:])
-        g, G = g.reshape(B, count, d), G.reshape(B, count, d, -1)
-        two_h = (2 * scale)[:, None, :]
-        dg = (g[:, 1:1 + k] - g[:, 1 + k:1 + 2 * k]).mT / two_h  # (B, d, k)
-        dG = (G[:, 1:1 + k] - G[:, 1 + k:1 + 2 * k]).permute(0, 2, 3, 1) / two_h[:, None]
-        out = (g[:, 0], dg[..., :d], dg[..., d:], G[:, 0], dG[..., :d], dG[..., d:])
-        if Vx is None:
-            return out
-        return (*out, self._curvature(z, g[:, 0], Vx))
+    def _ce_t(self, eta_t: Tensor, u_t: Tensor) -> Tensor:
+        """:meth:`_ce_step` batch last: η (d, N), u (m, N) -> (d, N)."""
+        if not self._fused:
+            return self._ce_step(eta_t.T, u_t.T).T
+        out = torch.empty_like(eta_t)
+        self._kernel("ce", eta_t, u_t, out)
+        return out
 
-    def _curvature(self, z: Tensor, g0: Tensor, Vx: Tensor) -> Tensor:
-        """The Hessian (B, k, k) of φ = V_xᵀg(z) by second differences of step w = ε^¼·max(|z|, 1)
-        (rounding and truncation balanced), of the CE step alone (φ does not read G): z ± w_i e_i
-        for H_ii, and z ± (w_i e_i + w_j e_j) for H_ij, whose sum less the axes' sums is
-        2 w_i w_j H_ij + O(w⁴) — two points a pair, as accurate as the four of the textbook
-        rule."""
-        B, k = z.shape
+    def _points(self, z_t: Tensor, offsets: Tensor, scale_t: Tensor) -> tuple[Tensor, Tensor]:
+        """The perturbed points z + offset_c ⊙ scale, batch last and point-major, η's rows and
+        u's as tensors of their own (a kernel's inputs, never views of one storage): z (k, B),
+        offsets (k, c), scale (k, B) -> η (d, c·B), u (m, c·B)."""
         d = self.d
-        w = SECOND_STEP * z.abs().clamp_min(1.0)
-        eye = torch.eye(k, dtype=z.dtype)
+        def part(rows: slice) -> Tensor:
+            return (z_t[rows, None] + offsets[rows, :, None] * scale_t[rows, None]).flatten(1)
+        return part(slice(0, d)), part(slice(d, None))
+
+    def _linearised(self, z_t: Tensor, Vx_t: Tensor | None = None):
+        """g, G and their Jacobians at z = (η, u) (k, B) by central differences, every
+        perturbation in one batch, batch last: g (d, B), g_z (d, k, B), G (d, p, B),
+        G_z (d, p, k, B), k = d + m; with ``Vx_t`` (d, B), also the Hessian (k, k, B) of
+        φ = V_xᵀg in z (DDP's second-order term: :attr:`second_order`)."""
+        k, B = z_t.shape
+        d = self.d
+        scale_t = self.h * z_t.abs().clamp_min(1e-3)
+        eye = torch.eye(k, dtype=z_t.dtype)
+        offsets = torch.cat([eye.new_zeros(k, 1), eye, -eye], 1)  # z, then z + h e_i, z − h e_i
+        g_t, G_t = self._model_t(*self._points(z_t, offsets, scale_t))
+        g_t, G_t = g_t.reshape(d, 1 + 2 * k, B), G_t.reshape(d, -1, 1 + 2 * k, B)
+        two_h = 2 * scale_t
+        dg = (g_t[:, 1:1 + k] - g_t[:, 1 + k:]) / two_h
+        dG = (G_t[:, :, 1:1 + k] - G_t[:, :, 1 + k:]) / two_h
+        out = (g_t[:, 0], dg, G_t[:, :, 0], dG)
+        if Vx_t is None:
+            return out
+        return (*out, self._curvature(z_t, g_t[:, 0], Vx_t))
+
+    def _curvature(self, z_t: Tensor, g0_t: Tensor, Vx_t: Tensor) -> Tensor:
+        """The Hessian (k, k, B) of φ = V_xᵀg(z), batch last, by second differences of step
+        w = ε^¼·max(|z|, 1) (rounding and truncation balanced), of the CE step alone (φ does not
+        read G): z ± w_i e_i for H_ii, and z ± (w_i e_i + w_j e_j) for H_ij, whose sum less the
+        axes' sums is 2 w_i w_j H_ij + O(w⁴) — two points a pair, as accurate as the four of the
+        textbook rule."""
+        k, B = z_t.shape
+        d = self.d
+        w = SECOND_STEP * z_t.abs().clamp_min(1.0)  # (k, B)
+        eye = torch.eye(k, dtype=z_t.dtype)
         i, j = torch.triu_indices(k, k, 1)
         pair = eye[i] + eye[j]  # (pairs, k)
-        shifts = torch.cat([eye, -eye, pair, -pair])[None] * w[:, None, :]  # (B, 2k + 2 pairs, k)
-        zs = (z[:, None] + shifts).reshape(-1, k)
-        phi = (self._ce_step(zs[:, :d], zs[:, d:]).reshape(B, shifts.shape[1], d)
-               * Vx[:, None]).sum(-1)
-        phi0 = (g0 * Vx).sum(-1)[:, None]
-        axis = phi[:, :k] + phi[:, k:2 * k] - 2 * phi0  # w_i² H_ii + O(w⁴)
+        offsets = torch.cat([eye, -eye, pair, -pair]).T  # (k, 2k + 2 pairs)
+        phi = (self._ce_t(*self._points(z_t, offsets, w)).reshape(d, -1, B)
+               * Vx_t[:, None]).sum(0)  # (2k + 2 pairs, B)
+        phi0 = (g0_t * Vx_t).sum(0)
+        axis = phi[:k] + phi[k:2 * k] - 2 * phi0  # w_i² H_ii + O(w⁴)
         n_pairs = len(i)
-        paired = phi[:, 2 * k:2 * k + n_pairs] + phi[:, 2 * k + n_pairs:] - 2 * phi0
-        H = torch.zeros(B, k, k, dtype=z.dtype)
-        H[:, range(k), range(k)] = axis / w ** 2
-        H[:, i, j] = H[:, j, i] = (paired - axis[:, i] - axis[:, j]) / (2 * w[:, i] * w[:, j])
+        paired = phi[2 * k:2 * k + n_pairs] + phi[2 * k + n_pairs:] - 2 * phi0
+        H = z_t.new_zeros(k, k, B)
+        H[range(k), range(k)] = axis / w ** 2
+        H[i, j] = H[j, i] = (paired - axis[i] - axis[j]) / (2 * w[i] * w[j])
         return H
 
     # -- one plan -------------------------------------------------------------------------------
@@ -228,42 +287,40 @@ class BeliefILQG(StepCounted):
         """The iLQG backward pass with the spread terms: the feedforward k (B, T, m), feedback
         K (B, T, m, d), and the spread's expected cost ½ Σ_j tr(G_jᵀ V_ηη G_j) (B,)."""
         B, T, m = us.shape
-        Vx = 2.0 * (etas[:, -1] @ terminal)
-        Vxx = (2.0 * terminal).expand(B, self.d, self.d)
+        d = self.d
+        # batch last throughout: the products of these small matrices are then sums of (B,)
+        # rows, 4x a batched matmul's time on (B, 6, 5) blocks (torch's bmm per block)
+        Vx = 2.0 * (terminal @ etas[:, -1].T)  # (d, B)
+        Vxx = (2.0 * terminal)[:, :, None].expand(d, d, B)
         ks, Ks = [None] * T, [None] * T
         spread = torch.zeros(B, dtype=etas.dtype)
-        R2 = 2.0 * self.R
         for j in reversed(range(T)):
-            eta, u = etas[:, j], us[:, j]
-            if self.second_order:
-                _, gx, gu, G, Gx, Gu, H = self._linearised(eta, u, Vx)
-            else:
-                _, gx, gu, G, Gx, Gu = self._linearised(eta, u)
-            Qx = 2.0 * (eta @ self.M) + (gx.mT @ Vx[..., None])[..., 0]
-            Qu = 2.0 * (u @ self.R) + (gu.mT @ Vx[..., None])[..., 0]
-            Qxx = 2.0 * self.M + gx.mT @ Vxx @ gx
-            Quu = R2 + gu.mT @ Vxx @ gu
-            Qux = gu.mT @ Vxx @ gx
-            VG = Vxx @ G  # (B, d, p)
-            spread = spread + 0.5 * (G * VG).sum((-1, -2))
-            # the spread's derivatives: Σ_i G_iᵀ V (∂G_i); its curvature Σ_i (∂G_i)ᵀ V (∂G_i)
-            Qx = Qx + torch.einsum("bdp,bdpk->bk", VG, Gx)
-            Qu = Qu + torch.einsum("bdp,bdpk->bk", VG, Gu)
-            Qxx = Qxx + torch.einsum("bdpi,bde,bepj->bij", Gx, Vxx, Gx)
-            Quu = Quu + torch.einsum("bdpi,bde,bepj->bij", Gu, Vxx, Gu)
-            Qux = Qux + torch.einsum("bdpi,bde,bepj->bij", Gu, Vxx, Gx)
+            # the Q-function's derivatives in z = (η, u) as one block, sliced after
+            z = torch.cat([etas[:, j], us[:, j]], 1).T  # (k, B)
+            _, dg, G, dG, *H = self._linearised(z, Vx if self.second_order else None)
+            VG = _mm(Vxx, G)  # (d, p, B)
+            spread = spread + 0.5 * (G * VG).sum((0, 1))
+            # the spread's derivatives Σ_i G_iᵀ V (∂G_i) and curvature Σ_i (∂G_i)ᵀ V (∂G_i)
+            Qz = self._stage @ z + (dg * Vx[:, None]).sum(0) + (VG[:, :, None] * dG).sum((0, 1))
+            VdG = (Vxx[:, :, None, None] * dG[None]).sum(1)  # (d, p, k, B)
+            Qzz = self._stage[:, :, None] + (dg[:, :, None] * _mm(Vxx, dg)[:, None]).sum(0) \
+                + (dG[:, :, :, None] * VdG[:, :, None]).sum((0, 1))
             if self.second_order:  # DDP: V_x · (the dynamics' curvature)
-                d = self.d
-                Qxx, Quu, Qux = Qxx + H[:, :d, :d], Quu + H[:, d:, d:], Qux + H[:, d:, :d]
-            Quu = 0.5 * (Quu + Quu.mT)
-            Quu_reg = _positive_definite(Quu, self.mu)
-            k = -torch.linalg.solve(Quu_reg, Qu[..., None])[..., 0]
-            K = -torch.linalg.solve(Quu_reg, Qux)
-            ks[j], Ks[j] = k, K
-            Vx = Qx + (K.mT @ (Quu @ k[..., None] + Qu[..., None]))[..., 0] \
-                + (Qux.mT @ k[..., None])[..., 0]
-            Vxx = Qxx + K.mT @ Quu @ K + K.mT @ Qux + Qux.mT @ K
-            Vxx = 0.5 * (Vxx + Vxx.mT)
+                Qzz = Qzz + H[0]
+            Qx, Qu, Qxx, Qux = Qz[:d], Qz[d:], Qzz[:d, :d], Qzz[d:, :d]
+            Quu = 0.5 * (Qzz[d:, d:] + Qzz[d:, d:].transpose(0, 1))
+            lifted = _positive_definite(Quu.permute(2, 0, 1), self.mu)
+            rhs = torch.cat([Qu[:, None], Qux], 1)  # (m, 1 + d, B)
+            step = -(rhs / lifted[:, 0, 0] if m == 1 else
+                     torch.linalg.solve(lifted, rhs.permute(2, 0, 1)).permute(1, 2, 0))
+            k, K = step[:, 0], step[:, 1:]  # (m, B), (m, d, B)
+            ks[j], Ks[j] = k.T, K.permute(2, 0, 1)
+            a = (Quu * k[None]).sum(1) + Qu  # Q_uu k + Q_u (m, B)
+            Vx = Qx + (K * a[:, None]).sum(0) + (Qux * k[:, None]).sum(0)
+            KQux = (K[:, :, None] * Qux[:, None]).sum(0)  # Kᵀ Q_ux (d, d, B)
+            Vxx = Qxx + (K[:, :, None] * _mm(Quu, K)[:, None]).sum(0) + KQux \
+                + KQux.transpose(0, 1)
+            Vxx = 0.5 * (Vxx + Vxx.transpose(0, 1))
         return torch.stack(ks, 1), torch.stack(Ks, 1), spread
 
     def plan(self, eta0: Tensor, start: Tensor, steps_left: int | None) -> tuple[Tensor, Tensor]:
@@ -310,6 +367,8 @@ class BeliefILQG(StepCounted):
             steps_left = self.run_horizon - k - 1
         T = self.H if steps_left is None else max(1, min(self.H, steps_left + 1))
         B = mean.shape[0]
+        self._fused = self._unrolls and (self.compile is True or (
+            self.compile == "auto" and B >= AUTO_COMPILE_MIN_BATCH))
         eta0 = info_state.encode_unchecked(mean, cov)
         with torch.no_grad():
             warm = torch.zeros(B, T, self.m, dtype=torch.float64)
@@ -334,6 +393,12 @@ class BeliefILQG(StepCounted):
                     best_cost = torch.where(better, cost, best_cost)
             self._plan = best_plan
         return best_plan[:, 0]
+
+
+def _mm(a: Tensor, b: Tensor) -> Tensor:
+    """The product of batch-last matrices a (i, j, B) and b (j, l, ..., B): (i, l, ..., B)."""
+    a = a.reshape(*a.shape[:2], *([1] * (b.dim() - 3)), a.shape[-1])
+    return (a[:, :, None] * b[None]).sum(1)
 
 
 def _positive_definite(A: Tensor, mu: float) -> Tensor:

@@ -41,7 +41,7 @@ _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # faster, and a fused multiply-add rounds once where the pair rounds twice.
 COMPILE_OPTIONS = {**PARALLEL_OPTIONS, "cpp.enable_floating_point_contract_flag": "fast"}
 _STEPS = {"ce": transitions.ce_eta_step_into, "measured": transitions.measured_eta_step,
-          "measured_policy": transitions.measured_policy_step}
+          "measured_policy": transitions.measured_policy_step, "spread": transitions.spread_eta_step}
 # From this batch size on the compiled CE step stores row by row into the rollout buffer
 # (:func:`_ce_by_batch`); below it, the ten storage handles per step cost more than it saves.
 ROWS_MIN_BATCH = 8192

@@ -81,6 +81,45 @@ def ce_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor
     return _state_to_eta(ops, mean_next, cov_next)
 
 
+def spread_step(filt) -> float:
+    """The measurement offset (in innovation standard deviations) G is differenced over: 1 where
+    the step's mean is affine in y (current timing, an update affine in y: exact), a tangent's
+    1e-3 otherwise."""
+    return 1.0 if filt.timing == "current" and filt.update_affine_in_y else 1e-3
+
+
+def spread_eta_step(ops, filt, system: System, eta_t: Tensor, u_t: Tensor) -> Tensor:
+    """The belief's stochastic transition in parts (:meth:`GaussianFilter.belief_transition`),
+    batch last: η_k (d, B), u_k (m, B) -> (d + n·p, B), the CE step g's rows, then column by
+    column the spread G's mean rows, the next mean at y = ŷ + s·L_S e_i less the CE mean, over s
+    (:func:`spread_step`), L_S the innovation covariance's lower Cholesky factor (NaN where S is
+    not positive definite). The planners' model of the belief (belief iLQG), fused where
+    compiled: the measurement branches share the step's prediction and gain."""
+    n, p = system.state_dim, system.output_dim
+    mean, cov = _eta_to_state(ops, eta_t, n)
+    u = u_t.T
+    _, mean_ce, cov_ce, y_hat, S = filt.transition_ops(ops, system, mean, cov, u, None,
+                                                       innovation=True)
+    rows = _eta_rows(ops, mean_ce, cov_ce) if ops is _linalg.SCALAR else \
+        list(_state_to_eta(ops, mean_ce, cov_ce))
+    y_hat = ops.col_to_batch_first(y_hat)  # (B, p)
+    if ops is _linalg.SCALAR:
+        low = ops.cholesky(S)
+        column = lambda i: torch.stack([low[(j, i)] if j >= i else torch.zeros_like(y_hat[:, 0])  # noqa: E731
+                                        for j in range(p)], -1)
+    else:
+        factor, info = torch.linalg.cholesky_ex(S)
+        factor = torch.where((info != 0)[:, None, None], torch.full_like(factor, float("nan")),
+                             factor)
+        column = lambda i: factor[:, :, i]  # noqa: E731
+    s = spread_step(filt)
+    ce_rows = ops.col_to_batch_first(mean_ce).T  # (n, B)
+    for i in range(p):
+        _, mean_i, _ = filt.transition_ops(ops, system, mean, cov, u, y_hat + s * column(i))
+        rows.extend((ops.col_to_batch_first(mean_i).T - ce_rows) / s)
+    return torch.stack(rows, 0)
+
+
 def ce_eta_step_into(ops, filt, system: System, eta_t: Tensor, u_t: Tensor, out_t: Tensor) -> None:
     """:func:`ce_eta_step` writing η_{k+1} into ``out_t`` (d, B)."""
     out_t.copy_(ce_eta_step(ops, filt, system, eta_t, u_t))

@@ -7,5 +7,6 @@ probes: [1.0]          # extra starts: the first input ± these natural units (u
 regularisation: 1.0e-6 # Q_uu lifted to this fraction of its scale where it is not positive definite
 steps: [1.0, 0.3]      # the line search's step sizes
 second_order: false   # true: DDP, the dynamics' curvature V_x·g_zz too (the bilinear b̂u that carries the dual effect on Åström–Helmersson)
+compile: auto          # the model's filter steps fused by torch.compile: true | false | auto (where the system unrolls, from 64 beliefs a call)
 difference: 1.0e-5     # central differences' step, relative to each coordinate
 run_horizon: ${eval.horizon}   # the plan's last stage is the run's terminal where it reaches it
