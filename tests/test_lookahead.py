@@ -391,8 +391,10 @@ def _textbook_backward(policy, etas, us, terminal):
     return torch.stack(ks, 1), torch.stack(Ks, 1), spread
 
 
-@pytest.mark.parametrize("second_order, regularisation, horizon", [(False, 1e-6, 3), (True, 1.0, 1)])
-def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisation, horizon):
+@pytest.mark.parametrize("second_order, regularisation, horizon, fused", [
+    (False, 1e-6, 3, False), (True, 1.0, 1, False),
+    pytest.param(False, 1e-6, 3, True, marks=pytest.mark.slow)])  # compiled: steps and stages
+def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisation, horizon, fused):
     """belief_ilqg's batch-last backward pass (the products of its small matrices as sums of
     rows) against the recursion written out term by term, on Åström–Helmersson's beliefs,
     where G moves with the input and Q_ux is no symmetric product. DDP's on one stage: its
@@ -403,7 +405,8 @@ def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisatio
     filt = dataclasses.replace(filters.build("ekf", system), timing="current")
     policy = BeliefILQG(system=system, filter=filt, cost=costs.build("astrom_helmersson"),
                         horizon=horizon, iterations=1, probes=[], regularisation=regularisation,
-                        steps=[1.0], run_horizon=None, second_order=second_order, compile=False)
+                        steps=[1.0], run_horizon=None, second_order=second_order, compile=fused)
+    policy._fused = fused  # as a call sets it
     g = torch.Generator().manual_seed(4)
     mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
     cov = torch.diag_embed(torch.rand(6, 2, generator=g, dtype=torch.float64) + 0.2)

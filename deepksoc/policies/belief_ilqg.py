@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from deepksoc import checks, info_state
-from deepksoc.compiling import CompileMode, check_mode, unrollable
+from deepksoc.compiling import CompileMode, check_mode, fall_back, raise_recompile_limit, unrollable
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
@@ -97,6 +97,7 @@ class BeliefILQG(StepCounted):
         self.compile = check_mode(compile, f"{key}.compile")
         self._unrolls = unrollable(system, self.compile, f"{key}.compile")
         self._fused = False  # this call's choice (:meth:`__call__`)
+        self._stage_kernel = None
         n, m = system.state_dim, system.input_dim
         self.n, self.m, self.d = n, m, info_state.eta_dim(n)
         self.M = self._quadratic_form(lambda mean, cov: cost.belief_state_cost(mean, cov))
@@ -298,30 +299,29 @@ class BeliefILQG(StepCounted):
             # the Q-function's derivatives in z = (η, u) as one block, sliced after
             z = torch.cat([etas[:, j], us[:, j]], 1).T  # (k, B)
             _, dg, G, dG, *H = self._linearised(z, Vx if self.second_order else None)
-            VG = _mm(Vxx, G)  # (d, p, B)
-            spread = spread + 0.5 * (G * VG).sum((0, 1))
-            # the spread's derivatives Σ_i G_iᵀ V (∂G_i) and curvature Σ_i (∂G_i)ᵀ V (∂G_i)
-            Qz = self._stage @ z + (dg * Vx[:, None]).sum(0) + (VG[:, :, None] * dG).sum((0, 1))
-            VdG = (Vxx[:, :, None, None] * dG[None]).sum(1)  # (d, p, k, B)
-            Qzz = self._stage[:, :, None] + (dg[:, :, None] * _mm(Vxx, dg)[:, None]).sum(0) \
-                + (dG[:, :, :, None] * VdG[:, :, None]).sum((0, 1))
-            if self.second_order:  # DDP: V_x · (the dynamics' curvature)
-                Qzz = Qzz + H[0]
-            Qx, Qu, Qxx, Qux = Qz[:d], Qz[d:], Qzz[:d, :d], Qzz[d:, :d]
-            Quu = 0.5 * (Qzz[d:, d:] + Qzz[d:, d:].transpose(0, 1))
-            lifted = _positive_definite(Quu.permute(2, 0, 1), self.mu)
-            rhs = torch.cat([Qu[:, None], Qux], 1)  # (m, 1 + d, B)
-            step = -(rhs / lifted[:, 0, 0] if m == 1 else
-                     torch.linalg.solve(lifted, rhs.permute(2, 0, 1)).permute(1, 2, 0))
-            k, K = step[:, 0], step[:, 1:]  # (m, B), (m, d, B)
+            k, K, Vx, Vxx, cost = self._stage_step(dg, G, dG, Vx, Vxx, z, *H)
+            spread = spread + cost
             ks[j], Ks[j] = k.T, K.permute(2, 0, 1)
-            a = (Quu * k[None]).sum(1) + Qu  # Q_uu k + Q_u (m, B)
-            Vx = Qx + (K * a[:, None]).sum(0) + (Qux * k[:, None]).sum(0)
-            KQux = (K[:, :, None] * Qux[:, None]).sum(0)  # Kᵀ Q_ux (d, d, B)
-            Vxx = Qxx + (K[:, :, None] * _mm(Quu, K)[:, None]).sum(0) + KQux \
-                + KQux.transpose(0, 1)
-            Vxx = 0.5 * (Vxx + Vxx.transpose(0, 1))
         return torch.stack(ks, 1), torch.stack(Ks, 1), spread
+
+    def _stage_step(self, *args):
+        """:func:`_backward_stage` of this policy's weights, compiled where the model's steps
+        are (the products of its small blocks fused: at η of nine numbers they are most of a
+        call eagerly)."""
+        if not self._fused:
+            return _backward_stage(self._stage, self.mu, *args)
+        if self._stage_kernel is None:
+            raise_recompile_limit()
+            self._stage_kernel = torch.compile(_backward_stage, dynamic=None, fullgraph=True,
+                                               options=kernels.COMPILE_OPTIONS)
+        for a in args:
+            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+        try:
+            return self._stage_kernel(self._stage, self.mu, *args)
+        except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
+            fall_back(exc, self.compile, "running the backward pass eagerly")
+            self._unrolls = self._fused = False
+            return _backward_stage(self._stage, self.mu, *args)
 
     def plan(self, eta0: Tensor, start: Tensor, steps_left: int | None) -> tuple[Tensor, Tensor]:
         """iLQG from the plan ``start`` (B, T, m): (the plan, its expected cost (B,)).
@@ -395,6 +395,38 @@ class BeliefILQG(StepCounted):
         return best_plan[:, 0]
 
 
+def _backward_stage(stage: Tensor, mu: float, dg: Tensor, G: Tensor, dG: Tensor, Vx: Tensor,
+                    Vxx: Tensor, z: Tensor, H: Tensor | None = None):
+    """One stage of the backward pass, batch last: from g's and G's derivatives at z (k, B)
+    (:meth:`BeliefILQG._linearised`) and the next stage's V_x (d, B), V_xx (d, d, B), the step's
+    feedforward k (m, B) and feedback K (m, d, B), this stage's V_x and V_xx, and the spread's
+    expected cost ½ tr(Gᵀ V_xx G) (B,); ``H`` (k, k, B), DDP's V_x·g_zz. The Q-function's
+    derivatives in z = (η, u) are one block, sliced after; ``stage`` (k, k) is the stage cost's
+    Hessian in z."""
+    d = dg.shape[0]
+    VG = _mm(Vxx, G)  # (d, p, B)
+    spread = 0.5 * (G * VG).sum((0, 1))
+    # the spread's derivatives Σ_i G_iᵀ V (∂G_i) and curvature Σ_i (∂G_i)ᵀ V (∂G_i)
+    Qz = stage @ z + (dg * Vx[:, None]).sum(0) + (VG[:, :, None] * dG).sum((0, 1))
+    VdG = (Vxx[:, :, None, None] * dG[None]).sum(1)  # (d, p, k, B)
+    Qzz = stage[:, :, None] + (dg[:, :, None] * _mm(Vxx, dg)[:, None]).sum(0) \
+        + (dG[:, :, :, None] * VdG[:, :, None]).sum((0, 1))
+    if H is not None:  # DDP: V_x · (the dynamics' curvature)
+        Qzz = Qzz + H
+    Qx, Qu, Qxx, Qux = Qz[:d], Qz[d:], Qzz[:d, :d], Qzz[d:, :d]
+    Quu = 0.5 * (Qzz[d:, d:] + Qzz[d:, d:].transpose(0, 1))
+    lifted = _positive_definite(Quu.permute(2, 0, 1), mu)
+    rhs = torch.cat([Qu[:, None], Qux], 1)  # (m, 1 + d, B)
+    step = -(rhs / lifted[:, 0, 0] if Quu.shape[0] == 1 else
+             torch.linalg.solve(lifted, rhs.permute(2, 0, 1)).permute(1, 2, 0))
+    k, K = step[:, 0], step[:, 1:]  # (m, B), (m, d, B)
+    a = (Quu * k[None]).sum(1) + Qu  # Q_uu k + Q_u (m, B)
+    Vx = Qx + (K * a[:, None]).sum(0) + (Qux * k[:, None]).sum(0)
+    KQux = (K[:, :, None] * Qux[:, None]).sum(0)  # Kᵀ Q_ux (d, d, B)
+    Vxx = Qxx + (K[:, :, None] * _mm(Quu, K)[:, None]).sum(0) + KQux + KQux.transpose(0, 1)
+    return k, K, Vx, 0.5 * (Vxx + Vxx.transpose(0, 1)), spread
+
+
 def _mm(a: Tensor, b: Tensor) -> Tensor:
     """The product of batch-last matrices a (i, j, B) and b (j, l, ..., B): (i, l, ..., B)."""
     a = a.reshape(*a.shape[:2], *([1] * (b.dim() - 3)), a.shape[-1])
@@ -405,7 +437,7 @@ def _positive_definite(A: Tensor, mu: float) -> Tensor:
     """A + λI with λ ≥ μ·scale the least that makes every A of the batch positive definite (its
     smallest eigenvalue lifted to μ·scale)."""
     m = A.shape[-1]
-    eig = torch.linalg.eigvalsh(A)
+    eig = A[..., :1, 0] if m == 1 else torch.linalg.eigvalsh(A)  # one input: its own eigenvalue
     scale = eig.abs().max(-1).values.clamp_min(1e-12)
     lift = (mu * scale - eig[..., 0]).clamp_min(0.0)
     return A + lift[..., None, None] * torch.eye(m, dtype=A.dtype)
