@@ -229,8 +229,7 @@ def test_the_fitted_value_file_records_what_it_was_fitted_for(tmp_path):
 
 @pytest.mark.parametrize("second_order, regularisation, compile, inputs", [
     (False, 1e-9, False, 1), (True, 1e-9, False, 1), (True, 1.0, False, 1),  # belief_ilqg_ddp's
-    (False, 1e-9, False, 2), (True, 1e-9, False, 2),  # Q_uu a matrix
-    pytest.param(True, 1.0, True, 1, marks=pytest.mark.slow)])  # the fused steps (compiles)
+    (False, 1e-9, False, 2), (True, 1e-9, False, 2)])  # Q_uu a matrix
 def test_belief_ilqg_on_the_lqg_problem_is_the_lqr_gain(second_order, regularisation, compile,
                                                         inputs):
     """Linear-Gaussian, quadratic cost, the plan reaching the run's end: iLQG's first input is
@@ -313,13 +312,14 @@ def test_monomials_value_is_the_feature_matrix_times_theta(degree):
     assert bool((outside > 0).any()) and bool((outside == 0).any())
 
 
-@pytest.mark.slow  # compiles two kernels per case
+@pytest.mark.slow  # compiles the kernels (two per case, and DDP's backward stage)
 @pytest.mark.parametrize("problem, filter_name, timing", [
     ("astrom_helmersson_b05", "ekf", "current"), ("unknown_gain", "ukf", "predicted")])
 def test_the_fused_belief_steps_are_the_eager_ones_to_rounding(problem, filter_name, timing):
     """belief_ilqg's compiled model (g, G by transitions.spread_eta_step; DDP's CE steps)
     against the eager one it replaces, under both timings (G exact, and G a tangent): the
-    same numbers to rounding, on beliefs many standard deviations apart."""
+    same numbers to rounding, on beliefs many standard deviations apart; and its compiled
+    backward stage against the recursion written out (one stage: DDP's)."""
     from deepksoc.policies.belief_ilqg import BeliefILQG
     system = systems.build(problem)
     filt = dataclasses.replace(filters.build(filter_name, system), timing=timing)
@@ -348,6 +348,12 @@ def test_the_fused_belief_steps_are_the_eager_ones_to_rounding(problem, filter_n
     # the Jacobians and DDP's Hessian, differences of the same points: rounding over the step
     for a, b in zip(fused_derivatives, eager_derivatives, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.abs().max()))
+    if timing == "current":
+        etas, us, _ = policy._rollout(eta, u[:, None], terminal=policy.M_end)
+        compiled = policy._backward(etas, us, policy.M_end)
+        for a, b in zip(compiled, _textbook_backward(policy, etas, us, policy.M_end), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9 * float(b.abs().max()))
+        assert policy._stage_kernel is not None  # the stage ran compiled
 
 
 def _textbook_backward(policy, etas, us, terminal):
@@ -391,10 +397,8 @@ def _textbook_backward(policy, etas, us, terminal):
     return torch.stack(ks, 1), torch.stack(Ks, 1), spread
 
 
-@pytest.mark.parametrize("second_order, regularisation, horizon, fused", [
-    (False, 1e-6, 3, False), (True, 1.0, 1, False),
-    pytest.param(False, 1e-6, 3, True, marks=pytest.mark.slow)])  # compiled: steps and stages
-def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisation, horizon, fused):
+@pytest.mark.parametrize("second_order, regularisation, horizon", [(False, 1e-6, 3), (True, 1.0, 1)])
+def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisation, horizon):
     """belief_ilqg's batch-last backward pass (the products of its small matrices as sums of
     rows) against the recursion written out term by term, on Åström–Helmersson's beliefs,
     where G moves with the input and Q_ux is no symmetric product. DDP's on one stage: its
@@ -405,8 +409,7 @@ def test_the_backward_pass_is_the_textbook_recursion(second_order, regularisatio
     filt = dataclasses.replace(filters.build("ekf", system), timing="current")
     policy = BeliefILQG(system=system, filter=filt, cost=costs.build("astrom_helmersson"),
                         horizon=horizon, iterations=1, probes=[], regularisation=regularisation,
-                        steps=[1.0], run_horizon=None, second_order=second_order, compile=fused)
-    policy._fused = fused  # as a call sets it
+                        steps=[1.0], run_horizon=None, second_order=second_order, compile=False)
     g = torch.Generator().manual_seed(4)
     mean = torch.randn(6, 2, generator=g, dtype=torch.float64)
     cov = torch.diag_embed(torch.rand(6, 2, generator=g, dtype=torch.float64) + 0.2)
