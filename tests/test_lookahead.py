@@ -356,6 +356,47 @@ def test_the_fused_belief_steps_are_the_eager_ones_to_rounding(problem, filter_n
         assert policy._stage_kernel is not None  # the stage ran compiled
 
 
+def test_belief_ilqg_whose_compilation_fails_warns_and_plans_eagerly(monkeypatch):
+    """compile='auto' and the compiler failing: a RuntimeWarning, then the eager plan — the
+    same inputs as compile=False — whether the filter's kernels fail or the backward stage
+    alone (the kernels then run, their dense form standing in for the compiled one);
+    compile=True re-raises."""
+    from deepksoc.policies import belief_ilqg
+    from deepksoc.simulate import kernels
+    system = systems.build("astrom_helmersson_b05")
+    filt = dataclasses.replace(filters.build("ekf", system), timing="current")
+    def build(compile, second_order=True):
+        return belief_ilqg.BeliefILQG(
+            system=system, filter=filt, cost=costs.build("astrom_helmersson"), horizon=2,
+            iterations=1, probes=[1.0], regularisation=1.0 if second_order else 1e-6,
+            steps=[1.0], run_horizon=None, second_order=second_order, compile=compile)
+
+    g = torch.Generator().manual_seed(6)
+    B = belief_ilqg.AUTO_COMPILE_MIN_BATCH
+    mean = torch.randn(B, 2, generator=g, dtype=torch.float64)
+    cov = torch.diag_embed(torch.rand(B, 2, generator=g, dtype=torch.float64) + 0.2)
+    eager = build(False)(mean, cov)
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+    original = kernels.kernel
+    monkeypatch.setattr(kernels, "kernel", lambda system, filt, which, compiled, cache=None:
+                        broken if compiled else original(system, filt, which, compiled, cache))
+    monkeypatch.setattr(belief_ilqg.torch, "compile", lambda fn, **kwargs: broken)
+    with pytest.warns(RuntimeWarning, match="no compiler here"):
+        fallen = build("auto")(mean, cov)
+    torch.testing.assert_close(fallen, eager, rtol=0, atol=0)
+    with pytest.raises(RuntimeError, match="no compiler here"):
+        build(True)(mean, cov)
+    monkeypatch.setattr(kernels, "kernel", lambda system, filt, which, compiled, cache=None:
+                        original(system, filt, which, False, cache))
+    policy = build("auto", second_order=False)
+    with pytest.warns(RuntimeWarning, match="no compiler here.*backward pass eagerly"):
+        stage_fallen = policy(mean, cov)
+    assert not policy._fused
+    torch.testing.assert_close(stage_fallen, build(False, second_order=False)(mean, cov),
+                               rtol=1e-7, atol=1e-9)
+
+
 def _textbook_backward(policy, etas, us, terminal):
     """The belief-iLQG backward pass as the equations read (batch first, one einsum a term),
     on the policy's own derivatives: the oracle of its batch-last algebra."""

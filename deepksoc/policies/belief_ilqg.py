@@ -189,7 +189,7 @@ class BeliefILQG(StepCounted):
         out, fused = kernels.run_kernel(self.system, self.filter, which, True, self.compile,
                                         *args)
         if not fused:
-            self._unrolls = False
+            self._unrolls = self._fused = False
         return out
 
     def _ce_step(self, eta: Tensor, u: Tensor) -> Tensor:
@@ -290,7 +290,8 @@ class BeliefILQG(StepCounted):
         B, T, m = us.shape
         d = self.d
         # batch last throughout: the products of these small matrices are then sums of (B,)
-        # rows, 4x a batched matmul's time on (B, 6, 5) blocks (torch's bmm per block)
+        # rows, a quarter of a batched matmul's time on (B, 6, 5) blocks (torch's bmm goes a
+        # block at a time)
         Vx = 2.0 * (terminal @ etas[:, -1].T)  # (d, B)
         Vxx = (2.0 * terminal)[:, :, None].expand(d, d, B)
         ks, Ks = [None] * T, [None] * T
