@@ -46,6 +46,18 @@ def unrollable(system, compile: CompileMode, key: str = "compile") -> bool:
     return fits
 
 
+def batch_last_dynamic(compiled_fn):
+    """Mark only the batch (last) dimension of every argument dynamic: one compilation serves
+    every batch size, while the state sizes stay constants the compiler unrolls (with every
+    dimension symbolic, reductions over the state become loops and the kernel ~1.5x slower)."""
+    def call(*args):
+        for a in args:
+            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+        return compiled_fn(*args)
+
+    return call
+
+
 def raise_recompile_limit() -> None:
     config = torch._dynamo.config
     config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)

@@ -24,19 +24,27 @@ and applies its first input.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
 from torch import Tensor
 
 from deepksoc import checks, info_state
-from deepksoc.compiling import CompileMode, check_mode, fall_back, raise_recompile_limit, unrollable
+from deepksoc.compiling import (
+    CompileMode,
+    batch_last_dynamic,
+    check_mode,
+    fall_back,
+    raise_recompile_limit,
+    unrollable,
+)
 from deepksoc.costs import Cost, Objective, quadratic
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter, Gaussian, GaussianFilter
 from deepksoc.policies.common import StepCounted
 from deepksoc.policies.lookahead import Lookahead, NoValue, innovation_factor
-from deepksoc.simulate import kernels
+from deepksoc.simulate import kernels, transitions
 from deepksoc.simulate.policy import PolicyRecord
 from deepksoc.systems.base import System
 
@@ -152,7 +160,7 @@ class BeliefILQG(StepCounted):
         y_hat, S = filt.innovation(system, ahead, u)
         low = innovation_factor(S)
         B, p = y_hat.shape
-        step = 1.0 if current and filt.update_affine_in_y else 1e-3  # exact, or a tangent
+        step = transitions.spread_step(filt)  # exact, or a tangent
         ys = torch.cat([y_hat[:, None], y_hat[:, None] + step * low.mT], 1).reshape(B * (1 + p), p)
         rep = lambda t: t.repeat_interleave(1 + p, 0)  # noqa: E731
         if current:
@@ -313,12 +321,11 @@ class BeliefILQG(StepCounted):
             return _backward_stage(self._stage, self.mu, *args)
         if self._stage_kernel is None:
             raise_recompile_limit()
-            self._stage_kernel = torch.compile(_backward_stage, dynamic=None, fullgraph=True,
-                                               options=kernels.COMPILE_OPTIONS)
-        for a in args:
-            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
+            self._stage_kernel = batch_last_dynamic(torch.compile(
+                functools.partial(_backward_stage, self._stage, self.mu), dynamic=None,
+                fullgraph=True, options=kernels.COMPILE_OPTIONS))
         try:
-            return self._stage_kernel(self._stage, self.mu, *args)
+            return self._stage_kernel(*args)
         except Exception as exc:  # noqa: BLE001 - compiler failures come in many types
             fall_back(exc, self.compile, "running the backward pass eagerly")
             self._unrolls = self._fused = False

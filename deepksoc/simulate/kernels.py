@@ -21,6 +21,7 @@ from deepksoc.compiling import (
     PARALLEL_OPTIONS,
     RECOMPILE_LIMIT,  # noqa: F401 - the limit the tests check, beside the kernels it serves
     CompileMode,
+    batch_last_dynamic,
     check_mode,
     fall_back,
     raise_recompile_limit,
@@ -72,22 +73,10 @@ def kernel(system: System, filt, which: str, compiled: bool, cache: Path | None 
     return per_system[key]
 
 
-def _batch_dynamic(compiled_fn):
-    """Mark only the batch (last) dimension of every argument dynamic: one compilation serves
-    every batch size, while the state sizes stay constants the compiler unrolls (with every
-    dimension symbolic, reductions over the state become loops and the kernel ~1.5x slower)."""
-    def call(*args):
-        for a in args:
-            torch._dynamo.maybe_mark_dynamic(a, a.dim() - 1)
-        return compiled_fn(*args)
-
-    return call
-
-
 def _compiled(system, filt, fn):
     """``fn`` bound to (scalar backend, filt, system), fused by torch.compile (lazily: nothing
     compiles until the first call)."""
-    return _batch_dynamic(torch.compile(functools.partial(fn, _linalg.SCALAR, filt, system),
+    return batch_last_dynamic(torch.compile(functools.partial(fn, _linalg.SCALAR, filt, system),
                                         dynamic=None, fullgraph=True, options=COMPILE_OPTIONS))
 
 
@@ -132,7 +121,7 @@ def ce_step_zero(system: System, compile_mode: CompileMode, mean0: Tensor, cov0:
             dynamic=None, fullgraph=True, options=PARALLEL_OPTIONS)
     u_t = torch.empty(T, m, B, dtype=u.dtype)
     rows = [_own_storage(row) for row in eta0_out]
-    # B (and T) dynamic, the state sizes constants, as for the steps (:func:`_batch_dynamic`)
+    # B (and T) dynamic, the state sizes constants, as for the steps (:func:`batch_last_dynamic`)
     for a, dims in [(mean0, (0,)), (cov0, (0,)), (u, (0, 1)), (u_t, (0, 2))] + [(r, (0,)) for r in rows]:
         for dim in dims:
             torch._dynamo.maybe_mark_dynamic(a, dim)
