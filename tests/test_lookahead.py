@@ -358,7 +358,7 @@ def test_the_fused_belief_steps_are_the_eager_ones_to_rounding(problem, filter_n
 
 def test_belief_ilqg_whose_compilation_fails_warns_and_plans_eagerly(monkeypatch):
     """compile='auto' and the compiler failing: a RuntimeWarning, then the eager plan — the
-    same inputs as compile=False — whether the filter's kernels fail or the backward stage
+    inputs of compile=False to rounding — whether the filter's kernels fail or the backward stage
     alone (the kernels then run, their dense form standing in for the compiled one);
     compile=True re-raises."""
     from deepksoc.policies import belief_ilqg
@@ -384,7 +384,8 @@ def test_belief_ilqg_whose_compilation_fails_warns_and_plans_eagerly(monkeypatch
     monkeypatch.setattr(belief_ilqg.torch, "compile", lambda fn, **kwargs: broken)
     with pytest.warns(RuntimeWarning, match="no compiler here"):
         fallen = build("auto")(mean, cov)
-    torch.testing.assert_close(fallen, eager, rtol=0, atol=0)
+    # the first step's fallback is the kernels' dense form, not dynamics' own code: rounding
+    torch.testing.assert_close(fallen, eager, rtol=1e-7, atol=1e-9)
     with pytest.raises(RuntimeError, match="no compiler here"):
         build(True)(mean, cov)
     monkeypatch.setattr(kernels, "kernel", lambda system, filt, which, compiled, cache=None:
