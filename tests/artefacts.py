@@ -26,6 +26,14 @@ def overrides(settings: dict) -> list[str]:
 
 TINY_DATA, TINY_TRAIN, TINY_SEARCH, TINY_EVAL = map(overrides, (DATA, TRAIN, SEARCH, EVAL))
 
+# the subprocess tests' runs (tests/test_interruptions.py, tests/test_concurrent_runs.py): long
+# enough to be caught mid-work
+SIMULATE_LONG = ["data=many", "data.n_traj=300", "data.horizon=40", "compile=false"]
+
+
+def train_long(artefacts) -> list[str]:
+    return [f"train.data_path={artefacts.dataset}", *TINY_TRAIN, "trainer.max_epochs=4"]
+
 
 class Artefacts:
     """Files the tests read, made by a problem's own steps on first use, once per session."""
