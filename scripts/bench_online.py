@@ -8,7 +8,8 @@ The controllers are made here as the benchmark makes them, each from the problem
 the problem's CE data (the comparisons' fit, with the well-posing ridge; the lookahead values
 by its SOC design's Riccati value), ``adp`` fitted
 on 20 exploring runs a scale, one round (its online cost is the lookahead's on the same
-features whatever the fit).
+features whatever the fit) — so are the problem's other fitted controllers (``adp_grid``,
+``adp_standardised``), each against ``adp``'s target.
 
 Targets (issue 34): lookahead d = 1 and ``adp`` <= 1e-4 s, ``belief_ilqg`` <= 1e-3 s per step
 per trajectory at 1000 batched.
@@ -35,13 +36,14 @@ from deepksoc.pipeline.problem import Problem
 from deepksoc.policies.adp import visited
 
 TARGETS = {"adp": 1e-4, "lookahead_lifted": 1e-4, "belief_ilqg": 1e-3}
+TARGET_OF_FITTED = TARGETS["adp"]  # every fitted value's lookahead (adp_grid, adp_standardised)
 
 
 def controller(problem: Problem, spec, name: str, work: Path):
     """The controller ``name`` made for ``problem`` (of the benchmark node ``spec``) in
     ``work``."""
-    if name == "adp":
-        value = problem.fit_value(option(spec, "adp"), work / "adp", {"explore.runs": 20, "rounds": 1})
+    if fitted(problem, spec, name):  # adp, adp_grid, adp_standardised: a small fit
+        value = problem.fit_value(option(spec, name), work / name, {"explore.runs": 20, "rounds": 1})
         return policies.load(value, system=problem.system)
     # the lookahead on the DMD's SOC value (light-dark's benchmark row takes its finite-horizon
     # bilinear design's value, benchmark.lookahead_design: per branch the same quadratic form of Ψ)
@@ -53,6 +55,11 @@ def controller(problem: Problem, spec, name: str, work: Path):
         value = {"_target_": "deepksoc.policies.lookahead.LiftedValue", "model": str(model)}
         return problem.policy(spec.lookahead, name, {"value": value})  # the benchmark's option
     return problem.policy(option(spec, name), name)
+
+
+def fitted(problem: Problem, spec, name: str) -> bool:
+    """Whether the controller ``name`` is a fitted value's (an ``adp`` node)."""
+    return name != "lookahead_lifted" and problem.fits(option(spec, name))
 
 
 def option(spec, name: str) -> str:
@@ -88,6 +95,8 @@ def main() -> None:
     composed = compose("benchmark", [f"benchmark={args.problem}"])
     with threads.using(composed.threads):  # the benchmark's intra-op threads
         rows, B, steps = measure(composed.benchmark, args)
+        problem = Problem.from_spec(composed.benchmark, filter=args.filter)
+        fits = {n for n in args.controllers if fitted(problem, composed.benchmark, n)}
     built = ", ".join(f"{n} = {option(composed.benchmark, n)}" for n in args.controllers
                       if option(composed.benchmark, n) != n)
     print(f"torch {torch.__version__}, threads {composed.threads}, {args.problem} "
@@ -97,7 +106,7 @@ def main() -> None:
     print("|---|---:|---:|---:|---|")
     base = rows["one filter prediction"]
     for name, t in rows.items():
-        target = TARGETS.get(name)
+        target = TARGETS.get(name, TARGET_OF_FITTED if name in fits else None)
         verdict = "–" if target is None else \
             f"≤ {target:.0e}: {'met' if t / B <= target else 'not met'}"
         print(f"| {name} | {t:.4f} | {t / B:.2e} | {t / base:.0f}× | {verdict} |", flush=True)

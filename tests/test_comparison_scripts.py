@@ -234,6 +234,12 @@ def test_the_online_compute_times_the_option_the_benchmark_builds_for_the_proble
     # the unknown gain's row is conf/policy/belief_ilqg_ddp.yaml, not belief_ilqg.yaml's default
     assert built.second_order
     assert bench_online["option"](spec, "adp") == "adp"  # a controller the problem does not map
+    # every fitted value's lookahead is timed on a small fit, against adp's target
+    grids = compose("benchmark", ["benchmark=astrom_helmersson_b05"]).benchmark
+    problem = Problem.from_spec(grids, filter="ekf")
+    assert [bench_online["fitted"](problem, grids, name) for name in (
+        "adp", "adp_grid", "adp_standardised", "lookahead_lifted", "belief_ilqg")] == [
+        True, True, True, False, False]
 
 
 def test_the_riccati_table_times_both_solves_on_the_same_pairs_and_names_the_path_taken(

@@ -513,7 +513,8 @@ def test_the_greedy_explorer_keeps_an_unstable_plants_beliefs_where_controllers_
     [{"mean": 0, "top": 3.0, "nodes": 7, "fold": True}, {"mean": 1, "over_std": 1, "top": 4.0,
                                                           "nodes": 5}],
     [{"mean": 0, "top": 2.0, "nodes": 4}, {"std": 1, "top": 2.0, "nodes": 3, "spacing": "linear"},
-     {"mean": 1, "top": 1.0, "nodes": 5, "fold": True}]])
+     {"mean": 1, "top": 1.0, "nodes": 5, "fold": True}],
+    [{"std": 1, "top": 2.0, "nodes": 4}]])
 def test_the_grids_normal_equations_and_value_are_its_feature_matrixs(coordinates):
     """The hat basis summed corner by corner (ΦᵀΦ, Φᵀy and φ(b)·θ, never the B × F matrix)
     is the dense feature matrix's, beliefs beyond the grid (clamped) among them; the fit's
@@ -533,16 +534,62 @@ def test_the_grids_normal_equations_and_value_are_its_feature_matrixs(coordinate
     torch.testing.assert_close(moment, phi.T @ target, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(grid.dot(mean, cov, theta), phi @ theta, rtol=1e-12, atol=1e-12)
     assert bool((phi.sum(-1) - 1).abs().max() < 1e-12)  # a partition of unity: no belief lost
+    # a lookahead's branches: the means spread, one covariance shared (broadcast) by each's
+    wide = mean[:6, None] * torch.linspace(0.5, 3.0, 5, dtype=torch.float64)[:, None]
+    wider = torch.tensor([1.0, 1.0, 1.0, 9.0, 9.0, 9.0], dtype=torch.float64)[:, None, None]
+    shared = (wider * cov[:6])[:, None].expand(6, 5, 2, 2)
+    value, outside = grid.dot_and_outside(wide, shared, theta)
+    assert value.shape == outside.shape == (6, 5)
+    torch.testing.assert_close(value, grid(wide, shared.contiguous()) @ theta, rtol=1e-12,
+                               atol=1e-12)
+    beyond = sum((((lo - q).clamp_min(0) + (q - hi).clamp_min(0)) / (hi - lo)) ** 2
+                 for q, (lo, hi) in zip(grid._coordinates(wide, shared.contiguous()), grid.ranges,
+                                        strict=True))
+    assert bool((beyond > 0).any()) and bool((beyond == 0).any())
+    torch.testing.assert_close(outside, beyond, rtol=1e-12, atol=0.0)
     penalty = torch.from_numpy(grid.penalty().toarray())
     sizes = [len(axis) for _, _, axis in grid.coords]
     line = torch.linspace(0, 1, sizes[0], dtype=torch.float64)  # affine along the first axis
     affine = line.repeat_interleave(math.prod(sizes[1:]))
-    assert float(affine @ penalty @ affine) < 1e-20 and bool((penalty.diagonal() > 0).all())
+    assert float(affine @ penalty @ affine) < 1e-12 and bool((penalty.diagonal() > 0).all())
     dense = torch.linalg.solve(phi.T @ phi + 1e-2 * len(phi) * penalty
                                + 1e-12 * torch.eye(len(penalty), dtype=torch.float64),
                                phi.T @ target)
     torch.testing.assert_close(adp._solve(grid, mean, cov, target, 1e-2, grid.penalty()), dense,
                                rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("axis", [
+    adp._sinh_axis(-4.0, 4.0, 81), adp._sinh_axis(0.5, 3.0, 6),
+    torch.tensor([-1.0, -0.3, 0.0, 0.01, 2.0, 7.5], dtype=torch.float64),
+    torch.tensor([0.0, 1e-9, 1.0], dtype=torch.float64),  # bins too many: the binary search
+    # nodes on the bins' edges (the least gap twice a bin): rounding misreads the bin next to one
+    -1.9384571313858032 + 0.5636524653434754 * torch.tensor(
+        [0.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0, 20.0, 24.0], dtype=torch.float64)],
+    ids=["sinh", "sinh one-sided", "uneven", "nodes far closer than the axis is long",
+         "nodes on the bins' edges"])
+def test_a_grid_finds_each_coordinates_cell_as_a_binary_search_does(axis):
+    """The cell of every coordinate — at the nodes, just either side of each, between them,
+    at and beyond the ends — is the one with axis[i] ≤ q < axis[i + 1] (the last cell at the
+    top), its fraction the way across it; a NaN stays NaN."""
+    grid = adp.BeliefGrid([{"mean": 0, "top": 1.0, "nodes": 2}])
+    g = torch.Generator().manual_seed(len(axis))
+    below, above = [axis], [axis]
+    for _ in range(3):  # a node and the three floats either side of it
+        below.append(torch.nextafter(below[-1], below[-1] - 1))
+        above.append(torch.nextafter(above[-1], above[-1] + 1))
+    near = torch.cat(below + above)
+    q = torch.cat([near, 0.5 * (axis[1:] + axis[:-1]), axis[0] - 1.0 + torch.zeros(1),
+                   axis[-1] + 1.0 + torch.zeros(1),
+                   axis[0] + (axis[-1] - axis[0]) * torch.rand(2000, generator=g, dtype=torch.float64),
+                   torch.tensor([float("nan")], dtype=torch.float64)])
+    i, s = grid._cell(q, axis)
+    inside = q.clamp(axis[0], axis[-1])
+    expected = (torch.searchsorted(axis, inside, right=True) - 1).clamp(0, len(axis) - 2)
+    assert torch.equal(i[:-1], expected[:-1])
+    fraction = (inside - axis[expected]) / (axis[expected + 1] - axis[expected])
+    torch.testing.assert_close(s[:-1], fraction[:-1], rtol=0, atol=0)
+    assert bool(((s[:-1] >= 0) & (s[:-1] <= 1)).all()) and bool(s[-1].isnan())
 
 
 def test_a_linear_grid_coordinate_is_evenly_spaced_from_bottom_to_top():

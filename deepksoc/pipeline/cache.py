@@ -45,8 +45,9 @@ HOW_NOT_WHAT = ("threads", "overwrite")
 # sparse (its fits' θ move by rounding, and an input the lookahead chooses on them with it).
 # 3: belief iLQG's DDP curvature at two points a pair (its closed loops move by ~10⁻⁵), and the
 # scheduled read-outs' Riccati warm start only where at most 3 coordinates are solved (their
-# gains move by rounding).
-NUMERICS = 3
+# gains move by rounding). 4: adp's grid values interpolated one axis at a time, their cells
+# found by bins (its fits and its lookahead's choices move by rounding).
+NUMERICS = 4
 VERSIONS = {"deepksoc": __version__, "numerics": NUMERICS, "draws": DRAWS,
             "torch": torch.__version__, "numpy": np.__version__}
 KEY = "cache_key"  # the entry of a file's metadata that holds its key

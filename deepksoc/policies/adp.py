@@ -56,6 +56,7 @@ log = logging.getLogger("deepksoc.policies.adp")
 
 FORMAT = "deepksoc-fitted-value"
 DIVERGED = 1.0e6  # a visited run whose state or estimate passes it is dropped (the evaluation's bound)
+MAX_BINS = 1 << 16  # a grid axis's cell-finding table's largest size (BeliefGrid._bins)
 
 
 class FeatureMap(ABC):
@@ -286,13 +287,13 @@ class BeliefGrid(FeatureMap):
 
     def outside(self, mean: Tensor, cov: Tensor) -> Tensor:
         """Σ over coordinates of (the distance beyond the fit's range / its width)² (...)."""
+        return self._outside(self._coordinates(mean, cov))
+
+    def _outside(self, qs: list[Tensor]) -> Tensor:
         total = None
-        for (what, fold, _), (lo, hi) in zip(self.coords, self.ranges, strict=True):
-            q = self._coordinate(what, mean, cov)
-            q = q.abs() if fold else q
-            width = max(hi - lo, 1e-9)
-            d = ((lo - q).clamp_min(0) + (q - hi).clamp_min(0)) / width
-            total = d * d if total is None else total + d * d
+        for q, (lo, hi) in zip(qs, self.ranges, strict=True):
+            d = (q - q.clamp(lo, hi)).div_(max(hi - lo, 1e-9)).square_()
+            total = d if total is None else total.add_(d)
         return total
 
     def spread(self, mean: Tensor, cov: Tensor, generator: torch.Generator
@@ -338,8 +339,27 @@ class BeliefGrid(FeatureMap):
 
     def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
         """φ(b)·θ by the corners' weights alone (the hat basis is 2^D-sparse)."""
-        index, weight = self._corners(mean, cov)
-        return (theta[index] * weight).sum(-1)
+        return self._interpolated(self._coordinates(mean, cov), theta)
+
+    def dot_and_outside(self, mean: Tensor, cov: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
+        qs = self._coordinates(mean, cov)
+        return self._interpolated(qs, theta), self._outside(qs)
+
+    def _interpolated(self, qs: list[Tensor], theta: Tensor) -> Tensor:
+        """The multilinear interpolation of θ on the grid, one axis at a time (between the two
+        faces of the cell across it): 2^D − 1 interpolations of the 2^D corners' θ, never the
+        (..., 2^D) index and weight tensors — a lookahead's branches are millions."""
+        sizes = [len(axis) for _, _, axis in self.coords]
+        strides = [math.prod(sizes[a + 1:]) for a in range(len(sizes))]
+        cells = [self._cell(q, axis) for q, (_, _, axis) in zip(qs, self.coords, strict=True)]
+        base = sum(i * stride for (i, _), stride in zip(cells, strides, strict=True))
+
+        def across(a: int, at: Tensor) -> Tensor:  # axes a, a + 1, ... of the cell at ``at``
+            if a == len(cells):
+                return theta[at]
+            return torch.lerp(across(a + 1, at), across(a + 1, at + strides[a]), cells[a][1])
+
+        return across(0, base)
 
     def normal_equations(self, mean: Tensor, cov: Tensor, target: Tensor
                          ) -> tuple[sparse.csr_matrix, Tensor]:
@@ -360,11 +380,8 @@ class BeliefGrid(FeatureMap):
         """The flat indices (..., 2^D) of the grid cell's corners each belief lies in, and their
         hat weights (..., 2^D)."""
         index, weight = None, None
-        for what, fold, axis in self.coords:
-            q = self._coordinate(what, mean, cov)
-            q = (q.abs() if fold else q).clamp(axis[0], axis[-1])
-            i = (torch.searchsorted(axis, q.contiguous()) - 1).clamp(0, len(axis) - 2)
-            s = (q - axis[i]) / (axis[i + 1] - axis[i])
+        for q, (_, _, axis) in zip(self._coordinates(mean, cov), self.coords, strict=True):
+            i, s = self._cell(q, axis)
             corner_i = torch.stack([i, i + 1], -1)  # (..., 2)
             corner_w = torch.stack([1 - s, s], -1)
             if index is None:
@@ -374,30 +391,90 @@ class BeliefGrid(FeatureMap):
                 weight = (weight[..., :, None] * corner_w[..., None, :]).flatten(-2)
         return index, weight
 
+    def _cell(self, q: Tensor, axis: Tensor) -> tuple[Tensor, Tensor]:
+        """The cell of ``axis`` each coordinate lies in (its lower node's index i, axis[i] ≤ q <
+        axis[i + 1] but in the last cell) and the fraction of the way across it, q clamped to
+        the axis."""
+        q = q.clamp(axis[0], axis[-1])
+        top = len(axis) - 2
+        bins = self._bins(axis)
+        if bins is None:
+            i = (torch.searchsorted(axis, q.contiguous(), right=True) - 1).clamp_(0, top)
+        else:  # the cell the bin starts in, or the next where q is past the node inside the bin
+            start, per_width, first, node = bins
+            b = (q - start).mul_(per_width).long().clamp_(0, len(first) - 1)  # NaN: a bin too
+            i = first[b].add_(q >= node[b])
+        gaps = axis[1:] - axis[:-1]
+        s = (q - axis[i]).div_(gaps[i])
+        if bins is not None and s.numel():
+            low, high = torch.aminmax(s)  # one pass: a bin misread by rounding at its edge
+            if not (bool(low >= 0) and bool(high <= 1)):  # (or a NaN: the mask says which)
+                astray = (s < 0) | (s > 1)  # those coordinates searched instead
+                i[astray] = (torch.searchsorted(axis, q[astray], right=True) - 1).clamp_(0, top)
+                s[astray] = (q[astray] - axis[i[astray]]) / gaps[i[astray]]
+        return i, s
+
+    def _bins(self, axis: Tensor) -> tuple[float, float, Tensor, Tensor] | None:
+        """Bins even over ``axis``, each narrower than its closest two nodes (so it holds one
+        node at most): the cell each bin starts in and the next node. A bin and one comparison
+        find a cell, where a binary search is seven dependent steps per coordinate of a
+        lookahead's millions of branches. None where the bins would be more than
+        :data:`MAX_BINS` (nodes far closer than the axis is long: a binary search)."""
+        tables = self.__dict__.setdefault("_tables", {})
+        if id(axis) in tables and tables[id(axis)][0] is axis:  # the axis held: its id is its own
+            return tables[id(axis)][1]
+        width = float((axis[1:] - axis[:-1]).min()) / 2
+        span = float(axis[-1] - axis[0])
+        bins = None
+        if width > 0 and span / width < MAX_BINS:
+            start = float(axis[0])
+            edges = start + width * torch.arange(math.ceil(span / width) + 1, dtype=axis.dtype)
+            first = (torch.searchsorted(axis, edges, right=True) - 1).clamp(0, len(axis) - 2)
+            node = axis[first + 1]
+            node[first == len(axis) - 2] = math.inf  # the axis's end stays in the last cell
+            bins = (start, 1.0 / width, first, node)
+        tables[id(axis)] = (axis, bins)
+        return bins
+
+    def _coordinates(self, mean: Tensor, cov: Tensor) -> list[Tensor]:
+        """Every grid coordinate of the beliefs, folded where the grid folds it."""
+        qs = []
+        for what, fold, _ in self.coords:
+            q = self._coordinate(what, mean, cov)
+            qs.append(q.abs() if fold else q)
+        return qs
+
     def _coordinate(self, what: dict, mean: Tensor, cov: Tensor) -> Tensor:
         scale = float(what.get("scale", 1.0))
         if "std" in what:
             j = what["std"]
-            return cov[..., j, j].clamp_min(0.0).sqrt() / scale
+            std = _unbroadcast(cov[..., j, j]).clamp_min(0.0).sqrt() / scale
+            return std.expand(mean.shape[:-1])
         value = mean[..., what["mean"]]
         if "over_std" in what:
             j = what["over_std"]
-            value = value / cov[..., j, j].clamp_min(1e-300).sqrt()
+            value = value / _unbroadcast(cov[..., j, j]).clamp_min(1e-300).sqrt()
         return value / scale
 
     def __call__(self, mean: Tensor, cov: Tensor) -> Tensor:
         out = None
-        for what, fold, axis in self.coords:
-            q = self._coordinate(what, mean, cov)
-            q = q.abs() if fold else q
-            q = q.clamp(axis[0], axis[-1])
-            i = (torch.searchsorted(axis, q.contiguous()) - 1).clamp(0, len(axis) - 2)
-            s = (q - axis[i]) / (axis[i + 1] - axis[i])
+        for q, (_, _, axis) in zip(self._coordinates(mean, cov), self.coords, strict=True):
+            i, s = self._cell(q, axis)
             hat = torch.zeros(*q.shape, len(axis), dtype=torch.float64)
             hat.scatter_(-1, i[..., None], (1 - s)[..., None])
             hat.scatter_add_(-1, (i + 1)[..., None], s[..., None])
             out = hat if out is None else (out[..., :, None] * hat[..., None, :]).flatten(-2)
         return out
+
+
+def _unbroadcast(t: Tensor) -> Tensor:
+    """``t`` with each broadcast dimension (stride 0: branches sharing one covariance) cut to
+    one entry: an elementwise function of it is computed once per distinct value, and
+    broadcasts back where it meets a full tensor."""
+    for d in range(t.dim()):
+        if t.stride(d) == 0 and t.shape[d] > 1:
+            t = t.narrow(d, 0, 1)
+    return t
 
 
 class StandardisedGrid(BeliefGrid):
