@@ -101,8 +101,8 @@ def main() -> None:
             rows.append((name, mpc, "mpc", "mpc", True))
     node = first.policy_node("mpc", _mpc_settings(args.mpc))
     print(f"\n## Controllers compared (MPC: horizon {node.horizon}, {node.iterations} iterations, "
-          f"terminal {node.terminal}, w {first.cost.uncertainty_weight}); median [95% BCa "
-          f"interval]; online compute in seconds per step per trajectory\n")
+          f"terminal {node.terminal}, w {first.cost.uncertainty_weight}); "
+          f"{evaluation.MEDIAN_INTERVAL}; online compute in seconds per step per trajectory\n")
     print(evaluation.report.controllers_table([r[:4] for r in rows], COLUMNS))
     print("\n## Paired per seed on the MPC's seeds (common random numbers)\n")
     print(evaluation.report.against_table([(name, mpc) for name, per in results.items()

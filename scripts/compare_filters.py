@@ -71,8 +71,7 @@ def main() -> None:
     print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## Which filter: {args.seeds} seeds x {args.horizon} steps (seeds {e.seed}..), "
           f"particle filter with {args.particles or evaluation.posterior_particles(e)} "
-          f"particles; median [95% BCa "
-          f"interval]\n")
+          f"particles; {evaluation.MEDIAN_INTERVAL}\n")
     print(evaluation.comparison_table(evaluations))
     print("\n## Deep vs DMD multi-step prediction on held-out CE data of each filter "
           "(normalised RMS error, 500 trajectories x 60 steps, seed + 1)\n")

@@ -9,7 +9,8 @@
   normalised by the training std over steps 1..H, for H = 10, 30, 50; then the same starts with
   the inputs scaled, and the states a SOC-LQR (DMD) closed loop visits.
 * Closed loop (``conf/eval/default.yaml``): CE-LQR, SOC-LQR (DMD), SOC-LQR (deep), full
-  information; medians with 95% BCa intervals and the paired per-seed difference deep − DMD.
+  information; medians with 95% order-statistic intervals and the paired per-seed difference
+  deep − DMD.
 * --tune: each model's uncertainty weight w chosen from ``--weights`` by median realised cost on
   validation seeds 20000.. (``deepksoc.evaluation.tune_weight``), then both evaluated again.
 """

@@ -62,8 +62,8 @@ def main() -> None:
     print(evaluation.tuning.weight_table(chosen, args.weights))
     print(f"\n## {args.system}: {args.seeds} seeds x {e.horizon} steps (seeds {e.seed}.., true x0 "
           f"{e.x0.value}), particle filter with "
-          f"{args.particles or evaluation.posterior_particles(e)} particles; median "
-          f"[95% BCa interval]\n")
+          f"{args.particles or evaluation.posterior_particles(e)} particles; "
+          f"{evaluation.MEDIAN_INTERVAL}\n")
     print(evaluation.comparison_table(evaluations))
     print("\n## The tail of the realised cost (what a median hides: the search minimises the mean)\n")
     print(evaluation.report.tail_table(evaluations))

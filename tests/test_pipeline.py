@@ -303,6 +303,11 @@ def test_demo_runs_end_to_end_at_tiny_size_and_a_rerun_reuses_every_step(tmp_pat
     for filt in ("eKF", "UKF"):
         for policy in ("ce_lqr", "soc_lqr_dmd", "soc_lqr_deep", "full_information"):
             assert f"| {policy} ({filt}) |" in text
+    # the heading names the interval the brackets are: the median's order-statistic one
+    assert f"2 seeds x 20 steps, {evaluation.MEDIAN_INTERVAL}" in text
+    ev = out["evaluations"]["ekf"]
+    med, lo, hi = (f"{v:.3g}" for v in evaluation.median_interval(ev.column("ce_lqr", "realised_cost")))
+    assert f"| ce_lqr (eKF) | {med} [{lo}, {hi}] |" in text
     for filt in ("ekf", "ukf"):
         assert out["paths"][filt]["results"].is_file()
         listed = json.loads(out["paths"][filt]["models"].read_text())

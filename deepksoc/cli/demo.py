@@ -43,7 +43,7 @@ def run(cfg: DictConfig) -> dict:
         evaluations[filt], paths[filt] = run_filter(o, filt, Path(o.out_dir) / filt)
     ev = next(iter(evaluations.values()))
     print(f"\n== the table: {len(ev.column(ev.policies[0], 'realised_cost'))} seeds x "
-          f"{ev.horizon} steps, median [95% BCa interval]\n")
+          f"{ev.horizon} steps, {evaluation.MEDIAN_INTERVAL}\n")
     print(evaluation.labelled_table(evaluations, lambda ev: evaluation.summary_table(ev, TABLE)))
     print("\n" + evaluation.labelled_table(evaluations, evaluation.consistency_table))
     print("\nrealised_cost is xᵀQx + uᵀRu on the TRUE state; full_information is the floor. "

@@ -10,7 +10,7 @@ evaluations saved and read back; :mod:`.tuning` chooses the design's uncertainty
 ``python -m deepksoc.evaluate`` (Hydra, :mod:`deepksoc.cli.evaluate`) writes them into its run folder.
 """
 
-from deepksoc.evaluation.intervals import bca_mean, median_interval, percentile_mean
+from deepksoc.evaluation.intervals import MEDIAN_INTERVAL, bca_mean, median_interval, percentile_mean
 from deepksoc.evaluation.metrics import METRICS, design_objective, run_metrics
 from deepksoc.evaluation.monte_carlo import Evaluation, evaluate, posterior_particles, run_settings
 from deepksoc.evaluation.report import (
@@ -35,7 +35,8 @@ from deepksoc.evaluation.report import (
 from deepksoc.evaluation.tuning import tune, tune_weight, tuned_soc_lqr
 
 __all__ = ["evaluate", "Evaluation", "run_settings", "posterior_particles", "run_metrics", "design_objective",
-           "METRICS", "COLUMNS", "EVALUATION_FILE", "bca_mean", "median_interval", "percentile_mean",
+           "METRICS", "COLUMNS", "EVALUATION_FILE", "MEDIAN_INTERVAL", "bca_mean", "median_interval",
+           "percentile_mean",
            "chi2_band",
            "comparison_table", "consistency_table", "labelled_table", "paired", "paired_text",
            "summary_table", "console_table", "write_results", "save_evaluation",

@@ -24,6 +24,8 @@ from statistics import NormalDist
 import numpy as np
 
 CONFIDENCE = 0.95
+# what a table of medians says its brackets are (:func:`median_interval`'s)
+MEDIAN_INTERVAL = "median [95% order-statistic interval]"
 _BLOCK = 2_000_000  # resampled entries drawn at a time (16 MB of indices)
 
 

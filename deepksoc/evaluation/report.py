@@ -14,7 +14,12 @@ import numpy as np
 
 from deepksoc import streams
 from deepksoc._atomic import atomic_write
-from deepksoc.evaluation.intervals import CONFIDENCE, median_interval, percentile_mean
+from deepksoc.evaluation.intervals import (
+    CONFIDENCE,
+    MEDIAN_INTERVAL,
+    median_interval,
+    percentile_mean,
+)
 from deepksoc.evaluation.metrics import METRICS
 from deepksoc.evaluation.monte_carlo import Evaluation
 
@@ -207,8 +212,7 @@ def write_results(ev: Evaluation, out_dir: str | os.PathLike, *, threshold: floa
              "results": out / "results.csv"}
     n_seeds = len(ev.column(ev.policies[0], METRICS[0]))
     text = (f"# {title or 'closed-loop evaluation'}\n\n{n_seeds} seeds (noise draws "
-            f"{streams.draws_of(ev.meta)}: deepksoc.streams); median [95% order-statistic "
-            f"interval]\n\n")
+            f"{streams.draws_of(ev.meta)}: deepksoc.streams); {MEDIAN_INTERVAL}\n\n")
     text += summary_table(ev) + "\n\n" + diverged_note(ev)
     text += "\n\n## Filter consistency\n\n" + consistency_table(ev) + "\n"
     if ev.design_checks:
