@@ -21,6 +21,21 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else min(2, os.cpu_count() or 1))
 
 
+# make test runs each file on one worker (--dist loadfile), handing files out in collection
+# order: the heaviest first (seconds of a full run, 2026-12-25: 136, 112, 83, ... 30), so that
+# the run ends on light files instead of one worker finishing a heavy one alone. A hint only:
+# a file not named runs after these, in its usual order.
+HEAVY_FIRST = ("test_interruptions.py", "test_concurrent_runs.py", "test_train_configs.py",
+               "test_closed_loop_fused.py", "test_bad_inputs.py", "test_benchmark.py",
+               "test_cli_smoke.py", "test_state_dependent_noise.py", "test_pipeline.py",
+               "test_comparison_scripts.py", "test_simulate.py", "test_kernel_cache.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's order kept
+
+
 @pytest.fixture(scope="session")
 def paper():
     from deepksoc import systems
