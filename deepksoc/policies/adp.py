@@ -415,8 +415,8 @@ class BeliefGrid(FeatureMap):
         return i, s
 
     def _bins(self, axis: Tensor) -> tuple[float, float, Tensor, Tensor] | None:
-        """Bins even over ``axis``, each narrower than its closest two nodes (so it holds one
-        node at most): the cell each bin starts in and the next node. A bin and one comparison
+        """Bins even over ``axis``, each half as wide as its least gap (so a bin holds one node
+        at most): the cell each bin starts in and the next node. A bin and one comparison
         find a cell, where a binary search is seven dependent steps per coordinate of a
         lookahead's millions of branches. None where the bins would be more than
         :data:`MAX_BINS` (nodes far closer than the axis is long: a binary search)."""
