@@ -94,8 +94,8 @@ def main() -> None:
     args = ap.parse_args()
     composed = compose("benchmark", [f"benchmark={args.problem}"])
     with threads.using(composed.threads):  # the benchmark's intra-op threads
-        rows, B, steps = measure(composed.benchmark, args)
         problem = Problem.from_spec(composed.benchmark, filter=args.filter)
+        rows, B, steps = measure(problem, composed.benchmark, args)
         fits = {n for n in args.controllers if fitted(problem, composed.benchmark, n)}
     built = ", ".join(f"{n} = {option(composed.benchmark, n)}" for n in args.controllers
                       if option(composed.benchmark, n) != n)
@@ -112,9 +112,8 @@ def main() -> None:
         print(f"| {name} | {t:.4f} | {t / B:.2e} | {t / base:.0f}× | {verdict} |", flush=True)
 
 
-def measure(spec, args) -> tuple[dict, int, int]:
+def measure(problem: Problem, spec, args) -> tuple[dict, int, int]:
     """({what: median seconds of a call}, the beliefs batched, the CE loop's step they are of)."""
-    problem = Problem.from_spec(spec, filter=args.filter)
     ce = problem.policy(str(spec.policies.ce_lqr))
     steps = max(1, problem.horizon // 2)
     mean, cov = visited(problem.system, problem.filter, ce, runs=args.batch, horizon=steps,
