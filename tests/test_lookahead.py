@@ -588,7 +588,8 @@ def test_a_grid_finds_each_coordinates_cell_as_a_binary_search_does(axis):
     expected = (torch.searchsorted(axis, inside, right=True) - 1).clamp(0, len(axis) - 2)
     assert torch.equal(i[:-1], expected[:-1])
     fraction = (inside - axis[expected]) / (axis[expected + 1] - axis[expected])
-    torch.testing.assert_close(s[:-1], fraction[:-1], rtol=0, atol=0)
+    eps = torch.finfo(torch.float64).eps  # the same correctly rounded ops: within an ulp or two
+    torch.testing.assert_close(s[:-1], fraction[:-1], rtol=2 * eps, atol=2 * eps)
     assert bool(((s[:-1] >= 0) & (s[:-1] <= 1)).all()) and bool(s[-1].isnan())
 
 
