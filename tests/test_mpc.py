@@ -118,20 +118,71 @@ def test_the_compiled_objective_plans_what_the_eager_one_does(monkeypatch):
     (H = 3 in chunks of 2: a chunk and a shorter last one, small to compile; a batch padded to
     its power of two) equal autograd's
     through the eager objective to rounding, so the closed loops they drive do too; prepare
-    runs (and times) the compiled plans before the loop times the policy."""
+    runs (and times) the compiled plans before the loop times the policy, and a run compiles
+    each kernel once."""
     system = systems.build("light_dark")
     monkeypatch.setattr(mpc_module, "_CHUNK", 2)
     eager, fast = (_mpc(system, horizon=3, iterations=4, compile=c) for c in (False, True))
-    mean, cov = _beliefs(system, 5, seed=2)
-    u = 0.3 * torch.randn(5, 3, system.input_dim, generator=torch.Generator().manual_seed(4),
+    graphs = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    # 33 plans pad to 64 rows, as the closed loop's later plans below do
+    mean, cov = _beliefs(system, 33, seed=2)
+    u = 0.3 * torch.randn(33, 3, system.input_dim, generator=torch.Generator().manual_seed(4),
                           dtype=torch.float64)
     u[3] = float("nan")  # a plan whose J is not finite: no gradient from it, none to others
     for a, b in zip(eager._value_and_gradient(mean, cov, u), fast._value_and_gradient(mean, cov, u)):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12, equal_nan=True)
-    noise = simulate.seed_noise(system, [1, 2, 3], 6, truncation=None, x0="prior")
-    slow_run, fast_run = (simulate.closed_loop(system, p, noise, compile=False) for p in (eager, fast))
+    # 11 seeds: the first plan's 2 starts (the warm start is the CE rollout) are 22 rows, the
+    # later plans' 3 starts 33; the beliefs a chunk returns come back in inductor's layout
+    noise = simulate.seed_noise(system, list(range(1, 12)), 6, truncation=None, x0="prior")
+    fast_run = simulate.closed_loop(system, fast, noise, compile=False)
+    # each kernel (a chunk of 2 stages and the last of 1, and their pull-backs) compiled once:
+    # one batch shape for every plan, one layout of its inputs
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] - graphs == 4
+    slow_run = simulate.closed_loop(system, eager, noise, compile=False)
     assert fast.compile_seconds > 0 and eager.compile_seconds == 0  # prepare ran (timed) first
     torch.testing.assert_close(fast_run.u, slow_run.u, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("timing", ["predicted", "current"])
+def test_the_information_gain_is_half_the_log_ratio_of_the_covariances_the_measurement_divides(
+        timing):
+    """dual_mpc's term: ½ log det(Σ_before Σ_after⁻¹) of a step's measurement, Σ_before the
+    covariance it updates (after the prediction with u under current timing) and Σ_after the
+    filter's own update of it (on a linear system exact, whatever y)."""
+    system = _linear()
+    filt = filters.EKF(timing=timing)
+    mpc = _mpc(system, filt=filt, probing=1.0)
+    mean, cov = _beliefs(system, 6)
+    u = torch.randn(6, 1, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    before = filters.Gaussian(mean, cov)
+    if timing == "current":
+        before = filt.predict(system, before, u)
+    after, _ = filt.update(system, before, u, torch.zeros(6, 1, dtype=torch.float64))
+    expected = 0.5 * (torch.logdet(before.cov) - torch.logdet(after.cov))
+    assert bool((expected > 0).all())
+    torch.testing.assert_close(mpc.information_gain(mean, cov, u), expected, rtol=1e-12,
+                               atol=1e-14)
+
+
+@pytest.mark.slow  # a compilation
+def test_one_compilation_of_dual_mpc_serves_every_probing_weight(monkeypatch):
+    """ρ is an input of the compiled kernels, not a constant of their graph: a second dual MPC
+    with another ρ compiles no kernel anew (inductor's cache serves it), and each plans what
+    the eager objective does."""
+    system = systems.build("light_dark")
+    monkeypatch.setattr(mpc_module, "_CHUNK", 2)
+    mean, cov = _beliefs(system, 5, seed=2)
+    u = 0.3 * torch.randn(5, 2, system.input_dim, generator=torch.Generator().manual_seed(4),
+                          dtype=torch.float64)
+    misses = []
+    for rho in (0.5, 3.0):
+        eager, fast = (_mpc(system, horizon=2, iterations=1, probing=rho, compile=c)
+                       for c in (False, True))
+        for a, b in zip(eager._value_and_gradient(mean, cov, u),
+                        fast._value_and_gradient(mean, cov, u)):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+        misses.append(torch._dynamo.utils.counters["inductor"]["fxgraph_cache_miss"])
+    assert misses[1] == misses[0]
 
 
 def test_mpc_plans_with_the_loops_filter_or_is_refused():

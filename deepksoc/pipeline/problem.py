@@ -91,7 +91,13 @@ class Problem:
     @classmethod
     def named(cls, name: str, *, filter: str = "ekf") -> Problem:
         """The problem of ``conf/benchmark/<name>.yaml`` with ``filter``."""
-        return cls.from_spec(compose("benchmark", [f"benchmark={name}"]).benchmark, filter=filter)
+        return cls.from_spec(cls.spec_of(name), filter=filter)
+
+    @staticmethod
+    def spec_of(name: str) -> DictConfig:
+        """The composed ``benchmark`` node of ``conf/benchmark/<name>.yaml`` (its controllers'
+        options among it)."""
+        return compose("benchmark", [f"benchmark={name}"]).benchmark
 
     @classmethod
     def from_spec(cls, spec, *, filter: str = "ekf") -> Problem:

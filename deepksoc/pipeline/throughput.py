@@ -232,12 +232,22 @@ def cli_phases(cmd: list[str]) -> dict[str, float]:
 
 # -- the belief MPC's -----------------------------------------------------------------------
 
-def mpc_prepare_seconds(seeds: int, settings: dict | None = None) -> float:
-    """Seconds the paper problem's compiled MPC (``conf/policy/mpc.yaml``, ``settings`` set in
-    its node) takes to prepare for ``seeds`` trajectories: in a fresh process, the compilation
-    a later run pays (inductor's disk cache holds the kernels, the trace is paid again)."""
-    problem = Problem.of("paper")
-    mpc = problem.policy("mpc", settings={"compile": True, **(settings or {})})
+def mpc_problem(problem: str | None = None, filter: str = "ekf") -> tuple[Problem, str]:
+    """The problem whose belief MPC is timed and its ``conf/policy`` option: a benchmark
+    problem's ``mpc`` controller, or (None) the paper's system under ``conf/policy/mpc.yaml``."""
+    if problem is None:
+        return Problem.of("paper", filter=filter), "mpc"
+    spec = Problem.spec_of(problem)
+    return Problem.from_spec(spec, filter=filter), spec.policies.get("mpc", "mpc")
+
+
+def mpc_prepare_seconds(seeds: int, settings: dict | None = None, problem: str | None = None,
+                        filter: str = "ekf") -> float:
+    """Seconds the compiled MPC of :func:`mpc_problem` (``settings`` set in its node) takes to
+    prepare for ``seeds`` trajectories: in a fresh process, the compilation a later run pays
+    (inductor's disk cache holds the kernels, the trace is paid again)."""
+    problem, option = mpc_problem(problem, filter)
+    mpc = problem.policy(option, settings={"compile": True, **(settings or {})})
     system = problem.system
     mpc.prepare(system.initial_mean.expand(seeds, -1), system.initial_cov.expand(seeds, -1, -1))
     return mpc.compile_seconds

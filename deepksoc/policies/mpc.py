@@ -93,6 +93,10 @@ class BeliefMPC(Policy):
                               f"and {u_max}")
         self.system = system
         self.probing = checks.finite_number(f"policy.{self.name}.probing", probing, minimum=0.0)
+        # a tensor, not a float, in the stages: a compiled kernel takes it as an input, so one
+        # compilation serves every ρ a tuning tries (a float was a constant of the graph: each ρ
+        # compiled anew)
+        self._probing = torch.tensor(self.probing, dtype=system.dtype)
         self.planning_filter = filter.certainty_equivalent()
         self.record = PolicyRecord(filter=filter)
         self.cost = cost
@@ -126,19 +130,19 @@ class BeliefMPC(Policy):
     def reset(self) -> None:
         """Forget the warm start and restart the random starts' generator (a new run)."""
         self._plan: Tensor | None = None
+        self._rows = 0  # the compiled kernels' least batch (:meth:`plan` sets it)
         self._generator = torch.Generator().manual_seed(self.seed)
 
     # the policy --------------------------------------------------------------------------
 
     def prepare(self, mean: Tensor, cov: Tensor) -> None:
-        """Compile the objective's kernels for this run's batch (the first step's plan and the
-        warm-started ones after it have different numbers of starts) before the loop times the
-        policy; the time it took in :attr:`compile_seconds`. Nothing to do eagerly."""
+        """Compile the objective's kernels for this run's batch before the loop times the
+        policy (every step's plan runs the same kernels: :meth:`plan`); the time it took in
+        :attr:`compile_seconds`. Nothing to do eagerly."""
         if self._compiled is None:
             return
         start = time.perf_counter()
-        plan, _ = self.plan(mean, cov)
-        self.plan(mean, cov, plan)
+        self.plan(mean, cov)
         self.compile_seconds = time.perf_counter() - start
         self.reset()
 
@@ -174,6 +178,9 @@ class BeliefMPC(Policy):
             noise = torch.randn(warm.shape, generator=self._generator, dtype=warm.dtype)
             candidates.append(warm + self.random_scale * noise)
         S = len(candidates)
+        # the compiled kernels padded to the rows of the most starts a plan has, so that the
+        # first step (the warm start is the CE rollout: one start fewer) runs the same kernels
+        self._rows = B * (len(self.starts) + self.random_starts)
         u = self._project(torch.stack(candidates, 0).reshape(S * B, H, m)).clone()
         means, covs = mean.repeat(S, 1), cov.repeat(S, 1, 1)
         best_u, best_j = u.clone(), torch.full((S * B,), math.inf, dtype=u.dtype)
@@ -219,7 +226,7 @@ class BeliefMPC(Policy):
         """J (B,) of plans u (B, H, m) and the gradient in u of the sum of the finite J: by
         the compiled stages where configured, by autograd through :meth:`objective_of`
         otherwise."""
-        out = self._try_compiled(lambda: self._compiled(mean, cov, u))
+        out = self._try_compiled(lambda: self._compiled(mean, cov, u, self._rows))
         if out is not None:
             return out
         with torch.enable_grad():
@@ -231,7 +238,7 @@ class BeliefMPC(Policy):
 
     def _value(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
         """:meth:`objective_of` by the compiled stages where configured."""
-        out = self._try_compiled(lambda: self._compiled.value(mean, cov, u))
+        out = self._try_compiled(lambda: self._compiled.value(mean, cov, u, self._rows))
         return self.objective_of(mean, cov, u) if out is None else out
 
     def _try_compiled(self, call):
@@ -254,7 +261,7 @@ class BeliefMPC(Policy):
         for j in range(u.shape[1]):
             total = total + self.cost.belief_state_cost(mean, cov, Q) + quadratic(u[:, j], R)
             if self.probing:
-                total = total - self.probing * self.information_gain(mean, cov, u[:, j])
+                total = total - self._probing * self.information_gain(mean, cov, u[:, j])
             _, mean, cov = filt.transition(self.system, mean, cov, u[:, j], ops=ops)
         return total, mean, cov
 
@@ -323,15 +330,16 @@ class _CompiledObjective:
         self.chunk, self.pull_back = (torch.compile(f, **options) for f in (chunk, pull_back))
         self.terminal = mpc._terminal_cost
 
-    def value(self, mean: Tensor, cov: Tensor, u: Tensor) -> Tensor:
-        """J (B,) of plans u (B, H, m)."""
+    def value(self, mean: Tensor, cov: Tensor, u: Tensor, rows: int = 0) -> Tensor:
+        """J (B,) of plans u (B, H, m) (the kernels' batch padded to at least ``rows``)."""
         B = mean.shape[0]
-        return self._value(*_padded(B, mean, cov, u))[0][:B]
+        return self._value(*_padded(B, mean, cov, u, rows=rows))[0][:B]
 
-    def __call__(self, mean: Tensor, cov: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+    def __call__(self, mean: Tensor, cov: Tensor, u: Tensor, rows: int = 0
+                 ) -> tuple[Tensor, Tensor]:
         """J (B,) and the gradient in u (B, H, m) of the sum of the finite J."""
         B = mean.shape[0]
-        mean, cov, u = _padded(B, mean, cov, u)
+        mean, cov, u = _padded(B, mean, cov, u, rows=rows)
         starts: list = []
         total, last = self._value(mean, cov, u, starts)
         # each trajectory's J weighted 1, or 0 where it is not finite (and on the padding)
@@ -344,7 +352,7 @@ class _CompiledObjective:
             for i in reversed(range(len(starts))):
                 j = i * _CHUNK
                 d_mean, d_cov, grad[:, j:j + _CHUNK] = self.pull_back(
-                    *starts[i], u[:, j:j + _CHUNK], weight, d_mean, d_cov)
+                    *starts[i], u[:, j:j + _CHUNK], weight, *_dense(d_mean, d_cov))
         return total[:B], grad[:B]
 
     def _value(self, mean: Tensor, cov: Tensor, u: Tensor, starts: list | None = None):
@@ -352,6 +360,7 @@ class _CompiledObjective:
         total = None
         with torch.no_grad():
             for j in range(0, u.shape[1], _CHUNK):
+                mean, cov = _dense(mean, cov)
                 if starts is not None:
                     starts.append((mean, cov))
                 cost, mean, cov = self.chunk(mean, cov, u[:, j:j + _CHUNK])
@@ -367,10 +376,17 @@ _CHUNK = 4
 _MIN_PADDED = 16
 
 
-def _padded(B: int, *tensors: Tensor) -> list[Tensor]:
-    """The tensors (batch first) padded to the next power of two >= :data:`_MIN_PADDED` with
-    copies of their first row (finite wherever that trajectory is)."""
-    size = max(_MIN_PADDED, 1 << (B - 1).bit_length())
+def _dense(*tensors: Tensor) -> list[Tensor]:
+    """The tensors in row-major layout: a compiled chunk returns its beliefs in the layout
+    inductor chose, and a kernel is specialised to its inputs' strides, so feeding them back
+    as they came compiled every kernel two or three times (docs/speed.md)."""
+    return [t.contiguous() for t in tensors]
+
+
+def _padded(B: int, *tensors: Tensor, rows: int = 0) -> list[Tensor]:
+    """The tensors (batch first) padded to the next power of two >= max(B, ``rows``,
+    :data:`_MIN_PADDED`) with copies of their first row (finite wherever that trajectory is)."""
+    size = max(_MIN_PADDED, 1 << (max(B, rows) - 1).bit_length())
     rows = torch.cat([torch.arange(B), torch.zeros(size - B, dtype=torch.long)])
     return [t[rows] for t in tensors]
 

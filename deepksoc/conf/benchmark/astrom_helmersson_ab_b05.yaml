@@ -15,8 +15,8 @@ floor: 1.0                # a and b known: the loss is 1 per step
 policies:
   ce_lqr: ce_gain         # u = −âŷ/b̂, |u| ≤ 10
   cautious: cautious      # u = −(âb̂ + P_ab)ŷ/(b̂² + P_bb)
-  mpc: mpc_no_terminal_eager   # eager: its compile ran past 30 min here
+  mpc: mpc_no_terminal_eager   # eager: a first compile costs more than its eager run here
   full_information: full_information_known_parameters   # knows a and b
   adp_grid: adp_grid_ab     # fitted value iteration on a (|ŷ|, |b̂|/√P_bb, â) grid
   belief_ilqg: belief_ilqg  # iLQG on the stochastic belief dynamics (on the planners' seeds)
-  dual_mpc: dual_mpc_no_terminal   # the MPC plus ρ × the information gain
+  dual_mpc: dual_mpc_no_terminal_eager   # the MPC plus ρ × the information gain (eager, as the MPC)

@@ -4,5 +4,4 @@
 defaults:
   - mpc
   - _self_
-probing: 1.0
-compile: false   # ρ is a constant of the compiled graph: each ρ tried compiled anew, ~5 min a time here (eager: seconds)
+probing: 1.0   # compiled as the MPC: ρ is an input of its kernels, so one compilation serves every ρ a tuning tries

@@ -17,4 +17,4 @@ random_scale: 0.1
 u_min: null            # optional input bounds
 u_max: null
 seed: 0                # the random starts' generator, reseeded at each run
-compile: true          # the objective and its gradient fused by torch.compile (about 2 min once per machine and batch shape, kept in inductor's disk cache; a later process traces it again in about 10 s); auto: the same, falling back to eager with a warning; false: eager autograd (docs/speed.md)
+compile: true          # the objective and its gradient fused by torch.compile (a first compile 50–110 s a batch shape here, one shape a run, kept in inductor's disk cache; a later process traces it again in about 5–20 s); auto: the same, falling back to eager with a warning; false: eager autograd (docs/speed.md)
