@@ -1,9 +1,10 @@
 """Training-step time of ``experiment=paper_deep`` (one thread, float32): the step as it trains
 (the baseline) beside its variants, each timed in the same run over the same batches: φ
-compiled, the whole loss compiled (compilation apart), a larger batch, and batches of whole
-trajectories (``datamodule.batch_by=trajectory``), per window of the data.
+compiled, the whole loss compiled (compilation apart), a larger batch, batches of whole
+trajectories (``datamodule.batch_by=trajectory``) and the bilinear model (``model.bilinear=true``,
+its rollout's input term Σ_j u_j N_j Ψ at every step), per window of the data.
 
-    python scripts/bench_training.py [--steps 40] [--variants eager phi loss batch1024 trajectory]
+    python scripts/bench_training.py [--steps 40] [--variants eager phi loss batch1024 trajectory bilinear]
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import torch
 from deepksoc import config, filters, systems
 from deepksoc.pipeline import compose, training
 
-VARIANTS = ("eager", "phi", "loss", "batch1024", "trajectory")
+VARIANTS = ("eager", "phi", "loss", "batch1024", "trajectory", "bilinear")
 
 
 def step_time(variant: str, steps: int) -> tuple[float, float, int]:
@@ -27,6 +28,8 @@ def step_time(variant: str, steps: int) -> tuple[float, float, int]:
         overrides.append("datamodule.batch_size=1024")
     if variant == "trajectory":
         overrides.append("datamodule.batch_by=trajectory")
+    if variant == "bilinear":
+        overrides.append("model.bilinear=true")
     cfg = compose("train", overrides)
     L.seed_everything(0)
     dm = config.instantiate(cfg.datamodule, "datamodule", path=str(training.dataset_path(cfg)))

@@ -51,19 +51,35 @@ def test_it_logs_the_current_controller_each_epoch_and_carries_it_between_measur
 
 
 @pytest.mark.slow  # a training run
-def test_early_stopping_on_the_realised_cost_stops_the_run(artefacts, tmp_path):
+def test_early_stopping_on_the_realised_cost_stops_the_run(artefacts, tmp_path, monkeypatch):
     """An improvement of 1e9 required: the second measurement is none, and the run of five
-    epochs stops after its second."""
+    epochs stops after its second. The best checkpoint's metrics are its epoch's measurement,
+    not a third closed loop, and equal a fresh one of that checkpoint."""
+    closed_loops = []
+    measure = ClosedLoopValidation.measure
+    monkeypatch.setattr(ClosedLoopValidation, "measure",
+                        lambda self, model: closed_loops.append(1) or measure(self, model))
     out = _train(artefacts, tmp_path, "trainer.max_epochs=5",
                  "+callbacks.early_stopping={_target_: lightning.pytorch.callbacks.EarlyStopping,"
                  " monitor: val/realised_cost, patience: 0, min_delta: 1.0e9, mode: min}")
     assert out["metrics"]["epochs"] == 2
-    assert len(_scalars(out, "val/realised_cost")) == 2
-    # the best checkpoint's controller, measured again at the end on the same seeds: what
-    # train.objective=val_realised_cost returns to a sweeper
+    assert len(_scalars(out, "val/realised_cost")) == 2 and len(closed_loops) == 2
+    # the best checkpoint's controller on the same seeds: what train.objective=val_realised_cost
+    # returns to a sweeper
     best = torch.load(out["best"], weights_only=True)["epoch"]
     assert out["metrics"]["val_realised_cost"] == pytest.approx(  # TensorBoard keeps float32
         _scalars(out, "val/realised_cost")[best], rel=1e-6)
+    cfg = compose("train", [f"train.data_path={artefacts.dataset}", *TINY_TRAIN])
+    node = {k: v for k, v in container(cfg.callbacks.closed_loop).items() if k != "_target_"}
+    fresh = ClosedLoopValidation(**node)
+    system = systems.build("paper")
+    fresh.bind(system=system, filter=filters.build("ekf", system), cost=costs.build(cfg.cost),
+               options=readouts.record(container(cfg.design)), node=container(cfg.design),
+               dataset=str(artefacts.dataset))
+    judged = fresh.of_epoch(best, models.load_model(out["best"]))  # nothing measured: a loop
+    assert len(closed_loops) == 3
+    assert (judged["realised_cost"], judged["diverged"]) == (
+        out["metrics"]["val_realised_cost"], out["metrics"]["val_diverged"])
 
 
 def _validation(artefacts, **settings):

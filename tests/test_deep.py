@@ -6,7 +6,7 @@ from conftest import paper_cost
 
 from deepksoc import design, models, policies, simulate
 from deepksoc.errors import ConfigError, ModelFileError
-from deepksoc.models import losses
+from deepksoc.models import losses, prediction
 from deepksoc.models.deep import DeepKoopman
 from deepksoc.pipeline import compose, steps, training
 
@@ -123,6 +123,36 @@ def test_trajectory_batches_give_the_losses_of_their_windows():
              for out in (by_window, by_trajectory)]
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+
+
+def test_a_bilinear_rollout_is_its_models_own_steps_with_their_gradients():
+    """The training's rollout of a bilinear deep model (A, B, N assembled once, Σ_j u_j N_j Ψ
+    one product) is :meth:`step` applied H times, to rounding, and so are its gradients: two
+    inputs, a constant coordinate, every block of A, B and N random."""
+    g = torch.Generator().manual_seed(11)
+    m = DeepKoopman(2, 2, latent_dim=3, width=8, depth=1, activation="tanh", constant=True,
+                    bilinear=True)
+    with torch.no_grad():
+        for p in (m.A_z, m.B_z, m.drift, m.N_z):
+            p.copy_(0.3 * torch.randn(p.shape, generator=g, dtype=p.dtype))
+    eta0 = torch.randn(7, m.eta_dim, generator=g, dtype=torch.float64)
+    u = torch.randn(7, 6, 2, generator=g, dtype=torch.float64)
+
+    def stepped():
+        psi, out = m.encode(eta0), []
+        for k in range(u.shape[1]):
+            psi = m.step(psi, u[:, k])
+            out.append(psi)
+        return torch.stack(out, 1)
+
+    rolled, reference = prediction.rolled_latent(m, eta0, u), stepped()
+    assert rolled.shape == (7, 6, m.lifted_dim) and float(rolled[..., -1].sub(1).abs().max()) == 0
+    torch.testing.assert_close(rolled, reference, rtol=1e-13, atol=1e-14)
+    weights = torch.randn(rolled.shape, generator=g, dtype=torch.float64)
+    grads = [torch.autograd.grad((weights * r).sum(), list(m.parameters()))
+             for r in (prediction.rolled_latent(m, eta0, u), stepped())]
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-13)
 
 
 def test_bad_model_settings_are_refused():

@@ -64,29 +64,34 @@ def sda(A: Tensor, B: Tensor, Q: Tensor, R: Tensor, *, iterations: int = SDA_ITE
     H = Q.expand(b, n, n).clone()
     Ak = A.clone()
     change = torch.full((b,), float("inf"), dtype=A.dtype, device=A.device)
-    active = torch.ones(b, dtype=torch.bool, device=A.device)
     # a singular I + GH ends that element's doubling: not converged (its caller falls back)
     broken = torch.zeros(b, dtype=torch.bool, device=A.device)
+    idx = None  # the elements still doubling; None while that is all of them (no gathers)
     for _ in range(iterations):
-        idx = active.nonzero().flatten()
-        if idx.numel() == 0:
-            break
-        a, g, h = Ak[idx], G[idx], H[idx]
+        a, g, h = (Ak, G, H) if idx is None else (Ak[idx], G[idx], H[idx])
         # one LU of W for both right-hand sides (two solves factored it twice: 28% of their
         # time at n = 54, the eDMD's 55 coordinates on the paper's plant)
         lu, pivots, info = torch.linalg.lu_factor_ex(eye + g @ h)
         W_inv_a = torch.linalg.lu_solve(lu, pivots, a)
         W_inv_g = torch.linalg.lu_solve(lu, pivots, g)
-        broken[idx] |= info != 0
         h_new = h + a.mT @ h @ W_inv_a
         h_new = 0.5 * (h_new + h_new.mT)
-        G[idx] = g + a @ W_inv_g @ a.mT
-        Ak[idx] = a @ W_inv_a
-        H[idx] = h_new
+        g_new, a_new = g + a @ W_inv_g @ a.mT, a @ W_inv_a
         scale = torch.linalg.matrix_norm(h_new).clamp_min(1.0)
         step = torch.linalg.matrix_norm(h_new - h) / scale
-        change[idx] = torch.nan_to_num(step, nan=float("inf"))
+        step = torch.nan_to_num(step, nan=float("inf"))
+        if idx is None:
+            Ak, G, H, change, broken = a_new, g_new, h_new, step, broken | (info != 0)
+        else:
+            Ak[idx], G[idx], H[idx], change[idx] = a_new, g_new, h_new, step
+            broken[idx] |= info != 0
         active = (change > rtol) & ~broken
+        if bool(active.all()):
+            idx = None
+            continue
+        idx = active.nonzero().flatten()
+        if idx.numel() == 0:
+            break
     converged = (change <= rtol) & ~broken & torch.isfinite(H).flatten(1).all(1)
     return H, converged
 

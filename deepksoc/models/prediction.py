@@ -15,17 +15,23 @@ def rolled_latent(model, eta0: Tensor, u: Tensor, psi0: Tensor | None = None) ->
     """Ψ_1..Ψ_H rolled from Ψ(η_0): eta0 (B, d), u (B, H, m) -> (B, H, N); ``psi0``: Ψ(η_0)
     when the caller has encoded it already."""
     psi = model.encode(eta0) if psi0 is None else psi0
-    if model.N is not None:  # bilinear: the input's effect depends on the state it meets
-        rolled = []
-        for u_k in u.unbind(1):
-            psi = model.step(psi, u_k)
-            rolled.append(psi)
-        return torch.stack(rolled, 1)
+    # A, B and N assembled once (a deep model builds them from its blocks on each read: in
+    # the loop that was H assemblies, and H of their backward passes); every step's input term
+    # in one product; unbind (not indexing) so that the backward pass stacks the H gradients
+    # once instead of scattering each into a zero tensor
     A_t = model.A.T
-    # every step's input term in one product; unbind (not indexing) so that the backward
-    # pass stacks the H gradients once instead of scattering each into a zero tensor
     drive = (u @ model.B.T).unbind(1)
     rolled = []
+    if model.N is not None:  # bilinear: the input's effect depends on the state it meets
+        m, n = model.N.shape[:2]
+        # Σ_j u_j N_j Ψ as one product with the stacked N_j and a weighted sum over j (the
+        # einsum of the three made a (B, n, n) tensor each step)
+        N_t = model.N.reshape(m * n, n).T
+        for drive_k, u_k in zip(drive, u.unbind(1)):
+            moved = ((psi @ N_t).unflatten(-1, (m, n)) * u_k[..., None]).sum(-2)
+            psi = psi @ A_t + drive_k + moved
+            rolled.append(psi)
+        return torch.stack(rolled, 1)
     for drive_k in drive:
         psi = psi @ A_t + drive_k
         rolled.append(psi)

@@ -160,7 +160,7 @@ class _Finish(Callback):
         score = self.checkpoint.best_model_score
         epoch = safe_torch_load(best, "checkpoint").get("epoch") if best.is_file() else None
         result = self.finish(trainer, best, None if score is None else float(score),
-                             at_best=self.history.get(epoch, {}))
+                             at_best=self.history.get(epoch, {}), epoch=epoch)
         result["metrics"]["train_seconds"] = round(seconds, 1)
         if epoch is not None:  # the chosen checkpoint's epoch, counted from 1 as the log counts
             result["metrics"].setdefault("best_epoch", int(epoch) + 1)
@@ -181,8 +181,9 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         step: 'train' or 'search', for the kill points and messages.
         resume: a checkpoint to continue from (``check_resume(path)`` first refuses one this
             run cannot continue), or None.
-        finish: ``finish(trainer, best_checkpoint, best_score) -> {"metrics": {...},
-            "hp_metrics": {...}, ...}``, run before the logger closes.
+        finish: ``finish(trainer, best_checkpoint, best_score, at_best=, epoch=) ->
+            {"metrics": {...}, "hp_metrics": {...}, ...}``, run before the logger closes
+            (``at_best``: the val/* metrics logged at the best checkpoint's ``epoch``).
         context: what a callback with a ``bind`` method is given (the closed-loop validation's
             system, filter, cost and design: :mod:`deepksoc.pipeline.validation`).
         discard_stale: a ``resume`` this run cannot continue (a killed run of other settings
@@ -498,7 +499,8 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
             # either way.
             module.float()
 
-        def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
+        def finish(trainer, best: Path, score: float | None, at_best: dict,
+                   epoch: int | None) -> dict:
             model = models.load_model(best)
             gain, failed, report = None, None, {}
             try:
@@ -527,7 +529,7 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
             closed_loop = next((c for c in trainer.callbacks
                                 if isinstance(c, ClosedLoopValidation)), None)
             if closed_loop is not None:  # the best checkpoint's controller, on the same seeds
-                judged = closed_loop.measure(model)
+                judged = closed_loop.of_epoch(epoch, model)
                 metrics.update(val_realised_cost=judged["realised_cost"],
                                val_diverged=judged["diverged"])
             return {"metrics": metrics, "gain": gain,
@@ -632,7 +634,8 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
             filters.check_recorded(filters.from_record(hp.get("filter")), filt,
                                    f"search.resume: {path}")
 
-        def finish(trainer, best: Path, score: float | None, at_best: dict) -> dict:
+        def finish(trainer, best: Path, score: float | None, at_best: dict,
+                   epoch: int | None) -> dict:
             metrics = {}
             if score is None or not clearly_better(
                     module.validation_costs(load_policy(best)), start_costs):

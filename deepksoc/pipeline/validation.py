@@ -69,6 +69,7 @@ class ClosedLoopValidation(Callback):
                                                   minimum=0, strict=True)
         self.context: dict | None = None
         self.last: dict[str, float] | None = None
+        self.measured: dict[int, dict[str, float]] = {}  # by epoch (from 0), this process's
 
     def bind(self, *, system, filter, cost, options: dict, node: dict, dataset: str) -> None:
         """What the design and the closed loop need, given by the training step: the system,
@@ -91,7 +92,7 @@ class ClosedLoopValidation(Callback):
             model = copy.deepcopy(pl_module.model).cpu().double().eval()
             model.meta = {"system": pl_module.hparams.system,
                           "filter": pl_module.hparams.filter, "dataset": self.context["dataset"]}
-            self.last = self.measure(model)
+            self.last = self.measured[trainer.current_epoch] = self.measure(model)
             log.info("epoch %d: the design of this encoder realises %.4g on %d validation seeds "
                      "(diverged %.0f%%, design gap %.3g)", trainer.current_epoch + 1,
                      self.last["realised_cost"], self.n_seeds, 100 * self.last["diverged"],
@@ -99,6 +100,14 @@ class ClosedLoopValidation(Callback):
         for name in METRICS:
             pl_module.log(f"val/{name}", self.last[name], prog_bar=name == "realised_cost",
                           batch_size=1)
+
+    def of_epoch(self, epoch: int | None, model) -> dict[str, float]:
+        """The metrics of the checkpoint of ``epoch`` (``model``, read from it): those measured
+        at that epoch where this run measured it (the same weights: the closed loop of a long
+        horizon is the end's dearest step to repeat), else measured now."""
+        if epoch in self.measured:
+            return self.measured[epoch]
+        return self.measure(model)
 
     @torch.no_grad()
     def measure(self, model) -> dict[str, float]:
