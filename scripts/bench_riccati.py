@@ -5,7 +5,10 @@ largest dimension at which :func:`~deepksoc.design.batched.solve` takes the warm
 
 Each pair is a random A of spectral radius 0.95 and a random B (one input, Q = I, R = 1); the
 warm start is the solution of the same pair with B moved by 1% (the previous step's belief).
-Both solutions are checked against each other.
+Both solutions are checked against each other. A second table times the stability check of the
+solutions' closed loops A − BK: their eigenvalues against the bound a power of the loop gives
+(:func:`~deepksoc.design.batched.radius_bound`, what the solves use), with how many loops a power
+certified and whether both decide stability alike.
 
     python scripts/bench_riccati.py [--dims 2 3 4 6 8 12] [--batch 1000] [--repeats 3]
 """
@@ -54,6 +57,7 @@ def main() -> None:
     print("| n | doubling from nothing (s) | Newton–Kleinman warm (s) | warm / doubling "
           "| solve() takes | max relative difference |")
     print("|---:|---:|---:|---:|---|---:|")
+    loops = []
     with threads.using(1):
         for n in args.dims:
             A, B, moved, Q, R = pairs(n, args.batch)
@@ -71,6 +75,17 @@ def main() -> None:
             path = "Newton–Kleinman" if n <= batched.NEWTON_MAX_DIM else "doubling"
             print(f"| {n} | {cold:.4f} | {warm:.4f} | {warm / cold:.2f} | {path} | {diff:.1e} |",
                   flush=True)
+            loops.append(A - moved @ batched.gain(A, moved, R, P_cold))
+        print("\n| n | eigenvalues (s) | power bound (s) | bound / eigenvalues | certified by a power "
+              "| same decisions |")
+        print("|---:|---:|---:|---:|---:|---|")
+        for n, M in zip(args.dims, loops):
+            exact = seconds(lambda: batched.spectral_radius(M), args.repeats)
+            bound = seconds(lambda: batched.radius_bound(M), args.repeats)
+            radius, certified = batched.spectral_radius(M), batched.radius_bound(M)
+            same = bool(torch.equal(radius < batched.MAX_RADIUS, certified < batched.MAX_RADIUS))
+            print(f"| {n} | {exact:.4f} | {bound:.4f} | {bound / exact:.2f} "
+                  f"| {int((certified != radius).sum())} of {len(M)} | {same} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -94,6 +94,33 @@ def test_the_batched_riccati_solution_is_scipys_and_has_no_residual():
         np.testing.assert_allclose(P[i].numpy(), ref, rtol=1e-10, atol=1e-12)
 
 
+def test_the_stability_bound_is_above_the_radius_and_decides_as_it_does():
+    """radius_bound against the eigenvalues: never below ρ, below MAX_RADIUS exactly where ρ is
+    (stable and unstable loops, a strongly non-normal one, a loop a hair inside the circle that
+    no squaring certifies, a nilpotent one, a non-finite one), and at most 2^(-1/k) where a
+    power certified it."""
+    g = torch.Generator().manual_seed(9)
+    n = 6
+    base = torch.randn(40, n, n, generator=g, dtype=torch.float64)
+    base = base / torch.linalg.eigvals(base).abs().amax(-1)[:, None, None]
+    radii = torch.linspace(0.2, 1.3, 40, dtype=torch.float64)
+    M = radii[:, None, None] * base
+    jordan = 0.9 * torch.eye(n, dtype=torch.float64) + 50.0 * torch.diag(torch.ones(n - 1), 1)
+    hair = (1.0 - 1e-7) * torch.eye(n, dtype=torch.float64)  # ρ^(2^10) ≈ 1: not certified
+    nilpotent = torch.diag(torch.ones(n - 1, dtype=torch.float64), 1)
+    M = torch.cat([M, torch.stack([jordan, hair, nilpotent, jordan.new_full((n, n), float("nan"))])])
+    exact = batched.spectral_radius(M)
+    bound = batched.radius_bound(M)
+    finite = torch.isfinite(exact)
+    assert bool(finite[:-1].all()) and bool(bound[-1].isnan())
+    assert bool((bound[finite] >= exact[finite] - 1e-12).all())
+    assert torch.equal(bound < batched.MAX_RADIUS, exact < batched.MAX_RADIUS)
+    assert float(bound[-2]) == 0.0 and float(bound[-3]) == float(exact[-3])  # certified / exact
+    certified = finite & (bound != exact)  # a bound, not the radius: a power certified it
+    assert int(certified.sum()) >= 10 and 0.9 <= float(bound[-4]) < batched.MAX_RADIUS
+    assert bool((bound[certified] <= 2.0 ** (-1.0 / 2 ** batched.CERTIFY_SQUARINGS)).all())
+
+
 def test_newton_kleinman_from_a_nearby_start_is_the_doubling_solution_and_a_bad_start_falls_back():
     g = torch.Generator().manual_seed(4)
     n = batched.NEWTON_MAX_DIM  # the largest pair solve() warm-starts

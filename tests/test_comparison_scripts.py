@@ -255,3 +255,5 @@ def test_the_riccati_table_times_both_solves_on_the_same_pairs_and_names_the_pat
         path = "Newton–Kleinman" if n <= batched.NEWTON_MAX_DIM else "doubling"
         assert f"| {path} |" in line
         assert float(line.split("|")[6]) < 1e-9  # both the same solution
+        check = [ln for ln in out.splitlines() if ln.startswith(f"| {n} |")][1]  # the second table
+        assert check.rstrip().endswith("| True |") and " of 6 |" in check

@@ -32,14 +32,19 @@ NEWTON_STEPS = 8
 NEWTON_MAX_DIM = 3
 # A trajectory's solution is trusted only below this closed-loop spectral radius.
 MAX_RADIUS = 1.0 - 1e-9
+# The closed loop's stability certified by a power of it (:func:`radius_bound`): at most this
+# many squarings, the norm of the power at most this
+CERTIFY_SQUARINGS = 10
+CERTIFY_NORM = 0.5
 KKT_RTOL = 1e-8
 
 
 class Gains(NamedTuple):
     """u = −K Ψ per trajectory: K (B, m, N); ``ok`` (B,) the trajectories whose Riccati
     solution converged to a stabilising one; ``radius`` (B,) their closed-loop spectral radius
-    (NaN where the solve failed; that of √γ(A − BK) for a discounted problem); P (B, k, k) the
-    solution on the coordinates solved."""
+    (a bound of it below :data:`MAX_RADIUS` where a power of the loop certifies it stable:
+    :func:`radius_bound`; NaN where the solve failed; that of √γ(A − BK) for a discounted
+    problem); P (B, k, k) the solution on the coordinates solved."""
 
     K: Tensor
     ok: Tensor
@@ -135,6 +140,30 @@ def gain(A: Tensor, B: Tensor, R: Tensor, P: Tensor) -> Tensor:
     return torch.linalg.solve(R + BtP @ B, BtP @ A)
 
 
+def radius_bound(M: Tensor, *, squarings: int = CERTIFY_SQUARINGS) -> Tensor:
+    """An upper bound of max |λ(M)| for a batch (b, n, n) -> (b,) that decides stability as the
+    radius itself does: ‖M^k‖_F^(1/k) (≥ ρ(M), as every norm of M^k is ≥ ρ(M)^k) at the first
+    k = 2^j, j ≤ ``squarings``, where ‖M^k‖_F ≤ ½ — at most 2^(−1/k), below
+    :data:`MAX_RADIUS` for every k up to 2^29 — and ρ(M) itself by the eigenvalues where no
+    squaring brings the norm that low; NaN where M is not finite. A squaring is one batched
+    product; the eigenvalues (a Hessenberg QR a matrix) cost 25 of them at 54 coordinates."""
+    out = torch.full(M.shape[:1], float("nan"), dtype=M.dtype, device=M.device)
+    idx = torch.isfinite(M).flatten(1).all(1).nonzero().flatten()
+    power = M[idx]
+    for j in range(1, squarings + 1):
+        if idx.numel() == 0:
+            return out
+        power = power @ power
+        norm = torch.linalg.matrix_norm(power)
+        done = norm <= CERTIFY_NORM  # False where the powers overflowed (an unstable loop)
+        if bool(done.any()):
+            out[idx[done]] = norm[done] ** (0.5 ** j)
+            idx, power = idx[~done], power[~done]
+    if idx.numel():
+        out[idx] = spectral_radius(M[idx])
+    return out
+
+
 def spectral_radius(M: Tensor) -> Tensor:
     """max |λ(M)| for a batch (b, n, n) -> (b,); NaN where M is not finite."""
     finite = torch.isfinite(M).flatten(1).all(1)
@@ -171,13 +200,13 @@ def _stabilising(A, B, Q, R, *, warm, iterations, rtol, scale: float = 1.0):
     start outside the stabilising set can reach another solution) is solved afresh."""
     P, converged = solve(A, B, Q, R, warm=warm, iterations=iterations, rtol=rtol)
     K = gain(A, B, R, P)
-    radius = spectral_radius(scale * (A - B @ K))
+    radius = radius_bound(scale * (A - B @ K))
     if warm is not None:
         redo = converged & ~(radius < MAX_RADIUS)
         if bool(redo.any()):
             P, converged = _afresh(A, B, Q, R, P, converged, redo, iterations, rtol)
             K = gain(A, B, R, P)
-            radius = spectral_radius(scale * (A - B @ K))
+            radius = radius_bound(scale * (A - B @ K))
     return P, converged, K, radius
 
 
