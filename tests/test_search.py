@@ -143,13 +143,22 @@ def test_validation_counts_a_diverged_or_exploding_seed_at_the_cap(paper):
 
 
 @pytest.mark.slow  # a search run
-def test_a_search_on_a_base_policy_starts_at_it_and_keeps_it_unless_clearly_beaten(tmp_path, paper):
+def test_a_search_on_a_base_policy_starts_at_it_and_keeps_it_unless_clearly_beaten(tmp_path, paper,
+                                                                                    monkeypatch):
     """search.base=ce_lqr: the policy is CE-LQR plus terms that start at zero; a search that
     cannot move (a learning rate of 1e-12) is no evidence against its start, so best.ckpt is
     the start (epoch 0, its validation cost the start's), and it loads back, base rebuilt, to
-    the inputs of CE-LQR itself."""
+    the inputs of CE-LQR itself. Two validations (the start's, the epoch's): the end judges the
+    best checkpoint on its epoch's costs, not on a third."""
+    from deepksoc.search.module import PolicySearchModule
+
+    validations = []
+    validate = PolicySearchModule.validation_costs
+    monkeypatch.setattr(PolicySearchModule, "validation_costs",
+                        lambda self, policy=None: validations.append(1) or validate(self, policy))
     out = _search(tmp_path, "search.base=ce_lqr", "search_policy=mlp", "search_policy.lr=1e-12",
                   "trainer.max_epochs=1")
+    assert len(validations) == 2
     assert out["metrics"]["best_epoch"] == 0 and out["best_cost"] == out["start_cost"]
     loaded = policies.load(out["best"], system=paper)
     assert isinstance(loaded.net.base, policies.CELQR)

@@ -637,8 +637,12 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         def finish(trainer, best: Path, score: float | None, at_best: dict,
                    epoch: int | None) -> dict:
             metrics = {}
-            if score is None or not clearly_better(
-                    module.validation_costs(load_policy(best)), start_costs):
+            # the best checkpoint's per-seed costs: its epoch's validation where this run made
+            # it (the same weights), else a validation of the checkpoint now (a resumed run)
+            best_costs = module.validated.get(epoch) if score is not None else None
+            if best_costs is None and score is not None:
+                best_costs = module.validation_costs(load_policy(best))
+            if score is None or not clearly_better(best_costs, start_costs):
                 SEARCH_LOG.info("search: no searched policy beats the start (validation realised "
                                 "cost %.4g; the best %s) by two paired standard errors on the "
                                 "validation seeds: best.ckpt is the start", start_cost,

@@ -77,6 +77,9 @@ class PolicySearchModule(L.LightningModule):
                                    gain0=gain0, eta_mean=eta_mean, eta_std=eta_std,
                                    features=feature_map(features), base=start)
         self.loop_state: loop.LoopState | None = None
+        # each validated epoch's per-seed costs (from 0, this process's): the search's end
+        # judges its best checkpoint on its epoch's, without running the validation again
+        self.validated: dict[int, torch.Tensor] = {}
 
     # -- the pieces of a step ----------------------------------------------------------------
     def _plant(self):
@@ -165,7 +168,8 @@ class PolicySearchModule(L.LightningModule):
         return float(self.validation_costs().mean())
 
     def validation_step(self, batch, batch_idx):
-        self.log("val/realised_cost", self.validation_cost(), prog_bar=True, batch_size=1)
+        costs = self.validated[self.current_epoch] = self.validation_costs()
+        self.log("val/realised_cost", float(costs.mean()), prog_bar=True, batch_size=1)
 
     def on_before_optimizer_step(self, optimizer) -> None:
         # A loop that blew up is left out of the loss, but its NaN can still reach the gradient
