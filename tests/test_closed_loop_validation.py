@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from artefacts import TINY_TRAIN
+from artefacts import TINY_TRAIN, TRAIN
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from deepksoc import costs, filters, models, systems
@@ -69,13 +69,8 @@ def test_early_stopping_on_the_realised_cost_stops_the_run(artefacts, tmp_path, 
     best = torch.load(out["best"], weights_only=True)["epoch"]
     assert out["metrics"]["val_realised_cost"] == pytest.approx(  # TensorBoard keeps float32
         _scalars(out, "val/realised_cost")[best], rel=1e-6)
-    cfg = compose("train", [f"train.data_path={artefacts.dataset}", *TINY_TRAIN])
-    node = {k: v for k, v in container(cfg.callbacks.closed_loop).items() if k != "_target_"}
-    fresh = ClosedLoopValidation(**node)
-    system = systems.build("paper")
-    fresh.bind(system=system, filter=filters.build("ekf", system), cost=costs.build(cfg.cost),
-               options=readouts.record(container(cfg.design)), node=container(cfg.design),
-               dataset=str(artefacts.dataset))
+    fresh = _validation(artefacts, n_seeds=TRAIN["callbacks.closed_loop.n_seeds"],
+                        horizon=TRAIN["callbacks.closed_loop.horizon"])  # the run's seeds
     judged = fresh.of_epoch(best, models.load_model(out["best"]))  # nothing measured: a loop
     assert len(closed_loops) == 3
     assert (judged["realised_cost"], judged["diverged"]) == (

@@ -639,10 +639,10 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
             metrics = {}
             # the best checkpoint's per-seed costs: its epoch's validation where this run made
             # it (the same weights), else a validation of the checkpoint now (a resumed run)
-            best_costs = module.validated.get(epoch) if score is not None else None
-            if best_costs is None and score is not None:
-                best_costs = module.validation_costs(load_policy(best))
-            if score is None or not clearly_better(best_costs, start_costs):
+            kept = module.validated.get(epoch)
+            if score is None or not clearly_better(
+                    kept if kept is not None else module.validation_costs(load_policy(best)),
+                    start_costs):
                 SEARCH_LOG.info("search: no searched policy beats the start (validation realised "
                                 "cost %.4g; the best %s) by two paired standard errors on the "
                                 "validation seeds: best.ckpt is the start", start_cost,
