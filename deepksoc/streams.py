@@ -1,16 +1,19 @@
 """Counter-based random streams: what seed s draws on stream k depends on (s, k) alone.
 
-Every (seed, stream) keys its own Philox4x64-10 (numpy's ``Philox``, Salmon et al., SC 2011):
-a counter-based generator whose output is a function of its key and counter, so that streams
-are independent by construction and need no state passed between them. A stream's numbers come
-in step order, step t's after step t − 1's, so step t's draws are the same whatever the
-horizon, the seeds beside it in the batch, or the threads that fill it; the seeds' streams are
-filled in parallel (numpy releases the GIL while it draws). The normals are numpy's ziggurat:
-integer work and table look-ups (libm's exp and log only in its rare tail), none of the torch
-or MKL kernels that are picked by the CPU.
+Every (seed, stream) keys its own counter-based generator, so that streams are independent by
+construction and need no state passed between them: a step's numbers are the same whatever
+the horizon, the seeds beside it in the batch, or the threads that fill it. A closed loop's
+plant (:data:`Stream.PLANT`) draws from :mod:`deepksoc.philox` — Philox4x32-10 keyed by the
+seed, its counter (step, pair, stream, attempt), normals by Box–Muller in IEEE arithmetic
+alone, filled by a C kernel many seeds at a time. The particle filters' streams are numpy's
+``Philox`` (Philox4x64-10, Salmon et al., SC 2011) keyed by (seed, stream) and read in step
+order (:class:`SeedStreams`), their normals numpy's ziggurat. Neither uses the torch or MKL
+kernels that are picked by the CPU, so the draws are the same on every machine.
 
 :data:`DRAWS` is the version of the draws every closed loop is run on; files that depend on
 them record it (``noise_draws``), and one that records none was made with draws 1.
+:func:`plant_normals` draws the plant's numbers of version 2 or 3, so a file of draws 2 can
+be remade.
 """
 
 from __future__ import annotations
@@ -22,12 +25,16 @@ from enum import IntEnum
 import numpy as np
 import torch
 
+from deepksoc import philox
 from deepksoc.errors import ConfigError
 
 # 1: torch's Mersenne Twister, one generator per seed (x0, then every w, then every v): files
 #    made before 2026-12-24, which record no version.
-# 2: this module's streams.
-DRAWS = 2
+# 2: numpy's Philox per (seed, stream) for every stream (:func:`normals`), to 2026-12-25.
+# 3: the plant's numbers from deepksoc.philox (10× faster at 10⁵ seeds); the particle
+#    filters' as in 2.
+DRAWS = 3
+PLANT_DRAWS = (2, 3)  # the versions plant_normals can draw
 META_KEY = "noise_draws"
 _SEED_LIMIT = 2**64
 # rejection (a truncated Gaussian) redraws a rejected vector from attempt 1, 2, … of its stream
@@ -54,6 +61,10 @@ def draws_of(meta: dict) -> int:
 def check_seeds(seeds, key: str = "seeds") -> tuple[int, ...]:
     """Seeds as integers in [0, 2⁶⁴) (a Philox key's half), ConfigError naming the first that
     is not."""
+    seeds = tuple(seeds)
+    if all(type(s) is int for s in seeds) and (
+            0 <= min(seeds, default=0) and max(seeds, default=0) < _SEED_LIMIT):
+        return seeds  # the common case at C speed (10⁵ seeds: ~5 ms; the loop below ~80 ms)
     out = []
     for i, s in enumerate(seeds):
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 0 <= int(s) < _SEED_LIMIT:
@@ -130,6 +141,22 @@ def normals(seeds, stream: Stream, steps: int, dims: tuple[int, ...], *,
 
     _for_each_seed(len(seeds), out.size, fill)
     return out
+
+
+def plant_normals(seeds, steps: int, dims: tuple[int, ...], *, truncation: float | None,
+                  draws: int = DRAWS) -> torch.Tensor:
+    """(steps, sum(dims), B) float64: the plant stream's first ``steps`` vectors of each seed,
+    batch last, as draws version ``draws`` made them (:func:`normals` for 2, :mod:`deepksoc.philox`
+    for 3); ``truncation`` as :func:`normals` says. ConfigError for another version or a seed
+    that is no key."""
+    seeds = check_seeds(seeds)
+    if draws == 2:
+        z = normals(seeds, Stream.PLANT, steps, dims, truncation=truncation)
+        return torch.from_numpy(z).permute(1, 2, 0)
+    if draws == 3:
+        return philox.normals(seeds, Stream.PLANT, steps, dims, truncation=truncation)
+    raise ConfigError(f"noise draws {draws!r}: the plant's numbers can be drawn as versions "
+                      f"{list(PLANT_DRAWS)} (version 1, torch's generator, is not kept)")
 
 
 class SeedStreams:

@@ -1063,6 +1063,12 @@ CASES += [
          r"policy readout: K has shape \(1, 5\), expected \(1, 13\)",
          lambda ws: simulate.closed_loop(ws.paper, _BadReadout(), simulate.seed_noise(
              ws.paper, [0], 2, truncation=None, x0="zero"))),
+    Case("simulate.seed_noise", "noise draws of a version it cannot draw", ConfigError,
+         r"noise draws 1: the plant's numbers can be drawn as versions \[2, 3\]",
+         lambda ws: simulate.seed_noise(ws.paper, [0], 2, truncation=None, x0="prior", draws=1)),
+    Case("simulate.seed_noise", "a seed that is no Philox key", ConfigError,
+         r"seeds\[1\] = -3: a seed is an integer in \[0, 2\*\*64\)",
+         lambda ws: simulate.seed_noise(ws.paper, [0, -3], 2, truncation=None, x0="prior")),
     Case("filters.from_record", "a file recording the particle filter", ConfigError,
          r"unknown recorded filter .*'pf'.*files record ekf or ukf",
          lambda ws: filters.from_record({"name": "pf", "particles": 8})),

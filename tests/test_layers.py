@@ -17,6 +17,7 @@ LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
                     "deepksoc._atomic", "deepksoc._lock", "deepksoc._linalg", "deepksoc.checks",
                     "deepksoc.threads", "deepksoc.compiling", "deepksoc.streams",
+                    "deepksoc._native", "deepksoc.native", "deepksoc.philox",
                     "deepksoc.library_noise",
                     "deepksoc.config", "deepksoc.schemas", "deepksoc.overrides"]),
     ("systems", ["deepksoc.systems", "deepksoc.systems.*"]),

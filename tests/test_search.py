@@ -212,3 +212,21 @@ def test_a_base_that_counts_its_steps_counts_the_search_episode(tmp_path):
     ev = light.evaluate({"searched": loaded, "ce": light.policy("ce_lqr_finite_horizon")}, n_seeds=6)
     np.testing.assert_allclose(ev.column("searched", "realised_cost"),
                                ev.column("ce", "realised_cost"), rtol=1e-12)
+
+
+def test_last_ckpt_is_the_last_epochs_even_after_epochs_that_did_not_improve(tmp_path):
+    """Lightning writes save_last's file only beside an improving epoch's checkpoint: a run
+    killed after epochs that did not improve would resume from the last one that did and do
+    the epochs since again (training._LastEveryEpoch), and no last-v1.ckpt is left beside it."""
+    tiny = ["search.n_seeds=16", "search.window=5", "search.burn_in=2", "search.episode=20",
+            "search.steps_per_epoch=2", "search.val_seeds=4", "search.val_horizon=20",
+            "trainer.max_epochs=4", "trainer.enable_progress_bar=false", "search_policy=mlp",
+            "search_policy.width=8", "filter=ukf"]
+    out = training.search(compose("search", tiny), tmp_path)
+    last = torch.load(out["last"], weights_only=True)
+    history = last["callbacks"]["_Finish"]["history"]
+    costs = [history[str(e)]["val/realised_cost"] for e in range(4)]
+    # what makes the test bite: the last epoch is not the best one
+    assert costs[-1] > min(costs)
+    assert last["epoch"] == 3
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["best.ckpt", "last.ckpt"]

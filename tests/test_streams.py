@@ -1,17 +1,96 @@
-"""The closed loops' counter-based draws (deepksoc.streams): a seed's numbers are a function of
-(seed, stream, step) alone — not of the batch, the order of the seeds, the horizon or the
-thread count — and distinct seeds, steps and streams are independent in tests that fail on
-draws that are not."""
+"""The closed loops' counter-based draws (deepksoc.streams, deepksoc.philox): a seed's numbers
+are a function of (seed, stream, step) alone — not of the batch, the order of the seeds, the
+horizon or the thread count — and distinct seeds, steps and streams are independent in tests
+that fail on draws that are not."""
+
+import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from scipy import stats
 
-from deepksoc import pf, simulate, streams, systems, threads
+from deepksoc import _native, pf, philox, simulate, streams, systems, threads
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache
 from deepksoc.streams import Stream
+
+# Random123's known answers for Philox4x32-10: counter, key, output (its tests/kat_vectors)
+KNOWN_ANSWERS = [
+    ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
+    ((0xFFFFFFFF,) * 4, (0xFFFFFFFF,) * 2, (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
+    ((0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344), (0xA4093822, 0x299F31D0),
+     (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1)),
+]
+EDGE_SEEDS = [0, 1, 2**32 - 1, 2**32, 2**63, 2**64 - 1, 12345]
+
+
+@pytest.mark.parametrize("counter, key, want", KNOWN_ANSWERS)
+def test_philox_gives_random123s_known_answers(counter, key, want):
+    assert tuple(int(w) for w in philox.philox(*counter, *key)) == want
+
+
+def test_the_series_are_the_logarithm_sine_and_cosine_to_rounding():
+    """The oracle is libm (numpy): ln over (0, 1], and each normal pair against
+    √(−2 ln u₁)·(cos, sin)(2π u₂) of the same words."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.random(20000), 2.0 ** -rng.uniform(0, 53, 20000), [1.0, 2.0**-53]])
+    np.testing.assert_allclose(philox._log01(x), np.log(x), rtol=4e-16, atol=2e-16)
+    o0, o1, o2, o3 = (rng.integers(0, 2**32, 20000, dtype=np.uint64) for _ in range(4))
+    z0, z1 = philox._box_muller(o0, o1, o2, o3)
+    i1 = ((o0 << np.uint64(21)) ^ (o1 >> np.uint64(11))).astype(np.float64)
+    i2 = ((o2 << np.uint64(21)) ^ (o3 >> np.uint64(11))).astype(np.float64)
+    r = np.sqrt(-2 * np.log((i1 + 1) * 2.0**-53))
+    angle = 2 * math.pi * i2 * 2.0**-53
+    np.testing.assert_allclose(z0, r * np.cos(angle), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(z1, r * np.sin(angle), rtol=0, atol=1e-14)
+
+
+def test_the_c_kernel_draws_what_the_reference_computes_bit_for_bit():
+    """Not two roundings of one formula: the same integer and IEEE operations (+, −, ×, ÷, √,
+    no contraction) in the same order, which every conforming CPU rounds alike — so equality,
+    not closeness, is the property."""
+    assert philox.kernel() is not None  # the test machine has a compiler: the kernel runs
+    seeds = EDGE_SEEDS + list(range(1000, 1300))
+    keys = np.array(seeds, dtype=np.uint64)
+    for dims, stream in (((3, 1), Stream.PLANT), ((2,), 9), ((1, 1, 1), 0)):
+        z = philox.normals(seeds, stream, 11, dims).numpy()
+        pairs = (sum(dims) + 1) // 2
+        want = np.moveaxis(philox.reference(keys[None, :], np.arange(11)[:, None], pairs, stream),
+                           -1, 1)[:, :sum(dims)]
+        assert np.array_equal(z, want)
+
+
+def test_without_a_compiler_the_same_numbers_come_from_python(monkeypatch):
+    seeds = EDGE_SEEDS + list(range(50))
+    fast = philox.normals(seeds, Stream.PLANT, 30, (2, 1), truncation=1.3)
+    monkeypatch.setattr(philox, "_KERNEL", [None])
+    slow = philox.normals(seeds, Stream.PLANT, 30, (2, 1), truncation=1.3)
+    assert torch.equal(fast, slow)
+
+
+def test_the_kernel_fills_its_columns_alike_on_one_thread_and_two():
+    seeds = range(3000, 3000 + 40000)  # past the size where the columns are split
+    one = philox.normals(seeds, Stream.PLANT, 3, (3, 1), workers=1)
+    two = philox.normals(seeds, Stream.PLANT, 3, (3, 1), workers=2)
+    assert one.numel() >= philox._PARALLEL_MIN and torch.equal(one, two)
+
+
+def test_a_kernel_is_built_once_into_its_cache_and_a_failed_build_warns_and_returns_none(
+        tmp_path, monkeypatch):
+    monkeypatch.setenv(_native.CACHE_ENV, str(tmp_path))
+    build = _native.load.__wrapped__  # the uncached loader
+    lib = build("philox")
+    assert lib is not None and [p.name for p in tmp_path.iterdir()] == [Path(lib._name).name]
+    again = build("philox")  # from the cache: nothing built, nothing left beside it
+    assert again._name == lib._name and len(list(tmp_path.iterdir())) == 1
+    monkeypatch.setenv(_native.CACHE_ENV, str(tmp_path / "other"))
+    monkeypatch.setenv("CC", "false")  # a compiler that fails
+    monkeypatch.setattr(_native.shutil, "which", lambda name: "/bin/false")
+    with pytest.warns(UserWarning, match="cannot be built here.*same numbers in Python"):
+        assert build("philox") is None
+    assert not any((tmp_path / "other").glob("*.so"))
 
 
 def _philox(seed, stream, attempt=0):
@@ -20,7 +99,7 @@ def _philox(seed, stream, attempt=0):
     return np.random.Generator(np.random.Philox(key=seed | (int(stream) << 64) | (attempt << 96)))
 
 
-def test_a_seeds_stream_is_philox_keyed_by_seed_and_stream_read_in_step_order():
+def test_a_seeds_particle_filter_stream_is_philox_keyed_by_seed_and_stream_in_step_order():
     z = streams.normals([0, 2**64 - 1, 12345], Stream.PF_RESAMPLE, 50, (2, 1))
     for b, s in enumerate([0, 2**64 - 1, 12345]):
         assert np.array_equal(z[b], _philox(s, Stream.PF_RESAMPLE).standard_normal((50, 3)))
@@ -47,13 +126,13 @@ def test_seed_noise_is_the_same_at_any_batch_order_horizon_and_thread_count(name
     assert alone.seeds == tuple(picked)
 
 
-def test_truncation_redraws_a_rejected_vector_from_the_next_attempt_of_its_stream():
-    """Every block within the bound; a vector with a block beyond it replaced, in step order,
-    by attempt 1's vectors (then 2's): reconstructed here from the generators themselves."""
+def test_truncation_redraws_a_rejected_vector_from_the_next_attempt_of_its_counter():
+    """Every block within the bound; a step whose vector has a block beyond it takes its
+    counter's attempt 1 (then 2, …): reconstructed here from the reference itself."""
     t, steps, seed = 1.5, 200, 9
-    z = streams.normals([seed], Stream.PLANT, steps, (2, 1), truncation=t)[0]
+    z = streams.plant_normals([seed], steps, (2, 1), truncation=t)[..., 0].numpy()
     assert (np.linalg.norm(z[:, :2], axis=1) <= t).all() and (np.abs(z[:, 2]) <= t).all()
-    want = _philox(seed, Stream.PLANT).standard_normal((steps, 3))
+    want = philox.reference(np.uint64(seed), np.arange(steps), 2, Stream.PLANT)[:, :3]
     attempt = 0
     while True:
         far = (np.linalg.norm(want[:, :2], axis=1) > t) | (np.abs(want[:, 2]) > t)
@@ -61,9 +140,20 @@ def test_truncation_redraws_a_rejected_vector_from_the_next_attempt_of_its_strea
         if reject.size == 0:
             break
         attempt += 1
-        want[reject] = _philox(seed, Stream.PLANT, attempt).standard_normal((reject.size, 3))
+        want[reject] = philox.reference(np.uint64(seed), reject, 2, Stream.PLANT, attempt)[:, :3]
     assert attempt >= 2  # the bound rejects much of the first draws: more than one round
     assert np.array_equal(z, want)
+
+
+def test_the_draws_2_of_an_older_file_are_drawn_again_and_another_version_is_refused():
+    """Draws 2 were numpy's Philox per (seed, stream), seed by seed (:func:`streams.normals`)."""
+    for truncation in (None, 1.5):
+        old = streams.plant_normals([5, 2**64 - 1], 40, (2, 1), truncation=truncation, draws=2)
+        want = streams.normals([5, 2**64 - 1], Stream.PLANT, 40, (2, 1), truncation=truncation)
+        assert torch.equal(old, torch.from_numpy(want).permute(1, 2, 0))
+    assert streams.DRAWS == 3
+    with pytest.raises(ConfigError, match=r"noise draws 1: .*versions \[2, 3\]"):
+        simulate.seed_noise(systems.build("paper"), [0], 3, truncation=None, x0="prior", draws=1)
 
 
 def _z_scores(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -85,8 +175,8 @@ def _independent(z: np.ndarray) -> bool:
 
 def test_distinct_seeds_steps_and_streams_are_independent_standard_normals():
     seeds, steps = 400, 500
-    plant = streams.normals(range(seeds), Stream.PLANT, steps, (1, 1))
-    w, v = plant[..., 0], plant[..., 1]  # a step's two numbers, neighbours in one stream
+    plant = streams.plant_normals(range(seeds), steps, (1, 1), truncation=None).numpy()
+    w, v = plant[:, 0].T, plant[:, 1].T  # (seeds, steps): a step's two numbers, one pair
     other = streams.normals(range(seeds), Stream.PF_PROCESS, steps, (1,))[..., 0]
     # the marginal: standard normal (Kolmogorov–Smirnov over all 2·10⁵ draws)
     assert stats.kstest(w.ravel(), "norm").pvalue > 1e-6

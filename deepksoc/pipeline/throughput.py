@@ -111,12 +111,13 @@ def simulator_rates(system, filter_name: str, B: int, T: int, *, repeats: int,
     def seeds_noise():  # the evaluation's: each seed's own stream
         return simulate.seed_noise(system, range(B), T, truncation=None, x0="prior")
 
+    # best of two at least: the first run compiles for the seeds' noise layout (its strides)
     out["closed_loop_noise"] = B * T / best_of(lambda: simulate.closed_loop(
-        system, policy, seeds_noise(), **run), 1)
+        system, policy, seeds_noise(), **run), max(2, repeats))
     out["closed_loop_fused"] = B * T / best_of(
         lambda: simulate.closed_loop(system, fused, noise, **run), repeats)
     out["closed_loop_fused_noise"] = B * T / best_of(lambda: simulate.closed_loop(
-        system, fused, seeds_noise(), **run), 1)
+        system, fused, seeds_noise(), **run), max(2, repeats))
     return out
 
 

@@ -120,6 +120,22 @@ class OneBasedProgressBar(TQDMProgressBar):
             f"Epoch {trainer.current_epoch + 1}/{trainer.max_epochs}")
 
 
+class _LastEveryEpoch(Callback):
+    """``last.ckpt`` at the end of every epoch. Lightning (2.6) writes ``save_last``'s file only
+    when its monitored checkpoint is saved too, so after an epoch that did not improve, a killed
+    run would resume from the last improving epoch and do the epochs since again. It writes
+    before the checkpoint callback (Lightning runs those last), which overwrites it with its own
+    where the epoch improved: the file is this epoch's either way."""
+
+    def __init__(self, checkpoint: ModelCheckpoint):
+        self.checkpoint = checkpoint
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        if self.checkpoint.save_last and self.checkpoint.dirpath and not trainer.fast_dev_run:
+            name = self.checkpoint.CHECKPOINT_NAME_LAST + self.checkpoint.FILE_EXTENSION
+            trainer.save_checkpoint(Path(self.checkpoint.dirpath) / name)
+
+
 class _Finish(Callback):
     """At the end of training, before the logger closes: the run's ``finish(trainer, best)``
     (best: the best checkpoint, one saved now where none was monitored), then the
@@ -202,8 +218,14 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
     callbacks = {}
     for name, node in (cfg.callbacks or {}).items():
         extra = {}
-        if node.get("_target_", "").endswith("ModelCheckpoint") and node.get("dirpath") is None:
-            extra["dirpath"] = str(ckpt_dir)
+        if node.get("_target_", "").endswith("ModelCheckpoint"):
+            if node.get("dirpath") is None:
+                extra["dirpath"] = str(ckpt_dir)
+            # best.ckpt and last.ckpt are the names every later step reads: a file already
+            # there (last.ckpt, written by _LastEveryEpoch) is overwritten, never beside it as
+            # last-v1.ckpt
+            if "enable_version_counter" not in node:
+                extra["enable_version_counter"] = False
         callbacks[name] = instantiate(node, f"callbacks.{name}", **extra)
         if context is not None and hasattr(callbacks[name], "bind"):
             callbacks[name].bind(**context)
@@ -221,8 +243,9 @@ def run_lightning(cfg: DictConfig, module, *, run_dir: Path, step: str, log: log
         isinstance(c, ProgressBar) for c in callbacks.values()) else [])
     trainer = instantiate(cfg.trainer, "trainer", logger=logger, default_root_dir=str(run_dir),
                           plugins=[AtomicCheckpointIO()],
-                          callbacks=[*callbacks.values(), EpochTimer(log, step), *extra_callbacks,
-                                     done, *bar],
+                          callbacks=[*callbacks.values(), EpochTimer(log, step),
+                                     _LastEveryEpoch(checkpoint), *extra_callbacks, done,
+                                     *bar],
                           enable_progress_bar=show_bar)
     if resume is not None:
         check_resume(resume)

@@ -17,7 +17,6 @@ from torch import Tensor
 from deepksoc import checks, streams
 from deepksoc.errors import ConfigError
 from deepksoc.options import InitialState
-from deepksoc.streams import Stream
 from deepksoc.systems.base import System
 
 
@@ -131,24 +130,24 @@ def zero_start(system: System) -> dict:
 
 
 def seed_noise(system: System, seeds, horizon: int, *, truncation: float | None,
-               x0: InitialState | str, key: str = "eval.x0") -> Noise:
+               x0: InitialState | str, key: str = "eval.x0",
+               draws: int = streams.DRAWS) -> Noise:
     """The noise of each seed from its own counter-based stream (:mod:`deepksoc.streams`,
-    draws version :data:`~deepksoc.streams.DRAWS`), stacked on the batch: the true x0's
-    standard draws, then (w_k, v_k) step by step (one stream: a seed's call, not its numbers,
-    is most of the cost at 10⁵ seeds), so that a seed's step k depends on neither the other
-    seeds, the horizon nor the thread count. ``x0`` (its setting ``key``) says where the true
-    state starts."""
+    draws version ``draws``, :data:`~deepksoc.streams.DRAWS` unless an older file is remade),
+    stacked on the batch: the true x0's standard draws, then (w_k, v_k) step by step, so that
+    a seed's step k depends on neither the other seeds, the horizon nor the thread count.
+    ``x0`` (its setting ``key``) says where the true state starts."""
     x0 = checks.option(InitialState, key, x0)
     kwargs = zero_start(system) if x0 is InitialState.zero else {}
     law = _NoiseLaw(system, truncation, kwargs.get("x0_mean"), kwargs.get("x0_cov"))
     seeds = tuple(seeds)
     n, p, dtype = system.state_dim, system.output_dim, system.dtype
-    # row 0: x0's n draws (its last p unused); row k + 1: step k's (w_k, v_k); the seeds
-    # checked there
-    z = torch.from_numpy(streams.normals(seeds, Stream.PLANT, horizon + 1, (n, p),
-                                         truncation=law.truncation)).to(dtype)
-    x0 = law.mean + z[:, 0, :n] @ law.x0_factor.T
-    steps = z[:, 1:].permute(1, 2, 0)  # (T, n + p, B): the kernel's layout, as a view
+    # row 0: x0's n draws (its last p unused); row k + 1: step k's (w_k, v_k); (T + 1, n + p, B),
+    # the kernel's layout
+    z = streams.plant_normals(seeds, horizon + 1, (n, p), truncation=law.truncation,
+                              draws=draws).to(dtype)
+    x0 = law.mean + z[0, :n].T @ law.x0_factor.T
+    steps = z[1:]
     w = torch.matmul(law.lw, steps[:, :n])
     v = steps[:, n:].contiguous() if law.standard else torch.matmul(law.lv, steps[:, n:])
     return Noise(x0=x0, w=w, v=v, v_standard=law.standard, seeds=tuple(map(int, seeds)))
