@@ -97,3 +97,11 @@ def test_the_wheel_installed_elsewhere_runs_a_step(tmp_path):
         text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     assert (elsewhere / "mine.npz").is_file()
+    # the C kernels ship as source and build from the installed package (a cache of its own)
+    done = subprocess.run(
+        [sys.executable, "-c", "from deepksoc import philox; assert philox.kernel() is not None; "
+         "print(philox.normals([7], 1, 2, (2,)).shape)"], cwd=elsewhere,
+        env={**env, "DEEPKSOC_NATIVE_CACHE": str(elsewhere / "native")}, capture_output=True,
+        text=True, timeout=120)
+    assert done.returncode == 0 and "torch.Size([2, 2, 1])" in done.stdout, done.stderr[-3000:]
+    assert len(list((elsewhere / "native").glob("philox-*.so"))) == 1
