@@ -15,6 +15,7 @@ bit for bit. The key's words and the counter's are those of Random123's known-an
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 from concurrent.futures import ThreadPoolExecutor
 
@@ -38,10 +39,11 @@ SIN_SERIES = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(12, -1, 
 COEF = np.array((LN2_HI, LN2_LO, math.sqrt(2.0), math.pi / 2, *LOG_SERIES, *COS_SERIES,
                  *SIN_SERIES))
 _TWO53 = 2.0**-53
-# rejection (a truncated Gaussian) redraws a rejected vector from attempt 1, 2, … of its counter
+# rejection (a truncated Gaussian) redraws a rejected vector from attempt 1, 2, … (here and in
+# deepksoc.streams)
 MAX_ATTEMPTS = 1000
-# below this many numbers a call fills on one thread (a pool costs ~0.1 ms)
-_PARALLEL_MIN = 1 << 16
+# below this many numbers a call fills on one thread (a pool costs ~0.1 ms; deepksoc.streams too)
+PARALLEL_MIN = 1 << 16
 
 
 def philox(c0, c1, c2, c3, k0, k1):
@@ -104,7 +106,10 @@ def reference(seeds: np.ndarray, steps: np.ndarray, pairs: int, stream: int,
     return out
 
 
-def _kernel():
+@functools.cache
+def kernel():
+    """The built C kernel, or None where it cannot be built (a warning says so, once); loaded
+    at the first draw: importing deepksoc builds nothing."""
     lib = _native.load("philox")
     if lib is None:
         return None
@@ -116,16 +121,6 @@ def _kernel():
     lib.philox_grid.argtypes = [P, P, I, I, I, I, I, I, U, U, P, P]
     lib.philox_at.argtypes = [P, P, P, I, I, U, U, P, P]
     return lib
-
-
-_KERNEL = []  # loaded at the first draw: importing deepksoc builds nothing
-
-
-def kernel():
-    """The built C kernel, or None where it cannot be built (a warning says so, once)."""
-    if not _KERNEL:
-        _KERNEL.append(_kernel())
-    return _KERNEL[0]
 
 
 def normals(seeds, stream: int, steps: int, dims: tuple[int, ...], *,
@@ -158,7 +153,7 @@ def _words(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _fill(lib, keys, steps, pairs, stream, out, workers) -> None:
     klo, khi = _words(keys)
     B = len(keys)
-    workers = min(workers, B) if out.size >= _PARALLEL_MIN else 1
+    workers = min(workers, B) if out.size >= PARALLEL_MIN else 1
     edges = np.linspace(0, B, workers + 1).astype(np.int64)
 
     def part(i):  # ctypes lets go of the GIL for the call: the parts run in parallel

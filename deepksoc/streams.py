@@ -37,10 +37,6 @@ DRAWS = 3
 PLANT_DRAWS = (2, 3)  # the versions plant_normals can draw
 META_KEY = "noise_draws"
 _SEED_LIMIT = 2**64
-# rejection (a truncated Gaussian) redraws a rejected vector from attempt 1, 2, … of its stream
-_MAX_ATTEMPTS = 1000
-# below this many numbers per call the seeds are filled on one thread (a pool costs ~0.1 ms)
-_PARALLEL_MIN = 1 << 16
 
 
 class Stream(IntEnum):
@@ -100,7 +96,7 @@ def _generator(seed: int, stream: int, attempt: int) -> np.random.Generator:
 def _for_each_seed(n_seeds: int, size: int, fill) -> None:
     """``fill(i)`` for every seed index, on torch's thread count where the work is worth it."""
     workers = min(torch.get_num_threads(), n_seeds)
-    if workers > 1 and size >= _PARALLEL_MIN:
+    if workers > 1 and size >= philox.PARALLEL_MIN:
         chunks = np.array_split(np.arange(n_seeds), workers)
         with ThreadPoolExecutor(workers) as pool:
             list(pool.map(lambda idx: [fill(int(i)) for i in idx], chunks))
@@ -132,7 +128,7 @@ def normals(seeds, stream: Stream, steps: int, dims: tuple[int, ...], *,
         _generator(seeds[i], stream, 0).standard_normal(out=z)
         if limit is None:
             return
-        for attempt in range(1, _MAX_ATTEMPTS):
+        for attempt in range(1, philox.MAX_ATTEMPTS):
             reject = rejected(z)
             if reject.size == 0:
                 return

@@ -65,7 +65,7 @@ def test_the_c_kernel_draws_what_the_reference_computes_bit_for_bit():
 def test_without_a_compiler_the_same_numbers_come_from_python(monkeypatch):
     seeds = EDGE_SEEDS + list(range(50))
     fast = philox.normals(seeds, Stream.PLANT, 30, (2, 1), truncation=1.3)
-    monkeypatch.setattr(philox, "_KERNEL", [None])
+    monkeypatch.setattr(philox, "kernel", lambda: None)
     slow = philox.normals(seeds, Stream.PLANT, 30, (2, 1), truncation=1.3)
     assert torch.equal(fast, slow)
 
@@ -74,7 +74,7 @@ def test_the_kernel_fills_its_columns_alike_on_one_thread_and_two():
     seeds = range(3000, 3000 + 40000)  # past the size where the columns are split
     one = philox.normals(seeds, Stream.PLANT, 3, (3, 1), workers=1)
     two = philox.normals(seeds, Stream.PLANT, 3, (3, 1), workers=2)
-    assert one.numel() >= philox._PARALLEL_MIN and torch.equal(one, two)
+    assert one.numel() >= philox.PARALLEL_MIN and torch.equal(one, two)
 
 
 def test_a_kernel_is_built_once_into_its_cache_and_a_failed_build_warns_and_returns_none(
