@@ -20,14 +20,13 @@ import copy
 import functools
 import weakref
 
-import numpy as np
 import torch
 from torch import Tensor
 
-from deepksoc import _linalg, checks, compiling
+from deepksoc import _linalg, checks, compiling, philox
 from deepksoc.compiling import CompileMode
 from deepksoc.errors import ConfigError
-from deepksoc.streams import SeedStreams, Stream, check_seeds
+from deepksoc.streams import Stream, check_seeds
 from deepksoc.systems.base import System
 
 # The particle filter's draws are streams of their own (process noise, resampling offsets):
@@ -68,48 +67,42 @@ def systematic_resample(weights: Tensor, offsets: Tensor) -> Tensor:
 
 
 class _Draws:
-    """The seeds' draw streams a run's beliefs share: step k's process noise (n, B, M) and
-    resampling offsets (B,), drawn a block of steps at a time, so that every belief of step k
-    reads the same numbers whichever object holds it. Each seed's process noise (the initial
-    particles' draws first) and offsets are two streams read in step order: a step's numbers
-    do not depend on the block size, hence not on how many seeds run beside it."""
+    """The seeds' draws a run's beliefs share: step k's process noise (n, B, M) and resampling
+    offsets (B,), drawn a block of steps at a time (:mod:`deepksoc.philox`: counter-based, so a
+    step's numbers depend on (seed, stream, step) alone — not on the block, the seeds beside
+    it or which belief asks). Seed b's initial particles are its process stream's step 0, step
+    k's noise its step k + 1: n rows of M numbers, row i the pairs i·⌈M/2⌉ …; its offsets the
+    resampling stream's uniforms."""
 
     def __init__(self, seeds, streams: tuple[Stream, Stream], M: int, n: int, horizon: int,
                  dtype):
-        self.process, self.offsets_stream = (SeedStreams(seeds, s) for s in streams)
+        self.seeds, (self.process, self.resample) = seeds, streams
         self.M, self.n, self.horizon, self.dtype = M, n, horizon, dtype
-        self.block = max(1, _BLOCK_BYTES // (max(1, len(self.process)) * M * n * 8))
+        self.pairs = n * -(-M // 2)  # every row of particles starts a pair
+        self.block = max(1, _BLOCK_BYTES // (max(1, len(seeds)) * 2 * self.pairs * 8))
         self.drawn = -1  # the block held
+
+    def _rows(self, start: int, steps: int) -> Tensor:
+        """(steps, n, B, M): the process stream's steps start … as rows of particles."""
+        z = philox.rows(self.seeds, self.process, steps, self.n, self.pairs // self.n,
+                        start=start)
+        return z[..., :self.M].contiguous().to(self.dtype)
 
     def initial(self) -> Tensor:
         """The initial particles' standard draws (B, M, n)."""
-        return torch.from_numpy(self.process.normals((self.M, self.n))).to(self.dtype)
-
-    def _process_noise(self, steps: int) -> Tensor:
-        """Each seed's next ``steps`` × M × n standard normals, laid out (steps, n, B, M): the
-        order the particles are stored in (a step reading them seed-major, (B, M, n), was 1.7×
-        slower)."""
-        out = np.empty((steps, self.n, len(self.process), self.M))
-
-        def place(i: int, drawn: np.ndarray) -> None:
-            out[:, :, i, :] = drawn.transpose(0, 2, 1)
-
-        self.process.normals((steps, self.M, self.n), place)
-        return torch.from_numpy(out).to(self.dtype)
+        return self._rows(0, 1)[0].permute(1, 2, 0)
 
     def at(self, k: int) -> tuple[Tensor, Tensor]:
-        """Step k's draws; the block that holds k is drawn when k reaches it (the streams go
-        forward only: a belief of a block already left is refused)."""
+        """Step k's draws; the block that holds k is drawn when k is first asked for."""
         block = k // self.block
         if block != self.drawn:
-            if block != self.drawn + 1:
-                raise ConfigError(f"particle filter: step {k} of a run whose draws are at block "
-                                  f"{self.drawn} (a belief stepped again after its run moved on); "
-                                  f"start a new belief (PF.start) for another run")
-            self.drawn = block
-            todo = max(1, min(self.block, self.horizon - k))
-            self.w = self._process_noise(todo)
-            self.offsets = torch.from_numpy(self.offsets_stream.uniforms((todo,))).to(self.dtype)
+            self.drawn, first = block, block * self.block
+            todo = max(1, min(self.block, self.horizon - first))
+            # laid out (steps, n, B, M), the order the particles are stored in (a step reading
+            # them seed-major, (B, M, n), was 1.7× slower)
+            self.w = self._rows(first + 1, todo)
+            self.offsets = torch.from_numpy(
+                philox.uniforms(self.seeds, self.resample, todo, start=first)).to(self.dtype)
         t = k % self.block
         return self.w[t], self.offsets[:, t]
 
@@ -126,9 +119,8 @@ class ParticleFilter:
     Args:
         particles: M per seed (an integer >= 2; ``key`` names the setting in errors).
         seeds: B integers in [0, 2⁶⁴): seed s draws from its own two streams of ``streams``
-            (:mod:`deepksoc.streams`: numpy's Philox and ziggurat normals, filled in parallel
-            on torch's thread count; the particles' noise is most of the particle filter's
-            time), so a seed's numbers depend on neither the other seeds nor the horizon.
+            (:mod:`deepksoc.philox`'s C kernel, filled in parallel on torch's thread count),
+            so a seed's numbers depend on neither the other seeds nor the horizon.
         streams: the (process noise, resampling) streams: :data:`STREAMS` for the yardstick,
             :data:`LOOP_STREAMS` for the filter that feeds a policy.
         horizon: the number of steps it will be stepped (its draws come in blocks).

@@ -120,13 +120,15 @@ def kernel():
     P, I, U = ctypes.c_void_p, ctypes.c_int64, ctypes.c_uint32
     lib.philox_grid.argtypes = [P, P, I, I, I, I, I, I, U, U, P, P]
     lib.philox_at.argtypes = [P, P, P, I, I, U, U, P, P]
+    lib.philox_rows.argtypes = [P, P, I, I, I, I, I, I, I, U, P, P]
     return lib
 
 
-def normals(seeds, stream: int, steps: int, dims: tuple[int, ...], *,
+def normals(seeds, stream: int, steps: int, dims: tuple[int, ...], *, start: int = 0,
             truncation: float | None = None, workers: int | None = None) -> torch.Tensor:
-    """(steps, sum(dims), B) float64 standard normals, batch last: column b is seed b's first
-    ``steps`` vectors on ``stream``, each made of blocks of ``dims`` numbers. With
+    """(steps, sum(dims), B) float64 standard normals, batch last: column b is seed b's vectors
+    of steps ``start`` … ``start + steps − 1`` on ``stream``, each made of blocks of ``dims``
+    numbers. With
     ``truncation``, a step whose vector has a block of norm beyond it takes the vector of its
     counter's attempt 1 (then 2, …) instead: the blocks are draws of N(0, I) conditioned on a
     norm ≤ truncation, and a step still depends on its own counter alone. ``seeds`` are
@@ -138,36 +140,76 @@ def normals(seeds, stream: int, steps: int, dims: tuple[int, ...], *,
     out = np.empty((steps, 2 * pairs, B))
     lib = kernel()
     if lib is None:
-        out[:] = np.moveaxis(reference(keys[None, :], np.arange(steps)[:, None], pairs, stream), -1, 1)
+        out[:] = np.moveaxis(reference(keys[None, :], np.arange(start, start + steps)[:, None],
+                                       pairs, stream), -1, 1)
     else:
-        _fill(lib, keys, steps, pairs, stream, out, workers or torch.get_num_threads())
+        _fill(lib, keys, start, steps, pairs, stream, out, workers)
     if truncation is not None:
-        _truncate(lib, keys, out, dims, pairs, stream, truncation)
+        _truncate(lib, keys, out, dims, pairs, stream, truncation, start)
     return torch.from_numpy(out)[:, :width]
+
+
+def rows(seeds, stream: int, steps: int, n_rows: int, half: int, *, start: int = 0,
+         workers: int | None = None) -> torch.Tensor:
+    """(steps, n_rows, B, 2·half) float64: the numbers of :func:`normals` with ``dims =
+    (2·n_rows·half,)``, each seed's step cut into ``n_rows`` rows of 2·half and laid out seeds
+    before a row's numbers (the particle filter's layout, made in it rather than transposed)."""
+    keys = np.array(seeds, dtype=np.uint64)
+    B = len(keys)
+    lib = kernel()
+    if lib is None:
+        z = reference(keys[None, :], np.arange(start, start + steps)[:, None], n_rows * half,
+                      stream)
+        return torch.from_numpy(np.ascontiguousarray(
+            z.reshape(steps, B, n_rows, 2 * half).transpose(0, 2, 1, 3)))
+    out = np.empty((steps, n_rows, B, 2 * half))
+    klo, khi = _words(keys)
+
+    def part(b0, b1):
+        lib.philox_rows(klo.ctypes.data, khi.ctypes.data, B, b0, b1, start, start + steps,
+                        n_rows, half, stream, COEF.ctypes.data, out.ctypes.data)
+
+    _in_parallel(part, B, out.size, workers)
+    return torch.from_numpy(out)
+
+
+def _in_parallel(part, B: int, size: int, workers: int | None) -> None:
+    """``part(b0, b1)`` over disjoint ranges of the B seeds, on ``workers`` threads (torch's
+    count by default) where ``size`` numbers are worth it: ctypes lets go of the GIL for a
+    kernel's call, so the ranges run in parallel."""
+    workers = min(workers or torch.get_num_threads(), B) if size >= PARALLEL_MIN else 1
+    edges = np.linspace(0, B, workers + 1).astype(np.int64)
+    if workers == 1:
+        part(0, B)
+        return
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(lambda i: part(int(edges[i]), int(edges[i + 1])), range(workers)))
+
+
+def uniforms(seeds, stream: int, steps: int, *, start: int = 0) -> np.ndarray:
+    """(B, steps) uniforms on [0, 1): seed b's of steps ``start`` … on ``stream``, the top 53
+    bits of the first two words of counter (t, 0, stream, 0) (a few per seed and step: numpy)."""
+    keys = np.array(seeds, dtype=np.uint64)
+    o0, o1, _, _ = philox(np.arange(start, start + steps)[None, :], 0, stream, 0,
+                          (keys & np.uint64(M32))[:, None], (keys >> np.uint64(32))[:, None])
+    return ((o0 << np.uint64(21)) ^ (o1 >> np.uint64(11))).astype(np.float64) * _TWO53
 
 
 def _words(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ((keys & np.uint64(M32)).astype(np.uint32), (keys >> np.uint64(32)).astype(np.uint32))
 
 
-def _fill(lib, keys, steps, pairs, stream, out, workers) -> None:
+def _fill(lib, keys, start, steps, pairs, stream, out, workers) -> None:
     klo, khi = _words(keys)
-    B = len(keys)
-    workers = min(workers, B) if out.size >= PARALLEL_MIN else 1
-    edges = np.linspace(0, B, workers + 1).astype(np.int64)
 
-    def part(i):  # ctypes lets go of the GIL for the call: the parts run in parallel
-        lib.philox_grid(klo.ctypes.data, khi.ctypes.data, B, int(edges[i]), int(edges[i + 1]),
-                        0, steps, pairs, stream, 0, COEF.ctypes.data, out.ctypes.data)
+    def part(b0, b1):
+        lib.philox_grid(klo.ctypes.data, khi.ctypes.data, len(keys), b0, b1, start,
+                        start + steps, pairs, stream, 0, COEF.ctypes.data, out.ctypes.data)
 
-    if workers == 1:
-        part(0)
-    else:
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(part, range(workers)))
+    _in_parallel(part, len(keys), out.size, workers)
 
 
-def _truncate(lib, keys, out, dims, pairs, stream, truncation) -> None:
+def _truncate(lib, keys, out, dims, pairs, stream, truncation, start) -> None:
     limit = truncation * truncation
     edges = np.cumsum((0, *dims))
 
@@ -181,7 +223,7 @@ def _truncate(lib, keys, out, dims, pairs, stream, truncation) -> None:
     for attempt in range(1, MAX_ATTEMPTS):
         if t.size == 0:
             return
-        redrawn = _at(lib, keys[b], t, pairs, stream, attempt)  # (n, 2·pairs)
+        redrawn = _at(lib, keys[b], t + start, pairs, stream, attempt)  # (n, 2·pairs)
         far = np.zeros(t.size, dtype=bool)
         for lo, hi in zip(edges[:-1], edges[1:]):
             far |= np.einsum("ni,ni->n", redrawn[:, lo:hi], redrawn[:, lo:hi]) > limit

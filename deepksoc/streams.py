@@ -2,18 +2,15 @@
 
 Every (seed, stream) keys its own counter-based generator, so that streams are independent by
 construction and need no state passed between them: a step's numbers are the same whatever
-the horizon, the seeds beside it in the batch, or the threads that fill it. A closed loop's
-plant (:data:`Stream.PLANT`) draws from :mod:`deepksoc.philox` — Philox4x32-10 keyed by the
-seed, its counter (step, pair, stream, attempt), normals by Box–Muller in IEEE arithmetic
-alone, filled by a C kernel many seeds at a time. The particle filters' streams are numpy's
-``Philox`` (Philox4x64-10, Salmon et al., SC 2011) keyed by (seed, stream) and read in step
-order (:class:`SeedStreams`), their normals numpy's ziggurat. Neither uses the torch or MKL
-kernels that are picked by the CPU, so the draws are the same on every machine.
+the horizon, the seeds beside it in the batch, or the threads that fill it. Every stream draws
+from :mod:`deepksoc.philox` — Philox4x32-10 keyed by the seed, its counter (step, pair, stream,
+attempt), normals by Box–Muller in IEEE arithmetic alone, filled by a C kernel many seeds at a
+time — so the draws are the same on every machine.
 
 :data:`DRAWS` is the version of the draws every closed loop is run on; files that depend on
 them record it (``noise_draws``), and one that records none was made with draws 1.
-:func:`plant_normals` draws the plant's numbers of version 2 or 3, so a file of draws 2 can
-be remade.
+:func:`plant_normals` draws the plant's numbers of version 2 (numpy's Philox, :func:`normals`)
+or 3, so the plant noise of a file of draws 2 can be remade.
 """
 
 from __future__ import annotations
@@ -31,8 +28,8 @@ from deepksoc.errors import ConfigError
 # 1: torch's Mersenne Twister, one generator per seed (x0, then every w, then every v): files
 #    made before 2026-12-24, which record no version.
 # 2: numpy's Philox per (seed, stream) for every stream (:func:`normals`), to 2026-12-25.
-# 3: the plant's numbers from deepksoc.philox (10× faster at 10⁵ seeds); the particle
-#    filters' as in 2.
+# 3: every stream from deepksoc.philox (the plant's draw 4–5× faster at 10⁵ seeds, the
+#    particle filter's 3×).
 DRAWS = 3
 PLANT_DRAWS = (2, 3)  # the versions plant_normals can draw
 META_KEY = "noise_draws"
@@ -153,37 +150,3 @@ def plant_normals(seeds, steps: int, dims: tuple[int, ...], *, truncation: float
         return philox.normals(seeds, Stream.PLANT, steps, dims, truncation=truncation)
     raise ConfigError(f"noise draws {draws!r}: the plant's numbers can be drawn as versions "
                       f"{list(PLANT_DRAWS)} (version 1, torch's generator, is not kept)")
-
-
-class SeedStreams:
-    """Seeds' streams read forward block by block (the particle filter's noise): each call
-    returns every seed's next numbers, so a block's numbers do not depend on how the steps
-    before it were blocked."""
-
-    def __init__(self, seeds, stream: Stream):
-        seeds = check_seeds(seeds)
-        self._gens = [np.random.Generator(np.random.Philox(key=_key(s, stream, 0))) for s in seeds]
-
-    def __len__(self) -> int:
-        return len(self._gens)
-
-    def normals(self, shape: tuple[int, ...], place=None) -> np.ndarray | None:
-        """Each seed's next prod(``shape``) standard normals in C order: (B, *shape), or handed
-        to ``place(i, draws)`` seed by seed (to write them where the caller keeps them)."""
-        return self._draw(lambda g: g.standard_normal(shape), shape, place)
-
-    def uniforms(self, shape: tuple[int, ...]) -> np.ndarray:
-        """(B, *shape): each seed's next prod(``shape``) uniforms on [0, 1)."""
-        return self._draw(lambda g: g.random(shape), shape, None)
-
-    def _draw(self, draw, shape, place):
-        out = None
-        if place is None:
-            out = np.empty((len(self._gens), *shape))
-
-            def place(i, drawn):
-                out[i] = drawn
-
-        _for_each_seed(len(self._gens), int(np.prod(shape)) * len(self._gens),
-                       lambda i: place(i, draw(self._gens[i])))
-        return out

@@ -62,6 +62,18 @@ def test_the_c_kernel_draws_what_the_reference_computes_bit_for_bit():
         assert np.array_equal(z, want)
 
 
+def test_the_particle_filters_rows_are_the_vectors_numbers_laid_out_particles_last(monkeypatch):
+    """philox.rows (vectorised over a row's pairs) against philox.normals (over the seeds):
+    the same counters, so the same numbers, bit for bit, from the kernel and from Python."""
+    seeds, steps, n_rows, half = EDGE_SEEDS + list(range(40)), 4, 3, 5
+    for kernel in (philox.kernel, lambda: None):
+        monkeypatch.setattr(philox, "kernel", kernel)
+        flat = philox.normals(seeds, Stream.PF_PROCESS, steps, (2 * n_rows * half,), start=7)
+        laid = philox.rows(seeds, Stream.PF_PROCESS, steps, n_rows, half, start=7)
+        assert laid.shape == (steps, n_rows, len(seeds), 2 * half)
+        assert torch.equal(laid, flat.reshape(steps, n_rows, 2 * half, len(seeds)).transpose(2, 3))
+
+
 def test_without_a_compiler_the_same_numbers_come_from_python(monkeypatch):
     seeds = EDGE_SEEDS + list(range(50))
     fast = philox.normals(seeds, Stream.PLANT, 30, (2, 1), truncation=1.3)
@@ -99,7 +111,7 @@ def _philox(seed, stream, attempt=0):
     return np.random.Generator(np.random.Philox(key=seed | (int(stream) << 64) | (attempt << 96)))
 
 
-def test_a_seeds_particle_filter_stream_is_philox_keyed_by_seed_and_stream_in_step_order():
+def test_draws_2_plant_stream_is_numpys_philox_keyed_by_seed_and_stream_in_step_order():
     z = streams.normals([0, 2**64 - 1, 12345], Stream.PF_RESAMPLE, 50, (2, 1))
     for b, s in enumerate([0, 2**64 - 1, 12345]):
         assert np.array_equal(z[b], _philox(s, Stream.PF_RESAMPLE).standard_normal((50, 3)))

@@ -64,14 +64,14 @@ static inline void box_muller(uint32_t o0, uint32_t o1, uint32_t o2, uint32_t o3
     *z1 = r * (y * sy);
 }
 
-/* out (steps, 2·pairs, B), row-major: columns [b0, b1) of steps [t0, t1) — seed b's vector of
- * step t is the pairs q = 0 … pairs − 1 of counter (t, q, stream, attempt) under key b. */
+/* out (t1 − t0, 2·pairs, B), row-major: columns [b0, b1) of steps [t0, t1) — seed b's vector
+ * of step t is the pairs q = 0 … pairs − 1 of counter (t, q, stream, attempt) under key b. */
 void philox_grid(const uint32_t* restrict klo, const uint32_t* restrict khi, int64_t B,
                  int64_t b0, int64_t b1, int64_t t0, int64_t t1, int64_t pairs, uint32_t stream,
                  uint32_t attempt, const double* restrict coef, double* restrict out) {
     for (int64_t t = t0; t < t1; t++)
         for (int64_t q = 0; q < pairs; q++) {
-            double* restrict r0 = out + (t * 2 * pairs + 2 * q) * B;
+            double* restrict r0 = out + ((t - t0) * 2 * pairs + 2 * q) * B;
             double* restrict r1 = r0 + B;
 #pragma GCC ivdep
             for (int64_t b = b0; b < b1; b++) {
@@ -93,4 +93,28 @@ void philox_at(const uint32_t* restrict klo, const uint32_t* restrict khi,
             box_muller(c0, c1, c2, c3, coef, out + i * 2 * pairs + 2 * q,
                        out + i * 2 * pairs + 2 * q + 1);
         }
+}
+
+/* out (t1 − t0, rows, B, 2·H), row-major: seed b's step t as `rows` rows of 2·H numbers, row
+ * i's pairs those of counters (t, i·H + j, stream, 0), j = 0 … H − 1 — the numbers of
+ * philox_grid's vector of rows·H pairs, laid out for seeds b0 … b1 − 1 with the particles last
+ * (the particle filter's layout: vectorised over a row's pairs, not over the seeds). */
+void philox_rows(const uint32_t* restrict klo, const uint32_t* restrict khi, int64_t B,
+                 int64_t b0, int64_t b1, int64_t t0, int64_t t1, int64_t rows, int64_t H,
+                 uint32_t stream, const double* restrict coef, double* restrict out) {
+    for (int64_t t = t0; t < t1; t++)
+        for (int64_t i = 0; i < rows; i++)
+            for (int64_t b = b0; b < b1; b++) {
+                double* restrict row = out + (((t - t0) * rows + i) * B + b) * 2 * H;
+                const uint32_t k0 = klo[b], k1 = khi[b];
+#pragma GCC ivdep
+                for (int64_t j = 0; j < H; j++) {
+                    uint32_t c0 = (uint32_t)t, c1 = (uint32_t)(i * H + j), c2 = stream, c3 = 0u;
+                    PHILOX(c0, c1, c2, c3, k0, k1);
+                    double z0, z1;
+                    box_muller(c0, c1, c2, c3, coef, &z0, &z1);
+                    row[2 * j] = z0;
+                    row[2 * j + 1] = z1;
+                }
+            }
 }
