@@ -93,7 +93,8 @@ class _Draws:
         return self._rows(0, 1)[0].permute(1, 2, 0)
 
     def at(self, k: int) -> tuple[Tensor, Tensor]:
-        """Step k's draws; the block that holds k is drawn when k is first asked for."""
+        """Step k's draws; the block that holds k is drawn where it is not the one held (any
+        block, any number of times: the same numbers)."""
         block = k // self.block
         if block != self.drawn:
             self.drawn, first = block, block * self.block

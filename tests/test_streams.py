@@ -233,6 +233,20 @@ def test_the_particle_filters_draws_do_not_depend_on_the_seeds_beside_it(paper):
     assert ((0 <= offsets) & (offsets < 1)).all()
 
 
+def test_a_particle_filters_block_of_draws_left_behind_is_drawn_again_the_same(paper):
+    """Counter-based: going back to a step of a block already left reads its numbers again."""
+    n = paper.state_dim
+    belief = pf.ParticleFilter(paper, particles=6, seeds=[3, 4], horizon=8,
+                               mean0=paper.initial_mean.expand(2, n),
+                               cov0=paper.initial_cov.expand(2, n, n))
+    belief._draws.block = 2
+    first = [tuple(t.clone() for t in belief._draws.at(k)) for k in (0, 1)]
+    belief._draws.at(5)  # another block
+    again = [belief._draws.at(k) for k in (0, 1)]
+    for (w, o), (w2, o2) in zip(first, again):
+        assert torch.equal(w, w2) and torch.equal(o, o2)
+
+
 @pytest.mark.parametrize("seeds", [[-1], [2**64], [1.5], [True]])
 def test_a_seed_that_is_no_key_is_refused_by_position(seeds):
     with pytest.raises(ConfigError, match=r"seeds\[0\].*integer in \[0, 2\*\*64\)"):
