@@ -24,6 +24,8 @@ import warnings
 from importlib import resources
 from pathlib import Path
 
+from deepksoc._faults import checkpoint
+
 FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-shared", "-fPIC")
 CACHE_ENV = "DEEPKSOC_NATIVE_CACHE"
 
@@ -62,14 +64,14 @@ def load(name: str) -> ctypes.CDLL | None:
     path = cache_dir() / f"{name}-{digest}.so"
     if not path.exists():
         try:
-            _build(cc, source, path)
+            _build(name, cc, source, path)
         except (OSError, subprocess.CalledProcessError) as exc:
             detail = getattr(exc, "stderr", "") or exc
             return _unavailable(name, f"{cc} failed: {str(detail).strip()[:500]}")
     return ctypes.CDLL(str(path))
 
 
-def _build(cc: str, source: str, path: Path) -> None:
+def _build(name: str, cc: str, source: str, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
         src = Path(tmp) / "kernel.c"
@@ -77,6 +79,7 @@ def _build(cc: str, source: str, path: Path) -> None:
         out = Path(tmp) / path.name
         subprocess.run([cc, *FLAGS, "-o", str(out), str(src)], check=True, capture_output=True,
                        text=True)
+        checkpoint(f"native:{name}")  # a test's kill point: built, not yet in place
         os.replace(out, path)
 
 

@@ -4,6 +4,10 @@ horizon or the thread count — and distinct seeds, steps and streams are indepe
 that fail on draws that are not."""
 
 import math
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -262,3 +266,22 @@ def test_every_cache_key_changes_with_the_draws(monkeypatch):
     before = cache.key("evaluation", {"n_seeds": 3})
     monkeypatch.setitem(cache.VERSIONS, "draws", streams.DRAWS + 1)
     assert cache.key("evaluation", {"n_seeds": 3}) != before
+
+
+def test_a_process_killed_while_building_the_kernel_leaves_no_library_and_the_next_builds_it(
+        tmp_path):
+    """The library is built in a temporary folder and renamed into place: killed between the
+    two, the cache holds no library under its name, and the next process builds and uses it."""
+    env = {**os.environ, _native.CACHE_ENV: str(tmp_path), "DEEPKSOC_KILL_AT": "native:philox"}
+    draw = "from deepksoc import philox; print(float(philox.normals([7], 1, 2, (2,)).sum()))"
+    killed = subprocess.run([sys.executable, "-c", draw], env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
+    assert not list(tmp_path.glob("philox-*.so"))
+    env.pop("DEEPKSOC_KILL_AT")
+    done = subprocess.run([sys.executable, "-c", draw], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(list(tmp_path.glob("philox-*.so"))) == 1
+    want = float(philox.reference(np.uint64(7), np.arange(2), 1, 1).sum())
+    assert float(done.stdout) == want
