@@ -8,8 +8,9 @@ logarithm and the quarter-turn sine and cosine are series written here with +, â
 alone (no libm): IEEE operations, exact to rounding on every CPU. So a seed's numbers are a
 function of its counter alone, the same at any batch size, order, horizon or thread count and
 on any machine, and the C kernel (:mod:`deepksoc._native`, ``native/philox.c``) that draws
-them fast computes what :func:`reference` (numpy, the same operations in the same order) does,
-bit for bit. The key's words and the counter's are those of Random123's known-answer tests.
+them fast computes what :func:`reference` (numpy, the same operations in the same order) does
+(equal here; the tests allow two ulps, as for any two code paths). The key's words and the
+counter's are those of Random123's known-answer tests.
 """
 
 from __future__ import annotations
