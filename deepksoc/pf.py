@@ -78,14 +78,13 @@ class _Draws:
                  dtype):
         self.seeds, (self.process, self.resample) = seeds, streams
         self.M, self.n, self.horizon, self.dtype = M, n, horizon, dtype
-        self.pairs = n * -(-M // 2)  # every row of particles starts a pair
-        self.block = max(1, _BLOCK_BYTES // (max(1, len(seeds)) * 2 * self.pairs * 8))
+        self.half = -(-M // 2)  # a row of particles is ⌈M/2⌉ pairs: every row starts one
+        self.block = max(1, _BLOCK_BYTES // (max(1, len(seeds)) * n * 2 * self.half * 8))
         self.drawn = -1  # the block held
 
     def _rows(self, start: int, steps: int) -> Tensor:
         """(steps, n, B, M): the process stream's steps start … as rows of particles."""
-        z = philox.rows(self.seeds, self.process, steps, self.n, self.pairs // self.n,
-                        start=start)
+        z = philox.rows(self.seeds, self.process, steps, self.n, self.half, start=start)
         return z[..., :self.M].contiguous().to(self.dtype)
 
     def initial(self) -> Tensor:
