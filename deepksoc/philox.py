@@ -129,9 +129,8 @@ def normals(seeds, stream: int, steps: int, dims: tuple[int, ...], *, start: int
             truncation: float | None = None, workers: int | None = None) -> torch.Tensor:
     """(steps, sum(dims), B) float64 standard normals, batch last: column b is seed b's vectors
     of steps ``start`` … ``start + steps − 1`` on ``stream``, each made of blocks of ``dims``
-    numbers. With
-    ``truncation``, a step whose vector has a block of norm beyond it takes the vector of its
-    counter's attempt 1 (then 2, …) instead: the blocks are draws of N(0, I) conditioned on a
+    numbers. With ``truncation``, a step whose vector has a block of norm beyond it takes the
+    vector of its counter's attempt 1 (then 2, …) instead: the blocks are draws of N(0, I) conditioned on a
     norm ≤ truncation, and a step still depends on its own counter alone. ``seeds`` are
     integers in [0, 2⁶⁴) (checked by the caller); ``workers`` threads fill disjoint columns
     (torch's thread count by default)."""
@@ -214,20 +213,16 @@ def _truncate(lib, keys, out, dims, pairs, stream, truncation, start) -> None:
     limit = truncation * truncation
     edges = np.cumsum((0, *dims))
 
-    def rejected(z):  # z (steps, 2·pairs, n): the (step, column) pairs with a block too far
-        far = np.zeros((z.shape[0], z.shape[2]), dtype=bool)
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            far |= np.einsum("tin,tin->tn", z[:, lo:hi], z[:, lo:hi]) > limit
-        return np.nonzero(far)
+    def too_far(z):  # z (..., numbers): where a block of the vector lies beyond the bound
+        return np.logical_or.reduce([np.einsum("...i,...i->...", z[..., lo:hi], z[..., lo:hi]) > limit
+                                     for lo, hi in zip(edges[:-1], edges[1:])])
 
-    t, b = rejected(out)
+    t, b = np.nonzero(too_far(out.transpose(0, 2, 1)))  # the (step, seed) pairs to redraw
     for attempt in range(1, MAX_ATTEMPTS):
         if t.size == 0:
             return
         redrawn = _at(lib, keys[b], t + start, pairs, stream, attempt)  # (n, 2·pairs)
-        far = np.zeros(t.size, dtype=bool)
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            far |= np.einsum("ni,ni->n", redrawn[:, lo:hi], redrawn[:, lo:hi]) > limit
+        far = too_far(redrawn)
         out[t[~far], :, b[~far]] = redrawn[~far]
         t, b = t[far], b[far]
     raise ConfigError(f"noise truncation {truncation} rejects almost every draw")
