@@ -65,9 +65,11 @@ def load(name: str) -> ctypes.CDLL | None:
     if not path.exists():
         try:
             _build(name, cc, source, path)
-        except (OSError, subprocess.CalledProcessError) as exc:
-            detail = getattr(exc, "stderr", "") or exc
-            return _unavailable(name, f"{cc} failed: {str(detail).strip()[:500]}")
+        except subprocess.CalledProcessError as exc:
+            return _unavailable(name, f"{cc} failed: {(exc.stderr or str(exc)).strip()[:500]}")
+        except OSError as exc:  # the cache folder (or the compiler's executable) unusable
+            return _unavailable(name, f"building into {path.parent} failed: {exc} (set "
+                                      f"{CACHE_ENV} to a writable folder)")
     return ctypes.CDLL(str(path))
 
 

@@ -115,6 +115,11 @@ def test_a_kernel_is_built_once_into_its_cache_and_a_failed_build_warns_and_retu
     with pytest.warns(UserWarning, match="cannot be built here.*same numbers in Python"):
         assert build("philox") is None
     assert not any((tmp_path / "other").glob("*.so"))
+    monkeypatch.undo()
+    (tmp_path / "a-file").write_text("")  # a cache that is a file: the folder is named
+    monkeypatch.setenv(_native.CACHE_ENV, str(tmp_path / "a-file"))
+    with pytest.warns(UserWarning, match=r"building into .*a-file failed.*DEEPKSOC_NATIVE_CACHE"):
+        assert build("philox") is None
 
 
 def _philox(seed, stream, attempt=0):
