@@ -171,6 +171,19 @@ def test_an_unknown_benchmark_is_refused_with_the_problems_there_are():
     assert "astrom_helmersson_b05" in str(info.value)
 
 
+@pytest.mark.parametrize("bad", ["+benchmark.train.modle.latent_dim=4",
+                                 "+benchmark.search.search.n_seedz=3"])
+def test_a_setting_a_training_or_search_lacks_is_refused_before_any_evaluation(tmp_path, bad):
+    """The deep trainings' and the searches' settings are composed for every filter before the
+    first evaluation: a typo costs no reference row's minutes (the UKF's too: its method is
+    built after the eKF's rows)."""
+    spec = _spec("astrom_helmersson_b05", "benchmark.n_seeds=2",
+                 "benchmark.controllers=[cautious,soc_lqr_deep,search_affine]", bad)
+    with pytest.raises(ConfigError, match="modle|n_seedz"):
+        benchmark.run(spec, tmp_path / "ah")
+    assert not list((tmp_path / "ah").rglob("*.json"))
+
+
 def _bench(tmp_path, *extra, env=None):
     return subprocess.run(
         [sys.executable, "-m", "deepksoc.benchmark", "benchmark=astrom_helmersson_b05",

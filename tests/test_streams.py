@@ -281,6 +281,7 @@ def test_every_cache_key_changes_with_the_draws(monkeypatch):
     assert cache.key("evaluation", {"n_seeds": 3}) != before
 
 
+@pytest.mark.slow
 def test_a_process_killed_while_building_the_kernel_leaves_no_library_and_the_next_builds_it(
         tmp_path):
     """The library is built in a temporary folder and renamed into place: killed between the

@@ -150,17 +150,8 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
     at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``), the
     searches with its ``benchmark.search`` settings; SOC-LQR's w tuned on validation seeds when
     it is built."""
-    needed = [*names, *([spec.lookahead_design] if LOOKAHEAD in names else [])]
-    kinds, train = compare.models_of(needed), config.dotted(spec.train)
-    search = config.dotted(spec.search)
-    if isinstance(search.get("search.base"), str):  # its node as this problem composes it
-        search["search.base"] = config.container(problem.policy_node(search["search.base"]))
+    needed, kinds, train, search = _method_settings(problem, spec, names, out)
     searches = any(n.startswith("search_") for n in names)
-    # a setting the step lacks, refused before any data
-    if any(k in compare.DEEP for k in kinds):
-        problem.train_config(out / "ce.npz", train, groups={"callbacks": spec.deep_callbacks})
-    if searches:
-        problem.config("search", search)
     made = compare.readout_models(
         problem, out, deep_epochs=spec.deep_epochs, kinds=kinds,
         names=needed, deep_callbacks=spec.deep_callbacks, trained=trained, train=train,
@@ -185,6 +176,22 @@ def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
             model, gain = made[name]
             found[name] = (lambda m=model, g=gain: policies.load(m, g), {}, (model, gain))
     return found
+
+
+def _method_settings(problem: Problem, spec, names: list[str], out: Path) -> tuple:
+    """(the controllers the method builds, their models' kinds, the deep trainings' and the
+    searches' settings) for ``names`` — each step's config composed, so that a setting the step
+    lacks is refused by name (:class:`~deepksoc.errors.ConfigError`)."""
+    needed = [*names, *([spec.lookahead_design] if LOOKAHEAD in names else [])]
+    kinds, train = compare.models_of(needed), config.dotted(spec.train)
+    search = config.dotted(spec.search)
+    if isinstance(search.get("search.base"), str):  # its node as this problem composes it
+        search["search.base"] = config.container(problem.policy_node(search["search.base"]))
+    if any(k in compare.DEEP for k in kinds):
+        problem.train_config(out / "ce.npz", train, groups={"callbacks": spec.deep_callbacks})
+    if any(n.startswith("search_") for n in names):
+        problem.config("search", search)
+    return needed, kinds, train, search
 
 
 def _lookahead_controller(problem: Problem, spec, model: Path, gain: Path, tuning: dict) -> tuple:
@@ -248,8 +255,12 @@ def run(spec, out: Path | None = None) -> list[dict]:
                      "the %d seeds", sizes["mpc_seeds"], sizes["n_seeds"], sizes["n_seeds"])
             sizes["mpc_seeds"] = sizes["n_seeds"]
         evaluations, failed, trained = {}, {}, {}
-        for filt_name in spec.filters:
-            problem = Problem.from_spec(spec, filter=filt_name)
+        problems = {f: Problem.from_spec(spec, filter=f) for f in spec.filters}
+        own = [n for n in names if n not in spec.policies]
+        if own:  # every filter's trainings and searches composed before the first evaluation
+            for filt_name, problem in problems.items():
+                _method_settings(problem, spec, own, out / filt_name)
+        for filt_name, problem in problems.items():
             method: dict | None = None
             for name in names:
                 n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
@@ -258,9 +269,8 @@ def run(spec, out: Path | None = None) -> list[dict]:
                 else:
                     if method is None:  # the method's models, made once per filter
                         trained[filt_name] = {}
-                        method = _method_controllers(
-                            problem, spec, [n for n in names if n not in spec.policies],
-                            out / filt_name, trained[filt_name])
+                        method = _method_controllers(problem, spec, own, out / filt_name,
+                                                     trained[filt_name])
                     if isinstance(method[name], compare.DesignFailed):
                         failed[filt_name, name] = method[name].reason
                         continue
