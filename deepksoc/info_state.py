@@ -66,9 +66,15 @@ def encode_unchecked(mean: Tensor, cov: Tensor) -> Tensor:
 
     A ``cov`` broadcast along leading dimensions (an ``expand``: stride 0, as a lookahead's
     branches share their covariance) is factored once per distinct matrix, not per copy."""
-    lead = mean.shape[:-1]
-    factor = _linalg.cholesky_vech(_linalg.symmetrise(_distinct(cov)))
-    return torch.cat([mean, factor.expand(*lead, factor.shape[-1])], dim=-1)
+    factor = distinct_factor(cov)
+    return torch.cat([mean, factor.expand(*mean.shape[:-1], factor.shape[-1])], dim=-1)
+
+
+def distinct_factor(cov: Tensor) -> Tensor:
+    """vech(chol Σ) of ``cov`` (..., n, n) (NaN entries where Σ is not positive definite), each
+    leading dimension it is broadcast along (stride 0) of size 1: one factor per distinct
+    matrix, broadcastable to the others."""
+    return _linalg.cholesky_vech(_linalg.symmetrise(_distinct(cov)))
 
 
 def _distinct(cov: Tensor) -> Tensor:

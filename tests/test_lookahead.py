@@ -296,8 +296,9 @@ def test_the_ddp_curvature_is_the_hessian_of_the_value_gradient_times_the_step(t
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4])
 def test_monomials_value_is_the_feature_matrix_times_theta(degree):
-    """The value without the feature matrix (the top degree as one matrix product) is φ(b)·θ,
-    inside the fit's range and clamped beyond it, on branches that share a covariance."""
+    """The value without the feature matrix (the top degree as one matrix product; degree ≤ 2
+    the quadratic form, its covariance part once per distinct covariance) is φ(b)·θ, inside
+    the fit's range and clamped beyond it, on branches that share a covariance or do not."""
     system, _, _ = _linear()
     mean, cov = _beliefs(system, 40, 3)
     features = adp.Monomials(degree)
@@ -310,6 +311,9 @@ def test_monomials_value_is_the_feature_matrix_times_theta(degree):
     torch.testing.assert_close(value, features(wide, shared) @ theta, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(outside, features.outside(wide, shared))
     assert bool((outside > 0).any()) and bool((outside == 0).any())
+    own = features.dot_and_outside(wide, shared.contiguous(), theta)  # each its own covariance
+    torch.testing.assert_close(own[0], value, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(own[1], outside, rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.slow  # compiles the kernels (two per case, and DDP's backward stage)

@@ -193,11 +193,50 @@ class Monomials(FeatureMap):
         return total + (torch.stack(list(below.values()), -1) * top).sum(-1)
 
     def dot(self, mean: Tensor, cov: Tensor, theta: Tensor) -> Tensor:
+        if self.degree <= 2:
+            return self.dot_and_outside(mean, cov, theta)[0]
         return self._dot(self._standardised(mean, cov), theta)
 
     def dot_and_outside(self, mean: Tensor, cov: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
-        z = self._standardised(mean, cov)
-        return self._dot(z, theta), self._outside(z)
+        if self.degree > 2:
+            z = self._standardised(mean, cov)
+            return self._dot(z, theta), self._outside(z)
+        return self._quadratic(mean, cov, theta)
+
+    def _quadratic(self, mean: Tensor, cov: Tensor, theta: Tensor) -> tuple[Tensor, Tensor]:
+        """:meth:`dot_and_outside` of degree 1 or 2 with the factor's coordinates z_f apart
+        from the means' z_m: a lookahead's branches share their covariance, so what depends on
+        z_f alone is computed once per distinct covariance — with θ as θ₀ + ℓᵀz + zᵀUz (U upper
+        triangular), a branch costs Σ_i z_m,i·(ℓ_i + (U_mf z_f)_i + Σ_(j ≥ i) U_ij z_m,j) beside
+        the shared θ₀ + ℓ_fᵀz_f + z_fᵀU_ff z_f. The means' part runs coordinate by coordinate
+        with scalar coefficients: torch's elementwise operations broadcast along a last
+        dimension of a few entries, and its sums over one, run 5–20× slower (measured)."""
+        n = mean.shape[-1]
+        zf = (info_state.distinct_factor(cov) - self.center[n:]) / self.scale[n:]
+        cf = zf.clamp(self.low[n:], self.high[n:])
+        width = (self.high - self.low).clamp_min(1e-9)
+        outside = ((zf - cf) / width[n:]).square().sum(-1)
+        d = len(width)
+        linear, upper = theta[1:1 + d], theta.new_zeros(d, d)
+        if self.degree == 2:  # (i, j), i ≤ j, row by row: _powers' order of the squares
+            i, j = torch.triu_indices(d, d)
+            upper[i, j] = theta[1 + d:]
+        value = theta[0] + cf @ linear[n:] + (cf * (cf @ upper[n:, n:].T)).sum(-1)
+        cross = linear[:n] + cf @ upper[:n, n:].T  # (…, n): each mean's coefficient from z_f
+        center, scale, low, high, wide, coef = (t.tolist() for t in (
+            self.center, self.scale, self.low, self.high, width, upper))
+        columns = []
+        for i in range(n):
+            z = (mean[..., i] - center[i]) / scale[i]
+            clamped = z.clamp(low[i], high[i])
+            outside = outside + ((z - clamped) / wide[i]).square()
+            columns.append(clamped)
+        for i in range(n):
+            factor = cross[..., i]
+            for j in range(i, n):
+                factor = factor + coef[i][j] * columns[j]
+            value = value + columns[i] * factor
+        return value, outside
 
     def state(self) -> dict:
         return {k: getattr(self, k) for k in ("center", "scale", "low", "high")}
