@@ -12,6 +12,7 @@ returns None, and the caller computes the same numbers in Python.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -20,6 +21,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import time
 import warnings
 from importlib import resources
 from pathlib import Path
@@ -73,8 +75,12 @@ def load(name: str) -> ctypes.CDLL | None:
     return ctypes.CDLL(str(path))
 
 
+STALE_BUILD_S = 600.0  # a build takes under a second: a temporary folder this old was killed
+
+
 def _build(name: str, cc: str, source: str, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_builds(path.parent)
     with tempfile.TemporaryDirectory(dir=path.parent, prefix=".build-") as tmp:
         src = Path(tmp) / "kernel.c"
         src.write_text(source)
@@ -83,6 +89,16 @@ def _build(name: str, cc: str, source: str, path: Path) -> None:
                        text=True)
         checkpoint(f"native:{name}")  # a test's kill point: built, not yet in place
         os.replace(out, path)
+
+
+def _remove_stale_builds(folder: Path) -> None:
+    """The temporary folders of builds killed before they ended (:data:`STALE_BUILD_S` old):
+    another process's build in progress is younger, and is left alone."""
+    now = time.time()
+    for tmp in folder.glob(".build-*"):
+        with contextlib.suppress(OSError):  # removed by another process meanwhile
+            if now - tmp.stat().st_mtime > STALE_BUILD_S:
+                shutil.rmtree(tmp)
 
 
 def _unavailable(name: str, why: str) -> None:

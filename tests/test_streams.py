@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -285,17 +286,24 @@ def test_every_cache_key_changes_with_the_draws(monkeypatch):
 def test_a_process_killed_while_building_the_kernel_leaves_no_library_and_the_next_builds_it(
         tmp_path):
     """The library is built in a temporary folder and renamed into place: killed between the
-    two, the cache holds no library under its name, and the next process builds and uses it."""
+    two, the cache holds no library under its name, and the next process builds and uses it
+    (and removes the killed build's folder, once it is older than any build takes)."""
     env = {**os.environ, _native.CACHE_ENV: str(tmp_path), "DEEPKSOC_KILL_AT": "native:philox"}
     draw = "from deepksoc import philox; print(float(philox.normals([7], 1, 2, (2,)).sum()))"
     killed = subprocess.run([sys.executable, "-c", draw], env=env, capture_output=True,
                             text=True, timeout=120)
     assert killed.returncode == -signal.SIGKILL, killed.stderr[-2000:]
     assert not list(tmp_path.glob("philox-*.so"))
+    [left] = tmp_path.glob(".build-*")  # the killed build's folder, told apart by its age:
+    young = tmp_path / ".build-inprogress"  # another process's build in progress is young
+    young.mkdir()
+    old = time.time() - 2 * _native.STALE_BUILD_S
+    os.utime(left, (old, old))
     env.pop("DEEPKSOC_KILL_AT")
     done = subprocess.run([sys.executable, "-c", draw], env=env, capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert len(list(tmp_path.glob("philox-*.so"))) == 1
+    assert not left.exists() and young.exists()
     want = float(philox.reference(np.uint64(7), np.arange(2), 1, 1).sum())
     assert abs(float(done.stdout) - want) <= 4 * TWO_ULPS
