@@ -334,3 +334,32 @@ def test_demo_refuses_unknown_options():
         demo.run(compose("demo", ["demo.cost=papr"]))
     with pytest.raises(ConfigError, match="demo.filters"):
         demo.run(compose("demo", ["demo.filters=[]"]))
+
+
+def test_a_finished_training_and_search_are_reused_without_the_trainer(artefacts, monkeypatch,
+                                                                       tmp_path):
+    """Problem.train and Problem.search find a run finished in their folder with their own key
+    by its marker alone: a benchmark rerun whose trainings are done never imports the trainer
+    (Lightning, 3–4 s). The training module is blocked here: a reuse passes, and a run of
+    another setting — for the training step to decide — reaches the blocked import."""
+    import sys
+
+    from artefacts import SEARCH, TRAIN
+
+    import deepksoc.pipeline as pipeline
+
+    problem = artefacts.problem()
+    made = artefacts.deep
+    best = problem.search("affine", tmp_path / "search", SEARCH)
+    monkeypatch.delattr(pipeline, "training")
+    monkeypatch.setitem(sys.modules, "deepksoc.pipeline.training", None)
+    again = problem.train(artefacts.dataset, artefacts.path("deep"),
+                          {**TRAIN, "trainer.max_epochs": 1}, replace=False)
+    assert again.keys() == made.keys() and again["best"] == made["best"]
+    assert again["gain"] == made["gain"] and again["best"].is_file()
+    assert problem.search("affine", tmp_path / "search", SEARCH) == best
+    with pytest.raises(ImportError):
+        problem.train(artefacts.dataset, artefacts.path("deep"),
+                      {**TRAIN, "trainer.max_epochs": 2}, replace=False)
+    with pytest.raises(ImportError):
+        problem.search("affine", tmp_path / "search", {**SEARCH, "search.n_seeds": 9})

@@ -132,6 +132,12 @@ def _check_is_zip(path) -> None:
                        f"written by python -m deepksoc.simulate, and this is {kind}")
 
 
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """A dataset's metadata alone (its arrays neither read nor verified: :func:`load` does)."""
+    with np.load(path, allow_pickle=False) as npz:
+        return json.loads(bytes(npz[META_KEY]).decode())
+
+
 def load(path: str | os.PathLike) -> Dataset:
     """Read and verify a dataset written by :func:`save`.
 

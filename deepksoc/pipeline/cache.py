@@ -132,7 +132,7 @@ def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=(),
                                  for k, v in record["result"].items()})
         record = json.loads(marker.read_text())
     if record.get("step") == step and record.get("key") == key:
-        return _located(folder, record)
+        return located(folder, record)
     if not replace:
         raise ConfigError(f"{folder}: holds a finished {record.get('step')} run of another "
                           f"configuration; choose another folder (hydra.run.dir=... / out_dir=...), "
@@ -165,12 +165,12 @@ def mark(folder: Path, step: str, key: str, result: dict[str, Any]) -> None:
 def result(folder: Path) -> dict:
     """The result ``folder``'s marker records, whatever its key ({} where none)."""
     marker = Path(folder) / MARKER
-    return _located(folder, json.loads(marker.read_text())) if marker.is_file() else {}
+    return located(folder, json.loads(marker.read_text())) if marker.is_file() else {}
 
 
-def _located(folder: Path, record: dict) -> dict:
-    # the folder's own files are recorded relative to it: a moved or copied folder's result
-    # names its files where they now are
+def located(folder: Path, record: dict) -> dict:
+    """A marker's result with the folder's own files (recorded relative to it) joined to
+    ``folder``: a moved or copied folder's result names its files where they now are."""
     return {k: (str(Path(folder) / v) if k in record.get("inside", ()) else v)
             for k, v in record.get("result", {}).items()}
 

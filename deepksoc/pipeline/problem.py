@@ -31,7 +31,7 @@ from deepksoc import _lock, config, costs, evaluation, filters, models, policies
 from deepksoc.costs import Cost
 from deepksoc.errors import ConfigError
 from deepksoc.filters import BeliefFilter
-from deepksoc.pipeline import cache, compose, steps
+from deepksoc.pipeline import cache, compose, runs, steps
 from deepksoc.policies import adp
 from deepksoc.systems.base import System
 
@@ -161,10 +161,13 @@ class Problem:
         """The deep Koopman model trained on ``dataset`` in ``run_dir`` (train, its config
         :meth:`train_config`): its result (best checkpoint, gain, metrics, the checkpoint's
         monitor)."""
-        from deepksoc.pipeline import training  # Lightning's import (2 s) only where it trains
+        cfg = self.train_config(dataset, settings, groups=groups)
+        done = runs.finished_train(cfg, Path(run_dir))
+        if done is not None:
+            return done
+        from deepksoc.pipeline import training  # Lightning's import (3–4 s) only where it trains
 
-        return training.train(self.train_config(dataset, settings, groups=groups), run_dir,
-                              replace=replace)
+        return training.train(cfg, run_dir, replace=replace)
 
     def train_config(self, dataset: Path, settings: Mapping | None = None, *,
                      groups: Mapping[str, str] | None = None) -> DictConfig:
@@ -191,16 +194,20 @@ class Problem:
     def search(self, kind: str, run_dir: Path, settings: Mapping | None = None) -> Path:
         """best.ckpt of the ``kind`` policy search (search): on episodes at most as long as the
         evaluation's horizon, validated over that horizon from the evaluation's x0."""
-        from deepksoc.pipeline import training  # Lightning's import only where it trains
-
         base = self.config("search", groups={"search_policy": kind}).search
         episode = min(self.horizon, int(base.episode))
-        return training.search(self.config("search", {
+        cfg = self.config("search", {
             "search.x0": self.eval.x0.value, "search.episode": episode,
             "search.window": min(int(base.window), episode),
             "search.burn_in": int(base.burn_in) if self.horizon > int(base.episode) else 0,
             "search.val_horizon": self.horizon, "trainer.enable_progress_bar": False,
-            **(settings or {})}, groups={"search_policy": kind}), run_dir, replace=True)["best"]
+            **(settings or {})}, groups={"search_policy": kind})
+        done = runs.finished_search(cfg, Path(run_dir))
+        if done is not None:
+            return done["best"]
+        from deepksoc.pipeline import training  # Lightning's import only where it searches
+
+        return training.search(cfg, run_dir, replace=True)["best"]
 
     def policy(self, option: str, name: str | None = None, settings: Mapping | None = None):
         """The controller of ``conf/policy/<option>.yaml`` built for this problem (its

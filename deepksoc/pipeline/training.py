@@ -48,7 +48,7 @@ from deepksoc.data.windows import WindowDataModule
 from deepksoc.errors import ConfigError, DesignError, ModelFileError, UnstabilisableError
 from deepksoc.models.io import safe_torch_load
 from deepksoc.models.lightning_module import KoopmanModule
-from deepksoc.pipeline import cache, steps
+from deepksoc.pipeline import cache, runs, steps
 from deepksoc.pipeline.validation import ClosedLoopValidation
 from deepksoc.policies.searched import base_policy, feature_map, is_search_checkpoint, load_policy
 from deepksoc.search.loop import clearly_better, start_statistics
@@ -60,8 +60,6 @@ HALF_PRECISION = ("16-true", "bf16-true")  # ("16" and "bf16" mean the mixed set
 # precision is checked here, before anything is built
 PRECISIONS = ("64-true", "64", "32-true", "32", "16-mixed", "bf16-mixed", "16", "bf16",
               *HALF_PRECISION)
-# settings that change how a run looks, not what it computes
-IGNORES = ("train.resume", "search.resume", "trainer.enable_progress_bar", "train.objective")
 # what a training run may return to a sweeper (train.objective): metrics of its best checkpoint
 OBJECTIVES = ("val_multistep", "val_realised_cost")
 OUTPUTS = ("checkpoints", "tb")
@@ -373,10 +371,7 @@ def _finished(run_dir: Path, step: str, key: str, replace: bool,
                           f"{run_dir}, made with another configuration; a finished run is not "
                           f"continued: train as a new run in another folder "
                           f"(hydra.run.dir=...)") from exc
-    if record is None:
-        return None
-    paths = ("best", "last", "gain", "tb_dir", "dataset")
-    return {k: (Path(v) if k in paths and v is not None else v) for k, v in record.items()}
+    return None if record is None else runs.result(record)
 
 
 def run_hparams(cfg: DictConfig, groups, step: str, system) -> dict:
@@ -505,11 +500,10 @@ def train(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> dic
         node = container(cfg.design)
         options = design.readouts.record(node)
         # the dataset by its content, not its path: a moved or copied folder trains nothing again
-        key = cache.key("train", cfg, ignore=(*IGNORES, "train.data_path"),
-                        inputs={"dataset": dm.meta.get("sha256") or cache.digest(path)})
+        key = runs.train_key(cfg, dm.meta.get("sha256") or cache.digest(path))
         # a marker written before the dataset was keyed by content alone (2026-12-24) keyed its
         # path too: a run of the same path is the same run
-        path_key = cache.key("train", cfg, ignore=IGNORES, inputs={"dataset": dm.meta.get("sha256")})
+        path_key = cache.key("train", cfg, ignore=runs.IGNORES, inputs={"dataset": dm.meta.get("sha256")})
         finished = _finished(run_dir, "train", key, replace or bool(cfg.overwrite), resume,
                              "train.resume", older=[path_key])
         if finished is not None:
@@ -608,7 +602,7 @@ def search(cfg: DictConfig, run_dir: str | Path, *, replace: bool = False) -> di
         filt = filters.build(cfg.filter, system).certainty_equivalent()
         cost = costs.build(cfg.cost)
         cost.state_weight(system.state_dim), cost.input_weight(system.input_dim)  # shapes, by key
-        key = cache.key("search", cfg, ignore=IGNORES)
+        key = runs.search_key(cfg)
         finished = _finished(run_dir, "search", key, replace or bool(cfg.overwrite), resume,
                              "search.resume")
         if finished is not None:
