@@ -170,3 +170,22 @@ def test_divergence_names_the_trajectory():
     with pytest.raises(FilterDivergenceError, match=r"UKF diverged.*\[1\]") as info:
         UKF.step(sys, mean, cov, torch.zeros(3, 1, dtype=torch.float64))
     assert info.value.trajectories == [1]
+
+
+@pytest.mark.parametrize("p", [1, 2])
+def test_the_gain_is_c_times_the_inverse_innovation_covariance_or_nan(p):
+    """C S⁻¹ (one measurement's by a division, more by Cholesky) against a dense solve, and
+    NaN — never a number — where S is not positive definite or not finite."""
+    g = torch.Generator().manual_seed(p)
+    a = torch.randn(6, p, p + 1, generator=g, dtype=torch.float64)
+    S = a @ a.mT + 0.1 * torch.eye(p, dtype=torch.float64)
+    C = torch.randn(6, 3, p, generator=g, dtype=torch.float64)
+    S[3] = -S[3]  # negative definite
+    S[4] = float("nan")
+    S[5, 0, 0] = 0.0
+    gain = ukf._gain(C, S)
+    ok = torch.tensor([True, True, True, False, False, p > 1 and bool(
+        torch.linalg.cholesky_ex(S[5])[1] == 0)])
+    want = torch.linalg.solve(S[ok], C[ok].mT).mT
+    torch.testing.assert_close(gain[ok], want, rtol=1e-12, atol=1e-12)
+    assert bool(gain[~ok].isnan().all())
