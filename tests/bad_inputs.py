@@ -906,12 +906,12 @@ def _kept_in(folder):
     setting put back after it."""
     from deepksoc import pipeline
 
-    pipeline.keep_compositions(folder)
+    kept = pipeline.keep_compositions(folder)
     try:
         pipeline._COMPOSED.clear()  # composed afresh, not served from this process's memory
         compose("benchmark", ["benchmark=astrom_helmersson_b05"])
     finally:
-        pipeline.keep_compositions(None)
+        pipeline.keep_compositions(kept)
 
 
 def _not_a_folder(ws):

@@ -4,6 +4,7 @@ policy-search checkpoint), and the systems are session objects, so that the comp
 cached per system, compile once."""
 
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -34,6 +35,22 @@ HEAVY_FIRST = ("test_interruptions.py", "test_concurrent_runs.py", "test_train_c
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's order kept
+
+
+# the suite's compositions kept across its runs in this checkout (deepksoc.pipeline's
+# keep_compositions: a file per composition, named by the digest of every config file, the
+# overrides and the code that composes): a rerun composes only what an edit changed, where
+# Hydra spends ~0.1 s a composition and the suite makes hundreds; a fresh clone composes all
+COMPOSITIONS = Path(__file__).resolve().parent.parent / ".pytest_cache" / "compositions"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def kept_compositions():
+    from deepksoc import pipeline
+
+    kept = pipeline.keep_compositions(COMPOSITIONS)
+    yield COMPOSITIONS
+    pipeline.keep_compositions(kept)
 
 
 @pytest.fixture(scope="session")

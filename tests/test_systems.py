@@ -210,7 +210,7 @@ def test_a_composition_kept_on_disk_serves_another_process_until_its_files_chang
 
     monkeypatch.setattr(pipeline, "_DISK", None)  # set back after the test
     monkeypatch.setattr(pipeline, "_COMPOSED", type(pipeline._COMPOSED)())
-    pipeline.keep_compositions(tmp_path / "kept")
+    assert pipeline.keep_compositions(tmp_path / "kept") is None  # the folder set before
     overrides = ["system=pendulum"]
     first = compose("simulate", overrides)
     kept = list((tmp_path / "kept").glob("simulate-*.pkl"))
@@ -239,6 +239,7 @@ def test_a_composition_kept_on_disk_serves_another_process_until_its_files_chang
     with monkeypatch.context() as m:
         m.setattr("hydra.compose", no_hydra)
         assert compose("simulate", overrides).system.damping == 0.3  # the file replaced
+    assert pipeline.keep_compositions(None) == tmp_path / "kept"
 
 
 def test_an_added_config_folder_is_seen_by_hydra_and_by_python(pendulum_folder, tmp_path):

@@ -24,8 +24,12 @@ ON_CTRL_C = ("the evaluation of every controller it finished is kept in the prob
 def hydra_main(cfg: DictConfig) -> float:
     spec = cfg.benchmark
     out = Path(cfg.out_dir or benchmark.ROOT / spec.name)
-    pipeline.keep_compositions(None if cfg.compose_cache is None else out.parent / cfg.compose_cache)
-    rows = benchmark.run(spec, out)
+    kept = pipeline.keep_compositions(
+        None if cfg.compose_cache is None else out.parent / cfg.compose_cache)
+    try:
+        rows = benchmark.run(spec, out)
+    finally:  # a caller's own setting (the command run in a process that composes more)
+        pipeline.keep_compositions(kept)
     print(benchmark.markdown(spec, rows))
     print(f"\nsummary: {out / 'summary.csv'}\nfigure: {out.parent / 'recovered.png'}")
     # for sweepers: the best mean realised cost of a controller that is not the floor

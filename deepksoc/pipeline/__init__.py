@@ -44,14 +44,15 @@ _KEPT = 256
 _DISK: Path | None = None
 
 
-def keep_compositions(folder: str | os.PathLike | None) -> None:
+def keep_compositions(folder: str | os.PathLike | None) -> Path | None:
     """Keep compositions in ``folder`` across processes (None: in this process only): a file per
     composition, named by the digest of its config name, its overrides, every config file's
     text, the code that makes and checks it (the schemas, the overrides' checks) and Hydra's and
     OmegaConf's versions — an edit to any of them composes afresh; a file that does not read
-    back is composed again and replaced."""
+    back is composed again and replaced. Returns the folder set before (to put back)."""
     global _DISK
-    _DISK = None if folder is None else Path(folder)
+    previous, _DISK = _DISK, None if folder is None else Path(folder)
+    return previous
 
 
 def _kept_path(key: tuple) -> Path | None:
