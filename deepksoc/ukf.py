@@ -119,21 +119,10 @@ def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | Non
     dx = points - mean[:, None]
     S = _weighted_outer(w.wc, dy, dy) + _noise_cov(system, points, u, w)
     C = _weighted_outer(w.wc, dx, dy)  # (B, n, p)
-    gain = _gain(C, S)
+    gain = _linalg.DENSE.solve_spd(S, C.transpose(-1, -2)).transpose(-1, -2)  # C S⁻¹ (B, n, p)
     mean_filt = mean if y is None else mean + torch.einsum("bij,bj->bi", gain, y - y_hat)
     cov_filt = symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
     return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
-
-
-def _gain(C: Tensor, S: Tensor) -> Tensor:
-    """C S⁻¹ (B, n, p), NaN where S is not positive definite. One measurement's is a division:
-    LAPACK's batched Cholesky and solve of 1 × 1 systems took 100× as long (62.7 against 0.65
-    ms for 2.6·10⁵, measured)."""
-    if S.shape[-1] == 1:
-        return torch.where(S > 0, C / S, torch.full_like(C, float("nan")))
-    low, info = torch.linalg.cholesky_ex(S)
-    gain = torch.cholesky_solve(C.transpose(-1, -2), low).transpose(-1, -2)
-    return torch.where((info != 0)[:, None, None], torch.full_like(gain, float("nan")), gain)
 
 
 def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,

@@ -8,7 +8,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from kalman_reference import assert_final_step_is_kalman, random_filter_problem
 
-from deepksoc import filters, ukf
+from deepksoc import _linalg, filters, ukf
 from deepksoc.errors import ConfigError, CovarianceError, FilterDivergenceError, ShapeError
 from deepksoc.systems import LinearSystem, System
 
@@ -174,8 +174,9 @@ def test_divergence_names_the_trajectory():
 
 @pytest.mark.parametrize("p", [1, 2])
 def test_the_gain_is_c_times_the_inverse_innovation_covariance_or_nan(p):
-    """C S⁻¹ (one measurement's by a division, more by Cholesky) against a dense solve, and
-    NaN — never a number — where S is not positive definite or not finite."""
+    """C S⁻¹ as the UKF's update takes it (``_linalg.DENSE.solve_spd``: one measurement's by a
+    division, more by Cholesky) against a dense solve, and NaN — never a number — where S is
+    not positive definite or not finite."""
     g = torch.Generator().manual_seed(p)
     a = torch.randn(6, p, p + 1, generator=g, dtype=torch.float64)
     S = a @ a.mT + 0.1 * torch.eye(p, dtype=torch.float64)
@@ -183,7 +184,7 @@ def test_the_gain_is_c_times_the_inverse_innovation_covariance_or_nan(p):
     S[3] = -S[3]  # negative definite
     S[4] = float("nan")
     S[5, 0, 0] = 0.0
-    gain = ukf._gain(C, S)
+    gain = _linalg.DENSE.solve_spd(S, C.mT).mT
     ok = torch.tensor([True, True, True, False, False, p > 1 and bool(
         torch.linalg.cholesky_ex(S[5])[1] == 0)])
     want = torch.linalg.solve(S[ok], C[ok].mT).mT

@@ -142,15 +142,15 @@ def _tuned_soc_lqr(problem: Problem, name: str, model: Path, gain: Path, tuning:
 
 
 def _method_controllers(problem: Problem, spec, names: list[str], out: Path,
-                        trained: dict) -> dict:
+                        trained: dict, settings: tuple) -> dict:
     """{name: (how to build it, what made it, the files it reads)} of the method's controllers
     among ``names`` (a :class:`~deepksoc.pipeline.compare.DesignFailed` where the design
     failed): their models made (or reused) under ``out``, each deep model trained until its
     monitored metric stops improving (``benchmark.deep_callbacks``, ``benchmark.deep_epochs``
     at most, the problem's ``benchmark.train`` settings; its metrics into ``trained``), the
     searches with its ``benchmark.search`` settings; SOC-LQR's w tuned on validation seeds when
-    it is built."""
-    needed, kinds, train, search = _method_settings(problem, spec, names, out)
+    it is built; ``settings``: :func:`_method_settings`' for them."""
+    needed, kinds, train, search = settings
     searches = any(n.startswith("search_") for n in names)
     made = compare.readout_models(
         problem, out, deep_epochs=spec.deep_epochs, kinds=kinds,
@@ -257,9 +257,9 @@ def run(spec, out: Path | None = None) -> list[dict]:
         evaluations, failed, trained = {}, {}, {}
         problems = {f: Problem.from_spec(spec, filter=f) for f in spec.filters}
         own = [n for n in names if n not in spec.policies]
-        if own:  # every filter's trainings and searches composed before the first evaluation
-            for filt_name, problem in problems.items():
-                _method_settings(problem, spec, own, out / filt_name)
+        # every filter's trainings and searches composed before the first evaluation
+        settings = {f: _method_settings(problem, spec, own, out / f)
+                    for f, problem in problems.items()} if own else {}
         for filt_name, problem in problems.items():
             method: dict | None = None
             for name in names:
@@ -270,7 +270,7 @@ def run(spec, out: Path | None = None) -> list[dict]:
                     if method is None:  # the method's models, made once per filter
                         trained[filt_name] = {}
                         method = _method_controllers(problem, spec, own, out / filt_name,
-                                                     trained[filt_name])
+                                                     trained[filt_name], settings[filt_name])
                     if isinstance(method[name], compare.DesignFailed):
                         failed[filt_name, name] = method[name].reason
                         continue

@@ -146,6 +146,20 @@ def finished(folder: Path, step: str, key: str, *, replace: bool, outputs=(),
     return None
 
 
+def finished_exactly(folder: Path, step: str, key: str) -> dict | None:
+    """:func:`finished`'s record where ``folder``'s marker is of exactly this run in the
+    current form; None otherwise — never refusing, replacing or rewriting a marker (another
+    run's, an older form: :func:`finished` does those)."""
+    try:
+        record = json.loads((Path(folder) / MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    if not (isinstance(record, dict) and record.get("step") == step
+            and record.get("key") == key and "inside" in record):
+        return None
+    return located(folder, record)
+
+
 def mark(folder: Path, step: str, key: str, result: dict[str, Any]) -> None:
     """Record ``step`` finished in ``folder`` (JSON-able ``result``), atomically and last; its
     paths (``os.PathLike`` values) inside ``folder`` relative to it (:func:`finished` joins

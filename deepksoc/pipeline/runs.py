@@ -6,7 +6,6 @@ and every check a run that is not finished makes, are :mod:`deepksoc.pipeline.tr
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -59,16 +58,9 @@ def finished_search(cfg: DictConfig, run_dir: Path) -> dict | None:
 
 
 def _finished(run_dir: Path, step: str, key: str) -> dict | None:
-    """The record of exactly this run, in the current marker's form; None otherwise (another
-    run's marker, an older form: :func:`cache.finished` refuses, replaces or rewrites those)."""
-    marker = Path(run_dir) / cache.MARKER
-    try:
-        record = json.loads(marker.read_text())
-    except (OSError, ValueError):
-        return None
-    if not (isinstance(record, dict) and record.get("step") == step
-            and record.get("key") == key and "inside" in record):
+    record = cache.finished_exactly(run_dir, step, key)
+    if record is None:
         return None
     logging.getLogger(f"deepksoc.{step}").info("%s: %s holds this run, finished; reusing it",
                                                step, run_dir)
-    return result(cache.located(run_dir, record))
+    return result(record)
