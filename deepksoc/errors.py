@@ -110,3 +110,8 @@ class SystemDefinitionError(DeepKSOCError, TypeError):
 
 class FolderInUseError(DeepKSOCError, RuntimeError):
     """Another run is writing into the same folder or file (its lock is held: docs/errors.md)."""
+
+
+class WorkerError(DeepKSOCError, RuntimeError):
+    """A process that ran part of a step's work ended without finishing it (killed, out of
+    memory): the error names the part and how its process ended."""

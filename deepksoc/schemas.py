@@ -338,6 +338,7 @@ class BenchmarkSchema:
     benchmark: BenchmarkOptions = _node(BenchmarkOptions)
     out_dir: str | None = MISSING
     threads: int | None = MISSING
+    workers: Any = MISSING  # "auto" or a count: deepksoc.benchmark.resolve_workers
     compose_cache: str | None = MISSING  # a folder the step configs' compositions are kept in across runs
 
 

@@ -1204,6 +1204,9 @@ CASES += [
     Case("benchmark", "a compose_cache that is a file, not a folder", ConfigError,
          r"compose_cache: cannot keep compositions in .*a_file .*compose_cache=null",
          lambda ws: _kept_in(_not_a_folder(ws))),
+    Case("benchmark", "workers that are no count", ConfigError,
+         r"workers: a count of processes \(1 or more\) or 'auto', got 'two'",
+         lambda ws: benchmark.resolve_workers("two", 2)),
     Case("benchmark", "seeds not a positive integer", ConfigError,
          r"benchmark.n_seeds must be a positive integer",
          lambda ws: benchmark.run(compose("benchmark", [

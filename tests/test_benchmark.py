@@ -184,11 +184,11 @@ def test_a_setting_a_training_or_search_lacks_is_refused_before_any_evaluation(t
     assert not list((tmp_path / "ah").rglob("*.json"))
 
 
-def _bench(tmp_path, *extra, env=None):
+def _bench(tmp_path, *extra, env=None, filters="[ekf]"):
     return subprocess.run(
         [sys.executable, "-m", "deepksoc.benchmark", "benchmark=astrom_helmersson_b05",
          "benchmark.controllers=[cautious,dual_ah]", "benchmark.n_seeds=20",
-         "benchmark.filters=[ekf]", f"out_dir={tmp_path / 'ah'}", f"hydra.run.dir={tmp_path}",
+         f"benchmark.filters={filters}", f"out_dir={tmp_path / 'ah'}", f"hydra.run.dir={tmp_path}",
          *extra], capture_output=True, text=True, timeout=300,
         env={**os.environ, **(env or {}), "OMP_NUM_THREADS": str(torch.get_num_threads())})
 
@@ -223,6 +223,50 @@ def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary
     assert list(a[0]) == list(benchmark.COLUMNS)
     assert (tmp_path / "a" / "ah" / "recovered.png").stat().st_size > 0
     assert "| dual_ah | ekf | 20 |" in (tmp_path / "a" / "ah" / "summary.md").read_text()
+
+
+def test_the_workers_are_one_per_filter_up_to_the_cores_and_one_in_a_sweep(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    with monkeypatch.context() as m:
+        m.setattr(torch, "get_num_threads", lambda: 1)
+        assert benchmark.resolve_workers("auto", 2) == 2
+        assert benchmark.resolve_workers("auto", 5) == 4
+        assert benchmark.resolve_workers("auto", 2, sweep=True) == 1
+        m.setattr(torch, "get_num_threads", lambda: 3)
+        assert benchmark.resolve_workers("auto", 2) == 1  # two jobs of 3 threads: 6 > 4 cores
+    assert benchmark.resolve_workers(3, 2) == 3  # a count is the user's (run() caps it)
+    for bad in ("two", 0, True, 1.5, None):
+        with pytest.raises(ConfigError, match=r"workers: a count of processes \(1 or more\) or "
+                                              r"'auto', got"):
+            benchmark.resolve_workers(bad, 2)
+
+
+@pytest.mark.slow  # four processes, two of them with two workers each
+def test_the_filters_side_by_side_make_one_processs_rows_and_a_killed_one_resumes(tmp_path):
+    """workers=2 runs the eKF and the UKF in processes of their own: a worker killed makes the
+    run fail naming it (no summary written), the same command resumes, and the table is the one
+    a single process makes."""
+    both = "[ekf,ukf]"
+    killed = _bench(tmp_path / "a", "workers=2", filters=both,
+                    env={"DEEPKSOC_KILL_AT": "benchmark.ukf.full_information"})
+    assert killed.returncode != 0
+    assert "the job 'ukf' ended without finishing (killed by SIGKILL)" in killed.stderr, \
+        killed.stderr[-2000:]
+    assert not (tmp_path / "a" / "ah" / "summary.csv").exists()
+    assert {p.name for p in (tmp_path / "a" / "ah" / "ukf").glob("*.json")} == {
+        "ce_lqr.json", "full_information.json"}
+    resumed = _bench(tmp_path / "a", "workers=2", filters=both)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    log = resumed.stdout + resumed.stderr
+    assert "its 2 filters side by side in 2 processes" in log
+    assert "[ukf] reusing the evaluation" in log and "[ekf] benchmark" in log
+    alone = _bench(tmp_path / "b", "workers=1", filters=both)
+    assert alone.returncode == 0, alone.stderr[-2000:]
+    assert "side by side" not in alone.stdout + alone.stderr
+    timed = ("online_compute", "seconds")
+    a, b = ([{k: v for k, v in r.items() if k not in timed}
+             for r in _summary(tmp_path / x / "ah" / "summary.csv")] for x in "ab")
+    assert a == b and [r["filter"] for r in a] == ["ekf"] * 4 + ["ukf"] * 4
 
 
 @pytest.mark.slow  # CE data, two fits, five designs, a tuning

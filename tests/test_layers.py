@@ -15,7 +15,8 @@ PACKAGE = ROOT / "deepksoc"
 # The layers, lowest first: a module may import its own layer and the layers below it.
 LAYERS = [
     ("foundation", ["deepksoc", "deepksoc.errors", "deepksoc.options", "deepksoc._faults",
-                    "deepksoc._atomic", "deepksoc._lock", "deepksoc._linalg", "deepksoc.checks",
+                    "deepksoc._atomic", "deepksoc._lock", "deepksoc._workers", "deepksoc._linalg",
+                    "deepksoc.checks",
                     "deepksoc.threads", "deepksoc.compiling", "deepksoc.streams",
                     "deepksoc._native", "deepksoc.native", "deepksoc.philox",
                     "deepksoc.library_noise",

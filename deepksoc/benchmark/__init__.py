@@ -47,11 +47,14 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import os
 from pathlib import Path
 
 import numpy as np
+import torch
+from omegaconf import OmegaConf
 
-from deepksoc import _faults, _lock, checks, config, evaluation, policies, streams
+from deepksoc import _faults, _lock, _workers, checks, config, evaluation, pipeline, policies, streams
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache, compare, steps
@@ -241,57 +244,112 @@ def _policy_controller(problem: Problem, spec, name: str, folder: Path) -> tuple
     return lambda: problem.policy(option, name), made, ()
 
 
-def run(spec, out: Path | None = None) -> list[dict]:
+def resolve_workers(value, filters: int, *, sweep: bool = False) -> int:
+    """The processes a run of ``filters`` filters takes for the setting ``workers`` (a count, or
+    "auto": one per filter up to the cores this process may use at its torch thread count; 1 in
+    a ``-m`` sweep, whose launcher runs the problems side by side)."""
+    if value == "auto":
+        if sweep:
+            return 1
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        return max(1, min(filters, (cores or 1) // torch.get_num_threads()))
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"workers: a count of processes (1 or more) or 'auto', got {value!r}")
+    return value
+
+
+def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
     """Every chosen controller of the problem ``spec`` (a ``benchmark`` node) with each of its
     filters, evaluated (or reused: :mod:`deepksoc.pipeline.cache`), then the summary written;
-    returns its rows."""
+    returns its rows. ``workers`` > 1 runs the filters side by side, each in a process of its
+    own on this process's thread count (:mod:`deepksoc._workers`): the same rows, the filters'
+    work on as many cores."""
     out = Path(out or ROOT / spec.name)
     with _lock.held(out, "benchmark"):
         names = chosen_controllers(spec)
         sizes = {"n_seeds": checks.positive_int("benchmark.n_seeds", spec.n_seeds),
                  "mpc_seeds": checks.positive_int("benchmark.mpc_seeds", spec.mpc_seeds)}
+        workers = checks.positive_int("workers", workers)
         if sizes["mpc_seeds"] > sizes["n_seeds"]:  # the planners' seeds are the first of the others'
             log.info("benchmark.mpc_seeds=%d is more than benchmark.n_seeds=%d: the planners run on "
                      "the %d seeds", sizes["mpc_seeds"], sizes["n_seeds"], sizes["n_seeds"])
             sizes["mpc_seeds"] = sizes["n_seeds"]
-        evaluations, failed, trained = {}, {}, {}
         problems = {f: Problem.from_spec(spec, filter=f) for f in spec.filters}
         own = [n for n in names if n not in spec.policies]
         # every filter's trainings and searches composed before the first evaluation
         settings = {f: _method_settings(problem, spec, own, out / f)
                     for f, problem in problems.items()} if own else {}
-        for filt_name, problem in problems.items():
-            method: dict | None = None
-            for name in names:
-                n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
-                if name in spec.policies:
-                    build, made, files = _policy_controller(problem, spec, name, out / filt_name)
-                else:
-                    if method is None:  # the method's models, made once per filter
-                        trained[filt_name] = {}
-                        method = _method_controllers(problem, spec, own, out / filt_name,
-                                                     trained[filt_name], settings[filt_name])
-                    if isinstance(method[name], compare.DesignFailed):
-                        failed[filt_name, name] = method[name].reason
-                        continue
-                    build, made, files = method[name]
-
-                def evaluated(problem=problem, build=build, name=name, n_seeds=n_seeds):
-                    log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
-                             problem.filter.describe(), n_seeds)
-                    return problem.evaluate({name: build()}, n_seeds=n_seeds,
-                                            progress=steps.on_terminal())
-
-                key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
-                                     files=files)
-                evaluations[filt_name, name] = cached_evaluation(
-                    out / filt_name / f"{name}.json", key, evaluated)
-                _faults.checkpoint(f"benchmark.{filt_name}.{name}")
+        if workers > 1 and len(problems) > 1:
+            node = config.container(spec)
+            done = _workers.run(
+                {f: (_filter_job, (node, f, names, sizes, out, torch.get_num_threads(),
+                                   pipeline.composition_folder())) for f in problems},
+                min(workers, len(problems)), what=f"benchmark {spec.name}")
+        else:
+            done = {f: filter_rows(problem, f, spec, names, sizes, settings.get(f), out / f,
+                                   progress=steps.on_terminal())
+                    for f, problem in problems.items()}
+        evaluations, failed, trained = {}, {}, {}
+        for f, (made, failures, models) in done.items():
+            evaluations.update(made)
+            failed.update(failures)
+            if models is not None:
+                trained[f] = models
         rows = merged(read_rows(out / "summary.csv"),
                       [*summary_rows(evaluations), *failed_rows(failed)], names)
         write(spec, rows, out, merged_training(read_training(out / "training.csv"),
                                                training_rows(trained)))
         return rows
+
+
+def filter_rows(problem: Problem, filt_name: str, spec, names: list[str], sizes: dict,
+                settings: tuple | None, folder: Path, *,
+                progress: bool = False) -> tuple[dict, dict, dict | None]:
+    """The filter ``filt_name``'s part of :func:`run`: ({(filter, controller): evaluation},
+    {(filter, controller): why its design failed}, the deep models' training metrics or None
+    where the method's models were not made), each controller evaluated (or reused) under
+    ``folder``."""
+    evaluations, failed, trained = {}, {}, None
+    method: dict | None = None
+    for name in names:
+        n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
+        if name in spec.policies:
+            build, made, files = _policy_controller(problem, spec, name, folder)
+        else:
+            if method is None:  # the method's models, made once per filter
+                trained = {}
+                method = _method_controllers(problem, spec, [n for n in names
+                                                             if n not in spec.policies],
+                                             folder, trained, settings)
+            if isinstance(method[name], compare.DesignFailed):
+                failed[filt_name, name] = method[name].reason
+                continue
+            build, made, files = method[name]
+
+        def evaluated(build=build, name=name, n_seeds=n_seeds):
+            log.info("benchmark %s: %s with the %s on %d seeds", spec.name, name,
+                     problem.filter.describe(), n_seeds)
+            return problem.evaluate({name: build()}, n_seeds=n_seeds, progress=progress)
+
+        key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
+                             files=files)
+        evaluations[filt_name, name] = cached_evaluation(folder / f"{name}.json", key, evaluated)
+        _faults.checkpoint(f"benchmark.{filt_name}.{name}")
+    return evaluations, failed, trained
+
+
+def _filter_job(node: dict, filt: str, names: list[str], sizes: dict, out: Path, threads: int,
+                compositions: Path | None) -> tuple[dict, dict, dict | None]:
+    """:func:`filter_rows` in a worker process: the problem and its method's settings made
+    again from the spec's resolved ``node``, on ``threads`` threads, compositions kept where
+    the parent keeps them."""
+    torch.set_num_threads(threads)
+    pipeline.keep_compositions(compositions)
+    spec = OmegaConf.create(node)
+    problem = Problem.from_spec(spec, filter=filt)
+    own = [n for n in names if n not in spec.policies]
+    settings = _method_settings(problem, spec, own, out / filt) if own else None
+    return filter_rows(problem, filt, spec, names, sizes, settings, out / filt)
 
 
 def summary_rows(evaluations: dict) -> list[dict]:

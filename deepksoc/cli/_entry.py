@@ -109,15 +109,25 @@ def _new_run_folder() -> Path | None:
         return None
     folder = Path(hydra.runtime.output_dir)
     log_file = folder / f"{hydra.job.name}.log"
-    record = {hydra.output_subdir, log_file.name} if hydra.output_subdir else {log_file.name}
-    if not folder.is_dir() or not {p.name for p in folder.iterdir()} <= record:
+    if not _only_record(folder):
         return None
     return folder if not log_file.is_file() or log_file.stat().st_size == 0 else None
 
 
+def _only_record(folder: Path) -> bool:
+    """Whether ``folder`` holds nothing but Hydra's record of the run and its log."""
+    from hydra.core.hydra_config import HydraConfig
+
+    hydra = HydraConfig.get()
+    record = {f"{hydra.job.name}.log", *([hydra.output_subdir] if hydra.output_subdir else [])}
+    return folder.is_dir() and {p.name for p in folder.iterdir()} <= record
+
+
 def _drop_refused_run_folder(folder: Path | None) -> None:
-    """A refused run leaves no folder of its own holding only Hydra's record and its log."""
-    if folder is not None and folder.is_dir():
+    """A refused run leaves no folder of its own holding only Hydra's record and its log; one
+    the run wrote into before it failed (an out_dir inside it: a benchmark's finished
+    evaluations) is kept."""
+    if folder is not None and _only_record(folder):
         for handler in list(logging.getLogger().handlers):  # its log file's, closed first
             if Path(getattr(handler, "baseFilename", "/")).parent == folder:
                 handler.close()

@@ -3,14 +3,18 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
 import hydra
+import torch
 from omegaconf import DictConfig
 
 from deepksoc import benchmark, pipeline, threads
 from deepksoc.cli import _entry as entry
+
+log = logging.getLogger("deepksoc.benchmark")
 
 # what Ctrl-C leaves, said in one line ({run_dir}: the run's folder)
 ON_CTRL_C = ("the evaluation of every controller it finished is kept in the problem's folder: "
@@ -26,14 +30,26 @@ def hydra_main(cfg: DictConfig) -> float:
     out = Path(cfg.out_dir or benchmark.ROOT / spec.name)
     kept = pipeline.keep_compositions(
         None if cfg.compose_cache is None else out.parent / cfg.compose_cache)
+    workers = benchmark.resolve_workers(cfg.workers, len(spec.filters), sweep=_in_sweep())
+    if workers > 1:
+        log.info("benchmark %s: its %d filters side by side in %d processes of %d thread(s) "
+                 "(workers=%s)", spec.name, len(spec.filters), workers, torch.get_num_threads(),
+                 cfg.workers)
     try:
-        rows = benchmark.run(spec, out)
+        rows = benchmark.run(spec, out, workers=workers)
     finally:  # a caller's own setting (the command run in a process that composes more)
         pipeline.keep_compositions(kept)
     print(benchmark.markdown(spec, rows))
     print(f"\nsummary: {out / 'summary.csv'}\nfigure: {out.parent / 'recovered.png'}")
     # for sweepers: the best mean realised cost of a controller that is not the floor
     return min(r["mean_realised"] for r in rows if r["controller"] != benchmark.FLOOR)
+
+
+def _in_sweep() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
 
 
 def main() -> None:

@@ -32,7 +32,7 @@ from deepksoc.errors import ConfigError
 from deepksoc.overrides import check as check_overrides
 from deepksoc.overrides import with_searchpath
 
-__all__ = ["compose", "keep_compositions"]
+__all__ = ["compose", "composition_folder", "keep_compositions"]
 
 # compositions made in this process, by (config, overrides, the config files' digest): a
 # benchmark composes the same step's config many times (each controller's, each cache key's),
@@ -53,6 +53,11 @@ def keep_compositions(folder: str | os.PathLike | None) -> Path | None:
     global _DISK
     previous, _DISK = _DISK, None if folder is None else Path(folder)
     return previous
+
+
+def composition_folder() -> Path | None:
+    """The folder compositions are kept in (:func:`keep_compositions`; None: this process only)."""
+    return _DISK
 
 
 def _kept_path(key: tuple) -> Path | None:
