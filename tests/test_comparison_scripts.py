@@ -3,6 +3,7 @@
 independent computation: the held-out set redrawn from the dataset's recorded recipe and the
 models stepped by hand, Ψ_{k+1} = AΨ_k + Bu_k."""
 
+import logging
 import re
 import runpy
 import sys
@@ -257,3 +258,15 @@ def test_the_riccati_table_times_both_solves_on_the_same_pairs_and_names_the_pat
         assert float(line.split("|")[6]) < 1e-9  # both the same solution
         check = [ln for ln in out.splitlines() if ln.startswith(f"| {n} |")][1]  # the second table
         assert check.rstrip().endswith("| True |") and " of 6 |" in check
+
+
+def test_the_fit_table_fits_with_the_settings_it_is_given(capsys, monkeypatch, caplog):
+    caplog.set_level(logging.INFO, logger="deepksoc.policies.adp")
+    out = _run("bench_adp_fit.py", capsys, monkeypatch, "--problems", "astrom_helmersson_b05",
+               "--controllers", "adp", "--seeds", 2, "--filter", "ukf", "--set", "rounds=1",
+               "explore.runs=3", "explore.scales=[1.0]", "spread=0")
+    assert "filter ukf; settings: rounds=1, explore.runs=3, explore.scales=[1.0], spread=0" in out
+    assert "| astrom_helmersson_b05 | adp | adp |" in out
+    assert any("round 1 of 1 fitted" in r.getMessage() for r in caplog.records)
+    with pytest.raises(SystemExit):
+        _run("bench_adp_fit.py", capsys, monkeypatch, "--set", "rounds")

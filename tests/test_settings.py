@@ -42,7 +42,7 @@ OWN = {
                     "a component's own hyper-parameter"),
     # choices of a controller that two controllers make alike (each documents its own)
     **dict.fromkeys(("fallback", "discount", "quadrature", "terminal", "nodes", "inputs",
-                     "inner_inputs", "input_max", "input_units", "refine"),
+                     "inner_inputs", "input_max", "input_units", "refine", "rounds"),
                     "a controller's own choice"),
 }
 STRUCTURE = ("_target_", "_partial_", "name", "description")

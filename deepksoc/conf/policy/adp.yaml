@@ -14,7 +14,9 @@ explore:
   seed: 50000               # their seeds: apart from the evaluation's and the validation's
   steps: 100                # a stationary problem's runs' length (a finite horizon's is its own)
   around: zero              # zero | greedy: the inputs added to the one-step lookahead on the stage cost (unstable plants)
-rounds: 2              # fits in all: the second adds the first fit's own closed loops' beliefs
+rounds: 4              # fits in all: each after the first adds the previous fit's own closed loops' beliefs
+                       # (monomials on Åström–Helmersson b0 = 0.5, 300 seeds, five exploration seeds: 2 rounds
+                       # 1.9–3.8 with the UKF, a lottery; 4 rounds 1.46–1.80; docs/dual-control.md)
 spread: 3              # beliefs moved across the features' range per visited one (FeatureMap.spread)
 ridge: 1.0e-6          # the least squares' penalty (a grid's smoothness; scaled features' size)
 iterations: 200        # a stationary problem's value-iteration sweeps

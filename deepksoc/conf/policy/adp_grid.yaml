@@ -3,6 +3,7 @@
 defaults:
   - adp
   - _self_
+rounds: 2              # a grid's fit settles in two (it reaches the DP: docs/dual-control.md)
 features: grid
 feature_maps:
   grid:

@@ -4,6 +4,7 @@
 defaults:
   - adp
   - _self_
+rounds: 2              # a grid's fit settles in two (it reaches the DP: docs/dual-control.md)
 features: standardised
 feature_maps:
   standardised:
