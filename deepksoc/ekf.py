@@ -43,6 +43,18 @@ def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None,
     (B, p) are batch-first tensors (y None: the certainty-equivalence update, x_{k|k} =
     x_{k|k-1}). Pure tensor code: safe to ``torch.compile``.
     """
+    gain, cov_filt, S = gain_ops(ops, system, mean, cov, u)
+    if y is None and not innovation:
+        return mean, cov_filt
+    y_hat = ops.apply_h(system, mean, u)
+    mean_filt = mean if y is None else ops.add(mean, ops.mm(gain, ops.sub(
+        ops.col_from_batch_first(y), y_hat)))
+    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
+
+
+def gain_ops(ops, system: System, mean, cov, u: Tensor):
+    """The measurement update's parts that do not depend on y, on backend ``ops``: (Ω (n, p),
+    Σ_{k|k}, S), linearised at x_{k|k-1} (``mean``, a column; ``cov`` in the backend's form)."""
     x_pred = ops.col_to_batch_first(mean)
     R = ops.from_batch_first(system.measurement_cov_at(x_pred, u))  # Σv at x_{k|k-1}
     H = ops.from_batch_first(system.jac_h(x_pred, u))  # (p, n)
@@ -54,12 +66,7 @@ def update_ops(ops, system: System, mean, cov, u: Tensor, y: Tensor | None,
     # (I − ΩH)Σ as Σ − Ω(HΣ): HΣ is at hand, and the rounding is that of forming I − ΩH
     cov_filt = ops.add(ops.symmetric_product(ops.sub(cov, ops.mm(gain, HS)), G),
                        ops.sandwich(gain, R))
-    if y is None and not innovation:
-        return mean, cov_filt
-    y_hat = ops.apply_h(system, mean, u)
-    mean_filt = mean if y is None else ops.add(mean, ops.mm(gain, ops.sub(
-        ops.col_from_batch_first(y), y_hat)))
-    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
+    return gain, cov_filt, S
 
 
 def predict_ops(ops, system: System, mean_filt, cov_filt, u: Tensor):

@@ -172,6 +172,19 @@ class BeliefTransition(NamedTuple):
     gain: Tensor
 
 
+class AffineUpdate(NamedTuple):
+    """A measurement update whose mean is affine in y (:meth:`GaussianFilter.affine_update`),
+    batch first: the updated mean at y = ŷ (B, n) — the prior's own — and covariance (B, n, n),
+    the predicted measurement ŷ (B, p) and its covariance S (B, p, p), and the gain (B, n, p),
+    ∂ mean/∂y: the mean after measuring y is ``mean + gain (y − ŷ)``."""
+
+    mean: Tensor
+    cov: Tensor
+    y_hat: Tensor
+    S: Tensor
+    gain: Tensor
+
+
 class GaussianFilter(BeliefFilter):
     """A filter whose belief is a Gaussian (mean, covariance), with a certainty-equivalence step.
 
@@ -203,6 +216,28 @@ class GaussianFilter(BeliefFilter):
 
     def predict(self, system, belief: Gaussian, u) -> Gaussian:
         return Gaussian(*self._batch_first(self._predict_ops, system, belief.mean, belief.cov, u))
+
+    def affine_update(self, system: System, belief: Gaussian, u: Tensor) -> AffineUpdate:
+        """The measurement update as its affine map of y (a filter with ``update_affine_in_y``),
+        unchecked: the measured belief for every y from one pass (the lookahead's branches).
+        Here by p + 1 updates (at ŷ and ŷ + √S_ii e_i); the eKF and the UKF read their own
+        update's gain. Raises ConfigError for a filter whose update is not affine in y."""
+        if not self.update_affine_in_y:
+            raise ConfigError(f"{self.label}: its measurement update is not affine in y "
+                              f"(update_affine_in_y is False), so it has no gain to read")
+        return self._affine_update(system, belief, u)
+
+    def _affine_update(self, system: System, belief: Gaussian, u: Tensor) -> AffineUpdate:
+        y_hat, S = self.innovation(system, belief, u)
+        (B, p), n = y_hat.shape, belief.mean.shape[1]
+        scale = S.diagonal(dim1=-2, dim2=-1).sqrt()  # (B, p): a probe an innovation's size
+        probes = torch.cat([y_hat[:, None], y_hat[:, None] + torch.diag_embed(scale)], 1)
+        rep = lambda t: t.repeat_interleave(1 + p, 0)  # noqa: E731
+        upd, _ = self.update(system, Gaussian(rep(belief.mean), rep(belief.cov)), rep(u),
+                             probes.reshape(B * (1 + p), p))
+        at = upd.mean.reshape(B, 1 + p, n)
+        gain = (at[:, 1:] - at[:, :1]).mT / scale[:, None]
+        return AffineUpdate(at[:, 0], upd.cov.reshape(B, 1 + p, n, n)[:, 0], y_hat, S, gain)
 
     def transition(self, system: System, mean: Tensor, cov: Tensor, u: Tensor,
                    y: Tensor | None = None, *, ops=None) -> Transition:
@@ -330,6 +365,13 @@ class EKF(GaussianFilter):
     def innovation(self, system, belief: Gaussian, u):
         return ekf.innovation(system, belief.mean, belief.cov, u)
 
+    def _affine_update(self, system, belief: Gaussian, u) -> AffineUpdate:
+        ops = self._backend(system)
+        gain, cov, S = ekf.gain_ops(ops, system, ops.col_from_batch_first(belief.mean),
+                                    ops.from_batch_first(belief.cov), u)
+        return AffineUpdate(belief.mean, ops.to_batch_first(cov), system.h(belief.mean, u),
+                            ops.to_batch_first(S), ops.to_batch_first(gain))
+
 
 @dataclass(frozen=True)
 class UKF(GaussianFilter):
@@ -380,8 +422,11 @@ class UKF(GaussianFilter):
         return ukf.update_predict_ops(ops, system, mean, cov, u, y, self.weights(system.state_dim),
                                       innovation)
 
-    # the separate updates run batch first (their unrolled form is the fused step's alone)
+    # the separate updates (current timing) batch first, or unrolled in the fused steps
     def _update_ops(self, ops, system, mean, cov, u, y, innovation=False):
+        if ops is _linalg.SCALAR:
+            return ukf.scalar_update(system, mean, cov, u, y, self.weights(system.state_dim),
+                                     innovation)
         out = ukf.update(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u, y,
                          self.weights(system.state_dim), innovation)
         mean, cov = ops.col_from_batch_first(out[0]), ops.from_batch_first(out[1])
@@ -390,12 +435,19 @@ class UKF(GaussianFilter):
         return mean, cov, ops.col_from_batch_first(out[2]), ops.from_batch_first(out[3])
 
     def _predict_ops(self, ops, system, mean, cov, u):
+        if ops is _linalg.SCALAR:
+            return ukf.scalar_predict(system, mean, cov, u, self.weights(system.state_dim))
         mean, cov = ukf.predict(system, ops.col_to_batch_first(mean), ops.to_batch_first(cov), u,
                                 self.weights(system.state_dim))
         return ops.col_from_batch_first(mean), ops.from_batch_first(cov)
 
     def innovation(self, system, belief: Gaussian, u):
         return ukf.innovation(system, belief.mean, belief.cov, u, self.weights(system.state_dim))
+
+    def _affine_update(self, system, belief: Gaussian, u) -> AffineUpdate:
+        gain, cov, y_hat, S = ukf.gain_parts(system, belief.mean, belief.cov, u,
+                                             self.weights(system.state_dim))
+        return AffineUpdate(belief.mean, cov, y_hat, S, gain)
 
 
 def check_step_inputs(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | None) -> None:

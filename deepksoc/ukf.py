@@ -113,6 +113,15 @@ def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | Non
     """The UKF's measurement update on batch-first tensors, unchecked: (x_{k|k}, Σ_{k|k}), with
     ``innovation`` also (ŷ (B, p), S (B, p, p)) (module docstring; y None: the
     certainty-equivalence update, x_{k|k} = x_{k|k-1})."""
+    gain, cov_filt, y_hat, S = gain_parts(system, mean, cov, u, w)
+    mean_filt = mean if y is None else mean + torch.einsum("bij,bj->bi", gain, y - y_hat)
+    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
+
+
+def gain_parts(system: System, mean: Tensor, cov: Tensor, u: Tensor,
+               w: Weights) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The measurement update's parts that do not depend on y, batch first, unchecked: (the
+    gain C S⁻¹ (B, n, p), Σ_{k|k} (B, n, n), ŷ (B, p), S (B, p, p))."""
     points = sigma_points(mean, cov, w.spread)
     y_pts = _through(system.h, points, u)
     y_hat, dy = _moments(y_pts, w)
@@ -120,9 +129,7 @@ def update(system: System, mean: Tensor, cov: Tensor, u: Tensor, y: Tensor | Non
     S = _weighted_outer(w.wc, dy, dy) + _noise_cov(system, points, u, w)
     C = _weighted_outer(w.wc, dx, dy)  # (B, n, p)
     gain = _linalg.DENSE.solve_spd(S, C.transpose(-1, -2)).transpose(-1, -2)  # C S⁻¹ (B, n, p)
-    mean_filt = mean if y is None else mean + torch.einsum("bij,bj->bi", gain, y - y_hat)
-    cov_filt = symmetrise(cov - gain @ S @ gain.transpose(-1, -2))
-    return (mean_filt, cov_filt, y_hat, S) if innovation else (mean_filt, cov_filt)
+    return gain, symmetrise(cov - gain @ S @ gain.transpose(-1, -2)), y_hat, S
 
 
 def predict(system: System, mean_filt: Tensor, cov_filt: Tensor, u: Tensor,
@@ -193,9 +200,16 @@ def _scalar_cross(a: list, b: list[list[Tensor]], wc: list[float]) -> list[list[
 
 def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights,
                            innovation: bool = False):
+    mean_filt, cov_filt, *rest = scalar_update(system, mean, cov, u, y, w, innovation)
+    return (mean_filt, *scalar_predict(system, mean_filt, cov_filt, u, w), *rest)
+
+
+def scalar_update(system: System, mean, cov, u: Tensor, y: Tensor | None, w: Weights,
+                  innovation: bool = False):
+    """The measurement update in the unrolled form (``mean`` a column, ``cov`` a nested list of
+    (B,) tensors; u, y batch first): (x_{k|k}, Σ_{k|k}), with ``innovation`` also (ŷ, S)."""
     ops = _linalg.SCALAR
     wm, wc = w.wm, w.wc
-    W = system.process_cov.to(u)
     rows = [r[0] for r in mean]
     n, p = len(rows), system.output_dim
     points = _scalar_points(rows, ops.cholesky(cov), w.spread)
@@ -218,19 +232,27 @@ def _scalar_update_predict(system: System, mean, cov, u: Tensor, y: Tensor | Non
     cov_filt = ops.symmetrise([[cov[i][j] - kc[i][j] for j in range(n)] for i in range(n)])
     if y is None:
         mean_filt = mean
-        rows_filt = rows
     else:
         innov = [y[:, j] - y_hat[j] for j in range(p)]
-        rows_filt = [rows[i] + sum(gain_t[j][i] * innov[j] for j in range(p)) for i in range(n)]
-        mean_filt = _linalg.Column([[r] for r in rows_filt])
-    points = _scalar_points(rows_filt, ops.cholesky(cov_filt), w.spread)
+        mean_filt = _linalg.Column([[rows[i] + sum(gain_t[j][i] * innov[j] for j in range(p))]
+                                    for i in range(n)])
+    return (mean_filt, cov_filt, _linalg.Column([[r] for r in y_hat]), S) if innovation else \
+        (mean_filt, cov_filt)
+
+
+def scalar_predict(system: System, mean_filt, cov_filt, u: Tensor, w: Weights):
+    """The time update in the unrolled form: (x_{k+1|k} a column, Σ_{k+1|k})."""
+    ops = _linalg.SCALAR
+    rows = [r[0] for r in mean_filt]
+    n = len(rows)
+    W = system.process_cov.to(u)
+    points = _scalar_points(rows, ops.cholesky(cov_filt), w.spread)
     x_pts = _scalar_through(system.f_rows, points, u)
-    mean_next = _scalar_mean(x_pts, wm)
+    mean_next = _scalar_mean(x_pts, w.wm)
     dxn = [[v[j] - mean_next[j] for j in range(n)] for v in x_pts]
-    P = _scalar_cross(dxn, dxn, wc)
+    P = _scalar_cross(dxn, dxn, w.wc)
     cov_next = ops.symmetrise([[P[i][j] + W[i, j] for j in range(n)] for i in range(n)])
-    out = mean_filt, _linalg.Column([[r] for r in mean_next]), cov_next
-    return (*out, _linalg.Column([[r] for r in y_hat]), S) if innovation else out
+    return _linalg.Column([[r] for r in mean_next]), cov_next
 
 
 def innovation(system: System, mean: Tensor, cov: Tensor, u: Tensor, w: Weights) -> tuple[Tensor, Tensor]:

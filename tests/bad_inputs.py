@@ -61,6 +61,12 @@ UKF = filters.build("ukf")  # conf/filter/ukf.yaml
 F64 = torch.float64
 
 
+class _NotAffine(filters.UKF):
+    """A user's Gaussian filter whose measured mean is not affine in y."""
+
+    update_affine_in_y = False
+
+
 class CLIExit(Exception):
     """A command-line run that exited non-zero; the message is the start of its stderr."""
 
@@ -1069,6 +1075,12 @@ CASES += [
     Case("simulate.seed_noise", "a seed that is no Philox key", ConfigError,
          r"seeds\[1\] = -3: a seed is an integer in \[0, 2\*\*64\)",
          lambda ws: simulate.seed_noise(ws.paper, [0, -3], 2, truncation=None, x0="prior")),
+    Case("GaussianFilter.affine_update", "a filter whose update is not affine in y", ConfigError,
+         r"UKF: its measurement update is not affine in y \(update_affine_in_y is False\)",
+         lambda ws: _NotAffine(alpha=1.0, beta=2.0, kappa=0.0).affine_update(
+             systems.build("astrom_helmersson_b05"),
+             filters.Gaussian(torch.zeros(1, 2, dtype=F64), torch.eye(2, dtype=F64)[None]),
+             torch.zeros(1, 1, dtype=F64))),
     Case("filters.from_record", "a file recording the particle filter", ConfigError,
          r"unknown recorded filter .*'pf'.*files record ekf or ukf",
          lambda ws: filters.from_record({"name": "pf", "particles": 8})),

@@ -306,6 +306,36 @@ def test_the_next_mean_is_the_ce_mean_plus_the_gain_times_the_innovation(name, t
             torch.testing.assert_close(out.cov, t.cov, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_the_affine_update_is_the_kalman_update_and_the_updates_it_summarises(name):
+    """One pass of ``affine_update`` gives (x, Σ⁺, ŷ, S, gain): on a linear-Gaussian plant the
+    textbook update (ŷ = Cx + Du, S = CΣCᵀ + Σv, K = ΣCᵀS⁻¹, Σ⁺ = Σ − KSKᵀ); on
+    Åström–Helmersson's integrator and light-dark (two measurements, Σv depending on x) the
+    protocol's own reading of it from p + 1 updates, to rounding."""
+    system = random_linear(5, n=3, m=1, p=2)
+    filt = filters.build(name, system)
+    mean, cov, u = _beliefs(system, 5, 0)
+    got = filt.affine_update(system, filters.Gaussian(mean, cov), u)
+    C, S = system.C, system.C @ cov @ system.C.T + system.measurement_cov
+    K = cov @ C.T @ torch.linalg.inv(S)
+    want = (mean, cov - K @ S @ K.mT, mean @ C.T + u @ system.D.T, S, K)
+    for a, b in zip(got, want, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    for plant in ("astrom_helmersson_b05", "light_dark"):
+        system = systems.build(plant)
+        filt = filters.build(name, system)
+        g = torch.Generator().manual_seed(2)
+        n = system.state_dim
+        mean = torch.randn(6, n, generator=g, dtype=torch.float64)
+        cov = torch.diag_embed(0.1 + torch.rand(6, n, generator=g, dtype=torch.float64))
+        u = torch.randn(6, system.input_dim, generator=g, dtype=torch.float64)
+        belief = filters.Gaussian(mean, cov)
+        own = filt.affine_update(system, belief, u)
+        probed = filters.GaussianFilter._affine_update(filt, system, belief, u)
+        for a, b in zip(own, probed, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("timing", ["predicted", "current"])
 def test_monte_carlo_over_the_predictive_measurement_reproduces_the_transitions_moments(timing):
     """y drawn from N(ŷ, S), the filter's own predictive distribution: the next means' sample

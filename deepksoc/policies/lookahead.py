@@ -70,32 +70,27 @@ def branches(filt: GaussianFilter, system: System, mean: Tensor, cov: Tensor, u:
 
     The eKF's and the UKF's measurement update take their gain and covariance from the belief
     before it alone: its mean is affine in y and its covariance does not depend on y. So the
-    update runs p + 1 times (at ŷ and along each column of L_S), and the K updated beliefs are
-    that affine map at the nodes — the same beliefs, to rounding, at a fraction of the cost of
-    K updates. Under current timing (the prediction first) they are the branches; under
-    predicted timing each is then predicted with u (the prediction's Jacobians depend on the
-    updated mean, so it runs on every branch)."""
+    update runs once (:meth:`~deepksoc.filters.GaussianFilter.affine_update`: its ŷ, S and
+    gain), and the K updated beliefs are that affine map at the nodes — the same beliefs, to
+    rounding, at a fraction of the cost of K updates. Under current timing (the prediction
+    first) they are the branches; under predicted timing each is then predicted with u (the
+    prediction's Jacobians depend on the updated mean, so it runs on every branch)."""
     B, K = mean.shape[0], nodes.shape[0]
     n = mean.shape[1]
     belief = Gaussian(mean, cov)
     current = filt.timing == "current"
     ahead = filt.predict(system, belief, u) if current else belief
-    y_hat, S = filt.innovation(system, ahead, u)
-    low = innovation_factor(S)
     if not filt.update_affine_in_y:
+        y_hat, S = filt.innovation(system, ahead, u)
+        low = innovation_factor(S)
         y = y_hat[:, None] + torch.einsum("bpq,kq->bkp", low, nodes.to(low))
         rep = lambda t: t.repeat_interleave(K, 0)  # noqa: E731
         out = filt.transition(system, rep(mean), rep(cov), rep(u), y.reshape(B * K, -1))
         return out.mean.reshape(B, K, n), out.cov.reshape(B, K, n, n)
-    p = y_hat.shape[1]
-    probes = torch.cat([y_hat[:, None], y_hat[:, None] + low.mT], 1)  # (B, 1 + p, p)
-    rep = lambda t: t.repeat_interleave(1 + p, 0)  # noqa: E731
-    upd, _ = filt.update(system, Gaussian(rep(ahead.mean), rep(ahead.cov)), rep(u),
-                         probes.reshape(B * (1 + p), p))
-    at = upd.mean.reshape(B, 1 + p, n)
-    gain = (at[:, 1:] - at[:, :1]).mT  # (B, n, p): the updated mean per unit of ε
-    updated = at[:, 0, None] + torch.einsum("bnp,kp->bkn", gain, nodes.to(gain))
-    cov_updated = upd.cov.reshape(B, 1 + p, n, n)[:, 0]
+    upd = filt.affine_update(system, ahead, u)
+    spread = upd.gain @ innovation_factor(upd.S)  # (B, n, p): the updated mean per unit of ε
+    updated = upd.mean[:, None] + torch.einsum("bnp,kp->bkn", spread, nodes.to(spread))
+    cov_updated = upd.cov
     if current:
         return updated, cov_updated[:, None].expand(B, K, n, n)
     nxt = filt.predict(system, Gaussian(updated.reshape(B * K, n),
