@@ -1218,7 +1218,7 @@ CASES += [
          lambda ws: _kept_in(_not_a_folder(ws))),
     Case("benchmark", "workers that are no count", ConfigError,
          r"workers: a count of processes \(1 or more\) or 'auto', got 'two'",
-         lambda ws: benchmark.resolve_workers("two", 2)),
+         lambda ws: benchmark.resolve_workers("two")),
     Case("benchmark", "seeds not a positive integer", ConfigError,
          r"benchmark.n_seeds must be a positive integer",
          lambda ws: benchmark.run(compose("benchmark", [

@@ -18,6 +18,7 @@ from deepksoc import benchmark, evaluation, streams
 from deepksoc.errors import ConfigError
 from deepksoc.evaluation import Evaluation
 from deepksoc.pipeline import compose
+from deepksoc.pipeline.problem import Problem
 
 
 def test_recovered_is_zero_at_ce_one_at_full_information_and_undefined_without_a_gap():
@@ -225,20 +226,60 @@ def test_a_killed_benchmark_resumes_at_the_next_controller_with_the_same_summary
     assert "| dual_ah | ekf | 20 |" in (tmp_path / "a" / "ah" / "summary.md").read_text()
 
 
-def test_the_workers_are_one_per_filter_up_to_the_cores_and_one_in_a_sweep(monkeypatch):
+def test_the_workers_are_the_cores_at_the_thread_count_and_one_in_a_sweep(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
     with monkeypatch.context() as m:
         m.setattr(torch, "get_num_threads", lambda: 1)
-        assert benchmark.resolve_workers("auto", 2) == 2
-        assert benchmark.resolve_workers("auto", 5) == 4
-        assert benchmark.resolve_workers("auto", 2, sweep=True) == 1
+        assert benchmark.resolve_workers("auto") == 4
+        assert benchmark.resolve_workers("auto", sweep=True) == 1
         m.setattr(torch, "get_num_threads", lambda: 3)
-        assert benchmark.resolve_workers("auto", 2) == 1  # two jobs of 3 threads: 6 > 4 cores
-    assert benchmark.resolve_workers(3, 2) == 3  # a count is the user's (run() caps it)
+        assert benchmark.resolve_workers("auto") == 1  # two jobs of 3 threads: 6 > 4 cores
+    assert benchmark.resolve_workers(3) == 3  # a count is the user's
     for bad in ("two", 0, True, 1.5, None):
         with pytest.raises(ConfigError, match=r"workers: a count of processes \(1 or more\) or "
                                               r"'auto', got"):
-            benchmark.resolve_workers(bad, 2)
+            benchmark.resolve_workers(bad)
+
+
+def test_the_jobs_share_the_methods_models_and_start_the_slowest_first(tmp_path):
+    """Per filter: the method's controllers one job, each tuned, fitted, planning or DP policy a
+    job of its own, the closed-form laws one; untimed jobs by kind, then by the last run's
+    seconds (the method's with its trainings), slowest first."""
+    spec = _spec("astrom_helmersson_b05")
+    problems = {f: Problem.from_spec(spec, filter=f) for f in ("ekf", "ukf")}
+    names = ["ce_lqr", "full_information", "cautious", "dual_ah", "dp", "mpc", "adp",
+             "soc_lqr_dmd", "soc_bilinear_sdre"]
+    out = tmp_path / "ah"  # a problem's folder: the figures of others read tmp_path/*/summary.csv
+    out.mkdir()
+    planned = benchmark.jobs(spec, problems, names, out)
+    assert [label for label, _, _ in planned] == [
+        "ekf method", "ukf method", "ekf adp", "ukf adp", "ekf mpc", "ukf mpc", "ekf dp",
+        "ukf dp", "ekf others", "ukf others"]
+    assert {label: group for label, _, group in planned}["ekf others"] == [
+        "ce_lqr", "full_information", "cautious", "dual_ah"]
+    assert {label: group for label, _, group in planned}["ukf method"] == [
+        "soc_lqr_dmd", "soc_bilinear_sdre"]
+    rows = [{"controller": n, "filter": f, "seconds": t} for f, n, t in (
+        ("ekf", "mpc", 90.0), ("ukf", "mpc", 30.0), ("ekf", "adp", 60.0), ("ukf", "adp", 50.0),
+        ("ekf", "dp", 5.0), ("ukf", "dp", 5.0), ("ekf", "soc_lqr_dmd", 1.0),
+        ("ekf", "soc_bilinear_sdre", 2.0), ("ukf", "soc_lqr_dmd", 1.0),
+        ("ukf", "soc_bilinear_sdre", 1.0),
+        *(("ekf", n, 0.5) for n in ("ce_lqr", "full_information", "cautious")))]
+    with open(out / "summary.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["controller", "filter", "seconds"])
+        writer.writeheader()
+        writer.writerows(rows)
+    with open(out / "training.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["model", "filter", "minutes", "epochs",
+                                                "monitor", "val_multistep"])
+        writer.writeheader()
+        writer.writerow({"model": "deep", "filter": "ukf", "minutes": 2.0, "epochs": 3,
+                         "monitor": "m", "val_multistep": 1.0})
+    planned = benchmark.jobs(spec, problems, names, out)
+    # the eKF's others lack dual_ah's time: untimed, first; the UKF's others: untimed too
+    assert [label for label, _, _ in planned] == [
+        "ekf others", "ukf others", "ukf method", "ekf mpc", "ekf adp", "ukf adp", "ukf mpc",
+        "ekf dp", "ukf dp", "ekf method"]
 
 
 @pytest.mark.slow  # four processes, two of them with two workers each
@@ -250,7 +291,7 @@ def test_the_filters_side_by_side_make_one_processs_rows_and_a_killed_one_resume
     killed = _bench(tmp_path / "a", "workers=2", filters=both,
                     env={"DEEPKSOC_KILL_AT": "benchmark.ukf.full_information"})
     assert killed.returncode != 0
-    assert "the job 'ukf' ended without finishing (killed by SIGKILL)" in killed.stderr, \
+    assert "the job 'ukf others' ended without finishing (killed by SIGKILL)" in killed.stderr, \
         killed.stderr[-2000:]
     assert not (tmp_path / "a" / "ah" / "summary.csv").exists()
     assert {p.name for p in (tmp_path / "a" / "ah" / "ukf").glob("*.json")} == {
@@ -258,8 +299,8 @@ def test_the_filters_side_by_side_make_one_processs_rows_and_a_killed_one_resume
     resumed = _bench(tmp_path / "a", "workers=2", filters=both)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     log = resumed.stdout + resumed.stderr
-    assert "its 2 filters side by side in 2 processes" in log
-    assert "[ukf] reusing the evaluation" in log and "[ekf] benchmark" in log
+    assert "side by side in up to 2 processes" in log and "2 jobs, 2 processes at a time" in log
+    assert "[ukf others] reusing the evaluation" in log and "[ekf others] benchmark" in log
     alone = _bench(tmp_path / "b", "workers=1", filters=both)
     assert alone.returncode == 0, alone.stderr[-2000:]
     assert "side by side" not in alone.stdout + alone.stderr

@@ -244,15 +244,15 @@ def _policy_controller(problem: Problem, spec, name: str, folder: Path) -> tuple
     return lambda: problem.policy(option, name), made, ()
 
 
-def resolve_workers(value, filters: int, *, sweep: bool = False) -> int:
-    """The processes a run of ``filters`` filters takes for the setting ``workers`` (a count, or
-    "auto": one per filter up to the cores this process may use at its torch thread count; 1 in
-    a ``-m`` sweep, whose launcher runs the problems side by side)."""
+def resolve_workers(value, *, sweep: bool = False) -> int:
+    """The processes a run takes at a time for the setting ``workers`` (a count, or "auto": the
+    cores this process may use at its torch thread count; 1 in a ``-m`` sweep, whose launcher
+    runs the problems side by side)."""
     if value == "auto":
         if sweep:
             return 1
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        return max(1, min(filters, (cores or 1) // torch.get_num_threads()))
+        return max(1, (cores or 1) // torch.get_num_threads())
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"workers: a count of processes (1 or more) or 'auto', got {value!r}")
     return value
@@ -261,9 +261,9 @@ def resolve_workers(value, filters: int, *, sweep: bool = False) -> int:
 def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
     """Every chosen controller of the problem ``spec`` (a ``benchmark`` node) with each of its
     filters, evaluated (or reused: :mod:`deepksoc.pipeline.cache`), then the summary written;
-    returns its rows. ``workers`` > 1 runs the filters side by side, each in a process of its
-    own on this process's thread count (:mod:`deepksoc._workers`): the same rows, the filters'
-    work on as many cores."""
+    returns its rows. ``workers`` > 1 runs its jobs (:func:`jobs`) side by side, each in a
+    process of its own on this process's thread count, ``workers`` at a time
+    (:mod:`deepksoc._workers`): the same rows, the work on as many cores."""
     out = Path(out or ROOT / spec.name)
     with _lock.held(out, "benchmark"):
         names = chosen_controllers(spec)
@@ -279,27 +279,96 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
         # every filter's trainings and searches composed before the first evaluation
         settings = {f: _method_settings(problem, spec, own, out / f)
                     for f, problem in problems.items()} if own else {}
-        if workers > 1 and len(problems) > 1:
+        planned = jobs(spec, problems, names, out) if workers > 1 else []
+        if len(planned) > 1:
             node = config.container(spec)
+            log.info("benchmark %s: %d jobs, %d processes at a time: %s", spec.name,
+                     len(planned), workers, ", ".join(label for label, _, _ in planned))
             done = _workers.run(
-                {f: (_filter_job, (node, f, names, sizes, out, torch.get_num_threads(),
-                                   pipeline.composition_folder())) for f in problems},
-                min(workers, len(problems)), what=f"benchmark {spec.name}")
+                {label: (_filter_job, (node, f, group, sizes, out, torch.get_num_threads(),
+                                       pipeline.composition_folder()))
+                 for label, f, group in planned}, workers, what=f"benchmark {spec.name}")
+            parts = [(f, done[label]) for label, f, _ in planned]
         else:
-            done = {f: filter_rows(problem, f, spec, names, sizes, settings.get(f), out / f,
-                                   progress=steps.on_terminal())
-                    for f, problem in problems.items()}
-        evaluations, failed, trained = {}, {}, {}
-        for f, (made, failures, models) in done.items():
-            evaluations.update(made)
+            parts = [(f, filter_rows(problem, f, spec, names, sizes, settings.get(f), out / f,
+                                     progress=steps.on_terminal()))
+                     for f, problem in problems.items()]
+        made, failed, trained = {}, {}, {}
+        for f, (evaluated, failures, models) in parts:
+            made.update(evaluated)
             failed.update(failures)
             if models is not None:
                 trained[f] = models
+        # the filters' and controllers' order, whichever job finished first
+        evaluations = {(f, n): made[f, n] for f in problems for n in names if (f, n) in made}
+        trained = {f: trained[f] for f in problems if f in trained}
         rows = merged(read_rows(out / "summary.csv"),
                       [*summary_rows(evaluations), *failed_rows(failed)], names)
         write(spec, rows, out, merged_training(read_training(out / "training.csv"),
                                                training_rows(trained)))
         return rows
+
+
+def jobs(spec, problems: dict[str, Problem], names: list[str],
+         out: Path) -> list[tuple[str, str, list[str]]]:
+    """(label, filter, controllers) of each job of a run on several processes, in the order
+    they start. Per filter: the method's controllers in one job (they share its data, its
+    models and their trainings), each policy that is tuned, fitted, plans online or solves a
+    belief DP in a job of its own, and the other policies (closed-form laws: seconds each) in
+    one. The jobs the last run in ``out`` did not time first, by kind in that order, then the
+    others slowest first by its recorded seconds (``summary.csv``, the method's with its
+    trainings' minutes): longest first, as :func:`slowest_first` orders a sweep's problems."""
+    own = [n for n in names if n not in spec.policies]
+    planned = []
+    for f, problem in problems.items():
+        if own:
+            planned.append((0, f, "method", own))
+        rest = []
+        for name in names:
+            if name in own:
+                continue
+            rank = _job_rank(problem, spec, name)
+            if rank is None:
+                rest.append(name)
+            else:
+                planned.append((rank, f, name, [name]))
+        if rest:
+            planned.append((len(_JOB_KINDS) + 1, f, "others", rest))
+    recorded = {(r["filter"], r["controller"]): r["seconds"] for r in read_rows(out / "summary.csv")}
+    training = {}
+    for t in read_training(out / "training.csv"):
+        training[t["filter"]] = training.get(t["filter"], 0.0) + 60 * t["minutes"]
+
+    def seconds(job) -> float | None:
+        _, f, label, group = job
+        times = [recorded.get((f, n), math.nan) for n in group]
+        if not all(math.isfinite(t) for t in times):
+            return None
+        return sum(times) + (training.get(f, 0.0) if label == "method" else 0.0)
+
+    timed = [(job, seconds(job)) for job in planned]
+    order = (sorted((job for job, t in timed if t is None), key=lambda job: job[0])
+             + [job for job, t in sorted(((j, t) for j, t in timed if t is not None),
+                                         key=lambda jt: -jt[1])])
+    return [(f"{f} {label}", f, group) for _, f, label, group in order]
+
+
+_JOB_KINDS = ("tuned", "fitted", "planner", "dp")  # a policy with a job of its own, by rank
+
+
+def _job_rank(problem: Problem, spec, name: str) -> int | None:
+    """The kind's rank (1-based in :data:`_JOB_KINDS`) of a policy that runs in a job of its
+    own (:func:`jobs`), None for one that runs with the other closed-form policies."""
+    option = spec.policies[name]
+    if name in spec.tuned:
+        return 1
+    if problem.fits(option):
+        return 2
+    if name in PLANNERS:
+        return 3
+    if str(problem.policy_node(option).get("_target_", "")).startswith("deepksoc.policies.belief_dp."):
+        return 4
+    return None
 
 
 def filter_rows(problem: Problem, filt_name: str, spec, names: list[str], sizes: dict,

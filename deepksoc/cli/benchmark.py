@@ -30,10 +30,10 @@ def hydra_main(cfg: DictConfig) -> float:
     out = Path(cfg.out_dir or benchmark.ROOT / spec.name)
     kept = pipeline.keep_compositions(
         None if cfg.compose_cache is None else out.parent / cfg.compose_cache)
-    workers = benchmark.resolve_workers(cfg.workers, len(spec.filters), sweep=_in_sweep())
+    workers = benchmark.resolve_workers(cfg.workers, sweep=_in_sweep())
     if workers > 1:
-        log.info("benchmark %s: its %d filters side by side in %d processes of %d thread(s) "
-                 "(workers=%s)", spec.name, len(spec.filters), workers, torch.get_num_threads(),
+        log.info("benchmark %s: its controllers side by side in up to %d processes of %d "
+                 "thread(s) (workers=%s)", spec.name, workers, torch.get_num_threads(),
                  cfg.workers)
     try:
         rows = benchmark.run(spec, out, workers=workers)

@@ -29,7 +29,7 @@ benchmark:
   lookahead_design: soc_lqr_dmd   # the SOC design whose lifted value is lookahead_lifted's tail (a finite-horizon one's: its value per steps to go)
 out_dir: null               # default: outputs/benchmark/<benchmark.name>
 threads: 1                  # torch's intra-op threads (null: one per core)
-workers: auto               # processes running the filters side by side: auto = one per filter up to the cores (threads each); 1 in a -m sweep (its launcher runs the problems side by side); a count
+workers: auto               # processes running the controllers' jobs side by side (deepksoc.benchmark.jobs): auto = as many as the cores hold (threads each); 1 in a -m sweep (its launcher runs the problems side by side); a count
 compose_cache: .compose     # the steps' composed configs kept in this folder across runs (relative: beside the problems' folders; 0.1–0.3 s each afresh, a rerun composes ~40 a problem); null: per process
 hydra:
   run:
