@@ -284,9 +284,10 @@ def test_the_jobs_share_the_methods_models_and_start_the_slowest_first(tmp_path)
 
 @pytest.mark.slow  # four processes, two of them with two workers each
 def test_the_filters_side_by_side_make_one_processs_rows_and_a_killed_one_resumes(tmp_path):
-    """workers=2 runs the eKF and the UKF in processes of their own: a worker killed makes the
-    run fail naming it (no summary written), the same command resumes, and the table is the one
-    a single process makes."""
+    """workers=2 runs the eKF's and the UKF's jobs in processes of their own: a worker killed
+    makes the run fail naming it (no summary written), the same command resumes (the finished
+    rows read in its own process, a rerun of a finished table starting no job), and the table
+    is the one a single process makes."""
     both = "[ekf,ukf]"
     killed = _bench(tmp_path / "a", "workers=2", filters=both,
                     env={"DEEPKSOC_KILL_AT": "benchmark.ukf.full_information"})
@@ -296,11 +297,22 @@ def test_the_filters_side_by_side_make_one_processs_rows_and_a_killed_one_resume
     assert not (tmp_path / "a" / "ah" / "summary.csv").exists()
     assert {p.name for p in (tmp_path / "a" / "ah" / "ukf").glob("*.json")} == {
         "ce_lqr.json", "full_information.json"}
+    # the eKF's job may have finished rows, or all of them, before it was stopped
+    finished = {f: len(list((tmp_path / "a" / "ah" / f).glob("*.json"))) for f in ("ekf", "ukf")}
     resumed = _bench(tmp_path / "a", "workers=2", filters=both)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     log = resumed.stdout + resumed.stderr
-    assert "side by side in up to 2 processes" in log and "2 jobs, 2 processes at a time" in log
-    assert "[ukf others] reusing the evaluation" in log and "[ekf others] benchmark" in log
+    assert "side by side in up to 2 processes" in log
+    # the finished rows are read in the command's process; the rest run in jobs
+    assert log.count("reusing the evaluation") == sum(finished.values()) and "] reusing" not in log
+    if finished["ekf"] < 4:
+        assert "2 jobs, 2 processes at a time" in log and "[ukf others] benchmark" in log
+    else:  # one job left: it runs in the command's process
+        assert " jobs, " not in log
+    again = _bench(tmp_path / "a", "workers=2", filters=both)  # everything finished: no job
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert (again.stdout + again.stderr).count("reusing the evaluation") == 8
+    assert " jobs, " not in again.stdout + again.stderr
     alone = _bench(tmp_path / "b", "workers=1", filters=both)
     assert alone.returncode == 0, alone.stderr[-2000:]
     assert "side by side" not in alone.stdout + alone.stderr

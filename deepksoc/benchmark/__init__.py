@@ -279,8 +279,15 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
         # every filter's trainings and searches composed before the first evaluation
         settings = {f: _method_settings(problem, spec, own, out / f)
                     for f, problem in problems.items()} if own else {}
-        planned = jobs(spec, problems, names, out) if workers > 1 else []
+        # a policy's evaluation found finished is read here: a process per reused row would
+        # cost its start alone (a rerun with everything cached: 36 s on two cores against 6)
+        reused = {(f, n) for f, problem in problems.items() for n in names
+                  if n in spec.policies and _reusable(problem, spec, n, sizes, out / f)} \
+            if workers > 1 else set()
+        planned = jobs(spec, problems, names, out, skip=reused) if workers > 1 else []
         if len(planned) > 1:
+            parts = [(f, filter_rows(problem, f, spec, [n for n in names if (f, n) in reused],
+                                     sizes, None, out / f)) for f, problem in problems.items()]
             node = config.container(spec)
             log.info("benchmark %s: %d jobs, %d processes at a time: %s", spec.name,
                      len(planned), workers, ", ".join(label for label, _, _ in planned))
@@ -288,7 +295,7 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
                 {label: (_filter_job, (node, f, group, sizes, out, torch.get_num_threads(),
                                        pipeline.composition_folder()))
                  for label, f, group in planned}, workers, what=f"benchmark {spec.name}")
-            parts = [(f, done[label]) for label, f, _ in planned]
+            parts += [(f, done[label]) for label, f, _ in planned]
         else:
             parts = [(f, filter_rows(problem, f, spec, names, sizes, settings.get(f), out / f,
                                      progress=steps.on_terminal()))
@@ -309,15 +316,16 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
         return rows
 
 
-def jobs(spec, problems: dict[str, Problem], names: list[str],
-         out: Path) -> list[tuple[str, str, list[str]]]:
+def jobs(spec, problems: dict[str, Problem], names: list[str], out: Path,
+         skip=frozenset()) -> list[tuple[str, str, list[str]]]:
     """(label, filter, controllers) of each job of a run on several processes, in the order
     they start. Per filter: the method's controllers in one job (they share its data, its
     models and their trainings), each policy that is tuned, fitted, plans online or solves a
     belief DP in a job of its own, and the other policies (closed-form laws: seconds each) in
     one. The jobs the last run in ``out`` did not time first, by kind in that order, then the
     others slowest first by its recorded seconds (``summary.csv``, the method's with its
-    trainings' minutes): longest first, as :func:`slowest_first` orders a sweep's problems."""
+    trainings' minutes): longest first, as :func:`slowest_first` orders a sweep's problems.
+    ``skip``: the (filter, policy) pairs left out (their evaluations reused in the parent)."""
     own = [n for n in names if n not in spec.policies]
     planned = []
     for f, problem in problems.items():
@@ -325,7 +333,7 @@ def jobs(spec, problems: dict[str, Problem], names: list[str],
             planned.append((0, f, "method", own))
         rest = []
         for name in names:
-            if name in own:
+            if name in own or (f, name) in skip:
                 continue
             rank = _job_rank(problem, spec, name)
             if rank is None:
@@ -354,6 +362,19 @@ def jobs(spec, problems: dict[str, Problem], names: list[str],
 
 
 _JOB_KINDS = ("tuned", "fitted", "planner", "dp")  # a policy with a job of its own, by rank
+
+
+def _reusable(problem: Problem, spec, name: str, sizes: dict, folder: Path) -> bool:
+    """Whether the policy ``name``'s evaluation in ``folder`` is finished under the key this
+    run would give it (:func:`filter_rows` reads it without building the policy)."""
+    path = folder / f"{name}.json"
+    if not path.is_file():
+        return False
+    _, made, files = _policy_controller(problem, spec, name, folder)
+    n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
+    key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
+                         files=files)
+    return cache.recorded(evaluation.load_evaluation(path).meta) == key
 
 
 def _job_rank(problem: Problem, spec, name: str) -> int | None:
