@@ -58,7 +58,13 @@ from deepksoc import _faults, _lock, _workers, checks, config, evaluation, pipel
 from deepksoc._atomic import atomic_write
 from deepksoc.errors import ConfigError
 from deepksoc.pipeline import cache, compare, steps
-from deepksoc.pipeline.problem import Problem, cached_evaluation, evaluation_key, tuning_grid
+from deepksoc.pipeline.problem import (
+    Problem,
+    cached_evaluation,
+    evaluation_key,
+    finished_evaluation,
+    tuning_grid,
+)
 
 log = logging.getLogger("deepksoc.benchmark")
 
@@ -281,13 +287,13 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
                     for f, problem in problems.items()} if own else {}
         # a policy's evaluation found finished is read here: a process per reused row would
         # cost its start alone (a rerun with everything cached: 36 s on two cores against 6)
-        reused = {(f, n) for f, problem in problems.items() for n in names
-                  if n in spec.policies and _reusable(problem, spec, n, sizes, out / f)} \
-            if workers > 1 else set()
+        reused = {} if workers == 1 else {
+            (f, n): ev for f, problem in problems.items() for n in names if n in spec.policies
+            and (ev := _finished(problem, spec, n, sizes, out / f)) is not None}
         planned = jobs(spec, problems, names, out, skip=reused) if workers > 1 else []
+        parts = [(f, ({k: ev for k, ev in reused.items() if k[0] == f}, {}, None))
+                 for f in problems]
         if len(planned) > 1:
-            parts = [(f, filter_rows(problem, f, spec, [n for n in names if (f, n) in reused],
-                                     sizes, None, out / f)) for f, problem in problems.items()]
             node = config.container(spec)
             log.info("benchmark %s: %d jobs, %d processes at a time: %s", spec.name,
                      len(planned), workers, ", ".join(label for label, _, _ in planned))
@@ -296,10 +302,10 @@ def run(spec, out: Path | None = None, *, workers: int = 1) -> list[dict]:
                                        pipeline.composition_folder()))
                  for label, f, group in planned}, workers, what=f"benchmark {spec.name}")
             parts += [(f, done[label]) for label, f, _ in planned]
-        else:
-            parts = [(f, filter_rows(problem, f, spec, names, sizes, settings.get(f), out / f,
-                                     progress=steps.on_terminal()))
-                     for f, problem in problems.items()]
+        else:  # one process: this one
+            parts += [(f, filter_rows(problem, f, spec, [n for n in names if (f, n) not in reused],
+                                      sizes, settings.get(f), out / f, progress=steps.on_terminal()))
+                      for f, problem in problems.items()]
         made, failed, trained = {}, {}, {}
         for f, (evaluated, failures, models) in parts:
             made.update(evaluated)
@@ -364,17 +370,24 @@ def jobs(spec, problems: dict[str, Problem], names: list[str], out: Path,
 _JOB_KINDS = ("tuned", "fitted", "planner", "dp")  # a policy with a job of its own, by rank
 
 
-def _reusable(problem: Problem, spec, name: str, sizes: dict, folder: Path) -> bool:
-    """Whether the policy ``name``'s evaluation in ``folder`` is finished under the key this
-    run would give it (:func:`filter_rows` reads it without building the policy)."""
-    path = folder / f"{name}.json"
-    if not path.is_file():
-        return False
+def _finished(problem: Problem, spec, name: str, sizes: dict, folder: Path):
+    """The policy ``name``'s evaluation in ``folder`` where it is finished under the key this
+    run gives it (read without building the policy), else None."""
+    if not (folder / f"{name}.json").is_file():
+        return None
     _, made, files = _policy_controller(problem, spec, name, folder)
-    n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
-    key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
-                         files=files)
-    return cache.recorded(evaluation.load_evaluation(path).meta) == key
+    return finished_evaluation(folder / f"{name}.json", _row_key(problem, name, made, files, sizes))
+
+
+def _seeds(name: str, sizes: dict) -> int:
+    """The seeds the controller ``name`` runs on: the planners' first ``mpc_seeds``."""
+    return sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
+
+
+def _row_key(problem: Problem, name: str, made, files, sizes: dict) -> str:
+    """The key of the controller ``name``'s evaluation (:func:`evaluation_key`) in this run."""
+    return evaluation_key(problem, name, made, n_seeds=_seeds(name, sizes),
+                          horizon=problem.horizon, files=files)
 
 
 def _job_rank(problem: Problem, spec, name: str) -> int | None:
@@ -402,7 +415,7 @@ def filter_rows(problem: Problem, filt_name: str, spec, names: list[str], sizes:
     evaluations, failed, trained = {}, {}, None
     method: dict | None = None
     for name in names:
-        n_seeds = sizes["mpc_seeds" if name in PLANNERS else "n_seeds"]
+        n_seeds = _seeds(name, sizes)
         if name in spec.policies:
             build, made, files = _policy_controller(problem, spec, name, folder)
         else:
@@ -421,9 +434,8 @@ def filter_rows(problem: Problem, filt_name: str, spec, names: list[str], sizes:
                      problem.filter.describe(), n_seeds)
             return problem.evaluate({name: build()}, n_seeds=n_seeds, progress=progress)
 
-        key = evaluation_key(problem, name, made, n_seeds=n_seeds, horizon=problem.horizon,
-                             files=files)
-        evaluations[filt_name, name] = cached_evaluation(folder / f"{name}.json", key, evaluated)
+        evaluations[filt_name, name] = cached_evaluation(
+            folder / f"{name}.json", _row_key(problem, name, made, files, sizes), evaluated)
         _faults.checkpoint(f"benchmark.{filt_name}.{name}")
     return evaluations, failed, trained
 

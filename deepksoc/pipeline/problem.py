@@ -315,17 +315,25 @@ def _choices(options: Mapping[str, str], step: str) -> list[str]:
     return [f"{g}={o}" for g, o in options.items() if g in have]
 
 
-def cached_evaluation(path: Path, key: str, run: Callable[[], evaluation.Evaluation]
-                      ) -> evaluation.Evaluation:
-    """The evaluation saved at ``path`` if it records ``key`` (:mod:`.cache`), else ``run()``'s,
-    saved there with its key and the seconds ``run()`` took (``meta["seconds"]``: what the
-    benchmark's schedule and docs/speed.md read), atomically."""
+def finished_evaluation(path: Path, key: str) -> evaluation.Evaluation | None:
+    """The evaluation saved at ``path`` if it records ``key`` (:mod:`.cache`), else None."""
     path = Path(path)
     if path.is_file():
         saved = evaluation.load_evaluation(path)
         if cache.recorded(saved.meta) == key:
             log.info("reusing the evaluation in %s", path)
             return saved
+    return None
+
+
+def cached_evaluation(path: Path, key: str, run: Callable[[], evaluation.Evaluation]
+                      ) -> evaluation.Evaluation:
+    """The evaluation saved at ``path`` if it records ``key`` (:func:`finished_evaluation`),
+    else ``run()``'s, saved there with its key and the seconds ``run()`` took
+    (``meta["seconds"]``: what the benchmark's schedule and docs/speed.md read), atomically."""
+    saved = finished_evaluation(path, key)
+    if saved is not None:
+        return saved
     start = time.perf_counter()
     ev = run()
     ev = dataclasses.replace(ev, meta={**ev.meta, cache.KEY: key,
